@@ -1,0 +1,1 @@
+"""dexelmill.cam: design geometry (Bezier patches, die profiles) and tool-path planning."""

@@ -1,0 +1,1 @@
+"""dexelmill.sim: G-code interpreter, tools, stock, simulation, analysis, reports, CLI."""
