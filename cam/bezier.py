@@ -1,0 +1,247 @@
+"""Tensor-product Bezier patches (polynomial or rational) and designs made of several patches.
+
+A patch of degree (n, m) has an (n+1) x (m+1) grid of control points ``P[i, j]`` (first index
+along ``u``) and optional positive weights ``w[i, j]``:
+
+    S(u, w) = sum_ij B_i,n(u) B_j,m(w) w_ij P_ij / sum_ij B_i,n(u) B_j,m(w) w_ij      (eq. 3-15)
+
+Evaluation is vectorised through Bernstein basis matrices: for N parameter pairs the basis
+values (and their first and second derivatives) form N x (n+1) and N x (m+1) matrices, and
+every derivative of S is one matrix product with the control net followed by a row-wise
+contraction. Rational derivatives come from the homogeneous ones by the quotient rule.
+"""
+from __future__ import annotations
+
+import dataclasses
+from math import comb
+from typing import NamedTuple, Optional
+
+import numpy as np
+
+_CHUNK = 1 << 15  # points per block: keeps the temporaries in cache
+
+
+class SurfaceDerivs(NamedTuple):
+    """Point and partial derivatives of a surface; each array has shape ``u.shape + (3,)``.
+
+    ``Su, Sw`` are None when evaluated with order 0, ``Suu, Suw, Sww`` when order < 2.
+    """
+    S: np.ndarray
+    Su: Optional[np.ndarray]
+    Sw: Optional[np.ndarray]
+    Suu: Optional[np.ndarray]
+    Suw: Optional[np.ndarray]
+    Sww: Optional[np.ndarray]
+
+
+def bernstein(n: int, t: np.ndarray, order: int = 0) -> list[np.ndarray]:
+    """Bernstein basis of degree ``n`` at parameters ``t`` (1-D) and its derivatives.
+
+    Returns ``[B, dB, ddB][:order+1]``, each of shape ``(len(t), n+1)``.
+    Uses dB_i,n = n (B_i-1,n-1 - B_i,n-1) and the analogous second-difference rule.
+    """
+    t = np.asarray(t, dtype=np.float64).reshape(-1)
+
+    def basis(k: int) -> np.ndarray:
+        if k < 0:
+            return np.zeros((t.size, 0))
+        s = 1.0 - t
+        tp = np.empty((t.size, k + 1))
+        sp = np.empty((t.size, k + 1))
+        tp[:, 0] = 1.0
+        sp[:, 0] = 1.0
+        for i in range(1, k + 1):
+            tp[:, i] = tp[:, i - 1] * t
+            sp[:, i] = sp[:, i - 1] * s
+        c = np.array([comb(k, i) for i in range(k + 1)], dtype=np.float64)
+        return c * tp * sp[:, ::-1]
+
+    out = [basis(n)]
+    if order >= 1:
+        d = np.zeros((t.size, n + 1))
+        if n >= 1:
+            b = basis(n - 1)
+            d[:, 1:] += b
+            d[:, :-1] -= b
+            d *= n
+        out.append(d)
+    if order >= 2:
+        dd = np.zeros((t.size, n + 1))
+        if n >= 2:
+            b = basis(n - 2)
+            dd[:, 2:] += b
+            dd[:, 1:-1] -= 2.0 * b
+            dd[:, :-2] += b
+            dd *= n * (n - 1)
+        out.append(dd)
+    return out
+
+
+@dataclasses.dataclass
+class BezierPatch:
+    """One tensor-product Bezier patch; ``points`` (n+1, m+1, 3), ``weights`` (n+1, m+1) or None."""
+    points: np.ndarray
+    weights: Optional[np.ndarray] = None
+
+    def __post_init__(self):
+        self.points = np.ascontiguousarray(self.points, dtype=np.float64)
+        if self.points.ndim != 3 or self.points.shape[2] != 3 or min(self.points.shape[:2]) < 2:
+            raise ValueError(f"points must be (n+1, m+1, 3) with n, m >= 1, got {self.points.shape}")
+        if self.weights is not None:
+            self.weights = np.ascontiguousarray(self.weights, dtype=np.float64)
+            if self.weights.shape != self.points.shape[:2]:
+                raise ValueError("weights shape does not match the control grid")
+            if not np.all(self.weights > 0):
+                raise ValueError("weights must be positive")
+            if np.all(self.weights == self.weights.flat[0]):
+                # constant weights are polynomial; keep them but evaluation is the same
+                pass
+        n, m = self.degree
+        if self.weights is None:
+            self._hom = self.points.reshape(n + 1, (m + 1) * 3)
+        else:
+            h = np.concatenate([self.points * self.weights[..., None], self.weights[..., None]], axis=2)
+            self._hom = h.reshape(n + 1, (m + 1) * 4)
+
+    @property
+    def degree(self) -> tuple[int, int]:
+        return self.points.shape[0] - 1, self.points.shape[1] - 1
+
+    @property
+    def rational(self) -> bool:
+        return self.weights is not None
+
+    def evaluate(self, u, w, order: int = 2) -> SurfaceDerivs:
+        """S and its partial derivatives up to ``order`` (0, 1 or 2) at arrays ``u, w`` (same shape)."""
+        u = np.asarray(u, dtype=np.float64)
+        w = np.asarray(w, dtype=np.float64)
+        if u.shape != w.shape:
+            u, w = np.broadcast_arrays(u, w)
+        shape = u.shape
+        uf, wf = u.reshape(-1), w.reshape(-1)
+        N = uf.size
+        nout = 1 + (2 if order >= 1 else 0) + (3 if order >= 2 else 0)
+        out = np.empty((nout, N, 3))
+        for s in range(0, N, _CHUNK):
+            e = min(N, s + _CHUNK)
+            out[:, s:e] = self._eval_block(uf[s:e], wf[s:e], order)
+        res = [out[k].reshape(shape + (3,)) for k in range(nout)]
+        res += [None] * (6 - nout)
+        return SurfaceDerivs(*res)
+
+    def _eval_block(self, u: np.ndarray, w: np.ndarray, order: int) -> np.ndarray:
+        n, m = self.degree
+        k = 4 if self.rational else 3
+        Bu = bernstein(n, u, order)
+        Bw = bernstein(m, w, order)
+        # one product per u-basis derivative: (N, n+1) @ (n+1, (m+1)k) -> (N, m+1, k)
+        T = [(b @ self._hom).reshape(-1, m + 1, k) for b in Bu]
+
+        def contract(a: int, b: int) -> np.ndarray:
+            return np.einsum("pjk,pj->pk", T[a], Bw[b])
+
+        H = [contract(0, 0)]
+        if order >= 1:
+            H += [contract(1, 0), contract(0, 1)]
+        if order >= 2:
+            H += [contract(2, 0), contract(1, 1), contract(0, 2)]
+        if not self.rational:
+            return np.stack(H)
+        # quotient rule on homogeneous coordinates A = (w x, w y, w z), h = w
+        A = [x[:, :3] for x in H]
+        h = [x[:, 3:4] for x in H]
+        inv = 1.0 / h[0]
+        S = A[0] * inv
+        out = [S]
+        if order >= 1:
+            Su = (A[1] - h[1] * S) * inv
+            Sw = (A[2] - h[2] * S) * inv
+            out += [Su, Sw]
+        if order >= 2:
+            Suu = (A[3] - 2.0 * h[1] * Su - h[3] * S) * inv
+            Suw = (A[4] - h[1] * Sw - h[2] * Su - h[4] * S) * inv
+            Sww = (A[5] - 2.0 * h[2] * Sw - h[5] * S) * inv
+            out += [Suu, Suw, Sww]
+        return np.stack(out)
+
+    def grid(self, nu: int, nw: int, order: int = 0) -> tuple[np.ndarray, np.ndarray, SurfaceDerivs]:
+        """Evaluate on a regular (nu, nw) parameter grid; returns (U, W, derivs), U[i, j] = i/(nu-1)."""
+        U, W = np.meshgrid(np.linspace(0, 1, nu), np.linspace(0, 1, nw), indexing="ij")
+        return U, W, self.evaluate(U, W, order)
+
+    def hull_bounds(self) -> np.ndarray:
+        """Bounds of the control net (a patch lies inside it): ndarray (2, 3)."""
+        p = self.points.reshape(-1, 3)
+        return np.array([p.min(0), p.max(0)])
+
+
+@dataclasses.dataclass
+class Design:
+    """A design: named list of patches; ``source`` is the file it came from (or None)."""
+    name: str
+    patches: list
+    source: Optional[str] = None
+
+    def evaluate(self, patch, u, w, order: int = 2) -> SurfaceDerivs:
+        """Evaluate points given per-point patch indices (arrays of equal shape)."""
+        patch = np.asarray(patch)
+        u = np.asarray(u, dtype=np.float64)
+        w = np.asarray(w, dtype=np.float64)
+        patch, u, w = np.broadcast_arrays(patch, u, w)
+        shape = u.shape
+        pf, uf, wf = patch.reshape(-1), u.reshape(-1), w.reshape(-1)
+        nout = 1 + (2 if order >= 1 else 0) + (3 if order >= 2 else 0)
+        out = np.full((nout, uf.size, 3), np.nan)
+        for k in np.unique(pf):
+            if k < 0:
+                continue
+            sel = np.nonzero(pf == k)[0]
+            d = self.patches[int(k)].evaluate(uf[sel], wf[sel], order)
+            for i in range(nout):
+                out[i, sel] = d[i]
+        res = [out[i].reshape(shape + (3,)) for i in range(nout)] + [None] * (6 - nout)
+        return SurfaceDerivs(*res)
+
+    @property
+    def bounds(self) -> np.ndarray:
+        """Axis-aligned bounds of the surface itself, ndarray (2, 3) (not of the control net).
+
+        Dense sampling of each patch, then a bounded local optimisation from the best sample
+        for each of the six extremes (exact to ~1e-9 mm for smooth patches).
+        """
+        if getattr(self, "_bounds", None) is None:
+            self._bounds = _exact_bounds(self.patches)
+        return self._bounds.copy()
+
+    def hull_bounds(self) -> np.ndarray:
+        b = np.array([p.hull_bounds() for p in self.patches])
+        return np.array([b[:, 0].min(0), b[:, 1].max(0)])
+
+
+def _exact_bounds(patches) -> np.ndarray:
+    from scipy.optimize import minimize
+
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    for p in patches:
+        U, W, d = p.grid(41, 41, order=0)
+        S = d.S
+        for c in range(3):
+            for sign in (1.0, -1.0):
+                vals = sign * S[..., c]
+                i, j = np.unravel_index(np.argmin(vals), vals.shape)
+                best = vals[i, j]
+                x0 = np.array([U[i, j], W[i, j]])
+
+                def f(x, c=c, sign=sign, p=p):
+                    dd = p.evaluate(np.array([x[0]]), np.array([x[1]]), order=1)
+                    return sign * dd.S[0, c], sign * np.array([dd.Su[0, c], dd.Sw[0, c]])
+
+                r = minimize(f, x0, jac=True, method="L-BFGS-B", bounds=[(0, 1), (0, 1)],
+                             options=dict(ftol=1e-15, gtol=1e-13, maxiter=50))
+                best = min(best, float(r.fun))
+                if sign > 0:
+                    lo[c] = min(lo[c], best)
+                else:
+                    hi[c] = max(hi[c], -best)
+    return np.array([lo, hi])
