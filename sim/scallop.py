@@ -1,0 +1,325 @@
+"""Scallop map and statistics, with crests reconstructed between grid nodes.
+
+Scallop = the material left between passes inside the region the program finishes, measured
+along the design normal (the normal deviation of :mod:`sim.deviation`, positive part).
+
+Finished region: nodes inside the design footprint whose final height was produced by a feed
+move (provenance >= 0 and not a rapid), eroded by an optional boundary ``margin`` (mm) from the
+edge of that region.
+
+Crest reconstruction (why the maximum does not depend on where the nodes fall): a scallop crest
+is where the envelopes of two neighbouring moves meet, and it almost never falls on a node, so
+the node maximum underestimates the scallop by up to ``slope * dx``.  For every pair of
+adjacent nodes (along x and along y) that are both in the finished region and were produced by
+different moves ``a`` and ``b`` (the provenance map says which), we know that at the first node
+``env_a <= env_b`` and at the second ``env_b <= env_a``, where ``env_m(x, y)`` is the exact lower
+envelope of the tool swept along move ``m`` (the tool of that move, the move's straight
+segments from ``sim.gcode.linearize``).  The crest point on that grid edge is the root of
+``env_a - env_b``, found by the Illinois (regula falsi) method to 1e-12 mm; its height is
+``min(env_a, env_b)`` there, and its normal deviation is computed exactly like the nodes'
+(closest point on the design).  The reported ``max`` is the largest of the node values and the
+crest values.  Every crest line crosses grid edges at a spacing of at most ``dx * sqrt(2)``
+along it, so the maximum over a crest is sampled with a relative error ~ (dx * crest
+curvature)^2, independent of the grid offset; for the straight and circular crests of raster
+finishing it is exact.  Assumption: between the two nodes no third move is lower than both
+(true for rasters; a third move there would only lower the crest, making the estimate an
+upper bound).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+# ---------------------------------------------------------------- envelopes per point
+
+def ball_segment_envelope(x, y, p0, p1, R):
+    """Lowest z of a ball of radius R (tip positions p0 -> p1) above points (x, y).
+
+    Vectorised per point: ``p0``, ``p1`` arrays (N, 3), ``R`` scalar or (N,).  +inf out of reach.
+    Exact: lowest point of the capsule (centres p + R z) on the vertical line through (x, y).
+    """
+    x = np.asarray(x, float)
+    y = np.asarray(y, float)
+    R = np.broadcast_to(np.asarray(R, float), x.shape)
+    c0 = np.array(p0, float, copy=True)
+    c1 = np.array(p1, float, copy=True)
+    c0[..., 2] += R
+    c1[..., 2] += R
+    R2 = R * R
+    best = np.full(x.shape, np.inf)
+    for c in (c0, c1):
+        d2 = (x - c[..., 0]) ** 2 + (y - c[..., 1]) ** 2
+        ok = d2 <= R2
+        best = np.where(ok, np.minimum(best, c[..., 2] - np.sqrt(np.where(ok, R2 - d2, 0.0))),
+                        best)
+    d = c1 - c0
+    L = np.sqrt(np.einsum("...i,...i->...", d, d))
+    Ls = np.where(L > 0, L, 1.0)
+    ex, ey, ez = d[..., 0] / Ls, d[..., 1] / Ls, d[..., 2] / Ls
+    wx = x - c0[..., 0]
+    wy = y - c0[..., 1]
+    a = 1.0 - ez * ez
+    bxy = wx * ex + wy * ey
+    # a s^2 - 2 s ez bxy + (wx^2 + wy^2 - bxy^2 - R^2) = 0, s = z - c0z
+    cc = wx * wx + wy * wy - bxy * bxy - R2
+    disc = (ez * bxy) ** 2 - a * cc
+    okc = (L > 0) & (a > 1e-14) & (disc >= 0)
+    asafe = np.where(okc, a, 1.0)
+    s = (ez * bxy - np.sqrt(np.where(okc, disc, 0.0))) / asafe
+    t = (bxy + s * ez) / Ls
+    okc &= (t >= 0) & (t <= 1)
+    best = np.where(okc, np.minimum(best, c0[..., 2] + s), best)
+    return best
+
+
+@dataclass
+class MoveGeometry:
+    """Straight segments per move (CSR) and the tool of each move."""
+
+    segments: np.ndarray   # (N, 2, 3) tool-tip positions
+    start: np.ndarray      # (n_moves,) first segment of each move
+    count: np.ndarray      # (n_moves,) number of segments
+    radius: np.ndarray     # (n_moves,) tool radius per move (NaN: no tool)
+    corner: np.ndarray     # (n_moves,) corner radius per move
+
+    @classmethod
+    def build(cls, n_moves, segments, seg_move, radius, corner):
+        seg_move = np.asarray(seg_move, np.int64)
+        order = np.argsort(seg_move, kind="stable")
+        segments = np.asarray(segments, float)[order]
+        seg_move = seg_move[order]
+        count = np.bincount(seg_move, minlength=n_moves)[:n_moves]
+        start = np.concatenate([[0], np.cumsum(count)[:-1]])
+        return cls(segments, start.astype(np.int64), count.astype(np.int64),
+                   np.broadcast_to(np.asarray(radius, float), (n_moves,)).copy(),
+                   np.broadcast_to(np.asarray(corner, float), (n_moves,)).copy())
+
+    def envelope(self, x, y, mv):
+        """Exact envelope height of move ``mv[k]`` at ``(x[k], y[k])`` (vectorised)."""
+        x = np.asarray(x, float)
+        y = np.asarray(y, float)
+        mv = np.asarray(mv, np.int64)
+        out = np.full(x.shape, np.inf)
+        cnt = self.count[mv]
+        st = self.start[mv]
+        R = self.radius[mv]
+        r = self.corner[mv]
+        ball = np.isclose(r, R)
+        kmax = int(cnt.max()) if cnt.size else 0
+        for k in range(kmax):
+            sel = np.nonzero(cnt > k)[0]
+            if sel.size == 0:
+                break
+            seg = self.segments[st[sel] + k]
+            b = ball[sel]
+            if b.all():
+                e = ball_segment_envelope(x[sel], y[sel], seg[:, 0], seg[:, 1], R[sel])
+            else:
+                e = np.full(sel.size, np.inf)
+                bi = np.nonzero(b)[0]
+                if bi.size:
+                    e[bi] = ball_segment_envelope(x[sel][bi], y[sel][bi], seg[bi, 0],
+                                                  seg[bi, 1], R[sel][bi])
+                e[~b] = _generic_envelope(x[sel][~b], y[sel][~b], seg[~b], R[sel][~b],
+                                          r[sel][~b])
+            out[sel] = np.minimum(out[sel], e)
+        return out
+
+
+def _generic_envelope(x, y, seg, R, r):
+    """Flat/bull envelope via kernels.reference.segment_envelope, grouped by segment."""
+    from kernels.reference import segment_envelope
+
+    out = np.full(x.shape, np.inf)
+    key = np.ascontiguousarray(np.concatenate([seg.reshape(len(seg), 6), R[:, None], r[:, None]],
+                                              axis=1))
+    uniq, inv = np.unique(key, axis=0, return_inverse=True)
+    inv = np.asarray(inv).ravel()
+    for g in range(len(uniq)):
+        sel = np.nonzero(inv == g)[0]
+        k = uniq[g]
+        out[sel] = segment_envelope(x[sel], y[sel], k[0:3], k[3:6], float(k[6]), float(k[7]))
+    return out
+
+
+# ---------------------------------------------------------------- finished region
+
+def finished_region(inside, move_map, move_kind, margin_mm: float = 0.0, dx: float = 1.0):
+    """Nodes in the design footprint finished by a feed move, eroded by ``margin_mm``."""
+    mv = np.asarray(move_map)
+    kind = np.asarray(move_kind)
+    cut = mv >= 0
+    feed = np.zeros(mv.shape, bool)
+    feed[cut] = kind[mv[cut]] != 0
+    region = np.asarray(inside, bool) & feed
+    if margin_mm and margin_mm > 0:
+        try:
+            from scipy.ndimage import distance_transform_edt
+            region = distance_transform_edt(region) * dx > margin_mm
+        except ImportError:  # pragma: no cover - scipy is in the test extras
+            k = int(np.ceil(margin_mm / dx))
+            reg = region.copy()
+            for _ in range(k):
+                nxt = reg.copy()
+                nxt[1:] &= reg[:-1]
+                nxt[:-1] &= reg[1:]
+                nxt[:, 1:] &= reg[:, :-1]
+                nxt[:, :-1] &= reg[:, 1:]
+                nxt[0] = nxt[-1] = False
+                nxt[:, 0] = nxt[:, -1] = False
+                reg = nxt
+            region = reg
+    return region
+
+
+# ---------------------------------------------------------------- crests
+
+@dataclass
+class Crests:
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    move_a: np.ndarray
+    move_b: np.ndarray
+
+
+def reconstruct_crests(move_map, region, x0, y0, dx, geom: MoveGeometry,
+                       max_iter: int = 60, tol: float = 1e-12) -> Crests:
+    """Crest points on every grid edge between nodes of different moves (see module doc)."""
+    mv = np.asarray(move_map)
+    xa, ya, xb, yb, ma, mb = [], [], [], [], [], []
+    for axis in (0, 1):
+        if axis == 1:
+            A = (slice(None), slice(None, -1))
+            B = (slice(None), slice(1, None))
+        else:
+            A = (slice(None, -1), slice(None))
+            B = (slice(1, None), slice(None))
+        cand = region[A] & region[B] & (mv[A] != mv[B]) & (mv[A] >= 0) & (mv[B] >= 0)
+        jj, ii = np.nonzero(cand)
+        if axis == 1:
+            ja, ia, jb, ib = jj, ii, jj, ii + 1
+        else:
+            ja, ia, jb, ib = jj, ii, jj + 1, ii
+        xa.append(x0 + ia * dx)
+        ya.append(y0 + ja * dx)
+        xb.append(x0 + ib * dx)
+        yb.append(y0 + jb * dx)
+        ma.append(mv[ja, ia])
+        mb.append(mv[jb, ib])
+    xa, ya, xb, yb = (np.concatenate(v).astype(float) for v in (xa, ya, xb, yb))
+    ma, mb = (np.concatenate(v).astype(np.int64) for v in (ma, mb))
+    empty = np.zeros(0)
+    if xa.size == 0:
+        return Crests(empty, empty, empty, ma, mb)
+
+    def g(t, idx):
+        px = xa[idx] + t * (xb[idx] - xa[idx])
+        py = ya[idx] + t * (yb[idx] - ya[idx])
+        ea = geom.envelope(px, py, ma[idx])
+        eb = geom.envelope(px, py, mb[idx])
+        return ea - eb, np.minimum(ea, eb)
+
+    allidx = np.arange(xa.size)
+    f0, _ = g(np.zeros(xa.size), allidx)
+    f1, _ = g(np.ones(xa.size), allidx)
+    # keep edges with a sign change (a lower at A, b lower at B)
+    ok = (f0 <= 0) & (f1 >= 0) & ~(np.isinf(f0) & np.isinf(f1))
+    idx = np.nonzero(ok)[0]
+    lo = np.zeros(idx.size)
+    hi = np.ones(idx.size)
+    flo = f0[idx].copy()
+    fhi = f1[idx].copy()
+    t = np.full(idx.size, 0.5)
+    zc = np.full(idx.size, np.nan)
+    side = np.zeros(idx.size, np.int8)
+    active = np.ones(idx.size, bool)
+    for _ in range(max_iter):
+        a = np.nonzero(active)[0]
+        if a.size == 0:
+            break
+        fl, fh = flo[a], fhi[a]
+        finite = np.isfinite(fl) & np.isfinite(fh) & (fh - fl > 0)
+        tt = np.where(finite, (lo[a] * fh - hi[a] * fl) / np.where(finite, fh - fl, 1.0),
+                      0.5 * (lo[a] + hi[a]))
+        tt = np.clip(tt, lo[a], hi[a])
+        ft, zt = g(tt, idx[a])
+        t[a] = tt
+        zc[a] = zt
+        neg = ft < 0
+        # Illinois: halve the retained end's value when the same side is kept twice
+        lo_new = np.where(neg, tt, lo[a])
+        hi_new = np.where(neg, hi[a], tt)
+        flo_new = np.where(neg, ft, np.where(side[a] == 1, flo[a] * 0.5, flo[a]))
+        fhi_new = np.where(neg, np.where(side[a] == -1, fhi[a] * 0.5, fhi[a]), ft)
+        side[a] = np.where(neg, -1, 1)
+        lo[a], hi[a], flo[a], fhi[a] = lo_new, hi_new, flo_new, fhi_new
+        seglen = np.hypot(xb[idx[a]] - xa[idx[a]], yb[idx[a]] - ya[idx[a]])
+        done = (np.abs(ft) < tol) | ((hi[a] - lo[a]) * seglen < tol)
+        active[a[done]] = False
+    px = xa[idx] + t * (xb[idx] - xa[idx])
+    py = ya[idx] + t * (yb[idx] - ya[idx])
+    good = np.isfinite(zc)
+    return Crests(px[good], py[good], zc[good], ma[idx][good], mb[idx][good])
+
+
+# ---------------------------------------------------------------- analysis
+
+@dataclass
+class ScallopResult:
+    map: np.ndarray          # (ny, nx) scallop along the normal (>= 0) in the region, NaN out
+    region: np.ndarray       # bool
+    max: float | None
+    max_xy: tuple | None
+    max_nodes: float | None  # node-only maximum, for comparison
+    mean: float | None
+    rms: float | None
+    p99: float | None
+    crests: int
+    margin_mm: float
+
+    def to_json(self) -> dict:
+        return {"max": self.max, "p99": self.p99, "mean": self.mean, "rms": self.rms,
+                "max_at": None if self.max_xy is None else
+                {"x": self.max_xy[0], "y": self.max_xy[1]},
+                "max_nodes_only": self.max_nodes, "crest_points": self.crests,
+                "margin_mm": self.margin_mm,
+                "region_nodes": int(self.region.sum()),
+                "method": "normal deviation at nodes + crests reconstructed between nodes "
+                          "from the two neighbouring moves' exact envelopes"}
+
+
+def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
+                    geom: MoveGeometry | None, margin_mm: float = 0.0,
+                    crests: bool = True) -> ScallopResult:
+    """Scallop map and statistics (mm) from deviation maps and provenance."""
+    from sim.deviation import signed_distance_points
+
+    region = finished_region(dev_maps.inside, move_map, moves["kind"], margin_mm, dx)
+    nd = dev_maps.normal
+    smap = np.where(region, np.maximum(np.nan_to_num(nd, nan=0.0), 0.0), np.nan)
+    vals = smap[region]
+    if vals.size == 0:
+        return ScallopResult(smap, region, None, None, None, None, None, None, 0,
+                             float(margin_mm))
+    k = int(np.argmax(vals))
+    jj, ii = np.nonzero(region)
+    best = float(vals[k])
+    best_xy = (float(x0 + ii[k] * dx), float(y0 + jj[k] * dx))
+    node_max = best
+    ncrest = 0
+    if crests and geom is not None:
+        c = reconstruct_crests(move_map, region, x0, y0, dx, geom)
+        ncrest = int(c.x.size)
+        if ncrest:
+            d, _ = signed_distance_points(design, heightfield, c.x, c.y, c.z)
+            if np.isfinite(d).any():
+                kc = int(np.nanargmax(d))
+                if d[kc] > best:
+                    best = float(d[kc])
+                    best_xy = (float(c.x[kc]), float(c.y[kc]))
+    return ScallopResult(smap, region, best, best_xy, node_max, float(vals.mean()),
+                         float(np.sqrt(np.mean(vals * vals))), float(np.percentile(vals, 99)),
+                         ncrest, float(margin_mm))
