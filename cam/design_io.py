@@ -154,4 +154,4 @@ def save_design(design: Design, path) -> None:
 def repr_round(v: float) -> float:
     """Round away binary noise (e.g. 6.499999999999999 -> 6.5) without losing real digits."""
     r = round(v, 12)
-    return r if abs(r - v) <= 1e-12 * max(1.0, abs(v)) else v
+    return r if abs(r - v) <= 4 * np.spacing(abs(v)) else v
