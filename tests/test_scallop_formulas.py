@@ -20,8 +20,8 @@ def test_convex_concave_roundtrip_and_limits(rho):
     sc = sf.side_step_concave(R, rho, h)
     assert sf.scallop_height_convex(R, rho, sv) == pytest.approx(h, rel=1e-9)
     assert sf.scallop_height_concave(R, rho, sc) == pytest.approx(h, rel=1e-9)
-    # convex allows a larger step than flat, concave a smaller one
-    assert sv > sf.side_step_flat(R, h) > sc
+    # the arc step between contacts: smaller on convex, larger on concave ground
+    assert sv < sf.side_step_flat(R, h) < sc  # arc step: convex tighter, concave looser
     # signed dispatch
     assert sf.side_step(R, h, 1 / rho) == pytest.approx(sv)
     assert sf.side_step(R, h, -1 / rho) == pytest.approx(sc)
