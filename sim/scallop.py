@@ -274,6 +274,7 @@ class ScallopResult:
     max: float | None
     max_xy: tuple | None
     max_nodes: float | None  # node-only maximum, for comparison
+    max_moves: tuple         # move indices whose envelopes form the maximum
     mean: float | None
     rms: float | None
     p99: float | None
@@ -284,7 +285,7 @@ class ScallopResult:
         return {"max": self.max, "p99": self.p99, "mean": self.mean, "rms": self.rms,
                 "max_at": None if self.max_xy is None else
                 {"x": self.max_xy[0], "y": self.max_xy[1]},
-                "max_nodes_only": self.max_nodes, "crest_points": self.crests,
+                "max_nodes_only": self.max_nodes, "max_moves": list(self.max_moves), "crest_points": self.crests,
                 "margin_mm": self.margin_mm,
                 "region_nodes": int(self.region.sum()),
                 "method": "normal deviation at nodes + crests reconstructed between nodes "
@@ -302,13 +303,14 @@ def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
     smap = np.where(region, np.maximum(np.nan_to_num(nd, nan=0.0), 0.0), np.nan)
     vals = smap[region]
     if vals.size == 0:
-        return ScallopResult(smap, region, None, None, None, None, None, None, 0,
+        return ScallopResult(smap, region, None, None, None, (), None, None, None, 0,
                              float(margin_mm))
     k = int(np.argmax(vals))
     jj, ii = np.nonzero(region)
     best = float(vals[k])
     best_xy = (float(x0 + ii[k] * dx), float(y0 + jj[k] * dx))
     node_max = best
+    best_moves = (int(np.asarray(move_map)[jj[k], ii[k]]),)
     ncrest = 0
     if crests and geom is not None:
         c = reconstruct_crests(move_map, region, x0, y0, dx, geom)
@@ -320,6 +322,7 @@ def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
                 if d[kc] > best:
                     best = float(d[kc])
                     best_xy = (float(c.x[kc]), float(c.y[kc]))
-    return ScallopResult(smap, region, best, best_xy, node_max, float(vals.mean()),
+                    best_moves = (int(c.move_a[kc]), int(c.move_b[kc]))
+    return ScallopResult(smap, region, best, best_xy, node_max, best_moves, float(vals.mean()),
                          float(np.sqrt(np.mean(vals * vals))), float(np.percentile(vals, 99)),
                          ncrest, float(margin_mm))

@@ -1,0 +1,381 @@
+"""The whole job: parse, simulate, analyse against the design, write the outputs.
+
+``run(program, design, tool, stock, out_dir, **options) -> dict`` (the report) is what
+``dexelmill simulate`` / ``check`` / ``demo`` and :mod:`sim.testing` call;
+``run_full`` returns a :class:`PipelineResult` with the maps as well.
+"""
+from __future__ import annotations
+
+import math
+import os
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cam.errors import InputError
+
+DEFAULT_NODES = 1.0e7
+
+
+@dataclass
+class PipelineResult:
+    report: dict
+    stock: object = None
+    moves: np.ndarray = None
+    program: object = None
+    dev: object = None
+    scallop: object = None
+    gouges: object = None
+    sim: object = None
+    files: dict = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------- inputs
+
+def load_program(program, **parse_opts):
+    from sim import gcode
+    if hasattr(program, "moves"):
+        return program
+    if isinstance(program, np.ndarray):
+        return gcode.Program(moves=program, warnings=[], source="<moves>", tools_used=[]) \
+            if hasattr(gcode, "Program") else program
+    p = Path(program)
+    if not p.exists():
+        raise InputError("no such G-code file", file=str(p))
+    return gcode.parse_file(str(p), **parse_opts)
+
+
+def load_design(design):
+    if design is None:
+        return None
+    if hasattr(design, "patches"):
+        return design
+    from cam.design_io import load_design as _ld
+    p = Path(design)
+    if not p.exists():
+        raise InputError("no such design file", file=str(p))
+    return _ld(str(p))
+
+
+def load_tools(tool=None, tools=None):
+    """A Cutter, a tool spec string, a dict {T: Cutter|spec}, or a tool-table path."""
+    from sim import tools as T
+    if tool is not None and tools is not None:
+        raise InputError("give either a tool spec or a tool table, not both")
+    t = tool if tool is not None else tools
+    if t is None:
+        raise InputError("no tool given (use --tool SPEC or --tools TABLE)")
+    if isinstance(t, dict):
+        return {int(k): (T.parse_tool_spec(v) if isinstance(v, str) else v) for k, v in t.items()}
+    if isinstance(t, (str, os.PathLike)):
+        s = str(t)
+        if tools is not None or (os.path.exists(s) and ":" not in Path(s).name):
+            return T.load_tool_table(s)
+        return T.parse_tool_spec(s)
+    return t
+
+
+def tool_of_moves(moves, tools):
+    """(radius, corner) arrays per move; NaN for moves with no tool defined."""
+    n = len(moves)
+    if isinstance(tools, dict):
+        R = np.full(n, np.nan)
+        r = np.full(n, np.nan)
+        tn = moves["tool"]
+        for k, c in tools.items():
+            sel = tn == k
+            R[sel] = c.radius
+            r[sel] = c.corner
+        if len(tools) == 1:  # a one-tool table also covers moves before any T word
+            c = next(iter(tools.values()))
+            none = tn < 0
+            R[none] = c.radius
+            r[none] = c.corner
+        return R, r
+    return np.full(n, float(tools.radius)), np.full(n, float(tools.corner))
+
+
+def parse_box(text: str):
+    try:
+        a, b = text.split(":")
+        p0 = [float(v) for v in a.split(",")]
+        p1 = [float(v) for v in b.split(",")]
+        assert len(p0) == 3 and len(p1) == 3
+    except Exception:
+        raise InputError(f"bad stock box {text!r}: expected X0,Y0,Z0:X1,Y1,Z1 in mm")
+    lo = np.minimum(p0, p1)
+    hi = np.maximum(p0, p1)
+    if np.any(hi[:2] - lo[:2] <= 0):
+        raise InputError(f"stock box {text!r} is empty")
+    return lo, hi
+
+
+def auto_box(moves, design, radius: float, clearance: float = 1.0):
+    """Design footprint + tool radius, top at the highest design point + clearance;
+    without a design, the feed moves' xy extent + radius, top at their highest z."""
+    if design is not None:
+        b = np.asarray(design.bounds, float)
+        lo = np.array([b[0, 0] - radius, b[0, 1] - radius, b[0, 2] - 1.0])
+        hi = np.array([b[1, 0] + radius, b[1, 1] + radius, b[1, 2] + clearance])
+        return lo, hi
+    feed = moves[moves["kind"] != 0]
+    if len(feed) == 0:
+        raise InputError("stock auto: the program has no feed moves and no design is given")
+    pts = np.concatenate([feed["start"], feed["end"]])
+    lo = pts.min(0) - np.array([radius, radius, 1.0])
+    hi = pts.max(0) + np.array([radius, radius, 0.0])
+    return lo, hi
+
+
+def default_resolution(lo, hi, nodes: float = DEFAULT_NODES) -> float:
+    area = float((hi[0] - lo[0]) * (hi[1] - lo[1]))
+    dx = math.sqrt(area / nodes)
+    e = math.floor(math.log10(dx))
+    return round(dx / 10 ** e, 1) * 10 ** e  # two significant digits
+
+
+def make_stock(stock, moves, design, radius, resolution, initial, clearance=1.0):
+    from sim.stock import Stock
+    if initial is not None:
+        st = Stock.load(str(initial)) if hasattr(Stock, "load") else None
+        if st is None:
+            d = np.load(str(initial))
+            st = Stock(x0=float(d["x0"]), y0=float(d["y0"]), dx=float(d["dx"]),
+                       z=np.array(d["z"], float), move=np.full(d["z"].shape, -1, np.int32))
+        # provenance refers to the earlier program: this run starts unattributed
+        st.move = np.full(np.asarray(st.z).shape, -1, np.int32)
+        return st, "initial"
+    if stock is None or stock == "auto":
+        lo, hi = auto_box(moves, design, radius, clearance)
+        how = "auto"
+    elif isinstance(stock, str):
+        lo, hi = parse_box(stock)
+        how = "box"
+    else:
+        lo, hi = np.asarray(stock[0], float), np.asarray(stock[1], float)
+        how = "box"
+    dx = float(resolution) if resolution else default_resolution(lo, hi)
+    if not dx > 0:
+        raise InputError(f"resolution must be positive, got {resolution}")
+    nodes = (int((hi[0] - lo[0]) / dx) + 1) * (int((hi[1] - lo[1]) / dx) + 1)
+    if nodes > 2.0e9:
+        raise InputError(f"resolution {dx} mm gives {nodes:.3g} nodes; use a coarser grid")
+    return Stock.box(lo[0], lo[1], lo[2], hi[0], hi[1], hi[2], dx), how
+
+
+def tcp_to_tip(moves, R_corner):
+    """--tcp center: programmed points are the corner/ball centre; shift them down to the tip."""
+    m = moves.copy()
+    dz = np.nan_to_num(R_corner)
+    for f in ("start", "end", "center"):
+        m[f][:, 2] -= dz
+    return m
+
+
+# ---------------------------------------------------------------- main entry
+
+def run(program, design=None, tool=None, stock="auto", out_dir=None, **opts) -> dict:
+    """Simulate ``program`` and (with a design) analyse it; write outputs to ``out_dir``.
+
+    Returns the report dict (the content of report.json).  See :func:`run_full` for options.
+    """
+    return run_full(program, design, tool, stock, out_dir, **opts).report
+
+
+def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, tools=None,
+             resolution=None, tcp="tip", arch="cpu", initial=None, margin=0.0,
+             gouge_tolerance=1e-3, chord_tol=1e-3, clearance=1.0, images=True, mesh="ply",
+             render=True, progress=False, crests=True, parse_opts=None,
+             max_mesh_vertices=500_000) -> PipelineResult:
+    """Options: ``tools`` (table path/dict, instead of ``tool``), ``resolution`` (mm; default
+    about 10^7 nodes), ``tcp`` ('tip'|'center'), ``arch``, ``initial`` (heightmap.npz to
+    continue from), ``margin`` (mm, scallop boundary margin), ``gouge_tolerance`` (mm),
+    ``images``/``render`` (bool), ``mesh`` ('ply'|'stl'|None), ``progress`` (bool)."""
+    from sim import gcode
+    from sim.simulate import simulate
+
+    t_start = time.perf_counter()
+    timing = {}
+    t0 = time.perf_counter()
+    prog = load_program(program, **(parse_opts or {}))
+    moves = prog.moves
+    timing["parse"] = time.perf_counter() - t0
+    dsg = load_design(design)
+    cutters = load_tools(tool, tools)
+    R_m, r_m = tool_of_moves(moves, cutters)
+    cutting = moves["kind"] != 0
+    bad = cutting & ~np.isfinite(R_m)
+    if bad.any():
+        k = int(np.nonzero(bad)[0][0])
+        raise InputError(f"cutting move with no tool defined (T{int(moves['tool'][k])})",
+                         file=getattr(prog, "source", None), line=int(moves["line"][k]))
+    if tcp not in ("tip", "center"):
+        raise InputError(f"--tcp must be tip or center, got {tcp!r}")
+    if tcp == "center":
+        moves = tcp_to_tip(moves, r_m)
+    radius = float(np.nanmax(R_m)) if np.isfinite(R_m).any() else 0.0
+    st, stock_how = make_stock(stock, moves, dsg, radius, resolution, initial, clearance)
+    ny, nx = np.asarray(st.z).shape
+
+    t0 = time.perf_counter()
+    simres = simulate(moves, cutters, st, arch=arch, chord_tol=chord_tol, progress=progress)
+    timing["sweep"] = time.perf_counter() - t0
+
+    grid = {"x0": float(st.x0), "y0": float(st.y0), "dx": float(st.dx), "nx": int(nx),
+            "ny": int(ny)}
+    report = {
+        "program": str(getattr(prog, "source", "")),
+        "design": None if dsg is None else (getattr(dsg, "source", None) or dsg.name),
+        "tool": _tool_json(cutters),
+        "tcp": tcp,
+        "stock": {"how": stock_how, "resolution_mm": float(st.dx),
+                  "resolution_default": resolution is None and initial is None,
+                  "nodes": int(nx * ny)},
+        "grid": grid,
+        "moves": {k: int(v) for k, v in gcode.move_counts(moves).items()},
+        "path_length_mm": {k: float(v) for k, v in gcode.path_lengths(moves).items()},
+        "machining_time_s": float(gcode.machining_time(moves)),
+        "warnings": list(getattr(prog, "warnings", []) or []),
+    }
+    report["rapid_collisions"] = _collisions(simres, moves)
+    for w in _sim_warnings(simres):
+        report["warnings"].append(w)
+
+    res = PipelineResult(report, st, moves, prog, sim=simres)
+    t0 = time.perf_counter()
+    if dsg is not None:
+        _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tolerance, crests)
+    timing["analysis"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    if out_dir is not None:
+        _write_outputs(res, Path(out_dir), images, mesh, render, max_mesh_vertices)
+    timing["output"] = time.perf_counter() - t0
+    timing["total"] = time.perf_counter() - t_start
+    report["timing_s"] = {k: round(float(v), 4) for k, v in timing.items()}
+    if out_dir is not None:
+        from sim.report import write_report
+        write_report(Path(out_dir) / "report.json", report)
+        res.files["report"] = str(Path(out_dir) / "report.json")
+    from sim.report import to_json
+    res.report = to_json(report)
+    return res
+
+
+def _tool_json(cutters):
+    def one(c):
+        return {"type": type(c).__name__, "diameter": float(c.diameter),
+                "corner": float(c.corner)}
+    if isinstance(cutters, dict):
+        return {str(k): one(c) for k, c in cutters.items()}
+    return one(cutters)
+
+
+def _collisions(simres, moves):
+    col = getattr(simres, "collisions", None)
+    if col is None:
+        col = getattr(simres, "rapid_collisions", None)
+    out = []
+    for c in (col or []):
+        if isinstance(c, dict):
+            out.append(c)
+        elif isinstance(c, (int, np.integer)):
+            out.append({"move": int(c), "line": int(moves["line"][int(c)])})
+        else:
+            d = getattr(c, "__dict__", None) or (c._asdict() if hasattr(c, "_asdict") else
+                                                {"value": str(c)})
+            out.append(dict(d))
+    return out
+
+
+def _sim_warnings(simres):
+    return list(getattr(simres, "warnings", []) or [])
+
+
+def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests):
+    from cam.heightfield import HeightField
+    from sim import gcode
+    from sim.deviation import deviation_maps, deviation_stats, find_gouges
+    from sim.scallop import MoveGeometry, analyse_scallop
+
+    st = res.stock
+    timing = {}
+    t0 = time.perf_counter()
+    hf = HeightField(dsg)
+    if not getattr(hf, "is_height_field", True):
+        res.report["warnings"].append("design is not a height field everywhere over its "
+                                      "footprint; deviation uses the top sheet")
+    z = np.asarray(st.z)
+    mv = np.asarray(st.move)
+    dev = deviation_maps(z, st.x0, st.y0, st.dx, dsg, hf)
+    timing.update({f"deviation_{k}": v for k, v in dev.timing_s.items()})
+    vstats, nstats = deviation_stats(dev)
+    t1 = time.perf_counter()
+    gouges = find_gouges(dev, mv, moves, st.x0, st.y0, st.dx, tolerance=gouge_tol)
+    geom = None
+    if crests:
+        segs, seg_move = gcode.linearize(moves, chord_tol=chord_tol)
+        geom = MoveGeometry.build(len(moves), segs, seg_move, R_m, r_m)
+    sc = analyse_scallop(dev, mv, moves, st.x0, st.y0, st.dx, dsg, hf, geom,
+                         margin_mm=margin, crests=crests)
+    timing["scallop"] = time.perf_counter() - t1
+    # where the maxima are, for check's messages
+    if vstats["max_excess"] is not None:
+        v = np.where(np.isfinite(dev.vertical), dev.vertical, -np.inf)
+        j, i = np.unravel_index(int(np.argmax(v)), v.shape)
+        m = int(mv[j, i])
+        vstats["max_excess_at"] = {"x": float(st.x0 + i * st.dx), "y": float(st.y0 + j * st.dx),
+                                   "line": int(moves["line"][m]) if m >= 0 else None}
+    rep = res.report
+    rep["deviation_mm"] = vstats
+    rep["normal_deviation_mm"] = nstats
+    sj = sc.to_json()
+    sj["max_lines"] = sorted({int(moves["line"][m]) for m in sc.max_moves if m >= 0})
+    rep["scallop_mm"] = sj
+    rep["gouge"] = gouges.to_json()
+    rep["design_footprint_nodes"] = int(dev.inside.sum())
+    rep["analysis_timing_s"] = {k: round(float(v), 4) for k, v in timing.items()}
+    rep["normal_deviation_method"] = ("signed distance to the design by Newton closest point "
+                                      "on the patch from the vertical foot (|step| < 1e-12)")
+    res.dev, res.scallop, res.gouges = dev, sc, gouges
+
+
+def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices):
+    out.mkdir(parents=True, exist_ok=True)
+    st = res.stock
+    from sim.output import atomic_path
+    with atomic_path(out / "heightmap.npz") as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, z=np.asarray(st.z), x0=float(st.x0), y0=float(st.y0), dx=float(st.dx),
+                     move=np.asarray(st.move, np.int32))
+    res.files["heightmap"] = str(out / "heightmap.npz")
+    dev_vals = None if res.dev is None else res.dev.vertical
+    if mesh:
+        from sim.meshout import write_mesh
+        name = "machined.ply" if mesh == "ply" else "machined.stl"
+        info = write_mesh(out / name, st.z, st.x0, st.y0, st.dx, deviation=dev_vals,
+                          max_vertices=max_mesh_vertices)
+        res.report["mesh"] = info
+        res.files["mesh"] = str(out / name)
+    if images and res.dev is not None:
+        from sim.report import deviation_image, scallop_image
+        deviation_image(out / "deviation.png", res.dev, res.gouges, res.report["grid"],
+                        res.report["deviation_mm"])
+        scallop_image(out / "scallop.png", res.dev, res.scallop, res.gouges, res.report["grid"])
+        res.files["deviation_png"] = str(out / "deviation.png")
+        res.files["scallop_png"] = str(out / "scallop.png")
+    if render:
+        from sim.render import render_surface
+        with warnings.catch_warnings(record=True) as wl:
+            warnings.simplefilter("always")
+            ok = render_surface(out / "render.png", st.z, st.x0, st.y0, st.dx, deviation=dev_vals)
+        if ok:
+            res.files["render_png"] = str(out / "render.png")
+        else:
+            for w in wl:
+                res.report["warnings"].append(str(w.message))
+                warnings.warn(str(w.message), RuntimeWarning)
+    res.report["files"] = {k: os.path.basename(v) for k, v in res.files.items()}
