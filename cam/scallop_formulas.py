@@ -56,20 +56,27 @@ def side_step_flat(R, h):
 
 
 def side_step_convex(R, rho, h):
-    """Side step (arc length between contact points) on a convex section of radius rho."""
+    """Side step (arc length between contact points) on a convex section of radius rho.
+
+    Evaluated in the cancellation-free half-angle form of the law of cosines:
+    sin^2(t/2) = (2Rh - h^2) / (4 (rho+R)(rho+h)).
+    """
     R, rho, h = _f(R), _f(rho), _f(h)
     a, b = rho + R, rho + h
-    c = (a * a + b * b - R * R) / (2.0 * a * b)
-    return 2.0 * rho * np.arccos(np.clip(c, -1.0, 1.0))
+    s2 = np.clip((2.0 * R * h - h * h) / (4.0 * a * b), 0.0, 1.0)
+    return 2.0 * rho * 2.0 * np.arcsin(np.sqrt(s2))
 
 
 def side_step_concave(R, rho, h):
-    """Side step on a concave section of radius rho > R (NaN where rho <= R: the ball gouges)."""
+    """Side step on a concave section of radius rho > R (NaN where rho <= R: the ball gouges).
+
+    Half-angle form: sin^2(t/2) = (2Rh - h^2) / (4 (rho-R)(rho-h)).
+    """
     R, rho, h = _f(R), _f(rho), _f(h)
     a, b = rho - R, rho - h
     with np.errstate(divide="ignore", invalid="ignore"):
-        c = (a * a + b * b - R * R) / (2.0 * a * b)
-        s = 2.0 * rho * np.arccos(np.clip(c, -1.0, 1.0))
+        s2 = np.clip((2.0 * R * h - h * h) / (4.0 * a * b), 0.0, 1.0)
+        s = 2.0 * rho * 2.0 * np.arcsin(np.sqrt(s2))
     return np.where(rho > R, s, np.nan)
 
 
@@ -97,20 +104,28 @@ def side_step(R, h, kappa):
     return out if out.ndim else float(out)
 
 
+def _quad_small_root(B, C):
+    return 2.0 * C / (B + np.sqrt(np.maximum(B * B - 4.0 * C, 0.0)))
+
+
 def scallop_height_convex(R, rho, s):
-    """Exact inverse of :func:`side_step_convex`: scallop height for arc step s."""
+    """Exact inverse of :func:`side_step_convex`: scallop height for arc step s.
+
+    From 4 (rho+R)(rho+h) S = 2Rh - h^2 with S = sin^2(s / (4 rho)): the smaller root of
+    h^2 - (2R - 4aS) h + 4 a rho S = 0, a = rho + R.
+    """
     R, rho, s = _f(R), _f(rho), _f(s)
-    t = s / (2.0 * rho)
+    S = np.sin(s / (4.0 * rho)) ** 2
     a = rho + R
-    return a * np.cos(t) - np.sqrt(np.maximum(R * R - (a * np.sin(t)) ** 2, 0.0)) - rho
+    return _quad_small_root(2.0 * R - 4.0 * a * S, 4.0 * a * rho * S)
 
 
 def scallop_height_concave(R, rho, s):
     """Exact inverse of :func:`side_step_concave` (rho > R)."""
     R, rho, s = _f(R), _f(rho), _f(s)
-    t = s / (2.0 * rho)
+    S = np.sin(s / (4.0 * rho)) ** 2
     a = rho - R
-    return rho - (a * np.cos(t) + np.sqrt(np.maximum(R * R - (a * np.sin(t)) ** 2, 0.0)))
+    return _quad_small_root(2.0 * R + 4.0 * a * S, 4.0 * a * rho * S)
 
 
 def scallop_height(R, s, kappa):
