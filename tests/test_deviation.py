@@ -1,0 +1,88 @@
+"""Vertical and normal deviation maps; gouge location and source line (issue 5)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from _cases import R_BALL, cylinder_design, flat_design, flat_passes, raster_program
+
+
+def _hf(design):
+    from cam.heightfield import HeightField
+    return HeightField(design)
+
+
+@pytest.mark.parametrize("convex", [True, False])
+def test_normal_deviation_is_exact_distance(convex):
+    """A height map that is the cylinder offset by d along its normal: normal deviation = d."""
+    from sim.deviation import deviation_maps, deviation_stats
+    rho = 20.0
+    d_off = 0.03
+    design = cylinder_design(rho, 20.0, convex)
+    x0, y0, dx = 0.5, -6.0, 0.1
+    xs = x0 + dx * np.arange(40)
+    ys = y0 + dx * np.arange(121)
+    Y = np.broadcast_to(ys[:, None], (ys.size, xs.size))
+    if convex:   # axis at z = -rho
+        z = np.sqrt((rho + d_off) ** 2 - Y ** 2) - rho
+        zd = np.sqrt(rho ** 2 - Y ** 2) - rho
+    else:        # axis at z = +rho; offset toward the axis
+        z = rho - np.sqrt((rho - d_off) ** 2 - Y ** 2)
+        zd = rho - np.sqrt(rho ** 2 - Y ** 2)
+    m = deviation_maps(z, x0, y0, dx, design, _hf(design))
+    ins = m.inside
+    half = rho * math.sin(math.radians(20.0))
+    assert ins[np.abs(Y) < half - 0.05].all() and not ins[np.abs(Y) > half + 0.05].any()
+    assert np.nanmax(np.abs(m.normal[ins] - d_off)) < 1e-8
+    assert np.nanmax(np.abs(m.vertical[ins] - (z - zd)[ins])) < 1e-8
+    # vertical > normal on the slopes (the normal is tilted)
+    assert m.vertical[ins].max() > d_off + 1e-4
+    v, n = deviation_stats(m)
+    assert abs(n["max_excess"] - d_off) < 1e-8 and n["max_gouge"] == 0.0
+
+
+def test_dip_is_worst_gouge(tmp_path):
+    """A 0.05 mm dip over 3 mm: worst gouge, depth ±2 µm, place and source line."""
+    from sim.pipeline import run_full
+    design = flat_design(0, 6, 0, 8)
+    passes = flat_passes(-1.0, 9.0, 0.5)
+    k_dip = passes.index((4.0, 0.0))
+    extra = {k_dip: ["G1 X1.5", "G1 Z-0.04", "G1 X4.5 Z-0.05", "G1 Z0", "G1 X9"]}
+    text, first = raster_program(passes, extra=extra)
+    dip_line = first[k_dip] + 2      # the line "G1 X4.5 Z-0.05"
+    assert text.splitlines()[dip_line - 1] == "G1 X4.5 Z-0.05"
+    prog = tmp_path / "dip.nc"
+    prog.write_text(text)
+    res = run_full(str(prog), design, "ball:d=5", ((-2.5, -2.5, -1), (8.5, 10.5, 1)), None,
+                   resolution=0.04, images=False, render=False, mesh=None)
+    g = res.report["gouge"]
+    w = g["worst"]
+    assert abs(w["depth_mm"] - 0.05) < 2e-3
+    assert abs(w["x"] - 4.5) <= 0.04 and abs(w["y"] - 4.0) <= 0.04
+    assert w["line"] == dip_line
+    assert g["cells"] > 100
+    assert g["lines"][0] == dip_line
+    assert abs(res.report["deviation_mm"]["max_gouge"] - w["depth_mm"]) < 1e-9
+    # the dip runs about 3 mm along x (x = 1.5 .. 4.5 plus the ball's reach)
+    xs = res.stock.x0 + res.stock.dx * np.nonzero(res.gouges.mask.any(axis=0))[0]
+    assert 2.9 < xs.max() - xs.min() < 3.0 + 2 * math.sqrt(2 * R_BALL * 0.05) + 0.1
+
+
+def test_gouge_lines_from_provenance():
+    from sim.deviation import DeviationMaps, find_gouges
+    dev = np.zeros((5, 6))
+    dev[2, 3] = -0.02
+    dev[1, 1] = -0.005
+    mv = np.full((5, 6), 0, np.int32)
+    mv[2, 3] = 2
+    mv[1, 1] = 1
+    moves = np.zeros(3, dtype=[("line", "i4"), ("kind", "i1")])
+    moves["line"] = [10, 20, 30]
+    maps = DeviationMaps(dev, dev, dev, np.ones_like(dev, bool), np.ones_like(dev))
+    g = find_gouges(maps, mv, moves, 1.0, 2.0, 0.5, tolerance=0.001)
+    assert g.cells == 2
+    assert g.worst == {"x": 2.5, "y": 3.0, "depth_mm": 0.02, "line": 30, "move": 2,
+                       "vertical_depth_mm": 0.02}
+    assert g.lines == [30, 20]

@@ -1,0 +1,90 @@
+"""report.json keys (DESIGN.md), images, mesh and 3-D render (issue 5)."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from _cases import flat_design, flat_passes, raster_program
+
+KEYS = {
+    "grid": {"x0", "y0", "dx", "nx", "ny"},
+    "moves": {"total", "rapid", "linear", "arc"},
+    "path_length_mm": {"feed", "rapid"},
+    "deviation_mm": {"max_excess", "max_gouge", "mean", "rms"},
+    "normal_deviation_mm": {"max_excess", "max_gouge", "mean", "rms"},
+    "scallop_mm": {"max", "p99", "mean", "rms"},
+    "gouge": {"cells", "worst"},
+    "timing_s": {"parse", "sweep", "analysis", "output", "total"},
+}
+
+
+@pytest.fixture(scope="module")
+def result(tmp_path_factory):
+    from sim.pipeline import run_full
+    d = tmp_path_factory.mktemp("report")
+    passes = flat_passes(-1.0, 9.0, 0.7)
+    k = len(passes) // 2
+    text, first = raster_program(passes, extra={k: ["G1 X2", "G1 Z-0.05", "G1 X5", "G1 Z0",
+                                                    "G1 X9"]})
+    prog = d / "prog.nc"
+    prog.write_text(text)
+    res = run_full(str(prog), flat_design(0, 6, 0, 8), "ball:d=5", "auto", d / "out",
+                   resolution=0.03, mesh="ply")
+    return d / "out", res
+
+
+def test_report_keys(result):
+    out, res = result
+    rep = json.loads((out / "report.json").read_text())
+    for k, sub in KEYS.items():
+        assert k in rep, k
+        assert sub <= set(rep[k]), (k, rep[k])
+    assert "machining_time_s" in rep and rep["machining_time_s"] > 0
+    assert set(rep["gouge"]["worst"]) >= {"x", "y", "depth_mm", "line"}
+    assert rep["grid"]["dx"] == pytest.approx(0.03)
+    assert rep["gouge"]["worst"]["depth_mm"] == pytest.approx(0.05, abs=2e-3)
+    z = np.load(out / "heightmap.npz")
+    assert set(z.files) >= {"z", "x0", "y0", "dx", "move"}
+    assert z["z"].shape == (rep["grid"]["ny"], rep["grid"]["nx"])
+    assert z["move"].dtype == np.int32 and (z["move"] >= 0).any() and (z["move"] == -1).any()
+
+
+@pytest.mark.parametrize("name", ["deviation.png", "scallop.png"])
+def test_images(result, name):
+    import matplotlib.image as mpimg
+    out, _ = result
+    img = mpimg.imread(out / name)
+    assert img.shape[:2] == (600, 800)
+    rgb = img[..., :3]
+    assert rgb.std() > 0.05
+    # diverging colours: both reddish and bluish pixels appear, plus the gouge marks
+    red = (rgb[..., 0] > rgb[..., 2] + 0.2).sum()
+    blue = (rgb[..., 2] > rgb[..., 0] + 0.2).sum()
+    assert red > 500 and (blue > 200 or name == "scallop.png")
+    assert len(np.unique((rgb * 255).astype(np.uint8).reshape(-1, 3), axis=0)) > 50
+
+
+def test_mesh_and_render(result):
+    import trimesh
+    out, res = result
+    m = trimesh.load(out / "machined.ply", process=False)
+    g = res.report["grid"]
+    assert len(m.vertices) == g["nx"] * g["ny"] or len(m.vertices) <= 500_000
+    assert m.visual.vertex_colors.shape[0] == len(m.vertices)
+    assert len(np.unique(m.visual.vertex_colors[:, :3], axis=0)) > 10
+    rp = out / "render.png"
+    if not rp.exists():
+        pytest.skip("offscreen render unavailable: " + "; ".join(res.report["warnings"]))
+    import matplotlib.image as mpimg
+    img = mpimg.imread(rp)
+    assert img.shape[:2] == (768, 1024) and img[..., :3].std() > 0.02
+
+
+def test_mesh_decimation_bounds_size(tmp_path):
+    from sim.meshout import write_mesh
+    z = np.random.default_rng(0).random((2001, 3001)) * 0.01
+    info = write_mesh(tmp_path / "m.stl", z, 0, 0, 0.01, max_vertices=100_000)
+    assert info["vertices"] <= 110_000 and info["stride"] >= 7
+    assert (tmp_path / "m.stl").stat().st_size < 12e6
