@@ -1,0 +1,110 @@
+"""CC -> CL: ball normal offset, exact drop-cutter, cross-check against OpenCAMLib."""
+import numpy as np
+import pytest
+
+from cam.cutter_location import (CutterShape, DropCutter, ball_cl, profile_height, tessellate)
+from test_planner_surfaces import cylinder, cylinder_height, plane
+
+CUTTERS = [CutterShape(2.5, 2.5), CutterShape(3.0, 0.0), CutterShape(3.0, 1.0)]
+
+
+def test_profile_height():
+    assert profile_height(0.0, 3, 1) == 0.0
+    assert profile_height(2.0, 3, 1) == 0.0
+    assert profile_height(3.0, 3, 1) == pytest.approx(1.0)
+    assert np.isinf(profile_height(3.1, 3, 1))
+    assert profile_height(2.5 * np.sin(0.3), 2.5, 2.5) == pytest.approx(2.5 * (1 - np.cos(0.3)))
+
+
+def test_ball_offset_formula():
+    cc = np.array([[1.0, 2.0, 3.0]])
+    n = np.array([[0.6, 0.0, 0.8]])
+    assert np.allclose(ball_cl(cc, n, 2.0), [[2.2, 2.0, 2.6]])
+
+
+@pytest.mark.parametrize("cut", CUTTERS, ids=["ball", "flat", "bull"])
+def test_drop_on_tilted_plane_exact(cut):
+    s = 0.4
+    d = plane(slope_x=s)
+    dc = DropCutter(d, cut)
+    x = np.linspace(5, 15, 21)
+    res = dc.drop(x, np.full_like(x, 8.0))
+    # exact: the tool touches the plane z = 5 + s (x) at the uphill side
+    th = np.arctan(s)
+    R, r = cut.radius, cut.corner
+    # contact on the torus where its normal equals the plane normal
+    off = (R - r) + r * np.sin(th)                     # horizontal offset of the contact
+    dz = r * (1 - np.cos(th))                          # contact height above the tip
+    expect = 5 + s * (x + off) - dz
+    assert np.allclose(res.z, expect, atol=1e-9)
+
+
+@pytest.mark.parametrize("convex", [True, False])
+def test_ball_drop_equals_normal_offset(convex):
+    d = cylinder(rho=10.0, convex=convex)
+    cut = CutterShape(2.5, 2.5)
+    dc = DropCutter(d, cut)
+    x = np.linspace(2.0, 10.8, 30)
+    res = dc.drop(x, np.full_like(x, 8.0))
+    n = dc.normals(res)
+    assert np.allclose(ball_cl(res.cc, n, 2.5)[:, :2], np.column_stack([x, np.full_like(x, 8.0)]), atol=1e-6)
+    assert np.allclose(ball_cl(res.cc, n, 2.5)[:, 2], res.z, atol=1e-7)
+    # and the analytic offset cylinder
+    rr = 10.0 + 2.5 if convex else 10.0 - 2.5
+    dx = x - d.test_axis_x
+    zc = d.test_centre_z + (np.sqrt(rr * rr - dx * dx) if convex else -np.sqrt(rr * rr - dx * dx)) - 2.5
+    assert np.allclose(res.z, zc, atol=1e-9)
+
+
+def test_no_penetration_brute_force():
+    """The dropped tool never penetrates a dense sample of the surface and touches it."""
+    d = cylinder(rho=6.0, convex=True, half_angle_deg=60)
+    rng = np.random.default_rng(1)
+    U, W, dd = d.patches[0].grid(600, 300, order=0)
+    S = dd.S.reshape(-1, 3)
+    for cut in CUTTERS:
+        dc = DropCutter(d, cut)
+        x = rng.uniform(0, 11, 25)
+        y = rng.uniform(2, 14, 25)
+        res = dc.drop(x, y, floor=-50)
+        for i in range(x.size):
+            dist = np.hypot(S[:, 0] - x[i], S[:, 1] - y[i])
+            gap = res.z[i] + profile_height(dist, cut.radius, cut.corner) - S[:, 2]
+            assert gap.min() > -1e-9
+            # and it touches: the returned contact point is on the tool's surface
+            c = res.cc[i]
+            dc_ = np.hypot(c[0] - x[i], c[1] - y[i])
+            assert abs(res.z[i] + profile_height(dc_, cut.radius, cut.corner) - c[2]) < 1e-9
+
+
+def test_against_opencamlib():
+    ocl = pytest.importorskip("opencamlib", reason="opencamlib not installed")
+    from cam.design_io import load_design
+    import pathlib
+    path = pathlib.Path(__file__).resolve().parents[1] / "data" / "designs" / "case_study_corrected.json"
+    design = load_design(path) if path.exists() else cylinder(rho=6.0, half_angle_deg=60)
+    tris = tessellate(design, n=120)
+    surf = ocl.STLSurf()
+    for t in tris:
+        surf.addTriangle(ocl.Triangle(*[ocl.Point(*map(float, p)) for p in t]))
+    b = design.bounds
+    rng = np.random.default_rng(7)
+    x = rng.uniform(b[0, 0] + 1, b[1, 0] - 1, 60)
+    y = rng.uniform(b[0, 1] + 1, b[1, 1] - 1, 60)
+    worst = {}
+    for name, cut, oc in [("ball", CutterShape(2.5, 2.5), ocl.BallCutter(5.0, 30)),
+                          ("flat", CutterShape(3.0, 0.0), ocl.CylCutter(6.0, 30)),
+                          ("bull", CutterShape(3.0, 1.0), ocl.BullCutter(6.0, 1.0, 30))]:
+        bdc = ocl.BatchDropCutter()
+        bdc.setSTL(surf)
+        bdc.setCutter(oc)
+        for xi, yi in zip(x, y):
+            bdc.appendPoint(ocl.CLPoint(float(xi), float(yi), -100.0))
+        bdc.run()
+        zo = np.array([p.z for p in bdc.getCLPoints()])
+        ours = DropCutter(design, cut).drop(x, y, floor=-100.0).z
+        # a tessellation lies below the exact (convex) surface by its chord error: OCL's tip is
+        # at most that much lower; elsewhere they agree to the chord error either way
+        worst[name] = float(np.max(np.abs(ours - zo)))
+        assert np.max(np.abs(ours - zo)) < 0.02, (name, np.max(np.abs(ours - zo)))
+    print("drop-cutter vs OpenCAMLib max |dz| (mm):", worst)
