@@ -1,0 +1,245 @@
+"""G-code in, canonical moves out: the public face of dexelmill's RS274NGC interpreter.
+
+>>> prog = parse_string("G21 G90\\nG0 X0 Y0 Z5\\nG1 Z-1 F100\\nG2 X10 I5\\nM2\\n")
+>>> move_counts(prog.moves)
+{'total': 3, 'rapid': 1, 'linear': 1, 'arc': 1}
+
+Meaning follows LinuxCNC 2.9's interpreter (``../shared/tools/lcnc``), the reference the
+conformance tests compare against row for row. Moves are a NumPy structured array of
+:data:`MOVE_DTYPE`, one row per canonical motion (canned cycles and G28/G30 expanded), in
+machine millimetres: coordinates = program coordinates + ``offset`` (the active G5x + G92
+origin). Arcs stay exact (centre, plane, direction, extra turns); :func:`linearize` turns them
+into chords for consumers that need straight segments.
+
+Machining-time model (:func:`machining_time`): every feed move takes its exact path length
+(helices included) divided by its feed rate; every rapid its length divided by the rapid rate
+(a straight, coordinated rapid at one rate, as LinuxCNC plans G0 in a line); dwells (G4, G82,
+G89) add their time. Acceleration is ignored, so the figure is a lower bound; feed moves with a
+zero feed are timed at the rapid rate (LinuxCNC's rs274 rejects them).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from sim.gcode_interp import CCW, CW, LINEAR, MOVE_DTYPE, RAPID, Interpreter
+from sim.gcode_lexer import GcodeError
+
+__all__ = ["MOVE_DTYPE", "RAPID", "LINEAR", "CW", "CCW", "GcodeError", "Program",
+           "parse_file", "parse_string", "linearize", "path_lengths", "machining_time",
+           "move_counts", "arc_geometry", "KIND_NAMES", "PLANE_NAMES"]
+
+KIND_NAMES = {RAPID: "rapid", LINEAR: "linear", CW: "cw", CCW: "ccw"}
+PLANE_NAMES = {17: "xy", 18: "zx", 19: "yz"}
+# plane -> (first axis, second axis, normal axis): arcs turn counter-clockwise (G3) from the
+# first axis toward the second, i.e. positively about the normal (XY: Z, ZX: Y, YZ: X)
+_PLANE_AXES = {17: (0, 1, 2), 18: (2, 0, 1), 19: (1, 2, 0)}
+
+
+@dataclass
+class Program:
+    """An interpreted program: ``moves`` (MOVE_DTYPE array), ``warnings`` (one line each),
+    ``source`` (file name), ``tools_used`` (T numbers loaded by M6/M61, in order),
+    ``dwell_s`` (total G4/G82/G89 dwell), ``lines`` (source line count)."""
+    moves: np.ndarray
+    warnings: list = field(default_factory=list)
+    source: str = "<string>"
+    tools_used: list = field(default_factory=list)
+    dwell_s: float = 0.0
+    lines: int = 0
+
+
+def parse_string(text: str, filename: str = "<string>", *, block_delete: bool = False,
+                 lenient: bool = False, keep_going: bool = False, units: str = "mm") -> Program:
+    """Interpret G-code ``text``. ``units`` is the start-up unit ("mm" = G21, "inch" = G20).
+
+    Raises :class:`GcodeError` (``FILE:LINE:COL: message``); with ``keep_going`` it reads on
+    and the error's ``errors`` lists all of them. With ``lenient``, recognised but
+    unsimulated features (cutter compensation, o-word subroutines, tapping...) give warnings
+    instead of errors. ``block_delete`` skips blocks starting with ``/``."""
+    interp = Interpreter(filename, block_delete=block_delete, lenient=lenient,
+                         keep_going=keep_going, units=units)
+    moves = interp.run(text)
+    return Program(moves=moves, warnings=interp.warnings, source=str(filename),
+                   tools_used=list(interp.tools_used), dwell_s=interp.dwell,
+                   lines=text.count("\n") + (0 if text.endswith("\n") or not text else 1))
+
+
+def parse_file(path, *, block_delete: bool = False, lenient: bool = False,
+               keep_going: bool = False, units: str = "mm") -> Program:
+    """Interpret the G-code file at ``path`` (see :func:`parse_string`)."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise GcodeError(f"cannot read G-code file: {exc.strerror or exc}", str(path)) from None
+    text = data.decode("utf-8", errors="replace")
+    return parse_string(text, str(path), block_delete=block_delete, lenient=lenient,
+                        keep_going=keep_going, units=units)
+
+
+# ---------------------------------------------------------------------- arc geometry
+def arc_geometry(moves: np.ndarray):
+    """For each move: (r0, r1, sweep, axial) — start and end radius in the arc plane, the
+    signed sweep angle (positive counter-clockwise about the plane normal; full circles and
+    extra turns included, LinuxCNC's convention) and the travel along the normal. Zeros for
+    lines."""
+    n = len(moves)
+    r0 = np.zeros(n)
+    r1 = np.zeros(n)
+    sweep = np.zeros(n)
+    axial = np.zeros(n)
+    arcs = moves["kind"] >= CW
+    if not arcs.any():
+        return r0, r1, sweep, axial
+    m = moves[arcs]
+    ia = np.empty(len(m), int)
+    ib = np.empty(len(m), int)
+    inn = np.empty(len(m), int)
+    for p, (a, b, c) in _PLANE_AXES.items():
+        sel = m["plane"] == p
+        ia[sel], ib[sel], inn[sel] = a, b, c
+    k = np.arange(len(m))
+    s, e, c = m["start"], m["end"], m["center"]
+    u0, v0 = s[k, ia] - c[k, ia], s[k, ib] - c[k, ib]
+    u1, v1 = e[k, ia] - c[k, ia], e[k, ib] - c[k, ib]
+    t0 = np.arctan2(v0, u0)
+    t1 = np.arctan2(v1, u1)
+    ccw = m["kind"] == CCW
+    two_pi = 2 * np.pi
+    sw_ccw = np.where(t1 <= t0, t1 + two_pi, t1) - t0 + two_pi * m["turns"]
+    sw_cw = np.where(t1 >= t0, t1 - two_pi, t1) - t0 - two_pi * m["turns"]
+    r0[arcs] = np.hypot(u0, v0)
+    r1[arcs] = np.hypot(u1, v1)
+    sweep[arcs] = np.where(ccw, sw_ccw, sw_cw)
+    axial[arcs] = e[k, inn] - s[k, inn]
+    return r0, r1, sweep, axial
+
+
+def _lengths(moves):
+    d = moves["end"] - moves["start"]
+    length = np.sqrt((d * d).sum(axis=1))
+    arcs = moves["kind"] >= CW
+    if arcs.any():
+        r0, r1, sweep, axial = arc_geometry(moves)
+        planar = np.abs(sweep) * 0.5 * (r0 + r1)   # exact for circles; spirals: mean radius
+        length = np.where(arcs, np.hypot(planar, axial), length)
+    return length
+
+
+def path_lengths(moves: np.ndarray) -> dict:
+    """Exact path lengths in mm: ``{"feed": ..., "rapid": ...}`` (arcs and helices exact)."""
+    length = _lengths(moves)
+    rapid = moves["kind"] == RAPID
+    return {"feed": float(length[~rapid].sum()), "rapid": float(length[rapid].sum())}
+
+
+def machining_time(moves: np.ndarray, rapid_rate_mm_min: float = 5000.0, *,
+                   dwell_s: float = 0.0) -> float:
+    """Machining time in seconds: sum of length/feed over feed moves, length/rapid rate over
+    rapids, plus ``dwell_s`` (pass ``Program.dwell_s``). No acceleration limits (a lower
+    bound); zero-feed moves are timed at the rapid rate."""
+    if rapid_rate_mm_min <= 0:
+        raise ValueError("rapid rate must be positive")
+    length = _lengths(moves)
+    rate = np.where((moves["kind"] == RAPID) | (moves["feed"] <= 0), rapid_rate_mm_min,
+                    moves["feed"])
+    return float((length / rate).sum() * 60.0 + dwell_s)
+
+
+def move_counts(moves: np.ndarray) -> dict:
+    """``{"total", "rapid", "linear", "arc"}`` move counts."""
+    k = moves["kind"]
+    return {"total": int(len(moves)), "rapid": int((k == RAPID).sum()),
+            "linear": int((k == LINEAR).sum()), "arc": int((k >= CW).sum())}
+
+
+def linearize(moves: np.ndarray, chord_tol: float = 1e-3):
+    """Straight segments for the moves: ``(segments (N, 2, 3) float64, move_index (N,) int32)``.
+
+    Lines and rapids give one segment each; arcs (helices and spirals included) are split
+    into equal-angle chords whose chord error is at most ``chord_tol`` mm. Segments are in
+    move order and each ends exactly where the next begins."""
+    if chord_tol <= 0:
+        raise ValueError("chord_tol must be positive")
+    n = len(moves)
+    arcs = moves["kind"] >= CW
+    counts = np.ones(n, np.int64)
+    if arcs.any():
+        r0, r1, sweep, axial = arc_geometry(moves)
+        rmax = np.maximum(r0, r1)
+        ratio = np.clip(1.0 - chord_tol / np.maximum(rmax, 1e-300), -1.0, 1.0)
+        step = 2.0 * np.arccos(ratio)          # largest angle with sagitta <= chord_tol
+        step = np.where(step > 0, step, np.pi / 2)
+        step = np.minimum(step, np.pi / 2)
+        na = np.ceil(np.abs(sweep) / step - 1e-9).astype(np.int64)
+        counts = np.where(arcs, np.maximum(na, 1), 1)
+    total = int(counts.sum())
+    move_index = np.repeat(np.arange(n, dtype=np.int32), counts)
+    seg = np.empty((total, 2, 3))
+    lines = ~arcs
+    first = np.concatenate(([0], np.cumsum(counts)[:-1]))
+    seg[first[lines], 0] = moves["start"][lines]
+    seg[first[lines], 1] = moves["end"][lines]
+    if arcs.any():
+        ai = np.flatnonzero(arcs)
+        m = moves[ai]
+        cnt = counts[ai]
+        # parameter t of every arc point (start and ends of each chord)
+        owner = np.repeat(np.arange(len(ai)), cnt)
+        local = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        t_end = (local + 1) / cnt[owner]
+        t_start = local / cnt[owner]
+        pts = []
+        for t in (t_start, t_end):
+            pts.append(_arc_points(m, owner, t, r0[ai], r1[ai], sweep[ai], axial[ai]))
+        rows = np.repeat(first[ai], cnt) + local
+        seg[rows, 0] = pts[0]
+        seg[rows, 1] = pts[1]
+        # exact end points (no drift): first chord starts at start, last ends at end
+        seg[first[ai], 0] = m["start"]
+        seg[first[ai] + cnt - 1, 1] = m["end"]
+    return seg, move_index
+
+
+def _arc_points(m, owner, t, r0, r1, sweep, axial):
+    out = np.empty((len(t), 3))
+    plane = m["plane"][owner]
+    c = m["center"][owner]
+    s = m["start"][owner]
+    for p, (a, b, nrm) in _PLANE_AXES.items():
+        sel = plane == p
+        if not sel.any():
+            continue
+        o = owner[sel]
+        tt = t[sel]
+        t0 = np.arctan2(s[sel, b] - c[sel, b], s[sel, a] - c[sel, a])
+        ang = t0 + sweep[o] * tt
+        rad = r0[o] + (r1[o] - r0[o]) * tt
+        out[sel, a] = c[sel, a] + rad * np.cos(ang)
+        out[sel, b] = c[sel, b] + rad * np.sin(ang)
+        out[sel, nrm] = s[sel, nrm] + axial[o] * tt
+    return out
+
+
+def moves_to_rows(moves: np.ndarray):
+    """CSV rows (DESIGN.md ``moves`` columns), coordinates relative to the active origin."""
+    header = "line,kind,x,y,z,cx,cy,cz,plane,turns,feed,tool"
+    rel = moves["end"] - moves["offset"]
+    cen = moves["center"] - moves["offset"]
+    out = [header]
+    kinds = moves["kind"]
+    for k in range(len(moves)):
+        kind = int(kinds[k])
+        x, y, z = rel[k]
+        if kind >= CW:
+            cx, cy, cz = (f"{v:.6f}" for v in cen[k])
+        else:
+            cx = cy = cz = ""
+        feed = "" if kind == RAPID else f"{moves['feed'][k]:.6g}"
+        out.append(f"{int(moves['line'][k])},{KIND_NAMES[kind]},{x:.6f},{y:.6f},{z:.6f},"
+                   f"{cx},{cy},{cz},{PLANE_NAMES[int(moves['plane'][k])]},"
+                   f"{int(moves['turns'][k])},{feed},{int(moves['tool'][k])}")
+    return out

@@ -1,0 +1,811 @@
+"""The RS274NGC interpreter behind :mod:`sim.gcode`: machine state, block execution and a
+vectorised fast path for runs of plain ``G0``/``G1`` blocks.
+
+Semantics follow LinuxCNC 2.9's interpreter (the reference the tests compare against):
+positions are kept, as LinuxCNC keeps them, in program units relative to the active origin
+(G5x + G92); moves are emitted in machine millimetres (program coordinates + origin).
+
+Execution order inside a block is LinuxCNC's: comment, feed mode, F, S, T, M6/M61, spindle,
+coolant, G4, plane, units, cutter compensation, tool length, coordinate system, path control,
+distance modes, retract mode, G10/G28/G30/G92 (group 0), motion, then M0/M1/M2/M30.
+"""
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+
+from sim.gcode_lexer import BlockError, GcodeError, Reader, column_of
+
+MOVE_DTYPE = np.dtype([
+    ("kind", "i1"), ("start", "f8", (3,)), ("end", "f8", (3,)), ("center", "f8", (3,)),
+    ("plane", "i1"), ("turns", "i4"), ("feed", "f8"), ("tool", "i4"), ("line", "i4"),
+    ("offset", "f8", (3,)),
+])
+RAPID, LINEAR, CW, CCW = 0, 1, 2, 3
+
+MM_PER_INCH = 25.4
+# LinuxCNC interp_internal.hh tolerances (program units)
+RADIUS_TOL = {1.0: 0.00005 * MM_PER_INCH, MM_PER_INCH: 0.00005}
+SPIRAL_ABS_TOL = {1.0: 2 * 0.01 * math.sqrt(2), MM_PER_INCH: 2 * 0.001 * math.sqrt(2)}
+SPIRAL_REL_TOL = 0.001
+TINY = 1e-12
+G83_RAPID_DELTA_INCH = 0.010
+
+# G codes (value * 10) -> modal group; LinuxCNC's groups
+G_GROUP = {
+    0: 1, 10: 1, 20: 1, 30: 1, 40: 0, 50: 1, 51: 1, 52: 1, 53: 1, 70: 15, 80: 15,
+    100: 0, 170: 2, 171: 2, 180: 2, 181: 2, 190: 2, 191: 2, 200: 6, 210: 6,
+    280: 0, 281: 0, 300: 0, 301: 0, 330: 1, 331: 1, 382: 1, 383: 1, 384: 1, 385: 1,
+    400: 7, 410: 7, 411: 7, 420: 7, 421: 7, 430: 8, 431: 8, 432: 8, 490: 8,
+    530: 0, 540: 12, 550: 12, 560: 12, 570: 12, 580: 12, 590: 12, 591: 12, 592: 12, 593: 12,
+    610: 13, 611: 13, 640: 13, 730: 1, 760: 1, 800: 1, 810: 1, 820: 1, 830: 1, 840: 1,
+    850: 1, 860: 1, 870: 1, 880: 1, 890: 1, 900: 3, 901: 4, 910: 3, 911: 4,
+    920: 0, 921: 0, 922: 0, 923: 0, 930: 5, 940: 5, 950: 5, 960: 14, 970: 14, 980: 10, 990: 10,
+}
+UNSUPPORTED_G = {
+    50: "cubic spline", 51: "quadratic spline", 52: "NURBS", 53: "NURBS", 70: "lathe diameter mode",
+    80: "lathe radius mode", 171: "UVW plane", 181: "UVW plane", 191: "UVW plane",
+    330: "spindle-synchronised motion", 331: "rigid tapping", 382: "probing", 383: "probing",
+    384: "probing", 385: "probing", 410: "cutter radius compensation",
+    411: "cutter radius compensation", 420: "cutter radius compensation",
+    421: "cutter radius compensation", 432: "tool length offset G43.2", 760: "threading cycle",
+    840: "tapping cycle", 860: "boring cycle", 870: "back boring cycle", 880: "boring cycle",
+    950: "feed per revolution",
+}
+CYCLES = {730, 810, 820, 830, 850, 890}
+MOTION_SIMULATED = {0, 10, 20, 30, 800} | CYCLES
+M_GROUP = {0: 4, 1: 4, 2: 4, 30: 4, 60: 4, 3: 7, 4: 7, 5: 7, 6: 6, 61: 6, 7: 8, 8: 8, 9: 8,
+           48: 9, 49: 9, 50: 9, 51: 9, 52: 9, 53: 9, 62: 5, 63: 5, 64: 5, 65: 5, 66: 5, 67: 5,
+           68: 5, 70: 10, 71: 10, 72: 10, 73: 10, 19: 7, 98: 10, 99: 10}
+UNSUPPORTED_M = {70: "modal state save", 71: "modal state invalidate", 72: "modal state restore",
+                 73: "modal state autorestore", 98: "subroutine call (Fanuc)",
+                 99: "subroutine return (Fanuc)", 19: "spindle orientation"}
+
+# plane -> (first axis, second axis, normal axis), offset letters (LinuxCNC's arc order)
+PLANES = {17: (0, 1, 2, "I", "J", "K"), 18: (2, 0, 1, "K", "I", "J"), 19: (1, 2, 0, "J", "K", "I")}
+AXES = "XYZ"
+_num = r"[-+]?(?:\d+\.?\d*|\.\d+)"
+FAST_LINE = re.compile(
+    rf"^(?:N\d+)?(?:G0*([01]))?(?:X({_num}))?(?:Y({_num}))?(?:Z({_num}))?"
+    rf"(?:F(\d+\.?\d*|\.\d+))?$|^(.+)$", re.M)
+FAST_MIN_RUN = 12
+
+
+def _gname(code: int) -> str:
+    return f"G{code // 10}" + (f".{code % 10}" if code % 10 else "")
+
+
+class Interpreter:
+    def __init__(self, filename="<string>", block_delete=False, lenient=False,
+                 keep_going=False, units="mm"):
+        if units not in ("mm", "inch"):
+            raise ValueError("units must be 'mm' or 'inch'")
+        self.file = str(filename)
+        self.block_delete = block_delete
+        self.lenient = lenient
+        self.keep_going = keep_going
+        self.scale = MM_PER_INCH if units == "inch" else 1.0
+        self.cur = [0.0, 0.0, 0.0]           # program units, relative to the active origin
+        self.mpos = (0.0, 0.0, 0.0)          # machine mm of the current point
+        self.coord = [[0.0, 0.0, 0.0] for _ in range(9)]   # G54..G59.3 offsets, mm
+        self.cs = 0
+        self.g92 = [0.0, 0.0, 0.0]           # mm
+        self.g92_saved = [0.0, 0.0, 0.0]     # mm (#5211..#5213)
+        self.origin = (0.0, 0.0, 0.0)        # mm, coord[cs] + g92
+        self.home = {280: [0.0, 0.0, 0.0], 300: [0.0, 0.0, 0.0]}   # machine mm
+        self.plane = 17
+        self.absolute = True
+        self.ijk_absolute = False
+        self.motion = None                   # None = G80
+        self.feed = 0.0                      # program units / min
+        self.inverse_time = False
+        self.spindle = 0.0
+        self.selected = 0
+        self.tool = -1
+        self.tools_used = []
+        self.retract_r = True                # G99 (R plane) is LinuxCNC's start-up mode
+        self.cycle_r = self.cycle_cc = self.cycle_p = self.cycle_q = None
+        self.dwell = 0.0
+        self.params = {}
+        self.named = {}
+        self.reader = Reader(self.params, self.named)
+        self.rows = []
+        self.chunks = []
+        self.warnings = []
+        self.errors = []
+        self.ended = False
+        self.percent_mode = False
+        self.zero_feed_warned = False
+        self.skip_sub = None
+
+    # ------------------------------------------------------------------ driving
+    def run(self, text: str):
+        raw_lines = text.split("\n")
+        if raw_lines and raw_lines[-1] == "":
+            raw_lines.pop()
+        nlines = len(raw_lines)
+        fast = self._fast_columns(text, nlines)
+        complex_idx = fast["complex"]
+        ci = 0
+        i = 0
+        ncx = len(complex_idx)
+        while i < nlines and not self.ended:
+            while ci < ncx and complex_idx[ci] < i:
+                ci += 1
+            nxt = complex_idx[ci] if ci < ncx else nlines
+            if nxt - i >= FAST_MIN_RUN and i > 0 and self.skip_sub is None:
+                done = self._fast_run(fast, i, nxt)
+                i += done
+                if done:
+                    continue
+            self._line(raw_lines[i], i + 1)
+            i += 1
+        if not self.ended:
+            last = max(nlines, 1)
+            msg = ("file ended with no percent sign" if self.percent_mode
+                   else "file ended with no percent sign or program end (M2/M30)")
+            self._record_error(GcodeError(msg, self.file, last, None))
+        self._flush()
+        if self.errors:
+            first = self.errors[0]
+            raise GcodeError(first.message, first.file, first.line, first.col, errors=self.errors)
+        moves = np.concatenate(self.chunks) if self.chunks else np.zeros(0, MOVE_DTYPE)
+        return moves
+
+    def _record_error(self, err: GcodeError):
+        self.errors.append(err)
+        if not self.keep_going:
+            self._flush()
+            raise GcodeError(err.message, err.file, err.line, err.col, errors=self.errors)
+
+    def _line(self, raw: str, lineno: int):
+        self.lineno = lineno
+        self.raw = raw
+        try:
+            b = self.reader.read(raw, self.block_delete)
+            if lineno == 1 and b.percent:
+                self.percent_mode = True
+                return
+            if b.deleted:
+                return
+            if b.percent:
+                if self.percent_mode:
+                    self.ended = True
+                    return
+                raise BlockError("'%' is only allowed on the first and the last line", 0)
+            if self.skip_sub is not None:
+                if b.oword and re.match(rf"O{re.escape(self.skip_sub)}ENDSUB", b.oword):
+                    self.skip_sub = None
+                return
+            self._execute(b)
+        except BlockError as exc:
+            self._record_error(GcodeError(exc.message, self.file, lineno,
+                                          column_of(raw, exc.pos)))
+        except (OverflowError, ValueError, ZeroDivisionError) as exc:
+            self._record_error(GcodeError(f"numeric error: {exc}", self.file, lineno, None))
+
+    def _unsupported(self, word: str, what: str, pos):
+        col = column_of(self.raw, pos)
+        if self.lenient:
+            self.warnings.append(f"{self.file}:{self.lineno}:{col}: warning: {word} ({what}) "
+                                 "is not simulated; ignored")
+            return
+        raise BlockError(f"{word} ({what}) is not supported; --lenient ignores it with a warning",
+                         pos)
+
+    # ------------------------------------------------------------------ output
+    def _flush(self):
+        if self.rows:
+            self.chunks.append(np.array(self.rows, dtype=MOVE_DTYPE))
+            self.rows = []
+
+    def _emit(self, kind, end, center=None, turns=0, feed=0.0):
+        s = self.scale
+        o = self.origin
+        e = (end[0] * s + o[0], end[1] * s + o[1], end[2] * s + o[2])
+        c = (0.0, 0.0, 0.0) if center is None else (
+            center[0] * s + o[0], center[1] * s + o[1], center[2] * s + o[2])
+        if kind != RAPID and feed <= 0.0 and not self.zero_feed_warned:
+            self.zero_feed_warned = True
+            self.warnings.append(f"{self.file}:{self.lineno}: warning: feed move with zero feed "
+                                 "rate (LinuxCNC's rs274 rejects this)")
+        self.rows.append((kind, self.mpos, e, c, self.plane, turns, feed, self.tool,
+                          self.lineno, o))
+        self.mpos = e
+        self.cur = [end[0], end[1], end[2]]
+
+    def _set_origin(self):
+        """Recompute the active origin and keep the tool where it is (LinuxCNC does too)."""
+        old = self.origin
+        c = self.coord[self.cs]
+        new = (c[0] + self.g92[0], c[1] + self.g92[1], c[2] + self.g92[2])
+        s = self.scale
+        self.cur = [self.cur[i] + (old[i] - new[i]) / s for i in range(3)]
+        self.origin = new
+
+    # ------------------------------------------------------------------ fast path
+    def _fast_columns(self, text, nlines):
+        norm = text.translate({32: None, 9: None, 13: None, 11: None, 12: None}).upper()
+        found = FAST_LINE.findall(norm)
+        # findall yields one tuple per line (the second alternative needs >= 1 char, the
+        # first matches empty lines), so the list lines up with the raw lines
+        if len(found) < nlines:
+            found += [("", "", "", "", "", "x")] * (nlines - len(found))
+        cols = list(zip(*found[:nlines])) if nlines else [()] * 6
+        out = {"complex": [k for k, c in enumerate(cols[5]) if c]}
+        n = nlines
+        g = np.array(cols[0]) if n else np.zeros(0, "U1")
+        gc = np.full(n, -1, np.int8)
+        if n:
+            gc[g == "0"] = 0
+            gc[g == "1"] = 1
+        out["g"] = gc
+        for key, col in zip("XYZF", cols[1:5]):
+            a = np.array(col) if n else np.zeros(0, "U1")
+            present = a != "" if n else np.zeros(0, bool)
+            v = np.zeros(n)
+            if n and present.any():
+                v[present] = a[present].astype(np.float64)
+            out[key] = (present, v)
+        return out
+
+    def _fast_run(self, fast, i, j):
+        """Execute plain blocks i..j-1 (0-based line indices) at once; returns how many were
+        done (0: let the general path take line i)."""
+        if self.inverse_time or self.skip_sub is not None:
+            return 0
+        g = fast["g"][i:j]
+        px, vx = (a[i:j] for a in fast["X"])
+        py, vy = (a[i:j] for a in fast["Y"])
+        pz, vz = (a[i:j] for a in fast["Z"])
+        pf, vf = (a[i:j] for a in fast["F"])
+        has_axis = px | py | pz
+        if self.motion not in (0, 10):
+            touched = np.flatnonzero((g >= 0) | has_axis)
+            if len(touched) and g[touched[0]] < 0:
+                k = int(touched[0])
+                if k < FAST_MIN_RUN:
+                    return 0
+                j = i + k
+                g, px, vx, py, vy, pz, vz, pf, vf, has_axis = (
+                    a[:k] for a in (g, px, vx, py, vy, pz, vz, pf, vf, has_axis))
+        n = j - i
+        idx = np.arange(n)
+        # modal motion: forward fill of the G word (-1 = none)
+        gi = np.maximum.accumulate(np.where(g >= 0, idx, -1))
+        m0 = 1 if self.motion == 10 else 0
+        mode = np.where(gi >= 0, g[np.maximum(gi, 0)], m0)
+        pos = []
+        for p, v, c0 in ((px, vx, self.cur[0]), (py, vy, self.cur[1]), (pz, vz, self.cur[2])):
+            if self.absolute:
+                fi = np.maximum.accumulate(np.where(p, idx, -1))
+                pos.append(np.where(fi >= 0, v[np.maximum(fi, 0)], c0))
+            else:
+                acc = np.cumsum(np.concatenate(([c0], np.where(p, v, 0.0))))
+                pos.append(acc[1:])
+        fi = np.maximum.accumulate(np.where(pf, idx, -1))
+        feed = np.where(fi >= 0, vf[np.maximum(fi, 0)], self.feed)
+        rows = np.flatnonzero(has_axis)
+        if len(rows):
+            self._flush()
+            m = len(rows)
+            arr = np.zeros(m, MOVE_DTYPE)
+            s = self.scale
+            o = self.origin
+            end = np.empty((m, 3))
+            for a in range(3):
+                end[:, a] = pos[a][rows] * s + o[a]
+            arr["end"] = end
+            arr["start"][0] = self.mpos
+            arr["start"][1:] = end[:-1]
+            kind = mode[rows].astype(np.int8)
+            arr["kind"] = kind
+            arr["feed"] = np.where(kind == 1, feed[rows] * s, 0.0)
+            arr["plane"] = self.plane
+            arr["tool"] = self.tool
+            arr["line"] = rows + (i + 1)
+            arr["offset"] = o
+            if not self.zero_feed_warned and np.any((kind == 1) & (feed[rows] <= 0)):
+                self.lineno = int(rows[np.argmax((kind == 1) & (feed[rows] <= 0))]) + i + 1
+                self.zero_feed_warned = True
+                self.warnings.append(f"{self.file}:{self.lineno}: warning: feed move with zero "
+                                     "feed rate (LinuxCNC's rs274 rejects this)")
+            self.chunks.append(arr)
+            self.mpos = tuple(float(v) for v in end[-1])
+        self.cur = [float(pos[a][-1]) for a in range(3)]
+        if gi[-1] >= 0:
+            self.motion = 10 if mode[-1] == 1 else 0
+        self.feed = float(feed[-1])
+        self.lineno = j
+        return n
+
+    # ------------------------------------------------------------------ one block
+    def _execute(self, b):
+        for key, value in b.assigns:
+            if isinstance(key, str):
+                self.named[key] = value
+            else:
+                self.params[key] = value
+        if b.oword is not None:
+            self._oword(b)
+            return
+        words = b.words
+        for letter in "ABCUVW":
+            if letter in words:
+                self._unsupported(f"{letter}{words[letter][0]:g}", "rotary/extra axis",
+                                  words[letter][1])
+                del words[letter]
+        groups = {}
+        for code, pos in b.g:
+            grp = G_GROUP.get(code)
+            if grp is None:
+                raise BlockError(f"unknown G code {_gname(code)}", pos)
+            if grp == 1 and grp in groups and 800 in (code, groups[1][0]):
+                if code == 800:
+                    continue                    # LinuxCNC: G80 beside another motion code
+                groups.pop(1)                   # is dropped, the other one wins
+            if grp in groups:
+                raise BlockError(f"two G codes from the same modal group: "
+                                 f"{_gname(groups[grp][0])} and {_gname(code)}", pos)
+            if code in UNSUPPORTED_G:
+                self._unsupported(_gname(code), UNSUPPORTED_G[code], pos)
+                if grp == 1:
+                    groups[grp] = (-1, pos)     # motion not simulated (lenient)
+                continue
+            groups[grp] = (code, pos)
+        mcodes = {}
+        for code, pos in b.m:
+            grp = M_GROUP.get(code)
+            if grp is None and 100 <= code <= 199:
+                self._unsupported(f"M{code}", "user-defined M code", pos)
+                continue
+            if grp is None:
+                raise BlockError(f"unknown M code M{code}", pos)
+            if grp in mcodes and grp != 8:
+                raise BlockError(f"two M codes from the same modal group: "
+                                 f"M{mcodes[grp][0]} and M{code}", pos)
+            if code in UNSUPPORTED_M:
+                self._unsupported(f"M{code}", UNSUPPORTED_M[code], pos)
+                continue
+            mcodes.setdefault(grp, (code, pos))
+        g0 = groups.get(0, (None, None))[0]
+        gmot = groups.get(1, (None, None))[0]
+        axis_words = any(a in words for a in AXES)
+        if g0 in (100, 280, 300, 920) and gmot is not None and gmot >= 0 and axis_words:
+            raise BlockError(f"cannot use {_gname(g0)} and {_gname(gmot)} on one line "
+                             "(both use axis words)", groups[1][1])
+        if gmot == 800 and axis_words and g0 not in (100, 280, 300, 920, 530):
+            raise BlockError("cannot use axis values with G80", groups[1][1])
+
+        # 2. feed mode, 3. F
+        fm = groups.get(5)
+        if fm:
+            self.inverse_time = fm[0] == 930
+        if "F" in words:
+            f, pos = words["F"]
+            if f < 0:
+                raise BlockError("negative F word", pos)
+            self.feed = f
+        # 4. S, 5. T, 6. M6 / M61
+        if "S" in words:
+            if words["S"][0] < 0:
+                raise BlockError("negative spindle speed", words["S"][1])
+            self.spindle = words["S"][0]
+        if "T" in words:
+            t, pos = words["T"]
+            if t < 0 or abs(t - round(t)) > 1e-4:
+                raise BlockError("T word must be a non-negative integer", pos)
+            self.selected = int(round(t))
+        mt = mcodes.get(6)
+        if mt:
+            if mt[0] == 6:
+                self.tool = self.selected
+            else:   # M61 Qn
+                if "Q" not in words:
+                    raise BlockError("Q word missing with M61", mt[1])
+                self.tool = int(round(words["Q"][0]))
+            if self.tool == 0:
+                self.tool = -1                  # T0 is LinuxCNC's empty spindle
+            if self.tool not in self.tools_used:
+                self.tools_used.append(self.tool)
+        # 10. dwell
+        if g0 == 40:
+            if "P" not in words:
+                raise BlockError("dwell time P word missing with G4", groups[0][1])
+            if words["P"][0] < 0:
+                raise BlockError("negative P word used with G4", words["P"][1])
+            self.dwell += words["P"][0]
+        # 11. plane
+        if 2 in groups:
+            self.plane = groups[2][0] // 10
+        # 12. units
+        if 6 in groups:
+            new = MM_PER_INCH if groups[6][0] == 200 else 1.0
+            if new != self.scale:
+                k = self.scale / new
+                self.cur = [v * k for v in self.cur]
+                for attr in ("cycle_r", "cycle_cc"):
+                    if getattr(self, attr) is not None:
+                        setattr(self, attr, getattr(self, attr) * k)
+                self.feed *= k
+                self.scale = new
+        # 13-14. cutter comp (G40 only) and tool length (no effect on the tip path)
+        # 15. coordinate system
+        if 12 in groups:
+            code = groups[12][0]
+            self.cs = (code - 540) // 10 if code % 10 == 0 else 5 + code % 10
+            self._set_origin()
+        # 17-18. distance modes, retract mode
+        if 3 in groups:
+            self.absolute = groups[3][0] == 900
+        if 4 in groups:
+            self.ijk_absolute = groups[4][0] == 901
+        if 10 in groups:
+            self.retract_r = groups[10][0] == 990
+        # check stray words
+        self._check_words(words, g0, gmot if gmot is not None else
+                          (self.motion if axis_words and g0 not in (100, 280, 300, 920) else None),
+                          groups)
+        # 19. group 0
+        g53 = g0 == 530
+        if g0 == 100:
+            self._g10(words, groups[0][1])
+        elif g0 in (280, 300):
+            self._home(g0, words)
+        elif g0 in (281, 301):
+            self.home[g0 - 1] = list(self.mpos)
+            base = 5161 if g0 == 281 else 5181
+            for a in range(3):
+                self.params[base + a] = self.mpos[a] / self.scale
+        elif g0 in (920, 921, 922, 923):
+            self._g92(g0, words, groups[0][1])
+        # 20. motion
+        mot = gmot
+        if mot is None and axis_words and g0 not in (100, 280, 300, 920):
+            mot = self.motion
+            if mot is None:
+                raise BlockError("cannot use axis values without a G code that uses them "
+                                 "(G80 is active)", words[next(a for a in AXES if a in words)][1])
+        if g53:
+            if mot not in (0, 10):
+                raise BlockError("must use G0 or G1 with G53", groups[0][1])
+            if not self.absolute:
+                raise BlockError("cannot use G53 incremental", groups[0][1])
+        if mot is not None:
+            if mot == -1:
+                pass                                   # unsupported motion, lenient: skipped
+            elif mot == 800:
+                self.motion = None
+            else:
+                if mot in CYCLES:
+                    self._cycle(mot, words, groups)
+                else:
+                    self._motion(mot, words, g53, groups)
+                self.motion = mot
+        # 21. stops
+        ms = mcodes.get(4)
+        if ms and ms[0] in (2, 30):
+            self.ended = True
+
+    def _check_words(self, words, g0, mot, groups):
+        arc = mot in (20, 30)
+        cyc = mot in CYCLES
+        for letter in "IJK":
+            if letter in words and not arc:
+                raise BlockError(f"{letter} word with no G2 or G3 to use it", words[letter][1])
+        if "R" in words and not (arc or cyc or g0 == 100):
+            raise BlockError("R word with no G code that uses it", words["R"][1])
+        if "L" in words and not (cyc or g0 == 100):
+            raise BlockError("L word with no canned cycle or G10 to use it", words["L"][1])
+
+    def _target(self, words, g53=False):
+        t = list(self.cur)
+        s = self.scale
+        for a, letter in enumerate(AXES):
+            w = words.get(letter)
+            if w is None:
+                continue
+            v = w[0]
+            if g53:
+                t[a] = v - self.origin[a] / s
+            elif self.absolute:
+                t[a] = v
+            else:
+                t[a] = self.cur[a] + v
+        return t
+
+    def _feed_mm(self, length_prog, words, pos):
+        if self.inverse_time:
+            if "F" not in words:
+                raise BlockError("F word missing with inverse time (G93) feed move", pos)
+            return words["F"][0] * length_prog * self.scale
+        return self.feed * self.scale
+
+    def _motion(self, mot, words, g53, groups):
+        pos = groups[1][1] if 1 in groups else None
+        end = self._target(words, g53)
+        if mot == 0:
+            self._emit(RAPID, end)
+        elif mot == 10:
+            length = math.dist(self.cur, end)
+            self._emit(LINEAR, end, feed=self._feed_mm(length, words, pos))
+        else:
+            self._arc(mot, words, end, pos)
+
+    def _arc(self, mot, words, end, pos):
+        a, b, n, la, lb, ln = PLANES[self.plane]
+        cur = self.cur
+        if ln in words:
+            raise BlockError(f"{ln} word given for arc in the G{self.plane} plane", words[ln][1])
+        if AXES[a] not in words and AXES[b] not in words:
+            raise BlockError(f"{AXES[a]} and {AXES[b]} words missing for arc in the "
+                             f"G{self.plane} plane", pos)
+        p = 1
+        if "P" in words:
+            pv = words["P"][0]
+            if abs(pv - round(pv)) > 1e-4 or round(pv) < 1:
+                raise BlockError("P value must be a positive integer with G2 or G3",
+                                 words["P"][1])
+            p = int(round(pv))
+        s = self.scale
+        if "R" in words:
+            if la in words or lb in words:
+                raise BlockError("mixed radius and centre (IJK) format for arc", words["R"][1])
+            radius = words["R"][0]
+            c1, c2 = self._arc_r(mot, cur[a], cur[b], end[a], end[b], radius,
+                                 RADIUS_TOL[s], words["R"][1])
+        else:
+            i = words[la][0] if la in words else 0.0
+            j = words[lb][0] if lb in words else 0.0
+            if self.ijk_absolute:
+                c1, c2 = i, j
+            else:
+                c1, c2 = cur[a] + i, cur[b] + j
+            r1 = math.hypot(c1 - cur[a], c2 - cur[b])
+            r2 = math.hypot(c1 - end[a], c2 - end[b])
+            if r1 < RADIUS_TOL[s] or r2 < RADIUS_TOL[s]:
+                raise BlockError(f"zero-radius arc (r1={r1:.4f} r2={r2:.4f})", pos)
+            abs_err = abs(r1 - r2)
+            rel_err = abs_err / max(r1, r2)
+            if abs_err > SPIRAL_ABS_TOL[s] * 100.0 or (rel_err > SPIRAL_REL_TOL and
+                                                      abs_err > SPIRAL_ABS_TOL[s]):
+                raise BlockError(
+                    f"radius to end of arc differs from radius to start: r1={r1:.4f} "
+                    f"r2={r2:.4f} abs_err={abs_err:.4g} rel_err={rel_err * 100:.4f}%", pos)
+        center = [0.0, 0.0, 0.0]
+        center[a], center[b], center[n] = c1, c2, cur[n]
+        if self.inverse_time:
+            length = arc_length_prog(cur, end, center, a, b, n, mot == 30, p - 1)
+            feed = self._feed_mm(length, words, pos)
+        else:
+            feed = self.feed * s
+        self._emit(CCW if mot == 30 else CW, end, center, p - 1, feed)
+
+    @staticmethod
+    def _arc_r(mot, cx, cy, ex, ey, radius, tol, pos):
+        if ex == cx and ey == cy:
+            raise BlockError("current point same as end point of arc (R format)", pos)
+        ar = abs(radius)
+        mx, my = (ex + cx) / 2.0, (ey + cy) / 2.0
+        half = math.hypot(mx - ex, my - ey)
+        if half - ar > tol:
+            raise BlockError(f"arc radius too small to reach end point (R{radius:g}, half "
+                             f"chord {half:.6g})", pos)
+        if ar == 0 or half / ar > 1 - TINY:
+            half = ar
+        if (mot == 20 and radius > 0) or (mot == 30 and radius < 0):
+            theta = math.atan2(ey - cy, ex - cx) - math.pi / 2
+        else:
+            theta = math.atan2(ey - cy, ex - cx) + math.pi / 2
+        turn2 = math.asin(half / ar)
+        off = ar * math.cos(turn2)
+        return mx + off * math.cos(theta), my + off * math.sin(theta)
+
+    # ---- canned cycles (LinuxCNC convert_cycle_xy / _yz / _zx)
+    def _cycle(self, mot, words, groups):
+        pos = groups[1][1] if 1 in groups else None
+        if self.inverse_time:
+            raise BlockError("cannot use canned cycles with inverse time feed (G93)", pos)
+        a, b, n = {17: (0, 1, 2), 18: (2, 0, 1), 19: (1, 2, 0)}[self.plane]
+        la, lb, ln = AXES[a], AXES[b], AXES[n]
+        first = self.motion != mot
+        if "R" in words:
+            rword = words["R"][0]
+        elif not first and self.cycle_r is not None:
+            rword = self.cycle_r
+        else:
+            raise BlockError("R clearance plane unspecified in canned cycle", pos)
+        if ln in words:
+            zword = words[ln][0]
+        elif not first and self.cycle_cc is not None:
+            zword = self.cycle_cc
+        else:
+            raise BlockError(f"{ln} value unspecified in canned cycle", pos)
+        reps = 1
+        if "L" in words:
+            lv = words["L"][0]
+            if abs(lv - round(lv)) > 1e-4 or round(lv) < 0:
+                raise BlockError("L word must be a non-negative integer", words["L"][1])
+            reps = int(round(lv))
+            if reps == 0:
+                raise BlockError("cannot do zero repeats of a canned cycle", words["L"][1])
+        p = q = None
+        if mot in (820, 890):
+            if "P" in words:
+                p = words["P"][0]
+            elif not first and self.cycle_p is not None:
+                p = self.cycle_p
+            else:
+                raise BlockError(f"dwell time P word missing with {_gname(mot)}", pos)
+        if mot in (830, 730):
+            if "Q" in words:
+                q = words["Q"][0]
+            elif not first and self.cycle_q is not None:
+                q = self.cycle_q
+            else:
+                raise BlockError(f"Q word missing with {_gname(mot)}", pos)
+            if q <= 0:
+                raise BlockError("negative or zero Q value used", words.get("Q", (0, pos))[1])
+        cur = self.cur
+        old_cc = cur[n]
+        if self.absolute:
+            inc_a = inc_b = 0.0
+            r = rword
+            cc = zword
+            aa = words[la][0] if la in words else cur[a]
+            bb = words[lb][0] if lb in words else cur[b]
+        else:
+            inc_a = words[la][0] if la in words else 0.0
+            inc_b = words[lb][0] if lb in words else 0.0
+            r = rword + old_cc
+            cc = r + zword
+            aa, bb = cur[a], cur[b]
+        if r < cc:
+            raise BlockError(f"R less than {ln} in canned cycle", pos)
+
+        def pt(u, v, w):
+            t = [0.0, 0.0, 0.0]
+            t[a], t[b], t[n] = u, v, w
+            return t
+
+        if old_cc < r:
+            self._emit(RAPID, pt(cur[a], cur[b], r))
+            old_cc = r
+        clear_cc = r if self.retract_r else old_cc
+        feed = self.feed * self.scale
+        delta_fast = G83_RAPID_DELTA_INCH * (MM_PER_INCH if self.scale == 1.0 else 1.0)
+        for _ in range(reps):
+            aa += inc_a
+            bb += inc_b
+            self._emit(RAPID, pt(aa, bb, old_cc))
+            if old_cc != r:
+                self._emit(RAPID, pt(aa, bb, r))
+            if mot == 810:
+                self._emit(LINEAR, pt(aa, bb, cc), feed=feed)
+                self._emit(RAPID, pt(aa, bb, clear_cc))
+            elif mot == 820:
+                self._emit(LINEAR, pt(aa, bb, cc), feed=feed)
+                self.dwell += p
+                self._emit(RAPID, pt(aa, bb, clear_cc))
+            elif mot in (830, 730):
+                depth = r - q
+                while depth > cc:
+                    self._emit(LINEAR, pt(aa, bb, depth), feed=feed)
+                    if mot == 830:
+                        self._emit(RAPID, pt(aa, bb, r))
+                    self._emit(RAPID, pt(aa, bb, depth + delta_fast))
+                    depth -= q
+                self._emit(LINEAR, pt(aa, bb, cc), feed=feed)
+                self._emit(RAPID, pt(aa, bb, clear_cc))
+            elif mot == 850:
+                self._emit(LINEAR, pt(aa, bb, cc), feed=feed)
+                self._emit(LINEAR, pt(aa, bb, r), feed=feed)
+                if clear_cc != r:
+                    self._emit(RAPID, pt(aa, bb, clear_cc))
+            elif mot == 890:
+                self._emit(LINEAR, pt(aa, bb, cc), feed=feed)
+                self.dwell += p
+                self._emit(LINEAR, pt(aa, bb, r), feed=feed)
+                if clear_cc != r:
+                    self._emit(RAPID, pt(aa, bb, clear_cc))
+            old_cc = clear_cc
+        self.cur = pt(aa, bb, clear_cc)
+        self.cycle_r = rword
+        self.cycle_cc = zword
+        if p is not None:
+            self.cycle_p = p
+        if q is not None:
+            self.cycle_q = q
+
+    # ---- group 0
+    def _home(self, code, words):
+        mid = self._target(words)
+        self._emit(RAPID, mid)
+        home = self.home[code]
+        s = self.scale
+        given = [letter in words for letter in AXES]
+        if not any(given):
+            given = [True, True, True]
+        end = [home[a] / s - self.origin[a] / s if given[a] else mid[a] for a in range(3)]
+        self._emit(RAPID, end)
+
+    def _g92(self, code, words, pos):
+        s = self.scale
+        if code == 920:
+            if not any(letter in words for letter in AXES):
+                raise BlockError("all axes missing with G92", pos)
+            for a, letter in enumerate(AXES):
+                if letter in words:
+                    self.g92[a] = self.g92[a] + (self.cur[a] - words[letter][0]) * s
+            self.g92_saved = list(self.g92)
+        elif code == 921:
+            self.g92 = [0.0, 0.0, 0.0]
+            self.g92_saved = [0.0, 0.0, 0.0]
+        elif code == 922:
+            self.g92 = [0.0, 0.0, 0.0]
+        else:
+            self.g92 = list(self.g92_saved)
+        for a in range(3):
+            self.params[5211 + a] = self.g92_saved[a] / s
+        self._set_origin()
+
+    def _g10(self, words, pos):
+        if "L" not in words:
+            raise BlockError("L word missing with G10", pos)
+        L = round(words["L"][0])
+        if L in (1, 10, 11):
+            return                              # tool table entry: no effect on the tip path
+        if L not in (2, 20):
+            raise BlockError(f"G10 L{L} is not supported", words["L"][1])
+        if "P" not in words:
+            raise BlockError("P word missing with G10 L2/L20", pos)
+        pn = round(words["P"][0])
+        if pn < 0 or pn > 9 or abs(words["P"][0] - pn) > 1e-4:
+            raise BlockError("P value out of range with G10 L2/L20", words["P"][1])
+        if "R" in words and words["R"][0] != 0:
+            self._unsupported(f"R{words['R'][0]:g}", "coordinate system rotation", words["R"][1])
+        k = self.cs if pn == 0 else pn - 1
+        s = self.scale
+        for a, letter in enumerate(AXES):
+            if letter in words:
+                v = words[letter][0] * s
+                if L == 2:
+                    self.coord[k][a] = v
+                else:
+                    self.coord[k][a] = self.mpos[a] - self.g92[a] - v
+        if k == self.cs:
+            self._set_origin()
+
+    def _oword(self, b):
+        m = re.match(r"O(\d+|<[^>]*>)(SUB|ENDSUB|CALL|DO|WHILE|ENDWHILE|IF|ELSEIF|ELSE|ENDIF|"
+                     r"BREAK|CONTINUE|RETURN|REPEAT|ENDREPEAT)?", b.oword)
+        if m and m.group(2) is None and b.oword[m.end():] == "":
+            return                               # a bare O program number: ignored
+        what = m.group(2) if m else None
+        if not what:
+            raise BlockError(f"unknown O word '{b.oword[:20]}'", 0)
+        self._unsupported(f"O{m.group(1)} {what.lower()}", "o-word program flow", 0)
+        if what == "SUB":
+            self.skip_sub = m.group(1)           # lenient: skip the definition, as a controller would
+
+
+def arc_length_prog(start, end, center, a, b, n, ccw, turns):
+    sweep = arc_sweep(start[a] - center[a], start[b] - center[b],
+                      end[a] - center[a], end[b] - center[b], ccw, turns)
+    r = math.hypot(start[a] - center[a], start[b] - center[b])
+    return math.hypot(abs(sweep) * r, end[n] - start[n])
+
+
+def arc_sweep(u0, v0, u1, v1, ccw, turns):
+    """Signed sweep angle as LinuxCNC's canon computes it (start == end: a full circle)."""
+    t0 = math.atan2(v0, u0)
+    t1 = math.atan2(v1, u1)
+    if ccw:
+        if t1 <= t0:
+            t1 += 2 * math.pi
+        return t1 - t0 + 2 * math.pi * turns
+    if t1 >= t0:
+        t1 -= 2 * math.pi
+    return t1 - t0 - 2 * math.pi * turns
