@@ -37,41 +37,44 @@ class SurfaceDerivs(NamedTuple):
 def bernstein(n: int, t: np.ndarray, order: int = 0) -> list[np.ndarray]:
     """Bernstein basis of degree ``n`` at parameters ``t`` (1-D) and its derivatives.
 
-    Returns ``[B, dB, ddB][:order+1]``, each of shape ``(len(t), n+1)``.
-    Uses dB_i,n = n (B_i-1,n-1 - B_i,n-1) and the analogous second-difference rule.
+    Returns ``[B, dB, ddB][:order+1]``, each of shape ``(len(t), n+1)``. The bases of degree
+    0..n are built by the degree-raising recurrence B_i,k = (1-t) B_i,k-1 + t B_i-1,k-1
+    (the de Casteljau triangle); dB_i,n = n (B_i-1,n-1 - B_i,n-1) and
+    ddB_i,n = n (n-1) (B_i-2,n-2 - 2 B_i-1,n-2 + B_i,n-2).
     """
     t = np.asarray(t, dtype=np.float64).reshape(-1)
-
-    def basis(k: int) -> np.ndarray:
-        if k < 0:
-            return np.zeros((t.size, 0))
-        s = 1.0 - t
-        tp = np.empty((t.size, k + 1))
-        sp = np.empty((t.size, k + 1))
-        tp[:, 0] = 1.0
-        sp[:, 0] = 1.0
-        for i in range(1, k + 1):
-            tp[:, i] = tp[:, i - 1] * t
-            sp[:, i] = sp[:, i - 1] * s
-        c = np.array([comb(k, i) for i in range(k + 1)], dtype=np.float64)
-        return c * tp * sp[:, ::-1]
-
-    out = [basis(n)]
+    s = 1.0 - t
+    N = t.size
+    levels = {}
+    b = np.ones((N, 1))
+    if n - 2 <= 0:
+        levels[0] = b
+    for k in range(1, n + 1):
+        nb = np.empty((N, k + 1))
+        nb[:, 0] = s * b[:, 0]
+        nb[:, k] = t * b[:, k - 1]
+        if k > 1:
+            np.multiply(s[:, None], b[:, 1:], out=nb[:, 1:k])
+            nb[:, 1:k] += t[:, None] * b[:, :-1]
+        b = nb
+        if k >= n - 2:
+            levels[k] = b
+    out = [levels[n]]
     if order >= 1:
-        d = np.zeros((t.size, n + 1))
+        d = np.zeros((N, n + 1))
         if n >= 1:
-            b = basis(n - 1)
-            d[:, 1:] += b
-            d[:, :-1] -= b
+            bl = levels[n - 1]
+            d[:, 1:] = bl
+            d[:, :-1] -= bl
             d *= n
         out.append(d)
     if order >= 2:
-        dd = np.zeros((t.size, n + 1))
+        dd = np.zeros((N, n + 1))
         if n >= 2:
-            b = basis(n - 2)
-            dd[:, 2:] += b
-            dd[:, 1:-1] -= 2.0 * b
-            dd[:, :-2] += b
+            bl = levels[n - 2]
+            dd[:, 2:] = bl
+            dd[:, 1:-1] -= 2.0 * bl
+            dd[:, :-2] += bl
             dd *= n * (n - 1)
         out.append(dd)
     return out
@@ -98,10 +101,10 @@ class BezierPatch:
                 pass
         n, m = self.degree
         if self.weights is None:
-            self._hom = self.points.reshape(n + 1, (m + 1) * 3)
+            self._net = self.points.reshape((n + 1) * (m + 1), 3)
         else:
             h = np.concatenate([self.points * self.weights[..., None], self.weights[..., None]], axis=2)
-            self._hom = h.reshape(n + 1, (m + 1) * 4)
+            self._net = h.reshape((n + 1) * (m + 1), 4)
 
     @property
     def degree(self) -> tuple[int, int]:
@@ -131,22 +134,19 @@ class BezierPatch:
 
     def _eval_block(self, u: np.ndarray, w: np.ndarray, order: int) -> np.ndarray:
         n, m = self.degree
-        k = 4 if self.rational else 3
         Bu = bernstein(n, u, order)
         Bw = bernstein(m, w, order)
-        # one product per u-basis derivative: (N, n+1) @ (n+1, (m+1)k) -> (N, m+1, k)
-        T = [(b @ self._hom).reshape(-1, m + 1, k) for b in Bu]
-
-        def contract(a: int, b: int) -> np.ndarray:
-            return np.einsum("pjk,pj->pk", T[a], Bw[b])
-
-        H = [contract(0, 0)]
-        if order >= 1:
-            H += [contract(1, 0), contract(0, 1)]
-        if order >= 2:
-            H += [contract(2, 0), contract(1, 1), contract(0, 2)]
+        pairs = [(0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2)][:1 + (2 if order >= 1 else 0)
+                                                                   + (3 if order >= 2 else 0)]
+        # tensor-product basis rows B_i(u) B_j(w) for every derivative pair, then one matmul
+        # with the (homogeneous) control net: ((pairs*N), (n+1)(m+1)) @ ((n+1)(m+1), k)
+        O = np.empty((len(pairs), u.size, n + 1, m + 1))
+        for q, (a, b) in enumerate(pairs):
+            np.multiply(Bu[a][:, :, None], Bw[b][:, None, :], out=O[q])
+        R = O.reshape(-1, (n + 1) * (m + 1)) @ self._net
+        H = list(R.reshape(len(pairs), u.size, -1))
         if not self.rational:
-            return np.stack(H)
+            return R.reshape(len(pairs), u.size, 3)
         # quotient rule on homogeneous coordinates A = (w x, w y, w z), h = w
         A = [x[:, :3] for x in H]
         h = [x[:, 3:4] for x in H]

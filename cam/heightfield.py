@@ -1,0 +1,347 @@
+"""Height-field view of a design: z(x, y) and the +Z normal at arbitrary xy points.
+
+Method: every patch is tessellated on a parameter grid and projected flat onto z = 0; an
+open3d RaycastingScene over that planar mesh finds, for each query point, the triangle under
+it (vertical ray) or, for points just outside the tessellation (the true boundary can bulge
+out past its chords), the nearest triangle. The triangle's barycentric coordinates give a seed
+(patch, u, w); Newton's method on the patch, solving (x(u, w), y(u, w)) = (x, y) with the
+parameters clamped to [0, 1], makes it exact: a point is inside when the xy residual is below
+``tol`` (1e-12 mm by default), and then z is exact to the same order times the slope. Points
+whose seed patch fails are retried on the other patches. Near vertical walls (n_z -> 0) z is
+ill-conditioned in xy by nature (dz = dxy / tan), so there the 1e-9 mm holds only for the
+solved (u, w), not for the slope-amplified xy.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from cam.differential import normal_curvature, patch_orientation
+
+_BLOCK = 1 << 16
+
+
+def _to_domain(old, new):
+    """Keep a Newton update inside [0, 1]: a step that leaves goes 90 % of the way to the
+    bound (landing exactly on a bound can stall on a singular Jacobian at vertical walls)."""
+    new = np.where(new < 0.0, 0.1 * old, new)
+    new = np.where(new > 1.0, 1.0 - 0.1 * (1.0 - old), new)
+    return new
+
+
+class HeightQuery(NamedTuple):
+    z: np.ndarray        # (...) mm, NaN outside
+    normal: np.ndarray   # (..., 3) unit, n_z >= 0 (NaN outside)
+    inside: np.ndarray   # (...) bool
+    patch: np.ndarray    # (...) int, -1 outside
+    u: np.ndarray        # (...) NaN outside
+    w: np.ndarray        # (...)
+
+
+def _tess_count(patch, lo=8, hi=96, target_mm=1.0) -> tuple[int, int]:
+    U, W, d = patch.grid(9, 9, order=0)
+    S = d.S
+    lu = np.max(np.sum(np.linalg.norm(np.diff(S, axis=0), axis=-1), axis=0))
+    lw = np.max(np.sum(np.linalg.norm(np.diff(S, axis=1), axis=-1), axis=1))
+    nu = int(np.clip(np.ceil(lu / target_mm), lo, hi)) + 1
+    nw = int(np.clip(np.ceil(lw / target_mm), lo, hi)) + 1
+    return nu, nw
+
+
+class HeightField:
+    """z(x, y) of a design that is a height field over its xy footprint (see module doc)."""
+
+    def __init__(self, design, tol: float = 1e-12, max_iter: int = 40):
+        import open3d as o3d
+
+        self.design = design
+        self.tol = float(tol)
+        self.max_iter = int(max_iter)
+        self.orientation = np.array([patch_orientation(p) for p in design.patches])
+        verts, tris, params = [], [], []
+        off = 0
+        self._patch_bbox = []
+        margin = 0.0
+        for k, p in enumerate(design.patches):
+            nu, nw = _tess_count(p)
+            U, W, d = p.grid(nu, nw, order=0)
+            S = d.S
+            verts.append(S.reshape(-1, 3))
+            params.append(np.stack([np.full(U.size, k, float), U.ravel(), W.ravel()], 1))
+            idx = np.arange(nu * nw).reshape(nu, nw) + off
+            a, b, c, e = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+            tris.append(np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, e], 1)]))
+            off += nu * nw
+            self._patch_bbox.append((S[..., :2].reshape(-1, 2).min(0), S[..., :2].reshape(-1, 2).max(0)))
+            # how far the true boundary can lie outside the chords, in xy
+            for t_edge in (p.evaluate(np.full(2 * nw - 1, e0), np.linspace(0, 1, 2 * nw - 1), 0).S
+                           for e0 in (0.0, 1.0)):
+                mid = 0.5 * (t_edge[:-2:2, :2] + t_edge[2::2, :2])
+                margin = max(margin, float(np.max(np.linalg.norm(t_edge[1:-1:2, :2] - mid, axis=-1))))
+            for t_edge in (p.evaluate(np.linspace(0, 1, 2 * nu - 1), np.full(2 * nu - 1, e0), 0).S
+                           for e0 in (0.0, 1.0)):
+                mid = 0.5 * (t_edge[:-2:2, :2] + t_edge[2::2, :2])
+                margin = max(margin, float(np.max(np.linalg.norm(t_edge[1:-1:2, :2] - mid, axis=-1))))
+        V = np.concatenate(verts)
+        self._verts3d = V
+        self._tris = np.concatenate(tris).astype(np.int64)
+        self._params = np.concatenate(params)
+        self.margin = 1.5 * margin + 1e-6
+        Vf = V.copy()
+        Vf[:, 2] = 0.0
+        # triangles that collapse in xy (vertical walls) are kept: harmless for the scene
+        self._scene = o3d.t.geometry.RaycastingScene()
+        self._scene.add_triangles(o3d.core.Tensor(Vf.astype(np.float32)),
+                                  o3d.core.Tensor(self._tris.astype(np.uint32)))
+        self._o3d = o3d
+        self._hf_report = None
+
+    # ------------------------------------------------------------------ seeds
+    def _seed(self, x, y):
+        o3d = self._o3d
+        N = x.size
+        rays = np.zeros((N, 6), np.float32)
+        rays[:, 0], rays[:, 1], rays[:, 2], rays[:, 5] = x, y, 1.0, -1.0
+        r = self._scene.cast_rays(o3d.core.Tensor(rays))
+        hit = np.isfinite(r["t_hit"].numpy())
+        prim = r["primitive_ids"].numpy().astype(np.int64)
+        uv = r["primitive_uvs"].numpy().astype(np.float64)
+        miss = np.nonzero(~hit)[0]
+        ok = hit.copy()
+        if miss.size:
+            q = np.zeros((miss.size, 3), np.float32)
+            q[:, 0], q[:, 1] = x[miss], y[miss]
+            c = self._scene.compute_closest_points(o3d.core.Tensor(q))
+            pts = c["points"].numpy().astype(np.float64)
+            dist = np.hypot(pts[:, 0] - x[miss], pts[:, 1] - y[miss])
+            near = dist <= self.margin
+            prim[miss] = c["primitive_ids"].numpy().astype(np.int64)
+            uv[miss] = c["primitive_uvs"].numpy()
+            ok[miss] = near
+        prim = np.where(ok, prim, 0)
+        tri = self._tris[prim]
+        b1, b2 = uv[:, 0], uv[:, 1]
+        b0 = 1.0 - b1 - b2
+        P = self._params
+        seed = b0[:, None] * P[tri[:, 0]] + b1[:, None] * P[tri[:, 1]] + b2[:, None] * P[tri[:, 2]]
+        patch = np.where(ok, P[tri[:, 0], 0].astype(np.int64), -1)
+        # seeds strictly inside: on a vertical wall edge the xy Jacobian is singular
+        return patch, np.clip(seed[:, 1], 1e-3, 1 - 1e-3), np.clip(seed[:, 2], 1e-3, 1 - 1e-3)
+
+    # ----------------------------------------------------------------- Newton
+    def _newton(self, k, x, y, u, w):
+        """Newton on patch k for all points; returns (u, w, S, normal, converged)."""
+        p = self.design.patches[k]
+        n = x.size
+        S = np.empty((n, 3))
+        Nrm = np.empty((n, 3))
+        conv = np.zeros(n, bool)
+        act = np.arange(n)
+        tol2 = self.tol ** 2
+        ua, wa = u.copy(), w.copy()
+        stall = np.zeros(n, np.int32)
+        for it in range(self.max_iter + 1):
+            d = p.evaluate(ua[act], wa[act], order=1)
+            rx = d.S[:, 0] - x[act]
+            ry = d.S[:, 1] - y[act]
+            S[act] = d.S
+            cr = np.cross(d.Su, d.Sw) * self.orientation[k]
+            Nrm[act] = cr
+            r2 = rx * rx + ry * ry
+            done = r2 <= tol2
+            conv[act[done]] = True
+            if it == self.max_iter:
+                break
+            a, b = d.Su[:, 0], d.Sw[:, 0]
+            c, e = d.Su[:, 1], d.Sw[:, 1]
+            det = a * e - b * c
+            with np.errstate(divide="ignore", invalid="ignore"):
+                du = (e * rx - b * ry) / det
+                dw = (a * ry - c * rx) / det
+            bad = ~np.isfinite(du) | ~np.isfinite(dw)
+            if bad.any():  # singular Jacobian: gradient step on |r|^2 instead
+                gu = a * rx + c * ry
+                gw = b * rx + e * ry
+                gg = gu * gu + gw * gw
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    s = np.where(gg > 0, r2 / gg, 0.0)
+                du = np.where(bad, s * gu, du)
+                dw = np.where(bad, s * gw, dw)
+            # limit the step to the parameter domain size
+            m = np.maximum(np.abs(du), np.abs(dw))
+            f = np.where(m > 0.5, 0.5 / np.where(m > 0, m, 1), 1.0)
+            nu = _to_domain(ua[act], ua[act] - f * du)
+            nw = _to_domain(wa[act], wa[act] - f * dw)
+            moved = (np.abs(nu - ua[act]) + np.abs(nw - wa[act])) > 1e-15
+            stall[act] = np.where(moved, 0, stall[act] + 1)
+            ua[act], wa[act] = nu, nw
+            keep = ~done & (stall[act] < 3)
+            act = act[keep]
+            if act.size == 0:
+                break
+        nn = np.linalg.norm(Nrm, axis=1, keepdims=True)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            Nrm = Nrm / nn
+        return ua, wa, S, Nrm, conv
+
+    def _solve(self, x, y):
+        n = x.size
+        patch, u, w = self._seed(x, y)
+        z = np.full(n, np.nan)
+        normal = np.full((n, 3), np.nan)
+        inside = np.zeros(n, bool)
+        uo = np.full(n, np.nan)
+        wo = np.full(n, np.nan)
+        po = np.full(n, -1, np.int64)
+        retry = []
+        for k in np.unique(patch):
+            if k < 0:
+                continue
+            sel = np.nonzero(patch == k)[0]
+            ua, wa, S, Nr, conv = self._newton(int(k), x[sel], y[sel], u[sel], w[sel])
+            good = sel[conv]
+            z[good], normal[good], inside[good] = S[conv, 2], Nr[conv], True
+            uo[good], wo[good], po[good] = ua[conv], wa[conv], k
+            retry.append(sel[~conv])
+        retry = np.concatenate(retry) if retry else np.zeros(0, np.int64)
+        if retry.size and len(self.design.patches) > 1:
+            self._retry_other_patches(retry, patch, x, y, z, normal, inside, uo, wo, po)
+        # the +Z orientation per point (the patch orientation may disagree where n_z ~ 0)
+        flip = normal[:, 2] < 0
+        normal[flip] *= -1
+        return z, normal, inside, po, uo, wo
+
+    def _retry_other_patches(self, idx, seedpatch, x, y, z, normal, inside, uo, wo, po):
+        from scipy.spatial import cKDTree
+
+        if not hasattr(self, "_trees"):
+            self._trees = []
+            for k in range(len(self.design.patches)):
+                m = self._params[:, 0] == k
+                self._trees.append((cKDTree(self._verts3d[m, :2]), self._params[m, 1:]))
+        for k, (tree, par) in enumerate(self._trees):
+            todo = idx[~inside[idx] & (seedpatch[idx] != k)]
+            if todo.size == 0:
+                break
+            lo, hi = self._patch_bbox[k]
+            m = ((x[todo] >= lo[0] - self.margin) & (x[todo] <= hi[0] + self.margin)
+                 & (y[todo] >= lo[1] - self.margin) & (y[todo] <= hi[1] + self.margin))
+            todo = todo[m]
+            if todo.size == 0:
+                continue
+            _, j = tree.query(np.stack([x[todo], y[todo]], 1))
+            ua, wa, S, Nr, conv = self._newton(k, x[todo], y[todo], np.clip(par[j, 0], 1e-3, 1 - 1e-3),
+                                               np.clip(par[j, 1], 1e-3, 1 - 1e-3))
+            good = todo[conv]
+            z[good], normal[good], inside[good] = S[conv, 2], Nr[conv], True
+            uo[good], wo[good], po[good] = ua[conv], wa[conv], k
+
+    # ------------------------------------------------------------------ public
+    def query(self, x, y) -> HeightQuery:
+        """Design height and +Z normal at points (x, y) (arrays of equal shape)."""
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        x, y = np.broadcast_arrays(x, y)
+        shape = x.shape
+        xf, yf = x.reshape(-1), y.reshape(-1)
+        n = xf.size
+        z = np.empty(n)
+        nr = np.empty((n, 3))
+        ins = np.empty(n, bool)
+        po = np.empty(n, np.int64)
+        uo = np.empty(n)
+        wo = np.empty(n)
+        for s in range(0, n, _BLOCK):
+            e = min(n, s + _BLOCK)
+            z[s:e], nr[s:e], ins[s:e], po[s:e], uo[s:e], wo[s:e] = self._solve(xf[s:e], yf[s:e])
+        return HeightQuery(z.reshape(shape), nr.reshape(shape + (3,)), ins.reshape(shape),
+                           po.reshape(shape), uo.reshape(shape), wo.reshape(shape))
+
+    def __call__(self, x, y):
+        return self.query(x, y).z
+
+    def curvature_across(self, x, y, direction_xy) -> np.ndarray:
+        """Normal curvature (1/mm, + convex seen from +Z) in the vertical plane through each
+        point containing the horizontal direction ``direction_xy`` (..., 2); NaN outside."""
+        q = self.query(x, y)
+        dxy = np.broadcast_to(np.asarray(direction_xy, dtype=np.float64), q.z.shape + (2,))
+        out = np.full(q.z.shape, np.nan)
+        for k in np.unique(q.patch[q.inside]):
+            m = q.inside & (q.patch == k)
+            d = self.design.patches[int(k)].evaluate(q.u[m], q.w[m], order=2)
+            nrm = q.normal[m]
+            dd = dxy[m]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                tz = -(nrm[:, 0] * dd[:, 0] + nrm[:, 1] * dd[:, 1]) / nrm[:, 2]
+            t = np.stack([dd[:, 0], dd[:, 1], tz], 1)
+            out[m] = normal_curvature(d, t, orientation=self.orientation[int(k)])
+        return out
+
+    # ----------------------------------------------------------- height-field check
+    @property
+    def is_height_field(self) -> bool:
+        return self.height_field_report()["height_field"]
+
+    def height_field_report(self, n: int = 65, samples: int = 200_000) -> dict:
+        """Where the design is not a height field over xy.
+
+        Folds: the xy Jacobian det(x_u, x_w; y_u, y_w) changes sign inside a patch (the
+        surface turns over; zero only on vertical walls or at degenerate points is fine).
+        Overlaps: a vertical line meets the surface more than once, found by counting the
+        crossings of jittered vertical rays with the 3-D tessellation and confirming each
+        candidate exactly by Newton on every patch (two solutions with distinct z).
+        Returns {height_field, folds: [...], overlaps: [...], checked_points}.
+        """
+        if self._hf_report is not None:
+            return self._hf_report
+        folds = []
+        for k, p in enumerate(self.design.patches):
+            U, W, d = p.grid(n, n, order=1)
+            det = d.Su[..., 0] * d.Sw[..., 1] - d.Sw[..., 0] * d.Su[..., 1]
+            scale = np.max(np.abs(det)) + 1e-300
+            pos = det > 1e-7 * scale
+            neg = det < -1e-7 * scale
+            if pos.any() and neg.any():
+                minority = neg if pos.sum() >= neg.sum() else pos
+                for (i, j) in np.argwhere(minority)[:10]:
+                    folds.append(dict(patch=k, u=float(U[i, j]), w=float(W[i, j]),
+                                      xyz=d.S[i, j].tolist()))
+        o3d = self._o3d
+        scene3 = o3d.t.geometry.RaycastingScene()
+        scene3.add_triangles(o3d.core.Tensor(self._verts3d.astype(np.float32)),
+                             o3d.core.Tensor(self._tris.astype(np.uint32)))
+        b = self.design.bounds
+        rng = np.random.default_rng(12345)
+        xs = rng.uniform(b[0, 0], b[1, 0], samples)
+        ys = rng.uniform(b[0, 1], b[1, 1], samples)
+        rays = np.zeros((samples, 6), np.float32)
+        rays[:, 0], rays[:, 1], rays[:, 2], rays[:, 5] = xs, ys, b[1, 2] + 1.0, -1.0
+        cnt = scene3.count_intersections(o3d.core.Tensor(rays)).numpy()
+        cand = np.nonzero(cnt > 1)[0][:2000]
+        overlaps = []
+        if cand.size:
+            sols = [[] for _ in cand]
+            for k in range(len(self.design.patches)):
+                m = self._params[:, 0] == k
+                from scipy.spatial import cKDTree
+                tree = cKDTree(self._verts3d[m, :2])
+                par = self._params[m, 1:]
+                _, j = tree.query(np.stack([xs[cand], ys[cand]], 1), k=4)
+                for col in range(j.shape[1]):
+                    ua, wa, S, Nr, conv = self._newton(k, xs[cand], ys[cand],
+                                                       np.clip(par[j[:, col], 0], 1e-3, 1 - 1e-3),
+                                                       np.clip(par[j[:, col], 1], 1e-3, 1 - 1e-3))
+                    interior = conv & (ua > 1e-7) & (ua < 1 - 1e-7) & (wa > 1e-7) & (wa < 1 - 1e-7)
+                    for t in np.nonzero(interior)[0]:
+                        sols[t].append((k, float(S[t, 2])))
+            for t, s in enumerate(sols):
+                zs = sorted({round(v, 6) for _, v in s})
+                if len(zs) >= 2:
+                    overlaps.append(dict(x=float(xs[cand[t]]), y=float(ys[cand[t]]), z=zs,
+                                         patches=sorted({k for k, _ in s})))
+                    if len(overlaps) >= 20:
+                        break
+        self._hf_report = dict(height_field=not folds and not overlaps, folds=folds,
+                               overlaps=overlaps, checked_points=int(samples))
+        return self._hf_report
