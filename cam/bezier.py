@@ -245,3 +245,49 @@ def _exact_bounds(patches) -> np.ndarray:
                 else:
                     hi[c] = max(hi[c], -best)
     return np.array([lo, hi])
+
+
+def tessellate(design: Design, chord_tol: float = 0.01, max_n: int = 1500):
+    """Triangle mesh of a design within ``chord_tol`` (mm) of the surface.
+
+    Per patch a regular parameter grid whose steps bound the chord error
+    e <= (hu^2 |Suu| + 2 hu hw |Suw| + hw^2 |Sww|) / 8 (maxima sampled on a 17x17 grid, with a
+    25 % safety factor). Returns (vertices (V, 3), faces (F, 3) int64, patch_of_face (F,),
+    measured) where ``measured`` is the largest distance, over every triangle's centroid
+    parameters, between the surface and the triangle's plane-point (a check of the bound).
+    """
+    verts, faces, owner = [], [], []
+    off = 0
+    measured = 0.0
+    for k, p in enumerate(design.patches):
+        U, W, d = p.grid(17, 17, order=2)
+        a = float(np.max(np.linalg.norm(d.Suu, axis=-1)))
+        b = float(np.max(np.linalg.norm(d.Suw, axis=-1)))
+        c = float(np.max(np.linalg.norm(d.Sww, axis=-1)))
+        # equal split of the budget between the u and w directions
+        budget = 8.0 * chord_tol / 1.25
+        nu = int(np.clip(np.ceil(np.sqrt((a + b) / (budget / 2)) if a + b > 0 else 1), 1, max_n))
+        nw = int(np.clip(np.ceil(np.sqrt((c + b) / (budget / 2)) if c + b > 0 else 1), 1, max_n))
+        U, W, d = p.grid(nu + 1, nw + 1, order=0)
+        S = d.S
+        idx = np.arange((nu + 1) * (nw + 1)).reshape(nu + 1, nw + 1) + off
+        i0, i1, i2, i3 = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+        f = np.concatenate([np.stack([i0, i1, i2], 1), np.stack([i0, i2, i3], 1)])
+        verts.append(S.reshape(-1, 3))
+        faces.append(f)
+        owner.append(np.full(len(f), k))
+        # check: surface at each triangle's centroid parameters vs the triangle's centroid
+        Uf, Wf = U.ravel(), W.ravel()
+        fl = f - off
+        uc, wc = Uf[fl].mean(1), Wf[fl].mean(1)
+        Sc = p.evaluate(uc, wc, order=0).S
+        Vf = S.reshape(-1, 3)
+        cen = Vf[fl].mean(1)
+        nrm = np.cross(Vf[fl[:, 1]] - Vf[fl[:, 0]], Vf[fl[:, 2]] - Vf[fl[:, 0]])
+        nn = np.linalg.norm(nrm, axis=1)
+        ok = nn > 0
+        dist = np.abs(np.einsum("ij,ij->i", Sc[ok] - cen[ok], nrm[ok] / nn[ok, None]))
+        if dist.size:
+            measured = max(measured, float(dist.max()))
+        off += (nu + 1) * (nw + 1)
+    return np.concatenate(verts), np.concatenate(faces), np.concatenate(owner), measured

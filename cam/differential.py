@@ -260,3 +260,47 @@ def analyze_design(design, grid: int = 97, refine: bool = True, eps: float = CUR
         out["min_concave_radius_mm"] = None
         out["min_concave_at"] = None
     return out
+
+
+def find_creases(design, n: int = 33, angle_tol_deg: float = 0.5, dist_tol: float = 1e-7) -> list:
+    """Tangent discontinuities where patches meet: list of {patches, angle_deg, kind, xyz}.
+
+    Boundary samples of every patch are matched to samples of other patches at the same
+    point (within ``dist_tol`` mm); where the +Z normals differ by more than ``angle_tol_deg``
+    the edge is a crease, ``concave`` (a valley seen from +Z: a ball cannot reach into it)
+    or ``convex`` (a ridge). One entry per patch pair sharing an edge, the worst sample.
+    """
+    from scipy.spatial import cKDTree
+
+    t = np.linspace(0, 1, n)
+    pts, nrm, inward, owner = [], [], [], []
+    for k, p in enumerate(design.patches):
+        o = patch_orientation(p)
+        for (u, w, sgn_u, sgn_w) in ((np.zeros(n), t, 1, 0), (np.ones(n), t, -1, 0),
+                                     (t, np.zeros(n), 0, 1), (t, np.ones(n), 0, -1)):
+            d = p.evaluate(u, w, order=1)
+            cr = np.cross(d.Su, d.Sw) * o
+            cr = cr * np.where(cr[:, 2:3] < 0, -1.0, 1.0)
+            pts.append(d.S)
+            nrm.append(_unit(cr))
+            inward.append(_unit(d.Su * sgn_u + d.Sw * sgn_w))
+            owner.append(np.full(n, k))
+    pts, nrm, inward, owner = map(np.concatenate, (pts, nrm, inward, owner))
+    tree = cKDTree(pts)
+    out = {}
+    hits = {}
+    for i, j in tree.query_pairs(dist_tol, output_type="ndarray"):
+        a, b = owner[i], owner[j]
+        if a == b or not (np.all(np.isfinite(nrm[i])) and np.all(np.isfinite(nrm[j]))):
+            continue
+        ang = float(np.degrees(np.arccos(np.clip(np.dot(nrm[i], nrm[j]), -1, 1))))
+        if ang <= angle_tol_deg:
+            continue
+        key = (min(a, b), max(a, b))
+        hits.setdefault(key, set()).add(tuple(np.round(pts[i], 6)))
+        if key not in out or out[key]["angle_deg"] < ang:
+            kind = "concave" if np.dot(nrm[i], inward[j]) > 0 else "convex"
+            out[key] = dict(patches=[int(key[0]), int(key[1])], angle_deg=ang, kind=kind,
+                            xyz=[float(v) for v in pts[i]])
+    # a shared edge, not a single shared corner point
+    return sorted((v for k, v in out.items() if len(hits[k]) >= 2), key=lambda c: -c["angle_deg"])
