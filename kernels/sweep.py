@@ -1,0 +1,488 @@
+"""Exact swept-tool lower envelopes into a height map, in parallel with Taichi.
+
+Public API (the only Taichi-facing entry point of dexelmill):
+
+``sweep_segments(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch="cpu")``
+    lowers ``z`` (ny, nx; float32 or float64, modified in place) to the lower envelope of the
+    tool (radius R, corner radius r: r = R ball, r = 0 flat, else bull-nose) whose tip moves
+    along each straight segment of ``segments`` (N, 2, 3), and sets ``move`` (ny, nx, int32)
+    to ``seg_move`` of the segment that produced the final height (ties -> the earlier
+    segment, i.e. the lowest move index when segments come in program order).
+
+``init(arch="cpu", threads=None)`` starts Taichi once per process (called implicitly);
+``timings()`` returns {"init_s", "compile_s", "arch", "threads"}; ``last_stats()`` the node
+evaluations and culling figures of the last sweep.
+
+Method (see kernels/reference.py for the maths, which is the same): every segment is oriented
+so that z rises along it; per node the envelope is a closed form (ball: capsule lower surface,
+one square root; flat: end of the feasible interval, one square root) or, for the bull-nose, a
+safeguarded Newton solve of a quartic for the torus contact (warm-started along the row) and
+three square roots.  No time stepping.
+
+Parallel layout: one Taichi task per (row, column block); a task walks, in segment order, the
+segments whose reach (xy distance <= R) crosses its row band, computes analytically the node
+interval of the row inside the segment's reach (stadium chord) and evaluates just those nodes.
+Each node is written only by its own task, in segment order, with a strict ``<``: the result
+and the provenance are bit-identical for any thread count, no atomics.  Culling: the segment's
+lowest tip z is compared against per-chunk (64 nodes) maxima of the row taken at the start of
+the launch; a segment that cannot lower anything there costs one comparison.
+
+Precision: computations happen in z's dtype, with coordinates local to each segment (node
+offsets are exact small integers times dx), so float32 errors are a few ulp of |z| plus a few
+ulp of (R + L) times the local slope of the envelope.  Bull-nose roots converge to 1e-12 mm
+(f64) / 2e-7 r (f32).
+"""
+import contextlib
+import ctypes.util
+import io
+import math
+import os
+import sys
+import time
+
+import numpy as np
+
+VERTICAL_EPS = 1e-9   # mm: shorter xy extent -> vertical segment (tool axis fixed)
+CHUNK = 64            # nodes per row chunk of the culling maxima
+BAND = 4              # rows per band of the segment lists
+BATCH = 16384         # segments per kernel launch
+
+_ti = None
+_state: dict = {"arch": None, "threads": None, "init_s": 0.0, "compile_s": 0.0,
+                "kernels": {}, "requested": None}
+_stats: dict = {}
+
+# segment parameter columns
+_F_FX, _F_FY, _F_EX, _F_EY, _F_L, _F_Z0, _F_Z1, _F_M, _F_C1, _F_K, _F_M4, _F_C3, _F_C2, \
+    _F_CQ1, _F_CQ0, _F_Q0 = range(16)
+_NF = 16
+_I_IC, _I_JC, _I_JLO, _I_JHI, _I_MOVE, _I_FLAGS = range(6)
+_NI = 6
+
+
+def _gpu_present(arch: str) -> bool:
+    if arch == "cuda":
+        return ctypes.util.find_library("cuda") is not None or os.path.exists("/dev/nvidia0")
+    if arch == "vulkan":
+        return ctypes.util.find_library("vulkan") is not None
+    return True
+
+
+def init(arch: str = "cpu", threads=None) -> str:
+    """Start Taichi once for this process on ``arch`` (cpu | cuda | vulkan | auto).
+
+    A GPU arch that is not present falls back to the CPU with a one-line message on stderr.
+    Later calls with another arch keep the first one (Taichi starts once per process).
+    Returns the arch actually used ("cpu", "cuda" or "vulkan").
+    """
+    global _ti
+    arch = (arch or "cpu").lower()
+    if arch in ("x64", "cpu"):
+        arch = "cpu"
+    if arch in ("auto", "gpu"):
+        arch = "cuda" if _gpu_present("cuda") else "cpu"
+    if arch not in ("cpu", "cuda", "vulkan"):
+        raise ValueError(f"unknown arch {arch!r} (cpu, cuda, vulkan, auto)")
+    if _ti is not None:
+        return _state["arch"]
+    os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
+    os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")
+    if threads is None and os.environ.get("DEXELMILL_THREADS"):
+        threads = int(os.environ["DEXELMILL_THREADS"])
+    t0 = time.perf_counter()
+    import taichi as ti
+    want = arch
+    if arch != "cpu" and not _gpu_present(arch):
+        print(f"dexelmill: no {arch} device found; running the sweep on the CPU", file=sys.stderr)
+        arch = "cpu"
+    kw = dict(log_level="error", offline_cache=True)
+    if threads:
+        kw["cpu_max_num_threads"] = int(threads)
+    with contextlib.redirect_stdout(io.StringIO()):
+        ti.init(arch={"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan}[arch], **kw)
+    got = ti.lang.impl.current_cfg().arch
+    actual = {ti.x64: "cpu", ti.cuda: "cuda", ti.vulkan: "vulkan"}.get(got, str(got))
+    if actual != arch:
+        print(f"dexelmill: {arch} unavailable; running the sweep on the CPU", file=sys.stderr)
+    _ti = ti
+    _state.update(arch=actual, requested=want, threads=threads or os.cpu_count(),
+                  init_s=time.perf_counter() - t0)
+    return actual
+
+
+def timings() -> dict:
+    """Taichi start-up and compilation times of this process (seconds) and the arch."""
+    return {"init_s": _state["init_s"], "compile_s": _state["compile_s"],
+            "arch": _state["arch"], "threads": _state["threads"]}
+
+
+def last_stats() -> dict:
+    """Figures of the last ``sweep_segments`` call: node evaluations, segments, launches..."""
+    return dict(_stats)
+
+
+# ----------------------------------------------------------------------------------------
+# kernel
+# ----------------------------------------------------------------------------------------
+def _build(real_name: str):
+    ti = _ti
+    real = ti.f32 if real_name == "f32" else ti.f64
+    big = 1e30
+    tolq_rel = 2e-7 if real_name == "f32" else 1e-12
+    reach_rel = 1e-6 if real_name == "f32" else 1e-12   # reach is d <= R (1 + reach_rel/2)
+
+    @ti.kernel
+    def sweep(z: ti.types.ndarray(dtype=real, ndim=2), mv: ti.types.ndarray(dtype=ti.i32, ndim=2),
+              rowmax: ti.types.ndarray(dtype=real, ndim=2),
+              segf: ti.types.ndarray(dtype=real, ndim=2),
+              segi: ti.types.ndarray(dtype=ti.i32, ndim=2),
+              bptr: ti.types.ndarray(dtype=ti.i32, ndim=1),
+              bseg: ti.types.ndarray(dtype=ti.i32, ndim=1),
+              evals: ti.types.ndarray(dtype=ti.i64, ndim=1),
+              nx: ti.i32, ny: ti.i32, ncb: ti.i32, cblock: ti.i32, band: ti.i32,
+              dx: real, R: real, rc: real, kind: ti.template()):
+        R2 = R * R
+        tolR2 = R2 * ti.cast(reach_rel, real)
+        R2t = R2 + tolR2
+        tolL = R * ti.cast(reach_rel, real)
+        a = R - rc
+        rc2 = rc * rc
+        tolq = ti.cast(tolq_rel, real) * ti.max(rc, ti.cast(1e-3, real))
+        for task in range(ny * ncb):
+            j = task // ncb
+            cb = task - j * ncb
+            cbeg = cb * cblock
+            cend = ti.min(nx, cbeg + cblock) - 1
+            b = j // band
+            e0 = bptr[b]
+            e1 = bptr[b + 1]
+            nev = ti.cast(0, ti.i64)
+            if e1 > e0:
+                # culling maxima of this row block, taken at launch start
+                for c in range(cbeg // CHUNK, cend // CHUNK + 1):
+                    mx = ti.cast(-big, real)
+                    for i in range(ti.max(c * CHUNK, cbeg), ti.min(c * CHUNK + CHUNK, cend + 1)):
+                        mx = ti.max(mx, z[j, i])
+                    rowmax[j, c] = mx
+                for e in range(e0, e1):
+                    s = bseg[e]
+                    if j >= segi[s, 2] and j <= segi[s, 3]:
+                        ic = segi[s, 0]
+                        jc = segi[s, 1]
+                        fx = segf[s, 0]
+                        fy = segf[s, 1]
+                        ex = segf[s, 2]
+                        ey = segf[s, 3]
+                        L = segf[s, 4]
+                        z0 = segf[s, 5]
+                        yl = ti.cast(j - jc, real) * dx - fy
+                        # chord of the row through the segment's reach (stadium), x local
+                        xa = ti.cast(big, real)
+                        xb = ti.cast(-big, real)
+                        if yl * yl <= R2t:
+                            c0 = ti.sqrt(ti.max(R2t - yl * yl, 0.0))
+                            xa = ti.min(xa, -c0)
+                            xb = ti.max(xb, c0)
+                        y1l = yl - L * ey
+                        x1l = L * ex
+                        if y1l * y1l <= R2t:
+                            c1 = ti.sqrt(ti.max(R2t - y1l * y1l, 0.0))
+                            xa = ti.min(xa, x1l - c1)
+                            xb = ti.max(xb, x1l + c1)
+                        if L > 0:
+                            blo = ti.cast(-big, real)
+                            bhi = ti.cast(big, real)
+                            if ti.abs(ex) > 1e-12:
+                                a1 = (-yl * ey) / ex
+                                a2 = (L - yl * ey) / ex
+                                blo = ti.max(blo, ti.min(a1, a2))
+                                bhi = ti.min(bhi, ti.max(a1, a2))
+                            elif yl * ey < 0 or yl * ey > L:
+                                blo = ti.cast(big, real)
+                            if ti.abs(ey) > 1e-12:
+                                b1 = (yl * ex - R) / ey
+                                b2 = (yl * ex + R) / ey
+                                blo = ti.max(blo, ti.min(b1, b2))
+                                bhi = ti.min(bhi, ti.max(b1, b2))
+                            elif ti.abs(yl * ex) > R:
+                                blo = ti.cast(big, real)
+                            if blo <= bhi:
+                                xa = ti.min(xa, blo)
+                                xb = ti.max(xb, bhi)
+                        if xa <= xb:
+                            i0 = ti.max(cbeg, ic + ti.cast(ti.ceil((xa + fx) / dx - 1e-3), ti.i32))
+                            i1 = ti.min(cend, ic + ti.cast(ti.floor((xb + fx) / dx + 1e-3), ti.i32))
+                            if i0 <= i1:
+                                mx = ti.cast(-big, real)
+                                for c in range(i0 // CHUNK, i1 // CHUNK + 1):
+                                    mx = ti.max(mx, rowmax[j, c])
+                                if z0 < mx:
+                                    nev += i1 - i0 + 1
+                                    mid = segi[s, 4]
+                                    flags = segi[s, 5]
+                                    z1 = segf[s, 6]
+                                    m = segf[s, 7]
+                                    c1b = segf[s, 8]
+                                    kb = segf[s, 9]
+                                    M4 = segf[s, 10]
+                                    C3 = segf[s, 11]
+                                    C2 = segf[s, 12]
+                                    CQ1 = segf[s, 13]
+                                    CQ0 = segf[s, 14]
+                                    Q0 = segf[s, 15]
+                                    cw2 = c1b * c1b
+                                    qw = ti.cast(-1.0, real)
+                                    for i in range(i0, i1 + 1):
+                                        xl = ti.cast(i - ic, real) * dx - fx
+                                        u = xl * ex + yl * ey
+                                        v = yl * ex - xl * ey
+                                        v2 = v * v
+                                        val = ti.cast(big, real)
+                                        if ti.static(kind == 0):      # ball
+                                            w2 = ti.max(R2 - v2, 0.0)
+                                            cw = cw2 * w2
+                                            ul = u - L
+                                            A = z0 + R + m * u
+                                            B = kb
+                                            X = R2 - v2
+                                            if u <= 0 or u * u <= cw:
+                                                A = z0 + R
+                                                B = 1.0
+                                                X = R2 - (u * u + v2)
+                                            elif ul >= 0 and ul * ul >= cw:
+                                                A = z1 + R
+                                                B = 1.0
+                                                X = R2 - (ul * ul + v2)
+                                            if X >= -tolR2:
+                                                val = A - B * ti.sqrt(ti.max(X, 0.0))
+                                        elif ti.static(kind == 1):    # flat
+                                            X = R2 - v2
+                                            if X >= -tolR2:
+                                                w = ti.sqrt(ti.max(X, 0.0))
+                                                if u - w <= L + tolL and u + w >= -tolL:
+                                                    val = z0 + m * ti.min(ti.max(u - w, 0.0), L)
+                                        else:                          # bull-nose
+                                            if v2 <= R2t:
+                                                sstar = ti.cast(0.0, real)
+                                                if flags & 2 == 0:
+                                                    lo = ti.max(ti.abs(v) - a, 0.0)
+                                                    hi = rc
+                                                    q = ti.max(lo, Q0)
+                                                    if qw >= lo and qw <= hi:
+                                                        q = qw
+                                                    c2 = C2 - v2
+                                                    for _it in range(60):
+                                                        P = (((M4 * q + C3) * q + c2) * q + CQ1) * q + CQ0
+                                                        if P == 0:
+                                                            break
+                                                        dP = ((4.0 * M4 * q + 3.0 * C3) * q + 2.0 * c2) * q + CQ1
+                                                        step = P / dP
+                                                        if ti.abs(step) <= tolq:
+                                                            q = ti.min(ti.max(q - step, lo), hi)
+                                                            break
+                                                        if P < 0:
+                                                            lo = q
+                                                        else:
+                                                            hi = q
+                                                        qn = q - step
+                                                        if not (qn > lo and qn < hi):
+                                                            qn = 0.5 * (lo + hi)
+                                                        q = qn
+                                                        if hi - lo <= tolq:
+                                                            break
+                                                    qw = q
+                                                    rho = a + q
+                                                    sstar = ti.sqrt(ti.max(rho * rho - v2, 0.0))
+                                                sc = ti.min(ti.max(sstar, u - L), u)
+                                                r2c = v2 + sc * sc
+                                                if r2c <= R2t:
+                                                    ee = ti.min(ti.max(ti.sqrt(r2c) - a, 0.0), rc)
+                                                    hh = rc - ti.sqrt(ti.max(rc2 - ee * ee, 0.0))
+                                                    val = z0 + m * (u - sc) + hh
+                                        if val < z[j, i]:
+                                            z[j, i] = val
+                                            mv[j, i] = mid
+            evals[task] = nev
+
+    return sweep
+
+
+def _kernel(real_name: str):
+    k = _state["kernels"].get(real_name)
+    if k is None:
+        k = _build(real_name)
+        _state["kernels"][real_name] = k
+    return k
+
+
+def _warm(real_name: str, kind: int):
+    """Compile (or load from the offline cache) one kernel variant, timed as compile time."""
+    key = (real_name, kind)
+    done = _state.setdefault("compiled", set())
+    if key in done:
+        return
+    t0 = time.perf_counter()
+    dt = np.float32 if real_name == "f32" else np.float64
+    z = np.zeros((2, 2), dt)
+    mv = np.full((2, 2), -1, np.int32)
+    segs = np.array([[[0.5, 0.5, 1.0], [0.6, 0.5, 1.0]]])
+    _launch(z, mv, 0.0, 0.0, 1.0, segs, np.zeros(1, np.int32), 1.0,
+            {0: 1.0, 1: 0.0, 2: 0.5}[kind], kind)
+    done.add(key)
+    _state["compile_s"] += time.perf_counter() - t0
+
+
+def _prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np):
+    """Segment parameters (float64 maths, stored in the kernel's precision) and row bands."""
+    seg = np.asarray(segments, dtype=np.float64).reshape(-1, 2, 3)
+    mov = np.asarray(seg_move, dtype=np.int64).reshape(-1)
+    p0 = seg[:, 0].copy()
+    p1 = seg[:, 1].copy()
+    flip = p0[:, 2] > p1[:, 2]
+    p0[flip], p1[flip] = seg[flip, 1], seg[flip, 0]
+    d = p1 - p0
+    L = np.hypot(d[:, 0], d[:, 1])
+    vert = L < VERTICAL_EPS
+    Ls = np.where(vert, 1.0, L)
+    ex = np.where(vert, 1.0, d[:, 0] / Ls)
+    ey = np.where(vert, 0.0, d[:, 1] / Ls)
+    m = np.where(vert, 0.0, d[:, 2] / Ls)
+    L = np.where(vert, 0.0, L)
+    z1 = np.where(vert, p0[:, 2], p1[:, 2])
+    horiz = vert | (m == 0)
+    ic = np.rint((p0[:, 0] - x0) / dx)
+    jc = np.rint((p0[:, 1] - y0) / dx)
+    fx = p0[:, 0] - x0 - ic * dx
+    fy = p0[:, 1] - y0 - jc * dx
+    ylo = np.minimum(p0[:, 1], p1[:, 1]) - R
+    yhi = np.maximum(p0[:, 1], p1[:, 1]) + R
+    xlo = np.minimum(p0[:, 0], p1[:, 0]) - R
+    xhi = np.maximum(p0[:, 0], p1[:, 0]) + R
+    jlo = np.maximum(np.ceil((ylo - y0) / dx - 1e-3), 0)
+    jhi = np.minimum(np.floor((yhi - y0) / dx + 1e-3), ny - 1)
+    inside = (jlo <= jhi) & (xhi >= x0 - dx) & (xlo <= x0 + dx * nx)
+    inside &= np.isfinite(seg).all(axis=(1, 2))
+    k = np.sqrt(1.0 + m * m)
+    a = R - r
+    M4 = 1.0 + m * m
+    m2r2 = m * m * r * r
+    segf = np.zeros((len(seg), _NF), np.float64)
+    segf[:, _F_FX], segf[:, _F_FY], segf[:, _F_EX], segf[:, _F_EY] = fx, fy, ex, ey
+    segf[:, _F_L], segf[:, _F_Z0], segf[:, _F_Z1], segf[:, _F_M] = L, p0[:, 2], z1, m
+    segf[:, _F_C1], segf[:, _F_K] = m / k, k
+    segf[:, _F_M4], segf[:, _F_C3] = M4, 2 * a * M4
+    segf[:, _F_C2], segf[:, _F_CQ1], segf[:, _F_CQ0] = M4 * a * a - m2r2, -2 * a * m2r2, -m2r2 * a * a
+    segf[:, _F_Q0] = r * m / np.sqrt(M4)
+    segi = np.zeros((len(seg), _NI), np.int64)
+    segi[:, _I_IC], segi[:, _I_JC] = ic, jc
+    segi[:, _I_JLO] = np.where(inside, jlo, 1)
+    segi[:, _I_JHI] = np.where(inside, jhi, 0)
+    segi[:, _I_MOVE] = mov
+    segi[:, _I_FLAGS] = vert.astype(np.int64) | (horiz.astype(np.int64) << 1)
+    # row bands: CSR lists of segment indices (ascending) per band of BAND rows
+    idx = np.nonzero(inside)[0]
+    b0 = (jlo[idx] // BAND).astype(np.int64)
+    b1 = (jhi[idx] // BAND).astype(np.int64)
+    cnt = b1 - b0 + 1
+    nb = (ny + BAND - 1) // BAND
+    rep_seg = np.repeat(idx, cnt)
+    offs = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    rep_band = np.repeat(b0, cnt) + offs
+    order = np.argsort(rep_band, kind="stable")
+    bseg = rep_seg[order].astype(np.int32)
+    bptr = np.zeros(nb + 1, np.int64)
+    np.add.at(bptr, rep_band + 1, 1)
+    bptr = np.cumsum(bptr).astype(np.int32)
+    if len(bseg) == 0:
+        bseg = np.zeros(1, np.int32)
+    return (np.ascontiguousarray(segf.astype(real_np)), np.ascontiguousarray(segi.astype(np.int32)),
+            bptr, bseg, int(inside.sum()))
+
+
+def _launch(z, move, x0, y0, dx, segments, seg_move, R, r, kind):
+    ny, nx = z.shape
+    real_name = "f32" if z.dtype == np.float32 else "f64"
+    segf, segi, bptr, bseg, n_in = _prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind,
+                                            z.dtype)
+    gpu = _state["arch"] != "cpu"
+    cblock = 256 if gpu else max(CHUNK, ((nx + CHUNK - 1) // CHUNK) * CHUNK)
+    ncb = (nx + cblock - 1) // cblock
+    rowmax = np.empty((ny, (nx + CHUNK - 1) // CHUNK), z.dtype)
+    evals = np.zeros(ny * ncb, np.int64)
+    _kernel(real_name)(z, move, rowmax, segf, segi, bptr, bseg, evals, nx, ny, ncb, cblock, BAND,
+                       dx, R, r, kind)
+    return int(evals.sum()), n_in
+
+
+def sweep_segments(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch="cpu",
+                   progress=None) -> None:
+    """Lower ``z`` in place to the envelope of the tool swept along ``segments``; set ``move``.
+
+    ``z``: (ny, nx) float32/float64 C-contiguous (computations in that precision);
+    ``move``: (ny, nx) int32; nodes at (x0 + i dx, y0 + j dx); ``segments`` (N, 2, 3) tool-tip
+    positions in mm; ``seg_move`` (N,) int (the move index written into ``move``);
+    ``radius`` R, ``corner`` r (r >= R ball, r <= 0 flat).  ``progress``: optional callable
+    receiving the number of segments done after each launch.
+    """
+    if z.dtype not in (np.float32, np.float64) or z.ndim != 2 or not z.flags.c_contiguous:
+        raise ValueError("z must be a C-contiguous 2-D float32 or float64 array")
+    if move.shape != z.shape or move.dtype != np.int32 or not move.flags.c_contiguous:
+        raise ValueError("move must be a C-contiguous int32 array shaped like z")
+    R = float(radius)
+    r = min(max(float(corner), 0.0), R)
+    if not R > 0:
+        raise ValueError("tool radius must be positive")
+    kind = 0 if r >= R else (1 if r <= 0 else 2)
+    init(arch)
+    real_name = "f32" if z.dtype == np.float32 else "f64"
+    _warm(real_name, kind)
+    segments = np.asarray(segments, dtype=np.float64).reshape(-1, 2, 3)
+    seg_move = np.asarray(seg_move).reshape(-1)
+    if len(seg_move) != len(segments):
+        raise ValueError("seg_move must have one entry per segment")
+    t0 = time.perf_counter()
+    gpu = _state["arch"] != "cpu"
+    zt, mt = z, move
+    if gpu:   # keep the map on the device across launches
+        ti = _ti
+        zt = ti.ndarray(ti.f32 if real_name == "f32" else ti.f64, z.shape)
+        mt = ti.ndarray(ti.i32, z.shape)
+        zt.from_numpy(z)
+        mt.from_numpy(move)
+    total_evals = 0
+    n_in = 0
+    launches = 0
+    for b in range(0, len(segments), BATCH):
+        ev, ni = _launch_any(zt, mt, z.shape, z.dtype, x0, y0, dx, segments[b:b + BATCH],
+                             seg_move[b:b + BATCH], R, r, kind)
+        total_evals += ev
+        n_in += ni
+        launches += 1
+        if progress is not None:
+            progress(min(BATCH, len(segments) - b))
+    if gpu:
+        z[...] = zt.to_numpy()
+        move[...] = mt.to_numpy()
+    _stats.clear()
+    _stats.update(evals=total_evals, segments=len(segments), segments_in_grid=n_in,
+                  launches=launches, sweep_s=time.perf_counter() - t0, arch=_state["arch"],
+                  precision=real_name, kind=("ball", "flat", "bull")[kind])
+
+
+def _launch_any(zt, mt, shape, dtype, x0, y0, dx, segments, seg_move, R, r, kind):
+    if isinstance(zt, np.ndarray):
+        return _launch(zt, mt, x0, y0, dx, segments, seg_move, R, r, kind)
+    ny, nx = shape
+    real_name = "f32" if dtype == np.float32 else "f64"
+    segf, segi, bptr, bseg, n_in = _prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind,
+                                            dtype)
+    cblock = 256
+    ncb = (nx + cblock - 1) // cblock
+    rowmax = np.empty((ny, (nx + CHUNK - 1) // CHUNK), dtype)
+    evals = np.zeros(ny * ncb, np.int64)
+    _kernel(real_name)(zt, mt, rowmax, segf, segi, bptr, bseg, evals, nx, ny, ncb, cblock, BAND,
+                       dx, R, r, kind)
+    return int(evals.sum()), n_in
+
+
+__all__ = ["sweep_segments", "init", "timings", "last_stats"]
