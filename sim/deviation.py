@@ -44,12 +44,17 @@ def _patches(design):
     return list(design.patches)
 
 
-def closest_point_distance(design, patch_idx, u, w, px, py, pz, iters: int = 12):
+def closest_point_distance(design, patch_idx, u, w, px, py, pz, iters: int = 12,
+                           tol: float = 1e-9, vsign=None):
     """Signed distance from points P to the design, Newton from parameters ``(u, w)``.
 
     ``patch_idx`` gives the patch of each start point (>= 0).  Returns ``(d, nz)``: the signed
     distance (positive on the +Z side of the surface) and the z component of the unit normal at
-    the closest point.
+    the closest point.  Gauss-Newton steps (first derivatives only; linear convergence with
+    rate ~ |d| * curvature, i.e. a few steps for finishing deviations) are used first, then
+    full Newton (second derivatives) for the points that have not converged.
+    ``vsign``: optional sign of the vertical deviation, used where the closest point lies on a
+    patch edge and the normal there does not decide the side (vertical walls, corners).
     """
     patch_idx = np.asarray(patch_idx)
     d = np.full(px.shape, np.nan)
@@ -64,17 +69,22 @@ def closest_point_distance(design, patch_idx, u, w, px, py, pz, iters: int = 12)
         ww = np.clip(np.asarray(w, float)[sel].copy(), 0.0, 1.0)
         P = np.stack([px[sel], py[sel], pz[sel]], axis=-1)
         active = np.ones(sel.size, bool)
-        for _ in range(iters):
+        for it in range(iters):
             idx = np.nonzero(active)[0]
             if idx.size == 0:
                 break
-            sd = patch.evaluate(uu[idx], ww[idx], order=2)
+            full = it >= 4          # Gauss-Newton first, Newton for the stragglers
+            sd = patch.evaluate(uu[idx], ww[idx], order=2 if full else 1)
             r = sd.S - P[idx]
             gu = np.einsum("ij,ij->i", r, sd.Su)
             gw = np.einsum("ij,ij->i", r, sd.Sw)
-            huu = np.einsum("ij,ij->i", sd.Su, sd.Su) + np.einsum("ij,ij->i", r, sd.Suu)
-            huw = np.einsum("ij,ij->i", sd.Su, sd.Sw) + np.einsum("ij,ij->i", r, sd.Suw)
-            hww = np.einsum("ij,ij->i", sd.Sw, sd.Sw) + np.einsum("ij,ij->i", r, sd.Sww)
+            huu = np.einsum("ij,ij->i", sd.Su, sd.Su)
+            huw = np.einsum("ij,ij->i", sd.Su, sd.Sw)
+            hww = np.einsum("ij,ij->i", sd.Sw, sd.Sw)
+            if full:
+                huu = huu + np.einsum("ij,ij->i", r, sd.Suu)
+                huw = huw + np.einsum("ij,ij->i", r, sd.Suw)
+                hww = hww + np.einsum("ij,ij->i", r, sd.Sww)
             det = huu * hww - huw * huw
             ok = np.abs(det) > 1e-30
             det = np.where(ok, det, 1.0)
@@ -84,20 +94,25 @@ def closest_point_distance(design, patch_idx, u, w, px, py, pz, iters: int = 12)
             nw = np.clip(ww[idx] + dw, 0.0, 1.0)
             step = np.abs(nu - uu[idx]) + np.abs(nw - ww[idx])
             uu[idx], ww[idx] = nu, nw
-            active[idx[step < 1e-12]] = False
+            active[idx[step < tol]] = False
         sd = patch.evaluate(uu, ww, order=1)
         n = np.cross(sd.Su, sd.Sw)
         nn = np.linalg.norm(n, axis=-1, keepdims=True)
         n = n / np.where(nn > 0, nn, 1.0)
         n = np.where(n[:, 2:3] < 0, -n, n)
         r = P - sd.S
-        dist = np.linalg.norm(r, axis=-1)
+        # projection on the normal: at a foot off the closest point by a distance e the error
+        # is ~ curvature * e^2 (< 1e-12 mm for the parameter tolerance used), whereas |P - S|
+        # would err by e^2 / (2 |d|) for tiny |d|.  On a clamped patch edge the closest point
+        # is not along the normal: there the Euclidean distance with the projection's sign.
         s = np.einsum("ij,ij->i", r, n)
-        # sign from the side of the tangent plane; |P - S| is the distance
-        sign = np.where(s >= 0, 1.0, -1.0)
-        # on a clamped edge P - S is not along n; fall back to the projection when that is
-        # closer to the vertical offset (keeps the sign convention meaningful at seams)
-        d[sel] = sign * dist
+        edge = (uu <= 0) | (uu >= 1) | (ww <= 0) | (ww >= 1)
+        dist = np.linalg.norm(r, axis=-1)
+        sgn = np.where(s >= 0, 1.0, -1.0)
+        if vsign is not None:
+            vs = np.asarray(vsign, float)[sel]
+            sgn = np.where(edge & (np.abs(s) < 0.5 * dist) & (vs != 0), np.sign(vs), sgn)
+        d[sel] = np.where(edge, sgn * dist, s)
         nz_out[sel] = n[:, 2]
     return d, nz_out
 
@@ -144,7 +159,7 @@ def deviation_maps(z, x0, y0, dx, design, heightfield=None, normal: bool = True,
                 dd, _ = closest_point_distance(
                     design, np.asarray(q.patch).ravel()[fi], np.asarray(q.u).ravel()[fi],
                     np.asarray(q.w).ravel()[fi], X.ravel()[fi], Y.ravel()[fi],
-                    zm.ravel()[fi], iters=iters)
+                    zm.ravel()[fi], iters=iters, vsign=v.ravel()[fi])
                 blk = np.full(X.size, np.nan)
                 blk[fi] = dd
                 nrm[j0:j1] = blk.reshape(X.shape)
@@ -168,7 +183,8 @@ def signed_distance_points(design, heightfield, x, y, z, iters: int = 12):
     if fi.size:
         d, _ = closest_point_distance(design, np.asarray(q.patch).ravel()[fi],
                                       np.asarray(q.u).ravel()[fi], np.asarray(q.w).ravel()[fi],
-                                      x[fi], y[fi], z[fi], iters=iters)
+                                      x[fi], y[fi], z[fi], iters=iters,
+                                      vsign=z[fi] - np.asarray(q.z, float).ravel()[fi])
         out[fi] = d
     return out, np.where(ins, np.asarray(q.z, float).ravel(), np.nan)
 
@@ -224,7 +240,7 @@ def find_gouges(maps: DeviationMaps, move_map, moves, x0, y0, dx,
         ok = mv_cells >= 0
         if ok.any():
             order = np.argsort(mv_dev[ok])
-            seen = []
+            seen = [line] if line is not None else []
             for m in mv_cells[ok][order]:
                 ln = int(moves["line"][m])
                 if ln not in seen:

@@ -71,10 +71,17 @@ def write_mesh(path, z, x0, y0, dx, deviation=None, max_vertices: int = 500_000)
     verts, faces, (jr, ic) = grid_mesh(z, x0, y0, dx, max_vertices)
     colors = None
     if deviation is not None and str(path).lower().endswith(".ply"):
-        colors = deviation_colors(np.asarray(deviation)[np.ix_(jr, ic)].ravel())
+        colors = deviation_colors(_pick(deviation, jr, ic).ravel())
     mesh = trimesh.Trimesh(vertices=verts, faces=faces, vertex_colors=colors, process=False)
     with atomic_path(path) as tmp:
         mesh.export(str(tmp))
     stride = int(jr[1] - jr[0]) if len(jr) > 1 else 1
     return {"path": str(path), "vertices": int(len(verts)), "faces": int(len(faces)),
             "stride": stride}
+
+
+def _pick(values, jr, ic):
+    """values[np.ix_(jr, ic)] for arrays and for lazily indexed coarse maps."""
+    if isinstance(values, np.ndarray):
+        return values[np.ix_(jr, ic)]
+    return np.asarray(values[np.ix_(jr, ic)])

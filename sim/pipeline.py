@@ -18,6 +18,11 @@ import numpy as np
 from cam.errors import InputError
 
 DEFAULT_NODES = 1.0e7
+# Exact per-node analysis (Newton on the patches, NumPy) costs a few µs per node; grids larger
+# than this are analysed on every k-th node (k = ceil(sqrt(nodes / ANALYSIS_NODES))), with the
+# crests still reconstructed exactly and the worst gouge / largest excess refined on the full
+# grid around the sampled extreme.
+ANALYSIS_NODES = 1_500_000
 
 
 @dataclass
@@ -189,11 +194,12 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
              resolution=None, tcp="tip", arch="cpu", initial=None, margin=0.0,
              gouge_tolerance=1e-3, chord_tol=1e-3, clearance=1.0, images=True, mesh="ply",
              render=True, progress=False, crests=True, parse_opts=None,
-             max_mesh_vertices=500_000) -> PipelineResult:
+             max_mesh_vertices=500_000, analysis_nodes=ANALYSIS_NODES) -> PipelineResult:
     """Options: ``tools`` (table path/dict, instead of ``tool``), ``resolution`` (mm; default
     about 10^7 nodes), ``tcp`` ('tip'|'center'), ``arch``, ``initial`` (heightmap.npz to
     continue from), ``margin`` (mm, scallop boundary margin), ``gouge_tolerance`` (mm),
-    ``images``/``render`` (bool), ``mesh`` ('ply'|'stl'|None), ``progress`` (bool)."""
+    ``images``/``render`` (bool), ``mesh`` ('ply'|'stl'|None), ``progress`` (bool),
+    ``analysis_nodes`` (largest grid analysed node by node; see :func:`_analyse`)."""
     from sim import gcode
     from sim.simulate import simulate
 
@@ -247,7 +253,8 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     res = PipelineResult(report, st, moves, prog, sim=simres)
     t0 = time.perf_counter()
     if dsg is not None:
-        _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tolerance, crests)
+        _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tolerance, crests,
+                 analysis_nodes)
     timing["analysis"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -260,6 +267,7 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
         from sim.report import write_report
         write_report(Path(out_dir) / "report.json", report)
         res.files["report"] = str(Path(out_dir) / "report.json")
+        _publish([res.files["report"]])
     from sim.report import to_json
     res.report = to_json(report)
     return res
@@ -295,7 +303,28 @@ def _sim_warnings(simres):
     return list(getattr(simres, "warnings", []) or [])
 
 
-def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests):
+def _refine(z, mv, x0, y0, dx, dsg, hf, j, i, k, which):
+    """Exact deviation on the full grid in a (2k+1)^2 window around node (j, i) (full-grid
+    indices); returns (value, j, i) of the most negative normal deviation (which='gouge') or the
+    largest vertical deviation (which='excess')."""
+    from sim.deviation import deviation_maps
+    ny, nx = z.shape
+    j0, j1 = max(0, j - k), min(ny, j + k + 1)
+    i0, i1 = max(0, i - k), min(nx, i + k + 1)
+    m = deviation_maps(z[j0:j1, i0:i1], x0 + i0 * dx, y0 + j0 * dx, dx, dsg, hf,
+                       normal=(which == "gouge"))
+    a = m.normal if which == "gouge" else m.vertical
+    if not np.isfinite(a).any():
+        return None
+    if which == "gouge":
+        jj, ii = np.unravel_index(int(np.nanargmin(a)), a.shape)
+    else:
+        jj, ii = np.unravel_index(int(np.nanargmax(a)), a.shape)
+    return float(a[jj, ii]), float(m.vertical[jj, ii]), j0 + jj, i0 + ii
+
+
+def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
+             analysis_nodes=ANALYSIS_NODES):
     from cam.heightfield import HeightField
     from sim import gcode
     from sim.deviation import deviation_maps, deviation_stats, find_gouges
@@ -303,30 +332,53 @@ def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests):
 
     st = res.stock
     timing = {}
-    t0 = time.perf_counter()
     hf = HeightField(dsg)
     if not getattr(hf, "is_height_field", True):
         res.report["warnings"].append("design is not a height field everywhere over its "
                                       "footprint; deviation uses the top sheet")
-    z = np.asarray(st.z)
-    mv = np.asarray(st.move)
-    dev = deviation_maps(z, st.x0, st.y0, st.dx, dsg, hf)
-    timing.update({f"deviation_{k}": v for k, v in dev.timing_s.items()})
+    zf = np.asarray(st.z)
+    mvf = np.asarray(st.move)
+    ny, nx = zf.shape
+    k = 1
+    if analysis_nodes and ny * nx > analysis_nodes:
+        k = int(math.ceil(math.sqrt(ny * nx / analysis_nodes)))
+    z, mv, dxa = zf[::k, ::k], mvf[::k, ::k], st.dx * k
+    dev = deviation_maps(z, st.x0, st.y0, dxa, dsg, hf)
+    timing.update({f"deviation_{key}": v for key, v in dev.timing_s.items()})
     vstats, nstats = deviation_stats(dev)
     t1 = time.perf_counter()
-    gouges = find_gouges(dev, mv, moves, st.x0, st.y0, st.dx, tolerance=gouge_tol)
+    gouges = find_gouges(dev, mv, moves, st.x0, st.y0, dxa, tolerance=gouge_tol)
+    if k > 1 and gouges.worst is not None:
+        j = int(round((gouges.worst["y"] - st.y0) / st.dx))
+        i = int(round((gouges.worst["x"] - st.x0) / st.dx))
+        r = _refine(zf, mvf, st.x0, st.y0, st.dx, dsg, hf, j, i, k, "gouge")
+        if r is not None and -r[0] > gouges.worst["depth_mm"]:
+            m = int(mvf[r[2], r[3]])
+            gouges.worst.update({"x": st.x0 + r[3] * st.dx, "y": st.y0 + r[2] * st.dx,
+                                 "depth_mm": -r[0], "vertical_depth_mm": -r[1], "move": m,
+                                 "line": int(moves["line"][m]) if m >= 0 else None})
+            nstats["max_gouge"] = max(nstats["max_gouge"] or 0.0, -r[0])
+            vstats["max_gouge"] = max(vstats["max_gouge"] or 0.0, -r[1])
+    timing["gouge"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
     geom = None
     if crests:
         segs, seg_move = gcode.linearize(moves, chord_tol=chord_tol)
         geom = MoveGeometry.build(len(moves), segs, seg_move, R_m, r_m)
-    sc = analyse_scallop(dev, mv, moves, st.x0, st.y0, st.dx, dsg, hf, geom,
+    sc = analyse_scallop(dev, mv, moves, st.x0, st.y0, dxa, dsg, hf, geom,
                          margin_mm=margin, crests=crests)
     timing["scallop"] = time.perf_counter() - t1
-    # where the maxima are, for check's messages
+    # where the largest excess is, for check's messages
     if vstats["max_excess"] is not None:
         v = np.where(np.isfinite(dev.vertical), dev.vertical, -np.inf)
         j, i = np.unravel_index(int(np.argmax(v)), v.shape)
-        m = int(mv[j, i])
+        j, i = j * k, i * k
+        if k > 1:
+            r = _refine(zf, mvf, st.x0, st.y0, st.dx, dsg, hf, j, i, k, "excess")
+            if r is not None and r[0] > vstats["max_excess"]:
+                vstats["max_excess"] = r[0]
+                j, i = r[2], r[3]
+        m = int(mvf[j, i])
         vstats["max_excess_at"] = {"x": float(st.x0 + i * st.dx), "y": float(st.y0 + j * st.dx),
                                    "line": int(moves["line"][m]) if m >= 0 else None}
     rep = res.report
@@ -335,12 +387,38 @@ def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests):
     sj = sc.to_json()
     sj["max_lines"] = sorted({int(moves["line"][m]) for m in sc.max_moves if m >= 0})
     rep["scallop_mm"] = sj
-    rep["gouge"] = gouges.to_json()
-    rep["design_footprint_nodes"] = int(dev.inside.sum())
-    rep["analysis_timing_s"] = {k: round(float(v), 4) for k, v in timing.items()}
-    rep["normal_deviation_method"] = ("signed distance to the design by Newton closest point "
-                                      "on the patch from the vertical foot (|step| < 1e-12)")
+    gj = gouges.to_json()
+    if k > 1:
+        gj["cells_analysed"] = gj["cells"]
+        gj["cells"] = int(gj["cells"] * k * k)   # estimate on the full grid
+    rep["gouge"] = gj
+    rep["analysis"] = {
+        "stride": k, "dx_mm": dxa, "nodes": int(z.size),
+        "design_footprint_nodes": int(dev.inside.sum()),
+        "note": ("every node analysed" if k == 1 else
+                 f"deviation maps on every {k}th node (grid above {analysis_nodes} nodes); "
+                 "crests exact; worst gouge and largest excess refined on the full grid; "
+                 "gouge cells scaled by stride^2"),
+        "normal_deviation": ("signed distance to the design: Gauss-Newton/Newton closest point "
+                             "on the patch from the vertical foot (parameter step < 1e-9)"),
+        "timing_s": {key: round(float(v), 4) for key, v in timing.items()},
+    }
     res.dev, res.scallop, res.gouges = dev, sc, gouges
+    res.analysis_stride = k
+
+
+class _LazyIndex:
+    """``a[np.ix_(jr, ic)]`` on a coarse map addressed with full-grid indices."""
+
+    def __init__(self, a, jj, ii):
+        self.a, self.jj, self.ii = a, jj, ii
+
+    def __array__(self, dtype=None, copy=None):  # materialise only if really asked
+        return self.a[np.ix_(self.jj, self.ii)]
+
+    def __getitem__(self, key):
+        jr, ic = key
+        return self.a[np.ix_(self.jj[jr.ravel()], self.ii[ic.ravel()])]
 
 
 def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices):
@@ -352,7 +430,15 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices):
             np.savez(fh, z=np.asarray(st.z), x0=float(st.x0), y0=float(st.y0), dx=float(st.dx),
                      move=np.asarray(st.move, np.int32))
     res.files["heightmap"] = str(out / "heightmap.npz")
-    dev_vals = None if res.dev is None else res.dev.vertical
+    dev_vals = None
+    if res.dev is not None:
+        k = res.report["analysis"]["stride"]
+        dev_vals = res.dev.vertical
+        if k > 1:  # nearest analysed node for each full-grid node (mesh colours only)
+            ny, nx = np.asarray(st.z).shape
+            jj = np.minimum(np.arange(ny) // k, dev_vals.shape[0] - 1)
+            ii = np.minimum(np.arange(nx) // k, dev_vals.shape[1] - 1)
+            dev_vals = _LazyIndex(dev_vals, jj, ii)
     if mesh:
         from sim.meshout import write_mesh
         name = "machined.ply" if mesh == "ply" else "machined.stl"
@@ -362,9 +448,11 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices):
         res.files["mesh"] = str(out / name)
     if images and res.dev is not None:
         from sim.report import deviation_image, scallop_image
-        deviation_image(out / "deviation.png", res.dev, res.gouges, res.report["grid"],
+        g = dict(res.report["grid"])
+        g["dx"] = res.report["analysis"]["dx_mm"]
+        deviation_image(out / "deviation.png", res.dev, res.gouges, g,
                         res.report["deviation_mm"])
-        scallop_image(out / "scallop.png", res.dev, res.scallop, res.gouges, res.report["grid"])
+        scallop_image(out / "scallop.png", res.dev, res.scallop, res.gouges, g)
         res.files["deviation_png"] = str(out / "deviation.png")
         res.files["scallop_png"] = str(out / "scallop.png")
     if render:
@@ -379,3 +467,15 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices):
                 res.report["warnings"].append(str(w.message))
                 warnings.warn(str(w.message), RuntimeWarning)
     res.report["files"] = {k: os.path.basename(v) for k, v in res.files.items()}
+    _publish(res.files.values())
+
+
+def _publish(paths):
+    """Result files get the usual permissions (mkstemp creates them 0600)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    for p in paths:
+        try:
+            os.chmod(p, 0o666 & ~mask)
+        except OSError:
+            pass

@@ -21,12 +21,12 @@ def render_surface(path, z, x0, y0, dx, deviation=None, width: int = 1024, heigh
                    max_vertices: int = 400_000, timeout_s: float = 120.0,
                    z_exaggeration: float = 1.0) -> bool:
     """Render the height map (colours from ``deviation``, mm) to PNG ``path``; True on success."""
-    from sim.meshout import deviation_colors, grid_mesh
+    from sim.meshout import _pick, deviation_colors, grid_mesh
 
     verts, faces, (jr, ic) = grid_mesh(z, x0, y0, dx, max_vertices)
     verts[:, 2] *= z_exaggeration
     if deviation is not None:
-        cols = deviation_colors(np.asarray(deviation)[np.ix_(jr, ic)].ravel())[:, :3]
+        cols = deviation_colors(_pick(deviation, jr, ic).ravel())[:, :3]
     else:
         cols = np.full((len(verts), 3), 180, np.uint8)
     fd, tmp = tempfile.mkstemp(suffix=".npz", prefix="dexelmill_render_")

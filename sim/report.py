@@ -60,9 +60,10 @@ def save_map_png(path, data_mm, x0, y0, dx, title: str, label: str = "deviation 
     cb = fig.colorbar(im, ax=ax, shrink=0.85, extend="both")
     cb.set_label(label)
     if gm is not None and gm.any():
-        gj, gi = np.nonzero(gm)
-        ax.scatter(x0 + (gi * s + (s - 1) / 2) * dx, y0 + (gj * s + (s - 1) / 2) * dx, s=4,
-                   c="black", marker="s", linewidths=0, label="gouge")
+        ys_ = y0 + (np.arange(gm.shape[0]) * s + (s - 1) / 2) * dx
+        xs_ = x0 + (np.arange(gm.shape[1]) * s + (s - 1) / 2) * dx
+        ax.contour(xs_, ys_, gm.astype(float), levels=[0.5], colors="black", linewidths=1.2)
+        ax.plot([], [], color="black", lw=1.2, label="gouge (outline)")
     if worst:
         ax.plot([worst["x"]], [worst["y"]], marker="x", color="magenta", ms=12, mew=2.5,
                 label=f"worst gouge {worst['depth_mm'] * 1000:.1f} µm"

@@ -48,7 +48,9 @@ def scallop_closed_form(R, s, rho=None, convex=True):
         return R - math.sqrt(R * R - (s / 2) ** 2)
     th = s / (2 * rho)
     C = rho + R if convex else rho - R
-    D = C * math.cos(th) + math.sqrt(R * R - (C * math.sin(th)) ** 2)
+    root = math.sqrt(R * R - (C * math.sin(th)) ** 2)
+    # the crest lies between the centre line and the axis (convex) or beyond the centres
+    D = C * math.cos(th) - root if convex else C * math.cos(th) + root
     return D - rho if convex else rho - D
 
 

@@ -48,7 +48,7 @@ def test_report_keys(result):
     z = np.load(out / "heightmap.npz")
     assert set(z.files) >= {"z", "x0", "y0", "dx", "move"}
     assert z["z"].shape == (rep["grid"]["ny"], rep["grid"]["nx"])
-    assert z["move"].dtype == np.int32 and (z["move"] >= 0).any() and (z["move"] == -1).any()
+    assert z["move"].dtype == np.int32 and (z["move"] >= 0).mean() > 0.9
 
 
 @pytest.mark.parametrize("name", ["deviation.png", "scallop.png"])
