@@ -50,13 +50,28 @@ class Profile:
 
     @property
     def fit_error(self) -> float:
-        """Largest |R_fit(x) - R(x)| of ``bezier_segments`` (dense sampling), mm."""
-        err = 0.0
-        t = np.linspace(0, 1, 201)
-        B = np.stack([(1 - t) ** 3, 3 * t * (1 - t) ** 2, 3 * t ** 2 * (1 - t), t ** 3], 1)
-        for c in self.bezier_segments():
+        """Largest |R_fit(x) - R(x)| of ``bezier_segments``, mm (dense sampling of each
+        segment, the worst sample refined by a bounded 1-D maximisation)."""
+        if getattr(self, "_fit_error", None) is not None:
+            return self._fit_error
+        from scipy.optimize import minimize_scalar
+
+        def dev(c, t):
+            t = np.atleast_1d(t)
+            B = np.stack([(1 - t) ** 3, 3 * t * (1 - t) ** 2, 3 * t ** 2 * (1 - t), t ** 3], 1)
             xy = B @ c
-            err = max(err, float(np.max(np.abs(xy[:, 1] - self.R(xy[:, 0])))))
+            return np.abs(xy[:, 1] - self.R(xy[:, 0]))
+
+        err = 0.0
+        t = np.linspace(0, 1, 401)
+        for c in self.bezier_segments():
+            e = dev(c, t)
+            i = int(np.argmax(e))
+            lo, hi = t[max(i - 1, 0)], t[min(i + 1, t.size - 1)]
+            r = minimize_scalar(lambda s: -dev(c, s)[0], bounds=(lo, hi), method="bounded",
+                                options=dict(xatol=1e-12))
+            err = max(err, float(e[i]), float(-r.fun))
+        self._fit_error = err
         return err
 
 
