@@ -107,6 +107,7 @@ class Interpreter:
         self.tools_used = []
         self.retract_r = True                # G99 (R plane) is LinuxCNC's start-up mode
         self.cycle_r = self.cycle_cc = self.cycle_p = self.cycle_q = None
+        self.cycle_il = None
         self.dwell = 0.0
         self.params = {}
         self.named = {}
@@ -131,6 +132,7 @@ class Interpreter:
         ci = 0
         i = 0
         ncx = len(complex_idx)
+        self.eof_line = max(nlines, 1)
         while i < nlines and not self.ended:
             while ci < ncx and complex_idx[ci] < i:
                 ci += 1
@@ -143,10 +145,8 @@ class Interpreter:
             self._line(raw_lines[i], i + 1)
             i += 1
         if not self.ended:
-            last = max(nlines, 1)
-            msg = ("file ended with no percent sign" if self.percent_mode
-                   else "file ended with no percent sign or program end (M2/M30)")
-            self._record_error(GcodeError(msg, self.file, last, None))
+            self._record_error(GcodeError("file ended with no program end (M2/M30)",
+                                          self.file, self.eof_line, None))
         self._flush()
         if self.errors:
             first = self.errors[0]
@@ -171,10 +171,11 @@ class Interpreter:
             if b.deleted:
                 return
             if b.percent:
-                if self.percent_mode:
+                if self.percent_mode:           # the closing '%' ends the program
                     self.ended = True
                     return
-                raise BlockError("'%' is only allowed on the first and the last line", 0)
+                raise BlockError("bad character '%' used (a '%' line is only allowed "
+                                 "first and last)", 0)
             if self.skip_sub is not None:
                 if b.oword and re.match(rf"O{re.escape(self.skip_sub)}ENDSUB", b.oword):
                     self.skip_sub = None
@@ -426,10 +427,7 @@ class Interpreter:
             if new != self.scale:
                 k = self.scale / new
                 self.cur = [v * k for v in self.cur]
-                for attr in ("cycle_r", "cycle_cc"):
-                    if getattr(self, attr) is not None:
-                        setattr(self, attr, getattr(self, attr) * k)
-                self.feed *= k
+                self.feed *= k      # (LinuxCNC keeps the canned-cycle R/Z numbers as they are)
                 self.scale = new
         # 13-14. cutter comp (G40 only) and tool length (no effect on the tip path)
         # 15. coordinate system
@@ -478,10 +476,12 @@ class Interpreter:
                 pass                                   # unsupported motion, lenient: skipped
             elif mot == 800:
                 self.motion = None
+                self.cycle_il = None
             else:
                 if mot in CYCLES:
                     self._cycle(mot, words, groups)
                 else:
+                    self.cycle_il = None
                     self._motion(mot, words, g53, groups)
                 self.motion = mot
         # 21. stops
@@ -490,6 +490,8 @@ class Interpreter:
             self.ended = True
 
     def _check_words(self, words, g0, mot, groups):
+        if mot == -1:
+            return                              # unsupported motion (lenient): words unused
         arc = mot in (20, 30)
         cyc = mot in CYCLES
         for letter in "IJK":
@@ -539,7 +541,7 @@ class Interpreter:
         cur = self.cur
         if ln in words:
             raise BlockError(f"{ln} word given for arc in the G{self.plane} plane", words[ln][1])
-        if AXES[a] not in words and AXES[b] not in words:
+        if "R" in words and AXES[a] not in words and AXES[b] not in words:
             raise BlockError(f"{AXES[a]} and {AXES[b]} words missing for arc in the "
                              f"G{self.plane} plane", pos)
         p = 1
@@ -649,7 +651,10 @@ class Interpreter:
             if q <= 0:
                 raise BlockError("negative or zero Q value used", words.get("Q", (0, pos))[1])
         cur = self.cur
-        old_cc = cur[n]
+        current_cc = cur[n]
+        if self.cycle_il is None:               # LinuxCNC's initial level (cycle_il)
+            self.cycle_il = current_cc
+        old_cc = self.cycle_il
         if self.absolute:
             inc_a = inc_b = 0.0
             r = rword
@@ -672,16 +677,20 @@ class Interpreter:
 
         if old_cc < r:
             self._emit(RAPID, pt(cur[a], cur[b], r))
-            old_cc = r
+            old_cc = current_cc = r
         clear_cc = r if self.retract_r else old_cc
         feed = self.feed * self.scale
         delta_fast = G83_RAPID_DELTA_INCH * (MM_PER_INCH if self.scale == 1.0 else 1.0)
-        for _ in range(reps):
+        for rep in range(reps):
             aa += inc_a
             bb += inc_b
-            self._emit(RAPID, pt(aa, bb, old_cc))
-            if old_cc != r:
+            if rep == 0 and current_cc > r:
+                self._emit(RAPID, pt(aa, bb, current_cc))
                 self._emit(RAPID, pt(aa, bb, r))
+            else:
+                self._emit(RAPID, pt(aa, bb, clear_cc))
+                if clear_cc > r:
+                    self._emit(RAPID, pt(aa, bb, r))
             if mot == 810:
                 self._emit(LINEAR, pt(aa, bb, cc), feed=feed)
                 self._emit(RAPID, pt(aa, bb, clear_cc))
@@ -702,15 +711,11 @@ class Interpreter:
             elif mot == 850:
                 self._emit(LINEAR, pt(aa, bb, cc), feed=feed)
                 self._emit(LINEAR, pt(aa, bb, r), feed=feed)
-                if clear_cc != r:
-                    self._emit(RAPID, pt(aa, bb, clear_cc))
+                self._emit(RAPID, pt(aa, bb, clear_cc))
             elif mot == 890:
                 self._emit(LINEAR, pt(aa, bb, cc), feed=feed)
                 self.dwell += p
-                self._emit(LINEAR, pt(aa, bb, r), feed=feed)
-                if clear_cc != r:
-                    self._emit(RAPID, pt(aa, bb, clear_cc))
-            old_cc = clear_cc
+                self._emit(LINEAR, pt(aa, bb, clear_cc), feed=feed)
         self.cur = pt(aa, bb, clear_cc)
         self.cycle_r = rword
         self.cycle_cc = zword

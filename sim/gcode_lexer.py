@@ -222,7 +222,7 @@ class Reader:
         if text == "%":
             b.percent = True
             return b
-        if _SIMPLE_WORDS.fullmatch(text, i):
+        if text[i] != "O" and _SIMPLE_WORDS.fullmatch(text, i):
             for m in _SIMPLE_WORD.finditer(text, i):
                 self._store(b, m.group(1), float(m.group(2)), m.start(), first=(m.start() == i))
             return b
@@ -291,6 +291,10 @@ class Reader:
             return self._param_value()
         if c.isalpha():
             return self._unary()
+        if c in "+-" and i + 1 < len(s) and (s[i + 1] in "#[" or s[i + 1].isalpha()):
+            self.i += 1                      # LinuxCNC accepts a sign before #1, [..], SIN[..]
+            v = self._real()
+            return -v if c == "-" else v
         m = _NUMBER.match(s, i)
         if not m:
             raise BlockError("bad number format", i)
