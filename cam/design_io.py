@@ -58,7 +58,8 @@ def _parse_patch(k: int, pd, fname: str, scale: float) -> BezierPatch:
                 if not _is_number(v):
                     raise err(f"points[{i}][{j}]: coordinate {c} is not a number ({json.dumps(v)[:20]})")
                 if not math.isfinite(v):
-                    raise err(f"points[{i}][{j}]: coordinate {c} is {v} (must be finite)")
+                    what = "NaN" if math.isnan(v) else "infinite"
+                    raise err(f"points[{i}][{j}]: coordinate {c} is {what} (must be finite)")
     if rows < 2 or cols < 2:
         raise err(f"a patch needs at least 2 x 2 control points, got {rows} x {cols}")
     deg = pd.get("degree")
