@@ -139,6 +139,7 @@ def _build(real_name: str):
               bptr: ti.types.ndarray(dtype=ti.i32, ndim=1),
               bseg: ti.types.ndarray(dtype=ti.i32, ndim=1),
               evals: ti.types.ndarray(dtype=ti.i64, ndim=1),
+              removed: ti.types.ndarray(dtype=real, ndim=1),
               nx: ti.i32, ny: ti.i32, ncb: ti.i32, cblock: ti.i32, band: ti.i32,
               dx: real, R: real, rc: real, kind: ti.template()):
         R2 = R * R
@@ -232,6 +233,7 @@ def _build(real_name: str):
                                     Q0 = segf[s, 15]
                                     cw2 = c1b * c1b
                                     qw = ti.cast(-1.0, real)
+                                    rem = ti.cast(0.0, real)
                                     for i in range(i0, i1 + 1):
                                         xl = ti.cast(i - ic, real) * dx - fx
                                         u = xl * ex + yl * ey
@@ -299,9 +301,13 @@ def _build(real_name: str):
                                                     ee = ti.min(ti.max(ti.sqrt(r2c) - a, 0.0), rc)
                                                     hh = rc - ti.sqrt(ti.max(rc2 - ee * ee, 0.0))
                                                     val = z0 + m * (u - sc) + hh
-                                        if val < z[j, i]:
+                                        zo = z[j, i]
+                                        if val < zo:
+                                            rem = ti.max(rem, zo - val)
                                             z[j, i] = val
                                             mv[j, i] = mid
+                                    if rem > 0:
+                                        ti.atomic_max(removed[s], rem)
             evals[task] = nev
 
     return sweep
@@ -409,20 +415,23 @@ def _launch(z, move, x0, y0, dx, segments, seg_move, R, r, kind):
     ncb = (nx + cblock - 1) // cblock
     rowmax = np.empty((ny, (nx + CHUNK - 1) // CHUNK), z.dtype)
     evals = np.zeros(ny * ncb, np.int64)
-    _kernel(real_name)(z, move, rowmax, segf, segi, bptr, bseg, evals, nx, ny, ncb, cblock, BAND,
-                       dx, R, r, kind)
-    return int(evals.sum()), n_in
+    rem = np.zeros(len(segf), z.dtype)
+    _kernel(real_name)(z, move, rowmax, segf, segi, bptr, bseg, evals, rem, nx, ny, ncb, cblock,
+                       BAND, dx, R, r, kind)
+    return int(evals.sum()), n_in, rem
 
 
 def sweep_segments(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch="cpu",
-                   progress=None) -> None:
+                   progress=None, removed=None) -> None:
     """Lower ``z`` in place to the envelope of the tool swept along ``segments``; set ``move``.
 
     ``z``: (ny, nx) float32/float64 C-contiguous (computations in that precision);
     ``move``: (ny, nx) int32; nodes at (x0 + i dx, y0 + j dx); ``segments`` (N, 2, 3) tool-tip
     positions in mm; ``seg_move`` (N,) int (the move index written into ``move``);
     ``radius`` R, ``corner`` r (r >= R ball, r <= 0 flat).  ``progress``: optional callable
-    receiving the number of segments done after each launch.
+    receiving the number of segments done after each launch.  ``removed``: optional float
+    array (N,) that receives, per segment, the largest depth of material it removed when it
+    was applied (0 where it removed nothing) -- used to flag rapids that cut.
     """
     if z.dtype not in (np.float32, np.float64) or z.ndim != 2 or not z.flags.c_contiguous:
         raise ValueError("z must be a C-contiguous 2-D float32 or float64 array")
@@ -453,8 +462,10 @@ def sweep_segments(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch
     n_in = 0
     launches = 0
     for b in range(0, len(segments), BATCH):
-        ev, ni = _launch_any(zt, mt, z.shape, z.dtype, x0, y0, dx, segments[b:b + BATCH],
-                             seg_move[b:b + BATCH], R, r, kind)
+        ev, ni, rem = _launch_any(zt, mt, z.shape, z.dtype, x0, y0, dx, segments[b:b + BATCH],
+                                  seg_move[b:b + BATCH], R, r, kind)
+        if removed is not None:
+            removed[b:b + len(rem)] = rem
         total_evals += ev
         n_in += ni
         launches += 1
@@ -480,9 +491,10 @@ def _launch_any(zt, mt, shape, dtype, x0, y0, dx, segments, seg_move, R, r, kind
     ncb = (nx + cblock - 1) // cblock
     rowmax = np.empty((ny, (nx + CHUNK - 1) // CHUNK), dtype)
     evals = np.zeros(ny * ncb, np.int64)
-    _kernel(real_name)(zt, mt, rowmax, segf, segi, bptr, bseg, evals, nx, ny, ncb, cblock, BAND,
-                       dx, R, r, kind)
-    return int(evals.sum()), n_in
+    rem = np.zeros(len(segf), dtype)
+    _kernel(real_name)(zt, mt, rowmax, segf, segi, bptr, bseg, evals, rem, nx, ny, ncb, cblock,
+                       BAND, dx, R, r, kind)
+    return int(evals.sum()), n_in, rem
 
 
 __all__ = ["sweep_segments", "init", "timings", "last_stats"]

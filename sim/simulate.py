@@ -1,0 +1,156 @@
+"""Drive the swept-tool kernels along a program: moves -> straight segments -> height map.
+
+``simulate(moves, tools, stock, arch="cpu", chord_tol=1e-3, progress=True) -> SimResult``
+
+* ``moves``: a ``sim.gcode.MOVE_DTYPE`` array (tool-tip positions, machine mm);
+* ``tools``: one ``Cutter`` for every move, or ``{T number: Cutter}`` chosen per move by its
+  ``tool`` field (a one-tool table also covers moves before any T word);
+* ``stock``: a ``sim.stock.Stock``, lowered in place (``z`` and ``move`` provenance, the index
+  of the move in ``moves``; ties -> the lowest index).
+
+Arcs are linearised by ``sim.gcode.linearize`` with chord error <= ``chord_tol`` (mm); the
+simulated surface then differs from the exact arc sweep by at most ``chord_tol`` times the
+largest slope of the tool surface where it is the envelope (<= chord_tol for vertical chord
+offsets, e.g. G18/G19 arcs; for XY arcs, chord_tol times the local slope of the cut).  Lines
+are exact.  Rapids are swept too (material they remove stays removed); every rapid that removes
+more than ``collision_tol`` mm of material is reported in ``SimResult.collisions`` with its
+source line.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cam.errors import InputError
+
+
+@dataclass
+class SimResult:
+    stock: object
+    segments: int = 0
+    evals: int = 0
+    collisions: list = field(default_factory=list)   # [{"move", "line", "depth_mm", "tool"}]
+    warnings: list = field(default_factory=list)
+    timing_s: dict = field(default_factory=dict)     # linearize, taichi_init, compile, sweep, total
+    arch: str = "cpu"
+    precision: str = "f64"
+
+    def to_json(self) -> dict:
+        return {"segments": self.segments, "node_evaluations": self.evals,
+                "collisions": self.collisions, "arch": self.arch, "precision": self.precision,
+                "timing_s": self.timing_s}
+
+
+def _cutters_per_move(moves, tools):
+    """(list of distinct cutters, index per move into it or -1 if none)."""
+    from sim.tools import Cutter
+    n = len(moves)
+    if isinstance(tools, Cutter):
+        return [tools], np.zeros(n, np.int64)
+    if not isinstance(tools, dict) or not tools:
+        raise InputError("no tool given")
+    keys = sorted(tools)
+    distinct = []
+    slot = {}
+    for k in keys:
+        c = tools[k]
+        if c not in distinct:
+            distinct.append(c)
+        slot[k] = distinct.index(c)
+    idx = np.full(n, -1, np.int64)
+    tn = moves["tool"]
+    for k in keys:
+        idx[tn == k] = slot[k]
+    if len(tools) == 1:
+        idx[tn < 0] = 0
+    return distinct, idx
+
+
+def simulate(moves, tools, stock, arch="cpu", chord_tol=1e-3, progress=True, *,
+             collision_tol=1e-4, rapids=True) -> SimResult:
+    """Sweep every move's tool through ``stock`` (see the module docstring)."""
+    from sim.gcode import linearize
+    from sim.progress import Progress
+    from kernels import sweep as K
+
+    t_all = time.perf_counter()
+    timing = {}
+    moves = np.asarray(moves)
+    res = SimResult(stock=stock)
+    if len(moves) == 0:
+        res.warnings.append("program has no moves")
+        return res
+    cutters, cidx = _cutters_per_move(moves, tools)
+    feed = moves["kind"] != 0
+    missing = feed & (cidx < 0)
+    if missing.any():
+        k = int(np.flatnonzero(missing)[0])
+        raise InputError(f"cutting move with tool T{int(moves['tool'][k])}, which the tool "
+                         "table does not define", line=int(moves["line"][k]))
+    if (~feed & (cidx < 0)).any():
+        res.warnings.append("some rapids have no tool defined; they were not checked for "
+                            "collisions")
+
+    t0 = time.perf_counter()
+    segs, seg_move = linearize(moves, chord_tol=chord_tol)
+    timing["linearize"] = time.perf_counter() - t0
+    seg_move = np.asarray(seg_move, np.int64)
+    seg_tool = cidx[seg_move]
+    use = seg_tool >= 0
+    if not rapids:
+        use &= feed[seg_move]
+
+    t0 = time.perf_counter()
+    K.init(arch)
+    timing["taichi_init"] = K.timings()["init_s"]
+    compile0 = K.timings()["compile_s"]
+    res.arch = K.timings()["arch"]
+    res.precision = "f32" if stock.z.dtype == np.float32 else "f64"
+
+    # consecutive runs of the same cutter, in program order
+    sel = np.flatnonzero(use)
+    removed = np.zeros(len(segs))
+    evals = 0
+    with Progress("sweep", max(len(sel), 1), enabled=None if progress else False) as bar:
+        if len(sel):
+            tl = seg_tool[sel]
+            cuts = np.flatnonzero(np.diff(tl)) + 1
+            for part in np.split(sel, cuts):
+                c = cutters[int(seg_tool[part[0]])]
+                rem = np.zeros(len(part), stock.z.dtype)
+                K.sweep_segments(stock.z, stock.move, stock.x0, stock.y0, stock.dx, segs[part],
+                                 seg_move[part].astype(np.int32), c.radius, c.corner, arch=arch,
+                                 progress=bar.update, removed=rem)
+                removed[part] = rem
+                evals += K.last_stats().get("evals", 0)
+    t_sweep = time.perf_counter() - t0
+    timing["compile"] = K.timings()["compile_s"] - compile0
+    timing["sweep"] = t_sweep - timing["compile"]
+    if math.isfinite(stock.bottom):
+        np.maximum(stock.z, stock.z.dtype.type(stock.bottom), out=stock.z)
+
+    # rapids that removed material
+    rap = ~feed[seg_move] & (removed > collision_tol)
+    if rap.any():
+        per_move = {}
+        for s in np.flatnonzero(rap):
+            m = int(seg_move[s])
+            per_move[m] = max(per_move.get(m, 0.0), float(removed[s]))
+        for m, depth in sorted(per_move.items()):
+            res.collisions.append({"move": m, "line": int(moves["line"][m]),
+                                   "depth_mm": depth, "tool": int(moves["tool"][m])})
+        lines = ", ".join(str(c["line"]) for c in res.collisions[:10])
+        more = "" if len(res.collisions) <= 10 else f" (+{len(res.collisions) - 10} more)"
+        res.warnings.append(f"{len(res.collisions)} rapid move(s) cut material: line(s) "
+                            f"{lines}{more}")
+    res.segments = int(use.sum())
+    res.evals = int(evals)
+    timing["total"] = time.perf_counter() - t_all
+    res.timing_s = {k: round(float(v), 6) for k, v in timing.items()}
+    return res
+
+
+__all__ = ["simulate", "SimResult"]

@@ -1,0 +1,89 @@
+"""simulate(): moves -> segments -> kernels, per-move tools, rapid collisions; the CLI."""
+import json
+
+import numpy as np
+import pytest
+
+from cam.errors import InputError
+from kernels.sweep import sweep_segments
+from sim.gcode import linearize, parse_string
+from sim.simulate import simulate
+from sim.stock import Stock
+from sim.tools import BallCutter, FlatCutter, parse_tool_spec
+
+PROG = """G21 G90 G17
+T5 M6
+G0 X0 Y0 Z5
+G1 Z-1 F200
+G1 X10 Y2 Z-1.5
+G3 X14 Y6 I0 J4
+G18 G2 X20 Z-1.5 I3 K0
+G17 G0 Z5
+G0 X2 Y10
+G0 Z-0.7
+G0 X4 Y12
+G0 Z5
+M2
+"""
+
+
+def _stock():
+    return Stock.box(-5, -5, -3, 25, 15, 0, 0.1)
+
+
+def test_simulate_matches_kernel_and_flags_rapid_collisions():
+    prog = parse_string(PROG)
+    st = _stock()
+    res = simulate(prog.moves, BallCutter(5), st, progress=False)
+    segs, sm = linearize(prog.moves, 1e-3)
+    z = np.full_like(st.z, 0.0)
+    mv = np.full(z.shape, -1, np.int32)
+    sweep_segments(z, mv, st.x0, st.y0, st.dx, segs, sm, 2.5, 2.5)
+    assert z.min() < -3.0                # the G18 arc dips below the stock bottom ...
+    z = np.maximum(z, -3.0)              # ... where the stock is cut through
+    assert np.array_equal(z, st.z) and np.array_equal(mv, st.move)
+    lines = [c["line"] for c in res.collisions]
+    assert lines == [10, 11]            # the plunging rapid and the rapid through the stock
+    assert res.collisions[0]["depth_mm"] == pytest.approx(0.7)
+    assert st.z.min() == -3.0
+    assert set(np.unique(st.move)) <= set(range(-1, len(prog.moves)))
+    assert {"linearize", "taichi_init", "compile", "sweep", "total"} <= set(res.timing_s)
+    assert res.evals > 0 and res.segments == len(segs)
+
+
+def test_tool_table_per_move_and_bottom():
+    prog = parse_string("G21 G90\nT1 M6\nG0 X0 Y0 Z1\nG1 Z-2.5 F100\nG1 X8\nG0 Z1\nT5 M6\n"
+                        "G0 Z1\nG0 X0 Y8\nG1 Z-1 F100\nG1 X8\nG0 Z5\nM2\n")
+    st = Stock.box(-5, -5, -2, 15, 15, 0, 0.1)
+    res = simulate(prog.moves, {1: FlatCutter(4), 5: BallCutter(5)}, st, progress=False)
+    j = int(round((0 - st.y0) / st.dx))
+    row = st.z[j, int(round(2 / 0.1)) + 50:int(round(6 / 0.1)) + 50]
+    assert np.all(row == -2.0)          # flat cut through the bottom: clamped to the stock bottom
+    j = int(round((8 - st.y0) / st.dx))
+    i = int(round((4 - st.x0) / st.dx))
+    assert st.z[j, i] == pytest.approx(-1.0)
+    jj = int(round((8 + 1.5 - st.y0) / st.dx))
+    assert st.z[jj, i] == pytest.approx(-1 + 2.5 - np.sqrt(2.5 ** 2 - 1.5 ** 2))
+    assert res.collisions == []
+    with pytest.raises(InputError):
+        simulate(prog.moves, {1: FlatCutter(4)}, _stock(), progress=False)
+
+
+def test_cli_simulate_writes_outputs(tmp_path):
+    from sim.cli import main
+    p = tmp_path / "p.nc"
+    p.write_text(PROG)
+    out = tmp_path / "out"
+    rc = main(["simulate", str(p), "--tool", "ball:d=5", "--stock=-5,-5,-3:25,15,0",
+               "--resolution", "0.25", "--out", str(out)])
+    assert rc == 0
+    with np.load(out / "heightmap.npz") as f:
+        assert {"z", "x0", "y0", "dx", "move"} <= set(f.files)
+        z = f["z"]
+        assert z.shape == (81, 121) and float(f["dx"]) == 0.25 and f["move"].dtype == np.int32
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["grid"] == {"x0": -5.0, "y0": -5.0, "dx": 0.25, "nx": 121, "ny": 81}
+    assert rep["moves"]["total"] == len(parse_string(PROG).moves)
+    assert {"parse", "sweep", "total"} <= set(rep["timing_s"])
+    assert [c["line"] for c in rep["rapid_collisions"]] == [10, 11]
+    assert main(["simulate", str(p), "--tool", "cone:d=5", "--out", str(out)]) == 2
