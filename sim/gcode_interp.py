@@ -17,6 +17,7 @@ import re
 import numpy as np
 
 from sim.gcode_lexer import BlockError, GcodeError, Reader, column_of
+from sim.gcode_scan import scan
 
 MOVE_DTYPE = np.dtype([
     ("kind", "i1"), ("start", "f8", (3,)), ("end", "f8", (3,)), ("center", "f8", (3,)),
@@ -66,10 +67,6 @@ UNSUPPORTED_M = {70: "modal state save", 71: "modal state invalidate", 72: "moda
 # plane -> (first axis, second axis, normal axis), offset letters (LinuxCNC's arc order)
 PLANES = {17: (0, 1, 2, "I", "J", "K"), 18: (2, 0, 1, "K", "I", "J"), 19: (1, 2, 0, "J", "K", "I")}
 AXES = "XYZ"
-_num = r"[-+]?(?:\d+\.?\d*|\.\d+)"
-FAST_LINE = re.compile(
-    rf"^(?:N\d+)?(?:G0*([01]))?(?:X({_num}))?(?:Y({_num}))?(?:Z({_num}))?"
-    rf"(?:F(\d+\.?\d*|\.\d+))?$|^(.+)$", re.M)
 FAST_MIN_RUN = 12
 
 
@@ -228,29 +225,7 @@ class Interpreter:
 
     # ------------------------------------------------------------------ fast path
     def _fast_columns(self, text, nlines):
-        norm = text.translate({32: None, 9: None, 13: None, 11: None, 12: None}).upper()
-        found = FAST_LINE.findall(norm)
-        # findall yields one tuple per line (the second alternative needs >= 1 char, the
-        # first matches empty lines), so the list lines up with the raw lines
-        if len(found) < nlines:
-            found += [("", "", "", "", "", "x")] * (nlines - len(found))
-        cols = list(zip(*found[:nlines])) if nlines else [()] * 6
-        out = {"complex": [k for k, c in enumerate(cols[5]) if c]}
-        n = nlines
-        g = np.array(cols[0]) if n else np.zeros(0, "U1")
-        gc = np.full(n, -1, np.int8)
-        if n:
-            gc[g == "0"] = 0
-            gc[g == "1"] = 1
-        out["g"] = gc
-        for key, col in zip("XYZF", cols[1:5]):
-            a = np.array(col) if n else np.zeros(0, "U1")
-            present = a != "" if n else np.zeros(0, bool)
-            v = np.zeros(n)
-            if n and present.any():
-                v[present] = a[present].astype(np.float64)
-            out[key] = (present, v)
-        return out
+        return scan(text, nlines)
 
     def _fast_run(self, fast, i, j):
         """Execute plain blocks i..j-1 (0-based line indices) at once; returns how many were

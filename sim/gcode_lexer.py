@@ -390,6 +390,9 @@ class Reader:
     def _apply(self, op, a, b):
         try:
             return float(_binop(op, a, b))
+        except BlockError as exc:
+            exc.pos = self.i if exc.pos is None else exc.pos
+            raise
         except (OverflowError, ValueError, ZeroDivisionError, TypeError):
             raise BlockError(f"arithmetic error in '{op}'", self.i) from None
 
