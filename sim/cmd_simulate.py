@@ -1,7 +1,10 @@
 """``dexelmill simulate``: sweep the tool through stock along a G-code program.
 
 Writes ``heightmap.npz`` (z, x0, y0, dx, move) and ``report.json`` (grid, moves, path lengths,
-machining time, timings; with ``--design`` also the deviation/scallop analysis) to ``--out``.
+machining time, timings) to ``--out``; with ``--design`` also the deviation / normal deviation /
+scallop / gouge analysis, ``deviation.png``, ``scallop.png``, ``machined.ply`` (deviation
+colours) and a 3-D render ``render.png``.  (First version by the issue-4 work; design analysis,
+--initial, images and progress added with issue 5.)
 """
 from __future__ import annotations
 
@@ -13,9 +16,16 @@ def add_arguments(p) -> None:
     g.add_argument("--tool", metavar="SPEC", help="tool spec, e.g. ball:d=5, flat:d=6, bull:d=10,r=1")
     g.add_argument("--tools", metavar="TABLE", help="tool table (JSON or LinuxCNC .tbl)")
     p.add_argument("--stock", default="auto", metavar="X0,Y0,Z0:X1,Y1,Z1|auto",
-                   help="stock box in mm (default auto: the moves' or design's extent + R)")
+                   help="stock box in mm (default auto: the design's footprint + tool radius, "
+                        "top at its highest point + --clearance; without a design the feed "
+                        "moves' extent + R)")
+    p.add_argument("--clearance", type=float, default=1.0, metavar="MM",
+                   help="auto stock: material above the highest design point (default 1 mm)")
+    p.add_argument("--initial", metavar="HEIGHTMAP.npz",
+                   help="continue from an earlier run's heightmap.npz (e.g. roughing, then "
+                        "finishing); its grid replaces --stock/--resolution")
     p.add_argument("--resolution", type=float, metavar="MM",
-                   help="node spacing in mm (default: about 10^7 nodes)")
+                   help="node spacing in mm (default: about 10^7 nodes, stated in the report)")
     p.add_argument("--out", default="out/simulate", metavar="DIR", help="output folder")
     p.add_argument("--tcp", choices=("tip", "center"), default="tip",
                    help="programmed point: tool tip (default) or ball/corner centre")
@@ -25,6 +35,13 @@ def add_arguments(p) -> None:
                    help="chord tolerance for linearising arcs (default 0.001 mm)")
     p.add_argument("--margin", type=float, default=0.0, metavar="MM",
                    help="with --design: boundary margin excluded from the scallop analysis")
+    p.add_argument("--gouge-tol", type=float, default=1e-3, metavar="MM",
+                   help="with --design: a node gouges when it is deeper than this (default "
+                        "0.001 mm)")
+    p.add_argument("--mesh", choices=("ply", "stl", "none"), default="ply",
+                   help="machined surface mesh: ply with deviation colours (default), stl, none")
+    p.add_argument("--no-images", action="store_true", help="skip deviation.png / scallop.png")
+    p.add_argument("--no-render", action="store_true", help="skip the 3-D render (render.png)")
 
 
 def run_pipeline(args, quiet: bool = False) -> dict:
@@ -38,10 +55,20 @@ def run_pipeline(args, quiet: bool = False) -> dict:
         raise InputError(f"--resolution must be positive, got {args.resolution:g}")
     if not args.chord_tol > 0:
         raise InputError("--chord-tol must be positive")
+    for name in ("margin", "gouge_tol", "clearance"):
+        if getattr(args, name, 0.0) < 0:
+            raise InputError(f"--{name.replace('_', '-')} must be >= 0")
+    mesh = getattr(args, "mesh", "ply")
     return pipeline.run(args.program, design=args.design, tool=args.tool, tools=args.tools,
                         stock=args.stock, out_dir=args.out, resolution=args.resolution,
                         tcp=args.tcp, arch=args.arch, margin=args.margin,
-                        chord_tol=args.chord_tol, progress=not quiet)
+                        chord_tol=args.chord_tol, progress=not quiet,
+                        initial=getattr(args, "initial", None),
+                        clearance=getattr(args, "clearance", 1.0),
+                        gouge_tolerance=getattr(args, "gouge_tol", 1e-3),
+                        mesh=None if mesh == "none" else mesh,
+                        images=not getattr(args, "no_images", False),
+                        render=not getattr(args, "no_render", False))
 
 
 def run(args) -> int:
@@ -49,7 +76,21 @@ def run(args) -> int:
     g = rep["grid"]
     t = rep.get("timing_s", {})
     print(f"simulated {rep['moves']['total']} moves on {g['nx']} x {g['ny']} nodes "
-          f"(dx {g['dx']:g} mm) in {t.get('sweep', 0):.2f} s; results in {args.out}")
+          f"(dx {g['dx']:g} mm) in {t.get('total', 0):.2f} s (sweep {t.get('sweep', 0):.2f} s); "
+          f"results in {args.out}")
+    if "scallop_mm" in rep:
+        sc, gg, dv = rep["scallop_mm"], rep["gouge"], rep["deviation_mm"]
+        w = gg.get("worst")
+        print(f"scallop max {_um(sc.get('max'))}, p99 {_um(sc.get('p99'))}; excess max "
+              f"{_um(dv.get('max_excess'))}; gouge "
+              + (f"max {_um(w['depth_mm'])} at x={w['x']:.3f} y={w['y']:.3f} (line {w['line']}), "
+                 f"{gg['cells']} cells" if w else "none"))
+    for c in rep.get("rapid_collisions", [])[:10]:
+        print(f"collision: rapid at line {c.get('line')} cuts {c.get('depth_mm', 0):.3f} mm")
     for w in rep.get("warnings", []):
         print(f"warning: {w}")
     return 0
+
+
+def _um(v):
+    return "n/a" if v is None else f"{v * 1000:.1f} µm"

@@ -22,7 +22,7 @@ DEFAULT_NODES = 1.0e7
 # than this are analysed on every k-th node (k = ceil(sqrt(nodes / ANALYSIS_NODES))), with the
 # crests still reconstructed exactly and the worst gouge / largest excess refined on the full
 # grid around the sampled extreme.
-ANALYSIS_NODES = 1_500_000
+ANALYSIS_NODES = 600_000
 
 
 @dataclass
@@ -247,6 +247,10 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
         "warnings": list(getattr(prog, "warnings", []) or []),
     }
     report["rapid_collisions"] = _collisions(simres, moves)
+    if hasattr(simres, "to_json"):
+        sj = simres.to_json()
+        sj.pop("collisions", None)
+        report["simulation"] = sj
     for w in _sim_warnings(simres):
         report["warnings"].append(w)
 

@@ -52,8 +52,7 @@ def save_map_png(path, data_mm, x0, y0, dx, title: str, label: str = "deviation 
     ny, nx = data.shape
     extent = (x0 - dx / 2, x0 + (nx - 0.5) * dx, y0 - dx / 2, y0 + (ny - 0.5) * dx)
     fig, ax = plt.subplots(figsize=FIG_SIZE_IN, dpi=FIG_DPI)
-    cmap = matplotlib.colormaps["RdBu_r"].copy()
-    cmap.set_bad("#d9d9d9")
+    cmap = matplotlib.colormaps["RdBu_r"].with_extremes(bad="#d9d9d9")
     im = ax.imshow(np.ma.masked_invalid(um), origin="lower", extent=extent, cmap=cmap,
                    norm=TwoSlopeNorm(0.0, -vlim_um, vlim_um), interpolation="nearest",
                    aspect="equal")

@@ -316,13 +316,22 @@ def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
         c = reconstruct_crests(move_map, region, x0, y0, dx, geom)
         ncrest = int(c.x.size)
         if ncrest:
-            d, _ = signed_distance_points(design, heightfield, c.x, c.y, c.z)
-            if np.isfinite(d).any():
-                kc = int(np.nanargmax(d))
-                if d[kc] > best:
-                    best = float(d[kc])
-                    best_xy = (float(c.x[kc]), float(c.y[kc]))
-                    best_moves = (int(c.move_a[kc]), int(c.move_b[kc]))
+            # the normal distance of a point above the surface never exceeds its vertical
+            # offset, so only crests whose vertical excess beats the node maximum need the
+            # (costlier) closest-point computation
+            q = heightfield.query(c.x, c.y)
+            vert = c.z - np.where(np.asarray(q.inside, bool), np.asarray(q.z, float), np.nan)
+            with np.errstate(invalid="ignore"):
+                cand = np.nonzero(vert > best)[0]
+            if cand.size:
+                d, _ = signed_distance_points(design, heightfield, c.x[cand], c.y[cand],
+                                              c.z[cand])
+                if np.isfinite(d).any():
+                    kc = int(np.nanargmax(d))
+                    if d[kc] > best:
+                        best = float(d[kc])
+                        best_xy = (float(c.x[cand][kc]), float(c.y[cand][kc]))
+                        best_moves = (int(c.move_a[cand][kc]), int(c.move_b[cand][kc]))
     return ScallopResult(smap, region, best, best_xy, node_max, best_moves, float(vals.mean()),
                          float(np.sqrt(np.mean(vals * vals))), float(np.percentile(vals, 99)),
                          ncrest, float(margin_mm))

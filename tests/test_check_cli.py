@@ -28,7 +28,8 @@ def job(tmp_path_factory):
 def _check(job, *limits, capsys=None):
     d, design, prog, _ = job
     return main(["check", str(prog), "--design", str(design), "--tool", "ball:d=5",
-                 "--resolution", "0.05", "--out", str(d / "out"), *limits])
+                 "--resolution", "0.05", "--out", str(d / "out"), "--no-render", "--mesh",
+                 "none", *limits])
 
 
 def test_check_ok(job, capsys):

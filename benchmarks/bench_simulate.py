@@ -1,0 +1,134 @@
+"""End-to-end simulate benchmarks (issue 5).
+
+1. thesis-scale finishing job: ~6,500 G1 blocks (ball-normal-offset raster over a 30 x 60 mm
+   bicubic design), ball d = 5, 10 µm grid, with the design: parse / sweep / analysis / output.
+2. real programs against CAMotics' camsim (2 threads, this kind of machine): tiger.nc (flat
+   d = 2.5) 411 s and cameo.nc (ball d = 2) 111 s at a 0.1 mm grid; goal <= a tenth of that.
+   ``--fine`` also runs them at 0.01 mm and reports the peak memory (limit: 24 GB).
+
+    .venv/bin/python benchmarks/bench_simulate.py [--only thesis|tiger|cameo] [--fine] [--json F]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "data" / "gcode"
+sys.path.insert(0, str(ROOT))
+os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
+
+CAMOTICS_S = {"tiger": 411.0, "cameo": 111.0}
+JOBS = {
+    "tiger": ("tiger.nc", "flat:d=2.5", "-2,-1,-32:92,89,0"),
+    "cameo": ("cameo.nc", "ball:d=2", "-83.6,-104.153,-7:83.6,103.747,0"),
+}
+
+
+def thesis_design():
+    """A 30 x 60 mm bicubic patch, gently curved both ways (z within 0..4 mm)."""
+    from cam.bezier import BezierPatch, Design
+    u = np.linspace(0, 1, 4)
+    X, Y = np.meshgrid(30 * u, 60 * u, indexing="ij")
+    Z = np.array([[0.0, 2.0, 2.5, 0.5],
+                  [1.0, 3.5, 4.0, 1.5],
+                  [1.5, 4.0, 3.0, 1.0],
+                  [0.5, 1.5, 2.0, 0.0]])
+    return Design("bench 30x60 bicubic", [BezierPatch(np.stack([X, Y, Z], -1))])
+
+
+def thesis_program(design, R=2.5, side=0.5, fwd=30 / 52):
+    """Zigzag raster of CC points along x, CL = CC + R n - R z (ball normal offset)."""
+    from cam.heightfield import HeightField
+    hf = HeightField(design)
+    xs = np.linspace(0, 30, int(round(30 / fwd)) + 1)
+    ys = np.arange(0, 60 + 1e-9, side)
+    lines = ["%", "G21 G90 G17", "G0 Z10", "G0 X0 Y0"]
+    for k, y in enumerate(ys):
+        x = xs if k % 2 == 0 else xs[::-1]
+        q = hf.query(x, np.full_like(x, y))
+        cl = np.stack([x, np.full_like(x, y), q.z], -1) + R * q.normal
+        cl[:, 2] -= R
+        if k == 0:
+            lines.append("G0 X%.4f Y%.4f" % (cl[0, 0], cl[0, 1]))
+            lines.append("G1 Z%.4f F1500" % cl[0, 2])
+        for p in cl:
+            lines.append("X%.4f Y%.4f Z%.4f" % tuple(p))
+    lines += ["G0 Z10", "M2", "%"]
+    return "\n".join(lines) + "\n"
+
+
+def peak_rss_gb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+
+
+def run_thesis(out_root: Path) -> dict:
+    from sim.pipeline import run
+    d = thesis_design()
+    text = thesis_program(d)
+    prog = out_root / "thesis_scale.nc"
+    prog.write_text(text)
+    blocks = sum(1 for ln in text.splitlines() if ln and ln[0] in "GX")
+    t0 = time.perf_counter()
+    rep = run(str(prog), d, "ball:d=5", "auto", out_root / "thesis", resolution=0.01,
+              render=False, mesh="stl")
+    wall = time.perf_counter() - t0
+    return {"job": "thesis-scale", "blocks": blocks, "nodes": rep["stock"]["nodes"],
+            "timing_s": rep["timing_s"], "wall_s": round(wall, 2),
+            "analysis_stride": rep["analysis"]["stride"],
+            "scallop_max_mm": rep["scallop_mm"]["max"], "gouge_cells": rep["gouge"]["cells"],
+            "goal_s": 10.0}
+
+
+def run_real(name: str, res: float, out_root: Path) -> dict:
+    from sim.pipeline import run
+    fname, tool, box = JOBS[name]
+    t0 = time.perf_counter()
+    rep = run(str(SHARED / fname), None, tool, box, out_root / f"{name}_{res:g}",
+              resolution=res, render=False, mesh="stl" if res >= 0.05 else None)
+    wall = time.perf_counter() - t0
+    r = {"job": name, "resolution_mm": res, "nodes": rep["stock"]["nodes"],
+         "moves": rep["moves"]["total"], "timing_s": rep["timing_s"], "wall_s": round(wall, 2),
+         "peak_rss_gb": round(peak_rss_gb(), 2)}
+    if res == 0.1:
+        r["camotics_s"] = CAMOTICS_S[name]
+        r["speedup_vs_camotics"] = round(CAMOTICS_S[name] / wall, 1)
+        r["goal_s"] = CAMOTICS_S[name] / 10
+    else:
+        r["goal_peak_gb"] = 24
+    return r
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", choices=("thesis", "tiger", "cameo"))
+    ap.add_argument("--fine", action="store_true", help="also the 0.01 mm runs (minutes, GBs)")
+    ap.add_argument("--json", help="write the results here")
+    a = ap.parse_args(argv)
+    results = []
+    with tempfile.TemporaryDirectory(prefix="dexelmill_bench_") as tmp:
+        tmp = Path(tmp)
+        if a.only in (None, "thesis"):
+            results.append(run_thesis(tmp))
+            print(json.dumps(results[-1]), flush=True)
+        for name in ("tiger", "cameo"):
+            if a.only not in (None, name):
+                continue
+            for res in ((0.1, 0.01) if a.fine else (0.1,)):
+                results.append(run_real(name, res, tmp))
+                print(json.dumps(results[-1]), flush=True)
+    if a.json:
+        Path(a.json).write_text(json.dumps(results, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
