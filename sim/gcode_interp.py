@@ -16,7 +16,7 @@ import re
 
 import numpy as np
 
-from sim.gcode_lexer import BlockError, GcodeError, Reader, column_of
+from sim.gcode_lexer import G_GROUP, M_GROUP, BlockError, GcodeError, Reader, column_of
 from sim.gcode_scan import scan
 
 MOVE_DTYPE = np.dtype([
@@ -34,17 +34,6 @@ SPIRAL_REL_TOL = 0.001
 TINY = 1e-12
 G83_RAPID_DELTA_INCH = 0.010
 
-# G codes (value * 10) -> modal group; LinuxCNC's groups
-G_GROUP = {
-    0: 1, 10: 1, 20: 1, 30: 1, 40: 0, 50: 1, 51: 1, 52: 1, 53: 1, 70: 15, 80: 15,
-    100: 0, 170: 2, 171: 2, 180: 2, 181: 2, 190: 2, 191: 2, 200: 6, 210: 6,
-    280: 0, 281: 0, 300: 0, 301: 0, 330: 1, 331: 1, 382: 1, 383: 1, 384: 1, 385: 1,
-    400: 7, 410: 7, 411: 7, 420: 7, 421: 7, 430: 8, 431: 8, 432: 8, 490: 8,
-    530: 0, 540: 12, 550: 12, 560: 12, 570: 12, 580: 12, 590: 12, 591: 12, 592: 12, 593: 12,
-    610: 13, 611: 13, 640: 13, 730: 1, 760: 1, 800: 1, 810: 1, 820: 1, 830: 1, 840: 1,
-    850: 1, 860: 1, 870: 1, 880: 1, 890: 1, 900: 3, 901: 4, 910: 3, 911: 4,
-    920: 0, 921: 0, 922: 0, 923: 0, 930: 5, 940: 5, 950: 5, 960: 14, 970: 14, 980: 10, 990: 10,
-}
 UNSUPPORTED_G = {
     50: "cubic spline", 51: "quadratic spline", 52: "NURBS", 53: "NURBS", 70: "lathe diameter mode",
     80: "lathe radius mode", 171: "UVW plane", 181: "UVW plane", 191: "UVW plane",
@@ -56,10 +45,8 @@ UNSUPPORTED_G = {
     950: "feed per revolution",
 }
 CYCLES = {730, 810, 820, 830, 850, 890}
+AXIS_USERS = {100, 280, 300, 920, 431}       # non-motion codes that take the axis words
 MOTION_SIMULATED = {0, 10, 20, 30, 800} | CYCLES
-M_GROUP = {0: 4, 1: 4, 2: 4, 30: 4, 60: 4, 3: 7, 4: 7, 5: 7, 6: 6, 61: 6, 7: 8, 8: 8, 9: 8,
-           48: 9, 49: 9, 50: 9, 51: 9, 52: 9, 53: 9, 62: 5, 63: 5, 64: 5, 65: 5, 66: 5, 67: 5,
-           68: 5, 70: 10, 71: 10, 72: 10, 73: 10, 19: 7, 98: 10, 99: 10}
 UNSUPPORTED_M = {70: "modal state save", 71: "modal state invalidate", 72: "modal state restore",
                  73: "modal state autorestore", 98: "subroutine call (Fanuc)",
                  99: "subroutine return (Fanuc)", 19: "spindle orientation"}
@@ -349,10 +336,12 @@ class Interpreter:
         g0 = groups.get(0, (None, None))[0]
         gmot = groups.get(1, (None, None))[0]
         axis_words = any(a in words for a in AXES)
-        if g0 in (100, 280, 300, 920) and gmot is not None and gmot >= 0 and axis_words:
+        if groups.get(8, (None,))[0] == 431:
+            g0 = g0 if g0 is not None else 431     # G43.1 takes the axis words (offsets)
+        if g0 in AXIS_USERS and gmot is not None and gmot >= 0 and axis_words:
             raise BlockError(f"cannot use {_gname(g0)} and {_gname(gmot)} on one line "
                              "(both use axis words)", groups[1][1])
-        if gmot == 800 and axis_words and g0 not in (100, 280, 300, 920, 530):
+        if gmot == 800 and axis_words and g0 not in AXIS_USERS | {530}:
             raise BlockError("cannot use axis values with G80", groups[1][1])
 
         # 2. feed mode, 3. F
@@ -419,7 +408,7 @@ class Interpreter:
             self.retract_r = groups[10][0] == 990
         # check stray words
         self._check_words(words, g0, gmot if gmot is not None else
-                          (self.motion if axis_words and g0 not in (100, 280, 300, 920) else None),
+                          (self.motion if axis_words and g0 not in AXIS_USERS else None),
                           groups)
         # 19. group 0
         g53 = g0 == 530
@@ -436,7 +425,7 @@ class Interpreter:
             self._g92(g0, words, groups[0][1])
         # 20. motion
         mot = gmot
-        if mot is None and axis_words and g0 not in (100, 280, 300, 920):
+        if mot is None and axis_words and g0 not in AXIS_USERS:
             mot = self.motion
             if mot is None:
                 raise BlockError("cannot use axis values without a G code that uses them "
@@ -452,6 +441,8 @@ class Interpreter:
             elif mot == 800:
                 self.motion = None
                 self.cycle_il = None
+            elif mot in (0, 10) and not axis_words:
+                self.motion = mot                      # G0 / G1 alone: no move
             else:
                 if mot in CYCLES:
                     self._cycle(mot, words, groups)

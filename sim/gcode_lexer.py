@@ -55,6 +55,21 @@ _SIMPLE_WORD = re.compile(r"([A-Z])([-+]?(?:\d+\.?\d*|\.\d+))")
 _NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)")
 _NAME = re.compile(r"<([^>]*)>")
 
+# G codes (value * 10) -> modal group; LinuxCNC's groups
+G_GROUP = {
+    0: 1, 10: 1, 20: 1, 30: 1, 40: 0, 50: 1, 51: 1, 52: 1, 53: 1, 70: 15, 80: 15,
+    100: 0, 170: 2, 171: 2, 180: 2, 181: 2, 190: 2, 191: 2, 200: 6, 210: 6,
+    280: 0, 281: 0, 300: 0, 301: 0, 330: 1, 331: 1, 382: 1, 383: 1, 384: 1, 385: 1,
+    400: 7, 410: 7, 411: 7, 420: 7, 421: 7, 430: 8, 431: 8, 432: 8, 490: 8,
+    530: 0, 540: 12, 550: 12, 560: 12, 570: 12, 580: 12, 590: 12, 591: 12, 592: 12, 593: 12,
+    610: 13, 611: 13, 640: 13, 730: 1, 760: 1, 800: 1, 810: 1, 820: 1, 830: 1, 840: 1,
+    850: 1, 860: 1, 870: 1, 880: 1, 890: 1, 900: 3, 901: 4, 910: 3, 911: 4,
+    920: 0, 921: 0, 922: 0, 923: 0, 930: 5, 940: 5, 950: 5, 960: 14, 970: 14, 980: 10, 990: 10,
+}
+M_GROUP = {0: 4, 1: 4, 2: 4, 30: 4, 60: 4, 3: 7, 4: 7, 5: 7, 6: 6, 61: 6, 7: 8, 8: 8, 9: 8,
+           48: 9, 49: 9, 50: 9, 51: 9, 52: 9, 53: 9, 62: 5, 63: 5, 64: 5, 65: 5, 66: 5, 67: 5,
+           68: 5, 70: 10, 71: 10, 72: 10, 73: 10, 19: 7, 98: 10, 99: 10}
+
 # letters that may carry a value in a block (LinuxCNC's set), with those we simulate
 AXIS_LETTERS = "XYZ"
 KNOWN_LETTERS = set("ABCDEFGHIJKLMNPQRSTUVWXYZ")
@@ -256,13 +271,28 @@ class Reader:
     def _store(self, b: Block, letter: str, v: float, pos: int, first: bool):
         if letter == "G":
             code = round(v * 10)
-            if abs(v * 10 - code) > 1e-4:
+            grp = G_GROUP.get(code)
+            if abs(v * 10 - code) > 1e-4 or grp is None:
                 raise BlockError(f"unknown G code G{_fmt(v)}", pos)
+            for k, (other, _) in enumerate(b.g):
+                if G_GROUP[other] == grp:
+                    if grp == 1 and 800 in (code, other):   # LinuxCNC drops G80 beside
+                        if code != 800:                      # another motion code
+                            b.g[k] = (code, pos)
+                        return
+                    raise BlockError(f"two G codes from the same modal group: "
+                                     f"{_gname(other)} and {_gname(code)}", pos)
             b.g.append((code, pos))
         elif letter == "M":
             code = round(v)
             if abs(v - code) > 1e-4:
                 raise BlockError(f"non-integer value for M word M{_fmt(v)}", pos)
+            grp = M_GROUP.get(code)
+            if grp is not None and grp != 8:
+                for other, _ in b.m:
+                    if M_GROUP.get(other) == grp:
+                        raise BlockError(f"two M codes from the same modal group: "
+                                         f"M{other} and M{code}", pos)
             b.m.append((code, pos))
         elif letter == "N":
             if not first:
@@ -395,6 +425,10 @@ class Reader:
             raise
         except (OverflowError, ValueError, ZeroDivisionError, TypeError):
             raise BlockError(f"arithmetic error in '{op}'", self.i) from None
+
+
+def _gname(code: int) -> str:
+    return f"G{code // 10}" + (f".{code % 10}" if code % 10 else "")
 
 
 def _fmt(v: float) -> str:
