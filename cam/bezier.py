@@ -127,42 +127,41 @@ class BezierPatch:
         out = np.empty((nout, N, 3))
         for s in range(0, N, _CHUNK):
             e = min(N, s + _CHUNK)
-            out[:, s:e] = self._eval_block(uf[s:e], wf[s:e], order)
+            self._eval_block(uf[s:e], wf[s:e], order, out[:, s:e])
         res = [out[k].reshape(shape + (3,)) for k in range(nout)]
         res += [None] * (6 - nout)
         return SurfaceDerivs(*res)
 
-    def _eval_block(self, u: np.ndarray, w: np.ndarray, order: int) -> np.ndarray:
+    def _eval_block(self, u: np.ndarray, w: np.ndarray, order: int, out: np.ndarray) -> None:
         n, m = self.degree
         Bu = bernstein(n, u, order)
         Bw = bernstein(m, w, order)
         pairs = [(0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2)][:1 + (2 if order >= 1 else 0)
                                                                    + (3 if order >= 2 else 0)]
-        # tensor-product basis rows B_i(u) B_j(w) for every derivative pair, then one matmul
-        # with the (homogeneous) control net: ((pairs*N), (n+1)(m+1)) @ ((n+1)(m+1), k)
-        O = np.empty((len(pairs), u.size, n + 1, m + 1))
-        for q, (a, b) in enumerate(pairs):
-            np.multiply(Bu[a][:, :, None], Bw[b][:, None, :], out=O[q])
-        R = O.reshape(-1, (n + 1) * (m + 1)) @ self._net
-        H = list(R.reshape(len(pairs), u.size, -1))
+        # two-stage contraction with the (homogeneous) control net, without BLAS (whose
+        # threads only add overhead for these thin products): T_a = B^(a)(u) . P, then
+        # H_ab = T_a . B^(b)(w) row by row
+        net = self._net.reshape(n + 1, m + 1, -1)
+        T = {a: np.einsum("pi,ijk->pjk", Bu[a], net, optimize=False) for a in {a for a, _ in pairs}}
         if not self.rational:
-            return R.reshape(len(pairs), u.size, 3)
+            for q, (a, b) in enumerate(pairs):
+                np.einsum("pjk,pj->pk", T[a], Bw[b], optimize=False, out=out[q])
+            return
+        H = [np.einsum("pjk,pj->pk", T[a], Bw[b], optimize=False) for a, b in pairs]
         # quotient rule on homogeneous coordinates A = (w x, w y, w z), h = w
         A = [x[:, :3] for x in H]
         h = [x[:, 3:4] for x in H]
         inv = 1.0 / h[0]
-        S = A[0] * inv
-        out = [S]
+        S = out[0]
+        np.multiply(A[0], inv, out=S)
         if order >= 1:
-            Su = (A[1] - h[1] * S) * inv
-            Sw = (A[2] - h[2] * S) * inv
-            out += [Su, Sw]
+            Su, Sw = out[1], out[2]
+            np.multiply(A[1] - h[1] * S, inv, out=Su)
+            np.multiply(A[2] - h[2] * S, inv, out=Sw)
         if order >= 2:
-            Suu = (A[3] - 2.0 * h[1] * Su - h[3] * S) * inv
-            Suw = (A[4] - h[1] * Sw - h[2] * Su - h[4] * S) * inv
-            Sww = (A[5] - 2.0 * h[2] * Sw - h[5] * S) * inv
-            out += [Suu, Suw, Sww]
-        return np.stack(out)
+            np.multiply(A[3] - 2.0 * h[1] * Su - h[3] * S, inv, out=out[3])
+            np.multiply(A[4] - h[1] * Sw - h[2] * Su - h[4] * S, inv, out=out[4])
+            np.multiply(A[5] - 2.0 * h[2] * Sw - h[5] * S, inv, out=out[5])
 
     def grid(self, nu: int, nw: int, order: int = 0) -> tuple[np.ndarray, np.ndarray, SurfaceDerivs]:
         """Evaluate on a regular (nu, nw) parameter grid; returns (U, W, derivs), U[i, j] = i/(nu-1)."""
