@@ -34,36 +34,45 @@ class SurfaceDerivs(NamedTuple):
     Sww: Optional[np.ndarray]
 
 
+_BINOM = {}
+
+
+def _binom(k: int) -> np.ndarray:
+    if k not in _BINOM:
+        _BINOM[k] = np.array([comb(k, i) for i in range(k + 1)], dtype=np.float64)
+    return _BINOM[k]
+
+
 def bernstein(n: int, t: np.ndarray, order: int = 0) -> list[np.ndarray]:
     """Bernstein basis of degree ``n`` at parameters ``t`` (1-D) and its derivatives.
 
-    Returns ``[B, dB, ddB][:order+1]``, each of shape ``(len(t), n+1)``. The bases of degree
-    0..n are built by the degree-raising recurrence B_i,k = (1-t) B_i,k-1 + t B_i-1,k-1
-    (the de Casteljau triangle); dB_i,n = n (B_i-1,n-1 - B_i,n-1) and
-    ddB_i,n = n (n-1) (B_i-2,n-2 - 2 B_i-1,n-2 + B_i,n-2).
+    Returns ``[B, dB, ddB][:order+1]``, each of shape ``(len(t), n+1)``:
+    B_i,k = C(k, i) t^i (1-t)^(k-i) (eq. 3-5) from one table of powers of t and 1-t;
+    dB_i,n = n (B_i-1,n-1 - B_i,n-1) and ddB_i,n = n (n-1) (B_i-2,n-2 - 2 B_i-1,n-2 + B_i,n-2).
     """
     t = np.asarray(t, dtype=np.float64).reshape(-1)
-    s = 1.0 - t
     N = t.size
-    levels = {}
-    b = np.ones((N, 1))
-    if n - 2 <= 0:
-        levels[0] = b
-    for k in range(1, n + 1):
-        nb = np.empty((N, k + 1))
-        nb[:, 0] = s * b[:, 0]
-        nb[:, k] = t * b[:, k - 1]
-        if k > 1:
-            np.multiply(s[:, None], b[:, 1:], out=nb[:, 1:k])
-            nb[:, 1:k] += t[:, None] * b[:, :-1]
-        b = nb
-        if k >= n - 2:
-            levels[k] = b
-    out = [levels[n]]
+    tp = np.empty((N, n + 1))
+    sp = np.empty((N, n + 1))
+    tp[:, 0] = 1.0
+    sp[:, 0] = 1.0
+    if n >= 1:
+        tp[:, 1] = t
+        sp[:, 1] = 1.0 - t
+    for i in range(2, n + 1):
+        np.multiply(tp[:, i - 1], t, out=tp[:, i])
+        np.multiply(sp[:, i - 1], sp[:, 1], out=sp[:, i])
+
+    def basis(k: int) -> np.ndarray:
+        b = tp[:, :k + 1] * sp[:, k::-1]
+        b *= _binom(k)
+        return b
+
+    out = [basis(n)]
     if order >= 1:
         d = np.zeros((N, n + 1))
         if n >= 1:
-            bl = levels[n - 1]
+            bl = basis(n - 1)
             d[:, 1:] = bl
             d[:, :-1] -= bl
             d *= n
@@ -71,7 +80,7 @@ def bernstein(n: int, t: np.ndarray, order: int = 0) -> list[np.ndarray]:
     if order >= 2:
         dd = np.zeros((N, n + 1))
         if n >= 2:
-            bl = levels[n - 2]
+            bl = basis(n - 2)
             dd[:, 2:] = bl
             dd[:, 1:-1] -= 2.0 * bl
             dd[:, :-2] += bl
