@@ -250,7 +250,7 @@ class Interpreter:
                 pos.append(acc[1:])
         fi = np.maximum.accumulate(np.where(pf, idx, -1))
         feed = np.where(fi >= 0, vf[np.maximum(fi, 0)], self.feed)
-        rows = np.flatnonzero(has_axis)
+        rows = np.flatnonzero(has_axis | (g >= 0))   # G0/G1 alone: a zero-length move
         if len(rows):
             self._flush()
             m = len(rows)
@@ -441,8 +441,6 @@ class Interpreter:
             elif mot == 800:
                 self.motion = None
                 self.cycle_il = None
-            elif mot in (0, 10) and not axis_words:
-                self.motion = mot                      # G0 / G1 alone: no move
             else:
                 if mot in CYCLES:
                     self._cycle(mot, words, groups)

@@ -113,8 +113,9 @@ def test_axis_words_need_a_motion_mode():
 
 
 def test_g0_g1_without_axes_and_zero_length_moves():
-    prog = P("G0\nG1 F10\nG1 X0")
-    assert len(prog.moves) == 1 and ends(prog) == [(0, 0, 0)]
+    # LinuxCNC executes an explicit G0/G1 without axis words as a move to where it is
+    prog = P("G0\nG1 F10\nG1 X0\nF20\nS100")
+    assert ends(prog) == [(0, 0, 0)] * 3 and list(prog.moves["line"]) == [1, 2, 3]
 
 
 def test_arc_ijk_centre_and_direction():
