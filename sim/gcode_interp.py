@@ -170,6 +170,15 @@ class Interpreter:
                                           column_of(raw, exc.pos)))
         except (OverflowError, ValueError, ZeroDivisionError) as exc:
             self._record_error(GcodeError(f"numeric error: {exc}", self.file, lineno, None))
+        except RecursionError:
+            self._record_error(GcodeError("expression nested too deeply", self.file, lineno,
+                                          None))
+        except GcodeError:
+            raise
+        except Exception as exc:    # safety net: never a traceback for bad input
+            self._record_error(GcodeError(f"cannot interpret this block (internal error: "
+                                          f"{type(exc).__name__}: {exc})", self.file, lineno,
+                                          None))
 
     def _unsupported(self, word: str, what: str, pos):
         col = column_of(self.raw, pos)
@@ -360,7 +369,7 @@ class Interpreter:
             self.spindle = words["S"][0]
         if "T" in words:
             t, pos = words["T"]
-            if t < 0 or abs(t - round(t)) > 1e-4:
+            if t < 0 or t > 2 ** 31 - 1 or abs(t - round(t)) > 1e-4:
                 raise BlockError("T word must be a non-negative integer", pos)
             self.selected = int(round(t))
         mt = mcodes.get(6)
@@ -370,7 +379,10 @@ class Interpreter:
             else:   # M61 Qn
                 if "Q" not in words:
                     raise BlockError("Q word missing with M61", mt[1])
-                self.tool = int(round(words["Q"][0]))
+                q = words["Q"][0]
+                if q < 0 or q > 2 ** 31 - 1 or abs(q - round(q)) > 1e-4:
+                    raise BlockError("Q word must be a non-negative integer with M61", mt[1])
+                self.tool = int(round(q))
             if self.tool == 0:
                 self.tool = -1                  # T0 is LinuxCNC's empty spindle
             if self.tool not in self.tools_used:
@@ -511,7 +523,7 @@ class Interpreter:
         p = 1
         if "P" in words:
             pv = words["P"][0]
-            if abs(pv - round(pv)) > 1e-4 or round(pv) < 1:
+            if abs(pv - round(pv)) > 1e-4 or round(pv) < 1 or pv > 1e6:
                 raise BlockError("P value must be a positive integer with G2 or G3",
                                  words["P"][1])
             p = int(round(pv))

@@ -234,6 +234,8 @@ class Reader:
                 b.deleted = True
                 return b
             i = 1
+            if len(text) == 1:
+                return b
         if text == "%":
             b.percent = True
             return b
