@@ -5,7 +5,9 @@
 Rows: patch evaluation of N points with first and second derivatives (bicubic, rational
 bicubic-by-quadratic, degree 5x5), surface properties (normals + principal curvatures) from
 those derivatives, and HeightField.query on an N-point xy grid over each bundled design.
-Each figure is the best of 3 runs (wall clock, this machine's cores).
+Each figure is the best of 3 runs: wall clock and the process's CPU time (the evaluation is
+single-threaded NumPy, so on a machine loaded by other work the CPU time is the idle figure;
+open3d's ray casting in HeightField may use several threads).
 """
 from __future__ import annotations
 
@@ -26,11 +28,14 @@ from cam.differential import surface_properties  # noqa: E402
 
 
 def best(fn, reps=3):
+    """(best wall seconds, CPU seconds of that run): on a loaded machine the CPU time of this
+    (single-threaded NumPy) code is what it would take on an idle core."""
     t = []
     for _ in range(reps):
+        c0 = time.process_time()
         t0 = time.perf_counter()
         fn()
-        t.append(time.perf_counter() - t0)
+        t.append((time.perf_counter() - t0, time.process_time() - c0))
     return min(t)
 
 
@@ -73,9 +78,9 @@ def main(argv=None):
                      t, X.size))
     print(f"load average after: {os.getloadavg()[0]:.1f}")
     w0 = max(len(r[0]) for r in rows)
-    print(f"{'operation':<{w0}}  {'points':>10}  {'seconds':>8}  {'us/point':>8}")
-    for label, t, n in rows:
-        print(f"{label:<{w0}}  {n:>10,}  {t:>8.3f}  {t / n * 1e6:>8.3f}")
+    print(f"{'operation':<{w0}}  {'points':>10}  {'wall s':>8}  {'CPU s':>8}  {'us/point':>8}")
+    for label, (t, c), n in rows:
+        print(f"{label:<{w0}}  {n:>10,}  {t:>8.3f}  {c:>8.3f}  {t / n * 1e6:>8.3f}")
 
 
 if __name__ == "__main__":

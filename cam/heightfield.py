@@ -135,7 +135,7 @@ class HeightField:
         p = self.design.patches[k]
         n = x.size
         S = np.empty((n, 3))
-        Nrm = np.empty((n, 3))
+        Nrm = np.full((n, 3), np.nan)
         conv = np.zeros(n, bool)
         act = np.arange(n)
         tol2 = self.tol ** 2
@@ -146,12 +146,14 @@ class HeightField:
             rx = d.S[:, 0] - x[act]
             ry = d.S[:, 1] - y[act]
             S[act] = d.S
-            cr = np.cross(d.Su, d.Sw) * self.orientation[k]
-            Nrm[act] = cr
             r2 = rx * rx + ry * ry
             done = r2 <= tol2
+            last = it == self.max_iter
+            fin = np.ones_like(done) if last else done
+            if fin.any():  # normals only where the iteration ends
+                Nrm[act[fin]] = np.cross(d.Su[fin], d.Sw[fin]) * self.orientation[k]
             conv[act[done]] = True
-            if it == self.max_iter:
+            if last:
                 break
             a, b = d.Su[:, 0], d.Sw[:, 0]
             c, e = d.Su[:, 1], d.Sw[:, 1]
@@ -177,6 +179,9 @@ class HeightField:
             stall[act] = np.where(moved, 0, stall[act] + 1)
             ua[act], wa[act] = nu, nw
             keep = ~done & (stall[act] < 3)
+            gone = ~done & ~keep  # stalled: give them a normal too (not converged, unused)
+            if gone.any():
+                Nrm[act[gone]] = np.nan
             act = act[keep]
             if act.size == 0:
                 break
