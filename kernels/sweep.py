@@ -129,10 +129,52 @@ def _build(real_name: str):
     real = ti.f32 if real_name == "f32" else ti.f64
     big = 1e30
     tolq_rel = 2e-7 if real_name == "f32" else 1e-12
-    reach_rel = 1e-6 if real_name == "f32" else 1e-12   # reach is d <= R (1 + reach_rel/2)
+    reach_rel = 1e-6 if real_name == "f32" else 1e-12   # reach: d^2 <= R^2 (1 + reach_rel)
+
+    @ti.func
+    def bull_root(v2, absv, a, rc, M4, C3, C2, CQ1, CQ0, Q0, qw, tolq):
+        """Root q in [max(0,|v|-a), rc] of the torus-contact quartic (safeguarded Newton)."""
+        lo = ti.max(absv - a, 0.0)
+        hi = rc
+        q = ti.max(lo, Q0)
+        if qw >= lo and qw <= hi:
+            q = qw
+        c2 = C2 - v2
+        for _it in range(60):
+            P = (((M4 * q + C3) * q + c2) * q + CQ1) * q + CQ0
+            if P == 0:
+                break
+            dP = ((4.0 * M4 * q + 3.0 * C3) * q + 2.0 * c2) * q + CQ1
+            step = P / dP
+            if ti.abs(step) <= tolq:
+                q = ti.min(ti.max(q - step, lo), hi)
+                break
+            if P < 0:
+                lo = q
+            else:
+                hi = q
+            qn = q - step
+            if not (qn > lo and qn < hi):
+                qn = 0.5 * (lo + hi)
+            q = qn
+            if hi - lo <= tolq:
+                break
+        return q
+
+    @ti.func
+    def bull_value(u, v2, sstar, L, z0, m, a, rc, rc2, R2t):
+        """Envelope value for the free minimiser s* clamped into [u - L, u]."""
+        val = ti.cast(big, real)
+        sc = ti.min(ti.max(sstar, u - L), u)
+        r2c = v2 + sc * sc
+        if r2c <= R2t:
+            ee = ti.min(ti.max(ti.sqrt(r2c) - a, 0.0), rc)
+            hh = rc - ti.sqrt(ti.max(rc2 - ee * ee, 0.0))
+            val = z0 + m * (u - sc) + hh
+        return val
 
     @ti.kernel
-    def sweep(z: ti.types.ndarray(dtype=real, ndim=2), mv: ti.types.ndarray(dtype=ti.i32, ndim=2),
+    def sweep(z: ti.template(), mv: ti.template(),
               rowmax: ti.types.ndarray(dtype=real, ndim=2),
               segf: ti.types.ndarray(dtype=real, ndim=2),
               segi: ti.types.ndarray(dtype=ti.i32, ndim=2),
@@ -234,73 +276,91 @@ def _build(real_name: str):
                                     cw2 = c1b * c1b
                                     qw = ti.cast(-1.0, real)
                                     rem = ti.cast(0.0, real)
+                                    # rows along an x-aligned segment: v is constant, so the
+                                    # interior of the sweep is linear in x (no root per node)
+                                    xal = (flags & 4) != 0
+                                    vr = yl * ex
+                                    v2r = vr * vr
+                                    wr = ti.sqrt(ti.max(R2 - v2r, 0.0))
+                                    sbr = c1b * wr
+                                    Aint = z0 + R - kb * wr
+                                    sr = ti.cast(0.0, real)
+                                    hr = ti.cast(0.0, real)
+                                    if ti.static(kind == 2):
+                                        if xal and v2r <= R2t:
+                                            if flags & 2 == 0:
+                                                qr = bull_root(v2r, ti.abs(vr), a, rc, M4, C3, C2,
+                                                               CQ1, CQ0, Q0, qw, tolq)
+                                                rho = a + qr
+                                                sr = ti.sqrt(ti.max(rho * rho - v2r, 0.0))
+                                            ee = ti.min(ti.max(ti.sqrt(v2r + sr * sr) - a, 0.0), rc)
+                                            hr = rc - ti.sqrt(ti.max(rc2 - ee * ee, 0.0))
                                     for i in range(i0, i1 + 1):
                                         xl = ti.cast(i - ic, real) * dx - fx
-                                        u = xl * ex + yl * ey
-                                        v = yl * ex - xl * ey
-                                        v2 = v * v
                                         val = ti.cast(big, real)
-                                        if ti.static(kind == 0):      # ball
-                                            w2 = ti.max(R2 - v2, 0.0)
-                                            cw = cw2 * w2
-                                            ul = u - L
-                                            A = z0 + R + m * u
-                                            B = kb
-                                            X = R2 - v2
-                                            if u <= 0 or u * u <= cw:
-                                                A = z0 + R
-                                                B = 1.0
-                                                X = R2 - (u * u + v2)
-                                            elif ul >= 0 and ul * ul >= cw:
-                                                A = z1 + R
-                                                B = 1.0
-                                                X = R2 - (ul * ul + v2)
-                                            if X >= -tolR2:
-                                                val = A - B * ti.sqrt(ti.max(X, 0.0))
-                                        elif ti.static(kind == 1):    # flat
-                                            X = R2 - v2
-                                            if X >= -tolR2:
-                                                w = ti.sqrt(ti.max(X, 0.0))
-                                                if u - w <= L + tolL and u + w >= -tolL:
-                                                    val = z0 + m * ti.min(ti.max(u - w, 0.0), L)
-                                        else:                          # bull-nose
-                                            if v2 <= R2t:
-                                                sstar = ti.cast(0.0, real)
-                                                if flags & 2 == 0:
-                                                    lo = ti.max(ti.abs(v) - a, 0.0)
-                                                    hi = rc
-                                                    q = ti.max(lo, Q0)
-                                                    if qw >= lo and qw <= hi:
-                                                        q = qw
-                                                    c2 = C2 - v2
-                                                    for _it in range(60):
-                                                        P = (((M4 * q + C3) * q + c2) * q + CQ1) * q + CQ0
-                                                        if P == 0:
-                                                            break
-                                                        dP = ((4.0 * M4 * q + 3.0 * C3) * q + 2.0 * c2) * q + CQ1
-                                                        step = P / dP
-                                                        if ti.abs(step) <= tolq:
-                                                            q = ti.min(ti.max(q - step, lo), hi)
-                                                            break
-                                                        if P < 0:
-                                                            lo = q
-                                                        else:
-                                                            hi = q
-                                                        qn = q - step
-                                                        if not (qn > lo and qn < hi):
-                                                            qn = 0.5 * (lo + hi)
-                                                        q = qn
-                                                        if hi - lo <= tolq:
-                                                            break
-                                                    qw = q
-                                                    rho = a + q
-                                                    sstar = ti.sqrt(ti.max(rho * rho - v2, 0.0))
-                                                sc = ti.min(ti.max(sstar, u - L), u)
-                                                r2c = v2 + sc * sc
-                                                if r2c <= R2t:
-                                                    ee = ti.min(ti.max(ti.sqrt(r2c) - a, 0.0), rc)
-                                                    hh = rc - ti.sqrt(ti.max(rc2 - ee * ee, 0.0))
-                                                    val = z0 + m * (u - sc) + hh
+                                        if xal:
+                                            u = xl * ex
+                                            if ti.static(kind == 0):      # ball
+                                                if v2r <= R2t:
+                                                    if u < sbr:
+                                                        X = R2 - (u * u + v2r)
+                                                        if X >= -tolR2:
+                                                            val = z0 + R - ti.sqrt(ti.max(X, 0.0))
+                                                    elif u > L + sbr:
+                                                        ul = u - L
+                                                        X = R2 - (ul * ul + v2r)
+                                                        if X >= -tolR2:
+                                                            val = z1 + R - ti.sqrt(ti.max(X, 0.0))
+                                                    else:
+                                                        val = Aint + m * u
+                                            elif ti.static(kind == 1):    # flat
+                                                if v2r <= R2t and u - wr <= L + tolL and u + wr >= -tolL:
+                                                    val = z0 + m * ti.min(ti.max(u - wr, 0.0), L)
+                                            else:                          # bull-nose
+                                                if v2r <= R2t:
+                                                    if u - L <= sr and sr <= u:
+                                                        val = z0 + m * (u - sr) + hr
+                                                    else:
+                                                        val = bull_value(u, v2r, sr, L, z0, m, a, rc,
+                                                                         rc2, R2t)
+                                        else:
+                                            u = xl * ex + yl * ey
+                                            v = yl * ex - xl * ey
+                                            v2 = v * v
+                                            if ti.static(kind == 0):      # ball
+                                                w2 = ti.max(R2 - v2, 0.0)
+                                                cw = cw2 * w2
+                                                ul = u - L
+                                                A = z0 + R + m * u
+                                                B = kb
+                                                X = R2 - v2
+                                                if u <= 0 or u * u <= cw:
+                                                    A = z0 + R
+                                                    B = 1.0
+                                                    X = R2 - (u * u + v2)
+                                                elif ul >= 0 and ul * ul >= cw:
+                                                    A = z1 + R
+                                                    B = 1.0
+                                                    X = R2 - (ul * ul + v2)
+                                                if X >= -tolR2:
+                                                    val = A - B * ti.sqrt(ti.max(X, 0.0))
+                                            elif ti.static(kind == 1):    # flat
+                                                X = R2 - v2
+                                                if X >= -tolR2:
+                                                    w = ti.sqrt(ti.max(X, 0.0))
+                                                    if u - w <= L + tolL and u + w >= -tolL:
+                                                        val = z0 + m * ti.min(ti.max(u - w, 0.0), L)
+                                            else:                          # bull-nose
+                                                if v2 <= R2t:
+                                                    sstar = ti.cast(0.0, real)
+                                                    if flags & 2 == 0:
+                                                        q = bull_root(v2, ti.abs(v), a, rc, M4, C3, C2,
+                                                                      CQ1, CQ0, Q0, qw, tolq)
+                                                        qw = q
+                                                        rho = a + q
+                                                        sstar = ti.sqrt(ti.max(rho * rho - v2, 0.0))
+                                                    val = bull_value(u, v2, sstar, L, z0, m, a, rc,
+                                                                     rc2, R2t)
                                         zo = z[j, i]
                                         if val < zo:
                                             rem = ti.max(rem, zo - val)
@@ -310,7 +370,48 @@ def _build(real_name: str):
                                         ti.atomic_max(removed[s], rem)
             evals[task] = nev
 
-    return sweep
+    @ti.kernel
+    def load(zf: ti.template(), mf: ti.template(), z: ti.types.ndarray(dtype=real, ndim=2),
+             m: ti.types.ndarray(dtype=ti.i32, ndim=2)):
+        for j, i in ti.ndrange(z.shape[0], z.shape[1]):
+            zf[j, i] = z[j, i]
+            mf[j, i] = m[j, i]
+
+    @ti.kernel
+    def store(zf: ti.template(), mf: ti.template(), z: ti.types.ndarray(dtype=real, ndim=2),
+              m: ti.types.ndarray(dtype=ti.i32, ndim=2)):
+        for j, i in ti.ndrange(z.shape[0], z.shape[1]):
+            z[j, i] = zf[j, i]
+            m[j, i] = mf[j, i]
+
+    return sweep, load, store
+
+
+def _fields(shape, real_name):
+    """Taichi fields holding the map during a sweep, one set per precision, reused while the
+    map fits (field access is faster than ndarray access in the inner loop, and a field set
+    stays on the device between launches).  Capacity: at least 1024 x 1024, rounded up to 64;
+    a set more than 4x larger than needed is replaced."""
+    ti = _ti
+    ny, nx = int(shape[0]), int(shape[1])
+    cache = _state.setdefault("fields", {})
+    have = cache.get(real_name)
+    if have is not None:
+        fz, fm, (cy, cx), tree = have
+        if ny <= cy and nx <= cx and cy * cx <= max(4 * ny * nx, 1 << 20):
+            return fz, fm
+        tree.destroy()
+        del cache[real_name]
+    cy = -(-max(ny, 1024 if ny * nx <= 1 << 20 else ny) // 64) * 64
+    cx = -(-max(nx, 1024 if ny * nx <= 1 << 20 else nx) // 64) * 64
+    fb = ti.FieldsBuilder()
+    fz = ti.field(ti.f32 if real_name == "f32" else ti.f64)
+    fm = ti.field(ti.i32)
+    fb.dense(ti.ij, (cy, cx)).place(fz)
+    fb.dense(ti.ij, (cy, cx)).place(fm)
+    tree = fb.finalize()
+    cache[real_name] = (fz, fm, (cy, cx), tree)
+    return fz, fm
 
 
 def _kernel(real_name: str):
@@ -321,19 +422,24 @@ def _kernel(real_name: str):
     return k
 
 
-def _warm(real_name: str, kind: int):
-    """Compile (or load from the offline cache) one kernel variant, timed as compile time."""
-    key = (real_name, kind)
+def _warm(real_name: str, kind: int, shape):
+    """Compile (or load from the offline cache) the kernels for this precision, tool kind and
+    field set; timed as compile time."""
+    fz, fm = _fields(shape, real_name)
+    key = (real_name, kind, id(fz))
     done = _state.setdefault("compiled", set())
     if key in done:
         return
     t0 = time.perf_counter()
     dt = np.float32 if real_name == "f32" else np.float64
-    z = np.zeros((2, 2), dt)
-    mv = np.full((2, 2), -1, np.int32)
-    segs = np.array([[[0.5, 0.5, 1.0], [0.6, 0.5, 1.0]]])
-    _launch(z, mv, 0.0, 0.0, 1.0, segs, np.zeros(1, np.int32), 1.0,
+    z = np.zeros(shape, dt)
+    mv = np.full(shape, -1, np.int32)
+    segs = np.array([[[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]]])
+    sweep, load, store = _kernel(real_name)
+    load(fz, fm, z, mv)
+    _launch(fz, fm, shape, dt, 0.0, 0.0, 1.0, segs, np.zeros(1, np.int32), 1.0,
             {0: 1.0, 1: 0.0, 2: 0.5}[kind], kind)
+    store(fz, fm, z, mv)
     done.add(key)
     _state["compile_s"] += time.perf_counter() - t0
 
@@ -384,7 +490,9 @@ def _prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np):
     segi[:, _I_JLO] = np.where(inside, jlo, 1)
     segi[:, _I_JHI] = np.where(inside, jhi, 0)
     segi[:, _I_MOVE] = mov
-    segi[:, _I_FLAGS] = vert.astype(np.int64) | (horiz.astype(np.int64) << 1)
+    xal = ~vert & (d[:, 1] == 0)
+    segi[:, _I_FLAGS] = (vert.astype(np.int64) | (horiz.astype(np.int64) << 1)
+                         | (xal.astype(np.int64) << 2))
     # row bands: CSR lists of segment indices (ascending) per band of BAND rows
     idx = np.nonzero(inside)[0]
     b0 = (jlo[idx] // BAND).astype(np.int64)
@@ -405,19 +513,19 @@ def _prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np):
             bptr, bseg, int(inside.sum()))
 
 
-def _launch(z, move, x0, y0, dx, segments, seg_move, R, r, kind):
-    ny, nx = z.shape
-    real_name = "f32" if z.dtype == np.float32 else "f64"
+def _launch(fz, fm, shape, dtype, x0, y0, dx, segments, seg_move, R, r, kind):
+    ny, nx = shape
+    real_name = "f32" if dtype == np.float32 else "f64"
     segf, segi, bptr, bseg, n_in = _prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind,
-                                            z.dtype)
+                                            dtype)
     gpu = _state["arch"] != "cpu"
     cblock = 256 if gpu else max(CHUNK, ((nx + CHUNK - 1) // CHUNK) * CHUNK)
     ncb = (nx + cblock - 1) // cblock
-    rowmax = np.empty((ny, (nx + CHUNK - 1) // CHUNK), z.dtype)
+    rowmax = np.empty((ny, (nx + CHUNK - 1) // CHUNK), dtype)
     evals = np.zeros(ny * ncb, np.int64)
-    rem = np.zeros(len(segf), z.dtype)
-    _kernel(real_name)(z, move, rowmax, segf, segi, bptr, bseg, evals, rem, nx, ny, ncb, cblock,
-                       BAND, dx, R, r, kind)
+    rem = np.zeros(len(segf), dtype)
+    _kernel(real_name)[0](fz, fm, rowmax, segf, segi, bptr, bseg, evals, rem, nx, ny, ncb,
+                          cblock, BAND, dx, R, r, kind)
     return int(evals.sum()), n_in, rem
 
 
@@ -444,26 +552,21 @@ def sweep_segments(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch
     kind = 0 if r >= R else (1 if r <= 0 else 2)
     init(arch)
     real_name = "f32" if z.dtype == np.float32 else "f64"
-    _warm(real_name, kind)
+    _warm(real_name, kind, z.shape)
     segments = np.asarray(segments, dtype=np.float64).reshape(-1, 2, 3)
     seg_move = np.asarray(seg_move).reshape(-1)
     if len(seg_move) != len(segments):
         raise ValueError("seg_move must have one entry per segment")
     t0 = time.perf_counter()
-    gpu = _state["arch"] != "cpu"
-    zt, mt = z, move
-    if gpu:   # keep the map on the device across launches
-        ti = _ti
-        zt = ti.ndarray(ti.f32 if real_name == "f32" else ti.f64, z.shape)
-        mt = ti.ndarray(ti.i32, z.shape)
-        zt.from_numpy(z)
-        mt.from_numpy(move)
+    fz, fm = _fields(z.shape, real_name)
+    _sweep, load, store = _kernel(real_name)
+    load(fz, fm, z, move)
     total_evals = 0
     n_in = 0
     launches = 0
     for b in range(0, len(segments), BATCH):
-        ev, ni, rem = _launch_any(zt, mt, z.shape, z.dtype, x0, y0, dx, segments[b:b + BATCH],
-                                  seg_move[b:b + BATCH], R, r, kind)
+        ev, ni, rem = _launch(fz, fm, z.shape, z.dtype, x0, y0, dx, segments[b:b + BATCH],
+                              seg_move[b:b + BATCH], R, r, kind)
         if removed is not None:
             removed[b:b + len(rem)] = rem
         total_evals += ev
@@ -471,30 +574,11 @@ def sweep_segments(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch
         launches += 1
         if progress is not None:
             progress(min(BATCH, len(segments) - b))
-    if gpu:
-        z[...] = zt.to_numpy()
-        move[...] = mt.to_numpy()
+    store(fz, fm, z, move)
     _stats.clear()
     _stats.update(evals=total_evals, segments=len(segments), segments_in_grid=n_in,
                   launches=launches, sweep_s=time.perf_counter() - t0, arch=_state["arch"],
                   precision=real_name, kind=("ball", "flat", "bull")[kind])
-
-
-def _launch_any(zt, mt, shape, dtype, x0, y0, dx, segments, seg_move, R, r, kind):
-    if isinstance(zt, np.ndarray):
-        return _launch(zt, mt, x0, y0, dx, segments, seg_move, R, r, kind)
-    ny, nx = shape
-    real_name = "f32" if dtype == np.float32 else "f64"
-    segf, segi, bptr, bseg, n_in = _prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind,
-                                            dtype)
-    cblock = 256
-    ncb = (nx + cblock - 1) // cblock
-    rowmax = np.empty((ny, (nx + CHUNK - 1) // CHUNK), dtype)
-    evals = np.zeros(ny * ncb, np.int64)
-    rem = np.zeros(len(segf), dtype)
-    _kernel(real_name)(zt, mt, rowmax, segf, segi, bptr, bseg, evals, rem, nx, ny, ncb, cblock,
-                       BAND, dx, R, r, kind)
-    return int(evals.sum()), n_in, rem
 
 
 __all__ = ["sweep_segments", "init", "timings", "last_stats"]

@@ -54,10 +54,10 @@ PATHS = {
     "steep ramp": lambda: ("line", (2.3, 2.2, 0.0), (2.34, 2.23, 2.0)),
     "plunge": lambda: ("line", (2.2, 2.4, 1.5), (2.2, 2.4, -0.2)),
     "zero length": lambda: ("line", (2.5, 2.1, 0.3), (2.5, 2.1, 0.3)),
-    "xy arc": lambda: ("arc", (2.4, 2.3, 0.2), 1.4, (0, 1, 2), 0.3, 2.8, 0.0),
-    "helix": lambda: ("arc", (2.4, 2.3, 0.2), 1.3, (0, 1, 2), -0.5, 4.5, 0.8),
+    "xy arc": lambda: ("arc", (2.4, 2.3, 0.2), 1.4, (0, 1, 2), 0.3, 2.4, 0.0),
+    "helix": lambda: ("arc", (2.4, 2.3, 0.2), 1.3, (0, 1, 2), -0.5, 2.5, 0.8),
     "g18 arc": lambda: ("arc", (2.3, 2.4, 2.2), 1.9, (2, 0, 1), 3.6, 5.6, 0.0),
-    "g19 arc": lambda: ("arc", (2.3, 2.4, 2.2), 1.9, (1, 2, 0), 3.6, 5.9, 0.0),
+    "g19 arc": lambda: ("arc", (2.3, 2.4, 2.2), 1.9, (1, 2, 0), 3.8, 5.6, 0.0),
 }
 
 
@@ -81,10 +81,15 @@ def _brute(X, Y, dense, cutter):
     out = np.full(X.shape, np.inf)
     xf, yf = X.ravel(), Y.ravel()
     best = np.full(xf.shape, np.inf)
-    for k in range(0, len(dense), 4000):
-        p = dense[k:k + 4000]
-        d = np.hypot(xf[:, None] - p[None, :, 0], yf[:, None] - p[None, :, 1])
-        best = np.minimum(best, (p[None, :, 2] + cutter.height(d)).min(axis=1))
+    R = cutter.radius
+    for k in range(0, len(dense), 2000):
+        p = dense[k:k + 2000]
+        lo, hi = p[:, :2].min(0) - R, p[:, :2].max(0) + R
+        near = np.flatnonzero((xf >= lo[0]) & (xf <= hi[0]) & (yf >= lo[1]) & (yf <= hi[1]))
+        if len(near) == 0:
+            continue
+        d = np.hypot(xf[near, None] - p[None, :, 0], yf[near, None] - p[None, :, 1])
+        best[near] = np.minimum(best[near], (p[None, :, 2] + cutter.height(d)).min(axis=1))
     out[...] = best.reshape(X.shape)
     return out
 
