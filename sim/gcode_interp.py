@@ -84,6 +84,7 @@ class Interpreter:
         self.ijk_absolute = False
         self.motion = None                   # None = G80
         self.feed = 0.0                      # program units / min
+        self.feed_unset = True               # no F yet: LinuxCNC then allows feed moves
         self.inverse_time = False
         self.spindle = 0.0
         self.selected = 0
@@ -260,6 +261,15 @@ class Interpreter:
         fi = np.maximum.accumulate(np.where(pf, idx, -1))
         feed = np.where(fi >= 0, vf[np.maximum(fi, 0)], self.feed)
         rows = np.flatnonzero(has_axis | (g >= 0))   # G0/G1 alone: a zero-length move
+        zero = (mode[rows] == 1) & (feed[rows] == 0) & ((fi[rows] >= 0) | (not self.feed_unset))
+        if zero.any():                                # LinuxCNC's error: let the block reader
+            k = int(rows[np.argmax(zero)])            # report it
+            if k == 0:
+                return 0
+            j = i + k
+            n = k
+            mode, pos, feed, fi, gi = mode[:k], [p_[:k] for p_ in pos], feed[:k], fi[:k], gi[:k]
+            rows = rows[rows < k]
         if len(rows):
             self._flush()
             m = len(rows)
@@ -290,6 +300,8 @@ class Interpreter:
         if gi[-1] >= 0:
             self.motion = 10 if mode[-1] == 1 else 0
         self.feed = float(feed[-1])
+        if fi[-1] >= 0:
+            self.feed_unset = False
         self.lineno = j
         return n
 
@@ -356,12 +368,16 @@ class Interpreter:
         # 2. feed mode, 3. F
         fm = groups.get(5)
         if fm:
+            if fm[0] in (930, 940):              # LinuxCNC zeroes the feed rate on G93/G94
+                self.feed = 0.0
+                self.feed_unset = False
             self.inverse_time = fm[0] == 930
         if "F" in words:
             f, pos = words["F"]
             if f < 0:
                 raise BlockError("negative F word", pos)
             self.feed = f
+            self.feed_unset = False
         # 4. S, 5. T, 6. M6 / M61
         if "S" in words:
             if words["S"][0] < 0:
@@ -494,11 +510,13 @@ class Interpreter:
                 t[a] = self.cur[a] + v
         return t
 
-    def _feed_mm(self, length_prog, words, pos):
+    def _feed_mm(self, length_prog, words, pos, what="do G1"):
         if self.inverse_time:
             if "F" not in words:
                 raise BlockError("F word missing with inverse time (G93) feed move", pos)
             return words["F"][0] * length_prog * self.scale
+        if self.feed == 0.0 and not self.feed_unset:
+            raise BlockError(f"cannot {what} with zero feed rate", pos)
         return self.feed * self.scale
 
     def _motion(self, mot, words, g53, groups):
@@ -554,11 +572,9 @@ class Interpreter:
                     f"r2={r2:.4f} abs_err={abs_err:.4g} rel_err={rel_err * 100:.4f}%", pos)
         center = [0.0, 0.0, 0.0]
         center[a], center[b], center[n] = c1, c2, cur[n]
-        if self.inverse_time:
-            length = arc_length_prog(cur, end, center, a, b, n, mot == 30, p - 1)
-            feed = self._feed_mm(length, words, pos)
-        else:
-            feed = self.feed * s
+        length = (arc_length_prog(cur, end, center, a, b, n, mot == 30, p - 1)
+                  if self.inverse_time else 0.0)
+        feed = self._feed_mm(length, words, pos, "make arc")
         self._emit(CCW if mot == 30 else CW, end, center, p - 1, feed)
 
     @staticmethod
@@ -655,7 +671,7 @@ class Interpreter:
             self._emit(RAPID, pt(cur[a], cur[b], r))
             old_cc = current_cc = r
         clear_cc = r if self.retract_r else old_cc
-        feed = self.feed * self.scale
+        feed = self._feed_mm(0.0, words, pos, "feed")
         delta_fast = G83_RAPID_DELTA_INCH * (MM_PER_INCH if self.scale == 1.0 else 1.0)
         for rep in range(reps):
             aa += inc_a

@@ -226,6 +226,24 @@ def test_spindle_tools_and_length_offsets():
     assert ends(prog)[2] == (3, 0, 0)            # G43: the programmed point stays the tip
 
 
+def test_zero_feed_rules_as_linuxcnc():
+    P("G1 X1\nG2 X3 I1")                                 # no F yet: allowed (feed 0)
+    for text, msg in [("F0\nG1 X1", "G1 with zero feed"), ("F9\nG94\nG1 X1", "G1 with zero"),
+                      ("F9\nG93\nG94\nG2 X2 I1", "arc with zero"),
+                      ("G94\nG0 Z1\nG81 X1 Z-1 R0", "feed with zero")]:
+        with pytest.raises(GcodeError, match=msg):
+            P(text)
+    P("G94 F5 G1 X1")                                     # G94 first, then F (same block)
+
+
+def test_tool_change_after_arc_keeps_the_true_position():
+    """Deliberate difference: lcnc_moves.sh (LinuxCNC's AXIS preview module) re-reads the
+    position after M6 from the end of the last *straight* move, so ``G1 Y1`` after an arc and
+    a tool change goes back to X1 there; a real controller (and dexelmill) stays at X3."""
+    prog = P("G0 X1\nG2 X3 I1 F10\nM6 T1\nG1 Y1")
+    assert ends(prog)[-1] == (3, 1, 0)
+
+
 def test_dwell_and_stops():
     prog = P("G4 P1.5\nG0 X1\nM0\nM1\nG0 X2\nM5 M9\nM8\nG4 P0.5")
     assert prog.dwell_s == pytest.approx(2.0) and len(prog.moves) == 2
@@ -427,7 +445,8 @@ def test_fast_path_matches_general_path():
         lines.append(" ".join(w))
         if k == 200:
             lines.append("G91")
-    text = "G1 F100\n" + "\n".join(lines) + "\nM2\n"
+    lines.insert(1, "G1 F100")
+    text = "\n".join(lines) + "\nM2\n"
     fast = parse_string(text)
     slow = parse_string(text.replace("\n", " ;\n"))     # every line complex
     assert len(fast.moves) == len(slow.moves)
