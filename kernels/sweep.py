@@ -128,7 +128,9 @@ def _build(real_name: str):
     ti = _ti
     real = ti.f32 if real_name == "f32" else ti.f64
     big = 1e30
-    tolq_rel = 2e-7 if real_name == "f32" else 1e-12
+    # Newton stops once a step is below tolq: with quadratic convergence the root is then
+    # within ~ (P''/2P') tolq^2, and the envelope value error is second order in that again
+    tolq_rel = 1e-4 if real_name == "f32" else 1e-7
     reach_rel = 1e-6 if real_name == "f32" else 1e-12   # reach: d^2 <= R^2 (1 + reach_rel)
 
     @ti.func
@@ -139,6 +141,13 @@ def _build(real_name: str):
         q = ti.max(lo, Q0)
         if qw >= lo and qw <= hi:
             q = qw
+        else:
+            # cold start: the v = 0 root corrected by one fixed-point step of
+            # tan(alpha) = m rho / sqrt(rho^2 - v^2), q = r sin(alpha)
+            rho0 = a + q
+            s0 = ti.sqrt(ti.max(rho0 * rho0 - v2, 1e-12))
+            T = ti.sqrt(M4 - 1.0) * rho0 / s0
+            q = ti.min(ti.max(rc * T / ti.sqrt(1.0 + T * T), lo), hi)
         c2 = C2 - v2
         for _it in range(60):
             P = (((M4 * q + C3) * q + c2) * q + CQ1) * q + CQ0
@@ -162,6 +171,26 @@ def _build(real_name: str):
         return q
 
     @ti.func
+    def bull_root_warm(v2, absv, a, rc, M4, C3, C2, CQ1, CQ0, Q0, qp, tolq):
+        """Root from a good prediction qp: one Newton step, then a second whose size checks
+        convergence (branch-free in the common case); the safeguarded solve otherwise."""
+        lo = ti.max(absv - a, 0.0)
+        hi = rc
+        c2 = C2 - v2
+        q = ti.min(ti.max(qp, lo), hi)
+        P = (((M4 * q + C3) * q + c2) * q + CQ1) * q + CQ0
+        dP = ((4.0 * M4 * q + 3.0 * C3) * q + 2.0 * c2) * q + CQ1
+        q = ti.min(ti.max(q - P / dP, lo), hi)
+        P = (((M4 * q + C3) * q + c2) * q + CQ1) * q + CQ0
+        dP = ((4.0 * M4 * q + 3.0 * C3) * q + 2.0 * c2) * q + CQ1
+        step = P / dP
+        res = q - step
+        # accepting a last step of size d leaves an error ~ (P''/2P') d^2 << d
+        if not (ti.abs(step) <= 100.0 * tolq and res >= lo and res <= hi):
+            res = bull_root(v2, absv, a, rc, M4, C3, C2, CQ1, CQ0, Q0, q, tolq)
+        return res
+
+    @ti.func
     def bull_value(u, v2, sstar, L, z0, m, a, rc, rc2, R2t):
         """Envelope value for the free minimiser s* clamped into [u - L, u]."""
         val = ti.cast(big, real)
@@ -172,6 +201,41 @@ def _build(real_name: str):
             hh = rc - ti.sqrt(ti.max(rc2 - ee * ee, 0.0))
             val = z0 + m * (u - sc) + hh
         return val
+
+    @ti.func
+    def bull_general(xl, yl, ex, ey, L, z0, m, a, rc, rc2, R2t, M4, C3, C2, CQ1, CQ0, Q0, qp,
+                     tolq, horiz):
+        """One node, any segment direction: (value, root q used for the warm start)."""
+        u = xl * ex + yl * ey
+        v = yl * ex - xl * ey
+        v2 = v * v
+        val = ti.cast(big, real)
+        q = ti.cast(-1.0, real)
+        if v2 <= R2t:
+            if horiz:
+                val = bull_value(u, v2, 0.0, L, z0, m, a, rc, rc2, R2t)
+            else:
+                if qp >= 0:
+                    q = bull_root_warm(v2, ti.abs(v), a, rc, M4, C3, C2, CQ1, CQ0, Q0, qp, tolq)
+                else:
+                    q = bull_root(v2, ti.abs(v), a, rc, M4, C3, C2, CQ1, CQ0, Q0, qp, tolq)
+                rho = a + q
+                sstar = ti.sqrt(ti.max(rho * rho - v2, 0.0))
+                if u - L <= sstar and sstar <= u:     # free minimiser inside: contact at q
+                    val = z0 + m * (u - sstar) + (rc - ti.sqrt(ti.max(rc2 - q * q, 0.0)))
+                else:
+                    val = bull_value(u, v2, sstar, L, z0, m, a, rc, rc2, R2t)
+        return ti.Vector([val, q], dt=real)
+
+    @ti.func
+    def put(z: ti.template(), mv: ti.template(), j, i, val, mid, rem):
+        zo = z[j, i]
+        r = rem
+        if val < zo:
+            r = ti.max(rem, zo - val)
+            z[j, i] = val
+            mv[j, i] = mid
+        return r
 
     @ti.kernel
     def sweep(z: ti.template(), mv: ti.template(),
@@ -275,6 +339,7 @@ def _build(real_name: str):
                                     Q0 = segf[s, 15]
                                     cw2 = c1b * c1b
                                     qw = ti.cast(-1.0, real)
+                                    qw2 = ti.cast(-1.0, real)
                                     rem = ti.cast(0.0, real)
                                     # rows along an x-aligned segment: v is constant, so the
                                     # interior of the sweep is linear in x (no root per node)
@@ -295,7 +360,42 @@ def _build(real_name: str):
                                                 sr = ti.sqrt(ti.max(rho * rho - v2r, 0.0))
                                             ee = ti.min(ti.max(ti.sqrt(v2r + sr * sr) - a, 0.0), rc)
                                             hr = rc - ti.sqrt(ti.max(rc2 - ee * ee, 0.0))
-                                    for i in range(i0, i1 + 1):
+                                    run_main = 1
+                                    if ti.static(kind == 2):
+                                        if not xal:
+                                            # two interleaved warm-start chains (even/odd
+                                            # nodes) so consecutive roots overlap in flight
+                                            run_main = 0
+                                            horiz = (flags & 2) != 0
+                                            qa1 = ti.cast(-1.0, real)
+                                            qa2 = ti.cast(-1.0, real)
+                                            qb1 = ti.cast(-1.0, real)
+                                            qb2 = ti.cast(-1.0, real)
+                                            ii = i0
+                                            while ii <= i1:
+                                                pa = qa1
+                                                if qa2 >= 0:
+                                                    pa = 2.0 * qa1 - qa2
+                                                xa_ = ti.cast(ii - ic, real) * dx - fx
+                                                ra = bull_general(xa_, yl, ex, ey, L, z0, m, a, rc, rc2,
+                                                                  R2t, M4, C3, C2, CQ1, CQ0, Q0, pa,
+                                                                  tolq, horiz)
+                                                qa2 = qa1
+                                                qa1 = ra[1]
+                                                rem = put(z, mv, j, ii, ra[0], mid, rem)
+                                                if ii + 1 <= i1:
+                                                    pb = qb1
+                                                    if qb2 >= 0:
+                                                        pb = 2.0 * qb1 - qb2
+                                                    xb_ = xa_ + dx
+                                                    rb = bull_general(xb_, yl, ex, ey, L, z0, m, a, rc,
+                                                                      rc2, R2t, M4, C3, C2, CQ1, CQ0,
+                                                                      Q0, pb, tolq, horiz)
+                                                    qb2 = qb1
+                                                    qb1 = rb[1]
+                                                    rem = put(z, mv, j, ii + 1, rb[0], mid, rem)
+                                                ii += 2
+                                    for i in range(i0, i1 + 1 if run_main else i0):
                                         xl = ti.cast(i - ic, real) * dx - fx
                                         val = ti.cast(big, real)
                                         if xal:
@@ -354,8 +454,12 @@ def _build(real_name: str):
                                                 if v2 <= R2t:
                                                     sstar = ti.cast(0.0, real)
                                                     if flags & 2 == 0:
+                                                        qp = qw
+                                                        if qw2 >= 0:      # linear extrapolation
+                                                            qp = 2.0 * qw - qw2
                                                         q = bull_root(v2, ti.abs(v), a, rc, M4, C3, C2,
-                                                                      CQ1, CQ0, Q0, qw, tolq)
+                                                                      CQ1, CQ0, Q0, qp, tolq)
+                                                        qw2 = qw
                                                         qw = q
                                                         rho = a + q
                                                         sstar = ti.sqrt(ti.max(rho * rho - v2, 0.0))
