@@ -249,3 +249,204 @@ def find_gouges(maps: DeviationMaps, move_map, moves, x0, y0, dx,
                         break
             lines = seen
     return GougeResult(mask, cells, float(tolerance), worst, lines)
+
+
+# ---------------------------------------------------------------- fast path for fine grids
+#
+# On fine grids (dx <= 0.02 mm) exact per-node Newton costs a few µs per node in NumPy
+# (> 50 s at 10^7 nodes).  There the design height is computed exactly (HeightField Newton)
+# on a coarse lattice of every c-th node (spacing h = c dx ~ 0.06 mm) and interpolated to the
+# other nodes by the separable cubic Lagrange interpolant of those exact values, only inside
+# 4 x 4 coarse stencils lying on one patch; nodes whose stencil crosses a patch seam or the
+# footprint boundary are computed exactly node by node.  The interpolation error of a cubic
+# is <= h^4 max|f''''| (3/128 per direction), i.e. ~1e-10 mm for these smooth patches at
+# h = 0.06 mm; it is measured on every run against exact Newton at random nodes and reported
+# (``interp_check``); if it exceeds 1e-7 mm (height) / 1e-6 mm (normal deviation) the
+# exact path is used for every node instead.  The normal deviation then comes from the
+# closest point on the local quadric z = f + g.d + d'Hd/2 of the interpolant (g, H from the
+# interpolant's derivatives), 3 Newton steps: error ~ |f'''| |v|^3 / 6 (< 1e-6 mm for
+# |v| < 0.1 mm); nodes with |v| > 0.1 mm (uncut stock) get the exact closest point.
+
+def _lagrange(t, der):
+    """Cubic Lagrange weights at nodes -1, 0, 1, 2 for fraction t (and derivatives in t)."""
+    t = np.asarray(t, float)
+    if der == 0:
+        return [-t * (t - 1) * (t - 2) / 6, (t + 1) * (t - 1) * (t - 2) / 2,
+                -(t + 1) * t * (t - 2) / 2, (t + 1) * t * (t - 1) / 6]
+    if der == 1:
+        return [-(3 * t * t - 6 * t + 2) / 6, (3 * t * t - 4 * t - 1) / 2,
+                -(3 * t * t - 2 * t - 2) / 2, (3 * t * t - 1) / 6]
+    return [-(6 * t - 6) / 6, (6 * t - 4) / 2, -(6 * t - 2) / 2, (6 * t) / 6]
+
+
+def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0.06,
+                        check_nodes: int = 3000, v_exact: float = 0.1, seed: int = 0,
+                        err_tol: float = 5e-8, max_exact: int | None = None):
+    """Same result as :func:`deviation_maps` for fine grids, much faster (see above).
+
+    Returns ``(DeviationMaps, info)`` or ``(None, info)`` when the accuracy check fails.
+    """
+    import time
+    t0 = time.perf_counter()
+    hf = heightfield
+    z = np.asarray(z)
+    ny, nx = z.shape
+    c = max(1, int(round(coarse_mm / dx)))
+    h = c * dx
+    ncx = (nx - 1) // c + 1
+    ncy = (ny - 1) // c + 1
+    cxs = x0 + h * np.arange(-1, ncx + 2)
+    cys = y0 + h * np.arange(-1, ncy + 2)
+    CX, CY = np.meshgrid(cxs, cys)
+    q = hf.query(CX.ravel(), CY.ravel())
+    Zc = np.asarray(q.z, float).reshape(CX.shape)
+    Pc = np.where(np.asarray(q.inside, bool), np.asarray(q.patch), -1).reshape(CX.shape)
+    Zc = np.where(Pc >= 0, Zc, 0.0)
+    # a coarse cell (between coarse nodes a and a+1) is valid when its 4x4 stencil is on one patch
+    from numpy.lib.stride_tricks import sliding_window_view as swv
+    win = swv(Pc, (4, 4))
+    valid_cell = win.min(axis=(-1, -2)) >= 0      # whole stencil inside the footprint
+    near_cell = win.max(axis=(-1, -2)) >= 0       # some stencil node inside
+    # a-priori error indicator: fourth differences of the exact coarse heights (~ h^4 f'''');
+    # the cubic's error is about 3/128 of that; cells above err_tol are computed exactly
+    E = np.full(Zc.shape, np.inf)
+    d4x = Zc[:, :-4] - 4 * Zc[:, 1:-3] + 6 * Zc[:, 2:-2] - 4 * Zc[:, 3:-1] + Zc[:, 4:]
+    d4y = Zc[:-4, :] - 4 * Zc[1:-3, :] + 6 * Zc[2:-2, :] - 4 * Zc[3:-1, :] + Zc[4:, :]
+    E[2:-2, 2:-2] = np.abs(d4x[2:-2, :]) + np.abs(d4y[:, 2:-2])
+    inside5 = np.zeros(Zc.shape, bool)
+    inside5[2:-2, 2:-2] = swv(Pc, (5, 5)).min(axis=(-1, -2)) >= 0
+    E = np.where(inside5, E, np.inf)
+    # across a patch seam (C1/G1, curvature jump J) the fourth difference is ~ J h^2 / 2 and
+    # the cubic's error of the same order: the indicator catches it; a safety factor of ~4 on
+    # the smooth-case constant 3/128 covers both
+    Emax = swv(E, (4, 4)).max(axis=(-1, -2))
+    valid_cell &= 0.1 * Emax < err_tol
+    t_coarse = time.perf_counter() - t0
+
+    ii = np.arange(nx)
+    jj = np.arange(ny)
+    ci, ti = ii // c, (ii % c) / c
+    cj, tj = jj // c, (jj % c) / c
+    Wx = [_lagrange(ti, d) for d in range(3)]
+    Wy = [_lagrange(tj, d) for d in range(3)]
+    # x pass on coarse rows: X[d] (ncy+3, nx)
+    X = []
+    for d in range(3):
+        acc = np.zeros((Zc.shape[0], nx))
+        for t in range(4):
+            acc += Zc[:, ci + t] * Wx[d][t][None, :]
+        X.append(acc)
+    cjc = np.minimum(cj, valid_cell.shape[0] - 1)
+    cic = np.minimum(ci, valid_cell.shape[1] - 1)
+    valid = valid_cell[cjc[:, None], cic[None, :]]
+    near = near_cell[cjc[:, None], cic[None, :]]
+    design_z = np.full((ny, nx), np.nan)
+    vert = np.full((ny, nx), np.nan)
+    nrm = np.full((ny, nx), np.nan)
+    nzm = np.full((ny, nx), np.nan)
+    sx = 1.0 / h
+    rows = max(1, (CHUNK // 4) // max(nx, 1))   # row blocks of ~2.6e5 nodes (cache-sized)
+    t_quad = 0.0
+    for j0 in range(0, ny, rows):
+        j1 = min(ny, j0 + rows)
+        cjj = cj[j0:j1]
+        w = [[Wy[d][t][j0:j1, None] for t in range(4)] for d in range(3)]
+
+        def ypass(Xd, d):
+            acc = Xd[cjj] * w[d][0]
+            for t in range(1, 4):
+                acc += Xd[cjj + t] * w[d][t]
+            return acc
+        fz = ypass(X[0], 0)
+        gx = ypass(X[1], 0) * sx
+        gy = ypass(X[0], 1) * sx
+        hxx = ypass(X[2], 0) * (sx * sx)
+        hxy = ypass(X[1], 1) * (sx * sx)
+        hyy = ypass(X[0], 2) * (sx * sx)
+        tq = time.perf_counter()
+        ok = valid[j0:j1]
+        v = z[j0:j1] - fz
+        dd = _quadric_distance(v, gx, gy, hxx, hxy, hyy)
+        design_z[j0:j1] = np.where(ok, fz, np.nan)
+        vert[j0:j1] = np.where(ok, v, np.nan)
+        nrm[j0:j1] = np.where(ok, dd, np.nan)
+        nzm[j0:j1] = np.where(ok, 1.0 / np.sqrt(1.0 + gx * gx + gy * gy), np.nan)
+        t_quad += time.perf_counter() - tq
+    t_interp = time.perf_counter() - t0 - t_coarse - t_quad
+
+    # exact nodes: invalid stencils (seams, footprint boundary) and large |v|
+    inside = valid.copy()
+    exact = ~valid
+    v = vert
+    # nodes far from the surface (uncut stock): exact closest point on a valid foot
+    with np.errstate(invalid="ignore"):
+        big = valid & ~(np.abs(v) < v_exact)
+    ej, ei = np.nonzero((exact & near) | big)
+    n_exact = int(ej.size)
+    if max_exact is not None and n_exact > max_exact:
+        return None, {"method": "too many exact nodes", "exact_nodes": n_exact,
+                      "coarse_step_mm": h}
+    for s0 in range(0, ej.size, CHUNK):
+        sj, si = ej[s0:s0 + CHUNK], ei[s0:s0 + CHUNK]
+        px, py = x0 + si * dx, y0 + sj * dx
+        pz = z[sj, si].astype(float)
+        d_, zd_ = signed_distance_points(design, hf, px, py, pz)
+        ok = np.isfinite(zd_)
+        design_z[sj, si] = zd_
+        inside[sj, si] = ok
+        vert[sj, si] = pz - zd_
+        nrm[sj, si] = d_
+        nzm[sj[ok], si[ok]] = np.nan  # filled below for exact nodes
+    # normals' z for exact nodes are only used for display; recompute from the exact query
+    if n_exact:
+        qq = hf.query(x0 + ei * dx, y0 + ej * dx)
+        nzm[ej, ei] = np.where(np.asarray(qq.inside, bool), np.asarray(qq.normal)[..., 2], np.nan)
+    t_exact = time.perf_counter() - t0 - t_coarse - t_interp - t_quad
+
+    # accuracy check against exact Newton on random interpolated nodes
+    rng = np.random.default_rng(seed)
+    with np.errstate(invalid="ignore"):
+        vj, vi = np.nonzero(valid & (np.abs(v) < v_exact))
+    info = {"method": "interpolated", "coarse_step_mm": h, "exact_nodes": n_exact,
+            "interpolated_nodes": int(vj.size)}
+    if vj.size:
+        pick = rng.choice(vj.size, size=min(check_nodes, vj.size), replace=False)
+        sj, si = vj[pick], vi[pick]
+        d_, zd_ = signed_distance_points(design, hf, x0 + si * dx, y0 + sj * dx,
+                                         z[sj, si].astype(float))
+        ok = np.isfinite(zd_)
+        ez = float(np.max(np.abs(zd_[ok] - design_z[sj, si][ok]))) if ok.any() else 0.0
+        ed = float(np.max(np.abs(d_[ok] - nrm[sj, si][ok]))) if ok.any() else 0.0
+        info["interp_check"] = {"nodes": int(ok.sum()), "max_height_error_mm": ez,
+                                "max_normal_deviation_error_mm": ed}
+        if ez > 1e-7 or ed > 1e-6:
+            info["method"] = "failed check"
+            return None, info
+    t_total = time.perf_counter() - t0
+    maps = DeviationMaps(design_z, vert, nrm, inside, np.where(inside, nzm, np.nan),
+                         timing_s={"design_query": t_coarse, "interpolation": t_interp,
+                                   "normal": t_quad, "exact_nodes": t_exact,
+                                   "total": t_total})
+    return maps, info
+
+
+def _quadric_distance(v, gx, gy, hxx, hxy, hyy, iters: int = 3):
+    """Signed distance from (0, 0, v) to the surface z = g.d + d'Hd/2 (elementwise)."""
+    g2 = 1.0 + gx * gx + gy * gy
+    ax = v * gx / g2
+    ay = v * gy / g2
+    for _ in range(iters):
+        tx = gx + hxx * ax + hxy * ay
+        ty = gy + hxy * ax + hyy * ay
+        qv = gx * ax + gy * ay + 0.5 * (hxx * ax * ax + 2 * hxy * ax * ay + hyy * ay * ay) - v
+        fx = ax + qv * tx
+        fy = ay + qv * ty
+        jxx = 1 + tx * tx + qv * hxx
+        jxy = tx * ty + qv * hxy
+        jyy = 1 + ty * ty + qv * hyy
+        det = jxx * jyy - jxy * jxy
+        det = np.where(np.abs(det) > 1e-300, det, 1.0)
+        ax = ax - (jyy * fx - jxy * fy) / det
+        ay = ay - (-jxy * fx + jxx * fy) / det
+    qv = gx * ax + gy * ay + 0.5 * (hxx * ax * ax + 2 * hxy * ax * ay + hyy * ay * ay) - v
+    return np.sign(-qv) * np.sqrt(ax * ax + ay * ay + qv * qv)

@@ -23,6 +23,11 @@ DEFAULT_NODES = 1.0e7
 # crests still reconstructed exactly and the worst gouge / largest excess refined on the full
 # grid around the sampled extreme.
 ANALYSIS_NODES = 600_000
+# Fine grids (dx <= FAST_COARSE_MM / 3) use sim.deviation.deviation_maps_fast: exact heights on
+# a coarse lattice, cubic interpolation with an a-priori error indicator and an a-posteriori
+# check, exact Newton where the indicator or the check says so (seams, steep walls, edges).
+FAST_COARSE_MM = 0.06
+FAST_MAX_NODES = 60_000_000
 
 
 @dataclass
@@ -346,8 +351,22 @@ def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
     k = 1
     if analysis_nodes and ny * nx > analysis_nodes:
         k = int(math.ceil(math.sqrt(ny * nx / analysis_nodes)))
+    dev = None
+    method = {"method": "exact"}
+    if st.dx * 3 <= FAST_COARSE_MM and ny * nx <= FAST_MAX_NODES:
+        from sim.deviation import deviation_maps_fast
+        dev, method = deviation_maps_fast(zf, st.x0, st.y0, st.dx, dsg, hf,
+                                          coarse_mm=FAST_COARSE_MM, max_exact=analysis_nodes)
+        if dev is not None:
+            k = 1
+        else:
+            res.report["warnings"].append(f"fast deviation path not used ({method['method']}); "
+                                          "exact analysis on a strided grid")
     z, mv, dxa = zf[::k, ::k], mvf[::k, ::k], st.dx * k
-    dev = deviation_maps(z, st.x0, st.y0, dxa, dsg, hf)
+    if dev is None:
+        dev = deviation_maps(z, st.x0, st.y0, dxa, dsg, hf)
+        method = {"method": "exact", **({"fast_path": method} if "exact_nodes" in method
+                                        else {})}
     timing.update({f"deviation_{key}": v for key, v in dev.timing_s.items()})
     vstats, nstats = deviation_stats(dev)
     t1 = time.perf_counter()
@@ -399,10 +418,15 @@ def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
     rep["analysis"] = {
         "stride": k, "dx_mm": dxa, "nodes": int(z.size),
         "design_footprint_nodes": int(dev.inside.sum()),
-        "note": ("every node analysed" if k == 1 else
+        "note": ("every node analysed" + (" (exact heights on a coarse lattice, cubic "
+                                          "interpolation checked against exact Newton; exact "
+                                          "Newton at seams/steep/edge nodes)"
+                                          if method.get("method") == "interpolated" else "")
+                 if k == 1 else
                  f"deviation maps on every {k}th node (grid above {analysis_nodes} nodes); "
                  "crests exact; worst gouge and largest excess refined on the full grid; "
                  "gouge cells scaled by stride^2"),
+        "design_heights": method,
         "normal_deviation": ("signed distance to the design: Gauss-Newton/Newton closest point "
                              "on the patch from the vertical foot (parameter step < 1e-9)"),
         "timing_s": {key: round(float(v), 4) for key, v in timing.items()},

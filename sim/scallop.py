@@ -21,7 +21,10 @@ segments from ``sim.gcode.linearize``).  The crest point on that grid edge is th
 crest values.  Every crest line crosses grid edges at a spacing of at most ``dx * sqrt(2)``
 along it, so the maximum over a crest is sampled with a relative error ~ (dx * crest
 curvature)^2, independent of the grid offset; for the straight and circular crests of raster
-finishing it is exact.  Assumption: between the two nodes no third move is lower than both
+finishing it is exact.  On grids finer than 0.04 mm the edges are sampled every
+``0.04 / dx``-th along each crest (all edges across it are still crossed at that spacing, and
+every edge next to a node in the top 0.1 % of the scallop map is kept), so the crest maximum is
+sampled every 0.04 mm along the crest.  Assumption: between the two nodes no third move is lower than both
 (true for rasters; a third move there would only lower the crest, making the estimate an
 upper bound).
 """
@@ -186,8 +189,14 @@ class Crests:
 
 
 def reconstruct_crests(move_map, region, x0, y0, dx, geom: MoveGeometry,
-                       max_iter: int = 60, tol: float = 1e-12) -> Crests:
-    """Crest points on every grid edge between nodes of different moves (see module doc)."""
+                       max_iter: int = 60, tol: float = 1e-12, every: int = 1,
+                       hot=None) -> Crests:
+    """Crest points on the grid edges between nodes of different moves (see module doc).
+
+    ``every`` > 1 keeps only every ``every``-th edge *along* each crest (edges across crests
+    running along x are taken in every ``every``-th column, and vice versa), plus every edge
+    touching a ``hot`` node (bool map); the crossing of each kept edge is still exact.
+    """
     mv = np.asarray(move_map)
     xa, ya, xb, yb, ma, mb = [], [], [], [], [], []
     for axis in (0, 1):
@@ -198,6 +207,15 @@ def reconstruct_crests(move_map, region, x0, y0, dx, geom: MoveGeometry,
             A = (slice(None, -1), slice(None))
             B = (slice(1, None), slice(None))
         cand = region[A] & region[B] & (mv[A] != mv[B]) & (mv[A] >= 0) & (mv[B] >= 0)
+        if every > 1:
+            keep = np.zeros(cand.shape, bool)
+            if axis == 1:
+                keep[::every, :] = True
+            else:
+                keep[:, ::every] = True
+            if hot is not None:
+                keep |= hot[A] | hot[B]
+            cand &= keep
         jj, ii = np.nonzero(cand)
         if axis == 1:
             ja, ia, jb, ib = jj, ii, jj, ii + 1
@@ -292,9 +310,13 @@ class ScallopResult:
                           "from the two neighbouring moves' exact envelopes"}
 
 
+CREST_SPACING_MM = 0.04   # along-crest sampling of the crest reconstruction on fine grids
+
+
 def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
                     geom: MoveGeometry | None, margin_mm: float = 0.0,
-                    crests: bool = True) -> ScallopResult:
+                    crests: bool = True, crest_spacing_mm: float = CREST_SPACING_MM
+                    ) -> ScallopResult:
     """Scallop map and statistics (mm) from deviation maps and provenance."""
     from sim.deviation import signed_distance_points
 
@@ -313,7 +335,12 @@ def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
     best_moves = (int(np.asarray(move_map)[jj[k], ii[k]]),)
     ncrest = 0
     if crests and geom is not None:
-        c = reconstruct_crests(move_map, region, x0, y0, dx, geom)
+        every = max(1, int(round(crest_spacing_mm / dx)))
+        hot = None
+        if every > 1:
+            thr = np.percentile(vals, 99.9)
+            hot = region & (np.nan_to_num(smap, nan=-1.0) >= thr)
+        c = reconstruct_crests(move_map, region, x0, y0, dx, geom, every=every, hot=hot)
         ncrest = int(c.x.size)
         if ncrest:
             # the normal distance of a point above the surface never exceeds its vertical

@@ -86,3 +86,28 @@ def test_gouge_lines_from_provenance():
     assert g.worst == {"x": 2.5, "y": 3.0, "depth_mm": 0.02, "line": 30, "move": 2,
                        "vertical_depth_mm": 0.02}
     assert g.lines == [30, 20]
+
+
+def test_fast_path_matches_exact():
+    """Fine grids: interpolated exact heights + local quadric == exact Newton (1e-7 mm)."""
+    from sim.deviation import deviation_maps_fast
+    design = cylinder_design(20.0, 14.0, True)
+    hf = _hf(design)
+    x0, y0, dx = 0.0, -5.2, 0.01
+    ny, nx = 1041, 120
+    ys = y0 + dx * np.arange(ny)
+    zd = np.sqrt(400.0 - ys ** 2) - 20.0
+    rng = np.random.default_rng(3)
+    z = zd[:, None] + rng.uniform(-0.03, 0.05, (ny, nx))
+    fast, info = deviation_maps_fast(z, x0, y0, dx, design, hf)
+    assert fast is not None and info["method"] == "interpolated", info
+    assert info["interpolated_nodes"] > 0.6 * ny * nx
+    # exact reference on a sample of nodes
+    from sim.deviation import signed_distance_points
+    jj, ii = np.meshgrid(np.arange(0, ny, 7), np.arange(0, nx, 5), indexing="ij")
+    d, zref = signed_distance_points(design, hf, x0 + ii * dx, y0 + jj * dx, z[jj, ii])
+    ok = np.isfinite(zref)
+    assert (np.isfinite(fast.vertical[jj, ii].ravel()) == ok).mean() > 0.999
+    both = ok & np.isfinite(fast.vertical[jj, ii].ravel())
+    assert np.max(np.abs(fast.design_z[jj, ii].ravel()[both] - zref[both])) < 1e-7
+    assert np.max(np.abs(fast.normal[jj, ii].ravel()[both] - d[both])) < 1e-6
