@@ -76,7 +76,7 @@ def main(argv=None) -> int:
         tiny.write_text("G0 X1\nM2\n")
         startup = rs274_time(tiny, args.repeat, home)
         print(f"{'file':<22}{'lines':>8}{'moves':>8}{'ours s':>9}{'lines/s':>11}"
-              f"{'rs274 s':>9}{'rs274 net':>10}{'speed-up':>9}")
+              f"{'rs274 s':>9}{'rs274 net':>10}{'x total':>9}{'x net':>8}")
         ok = True
         for path in files:
             lines = path.read_bytes().count(b"\n")
@@ -87,12 +87,15 @@ def main(argv=None) -> int:
             rs = f"{r:9.3f}" if r is not None else f"{'n/a':>9}"
             net = r - startup if r is not None and startup is not None else None
             ns = f"{net:10.3f}" if net is not None else f"{'n/a':>10}"
-            sp = f"{(net if net and net > 0 else r) / t:8.1f}x" if r is not None else f"{'n/a':>9}"
-            print(f"{path.name:<22}{lines:>8}{len(prog.moves):>8}{t:9.3f}{rate:11,.0f}{rs}{ns}{sp}")
+            sp = f"{r / t:8.1f}x" if r is not None else f"{'n/a':>9}"
+            sn = f"{net / t:7.1f}x" if net is not None else f"{'n/a':>8}"
+            print(f"{path.name:<22}{lines:>8}{len(prog.moves):>8}{t:9.3f}{rate:11,.0f}{rs}{ns}"
+                  f"{sp}{sn}")
             if path.name in ("tiger.nc", "cameo.nc") and rate < GOAL:
                 ok = False
         if startup is not None:
-            print(f"(rs274 start-up on a 2-line program: {startup:.3f} s; speed-up = rs274 net / ours)")
+            print(f"(rs274 start-up on a 2-line program: {startup:.3f} s; x total = rs274 s / "
+                  "ours s, x net = rs274 net / ours s; net is noisy for small files)")
         else:
             print("(LinuxCNC reference not installed: sh ../shared/tools/lcnc/setup.sh)")
         print(f"goal >= {GOAL:,} lines/s on tiger.nc and cameo.nc: {'met' if ok else 'MISSED'}")

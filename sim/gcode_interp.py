@@ -226,50 +226,78 @@ class Interpreter:
 
     def _fast_run(self, fast, i, j):
         """Execute plain blocks i..j-1 (0-based line indices) at once; returns how many were
-        done (0: let the general path take line i)."""
+        done (0: let the general path take line i). Anything LinuxCNC would reject (zero feed,
+        a bad arc, an I word without G2/G3...) ends the run before that line, so that the
+        block reader reports it exactly."""
         if self.inverse_time or self.skip_sub is not None:
             return 0
         g = fast["g"][i:j]
-        px, vx = (a[i:j] for a in fast["X"])
-        py, vy = (a[i:j] for a in fast["Y"])
-        pz, vz = (a[i:j] for a in fast["Z"])
-        pf, vf = (a[i:j] for a in fast["F"])
-        has_axis = px | py | pz
-        if self.motion not in (0, 10):
+        cols = {k: (fast[k][0][i:j], fast[k][1][i:j]) for k in "XYZFIJKR"}
+        has_axis = cols["X"][0] | cols["Y"][0] | cols["Z"][0]
+        stop = j - i
+        if self.motion not in (0, 10, 20, 30):
             touched = np.flatnonzero((g >= 0) | has_axis)
             if len(touched) and g[touched[0]] < 0:
-                k = int(touched[0])
-                if k < FAST_MIN_RUN:
-                    return 0
-                j = i + k
-                g, px, vx, py, vy, pz, vz, pf, vf, has_axis = (
-                    a[:k] for a in (g, px, vx, py, vy, pz, vz, pf, vf, has_axis))
-        n = j - i
+                stop = int(touched[0])
+        if stop < FAST_MIN_RUN:
+            return 0
+        n = stop
         idx = np.arange(n)
+        g = g[:n]
+        has_axis = has_axis[:n]
         # modal motion: forward fill of the G word (-1 = none)
         gi = np.maximum.accumulate(np.where(g >= 0, idx, -1))
-        m0 = 1 if self.motion == 10 else 0
+        m0 = {10: 1, 20: 2, 30: 3}.get(self.motion, 0)
         mode = np.where(gi >= 0, g[np.maximum(gi, 0)], m0)
         pos = []
-        for p, v, c0 in ((px, vx, self.cur[0]), (py, vy, self.cur[1]), (pz, vz, self.cur[2])):
+        for letter, c0 in zip(AXES, self.cur):
+            p, v = cols[letter][0][:n], cols[letter][1][:n]
             if self.absolute:
                 fi = np.maximum.accumulate(np.where(p, idx, -1))
                 pos.append(np.where(fi >= 0, v[np.maximum(fi, 0)], c0))
             else:
                 acc = np.cumsum(np.concatenate(([c0], np.where(p, v, 0.0))))
                 pos.append(acc[1:])
+        pf, vf = cols["F"][0][:n], cols["F"][1][:n]
         fi = np.maximum.accumulate(np.where(pf, idx, -1))
         feed = np.where(fi >= 0, vf[np.maximum(fi, 0)], self.feed)
         rows = np.flatnonzero(has_axis | (g >= 0))   # G0/G1 alone: a zero-length move
-        zero = (mode[rows] == 1) & (feed[rows] == 0) & ((fi[rows] >= 0) | (not self.feed_unset))
-        if zero.any():                                # LinuxCNC's error: let the block reader
-            k = int(rows[np.argmax(zero)])            # report it
-            if k == 0:
-                return 0
-            j = i + k
-            n = k
-            mode, pos, feed, fi, gi = mode[:k], [p_[:k] for p_ in pos], feed[:k], fi[:k], gi[:k]
-            rows = rows[rows < k]
+        arcwords = (cols["I"][0] | cols["J"][0] | cols["K"][0] | cols["R"][0])[:n]
+        cand = [n]
+        moving = has_axis | (g >= 0)
+        badword = np.flatnonzero(arcwords & ((mode < 2) | ~moving))  # I/J/K/R, no G2/G3
+        if len(badword):
+            cand.append(int(badword[0]))
+        kind = mode[rows]
+        zero = (kind >= 1) & (feed[rows] == 0) & ((fi[rows] >= 0) | (not self.feed_unset))
+        if zero.any():
+            cand.append(int(rows[np.argmax(zero)]))
+        stop = min(cand)
+        # arcs: LinuxCNC's centre computation and checks, row by row (exact same code)
+        centers = {}
+        arc_rows = rows[(kind >= 2) & (rows < stop)]
+        if len(arc_rows):
+            px_, py_, pz_ = pos
+            for r in arc_rows.tolist():
+                if r == 0:
+                    start = list(self.cur)
+                else:
+                    start = [float(px_[r - 1]), float(py_[r - 1]), float(pz_[r - 1])]
+                end = [float(px_[r]), float(py_[r]), float(pz_[r])]
+                words = {k: (float(cols[k][1][r]), None) for k in "XYZIJKR" if cols[k][0][r]}
+                try:
+                    centers[r] = self._arc_center(20 if mode[r] == 2 else 30, start, end,
+                                                  words, None)[0]
+                except BlockError:
+                    stop = r
+                    break
+        if stop == 0:
+            return 0
+        if stop < n:
+            n = stop
+            mode, feed, fi, gi = mode[:n], feed[:n], fi[:n], gi[:n]
+            pos = [p_[:n] for p_ in pos]
+            rows = rows[rows < n]
         if len(rows):
             self._flush()
             m = len(rows)
@@ -284,13 +312,17 @@ class Interpreter:
             arr["start"][1:] = end[:-1]
             kind = mode[rows].astype(np.int8)
             arr["kind"] = kind
-            arr["feed"] = np.where(kind == 1, feed[rows] * s, 0.0)
+            arr["feed"] = np.where(kind >= 1, feed[rows] * s, 0.0)
+            if centers:
+                where = np.searchsorted(rows, np.fromiter(centers, np.int64))
+                c = np.array(list(centers.values()), dtype=np.float64)
+                arr["center"][where] = c * s + np.asarray(o)
             arr["plane"] = self.plane
             arr["tool"] = self.tool
             arr["line"] = rows + (i + 1)
             arr["offset"] = o
-            if not self.zero_feed_warned and np.any((kind == 1) & (feed[rows] <= 0)):
-                self.lineno = int(rows[np.argmax((kind == 1) & (feed[rows] <= 0))]) + i + 1
+            if not self.zero_feed_warned and np.any((kind >= 1) & (feed[rows] <= 0)):
+                self.lineno = int(rows[np.argmax((kind >= 1) & (feed[rows] <= 0))]) + i + 1
                 self.zero_feed_warned = True
                 self.warnings.append(f"{self.file}:{self.lineno}: warning: feed move with zero "
                                      "feed rate (LinuxCNC's rs274 rejects this)")
@@ -298,11 +330,11 @@ class Interpreter:
             self.mpos = tuple(float(v) for v in end[-1])
         self.cur = [float(pos[a][-1]) for a in range(3)]
         if gi[-1] >= 0:
-            self.motion = 10 if mode[-1] == 1 else 0
+            self.motion = (0, 10, 20, 30)[int(mode[-1])]
         self.feed = float(feed[-1])
         if fi[-1] >= 0:
             self.feed_unset = False
-        self.lineno = j
+        self.lineno = i + n
         return n
 
     # ------------------------------------------------------------------ one block
@@ -531,8 +563,17 @@ class Interpreter:
             self._arc(mot, words, end, pos)
 
     def _arc(self, mot, words, end, pos):
-        a, b, n, la, lb, ln = PLANES[self.plane]
+        a, b, n = PLANES[self.plane][:3]
         cur = self.cur
+        center, p = self._arc_center(mot, cur, end, words, pos)
+        length = (arc_length_prog(cur, end, center, a, b, n, mot == 30, p - 1)
+                  if self.inverse_time else 0.0)
+        feed = self._feed_mm(length, words, pos, "make arc")
+        self._emit(CCW if mot == 30 else CW, end, center, p - 1, feed)
+
+    def _arc_center(self, mot, cur, end, words, pos):
+        """LinuxCNC's arc_data_ijk / arc_data_r in the active plane: (centre, P turns)."""
+        a, b, n, la, lb, ln = PLANES[self.plane]
         if ln in words:
             raise BlockError(f"{ln} word given for arc in the G{self.plane} plane", words[ln][1])
         if "R" in words and AXES[a] not in words and AXES[b] not in words:
@@ -572,10 +613,7 @@ class Interpreter:
                     f"r2={r2:.4f} abs_err={abs_err:.4g} rel_err={rel_err * 100:.4f}%", pos)
         center = [0.0, 0.0, 0.0]
         center[a], center[b], center[n] = c1, c2, cur[n]
-        length = (arc_length_prog(cur, end, center, a, b, n, mot == 30, p - 1)
-                  if self.inverse_time else 0.0)
-        feed = self._feed_mm(length, words, pos, "make arc")
-        self._emit(CCW if mot == 30 else CW, end, center, p - 1, feed)
+        return center, p
 
     @staticmethod
     def _arc_r(mot, cx, cy, ex, ey, radius, tol, pos):

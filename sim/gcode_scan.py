@@ -1,8 +1,9 @@
 """Vectorised first pass over a whole G-code file: find the plain blocks and read their words.
 
-A *plain* block holds only ``N``, ``G0``/``G1``, ``X``, ``Y``, ``Z`` and ``F`` words with plain
-numbers, each letter at most once (after LinuxCNC's whitespace removal and case folding), e.g.
-``N6 X75.`` or ``G1 X12.5 Z-0.75 F300``. Those are the bulk of CAM output; every other line
+A *plain* block holds only ``N``, ``G0``..``G3``, ``X``, ``Y``, ``Z``, ``F``, ``I``, ``J``, ``K``
+and ``R`` words with plain numbers, each letter at most once (after LinuxCNC's whitespace
+removal and case folding), e.g. ``N6 X75.``, ``G1 X12.5 Z-0.75 F300`` or ``G03X7.1 Y6.9 I7.4
+J30.5``. Those are the bulk of CAM output; every other line
 (comments, other words, parameters, ``/``, ``%``...) is marked *complex* and left to the general
 block reader. Numbers are read exactly as ``float(text)`` reads them: the digits form an
 integer mantissa (< 2**53, at most 15 digits, else the line is complex) and one IEEE division
@@ -16,7 +17,7 @@ import numpy as np
 
 _UPPER = bytes.maketrans(b"abcdefghijklmnopqrstuvwxyz", b"ABCDEFGHIJKLMNOPQRSTUVWXYZ")
 _DELETE = b" \t\r\v\f"
-LETTERS = b"NGXYZF"
+LETTERS = b"NGXYZFIJKR"
 _LETTER_CODE = np.full(256, -1, np.int8)
 for _k, _c in enumerate(LETTERS):
     _LETTER_CODE[_c] = _k
@@ -96,14 +97,16 @@ def scan(text: str, nlines: int) -> dict:
         value = np.where(neg, -value, value)
         # G must be 0 or 1 (G0, G00, G01, G1.0), N only first, each letter once per line
         is_g = wcode == 1
-        wbad |= is_g & ~((value == 0) | (value == 1))
+        wbad |= is_g & ~((value == 0) | (value == 1) | (value == 2) | (value == 3))
         wbad |= (wcode == 0) & (pos_letter != starts[wline])
         wbad |= (wcode == 0) & (ndot > 0)
-        dup = np.bincount(wline * 6 + wcode, minlength=(n_all + 1) * 6)
-        bad[: n_all + 1] |= (dup.reshape(-1, 6) > 1).any(axis=1)[: n_all + 1]
+        nl_ = len(LETTERS)
+        dup = np.bincount(wline * nl_ + wcode, minlength=(n_all + 1) * nl_)
+        bad[: n_all + 1] |= (dup.reshape(-1, nl_) > 1).any(axis=1)[: n_all + 1]
         bad[wline[wbad]] = True
         ok = ~bad[wline]
-        for letter, k in (("X", 2), ("Y", 3), ("Z", 4), ("F", 5)):
+        for letter, k in (("X", 2), ("Y", 3), ("Z", 4), ("F", 5), ("I", 6), ("J", 7),
+                          ("K", 8), ("R", 9)):
             sel = ok & (wcode == k)
             present = np.zeros(L, bool)
             vals = np.zeros(L)
@@ -119,7 +122,7 @@ def scan(text: str, nlines: int) -> dict:
         g[idx[keep]] = value[sel][keep].astype(np.int8)
         out["g"] = g
     else:
-        for letter in "XYZF":
+        for letter in "XYZFIJKR":
             out[letter] = (np.zeros(L, bool), np.zeros(L))
         out["g"] = np.full(L, -1, np.int8)
     cx = np.flatnonzero(bad[:L])

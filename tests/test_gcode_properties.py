@@ -24,6 +24,8 @@ AX = "XYZ"
 def fmt_number(v, draw):
     """A decimal string for v (<= 4 decimals) in one of the spellings LinuxCNC accepts."""
     s = f"{v:.4f}".rstrip("0")
+    if float(s.rstrip(".") or 0) == 0:
+        s = "0."
     if s.endswith("."):
         s = s if draw(st.booleans()) else s[:-1]      # '75.' or '75'
     if s.startswith("0.") and draw(st.booleans()):
