@@ -260,15 +260,20 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
         report["warnings"].append(w)
 
     res = PipelineResult(report, st, moves, prog, sim=simres)
+    from sim.progress import Progress
     t0 = time.perf_counter()
     if dsg is not None:
-        _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tolerance, crests,
-                 analysis_nodes)
+        with Progress("analysis", 1, enabled=None if progress else False) as bar:
+            _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tolerance, crests,
+                     analysis_nodes)
+            bar.update(1)
     timing["analysis"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     if out_dir is not None:
-        _write_outputs(res, Path(out_dir), images, mesh, render, max_mesh_vertices)
+        with Progress("output", 1, enabled=None if progress else False) as bar:
+            _write_outputs(res, Path(out_dir), images, mesh, render, max_mesh_vertices)
+            bar.update(1)
     timing["output"] = time.perf_counter() - t0
     timing["total"] = time.perf_counter() - t_start
     report["timing_s"] = {k: round(float(v), 4) for k, v in timing.items()}

@@ -66,8 +66,29 @@ def test_rapid_through_stock_reported(tmp_path):
     prog.write_text("G21 G90\nG0 Z5\nG0 X-5 Y5\nG0 Z-1\nG0 X15\nG0 Z5\nM2\n")
     out = tmp_path / "out"
     rc = main(["simulate", str(prog), "--tool", "flat:d=4", "--stock", "0,0,-5:10,10,0",
-               "--resolution", "0.1", "--out", str(out)])
+               "--resolution", "0.1", "--out", str(out), "--no-render", "--mesh", "none"])
     assert rc == 0
     rep = json.loads((out / "report.json").read_text())
     col = rep["rapid_collisions"]
     assert col and any(c.get("line") == 5 for c in col)
+
+
+def test_initial_heightmap_continues(tmp_path):
+    """--initial: a finishing run continues from an earlier run's heightmap.npz."""
+    import numpy as np
+    rough = tmp_path / "rough.nc"
+    rough.write_text("G21 G90\nG0 Z5\nG0 X-3 Y2\nG1 Z-1 F500\nG1 X13\nG0 Z5\nM2\n")
+    finish = tmp_path / "finish.nc"
+    finish.write_text("G21 G90\nG0 Z5\nG0 X-3 Y8\nG1 Z-2 F500\nG1 X13\nG0 Z5\nM2\n")
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert main(["simulate", str(rough), "--tool", "flat:d=4", "--stock", "0,0,-5:10,10,0",
+                 "--resolution", "0.1", "--out", str(a), "--no-render", "--mesh", "none"]) == 0
+    assert main(["simulate", str(finish), "--tool", "flat:d=4", "--initial",
+                 str(a / "heightmap.npz"), "--out", str(b), "--no-render", "--mesh", "none"]) == 0
+    za = np.load(a / "heightmap.npz")
+    zb = np.load(b / "heightmap.npz")
+    assert zb["z"].shape == za["z"].shape and float(zb["dx"]) == float(za["dx"])
+    j_r, j_f = int(round(2 / 0.1)), int(round(8 / 0.1))
+    assert np.allclose(zb["z"][j_r, 10:90], -1.0) and np.allclose(zb["z"][j_f, 10:90], -2.0)
+    # provenance refers to this run's moves only: the rough cut is unattributed here
+    assert (zb["move"][j_r, 10:90] == -1).all() and (zb["move"][j_f, 10:90] >= 0).all()

@@ -18,7 +18,8 @@ PROGRAMS = sorted(THESIS.glob("*.nc"))
 def test_thesis_program_simulates(prog, tmp_path):
     out = tmp_path / "out"
     rc = main(["simulate", str(prog), "--tool", "ball:d=5", "--resolution", "0.2",
-               "--out", str(out), "--no-images"])
+               "--out", str(out), "--no-images", "--no-render",
+               "--mesh", "none"])
     assert rc == 0
     rep = json.loads((out / "report.json").read_text())
     mv = rep["moves"]
