@@ -92,3 +92,13 @@ def test_initial_heightmap_continues(tmp_path):
     assert np.allclose(zb["z"][j_r, 10:90], -1.0) and np.allclose(zb["z"][j_f, 10:90], -2.0)
     # provenance refers to this run's moves only: the rough cut is unattributed here
     assert (zb["move"][j_r, 10:90] == -1).all() and (zb["move"][j_f, 10:90] >= 0).all()
+
+
+def test_assert_within_limits(job):
+    from sim.testing import assert_within_limits
+    _, design, prog, gouge_line = job
+    rep = assert_within_limits(prog, design, "ball:d=5", max_scallop=0.2, max_gouge=0.05,
+                               resolution=0.05)
+    assert rep["gouge"]["worst"]["depth_mm"] == pytest.approx(0.03, abs=2e-3)
+    with pytest.raises(AssertionError, match=rf"max gouge .*line\(s\) [0-9, ]*{gouge_line}"):
+        assert_within_limits(prog, design, "ball:d=5", max_gouge=0.01, resolution=0.05)
