@@ -389,6 +389,9 @@ class Interpreter:
         g0 = groups.get(0, (None, None))[0]
         gmot = groups.get(1, (None, None))[0]
         axis_words = any(a in words for a in AXES)
+        if (not axis_words and self.motion in (20, 30) and 1 not in groups
+                and any(k in words for k in "IJK")):
+            axis_words = True       # LinuxCNC: I/J/K alone repeat the modal arc (full circle)
         if groups.get(8, (None,))[0] == 431:
             g0 = g0 if g0 is not None else 431     # G43.1 takes the axis words (offsets)
         if g0 in AXIS_USERS and gmot is not None and gmot >= 0 and axis_words:

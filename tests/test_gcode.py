@@ -452,3 +452,17 @@ def test_fast_path_matches_general_path():
     assert len(fast.moves) == len(slow.moves)
     for name in MOVE_DTYPE.names:
         assert np.array_equal(fast.moves[name], slow.moves[name]), name
+
+
+@pytest.mark.parametrize("name", ["botomata_bottom.nc", "LHchips4.ngc", "ordbot_handle.nc",
+                                  "rgh.ngc", "cameo.nc"])
+def test_fast_path_matches_general_path_on_corpus(name):
+    from pathlib import Path
+    path = Path(__file__).resolve().parents[2] / "shared" / "data" / "gcode" / name
+    if not path.exists():
+        pytest.skip(f"corpus file {path} not found")
+    text = path.read_text()
+    fast = parse_string(text)
+    slow = parse_string("\n".join(ln + " ;" for ln in text.split("\n")))
+    for field in MOVE_DTYPE.names:
+        assert np.array_equal(fast.moves[field], slow.moves[field]), field

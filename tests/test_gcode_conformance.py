@@ -259,7 +259,11 @@ PROBES = {
     "feed_unset_allowed": "G1 X1\nG2 X3 I1\nG0 Z5\nG81 X1 Z-1 R1\nG80\nM2\n",
     "feed_before_units_switch": "G20 F10\nG21\nG1 X1\nG20 G1 X2\nF5 G21\nG1 X3\nM2\n",
     "feed_modes": "G93\nG0 X1\nG94\nG1 X2 F5\nG93\nG1 X3 F2\nG94 F7\nG1 X4\nM2\n",
+    "modal_arc_ijk_only": "G21 G90 G17\nG2 X1 Y1 R2 F1\nI1\nJ1 (x)\nG19 G3 Y3 Z0 J1\nK2\nM2\n",
     # rejected by LinuxCNC (same line expected from us)
+    "err_modal_arc_r_only": "G21 G90 G17\nG2 X1 Y1 R2 F1\nI1\nR3\nM2\n",
+    "err_modal_line_i_only": "G21 G90 G17\nG1 X1 F1\nI1\nM2\n",
+    "err_modal_cycle_r_only": "G21 G90 G17\nG81 X1 Z-1 R1 F1\nR2\nM2\n",
     "err_zero_feed_after_g94": "F100\nG94 G1 X4\nM2\n",
     "err_zero_feed_f0": "F0\nG1 X1\nM2\n",
     "err_zero_feed_after_g93": "G93 G1 X1 F1\nG94\nG1 X2\nM2\n",
