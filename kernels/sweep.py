@@ -51,6 +51,7 @@ _ti = None
 _state: dict = {"arch": None, "threads": None, "init_s": 0.0, "compile_s": 0.0,
                 "kernels": {}, "requested": None}
 _stats: dict = {}
+_acc: dict = {"prepare_s": 0.0, "kernel_s": 0.0}
 
 # segment parameter columns
 _F_FX, _F_FY, _F_EX, _F_EY, _F_L, _F_Z0, _F_Z1, _F_M, _F_C1, _F_K, _F_M4, _F_C3, _F_C2, \
@@ -536,12 +537,12 @@ def _warm(real_name: str, kind: int, shape):
         return
     t0 = time.perf_counter()
     dt = np.float32 if real_name == "f32" else np.float64
-    z = np.zeros(shape, dt)
-    mv = np.full(shape, -1, np.int32)
+    z = np.zeros((2, 2), dt)              # a corner of the field set is enough
+    mv = np.full((2, 2), -1, np.int32)
     segs = np.array([[[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]]])
     sweep, load, store = _kernel(real_name)
     load(fz, fm, z, mv)
-    _launch(fz, fm, shape, dt, 0.0, 0.0, 1.0, segs, np.zeros(1, np.int32), 1.0,
+    _launch(fz, fm, z.shape, dt, 0.0, 0.0, 1.0, segs, np.zeros(1, np.int32), 1.0,
             {0: 1.0, 1: 0.0, 2: 0.5}[kind], kind)
     store(fz, fm, z, mv)
     done.add(key)
@@ -620,16 +621,22 @@ def _prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np):
 def _launch(fz, fm, shape, dtype, x0, y0, dx, segments, seg_move, R, r, kind):
     ny, nx = shape
     real_name = "f32" if dtype == np.float32 else "f64"
+    t0 = time.perf_counter()
     segf, segi, bptr, bseg, n_in = _prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind,
                                             dtype)
+    _acc["prepare_s"] += time.perf_counter() - t0
     gpu = _state["arch"] != "cpu"
     cblock = 256 if gpu else max(CHUNK, ((nx + CHUNK - 1) // CHUNK) * CHUNK)
     ncb = (nx + cblock - 1) // cblock
     rowmax = np.empty((ny, (nx + CHUNK - 1) // CHUNK), dtype)
     evals = np.zeros(ny * ncb, np.int64)
     rem = np.zeros(len(segf), dtype)
+    t0 = time.perf_counter()
     _kernel(real_name)[0](fz, fm, rowmax, segf, segi, bptr, bseg, evals, rem, nx, ny, ncb,
                           cblock, BAND, dx, R, r, kind)
+    if gpu:
+        _ti.sync()
+    _acc["kernel_s"] += time.perf_counter() - t0
     return int(evals.sum()), n_in, rem
 
 
@@ -664,7 +671,10 @@ def sweep_segments(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch
     t0 = time.perf_counter()
     fz, fm = _fields(z.shape, real_name)
     _sweep, load, store = _kernel(real_name)
+    _acc.update(prepare_s=0.0, kernel_s=0.0)
+    tc = time.perf_counter()
     load(fz, fm, z, move)
+    copy_s = time.perf_counter() - tc
     total_evals = 0
     n_in = 0
     launches = 0
@@ -678,10 +688,13 @@ def sweep_segments(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch
         launches += 1
         if progress is not None:
             progress(min(BATCH, len(segments) - b))
+    tc = time.perf_counter()
     store(fz, fm, z, move)
+    copy_s += time.perf_counter() - tc
     _stats.clear()
     _stats.update(evals=total_evals, segments=len(segments), segments_in_grid=n_in,
-                  launches=launches, sweep_s=time.perf_counter() - t0, arch=_state["arch"],
+                  launches=launches, sweep_s=time.perf_counter() - t0, copy_s=copy_s,
+                  prepare_s=_acc["prepare_s"], kernel_s=_acc["kernel_s"], arch=_state["arch"],
                   precision=real_name, kind=("ball", "flat", "bull")[kind])
 
 
