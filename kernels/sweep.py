@@ -478,16 +478,18 @@ def _build(real_name: str):
     @ti.kernel
     def load(zf: ti.template(), mf: ti.template(), z: ti.types.ndarray(dtype=real, ndim=2),
              m: ti.types.ndarray(dtype=ti.i32, ndim=2)):
-        for j, i in ti.ndrange(z.shape[0], z.shape[1]):
-            zf[j, i] = z[j, i]
-            mf[j, i] = m[j, i]
+        for j in range(z.shape[0]):
+            for i in range(z.shape[1]):
+                zf[j, i] = z[j, i]
+                mf[j, i] = m[j, i]
 
     @ti.kernel
     def store(zf: ti.template(), mf: ti.template(), z: ti.types.ndarray(dtype=real, ndim=2),
               m: ti.types.ndarray(dtype=ti.i32, ndim=2)):
-        for j, i in ti.ndrange(z.shape[0], z.shape[1]):
-            z[j, i] = zf[j, i]
-            m[j, i] = mf[j, i]
+        for j in range(z.shape[0]):
+            for i in range(z.shape[1]):
+                z[j, i] = zf[j, i]
+                m[j, i] = mf[j, i]
 
     return sweep, load, store
 
