@@ -256,16 +256,22 @@ def find_gouges(maps: DeviationMaps, move_map, moves, x0, y0, dx,
 # On fine grids (dx <= 0.02 mm) exact per-node Newton costs a few µs per node in NumPy
 # (> 50 s at 10^7 nodes).  There the design height is computed exactly (HeightField Newton)
 # on a coarse lattice of every c-th node (spacing h = c dx ~ 0.06 mm) and interpolated to the
-# other nodes by the separable cubic Lagrange interpolant of those exact values, only inside
-# 4 x 4 coarse stencils lying on one patch; nodes whose stencil crosses a patch seam or the
-# footprint boundary are computed exactly node by node.  The interpolation error of a cubic
-# is <= h^4 max|f''''| (3/128 per direction), i.e. ~1e-10 mm for these smooth patches at
-# h = 0.06 mm; it is measured on every run against exact Newton at random nodes and reported
-# (``interp_check``); if it exceeds 1e-7 mm (height) / 1e-6 mm (normal deviation) the
-# exact path is used for every node instead.  The normal deviation then comes from the
-# closest point on the local quadric z = f + g.d + d'Hd/2 of the interpolant (g, H from the
-# interpolant's derivatives), 3 Newton steps: error ~ |f'''| |v|^3 / 6 (< 1e-6 mm for
-# |v| < 0.1 mm); nodes with |v| > 0.1 mm (uncut stock) get the exact closest point.
+# other nodes by the separable cubic Lagrange interpolant of those exact values.  A node is
+# interpolated only when its 4 x 4 coarse stencil lies inside the footprint and an a-priori
+# error indicator (fourth differences of the exact coarse heights, 0.1 * max(|D4x| + |D4y|)
+# over the stencil; the cubic's smooth-case error is 3/128 of that, and a C1 patch seam with
+# a curvature jump shows up in the same differences) is below 5e-8 mm; every other node near
+# the footprint (seams with curvature jumps, steep walls, the footprint edge) is computed
+# exactly, node by node.  Each run also checks 3,000 random interpolated nodes against exact
+# Newton and reports the largest errors (``interp_check``); if they exceed 1e-7 mm (height)
+# or 1e-6 mm (normal deviation) the caller falls back to the exact path.
+# The normal deviation comes from the closest point on the local quadric
+# z = f + g.d + d^T H d / 2 of the interpolant (g, H its derivatives), one Newton step from
+# the tangent-plane foot (converged to < 2e-10 mm for |v| < 0.1 mm, slopes up to 75 degrees,
+# curvatures up to 1/mm); the quadric's own truncation error is ~ |f^(3)| (|v| sin)^3 / 6,
+# e.g. < 1e-7 mm for |v| < 0.05 mm; nodes with |v| >= 0.1 mm (uncut stock) get the exact
+# closest point.  Measured on the test cylinder: height error < 1e-7, normal < 1e-6 mm
+# (tests/test_deviation.py::test_fast_path_matches_exact).
 
 def _lagrange(t, der):
     """Cubic Lagrange weights at nodes -1, 0, 1, 2 for fraction t (and derivatives in t)."""
@@ -430,7 +436,7 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
     return maps, info
 
 
-def _quadric_distance(v, gx, gy, hxx, hxy, hyy, iters: int = 3):
+def _quadric_distance(v, gx, gy, hxx, hxy, hyy, iters: int = 1):
     """Signed distance from (0, 0, v) to the surface z = g.d + d'Hd/2 (elementwise)."""
     g2 = 1.0 + gx * gx + gy * gy
     ax = v * gx / g2
