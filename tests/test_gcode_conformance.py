@@ -334,3 +334,86 @@ def test_probe_matches_linuxcnc(name, probe_reference):
     else:
         problems = compare(our_rows(prog.moves), ref)
     assert not problems, f"{name}:\n" + "\n".join(problems)
+
+
+# ----------------------------------------------------------------------------- differential
+def random_program(rnd):
+    """A random but mostly valid program: lines, IJK/R arcs in all planes (helices, P turns),
+    G90/G91, plane and unit switches, feeds, canned cycles with G98/G99."""
+    import math
+    planes = {17: (0, 1, 2, "IJ"), 18: (2, 0, 1, "KI"), 19: (1, 2, 0, "JK")}
+    cur, absolute, plane = [0.0, 0.0, 0.0], True, 17
+    lines = [rnd.choice(["G21", "G20"]), "G90 G17 F100"]
+    f = "{:.4f}".format
+    for _ in range(rnd.randint(10, 80)):
+        pre = ""
+        if rnd.random() < 0.05:
+            absolute = not absolute
+            pre += "G90 " if absolute else "G91 "
+        if rnd.random() < 0.05:
+            plane = rnd.choice([17, 18, 19])
+            pre += f"G{plane} "
+        if rnd.random() < 0.03:
+            pre += rnd.choice(["G98 ", "G99 ", f"F{rnd.randint(1, 900)} ", "S100 M3 "])
+        c = rnd.random()
+        if c < 0.45:
+            tgt = list(cur)
+            axes = rnd.sample("XYZ", rnd.randint(1, 3))
+            for a in axes:
+                tgt["XYZ".index(a)] = round(rnd.uniform(-10, 10), 3)
+            words = " ".join(f"{a}{f(tgt['XYZ'.index(a)] - (0 if absolute else cur['XYZ'.index(a)]))}"
+                             for a in axes)
+            lines.append(pre + rnd.choice(["G0 ", "G1 ", "G01 "]) + words)
+            cur = tgt
+        elif c < 0.9:
+            a, b, n, letters = planes[plane]
+            r = rnd.uniform(0.5, 8)
+            t0, t1 = rnd.uniform(0, 2 * math.pi), rnd.uniform(0, 2 * math.pi)
+            ci, cj = round(-r * math.cos(t0), 4), round(-r * math.sin(t0), 4)
+            rr = math.hypot(ci, cj)
+            tgt = list(cur)
+            tgt[a] = round(cur[a] + ci + rr * math.cos(t1), 4)
+            tgt[b] = round(cur[b] + cj + rr * math.sin(t1), 4)
+            if rnd.random() < 0.3:
+                tgt[n] = round(rnd.uniform(-5, 5), 3)
+            ws = [f"{'XYZ'[k]}{f(tgt[k] - (0 if absolute else cur[k]))}" for k in range(3)
+                  if tgt[k] != cur[k] or rnd.random() < 0.3]
+            ws += [f"{letters[0]}{f(ci)}", f"{letters[1]}{f(cj)}"]
+            if rnd.random() < 0.1:
+                ws.append(f"P{rnd.randint(1, 3)}")
+            lines.append(pre + rnd.choice(["G2 ", "G3 ", "G02 ", "G03 "]) + " ".join(ws))
+            cur = tgt
+        elif absolute and plane == 17:
+            z = round(rnd.uniform(-4, 0), 3)
+            r = round(z + rnd.uniform(0.1, 5), 3)
+            cyc = rnd.choice(["G81", "G82 P0.5", f"G83 Q{rnd.uniform(0.3, 2):.2f}",
+                              f"G73 Q{rnd.uniform(0.3, 2):.2f}", "G85", "G89 P0.2"])
+            lines += [pre + f"{cyc} X{f(rnd.uniform(-5, 5))} Y{f(rnd.uniform(-5, 5))} "
+                      f"Z{f(z)} R{f(r)}", "G80", f"G0 X{f(cur[0])} Y{f(cur[1])} Z{f(cur[2])}"]
+    lines.append("M2")
+    return "\n".join(lines) + "\n"
+
+
+@needs_ref
+def test_random_programs_match_linuxcnc(tmp_path):
+    """24 random programs (fixed seed): accepted ones equal LinuxCNC row for row, rejected
+    ones are rejected by us on the same line."""
+    import random
+    rnd = random.Random(2026)
+    procs = []
+    for k in range(24):
+        p = tmp_path / f"r{k}.ngc"
+        p.write_text(random_program(rnd))
+        procs.append((p, start_reference(p, workdir=tmp_path)))
+    accepted = 0
+    for p, proc in procs:
+        ref, ref_error = collect_reference(proc)
+        if ref_error:
+            with pytest.raises(GcodeError) as exc:
+                parse_file(p)
+            assert exc.value.line == ref_error[0], (p.read_text(), ref_error, str(exc.value))
+            continue
+        accepted += 1
+        problems = compare(our_rows(parse_file(p).moves), ref)
+        assert not problems, p.read_text() + "\n".join(problems)
+    assert accepted >= 12
