@@ -225,21 +225,18 @@ def _arc_points(m, owner, t, r0, r1, sweep, axial):
 
 
 def moves_to_rows(moves: np.ndarray):
-    """CSV rows (DESIGN.md ``moves`` columns), coordinates relative to the active origin."""
-    header = "line,kind,x,y,z,cx,cy,cz,plane,turns,feed,tool"
-    rel = moves["end"] - moves["offset"]
-    cen = moves["center"] - moves["offset"]
-    out = [header]
-    kinds = moves["kind"]
-    for k in range(len(moves)):
-        kind = int(kinds[k])
-        x, y, z = rel[k]
-        if kind >= CW:
-            cx, cy, cz = (f"{v:.6f}" for v in cen[k])
-        else:
-            cx = cy = cz = ""
-        feed = "" if kind == RAPID else f"{moves['feed'][k]:.6g}"
-        out.append(f"{int(moves['line'][k])},{KIND_NAMES[kind]},{x:.6f},{y:.6f},{z:.6f},"
-                   f"{cx},{cy},{cz},{PLANE_NAMES[int(moves['plane'][k])]},"
-                   f"{int(moves['turns'][k])},{feed},{int(moves['tool'][k])}")
+    """CSV lines (DESIGN.md ``moves`` columns, header first): end point and arc centre in mm
+    relative to the active origin (as LinuxCNC reports them); centre and feed columns are
+    empty for lines and rapids respectively."""
+    out = ["line,kind,x,y,z,cx,cy,cz,plane,turns,feed,tool"]
+    rel = (moves["end"] - moves["offset"]).tolist()
+    cen = (moves["center"] - moves["offset"]).tolist()
+    cols = zip(moves["line"].tolist(), moves["kind"].tolist(), rel, cen,
+               moves["plane"].tolist(), moves["turns"].tolist(), moves["feed"].tolist(),
+               moves["tool"].tolist())
+    for line, kind, (x, y, z), (cx, cy, cz), plane, turns, feed, tool in cols:
+        c = f"{cx:.6f},{cy:.6f},{cz:.6f}" if kind >= CW else ",,"
+        fd = "" if kind == RAPID else f"{feed:.10g}"
+        out.append(f"{line},{KIND_NAMES[kind]},{x:.6f},{y:.6f},{z:.6f},{c},"
+                   f"{PLANE_NAMES[plane]},{turns},{fd},{tool}")
     return out
