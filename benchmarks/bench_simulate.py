@@ -66,6 +66,20 @@ def thesis_program(design, R=2.5, side=0.5, fwd=30 / 52):
     return "\n".join(lines) + "\n"
 
 
+def cpu_s() -> float:
+    """CPU seconds of this process (user + system, all threads): on a shared, loaded machine
+    the wall time overstates the cost; both are reported."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def load_avg() -> float:
+    try:
+        return round(os.getloadavg()[0], 1)
+    except OSError:
+        return -1.0
+
+
 def peak_rss_gb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
 
@@ -77,11 +91,13 @@ def run_thesis(out_root: Path) -> dict:
     prog = out_root / "thesis_scale.nc"
     prog.write_text(text)
     blocks = sum(1 for ln in text.splitlines() if ln and ln[0] in "GX")
-    t0 = time.perf_counter()
+    t0, c0, l0 = time.perf_counter(), cpu_s(), load_avg()
     rep = run(str(prog), d, "ball:d=5", "auto", out_root / "thesis", resolution=0.01,
               render=False, mesh="stl")
     wall = time.perf_counter() - t0
     return {"job": "thesis-scale", "blocks": blocks, "nodes": rep["stock"]["nodes"],
+            "cpu_s": round(cpu_s() - c0, 2), "load_avg_before": l0,
+            "analysis_detail_s": rep["analysis"]["timing_s"],
             "timing_s": rep["timing_s"], "wall_s": round(wall, 2),
             "analysis_stride": rep["analysis"]["stride"],
             "scallop_max_mm": rep["scallop_mm"]["max"], "gouge_cells": rep["gouge"]["cells"],
@@ -91,12 +107,13 @@ def run_thesis(out_root: Path) -> dict:
 def run_real(name: str, res: float, out_root: Path) -> dict:
     from sim.pipeline import run
     fname, tool, box = JOBS[name]
-    t0 = time.perf_counter()
+    t0, c0, l0 = time.perf_counter(), cpu_s(), load_avg()
     rep = run(str(SHARED / fname), None, tool, box, out_root / f"{name}_{res:g}",
               resolution=res, render=False, mesh="stl" if res >= 0.05 else None)
     wall = time.perf_counter() - t0
     r = {"job": name, "resolution_mm": res, "nodes": rep["stock"]["nodes"],
          "moves": rep["moves"]["total"], "timing_s": rep["timing_s"], "wall_s": round(wall, 2),
+         "cpu_s": round(cpu_s() - c0, 2), "load_avg_before": l0,
          "peak_rss_gb": round(peak_rss_gb(), 2)}
     if res == 0.1:
         r["camotics_s"] = CAMOTICS_S[name]

@@ -333,15 +333,12 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
     jj = np.arange(ny)
     ci, ti = ii // c, (ii % c) / c
     cj, tj = jj // c, (jj % c) / c
-    Wx = [_lagrange(ti, d) for d in range(3)]
-    Wy = [_lagrange(tj, d) for d in range(3)]
-    # x pass on coarse rows: X[d] (ncy+3, nx)
-    X = []
-    for d in range(3):
-        acc = np.zeros((Zc.shape[0], nx))
-        for t in range(4):
-            acc += Zc[:, ci + t] * Wx[d][t][None, :]
-        X.append(acc)
+    # the fractions repeat with period c: both passes are small matrix products
+    Wt = [np.stack(_lagrange(np.arange(c) / c, d), axis=1) for d in range(3)]  # (c, 4)
+    Zw = swv(Zc, 4, axis=1)                                   # (ncy+3, ncx, 4)
+    X = [np.ascontiguousarray((Zw @ Wt[d].T).reshape(Zc.shape[0], -1)[:, :nx])
+         for d in range(3)]                                   # (ncy+3, nx)
+    Xw = [swv(Xd, 4, axis=0) for Xd in X]                     # (ncy, nx, 4) views
     cjc = np.minimum(cj, valid_cell.shape[0] - 1)
     cic = np.minimum(ci, valid_cell.shape[1] - 1)
     valid = valid_cell[cjc[:, None], cic[None, :]]
@@ -351,24 +348,22 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
     nrm = np.full((ny, nx), np.nan)
     nzm = np.full((ny, nx), np.nan)
     sx = 1.0 / h
-    rows = max(1, (CHUNK // 4) // max(nx, 1))   # row blocks of ~2.6e5 nodes (cache-sized)
+    blocks = max(1, (CHUNK // 4) // max(nx * c, 1))   # coarse row blocks (~2.6e5 nodes)
     t_quad = 0.0
-    for j0 in range(0, ny, rows):
-        j1 = min(ny, j0 + rows)
-        cjj = cj[j0:j1]
-        w = [[Wy[d][t][j0:j1, None] for t in range(4)] for d in range(3)]
+    for a0 in range(0, ncy, blocks):
+        a1 = min(ncy, a0 + blocks)
+        j0, j1 = a0 * c, min(ny, a1 * c)
+        n = j1 - j0
 
-        def ypass(Xd, d):
-            acc = Xd[cjj] * w[d][0]
-            for t in range(1, 4):
-                acc += Xd[cjj + t] * w[d][t]
-            return acc
-        fz = ypass(X[0], 0)
-        gx = ypass(X[1], 0) * sx
-        gy = ypass(X[0], 1) * sx
-        hxx = ypass(X[2], 0) * (sx * sx)
-        hxy = ypass(X[1], 1) * (sx * sx)
-        hyy = ypass(X[0], 2) * (sx * sx)
+        def ypass(d, e):
+            out = np.matmul(Xw[d][a0:a1], Wt[e].T)        # (A, nx, c)
+            return out.transpose(0, 2, 1).reshape(-1, nx)[:n]
+        fz = ypass(0, 0)
+        gx = ypass(1, 0) * sx
+        gy = ypass(0, 1) * sx
+        hxx = ypass(2, 0) * (sx * sx)
+        hxy = ypass(1, 1) * (sx * sx)
+        hyy = ypass(0, 2) * (sx * sx)
         tq = time.perf_counter()
         ok = valid[j0:j1]
         v = z[j0:j1] - fz
@@ -387,6 +382,13 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
     # nodes far from the surface (uncut stock): exact closest point on a valid foot
     with np.errstate(invalid="ignore"):
         big = valid & ~(np.abs(v) < v_exact)
+    try:   # nodes outside the design's xy bounds are outside the footprint: no query needed
+        bb = np.asarray(design.bounds, float)
+        xs_in = (x0 + dx * np.arange(nx) >= bb[0, 0] - 1e-9) & (x0 + dx * np.arange(nx) <= bb[1, 0] + 1e-9)
+        ys_in = (y0 + dx * np.arange(ny) >= bb[0, 1] - 1e-9) & (y0 + dx * np.arange(ny) <= bb[1, 1] + 1e-9)
+        near &= ys_in[:, None] & xs_in[None, :]
+    except Exception:  # noqa: BLE001 - bounds are an optimisation only
+        pass
     ej, ei = np.nonzero((exact & near) | big)
     n_exact = int(ej.size)
     if max_exact is not None and n_exact > max_exact:
