@@ -19,7 +19,6 @@ zero feed are timed at the rapid rate (LinuxCNC's rs274 rejects them).
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 

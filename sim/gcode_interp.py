@@ -826,7 +826,7 @@ class Interpreter:
             raise BlockError(f"unknown O word '{b.oword[:20]}'", 0)
         self._unsupported(f"O{m.group(1)} {what.lower()}", "o-word program flow", 0)
         if what == "SUB":
-            self.skip_sub = m.group(1)           # lenient: skip the definition, as a controller would
+            self.skip_sub = m.group(1)    # lenient: skip the definition, as a controller would
 
 
 def arc_length_prog(start, end, center, a, b, n, ccw, turns):

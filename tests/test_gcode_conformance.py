@@ -242,8 +242,10 @@ PROBES = {
                   "G0 X#<a> Y[2**3] Z[atan[1]/[1]]\n"
                   "G0 X[fix[2.7]+fup[2.2]+round[2.5]] Y[7 mod 3] Z[1 lt 2]\n#3 = 4\nG0 X#3\n"
                   "#1 = 3\nG0 X[#1 + 2 * 3] Y[[#1 + 2] * 3] Z[2 ** 2 ** 3]\n"
-                  "G0 X[10 - 2 - 3] Y[12 / 3 / 2] Z[-#1]\nG0 X[abs[-2]] Y[sqrt[16]] Z[exp[0]+ln[1]]\n"
-                  "#<_g> = 5\nG0 X#<_g> Y-#1 Z-[1+1]\nG0 X[1 EQ 1 AND 2 GT 1] Y[3 XOR 0] Z[acos[0]]\n"
+                  "G0 X[10 - 2 - 3] Y[12 / 3 / 2] Z[-#1]\n"
+                  "G0 X[abs[-2]] Y[sqrt[16]] Z[exp[0]+ln[1]]\n"
+                  "#<_g> = 5\nG0 X#<_g> Y-#1 Z-[1+1]\n"
+                  "G0 X[1 EQ 1 AND 2 GT 1] Y[3 XOR 0] Z[acos[0]]\n"
                   "M2\n",
     "zero_length_and_empty": "G21\nG0 X0 Y0 Z0\nG1 X0 F10\nG0\nG1\nG0 X0\nM2\n",
     "tools_dwell": "T3 M6\nG0 X1\nT4\nG0 X2\nM6\nG0 X3 S500 M3\nG4 P1.5\nT0 M6\nG0 X5\nM5 M9\n"
@@ -361,8 +363,9 @@ def random_program(rnd):
             axes = rnd.sample("XYZ", rnd.randint(1, 3))
             for a in axes:
                 tgt["XYZ".index(a)] = round(rnd.uniform(-10, 10), 3)
-            words = " ".join(f"{a}{f(tgt['XYZ'.index(a)] - (0 if absolute else cur['XYZ'.index(a)]))}"
-                             for a in axes)
+            words = " ".join(
+                f"{a}{f(tgt['XYZ'.index(a)] - (0 if absolute else cur['XYZ'.index(a)]))}"
+                for a in axes)
             lines.append(pre + rnd.choice(["G0 ", "G1 ", "G01 "]) + words)
             cur = tgt
         elif c < 0.9:
