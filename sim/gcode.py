@@ -41,7 +41,8 @@ _PLANE_AXES = {17: (0, 1, 2), 18: (2, 0, 1), 19: (1, 2, 0)}
 @dataclass
 class Program:
     """An interpreted program: ``moves`` (MOVE_DTYPE array), ``warnings`` (one line each),
-    ``source`` (file name), ``tools_used`` (T numbers loaded by M6/M61, in order),
+    ``source`` (file name), ``tools_used`` (T numbers loaded by M6/M61, in order; T0 is
+    LinuxCNC's empty spindle, tool -1 in the moves, and is not listed),
     ``dwell_s`` (total G4/G82/G89 dwell), ``lines`` (source line count)."""
     moves: np.ndarray
     warnings: list = field(default_factory=list)

@@ -436,7 +436,7 @@ class Interpreter:
                 self.tool = int(round(q))
             if self.tool == 0:
                 self.tool = -1                  # T0 is LinuxCNC's empty spindle
-            if self.tool not in self.tools_used:
+            if self.tool >= 0 and self.tool not in self.tools_used:
                 self.tools_used.append(self.tool)
         # 10. dwell
         if g0 == 40:
