@@ -8,8 +8,10 @@ Meaning follows LinuxCNC 2.9's interpreter (``../shared/tools/lcnc``), the refer
 conformance tests compare against row for row. Moves are a NumPy structured array of
 :data:`MOVE_DTYPE`, one row per canonical motion (canned cycles and G28/G30 expanded), in
 machine millimetres: coordinates = program coordinates + ``offset`` (the active G5x + G92
-origin). Arcs stay exact (centre, plane, direction, extra turns); :func:`linearize` turns them
-into chords for consumers that need straight segments.
+origin). Arcs stay exact (centre, plane, direction, extra turns; ``center`` is (0, 0, 0) for
+lines and rapids, ``feed`` is 0 for rapids); :func:`linearize` turns them into chords for
+consumers that need straight segments. ``tool`` is the T number in the spindle (after M6 /
+M61), -1 for none (also after ``T0 M6``, LinuxCNC's empty spindle).
 
 Machining-time model (:func:`machining_time`): every feed move takes its exact path length
 (helices included) divided by its feed rate; every rapid its length divided by the rapid rate
