@@ -299,6 +299,7 @@ class Interpreter:
             pos = [p_[:n] for p_ in pos]
             rows = rows[rows < n]
         if len(rows):
+            self.cycle_il = None                      # a G0..G3 move ends the cycle level
             self._flush()
             m = len(rows)
             arr = np.zeros(m, MOVE_DTYPE)

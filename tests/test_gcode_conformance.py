@@ -262,6 +262,8 @@ PROBES = {
     "feed_before_units_switch": "G20 F10\nG21\nG1 X1\nG20 G1 X2\nF5 G21\nG1 X3\nM2\n",
     "feed_modes": "G93\nG0 X1\nG94\nG1 X2 F5\nG93\nG1 X3 F2\nG94 F7\nG1 X4\nM2\n",
     "modal_arc_ijk_only": "G21 G90 G17\nG2 X1 Y1 R2 F1\nI1\nJ1 (x)\nG19 G3 Y3 Z0 J1\nK2\nM2\n",
+    "cycle_level_after_fast_run": "G21 G90 G98\nG0 Z10\nG81 X1 Z-1 R2 F100\n"
+                                  + "G0 X2 Z3\n" * 14 + "G81 X3 Z-1 R2\nG80\nM2\n",
     # rejected by LinuxCNC (same line expected from us)
     "err_modal_arc_r_only": "G21 G90 G17\nG2 X1 Y1 R2 F1\nI1\nR3\nM2\n",
     "err_modal_line_i_only": "G21 G90 G17\nG1 X1 F1\nI1\nM2\n",
