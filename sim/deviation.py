@@ -53,8 +53,9 @@ def closest_point_distance(design, patch_idx, u, w, px, py, pz, iters: int = 12,
     the closest point.  Gauss-Newton steps (first derivatives only; linear convergence with
     rate ~ |d| * curvature, i.e. a few steps for finishing deviations) are used first, then
     full Newton (second derivatives) for the points that have not converged.
-    ``vsign``: optional sign of the vertical deviation, used where the closest point lies on a
-    patch edge and the normal there does not decide the side (vertical walls, corners).
+    ``vsign``: optional vertical deviation ``v`` of each point: the result then has the sign of
+    ``v`` and ``|d| <= |v|`` (exact for a height field; decides the side at vertical walls and
+    corners and bounds the local Newton result far from the surface).
     """
     patch_idx = np.asarray(patch_idx)
     d = np.full(px.shape, np.nan)
@@ -109,10 +110,14 @@ def closest_point_distance(design, patch_idx, u, w, px, py, pz, iters: int = 12,
         edge = (uu <= 0) | (uu >= 1) | (ww <= 0) | (ww >= 1)
         dist = np.linalg.norm(r, axis=-1)
         sgn = np.where(s >= 0, 1.0, -1.0)
+        dk = np.where(edge, sgn * dist, s)
         if vsign is not None:
+            # over a height field a point above the surface is on its + side and no farther
+            # from it than from its vertical foot: sign(d) = sign(v), |d| <= |v|.  This also
+            # bounds the (local) Newton result for points far from the surface (uncut stock).
             vs = np.asarray(vsign, float)[sel]
-            sgn = np.where(edge & (np.abs(s) < 0.5 * dist) & (vs != 0), np.sign(vs), sgn)
-        d[sel] = np.where(edge, sgn * dist, s)
+            dk = np.where(vs != 0, np.sign(vs) * np.minimum(np.abs(dk), np.abs(vs)), dk)
+        d[sel] = dk
         nz_out[sel] = n[:, 2]
     return d, nz_out
 
@@ -368,6 +373,7 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
         ok = valid[j0:j1]
         v = z[j0:j1] - fz
         dd = _quadric_distance(v, gx, gy, hxx, hxy, hyy)
+        dd = np.sign(v) * np.minimum(np.abs(dd), np.abs(v))
         design_z[j0:j1] = np.where(ok, fz, np.nan)
         vert[j0:j1] = np.where(ok, v, np.nan)
         nrm[j0:j1] = np.where(ok, dd, np.nan)
