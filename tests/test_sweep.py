@@ -66,12 +66,12 @@ def _build(name):
     if d[0] == "line":
         p0, p1 = np.array(d[1]), np.array(d[2])
         length = np.linalg.norm(p1 - p0)
-        dense = _line(p0, p1, max(2, int(length * 1e4) + 1))
+        dense = _line(p0, p1, max(2, int(length * 4e4) + 1))     # >= 1e4 per mm
         segs = np.array([[p0, p1]])
     else:
         _, c, rad, axes, th0, th1, axial = d
         length = math.hypot(rad * abs(th1 - th0), axial)
-        dense = _arc(np.array(c), rad, axes, th0, th1, axial, n=int(length * 1e4) + 2)
+        dense = _arc(np.array(c), rad, axes, th0, th1, axial, n=int(length * 3e4) + 2)
         pts = _arc(np.array(c), rad, axes, th0, th1, axial, chord_tol=1e-6)
         segs = np.stack([pts[:-1], pts[1:]], axis=1)
     return dense, segs
