@@ -74,7 +74,7 @@ def save_map_png(path, data_mm, x0, y0, dx, title: str, label: str = "deviation 
         ax.legend(loc="upper right", fontsize=8, framealpha=0.8)
     ax.set_xlabel("x [mm]")
     ax.set_ylabel("y [mm]")
-    ax.set_title(title, fontsize=10)
+    fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=FIG_DPI)
@@ -86,9 +86,9 @@ def _fmt_um(v):
 
 
 def deviation_image(path, dev_maps, gouges, grid, vstats):
-    title = (f"vertical deviation (machined − design): max excess {_fmt_um(vstats['max_excess'])}, "
+    title = (f"vertical deviation (machined − design)\nmax excess {_fmt_um(vstats['max_excess'])}, "
              f"max gouge {_fmt_um(vstats['max_gouge'])}"
-             + (f"\n{gouges.cells} gouge cells" if gouges is not None and gouges.cells else ""))
+             + (f", {gouges.cells} gouge cells" if gouges is not None and gouges.cells else ""))
     save_map_png(path, dev_maps.vertical, grid["x0"], grid["y0"], grid["dx"], title,
                  gouge_mask=None if gouges is None else gouges.mask,
                  worst=None if gouges is None else gouges.worst)
@@ -96,7 +96,7 @@ def deviation_image(path, dev_maps, gouges, grid, vstats):
 
 def scallop_image(path, dev_maps, scallop, gouges, grid):
     data = np.where(scallop.region, dev_maps.normal, np.nan)
-    title = (f"normal deviation in the finished region: scallop max {_fmt_um(scallop.max)}, "
+    title = (f"normal deviation in the finished region\nscallop max {_fmt_um(scallop.max)}, "
              f"p99 {_fmt_um(scallop.p99)}, mean {_fmt_um(scallop.mean)}")
     pts = None
     if scallop.max_xy is not None:
