@@ -55,6 +55,7 @@ UNSUPPORTED_M = {70: "modal state save", 71: "modal state invalidate", 72: "moda
 PLANES = {17: (0, 1, 2, "I", "J", "K"), 18: (2, 0, 1, "K", "I", "J"), 19: (1, 2, 0, "J", "K", "I")}
 AXES = "XYZ"
 FAST_MIN_RUN = 12
+CHUNK_CHARS = 1 << 20
 
 
 def _gname(code: int) -> str:
@@ -108,27 +109,17 @@ class Interpreter:
 
     # ------------------------------------------------------------------ driving
     def run(self, text: str):
-        raw_lines = text.split("\n")
-        if raw_lines and raw_lines[-1] == "":
-            raw_lines.pop()
-        nlines = len(raw_lines)
-        fast = self._fast_columns(text, nlines)
-        complex_idx = fast["complex"]
-        ci = 0
-        i = 0
-        ncx = len(complex_idx)
-        self.eof_line = max(nlines, 1)
-        while i < nlines and not self.ended:
-            while ci < ncx and complex_idx[ci] < i:
-                ci += 1
-            nxt = complex_idx[ci] if ci < ncx else nlines
-            if nxt - i >= FAST_MIN_RUN and i > 0 and self.skip_sub is None:
-                done = self._fast_run(fast, i, nxt)
-                i += done
-                if done:
-                    continue
-            self._line(raw_lines[i], i + 1)
-            i += 1
+        """Interpret ``text``; the file is read in pieces of about CHUNK_CHARS characters
+        (whole lines), so that the scanner's temporaries stay small whatever the file size."""
+        n_text = len(text)
+        start = 0
+        self.line_base = 0
+        while start < n_text and not self.ended:
+            stop = text.find("\n", min(start + CHUNK_CHARS, n_text - 1))
+            stop = n_text if stop < 0 else stop + 1
+            self._run_chunk(text[start:stop])
+            start = stop
+        self.eof_line = max(text.count("\n") + (0 if text.endswith("\n") or not text else 1), 1)
         if not self.ended:
             self._record_error(GcodeError("file ended with no program end (M2/M30)",
                                           self.file, self.eof_line, None))
@@ -138,6 +129,30 @@ class Interpreter:
             raise GcodeError(first.message, first.file, first.line, first.col, errors=self.errors)
         moves = np.concatenate(self.chunks) if self.chunks else np.zeros(0, MOVE_DTYPE)
         return moves
+
+    def _run_chunk(self, chunk: str):
+        raw_lines = chunk.split("\n")
+        if raw_lines and raw_lines[-1] == "":
+            raw_lines.pop()
+        nlines = len(raw_lines)
+        fast = self._fast_columns(chunk, nlines)
+        complex_idx = fast["complex"]
+        ci = 0
+        i = 0
+        ncx = len(complex_idx)
+        base = self.line_base
+        while i < nlines and not self.ended:
+            while ci < ncx and complex_idx[ci] < i:
+                ci += 1
+            nxt = complex_idx[ci] if ci < ncx else nlines
+            if nxt - i >= FAST_MIN_RUN and base + i > 0 and self.skip_sub is None:
+                done = self._fast_run(fast, i, nxt)
+                i += done
+                if done:
+                    continue
+            self._line(raw_lines[i], base + i + 1)
+            i += 1
+        self.line_base = base + nlines
 
     def _record_error(self, err: GcodeError):
         self.errors.append(err)
@@ -320,10 +335,11 @@ class Interpreter:
                 arr["center"][where] = c * s + np.asarray(o)
             arr["plane"] = self.plane
             arr["tool"] = self.tool
-            arr["line"] = rows + (i + 1)
+            arr["line"] = rows + (self.line_base + i + 1)
             arr["offset"] = o
             if not self.zero_feed_warned and np.any((kind >= 1) & (feed[rows] <= 0)):
-                self.lineno = int(rows[np.argmax((kind >= 1) & (feed[rows] <= 0))]) + i + 1
+                self.lineno = (int(rows[np.argmax((kind >= 1) & (feed[rows] <= 0))])
+                               + self.line_base + i + 1)
                 self.zero_feed_warned = True
                 self.warnings.append(f"{self.file}:{self.lineno}: warning: feed move with zero "
                                      "feed rate (LinuxCNC's rs274 rejects this)")
@@ -335,7 +351,7 @@ class Interpreter:
         self.feed = float(feed[-1])
         if fi[-1] >= 0:
             self.feed_unset = False
-        self.lineno = i + n
+        self.lineno = self.line_base + i + n
         return n
 
     # ------------------------------------------------------------------ one block
