@@ -96,8 +96,8 @@ def run_thesis(out_root: Path) -> dict:
               render=False, mesh="stl")
     wall = time.perf_counter() - t0
     return {"job": "thesis-scale", "blocks": blocks, "nodes": rep["stock"]["nodes"],
-            "cpu_s": round(cpu_s() - c0, 2), "load_avg_before": l0,
-            "analysis_detail_s": rep["analysis"]["timing_s"],
+            "cpu_s": round(cpu_s() - c0, 2), "load_avg_before": l0, "cpu_phase_s": rep["cpu_s"],
+            "analysis_detail_s": rep["analysis"]["timing_s"], "cpu_phase_s": rep["cpu_s"],
             "timing_s": rep["timing_s"], "wall_s": round(wall, 2),
             "analysis_stride": rep["analysis"]["stride"],
             "scallop_max_mm": rep["scallop_mm"]["max"], "gouge_cells": rep["gouge"]["cells"],
@@ -113,7 +113,7 @@ def run_real(name: str, res: float, out_root: Path) -> dict:
     wall = time.perf_counter() - t0
     r = {"job": name, "resolution_mm": res, "nodes": rep["stock"]["nodes"],
          "moves": rep["moves"]["total"], "timing_s": rep["timing_s"], "wall_s": round(wall, 2),
-         "cpu_s": round(cpu_s() - c0, 2), "load_avg_before": l0,
+         "cpu_s": round(cpu_s() - c0, 2), "load_avg_before": l0, "cpu_phase_s": rep["cpu_s"],
          "peak_rss_gb": round(peak_rss_gb(), 2)}
     if res == 0.1:
         r["camotics_s"] = CAMOTICS_S[name]

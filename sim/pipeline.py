@@ -209,11 +209,14 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     from sim.simulate import simulate
 
     t_start = time.perf_counter()
+    c_start = time.process_time()
     timing = {}
-    t0 = time.perf_counter()
+    cpu = {}
+    t0, c0 = time.perf_counter(), time.process_time()
     prog = load_program(program, **(parse_opts or {}))
     moves = prog.moves
     timing["parse"] = time.perf_counter() - t0
+    cpu["parse"] = time.process_time() - c0
     dsg = load_design(design)
     cutters = load_tools(tool, tools)
     R_m, r_m = tool_of_moves(moves, cutters)
@@ -231,9 +234,10 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     st, stock_how = make_stock(stock, moves, dsg, radius, resolution, initial, clearance)
     ny, nx = np.asarray(st.z).shape
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     simres = simulate(moves, cutters, st, arch=arch, chord_tol=chord_tol, progress=progress)
     timing["sweep"] = time.perf_counter() - t0
+    cpu["sweep"] = time.process_time() - c0
 
     grid = {"x0": float(st.x0), "y0": float(st.y0), "dx": float(st.dx), "nx": int(nx),
             "ny": int(ny)}
@@ -261,22 +265,28 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
 
     res = PipelineResult(report, st, moves, prog, sim=simres)
     from sim.progress import Progress
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     if dsg is not None:
         with Progress("analysis", 1, enabled=None if progress else False) as bar:
             _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tolerance, crests,
                      analysis_nodes)
             bar.update(1)
     timing["analysis"] = time.perf_counter() - t0
+    cpu["analysis"] = time.process_time() - c0
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     if out_dir is not None:
         with Progress("output", 1, enabled=None if progress else False) as bar:
             _write_outputs(res, Path(out_dir), images, mesh, render, max_mesh_vertices)
             bar.update(1)
     timing["output"] = time.perf_counter() - t0
+    cpu["output"] = time.process_time() - c0
     timing["total"] = time.perf_counter() - t_start
+    cpu["total"] = time.process_time() - c_start
     report["timing_s"] = {k: round(float(v), 4) for k, v in timing.items()}
+    # CPU seconds of this process, all threads (the wall times above include waiting on a
+    # shared machine); the render runs in a child process and is not counted here
+    report["cpu_s"] = {k: round(float(v), 4) for k, v in cpu.items()}
     if out_dir is not None:
         from sim.report import write_report
         write_report(Path(out_dir) / "report.json", report)
