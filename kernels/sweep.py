@@ -7,7 +7,9 @@ Public API (the only Taichi-facing entry point of dexelmill):
     tool (radius R, corner radius r: r = R ball, r = 0 flat, else bull-nose) whose tip moves
     along each straight segment of ``segments`` (N, 2, 3), and sets ``move`` (ny, nx, int32)
     to ``seg_move`` of the segment that produced the final height (ties -> the earlier
-    segment, i.e. the lowest move index when segments come in program order).
+    segment, i.e. the lowest move index when segments come in program order).  Optional
+    ``progress`` (callable, segments done per launch) and ``removed`` (float array (N,) that
+    receives each segment's largest removed depth: rapids that cut).
 
 ``init(arch="cpu", threads=None)`` starts Taichi once per process (called implicitly);
 ``timings()`` returns {"init_s", "compile_s", "arch", "threads"}; ``last_stats()`` the node
@@ -16,21 +18,30 @@ evaluations and culling figures of the last sweep.
 Method (see kernels/reference.py for the maths, which is the same): every segment is oriented
 so that z rises along it; per node the envelope is a closed form (ball: capsule lower surface,
 one square root; flat: end of the feasible interval, one square root) or, for the bull-nose, a
-safeguarded Newton solve of a quartic for the torus contact (warm-started along the row) and
-three square roots.  No time stepping.
+Newton solve of a quartic for the torus contact (warm-started from the previous nodes of the
+row, two interleaved chains, safeguarded by bisection) and two or three square roots.  No time
+stepping.  Rows along x-aligned segments (the usual zig-zag raster) use per-row closed forms:
+the cross-track distance is constant there, so the interior of the sweep is linear in x and the
+bull-nose root is solved once per row.
 
-Parallel layout: one Taichi task per (row, column block); a task walks, in segment order, the
-segments whose reach (xy distance <= R) crosses its row band, computes analytically the node
-interval of the row inside the segment's reach (stadium chord) and evaluates just those nodes.
-Each node is written only by its own task, in segment order, with a strict ``<``: the result
-and the provenance are bit-identical for any thread count, no atomics.  Culling: the segment's
-lowest tip z is compared against per-chunk (64 nodes) maxima of the row taken at the start of
-the launch; a segment that cannot lower anything there costs one comparison.
+Parallel layout: one Taichi task per (row, column block) (the whole row on the CPU, 256 nodes
+on a GPU); a task walks, in segment order, the segments whose reach (xy distance <= R) crosses
+its band of rows, computes analytically the node interval of the row inside the segment's reach
+(stadium chord) and evaluates just those nodes.  Each node is written only by its own task, in
+segment order, with a strict ``<``: heights and provenance are bit-identical for any thread
+count, without atomics.  Culling: the segment's lowest tip z is compared with per-chunk
+(64 nodes) maxima of the row taken at the start of the launch; a segment that cannot lower
+anything there costs one comparison per row.  The map lives in Taichi fields during a call
+(copied in and out once; cached per precision), segments go in launches of 16384.
 
 Precision: computations happen in z's dtype, with coordinates local to each segment (node
-offsets are exact small integers times dx), so float32 errors are a few ulp of |z| plus a few
-ulp of (R + L) times the local slope of the envelope.  Bull-nose roots converge to 1e-12 mm
-(f64) / 2e-7 r (f32).
+offsets are exact small integers times dx).  float64: within 1e-13 mm of the NumPy reference
+(measured 4e-14), bull-nose roots to ~1e-9 mm (value error far below that).  float32: within
+2e-6 mm + 8 ulp(|z|) + 8 * 2^-24 * (R + L) * slope of the NumPy float64 result for nodes off the
+last 0.1 % of the radius; on that rim (the tool's vertical wall) the wall itself moves by
+~1e-6 R.  A point is in reach when d_xy^2 <= R^2 (1 + 1e-12) (float32: 1 + 1e-6).
+Memory: map + provenance + their field copies, 24 bytes/node in float64 (10^8 nodes: 2.4 GiB
+peak measured), 16 in float32.
 """
 import contextlib
 import ctypes.util
