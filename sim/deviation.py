@@ -292,13 +292,17 @@ def _lagrange(t, der):
 
 def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0.06,
                         check_nodes: int = 3000, v_exact: float = 0.1, seed: int = 0,
-                        err_tol: float = 5e-8, max_exact: int | None = None):
+                        err_tol: float = 5e-8, max_exact: int | None = None,
+                        threads: int | None = None):
     """Same result as :func:`deviation_maps` for fine grids, much faster (see above).
 
     Returns ``(DeviationMaps, info)`` or ``(None, info)`` when the accuracy check fails.
     """
+    import os
     import time
     t0 = time.perf_counter()
+    if threads is None:
+        threads = min(4, os.cpu_count() or 1)
     hf = heightfield
     z = np.asarray(z)
     ny, nx = z.shape
@@ -355,7 +359,8 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
     sx = 1.0 / h
     blocks = max(1, (CHUNK // 4) // max(nx * c, 1))   # coarse row blocks (~2.6e5 nodes)
     t_quad = 0.0
-    for a0 in range(0, ncy, blocks):
+
+    def block(a0):
         a1 = min(ncy, a0 + blocks)
         j0, j1 = a0 * c, min(ny, a1 * c)
         n = j1 - j0
@@ -369,7 +374,6 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
         hxx = ypass(2, 0) * (sx * sx)
         hxy = ypass(1, 1) * (sx * sx)
         hyy = ypass(0, 2) * (sx * sx)
-        tq = time.perf_counter()
         ok = valid[j0:j1]
         v = z[j0:j1] - fz
         dd = _quadric_distance(v, gx, gy, hxx, hxy, hyy)
@@ -378,7 +382,16 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
         vert[j0:j1] = np.where(ok, v, np.nan)
         nrm[j0:j1] = np.where(ok, dd, np.nan)
         nzm[j0:j1] = np.where(ok, 1.0 / np.sqrt(1.0 + gx * gx + gy * gy), np.nan)
-        t_quad += time.perf_counter() - tq
+
+    # disjoint row blocks; NumPy releases the GIL in these array operations
+    starts = list(range(0, ncy, blocks))
+    if threads > 1 and len(starts) > 1:
+        from concurrent.futures import ThreadPoolExecutor
+        with ThreadPoolExecutor(max_workers=threads) as ex:
+            list(ex.map(block, starts))
+    else:
+        for a0 in starts:
+            block(a0)
     t_interp = time.perf_counter() - t0 - t_coarse - t_quad
 
     # exact nodes: invalid stencils (seams, footprint boundary) and large |v|
