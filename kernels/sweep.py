@@ -592,6 +592,7 @@ def _prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np):
     jhi = np.minimum(np.floor((yhi - y0) / dx + 1e-3), ny - 1)
     inside = (jlo <= jhi) & (xhi >= x0 - dx) & (xlo <= x0 + dx * nx)
     inside &= np.isfinite(seg).all(axis=(1, 2))
+    inside &= (np.abs(ic) < 2 ** 30) & (np.abs(jc) < 2 ** 30)
     k = np.sqrt(1.0 + m * m)
     a = R - r
     M4 = 1.0 + m * m
@@ -604,7 +605,8 @@ def _prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np):
     segf[:, _F_C2], segf[:, _F_CQ1], segf[:, _F_CQ0] = M4 * a * a - m2r2, -2 * a * m2r2, -m2r2 * a * a
     segf[:, _F_Q0] = r * m / np.sqrt(M4)
     segi = np.zeros((len(seg), _NI), np.int64)
-    segi[:, _I_IC], segi[:, _I_JC] = ic, jc
+    segi[:, _I_IC] = np.where(inside, ic, 0)
+    segi[:, _I_JC] = np.where(inside, jc, 0)
     segi[:, _I_JLO] = np.where(inside, jlo, 1)
     segi[:, _I_JHI] = np.where(inside, jhi, 0)
     segi[:, _I_MOVE] = mov
