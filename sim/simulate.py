@@ -15,6 +15,12 @@ offsets, e.g. G18/G19 arcs; for XY arcs, chord_tol times the local slope of the 
 are exact.  Rapids are swept too (material they remove stays removed); every rapid that removes
 more than ``collision_tol`` mm of material is reported in ``SimResult.collisions`` with its
 source line.
+
+Start position: the interpreter starts at machine (0, 0, 0), LinuxCNC's convention, which on a
+mill is home, the top of Z travel. So until the program first moves Z, the tool is taken to
+travel above the stock: those leading moves are not swept, and the first move that changes Z
+comes down from above the stock at its start xy (``SimResult.leading_moves_above`` counts the
+moves so treated). A program that never moves Z is swept as programmed.
 """
 from __future__ import annotations
 
@@ -32,6 +38,7 @@ class SimResult:
     stock: object
     segments: int = 0
     evals: int = 0
+    leading_moves_above: int = 0  # moves before the first Z change, taken as above the stock
     collisions: list = field(default_factory=list)   # [{"move", "line", "depth_mm", "tool"}]
     warnings: list = field(default_factory=list)
     timing_s: dict = field(default_factory=dict)     # linearize, taichi_init, compile, sweep, total
@@ -40,7 +47,8 @@ class SimResult:
 
     def to_json(self) -> dict:
         return {"segments": self.segments, "node_evaluations": self.evals,
-                "collisions": self.collisions, "arch": self.arch, "precision": self.precision,
+                "collisions": self.collisions,
+                "leading_moves_above": self.leading_moves_above, "arch": self.arch, "precision": self.precision,
                 "timing_s": self.timing_s}
 
 
@@ -100,6 +108,13 @@ def simulate(moves, tools, stock, arch="cpu", chord_tol=1e-3, progress=True, *,
     seg_move = np.asarray(seg_move, np.int64)
     seg_tool = cidx[seg_move]
     use = seg_tool >= 0
+    k = _first_z_change(moves)
+    if k > 0:
+        use &= seg_move >= k
+        first = int(np.searchsorted(seg_move, k))
+        top = float(np.nanmax(stock.z)) if stock.z.size else 0.0
+        segs[first, 0, 2] = max(segs[first, 0, 2], top + 1.0)
+        res.leading_moves_above = k
     if not rapids:
         use &= feed[seg_move]
 
@@ -151,6 +166,14 @@ def simulate(moves, tools, stock, arch="cpu", chord_tol=1e-3, progress=True, *,
     timing["total"] = time.perf_counter() - t_all
     res.timing_s = {k: round(float(v), 6) for k, v in timing.items()}
     return res
+
+
+def _first_z_change(moves) -> int:
+    """Index of the first move whose end z differs from the start position's (0 if the first
+    move already changes Z, or if no move ever does)."""
+    z0 = moves["start"][0, 2]
+    changed = np.flatnonzero(moves["end"][:, 2] != z0)
+    return int(changed[0]) if len(changed) else 0
 
 
 __all__ = ["simulate", "SimResult"]
