@@ -290,13 +290,41 @@ def _lagrange(t, der):
     return [-(6 * t - 6) / 6, (6 * t - 4) / 2, -(6 * t - 2) / 2, (6 * t) / 6]
 
 
+def _fmax_window(a, n, axis):
+    """Largest non-NaN value of ``a`` over the ``n`` windows of length ``n`` containing each
+    index along ``axis`` (``a`` holds one value per window start); NaN where none."""
+    from numpy.lib.stride_tricks import sliding_window_view as swv
+    pad = [(0, 0)] * a.ndim
+    pad[axis] = (n - 1, n - 1)
+    ap = np.pad(a, pad, constant_values=np.nan)
+    return np.fmax.reduce(swv(ap, n, axis=axis), axis=-1)
+
+
+def _exact_points(design, hf, px, py, pz):
+    """(signed normal deviation, design z, design normal z) at points, exact (one query)."""
+    q = hf.query(px, py)
+    ins = np.asarray(q.inside, bool).ravel()
+    zq = np.asarray(q.z, float).ravel()
+    d = np.full(px.shape, np.nan)
+    fi = np.nonzero(ins)[0]
+    if fi.size:
+        dd, _ = closest_point_distance(design, np.asarray(q.patch).ravel()[fi],
+                                       np.asarray(q.u).ravel()[fi], np.asarray(q.w).ravel()[fi],
+                                       px[fi], py[fi], pz[fi], vsign=pz[fi] - zq[fi])
+        d[fi] = dd
+    nzq = np.asarray(q.normal, float).reshape(-1, 3)[:, 2]
+    return d, np.where(ins, zq, np.nan), np.where(ins, nzq, np.nan)
+
+
 def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0.06,
                         check_nodes: int = 3000, v_exact: float = 0.1, seed: int = 0,
                         err_tol: float = 5e-8, max_exact: int | None = None,
-                        threads: int | None = None):
+                        threads: int | None = None, kernel: bool | None = None):
     """Same result as :func:`deviation_maps` for fine grids, much faster (see above).
 
-    Returns ``(DeviationMaps, info)`` or ``(None, info)`` when the accuracy check fails.
+    The per-node interpolation and quadric distance run in a Taichi kernel
+    (``kernels.analysis``; ``kernel=False`` forces the NumPy version, row blocks in a thread
+    pool).  Returns ``(DeviationMaps, info)`` or ``(None, info)`` when the accuracy check fails.
     """
     import os
     import time
@@ -312,25 +340,44 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
     ncy = (ny - 1) // c + 1
     cxs = x0 + h * np.arange(-1, ncx + 2)
     cys = y0 + h * np.arange(-1, ncy + 2)
-    CX, CY = np.meshgrid(cxs, cys)
-    q = hf.query(CX.ravel(), CY.ravel())
-    Zc = np.asarray(q.z, float).reshape(CX.shape)
-    Pc = np.where(np.asarray(q.inside, bool), np.asarray(q.patch), -1).reshape(CX.shape)
-    Zc = np.where(Pc >= 0, Zc, 0.0)
-    # a coarse cell (between coarse nodes a and a+1) is valid when its 4x4 stencil is on one patch
+    # coarse nodes outside the design's xy bounds are outside the footprint: no query needed
+    try:
+        bb = np.asarray(design.bounds, float)
+        cx_in = (cxs >= bb[0, 0] - 1e-9) & (cxs <= bb[1, 0] + 1e-9)
+        cy_in = (cys >= bb[0, 1] - 1e-9) & (cys <= bb[1, 1] + 1e-9)
+    except Exception:  # noqa: BLE001 - bounds are an optimisation only
+        bb = None
+        cx_in = np.ones(cxs.size, bool)
+        cy_in = np.ones(cys.size, bool)
+    Zc = np.zeros((cys.size, cxs.size))
+    Pc = np.full((cys.size, cxs.size), -1, np.int64)
+    jq, iq = np.nonzero(cy_in)[0], np.nonzero(cx_in)[0]
+    if jq.size and iq.size:
+        CX, CY = np.meshgrid(cxs[iq], cys[jq])
+        q = hf.query(CX.ravel(), CY.ravel())
+        ins_c = np.asarray(q.inside, bool).reshape(CX.shape)
+        Zc[np.ix_(jq, iq)] = np.where(ins_c, np.asarray(q.z, float).reshape(CX.shape), 0.0)
+        Pc[np.ix_(jq, iq)] = np.where(ins_c, np.asarray(q.patch).reshape(CX.shape), -1)
+    # a coarse cell (between coarse nodes a and a+1) is valid when its 4x4 stencil is inside
     from numpy.lib.stride_tricks import sliding_window_view as swv
     win = swv(Pc, (4, 4))
     valid_cell = win.min(axis=(-1, -2)) >= 0      # whole stencil inside the footprint
     near_cell = win.max(axis=(-1, -2)) >= 0       # some stencil node inside
-    # a-priori error indicator: fourth differences of the exact coarse heights (~ h^4 f'''');
-    # the cubic's error is about 3/128 of that; cells above err_tol are computed exactly
-    E = np.full(Zc.shape, np.inf)
+    # a-priori error indicator: fourth differences of the exact coarse heights (~ h^4 f^(4));
+    # the cubic's error is about 3/128 of that; cells above err_tol are computed exactly.
+    # At each coarse node: the largest |fourth difference| over the 5-node windows (along x,
+    # plus along y) that contain the node and lie inside the footprint -- centred in the
+    # interior, one-sided near the footprint's edge, so that the exact band there is just the
+    # cells whose interpolation stencil leaves the footprint.
+    insd = Pc >= 0
     d4x = Zc[:, :-4] - 4 * Zc[:, 1:-3] + 6 * Zc[:, 2:-2] - 4 * Zc[:, 3:-1] + Zc[:, 4:]
     d4y = Zc[:-4, :] - 4 * Zc[1:-3, :] + 6 * Zc[2:-2, :] - 4 * Zc[3:-1, :] + Zc[4:, :]
-    E[2:-2, 2:-2] = np.abs(d4x[2:-2, :]) + np.abs(d4y[:, 2:-2])
-    inside5 = np.zeros(Zc.shape, bool)
-    inside5[2:-2, 2:-2] = swv(Pc, (5, 5)).min(axis=(-1, -2)) >= 0
-    E = np.where(inside5, E, np.inf)
+    okx = swv(insd, 5, axis=1).all(axis=-1)
+    oky = swv(insd, 5, axis=0).all(axis=-1)
+    Ex = _fmax_window(np.where(okx, np.abs(d4x), np.nan), 5, 1)
+    Ey = _fmax_window(np.where(oky, np.abs(d4y), np.nan), 5, 0)
+    E = np.where(insd, Ex + Ey, np.inf)
+    E = np.where(np.isfinite(E), E, np.inf)
     # across a patch seam (C1/G1, curvature jump J) the fourth difference is ~ J h^2 / 2 and
     # the cubic's error of the same order: the indicator catches it; a safety factor of ~4 on
     # the smooth-case constant 3/128 covers both
@@ -340,58 +387,76 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
 
     ii = np.arange(nx)
     jj = np.arange(ny)
-    ci, ti = ii // c, (ii % c) / c
-    cj, tj = jj // c, (jj % c) / c
+    ci = ii // c
+    cj = jj // c
     # the fractions repeat with period c: both passes are small matrix products
     Wt = [np.stack(_lagrange(np.arange(c) / c, d), axis=1) for d in range(3)]  # (c, 4)
     Zw = swv(Zc, 4, axis=1)                                   # (ncy+3, ncx, 4)
     X = [np.ascontiguousarray((Zw @ Wt[d].T).reshape(Zc.shape[0], -1)[:, :nx])
          for d in range(3)]                                   # (ncy+3, nx)
-    Xw = [swv(Xd, 4, axis=0) for Xd in X]                     # (ncy, nx, 4) views
     cjc = np.minimum(cj, valid_cell.shape[0] - 1)
     cic = np.minimum(ci, valid_cell.shape[1] - 1)
     valid = valid_cell[cjc[:, None], cic[None, :]]
     near = near_cell[cjc[:, None], cic[None, :]]
-    design_z = np.full((ny, nx), np.nan)
-    vert = np.full((ny, nx), np.nan)
-    nrm = np.full((ny, nx), np.nan)
-    nzm = np.full((ny, nx), np.nan)
     sx = 1.0 / h
-    blocks = max(1, (CHUNK // 4) // max(nx * c, 1))   # coarse row blocks (~2.6e5 nodes)
     t_quad = 0.0
-
-    def block(a0):
-        a1 = min(ncy, a0 + blocks)
-        j0, j1 = a0 * c, min(ny, a1 * c)
-        n = j1 - j0
-
-        def ypass(d, e):
-            out = np.matmul(Xw[d][a0:a1], Wt[e].T)        # (A, nx, c)
-            return out.transpose(0, 2, 1).reshape(-1, nx)[:n]
-        fz = ypass(0, 0)
-        gx = ypass(1, 0) * sx
-        gy = ypass(0, 1) * sx
-        hxx = ypass(2, 0) * (sx * sx)
-        hxy = ypass(1, 1) * (sx * sx)
-        hyy = ypass(0, 2) * (sx * sx)
-        ok = valid[j0:j1]
-        v = z[j0:j1] - fz
-        dd = _quadric_distance(v, gx, gy, hxx, hxy, hyy)
-        dd = np.sign(v) * np.minimum(np.abs(dd), np.abs(v))
-        design_z[j0:j1] = np.where(ok, fz, np.nan)
-        vert[j0:j1] = np.where(ok, v, np.nan)
-        nrm[j0:j1] = np.where(ok, dd, np.nan)
-        nzm[j0:j1] = np.where(ok, 1.0 / np.sqrt(1.0 + gx * gx + gy * gy), np.nan)
-
-    # disjoint row blocks; NumPy releases the GIL in these array operations
-    starts = list(range(0, ncy, blocks))
-    if threads > 1 and len(starts) > 1:
-        from concurrent.futures import ThreadPoolExecutor
-        with ThreadPoolExecutor(max_workers=threads) as ex:
-            list(ex.map(block, starts))
+    use_kernel = kernel
+    if use_kernel is None:
+        use_kernel = z.dtype in (np.float32, np.float64)
+        if use_kernel:
+            try:
+                from kernels import analysis as KA
+                use_kernel = KA.available()
+            except Exception:  # noqa: BLE001 - NumPy path otherwise
+                use_kernel = False
+    if use_kernel:
+        from kernels import analysis as KA
+        design_z = np.empty((ny, nx))
+        vert = np.empty((ny, nx))
+        nrm = np.empty((ny, nx))
+        nzm = np.empty((ny, nx))
+        KA.interp_deviation(X[0], X[1], X[2], np.stack(Wt), np.ascontiguousarray(z),
+                            valid_cell, c, h, design_z, vert, nrm, nzm)
     else:
-        for a0 in starts:
-            block(a0)
+        Xw = [swv(Xd, 4, axis=0) for Xd in X]                 # (ncy, nx, 4) views
+        design_z = np.full((ny, nx), np.nan)
+        vert = np.full((ny, nx), np.nan)
+        nrm = np.full((ny, nx), np.nan)
+        nzm = np.full((ny, nx), np.nan)
+        blocks = max(1, (CHUNK // 4) // max(nx * c, 1))   # coarse row blocks (~2.6e5 nodes)
+
+        def block(a0):
+            a1 = min(ncy, a0 + blocks)
+            j0, j1 = a0 * c, min(ny, a1 * c)
+            n = j1 - j0
+
+            def ypass(d, e):
+                out = np.matmul(Xw[d][a0:a1], Wt[e].T)        # (A, nx, c)
+                return out.transpose(0, 2, 1).reshape(-1, nx)[:n]
+            fz = ypass(0, 0)
+            gx = ypass(1, 0) * sx
+            gy = ypass(0, 1) * sx
+            hxx = ypass(2, 0) * (sx * sx)
+            hxy = ypass(1, 1) * (sx * sx)
+            hyy = ypass(0, 2) * (sx * sx)
+            ok = valid[j0:j1]
+            v = z[j0:j1] - fz
+            dd = _quadric_distance(v, gx, gy, hxx, hxy, hyy)
+            dd = np.sign(v) * np.minimum(np.abs(dd), np.abs(v))
+            design_z[j0:j1] = np.where(ok, fz, np.nan)
+            vert[j0:j1] = np.where(ok, v, np.nan)
+            nrm[j0:j1] = np.where(ok, dd, np.nan)
+            nzm[j0:j1] = np.where(ok, 1.0 / np.sqrt(1.0 + gx * gx + gy * gy), np.nan)
+
+        # disjoint row blocks; NumPy releases the GIL in these array operations
+        starts = list(range(0, ncy, blocks))
+        if threads > 1 and len(starts) > 1:
+            from concurrent.futures import ThreadPoolExecutor
+            with ThreadPoolExecutor(max_workers=threads) as ex:
+                list(ex.map(block, starts))
+        else:
+            for a0 in starts:
+                block(a0)
     t_interp = time.perf_counter() - t0 - t_coarse - t_quad
 
     # exact nodes: invalid stencils (seams, footprint boundary) and large |v|
@@ -401,13 +466,10 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
     # nodes far from the surface (uncut stock): exact closest point on a valid foot
     with np.errstate(invalid="ignore"):
         big = valid & ~(np.abs(v) < v_exact)
-    try:   # nodes outside the design's xy bounds are outside the footprint: no query needed
-        bb = np.asarray(design.bounds, float)
-        xs_in = (x0 + dx * np.arange(nx) >= bb[0, 0] - 1e-9) & (x0 + dx * np.arange(nx) <= bb[1, 0] + 1e-9)
-        ys_in = (y0 + dx * np.arange(ny) >= bb[0, 1] - 1e-9) & (y0 + dx * np.arange(ny) <= bb[1, 1] + 1e-9)
+    if bb is not None:   # nodes outside the design's xy bounds are outside the footprint
+        xs_in = (x0 + dx * ii >= bb[0, 0] - 1e-9) & (x0 + dx * ii <= bb[1, 0] + 1e-9)
+        ys_in = (y0 + dx * jj >= bb[0, 1] - 1e-9) & (y0 + dx * jj <= bb[1, 1] + 1e-9)
         near &= ys_in[:, None] & xs_in[None, :]
-    except Exception:  # noqa: BLE001 - bounds are an optimisation only
-        pass
     ej, ei = np.nonzero((exact & near) | big)
     n_exact = int(ej.size)
     if max_exact is not None and n_exact > max_exact:
@@ -417,28 +479,42 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
         sj, si = ej[s0:s0 + CHUNK], ei[s0:s0 + CHUNK]
         px, py = x0 + si * dx, y0 + sj * dx
         pz = z[sj, si].astype(float)
-        d_, zd_ = signed_distance_points(design, hf, px, py, pz)
+        d_, zd_, nz_ = _exact_points(design, hf, px, py, pz)
         ok = np.isfinite(zd_)
         design_z[sj, si] = zd_
         inside[sj, si] = ok
         vert[sj, si] = pz - zd_
         nrm[sj, si] = d_
-        nzm[sj[ok], si[ok]] = np.nan  # filled below for exact nodes
-    # normals' z for exact nodes are only used for display; recompute from the exact query
-    if n_exact:
-        qq = hf.query(x0 + ei * dx, y0 + ej * dx)
-        nzm[ej, ei] = np.where(np.asarray(qq.inside, bool), np.asarray(qq.normal)[..., 2], np.nan)
+        nzm[sj, si] = nz_
     t_exact = time.perf_counter() - t0 - t_coarse - t_interp - t_quad
 
-    # accuracy check against exact Newton on random interpolated nodes
+    # accuracy check against exact Newton on random interpolated nodes (rejection sampling
+    # of uniformly random nodes: no index list of the whole map)
     rng = np.random.default_rng(seed)
+    flat_ok = valid.ravel()
+    vflat = v.ravel()
     with np.errstate(invalid="ignore"):
-        vj, vi = np.nonzero(valid & (np.abs(v) < v_exact))
+        n_interp = int(np.count_nonzero(valid & (np.abs(v) < v_exact)))
+    picked = np.zeros(0, np.int64)
+    if n_interp:
+        want = min(check_nodes, n_interp)
+        for _ in range(32):
+            cand = rng.integers(0, flat_ok.size, size=max(4 * want, 1024))
+            with np.errstate(invalid="ignore"):
+                good = flat_ok[cand] & (np.abs(vflat[cand]) < v_exact)
+            picked = np.unique(np.concatenate([picked, cand[good]]))
+            if picked.size >= want:
+                break
+        if picked.size < want:   # sparse valid set: enumerate it
+            with np.errstate(invalid="ignore"):
+                picked = np.flatnonzero(flat_ok & (np.abs(vflat) < v_exact))
+        if picked.size > want:
+            picked = rng.choice(picked, size=want, replace=False)
     info = {"method": "interpolated", "coarse_step_mm": h, "exact_nodes": n_exact,
-            "interpolated_nodes": int(vj.size)}
-    if vj.size:
-        pick = rng.choice(vj.size, size=min(check_nodes, vj.size), replace=False)
-        sj, si = vj[pick], vi[pick]
+            "interpolated_nodes": n_interp,
+            "kernel": "taichi" if use_kernel else "numpy"}
+    if picked.size:
+        sj, si = np.unravel_index(picked, (ny, nx))
         d_, zd_ = signed_distance_points(design, hf, x0 + si * dx, y0 + sj * dx,
                                          z[sj, si].astype(float))
         ok = np.isfinite(zd_)
@@ -450,7 +526,7 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
             info["method"] = "failed check"
             return None, info
     t_total = time.perf_counter() - t0
-    maps = DeviationMaps(design_z, vert, nrm, inside, np.where(inside, nzm, np.nan),
+    maps = DeviationMaps(design_z, vert, nrm, inside, nzm,
                          timing_s={"design_query": t_coarse, "interpolation": t_interp,
                                    "normal": t_quad, "exact_nodes": t_exact,
                                    "total": t_total})
