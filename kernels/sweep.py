@@ -144,6 +144,7 @@ def _build(real_name: str):
     # within ~ (P''/2P') tolq^2, and the envelope value error is second order in that again
     tolq_rel = 1e-4 if real_name == "f32" else 1e-7
     reach_rel = 1e-6 if real_name == "f32" else 1e-12   # reach: d^2 <= R^2 (1 + reach_rel)
+    lb_eps = 2e-6 if real_name == "f32" else 4e-15      # slack of the culling lower bound
 
     @ti.func
     def bull_root(v2, absv, a, rc, M4, C3, C2, CQ1, CQ0, Q0, qw, tolq):
@@ -332,11 +333,7 @@ def _build(real_name: str):
                             i0 = ti.max(cbeg, ic + ti.cast(ti.ceil((xa + fx) / dx - 1e-3), ti.i32))
                             i1 = ti.min(cend, ic + ti.cast(ti.floor((xb + fx) / dx + 1e-3), ti.i32))
                             if i0 <= i1:
-                                mx = ti.cast(-big, real)
-                                for c in range(i0 // CHUNK, i1 // CHUNK + 1):
-                                    mx = ti.max(mx, rowmax[j, c])
-                                if z0 < mx:
-                                    nev += i1 - i0 + 1
+                                if i0 <= i1:
                                     mid = segi[s, 4]
                                     flags = segi[s, 5]
                                     z1 = segf[s, 6]
@@ -372,116 +369,154 @@ def _build(real_name: str):
                                                 sr = ti.sqrt(ti.max(rho * rho - v2r, 0.0))
                                             ee = ti.min(ti.max(ti.sqrt(v2r + sr * sr) - a, 0.0), rc)
                                             hr = rc - ti.sqrt(ti.max(rc2 - ee * ee, 0.0))
-                                    run_main = 1
-                                    if ti.static(kind == 2):
-                                        if not xal:
-                                            # two interleaved warm-start chains (even/odd
-                                            # nodes) so consecutive roots overlap in flight
-                                            run_main = 0
-                                            horiz = (flags & 2) != 0
-                                            qa1 = ti.cast(-1.0, real)
-                                            qa2 = ti.cast(-1.0, real)
-                                            qb1 = ti.cast(-1.0, real)
-                                            qb2 = ti.cast(-1.0, real)
-                                            ii = i0
-                                            while ii <= i1:
-                                                pa = qa1
-                                                if qa2 >= 0:
-                                                    pa = 2.0 * qa1 - qa2
-                                                xa_ = ti.cast(ii - ic, real) * dx - fx
-                                                ra = bull_general(xa_, yl, ex, ey, L, z0, m, a, rc, rc2,
-                                                                  R2t, M4, C3, C2, CQ1, CQ0, Q0, pa,
-                                                                  tolq, horiz)
-                                                qa2 = qa1
-                                                qa1 = ra[1]
-                                                rem = put(z, mv, j, ii, ra[0], mid, rem)
-                                                if ii + 1 <= i1:
-                                                    pb = qb1
-                                                    if qb2 >= 0:
-                                                        pb = 2.0 * qb1 - qb2
-                                                    xb_ = xa_ + dx
-                                                    rb = bull_general(xb_, yl, ex, ey, L, z0, m, a, rc,
-                                                                      rc2, R2t, M4, C3, C2, CQ1, CQ0,
-                                                                      Q0, pb, tolq, horiz)
-                                                    qb2 = qb1
-                                                    qb1 = rb[1]
-                                                    rem = put(z, mv, j, ii + 1, rb[0], mid, rem)
-                                                ii += 2
-                                    for i in range(i0, i1 + 1 if run_main else i0):
-                                        xl = ti.cast(i - ic, real) * dx - fx
-                                        val = ti.cast(big, real)
-                                        if xal:
-                                            u = xl * ex
-                                            if ti.static(kind == 0):      # ball
-                                                if v2r <= R2t:
-                                                    if u < sbr:
-                                                        X = R2 - (u * u + v2r)
-                                                        if X >= -tolR2:
-                                                            val = z0 + R - ti.sqrt(ti.max(X, 0.0))
-                                                    elif u > L + sbr:
+                                    # segment's xy bounding box (local coordinates) for the
+                                    # per-chunk lower bound of its envelope
+                                    sxlo = ti.min(0.0, L * ex)
+                                    sxhi = ti.max(0.0, L * ex)
+                                    sylo = ti.min(0.0, L * ey)
+                                    syhi = ti.max(0.0, L * ey)
+                                    gyr = ti.max(0.0, ti.max(sylo - yl, yl - syhi))
+                                    for c in range(i0 // CHUNK, i1 // CHUNK + 1):
+                                        ca = ti.max(i0, c * CHUNK)
+                                        cb = ti.min(i1, c * CHUNK + CHUNK - 1)
+                                        # lower bound of the envelope over the chunk: lowest tip
+                                        # z + the tool's height at the least xy distance between
+                                        # the chunk's nodes and the segment (bounding boxes);
+                                        # skip when it cannot go below the chunk's maximum
+                                        xca = ti.cast(ca - ic, real) * dx - fx
+                                        xcb = ti.cast(cb - ic, real) * dx - fx
+                                        gxc = ti.max(0.0, ti.max(sxlo - xcb, xca - sxhi))
+                                        dd2 = gxc * gxc + gyr * gyr
+                                        lb = z0
+                                        if ti.static(kind == 0):
+                                            lb = z0 + R - ti.sqrt(ti.max(R2 - dd2, 0.0))
+                                        elif ti.static(kind == 2):
+                                            ee = ti.sqrt(dd2) - a
+                                            if ee > 0:
+                                                lb = z0 + rc - ti.sqrt(ti.max(rc2 - ee * ee, 0.0))
+                                        # (less a few ulps: the bound and the values are
+                                        # rounded differently)
+                                        lb -= ti.cast(lb_eps, real) * (ti.abs(z0) + R)
+                                        if lb < rowmax[j, c]:
+                                            nev += cb - ca + 1
+                                            cm = ti.cast(-big, real)
+                                            run_main = 1
+                                            if ti.static(kind == 2):
+                                                if not xal:
+                                                    # two interleaved warm-start chains (even/odd
+                                                    # nodes) so consecutive roots overlap in flight
+                                                    run_main = 0
+                                                    horiz = (flags & 2) != 0
+                                                    qa1 = ti.cast(-1.0, real)
+                                                    qa2 = ti.cast(-1.0, real)
+                                                    qb1 = ti.cast(-1.0, real)
+                                                    qb2 = ti.cast(-1.0, real)
+                                                    ii = ca
+                                                    while ii <= cb:
+                                                        pa = qa1
+                                                        if qa2 >= 0:
+                                                            pa = 2.0 * qa1 - qa2
+                                                        xa_ = ti.cast(ii - ic, real) * dx - fx
+                                                        ra = bull_general(xa_, yl, ex, ey, L, z0, m, a, rc, rc2,
+                                                                          R2t, M4, C3, C2, CQ1, CQ0, Q0, pa,
+                                                                          tolq, horiz)
+                                                        qa2 = qa1
+                                                        qa1 = ra[1]
+                                                        rem = put(z, mv, j, ii, ra[0], mid, rem)
+                                                        cm = ti.max(cm, z[j, ii])
+                                                        if ii + 1 <= cb:
+                                                            pb = qb1
+                                                            if qb2 >= 0:
+                                                                pb = 2.0 * qb1 - qb2
+                                                            xb_ = xa_ + dx
+                                                            rb = bull_general(xb_, yl, ex, ey, L, z0, m, a, rc,
+                                                                              rc2, R2t, M4, C3, C2, CQ1, CQ0,
+                                                                              Q0, pb, tolq, horiz)
+                                                            qb2 = qb1
+                                                            qb1 = rb[1]
+                                                            rem = put(z, mv, j, ii + 1, rb[0], mid, rem)
+                                                            cm = ti.max(cm, z[j, ii + 1])
+                                                        ii += 2
+                                            for i in range(ca, cb + 1 if run_main else ca):
+                                                xl = ti.cast(i - ic, real) * dx - fx
+                                                val = ti.cast(big, real)
+                                                if xal:
+                                                    u = xl * ex
+                                                    if ti.static(kind == 0):      # ball
+                                                        if v2r <= R2t:
+                                                            if u < sbr:
+                                                                X = R2 - (u * u + v2r)
+                                                                if X >= -tolR2:
+                                                                    val = z0 + R - ti.sqrt(ti.max(X, 0.0))
+                                                            elif u > L + sbr:
+                                                                ul = u - L
+                                                                X = R2 - (ul * ul + v2r)
+                                                                if X >= -tolR2:
+                                                                    val = z1 + R - ti.sqrt(ti.max(X, 0.0))
+                                                            else:
+                                                                val = Aint + m * u
+                                                    elif ti.static(kind == 1):    # flat
+                                                        if v2r <= R2t and u - wr <= L + tolL and u + wr >= -tolL:
+                                                            val = z0 + m * ti.min(ti.max(u - wr, 0.0), L)
+                                                    else:                          # bull-nose
+                                                        if v2r <= R2t:
+                                                            if u - L <= sr and sr <= u:
+                                                                val = z0 + m * (u - sr) + hr
+                                                            else:
+                                                                val = bull_value(u, v2r, sr, L, z0, m, a, rc,
+                                                                                 rc2, R2t)
+                                                else:
+                                                    u = xl * ex + yl * ey
+                                                    v = yl * ex - xl * ey
+                                                    v2 = v * v
+                                                    if ti.static(kind == 0):      # ball
+                                                        w2 = ti.max(R2 - v2, 0.0)
+                                                        cw = cw2 * w2
                                                         ul = u - L
-                                                        X = R2 - (ul * ul + v2r)
+                                                        A = z0 + R + m * u
+                                                        B = kb
+                                                        X = R2 - v2
+                                                        if u <= 0 or u * u <= cw:
+                                                            A = z0 + R
+                                                            B = 1.0
+                                                            X = R2 - (u * u + v2)
+                                                        elif ul >= 0 and ul * ul >= cw:
+                                                            A = z1 + R
+                                                            B = 1.0
+                                                            X = R2 - (ul * ul + v2)
                                                         if X >= -tolR2:
-                                                            val = z1 + R - ti.sqrt(ti.max(X, 0.0))
-                                                    else:
-                                                        val = Aint + m * u
-                                            elif ti.static(kind == 1):    # flat
-                                                if v2r <= R2t and u - wr <= L + tolL and u + wr >= -tolL:
-                                                    val = z0 + m * ti.min(ti.max(u - wr, 0.0), L)
-                                            else:                          # bull-nose
-                                                if v2r <= R2t:
-                                                    if u - L <= sr and sr <= u:
-                                                        val = z0 + m * (u - sr) + hr
-                                                    else:
-                                                        val = bull_value(u, v2r, sr, L, z0, m, a, rc,
-                                                                         rc2, R2t)
-                                        else:
-                                            u = xl * ex + yl * ey
-                                            v = yl * ex - xl * ey
-                                            v2 = v * v
-                                            if ti.static(kind == 0):      # ball
-                                                w2 = ti.max(R2 - v2, 0.0)
-                                                cw = cw2 * w2
-                                                ul = u - L
-                                                A = z0 + R + m * u
-                                                B = kb
-                                                X = R2 - v2
-                                                if u <= 0 or u * u <= cw:
-                                                    A = z0 + R
-                                                    B = 1.0
-                                                    X = R2 - (u * u + v2)
-                                                elif ul >= 0 and ul * ul >= cw:
-                                                    A = z1 + R
-                                                    B = 1.0
-                                                    X = R2 - (ul * ul + v2)
-                                                if X >= -tolR2:
-                                                    val = A - B * ti.sqrt(ti.max(X, 0.0))
-                                            elif ti.static(kind == 1):    # flat
-                                                X = R2 - v2
-                                                if X >= -tolR2:
-                                                    w = ti.sqrt(ti.max(X, 0.0))
-                                                    if u - w <= L + tolL and u + w >= -tolL:
-                                                        val = z0 + m * ti.min(ti.max(u - w, 0.0), L)
-                                            else:                          # bull-nose
-                                                if v2 <= R2t:
-                                                    sstar = ti.cast(0.0, real)
-                                                    if flags & 2 == 0:
-                                                        qp = qw
-                                                        if qw2 >= 0:      # linear extrapolation
-                                                            qp = 2.0 * qw - qw2
-                                                        q = bull_root(v2, ti.abs(v), a, rc, M4, C3, C2,
-                                                                      CQ1, CQ0, Q0, qp, tolq)
-                                                        qw2 = qw
-                                                        qw = q
-                                                        rho = a + q
-                                                        sstar = ti.sqrt(ti.max(rho * rho - v2, 0.0))
-                                                    val = bull_value(u, v2, sstar, L, z0, m, a, rc,
-                                                                     rc2, R2t)
-                                        zo = z[j, i]
-                                        if val < zo:
-                                            rem = ti.max(rem, zo - val)
-                                            z[j, i] = val
-                                            mv[j, i] = mid
+                                                            val = A - B * ti.sqrt(ti.max(X, 0.0))
+                                                    elif ti.static(kind == 1):    # flat
+                                                        X = R2 - v2
+                                                        if X >= -tolR2:
+                                                            w = ti.sqrt(ti.max(X, 0.0))
+                                                            if u - w <= L + tolL and u + w >= -tolL:
+                                                                val = z0 + m * ti.min(ti.max(u - w, 0.0), L)
+                                                    else:                          # bull-nose
+                                                        if v2 <= R2t:
+                                                            sstar = ti.cast(0.0, real)
+                                                            if flags & 2 == 0:
+                                                                qp = qw
+                                                                if qw2 >= 0:      # linear extrapolation
+                                                                    qp = 2.0 * qw - qw2
+                                                                q = bull_root(v2, ti.abs(v), a, rc, M4, C3, C2,
+                                                                              CQ1, CQ0, Q0, qp, tolq)
+                                                                qw2 = qw
+                                                                qw = q
+                                                                rho = a + q
+                                                                sstar = ti.sqrt(ti.max(rho * rho - v2, 0.0))
+                                                            val = bull_value(u, v2, sstar, L, z0, m, a, rc,
+                                                                             rc2, R2t)
+                                                zo = z[j, i]
+                                                if val < zo:
+                                                    rem = ti.max(rem, zo - val)
+                                                    z[j, i] = val
+                                                    mv[j, i] = mid
+                                                    zo = val
+                                                cm = ti.max(cm, zo)
+                                            # a chunk swept whole has a new (lower) maximum
+                                            if ca == ti.max(c * CHUNK, cbeg) and cb == ti.min(c * CHUNK + CHUNK - 1, cend):
+                                                rowmax[j, c] = cm
                                     if rem > 0:
                                         ti.atomic_max(removed[s], rem)
             evals[task] = nev

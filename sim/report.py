@@ -20,11 +20,13 @@ def _reduce(data, mask=None, max_nodes: int = MAX_IMAGE_NODES):
     if s == 1:
         return data, mask, 1
     my, mx = (ny // s) * s, (nx // s) * s
-    blk = data[:my, :mx].reshape(my // s, s, mx // s, s).transpose(0, 2, 1, 3).reshape(
-        my // s, mx // s, s * s)
-    a = np.where(np.isfinite(blk), np.abs(blk), -1.0)
-    k = np.argmax(a, axis=-1)
-    red = np.take_along_axis(blk, k[..., None], -1)[..., 0]
+    rows = data[:my, :mx].reshape(my // s, s, mx)
+    # block maxima and minima ignoring NaN (fmax/fmin; over the s rows first, contiguous),
+    # then the larger in magnitude (all-NaN blocks stay NaN); no transposed copy of the map
+    hi = np.fmax.reduce(np.fmax.reduce(rows, axis=1).reshape(my // s, mx // s, s), axis=2)
+    lo = np.fmin.reduce(np.fmin.reduce(rows, axis=1).reshape(my // s, mx // s, s), axis=2)
+    with np.errstate(invalid="ignore"):
+        red = np.where(np.abs(lo) > np.abs(hi), lo, hi)
     m = None
     if mask is not None:
         m = mask[:my, :mx].reshape(my // s, s, mx // s, s).any(axis=(1, 3))

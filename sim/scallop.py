@@ -322,24 +322,27 @@ def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
 
     region = finished_region(dev_maps.inside, move_map, moves["kind"], margin_mm, dx)
     nd = dev_maps.normal
-    smap = np.where(region, np.maximum(np.nan_to_num(nd, nan=0.0), 0.0), np.nan)
+    # positive part of the normal deviation in the region (NaN counts as 0 there)
+    smap = np.where(region, np.fmax(nd, 0.0), np.nan)
     vals = smap[region]
     if vals.size == 0:
         return ScallopResult(smap, region, None, None, None, (), None, None, None, 0,
                              float(margin_mm))
-    k = int(np.argmax(vals))
-    jj, ii = np.nonzero(region)
-    best = float(vals[k])
-    best_xy = (float(x0 + ii[k] * dx), float(y0 + jj[k] * dx))
+    # first largest node in C order (as argmax over the region's values), no index lists
+    kf = int(np.argmax(np.where(region, smap, -np.inf)))
+    jk, ik = np.unravel_index(kf, smap.shape)
+    best = float(smap[jk, ik])
+    best_xy = (float(x0 + ik * dx), float(y0 + jk * dx))
     node_max = best
-    best_moves = (int(np.asarray(move_map)[jj[k], ii[k]]),)
+    best_moves = (int(np.asarray(move_map)[jk, ik]),)
+    p99, p999 = (float(v) for v in np.percentile(vals, [99, 99.9]))
     ncrest = 0
     if crests and geom is not None:
         every = max(1, int(round(crest_spacing_mm / dx)))
         hot = None
         if every > 1:
-            thr = np.percentile(vals, 99.9)
-            hot = region & (np.nan_to_num(smap, nan=-1.0) >= thr)
+            with np.errstate(invalid="ignore"):
+                hot = region & (smap >= p999)
         c = reconstruct_crests(move_map, region, x0, y0, dx, geom, every=every, hot=hot)
         ncrest = int(c.x.size)
         if ncrest:
@@ -360,5 +363,5 @@ def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
                         best_xy = (float(c.x[cand][kc]), float(c.y[cand][kc]))
                         best_moves = (int(c.move_a[cand][kc]), int(c.move_b[cand][kc]))
     return ScallopResult(smap, region, best, best_xy, node_max, best_moves, float(vals.mean()),
-                         float(np.sqrt(np.mean(vals * vals))), float(np.percentile(vals, 99)),
+                         float(np.sqrt(np.mean(vals * vals))), p99,
                          ncrest, float(margin_mm))
