@@ -29,9 +29,13 @@ on a GPU); a task walks, in segment order, the segments whose reach (xy distance
 its band of rows, computes analytically the node interval of the row inside the segment's reach
 (stadium chord) and evaluates just those nodes.  Each node is written only by its own task, in
 segment order, with a strict ``<``: heights and provenance are bit-identical for any thread
-count, without atomics.  Culling: the segment's lowest tip z is compared with per-chunk
-(64 nodes) maxima of the row taken at the start of the launch; a segment that cannot lower
-anything there costs one comparison per row.  The map lives in Taichi fields during a call
+count, without atomics.  Culling, per chunk of 64 nodes of a row: a lower bound of
+the segment's envelope over the chunk (its lowest tip z plus the tool's height at the least xy
+distance between the segment's and the chunk's bounding boxes, less a few ulps) is compared
+with the chunk's maximum height, and a chunk the segment cannot lower is skipped.  The maxima
+are taken at the start of the launch and kept current by the task itself (a chunk swept whole
+by a segment gets the maximum of its new heights), so passes over already-finished ground
+cost one comparison per chunk (thesis-scale raster: 3x fewer node evaluations).  The map lives in Taichi fields during a call
 (copied in and out once; cached per precision), segments go in launches of 16384.
 
 Precision: computations happen in z's dtype, with coordinates local to each segment (node
