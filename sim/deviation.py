@@ -194,14 +194,50 @@ def signed_distance_points(design, heightfield, x, y, z, iters: int = 12):
     return out, np.where(ins, np.asarray(q.z, float).ravel(), np.nan)
 
 
+def nan_argext(a, largest: bool = True):
+    """Flat index of the first largest (or smallest) non-NaN value of ``a`` in C order, or
+    None if all are NaN; in row blocks of ~1M values (no map-sized temporaries)."""
+    a = np.asarray(a)
+    b2 = a.reshape(a.shape[0], -1) if a.ndim > 1 else a.reshape(1, -1)
+    rows = max(1, (1 << 20) // max(b2.shape[1], 1))
+    best = None
+    bval = None
+    for j0 in range(0, b2.shape[0], rows):
+        b = b2[j0:j0 + rows]
+        red = np.fmax.reduce(b, axis=None) if largest else np.fmin.reduce(b, axis=None)
+        if np.isnan(red):
+            continue
+        if bval is None or (red > bval if largest else red < bval):
+            k = int(np.nanargmax(b) if largest else np.nanargmin(b))
+            best = j0 * b2.shape[1] + k
+            bval = red
+    return best
+
+
 def _stats(a: np.ndarray) -> dict:
-    a = a[np.isfinite(a)]
-    if a.size == 0:
+    """Statistics of the finite values, in row blocks of ~1M values (no map-sized copies)."""
+    a = np.asarray(a)
+    if a.ndim != 2:
+        a = a.reshape(1, -1)
+    rows = max(1, (1 << 20) // max(a.shape[1], 1))
+    n = 0
+    s1 = s2 = 0.0
+    hi, lo = -np.inf, np.inf
+    for j0 in range(0, a.shape[0], rows):
+        b = a[j0:j0 + rows]
+        b = b[np.isfinite(b)].astype(np.float64, copy=False)
+        if b.size:
+            n += b.size
+            s1 += float(b.sum())
+            s2 += float(np.dot(b, b))
+            hi = max(hi, float(b.max()))
+            lo = min(lo, float(b.min()))
+    if n == 0:
         return {"max_excess": None, "max_gouge": None, "mean": None, "rms": None}
-    return {"max_excess": float(max(a.max(), 0.0)),
-            "max_gouge": float(max(-a.min(), 0.0)),
-            "mean": float(a.mean()),
-            "rms": float(np.sqrt(np.mean(a * a)))}
+    return {"max_excess": float(max(hi, 0.0)),
+            "max_gouge": float(max(-lo, 0.0)),
+            "mean": s1 / n,
+            "rms": float(np.sqrt(s2 / n))}
 
 
 def deviation_stats(maps: DeviationMaps) -> tuple[dict, dict]:
@@ -232,8 +268,8 @@ def find_gouges(maps: DeviationMaps, move_map, moves, x0, y0, dx,
     worst = None
     lines: list = []
     if cells:
-        masked = np.where(mask, dev, np.inf)
-        flat = int(np.argmin(masked))
+        # the smallest finite value is below -tolerance, hence in the mask
+        flat = nan_argext(dev, largest=False)
         j, i = np.unravel_index(flat, dev.shape)
         mv = int(move_map[j, i])
         line = int(moves["line"][mv]) if mv >= 0 else None

@@ -30,6 +30,26 @@ FAST_COARSE_MM = 0.06
 FAST_MAX_NODES = 60_000_000
 
 
+_ANALYSIS_COMPILE_SEEN = [0.0]
+
+
+def _no_hugepages():
+    """Ask NumPy not to madvise(MADV_HUGEPAGE) its large arrays.  On these VMs (THP defrag
+    = madvise) a huge-page fault compacts memory synchronously: a fresh 180 MB map costs
+    0.33 s of system time with huge pages against 0.09 s without, and a 10^7-node job
+    allocates a few GB.  ``DEXELMILL_HUGEPAGES=1`` keeps NumPy's default."""
+    if os.environ.get("DEXELMILL_HUGEPAGES", "") == "1":
+        return
+    try:
+        from numpy._core import multiarray as _ma
+    except ImportError:  # older NumPy
+        from numpy.core import multiarray as _ma
+    try:
+        _ma._set_madvise_hugepage(False)
+    except Exception:  # noqa: BLE001 - a performance hint only
+        pass
+
+
 @dataclass
 class PipelineResult:
     report: dict
@@ -208,6 +228,7 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     from sim import gcode
     from sim.simulate import simulate
 
+    _no_hugepages()
     t_start = time.perf_counter()
     c_start = time.process_time()
     timing = {}
@@ -265,6 +286,13 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
 
     res = PipelineResult(report, st, moves, prog, sim=simres)
     from sim.progress import Progress
+    # the height map (and an STL, which has no colours) depend on the sweep only: written by a
+    # background thread while the analysis runs (file I/O and NumPy release the GIL)
+    early = None
+    if out_dir is not None and dsg is not None and _overlap_ok(cpu["sweep"], timing["sweep"]):
+        early = _EarlyWriter(res, Path(out_dir), mesh if mesh == "stl" else None,
+                             max_mesh_vertices)
+        early.start()
     t0, c0 = time.perf_counter(), time.process_time()
     if dsg is not None:
         with Progress("analysis", 1, enabled=None if progress else False) as bar:
@@ -277,12 +305,32 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     t0, c0 = time.perf_counter(), time.process_time()
     if out_dir is not None:
         with Progress("output", 1, enabled=None if progress else False) as bar:
-            _write_outputs(res, Path(out_dir), images, mesh, render, max_mesh_vertices)
+            if early is not None:
+                early.finish()
+            _write_outputs(res, Path(out_dir), images, mesh, render, max_mesh_vertices,
+                           early=early)
             bar.update(1)
     timing["output"] = time.perf_counter() - t0
     cpu["output"] = time.process_time() - c0
     timing["total"] = time.perf_counter() - t_start
     cpu["total"] = time.process_time() - c_start
+    if early is not None:   # height map / STL writing, overlapped with the analysis
+        timing["output_early"] = early.wall
+        cpu["output_early"] = early.cpu
+    # parts of "sweep": Taichi's start-up and kernel compilation (or offline-cache load),
+    # once per process (0 when an earlier run in this process paid them); and of "analysis":
+    # the first call of the analysis kernels
+    st_t = dict(getattr(simres, "timing_s", {}) or {})
+    timing["taichi_init"] = float(st_t.get("taichi_init", 0.0))
+    timing["compile"] = float(st_t.get("compile", 0.0))
+    timing["sweep_kernels"] = float(st_t.get("sweep", timing["sweep"]))
+    try:
+        from kernels import analysis as _KA
+        ka = _KA.timings()["compile_s"]
+        timing["analysis_compile"] = ka - _ANALYSIS_COMPILE_SEEN[0]
+        _ANALYSIS_COMPILE_SEEN[0] = ka
+    except Exception:  # noqa: BLE001 - timing detail only
+        pass
     report["timing_s"] = {k: round(float(v), 4) for k, v in timing.items()}
     # CPU seconds of this process, all threads (the wall times above include waiting on a
     # shared machine); the render runs in a child process and is not counted here
@@ -408,8 +456,8 @@ def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
     timing["scallop"] = time.perf_counter() - t1
     # where the largest excess is, for check's messages
     if vstats["max_excess"] is not None:
-        v = np.where(np.isfinite(dev.vertical), dev.vertical, -np.inf)
-        j, i = np.unravel_index(int(np.argmax(v)), v.shape)
+        from sim.deviation import nan_argext
+        j, i = np.unravel_index(nan_argext(dev.vertical, largest=True), dev.vertical.shape)
         j, i = j * k, i * k
         if k > 1:
             r = _refine(zf, mvf, st.x0, st.y0, st.dx, dsg, hf, j, i, k, "excess")
@@ -464,14 +512,67 @@ class _LazyIndex:
         return self.a[np.ix_(self.jj[jr.ravel()], self.ii[ic.ravel()])]
 
 
-def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices):
+def _overlap_ok(cpu_s: float, wall_s: float) -> bool:
+    """Overlap output writing with the analysis only when a second core is really free: the
+    two-thread sweep then got clearly more CPU than wall time (on a machine loaded by other
+    processes a writer thread only adds GIL contention).  ``DEXELMILL_OVERLAP=0|1`` forces."""
+    env = os.environ.get("DEXELMILL_OVERLAP", "")
+    if env in ("0", "1"):
+        return env == "1"
+    return (os.cpu_count() or 1) > 1 and wall_s > 0.2 and cpu_s > 1.3 * wall_s
+
+
+class _EarlyWriter:
+    """Writes heightmap.npz (and an STL mesh) from the swept stock, optionally in a thread."""
+
+    def __init__(self, res, out: Path, mesh, max_mesh_vertices):
+        self.res, self.out, self.mesh, self.maxv = res, out, mesh, max_mesh_vertices
+        self.thread = None
+        self.exc = None
+        self.wall = self.cpu = 0.0
+        self.mesh_info = None
+
+    def start(self):
+        import threading
+        self.thread = threading.Thread(target=self.run, name="dexelmill-write", daemon=True)
+        self.thread.start()
+
+    def run(self):
+        t0, c0 = time.perf_counter(), time.thread_time()
+        try:
+            st = self.res.stock
+            self.out.mkdir(parents=True, exist_ok=True)
+            from sim.output import atomic_path
+            with atomic_path(self.out / "heightmap.npz") as tmp:
+                with open(tmp, "wb") as fh:
+                    np.savez(fh, z=np.asarray(st.z), x0=float(st.x0), y0=float(st.y0),
+                             dx=float(st.dx), move=np.asarray(st.move, np.int32))
+            if self.mesh == "stl":
+                from sim.meshout import write_mesh
+                self.mesh_info = write_mesh(self.out / "machined.stl", st.z, st.x0, st.y0,
+                                            st.dx, deviation=None, max_vertices=self.maxv)
+        except BaseException as exc:  # noqa: BLE001 - re-raised in finish()
+            self.exc = exc
+        self.wall = time.perf_counter() - t0
+        self.cpu = time.thread_time() - c0
+
+    def finish(self):
+        if self.thread is not None:
+            self.thread.join()
+            self.thread = None
+        if self.exc is not None:
+            raise self.exc
+
+
+def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, early=None):
     out.mkdir(parents=True, exist_ok=True)
     st = res.stock
-    from sim.output import atomic_path
-    with atomic_path(out / "heightmap.npz") as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, z=np.asarray(st.z), x0=float(st.x0), y0=float(st.y0), dx=float(st.dx),
-                     move=np.asarray(st.move, np.int32))
+    if early is None:
+        early = _EarlyWriter(res, out, None, max_mesh_vertices)
+        early.run()
+        early.finish()
+    elif early.thread is not None:
+        early.finish()
     res.files["heightmap"] = str(out / "heightmap.npz")
     dev_vals = None
     if res.dev is not None:
@@ -485,8 +586,11 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices):
     if mesh:
         from sim.meshout import write_mesh
         name = "machined.ply" if mesh == "ply" else "machined.stl"
-        info = write_mesh(out / name, st.z, st.x0, st.y0, st.dx, deviation=dev_vals,
-                          max_vertices=max_mesh_vertices)
+        if early.mesh_info is not None and name == "machined.stl":
+            info = early.mesh_info
+        else:
+            info = write_mesh(out / name, st.z, st.x0, st.y0, st.dx, deviation=dev_vals,
+                              max_vertices=max_mesh_vertices)
         res.report["mesh"] = info
         res.files["mesh"] = str(out / name)
     if images and res.dev is not None:

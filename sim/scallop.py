@@ -153,9 +153,9 @@ def finished_region(inside, move_map, move_kind, margin_mm: float = 0.0, dx: flo
     """Nodes in the design footprint finished by a feed move, eroded by ``margin_mm``."""
     mv = np.asarray(move_map)
     kind = np.asarray(move_kind)
-    cut = mv >= 0
-    feed = np.zeros(mv.shape, bool)
-    feed[cut] = kind[mv[cut]] != 0
+    # one gather through a lookup table (index -1, nothing cut, maps to its last entry)
+    lut = np.append(kind != 0, False)
+    feed = lut[mv]
     region = np.asarray(inside, bool) & feed
     if margin_mm and margin_mm > 0:
         try:
@@ -323,13 +323,15 @@ def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
     region = finished_region(dev_maps.inside, move_map, moves["kind"], margin_mm, dx)
     nd = dev_maps.normal
     # positive part of the normal deviation in the region (NaN counts as 0 there)
-    smap = np.where(region, np.fmax(nd, 0.0), np.nan)
+    smap = np.fmax(nd, 0.0)
+    np.copyto(smap, np.nan, where=~region)
     vals = smap[region]
     if vals.size == 0:
         return ScallopResult(smap, region, None, None, None, (), None, None, None, 0,
                              float(margin_mm))
-    # first largest node in C order (as argmax over the region's values), no index lists
-    kf = int(np.argmax(np.where(region, smap, -np.inf)))
+    # first largest node in C order (smap is NaN exactly outside the region)
+    from sim.deviation import nan_argext
+    kf = nan_argext(smap, largest=True)
     jk, ik = np.unravel_index(kf, smap.shape)
     best = float(smap[jk, ik])
     best_xy = (float(x0 + ik * dx), float(y0 + jk * dx))
@@ -363,5 +365,5 @@ def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
                         best_xy = (float(c.x[cand][kc]), float(c.y[cand][kc]))
                         best_moves = (int(c.move_a[cand][kc]), int(c.move_b[cand][kc]))
     return ScallopResult(smap, region, best, best_xy, node_max, best_moves, float(vals.mean()),
-                         float(np.sqrt(np.mean(vals * vals))), p99,
+                         float(np.sqrt(np.dot(vals, vals) / vals.size)), p99,
                          ncrest, float(margin_mm))
