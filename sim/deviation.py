@@ -430,10 +430,10 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
     Zw = swv(Zc, 4, axis=1)                                   # (ncy+3, ncx, 4)
     X = [np.ascontiguousarray((Zw @ Wt[d].T).reshape(Zc.shape[0], -1)[:, :nx])
          for d in range(3)]                                   # (ncy+3, nx)
-    cjc = np.minimum(cj, valid_cell.shape[0] - 1)
-    cic = np.minimum(ci, valid_cell.shape[1] - 1)
-    valid = valid_cell[cjc[:, None], cic[None, :]]
-    near = near_cell[cjc[:, None], cic[None, :]]
+    # node maps of the cell flags: node (j, i) is in cell (j // c, i // c) (< the cell counts)
+    assert valid_cell.shape == (ncy, ncx)
+    valid = np.repeat(np.repeat(valid_cell, c, axis=0)[:ny], c, axis=1)[:, :nx]
+    near = np.repeat(np.repeat(near_cell, c, axis=0)[:ny], c, axis=1)[:, :nx]
     sx = 1.0 / h
     t_quad = 0.0
     use_kernel = kernel
@@ -501,7 +501,7 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
     v = vert
     # nodes far from the surface (uncut stock): exact closest point on a valid foot
     with np.errstate(invalid="ignore"):
-        big = valid & ~(np.abs(v) < v_exact)
+        big = valid & ~((v < v_exact) & (v > -v_exact))     # ~(|v| < v_exact), NaN too
     if bb is not None:   # nodes outside the design's xy bounds are outside the footprint
         xs_in = (x0 + dx * ii >= bb[0, 0] - 1e-9) & (x0 + dx * ii <= bb[1, 0] + 1e-9)
         ys_in = (y0 + dx * jj >= bb[0, 1] - 1e-9) & (y0 + dx * jj <= bb[1, 1] + 1e-9)
@@ -529,8 +529,8 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
     rng = np.random.default_rng(seed)
     flat_ok = valid.ravel()
     vflat = v.ravel()
-    with np.errstate(invalid="ignore"):
-        n_interp = int(np.count_nonzero(valid & (np.abs(v) < v_exact)))
+    # interpolated nodes with |v| < v_exact (``big`` as computed before the exact pass)
+    n_interp = int(np.count_nonzero(valid)) - int(np.count_nonzero(big))
     picked = np.zeros(0, np.int64)
     if n_interp:
         want = min(check_nodes, n_interp)

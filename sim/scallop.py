@@ -198,25 +198,44 @@ def reconstruct_crests(move_map, region, x0, y0, dx, geom: MoveGeometry,
     touching a ``hot`` node (bool map); the crossing of each kept edge is still exact.
     """
     mv = np.asarray(move_map)
+    region = np.asarray(region, bool)
+    ny, nx = mv.shape
     xa, ya, xb, yb, ma, mb = [], [], [], [], [], []
+    hj = hi = None
+    if every > 1 and hot is not None:
+        hj, hi = np.nonzero(hot)            # sparse: the top 0.1 % of the scallop map
     for axis in (0, 1):
+        # edges (ja, ia) -> (ja + (axis == 0), ia + (axis == 1)); the kept lines first (every
+        # ``every``-th line across the edge direction), evaluated on those lines only
         if axis == 1:
-            A = (slice(None), slice(None, -1))
-            B = (slice(None), slice(1, None))
+            Rg, Mv = region[::every, :], mv[::every, :]
+            cand = Rg[:, :-1] & Rg[:, 1:] & (Mv[:, :-1] != Mv[:, 1:]) \
+                & (Mv[:, :-1] >= 0) & (Mv[:, 1:] >= 0)
+            jj, ii = np.nonzero(cand)
+            jj = jj * every
         else:
-            A = (slice(None, -1), slice(None))
-            B = (slice(1, None), slice(None))
-        cand = region[A] & region[B] & (mv[A] != mv[B]) & (mv[A] >= 0) & (mv[B] >= 0)
-        if every > 1:
-            keep = np.zeros(cand.shape, bool)
+            Rg, Mv = region[:, ::every], mv[:, ::every]
+            cand = Rg[:-1, :] & Rg[1:, :] & (Mv[:-1, :] != Mv[1:, :]) \
+                & (Mv[:-1, :] >= 0) & (Mv[1:, :] >= 0)
+            jj, ii = np.nonzero(cand)
+            ii = ii * every
+        if hj is not None and hj.size:
+            # plus every edge touching a hot node (not on a kept line already)
             if axis == 1:
-                keep[::every, :] = True
+                ej = np.concatenate([hj, hj])
+                ei = np.concatenate([hi - 1, hi])
+                ok = (ei >= 0) & (ei < nx - 1) & (ej % every != 0)
             else:
-                keep[:, ::every] = True
-            if hot is not None:
-                keep |= hot[A] | hot[B]
-            cand &= keep
-        jj, ii = np.nonzero(cand)
+                ej = np.concatenate([hj - 1, hj])
+                ei = np.concatenate([hi, hi])
+                ok = (ej >= 0) & (ej < ny - 1) & (ei % every != 0)
+            ej, ei = ej[ok], ei[ok]
+            bj, bi = (ej + 1, ei) if axis == 0 else (ej, ei + 1)
+            ok = region[ej, ei] & region[bj, bi] & (mv[ej, ei] != mv[bj, bi]) \
+                & (mv[ej, ei] >= 0) & (mv[bj, bi] >= 0)
+            lin = np.unique(ej[ok].astype(np.int64) * nx + ei[ok])
+            jj = np.concatenate([jj, lin // nx])
+            ii = np.concatenate([ii, lin % nx])
         if axis == 1:
             ja, ia, jb, ib = jj, ii, jj, ii + 1
         else:
@@ -310,6 +329,56 @@ class ScallopResult:
                           "from the two neighbouring moves' exact envelopes"}
 
 
+def _sums(a):
+    """(count, sum, sum of squares) of the non-NaN values of map ``a``, in row blocks."""
+    rows = max(1, (1 << 20) // max(a.shape[1], 1))
+    n, s1, s2 = 0, 0.0, 0.0
+    for j0 in range(0, a.shape[0], rows):
+        b = a[j0:j0 + rows]
+        b = b[~np.isnan(b)]
+        n += b.size
+        s1 += float(b.sum())
+        s2 += float(np.dot(b, b))
+    return n, s1, s2
+
+
+def _high_percentiles(a, n, qs):
+    """``np.percentile`` (linear) of the ``n`` non-NaN values of map ``a`` at the high ``qs``
+    (>= 90), from the values above a threshold taken on a strided sample (exact: the upper
+    tail is the set of the largest values); the whole set when the tail comes out short."""
+    flat = a.reshape(-1)
+    qmin = min(qs)
+    if n < 200_000 or qmin < 90:
+        v = flat[~np.isnan(flat)]
+        return tuple(float(x) for x in np.percentile(v, qs))
+    samp = flat[:: max(1, flat.size // 200_000)]
+    samp = samp[~np.isnan(samp)]
+    ranks = []
+    for q in qs:
+        pos = (n - 1) * (q / 100.0)
+        r0 = int(np.floor(pos))
+        ranks.append((r0, min(r0 + 1, n - 1), pos - r0))
+    lo_rank = min(r[0] for r in ranks)
+    tail = None
+    if samp.size > 1000:
+        t = np.percentile(samp, max(0.0, qmin - 1.0))
+        with np.errstate(invalid="ignore"):
+            tail = flat[flat >= t]
+        if tail.size < n - lo_rank:
+            tail = None
+    if tail is None:
+        v = flat[~np.isnan(flat)]
+        return tuple(float(x) for x in np.percentile(v, qs))
+    off = n - tail.size        # rank (ascending, among all n) of the tail's smallest value
+    kth = sorted({k - off for r in ranks for k in r[:2]})
+    part = np.partition(tail, kth)
+    out = []
+    for r0, r1, frac in ranks:
+        lo, hi = part[r0 - off], part[r1 - off]
+        out.append(float(lo + (hi - lo) * frac))
+    return tuple(out)
+
+
 CREST_SPACING_MM = 0.04   # along-crest sampling of the crest reconstruction on fine grids
 
 
@@ -325,8 +394,8 @@ def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
     # positive part of the normal deviation in the region (NaN counts as 0 there)
     smap = np.fmax(nd, 0.0)
     np.copyto(smap, np.nan, where=~region)
-    vals = smap[region]
-    if vals.size == 0:
+    n_reg, s1, s2 = _sums(smap)
+    if n_reg == 0:
         return ScallopResult(smap, region, None, None, None, (), None, None, None, 0,
                              float(margin_mm))
     # first largest node in C order (smap is NaN exactly outside the region)
@@ -337,7 +406,7 @@ def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
     best_xy = (float(x0 + ik * dx), float(y0 + jk * dx))
     node_max = best
     best_moves = (int(np.asarray(move_map)[jk, ik]),)
-    p99, p999 = (float(v) for v in np.percentile(vals, [99, 99.9]))
+    p99, p999 = _high_percentiles(smap, n_reg, (99.0, 99.9))
     ncrest = 0
     if crests and geom is not None:
         every = max(1, int(round(crest_spacing_mm / dx)))
@@ -364,6 +433,6 @@ def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
                         best = float(d[kc])
                         best_xy = (float(c.x[cand][kc]), float(c.y[cand][kc]))
                         best_moves = (int(c.move_a[cand][kc]), int(c.move_b[cand][kc]))
-    return ScallopResult(smap, region, best, best_xy, node_max, best_moves, float(vals.mean()),
-                         float(np.sqrt(np.dot(vals, vals) / vals.size)), p99,
+    return ScallopResult(smap, region, best, best_xy, node_max, best_moves, s1 / n_reg,
+                         float(np.sqrt(s2 / n_reg)), p99,
                          ncrest, float(margin_mm))

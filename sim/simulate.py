@@ -119,8 +119,9 @@ def simulate(moves, tools, stock, arch="cpu", chord_tol=1e-3, progress=True, *,
         use &= feed[seg_move]
 
     t0 = time.perf_counter()
+    started = K.timings()["arch"] is not None     # Taichi starts once per process
     K.init(arch)
-    timing["taichi_init"] = K.timings()["init_s"]
+    timing["taichi_init"] = 0.0 if started else K.timings()["init_s"]
     compile0 = K.timings()["compile_s"]
     res.arch = K.timings()["arch"]
     res.precision = "f32" if stock.z.dtype == np.float32 else "f64"
