@@ -9,8 +9,8 @@ fraction index, tap), giving the design height f, gradient g and Hessian H (scal
 then v = z - f, the signed distance d from (0, 0, v) to z = g.d + d'Hd/2 (one Newton step
 from the tangent-plane foot), clamped to sign(v) min(|d|, |v|), and the z component of the
 unit normal 1/sqrt(1 + |g|^2).  Nodes whose coarse cell (j // c, i // c) is not valid get NaN.
-All arithmetic in float64, in the same order of terms as the NumPy version (the results agree
-to a few ulps).  Parallel over rows; no state.
+All arithmetic in float64, in the same order of terms as the NumPy version, divisions as
+products with one reciprocal (the results agree to a few ulps).  Parallel over rows; no state.
 """
 
 import time
@@ -60,8 +60,15 @@ def _build(zdt):
             w22 = W[2, k, 2]
             w23 = W[2, k, 3]
             s2 = sx * sx
+            cell = 0      # i // c and i % c, kept incrementally (no integer division per node)
+            kk = 0
             for i in range(nx):
-                if vc[av, ti.min(i // c, nvx - 1)] == 0:
+                cv = vc[av, ti.min(cell, nvx - 1)]
+                kk += 1
+                if kk == c:
+                    kk = 0
+                    cell += 1
+                if cv == 0:
                     odz[j, i] = nan
                     ov[j, i] = nan
                     on[j, i] = nan
@@ -84,8 +91,9 @@ def _build(zdt):
                     hyy = (p0 * w20 + p1 * w21 + p2 * w22 + p3 * w23) * s2
                     v = ti.cast(z[j, i], ti.f64) - fz
                     g2 = 1.0 + gx * gx + gy * gy
-                    ax = v * gx / g2
-                    ay = v * gy / g2
+                    ig2 = 1.0 / g2
+                    ax = v * gx * ig2
+                    ay = v * gy * ig2
                     tx = gx + hxx * ax + hxy * ay
                     ty = gy + hxy * ax + hyy * ay
                     qv = gx * ax + gy * ay + 0.5 * (hxx * ax * ax + 2 * hxy * ax * ay
@@ -98,8 +106,9 @@ def _build(zdt):
                     det = jxx * jyy - jxy * jxy
                     if not (ti.abs(det) > 1e-300):
                         det = 1.0
-                    ax = ax - (jyy * fx - jxy * fy) / det
-                    ay = ay - (-jxy * fx + jxx * fy) / det
+                    idet = 1.0 / det
+                    ax = ax - (jyy * fx - jxy * fy) * idet
+                    ay = ay - (-jxy * fx + jxx * fy) * idet
                     qv = gx * ax + gy * ay + 0.5 * (hxx * ax * ax + 2 * hxy * ax * ay
                                                     + hyy * ay * ay) - v
                     d = ti.sqrt(ax * ax + ay * ay + qv * qv)
@@ -116,7 +125,7 @@ def _build(zdt):
                     odz[j, i] = fz
                     ov[j, i] = v
                     on[j, i] = dd
-                    onz[j, i] = 1.0 / ti.sqrt(g2)
+                    onz[j, i] = ti.sqrt(ig2)
 
     return interp
 
