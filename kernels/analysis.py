@@ -8,7 +8,9 @@ along x at the coarse rows), with the Lagrange weights ``W`` (3, c, 4) (derivati
 fraction index, tap), giving the design height f, gradient g and Hessian H (scaled by 1/h);
 then v = z - f, the signed distance d from (0, 0, v) to z = g.d + d'Hd/2 (one Newton step
 from the tangent-plane foot), clamped to sign(v) min(|d|, |v|), and the z component of the
-unit normal 1/sqrt(1 + |g|^2).  Nodes whose coarse cell (j // c, i // c) is not valid get NaN.
+unit normal 1/sqrt(1 + |g|^2).  Nodes whose coarse cell (j // c, i // c) is not valid get NaN;
+cells at the footprint's edge may use a one-sided (shifted) stencil, evaluated in 2-D from the
+coarse heights.
 All arithmetic in float64, in the same order of terms as the NumPy version, divisions as
 products with one reciprocal (the results agree to a few ulps).  Parallel over rows; no state.
 """
@@ -26,6 +28,21 @@ _timing = {"compile_s": 0.0}
 def _build(zdt):
     ti = _S._ti
 
+    @ti.func
+    def lag(t, der: ti.template()):
+        """Cubic Lagrange weights (nodes -1, 0, 1, 2) at t, or their t-derivatives."""
+        w = ti.Vector([0.0, 0.0, 0.0, 0.0], dt=ti.f64)
+        if ti.static(der == 0):
+            w = ti.Vector([-t * (t - 1) * (t - 2) / 6, (t + 1) * (t - 1) * (t - 2) / 2,
+                           -(t + 1) * t * (t - 2) / 2, (t + 1) * t * (t - 1) / 6], dt=ti.f64)
+        elif ti.static(der == 1):
+            w = ti.Vector([-(3 * t * t - 6 * t + 2) / 6, (3 * t * t - 4 * t - 1) / 2,
+                           -(3 * t * t - 2 * t - 2) / 2, (3 * t * t - 1) / 6], dt=ti.f64)
+        else:
+            w = ti.Vector([-(6 * t - 6) / 6, (6 * t - 4) / 2, -(6 * t - 2) / 2, (6 * t) / 6],
+                          dt=ti.f64)
+        return w
+
     @ti.kernel
     def interp(X0: ti.types.ndarray(dtype=ti.f64, ndim=2),
                X1: ti.types.ndarray(dtype=ti.f64, ndim=2),
@@ -33,6 +50,7 @@ def _build(zdt):
                W: ti.types.ndarray(dtype=ti.f64, ndim=3),
                z: ti.types.ndarray(dtype=zdt, ndim=2),
                vc: ti.types.ndarray(dtype=ti.i8, ndim=2),
+               Zc: ti.types.ndarray(dtype=ti.f64, ndim=2),
                c: ti.i32, sx: ti.f64,
                odz: ti.types.ndarray(dtype=ti.f64, ndim=2),
                ov: ti.types.ndarray(dtype=ti.f64, ndim=2),
@@ -64,16 +82,54 @@ def _build(zdt):
             kk = 0
             for i in range(nx):
                 cv = vc[av, ti.min(cell, nvx - 1)]
+                kcur = kk
+                ccur = cell
                 kk += 1
                 if kk == c:
                     kk = 0
                     cell += 1
-                if cv == 0:
-                    odz[j, i] = nan
-                    ov[j, i] = nan
-                    on[j, i] = nan
-                    onz[j, i] = nan
-                else:
+                fz = ti.cast(0.0, ti.f64)   # (a bare 0.0 would be f32)
+                gx = ti.cast(0.0, ti.f64)
+                gy = ti.cast(0.0, ti.f64)
+                hxx = ti.cast(0.0, ti.f64)
+                hxy = ti.cast(0.0, ti.f64)
+                hyy = ti.cast(0.0, ti.f64)
+                if cv >= 2:
+                    # one-sided stencil (footprint edge): 4 x 4 coarse nodes from Zc directly
+                    code = ti.cast(cv, ti.i32) - 2
+                    sy = code // 3 - 1
+                    sxh = code - (code // 3) * 3 - 1
+                    ty = ti.cast(k, ti.f64) / c - sy
+                    tx = ti.cast(kcur, ti.f64) / c - sxh
+                    wy0 = lag(ty, 0)
+                    wy1 = lag(ty, 1)
+                    wy2 = lag(ty, 2)
+                    wx0 = lag(tx, 0)
+                    wx1 = lag(tx, 1)
+                    wx2 = lag(tx, 2)
+                    r0 = a + sy
+                    c0 = ccur + sxh
+                    for p in ti.static(range(4)):
+                        r_0 = ti.cast(0.0, ti.f64)
+                        r_1 = ti.cast(0.0, ti.f64)
+                        r_2 = ti.cast(0.0, ti.f64)
+                        for q in ti.static(range(4)):
+                            zq = Zc[r0 + p, c0 + q]
+                            r_0 += wx0[q] * zq
+                            r_1 += wx1[q] * zq
+                            r_2 += wx2[q] * zq
+                        fz += wy0[p] * r_0
+                        gx += wy0[p] * r_1
+                        gy += wy1[p] * r_0
+                        hxx += wy0[p] * r_2
+                        hxy += wy1[p] * r_1
+                        hyy += wy2[p] * r_0
+                    gx *= sx
+                    gy *= sx
+                    hxx *= s2
+                    hxy *= s2
+                    hyy *= s2
+                elif cv == 1:
                     p0 = X0[a, i]
                     p1 = X0[a + 1, i]
                     p2 = X0[a + 2, i]
@@ -89,6 +145,12 @@ def _build(zdt):
                            + X2[a + 3, i] * w03) * s2
                     hxy = (q0 * w10 + q1 * w11 + q2 * w12 + q3 * w13) * s2
                     hyy = (p0 * w20 + p1 * w21 + p2 * w22 + p3 * w23) * s2
+                if cv == 0:
+                    odz[j, i] = nan
+                    ov[j, i] = nan
+                    on[j, i] = nan
+                    onz[j, i] = nan
+                else:
                     v = ti.cast(z[j, i], ti.f64) - fz
                     g2 = 1.0 + gx * gx + gy * gy
                     ig2 = 1.0 / g2
@@ -130,8 +192,14 @@ def _build(zdt):
     return interp
 
 
-def interp_deviation(X0, X1, X2, W, z, valid_cell, c, h, out_dz, out_v, out_n, out_nz):
-    """See the module docstring.  Outputs are (ny, nx) float64 C-contiguous arrays."""
+def interp_deviation(X0, X1, X2, W, z, valid_cell, c, h, out_dz, out_v, out_n, out_nz,
+                     Zc=None):
+    """See the module docstring.  Outputs are (ny, nx) float64 C-contiguous arrays.
+    ``valid_cell`` codes: 0 not interpolated (NaN), 1 centred stencil, 2 + 3 (sy + 1) +
+    (sx + 1) a stencil shifted by (sy, sx) coarse nodes, evaluated from the coarse heights
+    ``Zc`` (ncy + 3, ncx + 3) directly."""
+    if Zc is None:
+        Zc = np.zeros((1, 1))
     _S.init(_S._state.get("requested") or "cpu")
     key = str(z.dtype)
     kern = _k.get(key)
@@ -142,7 +210,7 @@ def interp_deviation(X0, X1, X2, W, z, valid_cell, c, h, out_dz, out_v, out_n, o
     t0 = time.perf_counter()
     kern(np.ascontiguousarray(X0), np.ascontiguousarray(X1), np.ascontiguousarray(X2),
          np.ascontiguousarray(W, np.float64), z, np.ascontiguousarray(valid_cell, np.int8),
-         int(c), float(1.0 / h), out_dz, out_v, out_n, out_nz)
+         np.ascontiguousarray(Zc, np.float64), int(c), float(1.0 / h), out_dz, out_v, out_n, out_nz)
     if first:   # the first call compiles (or loads from Taichi's offline cache)
         _timing["compile_s"] += time.perf_counter() - t0
 

@@ -418,7 +418,18 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
     # the cubic's error of the same order: the indicator catches it; a safety factor of ~4 on
     # the smooth-case constant 3/128 covers both
     Emax = swv(E, (4, 4)).max(axis=(-1, -2))
+    win_in = valid_cell.copy()                    # 4x4 window starting at (r, s) inside
     valid_cell &= 0.1 * Emax < err_tol
+    # cells near the footprint's edge whose centred stencil leaves it: a stencil shifted by
+    # one coarse node inward (one-sided cubic, error constant 0.042 instead of 0.023 of
+    # h^4 f^(4): twice the indicator margin) when that one is inside and smooth enough.
+    # Code per cell: 0 exact, 1 centred, 2 + 3 (sy + 1) + (sx + 1) shifted (kernel path).
+    cell_code = valid_cell.astype(np.int8)
+    ok_shift = np.zeros((ncy + 2, ncx + 2), bool)  # window start (r, s) -> [r + 1, s + 1]
+    ok_shift[1:-1, 1:-1] = win_in & (0.2 * Emax < err_tol)
+    for sy, sx in ((0, -1), (0, 1), (-1, 0), (1, 0), (-1, -1), (-1, 1), (1, -1), (1, 1)):
+        cand = (cell_code == 0) & ok_shift[1 + sy:1 + sy + ncy, 1 + sx:1 + sx + ncx]
+        cell_code[cand] = 2 + 3 * (sy + 1) + (sx + 1)
     t_coarse = time.perf_counter() - t0
 
     ii = np.arange(nx)
@@ -432,7 +443,6 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
          for d in range(3)]                                   # (ncy+3, nx)
     # node maps of the cell flags: node (j, i) is in cell (j // c, i // c) (< the cell counts)
     assert valid_cell.shape == (ncy, ncx)
-    valid = np.repeat(np.repeat(valid_cell, c, axis=0)[:ny], c, axis=1)[:, :nx]
     near = np.repeat(np.repeat(near_cell, c, axis=0)[:ny], c, axis=1)[:, :nx]
     sx = 1.0 / h
     t_quad = 0.0
@@ -447,13 +457,15 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
                 use_kernel = False
     if use_kernel:
         from kernels import analysis as KA
+        valid = np.repeat(np.repeat(cell_code > 0, c, axis=0)[:ny], c, axis=1)[:, :nx]
         design_z = np.empty((ny, nx))
         vert = np.empty((ny, nx))
         nrm = np.empty((ny, nx))
         nzm = np.empty((ny, nx))
         KA.interp_deviation(X[0], X[1], X[2], np.stack(Wt), np.ascontiguousarray(z),
-                            valid_cell, c, h, design_z, vert, nrm, nzm)
+                            cell_code, c, h, design_z, vert, nrm, nzm, Zc=Zc)
     else:
+        valid = np.repeat(np.repeat(valid_cell, c, axis=0)[:ny], c, axis=1)[:, :nx]
         Xw = [swv(Xd, 4, axis=0) for Xd in X]                 # (ncy, nx, 4) views
         design_z = np.full((ny, nx), np.nan)
         vert = np.full((ny, nx), np.nan)
