@@ -7,6 +7,10 @@
    ``--fine`` also runs them at 0.01 mm and reports the peak memory (limit: 24 GB).
 
     .venv/bin/python benchmarks/bench_simulate.py [--only thesis|tiger|cameo] [--fine] [--json F]
+
+Prints one JSON line per job, then a table of wall / CPU seconds per phase with the 1-minute
+load average before / after each job (other processes on this 2-core machine stretch the wall
+time; the CPU seconds are this process's own, all threads).
 """
 from __future__ import annotations
 
@@ -96,8 +100,9 @@ def run_thesis(out_root: Path) -> dict:
               render=False, mesh="stl")
     wall = time.perf_counter() - t0
     return {"job": "thesis-scale", "blocks": blocks, "nodes": rep["stock"]["nodes"],
-            "cpu_s": round(cpu_s() - c0, 2), "load_avg_before": l0, "cpu_phase_s": rep["cpu_s"],
-            "analysis_detail_s": rep["analysis"]["timing_s"], "cpu_phase_s": rep["cpu_s"],
+            "cpu_s": round(cpu_s() - c0, 2), "load_avg_before": l0,
+            "load_avg_after": load_avg(), "cpu_phase_s": rep["cpu_s"],
+            "analysis_detail_s": rep["analysis"]["timing_s"],
             "timing_s": rep["timing_s"], "wall_s": round(wall, 2),
             "analysis_stride": rep["analysis"]["stride"],
             "scallop_max_mm": rep["scallop_mm"]["max"], "gouge_cells": rep["gouge"]["cells"],
@@ -113,8 +118,8 @@ def run_real(name: str, res: float, out_root: Path) -> dict:
     wall = time.perf_counter() - t0
     r = {"job": name, "resolution_mm": res, "nodes": rep["stock"]["nodes"],
          "moves": rep["moves"]["total"], "timing_s": rep["timing_s"], "wall_s": round(wall, 2),
-         "cpu_s": round(cpu_s() - c0, 2), "load_avg_before": l0, "cpu_phase_s": rep["cpu_s"],
-         "peak_rss_gb": round(peak_rss_gb(), 2)}
+         "cpu_s": round(cpu_s() - c0, 2), "load_avg_before": l0, "load_avg_after": load_avg(),
+         "cpu_phase_s": rep["cpu_s"], "peak_rss_gb": round(peak_rss_gb(), 2)}
     if res == 0.1:
         r["camotics_s"] = CAMOTICS_S[name]
         r["speedup_vs_camotics"] = round(CAMOTICS_S[name] / wall, 1)
@@ -142,9 +147,30 @@ def main(argv=None) -> int:
             for res in ((0.1, 0.01) if a.fine else (0.1,)):
                 results.append(run_real(name, res, tmp))
                 print(json.dumps(results[-1]), flush=True)
+    print_table(results)
     if a.json:
         Path(a.json).write_text(json.dumps(results, indent=2) + "\n")
     return 0
+
+
+def print_table(results) -> None:
+    """Wall and CPU seconds per phase (parse / sweep / analysis / output), with the load.
+    CPU seconds count all threads of this process; on a machine shared with other work the
+    wall time can exceed them (waiting for a core) -- compare both with the load average."""
+    ph = ("parse", "sweep", "analysis", "output")
+    print(f"\n{'job':<14}{'res mm':>7}{'nodes':>11}  {'wall s':>7}{'cpu s':>7}{'goal':>6}  "
+          + "".join(f"{p + ' w/c':>15}" for p in ph) + f"{'ti init':>8}{'compile':>8}"
+          + f"{'load':>10}")
+    for r in results:
+        t, c = r["timing_s"], r["cpu_phase_s"]
+        res = r.get("resolution_mm", 0.01)
+        goal = r.get("goal_s")
+        print(f"{r['job']:<14}{res:>7g}{r['nodes']:>11}  {r['wall_s']:>7.2f}{r['cpu_s']:>7.2f}"
+              f"{(f'{goal:g}' if goal else '-'):>6}  "
+              + "".join(f"{t.get(p, 0):>7.2f}/{c.get(p, 0):<7.2f}" for p in ph)
+              + f"{t.get('taichi_init', 0):>8.2f}{t.get('compile', 0):>8.2f}"
+              + f"{r['load_avg_before']:>5.1f}/{r.get('load_avg_after', -1):<4.1f}"
+              + (f"  peak {r['peak_rss_gb']:.1f} GB" if "peak_rss_gb" in r else ""))
 
 
 if __name__ == "__main__":

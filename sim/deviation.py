@@ -313,6 +313,13 @@ def find_gouges(maps: DeviationMaps, move_map, moves, x0, y0, dx,
 # e.g. < 1e-7 mm for |v| < 0.05 mm; nodes with |v| >= 0.1 mm (uncut stock) get the exact
 # closest point.  Measured on the test cylinder: height error < 1e-7, normal < 1e-6 mm
 # (tests/test_deviation.py::test_fast_path_matches_exact).
+# Implementation: the per-node y-pass, quadric step and clamping run in a Taichi kernel
+# (kernels/analysis.py; NumPy fallback kept); the error indicator at a coarse node uses the
+# 5-node windows that contain it and lie inside the footprint (one-sided at its edge), and
+# cells whose centred stencil leaves the footprint use a stencil shifted one coarse node
+# inward when that one passes the indicator with twice the margin (the one-sided cubic's error
+# constant is 0.042 against 0.023), so the exact band along the footprint's edge is about
+# half a coarse step wide (thesis-scale job: 63k exact nodes of 18M).
 
 def _lagrange(t, der):
     """Cubic Lagrange weights at nodes -1, 0, 1, 2 for fraction t (and derivatives in t)."""
