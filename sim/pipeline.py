@@ -593,20 +593,35 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, earl
                               max_vertices=max_mesh_vertices)
         res.report["mesh"] = info
         res.files["mesh"] = str(out / name)
-    if images and res.dev is not None:
-        from sim.report import deviation_image, scallop_image
-        g = dict(res.report["grid"])
-        g["dx"] = res.report["analysis"]["dx_mm"]
-        deviation_image(out / "deviation.png", res.dev, res.gouges, g,
-                        res.report["deviation_mm"])
-        scallop_image(out / "scallop.png", res.dev, res.scallop, res.gouges, g)
-        res.files["deviation_png"] = str(out / "deviation.png")
-        res.files["scallop_png"] = str(out / "scallop.png")
-    if render:
-        from sim.render import render_surface
+    job = None
+    if render:   # the renderer is a child process: start it first, it runs beside the images
+        from sim.render import start_render
+        with warnings.catch_warnings(record=True) as wl_start:
+            warnings.simplefilter("always")
+            job = start_render(out / "render.png", st.z, st.x0, st.y0, st.dx,
+                               deviation=dev_vals)
+    try:
+        if images and res.dev is not None:
+            from sim.report import deviation_image, scallop_image
+            g = dict(res.report["grid"])
+            g["dx"] = res.report["analysis"]["dx_mm"]
+            deviation_image(out / "deviation.png", res.dev, res.gouges, g,
+                            res.report["deviation_mm"])
+            scallop_image(out / "scallop.png", res.dev, res.scallop, res.gouges, g)
+            res.files["deviation_png"] = str(out / "deviation.png")
+            res.files["scallop_png"] = str(out / "scallop.png")
+    except BaseException:
+        if job is not None and job.proc is not None:
+            job.proc.kill()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                job.wait()
+        raise
+    if job is not None:
         with warnings.catch_warnings(record=True) as wl:
             warnings.simplefilter("always")
-            ok = render_surface(out / "render.png", st.z, st.x0, st.y0, st.dx, deviation=dev_vals)
+            ok = job.wait()
+        wl = list(wl_start) + list(wl)
         if ok:
             res.files["render_png"] = str(out / "render.png")
         else:

@@ -21,7 +21,56 @@ def render_surface(path, z, x0, y0, dx, deviation=None, width: int = 1024, heigh
                    max_vertices: int = 400_000, timeout_s: float = 120.0,
                    z_exaggeration: float = 1.0) -> bool:
     """Render the height map (colours from ``deviation``, mm) to PNG ``path``; True on success."""
+    job = start_render(path, z, x0, y0, dx, deviation=deviation, width=width, height=height,
+                       max_vertices=max_vertices, timeout_s=timeout_s,
+                       z_exaggeration=z_exaggeration)
+    return job.wait()
+
+
+class RenderJob:
+    """A render running in a child process; ``wait()`` -> True on success (warns otherwise)."""
+
+    def __init__(self, path, tmp, proc, out_ctx, out, timeout_s, error=None):
+        self.path, self.tmp, self.proc = path, tmp, proc
+        self.out_ctx, self.out, self.timeout_s, self.error = out_ctx, out, timeout_s, error
+
+    def wait(self) -> bool:
+        try:
+            if self.error is not None:
+                raise self.error
+            try:
+                _, err = self.proc.communicate(timeout=self.timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.communicate()
+                raise RuntimeError(f"renderer timed out after {self.timeout_s:.0f} s")
+            if self.proc.returncode != 0 or not os.path.getsize(self.out):
+                tail = (err or "").strip().splitlines()[-1:] or ["?"]
+                raise RuntimeError(f"renderer exit {self.proc.returncode}: {tail[0]}")
+            self.out_ctx.__exit__(None, None, None)     # rename into place
+            return True
+        except Exception as exc:  # noqa: BLE001 - graceful fallback is the contract
+            if self.out_ctx is not None:
+                try:
+                    self.out_ctx.__exit__(type(exc), exc, None)
+                except Exception:  # noqa: BLE001
+                    pass
+            warnings.warn(f"3-D render skipped ({exc})", RuntimeWarning, stacklevel=2)
+            return False
+        finally:
+            try:
+                os.unlink(self.tmp)
+            except OSError:
+                pass
+
+
+def start_render(path, z, x0, y0, dx, deviation=None, width: int = 1024, height: int = 768,
+                 max_vertices: int = 400_000, timeout_s: float = 120.0,
+                 z_exaggeration: float = 1.0) -> RenderJob:
+    """Start the render of :func:`render_surface` in a child process and return at once (the
+    child runs on another core while the caller writes its other outputs)."""
     from sim.meshout import _pick, deviation_colors, grid_mesh
+    from sim.output import atomic_path
 
     verts, faces, (jr, ic) = grid_mesh(z, x0, y0, dx, max_vertices)
     verts[:, 2] *= z_exaggeration
@@ -31,28 +80,17 @@ def render_surface(path, z, x0, y0, dx, deviation=None, width: int = 1024, heigh
         cols = np.full((len(verts), 3), 180, np.uint8)
     fd, tmp = tempfile.mkstemp(suffix=".npz", prefix="dexelmill_render_")
     os.close(fd)
+    ctx = None
     try:
         np.savez(tmp, verts=verts, faces=faces.astype(np.int32), cols=cols,
                  size=np.array([width, height]))
-        from sim.output import atomic_path
-        with atomic_path(path) as out:
-            try:
-                proc = subprocess.run([sys.executable, "-m", "sim.render", tmp, str(out)],
-                                      capture_output=True, text=True, timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                raise RuntimeError(f"renderer timed out after {timeout_s:.0f} s")
-            if proc.returncode != 0 or not os.path.getsize(out):
-                tail = (proc.stderr or proc.stdout or "").strip().splitlines()[-1:] or ["?"]
-                raise RuntimeError(f"renderer exit {proc.returncode}: {tail[0]}")
-        return True
-    except Exception as exc:  # noqa: BLE001 - graceful fallback is the contract
-        warnings.warn(f"3-D render skipped ({exc})", RuntimeWarning, stacklevel=2)
-        return False
-    finally:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
+        ctx = atomic_path(path)
+        out = ctx.__enter__()
+        proc = subprocess.Popen([sys.executable, "-m", "sim.render", tmp, str(out)],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        return RenderJob(path, tmp, proc, ctx, out, timeout_s)
+    except Exception as exc:  # noqa: BLE001 - reported by wait()
+        return RenderJob(path, tmp, None, ctx, None, timeout_s, error=exc)
 
 
 def _child(npz: str, out: str) -> int:
