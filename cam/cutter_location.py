@@ -21,7 +21,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["CutterShape", "profile_height", "ball_cl", "bull_cl_offset", "DropCutter",
+__all__ = ["CutterShape", "cutter_spec", "cutter_kind", "profile_height", "ball_cl", "bull_cl_offset", "DropCutter",
            "DropResult", "as_shape"]
 
 
@@ -40,6 +40,18 @@ def as_shape(cutter) -> CutterShape:
     R = float(cutter.radius)
     r = float(min(max(float(cutter.corner), 0.0), R))
     return CutterShape(R, r)
+
+
+def cutter_spec(cutter) -> str:
+    """Tool spec string (DESIGN.md) of a cutter: ``ball:d=5``, ``flat:d=6``, ``bull:d=10,r=1``."""
+    sp = getattr(cutter, "spec", None)
+    if callable(sp):
+        sp = sp()
+    if isinstance(sp, str):
+        return sp
+    R, r = float(cutter.radius), float(cutter.corner)
+    k = cutter_kind(cutter)
+    return f"bull:d={2 * R:g},r={r:g}" if k == "bull" else f"{k}:d={2 * R:g}"
 
 
 def cutter_kind(cutter) -> str:
@@ -102,7 +114,7 @@ class DropResult(NamedTuple):
 class DropCutter:
     """Exact drop-cutter of one cutter on a design (see the module docstring).
 
-    ``spacing``: xy spacing of the initial sampling (default R/10, at most 0.5 mm).
+    ``spacing``: xy spacing of the initial sampling (default R/6, at most 0.5 mm).
     """
 
     def __init__(self, design, cutter, spacing: float | None = None):
@@ -111,7 +123,7 @@ class DropCutter:
         self.design = design
         self.shape = as_shape(cutter)
         R = self.shape.radius
-        self.spacing = float(spacing) if spacing else min(R / 10.0, 0.5)
+        self.spacing = float(spacing) if spacing else min(R / 6.0, 0.5)
         pts, pid, us, ws, steps = [], [], [], [], []
         for k, p in enumerate(design.patches):
             # parameter resolution from the control-net leg lengths (an upper bound on arc length)
@@ -135,16 +147,28 @@ class DropCutter:
         self.pts, self.pid, self.us, self.ws = self.pts[ok], self.pid[ok], self.us[ok], self.ws[ok]
         self.tree = cKDTree(self.pts[:, :2])
         self.evaluations = 0
+        # the most samples any tool disk can hold (probe a grid of tool positions)
+        lo, hi = self.pts[:, :2].min(0), self.pts[:, :2].max(0)
+        gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], 40), np.linspace(lo[1], hi[1], 40))
+        cnt = self.tree.query_ball_point(np.column_stack([gx.ravel(), gy.ravel()]), R,
+                                         return_length=True)
+        self.kmax = int(max(16, 2 * int(np.max(cnt))))
+
+    def _eval(self, patch, u, w, order=0):
+        if len(self.design.patches) == 1:
+            return self.design.patches[0].evaluate(u, w, order)
+        return self.design.evaluate(patch, u, w, order)
 
     # -- objective: surface height minus tool profile at the CL xy ----------------------------
     def _value(self, cx, cy, patch, u, w):
-        S = self.design.evaluate(patch, u, w, order=0).S
+        S = self._eval(patch, u, w, order=0).S
         d = np.hypot(S[..., 0] - cx, S[..., 1] - cy)
         self.evaluations += d.size
         v = S[..., 2] - profile_height(d, self.shape.radius, self.shape.corner)
         return np.where(np.isfinite(v), v, -np.inf)
 
-    def drop(self, x, y, floor: float = -np.inf, refine: bool = True, chunk: int = 4000) -> DropResult:
+    def drop(self, x, y, floor: float = -np.inf, refine: bool = True, chunk: int = 1000) -> DropResult:
+        """Tip heights of the tool dropped at (x, y) onto the design (floor where untouched)."""
         x = np.atleast_1d(np.asarray(x, dtype=float)).reshape(-1)
         y = np.atleast_1d(np.asarray(y, dtype=float)).reshape(-1)
         N = x.size
@@ -152,147 +176,143 @@ class DropCutter:
         patch = np.full(N, -1, dtype=np.int32)
         u = np.zeros(N)
         w = np.zeros(N)
+        bz = np.full(N, -np.inf)            # best rim-band sample (surface z)
+        bp = np.full(N, -1, dtype=np.int32)
+        bu = np.zeros(N)
+        bw = np.zeros(N)
+        bt = np.zeros(N)                    # its angle about the tool axis
         R, r = self.shape.radius, self.shape.corner
+        band0 = R - 3.0 * self.spacing
+        K = self.kmax
         for s in range(0, N, chunk):
             e = min(N, s + chunk)
-            lists = self.tree.query_ball_point(np.column_stack([x[s:e], y[s:e]]), R * (1 + 1e-12))
-            lens = np.fromiter((len(l) for l in lists), dtype=np.int64, count=e - s)
-            if lens.sum() == 0:
+            dist, nb = self.tree.query(np.column_stack([x[s:e], y[s:e]]), k=K,
+                                       distance_upper_bound=R * (1 + 1e-12))
+            okm = np.isfinite(dist)
+            if not okm.any():
                 continue
-            flat = np.fromiter((i for l in lists for i in l), dtype=np.int64, count=int(lens.sum()))
-            grp = np.repeat(np.arange(e - s), lens)
-            p = self.pts[flat]
-            dd = np.hypot(p[:, 0] - x[s:e][grp], p[:, 1] - y[s:e][grp])
-            val = p[:, 2] - profile_height(dd, R, r)
-            order = np.lexsort((-val, grp))
-            first = np.ones(order.size, dtype=bool)
-            first[1:] = grp[order][1:] != grp[order][:-1]
-            sel = order[first]
-            g = grp[sel]
-            z[s + g] = val[sel]
-            patch[s + g] = self.pid[flat[sel]]
-            u[s + g] = self.us[flat[sel]]
-            w[s + g] = self.ws[flat[sel]]
+            nbc = np.where(okm, nb, 0)
+            p = self.pts[nbc]                                   # (n, K, 3)
+            val = np.where(okm, p[..., 2] - profile_height(dist, R, r), -np.inf)
+            band = np.where(okm & (dist >= band0), p[..., 2], -np.inf)
+            ar = np.arange(e - s)
+            j = np.argmax(val, axis=1)
+            has = np.isfinite(val[ar, j])
+            g = s + ar[has]
+            jj = nbc[ar, j][has]
+            z[g] = val[ar, j][has]
+            patch[g], u[g], w[g] = self.pid[jj], self.us[jj], self.ws[jj]
+            j = np.argmax(band, axis=1)
+            has = np.isfinite(band[ar, j])
+            g = s + ar[has]
+            jj = nbc[ar, j][has]
+            bz[g] = band[ar, j][has]
+            bp[g], bu[g], bw[g] = self.pid[jj], self.us[jj], self.ws[jj]
+            bt[g] = np.arctan2(self.pts[jj, 1] - y[g], self.pts[jj, 0] - x[g])
         touched = patch >= 0
         if refine and np.any(touched):
             idx = np.nonzero(touched)[0]
             z[idx], u[idx], w[idx] = self._refine(x[idx], y[idx], patch[idx], u[idx], w[idx], z[idx])
-            # maxima on the tool's rim (flat/bull rim, ball equator): a 1-D search on the circle
-            rz, rp, ru, rw = self._rim(x[idx], y[idx])
-            better = rz > z[idx]
-            ib = idx[better]
-            z[ib], patch[ib], u[ib], w[ib] = rz[better], rp[better], ru[better], rw[better]
+            # maxima on the tool's rim (flat rim; ball/bull equator on walls): 1-D zoom search
+            # on the circle, where the rim can matter
+            Sc = self._eval(patch[idx], u[idx], w[idx], order=0).S
+            dcon = np.hypot(Sc[:, 0] - x[idx], Sc[:, 1] - y[idx])
+            hR = float(profile_height(R, R, r))
+            # the rim can win only if a rim-band sample comes within the sampling error of the
+            # refined value (samples are at most ~spacing from any surface point)
+            need = (bp[idx] >= 0) & (bz[idx] - hR + 2.0 * self.spacing > z[idx])
+            if self.kind != "flat":
+                need &= dcon >= R - 3.0 * self.spacing
+            ir = idx[need]
+            if ir.size:
+                rz, ru, rw = self._rim(x[ir], y[ir], bp[ir], bu[ir], bw[ir], bt[ir])
+                rz = rz - float(profile_height(R, R, r))
+                better = rz > z[ir]
+                ib = ir[better]
+                z[ib], patch[ib], u[ib], w[ib] = rz[better], bp[ib], ru[better], rw[better]
         cc = np.full((N, 3), np.nan)
         if np.any(touched):
             cc[touched] = self.design.evaluate(patch[touched], u[touched], w[touched], order=0).S
         z = np.where(touched, np.maximum(z, floor), floor)
         return DropResult(z, cc, patch, u, w, touched)
 
-    def _refine(self, cx, cy, patch, u, w, best, iters: int = 60):
-        """Shrinking pattern search on (u, w) maximising the objective, all points at once."""
+    @property
+    def kind(self) -> str:
+        return cutter_kind(self.shape)
+
+    def _refine(self, cx, cy, patch, u, w, best, rounds: int = 18):
+        """Zoom search on (u, w): a 5 x 5 grid about the best point, halved each round."""
         du = self.steps[patch, 0].copy()
         dw = self.steps[patch, 1].copy()
-        dirs = np.array([[1, 0], [-1, 0], [0, 1], [0, -1], [1, 1], [1, -1], [-1, 1], [-1, -1]], float)
-        active = np.ones(u.size, dtype=bool)
-        for _ in range(iters):
-            ia = np.nonzero(active)[0]
-            if ia.size == 0:
-                break
-            cu = np.clip(u[ia, None] + dirs[None, :, 0] * du[ia, None], 0.0, 1.0)
-            cw = np.clip(w[ia, None] + dirs[None, :, 1] * dw[ia, None], 0.0, 1.0)
-            pp = np.broadcast_to(patch[ia, None], cu.shape)
-            v = self._value(cx[ia, None], cy[ia, None], pp, cu, cw)
+        g = np.linspace(-1.0, 1.0, 5)
+        G0, G1 = [a.reshape(-1) for a in np.meshgrid(g, g, indexing="ij")]
+        for _ in range(rounds):
+            cu = np.clip(u[:, None] + G0[None, :] * du[:, None], 0.0, 1.0)
+            cw = np.clip(w[:, None] + G1[None, :] * dw[:, None], 0.0, 1.0)
+            pp = np.broadcast_to(patch[:, None], cu.shape)
+            v = self._value(cx[:, None], cy[:, None], pp, cu, cw)
             j = np.argmax(v, axis=1)
-            vb = v[np.arange(ia.size), j]
-            imp = vb > best[ia] + 1e-15
-            ii = ia[imp]
-            best[ii] = vb[imp]
-            u[ii] = cu[imp, j[imp]]
-            w[ii] = cw[imp, j[imp]]
-            ni = ia[~imp]
-            du[ni] *= 0.5
-            dw[ni] *= 0.5
-            active[ia] = np.maximum(du[ia], dw[ia]) > 1e-10
+            ar = np.arange(u.size)
+            vb = v[ar, j]
+            imp = vb > best
+            best = np.where(imp, vb, best)
+            u = np.where(imp, cu[ar, j], u)
+            w = np.where(imp, cw[ar, j], w)
+            du *= 0.5
+            dw *= 0.5
         return best, u, w
 
-    def _invert(self, patch, u, w, tx, ty, iters: int = 8):
-        """Newton solve S_xy(u, w) = (tx, ty) on the given patches from (u, w); returns
-        (u, w, z, ok)."""
+    def _invert(self, patch, u, w, tx, ty, iters: int = 4):
+        """Newton solve S_xy(u, w) = (tx, ty) on the given patches from (u, w).
+
+        Returns (u, w, z, ok); z is -inf where no solution in the patch was found."""
         u, w = u.copy(), w.copy()
+        z = np.full(u.shape, -np.inf)
+        done = np.zeros(u.shape, dtype=bool)
         for _ in range(iters):
-            d = self.design.evaluate(patch, u, w, order=1)
+            d = self._eval(patch, u, w, order=1)
             self.evaluations += u.size
             fx, fy = d.S[..., 0] - tx, d.S[..., 1] - ty
+            res = np.hypot(fx, fy)
+            okn = (res < 1e-10 + 1e-13 * (np.abs(tx) + np.abs(ty))) & ~done
+            z = np.where(okn, d.S[..., 2], z)
+            done |= okn
+            if np.all(done):
+                break
             a, b, c, e = d.Su[..., 0], d.Sw[..., 0], d.Su[..., 1], d.Sw[..., 1]
             det = a * e - b * c
             with np.errstate(invalid="ignore", divide="ignore"):
                 du = (e * fx - b * fy) / det
                 dw = (-c * fx + a * fy) / det
-            du = np.where(np.isfinite(du), np.clip(du, -0.25, 0.25), 0.0)
-            dw = np.where(np.isfinite(dw), np.clip(dw, -0.25, 0.25), 0.0)
+            du = np.where(np.isfinite(du) & ~done, np.clip(du, -0.25, 0.25), 0.0)
+            dw = np.where(np.isfinite(dw) & ~done, np.clip(dw, -0.25, 0.25), 0.0)
             u = np.clip(u - du, 0.0, 1.0)
             w = np.clip(w - dw, 0.0, 1.0)
-        S = self.design.evaluate(patch, u, w, order=0).S
-        err = np.hypot(S[..., 0] - tx, S[..., 1] - ty)
-        ok = err < 1e-9 + 1e-12 * (abs(tx) + abs(ty))
-        return u, w, np.where(ok, S[..., 2], -np.inf), ok
+        return u, w, z, done
 
-    def _rim(self, cx, cy, iters: int = 50):
-        """Highest surface point on the circle |p_xy - c| = R, minus height(R)."""
-        R, r = self.shape.radius, self.shape.corner
-        n = cx.size
-        hR = float(profile_height(R, R, r))
-        # start: best sample in the rim band
-        lists = self.tree.query_ball_point(np.column_stack([cx, cy]), R * (1 + 1e-12))
-        lens = np.fromiter((len(l) for l in lists), dtype=np.int64, count=n)
-        outz = np.full(n, -np.inf)
-        outp = np.full(n, -1, dtype=np.int32)
-        outu = np.zeros(n)
-        outw = np.zeros(n)
-        if lens.sum() == 0:
-            return outz, outp, outu, outw
-        flat = np.fromiter((i for l in lists for i in l), dtype=np.int64, count=int(lens.sum()))
-        grp = np.repeat(np.arange(n), lens)
-        p = self.pts[flat]
-        dd = np.hypot(p[:, 0] - cx[grp], p[:, 1] - cy[grp])
-        band = dd >= R - 3.0 * self.spacing
-        val = np.where(band, p[:, 2], -np.inf)
-        order = np.lexsort((-val, grp))
-        first = np.ones(order.size, dtype=bool)
-        first[1:] = grp[order][1:] != grp[order][:-1]
-        sel = order[first]
-        g = grp[sel]
-        has = np.isfinite(val[sel])
-        g, sel = g[has], sel[has]
-        if g.size == 0:
-            return outz, outp, outu, outw
-        X, Y = cx[g], cy[g]
-        P = self.pid[flat[sel]]
-        U, W = self.us[flat[sel]].copy(), self.ws[flat[sel]].copy()
-        t = np.arctan2(p[sel, 1] - Y, p[sel, 0] - X)
-        U, W, best, ok = self._invert(P, U, W, X + R * np.cos(t), Y + R * np.sin(t))
-        step = np.full(g.size, 2.0 * self.spacing / R)
-        for _ in range(iters):
-            cand = []
-            for sgn in (1.0, -1.0):
-                tt = t + sgn * step
-                uu, ww, zz, okk = self._invert(P, U, W, X + R * np.cos(tt), Y + R * np.sin(tt), iters=4)
-                cand.append((tt, uu, ww, zz))
-            z1, z2 = cand[0][3], cand[1][3]
-            pick = np.where(z1 >= z2, 0, 1)
-            zb = np.where(pick == 0, z1, z2)
-            imp = zb > best + 1e-15
-            for k in (0, 1):
-                m = imp & (pick == k)
-                t[m], U[m], W[m] = cand[k][0][m], cand[k][1][m], cand[k][2][m]
+    def _rim(self, cx, cy, patch, u, w, t, rounds: int = 12, k: int = 9):
+        """Highest surface point on the circle |p_xy - c| = R (zoom search on the angle)."""
+        R = self.shape.radius
+        half = np.full(cx.size, 3.0 * self.spacing / R)
+        best = np.full(cx.size, -np.inf)
+        g = np.linspace(-1.0, 1.0, k)
+        P = np.broadcast_to(patch[:, None], (cx.size, k))
+        for it in range(rounds):
+            tt = t[:, None] + g[None, :] * half[:, None]
+            uu = np.broadcast_to(u[:, None], tt.shape)
+            ww = np.broadcast_to(w[:, None], tt.shape)
+            cu, cw, cz, ok = self._invert(P, uu, ww, cx[:, None] + R * np.cos(tt),
+                                          cy[:, None] + R * np.sin(tt), iters=6 if it == 0 else 3)
+            j = np.argmax(cz, axis=1)
+            ar = np.arange(cx.size)
+            zb = cz[ar, j]
+            imp = zb > best
             best = np.where(imp, zb, best)
-            step = np.where(imp, step, step * 0.5)
-            if np.all(step < 1e-11):
-                break
-        outz[g] = best - hR
-        outp[g] = np.where(np.isfinite(best), P, -1)
-        outu[g], outw[g] = U, W
-        return outz, outp, outu, outw
+            t = np.where(imp, tt[ar, j], t)
+            u = np.where(imp, cu[ar, j], u)
+            w = np.where(imp, cw[ar, j], w)
+            half = half * 0.4
+        return best, u, w
 
     def normals(self, res: DropResult) -> np.ndarray:
         """Unit normals (toward +Z) at the contact points of a drop result (NaN where none)."""

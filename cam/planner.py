@@ -1,0 +1,711 @@
+"""Finishing tool-path planning on a Bezier design for 3-axis ball, flat and bull-nose cutters.
+
+Strategies
+----------
+``zigzag`` (the thesis's choice): the tool tip (CL) runs in parallel vertical planes at angle
+``angle_deg`` to the x axis in xy; passes alternate direction and are linked at their ends,
+outside the footprint.  Every CL height comes from the exact drop-cutter of
+:mod:`cam.cutter_location`, so every cutter is gouge-free by construction at the CL points; for
+the ball the contact point found is the one whose normal offset CC + R n - R z is the tip (the
+ball's CC -> CL).  ``isoparametric``: CC points on iso-parameter curves (constant u or w) of
+each patch; ball CL by the normal offset, flat/bull CL xy by the local contact offset; heights
+guarded by the drop-cutter (the tool is lifted where the offset would gouge elsewhere).
+
+Forward step (adaptive)
+-----------------------
+Along a pass the straight CL move between consecutive CL points must stay within the chord
+tolerance delta of the true tool path (the drop-cutter CL curve).  The pass starts from
+uniform nodes (at most ``max_forward_step`` apart) and every segment is checked at 1/4, 1/2 and
+3/4 of its length against the true CL there; a segment whose deviation exceeds the budget is
+halved, recursively.  Deviation below the true path (the tool lower than it should be: a
+gouge) is held to ``0.95 delta``; above it (material left, adds to the scallop) to
+``min(delta, h/10)``.  L = 2 sqrt(2 rho delta - delta^2) at the minimum radius is reported for
+comparison only.  The last sweep re-checks every final segment at 7 interior points and reports
+the worst deviation (``forward_deviation_mm``).
+
+Side step
+---------
+The pass spacing is chosen so that the scallop across the feed stays below h everywhere along
+the pass: for a candidate next plane the true CL heights are dropped along the pass, and in the
+vertical cross-section at each sample the lower envelope of the previous, current and candidate
+tool profiles (z_tip + height(|x - q|): the tool's silhouette, which bounds the swept envelope
+from above) is compared with the design between the two contact points; the cusp where the two
+profiles meet is solved exactly.  The excess (vertical times n_z, i.e. along the normal) must
+stay below h minus the current pass's forward-chord excess.  The largest such spacing is found by
+bisection, taken as the minimum over the pass (the smallest needed so that h holds everywhere).
+For the ball on flat ground this is exactly s = 2 sqrt(2Rh - h^2); on cylinders it is the
+convex/concave formula of :mod:`cam.scallop_formulas` (tests show both).
+
+Passes extend past the footprint: along the feed by R + ``overrun`` (the tool fully leaves the
+design), across from q_min - R to where the last contact reaches q_max.  Outside the design the
+tip stays at a floor, z_min - height(R), so links never touch the design.
+
+Gouge check: a ball/bull whose radius exceeds the minimum concave radius of the design is
+reported with the location (``warnings``), or refused (``refuse_gouge=True``, InputError);
+the drop-cutter then lifts the tool there, so the result is excess material, never a gouge.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Optional
+
+import numpy as np
+
+from cam import scallop_formulas as sf
+from cam.cutter_location import (DropCutter, as_shape, ball_cl, bull_cl_offset, cutter_kind, cutter_spec,
+                                 profile_height)
+from cam.errors import InputError
+
+__all__ = ["PlanPass", "ToolPath", "plan", "PlanError"]
+
+
+_DEBUG = False
+
+
+class PlanError(InputError):
+    """The requested plan cannot be made (tool too large for the design, bad options)."""
+
+
+@dataclasses.dataclass
+class PlanPass:
+    cl: np.ndarray            # (N, 3) tool-tip positions in machining order
+    cc: np.ndarray            # (N, 3) contact points (NaN where the tool touches nothing)
+    offset: float             # zig-zag: cross coordinate q of the plane; iso: the parameter
+    on_design: np.ndarray     # (N,) bool: the tool touches the design at this CL point
+
+
+@dataclasses.dataclass
+class ToolPath:
+    design_name: str
+    cutter: object
+    strategy: str
+    angle_deg: float
+    tolerance: float
+    scallop: float
+    passes: list
+    clearance: float
+    floor: float
+    side_steps: np.ndarray          # spacing between consecutive passes (xy, mm) (zig-zag)
+    cc_side_steps: np.ndarray       # distance between CC points of adjacent passes, per sample
+    forward_deviation: float        # worst deviation of a straight CL move from the true path
+    forward_gouge_side: float       # worst deviation below the true path (tool too low)
+    forward_excess_side: float      # worst deviation above
+    predicted_scallop: float        # worst scallop estimated by the side-step search
+    min_radius_of_curvature: Optional[float]
+    min_concave_radius: Optional[float]
+    warnings: list
+    feed: float = 1000.0
+    plunge_feed: float = 300.0
+    spindle: float = 10000.0
+    tool_number: int = 1
+    design_analysis: Optional[dict] = None
+
+    # --------------------------------------------------------------------- derived data
+    def cl_polyline(self) -> np.ndarray:
+        """All CL points in machining order (passes concatenated; links are straight moves)."""
+        return np.concatenate([p.cl for p in self.passes]) if self.passes else np.zeros((0, 3))
+
+    def forward_steps(self, on_design_only: bool = True) -> np.ndarray:
+        out = []
+        for p in self.passes:
+            L = np.linalg.norm(np.diff(p.cl, axis=0), axis=1)
+            if on_design_only:
+                m = p.on_design[1:] | p.on_design[:-1]
+                L = L[m]
+            out.append(L)
+        return np.concatenate(out) if out else np.zeros(0)
+
+    def cc_points(self) -> int:
+        return int(sum(int(np.count_nonzero(p.on_design)) for p in self.passes))
+
+    def stats(self, program=None, file_bytes=None, gcode_blocks=None) -> dict:
+        """The rows of the thesis's table 5-2 for this plan (program: a parsed sim.gcode
+        Program of the written file, for blocks/time)."""
+        fs = self.forward_steps()
+        ss = self.side_steps
+        cs = self.cc_side_steps
+
+        def mmm(a):
+            a = np.asarray(a, float)
+            a = a[np.isfinite(a)]
+            if a.size == 0:
+                return {"min": None, "mean": None, "max": None}
+            return {"min": float(a.min()), "mean": float(a.mean()), "max": float(a.max())}
+
+        cl = self.cl_polyline()
+        segs = sum(max(len(p.cl) - 1, 0) for p in self.passes) + max(len(self.passes) - 1, 0)
+        length = float(np.linalg.norm(np.diff(cl, axis=0), axis=1).sum()) if len(cl) > 1 else 0.0
+        out = {
+            "design": self.design_name,
+            "cutter": cutter_spec(self.cutter),
+            "strategy": self.strategy,
+            "angle_deg": self.angle_deg,
+            "tolerance_mm": self.tolerance,
+            "scallop_mm": self.scallop,
+            "cc_points": self.cc_points(),
+            "segments": int(segs),
+            "passes": len(self.passes),
+            "path_length_mm": length,
+            "forward_step_mm": mmm(fs),
+            "side_step_mm": mmm(ss),
+            "cc_side_step_mm": mmm(cs),
+            "forward_deviation_mm": self.forward_deviation,
+            "predicted_scallop_mm": self.predicted_scallop,
+            "min_radius_of_curvature_mm": self.min_radius_of_curvature,
+            "min_concave_radius_mm": self.min_concave_radius,
+            "warnings": list(self.warnings),
+        }
+        if program is not None:
+            from sim.gcode import machining_time, move_counts, path_lengths
+            out["gcode_blocks"] = gcode_blocks
+            out["machining_time_s"] = float(machining_time(program.moves))
+            pl = path_lengths(program.moves)
+            out["path_length_mm"] = float(pl["feed"] + pl["rapid"])
+            out["path_length_feed_mm"] = float(pl["feed"])
+            out["moves"] = move_counts(program.moves)
+        else:
+            out["gcode_blocks"] = gcode_blocks
+            out["machining_time_s"] = self.estimate_time()
+        out["file_bytes"] = file_bytes
+        return out
+
+    def estimate_time(self, rapid_rate: float = 5000.0) -> float:
+        cl = self.cl_polyline()
+        if len(cl) < 2:
+            return 0.0
+        L = float(np.linalg.norm(np.diff(cl, axis=0), axis=1).sum())
+        return 60.0 * L / self.feed
+
+
+# ============================================================================ planning
+def plan(design, cutter, tolerance: float, scallop: float, strategy: str = "zigzag",
+         angle_deg: float = 0.0, *, max_forward_step: Optional[float] = None,
+         overrun: float = 0.5, clearance: Optional[float] = None, feed: float = 1000.0,
+         plunge_feed: Optional[float] = None, spindle: float = 10000.0, tool_number: int = 1,
+         iso_direction: str = "u", refuse_gouge: bool = False, heightfield=None,
+         dropcutter=None, progress: bool = False) -> ToolPath:
+    """Plan a finishing path on ``design`` for ``cutter`` (radius, corner attributes).
+
+    tolerance: chord tolerance delta (mm); scallop: scallop height h (mm).
+    """
+    if not (tolerance > 0 and math.isfinite(tolerance)):
+        raise PlanError(f"tolerance must be a positive number of mm, got {tolerance!r}")
+    if not (scallop > 0 and math.isfinite(scallop)):
+        raise PlanError(f"scallop must be a positive number of mm, got {scallop!r}")
+    if strategy not in ("zigzag", "isoparametric"):
+        raise PlanError(f"unknown strategy {strategy!r} (zigzag or isoparametric)")
+    shape = as_shape(cutter)
+    R, r = shape.radius, shape.corner
+    if scallop >= R:
+        raise PlanError(f"scallop {scallop} mm must be smaller than the tool radius {R} mm")
+    from cam.differential import analyze_design
+    from cam.heightfield import HeightField
+
+    warnings: list[str] = []
+    ana = analyze_design(design, grid=49)
+    rmin = ana.get("min_radius_of_curvature_mm")
+    rcon = ana.get("min_concave_radius_mm")
+    if rcon is not None and rcon < R:
+        at = ana.get("min_concave_at") or {}
+        xyz = at.get("xyz")
+        where = f" at x={xyz[0]:.3f} y={xyz[1]:.3f} z={xyz[2]:.3f}" if xyz else ""
+        msg = (f"tool radius {R:g} mm exceeds the minimum concave radius of curvature "
+               f"{rcon:.4g} mm{where}: the tool cannot reach the bottom there; the drop-cutter "
+               f"lifts it (no gouge) and leaves material")
+        if refuse_gouge:
+            raise PlanError(msg, file=getattr(design, "source", None))
+        warnings.append(msg)
+    hf = heightfield if heightfield is not None else HeightField(design)
+    dc = dropcutter if dropcutter is not None else DropCutter(design, shape)
+    b = design.bounds
+    floor = float(b[0, 2] - profile_height(R, R, r))
+    if clearance is None:
+        clearance = float(b[1, 2] + max(5.0, R))
+    Lmax = float(max_forward_step) if max_forward_step else float(min(2.0, R))
+    ctx = _Ctx(design, shape, hf, dc, tolerance, scallop, floor, Lmax, overrun, warnings)
+    if strategy == "zigzag":
+        passes, side, ccside, worst_pred = _zigzag(ctx, angle_deg, progress)
+    else:
+        passes, side, ccside, worst_pred = _isoparametric(ctx, iso_direction, progress)
+    return ToolPath(
+        design_name=design.name, cutter=cutter, strategy=strategy, angle_deg=float(angle_deg),
+        tolerance=float(tolerance), scallop=float(scallop), passes=passes,
+        clearance=float(clearance), floor=floor, side_steps=np.asarray(side, float),
+        cc_side_steps=np.asarray(ccside, float), forward_deviation=ctx.worst_dev,
+        forward_gouge_side=ctx.worst_gouge, forward_excess_side=ctx.worst_excess,
+        predicted_scallop=float(worst_pred), min_radius_of_curvature=rmin,
+        min_concave_radius=rcon, warnings=warnings, feed=float(feed),
+        plunge_feed=float(plunge_feed if plunge_feed else feed / 3.0), spindle=float(spindle),
+        tool_number=int(tool_number), design_analysis=ana)
+
+
+class _Ctx:
+    def __init__(self, design, shape, hf, dc, delta, h, floor, Lmax, overrun, warnings):
+        self.design, self.shape, self.hf, self.dc = design, shape, hf, dc
+        self.delta, self.h, self.floor, self.Lmax, self.overrun = delta, h, floor, Lmax, overrun
+        self.warnings = warnings
+        self.R, self.r = shape.radius, shape.corner
+        self.kind = cutter_kind(shape)
+        self.gouge_budget = 0.95 * delta
+        self.excess_budget = 0.95 * min(delta, 0.1 * h)
+        self.min_seg = 1e-6
+        self.worst_dev = 0.0
+        self.worst_gouge = 0.0
+        self.worst_excess = 0.0
+
+    def H(self, d):
+        return profile_height(d, self.R, self.r)
+
+    # true CL height (drop-cutter, floored)
+    def cl_z(self, x, y):
+        res = self.dc.drop(x, y, floor=self.floor)
+        return res
+
+
+# ---------------------------------------------------------------------------- forward step
+def _chord_dev(pa, za, pb, zb, pt, zt):
+    """Distance of true CL points (pt, zt) (rows: segments) from the straight segments
+    (pa, za)-(pb, zb) in the pass plane, split into (below the true path: gouge side,
+    above: excess side).  Euclidean, so a vertical move at a jump of the CL curve counts as
+    the small horizontal distance it really has."""
+    ax, az = pa[:, None], za[:, None]
+    vx, vz = (pb - pa)[:, None], (zb - za)[:, None]
+    L2 = vx * vx + vz * vz
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = np.clip(((pt - ax) * vx + (zt - az) * vz) / np.where(L2 > 0, L2, 1.0), 0.0, 1.0)
+    dist = np.hypot(pt - (ax + t * vx), zt - (az + t * vz))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        zc = az + vz * np.where(vx != 0, (pt - ax) / np.where(vx != 0, vx, 1.0), 0.5)
+    below = zt > zc
+    return np.where(below, dist, 0.0), np.where(below, 0.0, dist)
+
+
+def _adaptive_line(ctx: _Ctx, origin, d, q_dir, q, p0, p1):
+    """Adaptive CL polyline along the line origin + p d + q c, p in [p0, p1]."""
+    n0 = max(int(math.ceil((p1 - p0) / ctx.Lmax)), 1)
+    P = np.linspace(p0, p1, n0 + 1)
+
+    def xy(p):
+        return origin[0] + p * d[0] + q * q_dir[0], origin[1] + p * d[1] + q * q_dir[1]
+
+    res = ctx.cl_z(*xy(P))
+    Z, CC, T = res.z, res.cc, res.touched
+    todo = np.ones(P.size - 1, dtype=bool)
+    fr = np.array([0.25, 0.5, 0.75])
+    for _ in range(64):
+        idx = np.nonzero(todo)[0]
+        if idx.size == 0:
+            break
+        a, bb = P[idx], P[idx + 1]
+        pt = a[:, None] + (bb - a)[:, None] * fr[None, :]
+        rt = ctx.cl_z(*xy(pt.reshape(-1)))
+        zt = rt.z.reshape(pt.shape)
+        gouge, excess = _chord_dev(P[idx], Z[idx], P[idx + 1], Z[idx + 1], pt, zt)
+        gouge, excess = gouge.max(axis=1), excess.max(axis=1)
+        bad = ((gouge > ctx.gouge_budget) | (excess > ctx.excess_budget)) & ((bb - a) > 2 * ctx.min_seg)
+        if not np.any(bad):
+            break
+        split = idx[bad]
+        j = np.nonzero(bad)[0] * 3 + 1          # the midpoint results, already computed
+        pm = pt.reshape(-1)[j]
+        newP = np.concatenate([P, pm])
+        order = np.argsort(newP, kind="stable")
+        P = newP[order]
+        Z = np.concatenate([Z, rt.z[j]])[order]
+        CC = np.concatenate([CC, rt.cc[j]])[order]
+        T = np.concatenate([T, rt.touched[j]])[order]
+        flag = np.concatenate([np.zeros(Z.size - pm.size, bool), np.ones(pm.size, bool)])[order]
+        todo = np.zeros(P.size - 1, dtype=bool)
+        pos = np.nonzero(flag)[0]
+        todo[pos - 1] = True
+        todo[np.minimum(pos, P.size - 2)] = True
+    # final verification at 7 interior points of every segment; split any that fail
+    fr7 = np.arange(1, 8) / 8.0
+    check = np.ones(P.size - 1, dtype=bool)
+    G = np.zeros(P.size - 1)
+    E = np.zeros(P.size - 1)
+    for _ in range(12):
+        idx = np.nonzero(check)[0]
+        a, bb = P[idx], P[idx + 1]
+        pt = a[:, None] + (bb - a)[:, None] * fr7[None, :]
+        rt = ctx.cl_z(*xy(pt.reshape(-1)))
+        zt = rt.z.reshape(pt.shape)
+        gg, ee = _chord_dev(P[idx], Z[idx], P[idx + 1], Z[idx + 1], pt, zt)
+        G[idx], E[idx] = gg.max(axis=1), ee.max(axis=1)
+        bad = ((G[idx] > ctx.delta) | (E[idx] > ctx.excess_budget / 0.95)) & ((bb - a) > 2 * ctx.min_seg)
+        if not np.any(bad):
+            break
+        j = np.nonzero(bad)[0] * 7 + 3
+        pm = pt.reshape(-1)[j]
+        newP = np.concatenate([P, pm])
+        order = np.argsort(newP, kind="stable")
+        P = newP[order]
+        Z = np.concatenate([Z, rt.z[j]])[order]
+        CC = np.concatenate([CC, rt.cc[j]])[order]
+        T = np.concatenate([T, rt.touched[j]])[order]
+        nold = Z.size - pm.size
+        inv = np.empty(order.size, dtype=np.int64)
+        inv[order] = np.arange(order.size)
+        G2 = np.zeros(P.size - 1)
+        E2 = np.zeros(P.size - 1)
+        old_seg = np.arange(nold - 1)
+        G2[inv[old_seg]] = G        # unsplit segments keep their verified values
+        E2[inv[old_seg]] = E
+        G, E = G2, E2
+        flag = np.zeros(P.size, dtype=bool)
+        flag[inv[nold:]] = True
+        check = np.zeros(P.size - 1, dtype=bool)
+        pos = np.nonzero(flag)[0]
+        check[pos - 1] = True
+        check[np.minimum(pos, P.size - 2)] = True
+    g = float(np.max(G)) if G.size else 0.0
+    e = float(np.max(E)) if E.size else 0.0
+    ctx.worst_gouge = max(ctx.worst_gouge, g)
+    ctx.worst_excess = max(ctx.worst_excess, e)
+    ctx.worst_dev = max(ctx.worst_dev, g, e)
+    X, Y = xy(P)
+    CL = np.column_stack([X, Y, Z])
+    ctx.last_excess = max(e, 0.0)
+    return P, CL, CC, T, max(e, 0.0)
+
+
+# ---------------------------------------------------------------------------- side step
+class _Section:
+    """CL heights of one or more passes (axis 0: candidates) at the along-samples, with the
+    cross coordinate of each contact point (NaN where the tool touches nothing)."""
+
+    def __init__(self, q, z, ccq, touched):
+        self.q = np.atleast_1d(np.asarray(q, float))
+        self.z = np.atleast_2d(z)
+        self.ccq = np.atleast_2d(ccq)
+        self.touched = np.atleast_2d(touched)
+
+    polyline = None          # (P, Z) of the programmed pass, when known
+
+    def take(self, i):
+        return _Section(self.q[i], self.z[i], self.ccq[i], self.touched[i])
+
+
+def _swept(ctx, ps, sec, Pp, X, nt: int = 33):
+    """Lower envelope of the tool moved along pass ``sec`` (per candidate row), at points
+    (Pp along, X across): min over the tool positions p' within reach of
+    z(p') + height(sqrt((p' - p)^2 + (x - q)^2)), with the exact ends of the reach included
+    (the flat end's rim).  z(p') from the programmed polyline where known, else by linear
+    interpolation of the dropped heights at the along-samples."""
+    C = sec.q.size
+    out = np.full(X.shape, np.inf)
+    tt = np.linspace(-1.0, 1.0, nt)
+    rows = range(X.shape[0])
+    for row in rows:
+        ci = row if C == X.shape[0] else 0
+        q = sec.q[ci]
+        xr = X[row] - q
+        pr = Pp[row]
+        reach = np.sqrt(np.maximum(ctx.R * ctx.R - xr * xr, 0.0))
+        inr = np.abs(xr) <= ctx.R
+        T = reach[..., None] * tt
+        PP = pr[..., None] + T
+        if sec.polyline is not None:
+            zz = np.interp(PP, sec.polyline[0], sec.polyline[1])
+        else:
+            zz = np.interp(PP, ps, sec.z[ci])
+        val = zz + ctx.H(np.sqrt(T * T + (xr * xr)[..., None]) * (1 - 1e-12))
+        e = np.min(val, axis=-1)
+        out[row] = np.where(inr, e, np.inf)
+    return out
+
+
+def _sections_from_drop(ctx, origin, d, c, qs, ps):
+    qs = np.atleast_1d(np.asarray(qs, float))
+    P = np.broadcast_to(ps[None, :], (qs.size, ps.size))
+    Q = np.broadcast_to(qs[:, None], P.shape)
+    res = ctx.cl_z((origin[0] + P * d[0] + Q * c[0]).reshape(-1),
+                   (origin[1] + P * d[1] + Q * c[1]).reshape(-1))
+    ccq = np.where(res.touched, (res.cc[:, 0] - origin[0]) * c[0] + (res.cc[:, 1] - origin[1]) * c[1],
+                   np.nan)
+    sh = P.shape
+    return _Section(qs, res.z.reshape(sh), ccq.reshape(sh), res.touched.reshape(sh)), res
+
+
+def _scallop_between(ctx, origin, d, c, ps, secs, a_sec, cands, qmin, qmax, nx: int = 10):
+    """Worst normal excess, per candidate, between the contacts of ``a_sec`` (one pass) and of
+    each candidate pass, under the lower envelope of the silhouettes of ``secs`` + candidate."""
+    C = cands.q.size
+    M = ps.size
+    qa = a_sec.q[0]
+    qb = cands.q[:, None] * np.ones((1, M))
+    lo = np.where(np.isfinite(a_sec.ccq[0]), a_sec.ccq[0], qa)[None, :] * np.ones((C, 1))
+    hi = np.where(np.isfinite(cands.ccq), cands.ccq, qb)
+    lo, hi = np.minimum(lo, hi), np.maximum(lo, hi)
+    lo = np.maximum(lo, qmin)
+    hi = np.minimum(hi, qmax)
+    t = (np.arange(nx) + 0.5) / nx
+    X = lo[..., None] + (hi - lo)[..., None] * t
+    # cusp: where the two silhouettes meet (bisection on x in [qa, qb])
+    za = a_sec.z[0][None, :]
+    zb = cands.z
+    xl = np.full((C, M), qa)
+    xr = qb.copy()
+    for _ in range(40):
+        xm = 0.5 * (xl + xr)
+        f = (za + ctx.H(np.abs(xm - qa))) - (zb + ctx.H(np.abs(qb - xm)))
+        f = np.where(np.isnan(f), 1.0, f)
+        left = f < 0
+        xl = np.where(left, xm, xl)
+        xr = np.where(left, xr, xm)
+    X = np.concatenate([X, (0.5 * (xl + xr))[..., None]], axis=-1)
+    X = np.clip(X, lo[..., None], hi[..., None])
+    Pp = np.broadcast_to(ps[None, :, None], X.shape)
+    hq = ctx.hf.query(origin[0] + Pp * d[0] + X * c[0], origin[1] + Pp * d[1] + X * c[1])
+    env = _swept(ctx, ps, cands, Pp, X)
+    for s_ in secs:
+        env = np.minimum(env, _swept(ctx, ps, s_, Pp, X))
+    with np.errstate(invalid="ignore"):
+        ex = (env - hq.z) * hq.normal[..., 2]
+    ok = hq.inside & np.isfinite(ex) & ((hi - lo) > 1e-9)[..., None]
+    ex = np.where(ok, ex, -np.inf)
+    return ex.reshape(C, -1).max(axis=1)
+
+
+def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
+    a = math.radians(angle_deg)
+    d = np.array([math.cos(a), math.sin(a)])
+    c = np.array([-math.sin(a), math.cos(a)])
+    origin = np.zeros(2)
+    pts = ctx.dc.pts
+    pp = pts[:, 0] * d[0] + pts[:, 1] * d[1]
+    qq = pts[:, 0] * c[0] + pts[:, 1] * c[1]
+    pmin, pmax, qmin, qmax = float(pp.min()), float(pp.max()), float(qq.min()), float(qq.max())
+    R = ctx.R
+    p0, p1 = pmin - R - ctx.overrun, pmax + R + ctx.overrun
+    # along-samples for the side-step search (the footprint's along extent)
+    ns = max(int(math.ceil((pmax - pmin + 2 * R) / min(0.5, R / 5.0))), 8)
+    ps = np.linspace(pmin - R, pmax + R, ns + 1)
+    dmax = 2.0 * R * 0.98        # contacts farther apart than the tool's width leave stock
+    passes, side, ccside = [], [], []
+    worst_pred = 0.0
+    # the first pass: a ball starts with its axis a radius outside the edge (it finishes walls
+    # down to their foot); flat and bull-nose cutters with the axis on the edge (their flat
+    # bottom reaches it)
+    q = qmin - R if ctx.kind == "ball" else qmin
+    prev_sec = None
+    k = 0
+    guess = _initial_side_step(ctx)
+    while True:
+        P, CL, CC, T = _adaptive_line(ctx, origin, d, c, q, p0, p1)[:4]
+        e_fwd = ctx.last_excess
+        fwd = (k % 2 == 0)
+        passes.append(PlanPass(CL if fwd else CL[::-1], CC if fwd else CC[::-1], float(q),
+                               T if fwd else T[::-1]))
+        if progress:
+            print(f"  pass {k + 1}: q = {q:.3f} mm, {len(P)} CL points", flush=True)
+        # the programmed (polyline) heights of this pass at the along-samples
+        sec_true, _ = _sections_from_drop(ctx, origin, d, c, q, ps)
+        cur = _Section(q, np.interp(ps, P, CL[:, 2]), sec_true.ccq[0], sec_true.touched[0])
+        cur.polyline = (P, CL[:, 2])
+        # the candidate pass is known at the along-samples only: the error of its linear
+        # interpolation (measured on this pass, whose true polyline is known) and the forward
+        # chord excess it will have (this pass's) come off the side-step budget
+        e_int = float(np.max(np.abs(np.interp(P, ps, np.interp(ps, P, CL[:, 2])) - CL[:, 2])[
+            (P >= ps[0]) & (P <= ps[-1])], initial=0.0))
+        h_side = ctx.h - min(e_fwd + e_int, 0.5 * ctx.h)
+        secs = [s_ for s_ in (prev_sec, cur) if s_ is not None]
+        if q >= qmax + R - 1e-9:
+            break
+        if q >= qmax - 1e-9:
+            # the axis is past the edge: stop when the strip up to the edge is finished
+            edge = _Section(qmax, np.full(ps.size, np.inf), np.full(ps.size, np.nan),
+                            np.zeros(ps.size, bool))
+            if _scallop_between(ctx, origin, d, c, ps, secs, cur, edge, qmin, qmax)[0] <= h_side:
+                break
+        cap = min(dmax, qmax + R - q)
+        D, e_D, cand = _side_step_search(ctx, origin, d, c, ps, secs, cur, q, qmin, qmax,
+                                         h_side, min(guess, cap), cap)
+        worst_pred = max(worst_pred, e_D + e_fwd)
+        side.append(D)
+        both = cur.touched[0] & cand.touched[0]
+        if np.any(both):
+            ccside.append(np.abs(cand.ccq[0][both] - cur.ccq[0][both]))
+        prev_sec = cur
+        q = q + D
+        k += 1
+        if k > 20000:
+            raise PlanError("too many passes (scallop too small for this tool?)")
+    return passes, side, (np.concatenate(ccside) if ccside else np.zeros(0)), worst_pred
+
+
+def _side_step_search(ctx, origin, d, c, ps, secs, cur, q, qmin, qmax, h_side, guess, cap,
+                      ncand: int = 6, rounds: int = 4):
+    """Largest spacing D <= cap whose scallop stays <= h_side (candidates in batches)."""
+    lo_D = 0.0
+    cands = np.unique(np.clip(guess * 1.25 ** np.arange(-3, ncand - 3), 1e-3, cap))
+    best = None
+    for rnd in range(rounds):
+        sec, _ = _sections_from_drop(ctx, origin, d, c, q + cands, ps)
+        ex = _scallop_between(ctx, origin, d, c, ps, secs, cur, sec, qmin, qmax)
+        ok = ex <= h_side
+        if _DEBUG:
+            print("   cands", np.round(cands, 4), "ex", np.round(ex, 4), "h_side", h_side)
+        # the largest candidate below the first failure
+        fail = np.nonzero(~ok)[0]
+        nok = fail[0] if fail.size else cands.size
+        if nok > 0:
+            best = (cands[nok - 1], ex[nok - 1], sec.take(nok - 1))
+            lo_D = cands[nok - 1]
+        if nok == cands.size:
+            if cands[-1] >= cap - 1e-12:
+                break
+            hi_D = min(cands[-1] * 2.0, cap)
+            cands = np.linspace(cands[-1], hi_D, ncand + 1)[1:]
+            continue
+        hi_D = cands[nok]
+        if nok == 0 and lo_D == 0.0:
+            if hi_D <= 1e-3 + 1e-12:
+                break
+            cands = np.unique(np.clip(hi_D * 0.5 ** np.arange(ncand, 0, -1), 1e-3, cap))
+            continue
+        if hi_D - lo_D < 1e-3 * hi_D:
+            break
+        cands = np.linspace(lo_D, hi_D, ncand + 2)[1:-1]
+    if best is None:
+        D = max(0.25 * guess, 1e-3)
+        sec, _ = _sections_from_drop(ctx, origin, d, c, q + D, ps)
+        e = _scallop_between(ctx, origin, d, c, ps, secs, cur, sec, qmin, qmax)[0]
+        ctx.warnings.append(f"scallop {ctx.h} mm not reachable near cross position q={q:.3f} mm "
+                            f"(estimated {e:.4f} mm at the minimum step)")
+        best = (D, e, sec)
+    return best
+
+def _initial_side_step(ctx: _Ctx) -> float:
+    R, r, h = ctx.R, ctx.r, ctx.h
+    if ctx.kind == "ball":
+        return float(sf.side_step_flat(R, h))
+    if ctx.kind == "flat":
+        return 2.0 * R * 0.5
+    return float(2 * (R - r) * 0.5 + sf.side_step_flat(r, h))
+
+
+# ---------------------------------------------------------------------------- isoparametric
+def _isoparametric(ctx: _Ctx, direction: str, progress: bool):
+    """Iso-parameter curves of every patch: constant u (curves along w) or constant w."""
+    from cam.differential import normal_curvature, patch_orientation
+    passes, side, ccside = [], [], []
+    worst_pred = 0.0
+    k = 0
+    for pi, patch in enumerate(ctx.design.patches):
+        orient = patch_orientation(patch)
+        par = 0.0
+        while True:
+            # adaptive CC curve along the other parameter
+            t, CL, CC, T = _adaptive_iso(ctx, pi, patch, direction, par, orient)
+            if k % 2:
+                CL, CC, T = CL[::-1], CC[::-1], T[::-1]
+            passes.append(PlanPass(CL, CC, float(par), T))
+            k += 1
+            if par >= 1.0:
+                break
+            # side step across: formula with the cutter's effective radius, arc -> parameter
+            tt = np.linspace(0, 1, 41)
+            uu, ww = (np.full_like(tt, par), tt) if direction == "u" else (tt, np.full_like(tt, par))
+            dd = patch.evaluate(uu, ww, order=2)
+            cr = np.cross(dd.Su, dd.Sw) * orient
+            n = cr / np.linalg.norm(cr, axis=1, keepdims=True)
+            across = dd.Su if direction == "u" else dd.Sw
+            along = dd.Sw if direction == "u" else dd.Su
+            kap = normal_curvature(dd, across, orientation=orient)
+            s = _formula_side_step(ctx, n, along, across, kap)
+            speed = np.linalg.norm(across, axis=1)
+            dpar = float(np.nanmin(s / np.maximum(speed, 1e-12)))
+            dpar = max(dpar, 1e-4)
+            side.append(float(np.nanmin(s)))
+            ccside.append(s)
+            par = min(1.0, par + dpar)
+    return passes, side, (np.concatenate(ccside) if ccside else np.zeros(0)), worst_pred
+
+
+def _formula_side_step(ctx, n, along, across, kappa):
+    """Arc side step from the DESIGN.md formulas with the cutter's effective radius across."""
+    R, r, h = ctx.R, ctx.r, ctx.h * 0.9
+    if ctx.kind == "ball":
+        s = sf.side_step(R, h, kappa)
+    else:
+        t = across / np.linalg.norm(across, axis=1, keepdims=True)
+        t = t - n * np.sum(t * n, axis=1, keepdims=True)
+        t /= np.linalg.norm(t, axis=1, keepdims=True)
+        theta = np.arccos(np.clip(n[:, 2], -1, 1))
+        zdir = np.array([0.0, 0.0, 1.0])
+        es = zdir[None, :] - n * n[:, 2:3]
+        nes = np.linalg.norm(es, axis=1, keepdims=True)
+        es = np.where(nes > 1e-9, es / np.maximum(nes, 1e-12), 0.0)
+        cb = np.abs(np.sum(t * es, axis=1))
+        beta = np.arccos(np.clip(cb, 0, 1))
+        kt = sf.cutter_normal_curvature(R, r, theta, beta)
+        with np.errstate(divide="ignore"):
+            Reff = np.where(kt > 0, 1.0 / kt, np.inf)
+        s = np.asarray(sf.side_step(Reff, h, kappa), float)
+        flatcap = 2 * (R - r) + (sf.side_step_flat(r, h) if r > 0 else 0.0)
+        s = np.minimum(np.where(np.isfinite(s), s, flatcap), max(flatcap, 1e-3))
+        if ctx.kind == "flat":
+            # sharp corner across a slope: staircase bound (horizontal step -> arc)
+            tz = np.abs(t[:, 2])
+            th = np.sqrt(np.maximum(1 - tz * tz, 1e-12))
+            s = np.minimum(s, sf.staircase_side_step(h, tz / th, n[:, 2]) / th)
+    s = np.where(np.isfinite(s) & (s > 0), s, sf.side_step_flat(min(R, max(r, 1e-3)), h))
+    return s
+
+
+def _adaptive_iso(ctx, pi, patch, direction, par, orient):
+    """Adaptive CC sampling of an iso-curve; CL by normal offset (ball) / contact offset,
+    heights guarded by the drop-cutter; chord checks against the guarded CL curve."""
+    def cl_at(t):
+        t = np.asarray(t, float)
+        uu, ww = (np.full_like(t, par), t) if direction == "u" else (t, np.full_like(t, par))
+        dd = patch.evaluate(uu, ww, order=1)
+        cr = np.cross(dd.Su, dd.Sw) * orient
+        n = cr / np.linalg.norm(cr, axis=1, keepdims=True)
+        if ctx.kind == "ball":
+            cl = ball_cl(dd.S, n, ctx.R)
+        else:
+            cl = bull_cl_offset(dd.S, n, ctx.R, ctx.r)
+        guard = ctx.dc.drop(cl[:, 0], cl[:, 1], floor=ctx.floor)
+        lifted = guard.z > cl[:, 2] + 1e-7
+        cl[:, 2] = np.maximum(cl[:, 2], guard.z)
+        return cl, dd.S, lifted
+
+    n0 = 8
+    t = np.linspace(0, 1, n0 + 1)
+    CL, CC, _ = cl_at(t)
+    fr = np.array([0.25, 0.5, 0.75])
+    for _ in range(30):
+        a, b = t[:-1], t[1:]
+        tt = a[:, None] + (b - a)[:, None] * fr[None, :]
+        cl_t, _, _ = cl_at(tt.reshape(-1))
+        cl_t = cl_t.reshape(tt.shape + (3,))
+        chord = CL[:-1, None, :] + (CL[1:] - CL[:-1])[:, None, :] * fr[None, :, None]
+        dz = cl_t[..., 2] - chord[..., 2]
+        dxy = np.linalg.norm(cl_t[..., :2] - chord[..., :2], axis=-1)
+        gouge = np.max(np.where(dz > 0, np.hypot(dz, 0 * dxy), 0), axis=1)
+        dev = np.max(np.hypot(dz, dxy), axis=1)
+        bad = ((gouge > ctx.gouge_budget) | (dev > ctx.excess_budget)) & ((b - a) > 1e-6)
+        if not np.any(bad):
+            break
+        tm = 0.5 * (a[bad] + b[bad])
+        cm, ccm, _ = cl_at(tm)
+        t = np.concatenate([t, tm])
+        o = np.argsort(t)
+        t = t[o]
+        CL = np.concatenate([CL, cm])[o]
+        CC = np.concatenate([CC, ccm])[o]
+    fr7 = np.arange(1, 8) / 8.0
+    a, b = t[:-1], t[1:]
+    tt = a[:, None] + (b - a)[:, None] * fr7[None, :]
+    cl_t, _, _ = cl_at(tt.reshape(-1))
+    cl_t = cl_t.reshape(tt.shape + (3,))
+    chord = CL[:-1, None, :] + (CL[1:] - CL[:-1])[:, None, :] * fr7[None, :, None]
+    dev = float(np.max(np.linalg.norm(cl_t - chord, axis=-1)))
+    g = float(np.max(cl_t[..., 2] - chord[..., 2]))
+    ctx.worst_dev = max(ctx.worst_dev, dev)
+    ctx.worst_gouge = max(ctx.worst_gouge, g)
+    ctx.worst_excess = max(ctx.worst_excess, float(np.max(chord[..., 2] - cl_t[..., 2])))
+    return t, CL, CC, np.ones(t.size, bool)
