@@ -18,7 +18,7 @@ import numpy as np
 
 
 def render_surface(path, z, x0, y0, dx, deviation=None, width: int = 1024, height: int = 768,
-                   max_vertices: int = 400_000, timeout_s: float = 120.0,
+                   max_vertices: int = 250_000, timeout_s: float = 120.0,
                    z_exaggeration: float = 1.0) -> bool:
     """Render the height map (colours from ``deviation``, mm) to PNG ``path``; True on success."""
     job = start_render(path, z, x0, y0, dx, deviation=deviation, width=width, height=height,
@@ -65,7 +65,7 @@ class RenderJob:
 
 
 def start_render(path, z, x0, y0, dx, deviation=None, width: int = 1024, height: int = 768,
-                 max_vertices: int = 400_000, timeout_s: float = 120.0,
+                 max_vertices: int = 250_000, timeout_s: float = 120.0,
                  z_exaggeration: float = 1.0) -> RenderJob:
     """Start the render of :func:`render_surface` in a child process and return at once (the
     child runs on another core while the caller writes its other outputs)."""
