@@ -366,7 +366,11 @@ def _adaptive_line(ctx: _Ctx, origin, d, q_dir, q, p0, p1):
     ctx.worst_dev = max(ctx.worst_dev, g, e)
     X, Y = xy(P)
     CL = np.column_stack([X, Y, Z])
-    ctx.last_excess = max(e, 0.0)
+    # the excess that matters for the scallop: where the tool axis is over the design
+    ins = ctx.hf.query(X, Y).inside
+    ctx.last_inside = ins
+    segin = ins[:-1] & ins[1:]
+    ctx.last_excess = float(np.max(E[segin], initial=0.0))
     return P, CL, CC, T, max(e, 0.0)
 
 
@@ -508,7 +512,7 @@ def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
         # interpolation (measured on this pass, whose true polyline is known) and the forward
         # chord excess it will have (this pass's) come off the side-step budget
         e_int = float(np.max(np.abs(np.interp(P, ps, np.interp(ps, P, CL[:, 2])) - CL[:, 2])[
-            (P >= ps[0]) & (P <= ps[-1])], initial=0.0))
+            (P >= ps[0]) & (P <= ps[-1]) & ctx.last_inside], initial=0.0))
         h_side = ctx.h - min(e_fwd + e_int, 0.5 * ctx.h)
         secs = [s_ for s_ in (prev_sec, cur) if s_ is not None]
         if q >= qmax + R - 1e-9:

@@ -1,0 +1,157 @@
+"""Planner: closed loop (plan -> G-code -> our interpreter -> simulation -> compare with the
+design), side step vs the DESIGN.md formula, G-code read identically by LinuxCNC."""
+import pathlib
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+from scipy.ndimage import binary_erosion
+
+from cam import scallop_formulas as sf
+from cam.gcode_writer import gcode_text
+from cam.heightfield import HeightField
+from cam.planner import plan
+from sim.gcode import parse_string
+from sim.tools import BallCutter, BullCutter, FlatCutter
+from test_planner_surfaces import cylinder, plane
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+LCNC = pathlib.Path("/work/shared/tools/lcnc/lcnc_moves.sh")
+
+SURF = {
+    "plane": lambda: plane(x1=8, y1=6),
+    "convex": lambda: cylinder(rho=8.0, convex=True, length=6),
+    "concave": lambda: cylinder(rho=8.0, convex=False, length=6),
+    # a cutter with a flat bottom of radius a leaves at least the sagitta a^2/(2 rho) in a bowl:
+    # gentle troughs for those (flat d=6: rho 200; bull d=6 r=2: rho 30)
+    "concave30": lambda: cylinder(rho=30.0, half_angle_deg=12, convex=False, length=6),
+    "concave200": lambda: cylinder(rho=200.0, half_angle_deg=2, convex=False, length=6),
+}
+_cache = {}
+
+
+def closed_loop(surface, cutter, delta, h, angle, dx=0.05):
+    from sim.simulate import simulate
+    from sim.stock import Stock
+    key = (surface, cutter.spec, delta, h, angle)
+    if key in _cache:
+        return _cache[key]
+    d = SURF[surface]()
+    tp = plan(d, cutter, delta, h, angle_deg=angle)
+    text, _ = gcode_text(tp)
+    prog = parse_string(text)
+    b = d.bounds
+    st = Stock.box(b[0, 0] - 0.5, b[0, 1] - 0.5, b[0, 2] - cutter.radius - 1,
+                   b[1, 0] + 0.5, b[1, 1] + 0.5, b[1, 2] + 1, dx)
+    simulate(prog.moves, cutter, st, progress=False)
+    X, Y = np.meshgrid(st.xs, st.ys)
+    q = HeightField(d).query(X, Y)
+    dev = st.z - q.z
+    # the finished region: inside the footprint, two nodes in from its edge (grid bound)
+    m = binary_erosion(q.inside, iterations=2) & (q.normal[..., 2] > 0.2)
+    scallop = float(np.max((dev * q.normal[..., 2])[m]))
+    gouge = float(max(-np.min(dev[m]), 0.0))
+    out = dict(tp=tp, scallop=scallop, gouge=gouge, prog=prog, text=text)
+    _cache[key] = out
+    return out
+
+
+# (surface, cutter, angle): the feed runs along the curvature for the flat end mill (a flat end
+# across a slope leaves a staircase) and across it for the others
+CASES = [
+    ("plane", BallCutter(5), 90), ("convex", BallCutter(5), 90), ("concave", BallCutter(5), 90),
+    ("plane", FlatCutter(6), 0), ("convex", FlatCutter(6), 0), ("concave200", FlatCutter(6), 0),
+    ("plane", BullCutter(6, 1), 0), ("convex", BullCutter(6, 1), 0), ("concave30", BullCutter(6, 2), 0),
+]
+PAIRS = [(0.01, 0.03), (0.02, 0.05)]
+
+# measured closed-loop scallop may exceed the planner's estimate slightly: the estimate uses the
+# candidate pass at along-samples only; allow 10 % (the stated bound)
+SCALLOP_BOUND = 1.10
+
+
+@pytest.mark.parametrize("pair", PAIRS, ids=lambda p: f"d{p[0]}-h{p[1]}")
+@pytest.mark.parametrize("surface,cutter,angle", CASES,
+                         ids=[f"{s}-{c.shape}" for s, c, a in CASES])
+def test_closed_loop(surface, cutter, angle, pair):
+    delta, h = pair
+    r = closed_loop(surface, cutter, delta, h, angle)
+    tp = r["tp"]
+    print(f"{surface} {cutter.spec} delta={delta} h={h}: passes {len(tp.passes)}, "
+          f"max scallop {r['scallop']:.4f}, gouge {r['gouge']:.4f}, "
+          f"forward deviation {tp.forward_deviation:.4f}")
+    assert tp.forward_deviation <= delta * (1 + 1e-9)
+    assert r["gouge"] <= delta
+    assert r["scallop"] <= SCALLOP_BOUND * h
+
+
+def test_flat_ground_ball_side_step_equals_formula():
+    R, h = 2.5, 0.03
+    tp = closed_loop("plane", BallCutter(5), 0.01, h, 90)["tp"]
+    s = tp.side_steps[1:-1]       # away from the edges
+    expect = sf.side_step_flat(R, h)
+    assert expect == pytest.approx(2 * np.sqrt(2 * R * h - h * h))
+    assert np.median(s) == pytest.approx(expect, rel=2e-3)
+
+
+def test_stats_keys():
+    r = closed_loop("plane", BallCutter(5), 0.01, 0.03, 90)
+    st = r["tp"].stats(program=r["prog"], file_bytes=len(r["text"]), gcode_blocks=10)
+    for k in ("cc_points", "segments", "passes", "path_length_mm", "gcode_blocks", "file_bytes",
+              "forward_step_mm", "side_step_mm", "min_radius_of_curvature_mm", "machining_time_s"):
+        assert k in st
+    for k in ("forward_step_mm", "side_step_mm"):
+        assert set(st[k]) == {"min", "mean", "max"}
+
+
+@pytest.mark.skipif(not LCNC.exists() or shutil.which("sh") is None, reason="LinuxCNC reference not set up")
+def test_gcode_read_identically_by_linuxcnc(tmp_path):
+    r = closed_loop("plane", BallCutter(5), 0.01, 0.03, 90)
+    f = tmp_path / "p.ngc"
+    f.write_text(r["text"])
+    try:
+        out = subprocess.run([str(LCNC), str(f)], capture_output=True, text=True, timeout=60)
+    except (OSError, subprocess.TimeoutExpired) as e:
+        pytest.skip(f"LinuxCNC reference not runnable: {e}")
+    if out.returncode != 0 and "ERROR" not in out.stderr:
+        pytest.skip(f"LinuxCNC reference not runnable: {out.stderr[:200]}")
+    assert out.returncode == 0, out.stderr
+    rows = [l.split("\t") for l in out.stdout.splitlines()]
+    ref = [(int(c[0]), c[1], [float(v) for v in c[2:5]]) for c in rows if len(c) > 4 and c[1] in ("RAPID", "FEED")]
+    mv = r["prog"].moves
+    ours = [(int(m["line"]), "RAPID" if m["kind"] == 0 else "FEED", list(m["end"] - m["offset"])) for m in mv]
+    # LinuxCNC drops moves that do not move; compare the moves that do
+    ours = [o for i, o in enumerate(ours) if i == 0 or not np.allclose(o[2], ours[i - 1][2], atol=0)]
+    ref = [o for i, o in enumerate(ref) if i == 0 or not np.allclose(o[2], ref[i - 1][2], atol=0)]
+    assert len(ours) == len(ref)
+    for a, b in zip(ours, ref):
+        assert a[0] == b[0] and a[1] == b[1]
+        assert np.allclose(a[2], b[2], atol=1e-6)
+
+
+def test_cli_plan_writes_outputs(tmp_path):
+    from sim.cli import main
+    d = ROOT / "data" / "designs" / "case_study_corrected.json"
+    if not d.exists():
+        pytest.skip("case study design missing")
+    rc = main(["plan", str(d), "--tool", "ball:d=5", "--tolerance", "0.05", "--scallop", "0.3",
+               "--out", str(tmp_path / "p.nc"), "--dxf", str(tmp_path / "p.dxf"),
+               "--stats", str(tmp_path / "s.json"), "--compare-thesis"])
+    assert rc == 0
+    import json
+    st = json.loads((tmp_path / "s.json").read_text())
+    assert st["passes"] > 3 and st["gcode_blocks"] > 10 and st["thesis_die"] == "cubic_bezier"
+    text = (tmp_path / "p.nc").read_text()
+    assert text.startswith("%\n") and "G21 G90 G17" in text and "M6" in text and "M3" in text
+    import ezdxf
+    doc = ezdxf.readfile(str(tmp_path / "p.dxf"))
+    layers = {e.dxf.layer for e in doc.modelspace()}
+    assert {"CC", "CL"} <= layers
+
+
+def test_bad_options_exit_2(tmp_path, capsys):
+    from sim.cli import main
+    d = ROOT / "data" / "designs" / "case_study_corrected.json"
+    rc = main(["plan", str(d), "--tool", "ball:d=5", "--tolerance", "-1", "--scallop", "0.1"])
+    assert rc == 2
