@@ -27,11 +27,15 @@ SURF = {
     # gentle troughs for those (flat d=6: rho 200; bull d=6 r=2: rho 30)
     "concave30": lambda: cylinder(rho=30.0, half_angle_deg=12, convex=False, length=6),
     "concave200": lambda: cylinder(rho=200.0, half_angle_deg=2, convex=False, length=6),
+    "case_study": lambda: __import__("cam.design_io", fromlist=["x"]).load_design(
+        ROOT / "data" / "designs" / "case_study_corrected.json"),
 }
 _cache = {}
 
 
 def closed_loop(surface, cutter, delta, h, angle, dx=0.05):
+    """Plan, write, interpret and simulate; worst normal scallop and gouge in the finished
+    region (mm)."""
     from sim.simulate import simulate
     from sim.stock import Stock
     key = (surface, cutter.spec, delta, h, angle)
@@ -51,8 +55,10 @@ def closed_loop(surface, cutter, delta, h, angle, dx=0.05):
     # the finished region: inside the footprint, two nodes in from its edge (grid bound)
     m = binary_erosion(q.inside, iterations=2) & (q.normal[..., 2] > 0.2)
     scallop = float(np.max((dev * q.normal[..., 2])[m]))
-    gouge = float(max(-np.min(dev[m]), 0.0))
-    out = dict(tp=tp, scallop=scallop, gouge=gouge, prog=prog, text=text)
+    # depths along the design normal (DESIGN.md's scallop definition); vertical for the record
+    gouge = float(max(-np.min((dev * q.normal[..., 2])[m]), 0.0))
+    gouge_v = float(max(-np.min(dev[m]), 0.0))
+    out = dict(tp=tp, scallop=scallop, gouge=gouge, gouge_vertical=gouge_v, prog=prog, text=text)
     _cache[key] = out
     return out
 
@@ -79,7 +85,20 @@ def test_closed_loop(surface, cutter, angle, pair):
     r = closed_loop(surface, cutter, delta, h, angle)
     tp = r["tp"]
     print(f"{surface} {cutter.spec} delta={delta} h={h}: passes {len(tp.passes)}, "
-          f"max scallop {r['scallop']:.4f}, gouge {r['gouge']:.4f}, "
+          f"max scallop {r['scallop']:.4f}, gouge {r['gouge']:.4f} (vertical {r['gouge_vertical']:.4f}), "
+          f"forward deviation {tp.forward_deviation:.4f}")
+    assert tp.forward_deviation <= delta * (1 + 1e-9)
+    assert r["gouge"] <= delta
+    assert r["scallop"] <= SCALLOP_BOUND * h
+
+
+def test_closed_loop_case_study_ball():
+    """The corrected thesis die, the thesis's cutter (ball d=5) and scallop (0.06 mm)."""
+    delta, h = 0.02, 0.06
+    r = closed_loop("case_study", BallCutter(5), delta, h, 0, dx=0.1)
+    tp = r["tp"]
+    print(f"case study ball:d=5 delta={delta} h={h}: passes {len(tp.passes)}, max scallop "
+          f"{r['scallop']:.4f}, gouge {r['gouge']:.4f} (vertical {r['gouge_vertical']:.4f}), "
           f"forward deviation {tp.forward_deviation:.4f}")
     assert tp.forward_deviation <= delta * (1 + 1e-9)
     assert r["gouge"] <= delta
