@@ -228,6 +228,15 @@ def plan(design, cutter, tolerance: float, scallop: float, strategy: str = "zigz
         passes, side, ccside, worst_pred = _zigzag(ctx, angle_deg, progress)
     else:
         passes, side, ccside, worst_pred = _isoparametric(ctx, iso_direction, progress)
+    # one line for the passes whose scallop could not be met (steep walls across the feed)
+    nr = [w for w in warnings if w.startswith("scallop ") and "not reachable" in w]
+    if len(nr) > 1:
+        worst = max(float(w.split("estimated ")[1].split(" mm")[0]) for w in nr)
+        qs = [float(w.split("q=")[1].split(" mm")[0]) for w in nr]
+        warnings[:] = [w for w in warnings if w not in nr] + [
+            f"scallop {scallop} mm not reachable on {len(nr)} passes (cross positions "
+            f"{min(qs):.3f}..{max(qs):.3f} mm; worst estimate {worst:.4f} mm): steep walls across "
+            f"the feed; try another --angle"]
     return ToolPath(
         design_name=design.name, cutter=cutter, strategy=strategy, angle_deg=float(angle_deg),
         tolerance=float(tolerance), scallop=float(scallop), passes=passes,
