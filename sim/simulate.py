@@ -19,8 +19,9 @@ source line.
 Start position: the interpreter starts at machine (0, 0, 0), LinuxCNC's convention, which on a
 mill is home, the top of Z travel. So until the program first moves Z, the tool is taken to
 travel above the stock: those leading moves are not swept, and the first move that changes Z
-comes down from above the stock at its start xy (``SimResult.leading_moves_above`` counts the
-moves so treated). A program that never moves Z is swept as programmed.
+(the very first move included) comes down from above the stock at its start xy
+(``SimResult.leading_moves_above`` counts the leading moves not swept). A program that never
+moves Z is swept as programmed.
 """
 from __future__ import annotations
 
@@ -109,7 +110,7 @@ def simulate(moves, tools, stock, arch="cpu", chord_tol=1e-3, progress=True, *,
     seg_tool = cidx[seg_move]
     use = seg_tool >= 0
     k = _first_z_change(moves)
-    if k > 0:
+    if k >= 0:
         use &= seg_move >= k
         first = int(np.searchsorted(seg_move, k))
         top = float(np.nanmax(stock.z)) if stock.z.size else 0.0
@@ -170,11 +171,10 @@ def simulate(moves, tools, stock, arch="cpu", chord_tol=1e-3, progress=True, *,
 
 
 def _first_z_change(moves) -> int:
-    """Index of the first move whose end z differs from the start position's (0 if the first
-    move already changes Z, or if no move ever does)."""
+    """Index of the first move whose end z differs from the start position's; -1 if none."""
     z0 = moves["start"][0, 2]
     changed = np.flatnonzero(moves["end"][:, 2] != z0)
-    return int(changed[0]) if len(changed) else 0
+    return int(changed[0]) if len(changed) else -1
 
 
 __all__ = ["simulate", "SimResult"]

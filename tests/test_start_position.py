@@ -7,8 +7,8 @@ from sim.stock import Stock
 from sim.tools import BallCutter
 
 
-def _run(text):
-    stock = Stock.box(-2, -2, -5, 14, 14, 0, 0.1)
+def _run(text, top=0.0):
+    stock = Stock.box(-2, -2, -5, 14, 14, top, 0.1)
     res = simulate(parse_string(text).moves, BallCutter(2.0), stock, progress=False)
     return stock, res
 
@@ -29,13 +29,26 @@ def test_leading_xy_rapid_at_start_height_is_above_the_stock():
         assert stock.z[j(t), j(t)] == 0.0
 
 
-def test_first_move_that_changes_z_is_swept_as_programmed():
-    # a diagonal plunge from the start point really cuts: (0,0,0) -> (4,0,-1)
+def test_first_move_that_changes_z_comes_down_from_above_the_stock():
+    # G1 X4 Z-1 as the very first move: it starts above the stock top (0) + 1 mm at its start
+    # xy, i.e. the tip runs from (0, 0, 1) to (4, 0, -1): slope m = 1/2, tip z = 0 at x = 2.
     stock, res = _run("G1 X4 Z-1 F100\nM2\n")
     j = lambda v: int(round((v + 2) / 0.1))
     assert res.leading_moves_above == 0
+    assert res.collisions == []
     assert abs(stock.z[j(0), j(4)] - (-1.0)) < 1e-12
-    # on the ramp (slope m = 1/4) a ball of radius R leaves the tip line lowered by
+    # on a ramp of slope m a ball of radius R leaves the tip line lowered by
     # R (sqrt(1 + m^2) - 1) away from the ends
-    m, R = 0.25, 1.0
-    assert abs(stock.z[j(0), j(2)] - (-0.5 - R * (np.sqrt(1 + m * m) - 1))) < 1e-9
+    m, R = 0.5, 1.0
+    assert abs(stock.z[j(0), j(2)] - (0.0 - R * (np.sqrt(1 + m * m) - 1))) < 1e-9
+    # near the start the tool is above the stock: untouched
+    assert stock.z[j(0), j(0)] == 0.0
+
+
+def test_program_that_never_moves_z_is_swept_as_programmed():
+    # stock top at z = 1: the move at the start height Z0 cuts a 1 mm groove from x = 0 to 4
+    stock, res = _run("G1 X4 F100\nM2\n", top=1.0)
+    j = lambda v: int(round((v + 2) / 0.1))
+    assert res.leading_moves_above == 0
+    assert stock.z[j(0), j(0)] == 0.0 and stock.z[j(0), j(4)] == 0.0
+    assert stock.z[j(0), j(6)] == 1.0
