@@ -279,8 +279,9 @@ def reconstruct_crests(move_map, region, x0, y0, dx, geom: MoveGeometry,
             break
         fl, fh = flo[a], fhi[a]
         finite = np.isfinite(fl) & np.isfinite(fh) & (fh - fl > 0)
-        tt = np.where(finite, (lo[a] * fh - hi[a] * fl) / np.where(finite, fh - fl, 1.0),
-                      0.5 * (lo[a] + hi[a]))
+        with np.errstate(invalid="ignore"):   # inf * 0 where an end is out of reach
+            tt = np.where(finite, (lo[a] * fh - hi[a] * fl) / np.where(finite, fh - fl, 1.0),
+                          0.5 * (lo[a] + hi[a]))
         tt = np.clip(tt, lo[a], hi[a])
         ft, zt = g(tt, idx[a])
         t[a] = tt
