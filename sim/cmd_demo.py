@@ -1,0 +1,67 @@
+"""``dexelmill demo``: the whole job on the bundled default, written to ``--out``.
+
+1. ``plan`` a zig-zag finishing path with a 5 mm ball (the thesis's finishing cutter) on the
+   thesis's case-study surface (``data/designs/case_study_corrected.json``, the 4x4 net with
+   P44 corrected) for a chord tolerance of 0.02 mm and a scallop of 0.06 mm (table 5-2's
+   scallop): ``finish.nc``, ``finish.dxf``, ``plan_stats.json`` with the thesis beside it;
+2. ``check`` the program: simulate it through a stock at 0.02 mm, analyse it against the design
+   and hold it to the scallop and tolerance it was planned for (heightmap, report, images,
+   render, mesh).
+
+Exit status is the check's (0: the planned program meets its own limits).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+DATA = Path(__file__).resolve().parents[1] / "data"
+DESIGN = DATA / "designs" / "case_study_corrected.json"
+TOOL = "ball:d=5"
+TOLERANCE = 0.02     # mm, chord tolerance asked of the planner = gouge limit of the check
+SCALLOP = 0.06       # mm, scallop height asked of the planner
+RESOLUTION = 0.02    # mm, simulation grid
+# The check allows the planner's stated scallop bound (h + 10 %: its side step is verified at
+# sample points along each pass) and the chord tolerance as the deepest gouge.
+CHECK_SCALLOP = round(1.10 * SCALLOP, 6)
+MARGIN = 0.0
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--out", default="out/demo", metavar="DIR",
+                   help="output folder (default out/demo)")
+    p.add_argument("--arch", choices=("auto", "cpu", "cuda", "vulkan"), default="cpu",
+                   help="Taichi backend for the simulation")
+
+
+def steps(out: Path, arch: str = "cpu") -> list[list[str]]:
+    """The two command lines the demo runs, as argument lists for ``dexelmill``."""
+    program = out / "finish.nc"
+    return [
+        ["plan", str(DESIGN), "--tool", TOOL, "--tolerance", str(TOLERANCE),
+         "--scallop", str(SCALLOP), "--out", str(program), "--dxf", str(out / "finish.dxf"),
+         "--stats", str(out / "plan_stats.json"), "--compare-thesis"],
+        ["check", str(program), "--design", str(DESIGN), "--tool", TOOL,
+         "--resolution", str(RESOLUTION), "--out", str(out), "--arch", arch,
+         "--max-scallop", str(CHECK_SCALLOP), "--max-gouge", str(TOLERANCE)]
+        + (["--margin", str(MARGIN)] if MARGIN else []),
+    ]
+
+
+def run(args) -> int:
+    import sys
+    import time
+
+    from sim.cli import build_parser
+
+    out = Path(args.out)
+    parser = build_parser()
+    t0 = time.perf_counter()
+    for argv in steps(out, args.arch):
+        print("$ dexelmill " + " ".join(argv), file=sys.stderr)
+        sub = parser.parse_args(argv)
+        rc = int(sub._module.run(sub) or 0)
+        if rc:
+            print(f"demo: '{argv[0]}' exited {rc}", file=sys.stderr)
+            return rc
+    print(f"demo: done in {time.perf_counter() - t0:.1f} s; results in {out}/", file=sys.stderr)
+    return 0
