@@ -168,10 +168,15 @@ class DropCutter:
         return np.where(np.isfinite(v), v, -np.inf)
 
     def drop(self, x, y, floor: float = -np.inf, refine: bool = True, chunk: int = 1000) -> DropResult:
-        """Tip heights of the tool dropped at (x, y) onto the design (floor where untouched)."""
+        """Tip heights of the tool dropped at (x, y) onto the design (floor where untouched).
+
+        ``floor``: one height, or one per point (an array of the points' shape).  Touched points
+        get max(drop, floor), untouched ones the floor."""
         x = np.atleast_1d(np.asarray(x, dtype=float)).reshape(-1)
         y = np.atleast_1d(np.asarray(y, dtype=float)).reshape(-1)
         N = x.size
+        floor = np.broadcast_to(np.asarray(floor, dtype=float).reshape(-1) if np.ndim(floor) else
+                                np.asarray(floor, dtype=float), (N,))
         z = np.full(N, -np.inf)
         patch = np.full(N, -1, dtype=np.int32)
         u = np.zeros(N)

@@ -37,8 +37,16 @@ For the ball on flat ground this is exactly s = 2 sqrt(2Rh - h^2); on cylinders 
 convex/concave formula of :mod:`cam.scallop_formulas` (tests show both).
 
 Passes extend past the footprint: along the feed by R + ``overrun`` (the tool fully leaves the
-design), across from q_min - R to where the last contact reaches q_max.  Outside the design the
-tip stays at a floor, z_min - height(R), so links never touch the design.
+design), across from q_min - R to where the last contact reaches q_max.  Outside the tool's
+reach of the design the tip stays at a per-point floor, floor(x, y) = z_b - height(R), z_b the
+height of the nearest point of the footprint boundary (the outer edges of the patches, those
+not shared with another patch) and height(R) the cutter's profile height at its full radius (R
+for a ball, 0 for a flat, r for a bull).  At the reach boundary the dropped tool's rim touches
+the boundary edge at exactly that height, so the CL curve is continuous there (the adaptive
+forward step converges on it), the tool never plunges below the edge outside the design, and
+links never touch the design.  ``ToolPath.floor`` reports the lowest of these floors.  A pass
+whose tool never reaches the design (one that only grazes the boundary at distance R, such as
+the ball's first pass at q_min - R on a straight edge) is not emitted.
 
 Gouge check: a ball/bull whose radius exceeds the minimum concave radius of the design is
 reported with the location (``warnings``), or refused (``refuse_gouge=True``, InputError);
@@ -220,10 +228,11 @@ def plan(design, cutter, tolerance: float, scallop: float, strategy: str = "zigz
     dc = dropcutter if dropcutter is not None else DropCutter(design, shape)
     b = design.bounds
     floor = float(b[0, 2] - profile_height(R, R, r))
+    boundary = _Boundary(design, float(profile_height(R, R, r)))
     if clearance is None:
         clearance = float(b[1, 2] + max(5.0, R))
     Lmax = float(max_forward_step) if max_forward_step else float(min(2.0, R))
-    ctx = _Ctx(design, shape, hf, dc, tolerance, scallop, floor, Lmax, overrun, warnings)
+    ctx = _Ctx(design, shape, hf, dc, tolerance, scallop, floor, Lmax, overrun, warnings, boundary)
     if strategy == "zigzag":
         passes, side, ccside, worst_pred = _zigzag(ctx, angle_deg, progress)
     else:
@@ -240,7 +249,7 @@ def plan(design, cutter, tolerance: float, scallop: float, strategy: str = "zigz
     return ToolPath(
         design_name=design.name, cutter=cutter, strategy=strategy, angle_deg=float(angle_deg),
         tolerance=float(tolerance), scallop=float(scallop), passes=passes,
-        clearance=float(clearance), floor=floor, side_steps=np.asarray(side, float),
+        clearance=float(clearance), floor=boundary.min_floor, side_steps=np.asarray(side, float),
         cc_side_steps=np.asarray(ccside, float), forward_deviation=ctx.worst_dev,
         forward_gouge_side=ctx.worst_gouge, forward_excess_side=ctx.worst_excess,
         predicted_scallop=float(worst_pred), min_radius_of_curvature=rmin,
@@ -249,9 +258,65 @@ def plan(design, cutter, tolerance: float, scallop: float, strategy: str = "zigz
         tool_number=int(tool_number), design_analysis=ana)
 
 
+class _Boundary:
+    """The footprint boundary of a design: the outer edges of its patches (edges not shared with
+    another patch) sampled about every ``step`` mm, xy in a KD-tree, with their heights."""
+
+    def __init__(self, design, h_rim: float, step: float = 0.05):
+        from scipy.spatial import cKDTree
+
+        edges = []
+        for k, p in enumerate(design.patches):
+            P = np.asarray(p.points, float)[..., :3]
+            legs = [np.linalg.norm(np.diff(P[0], axis=0), axis=-1).sum(),
+                    np.linalg.norm(np.diff(P[-1], axis=0), axis=-1).sum(),
+                    np.linalg.norm(np.diff(P[:, 0], axis=0), axis=-1).sum(),
+                    np.linalg.norm(np.diff(P[:, -1], axis=0), axis=-1).sum()]
+            L = float(np.nanmax(legs)) if np.any(np.isfinite(legs)) else 1.0
+            n = int(np.clip(np.ceil(2.0 * L / step), 16, 20000)) + 1
+            t = np.linspace(0.0, 1.0, n)
+            o, l = np.zeros(n), np.ones(n)
+            for uu, ww in ((o, t), (l, t), (t, o), (t, l)):
+                S = p.evaluate(uu, ww, order=0).S
+                S = S[np.all(np.isfinite(S), axis=1)]
+                if len(S) < 2 or np.linalg.norm(np.diff(S, axis=0), axis=1).sum() < 1e-9:
+                    continue                     # a degenerate (collapsed) edge
+                edges.append((k, S))
+        # an edge is shared when all its samples lie on another patch's edges
+        keep = []
+        for i, (k, S) in enumerate(edges):
+            others = [T for j, (kk, T) in enumerate(edges) if kk != k]
+            shared = False
+            if others:
+                O = np.concatenate(others)
+                seg = float(np.max(np.linalg.norm(np.diff(S, axis=0), axis=1)))
+                Omax = max(float(np.max(np.linalg.norm(np.diff(T, axis=0), axis=1))) for T in others)
+                dist, _ = cKDTree(O).query(S)
+                shared = bool(np.max(dist) <= 0.6 * max(seg, Omax) + 1e-9)
+            if not shared:
+                keep.append(S)
+        if not keep:                             # (cannot happen for a bounded surface)
+            keep = [S for _, S in edges]
+        B = np.concatenate(keep)
+        self.xy, self.z = B[:, :2], B[:, 2]
+        self.h_rim = float(h_rim)
+        self.tree = cKDTree(self.xy)
+        self.min_floor = float(np.min(self.z) - self.h_rim)
+
+    def nearest(self, x, y):
+        """(distance in xy, height) of the nearest boundary point of each (x, y)."""
+        dist, j = self.tree.query(np.column_stack([np.ravel(x), np.ravel(y)]))
+        return dist, self.z[j]
+
+    def floor(self, x, y):
+        """floor(x, y) = z of the nearest boundary point - height(R)."""
+        return self.nearest(x, y)[1] - self.h_rim
+
+
 class _Ctx:
-    def __init__(self, design, shape, hf, dc, delta, h, floor, Lmax, overrun, warnings):
+    def __init__(self, design, shape, hf, dc, delta, h, floor, Lmax, overrun, warnings, boundary):
         self.design, self.shape, self.hf, self.dc = design, shape, hf, dc
+        self.boundary = boundary
         self.delta, self.h, self.floor, self.Lmax, self.overrun = delta, h, floor, Lmax, overrun
         self.warnings = warnings
         self.R, self.r = shape.radius, shape.corner
@@ -266,10 +331,26 @@ class _Ctx:
     def H(self, d):
         return profile_height(d, self.R, self.r)
 
-    # true CL height (drop-cutter, floored)
+    # true CL height (drop-cutter; where the tool reaches nothing, the per-point floor)
     def cl_z(self, x, y):
-        res = self.dc.drop(x, y, floor=self.floor)
+        x = np.atleast_1d(np.asarray(x, float)).reshape(-1)
+        y = np.atleast_1d(np.asarray(y, float)).reshape(-1)
+        fl = np.full(x.size, self.floor)
+        res = self.dc.drop(x, y, floor=fl)
+        off = ~res.touched
+        if np.any(off):
+            # out of reach: the boundary is farther than R, so the tool touches nothing at
+            # any height; within reach the drop is already >= this floor (the nearest
+            # boundary point is within R and height() grows with the distance)
+            fl[off] = self.boundary.floor(x[off], y[off])
+            res = res._replace(z=np.where(off, fl, res.z))
         return res
+
+    def reaches(self, x, y, inside):
+        """Whether the tool at (x, y) reaches into the design (more than grazing its boundary
+        at distance R)."""
+        dist, _ = self.boundary.nearest(x, y)
+        return np.asarray(inside, bool) | (dist < self.R * (1.0 - 1e-9) - 1e-9)
 
 
 # ---------------------------------------------------------------------------- forward step
@@ -505,14 +586,22 @@ def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
     prev_sec = None
     k = 0
     guess = _initial_side_step(ctx)
+    qs_out = []              # cross positions of the emitted passes
+    emitted = False
     while True:
         P, CL, CC, T = _adaptive_line(ctx, origin, d, c, q, p0, p1)[:4]
         e_fwd = ctx.last_excess
-        fwd = (k % 2 == 0)
-        passes.append(PlanPass(CL if fwd else CL[::-1], CC if fwd else CC[::-1], float(q),
-                               T if fwd else T[::-1]))
+        # a pass whose tool never reaches into the design (it only grazes the boundary at
+        # distance R) cuts nothing: not emitted (it still bounds the next pass's scallop)
+        emitted = bool(np.any(ctx.reaches(CL[:, 0], CL[:, 1], ctx.last_inside)))
+        if emitted:
+            fwd = (len(passes) % 2 == 0)
+            passes.append(PlanPass(CL if fwd else CL[::-1], CC if fwd else CC[::-1], float(q),
+                                   T if fwd else T[::-1]))
+            qs_out.append(float(q))
         if progress:
-            print(f"  pass {k + 1}: q = {q:.3f} mm, {len(P)} CL points", flush=True)
+            print(f"  pass {k + 1}: q = {q:.3f} mm, {len(P)} CL points"
+                  + ("" if emitted else " (does not reach the design: not emitted)"), flush=True)
         # the programmed (polyline) heights of this pass at the along-samples
         sec_true, _ = _sections_from_drop(ctx, origin, d, c, q, ps)
         cur = _Section(q, np.interp(ps, P, CL[:, 2]), sec_true.ccq[0], sec_true.touched[0])
@@ -536,15 +625,15 @@ def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
         D, e_D, cand = _side_step_search(ctx, origin, d, c, ps, secs, cur, q, qmin, qmax,
                                          h_side, min(guess, cap), cap)
         worst_pred = max(worst_pred, e_D + e_fwd)
-        side.append(D)
         both = cur.touched[0] & cand.touched[0]
-        if np.any(both):
+        if np.any(both) and emitted:
             ccside.append(np.abs(cand.ccq[0][both] - cur.ccq[0][both]))
         prev_sec = cur
         q = q + D
         k += 1
         if k > 20000:
             raise PlanError("too many passes (scallop too small for this tool?)")
+    side = list(np.diff(qs_out))             # spacing between consecutive emitted passes
     return passes, side, (np.concatenate(ccside) if ccside else np.zeros(0)), worst_pred
 
 
@@ -681,7 +770,7 @@ def _adaptive_iso(ctx, pi, patch, direction, par, orient):
             cl = ball_cl(dd.S, n, ctx.R)
         else:
             cl = bull_cl_offset(dd.S, n, ctx.R, ctx.r)
-        guard = ctx.dc.drop(cl[:, 0], cl[:, 1], floor=ctx.floor)
+        guard = ctx.cl_z(cl[:, 0], cl[:, 1])
         lifted = guard.z > cl[:, 2] + 1e-7
         cl[:, 2] = np.maximum(cl[:, 2], guard.z)
         return cl, dd.S, lifted

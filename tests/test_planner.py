@@ -174,3 +174,47 @@ def test_bad_options_exit_2(tmp_path, capsys):
     d = ROOT / "data" / "designs" / "case_study_corrected.json"
     rc = main(["plan", str(d), "--tool", "ball:d=5", "--tolerance", "-1", "--scallop", "0.1"])
     assert rc == 2
+
+
+def test_floor_follows_boundary_no_gouge_at_edges():
+    """Regression: outside the tool's reach of the design the tip stays at the per-point floor
+    z(nearest boundary point) - height(R).  With one floor z_min - height(R) the CL jumped at
+    the reach boundary of a design whose boundary is higher than its bottom (here the rims of a
+    deep trough, crossed by the feed, and its open ends), the forward step could not converge on
+    the jump and the leftover chords gouged the design along its edges (2 mm here)."""
+    from scipy.spatial import cKDTree
+    from sim.simulate import simulate
+    from sim.stock import Stock
+    cutter, R = BallCutter(5), 2.5
+    delta, h = 0.02, 0.1
+    d = cylinder(rho=5.0, half_angle_deg=88.0, convex=False, length=2.5)
+    tp = plan(d, cutter, delta, h, angle_deg=0)
+    # the footprint boundary (the patch's four edges), densely
+    p, t = d.patches[0], np.linspace(0.0, 1.0, 4001)
+    o, l = np.zeros_like(t), np.ones_like(t)
+    B = np.concatenate([p.evaluate(a, b, order=0).S for a, b in ((o, t), (l, t), (t, o), (t, l))])
+    tree = cKDTree(B[:, :2])
+    assert tp.floor == pytest.approx(B[:, 2].min() - R, abs=1e-3)
+    hf = HeightField(d)
+    cl = tp.cl_polyline()
+    dist, j = tree.query(cl[:, :2])
+    outside = ~hf.query(cl[:, 0], cl[:, 1]).inside
+    assert np.any(outside & (dist > R))
+    # no CL point outside the footprint lies below floor(x, y)
+    assert np.all(cl[outside, 2] >= B[j[outside], 2] - R - 0.02)
+    # every emitted pass reaches into the design (none only grazes its boundary at distance R)
+    for ps in tp.passes:
+        dd, _ = tree.query(ps.cl[:, :2])
+        assert np.any(hf.query(ps.cl[:, 0], ps.cl[:, 1]).inside | (dd < R - 1e-3))
+    assert tp.forward_deviation <= delta * (1 + 1e-9)
+    # closed loop: no gouge along the normal anywhere in the footprint, its edges included
+    text, _ = gcode_text(tp)
+    prog = parse_string(text)
+    b = d.bounds
+    st = Stock.box(b[0, 0] - 0.5, b[0, 1] - 0.5, b[0, 2] - R - 1, b[1, 0] + 0.5, b[1, 1] + 0.5,
+                   b[1, 2] + 1, 0.05)
+    simulate(prog.moves, cutter, st, progress=False)
+    X, Y = np.meshgrid(st.xs, st.ys)
+    q = hf.query(X, Y)
+    gouge = float(max(-np.min(((st.z - q.z) * q.normal[..., 2])[q.inside]), 0.0))
+    assert gouge <= delta
