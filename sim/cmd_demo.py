@@ -1,9 +1,10 @@
 """``dexelmill demo``: the whole job on the bundled default, written to ``--out``.
 
 1. ``plan`` a zig-zag finishing path with a 5 mm ball (the thesis's finishing cutter) on the
-   thesis's case-study surface (``data/designs/case_study_corrected.json``, the 4x4 net with
-   P44 corrected) for a chord tolerance of 0.02 mm and a scallop of 0.06 mm (table 5-2's
-   scallop): ``finish.nc``, ``finish.dxf``, ``plan_stats.json`` with the thesis beside it;
+   thesis's cubic-Bezier profile die (``data/designs/cubic_bezier_die.json``, the half cavity
+   opening toward +Z), passes across the die axis (``--angle 90``), for a chord tolerance of
+   0.02 mm and a scallop of 0.06 mm (table 5-2's scallop): ``finish.nc``, ``finish.dxf``,
+   ``plan_stats.json`` with the thesis beside it;
 2. ``check`` the program: simulate it through a stock at 0.02 mm, analyse it against the design
    and hold it to the scallop and tolerance it was planned for (heightmap, report, images,
    render, mesh).
@@ -15,7 +16,8 @@ from __future__ import annotations
 from pathlib import Path
 
 DATA = Path(__file__).resolve().parents[1] / "data"
-DESIGN = DATA / "designs" / "case_study_corrected.json"
+DESIGN = DATA / "designs" / "cubic_bezier_die.json"
+ANGLE = 90.0         # degrees: passes across the die axis, along its circular sections
 TOOL = "ball:d=5"
 TOLERANCE = 0.02     # mm, chord tolerance asked of the planner = gouge limit of the check
 SCALLOP = 0.06       # mm, scallop height asked of the planner
@@ -38,7 +40,8 @@ def steps(out: Path, arch: str = "cpu") -> list[list[str]]:
     program = out / "finish.nc"
     return [
         ["plan", str(DESIGN), "--tool", TOOL, "--tolerance", str(TOLERANCE),
-         "--scallop", str(SCALLOP), "--out", str(program), "--dxf", str(out / "finish.dxf"),
+         "--scallop", str(SCALLOP), "--angle", str(ANGLE), "--out", str(program),
+         "--dxf", str(out / "finish.dxf"),
          "--stats", str(out / "plan_stats.json"), "--compare-thesis"],
         ["check", str(program), "--design", str(DESIGN), "--tool", TOOL,
          "--resolution", str(RESOLUTION), "--out", str(out), "--arch", arch,
