@@ -371,6 +371,16 @@ def _chord_dev(pa, za, pb, zb, pt, zt):
     return np.where(below, dist, 0.0), np.where(below, 0.0, dist)
 
 
+def _insert_points(P, Z, CC, T, pm, rt, j):
+    """Insert pass parameters ``pm`` (drop results ``rt`` at indices ``j``) into the sorted CL
+    polyline (P, Z, CC, T); returns the new arrays and the sorting permutation used."""
+    newP = np.concatenate([P, pm])
+    order = np.argsort(newP, kind="stable")
+    return (newP[order], np.concatenate([Z, rt.z[j]])[order],
+            np.concatenate([CC, rt.cc[j]])[order],
+            np.concatenate([T, rt.touched[j]])[order], order)
+
+
 def _adaptive_line(ctx: _Ctx, origin, d, q_dir, q, p0, p1):
     """Adaptive CL polyline along the line origin + p d + q c, p in [p0, p1]."""
     n0 = max(int(math.ceil((p1 - p0) / ctx.Lmax)), 1)
@@ -396,15 +406,9 @@ def _adaptive_line(ctx: _Ctx, origin, d, q_dir, q, p0, p1):
         bad = ((gouge > ctx.gouge_budget) | (excess > ctx.excess_budget)) & ((bb - a) > 2 * ctx.min_seg)
         if not np.any(bad):
             break
-        split = idx[bad]
         j = np.nonzero(bad)[0] * 3 + 1          # the midpoint results, already computed
         pm = pt.reshape(-1)[j]
-        newP = np.concatenate([P, pm])
-        order = np.argsort(newP, kind="stable")
-        P = newP[order]
-        Z = np.concatenate([Z, rt.z[j]])[order]
-        CC = np.concatenate([CC, rt.cc[j]])[order]
-        T = np.concatenate([T, rt.touched[j]])[order]
+        P, Z, CC, T, order = _insert_points(P, Z, CC, T, pm, rt, j)
         flag = np.concatenate([np.zeros(Z.size - pm.size, bool), np.ones(pm.size, bool)])[order]
         todo = np.zeros(P.size - 1, dtype=bool)
         pos = np.nonzero(flag)[0]
@@ -428,12 +432,7 @@ def _adaptive_line(ctx: _Ctx, origin, d, q_dir, q, p0, p1):
             break
         j = np.nonzero(bad)[0] * 7 + 3
         pm = pt.reshape(-1)[j]
-        newP = np.concatenate([P, pm])
-        order = np.argsort(newP, kind="stable")
-        P = newP[order]
-        Z = np.concatenate([Z, rt.z[j]])[order]
-        CC = np.concatenate([CC, rt.cc[j]])[order]
-        T = np.concatenate([T, rt.touched[j]])[order]
+        P, Z, CC, T, order = _insert_points(P, Z, CC, T, pm, rt, j)
         nold = Z.size - pm.size
         inv = np.empty(order.size, dtype=np.int64)
         inv[order] = np.arange(order.size)
