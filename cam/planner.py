@@ -535,11 +535,13 @@ def _scallop_between(ctx, origin, d, c, ps, secs, a_sec, cands, qmin, qmax, nx: 
     hi = np.minimum(hi, qmax)
     t = (np.arange(nx) + 0.5) / nx
     X = lo[..., None] + (hi - lo)[..., None] * t
-    # cusp: where the two silhouettes meet (bisection on x in [qa, qb])
+    # cusp: where the two silhouettes meet.  Their difference is monotone wherever both are
+    # defined (|x - qa|, |x - qb| <= R), so bisect on x over that range within the contacts: on
+    # a slope across the feed the cusp lies beyond the uphill pass's axis (outside [qa, qb])
     za = a_sec.z[0][None, :]
     zb = cands.z
-    xl = np.full((C, M), qa)
-    xr = qb.copy()
+    xl = np.maximum(lo, qb - ctx.R)
+    xr = np.maximum(np.minimum(hi, qa + ctx.R), xl)
     for _ in range(40):
         xm = 0.5 * (xl + xr)
         f = (za + ctx.H(np.abs(xm - qa))) - (zb + ctx.H(np.abs(qb - xm)))
@@ -572,9 +574,16 @@ def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
     pmin, pmax, qmin, qmax = float(pp.min()), float(pp.max()), float(qq.min()), float(qq.max())
     R = ctx.R
     p0, p1 = pmin - R - ctx.overrun, pmax + R + ctx.overrun
-    # along-samples for the side-step search (the footprint's along extent)
-    ns = max(int(math.ceil((pmax - pmin + 2 * R) / min(0.5, R / 5.0))), 8)
-    ps = np.linspace(pmin - R, pmax + R, ns + 1)
+    # along-samples for the side-step search (the footprint's along extent plus R each side).
+    # The footprint's ends pmin, pmax are samples: the CL curve has a kink there (the tool
+    # starts to leave the design), and samples straddling it would make the linear
+    # interpolation of the candidate's heights (and its error, which comes off the side-step
+    # budget) wrong over the design next to the ends.
+    hs = min(0.5, R / 5.0)
+    ni = max(int(math.ceil((pmax - pmin) / hs)), 6)
+    ne = max(int(math.ceil(R / hs)), 1)
+    ps = np.concatenate([np.linspace(pmin - R, pmin, ne + 1)[:-1], np.linspace(pmin, pmax, ni + 1),
+                         np.linspace(pmax, pmax + R, ne + 1)[1:]])
     dmax = 2.0 * R * 0.98        # contacts farther apart than the tool's width leave stock
     passes, side, ccside = [], [], []
     worst_pred = 0.0
