@@ -22,9 +22,9 @@ TOOL = "ball:d=5"
 TOLERANCE = 0.02     # mm, chord tolerance asked of the planner = gouge limit of the check
 SCALLOP = 0.06       # mm, scallop height asked of the planner
 RESOLUTION = 0.02    # mm, simulation grid
-# The check allows the planner's stated scallop bound (h + 10 %: its side step is verified at
-# sample points along each pass) and the chord tolerance as the deepest gouge.
-CHECK_SCALLOP = round(1.10 * SCALLOP, 6)
+# The check holds the program to the scallop it was planned for and to the chord tolerance as
+# the deepest gouge.
+CHECK_SCALLOP = SCALLOP
 MARGIN = 0.0
 
 

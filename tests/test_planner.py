@@ -72,9 +72,8 @@ CASES = [
 ]
 PAIRS = [(0.01, 0.03), (0.02, 0.05)]
 
-# measured closed-loop scallop may exceed the planner's estimate slightly: the estimate uses the
-# candidate pass at along-samples only; allow 10 % (the stated bound)
-SCALLOP_BOUND = 1.10
+# the simulated scallop (crests reconstructed exactly between nodes) must not exceed h
+SCALLOP_BOUND = 1.0
 
 
 @pytest.mark.parametrize("pair", PAIRS, ids=lambda p: f"d{p[0]}-h{p[1]}")
