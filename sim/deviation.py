@@ -176,8 +176,8 @@ def deviation_maps(z, x0, y0, dx, design, heightfield=None, normal: bool = True,
                                    "total": time.perf_counter() - t0})
 
 
-def signed_distance_points(design, heightfield, x, y, z, iters: int = 12):
-    """Signed normal deviation of arbitrary points (x, y, z): NaN outside the footprint."""
+def _signed_distance_query(design, heightfield, x, y, z, iters: int = 12):
+    """(signed normal deviation, inside mask, height query) at points (x, y, z), raveled."""
     x = np.asarray(x, float).ravel()
     y = np.asarray(y, float).ravel()
     z = np.asarray(z, float).ravel()
@@ -191,6 +191,12 @@ def signed_distance_points(design, heightfield, x, y, z, iters: int = 12):
                                       x[fi], y[fi], z[fi], iters=iters,
                                       vsign=z[fi] - np.asarray(q.z, float).ravel()[fi])
         out[fi] = d
+    return out, ins, q
+
+
+def signed_distance_points(design, heightfield, x, y, z, iters: int = 12):
+    """Signed normal deviation of arbitrary points (x, y, z): NaN outside the footprint."""
+    out, ins, q = _signed_distance_query(design, heightfield, x, y, z, iters)
     return out, np.where(ins, np.asarray(q.z, float).ravel(), np.nan)
 
 
@@ -345,16 +351,8 @@ def _fmax_window(a, n, axis):
 
 def _exact_points(design, hf, px, py, pz):
     """(signed normal deviation, design z, design normal z) at points, exact (one query)."""
-    q = hf.query(px, py)
-    ins = np.asarray(q.inside, bool).ravel()
+    d, ins, q = _signed_distance_query(design, hf, px, py, pz)
     zq = np.asarray(q.z, float).ravel()
-    d = np.full(px.shape, np.nan)
-    fi = np.nonzero(ins)[0]
-    if fi.size:
-        dd, _ = closest_point_distance(design, np.asarray(q.patch).ravel()[fi],
-                                       np.asarray(q.u).ravel()[fi], np.asarray(q.w).ravel()[fi],
-                                       px[fi], py[fi], pz[fi], vsign=pz[fi] - zq[fi])
-        d[fi] = dd
     nzq = np.asarray(q.normal, float).reshape(-1, 3)[:, 2]
     return d, np.where(ins, zq, np.nan), np.where(ins, nzq, np.nan)
 
