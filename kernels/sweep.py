@@ -244,6 +244,21 @@ def _build(real_name: str):
                     val = bull_value(u, v2, sstar, L, z0, m, a, rc, rc2, R2t)
         return ti.Vector([val, q], dt=real)
 
+    ibits = ti.i32 if real_name == "f32" else ti.i64
+    ishift = 31 if real_name == "f32" else 63
+    imask = 0x7FFFFFFF if real_name == "f32" else 0x7FFFFFFFFFFFFFFF
+
+    @ti.func
+    def okey(x):
+        """Integer key of a float, ordered like the float (no NaN): integer max reductions
+        vectorise where float ones do not."""
+        b = ti.bit_cast(x, ibits)
+        return b ^ ((b >> ishift) & ibits(imask))
+
+    @ti.func
+    def from_key(k):
+        return ti.bit_cast(k ^ ((k >> ishift) & ibits(imask)), real)
+
     @ti.func
     def put(z: ti.template(), mv: ti.template(), j, i, val, mid, rem):
         zo = z[j, i]
@@ -272,6 +287,9 @@ def _build(real_name: str):
         a = R - rc
         rc2 = rc * rc
         tolq = ti.cast(tolq_rel, real) * ti.max(rc, ti.cast(1e-3, real))
+        zero = ti.cast(0.0, real)
+        one = ti.cast(1.0, real)
+        bigr = ti.cast(big, real)
         for task in range(ny * ncb):
             j = task // ncb
             cb = task - j * ncb
@@ -281,6 +299,8 @@ def _build(real_name: str):
             e0 = bptr[b]
             e1 = bptr[b + 1]
             nev = ti.cast(0, ti.i64)
+            zl = ti.Vector.zero(real, CHUNK)     # one chunk of the row (ball, flat)
+            dl = ti.Vector.zero(real, CHUNK)     # depth removed there (> 0: lowered)
             if e1 > e0:
                 # culling maxima of this row block, taken at launch start
                 for c in range(cbeg // CHUNK, cend // CHUNK + 1):
@@ -403,124 +423,225 @@ def _build(real_name: str):
                                         lb -= ti.cast(lb_eps, real) * (ti.abs(z0) + R)
                                         if lb < rowmax[j, c]:
                                             nev += cb - ca + 1
-                                            cm = ti.cast(-big, real)
-                                            run_main = 1
                                             if ti.static(kind == 2):
-                                                if not xal:
-                                                    # two interleaved warm-start chains (even/odd
-                                                    # nodes) so consecutive roots overlap in flight
-                                                    run_main = 0
-                                                    horiz = (flags & 2) != 0
-                                                    qa1 = ti.cast(-1.0, real)
-                                                    qa2 = ti.cast(-1.0, real)
-                                                    qb1 = ti.cast(-1.0, real)
-                                                    qb2 = ti.cast(-1.0, real)
-                                                    ii = ca
-                                                    while ii <= cb:
-                                                        pa = qa1
-                                                        if qa2 >= 0:
-                                                            pa = 2.0 * qa1 - qa2
-                                                        xa_ = ti.cast(ii - ic, real) * dx - fx
-                                                        ra = bull_general(xa_, yl, ex, ey, L, z0, m, a, rc, rc2,
-                                                                          R2t, M4, C3, C2, CQ1, CQ0, Q0, pa,
-                                                                          tolq, horiz)
-                                                        qa2 = qa1
-                                                        qa1 = ra[1]
-                                                        rem = put(z, mv, j, ii, ra[0], mid, rem)
-                                                        cm = ti.max(cm, z[j, ii])
-                                                        if ii + 1 <= cb:
-                                                            pb = qb1
-                                                            if qb2 >= 0:
-                                                                pb = 2.0 * qb1 - qb2
-                                                            xb_ = xa_ + dx
-                                                            rb = bull_general(xb_, yl, ex, ey, L, z0, m, a, rc,
-                                                                              rc2, R2t, M4, C3, C2, CQ1, CQ0,
-                                                                              Q0, pb, tolq, horiz)
-                                                            qb2 = qb1
-                                                            qb1 = rb[1]
-                                                            rem = put(z, mv, j, ii + 1, rb[0], mid, rem)
-                                                            cm = ti.max(cm, z[j, ii + 1])
-                                                        ii += 2
-                                            for i in range(ca, cb + 1 if run_main else ca):
-                                                xl = ti.cast(i - ic, real) * dx - fx
-                                                val = ti.cast(big, real)
-                                                if xal:
-                                                    u = xl * ex
-                                                    if ti.static(kind == 0):      # ball
-                                                        if v2r <= R2t:
-                                                            if u < sbr:
-                                                                X = R2 - (u * u + v2r)
-                                                                if X >= -tolR2:
-                                                                    val = z0 + R - ti.sqrt(ti.max(X, 0.0))
-                                                            elif u > L + sbr:
-                                                                ul = u - L
-                                                                X = R2 - (ul * ul + v2r)
-                                                                if X >= -tolR2:
-                                                                    val = z1 + R - ti.sqrt(ti.max(X, 0.0))
-                                                            else:
-                                                                val = Aint + m * u
-                                                    elif ti.static(kind == 1):    # flat
-                                                        if v2r <= R2t and u - wr <= L + tolL and u + wr >= -tolL:
-                                                            val = z0 + m * ti.min(ti.max(u - wr, 0.0), L)
-                                                    else:                          # bull-nose
-                                                        if v2r <= R2t:
-                                                            if u - L <= sr and sr <= u:
-                                                                val = z0 + m * (u - sr) + hr
-                                                            else:
-                                                                val = bull_value(u, v2r, sr, L, z0, m, a, rc,
+                                                cm = ti.cast(-big, real)
+                                                run_main = 1
+                                                if ti.static(kind == 2):
+                                                    if not xal:
+                                                        # two interleaved warm-start chains (even/odd
+                                                        # nodes) so consecutive roots overlap in flight
+                                                        run_main = 0
+                                                        horiz = (flags & 2) != 0
+                                                        qa1 = ti.cast(-1.0, real)
+                                                        qa2 = ti.cast(-1.0, real)
+                                                        qb1 = ti.cast(-1.0, real)
+                                                        qb2 = ti.cast(-1.0, real)
+                                                        ii = ca
+                                                        while ii <= cb:
+                                                            pa = qa1
+                                                            if qa2 >= 0:
+                                                                pa = 2.0 * qa1 - qa2
+                                                            xa_ = ti.cast(ii - ic, real) * dx - fx
+                                                            ra = bull_general(xa_, yl, ex, ey, L, z0, m, a, rc, rc2,
+                                                                              R2t, M4, C3, C2, CQ1, CQ0, Q0, pa,
+                                                                              tolq, horiz)
+                                                            qa2 = qa1
+                                                            qa1 = ra[1]
+                                                            rem = put(z, mv, j, ii, ra[0], mid, rem)
+                                                            cm = ti.max(cm, z[j, ii])
+                                                            if ii + 1 <= cb:
+                                                                pb = qb1
+                                                                if qb2 >= 0:
+                                                                    pb = 2.0 * qb1 - qb2
+                                                                xb_ = xa_ + dx
+                                                                rb = bull_general(xb_, yl, ex, ey, L, z0, m, a, rc,
+                                                                                  rc2, R2t, M4, C3, C2, CQ1, CQ0,
+                                                                                  Q0, pb, tolq, horiz)
+                                                                qb2 = qb1
+                                                                qb1 = rb[1]
+                                                                rem = put(z, mv, j, ii + 1, rb[0], mid, rem)
+                                                                cm = ti.max(cm, z[j, ii + 1])
+                                                            ii += 2
+                                                for i in range(ca, cb + 1 if run_main else ca):
+                                                    xl = ti.cast(i - ic, real) * dx - fx
+                                                    val = ti.cast(big, real)
+                                                    if xal:
+                                                        u = xl * ex
+                                                        if ti.static(kind == 0):      # ball
+                                                            if v2r <= R2t:
+                                                                if u < sbr:
+                                                                    X = R2 - (u * u + v2r)
+                                                                    if X >= -tolR2:
+                                                                        val = z0 + R - ti.sqrt(ti.max(X, 0.0))
+                                                                elif u > L + sbr:
+                                                                    ul = u - L
+                                                                    X = R2 - (ul * ul + v2r)
+                                                                    if X >= -tolR2:
+                                                                        val = z1 + R - ti.sqrt(ti.max(X, 0.0))
+                                                                else:
+                                                                    val = Aint + m * u
+                                                        elif ti.static(kind == 1):    # flat
+                                                            if v2r <= R2t and u - wr <= L + tolL and u + wr >= -tolL:
+                                                                val = z0 + m * ti.min(ti.max(u - wr, 0.0), L)
+                                                        else:                          # bull-nose
+                                                            if v2r <= R2t:
+                                                                if u - L <= sr and sr <= u:
+                                                                    val = z0 + m * (u - sr) + hr
+                                                                else:
+                                                                    val = bull_value(u, v2r, sr, L, z0, m, a, rc,
+                                                                                     rc2, R2t)
+                                                    else:
+                                                        u = xl * ex + yl * ey
+                                                        v = yl * ex - xl * ey
+                                                        v2 = v * v
+                                                        if ti.static(kind == 0):      # ball
+                                                            w2 = ti.max(R2 - v2, 0.0)
+                                                            cw = cw2 * w2
+                                                            ul = u - L
+                                                            A = z0 + R + m * u
+                                                            B = kb
+                                                            X = R2 - v2
+                                                            if u <= 0 or u * u <= cw:
+                                                                A = z0 + R
+                                                                B = 1.0
+                                                                X = R2 - (u * u + v2)
+                                                            elif ul >= 0 and ul * ul >= cw:
+                                                                A = z1 + R
+                                                                B = 1.0
+                                                                X = R2 - (ul * ul + v2)
+                                                            if X >= -tolR2:
+                                                                val = A - B * ti.sqrt(ti.max(X, 0.0))
+                                                        elif ti.static(kind == 1):    # flat
+                                                            X = R2 - v2
+                                                            if X >= -tolR2:
+                                                                w = ti.sqrt(ti.max(X, 0.0))
+                                                                if u - w <= L + tolL and u + w >= -tolL:
+                                                                    val = z0 + m * ti.min(ti.max(u - w, 0.0), L)
+                                                        else:                          # bull-nose
+                                                            if v2 <= R2t:
+                                                                sstar = ti.cast(0.0, real)
+                                                                if flags & 2 == 0:
+                                                                    qp = qw
+                                                                    if qw2 >= 0:      # linear extrapolation
+                                                                        qp = 2.0 * qw - qw2
+                                                                    q = bull_root(v2, ti.abs(v), a, rc, M4, C3, C2,
+                                                                                  CQ1, CQ0, Q0, qp, tolq)
+                                                                    qw2 = qw
+                                                                    qw = q
+                                                                    rho = a + q
+                                                                    sstar = ti.sqrt(ti.max(rho * rho - v2, 0.0))
+                                                                val = bull_value(u, v2, sstar, L, z0, m, a, rc,
                                                                                  rc2, R2t)
+                                                    zo = z[j, i]
+                                                    if val < zo:
+                                                        rem = ti.max(rem, zo - val)
+                                                        z[j, i] = val
+                                                        mv[j, i] = mid
+                                                        zo = val
+                                                    cm = ti.max(cm, zo)
+                                                # a chunk swept whole has a new (lower) maximum
+                                                if ca == ti.max(c * CHUNK, cbeg) and cb == ti.min(c * CHUNK + CHUNK - 1, cend):
+                                                    rowmax[j, c] = cm
+                                            else:
+                                                # ball and flat: gather the chunk into a local array, evaluate it with
+                                                # branch-free loops (LLVM vectorises them: no global store inside), then
+                                                # write back only the nodes lowered (strict <, so ties keep the earlier
+                                                # segment); the chunk maximum and removed depth by integer-key reductions
+                                                base = c * CHUNK
+                                                for i in range(ca, cb + 1):
+                                                    zl[i - base] = z[j, i]
+                                                if ti.static(kind == 0):
+                                                    if xal:
+                                                        ua = (ti.cast(ca - ic, real) * dx - fx) * ex
+                                                        ub = (ti.cast(cb - ic, real) * dx - fx) * ex
+                                                        if ua >= sbr and ua <= L + sbr and ub >= sbr and ub <= L + sbr:
+                                                            # the chunk lies in the interior: the envelope is a line
+                                                            for i in range(ca, cb + 1):
+                                                                u = (ti.cast(i - ic, real) * dx - fx) * ex
+                                                                val = Aint + m * u
+                                                                zo = zl[i - base]
+                                                                low = val < zo
+                                                                zl[i - base] = ti.select(low, val, zo)
+                                                                dl[i - base] = ti.select(low, zo - val, zero)
+                                                        elif v2r <= R2t:
+                                                            for i in range(ca, cb + 1):
+                                                                u = (ti.cast(i - ic, real) * dx - fx) * ex
+                                                                c0 = u < sbr
+                                                                c1 = u > L + sbr
+                                                                uc = ti.select(c0, u, u - L)
+                                                                X = R2 - (uc * uc + v2r)
+                                                                capv = ti.select(c0, z0, z1) + R - ti.sqrt(ti.max(X, zero))
+                                                                capv = ti.select(X >= -tolR2, capv, bigr)
+                                                                val = ti.select(c0 | c1, capv, Aint + m * u)
+                                                                zo = zl[i - base]
+                                                                low = val < zo
+                                                                zl[i - base] = ti.select(low, val, zo)
+                                                                dl[i - base] = ti.select(low, zo - val, zero)
+                                                        else:
+                                                            for i in range(ca, cb + 1):
+                                                                dl[i - base] = zero
+                                                    else:
+                                                        for i in range(ca, cb + 1):
+                                                            xl = ti.cast(i - ic, real) * dx - fx
+                                                            u = xl * ex + yl * ey
+                                                            v = yl * ex - xl * ey
+                                                            v2 = v * v
+                                                            cw = cw2 * ti.max(R2 - v2, zero)
+                                                            ul = u - L
+                                                            c0 = (u <= 0) | (u * u <= cw)
+                                                            c1 = (ul >= 0) & (ul * ul >= cw)
+                                                            A = ti.select(c0, z0 + R, ti.select(c1, z1 + R, z0 + R + m * u))
+                                                            B = ti.select(c0 | c1, one, kb)
+                                                            X = ti.select(c0, R2 - (u * u + v2), ti.select(c1, R2 - (ul * ul + v2), R2 - v2))
+                                                            val = ti.select(X >= -tolR2, A - B * ti.sqrt(ti.max(X, zero)), bigr)
+                                                            zo = zl[i - base]
+                                                            low = val < zo
+                                                            zl[i - base] = ti.select(low, val, zo)
+                                                            dl[i - base] = ti.select(low, zo - val, zero)
                                                 else:
-                                                    u = xl * ex + yl * ey
-                                                    v = yl * ex - xl * ey
-                                                    v2 = v * v
-                                                    if ti.static(kind == 0):      # ball
-                                                        w2 = ti.max(R2 - v2, 0.0)
-                                                        cw = cw2 * w2
-                                                        ul = u - L
-                                                        A = z0 + R + m * u
-                                                        B = kb
-                                                        X = R2 - v2
-                                                        if u <= 0 or u * u <= cw:
-                                                            A = z0 + R
-                                                            B = 1.0
-                                                            X = R2 - (u * u + v2)
-                                                        elif ul >= 0 and ul * ul >= cw:
-                                                            A = z1 + R
-                                                            B = 1.0
-                                                            X = R2 - (ul * ul + v2)
-                                                        if X >= -tolR2:
-                                                            val = A - B * ti.sqrt(ti.max(X, 0.0))
-                                                    elif ti.static(kind == 1):    # flat
-                                                        X = R2 - v2
-                                                        if X >= -tolR2:
-                                                            w = ti.sqrt(ti.max(X, 0.0))
-                                                            if u - w <= L + tolL and u + w >= -tolL:
-                                                                val = z0 + m * ti.min(ti.max(u - w, 0.0), L)
-                                                    else:                          # bull-nose
-                                                        if v2 <= R2t:
-                                                            sstar = ti.cast(0.0, real)
-                                                            if flags & 2 == 0:
-                                                                qp = qw
-                                                                if qw2 >= 0:      # linear extrapolation
-                                                                    qp = 2.0 * qw - qw2
-                                                                q = bull_root(v2, ti.abs(v), a, rc, M4, C3, C2,
-                                                                              CQ1, CQ0, Q0, qp, tolq)
-                                                                qw2 = qw
-                                                                qw = q
-                                                                rho = a + q
-                                                                sstar = ti.sqrt(ti.max(rho * rho - v2, 0.0))
-                                                            val = bull_value(u, v2, sstar, L, z0, m, a, rc,
-                                                                             rc2, R2t)
-                                                zo = z[j, i]
-                                                if val < zo:
-                                                    rem = ti.max(rem, zo - val)
-                                                    z[j, i] = val
-                                                    mv[j, i] = mid
-                                                    zo = val
-                                                cm = ti.max(cm, zo)
-                                            # a chunk swept whole has a new (lower) maximum
-                                            if ca == ti.max(c * CHUNK, cbeg) and cb == ti.min(c * CHUNK + CHUNK - 1, cend):
-                                                rowmax[j, c] = cm
+                                                    LtolL = L + tolL
+                                                    if xal:
+                                                        okr = v2r <= R2t
+                                                        for i in range(ca, cb + 1):
+                                                            u = (ti.cast(i - ic, real) * dx - fx) * ex
+                                                            t = u - wr
+                                                            ok = okr & (t <= LtolL) & (u + wr >= -tolL)
+                                                            val = ti.select(ok, z0 + m * ti.min(ti.max(t, zero), L), bigr)
+                                                            zo = zl[i - base]
+                                                            low = val < zo
+                                                            zl[i - base] = ti.select(low, val, zo)
+                                                            dl[i - base] = ti.select(low, zo - val, zero)
+                                                    else:
+                                                        for i in range(ca, cb + 1):
+                                                            xl = ti.cast(i - ic, real) * dx - fx
+                                                            u = xl * ex + yl * ey
+                                                            v = yl * ex - xl * ey
+                                                            X = R2 - v * v
+                                                            w = ti.sqrt(ti.max(X, zero))
+                                                            t = u - w
+                                                            ok = (X >= -tolR2) & (t <= LtolL) & (u + w >= -tolL)
+                                                            val = ti.select(ok, z0 + m * ti.min(ti.max(t, zero), L), bigr)
+                                                            zo = zl[i - base]
+                                                            low = val < zo
+                                                            zl[i - base] = ti.select(low, val, zo)
+                                                            dl[i - base] = ti.select(low, zo - val, zero)
+                                                nlow = 0
+                                                kmax = okey(-bigr)
+                                                kdep = okey(zero)
+                                                for k in range(ca - base, cb - base + 1):
+                                                    d = dl[k]
+                                                    nlow += ti.select(d > 0, 1, 0)
+                                                    kmax = ti.max(kmax, okey(zl[k]))
+                                                    kdep = ti.max(kdep, okey(d))
+                                                if nlow > 0:
+                                                    rem = ti.max(rem, from_key(kdep))
+                                                    for i in range(ca, cb + 1):
+                                                        if dl[i - base] > 0:
+                                                            z[j, i] = zl[i - base]
+                                                            mv[j, i] = mid
+                                                # a chunk swept whole has a new (lower) maximum
+                                                if ca == ti.max(c * CHUNK, cbeg) and cb == ti.min(c * CHUNK + CHUNK - 1, cend):
+                                                    rowmax[j, c] = from_key(kmax)
                                     if rem > 0:
                                         ti.atomic_max(removed[s], rem)
             evals[task] = nev
