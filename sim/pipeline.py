@@ -294,22 +294,30 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
                              max_mesh_vertices)
         early.start()
     t0, c0 = time.perf_counter(), time.process_time()
-    if dsg is not None:
-        with Progress("analysis", 1, enabled=None if progress else False) as bar:
-            _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tolerance, crests,
-                     analysis_nodes)
-            bar.update(1)
-    timing["analysis"] = time.perf_counter() - t0
-    cpu["analysis"] = time.process_time() - c0
+    # the images are drawn by a child process that imports matplotlib while the analysis runs
+    # and draws each image as soon as its maps are final (on another core than the analysis)
+    imgs = _Images(Path(out_dir), res) if (out_dir is not None and images
+                                           and dsg is not None) else None
+    try:
+        if dsg is not None:
+            with Progress("analysis", 1, enabled=None if progress else False) as bar:
+                _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tolerance,
+                         crests, analysis_nodes, images=imgs)
+                bar.update(1)
+        timing["analysis"] = time.perf_counter() - t0
+        cpu["analysis"] = time.process_time() - c0
 
-    t0, c0 = time.perf_counter(), time.process_time()
-    if out_dir is not None:
-        with Progress("output", 1, enabled=None if progress else False) as bar:
-            if early is not None:
-                early.finish()
-            _write_outputs(res, Path(out_dir), images, mesh, render, max_mesh_vertices,
-                           early=early)
-            bar.update(1)
+        t0, c0 = time.perf_counter(), time.process_time()
+        if out_dir is not None:
+            with Progress("output", 1, enabled=None if progress else False) as bar:
+                if early is not None:
+                    early.finish()
+                _write_outputs(res, Path(out_dir), images, mesh, render, max_mesh_vertices,
+                               early=early, imgs=imgs)
+                bar.update(1)
+    finally:
+        if imgs is not None:
+            imgs.close()
     timing["output"] = time.perf_counter() - t0
     cpu["output"] = time.process_time() - c0
     timing["total"] = time.perf_counter() - t_start
@@ -396,7 +404,7 @@ def _refine(z, mv, x0, y0, dx, dsg, hf, j, i, k, which):
 
 
 def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
-             analysis_nodes=ANALYSIS_NODES):
+             analysis_nodes=ANALYSIS_NODES, images=None):
     from cam.heightfield import HeightField
     from sim import gcode
     from sim.deviation import deviation_maps, deviation_stats, find_gouges
@@ -446,6 +454,12 @@ def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
             nstats["max_gouge"] = max(nstats["max_gouge"] or 0.0, -r[0])
             vstats["max_gouge"] = max(vstats["max_gouge"] or 0.0, -r[1])
     timing["gouge"] = time.perf_counter() - t1
+    if images is not None and k == 1:
+        # final already (only strided grids refine the excess and the gouge below): the
+        # deviation image is drawn while the scallop is analysed
+        t1 = time.perf_counter()
+        images.deviation(dev, gouges, vstats, st.dx)
+        timing["deviation_image_job"] = time.perf_counter() - t1
     t1 = time.perf_counter()
     geom = None
     if crests:
@@ -564,9 +578,56 @@ class _EarlyWriter:
             raise self.exc
 
 
-def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, early=None):
+class _Images:
+    """deviation.png and scallop.png, drawn by a :class:`sim.report.ImageWorker` child (the
+    jobs it does not complete are drawn in this process)."""
+
+    def __init__(self, out: Path, res):
+        from sim.report import ImageWorker
+        self.out, self.res = out, res
+        self.worker = ImageWorker()
+        self.sent: set = set()
+
+    def _grid(self, dx):
+        g = dict(self.res.report["grid"])
+        g["dx"] = dx
+        return g
+
+    def deviation(self, dev, gouges, vstats, dx):
+        from sim.report import deviation_image_job
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.worker.submit(deviation_image_job(self.out / "deviation.png", dev, gouges,
+                                               self._grid(dx), vstats))
+        self.sent.add("deviation")
+
+    def scallop(self, dev, sc, gouges, dx):
+        from sim.report import scallop_image_job
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.worker.submit(scallop_image_job(self.out / "scallop.png", dev, sc, gouges,
+                                             self._grid(dx)))
+        self.sent.add("scallop")
+
+    def finish(self):
+        from sim.report import draw_map_png
+        for job in self.worker.finish():
+            draw_map_png(job)
+
+    def close(self):
+        self.worker.kill()
+
+
+def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, early=None,
+                   imgs=None):
     out.mkdir(parents=True, exist_ok=True)
     st = res.stock
+    if images and res.dev is not None:
+        # hand the images to the drawing process first; the mesh is written meanwhile
+        if imgs is None:
+            imgs = _Images(out, res)
+        dxa = res.report["analysis"]["dx_mm"]
+        if "deviation" not in imgs.sent:
+            imgs.deviation(res.dev, res.gouges, res.report["deviation_mm"], dxa)
+        imgs.scallop(res.dev, res.scallop, res.gouges, dxa)
     if early is None:
         early = _EarlyWriter(res, out, None, max_mesh_vertices)
         early.run()
@@ -602,12 +663,7 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, earl
                                deviation=dev_vals)
     try:
         if images and res.dev is not None:
-            from sim.report import deviation_image, scallop_image
-            g = dict(res.report["grid"])
-            g["dx"] = res.report["analysis"]["dx_mm"]
-            deviation_image(out / "deviation.png", res.dev, res.gouges, g,
-                            res.report["deviation_mm"])
-            scallop_image(out / "scallop.png", res.dev, res.scallop, res.gouges, g)
+            imgs.finish()
             res.files["deviation_png"] = str(out / "deviation.png")
             res.files["scallop_png"] = str(out / "scallop.png")
     except BaseException:
