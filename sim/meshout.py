@@ -66,9 +66,15 @@ def write_mesh(path, z, x0, y0, dx, deviation=None, max_vertices: int = 500_000)
 
     Returns ``{"path", "vertices", "faces", "stride"}``.
     """
+    verts, faces, (jr, ic) = grid_mesh(z, x0, y0, dx, max_vertices)
+    if str(path).lower().endswith(".stl"):
+        with atomic_path(path) as tmp:
+            write_binary_stl(tmp, verts, faces)
+        stride = int(jr[1] - jr[0]) if len(jr) > 1 else 1
+        return {"path": str(path), "vertices": int(len(verts)), "faces": int(len(faces)),
+                "stride": stride}
     import trimesh
 
-    verts, faces, (jr, ic) = grid_mesh(z, x0, y0, dx, max_vertices)
     colors = None
     if deviation is not None and str(path).lower().endswith(".ply"):
         colors = deviation_colors(_pick(deviation, jr, ic).ravel())
@@ -78,6 +84,32 @@ def write_mesh(path, z, x0, y0, dx, deviation=None, max_vertices: int = 500_000)
     stride = int(jr[1] - jr[0]) if len(jr) > 1 else 1
     return {"path": str(path), "vertices": int(len(verts)), "faces": int(len(faces)),
             "stride": stride}
+
+
+STL_DTYPE = np.dtype([("normal", "<f4", (3,)), ("vertices", "<f4", (3, 3)),
+                      ("attributes", "<u2")])
+
+
+def write_binary_stl(path, verts, faces, chunk: int = 1 << 18) -> None:
+    """Binary STL of a triangle mesh, written with NumPy in blocks of faces: the same bytes
+    as trimesh's exporter for the body (unit face normals from the vertex cross product,
+    zero for degenerate faces; float32 coordinates), without building a trimesh object."""
+    verts = np.asarray(verts, float)
+    faces = np.asarray(faces)
+    with open(path, "wb") as fh:
+        fh.write(bytes(80))                      # zero header, as trimesh writes it
+        fh.write(np.uint32(len(faces)).tobytes())
+        for f0 in range(0, len(faces), chunk):
+            tri = verts[faces[f0:f0 + chunk]]                     # (F, 3, 3) float64
+            n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+            ln = np.sqrt(np.einsum("ij,ij->i", n, n))
+            ok = ln > 1e-12
+            n[ok] /= ln[ok, None]
+            n[~ok] = 0.0
+            rec = np.zeros(len(tri), STL_DTYPE)
+            rec["normal"] = n
+            rec["vertices"] = tri
+            fh.write(rec.tobytes())
 
 
 def _pick(values, jr, ic):
