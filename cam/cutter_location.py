@@ -9,10 +9,18 @@ r = 0 flat end mill, 0 < r < R bull nose.
   lowest tip height at a given (x, y) at which the tool touches the surface without
   penetrating it, z_tip(x, y) = max over surface points p with |p_xy - c| <= R of
   (p_z - height(|p_xy - c|)), height() being the cutter profile above the tip.  It is computed
-  by a vectorised search over a fine sampling of every patch (KD-tree in xy), then refined
-  on the patch parameters (u, w) by a shrinking pattern search on the exact surface, which
-  also handles maxima on the tool rim and on patch boundaries.  The contact point returned is
-  the surface point that attains the maximum.
+  by a vectorised search over a fine sampling of every patch (an xy bucket grid: every sample
+  under the tool is a candidate), then refined on the patch parameters (u, w): a few rounds
+  of a shrinking pattern search pick the basin, a safeguarded Newton ascent on the exact
+  objective (second derivatives of the surface and of the profile; active set on the patch
+  bounds; trust box; a step is only taken where it raises the value) finishes the smooth
+  maximum, and the pattern search goes on where Newton does not settle (maxima next to a
+  ball's or torus's equator, where the profile's slope is unbounded).  At patch seams the best
+  sample of the neighbouring patch is refined as well.  Maxima on the tool rim are found by a
+  zoom search on the rim circle with a Newton finish along it, and on patch edges crossing the
+  rim by solving |S_xy - c| = R along the edge.  Every candidate is a point of the surface
+  under the tool, so the result never exceeds the true drop; the contact point returned is the
+  surface point that attains the maximum.
 """
 from __future__ import annotations
 
@@ -145,14 +153,29 @@ class DropCutter:
         self.steps = np.array(steps)
         ok = np.all(np.isfinite(self.pts), axis=1)
         self.pts, self.pid, self.us, self.ws = self.pts[ok], self.pid[ok], self.us[ok], self.ws[ok]
+        self.pz = np.ascontiguousarray(self.pts[:, 2])
         self.tree = cKDTree(self.pts[:, :2])
         self.evaluations = 0
-        # the most samples any tool disk can hold (probe a grid of tool positions)
+        # xy bucket grid of the samples (cells of R/4), samples sorted by (row, column)
+        c = R / 4.0
         lo, hi = self.pts[:, :2].min(0), self.pts[:, :2].max(0)
-        gx, gy = np.meshgrid(np.linspace(lo[0], hi[0], 40), np.linspace(lo[1], hi[1], 40))
-        cnt = self.tree.query_ball_point(np.column_stack([gx.ravel(), gy.ravel()]), R,
-                                         return_length=True)
-        self.kmax = int(max(16, 2 * int(np.max(cnt))))
+        nc = int(np.floor((hi[0] - lo[0]) / c)) + 1
+        nr = int(np.floor((hi[1] - lo[1]) / c)) + 1
+        col = np.clip(np.floor((self.pts[:, 0] - lo[0]) / c).astype(np.int64), 0, nc - 1)
+        row = np.clip(np.floor((self.pts[:, 1] - lo[1]) / c).astype(np.int64), 0, nr - 1)
+        key = row * nc + col
+        self._sorder = np.argsort(key, kind="stable")
+        self._cell_start = np.searchsorted(key[self._sorder], np.arange(nr * nc + 1))
+        self._sx = np.ascontiguousarray(self.pts[self._sorder, 0])
+        self._sy = np.ascontiguousarray(self.pts[self._sorder, 1])
+        self._sz = np.ascontiguousarray(self.pts[self._sorder, 2])
+        self._spid = np.ascontiguousarray(self.pid[self._sorder])
+        self._grid = (float(lo[0]), float(lo[1]), c, nr, nc)
+        self._stencil_rows = int(np.ceil(2 * R * (1 + 1e-12) / c)) + 2
+        # candidates per point of a block (the densest cells times the stencil's area), to
+        # size the blocks
+        dens = np.diff(self._cell_start).max()
+        self._cand_per_point = int(dens * self._stencil_rows * (self._stencil_rows + 1))
 
     def _eval(self, patch, u, w, order=0):
         if len(self.design.patches) == 1:
@@ -171,55 +194,35 @@ class DropCutter:
         """Tip heights of the tool dropped at (x, y) onto the design (floor where untouched).
 
         ``floor``: one height, or one per point (an array of the points' shape).  Touched points
-        get max(drop, floor), untouched ones the floor."""
+        get max(drop, floor), untouched ones the floor.  ``chunk`` bounds the points handled
+        per block of the sample search."""
         x = np.atleast_1d(np.asarray(x, dtype=float)).reshape(-1)
         y = np.atleast_1d(np.asarray(y, dtype=float)).reshape(-1)
         N = x.size
         floor = np.broadcast_to(np.asarray(floor, dtype=float).reshape(-1) if np.ndim(floor) else
                                 np.asarray(floor, dtype=float), (N,))
-        z = np.full(N, -np.inf)
-        patch = np.full(N, -1, dtype=np.int32)
-        u = np.zeros(N)
-        w = np.zeros(N)
-        bz = np.full(N, -np.inf)            # best rim-band sample (surface z)
-        bp = np.full(N, -1, dtype=np.int32)
-        bu = np.zeros(N)
-        bw = np.zeros(N)
-        bt = np.zeros(N)                    # its angle about the tool axis
         R, r = self.shape.radius, self.shape.corner
-        band0 = R - 3.0 * self.spacing
-        K = self.kmax
-        for s in range(0, N, chunk):
-            e = min(N, s + chunk)
-            dist, nb = self.tree.query(np.column_stack([x[s:e], y[s:e]]), k=K,
-                                       distance_upper_bound=R * (1 + 1e-12))
-            okm = np.isfinite(dist)
-            if not okm.any():
-                continue
-            nbc = np.where(okm, nb, 0)
-            p = self.pts[nbc]                                   # (n, K, 3)
-            val = np.where(okm, p[..., 2] - profile_height(dist, R, r), -np.inf)
-            band = np.where(okm & (dist >= band0), p[..., 2], -np.inf)
-            ar = np.arange(e - s)
-            j = np.argmax(val, axis=1)
-            has = np.isfinite(val[ar, j])
-            g = s + ar[has]
-            jj = nbc[ar, j][has]
-            z[g] = val[ar, j][has]
-            patch[g], u[g], w[g] = self.pid[jj], self.us[jj], self.ws[jj]
-            j = np.argmax(band, axis=1)
-            has = np.isfinite(band[ar, j])
-            g = s + ar[has]
-            jj = nbc[ar, j][has]
-            bz[g] = band[ar, j][has]
-            bp[g], bu[g], bw[g] = self.pid[jj], self.us[jj], self.ws[jj]
-            bt[g] = np.arctan2(self.pts[jj, 1] - y[g], self.pts[jj, 0] - x[g])
+        z, patch, u, w, bz, bp, bu, bw, bt, (z2, p2, u2, w2) = self._search(x, y, chunk)
         touched = patch >= 0
         if refine and np.any(touched):
             idx = np.nonzero(touched)[0]
+            z0 = z[idx].copy()
             z[idx], u[idx], w[idx] = self._refine(x[idx], y[idx], patch[idx], u[idx], w[idx], z[idx])
-            # maxima on the tool's rim (flat rim; ball/bull equator on walls): 1-D zoom search
-            # on the circle, where the rim can matter
+            if z2 is not None:
+                # patch seams: where the maximum found lies on its patch's edge, or the best
+                # sample of another patch ties the best one (a repeated seam sample), refine
+                # from that patch's best sample too and keep the higher
+                ui, wi = u[idx], w[idx]
+                edge = (ui <= 0.0) | (ui >= 1.0) | (wi <= 0.0) | (wi >= 1.0)
+                sel = (p2[idx] >= 0) & (edge | (z2[idx] >= z0))
+                i2 = idx[sel]
+                if i2.size:
+                    zs, us, ws = self._refine(x[i2], y[i2], p2[i2], u2[i2], w2[i2], z2[i2])
+                    bet = zs > z[i2]
+                    ib = i2[bet]
+                    z[ib], patch[ib], u[ib], w[ib] = zs[bet], p2[ib], us[bet], ws[bet]
+            # maxima on the tool's rim (flat rim; ball/bull equator on walls): 1-D search on
+            # the circle, where the rim can matter
             Sc = self._eval(patch[idx], u[idx], w[idx], order=0).S
             dcon = np.hypot(Sc[:, 0] - x[idx], Sc[:, 1] - y[idx])
             hR = float(profile_height(R, R, r))
@@ -229,9 +232,20 @@ class DropCutter:
             if self.kind != "flat":
                 need &= dcon >= R - 3.0 * self.spacing
             ir = idx[need]
+            if self.kind == "flat":
+                # a flat's maximum pinned at its rim: Newton along the circle from the contact
+                ic = idx[dcon >= R - 3.0 * self.spacing]
+                if ic.size:
+                    j = np.searchsorted(idx, ic)
+                    t0 = np.arctan2(Sc[j, 1] - y[ic], Sc[j, 0] - x[ic])
+                    rz, ru, rw = self._rim(x[ic], y[ic], patch[ic], u[ic], w[ic], t0, rounds=1, k=1)
+                    rz = rz - hR
+                    better = rz > z[ic]
+                    ib = ic[better]
+                    z[ib], u[ib], w[ib] = rz[better], ru[better], rw[better]
             if ir.size:
                 rz, ru, rw = self._rim(x[ir], y[ir], bp[ir], bu[ir], bw[ir], bt[ir])
-                rz = rz - float(profile_height(R, R, r))
+                rz = rz - hR
                 better = rz > z[ir]
                 ib = ir[better]
                 z[ib], patch[ib], u[ib], w[ib] = rz[better], bp[ib], ru[better], rw[better]
@@ -245,19 +259,162 @@ class DropCutter:
     def kind(self) -> str:
         return cutter_kind(self.shape)
 
-    def _refine(self, cx, cy, patch, u, w, best, rounds: int = 18):
-        """Zoom search on (u, w): a 5 x 5 grid about the best point, halved each round."""
-        du = self.steps[patch, 0].copy()
-        dw = self.steps[patch, 1].copy()
+    def _search(self, x, y, chunk: int = 1000):
+        """Best sample under the tool at each point (the largest z - height(d) over the samples
+        within R; ties to the nearest) and the highest sample in the rim band
+        d >= R - 3 spacing (ties to the nearest).
+
+        Every sample within R is a candidate: the samples are bucketed on a uniform xy grid
+        (sorted by row, then column), so the samples of the cells a tool disk covers in one grid
+        row are one contiguous run; the runs of all points are expanded into one flat candidate
+        array and reduced per point, with no per-point Python work."""
+        N = x.size
+        R, r = self.shape.radius, self.shape.corner
+        z = np.full(N, -np.inf)
+        patch = np.full(N, -1, dtype=np.int32)
+        u = np.zeros(N)
+        w = np.zeros(N)
+        bz = np.full(N, -np.inf)            # best rim-band sample (surface z)
+        bp = np.full(N, -1, dtype=np.int32)
+        bu = np.zeros(N)
+        bw = np.zeros(N)
+        bt = np.zeros(N)                    # its angle about the tool axis
+        z2 = patch2 = u2 = w2 = None        # best sample in another patch
+        if len(self.design.patches) > 1:
+            z2, patch2 = np.full(N, -np.inf), np.full(N, -1, dtype=np.int32)
+            u2, w2 = np.zeros(N), np.zeros(N)
+        if N == 0:
+            return z, patch, u, w, bz, bp, bu, bw, bt, (z2, patch2, u2, w2)
+        band0 = R - 3.0 * self.spacing
+        ub = R * (1 + 1e-12)
+        g0x, g0y, c, nr, nc = self._grid
+        start = self._cell_start
+        sx, sy, sz = self._sx, self._sy, self._sz
+        nrow = self._stencil_rows
+        # each point's runs: the grid rows its disk meets, the columns within the disk's chord
+        # over each row's band (a few cells wider than the disk, never narrower)
+        per = max(1, (1 << 20) // max(1, int(self._cand_per_point)))
+        for s0 in range(0, N, per):
+            e0 = min(N, s0 + per)
+            qx, qy = x[s0:e0], y[s0:e0]
+            Q = qx.size
+            r0 = np.floor((qy - ub - g0y) / c).astype(np.int64)
+            rows = r0[:, None] + np.arange(nrow)[None, :]                      # (Q, nrow)
+            yb0 = g0y + rows * c
+            dy = np.maximum(np.maximum(yb0 - qy[:, None], qy[:, None] - (yb0 + c)), 0.0)
+            hw = np.sqrt(np.maximum(ub * ub - dy * dy, 0.0))
+            valid = (dy <= ub) & (rows >= 0) & (rows < nr)
+            c0 = np.clip(np.floor((qx[:, None] - hw - g0x) / c).astype(np.int64), 0, nc - 1)
+            c1 = np.clip(np.floor((qx[:, None] + hw - g0x) / c).astype(np.int64), 0, nc - 1)
+            valid &= (qx[:, None] + hw >= g0x) & (qx[:, None] - hw < g0x + nc * c)
+            rr = np.clip(rows, 0, nr - 1)
+            a = start[rr * nc + c0]
+            b = start[rr * nc + c1 + 1]
+            L = np.where(valid, b - a, 0).reshape(-1)
+            a = a.reshape(-1)
+            M = int(L.sum())
+            if M == 0:
+                continue
+            off = np.cumsum(L) - L
+            cand = np.repeat(a - off, L) + np.arange(M)
+            per_q = L.reshape(Q, nrow).sum(axis=1)
+            qid = np.repeat(np.arange(Q), per_q)
+            dist = np.hypot(sx[cand] - qx[qid], sy[cand] - qy[qid])
+            inr = dist < ub
+            val = np.where(inr, sz[cand] - profile_height(np.where(inr, dist, 0.0), R, r), -np.inf)
+            band = np.where(inr & (dist >= band0), sz[cand], -np.inf)
+            nz = np.nonzero(per_q)[0]
+            seg = (np.cumsum(per_q) - per_q)[nz]
+            cnt = per_q[nz]
+            ar = np.arange(M)
+
+            def best_of(vv):
+                """Per point (of nz): (ok, max, sorted-sample index of the nearest attaining it)."""
+                vmax = np.maximum.reduceat(vv, seg)
+                ok = np.isfinite(vmax)
+                tie = vv == np.repeat(np.where(ok, vmax, np.nan), cnt)
+                dd = np.where(tie, dist, np.inf)
+                dmin = np.minimum.reduceat(dd, seg)
+                pos = np.where(tie & (dd == np.repeat(dmin, cnt)), ar, M)
+                first = np.minimum.reduceat(pos, seg)
+                return ok, vmax, cand[np.minimum(first, M - 1)]
+
+            ok, vmax, cj = best_of(val)
+            gq = s0 + nz[ok]
+            jj = self._sorder[cj[ok]]
+            z[gq] = vmax[ok]
+            patch[gq], u[gq], w[gq] = self.pid[jj], self.us[jj], self.ws[jj]
+            if z2 is not None:
+                # the best sample of any other patch (seams: samples repeat on both sides)
+                pb = np.repeat(np.where(ok, self._spid[cj], -1), cnt)
+                ok2, vmax2, cj2 = best_of(np.where(self._spid[cand] != pb, val, -np.inf))
+                ok2 &= ok
+                gq = s0 + nz[ok2]
+                jj = self._sorder[cj2[ok2]]
+                z2[gq] = vmax2[ok2]
+                patch2[gq], u2[gq], w2[gq] = self.pid[jj], self.us[jj], self.ws[jj]
+            ok, vmax, cj = best_of(band)
+            gq = s0 + nz[ok]
+            jj = self._sorder[cj[ok]]
+            bz[gq] = vmax[ok]
+            bp[gq], bu[gq], bw[gq] = self.pid[jj], self.us[jj], self.ws[jj]
+            bt[gq] = np.arctan2(self.pts[jj, 1] - y[gq], self.pts[jj, 0] - x[gq])
+        return z, patch, u, w, bz, bp, bu, bw, bt, (z2, patch2, u2, w2)
+
+    # -- interior maximum: pattern search, then a safeguarded Newton iteration ---------------
+    def _fgh(self, cx, cy, d):
+        """Objective f = S_z - height(|S_xy - c|), its gradient and Hessian in (u, w) from
+        second-order surface derivatives ``d`` (f = -inf outside the tool's reach).
+
+        The profile is taken as a function of rho = |S_xy - c|^2, smooth at the axis."""
+        R, r = self.shape.radius, self.shape.corner
+        a = R - r
+        S, Su, Sw, Suu, Suw, Sww = d.S, d.Su, d.Sw, d.Suu, d.Suw, d.Sww
+        px, py = S[:, 0] - cx, S[:, 1] - cy
+        rho = px * px + py * py
+        ru = 2.0 * (px * Su[:, 0] + py * Su[:, 1])
+        rw = 2.0 * (px * Sw[:, 0] + py * Sw[:, 1])
+        ruu = 2.0 * (Su[:, 0] ** 2 + Su[:, 1] ** 2 + px * Suu[:, 0] + py * Suu[:, 1])
+        ruw = 2.0 * (Su[:, 0] * Sw[:, 0] + Su[:, 1] * Sw[:, 1] + px * Suw[:, 0] + py * Suw[:, 1])
+        rww = 2.0 * (Sw[:, 0] ** 2 + Sw[:, 1] ** 2 + px * Sww[:, 0] + py * Sww[:, 1])
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            if a <= 0.0:                                   # ball: h = R - sqrt(R^2 - rho)
+                sq = np.sqrt(np.maximum(R * R - rho, 0.0))
+                h = R - sq
+                h1 = 0.5 / sq                              # dh/drho
+                h2 = 0.25 / (sq * sq * sq)                 # d2h/drho2
+            else:                                          # flat bottom to a = R - r, torus
+                dd = np.sqrt(rho)
+                t = np.maximum(dd - a, 0.0)
+                sq = np.sqrt(np.maximum(r * r - t * t, 0.0))
+                on = t > 0
+                h = np.where(on, r - sq, 0.0)
+                g1 = t / sq                                # dh/dd
+                g2 = r * r / (sq * sq * sq)                # d2h/dd2
+                h1 = np.where(on, g1 / (2.0 * dd), 0.0)
+                h2 = np.where(on, g2 / (4.0 * rho) - g1 / (4.0 * rho * dd), 0.0)
+            f = np.where(rho > (R * (1 + 1e-12)) ** 2, -np.inf, S[:, 2] - h)
+            f = np.where(np.isfinite(f), f, -np.inf)
+            gu = Su[:, 2] - h1 * ru
+            gw = Sw[:, 2] - h1 * rw
+            huu = Suu[:, 2] - h2 * ru * ru - h1 * ruu
+            huw = Suw[:, 2] - h2 * ru * rw - h1 * ruw
+            hww = Sww[:, 2] - h2 * rw * rw - h1 * rww
+        return f, gu, gw, huu, huw, hww
+
+    def _pattern(self, cx, cy, patch, u, w, best, du, dw, rounds):
+        """Zoom search on (u, w): a 5 x 5 grid of half-width (du, dw) about the best point,
+        halved each round."""
+        du, dw = du.copy(), dw.copy()
         g = np.linspace(-1.0, 1.0, 5)
         G0, G1 = [a.reshape(-1) for a in np.meshgrid(g, g, indexing="ij")]
+        ar = np.arange(u.size)
         for _ in range(rounds):
             cu = np.clip(u[:, None] + G0[None, :] * du[:, None], 0.0, 1.0)
             cw = np.clip(w[:, None] + G1[None, :] * dw[:, None], 0.0, 1.0)
             pp = np.broadcast_to(patch[:, None], cu.shape)
             v = self._value(cx[:, None], cy[:, None], pp, cu, cw)
             j = np.argmax(v, axis=1)
-            ar = np.arange(u.size)
             vb = v[ar, j]
             imp = vb > best
             best = np.where(imp, vb, best)
@@ -266,6 +423,99 @@ class DropCutter:
             du *= 0.5
             dw *= 0.5
         return best, u, w
+
+    def _refine(self, cx, cy, patch, u, w, best, rounds: int = 4, newton: int = 12,
+                total: int = 18):
+        """Maximum of the objective about the sample (u, w) on its patch.
+
+        A zoom search (5 x 5 grid about the best point, from the sampling step, halved each
+        round) for ``rounds`` rounds picks the basin; a safeguarded Newton ascent (exact
+        second derivatives, active set on the parameter bounds, trust box; steps only accepted
+        where they raise the value) converges quadratically on the smooth maximum.  Points
+        where Newton has not settled after ``newton`` steps (maxima next to the tool's rim,
+        where the profile's slope grows without bound) continue the zoom search to ``total``
+        rounds in all, as a plain zoom search from the sample would."""
+        du = self.steps[patch, 0]
+        dw = self.steps[patch, 1]
+        best, u, w = self._pattern(cx, cy, patch, u, w, best, du, dw, rounds)
+        sc = 0.5 ** rounds
+        best, u, w, rest = self._newton(cx, cy, patch, u, w, best, 2 * sc * du, 2 * sc * dw, newton)
+        if rest.size and total > rounds:
+            best[rest], u[rest], w[rest] = self._pattern(
+                cx[rest], cy[rest], patch[rest], u[rest], w[rest], best[rest], sc * du[rest],
+                sc * dw[rest], total - rounds)
+        return best, u, w
+
+    def _newton(self, cx, cy, patch, u, w, best, tu, tw, iters):
+        """Safeguarded Newton ascent from (u, w) within a trust box (tu, tw): a step is taken
+        only where it raises the value; a rejected step halves the box below the step taken
+        (so the next is half as long), an accepted one lets the box grow back.
+
+        Returns (best, u, w, rest): ``rest`` the points that have not settled (still moving
+        after ``iters`` steps, or stopped with a collapsed box)."""
+        u, w, best = u.copy(), w.copy(), best.copy()
+        act = np.nonzero(np.isfinite(best))[0]
+        if act.size == 0 or iters <= 0:
+            return best, u, w, act
+        d = self._eval(patch[act], u[act], w[act], order=2)
+        self.evaluations += act.size
+        F = list(self._fgh(cx[act], cy[act], d))
+        tu, tw = tu[act].copy(), tw[act].copy()
+        tu0, tw0 = tu.copy(), tw.copy()
+        pinned = []
+        for _ in range(iters):
+            f, gu, gw, huu, huw, hww = F
+            uu, ww = u[act], w[act]
+            with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+                det = huu * hww - huw * huw
+                nd = (huu < 0) & (det > 0)                 # negative definite: Newton step
+                su = np.where(nd, -(hww * gu - huw * gw) / det, 0.0)
+                sw = np.where(nd, -(huu * gw - huw * gu) / det, 0.0)
+                gn = np.hypot(gu * tu, gw * tw)            # otherwise the (box-scaled) gradient
+                gn = np.where(gn > 0, gn, 1.0)
+                su = np.where(nd, su, tu * tu * gu / gn)
+                sw = np.where(nd, sw, tw * tw * gw / gn)
+                # active bounds: a variable at its bound with the ascent pointing out stays,
+                # the other takes its 1-D Newton (or gradient) step
+                fu = ((uu <= 0.0) & (gu <= 0)) | ((uu >= 1.0) & (gu >= 0))
+                fw = ((ww <= 0.0) & (gw <= 0)) | ((ww >= 1.0) & (gw >= 0))
+                s1w = np.where(hww < 0, -gw / hww, tw * np.sign(gw))
+                s1u = np.where(huu < 0, -gu / huu, tu * np.sign(gu))
+                su, sw = (np.where(fu, 0.0, np.where(fw, s1u, su)),
+                          np.where(fw, 0.0, np.where(fu, s1w, sw)))
+                newt = np.where(fu, hww < 0, np.where(fw, huu < 0, nd))
+                su = np.where(np.isfinite(su), su, 0.0)
+                sw = np.where(np.isfinite(sw), sw, 0.0)
+                # settled: a full Newton step below 1e-9 (the value is then within ~1e-15 of
+                # the local maximum), or a corner with the ascent pointing out
+                done = (newt & (np.maximum(np.abs(su), np.abs(sw)) < 1e-9)) | (fu & fw)
+                sc = np.minimum(1.0, np.minimum(tu / np.maximum(np.abs(su), 1e-300),
+                                                tw / np.maximum(np.abs(sw), 1e-300)))
+            cu = np.clip(uu + su * sc, 0.0, 1.0)
+            cw = np.clip(ww + sw * sc, 0.0, 1.0)
+            stu, stw = np.abs(cu - uu), np.abs(cw - ww)
+            keep = ((stu > 1e-13) | (stw > 1e-13)) & ~done
+            # a point that stops with its trust box collapsed is pinned (its steps kept leaving
+            # the tool's reach or failing), not converged
+            pin = ~keep & ~done & ((tu < 1e-6 * tu0) | (tw < 1e-6 * tw0))
+            pinned.append(act[pin])
+            if not np.any(keep):
+                return best, u, w, np.concatenate(pinned)
+            act, cu, cw, stu, stw = act[keep], cu[keep], cw[keep], stu[keep], stw[keep]
+            tu, tw, tu0, tw0 = tu[keep], tw[keep], tu0[keep], tw0[keep]
+            F = [x[keep] for x in F]
+            d = self._eval(patch[act], cu, cw, order=2)
+            self.evaluations += act.size
+            Fc = self._fgh(cx[act], cy[act], d)
+            acc = Fc[0] > np.maximum(F[0], best[act])
+            ia = act[acc]
+            u[ia], w[ia], best[ia] = cu[acc], cw[acc], Fc[0][acc]
+            F = [np.where(acc, c, o) for c, o in zip(Fc, F)]
+            shrink = 0.5 * np.maximum(stu / tu, stw / tw)
+            g = np.where(acc, 2.0, shrink)
+            tu = np.minimum(tu * g, tu0)
+            tw = np.minimum(tw * g, tw0)
+        return best, u, w, np.concatenate(pinned + [act])
 
     def _invert(self, patch, u, w, tx, ty, iters: int = 4):
         """Newton solve S_xy(u, w) = (tx, ty) on the given patches from (u, w).
@@ -295,13 +545,17 @@ class DropCutter:
             w = np.clip(w - dw, 0.0, 1.0)
         return u, w, z, done
 
-    def _rim(self, cx, cy, patch, u, w, t, rounds: int = 12, k: int = 9):
-        """Highest surface point on the circle |p_xy - c| = R (zoom search on the angle)."""
+    def _rim(self, cx, cy, patch, u, w, t, rounds: int = 3, k: int = 9, newton: int = 8):
+        """Highest surface point on the circle |p_xy - c| = R: a zoom search on the angle for
+        ``rounds`` rounds (it picks the basin), then a safeguarded Newton iteration on the angle
+        (z'(t) = 0 from second-order derivatives along the circle; steps only accepted where
+        they raise z)."""
         R = self.shape.radius
         half = np.full(cx.size, 3.0 * self.spacing / R)
         best = np.full(cx.size, -np.inf)
-        g = np.linspace(-1.0, 1.0, k)
+        g = np.linspace(-1.0, 1.0, k) if k > 1 else np.zeros(1)
         P = np.broadcast_to(patch[:, None], (cx.size, k))
+        ar = np.arange(cx.size)
         for it in range(rounds):
             tt = t[:, None] + g[None, :] * half[:, None]
             uu = np.broadcast_to(u[:, None], tt.shape)
@@ -309,7 +563,6 @@ class DropCutter:
             cu, cw, cz, ok = self._invert(P, uu, ww, cx[:, None] + R * np.cos(tt),
                                           cy[:, None] + R * np.sin(tt), iters=6 if it == 0 else 3)
             j = np.argmax(cz, axis=1)
-            ar = np.arange(cx.size)
             zb = cz[ar, j]
             imp = zb > best
             best = np.where(imp, zb, best)
@@ -317,6 +570,76 @@ class DropCutter:
             u = np.where(imp, cu[ar, j], u)
             w = np.where(imp, cw[ar, j], w)
             half = half * 0.4
+        # Newton on the angle
+        act = np.nonzero(np.isfinite(best))[0]
+        tau = half[act] * 2.5
+        for _ in range(newton):
+            if act.size == 0:
+                break
+            d = self._eval(patch[act], u[act], w[act], order=2)
+            self.evaluations += act.size
+            ta = t[act]
+            qx, qy = -R * np.sin(ta), R * np.cos(ta)           # d target / dt
+            a, b, c, e = d.Su[:, 0], d.Sw[:, 0], d.Su[:, 1], d.Sw[:, 1]
+            with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+                det = a * e - b * c
+                vu = (e * qx - b * qy) / det                  # d(u, w)/dt
+                vw = (-c * qx + a * qy) / det
+                z1 = d.Su[:, 2] * vu + d.Sw[:, 2] * vw
+                Q = d.Suu * (vu * vu)[:, None] + 2.0 * d.Suw * (vu * vw)[:, None] + d.Sww * (vw * vw)[:, None]
+                rx, ry = -qy - Q[:, 0], qx - Q[:, 1]          # -R e(t) - Q_xy
+                au = (e * rx - b * ry) / det                  # d2(u, w)/dt2
+                aw = (-c * rx + a * ry) / det
+                z2 = Q[:, 2] + d.Su[:, 2] * au + d.Sw[:, 2] * aw
+                st = np.where(z2 < 0, -z1 / z2, tau * np.sign(z1))
+                st = np.clip(np.where(np.isfinite(st), st, 0.0), -tau, tau)
+                pu = u[act] + vu * st + 0.5 * au * st * st
+                pw = w[act] + vw * st + 0.5 * aw * st * st
+            pu = np.clip(np.where(np.isfinite(pu), pu, u[act]), 0.0, 1.0)
+            pw = np.clip(np.where(np.isfinite(pw), pw, w[act]), 0.0, 1.0)
+            keep = (st != 0) & (tau > 1e-15)
+            if not np.any(keep):
+                break
+            act, st, pu, pw, tau = act[keep], st[keep], pu[keep], pw[keep], tau[keep]
+            tn = t[act] + st
+            cu, cw, cz, ok = self._invert(patch[act], pu, pw, cx[act] + R * np.cos(tn),
+                                          cy[act] + R * np.sin(tn), iters=3)
+            acc = ok & (cz > best[act])
+            ia = act[acc]
+            best[ia], t[ia], u[ia], w[ia] = cz[acc], tn[acc], cu[acc], cw[acc]
+            tau = np.where(acc, tau, 0.25 * tau)
+        # where the circle leaves the patch the maximum is its crossing with the patch edge:
+        # solve |S_xy - c| = R along the two nearest edges (any solution is a point on the rim,
+        # kept only if higher)
+        ok = np.isfinite(best)
+        for fix_u in (True, False):
+            if not np.any(ok):
+                break
+            ia = np.nonzero(ok)[0]
+            uu = np.round(u[ia]) if fix_u else u[ia].copy()
+            ww = w[ia].copy() if fix_u else np.round(w[ia])
+            v = ww if fix_u else uu
+            zc = np.full(ia.size, -np.inf)
+            for _ in range(6):
+                d = self._eval(patch[ia], uu, ww, order=1)
+                self.evaluations += ia.size
+                px, py = d.S[:, 0] - cx[ia], d.S[:, 1] - cy[ia]
+                T = d.Sw if fix_u else d.Su
+                gfun = px * px + py * py - R * R
+                on = np.abs(np.sqrt(px * px + py * py) - R) < 1e-10 + 1e-13 * R
+                zc = np.where(on, d.S[:, 2], zc)
+                dg = 2.0 * (px * T[:, 0] + py * T[:, 1])
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    st = np.where(on, 0.0, np.clip(gfun / dg, -0.25, 0.25))
+                st = np.where(np.isfinite(st), st, 0.0)
+                v = np.clip(v - st, 0.0, 1.0)
+                if fix_u:
+                    ww = v
+                else:
+                    uu = v
+            acc = zc > best[ia]
+            ib = ia[acc]
+            best[ib], u[ib], w[ib] = zc[acc], uu[acc], ww[acc]
         return best, u, w
 
     def normals(self, res: DropResult) -> np.ndarray:
