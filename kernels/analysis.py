@@ -192,6 +192,214 @@ def _build(zdt):
     return interp
 
 
+def _build_stats():
+    ti = _S._ti
+    # Taichi compiles with fast math: comparisons cannot be trusted to see NaN or inf, so
+    # these kernels classify values by their bits (integer operations)
+    ABS = 0x7FFFFFFFFFFFFFFF
+    EXP = 0x7FF0000000000000
+
+    @ti.func
+    def finite(x):
+        return (ti.bit_cast(x, ti.u64) & ti.u64(ABS)) < ti.u64(EXP)
+
+    @ti.func
+    def isnan(x):
+        return (ti.bit_cast(x, ti.u64) & ti.u64(ABS)) > ti.u64(EXP)
+
+    @ti.kernel
+    def row_stats(a: ti.types.ndarray(dtype=ti.f64, ndim=2),
+                  b: ti.types.ndarray(dtype=ti.f64, ndim=2),
+                  out: ti.types.ndarray(dtype=ti.f64, ndim=2)):
+        """Per row of a and b: count, sum, sum of squares, max, min of the finite values
+        (max/min 0 for a row with none: the count says so)."""
+        for j in range(a.shape[0]):
+            na = 0
+            sa = ti.cast(0.0, ti.f64)
+            qa = ti.cast(0.0, ti.f64)
+            ha = ti.cast(0.0, ti.f64)
+            la = ti.cast(0.0, ti.f64)
+            nb = 0
+            sb = ti.cast(0.0, ti.f64)
+            qb = ti.cast(0.0, ti.f64)
+            hb = ti.cast(0.0, ti.f64)
+            lb = ti.cast(0.0, ti.f64)
+            for i in range(a.shape[1]):
+                x = a[j, i]
+                if finite(x):
+                    if na == 0:
+                        ha = x
+                        la = x
+                    na += 1
+                    sa += x
+                    qa += x * x
+                    ha = ti.max(ha, x)
+                    la = ti.min(la, x)
+                y = b[j, i]
+                if finite(y):
+                    if nb == 0:
+                        hb = y
+                        lb = y
+                    nb += 1
+                    sb += y
+                    qb += y * y
+                    hb = ti.max(hb, y)
+                    lb = ti.min(lb, y)
+            out[j, 0] = ti.cast(na, ti.f64)
+            out[j, 1] = sa
+            out[j, 2] = qa
+            out[j, 3] = ha
+            out[j, 4] = la
+            out[j, 5] = ti.cast(nb, ti.f64)
+            out[j, 6] = sb
+            out[j, 7] = qb
+            out[j, 8] = hb
+            out[j, 9] = lb
+
+    @ti.kernel
+    def scallop_rows(nd: ti.types.ndarray(dtype=ti.f64, ndim=2),
+                     inside: ti.types.ndarray(dtype=ti.u8, ndim=2),
+                     mv: ti.types.ndarray(dtype=ti.i32, ndim=2),
+                     lut: ti.types.ndarray(dtype=ti.u8, ndim=1),
+                     smap: ti.types.ndarray(dtype=ti.f64, ndim=2),
+                     region: ti.types.ndarray(dtype=ti.u8, ndim=2),
+                     out: ti.types.ndarray(dtype=ti.f64, ndim=2),
+                     arg: ti.types.ndarray(dtype=ti.i32, ndim=1)):
+        """region = inside & lut[move] (index -1 -> the last entry); smap = max(nd, 0) in the
+        region (NaN counts as 0), NaN outside; per row: count, sum, sum of squares, max and
+        the first column of the max (-1 for an empty row)."""
+        nan = ti.bit_cast(ti.u64(0x7FF8000000000000), ti.f64)
+        nl = lut.shape[0]
+        for j in range(nd.shape[0]):
+            n = 0
+            s1 = ti.cast(0.0, ti.f64)
+            s2 = ti.cast(0.0, ti.f64)
+            best = ti.cast(0.0, ti.f64)
+            bi = -1
+            for i in range(nd.shape[1]):
+                m = mv[j, i]
+                if m < 0:
+                    m = nl - 1
+                if inside[j, i] != 0 and lut[m] != 0:
+                    x = nd[j, i]
+                    v = ti.cast(0.0, ti.f64)
+                    if not isnan(x) and x > 0:     # fmax(x, 0): NaN -> 0
+                        v = x
+                    smap[j, i] = v
+                    region[j, i] = ti.u8(1)
+                    n += 1
+                    s1 += v
+                    s2 += v * v
+                    if bi < 0 or v > best:
+                        best = v
+                        bi = i
+                else:
+                    smap[j, i] = nan
+                    region[j, i] = ti.u8(0)
+            out[j, 0] = ti.cast(n, ti.f64)
+            out[j, 1] = s1
+            out[j, 2] = s2
+            out[j, 3] = best
+            arg[j] = bi
+
+    @ti.kernel
+    def block_extreme(a: ti.types.ndarray(dtype=ti.f64, ndim=2),
+                      wh: ti.types.ndarray(dtype=ti.u8, ndim=2),
+                      use_wh: ti.i32, s: ti.i32,
+                      red: ti.types.ndarray(dtype=ti.f64, ndim=2)):
+        """red[p, q] = the value of largest magnitude among the non-NaN values of the s x s
+        block (p, q) of a (only where wh != 0 when use_wh): the block's min if |min| > |max|,
+        else its max; NaN for a block with none."""
+        nan = ti.bit_cast(ti.u64(0x7FF8000000000000), ti.f64)
+        for p, q in ti.ndrange(red.shape[0], red.shape[1]):
+            hi = ti.cast(0.0, ti.f64)
+            lo = ti.cast(0.0, ti.f64)
+            got = 0
+            for u in range(s):
+                for w in range(s):
+                    j = p * s + u
+                    i = q * s + w
+                    x = a[j, i]
+                    if not isnan(x) and (use_wh == 0 or wh[j, i] != 0):
+                        if got == 0:
+                            hi = x
+                            lo = x
+                            got = 1
+                        hi = ti.max(hi, x)
+                        lo = ti.min(lo, x)
+            r = nan
+            if got != 0:
+                r = hi
+                if ti.abs(lo) > ti.abs(hi):
+                    r = lo
+            red[p, q] = r
+
+    return {"row_stats": row_stats, "scallop_rows": scallop_rows,
+            "block_extreme": block_extreme}
+
+
+def _stats_kernels():
+    _S.init(_S._state.get("requested") or "cpu")
+    ks = _k.get("stats")
+    if ks is None:
+        ks = _k["stats"] = _build_stats()
+    return ks
+
+
+def _first_call(name, fn, *args):
+    key = "called_" + name
+    t0 = time.perf_counter()
+    fn(*args)
+    if key not in _k:   # the first call compiles (or loads from Taichi's offline cache)
+        _k[key] = True
+        _timing["compile_s"] += time.perf_counter() - t0
+
+
+def row_stats(a, b):
+    """(ny, 10) per-row count, sum, sum of squares, max, min of the finite values of the
+    (ny, nx) float64 maps a and b (columns 0-4: a, 5-9: b; max/min 0 in a row with none).
+    Rows in parallel."""
+    ks = _stats_kernels()
+    a = np.ascontiguousarray(a, np.float64)
+    b = np.ascontiguousarray(b, np.float64)
+    out = np.empty((a.shape[0], 10))
+    _first_call("row_stats", ks["row_stats"], a, b, out)
+    return out
+
+
+def scallop_rows(nd, inside, move_map, feed_lut):
+    """(smap, region, rows (ny, 4): count, sum, sum of squares, max; first argmax per row)
+    -- see the kernel's docstring.  ``feed_lut`` is bool per move plus one last entry for
+    index -1."""
+    ks = _stats_kernels()
+    nd = np.ascontiguousarray(nd, np.float64)
+    ny, nx = nd.shape
+    ins = np.ascontiguousarray(inside, bool).view(np.uint8)
+    mv = np.ascontiguousarray(move_map, np.int32)
+    lut = np.ascontiguousarray(feed_lut, bool).view(np.uint8)
+    smap = np.empty((ny, nx))
+    region = np.empty((ny, nx), np.uint8)
+    rows = np.empty((ny, 4))
+    arg = np.empty(ny, np.int32)
+    _first_call("scallop_rows", ks["scallop_rows"], nd, ins, mv, lut, smap, region, rows, arg)
+    return smap, region.view(bool), rows, arg
+
+
+def block_extreme(a, s, where=None):
+    """(ny // s, nx // s) block values of largest magnitude of map ``a`` (see the kernel),
+    blocks in parallel; ``where`` (bool map): values outside count as NaN."""
+    ks = _stats_kernels()
+    a = np.ascontiguousarray(a, np.float64)
+    ny, nx = a.shape
+    red = np.empty((ny // s, nx // s))
+    if where is None:
+        wh, use = np.zeros((1, 1), np.uint8), 0
+    else:
+        wh, use = np.ascontiguousarray(where, bool).view(np.uint8), 1
+    _first_call("block_extreme", ks["block_extreme"], a, wh, use, int(s), red)
+    return red
+
+
 def interp_deviation(X0, X1, X2, W, z, valid_cell, c, h, out_dz, out_v, out_n, out_nz,
                      Zc=None):
     """See the module docstring.  Outputs are (ny, nx) float64 C-contiguous arrays.

@@ -246,8 +246,47 @@ def _stats(a: np.ndarray) -> dict:
             "rms": float(np.sqrt(s2 / n))}
 
 
-def deviation_stats(maps: DeviationMaps) -> tuple[dict, dict]:
-    """(vertical, normal) statistics: max_excess, max_gouge (positive depth), mean, rms in mm."""
+# maps at least this large are reduced by the row-parallel Taichi kernels of kernels.analysis
+# (one pass over both maps, two threads); smaller ones by NumPy (no kernel load)
+KERNEL_STATS_NODES = 1_000_000
+
+
+def _kernel_ok(*maps, min_nodes=None) -> bool:
+    if min_nodes is None:
+        min_nodes = KERNEL_STATS_NODES
+    if any(np.ndim(a) != 2 or np.asarray(a).dtype != np.float64 for a in maps):
+        return False
+    if maps[0].size < min_nodes:
+        return False
+    try:
+        from kernels import analysis as KA
+        return KA.available()
+    except Exception:  # noqa: BLE001 - NumPy otherwise
+        return False
+
+
+def _stats_rows(r) -> dict:
+    """:func:`_stats` from per-row (count, sum, sum of squares, max, min)."""
+    n = float(r[:, 0].sum())
+    if n == 0:
+        return {"max_excess": None, "max_gouge": None, "mean": None, "rms": None}
+    s1, s2 = float(r[:, 1].sum()), float(r[:, 2].sum())
+    some = r[:, 0] > 0
+    hi, lo = float(r[some, 3].max()), float(r[some, 4].min())
+    return {"max_excess": float(max(hi, 0.0)), "max_gouge": float(max(-lo, 0.0)),
+            "mean": s1 / n, "rms": float(np.sqrt(s2 / n))}
+
+
+def deviation_stats(maps: DeviationMaps, min_kernel_nodes=None) -> tuple[dict, dict]:
+    """(vertical, normal) statistics: max_excess, max_gouge (positive depth), mean, rms in mm.
+
+    Large maps go through one row-parallel kernel pass (``kernels.analysis.row_stats``): the
+    same maxima and minima; sums per row, then over rows (the mean and rms differ from the
+    NumPy path's blocked pairwise sums by rounding only, ~1e-16 relative)."""
+    if _kernel_ok(maps.vertical, maps.normal, min_nodes=min_kernel_nodes):
+        from kernels import analysis as KA
+        r = KA.row_stats(maps.vertical, maps.normal)
+        return _stats_rows(r[:, :5]), _stats_rows(r[:, 5:])
     return _stats(maps.vertical), _stats(maps.normal)
 
 
@@ -268,9 +307,13 @@ def find_gouges(maps: DeviationMaps, move_map, moves, x0, y0, dx,
                 tolerance: float = 1e-3) -> GougeResult:
     """Gouge map (normal deviation below ``-tolerance``) and the worst gouge with its line."""
     dev = maps.normal
-    with np.errstate(invalid="ignore"):
-        mask = np.isfinite(dev) & (dev < -tolerance)
-    cells = int(mask.sum())
+    lo = np.fmin.reduce(dev, axis=None) if dev.size else np.nan   # one pass, no temporary
+    if not (lo < -tolerance):      # no gouge (or no finite value): the mask is empty
+        mask = np.zeros(dev.shape, bool)
+    else:
+        with np.errstate(invalid="ignore"):
+            mask = np.isfinite(dev) & (dev < -tolerance)
+    cells = int(mask.sum()) if lo < -tolerance else 0
     worst = None
     lines: list = []
     if cells:

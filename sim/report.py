@@ -26,6 +26,13 @@ def _reduce(data, mask=None, max_nodes: int = MAX_IMAGE_NODES, where=None):
             data = np.where(where, data, np.nan)
         return data, mask, 1
     my, mx = (ny // s) * s, (nx // s) * s
+    m = None
+    if mask is not None:
+        m = mask[:my, :mx].reshape(my // s, s, mx // s, s).any(axis=(1, 3))
+    from sim.deviation import _kernel_ok
+    if _kernel_ok(data):       # large float64 maps: one parallel pass, the same values
+        from kernels import analysis as KA
+        return KA.block_extreme(data, s, where), m, s
     red = np.empty((my // s, mx // s))
     # blocks of whole reduction rows, about 2^20 values each
     step = max(1, (1 << 20) // max(s * mx, 1))
@@ -41,9 +48,6 @@ def _reduce(data, mask=None, max_nodes: int = MAX_IMAGE_NODES, where=None):
         lo = np.fmin.reduce(np.fmin.reduce(rows, axis=1).reshape(b1 - b0, mx // s, s), axis=2)
         with np.errstate(invalid="ignore"):
             red[b0:b1] = np.where(np.abs(lo) > np.abs(hi), lo, hi)
-    m = None
-    if mask is not None:
-        m = mask[:my, :mx].reshape(my // s, s, mx // s, s).any(axis=(1, 3))
     return red, m, s
 
 
@@ -125,7 +129,8 @@ def deviation_image_job(path, dev_maps, gouges, grid, vstats) -> dict:
              f"max gouge {_fmt_um(vstats['max_gouge'])}"
              + (f", {gouges.cells} gouge cells" if gouges is not None and gouges.cells else ""))
     return map_image_job(path, dev_maps.vertical, grid["x0"], grid["y0"], grid["dx"], title,
-                         gouge_mask=None if gouges is None else gouges.mask,
+                         gouge_mask=None if gouges is None or not gouges.cells
+                         else gouges.mask,
                          worst=None if gouges is None else gouges.worst)
 
 
@@ -137,7 +142,8 @@ def scallop_image_job(path, dev_maps, scallop, gouges, grid) -> dict:
         pts = [(scallop.max_xy[0], scallop.max_xy[1], f"max scallop {_fmt_um(scallop.max)}")]
     return map_image_job(path, dev_maps.normal, grid["x0"], grid["y0"], grid["dx"], title,
                          label="normal deviation [µm]",
-                         gouge_mask=None if gouges is None else (gouges.mask & scallop.region),
+                         gouge_mask=None if gouges is None or not gouges.cells
+                         else (gouges.mask & scallop.region),
                          worst=None, extra_points=pts, where=scallop.region)
 
 

@@ -318,6 +318,7 @@ class ScallopResult:
     p99: float | None
     crests: int
     margin_mm: float
+    region_nodes: int | None = None   # region.sum(), when known
 
     def to_json(self) -> dict:
         return {"max": self.max, "p99": self.p99, "mean": self.mean, "rms": self.rms,
@@ -325,7 +326,8 @@ class ScallopResult:
                 {"x": self.max_xy[0], "y": self.max_xy[1]},
                 "max_nodes_only": self.max_nodes, "max_moves": list(self.max_moves), "crest_points": self.crests,
                 "margin_mm": self.margin_mm,
-                "region_nodes": int(self.region.sum()),
+                "region_nodes": int(self.region.sum() if self.region_nodes is None
+                                    else self.region_nodes),
                 "method": "normal deviation at nodes + crests reconstructed between nodes "
                           "from the two neighbouring moves' exact envelopes"}
 
@@ -385,24 +387,44 @@ CREST_SPACING_MM = 0.04   # along-crest sampling of the crest reconstruction on 
 
 def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
                     geom: MoveGeometry | None, margin_mm: float = 0.0,
-                    crests: bool = True, crest_spacing_mm: float = CREST_SPACING_MM
-                    ) -> ScallopResult:
-    """Scallop map and statistics (mm) from deviation maps and provenance."""
+                    crests: bool = True, crest_spacing_mm: float = CREST_SPACING_MM,
+                    min_kernel_nodes=None) -> ScallopResult:
+    """Scallop map and statistics (mm) from deviation maps and provenance (maps of at least
+    ``min_kernel_nodes`` nodes, default ``sim.deviation.KERNEL_STATS_NODES``, in one
+    row-parallel kernel pass; the same values, sums rounded in another order)."""
     from sim.deviation import signed_distance_points
 
-    region = finished_region(dev_maps.inside, move_map, moves["kind"], margin_mm, dx)
+    from sim.deviation import _kernel_ok
     nd = dev_maps.normal
-    # positive part of the normal deviation in the region (NaN counts as 0 there)
-    smap = np.fmax(nd, 0.0)
-    np.copyto(smap, np.nan, where=~region)
-    n_reg, s1, s2 = _sums(smap)
+    if _kernel_ok(nd, min_nodes=min_kernel_nodes) and np.shape(move_map) == nd.shape:
+        # one row-parallel pass: region, scallop map, sums and the first maximum per row
+        from kernels import analysis as KA
+        if margin_mm and margin_mm > 0:
+            region = finished_region(dev_maps.inside, move_map, moves["kind"], margin_mm, dx)
+            inside, lut = region, np.ones(len(moves) + 1, bool)
+        else:
+            inside, lut = dev_maps.inside, np.append(np.asarray(moves["kind"]) != 0, False)
+        smap, region, rows, arg = KA.scallop_rows(nd, inside, move_map, lut)
+        n_reg = int(rows[:, 0].sum())
+        s1, s2 = float(rows[:, 1].sum()), float(rows[:, 2].sum())
+        if n_reg:
+            rmax = rows[:, 3]
+            jk = int(np.flatnonzero(rmax == rmax.max())[0])
+            ik = int(arg[jk])
+    else:
+        region = finished_region(dev_maps.inside, move_map, moves["kind"], margin_mm, dx)
+        # positive part of the normal deviation in the region (NaN counts as 0 there)
+        smap = np.fmax(nd, 0.0)
+        np.copyto(smap, np.nan, where=~region)
+        n_reg, s1, s2 = _sums(smap)
+        if n_reg:
+            # first largest node in C order (smap is NaN exactly outside the region)
+            from sim.deviation import nan_argext
+            kf = nan_argext(smap, largest=True)
+            jk, ik = np.unravel_index(kf, smap.shape)
     if n_reg == 0:
         return ScallopResult(smap, region, None, None, None, (), None, None, None, 0,
-                             float(margin_mm))
-    # first largest node in C order (smap is NaN exactly outside the region)
-    from sim.deviation import nan_argext
-    kf = nan_argext(smap, largest=True)
-    jk, ik = np.unravel_index(kf, smap.shape)
+                             float(margin_mm), 0)
     best = float(smap[jk, ik])
     best_xy = (float(x0 + ik * dx), float(y0 + jk * dx))
     node_max = best
@@ -436,4 +458,4 @@ def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
                         best_moves = (int(c.move_a[cand][kc]), int(c.move_b[cand][kc]))
     return ScallopResult(smap, region, best, best_xy, node_max, best_moves, s1 / n_reg,
                          float(np.sqrt(s2 / n_reg)), p99,
-                         ncrest, float(margin_mm))
+                         ncrest, float(margin_mm), n_reg)

@@ -111,3 +111,42 @@ def test_fast_path_matches_exact():
     both = ok & np.isfinite(fast.vertical[jj, ii].ravel())
     assert np.max(np.abs(fast.design_z[jj, ii].ravel()[both] - zref[both])) < 1e-7
     assert np.max(np.abs(fast.normal[jj, ii].ravel()[both] - d[both])) < 1e-6
+
+
+def test_kernel_stats_match_numpy():
+    """Row-parallel kernel statistics (large maps) == the NumPy path: same extremes, sums to
+    rounding; the scallop pass gives the same region, map, first maximum and sums."""
+    from sim.deviation import DeviationMaps, _stats, deviation_stats
+    from sim.scallop import analyse_scallop
+    rng = np.random.default_rng(5)
+    ny, nx = 61, 77
+    v = rng.normal(0.0, 0.01, (ny, nx))
+    n = v * 0.9
+    ins = rng.random((ny, nx)) > 0.02
+    ins[:8, :9] = False
+    v[~ins] = np.nan
+    n[~ins] = np.nan
+    n[3, 4] = np.nan            # inside, NaN normal: counts as 0 in the scallop region
+    ins[3, 4] = True
+    n[10, 10] = n[10, 20] = np.nanmax(n) + 0.01   # tie: the first in C order wins
+    maps = DeviationMaps(v * 0, v, n, ins, v * 0 + 1)
+    kv, kn = deviation_stats(maps, min_kernel_nodes=0)
+    for k, ref in zip((kv, kn), (_stats(v), _stats(n))):
+        assert k["max_excess"] == ref["max_excess"] and k["max_gouge"] == ref["max_gouge"]
+        assert k["mean"] == pytest.approx(ref["mean"], rel=1e-12, abs=1e-18)
+        assert k["rms"] == pytest.approx(ref["rms"], rel=1e-12)
+    mv = np.repeat((np.arange(ny) // 9 % 4)[:, None], nx, axis=1).astype(np.int32)
+    mv[40:45, 30:50] = -1
+    moves = np.zeros(4, [("kind", "i1"), ("line", "i4")])
+    moves["kind"] = [0, 1, 1, 2]
+    for margin in (0.0, 0.02):
+        a = analyse_scallop(maps, mv, moves, 0.0, 0.0, 0.01, None, None, None,
+                            margin_mm=margin, crests=False, min_kernel_nodes=0)
+        b = analyse_scallop(maps, mv, moves, 0.0, 0.0, 0.01, None, None, None,
+                            margin_mm=margin, crests=False, min_kernel_nodes=10 ** 12)
+        assert a.region.sum() > 500 and np.array_equal(a.region, b.region)
+        assert np.array_equal(a.map, b.map, equal_nan=True)
+        assert (a.max, a.max_xy, a.max_moves, a.p99) == (b.max, b.max_xy, b.max_moves, b.p99)
+        assert a.mean == pytest.approx(b.mean, rel=1e-12)
+        assert a.rms == pytest.approx(b.rms, rel=1e-12)
+        assert a.to_json() == {**b.to_json(), "mean": a.mean, "rms": a.rms}
