@@ -54,11 +54,13 @@ import math
 import os
 import sys
 import time
+import types
 
 import numpy as np
 
 VERTICAL_EPS = 1e-9   # mm: shorter xy extent -> vertical segment (tool axis fixed)
 CHUNK = 64            # nodes per row chunk of the culling maxima
+GROUP = 64            # segments per group of the ball/flat chunk loop
 BAND = 4              # rows per band of the segment lists
 BATCH = 16384         # segments per kernel launch
 
@@ -269,7 +271,75 @@ def _build(real_name: str):
             mv[j, i] = mid
         return r
 
-    @ti.kernel
+    @ti.func
+    def row_interval(segf: ti.template(), segi: ti.template(), s, j, dx, R, R2t, cbeg, cend):
+        """Node interval [i0, i1] of row j inside segment s's reach (stadium chord), clipped
+        to [cbeg, cend] (empty: i0 > i1)."""
+        ic = segi[s, 0]
+        jc = segi[s, 1]
+        fx = segf[s, 0]
+        fy = segf[s, 1]
+        ex = segf[s, 2]
+        ey = segf[s, 3]
+        L = segf[s, 4]
+        yl = ti.cast(j - jc, real) * dx - fy
+        xa = ti.cast(big, real)
+        xb = ti.cast(-big, real)
+        if yl * yl <= R2t:
+            c0 = ti.sqrt(ti.max(R2t - yl * yl, 0.0))
+            xa = ti.min(xa, -c0)
+            xb = ti.max(xb, c0)
+        y1l = yl - L * ey
+        x1l = L * ex
+        if y1l * y1l <= R2t:
+            c1 = ti.sqrt(ti.max(R2t - y1l * y1l, 0.0))
+            xa = ti.min(xa, x1l - c1)
+            xb = ti.max(xb, x1l + c1)
+        if L > 0:
+            blo = ti.cast(-big, real)
+            bhi = ti.cast(big, real)
+            if ti.abs(ex) > 1e-12:
+                a1 = (-yl * ey) / ex
+                a2 = (L - yl * ey) / ex
+                blo = ti.max(blo, ti.min(a1, a2))
+                bhi = ti.min(bhi, ti.max(a1, a2))
+            elif yl * ey < 0 or yl * ey > L:
+                blo = ti.cast(big, real)
+            if ti.abs(ey) > 1e-12:
+                b1 = (yl * ex - R) / ey
+                b2 = (yl * ex + R) / ey
+                blo = ti.max(blo, ti.min(b1, b2))
+                bhi = ti.min(bhi, ti.max(b1, b2))
+            elif ti.abs(yl * ex) > R:
+                blo = ti.cast(big, real)
+            if blo <= bhi:
+                xa = ti.min(xa, blo)
+                xb = ti.max(xb, bhi)
+        i0 = 1
+        i1 = 0
+        if xa <= xb:
+            i0 = ti.max(cbeg, ic + ti.cast(ti.ceil((xa + fx) / dx - 1e-3), ti.i32))
+            i1 = ti.min(cend, ic + ti.cast(ti.floor((xb + fx) / dx + 1e-3), ti.i32))
+        return ti.Vector([i0, i1], dt=ti.i32)
+
+    @ti.func
+    def chunk_bound(kind: ti.template(), ca, cb, ic, fx, dx, L, ex, gyr, z0, R, R2, a, rc, rc2):
+        """Lower bound of the segment's envelope over nodes ca..cb of the row: lowest tip z
+        + the tool's height at the least xy distance between the nodes and the segment
+        (bounding boxes), less a few ulps (the bound and the values round differently)."""
+        xca = ti.cast(ca - ic, real) * dx - fx
+        xcb = ti.cast(cb - ic, real) * dx - fx
+        gxc = ti.max(0.0, ti.max(ti.min(0.0, L * ex) - xcb, xca - ti.max(0.0, L * ex)))
+        dd2 = gxc * gxc + gyr * gyr
+        lb = z0
+        if ti.static(kind == 0):
+            lb = z0 + R - ti.sqrt(ti.max(R2 - dd2, 0.0))
+        elif ti.static(kind == 2):
+            ee = ti.sqrt(dd2) - a
+            if ee > 0:
+                lb = z0 + rc - ti.sqrt(ti.max(rc2 - ee * ee, 0.0))
+        return lb - ti.cast(lb_eps, real) * (ti.abs(z0) + R)
+
     def sweep(z: ti.template(), mv: ti.template(),
               rowmax: ti.types.ndarray(dtype=real, ndim=2),
               segf: ti.types.ndarray(dtype=real, ndim=2),
@@ -292,358 +362,310 @@ def _build(real_name: str):
         bigr = ti.cast(big, real)
         for task in range(ny * ncb):
             j = task // ncb
-            cb = task - j * ncb
-            cbeg = cb * cblock
+            cbeg = (task - j * ncb) * cblock
             cend = ti.min(nx, cbeg + cblock) - 1
             b = j // band
             e0 = bptr[b]
             e1 = bptr[b + 1]
             nev = ti.cast(0, ti.i64)
-            zl = ti.Vector.zero(real, CHUNK)     # one chunk of the row (ball, flat)
-            dl = ti.Vector.zero(real, CHUNK)     # depth removed there (> 0: lowered)
             if e1 > e0:
                 # culling maxima of this row block, taken at launch start
                 for c in range(cbeg // CHUNK, cend // CHUNK + 1):
-                    mx = ti.cast(-big, real)
+                    km = okey(-bigr)
                     for i in range(ti.max(c * CHUNK, cbeg), ti.min(c * CHUNK + CHUNK, cend + 1)):
-                        mx = ti.max(mx, z[j, i])
-                    rowmax[j, c] = mx
-                for e in range(e0, e1):
-                    s = bseg[e]
-                    if j >= segi[s, 2] and j <= segi[s, 3]:
-                        ic = segi[s, 0]
-                        jc = segi[s, 1]
-                        fx = segf[s, 0]
-                        fy = segf[s, 1]
-                        ex = segf[s, 2]
-                        ey = segf[s, 3]
-                        L = segf[s, 4]
-                        z0 = segf[s, 5]
-                        yl = ti.cast(j - jc, real) * dx - fy
-                        # chord of the row through the segment's reach (stadium), x local
-                        xa = ti.cast(big, real)
-                        xb = ti.cast(-big, real)
-                        if yl * yl <= R2t:
-                            c0 = ti.sqrt(ti.max(R2t - yl * yl, 0.0))
-                            xa = ti.min(xa, -c0)
-                            xb = ti.max(xb, c0)
-                        y1l = yl - L * ey
-                        x1l = L * ex
-                        if y1l * y1l <= R2t:
-                            c1 = ti.sqrt(ti.max(R2t - y1l * y1l, 0.0))
-                            xa = ti.min(xa, x1l - c1)
-                            xb = ti.max(xb, x1l + c1)
-                        if L > 0:
-                            blo = ti.cast(-big, real)
-                            bhi = ti.cast(big, real)
-                            if ti.abs(ex) > 1e-12:
-                                a1 = (-yl * ey) / ex
-                                a2 = (L - yl * ey) / ex
-                                blo = ti.max(blo, ti.min(a1, a2))
-                                bhi = ti.min(bhi, ti.max(a1, a2))
-                            elif yl * ey < 0 or yl * ey > L:
-                                blo = ti.cast(big, real)
-                            if ti.abs(ey) > 1e-12:
-                                b1 = (yl * ex - R) / ey
-                                b2 = (yl * ex + R) / ey
-                                blo = ti.max(blo, ti.min(b1, b2))
-                                bhi = ti.min(bhi, ti.max(b1, b2))
-                            elif ti.abs(yl * ex) > R:
-                                blo = ti.cast(big, real)
-                            if blo <= bhi:
-                                xa = ti.min(xa, blo)
-                                xb = ti.max(xb, bhi)
-                        if xa <= xb:
-                            i0 = ti.max(cbeg, ic + ti.cast(ti.ceil((xa + fx) / dx - 1e-3), ti.i32))
-                            i1 = ti.min(cend, ic + ti.cast(ti.floor((xb + fx) / dx + 1e-3), ti.i32))
+                        km = ti.max(km, okey(z[j, i]))
+                    rowmax[j, c] = from_key(km)
+                if ti.static(kind == 2):
+                    # bull-nose: segment by segment, node by node (Newton warm starts run
+                    # along the row)
+                    for e in range(e0, e1):
+                        s = bseg[e]
+                        if j >= segi[s, 2] and j <= segi[s, 3]:
+                            iv = row_interval(segf, segi, s, j, dx, R, R2t, cbeg, cend)
+                            i0 = iv[0]
+                            i1 = iv[1]
                             if i0 <= i1:
-                                if i0 <= i1:
-                                    mid = segi[s, 4]
-                                    flags = segi[s, 5]
-                                    z1 = segf[s, 6]
-                                    m = segf[s, 7]
-                                    c1b = segf[s, 8]
-                                    kb = segf[s, 9]
-                                    M4 = segf[s, 10]
-                                    C3 = segf[s, 11]
-                                    C2 = segf[s, 12]
-                                    CQ1 = segf[s, 13]
-                                    CQ0 = segf[s, 14]
-                                    Q0 = segf[s, 15]
-                                    cw2 = c1b * c1b
-                                    qw = ti.cast(-1.0, real)
-                                    qw2 = ti.cast(-1.0, real)
-                                    rem = ti.cast(0.0, real)
-                                    # rows along an x-aligned segment: v is constant, so the
-                                    # interior of the sweep is linear in x (no root per node)
-                                    xal = (flags & 4) != 0
+                                ic = segi[s, 0]
+                                fx = segf[s, 0]
+                                ex = segf[s, 2]
+                                ey = segf[s, 3]
+                                L = segf[s, 4]
+                                z0 = segf[s, 5]
+                                yl = ti.cast(j - segi[s, 1], real) * dx - segf[s, 1]
+                                mid = segi[s, 4]
+                                flags = segi[s, 5]
+                                m = segf[s, 7]
+                                M4 = segf[s, 10]
+                                C3 = segf[s, 11]
+                                C2 = segf[s, 12]
+                                CQ1 = segf[s, 13]
+                                CQ0 = segf[s, 14]
+                                Q0 = segf[s, 15]
+                                qw = ti.cast(-1.0, real)
+                                qw2 = ti.cast(-1.0, real)
+                                rem = ti.cast(0.0, real)
+                                # rows along an x-aligned segment: v is constant, so the
+                                # interior of the sweep is linear in x (one root per row)
+                                xal = (flags & 4) != 0
+                                vr = yl * ex
+                                v2r = vr * vr
+                                sr = ti.cast(0.0, real)
+                                hr = ti.cast(0.0, real)
+                                if xal and v2r <= R2t:
+                                    if flags & 2 == 0:
+                                        qr = bull_root(v2r, ti.abs(vr), a, rc, M4, C3, C2,
+                                                       CQ1, CQ0, Q0, qw, tolq)
+                                        rho = a + qr
+                                        sr = ti.sqrt(ti.max(rho * rho - v2r, 0.0))
+                                    ee = ti.min(ti.max(ti.sqrt(v2r + sr * sr) - a, 0.0), rc)
+                                    hr = rc - ti.sqrt(ti.max(rc2 - ee * ee, 0.0))
+                                gyr = ti.max(0.0, ti.max(ti.min(0.0, L * ey) - yl,
+                                                         yl - ti.max(0.0, L * ey)))
+                                for c in range(i0 // CHUNK, i1 // CHUNK + 1):
+                                    ca = ti.max(i0, c * CHUNK)
+                                    cb = ti.min(i1, c * CHUNK + CHUNK - 1)
+                                    lb = chunk_bound(kind, ca, cb, ic, fx, dx, L, ex, gyr, z0, R,
+                                                     R2, a, rc, rc2)
+                                    if lb < rowmax[j, c]:
+                                        nev += cb - ca + 1
+                                        cm = ti.cast(-big, real)
+                                        if not xal:
+                                            # two interleaved warm-start chains (even/odd
+                                            # nodes) so consecutive roots overlap in flight
+                                            horiz = (flags & 2) != 0
+                                            qa1 = ti.cast(-1.0, real)
+                                            qa2 = ti.cast(-1.0, real)
+                                            qb1 = ti.cast(-1.0, real)
+                                            qb2 = ti.cast(-1.0, real)
+                                            ii = ca
+                                            while ii <= cb:
+                                                pa = qa1
+                                                if qa2 >= 0:
+                                                    pa = 2.0 * qa1 - qa2
+                                                xa_ = ti.cast(ii - ic, real) * dx - fx
+                                                ra = bull_general(xa_, yl, ex, ey, L, z0, m, a, rc, rc2,
+                                                                  R2t, M4, C3, C2, CQ1, CQ0, Q0, pa,
+                                                                  tolq, horiz)
+                                                qa2 = qa1
+                                                qa1 = ra[1]
+                                                rem = put(z, mv, j, ii, ra[0], mid, rem)
+                                                cm = ti.max(cm, z[j, ii])
+                                                if ii + 1 <= cb:
+                                                    pb = qb1
+                                                    if qb2 >= 0:
+                                                        pb = 2.0 * qb1 - qb2
+                                                    xb_ = xa_ + dx
+                                                    rb = bull_general(xb_, yl, ex, ey, L, z0, m, a, rc,
+                                                                      rc2, R2t, M4, C3, C2, CQ1, CQ0,
+                                                                      Q0, pb, tolq, horiz)
+                                                    qb2 = qb1
+                                                    qb1 = rb[1]
+                                                    rem = put(z, mv, j, ii + 1, rb[0], mid, rem)
+                                                    cm = ti.max(cm, z[j, ii + 1])
+                                                ii += 2
+                                        else:
+                                            for i in range(ca, cb + 1):
+                                                u = (ti.cast(i - ic, real) * dx - fx) * ex
+                                                val = ti.cast(big, real)
+                                                if v2r <= R2t:
+                                                    if u - L <= sr and sr <= u:
+                                                        val = z0 + m * (u - sr) + hr
+                                                    else:
+                                                        val = bull_value(u, v2r, sr, L, z0, m, a, rc,
+                                                                         rc2, R2t)
+                                                rem = put(z, mv, j, i, val, mid, rem)
+                                                cm = ti.max(cm, z[j, i])
+                                        # a chunk swept whole has a new (lower) maximum
+                                        if ca == ti.max(c * CHUNK, cbeg) and cb == ti.min(c * CHUNK + CHUNK - 1, cend):
+                                            rowmax[j, c] = cm
+                                if rem > 0:
+                                    ti.atomic_max(removed[s], rem)
+                else:
+                    # ball and flat: the band's segments in groups of GROUP; per group, each
+                    # segment's node interval and row constants first, then chunk by chunk: the
+                    # chunk is loaded once into local arrays, each segment of the group that can
+                    # lower it (culling) is applied in order with branch-free loops that LLVM
+                    # vectorises (no global store inside them; strict <, so ties keep the
+                    # earlier segment), and the chunk is written back once
+                    zl = ti.Vector.zero(real, CHUNK)      # heights of the chunk
+                    dl = ti.Vector.zero(real, CHUNK)      # depth removed by the segment (> 0: lowered)
+                    ml = ti.Vector.zero(ti.i32, CHUNK)    # provenance of the chunk
+                    gs = ti.Vector.zero(ti.i32, GROUP)    # per segment of the group: index,
+                    gi0 = ti.Vector.zero(ti.i32, GROUP)   # node interval,
+                    gi1 = ti.Vector.zero(ti.i32, GROUP)
+                    gyl = ti.Vector.zero(real, GROUP)     # cross offset of the row (local y),
+                    gv2 = ti.Vector.zero(real, GROUP)     # x-aligned rows: v^2, w = sqrt(R^2 - v^2),
+                    gw = ti.Vector.zero(real, GROUP)
+                    gsb = ti.Vector.zero(real, GROUP)     # ball: end of the front cap, interior line
+                    gA = ti.Vector.zero(real, GROUP)
+                    ggy = ti.Vector.zero(real, GROUP)     # y gap between the row and the segment's box
+                    grem = ti.Vector.zero(real, GROUP)    # largest depth removed
+                    for gg in range((e1 - e0 + GROUP - 1) // GROUP):
+                        ng = 0
+                        lo = cend + 1
+                        hi = cbeg - 1
+                        for e in range(e0 + gg * GROUP, ti.min(e1, e0 + gg * GROUP + GROUP)):
+                            s = bseg[e]
+                            if j >= segi[s, 2] and j <= segi[s, 3]:
+                                iv = row_interval(segf, segi, s, j, dx, R, R2t, cbeg, cend)
+                                if iv[0] <= iv[1]:
+                                    ex = segf[s, 2]
+                                    ey = segf[s, 3]
+                                    L = segf[s, 4]
+                                    yl = ti.cast(j - segi[s, 1], real) * dx - segf[s, 1]
                                     vr = yl * ex
                                     v2r = vr * vr
                                     wr = ti.sqrt(ti.max(R2 - v2r, 0.0))
-                                    sbr = c1b * wr
-                                    Aint = z0 + R - kb * wr
-                                    sr = ti.cast(0.0, real)
-                                    hr = ti.cast(0.0, real)
-                                    if ti.static(kind == 2):
-                                        if xal and v2r <= R2t:
-                                            if flags & 2 == 0:
-                                                qr = bull_root(v2r, ti.abs(vr), a, rc, M4, C3, C2,
-                                                               CQ1, CQ0, Q0, qw, tolq)
-                                                rho = a + qr
-                                                sr = ti.sqrt(ti.max(rho * rho - v2r, 0.0))
-                                            ee = ti.min(ti.max(ti.sqrt(v2r + sr * sr) - a, 0.0), rc)
-                                            hr = rc - ti.sqrt(ti.max(rc2 - ee * ee, 0.0))
-                                    # segment's xy bounding box (local coordinates) for the
-                                    # per-chunk lower bound of its envelope
-                                    sxlo = ti.min(0.0, L * ex)
-                                    sxhi = ti.max(0.0, L * ex)
-                                    sylo = ti.min(0.0, L * ey)
-                                    syhi = ti.max(0.0, L * ey)
-                                    gyr = ti.max(0.0, ti.max(sylo - yl, yl - syhi))
-                                    for c in range(i0 // CHUNK, i1 // CHUNK + 1):
-                                        ca = ti.max(i0, c * CHUNK)
-                                        cb = ti.min(i1, c * CHUNK + CHUNK - 1)
-                                        # lower bound of the envelope over the chunk: lowest tip
-                                        # z + the tool's height at the least xy distance between
-                                        # the chunk's nodes and the segment (bounding boxes);
-                                        # skip when it cannot go below the chunk's maximum
-                                        xca = ti.cast(ca - ic, real) * dx - fx
-                                        xcb = ti.cast(cb - ic, real) * dx - fx
-                                        gxc = ti.max(0.0, ti.max(sxlo - xcb, xca - sxhi))
-                                        dd2 = gxc * gxc + gyr * gyr
-                                        lb = z0
+                                    gs[ng] = s
+                                    gi0[ng] = iv[0]
+                                    gi1[ng] = iv[1]
+                                    gyl[ng] = yl
+                                    gv2[ng] = v2r
+                                    gw[ng] = wr
+                                    gsb[ng] = segf[s, 8] * wr
+                                    gA[ng] = segf[s, 5] + R - segf[s, 9] * wr
+                                    ggy[ng] = ti.max(0.0, ti.max(ti.min(0.0, L * ey) - yl, yl - ti.max(0.0, L * ey)))
+                                    grem[ng] = zero
+                                    lo = ti.min(lo, iv[0])
+                                    hi = ti.max(hi, iv[1])
+                                    ng += 1
+                        for c in range(lo // CHUNK, hi // CHUNK + 1):
+                            c0i = ti.max(c * CHUNK, cbeg)
+                            c1i = ti.min(c * CHUNK + CHUNK - 1, cend)
+                            base = c * CHUNK
+                            cmx = rowmax[j, c]
+                            loaded = 0
+                            dirty = 0
+                            for q in range(ng):
+                                ca = ti.max(gi0[q], c0i)
+                                cb = ti.min(gi1[q], c1i)
+                                if ca <= cb:
+                                    s = gs[q]
+                                    ic = segi[s, 0]
+                                    fx = segf[s, 0]
+                                    ex = segf[s, 2]
+                                    ey = segf[s, 3]
+                                    L = segf[s, 4]
+                                    z0 = segf[s, 5]
+                                    lb = chunk_bound(kind, ca, cb, ic, fx, dx, L, ex, ggy[q], z0, R, R2, a, rc, rc2)
+                                    if lb < cmx:
+                                        nev += cb - ca + 1
+                                        if loaded == 0:
+                                            for i in range(c0i, c1i + 1):
+                                                zl[i - base] = z[j, i]
+                                                ml[i - base] = mv[j, i]
+                                            loaded = 1
+                                        flags = segi[s, 5]
+                                        z1 = segf[s, 6]
+                                        m = segf[s, 7]
+                                        c1b = segf[s, 8]
+                                        kb = segf[s, 9]
+                                        cw2 = c1b * c1b
+                                        xal = (flags & 4) != 0
+                                        yl = gyl[q]
+                                        v2r = gv2[q]
+                                        wr = gw[q]
+                                        sbr = gsb[q]
+                                        Aint = gA[q]
                                         if ti.static(kind == 0):
-                                            lb = z0 + R - ti.sqrt(ti.max(R2 - dd2, 0.0))
-                                        elif ti.static(kind == 2):
-                                            ee = ti.sqrt(dd2) - a
-                                            if ee > 0:
-                                                lb = z0 + rc - ti.sqrt(ti.max(rc2 - ee * ee, 0.0))
-                                        # (less a few ulps: the bound and the values are
-                                        # rounded differently)
-                                        lb -= ti.cast(lb_eps, real) * (ti.abs(z0) + R)
-                                        if lb < rowmax[j, c]:
-                                            nev += cb - ca + 1
-                                            if ti.static(kind == 2):
-                                                cm = ti.cast(-big, real)
-                                                run_main = 1
-                                                if ti.static(kind == 2):
-                                                    if not xal:
-                                                        # two interleaved warm-start chains (even/odd
-                                                        # nodes) so consecutive roots overlap in flight
-                                                        run_main = 0
-                                                        horiz = (flags & 2) != 0
-                                                        qa1 = ti.cast(-1.0, real)
-                                                        qa2 = ti.cast(-1.0, real)
-                                                        qb1 = ti.cast(-1.0, real)
-                                                        qb2 = ti.cast(-1.0, real)
-                                                        ii = ca
-                                                        while ii <= cb:
-                                                            pa = qa1
-                                                            if qa2 >= 0:
-                                                                pa = 2.0 * qa1 - qa2
-                                                            xa_ = ti.cast(ii - ic, real) * dx - fx
-                                                            ra = bull_general(xa_, yl, ex, ey, L, z0, m, a, rc, rc2,
-                                                                              R2t, M4, C3, C2, CQ1, CQ0, Q0, pa,
-                                                                              tolq, horiz)
-                                                            qa2 = qa1
-                                                            qa1 = ra[1]
-                                                            rem = put(z, mv, j, ii, ra[0], mid, rem)
-                                                            cm = ti.max(cm, z[j, ii])
-                                                            if ii + 1 <= cb:
-                                                                pb = qb1
-                                                                if qb2 >= 0:
-                                                                    pb = 2.0 * qb1 - qb2
-                                                                xb_ = xa_ + dx
-                                                                rb = bull_general(xb_, yl, ex, ey, L, z0, m, a, rc,
-                                                                                  rc2, R2t, M4, C3, C2, CQ1, CQ0,
-                                                                                  Q0, pb, tolq, horiz)
-                                                                qb2 = qb1
-                                                                qb1 = rb[1]
-                                                                rem = put(z, mv, j, ii + 1, rb[0], mid, rem)
-                                                                cm = ti.max(cm, z[j, ii + 1])
-                                                            ii += 2
-                                                for i in range(ca, cb + 1 if run_main else ca):
-                                                    xl = ti.cast(i - ic, real) * dx - fx
-                                                    val = ti.cast(big, real)
-                                                    if xal:
-                                                        u = xl * ex
-                                                        if ti.static(kind == 0):      # ball
-                                                            if v2r <= R2t:
-                                                                if u < sbr:
-                                                                    X = R2 - (u * u + v2r)
-                                                                    if X >= -tolR2:
-                                                                        val = z0 + R - ti.sqrt(ti.max(X, 0.0))
-                                                                elif u > L + sbr:
-                                                                    ul = u - L
-                                                                    X = R2 - (ul * ul + v2r)
-                                                                    if X >= -tolR2:
-                                                                        val = z1 + R - ti.sqrt(ti.max(X, 0.0))
-                                                                else:
-                                                                    val = Aint + m * u
-                                                        elif ti.static(kind == 1):    # flat
-                                                            if v2r <= R2t and u - wr <= L + tolL and u + wr >= -tolL:
-                                                                val = z0 + m * ti.min(ti.max(u - wr, 0.0), L)
-                                                        else:                          # bull-nose
-                                                            if v2r <= R2t:
-                                                                if u - L <= sr and sr <= u:
-                                                                    val = z0 + m * (u - sr) + hr
-                                                                else:
-                                                                    val = bull_value(u, v2r, sr, L, z0, m, a, rc,
-                                                                                     rc2, R2t)
-                                                    else:
-                                                        u = xl * ex + yl * ey
-                                                        v = yl * ex - xl * ey
-                                                        v2 = v * v
-                                                        if ti.static(kind == 0):      # ball
-                                                            w2 = ti.max(R2 - v2, 0.0)
-                                                            cw = cw2 * w2
-                                                            ul = u - L
-                                                            A = z0 + R + m * u
-                                                            B = kb
-                                                            X = R2 - v2
-                                                            if u <= 0 or u * u <= cw:
-                                                                A = z0 + R
-                                                                B = 1.0
-                                                                X = R2 - (u * u + v2)
-                                                            elif ul >= 0 and ul * ul >= cw:
-                                                                A = z1 + R
-                                                                B = 1.0
-                                                                X = R2 - (ul * ul + v2)
-                                                            if X >= -tolR2:
-                                                                val = A - B * ti.sqrt(ti.max(X, 0.0))
-                                                        elif ti.static(kind == 1):    # flat
-                                                            X = R2 - v2
-                                                            if X >= -tolR2:
-                                                                w = ti.sqrt(ti.max(X, 0.0))
-                                                                if u - w <= L + tolL and u + w >= -tolL:
-                                                                    val = z0 + m * ti.min(ti.max(u - w, 0.0), L)
-                                                        else:                          # bull-nose
-                                                            if v2 <= R2t:
-                                                                sstar = ti.cast(0.0, real)
-                                                                if flags & 2 == 0:
-                                                                    qp = qw
-                                                                    if qw2 >= 0:      # linear extrapolation
-                                                                        qp = 2.0 * qw - qw2
-                                                                    q = bull_root(v2, ti.abs(v), a, rc, M4, C3, C2,
-                                                                                  CQ1, CQ0, Q0, qp, tolq)
-                                                                    qw2 = qw
-                                                                    qw = q
-                                                                    rho = a + q
-                                                                    sstar = ti.sqrt(ti.max(rho * rho - v2, 0.0))
-                                                                val = bull_value(u, v2, sstar, L, z0, m, a, rc,
-                                                                                 rc2, R2t)
-                                                    zo = z[j, i]
-                                                    if val < zo:
-                                                        rem = ti.max(rem, zo - val)
-                                                        z[j, i] = val
-                                                        mv[j, i] = mid
-                                                        zo = val
-                                                    cm = ti.max(cm, zo)
-                                                # a chunk swept whole has a new (lower) maximum
-                                                if ca == ti.max(c * CHUNK, cbeg) and cb == ti.min(c * CHUNK + CHUNK - 1, cend):
-                                                    rowmax[j, c] = cm
-                                            else:
-                                                # ball and flat: gather the chunk into a local array, evaluate it with
-                                                # branch-free loops (LLVM vectorises them: no global store inside), then
-                                                # write back only the nodes lowered (strict <, so ties keep the earlier
-                                                # segment); the chunk maximum and removed depth by integer-key reductions
-                                                base = c * CHUNK
-                                                for i in range(ca, cb + 1):
-                                                    zl[i - base] = z[j, i]
-                                                if ti.static(kind == 0):
-                                                    if xal:
-                                                        ua = (ti.cast(ca - ic, real) * dx - fx) * ex
-                                                        ub = (ti.cast(cb - ic, real) * dx - fx) * ex
-                                                        if ua >= sbr and ua <= L + sbr and ub >= sbr and ub <= L + sbr:
-                                                            # the chunk lies in the interior: the envelope is a line
-                                                            for i in range(ca, cb + 1):
-                                                                u = (ti.cast(i - ic, real) * dx - fx) * ex
-                                                                val = Aint + m * u
-                                                                zo = zl[i - base]
-                                                                low = val < zo
-                                                                zl[i - base] = ti.select(low, val, zo)
-                                                                dl[i - base] = ti.select(low, zo - val, zero)
-                                                        elif v2r <= R2t:
-                                                            for i in range(ca, cb + 1):
-                                                                u = (ti.cast(i - ic, real) * dx - fx) * ex
-                                                                c0 = u < sbr
-                                                                c1 = u > L + sbr
-                                                                uc = ti.select(c0, u, u - L)
-                                                                X = R2 - (uc * uc + v2r)
-                                                                capv = ti.select(c0, z0, z1) + R - ti.sqrt(ti.max(X, zero))
-                                                                capv = ti.select(X >= -tolR2, capv, bigr)
-                                                                val = ti.select(c0 | c1, capv, Aint + m * u)
-                                                                zo = zl[i - base]
-                                                                low = val < zo
-                                                                zl[i - base] = ti.select(low, val, zo)
-                                                                dl[i - base] = ti.select(low, zo - val, zero)
-                                                        else:
-                                                            for i in range(ca, cb + 1):
-                                                                dl[i - base] = zero
-                                                    else:
-                                                        for i in range(ca, cb + 1):
-                                                            xl = ti.cast(i - ic, real) * dx - fx
-                                                            u = xl * ex + yl * ey
-                                                            v = yl * ex - xl * ey
-                                                            v2 = v * v
-                                                            cw = cw2 * ti.max(R2 - v2, zero)
-                                                            ul = u - L
-                                                            c0 = (u <= 0) | (u * u <= cw)
-                                                            c1 = (ul >= 0) & (ul * ul >= cw)
-                                                            A = ti.select(c0, z0 + R, ti.select(c1, z1 + R, z0 + R + m * u))
-                                                            B = ti.select(c0 | c1, one, kb)
-                                                            X = ti.select(c0, R2 - (u * u + v2), ti.select(c1, R2 - (ul * ul + v2), R2 - v2))
-                                                            val = ti.select(X >= -tolR2, A - B * ti.sqrt(ti.max(X, zero)), bigr)
-                                                            zo = zl[i - base]
-                                                            low = val < zo
-                                                            zl[i - base] = ti.select(low, val, zo)
-                                                            dl[i - base] = ti.select(low, zo - val, zero)
-                                                else:
-                                                    LtolL = L + tolL
-                                                    if xal:
-                                                        okr = v2r <= R2t
-                                                        for i in range(ca, cb + 1):
-                                                            u = (ti.cast(i - ic, real) * dx - fx) * ex
-                                                            t = u - wr
-                                                            ok = okr & (t <= LtolL) & (u + wr >= -tolL)
-                                                            val = ti.select(ok, z0 + m * ti.min(ti.max(t, zero), L), bigr)
-                                                            zo = zl[i - base]
-                                                            low = val < zo
-                                                            zl[i - base] = ti.select(low, val, zo)
-                                                            dl[i - base] = ti.select(low, zo - val, zero)
-                                                    else:
-                                                        for i in range(ca, cb + 1):
-                                                            xl = ti.cast(i - ic, real) * dx - fx
-                                                            u = xl * ex + yl * ey
-                                                            v = yl * ex - xl * ey
-                                                            X = R2 - v * v
-                                                            w = ti.sqrt(ti.max(X, zero))
-                                                            t = u - w
-                                                            ok = (X >= -tolR2) & (t <= LtolL) & (u + w >= -tolL)
-                                                            val = ti.select(ok, z0 + m * ti.min(ti.max(t, zero), L), bigr)
-                                                            zo = zl[i - base]
-                                                            low = val < zo
-                                                            zl[i - base] = ti.select(low, val, zo)
-                                                            dl[i - base] = ti.select(low, zo - val, zero)
-                                                nlow = 0
-                                                kmax = okey(-bigr)
-                                                kdep = okey(zero)
-                                                for k in range(ca - base, cb - base + 1):
-                                                    d = dl[k]
-                                                    nlow += ti.select(d > 0, 1, 0)
-                                                    kmax = ti.max(kmax, okey(zl[k]))
-                                                    kdep = ti.max(kdep, okey(d))
-                                                if nlow > 0:
-                                                    rem = ti.max(rem, from_key(kdep))
+                                            if xal:
+                                                ua = (ti.cast(ca - ic, real) * dx - fx) * ex
+                                                ub = (ti.cast(cb - ic, real) * dx - fx) * ex
+                                                if ua >= sbr and ua <= L + sbr and ub >= sbr and ub <= L + sbr:
+                                                    # the chunk lies in the interior: the envelope is a line
                                                     for i in range(ca, cb + 1):
-                                                        if dl[i - base] > 0:
-                                                            z[j, i] = zl[i - base]
-                                                            mv[j, i] = mid
-                                                # a chunk swept whole has a new (lower) maximum
-                                                if ca == ti.max(c * CHUNK, cbeg) and cb == ti.min(c * CHUNK + CHUNK - 1, cend):
-                                                    rowmax[j, c] = from_key(kmax)
-                                    if rem > 0:
-                                        ti.atomic_max(removed[s], rem)
+                                                        u = (ti.cast(i - ic, real) * dx - fx) * ex
+                                                        val = Aint + m * u
+                                                        zo = zl[i - base]
+                                                        low = val < zo
+                                                        zl[i - base] = ti.select(low, val, zo)
+                                                        dl[i - base] = ti.select(low, zo - val, zero)
+                                                elif v2r <= R2t:
+                                                    for i in range(ca, cb + 1):
+                                                        u = (ti.cast(i - ic, real) * dx - fx) * ex
+                                                        c0 = u < sbr
+                                                        c1 = u > L + sbr
+                                                        uc = ti.select(c0, u, u - L)
+                                                        X = R2 - (uc * uc + v2r)
+                                                        capv = ti.select(c0, z0, z1) + R - ti.sqrt(ti.max(X, zero))
+                                                        capv = ti.select(X >= -tolR2, capv, bigr)
+                                                        val = ti.select(c0 | c1, capv, Aint + m * u)
+                                                        zo = zl[i - base]
+                                                        low = val < zo
+                                                        zl[i - base] = ti.select(low, val, zo)
+                                                        dl[i - base] = ti.select(low, zo - val, zero)
+                                                else:
+                                                    for i in range(ca, cb + 1):
+                                                        dl[i - base] = zero
+                                            else:
+                                                for i in range(ca, cb + 1):
+                                                    xl = ti.cast(i - ic, real) * dx - fx
+                                                    u = xl * ex + yl * ey
+                                                    v = yl * ex - xl * ey
+                                                    v2 = v * v
+                                                    cw = cw2 * ti.max(R2 - v2, zero)
+                                                    ul = u - L
+                                                    c0 = (u <= 0) | (u * u <= cw)
+                                                    c1 = (ul >= 0) & (ul * ul >= cw)
+                                                    A = ti.select(c0, z0 + R, ti.select(c1, z1 + R, z0 + R + m * u))
+                                                    B = ti.select(c0 | c1, one, kb)
+                                                    X = ti.select(c0, R2 - (u * u + v2), ti.select(c1, R2 - (ul * ul + v2), R2 - v2))
+                                                    val = ti.select(X >= -tolR2, A - B * ti.sqrt(ti.max(X, zero)), bigr)
+                                                    zo = zl[i - base]
+                                                    low = val < zo
+                                                    zl[i - base] = ti.select(low, val, zo)
+                                                    dl[i - base] = ti.select(low, zo - val, zero)
+                                        else:
+                                            LtolL = L + tolL
+                                            if xal:
+                                                okr = v2r <= R2t
+                                                for i in range(ca, cb + 1):
+                                                    u = (ti.cast(i - ic, real) * dx - fx) * ex
+                                                    t = u - wr
+                                                    ok = okr & (t <= LtolL) & (u + wr >= -tolL)
+                                                    val = ti.select(ok, z0 + m * ti.min(ti.max(t, zero), L), bigr)
+                                                    zo = zl[i - base]
+                                                    low = val < zo
+                                                    zl[i - base] = ti.select(low, val, zo)
+                                                    dl[i - base] = ti.select(low, zo - val, zero)
+                                            else:
+                                                for i in range(ca, cb + 1):
+                                                    xl = ti.cast(i - ic, real) * dx - fx
+                                                    u = xl * ex + yl * ey
+                                                    v = yl * ex - xl * ey
+                                                    X = R2 - v * v
+                                                    w = ti.sqrt(ti.max(X, zero))
+                                                    t = u - w
+                                                    ok = (X >= -tolR2) & (t <= LtolL) & (u + w >= -tolL)
+                                                    val = ti.select(ok, z0 + m * ti.min(ti.max(t, zero), L), bigr)
+                                                    zo = zl[i - base]
+                                                    low = val < zo
+                                                    zl[i - base] = ti.select(low, val, zo)
+                                                    dl[i - base] = ti.select(low, zo - val, zero)
+                                        mid = segi[s, 4]
+                                        nlow = 0
+                                        kdep = okey(zero)
+                                        for k in range(ca - base, cb - base + 1):
+                                            d = dl[k]
+                                            lowk = d > 0
+                                            nlow += ti.select(lowk, 1, 0)
+                                            kdep = ti.max(kdep, okey(d))
+                                            ml[k] = ti.select(lowk, mid, ml[k])
+                                        if nlow > 0:
+                                            dirty = 1
+                                            grem[q] = ti.max(grem[q], from_key(kdep))
+                                            kmax = okey(-bigr)
+                                            for k in range(c0i - base, c1i - base + 1):
+                                                kmax = ti.max(kmax, okey(zl[k]))
+                                            cmx = from_key(kmax)
+                            if dirty:
+                                for i in range(c0i, c1i + 1):
+                                    z[j, i] = zl[i - base]
+                                    mv[j, i] = ml[i - base]
+                                rowmax[j, c] = cmx
+                        for q in range(ng):
+                            if grem[q] > 0:
+                                ti.atomic_max(removed[gs[q]], grem[q])
             evals[task] = nev
 
     @ti.kernel
@@ -662,7 +684,14 @@ def _build(real_name: str):
                 z[j, i] = zf[j, i]
                 m[j, i] = mf[j, i]
 
-    return sweep, load, store
+    # two kernels from one body: z and mv as fields (GPU: the map stays on the device
+    # between launches) or as ndarrays (CPU: the caller's arrays, no copies)
+    nd = {"z": ti.types.ndarray(dtype=real, ndim=2), "mv": ti.types.ndarray(dtype=ti.i32, ndim=2)}
+    g = types.FunctionType(sweep.__code__, sweep.__globals__, sweep.__name__,
+                           sweep.__defaults__, sweep.__closure__)
+    g.__annotations__ = {**sweep.__annotations__, **nd}
+    g.__qualname__, g.__module__, g.__doc__ = sweep.__qualname__, sweep.__module__, sweep.__doc__
+    return ti.kernel(sweep), load, store, ti.kernel(g)
 
 
 def _fields(shape, real_name):
@@ -702,9 +731,12 @@ def _kernel(real_name: str):
 
 def _warm(real_name: str, kind: int, shape):
     """Compile (or load from the offline cache) the kernels for this precision, tool kind and
-    field set; timed as compile time."""
-    fz, fm = _fields(shape, real_name)
-    key = (real_name, kind, id(fz))
+    (GPU) field set; timed as compile time."""
+    cpu = _state["arch"] == "cpu"
+    fz = fm = None
+    if not cpu:
+        fz, fm = _fields(shape, real_name)
+    key = (real_name, kind, "nd" if cpu else id(fz))
     done = _state.setdefault("compiled", set())
     if key in done:
         return
@@ -713,11 +745,13 @@ def _warm(real_name: str, kind: int, shape):
     z = np.zeros((2, 2), dt)              # a corner of the field set is enough
     mv = np.full((2, 2), -1, np.int32)
     segs = np.array([[[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]]])
-    sweep, load, store = _kernel(real_name)
-    load(fz, fm, z, mv)
-    _launch(fz, fm, z.shape, dt, 0.0, 0.0, 1.0, segs, np.zeros(1, np.int32), 1.0,
-            {0: 1.0, 1: 0.0, 2: 0.5}[kind], kind)
-    store(fz, fm, z, mv)
+    sweep, load, store, sweep_nd = _kernel(real_name)
+    if not cpu:
+        load(fz, fm, z, mv)
+    _launch(z if cpu else fz, mv if cpu else fm, z.shape, dt, 0.0, 0.0, 1.0, segs,
+            np.zeros(1, np.int32), 1.0, {0: 1.0, 1: 0.0, 2: 0.5}[kind], kind)
+    if not cpu:
+        store(fz, fm, z, mv)
     done.add(key)
     _state["compile_s"] += time.perf_counter() - t0
 
@@ -793,7 +827,8 @@ def _prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np):
             bptr, bseg, int(inside.sum()))
 
 
-def _launch(fz, fm, shape, dtype, x0, y0, dx, segments, seg_move, R, r, kind):
+def _launch(zt, mt, shape, dtype, x0, y0, dx, segments, seg_move, R, r, kind):
+    """One kernel launch; ``zt``, ``mt``: the map as numpy arrays (CPU) or fields (GPU)."""
     ny, nx = shape
     real_name = "f32" if dtype == np.float32 else "f64"
     t0 = time.perf_counter()
@@ -807,8 +842,9 @@ def _launch(fz, fm, shape, dtype, x0, y0, dx, segments, seg_move, R, r, kind):
     evals = np.zeros(ny * ncb, np.int64)
     rem = np.zeros(len(segf), dtype)
     t0 = time.perf_counter()
-    _kernel(real_name)[0](fz, fm, rowmax, segf, segi, bptr, bseg, evals, rem, nx, ny, ncb,
-                          cblock, BAND, dx, R, r, kind)
+    k = _kernel(real_name)[3 if isinstance(zt, np.ndarray) else 0]
+    k(zt, mt, rowmax, segf, segi, bptr, bseg, evals, rem, nx, ny, ncb, cblock, BAND, dx, R, r,
+      kind)
     if gpu:
         _ti.sync()
     _acc["kernel_s"] += time.perf_counter() - t0
@@ -844,17 +880,22 @@ def sweep_segments(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch
     if len(seg_move) != len(segments):
         raise ValueError("seg_move must have one entry per segment")
     t0 = time.perf_counter()
-    fz, fm = _fields(z.shape, real_name)
-    _sweep, load, store = _kernel(real_name)
     _acc.update(prepare_s=0.0, kernel_s=0.0)
-    tc = time.perf_counter()
-    load(fz, fm, z, move)
-    copy_s = time.perf_counter() - tc
+    copy_s = 0.0
+    cpu = _state["arch"] == "cpu"
+    if cpu:                       # the kernel works on the caller's arrays
+        zt, mt = z, move
+    else:                         # the map stays in device fields between launches
+        zt, mt = _fields(z.shape, real_name)
+        _sweep, load, store, _sweep_nd = _kernel(real_name)
+        tc = time.perf_counter()
+        load(zt, mt, z, move)
+        copy_s = time.perf_counter() - tc
     total_evals = 0
     n_in = 0
     launches = 0
     for b in range(0, len(segments), BATCH):
-        ev, ni, rem = _launch(fz, fm, z.shape, z.dtype, x0, y0, dx, segments[b:b + BATCH],
+        ev, ni, rem = _launch(zt, mt, z.shape, z.dtype, x0, y0, dx, segments[b:b + BATCH],
                               seg_move[b:b + BATCH], R, r, kind)
         if removed is not None:
             removed[b:b + len(rem)] = rem
@@ -863,9 +904,10 @@ def sweep_segments(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch
         launches += 1
         if progress is not None:
             progress(min(BATCH, len(segments) - b))
-    tc = time.perf_counter()
-    store(fz, fm, z, move)
-    copy_s += time.perf_counter() - tc
+    if not cpu:
+        tc = time.perf_counter()
+        store(zt, mt, z, move)
+        copy_s += time.perf_counter() - tc
     _stats.clear()
     _stats.update(evals=total_evals, segments=len(segments), segments_in_grid=n_in,
                   launches=launches, sweep_s=time.perf_counter() - t0, copy_s=copy_s,
