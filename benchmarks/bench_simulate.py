@@ -10,7 +10,8 @@
 
 Prints one JSON line per job, then a table of wall / CPU seconds per phase with the 1-minute
 load average before / after each job (other processes on this 2-core machine stretch the wall
-time; the CPU seconds are this process's own, all threads).
+time; the CPU seconds are this process's own, all threads; ``child_cpu_s`` is the image-drawing
+child process's, which runs beside the analysis on the other core).
 """
 from __future__ import annotations
 
@@ -100,7 +101,9 @@ def run_thesis(out_root: Path) -> dict:
               render=False, mesh="stl")
     wall = time.perf_counter() - t0
     return {"job": "thesis-scale", "blocks": blocks, "nodes": rep["stock"]["nodes"],
-            "cpu_s": round(cpu_s() - c0, 2), "load_avg_before": l0,
+            "cpu_s": round(cpu_s() - c0, 2),
+            "child_cpu_s": round(rep["cpu_s"].get("children", 0.0), 2),
+            "load_avg_before": l0,
             "load_avg_after": load_avg(), "cpu_phase_s": rep["cpu_s"],
             "analysis_detail_s": rep["analysis"]["timing_s"],
             "timing_s": rep["timing_s"], "wall_s": round(wall, 2),

@@ -392,6 +392,29 @@ def _fmax_window(a, n, axis):
     return np.fmax.reduce(swv(ap, n, axis=axis), axis=-1)
 
 
+def _query_threads(hf, x, y, threads: int):
+    """``hf.query(x, y)`` (1-D arrays) split between ``threads`` threads at multiples of the
+    height field's block size, so every block is solved exactly as in one call (the same bits):
+    the Newton iterations are NumPy array operations that release the GIL."""
+    from cam.heightfield import HeightQuery
+    try:
+        from cam.heightfield import _BLOCK as blk
+    except ImportError:  # pragma: no cover - a height field without blocks
+        return hf.query(x, y)
+    n = x.size
+    nb = -(-n // blk)
+    if threads < 2 or nb < 2:
+        return hf.query(x, y)
+    per = -(-nb // min(threads, nb)) * blk
+    cuts = list(range(0, n, per)) + [n]
+    from concurrent.futures import ThreadPoolExecutor
+    with ThreadPoolExecutor(max_workers=len(cuts) - 1) as ex:
+        parts = list(ex.map(lambda ab: hf.query(x[ab[0]:ab[1]], y[ab[0]:ab[1]]),
+                            zip(cuts[:-1], cuts[1:])))
+    return HeightQuery(*(np.concatenate([getattr(p, f) for p in parts])
+                         for f in HeightQuery._fields))
+
+
 def _exact_points(design, hf, px, py, pz):
     """(signed normal deviation, design z, design normal z) at points, exact (one query)."""
     d, ins, q = _signed_distance_query(design, hf, px, py, pz)
@@ -438,7 +461,7 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
     jq, iq = np.nonzero(cy_in)[0], np.nonzero(cx_in)[0]
     if jq.size and iq.size:
         CX, CY = np.meshgrid(cxs[iq], cys[jq])
-        q = hf.query(CX.ravel(), CY.ravel())
+        q = _query_threads(hf, CX.ravel(), CY.ravel(), threads)
         ins_c = np.asarray(q.inside, bool).reshape(CX.shape)
         Zc[np.ix_(jq, iq)] = np.where(ins_c, np.asarray(q.z, float).reshape(CX.shape), 0.0)
         Pc[np.ix_(jq, iq)] = np.where(ins_c, np.asarray(q.patch).reshape(CX.shape), -1)

@@ -231,6 +231,7 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     _no_hugepages()
     t_start = time.perf_counter()
     c_start = time.process_time()
+    c_children = _children_cpu()
     timing = {}
     cpu = {}
     t0, c0 = time.perf_counter(), time.process_time()
@@ -322,6 +323,8 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     cpu["output"] = time.process_time() - c0
     timing["total"] = time.perf_counter() - t_start
     cpu["total"] = time.process_time() - c_start
+    # the image and render child processes (their CPU is not in this process's figures)
+    cpu["children"] = _children_cpu() - c_children
     if early is not None:   # height map / STL writing, overlapped with the analysis
         timing["output_early"] = early.wall
         cpu["output_early"] = early.cpu
@@ -341,7 +344,7 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
         pass
     report["timing_s"] = {k: round(float(v), 4) for k, v in timing.items()}
     # CPU seconds of this process, all threads (the wall times above include waiting on a
-    # shared machine); the render runs in a child process and is not counted here
+    # shared machine); the image and render child processes are counted under "children"
     report["cpu_s"] = {k: round(float(v), 4) for k, v in cpu.items()}
     if out_dir is not None:
         from sim.report import write_report
@@ -351,6 +354,16 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     from sim.report import to_json
     res.report = to_json(report)
     return res
+
+
+def _children_cpu() -> float:
+    """CPU seconds of the child processes waited for so far (user + system)."""
+    try:
+        import resource
+        r = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return r.ru_utime + r.ru_stime
+    except (ImportError, OSError):  # pragma: no cover - not POSIX
+        return 0.0
 
 
 def _tool_json(cutters):
