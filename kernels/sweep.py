@@ -60,7 +60,8 @@ import numpy as np
 
 VERTICAL_EPS = 1e-9   # mm: shorter xy extent -> vertical segment (tool axis fixed)
 CHUNK = 64            # nodes per row chunk of the culling maxima
-GROUP = 64            # segments per group of the ball/flat chunk loop
+GROUP = 64            # segments per group of the ball/flat chunk loop (bits of a mask)
+WINDOW = 64           # chunks per window of those masks
 BAND = 4              # rows per band of the segment lists
 BATCH = 16384         # segments per kernel launch
 
@@ -340,6 +341,54 @@ def _build(real_name: str):
                 lb = z0 + rc - ti.sqrt(ti.max(rc2 - ee * ee, 0.0))
         return lb - ti.cast(lb_eps, real) * (ti.abs(z0) + R)
 
+    @ti.func
+    def node_value(mode: ti.template(), i, ic, dx, fx, ex, ey, yl, L, z0, z1, m, cw2, kb, v2r,
+                   wr, sbr, Aint, R, R2, tolR2, tolL):
+        """Envelope value at node i of the row (big out of reach), branch-free; ``mode``: 0
+        ball interior line (x-aligned rows), 1 ball x-aligned, 2 ball any direction, 3 flat
+        x-aligned, 4 flat any direction (x-aligned rows: v^2 = v2r, w = wr constant)."""
+        zero = ti.cast(0.0, real)
+        bigr = ti.cast(big, real)
+        xl = ti.cast(i - ic, real) * dx - fx
+        val = bigr
+        if ti.static(mode == 0):
+            val = Aint + m * (xl * ex)
+        elif ti.static(mode == 1):
+            u = xl * ex
+            c0 = u < sbr
+            c1 = u > L + sbr
+            uc = ti.select(c0, u, u - L)
+            X = R2 - (uc * uc + v2r)
+            capv = ti.select(c0, z0, z1) + R - ti.sqrt(ti.max(X, zero))
+            capv = ti.select(X >= -tolR2, capv, bigr)
+            val = ti.select(c0 | c1, capv, Aint + m * u)
+        elif ti.static(mode == 2):
+            u = xl * ex + yl * ey
+            v = yl * ex - xl * ey
+            v2 = v * v
+            cw = cw2 * ti.max(R2 - v2, zero)
+            ul = u - L
+            c0 = (u <= 0) | (u * u <= cw)
+            c1 = (ul >= 0) & (ul * ul >= cw)
+            A = ti.select(c0, z0 + R, ti.select(c1, z1 + R, z0 + R + m * u))
+            B = ti.select(c0 | c1, ti.cast(1.0, real), kb)
+            X = ti.select(c0, R2 - (u * u + v2), ti.select(c1, R2 - (ul * ul + v2), R2 - v2))
+            val = ti.select(X >= -tolR2, A - B * ti.sqrt(ti.max(X, zero)), bigr)
+        elif ti.static(mode == 3):
+            u = xl * ex
+            t = u - wr
+            ok = (v2r <= R2 + tolR2) & (t <= L + tolL) & (u + wr >= -tolL)
+            val = ti.select(ok, z0 + m * ti.min(ti.max(t, zero), L), bigr)
+        else:
+            u = xl * ex + yl * ey
+            v = yl * ex - xl * ey
+            X = R2 - v * v
+            w = ti.sqrt(ti.max(X, zero))
+            t = u - w
+            ok = (X >= -tolR2) & (t <= L + tolL) & (u + w >= -tolL)
+            val = ti.select(ok, z0 + m * ti.min(ti.max(t, zero), L), bigr)
+        return val
+
     def sweep(z: ti.template(), mv: ti.template(),
               rowmax: ti.types.ndarray(dtype=real, ndim=2),
               segf: ti.types.ndarray(dtype=real, ndim=2),
@@ -482,14 +531,15 @@ def _build(real_name: str):
                                     ti.atomic_max(removed[s], rem)
                 else:
                     # ball and flat: the band's segments in groups of GROUP; per group, each
-                    # segment's node interval and row constants first, then chunk by chunk: the
-                    # chunk is loaded once into local arrays, each segment of the group that can
-                    # lower it (culling) is applied in order with branch-free loops that LLVM
-                    # vectorises (no global store inside them; strict <, so ties keep the
-                    # earlier segment), and the chunk is written back once
+                    # segment's node interval and row constants first, then chunk by chunk (a
+                    # bit mask per chunk lists the group's segments that reach it): the chunk is
+                    # loaded once into local arrays, each of those segments that can lower it
+                    # (culling) is applied in order with branch-free loops that LLVM vectorises
+                    # (no global store inside them; strict <, so ties keep the earlier segment),
+                    # and the chunk is written back once
                     zl = ti.Vector.zero(real, CHUNK)      # heights of the chunk
-                    dl = ti.Vector.zero(real, CHUNK)      # depth removed by the segment (> 0: lowered)
                     ml = ti.Vector.zero(ti.i32, CHUNK)    # provenance of the chunk
+                    cmask = ti.Vector.zero(ti.i64, WINDOW)  # per chunk of a window: segments reaching it
                     gs = ti.Vector.zero(ti.i32, GROUP)    # per segment of the group: index,
                     gi0 = ti.Vector.zero(ti.i32, GROUP)   # node interval,
                     gi1 = ti.Vector.zero(ti.i32, GROUP)
@@ -529,22 +579,34 @@ def _build(real_name: str):
                                     lo = ti.min(lo, iv[0])
                                     hi = ti.max(hi, iv[1])
                                     ng += 1
-                        for c in range(lo // CHUNK, hi // CHUNK + 1):
-                            c0i = ti.max(c * CHUNK, cbeg)
-                            c1i = ti.min(c * CHUNK + CHUNK - 1, cend)
-                            base = c * CHUNK
-                            cmx = rowmax[j, c]
-                            loaded = 0
-                            dirty = 0
+                        clo = lo // CHUNK
+                        chi = hi // CHUNK
+                        for wi in range((chi - clo + WINDOW) // WINDOW if ng > 0 else 0):
+                            cw0 = clo + wi * WINDOW
+                            cw1 = ti.min(cw0 + WINDOW - 1, chi)
+                            for t in range(cw1 - cw0 + 1):
+                                cmask[t] = ti.i64(0)
                             for q in range(ng):
-                                ca = ti.max(gi0[q], c0i)
-                                cb = ti.min(gi1[q], c1i)
-                                if ca <= cb:
+                                for c in range(ti.max(gi0[q] // CHUNK, cw0), ti.min(gi1[q] // CHUNK, cw1) + 1):
+                                    cmask[c - cw0] |= ti.i64(1) << q
+                            for c in range(cw0, cw1 + 1):
+                                msk = cmask[c - cw0]
+                                c0i = ti.max(c * CHUNK, cbeg)
+                                c1i = ti.min(c * CHUNK + CHUNK - 1, cend)
+                                base = c * CHUNK
+                                cmx = rowmax[j, c]
+                                loaded = 0
+                                dirty = 0
+                                while msk != 0:
+                                    bit = msk & (-msk)
+                                    msk ^= bit
+                                    q = ti.cast(63 - ti.math.clz(bit), ti.i32)
+                                    ca = ti.max(gi0[q], c0i)
+                                    cb = ti.min(gi1[q], c1i)
                                     s = gs[q]
                                     ic = segi[s, 0]
                                     fx = segf[s, 0]
                                     ex = segf[s, 2]
-                                    ey = segf[s, 3]
                                     L = segf[s, 4]
                                     z0 = segf[s, 5]
                                     lb = chunk_bound(kind, ca, cb, ic, fx, dx, L, ex, ggy[q], z0, R, R2, a, rc, rc2)
@@ -556,113 +618,61 @@ def _build(real_name: str):
                                                 ml[i - base] = mv[j, i]
                                             loaded = 1
                                         flags = segi[s, 5]
+                                        xal = (flags & 4) != 0
+                                        # which closed form: 0 ball interior line, 1 ball x-aligned,
+                                        # 2 ball any direction, 3 flat x-aligned, 4 flat any direction
+                                        sel = 4
+                                        if ti.static(kind == 0):
+                                            sel = 2
+                                            if xal:
+                                                sel = 1
+                                                sbr = gsb[q]
+                                                ua = (ti.cast(ca - ic, real) * dx - fx) * ex
+                                                ub = (ti.cast(cb - ic, real) * dx - fx) * ex
+                                                if ua >= sbr and ua <= L + sbr and ub >= sbr and ub <= L + sbr:
+                                                    sel = 0
+                                                elif gv2[q] > R2t:
+                                                    sel = -1
+                                        elif xal:
+                                            sel = 3
+                                        mid = segi[s, 4]
+                                        ey = segf[s, 3]
                                         z1 = segf[s, 6]
                                         m = segf[s, 7]
                                         c1b = segf[s, 8]
                                         kb = segf[s, 9]
-                                        cw2 = c1b * c1b
-                                        xal = (flags & 4) != 0
                                         yl = gyl[q]
                                         v2r = gv2[q]
                                         wr = gw[q]
                                         sbr = gsb[q]
                                         Aint = gA[q]
-                                        if ti.static(kind == 0):
-                                            if xal:
-                                                ua = (ti.cast(ca - ic, real) * dx - fx) * ex
-                                                ub = (ti.cast(cb - ic, real) * dx - fx) * ex
-                                                if ua >= sbr and ua <= L + sbr and ub >= sbr and ub <= L + sbr:
-                                                    # the chunk lies in the interior: the envelope is a line
-                                                    for i in range(ca, cb + 1):
-                                                        u = (ti.cast(i - ic, real) * dx - fx) * ex
-                                                        val = Aint + m * u
-                                                        zo = zl[i - base]
-                                                        low = val < zo
-                                                        zl[i - base] = ti.select(low, val, zo)
-                                                        dl[i - base] = ti.select(low, zo - val, zero)
-                                                elif v2r <= R2t:
-                                                    for i in range(ca, cb + 1):
-                                                        u = (ti.cast(i - ic, real) * dx - fx) * ex
-                                                        c0 = u < sbr
-                                                        c1 = u > L + sbr
-                                                        uc = ti.select(c0, u, u - L)
-                                                        X = R2 - (uc * uc + v2r)
-                                                        capv = ti.select(c0, z0, z1) + R - ti.sqrt(ti.max(X, zero))
-                                                        capv = ti.select(X >= -tolR2, capv, bigr)
-                                                        val = ti.select(c0 | c1, capv, Aint + m * u)
-                                                        zo = zl[i - base]
-                                                        low = val < zo
-                                                        zl[i - base] = ti.select(low, val, zo)
-                                                        dl[i - base] = ti.select(low, zo - val, zero)
-                                                else:
-                                                    for i in range(ca, cb + 1):
-                                                        dl[i - base] = zero
-                                            else:
+                                        kdep = ibits(0)
+                                        kmax = okey(-bigr)
+                                        for mode in ti.static(range(3) if kind == 0 else range(3, 5)):
+                                            if sel == mode:
                                                 for i in range(ca, cb + 1):
-                                                    xl = ti.cast(i - ic, real) * dx - fx
-                                                    u = xl * ex + yl * ey
-                                                    v = yl * ex - xl * ey
-                                                    v2 = v * v
-                                                    cw = cw2 * ti.max(R2 - v2, zero)
-                                                    ul = u - L
-                                                    c0 = (u <= 0) | (u * u <= cw)
-                                                    c1 = (ul >= 0) & (ul * ul >= cw)
-                                                    A = ti.select(c0, z0 + R, ti.select(c1, z1 + R, z0 + R + m * u))
-                                                    B = ti.select(c0 | c1, one, kb)
-                                                    X = ti.select(c0, R2 - (u * u + v2), ti.select(c1, R2 - (ul * ul + v2), R2 - v2))
-                                                    val = ti.select(X >= -tolR2, A - B * ti.sqrt(ti.max(X, zero)), bigr)
+                                                    val = node_value(mode, i, ic, dx, fx, ex, ey, yl, L, z0, z1, m,
+                                                                     c1b * c1b, kb, v2r, wr, sbr, Aint, R, R2,
+                                                                     tolR2, tolL)
                                                     zo = zl[i - base]
                                                     low = val < zo
-                                                    zl[i - base] = ti.select(low, val, zo)
-                                                    dl[i - base] = ti.select(low, zo - val, zero)
-                                        else:
-                                            LtolL = L + tolL
-                                            if xal:
-                                                okr = v2r <= R2t
-                                                for i in range(ca, cb + 1):
-                                                    u = (ti.cast(i - ic, real) * dx - fx) * ex
-                                                    t = u - wr
-                                                    ok = okr & (t <= LtolL) & (u + wr >= -tolL)
-                                                    val = ti.select(ok, z0 + m * ti.min(ti.max(t, zero), L), bigr)
-                                                    zo = zl[i - base]
-                                                    low = val < zo
-                                                    zl[i - base] = ti.select(low, val, zo)
-                                                    dl[i - base] = ti.select(low, zo - val, zero)
-                                            else:
-                                                for i in range(ca, cb + 1):
-                                                    xl = ti.cast(i - ic, real) * dx - fx
-                                                    u = xl * ex + yl * ey
-                                                    v = yl * ex - xl * ey
-                                                    X = R2 - v * v
-                                                    w = ti.sqrt(ti.max(X, zero))
-                                                    t = u - w
-                                                    ok = (X >= -tolR2) & (t <= LtolL) & (u + w >= -tolL)
-                                                    val = ti.select(ok, z0 + m * ti.min(ti.max(t, zero), L), bigr)
-                                                    zo = zl[i - base]
-                                                    low = val < zo
-                                                    zl[i - base] = ti.select(low, val, zo)
-                                                    dl[i - base] = ti.select(low, zo - val, zero)
-                                        mid = segi[s, 4]
-                                        nlow = 0
-                                        kdep = okey(zero)
-                                        for k in range(ca - base, cb - base + 1):
-                                            d = dl[k]
-                                            lowk = d > 0
-                                            nlow += ti.select(lowk, 1, 0)
-                                            kdep = ti.max(kdep, okey(d))
-                                            ml[k] = ti.select(lowk, mid, ml[k])
-                                        if nlow > 0:
+                                                    zn = ti.select(low, val, zo)
+                                                    zl[i - base] = zn
+                                                    ml[i - base] = ti.select(low, mid, ml[i - base])
+                                                    kdep = ti.max(kdep, ti.bit_cast(ti.select(low, zo - val, zero), ibits))
+                                                    kmax = ti.max(kmax, okey(zn))
+                                        if kdep > 0:
                                             dirty = 1
-                                            grem[q] = ti.max(grem[q], from_key(kdep))
-                                            kmax = okey(-bigr)
-                                            for k in range(c0i - base, c1i - base + 1):
-                                                kmax = ti.max(kmax, okey(zl[k]))
+                                            grem[q] = ti.max(grem[q], ti.bit_cast(kdep, real))
+                                            if ca > c0i or cb < c1i:
+                                                for k in range(c0i - base, c1i - base + 1):
+                                                    kmax = ti.max(kmax, okey(zl[k]))
                                             cmx = from_key(kmax)
-                            if dirty:
-                                for i in range(c0i, c1i + 1):
-                                    z[j, i] = zl[i - base]
-                                    mv[j, i] = ml[i - base]
-                                rowmax[j, c] = cmx
+                                if dirty:
+                                    for i in range(c0i, c1i + 1):
+                                        z[j, i] = zl[i - base]
+                                        mv[j, i] = ml[i - base]
+                                    rowmax[j, c] = cmx
                         for q in range(ng):
                             if grem[q] > 0:
                                 ti.atomic_max(removed[gs[q]], grem[q])
