@@ -170,6 +170,10 @@ class ImageWorker:
         self.jobs: list = []
         self.files: list = []
         env = dict(os.environ, MPLBACKEND="Agg")
+        # the child imports this package from where this process found it
+        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+        env["PYTHONPATH"] = os.pathsep.join([root] + ([env["PYTHONPATH"]]
+                                                      if env.get("PYTHONPATH") else []))
         try:
             self.proc = subprocess.Popen([sys.executable, "-m", "sim.report"],
                                          stdin=subprocess.PIPE, stdout=subprocess.PIPE,
