@@ -415,6 +415,13 @@ def _query_threads(hf, x, y, threads: int):
                          for f in HeightQuery._fields))
 
 
+def _win4(a, op):
+    """``op`` (np.minimum / np.maximum) over every 4 x 4 window of ``a`` (window start
+    (r, s) -> out[r, s]): separably, rows then columns (the same values as a 2-D reduction)."""
+    r = op(op(a[:-3], a[1:-2]), op(a[2:-1], a[3:]))
+    return op(op(r[:, :-3], r[:, 1:-2]), op(r[:, 2:-1], r[:, 3:]))
+
+
 def _exact_points(design, hf, px, py, pz):
     """(signed normal deviation, design z, design normal z) at points, exact (one query)."""
     d, ins, q = _signed_distance_query(design, hf, px, py, pz)
@@ -467,9 +474,8 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
         Pc[np.ix_(jq, iq)] = np.where(ins_c, np.asarray(q.patch).reshape(CX.shape), -1)
     # a coarse cell (between coarse nodes a and a+1) is valid when its 4x4 stencil is inside
     from numpy.lib.stride_tricks import sliding_window_view as swv
-    win = swv(Pc, (4, 4))
-    valid_cell = win.min(axis=(-1, -2)) >= 0      # whole stencil inside the footprint
-    near_cell = win.max(axis=(-1, -2)) >= 0       # some stencil node inside
+    valid_cell = _win4(Pc, np.minimum) >= 0       # whole stencil inside the footprint
+    near_cell = _win4(Pc, np.maximum) >= 0        # some stencil node inside
     # a-priori error indicator: fourth differences of the exact coarse heights (~ h^4 f^(4));
     # the cubic's error is about 3/128 of that; cells above err_tol are computed exactly.
     # At each coarse node: the largest |fourth difference| over the 5-node windows (along x,
@@ -488,7 +494,7 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
     # across a patch seam (C1/G1, curvature jump J) the fourth difference is ~ J h^2 / 2 and
     # the cubic's error of the same order: the indicator catches it; a safety factor of ~4 on
     # the smooth-case constant 3/128 covers both
-    Emax = swv(E, (4, 4)).max(axis=(-1, -2))
+    Emax = _win4(E, np.maximum)
     win_in = valid_cell.copy()                    # 4x4 window starting at (r, s) inside
     valid_cell &= 0.1 * Emax < err_tol
     # cells near the footprint's edge whose centred stencil leaves it: a stencil shifted by
