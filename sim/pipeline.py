@@ -481,6 +481,10 @@ def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
     sc = analyse_scallop(dev, mv, moves, st.x0, st.y0, dxa, dsg, hf, geom,
                          margin_mm=margin, crests=crests)
     timing["scallop"] = time.perf_counter() - t1
+    if images is not None and k == 1:   # final too: drawn while the rest is written
+        t1 = time.perf_counter()
+        images.scallop(dev, sc, gouges, st.dx)
+        timing["scallop_image_job"] = time.perf_counter() - t1
     # where the largest excess is, for check's messages
     if vstats["max_excess"] is not None:
         from sim.deviation import nan_argext
@@ -640,7 +644,8 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, earl
         dxa = res.report["analysis"]["dx_mm"]
         if "deviation" not in imgs.sent:
             imgs.deviation(res.dev, res.gouges, res.report["deviation_mm"], dxa)
-        imgs.scallop(res.dev, res.scallop, res.gouges, dxa)
+        if "scallop" not in imgs.sent:
+            imgs.scallop(res.dev, res.scallop, res.gouges, dxa)
     if early is None:
         early = _EarlyWriter(res, out, None, max_mesh_vertices)
         early.run()
