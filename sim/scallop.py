@@ -30,6 +30,7 @@ upper bound).
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -251,6 +252,31 @@ def reconstruct_crests(move_map, region, x0, y0, dx, geom: MoveGeometry,
     empty = np.zeros(0)
     if xa.size == 0:
         return Crests(empty, empty, empty, ma, mb)
+    # every edge's root is found on its own (elementwise array operations): the edges are
+    # split between threads in contiguous ranges (NumPy releases the GIL) and the results
+    # joined in order -- the same values as one pass
+    n = xa.size
+    threads = 2 if (n >= CREST_THREAD_EDGES and (os.cpu_count() or 1) > 1) else 1
+    parts = max(threads, -(-n // CREST_CHUNK_EDGES))   # cache-sized ranges, in order
+    cuts = [n * k // parts for k in range(parts + 1)]
+    args = [tuple(v[c0:c1] for v in (xa, ya, xb, yb, ma, mb)) + (geom, max_iter, tol)
+            for c0, c1 in zip(cuts[:-1], cuts[1:])]
+    if threads > 1:
+        from concurrent.futures import ThreadPoolExecutor
+        with ThreadPoolExecutor(max_workers=threads) as ex:
+            res = list(ex.map(lambda a_: _crest_roots(*a_), args))
+    else:
+        res = [_crest_roots(*a_) for a_ in args]
+    return Crests(*(np.concatenate([r[k] for r in res]) for k in range(5)))
+
+
+CREST_THREAD_EDGES = 50_000   # two threads from this many edges
+CREST_CHUNK_EDGES = 1 << 15    # edges per range (the working set stays in cache)
+
+
+def _crest_roots(xa, ya, xb, yb, ma, mb, geom, max_iter, tol):
+    """Illinois root of env_a - env_b on each edge (a -> b); (x, y, z, move_a, move_b) of
+    the crests found."""
 
     def g(t, idx):
         px = xa[idx] + t * (xb[idx] - xa[idx])
@@ -300,7 +326,7 @@ def reconstruct_crests(move_map, region, x0, y0, dx, geom: MoveGeometry,
     px = xa[idx] + t * (xb[idx] - xa[idx])
     py = ya[idx] + t * (yb[idx] - ya[idx])
     good = np.isfinite(zc)
-    return Crests(px[good], py[good], zc[good], ma[idx][good], mb[idx][good])
+    return px[good], py[good], zc[good], ma[idx][good], mb[idx][good]
 
 
 # ---------------------------------------------------------------- analysis
