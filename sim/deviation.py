@@ -392,27 +392,35 @@ def _fmax_window(a, n, axis):
     return np.fmax.reduce(swv(ap, n, axis=axis), axis=-1)
 
 
-def _query_threads(hf, x, y, threads: int):
-    """``hf.query(x, y)`` (1-D arrays) split between ``threads`` threads at multiples of the
-    height field's block size, so every block is solved exactly as in one call (the same bits):
-    the Newton iterations are NumPy array operations that release the GIL."""
+def _query_threads(hf, x, y, threads: int, chunk: int | None = None):
+    """``hf.query(x, y)`` (1-D arrays) in contiguous ranges of ``chunk`` points (default
+    ``QUERY_CHUNK``: the Newton iterations' working set stays in cache, about a third less CPU
+    than the height field's own 65k blocks) spread over ``threads`` threads (NumPy releases the
+    GIL), joined in order.  Every point is solved on its own, so the result is the same as
+    one call's (bit for bit: tested on the thesis-scale lattice)."""
     from cam.heightfield import HeightQuery
-    try:
-        from cam.heightfield import _BLOCK as blk
-    except ImportError:  # pragma: no cover - a height field without blocks
-        return hf.query(x, y)
+    chunk = int(chunk or QUERY_CHUNK)
     n = x.size
-    nb = -(-n // blk)
-    if threads < 2 or nb < 2:
+    if n <= chunk:
         return hf.query(x, y)
-    per = -(-nb // min(threads, nb)) * blk
-    cuts = list(range(0, n, per)) + [n]
-    from concurrent.futures import ThreadPoolExecutor
-    with ThreadPoolExecutor(max_workers=len(cuts) - 1) as ex:
-        parts = list(ex.map(lambda ab: hf.query(x[ab[0]:ab[1]], y[ab[0]:ab[1]]),
-                            zip(cuts[:-1], cuts[1:])))
+    cuts = list(range(0, n, chunk)) + [n]
+    rng = list(zip(cuts[:-1], cuts[1:]))
+
+    def one(ab):
+        return hf.query(x[ab[0]:ab[1]], y[ab[0]:ab[1]])
+
+    if threads > 1:
+        from concurrent.futures import ThreadPoolExecutor
+        with ThreadPoolExecutor(max_workers=min(2, threads)) as ex:
+            parts = list(ex.map(one, rng))
+    else:
+        parts = [one(ab) for ab in rng]
     return HeightQuery(*(np.concatenate([getattr(p, f) for p in parts])
                          for f in HeightQuery._fields))
+
+
+QUERY_CHUNK = 1 << 14   # points per height query range in the fast path
+EXACT_CHUNK = 1 << 14   # exact nodes per range in the fast path
 
 
 def _win4(a, op):
@@ -600,8 +608,9 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
     if max_exact is not None and n_exact > max_exact:
         return None, {"method": "too many exact nodes", "exact_nodes": n_exact,
                       "coarse_step_mm": h}
-    for s0 in range(0, ej.size, CHUNK):
-        sj, si = ej[s0:s0 + CHUNK], ei[s0:s0 + CHUNK]
+    def exact_range(s0):
+        # nodes are independent (per-point Newton): cache-sized ranges, in two threads
+        sj, si = ej[s0:s0 + EXACT_CHUNK], ei[s0:s0 + EXACT_CHUNK]
         px, py = x0 + si * dx, y0 + sj * dx
         pz = z[sj, si].astype(float)
         d_, zd_, nz_ = _exact_points(design, hf, px, py, pz)
@@ -611,6 +620,15 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
         vert[sj, si] = pz - zd_
         nrm[sj, si] = d_
         nzm[sj, si] = nz_
+
+    starts = list(range(0, ej.size, EXACT_CHUNK))
+    if threads > 1 and len(starts) > 1:
+        from concurrent.futures import ThreadPoolExecutor
+        with ThreadPoolExecutor(max_workers=min(2, threads)) as ex:
+            list(ex.map(exact_range, starts))
+    else:
+        for s0 in starts:
+            exact_range(s0)
     t_exact = time.perf_counter() - t0 - t_coarse - t_interp - t_quad
 
     # accuracy check against exact Newton on random interpolated nodes (rejection sampling
