@@ -469,7 +469,8 @@ def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
             # the normal distance of a point above the surface never exceeds its vertical
             # offset, so only crests whose vertical excess beats the node maximum need the
             # (costlier) closest-point computation
-            q = heightfield.query(c.x, c.y)
+            from sim.deviation import _query_threads
+            q = _query_threads(heightfield, c.x, c.y, min(2, os.cpu_count() or 1))
             vert = c.z - np.where(np.asarray(q.inside, bool), np.asarray(q.z, float), np.nan)
             with np.errstate(invalid="ignore"):
                 cand = np.nonzero(vert > best)[0]
