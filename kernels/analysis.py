@@ -1,7 +1,7 @@
 """Per-node analysis kernels (Taichi): the fast deviation path's interpolation and local
 quadric distance (see ``sim.deviation.deviation_maps_fast`` for the maths and error budget).
 
-``interp_deviation(X0, X1, X2, W, z, valid_cell, c, h, out_dz, out_v, out_n, out_nz)``
+``interp_deviation(X0, X1, X2, W, z, valid_cell, c, h, out_dz, out_v, out_n, out_nz, ...)``
 evaluates, for every node (j, i) of ``z`` (ny, nx), the y-pass of the separable cubic
 interpolant whose x-pass results are ``X0, X1, X2`` ((ncy + 3, nx) float64: value, d/dt, d2/dt2
 along x at the coarse rows), with the Lagrange weights ``W`` (3, c, 4) (derivative order,
@@ -13,6 +13,10 @@ cells at the footprint's edge may use a one-sided (shifted) stencil, evaluated i
 coarse heights.
 All arithmetic in float64, in the same order of terms as the NumPy version, divisions as
 products with one reciprocal (the results agree to a few ulps).  Parallel over rows; no state.
+It also classifies every node (``out_cls``) so that the caller finds the nodes that need the
+exact closest point without further passes over the maps.
+Taichi compiles with fast math: a change to a kernel's source can move results by an ulp
+(the class map's addition moved 0.15 % of the thesis-scale nodes by <= 4.4e-16 mm).
 """
 
 import time
@@ -55,7 +59,11 @@ def _build(zdt):
                odz: ti.types.ndarray(dtype=ti.f64, ndim=2),
                ov: ti.types.ndarray(dtype=ti.f64, ndim=2),
                on: ti.types.ndarray(dtype=ti.f64, ndim=2),
-               onz: ti.types.ndarray(dtype=ti.f64, ndim=2)):
+               onz: ti.types.ndarray(dtype=ti.f64, ndim=2),
+               ocls: ti.types.ndarray(dtype=ti.u8, ndim=2),
+               xin: ti.types.ndarray(dtype=ti.u8, ndim=1),
+               yin: ti.types.ndarray(dtype=ti.u8, ndim=1),
+               vex: ti.f64):
         ny = z.shape[0]
         nx = z.shape[1]
         nvy = vc.shape[0]
@@ -145,11 +153,15 @@ def _build(zdt):
                            + X2[a + 3, i] * w03) * s2
                     hxy = (q0 * w10 + q1 * w11 + q2 * w12 + q3 * w13) * s2
                     hyy = (p0 * w20 + p1 * w21 + p2 * w22 + p3 * w23) * s2
-                if cv == 0:
+                if cv <= 0:
                     odz[j, i] = nan
                     ov[j, i] = nan
                     on[j, i] = nan
                     onz[j, i] = nan
+                    k0 = ti.u8(0)
+                    if cv < 0 and xin[i] != 0 and yin[j] != 0:
+                        k0 = ti.u8(1)
+                    ocls[j, i] = k0
                 else:
                     v = ti.cast(z[j, i], ti.f64) - fz
                     g2 = 1.0 + gx * gx + gy * gy
@@ -188,6 +200,10 @@ def _build(zdt):
                     ov[j, i] = v
                     on[j, i] = dd
                     onz[j, i] = ti.sqrt(ig2)
+                    k1 = ti.u8(3)
+                    if v < vex and v > -vex:
+                        k1 = ti.u8(2)
+                    ocls[j, i] = k1
 
     return interp
 
@@ -401,13 +417,22 @@ def block_extreme(a, s, where=None):
 
 
 def interp_deviation(X0, X1, X2, W, z, valid_cell, c, h, out_dz, out_v, out_n, out_nz,
-                     Zc=None):
+                     Zc=None, out_cls=None, x_in=None, y_in=None, v_exact=np.inf):
     """See the module docstring.  Outputs are (ny, nx) float64 C-contiguous arrays.
-    ``valid_cell`` codes: 0 not interpolated (NaN), 1 centred stencil, 2 + 3 (sy + 1) +
-    (sx + 1) a stencil shifted by (sy, sx) coarse nodes, evaluated from the coarse heights
-    ``Zc`` (ncy + 3, ncx + 3) directly."""
+    ``valid_cell`` codes: 0 not interpolated (NaN), -1 the same but near the footprint,
+    1 centred stencil, 2 + 3 (sy + 1) + (sx + 1) a stencil shifted by (sy, sx) coarse nodes,
+    evaluated from the coarse heights ``Zc`` (ncy + 3, ncx + 3) directly.  ``X0..X2`` may be
+    wider than nx (only columns < nx are read).
+    ``out_cls`` (uint8 (ny, nx), optional) classifies the nodes for the caller: 0 not
+    interpolated, 1 not interpolated in a code -1 cell with x_in[i] and y_in[j] (uint8
+    flags), 2 interpolated with |v| < v_exact, 3 interpolated with |v| >= v_exact."""
     if Zc is None:
         Zc = np.zeros((1, 1))
+    ny, nx = np.shape(z)
+    if out_cls is None:
+        out_cls = np.empty((ny, nx), np.uint8)
+    x_in = np.ones(nx, np.uint8) if x_in is None else np.ascontiguousarray(x_in, bool).view(np.uint8)
+    y_in = np.ones(ny, np.uint8) if y_in is None else np.ascontiguousarray(y_in, bool).view(np.uint8)
     _S.init(_S._state.get("requested") or "cpu")
     key = str(z.dtype)
     kern = _k.get(key)
@@ -418,7 +443,8 @@ def interp_deviation(X0, X1, X2, W, z, valid_cell, c, h, out_dz, out_v, out_n, o
     t0 = time.perf_counter()
     kern(np.ascontiguousarray(X0), np.ascontiguousarray(X1), np.ascontiguousarray(X2),
          np.ascontiguousarray(W, np.float64), z, np.ascontiguousarray(valid_cell, np.int8),
-         np.ascontiguousarray(Zc, np.float64), int(c), float(1.0 / h), out_dz, out_v, out_n, out_nz)
+         np.ascontiguousarray(Zc, np.float64), int(c), float(1.0 / h), out_dz, out_v, out_n, out_nz,
+         out_cls, x_in, y_in, float(v_exact))
     if first:   # the first call compiles (or loads from Taichi's offline cache)
         _timing["compile_s"] += time.perf_counter() - t0
 

@@ -524,11 +524,15 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
     # the fractions repeat with period c: both passes are small matrix products
     Wt = [np.stack(_lagrange(np.arange(c) / c, d), axis=1) for d in range(3)]  # (c, 4)
     Zw = swv(Zc, 4, axis=1)                                   # (ncy+3, ncx, 4)
-    X = [np.ascontiguousarray((Zw @ Wt[d].T).reshape(Zc.shape[0], -1)[:, :nx])
-         for d in range(3)]                                   # (ncy+3, nx)
+    Xfull = [(Zw @ Wt[d].T).reshape(Zc.shape[0], -1) for d in range(3)]  # (ncy+3, ncx c)
+    X = [Xd[:, :nx] for Xd in Xfull]                           # (ncy+3, nx) views
     # node maps of the cell flags: node (j, i) is in cell (j // c, i // c) (< the cell counts)
     assert valid_cell.shape == (ncy, ncx)
-    near = np.repeat(np.repeat(near_cell, c, axis=0)[:ny], c, axis=1)[:, :nx]
+    if bb is not None:   # nodes outside the design's xy bounds are outside the footprint
+        xs_in = (x0 + dx * ii >= bb[0, 0] - 1e-9) & (x0 + dx * ii <= bb[1, 0] + 1e-9)
+        ys_in = (y0 + dx * jj >= bb[0, 1] - 1e-9) & (y0 + dx * jj <= bb[1, 1] + 1e-9)
+    else:
+        xs_in, ys_in = np.ones(nx, bool), np.ones(ny, bool)
     sx = 1.0 / h
     t_quad = 0.0
     use_kernel = kernel
@@ -542,13 +546,19 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
                 use_kernel = False
     if use_kernel:
         from kernels import analysis as KA
-        valid = np.repeat(np.repeat(cell_code > 0, c, axis=0)[:ny], c, axis=1)[:, :nx]
         design_z = np.empty((ny, nx))
         vert = np.empty((ny, nx))
         nrm = np.empty((ny, nx))
         nzm = np.empty((ny, nx))
-        KA.interp_deviation(X[0], X[1], X[2], np.stack(Wt), np.ascontiguousarray(z),
-                            cell_code, c, h, design_z, vert, nrm, nzm, Zc=Zc)
+        cls = np.empty((ny, nx), np.uint8)
+        code = cell_code.copy()
+        code[(cell_code == 0) & near_cell] = -1       # not interpolated, near the footprint
+        KA.interp_deviation(Xfull[0], Xfull[1], Xfull[2], np.stack(Wt),
+                            np.ascontiguousarray(z), code, c, h, design_z, vert, nrm, nzm,
+                            Zc=Zc, out_cls=cls, x_in=xs_in, y_in=ys_in, v_exact=v_exact)
+        # node classes: 0 outside, 1 exact (invalid stencil near the footprint), 2
+        # interpolated, 3 interpolated but |v| >= v_exact (exact closest point)
+        valid = cls >= 2
     else:
         valid = np.repeat(np.repeat(valid_cell, c, axis=0)[:ny], c, axis=1)[:, :nx]
         Xw = [swv(Xd, 4, axis=0) for Xd in X]                 # (ncy, nx, 4) views
@@ -593,17 +603,22 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
     t_interp = time.perf_counter() - t0 - t_coarse - t_quad
 
     # exact nodes: invalid stencils (seams, footprint boundary) and large |v|
-    inside = valid.copy()
-    exact = ~valid
     v = vert
-    # nodes far from the surface (uncut stock): exact closest point on a valid foot
-    with np.errstate(invalid="ignore"):
-        big = valid & ~((v < v_exact) & (v > -v_exact))     # ~(|v| < v_exact), NaN too
-    if bb is not None:   # nodes outside the design's xy bounds are outside the footprint
-        xs_in = (x0 + dx * ii >= bb[0, 0] - 1e-9) & (x0 + dx * ii <= bb[1, 0] + 1e-9)
-        ys_in = (y0 + dx * jj >= bb[0, 1] - 1e-9) & (y0 + dx * jj <= bb[1, 1] + 1e-9)
+    if use_kernel:
+        inside = valid                                  # a fresh map already
+        ej, ei = np.nonzero((cls & 1).view(bool))       # classes 1 and 3 (0/1 bytes)
+        n_big = int(np.count_nonzero(cls == 3))
+        del cls
+    else:
+        inside = valid.copy()
+        exact = ~valid
+        near = np.repeat(np.repeat(near_cell, c, axis=0)[:ny], c, axis=1)[:, :nx]
+        # nodes far from the surface (uncut stock): exact closest point on a valid foot
+        with np.errstate(invalid="ignore"):
+            big = valid & ~((v < v_exact) & (v > -v_exact))     # ~(|v| < v_exact), NaN too
         near &= ys_in[:, None] & xs_in[None, :]
-    ej, ei = np.nonzero((exact & near) | big)
+        ej, ei = np.nonzero((exact & near) | big)
+        n_big = int(np.count_nonzero(big))
     n_exact = int(ej.size)
     if max_exact is not None and n_exact > max_exact:
         return None, {"method": "too many exact nodes", "exact_nodes": n_exact,
@@ -637,7 +652,7 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
     flat_ok = valid.ravel()
     vflat = v.ravel()
     # interpolated nodes with |v| < v_exact (``big`` as computed before the exact pass)
-    n_interp = int(np.count_nonzero(valid)) - int(np.count_nonzero(big))
+    n_interp = int(np.count_nonzero(valid)) - n_big
     picked = np.zeros(0, np.int64)
     if n_interp:
         want = min(check_nodes, n_interp)
