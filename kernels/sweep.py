@@ -341,15 +341,48 @@ def _build(real_name: str):
                 lb = z0 + rc - ti.sqrt(ti.max(rc2 - ee * ee, 0.0))
         return lb - ti.cast(lb_eps, real) * (ti.abs(z0) + R)
 
+    # float32 (8 lanes): all CHUNK lanes of a chunk, a constant trip count (no scalar
+    # remainder); float64 (4 lanes): just the nodes in reach (measured faster)
+    full_lanes = real_name == "f32"
+
     @ti.func
-    def node_value(mode: ti.template(), i, ic, dx, fx, ex, ey, yl, L, z0, z1, m, cw2, kb, v2r,
-                   wr, sbr, Aint, R, R2, tolR2, tolL):
-        """Envelope value at node i of the row (big out of reach), branch-free; ``mode``: 0
+    def lane0(k):
+        r = k
+        if ti.static(full_lanes):
+            r = 0
+        return r
+
+    @ti.func
+    def lane1(k):
+        r = k
+        if ti.static(full_lanes):
+            r = CHUNK
+        return r
+
+    @ti.func
+    def smax(x, y):
+        r = ti.max(x, y)
+        if ti.static(full_lanes):        # one instruction instead of max + NaN fix-up
+            r = ti.select(x > y, x, y)
+        return r
+
+    @ti.func
+    def smin(x, y):
+        r = ti.min(x, y)
+        if ti.static(full_lanes):
+            r = ti.select(x < y, x, y)
+        return r
+
+    @ti.func
+    def node_value(mode: ti.template(), t, dx, fx, ex, ey, yl, L, z0, z1, m, cw2, kb, v2r, wr,
+                   sbr, Aint, R, R2, tolR2, tolL):
+        """Envelope value at the node t = i - ic (a float) of the row (big out of reach),
+        branch-free; ``mode``: 0
         ball interior line (x-aligned rows), 1 ball x-aligned, 2 ball any direction, 3 flat
         x-aligned, 4 flat any direction (x-aligned rows: v^2 = v2r, w = wr constant)."""
         zero = ti.cast(0.0, real)
         bigr = ti.cast(big, real)
-        xl = ti.cast(i - ic, real) * dx - fx
+        xl = t * dx - fx
         val = bigr
         if ti.static(mode == 0):
             val = Aint + m * (xl * ex)
@@ -359,34 +392,34 @@ def _build(real_name: str):
             c1 = u > L + sbr
             uc = ti.select(c0, u, u - L)
             X = R2 - (uc * uc + v2r)
-            capv = ti.select(c0, z0, z1) + R - ti.sqrt(ti.max(X, zero))
+            capv = ti.select(c0, z0, z1) + R - ti.sqrt(smax(X, zero))
             capv = ti.select(X >= -tolR2, capv, bigr)
             val = ti.select(c0 | c1, capv, Aint + m * u)
         elif ti.static(mode == 2):
             u = xl * ex + yl * ey
             v = yl * ex - xl * ey
             v2 = v * v
-            cw = cw2 * ti.max(R2 - v2, zero)
+            cw = cw2 * smax(R2 - v2, zero)
             ul = u - L
             c0 = (u <= 0) | (u * u <= cw)
             c1 = (ul >= 0) & (ul * ul >= cw)
             A = ti.select(c0, z0 + R, ti.select(c1, z1 + R, z0 + R + m * u))
             B = ti.select(c0 | c1, ti.cast(1.0, real), kb)
             X = ti.select(c0, R2 - (u * u + v2), ti.select(c1, R2 - (ul * ul + v2), R2 - v2))
-            val = ti.select(X >= -tolR2, A - B * ti.sqrt(ti.max(X, zero)), bigr)
+            val = ti.select(X >= -tolR2, A - B * ti.sqrt(smax(X, zero)), bigr)
         elif ti.static(mode == 3):
             u = xl * ex
-            t = u - wr
-            ok = (v2r <= R2 + tolR2) & (t <= L + tolL) & (u + wr >= -tolL)
-            val = ti.select(ok, z0 + m * ti.min(ti.max(t, zero), L), bigr)
+            g = u - wr
+            ok = (v2r <= R2 + tolR2) & (g <= L + tolL) & (u + wr >= -tolL)
+            val = ti.select(ok, z0 + m * smin(smax(g, zero), L), bigr)
         else:
             u = xl * ex + yl * ey
             v = yl * ex - xl * ey
             X = R2 - v * v
-            w = ti.sqrt(ti.max(X, zero))
-            t = u - w
-            ok = (X >= -tolR2) & (t <= L + tolL) & (u + w >= -tolL)
-            val = ti.select(ok, z0 + m * ti.min(ti.max(t, zero), L), bigr)
+            w = ti.sqrt(smax(X, zero))
+            g = u - w
+            ok = (X >= -tolR2) & (g <= L + tolL) & (u + w >= -tolL)
+            val = ti.select(ok, z0 + m * smin(smax(g, zero), L), bigr)
         return val
 
     def sweep(z: ti.template(), mv: ti.template(),
@@ -646,27 +679,39 @@ def _build(real_name: str):
                                         wr = gw[q]
                                         sbr = gsb[q]
                                         Aint = gA[q]
+                                        tca = ti.cast(ca - ic, real)      # lanes evaluated: t in [tca, tcb],
+                                        tcb = ti.cast(cb - ic, real)      # lanes of the chunk: t in [tc0, tc1]
+                                        tc0 = ti.cast(c0i - ic, real)
+                                        tc1 = ti.cast(c1i - ic, real)
                                         kdep = ibits(0)
-                                        kmax = okey(-bigr)
+                                        kmin = okey(-bigr)
+                                        kmax = kmin
+                                        # nodes outside [ca, cb] masked (float32 runs all lanes)
                                         for mode in ti.static(range(3) if kind == 0 else range(3, 5)):
                                             if sel == mode:
-                                                for i in range(ca, cb + 1):
-                                                    val = node_value(mode, i, ic, dx, fx, ex, ey, yl, L, z0, z1, m,
-                                                                     c1b * c1b, kb, v2r, wr, sbr, Aint, R, R2,
-                                                                     tolR2, tolL)
-                                                    zo = zl[i - base]
+                                                for k in range(lane0(ca - base), lane1(cb - base + 1)):
+                                                    t = ti.cast(base + k - ic, real)
+                                                    val = node_value(mode, t, dx, fx, ex, ey, yl, L, z0, z1, m, c1b * c1b, kb, v2r,
+                                                                     wr, sbr, Aint, R, R2, tolR2, tolL)
+                                                    zo = zl[k]
                                                     low = val < zo
+                                                    if ti.static(full_lanes):
+                                                        low = low & (t >= tca) & (t <= tcb)
                                                     zn = ti.select(low, val, zo)
-                                                    zl[i - base] = zn
-                                                    ml[i - base] = ti.select(low, mid, ml[i - base])
+                                                    zl[k] = zn
+                                                    ml[k] = ti.select(low, mid, ml[k])
                                                     kdep = ti.max(kdep, ti.bit_cast(ti.select(low, zo - val, zero), ibits))
-                                                    kmax = ti.max(kmax, okey(zn))
+                                                    if ti.static(full_lanes):
+                                                        kmax = ti.max(kmax, ti.select((t >= tc0) & (t <= tc1), okey(zn), kmin))
+                                                    else:
+                                                        kmax = ti.max(kmax, okey(zn))
                                         if kdep > 0:
                                             dirty = 1
                                             grem[q] = ti.max(grem[q], ti.bit_cast(kdep, real))
-                                            if ca > c0i or cb < c1i:
-                                                for k in range(c0i - base, c1i - base + 1):
-                                                    kmax = ti.max(kmax, okey(zl[k]))
+                                            if ti.static(not full_lanes):
+                                                if ca > c0i or cb < c1i:
+                                                    for k in range(c0i - base, c1i - base + 1):
+                                                        kmax = ti.max(kmax, okey(zl[k]))
                                             cmx = from_key(kmax)
                                 if dirty:
                                     for i in range(c0i, c1i + 1):
