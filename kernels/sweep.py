@@ -25,18 +25,31 @@ the cross-track distance is constant there, so the interior of the sweep is line
 bull-nose root is solved once per row.
 
 Parallel layout: one Taichi task per (row, column block) (the whole row on the CPU, 256 nodes
-on a GPU); a task walks, in segment order, the segments whose reach (xy distance <= R) crosses
-its band of rows, computes analytically the node interval of the row inside the segment's reach
-(stadium chord) and evaluates just those nodes.  Each node is written only by its own task, in
-segment order, with a strict ``<``: heights and provenance are bit-identical for any thread
-count, without atomics.  Culling, per chunk of 64 nodes of a row: a lower bound of
-the segment's envelope over the chunk (its lowest tip z plus the tool's height at the least xy
+on a GPU); a task takes, in segment order, the segments whose reach (xy distance <= R) crosses
+its band of rows and computes analytically the node interval of the row inside each segment's
+reach (stadium chord); only those nodes are evaluated.  Each node is written only by its own
+task, in segment order, with a strict ``<``: heights and provenance are bit-identical for any
+thread count, without atomics.  Culling, per chunk of 64 nodes of a row: a lower bound of the
+segment's envelope over the chunk (its lowest tip z plus the tool's height at the least xy
 distance between the segment's and the chunk's bounding boxes, less a few ulps) is compared
 with the chunk's maximum height, and a chunk the segment cannot lower is skipped.  The maxima
-are taken at the start of the launch and kept current by the task itself (a chunk swept whole
-by a segment gets the maximum of its new heights), so passes over already-finished ground
-cost one comparison per chunk (thesis-scale raster: 3x fewer node evaluations).  The map lives in Taichi fields during a call
-(copied in and out once; cached per precision), segments go in launches of 16384.
+are taken at the start of the launch and kept current by the task itself, so passes over
+already-finished ground cost one comparison per chunk (thesis-scale raster: 3x fewer node
+evaluations).
+
+Ball and flat (the hot path): the row's segments are taken in groups of 64; for each group the
+node intervals and per-row constants come first, then the row is walked chunk by chunk (a bit
+mask per chunk lists the group's segments that reach it, in order).  A chunk is loaded once into
+local arrays, every segment of the mask that passes the culling test is applied to it by a
+branch-free loop (closed forms chosen per chunk: the x-aligned interior line with no square
+root, the x-aligned caps, any direction; z = min(z, value) and provenance by selects, removed
+depth and chunk maximum as integer-key reductions), and the chunk is written back once if it
+changed.  No global store sits inside those loops, so LLVM vectorises them (AVX2: 4 float64 or
+8 float32 lanes; float32 runs all 64 lanes with the nodes out of reach masked).  The chunk
+maximum is then exact after every segment.  The bull-nose keeps the node-by-node order (its
+Newton warm starts run along the row).  On the CPU the kernel works on the caller's arrays
+(Taichi ndarrays: no copies); on a GPU the map lives in Taichi fields during a call (copied in
+and out once; cached per precision).  Segments go in launches of 16384.
 
 Precision: computations happen in z's dtype, with coordinates local to each segment (node
 offsets are exact small integers times dx).  float64: within 1e-13 mm of the NumPy reference
@@ -44,8 +57,8 @@ offsets are exact small integers times dx).  float64: within 1e-13 mm of the Num
 2e-6 mm + 8 ulp(|z|) + 8 * 2^-24 * (R + L) * slope of the NumPy float64 result for nodes off the
 last 0.1 % of the radius; on that rim (the tool's vertical wall) the wall itself moves by
 ~1e-6 R.  A point is in reach when d_xy^2 <= R^2 (1 + 1e-12) (float32: 1 + 1e-6).
-Memory: map + provenance + their field copies, 24 bytes/node in float64 (10^8 nodes: 2.4 GiB
-peak measured), 16 in float32.
+Memory on the CPU: the caller's map and provenance only (12 bytes/node in float64, 8 in
+float32) and the chunk maxima (1/64 of the map); on a GPU the field copies double that.
 """
 import contextlib
 import ctypes.util
@@ -750,9 +763,8 @@ def _build(real_name: str):
 
 
 def _fields(shape, real_name):
-    """Taichi fields holding the map during a sweep, one set per precision, reused while the
-    map fits (field access is faster than ndarray access in the inner loop, and a field set
-    stays on the device between launches).  Capacity: at least 1024 x 1024, rounded up to 64;
+    """Taichi fields holding the map during a GPU sweep, one set per precision, reused while
+    the map fits (a field set stays on the device between launches).  Capacity: at least 1024 x 1024, rounded up to 64;
     a set more than 4x larger than needed is replaced."""
     ti = _ti
     ny, nx = int(shape[0]), int(shape[1])
