@@ -240,6 +240,12 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     timing["parse"] = time.perf_counter() - t0
     cpu["parse"] = time.process_time() - c0
     dsg = load_design(design)
+    # the images are drawn by a child process: started now, it imports matplotlib on the
+    # other core while the stock is sized, and draws each image as soon as its maps are final
+    worker = None
+    if out_dir is not None and images and dsg is not None:
+        from sim.report import ImageWorker
+        worker = ImageWorker()
     cutters = load_tools(tool, tools)
     R_m, r_m = tool_of_moves(moves, cutters)
     cutting = moves["kind"] != 0
@@ -295,10 +301,7 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
                              max_mesh_vertices)
         early.start()
     t0, c0 = time.perf_counter(), time.process_time()
-    # the images are drawn by a child process that imports matplotlib while the analysis runs
-    # and draws each image as soon as its maps are final (on another core than the analysis)
-    imgs = _Images(Path(out_dir), res) if (out_dir is not None and images
-                                           and dsg is not None) else None
+    imgs = _Images(Path(out_dir), res, worker) if worker is not None else None
     try:
         if dsg is not None:
             with Progress("analysis", 1, enabled=None if progress else False) as bar:
@@ -599,10 +602,10 @@ class _Images:
     """deviation.png and scallop.png, drawn by a :class:`sim.report.ImageWorker` child (the
     jobs it does not complete are drawn in this process)."""
 
-    def __init__(self, out: Path, res):
+    def __init__(self, out: Path, res, worker=None):
         from sim.report import ImageWorker
         self.out, self.res = out, res
-        self.worker = ImageWorker()
+        self.worker = worker if worker is not None else ImageWorker()
         self.sent: set = set()
 
     def _grid(self, dx):

@@ -197,6 +197,11 @@ class ImageWorker:
         except Exception:  # noqa: BLE001 - drawn in process then
             self.kill()
 
+    def __del__(self):
+        # a worker dropped unfinished (the job failed before its images): no orphan child
+        if getattr(self, "proc", None) is not None:
+            self.kill()
+
     def kill(self) -> None:
         if self.proc is not None:
             try:
