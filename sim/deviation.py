@@ -410,6 +410,9 @@ def _query_threads(hf, x, y, threads: int, chunk: int | None = None):
         return hf.query(x[ab[0]:ab[1]], y[ab[0]:ab[1]])
 
     if threads > 1:
+        # one point first, in this thread: lazy set-up in the height field (its ray-casting
+        # scene is committed on first use) is then done before the threads share it
+        hf.query(x[:1], y[:1])
         from concurrent.futures import ThreadPoolExecutor
         with ThreadPoolExecutor(max_workers=min(2, threads)) as ex:
             parts = list(ex.map(one, rng))
