@@ -150,3 +150,22 @@ def test_kernel_stats_match_numpy():
         assert a.mean == pytest.approx(b.mean, rel=1e-12)
         assert a.rms == pytest.approx(b.rms, rel=1e-12)
         assert a.to_json() == {**b.to_json(), "mean": a.mean, "rms": a.rms}
+
+
+def test_kernel_image_reduction_matches_numpy(monkeypatch):
+    """Block extremes for the images: the kernel (large maps) == the NumPy reduction."""
+    import sim.deviation as D
+    from sim.report import _reduce
+    rng = np.random.default_rng(7)
+    a = rng.normal(size=(1003, 1507))
+    a[rng.random(a.shape) < 0.3] = np.nan
+    a[:40, :40] = np.nan
+    a[500:520, 700:730] = -5.0
+    where = rng.random(a.shape) < 0.8
+    for w in (None, where):
+        monkeypatch.setattr(D, "KERNEL_STATS_NODES", 10 ** 12)
+        ref, _, s = _reduce(a, None, 300, where=w)
+        monkeypatch.setattr(D, "KERNEL_STATS_NODES", 0)
+        got, _, s2 = _reduce(a, None, 300, where=w)
+        assert s == s2 == 6 and np.isnan(ref).any()
+        assert np.array_equal(ref, got, equal_nan=True)
