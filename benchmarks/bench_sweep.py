@@ -122,19 +122,22 @@ def main():
                   f"{cpu64 / 1e6:>7.0f}{w32:>7.3f}{e32 / w32 / 1e6:>8.0f}{cpu32 / 1e6:>7.0f}"
                   f"{np_rate / 1e6:>10.1f}{np_cpu / 1e6:>7.1f}{ratio64:>7.1f}{ratio32:>7.1f}"
                   f"{ratio_cpu:>7.1f}{err:>9.1e}{d32:>9.1e}")
-            where.append((name, label, st32))
+            where.append((name, label, st32, c64 / e64, c32 / e32))
     print("\nwhere the time goes (f32 runs): NumPy set-up of segment parameters and row bands, "
-          "copy of the map into/out of the Taichi fields, kernel")
-    for name, label, st in where:
+          "copy of the map into/out of the Taichi fields (GPU only), kernel; CPU time per node "
+          "evaluation (all threads)")
+    for name, label, st, ns64, ns32 in where:
         print(f"  {name:<14}{label:<8} prepare {st['prepare_s']:.3f} s  copy {st['copy_s']:.3f} s"
-              f"  kernel {st['kernel_s']:.3f} s")
+              f"  kernel {st['kernel_s']:.3f} s   CPU per node f64 {ns64 * 1e9:.2f} ns, "
+              f"f32 {ns32 * 1e9:.2f} ns")
     t = K.timings()
     print(f"\nTaichi init {t['init_s']:.2f} s, kernel compilation/cache load {t['compile_s']:.2f} s "
           f"(once per process). NumPy reference timed on part of the zigzag job (rate only). "
           f"Load average after {os.getloadavg()[0]:.1f}.")
-    print("Arithmetic limit of this machine: about 2.2 G sqrt/s (2 threads, vectorised f64); "
-          "Taichi's CPU code is scalar. Per node: ball 1 sqrt (0 in the interior of x-aligned "
-          "rows), flat 1 (0 x-aligned), bull-nose 2-3 sqrt + 2 Newton steps (general rows).")
+    print("Arithmetic limit of this machine: about 2.2 G sqrt/s (2 threads, vectorised f64). "
+          "The ball and flat loops are vectorised (AVX2: 4 f64 / 8 f32 lanes); per node: ball 1 "
+          "sqrt (0 in the interior of x-aligned rows), flat 1 (0 x-aligned); the bull-nose is "
+          "scalar: 2-3 sqrt + 2 Newton steps (general rows).")
     print("|32-64| counts nodes on the rim of reach (the tool's vertical wall), where float32 "
           "moves the wall by ~1e-6 R; off the last 0.1% of R the float32 error is ~1e-6 mm.")
 

@@ -387,6 +387,26 @@ def _build(real_name: str):
         return r
 
     @ti.func
+    def closed_form(kind: ti.template(), xal, ca, cb, ic, dx, fx, ex, L, sbr, v2r, R2t):
+        """Which closed form serves nodes ca..cb of the row (``node_value`` mode): 0 ball
+        interior line, 1 ball x-aligned, 2 ball any direction, 3 flat x-aligned, 4 flat any
+        direction; -1: an x-aligned ball row out of reach (nothing to do)."""
+        sel = 4
+        if ti.static(kind == 0):
+            sel = 2
+            if xal:
+                sel = 1
+                ua = (ti.cast(ca - ic, real) * dx - fx) * ex
+                ub = (ti.cast(cb - ic, real) * dx - fx) * ex
+                if ua >= sbr and ua <= L + sbr and ub >= sbr and ub <= L + sbr:
+                    sel = 0
+                elif v2r > R2t:
+                    sel = -1
+        elif xal:
+            sel = 3
+        return sel
+
+    @ti.func
     def node_value(mode: ti.template(), t, dx, fx, ex, ey, yl, L, z0, z1, m, cw2, kb, v2r, wr,
                    sbr, Aint, R, R2, tolR2, tolL):
         """Envelope value at the node t = i - ic (a float) of the row (big out of reach),
@@ -444,7 +464,7 @@ def _build(real_name: str):
               evals: ti.types.ndarray(dtype=ti.i64, ndim=1),
               removed: ti.types.ndarray(dtype=real, ndim=1),
               nx: ti.i32, ny: ti.i32, ncb: ti.i32, cblock: ti.i32, band: ti.i32,
-              dx: real, R: real, rc: real, kind: ti.template()):
+              dx: real, R: real, rc: real, kind: ti.template(), chunked: ti.template()):
         R2 = R * R
         tolR2 = R2 * ti.cast(reach_rel, real)
         R2t = R2 + tolR2
@@ -470,9 +490,9 @@ def _build(real_name: str):
                     for i in range(ti.max(c * CHUNK, cbeg), ti.min(c * CHUNK + CHUNK, cend + 1)):
                         km = ti.max(km, okey(z[j, i]))
                     rowmax[j, c] = from_key(km)
-                if ti.static(kind == 2):
-                    # bull-nose: segment by segment, node by node (Newton warm starts run
-                    # along the row)
+                if ti.static(kind == 2 or not chunked):
+                    # bull-nose (and any tool on a GPU): segment by segment, node by node
+                    # (the bull-nose Newton warm starts run along the row)
                     for e in range(e0, e1):
                         s = bseg[e]
                         if j >= segi[s, 2] and j <= segi[s, 3]:
@@ -506,14 +526,21 @@ def _build(real_name: str):
                                 v2r = vr * vr
                                 sr = ti.cast(0.0, real)
                                 hr = ti.cast(0.0, real)
-                                if xal and v2r <= R2t:
-                                    if flags & 2 == 0:
-                                        qr = bull_root(v2r, ti.abs(vr), a, rc, M4, C3, C2,
-                                                       CQ1, CQ0, Q0, qw, tolq)
-                                        rho = a + qr
-                                        sr = ti.sqrt(ti.max(rho * rho - v2r, 0.0))
-                                    ee = ti.min(ti.max(ti.sqrt(v2r + sr * sr) - a, 0.0), rc)
-                                    hr = rc - ti.sqrt(ti.max(rc2 - ee * ee, 0.0))
+                                z1 = segf[s, 6]
+                                c1b = segf[s, 8]
+                                kb = segf[s, 9]
+                                wr = ti.sqrt(ti.max(R2 - v2r, 0.0))
+                                sbr = c1b * wr
+                                Aint = z0 + R - kb * wr
+                                if ti.static(kind == 2):
+                                    if xal and v2r <= R2t:
+                                        if flags & 2 == 0:
+                                            qr = bull_root(v2r, ti.abs(vr), a, rc, M4, C3, C2,
+                                                           CQ1, CQ0, Q0, qw, tolq)
+                                            rho = a + qr
+                                            sr = ti.sqrt(ti.max(rho * rho - v2r, 0.0))
+                                        ee = ti.min(ti.max(ti.sqrt(v2r + sr * sr) - a, 0.0), rc)
+                                        hr = rc - ti.sqrt(ti.max(rc2 - ee * ee, 0.0))
                                 gyr = ti.max(0.0, ti.max(ti.min(0.0, L * ey) - yl,
                                                          yl - ti.max(0.0, L * ey)))
                                 for c in range(i0 // CHUNK, i1 // CHUNK + 1):
@@ -524,7 +551,21 @@ def _build(real_name: str):
                                     if lb < rowmax[j, c]:
                                         nev += cb - ca + 1
                                         cm = ti.cast(-big, real)
-                                        if not xal:
+                                        if ti.static(kind != 2):
+                                            sel = closed_form(kind, xal, ca, cb, ic, dx, fx, ex, L,
+                                                              sbr, v2r, R2t)
+                                            for mode in ti.static(range(3) if kind == 0 else range(3, 5)):
+                                                if sel == mode:
+                                                    for i in range(ca, cb + 1):
+                                                        val = node_value(mode, ti.cast(i - ic, real), dx, fx, ex,
+                                                                         ey, yl, L, z0, z1, m, c1b * c1b, kb,
+                                                                         v2r, wr, sbr, Aint, R, R2, tolR2, tolL)
+                                                        rem = put(z, mv, j, i, val, mid, rem)
+                                                        cm = ti.max(cm, z[j, i])
+                                            if sel < 0:
+                                                for i in range(ca, cb + 1):
+                                                    cm = ti.max(cm, z[j, i])
+                                        elif not xal:
                                             # two interleaved warm-start chains (even/odd
                                             # nodes) so consecutive roots overlap in flight
                                             horiz = (flags & 2) != 0
@@ -665,22 +706,8 @@ def _build(real_name: str):
                                             loaded = 1
                                         flags = segi[s, 5]
                                         xal = (flags & 4) != 0
-                                        # which closed form: 0 ball interior line, 1 ball x-aligned,
-                                        # 2 ball any direction, 3 flat x-aligned, 4 flat any direction
-                                        sel = 4
-                                        if ti.static(kind == 0):
-                                            sel = 2
-                                            if xal:
-                                                sel = 1
-                                                sbr = gsb[q]
-                                                ua = (ti.cast(ca - ic, real) * dx - fx) * ex
-                                                ub = (ti.cast(cb - ic, real) * dx - fx) * ex
-                                                if ua >= sbr and ua <= L + sbr and ub >= sbr and ub <= L + sbr:
-                                                    sel = 0
-                                                elif gv2[q] > R2t:
-                                                    sel = -1
-                                        elif xal:
-                                            sel = 3
+                                        sel = closed_form(kind, xal, ca, cb, ic, dx, fx, ex, L, gsb[q],
+                                                          gv2[q], R2t)
                                         mid = segi[s, 4]
                                         ey = segf[s, 3]
                                         z1 = segf[s, 6]
@@ -909,9 +936,10 @@ def _launch(zt, mt, shape, dtype, x0, y0, dx, segments, seg_move, R, r, kind):
     evals = np.zeros(ny * ncb, np.int64)
     rem = np.zeros(len(segf), dtype)
     t0 = time.perf_counter()
-    k = _kernel(real_name)[3 if isinstance(zt, np.ndarray) else 0]
-    k(zt, mt, rowmax, segf, segi, bptr, bseg, evals, rem, nx, ny, ncb, cblock, BAND, dx, R, r,
-      kind)
+    nd = isinstance(zt, np.ndarray)
+    # CPU: the chunked, vectorised ball/flat path; GPU: node by node (no large local arrays)
+    _kernel(real_name)[3 if nd else 0](zt, mt, rowmax, segf, segi, bptr, bseg, evals, rem, nx, ny,
+                                       ncb, cblock, BAND, dx, R, r, kind, int(not gpu))
     if gpu:
         _ti.sync()
     _acc["kernel_s"] += time.perf_counter() - t0
