@@ -15,12 +15,14 @@ r = 0 flat end mill, 0 < r < R bull nose.
   objective (second derivatives of the surface and of the profile; active set on the patch
   bounds; trust box; a step is only taken where it raises the value) finishes the smooth
   maximum, and the pattern search goes on where Newton does not settle (maxima next to a
-  ball's or torus's equator, where the profile's slope is unbounded).  At patch seams the best
-  sample of the neighbouring patch is refined as well.  Maxima on the tool rim are found by a
-  zoom search on the rim circle with a Newton finish along it, and on patch edges crossing the
-  rim by solving |S_xy - c| = R along the edge.  Every candidate is a point of the surface
-  under the tool, so the result never exceeds the true drop; the contact point returned is the
-  surface point that attains the maximum.
+  ball's or torus's equator, where the profile's slope is unbounded).  At patch seams and
+  corners the best samples of the other patches there are refined as well.  A flat end
+  mill's maxima on its rim are found by a zoom search on the rim circle with a Newton finish
+  along it, and on patch edges crossing the rim by solving |S_xy - c| = R along the edge (a
+  ball's or bull's maximum is not on its rim, see ``_drop``).  Every candidate is a point of
+  the surface under the tool, so the result never exceeds the true drop; the contact point
+  returned is the surface point that attains the maximum.  Results are cached per exact
+  (x, y) (the planner drops many points more than once).
 """
 from __future__ import annotations
 
@@ -72,7 +74,11 @@ def cutter_kind(cutter) -> str:
 
 
 def profile_height(d, radius: float, corner: float):
-    """Height of the cutting surface above the tip at radial distance d (inf beyond radius)."""
+    """Height of the cutting surface above the tip at radial distance d >= 0 (inf beyond the
+    radius, with a relative tolerance of 1e-12 at the rim, so a point found on the rim circle
+    to rounding counts as under the tool).  Bull-nose profile: 0 up to a = radius - corner,
+    then corner - sqrt(corner^2 - (d - a)^2); corner = radius is a ball, 0 a flat end mill.
+    The one implementation of the profile (``sim.tools.Cutter.height`` uses it)."""
     d = np.asarray(d, dtype=float)
     a = radius - corner
     t = np.maximum(d - a, 0.0)
@@ -125,6 +131,12 @@ class DropCutter:
     ``spacing``: xy spacing of the initial sampling (default R/6, at most 0.5 mm).
     """
 
+    #: zoom rounds before Newton, on (u, w) and on the rim angle
+    refine_rounds = 4
+    rim_rounds = 3
+    #: most points whose drop is kept for exact repeats
+    cache_size = 1_000_000
+
     def __init__(self, design, cutter, spacing: float | None = None):
         from scipy.spatial import cKDTree
 
@@ -156,6 +168,7 @@ class DropCutter:
         self.pz = np.ascontiguousarray(self.pts[:, 2])
         self.tree = cKDTree(self.pts[:, :2])
         self.evaluations = 0
+        self._cache = {}
         # xy bucket grid of the samples (cells of R/4), samples sorted by (row, column)
         c = R / 4.0
         lo, hi = self.pts[:, :2].min(0), self.pts[:, :2].max(0)
@@ -201,17 +214,45 @@ class DropCutter:
         N = x.size
         floor = np.broadcast_to(np.asarray(floor, dtype=float).reshape(-1) if np.ndim(floor) else
                                 np.asarray(floor, dtype=float), (N,))
+        if not refine:
+            z, cc, patch, u, w, touched = self._drop(x, y, False, chunk)
+        else:
+            # results per point are independent of the batch: the planner drops many points
+            # more than once, so exact (x, y) repeats come from a cache
+            cache = self._cache
+            keys = list(zip(x.tolist(), y.tolist()))
+            miss = np.fromiter((k not in cache for k in keys), dtype=bool, count=N)
+            im = np.nonzero(miss)[0]
+            if im.size:
+                res = self._drop(x[im], y[im], True, chunk)
+                if len(cache) + im.size > self.cache_size:
+                    cache.clear()
+                for i, row in zip(im.tolist(), zip(*[np.asarray(a).tolist() for a in (
+                        res[0], res[1][:, 0], res[1][:, 1], res[1][:, 2], res[2], res[3], res[4])])):
+                    cache[keys[i]] = row
+            rows = np.array([cache[k] for k in keys], dtype=float).reshape(N, 7)
+            z = rows[:, 0]
+            cc = np.ascontiguousarray(rows[:, 1:4])
+            patch = rows[:, 4].astype(np.int32)
+            u, w = rows[:, 5].copy(), rows[:, 6].copy()
+            touched = patch >= 0
+        z = np.where(touched, np.maximum(z, floor), floor)
+        return DropResult(z, cc, patch, u, w, touched)
+
+    def _drop(self, x, y, refine: bool, chunk: int):
+        """(z, cc, patch, u, w, touched) of the drop at the points, z = -inf where untouched."""
+        N = x.size
         R, r = self.shape.radius, self.shape.corner
-        z, patch, u, w, bz, bp, bu, bw, bt, (z2, p2, u2, w2) = self._search(x, y, chunk)
+        z, patch, u, w, bz, bp, bu, bw, bt, alts = self._search(x, y, chunk)
         touched = patch >= 0
         if refine and np.any(touched):
             idx = np.nonzero(touched)[0]
             z0 = z[idx].copy()
             z[idx], u[idx], w[idx] = self._refine(x[idx], y[idx], patch[idx], u[idx], w[idx], z[idx])
-            if z2 is not None:
-                # patch seams: where the maximum found lies on its patch's edge, or the best
-                # sample of another patch ties the best one (a repeated seam sample), refine
-                # from that patch's best sample too and keep the higher
+            for z2, p2, u2, w2 in alts:
+                # patch seams and corners: where the maximum found lies on its patch's edge, or
+                # the best sample of another patch ties the best one (a repeated seam sample),
+                # refine from that patch's best sample too and keep the higher
                 ui, wi = u[idx], w[idx]
                 edge = (ui <= 0.0) | (ui >= 1.0) | (wi <= 0.0) | (wi >= 1.0)
                 sel = (p2[idx] >= 0) & (edge | (z2[idx] >= z0))
@@ -221,43 +262,47 @@ class DropCutter:
                     bet = zs > z[i2]
                     ib = i2[bet]
                     z[ib], patch[ib], u[ib], w[ib] = zs[bet], p2[ib], us[bet], ws[bet]
-            # maxima on the tool's rim (flat rim; ball/bull equator on walls): 1-D search on
-            # the circle, where the rim can matter
-            Sc = self._eval(patch[idx], u[idx], w[idx], order=0).S
-            dcon = np.hypot(Sc[:, 0] - x[idx], Sc[:, 1] - y[idx])
-            hR = float(profile_height(R, R, r))
-            # the rim can win only if a rim-band sample comes within the sampling error of the
-            # refined value (samples are at most ~spacing from any surface point)
-            need = (bp[idx] >= 0) & (bz[idx] - hR + 2.0 * self.spacing > z[idx])
-            if self.kind != "flat":
-                need &= dcon >= R - 3.0 * self.spacing
-            ir = idx[need]
             if self.kind == "flat":
-                # a flat's maximum pinned at its rim: Newton along the circle from the contact
-                ic = idx[dcon >= R - 3.0 * self.spacing]
-                if ic.size:
-                    j = np.searchsorted(idx, ic)
-                    t0 = np.arctan2(Sc[j, 1] - y[ic], Sc[j, 0] - x[ic])
-                    rz, ru, rw = self._rim(x[ic], y[ic], patch[ic], u[ic], w[ic], t0, rounds=1, k=1)
-                    rz = rz - hR
-                    better = rz > z[ic]
-                    ib = ic[better]
-                    z[ib], u[ib], w[ib] = rz[better], ru[better], rw[better]
-            if ir.size:
-                rz, ru, rw = self._rim(x[ir], y[ir], bp[ir], bu[ir], bw[ir], bt[ir])
-                rz = rz - hR
-                better = rz > z[ir]
-                ib = ir[better]
-                z[ib], patch[ib], u[ib], w[ib] = rz[better], bp[ib], ru[better], rw[better]
+                self._flat_rim(x, y, idx, z, patch, u, w, bz, bp, bu, bw, bt)
+            # A ball's or bull's maximum is never on its rim circle d = R except where the
+            # surface (or its boundary) is tangent to the tool's cylinder there: the profile's
+            # slope is unbounded at the rim, so at any other rim point surface points just
+            # inside the disc are higher (for the tool); the interior search approaches such
+            # maxima from inside (continuing the zoom search where Newton does not settle), so
+            # no rim search is needed (on 2.3e5 planner and 2.6e4 random points the former rim
+            # search never raised a ball or bull drop).
         cc = np.full((N, 3), np.nan)
         if np.any(touched):
             cc[touched] = self.design.evaluate(patch[touched], u[touched], w[touched], order=0).S
-        z = np.where(touched, np.maximum(z, floor), floor)
-        return DropResult(z, cc, patch, u, w, touched)
+        return z, cc, patch, u, w, touched
 
     @property
     def kind(self) -> str:
         return cutter_kind(self.shape)
+
+    def _flat_rim(self, x, y, idx, z, patch, u, w, bz, bp, bu, bw, bt):
+        """Flat end mill: maxima on the rim circle (in place on z, patch, u, w at idx)."""
+        R = self.shape.radius
+        Sc = self._eval(patch[idx], u[idx], w[idx], order=0).S
+        dcon = np.hypot(Sc[:, 0] - x[idx], Sc[:, 1] - y[idx])
+        # the rim can win only if a rim-band sample comes within the sampling error of the
+        # refined value (samples are at most ~spacing from any surface point)
+        ir = idx[(bp[idx] >= 0) & (bz[idx] + 2.0 * self.spacing > z[idx])]
+        # a maximum pinned at the rim: Newton along the circle from the contact
+        near = dcon >= R - 3.0 * self.spacing
+        ic = idx[near]
+        if ic.size:
+            t0 = np.arctan2(Sc[near, 1] - y[ic], Sc[near, 0] - x[ic])
+            rz, ru, rw = self._rim(x[ic], y[ic], patch[ic], u[ic], w[ic], t0, rounds=1, k=1)
+            better = rz > z[ic]
+            ib = ic[better]
+            z[ib], u[ib], w[ib] = rz[better], ru[better], rw[better]
+        # and from the highest sample in the rim band
+        if ir.size:
+            rz, ru, rw = self._rim(x[ir], y[ir], bp[ir], bu[ir], bw[ir], bt[ir])
+            better = rz > z[ir]
+            ib = ir[better]
+            z[ib], patch[ib], u[ib], w[ib] = rz[better], bp[ib], ru[better], rw[better]
 
     def _search(self, x, y, chunk: int = 1000):
         """Best sample under the tool at each point (the largest z - height(d) over the samples
@@ -279,12 +324,12 @@ class DropCutter:
         bu = np.zeros(N)
         bw = np.zeros(N)
         bt = np.zeros(N)                    # its angle about the tool axis
-        z2 = patch2 = u2 = w2 = None        # best sample in another patch
-        if len(self.design.patches) > 1:
-            z2, patch2 = np.full(N, -np.inf), np.full(N, -1, dtype=np.int32)
-            u2, w2 = np.zeros(N), np.zeros(N)
+        # the best samples of up to three other patches (seams and corners: samples repeat on
+        # every patch that meets there)
+        alts = [(np.full(N, -np.inf), np.full(N, -1, dtype=np.int32), np.zeros(N), np.zeros(N))
+                for _ in range(min(4, len(self.design.patches)) - 1)]
         if N == 0:
-            return z, patch, u, w, bz, bp, bu, bw, bt, (z2, patch2, u2, w2)
+            return z, patch, u, w, bz, bp, bu, bw, bt, alts
         band0 = R - 3.0 * self.spacing
         ub = R * (1 + 1e-12)
         g0x, g0y, c, nr, nc = self._grid
@@ -319,10 +364,18 @@ class DropCutter:
             cand = np.repeat(a - off, L) + np.arange(M)
             per_q = L.reshape(Q, nrow).sum(axis=1)
             qid = np.repeat(np.arange(Q), per_q)
-            dist = np.hypot(sx[cand] - qx[qid], sy[cand] - qy[qid])
-            inr = dist < ub
-            val = np.where(inr, sz[cand] - profile_height(np.where(inr, dist, 0.0), R, r), -np.inf)
-            band = np.where(inr & (dist >= band0), sz[cand], -np.inf)
+            ex, ey = sx[cand] - qx[qid], sy[cand] - qy[qid]
+            dist = ex * ex + ey * ey              # squared distance (ties and bounds alike)
+            inr = dist < ub * ub
+            scz = sz[cand]
+            if r >= R:                            # ball: z - (R - sqrt(R^2 - d^2))
+                val = scz - R + np.sqrt(np.maximum(R * R - dist, 0.0))
+            elif r <= 0.0:                        # flat: z
+                val = scz.copy()
+            else:
+                val = scz - profile_height(np.sqrt(dist), R, r)
+            val[~inr] = -np.inf
+            band = np.where(inr & (dist >= band0 * band0 if band0 > 0 else inr), scz, -np.inf)
             nz = np.nonzero(per_q)[0]
             seg = (np.cumsum(per_q) - per_q)[nz]
             cnt = per_q[nz]
@@ -344,22 +397,25 @@ class DropCutter:
             jj = self._sorder[cj[ok]]
             z[gq] = vmax[ok]
             patch[gq], u[gq], w[gq] = self.pid[jj], self.us[jj], self.ws[jj]
-            if z2 is not None:
-                # the best sample of any other patch (seams: samples repeat on both sides)
-                pb = np.repeat(np.where(ok, self._spid[cj], -1), cnt)
-                ok2, vmax2, cj2 = best_of(np.where(self._spid[cand] != pb, val, -np.inf))
-                ok2 &= ok
-                gq = s0 + nz[ok2]
-                jj = self._sorder[cj2[ok2]]
-                z2[gq] = vmax2[ok2]
-                patch2[gq], u2[gq], w2[gq] = self.pid[jj], self.us[jj], self.ws[jj]
+            if alts:
+                cp = self._spid[cand]
+                other = cp != np.repeat(np.where(ok, self._spid[cj], -1), cnt)
+                for lev, (za, pa, ua, wa) in enumerate(alts):
+                    oka, vma, cja = best_of(np.where(other, val, -np.inf))
+                    oka &= ok
+                    gq = s0 + nz[oka]
+                    jj = self._sorder[cja[oka]]
+                    za[gq] = vma[oka]
+                    pa[gq], ua[gq], wa[gq] = self.pid[jj], self.us[jj], self.ws[jj]
+                    if lev + 1 < len(alts):
+                        other &= cp != np.repeat(np.where(oka, self._spid[cja], -1), cnt)
             ok, vmax, cj = best_of(band)
             gq = s0 + nz[ok]
             jj = self._sorder[cj[ok]]
             bz[gq] = vmax[ok]
             bp[gq], bu[gq], bw[gq] = self.pid[jj], self.us[jj], self.ws[jj]
             bt[gq] = np.arctan2(self.pts[jj, 1] - y[gq], self.pts[jj, 0] - x[gq])
-        return z, patch, u, w, bz, bp, bu, bw, bt, (z2, patch2, u2, w2)
+        return z, patch, u, w, bz, bp, bu, bw, bt, alts
 
     # -- interior maximum: pattern search, then a safeguarded Newton iteration ---------------
     def _fgh(self, cx, cy, d):
@@ -424,7 +480,7 @@ class DropCutter:
             dw *= 0.5
         return best, u, w
 
-    def _refine(self, cx, cy, patch, u, w, best, rounds: int = 4, newton: int = 12,
+    def _refine(self, cx, cy, patch, u, w, best, rounds: int | None = None, newton: int = 12,
                 total: int = 18):
         """Maximum of the objective about the sample (u, w) on its patch.
 
@@ -432,14 +488,23 @@ class DropCutter:
         round) for ``rounds`` rounds picks the basin; a safeguarded Newton ascent (exact
         second derivatives, active set on the parameter bounds, trust box; steps only accepted
         where they raise the value) converges quadratically on the smooth maximum.  Points
-        where Newton has not settled after ``newton`` steps (maxima next to the tool's rim,
-        where the profile's slope grows without bound) continue the zoom search to ``total``
-        rounds in all, as a plain zoom search from the sample would."""
+        where Newton has not settled after ``newton`` steps, or is pinned (maxima next to a
+        ball's or torus's equator, where the profile's slope grows without bound) continue the
+        zoom search to ``total`` rounds in all, as a plain zoom search from the sample would."""
+        if rounds is None:
+            rounds = self.refine_rounds
         du = self.steps[patch, 0]
         dw = self.steps[patch, 1]
         best, u, w = self._pattern(cx, cy, patch, u, w, best, du, dw, rounds)
         sc = 0.5 ** rounds
-        best, u, w, rest = self._newton(cx, cy, patch, u, w, best, 2 * sc * du, 2 * sc * dw, newton)
+        best, u, w, pinned, rest = self._newton(cx, cy, patch, u, w, best, 2 * sc * du, 2 * sc * dw,
+                                                newton)
+        rest = np.concatenate([pinned, rest])
+        if self.kind == "flat" and rest.size:
+            # a flat's unsettled points next to its rim: drop() follows the rim circle there
+            S = self._eval(patch[rest], u[rest], w[rest], order=0).S
+            R = self.shape.radius
+            rest = rest[np.hypot(S[:, 0] - cx[rest], S[:, 1] - cy[rest]) < R - 3.0 * self.spacing]
         if rest.size and total > rounds:
             best[rest], u[rest], w[rest] = self._pattern(
                 cx[rest], cy[rest], patch[rest], u[rest], w[rest], best[rest], sc * du[rest],
@@ -451,12 +516,13 @@ class DropCutter:
         only where it raises the value; a rejected step halves the box below the step taken
         (so the next is half as long), an accepted one lets the box grow back.
 
-        Returns (best, u, w, rest): ``rest`` the points that have not settled (still moving
-        after ``iters`` steps, or stopped with a collapsed box)."""
+        Returns (best, u, w, pinned, moving): the points that stopped with a collapsed box
+        (their steps kept failing: typically leaving the tool's reach) and those still
+        moving after ``iters`` steps."""
         u, w, best = u.copy(), w.copy(), best.copy()
         act = np.nonzero(np.isfinite(best))[0]
         if act.size == 0 or iters <= 0:
-            return best, u, w, act
+            return best, u, w, act[:0], act
         d = self._eval(patch[act], u[act], w[act], order=2)
         self.evaluations += act.size
         F = list(self._fgh(cx[act], cy[act], d))
@@ -500,7 +566,7 @@ class DropCutter:
             pin = ~keep & ~done & ((tu < 1e-6 * tu0) | (tw < 1e-6 * tw0))
             pinned.append(act[pin])
             if not np.any(keep):
-                return best, u, w, np.concatenate(pinned)
+                return best, u, w, np.concatenate(pinned), act[keep]
             act, cu, cw, stu, stw = act[keep], cu[keep], cw[keep], stu[keep], stw[keep]
             tu, tw, tu0, tw0 = tu[keep], tw[keep], tu0[keep], tw0[keep]
             F = [x[keep] for x in F]
@@ -515,47 +581,59 @@ class DropCutter:
             g = np.where(acc, 2.0, shrink)
             tu = np.minimum(tu * g, tu0)
             tw = np.minimum(tw * g, tw0)
-        return best, u, w, np.concatenate(pinned + [act])
+        return best, u, w, np.concatenate(pinned), act
 
     def _invert(self, patch, u, w, tx, ty, iters: int = 4):
-        """Newton solve S_xy(u, w) = (tx, ty) on the given patches from (u, w).
+        """Newton solve S_xy(u, w) = (tx, ty) on the given patches from (u, w) (arrays of one
+        shape); each step evaluates only the points not yet solved.
 
         Returns (u, w, z, ok); z is -inf where no solution in the patch was found."""
-        u, w = u.copy(), w.copy()
-        z = np.full(u.shape, -np.inf)
-        done = np.zeros(u.shape, dtype=bool)
+        shape = np.shape(u)
+        u = np.array(u, dtype=float).reshape(-1)
+        w = np.array(w, dtype=float).reshape(-1)
+        tx = np.broadcast_to(tx, shape).reshape(-1)
+        ty = np.broadcast_to(ty, shape).reshape(-1)
+        patch = np.broadcast_to(patch, shape).reshape(-1)
+        z = np.full(u.size, -np.inf)
+        done = np.zeros(u.size, dtype=bool)
+        act = np.arange(u.size)
+        tol = 1e-10 + 1e-13 * (np.abs(tx) + np.abs(ty))
         for _ in range(iters):
-            d = self._eval(patch, u, w, order=1)
-            self.evaluations += u.size
-            fx, fy = d.S[..., 0] - tx, d.S[..., 1] - ty
-            res = np.hypot(fx, fy)
-            okn = (res < 1e-10 + 1e-13 * (np.abs(tx) + np.abs(ty))) & ~done
-            z = np.where(okn, d.S[..., 2], z)
-            done |= okn
-            if np.all(done):
+            d = self._eval(patch[act], u[act], w[act], order=1)
+            self.evaluations += act.size
+            fx, fy = d.S[:, 0] - tx[act], d.S[:, 1] - ty[act]
+            okn = np.hypot(fx, fy) < tol[act]
+            z[act[okn]] = d.S[okn, 2]
+            done[act[okn]] = True
+            keep = ~okn
+            if not np.any(keep):
                 break
-            a, b, c, e = d.Su[..., 0], d.Sw[..., 0], d.Su[..., 1], d.Sw[..., 1]
+            act, fx, fy = act[keep], fx[keep], fy[keep]
+            a, b, c, e = d.Su[keep, 0], d.Sw[keep, 0], d.Su[keep, 1], d.Sw[keep, 1]
             det = a * e - b * c
             with np.errstate(invalid="ignore", divide="ignore"):
                 du = (e * fx - b * fy) / det
                 dw = (-c * fx + a * fy) / det
-            du = np.where(np.isfinite(du) & ~done, np.clip(du, -0.25, 0.25), 0.0)
-            dw = np.where(np.isfinite(dw) & ~done, np.clip(dw, -0.25, 0.25), 0.0)
-            u = np.clip(u - du, 0.0, 1.0)
-            w = np.clip(w - dw, 0.0, 1.0)
-        return u, w, z, done
+            du = np.where(np.isfinite(du), np.clip(du, -0.25, 0.25), 0.0)
+            dw = np.where(np.isfinite(dw), np.clip(dw, -0.25, 0.25), 0.0)
+            u[act] = np.clip(u[act] - du, 0.0, 1.0)
+            w[act] = np.clip(w[act] - dw, 0.0, 1.0)
+        return u.reshape(shape), w.reshape(shape), z.reshape(shape), done.reshape(shape)
 
-    def _rim(self, cx, cy, patch, u, w, t, rounds: int = 3, k: int = 9, newton: int = 8):
+    def _rim(self, cx, cy, patch, u, w, t, rounds: int | None = None, k: int = 9, newton: int = 8):
         """Highest surface point on the circle |p_xy - c| = R: a zoom search on the angle for
         ``rounds`` rounds (it picks the basin), then a safeguarded Newton iteration on the angle
         (z'(t) = 0 from second-order derivatives along the circle; steps only accepted where
         they raise z)."""
         R = self.shape.radius
+        if rounds is None:
+            rounds = self.rim_rounds
         half = np.full(cx.size, 3.0 * self.spacing / R)
         best = np.full(cx.size, -np.inf)
         g = np.linspace(-1.0, 1.0, k) if k > 1 else np.zeros(1)
         P = np.broadcast_to(patch[:, None], (cx.size, k))
         ar = np.arange(cx.size)
+        hit = np.zeros(cx.size, dtype=bool)    # an inversion failed (the circle may leave the patch)
         for it in range(rounds):
             tt = t[:, None] + g[None, :] * half[:, None]
             uu = np.broadcast_to(u[:, None], tt.shape)
@@ -564,6 +642,7 @@ class DropCutter:
                                           cy[:, None] + R * np.sin(tt), iters=6 if it == 0 else 3)
             j = np.argmax(cz, axis=1)
             zb = cz[ar, j]
+            hit |= ~np.all(ok, axis=1)
             imp = zb > best
             best = np.where(imp, zb, best)
             t = np.where(imp, tt[ar, j], t)
@@ -597,7 +676,8 @@ class DropCutter:
                 pw = w[act] + vw * st + 0.5 * aw * st * st
             pu = np.clip(np.where(np.isfinite(pu), pu, u[act]), 0.0, 1.0)
             pw = np.clip(np.where(np.isfinite(pw), pw, w[act]), 0.0, 1.0)
-            keep = (st != 0) & (tau > 1e-15)
+            # settled: a Newton step on the angle below 1e-12 rad
+            keep = (st != 0) & (tau > 1e-15) & ~((z2 < 0) & (np.abs(st) < 1e-12))
             if not np.any(keep):
                 break
             act, st, pu, pw, tau = act[keep], st[keep], pu[keep], pw[keep], tau[keep]
@@ -605,13 +685,14 @@ class DropCutter:
             cu, cw, cz, ok = self._invert(patch[act], pu, pw, cx[act] + R * np.cos(tn),
                                           cy[act] + R * np.sin(tn), iters=3)
             acc = ok & (cz > best[act])
+            hit[act[~ok]] = True
             ia = act[acc]
             best[ia], t[ia], u[ia], w[ia] = cz[acc], tn[acc], cu[acc], cw[acc]
             tau = np.where(acc, tau, 0.25 * tau)
         # where the circle leaves the patch the maximum is its crossing with the patch edge:
         # solve |S_xy - c| = R along the two nearest edges (any solution is a point on the rim,
-        # kept only if higher)
-        ok = np.isfinite(best)
+        # kept only if higher), where an inversion failed
+        ok = hit
         for fix_u in (True, False):
             if not np.any(ok):
                 break

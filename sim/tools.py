@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cam.cutter_location import profile_height
 from cam.errors import InputError
 
 
@@ -66,13 +67,9 @@ class Cutter:
         return self.corner
 
     def height(self, r):
-        """Height of the cutting surface above the tip at radial distance ``r`` (inf beyond R)."""
-        rr = np.abs(np.asarray(r, dtype=float))
-        a, c, R = self.flat_radius, self.corner, self.radius
-        q = np.clip(rr - a, 0.0, None)
-        with np.errstate(invalid="ignore"):
-            h = np.where(q > 0, c - np.sqrt(np.clip(c * c - q * q, 0.0, None)), 0.0)
-        h = np.where(rr <= R, h, np.inf)
+        """Height of the cutting surface above the tip at radial distance ``r`` (inf beyond R;
+        ``cam.cutter_location.profile_height``, the one implementation of the profile)."""
+        h = profile_height(np.abs(np.asarray(r, dtype=float)), self.radius, self.corner)
         return float(h) if np.ndim(h) == 0 else h
 
     def width(self, h):
