@@ -58,9 +58,58 @@ def closed_loop(surface, cutter, delta, h, angle, dx=0.05):
     # depths along the design normal (DESIGN.md's scallop definition); vertical for the record
     gouge = float(max(-np.min((dev * q.normal[..., 2])[m]), 0.0))
     gouge_v = float(max(-np.min(dev[m]), 0.0))
-    out = dict(tp=tp, scallop=scallop, gouge=gouge, gouge_vertical=gouge_v, prog=prog, text=text)
+    out = dict(tp=tp, scallop=scallop, gouge=gouge, gouge_vertical=gouge_v, prog=prog, text=text,
+               d=d)
+    # gouge over the whole footprint, its edges included (no erosion), at the nodes (the exact
+    # signed distance: on steep walls near the edges dev * n_z is only first order; it is never
+    # larger than the vertical depth, so nodes less than delta / 2 deep are not candidates) ...
+    from sim.deviation import signed_distance_points
+    cand = q.inside & (dev < -0.5 * delta)
+    gouge_nodes = 0.0
+    if np.any(cand):
+        sd, _ = signed_distance_points(d, HeightField(d), X[cand], Y[cand], st.z[cand])
+        gouge_nodes = float(max(-np.nanmin(np.asarray(sd, float)), 0.0))
+    # ... and exactly along the footprint's edges, where a tool that reaches just over an edge
+    # cuts a sliver narrower than any grid: the swept envelope of every move at points on the
+    # edges and just inside them, signed distance to the design
+    out["gouge_edge"] = max(gouge_nodes, edge_gouge(d, prog.moves, cutter))
     _cache[key] = out
     return out
+
+
+def edge_gouge(d, moves, cutter, n=1201, insets=(0.0, 2e-4, 2e-3, 2e-2)):
+    """Deepest gouge (mm, along the normal) of the program at points on the patch edges and
+    at parameter insets just inside them (exact envelopes of the linearised moves)."""
+    from scipy.spatial import cKDTree
+    from kernels.reference import segment_envelope
+    from sim.deviation import signed_distance_points
+    from sim.gcode import linearize
+    t = np.linspace(0.0, 1.0, n)
+    pts = []
+    for p in d.patches:
+        for s_ in insets:
+            a, b = np.full_like(t, s_), np.full_like(t, 1.0 - s_)
+            for uu, ww in ((a, t), (b, t), (t, a), (t, b)):
+                pts.append(p.evaluate(uu, ww, order=0).S)
+    P = np.concatenate(pts)
+    P = P[np.all(np.isfinite(P), axis=1)]
+    segs, _ = linearize(moves[moves["kind"] != 0])
+    env = np.full(len(P), np.inf)
+    tree = cKDTree(P[:, :2])
+    R = cutter.radius
+    for p0, p1 in segs:
+        mid, half = 0.5 * (p0[:2] + p1[:2]), 0.5 * np.hypot(*(p1[:2] - p0[:2]))
+        idx = tree.query_ball_point(mid, half + R)
+        if idx:
+            idx = np.asarray(idx)
+            env[idx] = np.minimum(env[idx], segment_envelope(P[idx, 0], P[idx, 1], p0, p1, R,
+                                                             cutter.corner))
+    cut = np.isfinite(env) & (env < P[:, 2])
+    if not np.any(cut):
+        return 0.0
+    sd, _ = signed_distance_points(d, HeightField(d), P[cut, 0], P[cut, 1], env[cut])
+    sd = np.asarray(sd, float)
+    return float(max(-np.nanmin(sd), 0.0))
 
 
 # (surface, cutter, angle): the feed runs along the curvature for the flat end mill (a flat end
@@ -91,16 +140,30 @@ def test_closed_loop(surface, cutter, angle, pair):
     assert r["scallop"] <= SCALLOP_BOUND * h
 
 
-def test_closed_loop_case_study_ball():
-    """The corrected thesis die, the thesis's cutter (ball d=5) and scallop (0.06 mm)."""
-    delta, h = 0.02, 0.06
-    r = closed_loop("case_study", BallCutter(5), delta, h, 0, dx=0.1)
+# the corrected thesis die: the thesis's cutter and scallop (ball d=5, 0.02 / 0.06 mm) and flat
+# and bull-nose cutters, two (delta, h) pairs each, on a 0.1 mm grid (the scallop at the nodes,
+# two nodes in from the edge; the gouge over the whole footprint and exactly along its edges)
+CASE_STUDY = [
+    (BallCutter(5), 0.02, 0.06), (BallCutter(5), 0.05, 0.15),
+    (FlatCutter(6), 0.02, 0.1), (FlatCutter(6), 0.05, 0.15),
+    (BullCutter(6, 2), 0.02, 0.1), (BullCutter(6, 2), 0.05, 0.15),
+]
+
+
+@pytest.mark.parametrize("cutter,delta,h", CASE_STUDY,
+                         ids=[f"{c.shape}-d{d_}-h{h_}" for c, d_, h_ in CASE_STUDY])
+def test_closed_loop_case_study(cutter, delta, h):
+    """Regression: where the tool reached just over the footprint's edge at a steep wall, the
+    drop-cutter's sampling found no contact and the CL point was put at the floor outside the
+    design (0.36 mm below the true drop for the ball at (28.98, 7.55)): a 0.107 mm gouge on the
+    edge at (0.02, 0.06) that no eroded grid check saw."""
+    r = closed_loop("case_study", cutter, delta, h, 0, dx=0.1)
     tp = r["tp"]
-    print(f"case study ball:d=5 delta={delta} h={h}: passes {len(tp.passes)}, max scallop "
-          f"{r['scallop']:.4f}, gouge {r['gouge']:.4f} (vertical {r['gouge_vertical']:.4f}), "
-          f"forward deviation {tp.forward_deviation:.4f}")
+    print(f"case study {cutter.spec} delta={delta} h={h}: passes {len(tp.passes)}, max scallop "
+          f"{r['scallop']:.4f}, gouge {r['gouge']:.4f} (whole footprint and edges "
+          f"{r['gouge_edge']:.4f}), forward deviation {tp.forward_deviation:.4f}")
     assert tp.forward_deviation <= delta * (1 + 1e-9)
-    assert r["gouge"] <= delta
+    assert r["gouge_edge"] <= delta
     assert r["scallop"] <= SCALLOP_BOUND * h
 
 
