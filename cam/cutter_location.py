@@ -132,8 +132,10 @@ class DropCutter:
     """
 
     #: zoom rounds before Newton, on (u, w) and on the rim angle
-    refine_rounds = 4
-    rim_rounds = 3
+    refine_rounds = 3
+    rim_rounds = 2
+    #: Newton steps of a flat end mill's interior search
+    flat_newton = 5
     #: most points whose drop is kept for exact repeats
     cache_size = 1_000_000
 
@@ -497,6 +499,11 @@ class DropCutter:
         dw = self.steps[patch, 1]
         best, u, w = self._pattern(cx, cy, patch, u, w, best, du, dw, rounds)
         sc = 0.5 ** rounds
+        if self.kind == "flat":
+            # a flat's maxima off its rim are where the surface is level (Newton settles in a
+            # few steps); near the rim its steps only creep toward the rim, which drop()
+            # follows along the circle instead
+            newton = min(newton, self.flat_newton)
         best, u, w, pinned, rest = self._newton(cx, cy, patch, u, w, best, 2 * sc * du, 2 * sc * dw,
                                                 newton)
         rest = np.concatenate([pinned, rest])
@@ -620,7 +627,7 @@ class DropCutter:
             w[act] = np.clip(w[act] - dw, 0.0, 1.0)
         return u.reshape(shape), w.reshape(shape), z.reshape(shape), done.reshape(shape)
 
-    def _rim(self, cx, cy, patch, u, w, t, rounds: int | None = None, k: int = 9, newton: int = 8):
+    def _rim(self, cx, cy, patch, u, w, t, rounds: int | None = None, k: int = 9, newton: int = 5):
         """Highest surface point on the circle |p_xy - c| = R: a zoom search on the angle for
         ``rounds`` rounds (it picks the basin), then a safeguarded Newton iteration on the angle
         (z'(t) = 0 from second-order derivatives along the circle; steps only accepted where
