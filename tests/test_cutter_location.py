@@ -108,3 +108,41 @@ def test_against_opencamlib():
         worst[name] = float(np.max(np.abs(ours - zo)))
         assert np.max(np.abs(ours - zo)) < 0.02, (name, np.max(np.abs(ours - zo)))
     print("drop-cutter vs OpenCAMLib max |dz| (mm):", worst)
+
+
+def _assert_exact_drop(design, cut, x, y, n=500):
+    """No dense surface sample lies above the dropped tool, and the contact is on the tool."""
+    S = np.concatenate([p.grid(n, n, order=0)[2].S.reshape(-1, 3) for p in design.patches])
+    res = DropCutter(design, cut).drop(x, y)
+    assert res.touched.all()
+    for i in range(x.size):
+        dist = np.hypot(S[:, 0] - x[i], S[:, 1] - y[i])
+        gap = res.z[i] + profile_height(dist, cut.radius, cut.corner) - S[:, 2]
+        assert gap.min() > -1e-9, (i, gap.min())
+        c = res.cc[i]
+        dc_ = min(np.hypot(c[0] - x[i], c[1] - y[i]), cut.radius)
+        assert abs(res.z[i] + profile_height(dc_, cut.radius, cut.corner) - c[2]) < 1e-9
+
+
+@pytest.mark.parametrize("cut", CUTTERS, ids=["ball", "flat", "bull"])
+def test_drop_across_patch_seam(cut):
+    """Points next to the seam of the two-patch die (the same samples repeat on both patches):
+    the maximum on the other patch is found (a search confined to the seed's patch stopped on
+    the seam, up to 4e-3 mm low)."""
+    import pathlib
+    from cam.design_io import load_design
+    path = pathlib.Path(__file__).resolve().parents[1] / "data" / "designs" / "cubic_bezier_die.json"
+    design = load_design(path)
+    x = np.array([0.412014, 2.589719, 1.77308, 8.850622, 12.661606, 6.0])
+    y = np.array([0.122984, 0.122984, -0.122984, -0.061492, 0.061492, -0.3])
+    _assert_exact_drop(design, cut, x, y)
+
+
+def test_flat_drop_on_rim_exact():
+    """A flat end mill's contact on its rim (slopes under the tool's edge) is exact (the zoom
+    search alone left the tool up to 0.03 mm low here)."""
+    d = cylinder(rho=6.0, convex=True, half_angle_deg=60)
+    rng = np.random.default_rng(5)
+    x = rng.uniform(1, 10, 12)
+    y = rng.uniform(3, 13, 12)
+    _assert_exact_drop(d, CutterShape(3.0, 0.0), x, y)
