@@ -139,10 +139,25 @@ def test_drop_across_patch_seam(cut):
 
 
 def test_flat_drop_on_rim_exact():
-    """A flat end mill's contact on its rim (slopes under the tool's edge) is exact (the zoom
-    search alone left the tool up to 0.03 mm low here)."""
+    """A flat end mill's contacts on its rim (slopes under the tool's edge, the footprint's
+    edges) are exact: on the corrected case study at these points the zoom search alone left
+    the tool 5e-3..1.1e-2 mm low; and on a convex cylinder."""
+    import pathlib
+    from cam.design_io import load_design
+    path = pathlib.Path(__file__).resolve().parents[1] / "data" / "designs" / "case_study_corrected.json"
+    from cam.heightfield import HeightField
+    x = np.array([24.5856, 0.3342, 21.6434, 0.5436, 26.7702, 0.0851])
+    y = np.array([0.0196, 12.9751, 0.0296, 8.4244, 8.3864, 9.3553])
+    design = load_design(path)
+    cut = CutterShape(3.0, 0.0)
+    _assert_exact_drop(design, cut, x, y)
+    # the highest design point on the rim circle (exact heights, 7200 angles) is under the tool
+    res = DropCutter(design, cut).drop(x, y)
+    t = np.linspace(0, 2 * np.pi, 7200, endpoint=False)
+    hf = HeightField(design)
+    for i in range(x.size):
+        q = hf.query(x[i] + 3.0 * (1 - 1e-9) * np.cos(t), y[i] + 3.0 * (1 - 1e-9) * np.sin(t))
+        assert res.z[i] >= np.nanmax(np.where(q.inside, q.z, np.nan)) - 1e-7
     d = cylinder(rho=6.0, convex=True, half_angle_deg=60)
     rng = np.random.default_rng(5)
-    x = rng.uniform(1, 10, 12)
-    y = rng.uniform(3, 13, 12)
-    _assert_exact_drop(d, CutterShape(3.0, 0.0), x, y)
+    _assert_exact_drop(d, CutterShape(3.0, 0.0), rng.uniform(1, 10, 12), rng.uniform(3, 13, 12))
