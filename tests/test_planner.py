@@ -33,16 +33,16 @@ SURF = {
 _cache = {}
 
 
-def closed_loop(surface, cutter, delta, h, angle, dx=0.05):
+def closed_loop(surface, cutter, delta, h, angle, dx=0.05, strategy="zigzag"):
     """Plan, write, interpret and simulate; worst normal scallop and gouge in the finished
     region (mm)."""
     from sim.simulate import simulate
     from sim.stock import Stock
-    key = (surface, cutter.spec, delta, h, angle)
+    key = (surface, cutter.spec, delta, h, angle, dx, strategy)
     if key in _cache:
         return _cache[key]
     d = SURF[surface]()
-    tp = plan(d, cutter, delta, h, angle_deg=angle)
+    tp = plan(d, cutter, delta, h, angle_deg=angle, strategy=strategy)
     text, _ = gcode_text(tp)
     prog = parse_string(text)
     b = d.bounds
@@ -161,6 +161,25 @@ def test_closed_loop_case_study(cutter, delta, h):
     tp = r["tp"]
     print(f"case study {cutter.spec} delta={delta} h={h}: passes {len(tp.passes)}, max scallop "
           f"{r['scallop']:.4f}, gouge {r['gouge']:.4f} (whole footprint and edges "
+          f"{r['gouge_edge']:.4f}), forward deviation {tp.forward_deviation:.4f}")
+    assert tp.forward_deviation <= delta * (1 + 1e-9)
+    assert r["gouge_edge"] <= delta
+    assert r["scallop"] <= SCALLOP_BOUND * h
+
+
+# isoparametric strategy (curves of constant u: along the cylinders' axes), ball and bull-nose
+ISO_CASES = [("plane", BallCutter(5)), ("convex", BallCutter(5)), ("concave", BallCutter(5)),
+             ("convex", BullCutter(6, 1)), ("concave30", BullCutter(6, 2))]
+
+
+@pytest.mark.parametrize("pair", PAIRS, ids=lambda p: f"d{p[0]}-h{p[1]}")
+@pytest.mark.parametrize("surface,cutter", ISO_CASES, ids=[f"{s}-{c.shape}" for s, c in ISO_CASES])
+def test_closed_loop_isoparametric(surface, cutter, pair):
+    delta, h = pair
+    r = closed_loop(surface, cutter, delta, h, 0, strategy="isoparametric")
+    tp = r["tp"]
+    print(f"isoparametric {surface} {cutter.spec} delta={delta} h={h}: passes {len(tp.passes)}, "
+          f"max scallop {r['scallop']:.4f}, gouge {r['gouge']:.4f} (whole footprint and edges "
           f"{r['gouge_edge']:.4f}), forward deviation {tp.forward_deviation:.4f}")
     assert tp.forward_deviation <= delta * (1 + 1e-9)
     assert r["gouge_edge"] <= delta
