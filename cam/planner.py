@@ -948,14 +948,8 @@ def _adaptive_iso(ctx, pi, patch, direction, par, orient):
     fr = np.array([0.25, 0.5, 0.75])
     for _ in range(30):
         a, b = t[:-1], t[1:]
-        tt = a[:, None] + (b - a)[:, None] * fr[None, :]
-        cl_t, _, _ = cl_at(tt.reshape(-1))
-        cl_t = cl_t.reshape(tt.shape + (3,))
         chord = CL[:-1, None, :] + (CL[1:] - CL[:-1])[:, None, :] * fr[None, :, None]
-        dz = cl_t[..., 2] - chord[..., 2]
-        dxy = np.linalg.norm(cl_t[..., :2] - chord[..., :2], axis=-1)
-        gouge = np.max(np.where(dz > 0, np.hypot(dz, 0 * dxy), 0), axis=1)
-        dev = np.max(np.hypot(dz, dxy), axis=1)
+        gouge, dev = _iso_chord_dev(ctx, chord)
         bad = ((gouge > ctx.gouge_budget) | (dev > ctx.excess_budget)) & ((b - a) > 1e-6)
         if not np.any(bad):
             break
@@ -968,13 +962,23 @@ def _adaptive_iso(ctx, pi, patch, direction, par, orient):
         CC = np.concatenate([CC, ccm])[o]
     fr7 = np.arange(1, 8) / 8.0
     a, b = t[:-1], t[1:]
-    tt = a[:, None] + (b - a)[:, None] * fr7[None, :]
-    cl_t, _, _ = cl_at(tt.reshape(-1))
-    cl_t = cl_t.reshape(tt.shape + (3,))
     chord = CL[:-1, None, :] + (CL[1:] - CL[:-1])[:, None, :] * fr7[None, :, None]
-    dev = float(np.max(np.linalg.norm(cl_t - chord, axis=-1)))
-    g = float(np.max(cl_t[..., 2] - chord[..., 2]))
-    ctx.worst_dev = max(ctx.worst_dev, dev)
+    g, e = _iso_chord_dev(ctx, chord)
+    g, e = float(np.max(g, initial=0.0)), float(np.max(e, initial=0.0))
+    ctx.worst_dev = max(ctx.worst_dev, g, e)
     ctx.worst_gouge = max(ctx.worst_gouge, g)
-    ctx.worst_excess = max(ctx.worst_excess, float(np.max(chord[..., 2] - cl_t[..., 2])))
+    ctx.worst_excess = max(ctx.worst_excess, e)
     return t, CL, CC, np.ones(t.size, bool)
+
+
+def _iso_chord_dev(ctx, chord):
+    """Deviation of the straight CL moves from the true tool path, per segment (rows): at the
+    chord's interior points the drop-cutter height at the same xy, the chord below it (gouge
+    side) or above it (excess side), vertically.  Measured against the drop at the chord's own
+    xy, not against the offset CL curve at the same parameter: a bull's or flat's offset CL
+    jumps by 2(R - r) across a point with a vertical normal (a crest) while the tool path
+    does not."""
+    sh = chord.shape[:-1]
+    zt = ctx.cl_z(chord[..., 0].reshape(-1), chord[..., 1].reshape(-1)).z.reshape(sh)
+    dz = zt - chord[..., 2]
+    return np.max(np.maximum(dz, 0.0), axis=-1), np.max(np.maximum(-dz, 0.0), axis=-1)

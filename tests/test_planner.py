@@ -33,16 +33,16 @@ SURF = {
 _cache = {}
 
 
-def closed_loop(surface, cutter, delta, h, angle, dx=0.05, strategy="zigzag"):
+def closed_loop(surface, cutter, delta, h, angle, dx=0.05, strategy="zigzag", iso_direction="u"):
     """Plan, write, interpret and simulate; worst normal scallop and gouge in the finished
     region (mm)."""
     from sim.simulate import simulate
     from sim.stock import Stock
-    key = (surface, cutter.spec, delta, h, angle, dx, strategy)
+    key = (surface, cutter.spec, delta, h, angle, dx, strategy, iso_direction)
     if key in _cache:
         return _cache[key]
     d = SURF[surface]()
-    tp = plan(d, cutter, delta, h, angle_deg=angle, strategy=strategy)
+    tp = plan(d, cutter, delta, h, angle_deg=angle, strategy=strategy, iso_direction=iso_direction)
     text, _ = gcode_text(tp)
     prog = parse_string(text)
     b = d.bounds
@@ -167,16 +167,22 @@ def test_closed_loop_case_study(cutter, delta, h):
     assert r["scallop"] <= SCALLOP_BOUND * h
 
 
-# isoparametric strategy (curves of constant u: along the cylinders' axes), ball and bull-nose
-ISO_CASES = [("plane", BallCutter(5)), ("convex", BallCutter(5)), ("concave", BallCutter(5)),
-             ("convex", BullCutter(6, 1)), ("concave30", BullCutter(6, 2))]
+# isoparametric strategy, ball and bull-nose: curves of constant u (straight, along the
+# cylinders' axes) and of constant w (across the curvature: the forward step is exercised, and
+# the bull's offset CL jumps by 2 (R - r) over the convex crest)
+ISO_CASES = [("plane", BallCutter(5), "u"), ("convex", BallCutter(5), "u"),
+             ("concave", BallCutter(5), "u"), ("convex", BullCutter(6, 1), "u"),
+             ("concave30", BullCutter(6, 2), "u"), ("convex", BallCutter(5), "w"),
+             ("concave", BallCutter(5), "w"), ("convex", BullCutter(6, 1), "w"),
+             ("concave30", BullCutter(6, 2), "w")]
 
 
 @pytest.mark.parametrize("pair", PAIRS, ids=lambda p: f"d{p[0]}-h{p[1]}")
-@pytest.mark.parametrize("surface,cutter", ISO_CASES, ids=[f"{s}-{c.shape}" for s, c in ISO_CASES])
-def test_closed_loop_isoparametric(surface, cutter, pair):
+@pytest.mark.parametrize("surface,cutter,direction", ISO_CASES,
+                         ids=[f"{s}-{c.shape}-{k}" for s, c, k in ISO_CASES])
+def test_closed_loop_isoparametric(surface, cutter, direction, pair):
     delta, h = pair
-    r = closed_loop(surface, cutter, delta, h, 0, strategy="isoparametric")
+    r = closed_loop(surface, cutter, delta, h, 0, strategy="isoparametric", iso_direction=direction)
     tp = r["tp"]
     print(f"isoparametric {surface} {cutter.spec} delta={delta} h={h}: passes {len(tp.passes)}, "
           f"max scallop {r['scallop']:.4f}, gouge {r['gouge']:.4f} (whole footprint and edges "
