@@ -205,6 +205,11 @@ def plan(design, cutter, tolerance: float, scallop: float, strategy: str = "zigz
         raise PlanError(f"unknown strategy {strategy!r} (zigzag or isoparametric)")
     shape = as_shape(cutter)
     R, r = shape.radius, shape.corner
+    if strategy == "isoparametric" and cutter_kind(shape) == "flat":
+        # its formula side step collapses for a flat end (measured: 5,002 passes, a 2.15 mm
+        # scallop and a 0.88 mm gouge on a convex cylinder of radius 8 mm at 0.01 / 0.03 mm)
+        raise PlanError("the isoparametric strategy does not support flat end mills (use "
+                        "--strategy zigzag, or a ball or bull-nose cutter)")
     if scallop >= R:
         raise PlanError(f"scallop {scallop} mm must be smaller than the tool radius {R} mm")
     from cam.differential import analyze_design

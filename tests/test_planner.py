@@ -192,6 +192,12 @@ def test_closed_loop_isoparametric(surface, cutter, direction, pair):
     assert r["scallop"] <= SCALLOP_BOUND * h
 
 
+def test_isoparametric_refuses_flat_end_mill():
+    from cam.planner import PlanError
+    with pytest.raises(PlanError, match="flat end mills"):
+        plan(SURF["convex"](), FlatCutter(6), 0.01, 0.03, strategy="isoparametric")
+
+
 def test_flat_ground_ball_side_step_equals_formula():
     R, h = 2.5, 0.03
     tp = closed_loop("plane", BallCutter(5), 0.01, h, 90)["tp"]
