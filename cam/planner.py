@@ -8,8 +8,10 @@ outside the footprint.  Every CL height comes from the exact drop-cutter of
 :mod:`cam.cutter_location`, so every cutter is gouge-free by construction at the CL points; for
 the ball the contact point found is the one whose normal offset CC + R n - R z is the tip (the
 ball's CC -> CL).  ``isoparametric``: CC points on iso-parameter curves (constant u or w) of
-each patch; ball CL by the normal offset, flat/bull CL xy by the local contact offset; heights
-guarded by the drop-cutter (the tool is lifted where the offset would gouge elsewhere).
+each patch; ball CL by the normal offset, bull CL xy by the local contact offset; heights
+guarded by the drop-cutter (the tool is lifted where the offset would gouge elsewhere); chords
+checked against the drop-cutter height at their own xy.  Flat end mills are refused (the
+formula side step collapses for them).
 
 Forward step (adaptive)
 -----------------------
@@ -44,7 +46,11 @@ not shared with another patch) and height(R) the cutter's profile height at its 
 for a ball, 0 for a flat, r for a bull).  At the reach boundary the dropped tool's rim touches
 the boundary edge at exactly that height, so the CL curve is continuous there (the adaptive
 forward step converges on it), the tool never plunges below the edge outside the design, and
-links never touch the design.  ``ToolPath.floor`` reports the lowest of these floors.  A pass
+links never touch the design.  The floor applies only where the tool's disc misses the
+footprint: where it reaches over the boundary by less than a few samples of the drop-cutter
+(whose sampling can miss the sliver of design under such a disc; on a steep wall at the edge
+that sliver holds a contact far above the floor), the contact is completed from the boundary by
+:meth:`_Boundary.edge_drop`.  ``ToolPath.floor`` reports the lowest of these floors.  A pass
 whose tool never reaches the design (one that only grazes the boundary at distance R, such as
 the ball's first pass at q_min - R on a straight edge) is not emitted.
 
