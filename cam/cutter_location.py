@@ -133,6 +133,8 @@ class DropCutter:
 
     #: zoom rounds before Newton, on (u, w) and on the rim angle
     refine_rounds = 3
+    #: rounds of the zoom search on a 5 x 5 grid, then 3 x 3 (ball and bull; the flat keeps 5 x 5)
+    pattern_wide = 1
     rim_rounds = 2
     #: Newton steps of a flat end mill's interior search
     flat_newton = 5
@@ -461,13 +463,18 @@ class DropCutter:
         return f, gu, gw, huu, huw, hww
 
     def _pattern(self, cx, cy, patch, u, w, best, du, dw, rounds):
-        """Zoom search on (u, w): a 5 x 5 grid of half-width (du, dw) about the best point,
-        halved each round."""
+        """Zoom search on (u, w): a 5 x 5 grid (3 x 3 after ``pattern_wide`` rounds) of
+        half-width (du, dw) about the best point, halved each round."""
         du, dw = du.copy(), dw.copy()
-        g = np.linspace(-1.0, 1.0, 5)
-        G0, G1 = [a.reshape(-1) for a in np.meshgrid(g, g, indexing="ij")]
+        grids = {}
+        for k in (5, 3):
+            g = np.linspace(-1.0, 1.0, k)
+            grids[k] = [a.reshape(-1) for a in np.meshgrid(g, g, indexing="ij")]
         ar = np.arange(u.size)
-        for _ in range(rounds):
+        # a flat's maxima sit on its rim (a nonsmooth constraint for the grid): 5 x 5 throughout
+        wide = rounds if self.kind == "flat" else self.pattern_wide
+        for it in range(rounds):
+            G0, G1 = grids[5 if it < wide else 3]
             cu = np.clip(u[:, None] + G0[None, :] * du[:, None], 0.0, 1.0)
             cw = np.clip(w[:, None] + G1[None, :] * dw[:, None], 0.0, 1.0)
             pp = np.broadcast_to(patch[:, None], cu.shape)
