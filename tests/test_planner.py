@@ -42,7 +42,9 @@ def closed_loop(surface, cutter, delta, h, angle, dx=0.05, strategy="zigzag", is
     if key in _cache:
         return _cache[key]
     d = SURF[surface]()
-    tp = plan(d, cutter, delta, h, angle_deg=angle, strategy=strategy, iso_direction=iso_direction)
+    hf = HeightField(d)
+    tp = plan(d, cutter, delta, h, angle_deg=angle, strategy=strategy, iso_direction=iso_direction,
+              heightfield=hf)
     text, _ = gcode_text(tp)
     prog = parse_string(text)
     b = d.bounds
@@ -50,7 +52,7 @@ def closed_loop(surface, cutter, delta, h, angle, dx=0.05, strategy="zigzag", is
                    b[1, 0] + 0.5, b[1, 1] + 0.5, b[1, 2] + 1, dx)
     simulate(prog.moves, cutter, st, progress=False)
     X, Y = np.meshgrid(st.xs, st.ys)
-    q = HeightField(d).query(X, Y)
+    q = hf.query(X, Y)
     dev = st.z - q.z
     # the finished region: inside the footprint, two nodes in from its edge (grid bound)
     m = binary_erosion(q.inside, iterations=2) & (q.normal[..., 2] > 0.2)
@@ -67,17 +69,17 @@ def closed_loop(surface, cutter, delta, h, angle, dx=0.05, strategy="zigzag", is
     cand = q.inside & (dev < -0.5 * delta)
     gouge_nodes = 0.0
     if np.any(cand):
-        sd, _ = signed_distance_points(d, HeightField(d), X[cand], Y[cand], st.z[cand])
+        sd, _ = signed_distance_points(d, hf, X[cand], Y[cand], st.z[cand])
         gouge_nodes = float(max(-np.nanmin(np.asarray(sd, float)), 0.0))
     # ... and exactly along the footprint's edges, where a tool that reaches just over an edge
     # cuts a sliver narrower than any grid: the swept envelope of every move at points on the
     # edges and just inside them, signed distance to the design
-    out["gouge_edge"] = max(gouge_nodes, edge_gouge(d, prog.moves, cutter))
+    out["gouge_edge"] = max(gouge_nodes, edge_gouge(d, prog.moves, cutter, hf))
     _cache[key] = out
     return out
 
 
-def edge_gouge(d, moves, cutter, n=1201, insets=(0.0, 2e-4, 2e-3, 2e-2)):
+def edge_gouge(d, moves, cutter, hf, n=1201, insets=(0.0, 2e-4, 2e-3, 2e-2)):
     """Deepest gouge (mm, along the normal) of the program at points on the patch edges and
     at parameter insets just inside them (exact envelopes of the linearised moves)."""
     from scipy.spatial import cKDTree
@@ -107,7 +109,7 @@ def edge_gouge(d, moves, cutter, n=1201, insets=(0.0, 2e-4, 2e-3, 2e-2)):
     cut = np.isfinite(env) & (env < P[:, 2])
     if not np.any(cut):
         return 0.0
-    sd, _ = signed_distance_points(d, HeightField(d), P[cut, 0], P[cut, 1], env[cut])
+    sd, _ = signed_distance_points(d, hf, P[cut, 0], P[cut, 1], env[cut])
     sd = np.asarray(sd, float)
     return float(max(-np.nanmin(sd), 0.0))
 
