@@ -284,6 +284,18 @@ class DropCutter:
     def kind(self) -> str:
         return cutter_kind(self.shape)
 
+    def refine_from(self, x, y, patch, u, w):
+        """Local maximum of z - height(|S_xy - (x, y)|) on the given patches from the start
+        parameters (u, w) (1-D arrays): the drop-cutter's own refinement (zoom search, then
+        safeguarded Newton with the patch bounds as an active set, so it runs along an edge
+        where the maximum is clipped there).  Returns (z, u, w); z = -inf where the start
+        point is out of the tool's reach and no step reaches in."""
+        x, y = np.asarray(x, float).reshape(-1), np.asarray(y, float).reshape(-1)
+        patch = np.asarray(patch).reshape(-1).astype(np.int32)
+        u, w = np.asarray(u, float).reshape(-1), np.asarray(w, float).reshape(-1)
+        v0 = self._value(x, y, patch, u, w)
+        return self._refine(x, y, patch, u.copy(), w.copy(), v0)
+
     def _flat_rim(self, x, y, idx, z, patch, u, w, bz, bp, bu, bw, bt):
         """Flat end mill: maxima on the rim circle (in place on z, patch, u, w at idx)."""
         R = self.shape.radius

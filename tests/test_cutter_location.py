@@ -161,3 +161,15 @@ def test_flat_drop_on_rim_exact():
     d = cylinder(rho=6.0, convex=True, half_angle_deg=60)
     rng = np.random.default_rng(5)
     _assert_exact_drop(d, CutterShape(3.0, 0.0), rng.uniform(1, 10, 12), rng.uniform(3, 13, 12))
+
+
+def test_refine_from_matches_drop():
+    """The public refinement from a drop's own contact parameters returns the drop."""
+    d = plane(slope_x=0.4)
+    for cut in CUTTERS:
+        dc = DropCutter(d, cut)
+        x = np.linspace(5, 15, 7)
+        y = np.full_like(x, 8.0)
+        res = dc.drop(x, y)
+        z, u, w = dc.refine_from(x, y, res.patch, res.u, res.w)
+        assert np.allclose(z, res.z, atol=1e-12)
