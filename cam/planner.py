@@ -10,8 +10,9 @@ the ball the contact point found is the one whose normal offset CC + R n - R z i
 ball's CC -> CL).  ``isoparametric``: CC points on iso-parameter curves (constant u or w) of
 each patch; ball CL by the normal offset, bull CL xy by the local contact offset; heights
 guarded by the drop-cutter (the tool is lifted where the offset would gouge elsewhere); chords
-checked against the drop-cutter height at their own xy.  Flat end mills are refused (the
-formula side step collapses for them).
+checked against the drop-cutter height at their own xy; the links between passes (along the
+patch edges) follow the adaptive drop-cutter CL line between the passes' ends, so they obey the
+chord tolerance too.  Flat end mills are refused (the formula side step collapses for them).
 
 Forward step (adaptive)
 -----------------------
@@ -901,7 +902,33 @@ def _isoparametric(ctx: _Ctx, direction: str, progress: bool):
             side.append(float(np.nanmin(s)))
             ccside.append(s)
             par = min(1.0, par + dpar)
+    _route_links(ctx, passes)
     return passes, side, (np.concatenate(ccside) if ccside else np.zeros(0)), worst_pred
+
+
+def _route_links(ctx: _Ctx, passes):
+    """Route the link between consecutive passes (the last CL point of one, the first of the
+    next: along a patch edge, or from one patch to the next) through the adaptive drop-cutter
+    CL line between them, so that it obeys the same chord tolerance as the passes (a straight
+    link cut 0.0144 mm into the convex test cylinder at 0.02 / 0.05 mm).  The link's interior
+    CL points are appended to the earlier pass."""
+    for k in range(len(passes) - 1):
+        pa, pb = passes[k], passes[k + 1]
+        if len(pa.cl) == 0 or len(pb.cl) == 0:
+            continue
+        a, b = np.asarray(pa.cl[-1], float), np.asarray(pb.cl[0], float)
+        v = b[:2] - a[:2]
+        L = float(np.hypot(*v))
+        if L < 1e-9:
+            continue
+        d = v / L
+        c = np.array([-d[1], d[0]])
+        _, CL, CC, T, _ = _adaptive_line(ctx, a[:2], d, c, 0.0, 0.0, L)
+        if len(CL) <= 2:
+            continue
+        pa.cl = np.concatenate([pa.cl, CL[1:-1]])
+        pa.cc = np.concatenate([pa.cc, np.where(T[1:-1, None], CC[1:-1], np.nan)])
+        pa.on_design = np.concatenate([np.asarray(pa.on_design, bool), np.asarray(T[1:-1], bool)])
 
 
 def _formula_side_step(ctx, n, along, across, kappa):

@@ -194,6 +194,25 @@ def test_closed_loop_isoparametric(surface, cutter, direction, pair):
     assert r["scallop"] <= SCALLOP_BOUND * h
 
 
+def test_isoparametric_links_obey_tolerance(monkeypatch):
+    """The links between passes run along the patch edges: routed through the drop-cutter CL
+    line they are held to delta like the passes (forward deviation and the gouge measured
+    exactly on the edges).  Straight links (the former behaviour) cut 0.0144 mm into the convex
+    cylinder at any delta (their depth depends on the side step only): the check sees that."""
+    import cam.planner as planner
+    delta, h = 0.005, 0.05
+    r = closed_loop("convex", BallCutter(5), delta, h, 0, strategy="isoparametric")
+    assert r["tp"].forward_deviation <= delta * (1 + 1e-9)
+    assert r["gouge_edge"] <= delta
+    assert r["scallop"] <= SCALLOP_BOUND * h
+    d = r["d"]
+    hf = HeightField(d)
+    monkeypatch.setattr(planner, "_route_links", lambda ctx, passes: None)
+    tp = plan(d, BallCutter(5), delta, h, strategy="isoparametric", heightfield=hf)
+    g = edge_gouge(d, parse_string(gcode_text(tp)[0]).moves, BallCutter(5), hf)
+    assert g > 2 * delta
+
+
 def test_isoparametric_refuses_flat_end_mill():
     from cam.planner import PlanError
     with pytest.raises(PlanError, match="flat end mills"):
