@@ -704,7 +704,9 @@ def _scallop_between(ctx, origin, d, c, ps, secs, a_sec, cands, qmin, qmax, nx: 
     lo, hi = np.minimum(lo, hi), np.maximum(lo, hi)
     lo = np.maximum(lo, qmin)
     hi = np.minimum(hi, qmax)
-    t = (np.arange(nx) + 0.5) / nx
+    # the ends of the cross range too: on the footprint's edge next to a pass that does not
+    # reach the design, the excess is largest right at the edge
+    t = np.concatenate([[0.0], (np.arange(nx) + 0.5) / nx, [1.0]])
     X = lo[..., None] + (hi - lo)[..., None] * t
     # cusp: where the two silhouettes meet.  Their difference is monotone wherever both are
     # defined (|x - qa|, |x - qb| <= R), so bisect on x over that range within the contacts: on
@@ -725,6 +727,10 @@ def _scallop_between(ctx, origin, d, c, ps, secs, a_sec, cands, qmin, qmax, nx: 
     Pp = np.broadcast_to(ps[None, :, None], X.shape)
     hq = ctx.hf.query(origin[0] + Pp * d[0] + X * c[0], origin[1] + Pp * d[1] + X * c[1])
     env = _swept(ctx, ps, cands, Pp, X)
+    # a candidate whose tool touches the design nowhere (it grazes the boundary at distance R)
+    # cuts nothing: its rim meets the edge line only in the limit, so it is no part of the
+    # envelope (it would hide the excess the other pass leaves right at the edge)
+    env = np.where(np.any(cands.touched, axis=1)[:, None, None], env, np.inf)
     for s_ in secs:
         env = np.minimum(env, _swept(ctx, ps, s_, Pp, X))
     with np.errstate(invalid="ignore"):
@@ -771,7 +777,8 @@ def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
         P, CL, CC, T = _adaptive_line(ctx, origin, d, c, q, p0, p1)[:4]
         e_fwd = ctx.last_excess
         # a pass whose tool never reaches into the design (it only grazes the boundary at
-        # distance R) cuts nothing: not emitted (it still bounds the next pass's scallop)
+        # distance R) cuts nothing: not emitted, nor part of the envelope that bounds the next
+        # pass's scallop
         emitted = bool(np.any(ctx.reaches(CL[:, 0], CL[:, 1], ctx.last_inside)))
         if emitted:
             fwd = (len(passes) % 2 == 0)
@@ -791,7 +798,9 @@ def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
         e_int = float(np.max(np.abs(np.interp(P, ps, np.interp(ps, P, CL[:, 2])) - CL[:, 2])[
             (P >= ps[0]) & (P <= ps[-1]) & ctx.last_inside], initial=0.0))
         h_side = ctx.h - min(e_fwd + e_int, 0.5 * ctx.h)
-        secs = [s_ for s_ in (prev_sec, cur) if s_ is not None]
+        # a pass that is not emitted cuts nothing (its rim grazes the footprint's edge line at
+        # most): not part of the envelope that bounds the next pass's scallop
+        secs = [s_ for s_ in (prev_sec, cur if emitted else None) if s_ is not None]
         if q >= qmax + R - 1e-9:
             break
         if q >= qmax - 1e-9:
@@ -807,7 +816,7 @@ def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
         both = cur.touched[0] & cand.touched[0]
         if np.any(both) and emitted:
             ccside.append(np.abs(cand.ccq[0][both] - cur.ccq[0][both]))
-        prev_sec = cur
+        prev_sec = cur if emitted else None
         q = q + D
         k += 1
         if k > 20000:

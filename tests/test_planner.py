@@ -79,12 +79,11 @@ def closed_loop(surface, cutter, delta, h, angle, dx=0.05, strategy="zigzag", is
     return out
 
 
-def edge_gouge(d, moves, cutter, hf, n=1201, insets=(0.0, 2e-4, 2e-3, 2e-2)):
-    """Deepest gouge (mm, along the normal) of the program at points on the patch edges and
-    at parameter insets just inside them (exact envelopes of the linearised moves)."""
+def _edge_envelope(d, moves, cutter, n=1201, insets=(0.0, 2e-4, 2e-3, 2e-2)):
+    """Points on the patch edges and at parameter insets just inside them, and the exact
+    swept envelope of the program's linearised feed moves there (inf out of reach)."""
     from scipy.spatial import cKDTree
     from kernels.reference import segment_envelope
-    from sim.deviation import signed_distance_points
     from sim.gcode import linearize
     t = np.linspace(0.0, 1.0, n)
     pts = []
@@ -106,12 +105,31 @@ def edge_gouge(d, moves, cutter, hf, n=1201, insets=(0.0, 2e-4, 2e-3, 2e-2)):
             idx = np.asarray(idx)
             env[idx] = np.minimum(env[idx], segment_envelope(P[idx, 0], P[idx, 1], p0, p1, R,
                                                              cutter.corner))
+    return P, env
+
+
+def edge_gouge(d, moves, cutter, hf, n=1201, insets=(0.0, 2e-4, 2e-3, 2e-2)):
+    """Deepest gouge (mm, along the normal) of the program at points on the patch edges and
+    at parameter insets just inside them (exact envelopes of the linearised moves)."""
+    from sim.deviation import signed_distance_points
+    P, env = _edge_envelope(d, moves, cutter, n, insets)
     cut = np.isfinite(env) & (env < P[:, 2])
     if not np.any(cut):
         return 0.0
     sd, _ = signed_distance_points(d, hf, P[cut, 0], P[cut, 1], env[cut])
     sd = np.asarray(sd, float)
     return float(max(-np.nanmin(sd), 0.0))
+
+
+def edge_scallop(d, moves, cutter, hf, n=1201, insets=(0.0, 2e-4, 2e-3, 2e-2)):
+    """Largest scallop (mm, the exact signed distance of the swept envelope above the design)
+    at points on the patch edges and just inside them, where the grid check two nodes in does
+    not look (the worst scallop of a pass next to the footprint's edge is on the edge)."""
+    from sim.deviation import signed_distance_points
+    P, env = _edge_envelope(d, moves, cutter, n, insets)
+    ok = np.isfinite(env)
+    sd, _ = signed_distance_points(d, hf, P[ok, 0], P[ok, 1], env[ok])
+    return float(max(np.nanmax(np.asarray(sd, float)), 0.0))
 
 
 # (surface, cutter, angle): the feed runs along the curvature for the flat end mill (a flat end
@@ -167,6 +185,20 @@ def test_closed_loop_case_study(cutter, delta, h):
     assert tp.forward_deviation <= delta * (1 + 1e-9)
     assert r["gouge_edge"] <= delta
     assert r["scallop"] <= SCALLOP_BOUND * h
+    # and exactly on the footprint's edges (ball d=5 at 0.02 / 0.06: 0.0610 mm at the corner
+    # (3.75, 0) when the pass that does not reach the design hid the edge from the side-step
+    # search; 0.0554 mm now)
+    se = edge_scallop(r["d"], r["prog"].moves, cutter, HeightField(r["d"]))
+    print(f"  scallop on the edges {se:.4f}")
+    if (cutter.shape, delta) in EDGE_SCALLOP_OPEN:
+        return
+    assert se <= SCALLOP_BOUND * h
+
+
+# known: on near-vertical walls (n_z <= 0.04) at the footprint's edge the scallop exceeds h
+# (ball 0.05 / 0.15: 0.1608 mm at the corner (3.78, 0), the peak between the side-step search's
+# along-samples 0.5 mm apart; flat 0.02 / 0.1: 0.1079 mm on the vertical end walls x = 0, 27.5)
+EDGE_SCALLOP_OPEN = {("ball", 0.05), ("flat", 0.02)}
 
 
 # isoparametric strategy, ball and bull-nose: curves of constant u (straight, along the
