@@ -769,6 +769,8 @@ def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
     # bottom reaches it)
     q = qmin - R if ctx.kind == "ball" else qmin
     prev_sec = None
+    prev_walls = None
+    q_prev = None
     k = 0
     guess = _initial_side_step(ctx)
     qs_out = []              # cross positions of the emitted passes
@@ -780,6 +782,20 @@ def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
         # distance R) cuts nothing: not emitted, nor part of the envelope that bounds the next
         # pass's scallop
         emitted = bool(np.any(ctx.reaches(CL[:, 0], CL[:, 1], ctx.last_inside)))
+        # the first pass that reaches the design, past the footprint's edge q = qmin: where it
+        # climbs a steep wall, the cusp between the edge and its contact stands on the wall
+        # (the cross-section model sees n_z of it only): the contact no farther than
+        # sqrt(2 w h - h^2) along the wall from the edge, else the pass moves toward the edge
+        if emitted and not passes and q > qmin + 1e-9:
+            for _ in range(4):
+                lim = _edge_wall_shift(_wall_info(ctx, d, c, origin, P, CL, CC, T, q), q, qmin,
+                                       ctx.h - min(ctx.last_excess, 0.5 * ctx.h))
+                if lim <= 1e-6:
+                    break
+                q = max(q - 1.05 * lim, q_prev + 1e-3 if q_prev is not None else qmin, qmin)
+                P, CL, CC, T = _adaptive_line(ctx, origin, d, c, q, p0, p1)[:4]
+                e_fwd = ctx.last_excess
+                emitted = bool(np.any(ctx.reaches(CL[:, 0], CL[:, 1], ctx.last_inside)))
         if emitted:
             fwd = (len(passes) % 2 == 0)
             passes.append(PlanPass(CL if fwd else CL[::-1], CC if fwd else CC[::-1], float(q),
@@ -809,20 +825,113 @@ def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
                             np.zeros(ps.size, bool))
             if _scallop_between(ctx, origin, d, c, ps, secs, cur, edge, qmin, qmax)[0] <= h_side:
                 break
+        walls = _wall_info(ctx, d, c, origin, P, CL, CC, T, q)
         cap = min(dmax, qmax + R - q)
+        wcap = _wall_cap(walls, prev_walls, ctx.h - e_fwd)
+        prev_walls = walls
         D, e_D, cand = _side_step_search(ctx, origin, d, c, ps, secs, cur, q, qmin, qmax,
                                          h_side, min(guess, cap), cap)
+        if D > wcap:
+            # the cusps on a steep wall along the pass would exceed h: search again below
+            # the wall's cap (a search capped from the start takes other candidates)
+            cap = min(cap, wcap)
+            D, e_D, cand = _side_step_search(ctx, origin, d, c, ps, secs, cur, q, qmin, qmax,
+                                             h_side, min(guess, cap), cap)
         worst_pred = max(worst_pred, e_D + e_fwd)
         both = cur.touched[0] & cand.touched[0]
         if np.any(both) and emitted:
             ccside.append(np.abs(cand.ccq[0][both] - cur.ccq[0][both]))
         prev_sec = cur if emitted else None
+        q_prev = q
         q = q + D
         k += 1
         if k > 20000:
             raise PlanError("too many passes (scallop too small for this tool?)")
     side = list(np.diff(qs_out))             # spacing between consecutive emitted passes
     return passes, side, (np.concatenate(ccside) if ccside else np.zeros(0)), worst_pred
+
+
+def _wall_info(ctx, d, c, origin, P, CL, CC, T, q, steep: float = 3.0, fmin: float = 0.5):
+    """The steep walls a pass climbs or descends (walls facing along the pass, where the CL
+    polyline is steeper than ``steep``), one record per direction (+1 climbing, -1 descending
+    along the pass): CL heights, the contacts' cross offsets from the pass, the cutter's width at
+    the contact (horizontal distance of the contact from the axis) and |n.d| / |n| of the
+    design's horizontal normal there (0, not a wall, where unknown)."""
+    out = {}
+    if P.size < 2:
+        return out
+    dz = np.diff(CL[:, 2])
+    st = np.abs(dz) > steep * np.abs(np.diff(P))
+    w = np.hypot(CC[:, 0] - CL[:, 0], CC[:, 1] - CL[:, 1])
+    for sgn in (1, -1):
+        seg = np.nonzero(st & (np.sign(dz) == sgn))[0]
+        if seg.size == 0:
+            continue
+        idx = np.unique(np.concatenate([seg, seg + 1]))
+        idx = idx[T[idx] & np.isfinite(w[idx]) & (w[idx] > 1e-6)]
+        if idx.size == 0:
+            continue
+        hq = ctx.hf.query(CC[idx, 0], CC[idx, 1])
+        nh = hq.normal[:, :2]
+        nn = np.hypot(nh[:, 0], nh[:, 1])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            f = np.abs(nh[:, 0] * d[0] + nh[:, 1] * d[1]) / nn
+        f = np.where(hq.inside & np.isfinite(f) & (nn > 1e-9), f, 0.0)
+        # walls facing along the pass only (a wall facing across it, or the drop over the
+        # footprint's edge, is the cross-section model's)
+        keep = f >= fmin
+        if not np.any(keep):
+            continue
+        idx, f = idx[keep], f[keep]
+        off = (CC[idx, 0] - origin[0]) * c[0] + (CC[idx, 1] - origin[1]) * c[1] - q
+        o = np.argsort(CL[idx, 2])
+        out[sgn] = dict(z=CL[idx, 2][o], off=off[o], w=w[idx][o], f=f[o], q=q)
+    return out
+
+
+def _edge_wall_shift(walls, q, qmin, h) -> float:
+    """How far (cross) a pass must move toward the footprint's edge q = qmin so that on the
+    steep walls of ``walls`` its contacts lie within sqrt(2 w h - h^2) of the edge along the
+    wall (the cusp between the edge and the pass, w - sqrt(w^2 - L^2), held to h)."""
+    need = 0.0
+    for wl in walls.values():
+        w = wl["w"]
+        ok = h < w
+        lmax = np.sqrt(np.maximum(2.0 * w * h - h * h, 0.0))
+        L = (q + wl["off"] - qmin) / np.maximum(wl["f"], 1e-3)
+        ex = np.where(ok & (L > lmax), (L - lmax) * wl["f"], 0.0)
+        need = max(need, float(np.max(ex, initial=0.0)))
+    return need
+
+
+def _wall_cap(walls, prev, h) -> float:
+    """Largest side step that holds ``h`` on the steep walls of ``walls`` (``_wall_info``).
+    There the cusps between consecutive passes stand ON the wall, horizontally (about along
+    its normal), which the cross-section model of the side-step search does not see: for
+    circles of the cutter's width w tangent to a straight wall, their centres s_c apart,
+    w - sqrt(w^2 - (s_c/2)^2).  A wall that is concave in plan (seen from the tool) spreads the
+    contacts and deepens the cusp: its curvature kappa comes from how the contacts' cross
+    offsets changed from the previous pass at the same heights, and the width w is replaced by
+    w (1 - w kappa).  The centres are s / |n.d| apart along the wall."""
+    cap = math.inf
+    for sgn, wl in walls.items():
+        w = float(np.min(wl["w"]))
+        f = float(np.min(wl["f"]))
+        kap = 0.0
+        pw = prev.get(sgn) if prev else None
+        if pw is not None and wl["q"] - pw["q"] > 1e-9:
+            dq = wl["q"] - pw["q"]
+            zz = wl["z"]
+            m = (zz >= pw["z"][0]) & (zz <= pw["z"][-1])
+            if np.any(m):
+                doff = wl["off"][m] - np.interp(zz[m], pw["z"], pw["off"])
+                dyc = dq + doff
+                k = np.where(dyc > 1e-9, doff / np.maximum(dyc, 1e-9) / wl["w"][m], 0.0)
+                kap = float(np.clip(np.max(k), 0.0, 0.8 / w))
+        we = w * (1.0 - w * kap)
+        if h < we:
+            cap = min(cap, f * 2.0 * math.sqrt(2.0 * we * h - h * h))
+    return cap
 
 
 def _side_step_search(ctx, origin, d, c, ps, secs, cur, q, qmin, qmax, h_side, guess, cap,

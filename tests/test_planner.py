@@ -187,7 +187,7 @@ def test_closed_loop_case_study(cutter, delta, h):
     assert r["scallop"] <= SCALLOP_BOUND * h
     # and exactly on the footprint's edges (ball d=5 at 0.02 / 0.06: 0.0610 mm at the corner
     # (3.75, 0) when the pass that does not reach the design hid the edge from the side-step
-    # search; 0.0554 mm now)
+    # search; 0.0554 mm with the pass fix, 0.0477 mm with the wall cap)
     se = edge_scallop(r["d"], r["prog"].moves, cutter, HeightField(r["d"]))
     print(f"  scallop on the edges {se:.4f}")
     if (cutter.shape, delta) in EDGE_SCALLOP_OPEN:
@@ -195,10 +195,10 @@ def test_closed_loop_case_study(cutter, delta, h):
     assert se <= SCALLOP_BOUND * h
 
 
-# known: on near-vertical walls (n_z <= 0.04) at the footprint's edge the scallop exceeds h
-# (ball 0.05 / 0.15: 0.1608 mm at the corner (3.78, 0), the peak between the side-step search's
-# along-samples 0.5 mm apart; flat 0.02 / 0.1: 0.1079 mm on the vertical end walls x = 0, 27.5)
-EDGE_SCALLOP_OPEN = {("ball", 0.05), ("flat", 0.02)}
+# none open: the cusps that consecutive passes (and the first pass and the footprint's edge)
+# leave ON a steep wall facing along the pass are held to h by the planner's wall cap (before:
+# ball 0.05 / 0.15 0.1608 mm at the corner (3.78, 0), flat 0.02 / 0.1 0.1079 mm on the end walls)
+EDGE_SCALLOP_OPEN = set()
 
 
 # isoparametric strategy, ball and bull-nose: curves of constant u (straight, along the
