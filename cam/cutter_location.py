@@ -31,7 +31,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["CutterShape", "cutter_spec", "cutter_kind", "profile_height", "ball_cl", "bull_cl_offset", "DropCutter",
+__all__ = ["CutterShape", "cutter_spec", "cutter_kind", "profile_height", "ball_cl", "bull_cl_offset", "xy_newton_step", "DropCutter",
            "DropResult", "as_shape"]
 
 
@@ -86,6 +86,20 @@ def profile_height(d, radius: float, corner: float):
         h = corner - np.sqrt(np.maximum(corner * corner - t * t, 0.0))
     h = np.where(d <= a, 0.0, h)
     return np.where(d <= radius * (1 + 1e-12), h, np.inf)
+
+
+def xy_newton_step(Su, Sw, fx, fy, clip: float):
+    """Newton step (du, dw) in patch parameters toward S_xy(u, w) = target, from the residual
+    (fx, fy) = S_xy - target and the first derivatives Su, Sw (..., 3); each component clipped
+    to +-clip, 0 where the xy Jacobian is singular.  Subtract it from (u, w)."""
+    a, b, c, e = Su[..., 0], Sw[..., 0], Su[..., 1], Sw[..., 1]
+    det = a * e - b * c
+    with np.errstate(invalid="ignore", divide="ignore"):
+        du = (e * fx - b * fy) / det
+        dw = (-c * fx + a * fy) / det
+    du = np.where(np.isfinite(du), np.clip(du, -clip, clip), 0.0)
+    dw = np.where(np.isfinite(dw), np.clip(dw, -clip, clip), 0.0)
+    return du, dw
 
 
 def ball_cl(cc, normal, radius: float):
@@ -635,13 +649,7 @@ class DropCutter:
             if not np.any(keep):
                 break
             act, fx, fy = act[keep], fx[keep], fy[keep]
-            a, b, c, e = d.Su[keep, 0], d.Sw[keep, 0], d.Su[keep, 1], d.Sw[keep, 1]
-            det = a * e - b * c
-            with np.errstate(invalid="ignore", divide="ignore"):
-                du = (e * fx - b * fy) / det
-                dw = (-c * fx + a * fy) / det
-            du = np.where(np.isfinite(du), np.clip(du, -0.25, 0.25), 0.0)
-            dw = np.where(np.isfinite(dw), np.clip(dw, -0.25, 0.25), 0.0)
+            du, dw = xy_newton_step(d.Su[keep], d.Sw[keep], fx, fy, 0.25)
             u[act] = np.clip(u[act] - du, 0.0, 1.0)
             w[act] = np.clip(w[act] - dw, 0.0, 1.0)
         return u.reshape(shape), w.reshape(shape), z.reshape(shape), done.reshape(shape)

@@ -69,7 +69,7 @@ import numpy as np
 
 from cam import scallop_formulas as sf
 from cam.cutter_location import (DropCutter, as_shape, ball_cl, bull_cl_offset, cutter_kind, cutter_spec,
-                                 profile_height)
+                                 profile_height, xy_newton_step)
 from cam.errors import InputError
 
 __all__ = ["PlanPass", "ToolPath", "plan", "PlanError"]
@@ -436,14 +436,7 @@ class _Boundary:
                 P = np.broadcast_to(pt[:, None], tt.shape)
             for _ in range(2 if (it == 0 and hf is not None) else 4):
                 dd = ev(P, uu, ww, order=1)
-                fx, fy = dd.S[..., 0] - tx, dd.S[..., 1] - ty
-                a_, b_, c_, e_ = dd.Su[..., 0], dd.Sw[..., 0], dd.Su[..., 1], dd.Sw[..., 1]
-                det = a_ * e_ - b_ * c_
-                with np.errstate(invalid="ignore", divide="ignore"):
-                    su = (e_ * fx - b_ * fy) / det
-                    sw = (-c_ * fx + a_ * fy) / det
-                su = np.where(np.isfinite(su), np.clip(su, -0.1, 0.1), 0.0)
-                sw = np.where(np.isfinite(sw), np.clip(sw, -0.1, 0.1), 0.0)
+                su, sw = xy_newton_step(dd.Su, dd.Sw, dd.S[..., 0] - tx, dd.S[..., 1] - ty, 0.1)
                 uu = np.clip(uu - su, 0.0, 1.0)
                 ww = np.clip(ww - sw, 0.0, 1.0)
             S = ev(P, uu, ww).S
