@@ -89,7 +89,7 @@ def peak_rss_gb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
 
 
-def run_thesis(out_root: Path) -> dict:
+def run_thesis(out_root: Path, exact: bool = True) -> dict:
     from sim.pipeline import run
     d = thesis_design()
     text = thesis_program(d)
@@ -98,7 +98,7 @@ def run_thesis(out_root: Path) -> dict:
     blocks = sum(1 for ln in text.splitlines() if ln and ln[0] in "GX")
     t0, c0, l0 = time.perf_counter(), cpu_s(), load_avg()
     rep = run(str(prog), d, "ball:d=5", "auto", out_root / "thesis", resolution=0.01,
-              render=False, mesh="stl")
+              render=False, mesh="stl", exact=exact)
     wall = time.perf_counter() - t0
     return {"job": "thesis-scale", "blocks": blocks, "nodes": rep["stock"]["nodes"],
             "cpu_s": round(cpu_s() - c0, 2),
@@ -109,7 +109,29 @@ def run_thesis(out_root: Path) -> dict:
             "timing_s": rep["timing_s"], "wall_s": round(wall, 2),
             "analysis_stride": rep["analysis"]["stride"],
             "scallop_max_mm": rep["scallop_mm"]["max"], "gouge_cells": rep["gouge"]["cells"],
-            "goal_s": 10.0}
+            "exact": exact, "goal_s": 10.0}
+
+
+def exact_cost(out_root: Path, rounds: int = 2) -> None:
+    """The cost of settling the maxima on the exact surface (issue: <= 15 % of the
+    thesis-scale job): the job alternately without and with it, in this process, after one
+    warm-up run; prints each run and the ratio of the mean wall and CPU times."""
+    run_thesis(out_root, exact=False)                      # warm-up (Taichi, caches)
+    rows = {False: [], True: []}
+    for _ in range(rounds):
+        for ex in (False, True):
+            r = run_thesis(out_root, exact=ex)
+            rows[ex].append(r)
+            print(json.dumps({k: r[k] for k in ("exact", "wall_s", "cpu_s", "scallop_max_mm",
+                                                "load_avg_before")}
+                             | {"analysis_s": r["timing_s"]["analysis"]}), flush=True)
+    mean = {ex: (np.mean([r["wall_s"] for r in v]), np.mean([r["cpu_s"] for r in v]),
+                 np.mean([r["timing_s"]["analysis"] for r in v])) for ex, v in rows.items()}
+    print(f"\nthesis-scale job, {rounds} alternating pairs: without exact step wall "
+          f"{mean[False][0]:.2f} s cpu {mean[False][1]:.2f} s analysis {mean[False][2]:.2f} s;"
+          f" with it wall {mean[True][0]:.2f} s cpu {mean[True][1]:.2f} s analysis "
+          f"{mean[True][2]:.2f} s; ratio wall {mean[True][0] / mean[False][0]:.3f}, "
+          f"cpu {mean[True][1] / mean[False][1]:.3f} (limit 1.15)")
 
 
 def run_real(name: str, res: float, out_root: Path) -> dict:
@@ -137,10 +159,15 @@ def main(argv=None) -> int:
     ap.add_argument("--only", choices=("thesis", "tiger", "cameo"))
     ap.add_argument("--fine", action="store_true", help="also the 0.01 mm runs (minutes, GBs)")
     ap.add_argument("--json", help="write the results here")
+    ap.add_argument("--exact-cost", action="store_true",
+                    help="thesis-scale job with and without the exact extremes, alternately")
     a = ap.parse_args(argv)
     results = []
     with tempfile.TemporaryDirectory(prefix="dexelmill_bench_") as tmp:
         tmp = Path(tmp)
+        if a.exact_cost:
+            exact_cost(tmp)
+            return 0
         if a.only in (None, "thesis"):
             results.append(run_thesis(tmp))
             print(json.dumps(results[-1]), flush=True)

@@ -52,7 +52,7 @@ def _bull_root(v2, av, m, R, r, tol=1e-13, maxit=60):
     c1 = -2 * a * m2r2
     c0 = -m2r2 * a * a
     lo = np.clip(av - a, 0.0, r)
-    hi = np.full_like(lo, r)
+    hi = np.broadcast_to(np.asarray(r, dtype=lo.dtype), lo.shape).copy()
     q = np.maximum(lo, r * m / np.sqrt(M))
     active = np.ones(q.shape, bool)
     for _ in range(maxit):

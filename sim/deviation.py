@@ -38,6 +38,10 @@ class DeviationMaps:
     inside: np.ndarray          # bool: node inside the design footprint
     normal_z: np.ndarray        # z component of the design normal at the vertical foot
     timing_s: dict = field(default_factory=dict)
+    # flat indices of nodes whose closest point ended clamped on a patch edge: their ``normal``
+    # value is a distance to that edge, not a thickness along a normal, until
+    # :func:`sim.extremes.fix_clamped` replaces it with the thickness at the node's design point
+    clamped: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
 
 def _patches(design):
@@ -45,7 +49,7 @@ def _patches(design):
 
 
 def closest_point_distance(design, patch_idx, u, w, px, py, pz, iters: int = 12,
-                           tol: float = 1e-9, vsign=None):
+                           tol: float = 1e-9, vsign=None, return_foot: bool = False):
     """Signed distance from points P to the design, Newton from parameters ``(u, w)``.
 
     ``patch_idx`` gives the patch of each start point (>= 0).  Returns ``(d, nz)``: the signed
@@ -56,10 +60,15 @@ def closest_point_distance(design, patch_idx, u, w, px, py, pz, iters: int = 12,
     ``vsign``: optional vertical deviation ``v`` of each point: the result then has the sign of
     ``v`` and ``|d| <= |v|`` (exact for a height field; decides the side at vertical walls and
     corners and bounds the local Newton result far from the surface).
+    ``return_foot``: also return the foot's parameters ``(u, w)`` and whether Newton ended
+    clamped on a patch edge (there the distance is to the edge, not along a normal).
     """
     patch_idx = np.asarray(patch_idx)
     d = np.full(px.shape, np.nan)
     nz_out = np.full(px.shape, np.nan)
+    fu = np.full(px.shape, np.nan)
+    fw = np.full(px.shape, np.nan)
+    fedge = np.zeros(px.shape, bool)
     patches = _patches(design)
     for k in np.unique(patch_idx):
         if k < 0:
@@ -119,6 +128,9 @@ def closest_point_distance(design, patch_idx, u, w, px, py, pz, iters: int = 12,
             dk = np.where(vs != 0, np.sign(vs) * np.minimum(np.abs(dk), np.abs(vs)), dk)
         d[sel] = dk
         nz_out[sel] = n[:, 2]
+        fu[sel], fw[sel], fedge[sel] = uu, ww, edge
+    if return_foot:
+        return d, nz_out, fu, fw, fedge
     return d, nz_out
 
 
@@ -142,6 +154,7 @@ def deviation_maps(z, x0, y0, dx, design, heightfield=None, normal: bool = True,
     inside = np.zeros((ny, nx), bool)
     rows = max(1, CHUNK // max(nx, 1))
     t_query = t_newton = 0.0
+    clamped = []
     for j0 in range(0, ny, rows):
         j1 = min(ny, j0 + rows)
         X, Y = np.meshgrid(xs, ys[j0:j1])
@@ -161,10 +174,11 @@ def deviation_maps(z, x0, y0, dx, design, heightfield=None, normal: bool = True,
         if normal:
             fi = np.nonzero(ins.ravel())[0]
             if fi.size:
-                dd, _ = closest_point_distance(
+                dd, _, _, _, edge = closest_point_distance(
                     design, np.asarray(q.patch).ravel()[fi], np.asarray(q.u).ravel()[fi],
                     np.asarray(q.w).ravel()[fi], X.ravel()[fi], Y.ravel()[fi],
-                    zm.ravel()[fi], iters=iters, vsign=v.ravel()[fi])
+                    zm.ravel()[fi], iters=iters, vsign=v.ravel()[fi], return_foot=True)
+                clamped.append(j0 * nx + fi[edge])
                 blk = np.full(X.size, np.nan)
                 blk[fi] = dd
                 nrm[j0:j1] = blk.reshape(X.shape)
@@ -173,11 +187,14 @@ def deviation_maps(z, x0, y0, dx, design, heightfield=None, normal: bool = True,
         t_newton += time.perf_counter() - tb
     return DeviationMaps(design_z, vert, nrm, inside, nz_map,
                          timing_s={"design_query": t_query, "normal": t_newton,
-                                   "total": time.perf_counter() - t0})
+                                   "total": time.perf_counter() - t0},
+                         clamped=(np.concatenate(clamped).astype(np.int64) if clamped
+                                  else np.zeros(0, np.int64)))
 
 
-def _signed_distance_query(design, heightfield, x, y, z, iters: int = 12):
-    """(signed normal deviation, inside mask, height query) at points (x, y, z), raveled."""
+def _signed_distance_query(design, heightfield, x, y, z, iters: int = 12, edge_out=None):
+    """(signed normal deviation, inside mask, height query) at points (x, y, z), raveled;
+    ``edge_out`` (bool array of the points' size): set where the closest point is clamped."""
     x = np.asarray(x, float).ravel()
     y = np.asarray(y, float).ravel()
     z = np.asarray(z, float).ravel()
@@ -186,11 +203,13 @@ def _signed_distance_query(design, heightfield, x, y, z, iters: int = 12):
     out = np.full(x.shape, np.nan)
     fi = np.nonzero(ins)[0]
     if fi.size:
-        d, _ = closest_point_distance(design, np.asarray(q.patch).ravel()[fi],
-                                      np.asarray(q.u).ravel()[fi], np.asarray(q.w).ravel()[fi],
-                                      x[fi], y[fi], z[fi], iters=iters,
-                                      vsign=z[fi] - np.asarray(q.z, float).ravel()[fi])
+        d, _, _, _, edge = closest_point_distance(
+            design, np.asarray(q.patch).ravel()[fi], np.asarray(q.u).ravel()[fi],
+            np.asarray(q.w).ravel()[fi], x[fi], y[fi], z[fi], iters=iters,
+            vsign=z[fi] - np.asarray(q.z, float).ravel()[fi], return_foot=True)
         out[fi] = d
+        if edge_out is not None:
+            edge_out[fi] = edge
     return out, ins, q
 
 
@@ -433,9 +452,9 @@ def _win4(a, op):
     return op(op(r[:, :-3], r[:, 1:-2]), op(r[:, 2:-1], r[:, 3:]))
 
 
-def _exact_points(design, hf, px, py, pz):
+def _exact_points(design, hf, px, py, pz, edge_out=None):
     """(signed normal deviation, design z, design normal z) at points, exact (one query)."""
-    d, ins, q = _signed_distance_query(design, hf, px, py, pz)
+    d, ins, q = _signed_distance_query(design, hf, px, py, pz, edge_out=edge_out)
     zq = np.asarray(q.z, float).ravel()
     nzq = np.asarray(q.normal, float).reshape(-1, 3)[:, 2]
     return d, np.where(ins, zq, np.nan), np.where(ins, nzq, np.nan)
@@ -631,7 +650,9 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
         sj, si = ej[s0:s0 + EXACT_CHUNK], ei[s0:s0 + EXACT_CHUNK]
         px, py = x0 + si * dx, y0 + sj * dx
         pz = z[sj, si].astype(float)
-        d_, zd_, nz_ = _exact_points(design, hf, px, py, pz)
+        edge = np.zeros(px.size, bool)
+        d_, zd_, nz_ = _exact_points(design, hf, px, py, pz, edge_out=edge)
+        clamped.append(sj[edge].astype(np.int64) * nx + si[edge])
         ok = np.isfinite(zd_)
         design_z[sj, si] = zd_
         inside[sj, si] = ok
@@ -639,6 +660,7 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
         nrm[sj, si] = d_
         nzm[sj, si] = nz_
 
+    clamped = []
     starts = list(range(0, ej.size, EXACT_CHUNK))
     if threads > 1 and len(starts) > 1:
         from concurrent.futures import ThreadPoolExecutor
@@ -690,7 +712,9 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
     maps = DeviationMaps(design_z, vert, nrm, inside, nzm,
                          timing_s={"design_query": t_coarse, "interpolation": t_interp,
                                    "normal": t_quad, "exact_nodes": t_exact,
-                                   "total": t_total})
+                                   "total": t_total},
+                         clamped=(np.sort(np.concatenate(clamped)) if clamped
+                                  else np.zeros(0, np.int64)))
     return maps, info
 
 

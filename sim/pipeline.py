@@ -219,12 +219,15 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
              resolution=None, tcp="tip", arch="cpu", initial=None, margin=0.0,
              gouge_tolerance=1e-3, chord_tol=1e-3, clearance=1.0, images=True, mesh="ply",
              render=True, progress=False, crests=True, parse_opts=None,
-             max_mesh_vertices=500_000, analysis_nodes=ANALYSIS_NODES) -> PipelineResult:
+             max_mesh_vertices=500_000, analysis_nodes=ANALYSIS_NODES,
+             exact=True) -> PipelineResult:
     """Options: ``tools`` (table path/dict, instead of ``tool``), ``resolution`` (mm; default
     about 10^7 nodes), ``tcp`` ('tip'|'center'), ``arch``, ``initial`` (heightmap.npz to
     continue from), ``margin`` (mm, scallop boundary margin), ``gouge_tolerance`` (mm),
     ``images``/``render`` (bool), ``mesh`` ('ply'|'stl'|None), ``progress`` (bool),
-    ``analysis_nodes`` (largest grid analysed node by node; see :func:`_analyse`)."""
+    ``analysis_nodes`` (largest grid analysed node by node; see :func:`_analyse`), ``exact``
+    (settle the maxima on the exact machined surface, :mod:`sim.extremes`; False keeps the
+    node and crest samples only, for benchmarks)."""
     from sim import gcode
     from sim.simulate import simulate
 
@@ -262,6 +265,7 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     st, stock_how = make_stock(stock, moves, dsg, radius, resolution, initial, clearance)
     ny, nx = np.asarray(st.z).shape
 
+    top = _stock_top(st, stock_how) if dsg is not None else None
     t0, c0 = time.perf_counter(), time.process_time()
     simres = simulate(moves, cutters, st, arch=arch, chord_tol=chord_tol, progress=progress)
     timing["sweep"] = time.perf_counter() - t0
@@ -292,6 +296,7 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
         report["warnings"].append(w)
 
     res = PipelineResult(report, st, moves, prog, sim=simres)
+    res.top = top
     from sim.progress import Progress
     # the height map (and an STL, which has no colours) depend on the sweep only: written by a
     # background thread while the analysis runs (file I/O and NumPy release the GIL)
@@ -306,7 +311,7 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
         if dsg is not None:
             with Progress("analysis", 1, enabled=None if progress else False) as bar:
                 _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tolerance,
-                         crests, analysis_nodes, images=imgs)
+                         crests, analysis_nodes, images=imgs, exact=exact)
                 bar.update(1)
         timing["analysis"] = time.perf_counter() - t0
         cpu["analysis"] = time.process_time() - c0
@@ -357,6 +362,28 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     from sim.report import to_json
     res.report = to_json(report)
     return res
+
+
+def _stock_top(st, how):
+    """The stock's top before the program, for the exact machined surface: a box's top face,
+    or an initial height map (bilinear between its nodes)."""
+    z = np.asarray(st.z)
+    if how != "initial":
+        return float(z.flat[0])
+    z0 = np.array(z, dtype=float, copy=True)
+    x0, y0, dx = st.x0, st.y0, st.dx
+    ny, nx = z0.shape
+
+    def top(x, y):
+        fx = np.clip((np.asarray(x) - x0) / dx, 0, nx - 1)
+        fy = np.clip((np.asarray(y) - y0) / dx, 0, ny - 1)
+        i = np.minimum(fx.astype(np.int64), nx - 2) if nx > 1 else np.zeros_like(fx, np.int64)
+        j = np.minimum(fy.astype(np.int64), ny - 2) if ny > 1 else np.zeros_like(fy, np.int64)
+        a, b = fx - i, fy - j
+        i1, j1 = np.minimum(i + 1, nx - 1), np.minimum(j + 1, ny - 1)
+        return ((1 - a) * (1 - b) * z0[j, i] + a * (1 - b) * z0[j, i1]
+                + (1 - a) * b * z0[j1, i] + a * b * z0[j1, i1])
+    return top
 
 
 def _children_cpu() -> float:
@@ -420,7 +447,7 @@ def _refine(z, mv, x0, y0, dx, dsg, hf, j, i, k, which):
 
 
 def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
-             analysis_nodes=ANALYSIS_NODES, images=None):
+             analysis_nodes=ANALYSIS_NODES, images=None, exact=True):
     from cam.heightfield import HeightField
     from sim import gcode
     from sim.deviation import deviation_maps, deviation_stats, find_gouges
@@ -455,6 +482,14 @@ def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
         method = {"method": "exact", **({"fast_path": method} if "exact_nodes" in method
                                         else {})}
     timing.update({f"deviation_{key}": v for key, v in dev.timing_s.items()})
+    # the exact machined surface (every move, at any xy) and the exact extremes on it
+    t1 = time.perf_counter()
+    surface = ex = None
+    n_fixed = 0
+    if exact:
+        surface, ex, n_fixed = _exact_setup(res, dsg, moves, R_m, r_m, chord_tol, margin, dev,
+                                            mv, hf, st, dxa, zf)
+    timing["exact_setup"] = time.perf_counter() - t1
     vstats, nstats = deviation_stats(dev)
     t1 = time.perf_counter()
     gouges = find_gouges(dev, mv, moves, st.x0, st.y0, dxa, tolerance=gouge_tol)
@@ -469,6 +504,27 @@ def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
                                  "line": int(moves["line"][m]) if m >= 0 else None})
             nstats["max_gouge"] = max(nstats["max_gouge"] or 0.0, -r[0])
             vstats["max_gouge"] = max(vstats["max_gouge"] or 0.0, -r[1])
+    # the deepest gouge along the normal, settled on the exact surface (between nodes too)
+    gx = _exact_gouge(dev, zf if k == 1 else z, st.x0, st.y0, dxa, ex) if ex else None
+    if gx is not None and gx.value > 0:
+        m = gx.moves[0] if gx.moves else -1
+        zm_p, _ = surface.height(np.array([gx.point[0]]), np.array([gx.point[1]]))
+        worst = {"x": gx.point[0], "y": gx.point[1], "z": gx.point[2],
+                 "normal": list(gx.normal), "depth_mm": gx.value,
+                 "surface_point": list(gx.hit), "move": int(m),
+                 "line": int(moves["line"][m]) if m >= 0 else None,
+                 "lines": sorted({int(moves["line"][q]) for q in gx.moves if q >= 0}),
+                 "vertical_depth_mm": float(gx.point[2] - zm_p[0])}
+        if gx.value > gouge_tol or gouges.worst is not None:
+            if gouges.cells == 0:
+                gouges.cells = 1
+            if not gouges.lines and worst["line"] is not None:
+                gouges.lines = [worst["line"]]
+            elif worst["line"] is not None and worst["line"] in gouges.lines:
+                gouges.lines.remove(worst["line"])
+                gouges.lines.insert(0, worst["line"])
+            gouges.worst = worst
+        nstats["max_gouge"] = max(nstats["max_gouge"] or 0.0, gx.value)
     timing["gouge"] = time.perf_counter() - t1
     if images is not None and k == 1:
         # final already (only strided grids refine the excess and the gouge below): the
@@ -482,7 +538,9 @@ def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
         segs, seg_move = gcode.linearize(moves, chord_tol=chord_tol)
         geom = MoveGeometry.build(len(moves), segs, seg_move, R_m, r_m)
     sc = analyse_scallop(dev, mv, moves, st.x0, st.y0, dxa, dsg, hf, geom,
-                         margin_mm=margin, crests=crests)
+                         margin_mm=margin, crests=crests, exact=ex)
+    if sc.max is not None and nstats["max_excess"] is not None:
+        nstats["max_excess"] = max(nstats["max_excess"], sc.max)
     timing["scallop"] = time.perf_counter() - t1
     if images is not None and k == 1:   # final too: drawn while the rest is written
         t1 = time.perf_counter()
@@ -524,12 +582,65 @@ def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
                  "crests exact; worst gouge and largest excess refined on the full grid; "
                  "gouge cells scaled by stride^2"),
         "design_heights": method,
-        "normal_deviation": ("signed distance to the design: Gauss-Newton/Newton closest point "
-                             "on the patch from the vertical foot (parameter step < 1e-9)"),
+        "normal_deviation": ("maps: signed distance to the design (Gauss-Newton/Newton "
+                             "closest point on the patch from the vertical foot, parameter step "
+                             "< 1e-9); nodes whose foot is clamped on a patch edge: thickness "
+                             "along the normal at the node's design point on the exact surface; "
+                             "maxima: thickness along the normal on the exact surface"),
+        "clamped_nodes": int(n_fixed),
+        "exact_evaluations": int(ex.evaluations) if ex else 0,
+        "scallop_candidates": int(getattr(sc, "candidates", 0)),
         "timing_s": {key: round(float(v), 4) for key, v in timing.items()},
     }
     res.dev, res.scallop, res.gouges = dev, sc, gouges
     res.analysis_stride = k
+
+
+def _exact_setup(res, dsg, moves, R_m, r_m, chord_tol, margin, dev, mv, hf, st, dxa, zf):
+    """The exact machined surface (every move, at any xy), the clamped nodes replaced by
+    their thickness along the normal, and the exact-extremes solver on it."""
+    from sim import gcode
+    from sim.extremes import ExactExtremes, fix_clamped
+    from sim.surface import MachinedSurface
+    segs, seg_move = gcode.linearize(moves, chord_tol=chord_tol)
+    surface = MachinedSurface(segs, seg_move, np.asarray(R_m)[seg_move],
+                              np.asarray(r_m)[seg_move], getattr(res, "top", None)
+                              if getattr(res, "top", None) is not None else float(np.nanmax(zf)))
+    n_fixed = fix_clamped(dev, surface, hf, st.x0, st.y0, dxa)
+    region_ok = None
+    if margin and margin > 0:
+        from sim.scallop import finished_region
+        reg = finished_region(dev.inside, mv, moves["kind"], margin, dxa)
+
+        def region_ok(x, y, reg=reg):
+            i = np.clip(np.rint((np.asarray(x) - st.x0) / dxa).astype(np.int64), 0,
+                        reg.shape[1] - 1)
+            j = np.clip(np.rint((np.asarray(y) - st.y0) / dxa).astype(np.int64), 0,
+                        reg.shape[0] - 1)
+            return reg[j, i]
+    exact = ExactExtremes(surface, dsg, hf, moves["kind"], dxa, region_ok=region_ok)
+    return surface, exact, n_fixed
+
+
+GOUGE_CANDIDATES = 256   # deepest nodes handed to the exact gouge step
+
+
+def _exact_gouge(dev, z, x0, y0, dx, exact):
+    """The deepest gouge along the normal on the exact surface, from the deepest nodes (their
+    closest-point depths bound the depth at their feet) refined between them."""
+    nd = dev.normal
+    lo = np.fmin.reduce(nd, axis=None) if nd.size else np.nan
+    if not (lo < 0):
+        return None
+    with np.errstate(invalid="ignore"):
+        cand = np.flatnonzero(nd.reshape(-1) < 0)
+    if cand.size > GOUGE_CANDIDATES:
+        cand = cand[np.argpartition(nd.reshape(-1)[cand], GOUGE_CANDIDATES - 1)
+                    [:GOUGE_CANDIDATES]]
+    j, i = np.divmod(cand, nd.shape[1])
+    zm = dev.design_z[j, i] + dev.vertical[j, i]
+    P = np.stack([x0 + i * dx, y0 + j * dx, zm], axis=1)
+    return exact.best(P, -nd[j, i], -1)
 
 
 class _LazyIndex:

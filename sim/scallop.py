@@ -345,17 +345,30 @@ class ScallopResult:
     crests: int
     margin_mm: float
     region_nodes: int | None = None   # region.sum(), when known
+    extreme: object = None            # sim.extremes.Extreme of the maximum, when exact
+    candidates: int = 0               # points handed to the exact step
+
+    def _max_at(self):
+        if self.max_xy is None:
+            return None
+        e = self.extreme
+        if e is None:
+            return {"x": self.max_xy[0], "y": self.max_xy[1]}
+        return {"x": e.point[0], "y": e.point[1], "z": e.point[2], "normal": list(e.normal),
+                "thickness_mm": e.value, "surface_point": list(e.hit)}
 
     def to_json(self) -> dict:
         return {"max": self.max, "p99": self.p99, "mean": self.mean, "rms": self.rms,
-                "max_at": None if self.max_xy is None else
-                {"x": self.max_xy[0], "y": self.max_xy[1]},
+                "max_at": self._max_at(),
                 "max_nodes_only": self.max_nodes, "max_moves": list(self.max_moves), "crest_points": self.crests,
                 "margin_mm": self.margin_mm,
                 "region_nodes": int(self.region.sum() if self.region_nodes is None
                                     else self.region_nodes),
-                "method": "normal deviation at nodes + crests reconstructed between nodes "
-                          "from the two neighbouring moves' exact envelopes"}
+                "method": ("thickness along the design normal on the exact machined surface "
+                           "(candidates: nodes and crests between nodes; best exact value, "
+                           "refined between samples)" if self.extreme is not None else
+                           "normal deviation at nodes + crests reconstructed between nodes "
+                           "from the two neighbouring moves' exact envelopes")}
 
 
 def _sums(a):
@@ -414,7 +427,7 @@ CREST_SPACING_MM = 0.04   # along-crest sampling of the crest reconstruction on 
 def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
                     geom: MoveGeometry | None, margin_mm: float = 0.0,
                     crests: bool = True, crest_spacing_mm: float = CREST_SPACING_MM,
-                    min_kernel_nodes=None) -> ScallopResult:
+                    min_kernel_nodes=None, exact=None) -> ScallopResult:
     """Scallop map and statistics (mm) from deviation maps and provenance (maps of at least
     ``min_kernel_nodes`` nodes, default ``sim.deviation.KERNEL_STATS_NODES``, in one
     row-parallel kernel pass; the same values, sums rounded in another order)."""
@@ -457,6 +470,10 @@ def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
     best_moves = (int(np.asarray(move_map)[jk, ik]),)
     p99, p999 = _high_percentiles(smap, n_reg, (99.0, 99.9))
     ncrest = 0
+    if exact is not None:
+        return _exact_scallop(smap, region, dev_maps, move_map, moves, x0, y0, dx, design,
+                              heightfield, geom, margin_mm, crests, crest_spacing_mm, exact,
+                              node_max, (jk, ik), n_reg, s1, s2, p99, p999)
     if crests and geom is not None:
         every = max(1, int(round(crest_spacing_mm / dx)))
         hot = None
@@ -486,3 +503,116 @@ def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
     return ScallopResult(smap, region, best, best_xy, node_max, best_moves, s1 / n_reg,
                          float(np.sqrt(s2 / n_reg)), p99,
                          ncrest, float(margin_mm), n_reg)
+
+
+# Beyond the footprint's edge where the design is steep there (n_z < STEEP_EDGE_NZ), finished
+# nodes and crests are candidates too, this far (mm, at least 2 nodes) outside: on a steep wall
+# the machined surface over the design points next to the edge stands off the wall, beyond the
+# edge in xy (by about the thickness times sin(slope)), so no node inside sees it
+EDGE_BAND_MM = 0.2
+STEEP_EDGE_NZ = 0.9
+NODE_CANDIDATES = 4096     # largest region nodes handed to the exact step
+
+
+def steep_edge_band(inside, normal_z, move_map, move_kind, dx):
+    """Finished nodes outside the footprint within EDGE_BAND_MM of its steep edge (bool map),
+    or None when the edge is nowhere steep."""
+    ins = np.asarray(inside, bool)
+    nz = np.asarray(normal_z)
+    edge = np.zeros_like(ins)
+    edge[1:] |= ins[1:] & ~ins[:-1]
+    edge[:-1] |= ins[:-1] & ~ins[1:]
+    edge[:, 1:] |= ins[:, 1:] & ~ins[:, :-1]
+    edge[:, :-1] |= ins[:, :-1] & ~ins[:, 1:]
+    with np.errstate(invalid="ignore"):
+        edge &= nz < STEEP_EDGE_NZ
+    if not edge.any():
+        return None
+    k = max(2, int(np.ceil(EDGE_BAND_MM / dx)))
+    jj, ii = np.nonzero(edge)
+    j0, j1 = max(0, jj.min() - k), min(ins.shape[0], jj.max() + k + 1)
+    i0, i1 = max(0, ii.min() - k), min(ins.shape[1], ii.max() + k + 1)
+    from scipy.ndimage import maximum_filter
+    band = np.zeros_like(ins)
+    band[j0:j1, i0:i1] = maximum_filter(edge[j0:j1, i0:i1].astype(np.uint8),
+                                        size=2 * k + 1) > 0
+    lut = np.append(np.asarray(move_kind) != 0, False)
+    band &= ~ins & lut[np.asarray(move_map)]
+    return band if band.any() else None
+
+
+def _exact_scallop(smap, region, dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
+                   geom, margin_mm, crests, crest_spacing_mm, exact, node_max, jk_ik, n_reg,
+                   s1, s2, p99, p999) -> ScallopResult:
+    """The scallop maximum settled on the exact surface (:mod:`sim.extremes`): region nodes and
+    crest points (also those just outside the footprint) are candidates whose closest-point
+    distances bound the thickness at their feet; the best exact value wins."""
+    from sim.deviation import _query_threads, signed_distance_points
+
+    mv = np.asarray(move_map)
+    ny, nx = mv.shape
+    # node candidates: the largest values of the scallop map (machined points on the surface)
+    flat = smap.reshape(-1)
+    with np.errstate(invalid="ignore"):
+        cand = np.flatnonzero(flat >= 0.5 * node_max) if node_max > 0 else np.zeros(0, np.int64)
+    if cand.size > NODE_CANDIDATES:
+        cand = cand[np.argpartition(-flat[cand], NODE_CANDIDATES - 1)[:NODE_CANDIDATES]]
+    cj, ci = np.divmod(cand, nx)
+    zmap = dev_maps.design_z + dev_maps.vertical
+    P = [np.stack([x0 + ci * dx, y0 + cj * dx, zmap[cj, ci]], axis=1)]
+    B = [flat[cand]]
+    band = None
+    if not (margin_mm and margin_mm > 0):
+        band = steep_edge_band(dev_maps.inside, dev_maps.normal_z, mv, moves["kind"], dx)
+    if band is not None:
+        # machined points over the steep edge's band: their closest design points bound the
+        # thickness there (interior feet); feet clamped on the edge are evaluated exactly
+        bj, bi = np.nonzero(band)
+        zb = np.asarray(exact.surface.height(x0 + bi * dx, y0 + bj * dx)[0])
+        Pb = np.stack([x0 + bi * dx, y0 + bj * dx, zb], axis=1)
+        _, _, _, db, eb = exact.feet.feet(Pb, k=2)
+        okb = np.isfinite(db) & (db > 0)
+        P.append(Pb[okb])
+        B.append(np.where(eb[okb], np.inf, db[okb]))
+    ncrest = 0
+    if crests and geom is not None:
+        every = max(1, int(round(crest_spacing_mm / dx)))
+        hot = None
+        if every > 1:
+            with np.errstate(invalid="ignore"):
+                hot = region & (smap >= p999)
+        # the crest region: finished nodes in the footprint and the steep edge's band
+        creg = region if band is None else (region | band)
+        c = reconstruct_crests(mv, creg, x0, y0, dx, geom, every=every, hot=hot)
+        ncrest = int(c.x.size)
+        if ncrest:
+            q = _query_threads(heightfield, c.x, c.y, min(2, os.cpu_count() or 1))
+            ins = np.asarray(q.inside, bool)
+            vert = c.z - np.where(ins, np.asarray(q.z, float), np.nan)
+            with np.errstate(invalid="ignore"):
+                inn = np.nonzero(ins & (vert > 0.5 * node_max))[0]
+            out = np.nonzero(~ins)[0]
+            if inn.size:
+                d, _ = signed_distance_points(design, heightfield, c.x[inn], c.y[inn], c.z[inn])
+                ok = np.isfinite(d) & (d > 0)
+                P.append(np.stack([c.x[inn][ok], c.y[inn][ok], c.z[inn][ok]], axis=1))
+                B.append(d[ok])
+            if out.size:
+                # outside the footprint: no cheap bound; each is evaluated exactly
+                P.append(np.stack([c.x[out], c.y[out], c.z[out]], axis=1))
+                B.append(np.full(out.size, np.inf))
+    P = np.concatenate(P)
+    B = np.concatenate(B)
+    ext = exact.best(P, B, +1)
+    if ext is None or not ext.value > 0:
+        best, best_xy, best_moves = node_max, (float(x0 + jk_ik[1] * dx),
+                                               float(y0 + jk_ik[0] * dx)), \
+            (int(mv[jk_ik]),)
+        ext = None
+    else:
+        best, best_xy, best_moves = ext.value, (ext.point[0], ext.point[1]), ext.moves
+    res = ScallopResult(smap, region, best, best_xy, node_max, best_moves, s1 / n_reg,
+                        float(np.sqrt(s2 / n_reg)), p99, ncrest, float(margin_mm), n_reg)
+    res.extreme = ext
+    res.candidates = int(P.shape[0])
+    return res

@@ -64,7 +64,11 @@ def test_dip_is_worst_gouge(tmp_path):
     assert w["line"] == dip_line
     assert g["cells"] > 100
     assert g["lines"][0] == dip_line
-    assert abs(res.report["deviation_mm"]["max_gouge"] - w["depth_mm"]) < 1e-9
+    # along the normal, exact between nodes: the tip's lowest point, 0.05 mm below the flat
+    assert abs(w["depth_mm"] - 0.05) < 1e-6
+    assert abs(res.report["normal_deviation_mm"]["max_gouge"] - w["depth_mm"]) < 1e-12
+    # the vertical measure samples the nodes (on flat ground it measures the same thing)
+    assert 0 <= w["depth_mm"] - res.report["deviation_mm"]["max_gouge"] < 2e-4
     # the dip runs about 3 mm along x (x = 1.5 .. 4.5 plus the ball's reach)
     xs = res.stock.x0 + res.stock.dx * np.nonzero(res.gouges.mask.any(axis=0))[0]
     assert 2.9 < xs.max() - xs.min() < 3.0 + 2 * math.sqrt(2 * R_BALL * 0.05) + 0.1
