@@ -22,9 +22,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from cam.bezier import BezierPatch  # noqa: E402
-from cam.design_io import load_design  # noqa: E402
-from cam.differential import surface_properties  # noqa: E402
+from cam.design.bezier import BezierPatch  # noqa: E402
+from cam.design.design_io import load_design  # noqa: E402
+from cam.design.differential import surface_properties  # noqa: E402
 
 
 def best(fn, reps=3):
@@ -62,7 +62,7 @@ def main(argv=None):
             rows.append((f"evaluate {label}, order {order}", t, N))
     d = case.evaluate(u, w, 2)
     rows.append(("surface_properties (normals, k1, k2, dirs)", best(lambda: surface_properties(d)), N))
-    from cam.heightfield import HeightField
+    from cam.design.heightfield import HeightField
 
     side = int(round(np.sqrt(N)))
     for name in ("case_study_corrected", "cubic_bezier_die", "compound_crhs_die"):

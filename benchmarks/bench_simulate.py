@@ -40,7 +40,7 @@ JOBS = {
 
 def thesis_design():
     """A 30 x 60 mm bicubic patch, gently curved both ways (z within 0..4 mm)."""
-    from cam.bezier import BezierPatch, Design
+    from cam.design.bezier import BezierPatch, Design
     u = np.linspace(0, 1, 4)
     X, Y = np.meshgrid(30 * u, 60 * u, indexing="ij")
     Z = np.array([[0.0, 2.0, 2.5, 0.5],
@@ -52,7 +52,7 @@ def thesis_design():
 
 def thesis_program(design, R=2.5, side=0.5, fwd=30 / 52):
     """Zigzag raster of CC points along x, CL = CC + R n - R z (ball normal offset)."""
-    from cam.heightfield import HeightField
+    from cam.design.heightfield import HeightField
     hf = HeightField(design)
     xs = np.linspace(0, 30, int(round(30 / fwd)) + 1)
     ys = np.arange(0, 60 + 1e-9, side)

@@ -4,7 +4,7 @@
 (radius R, corner radius r; r = R ball, r = 0 flat, else bull-nose) whose tip moves along the
 straight segment p0 -> p1: at each point (x, y) the minimum over t in [0, 1] of
 ``tip_z(t) + height(d_xy(t))``, where d_xy(t) is the horizontal distance of (x, y) from the
-tool axis at t and ``height`` the cutter profile (``sim.tools``).  The result is an absolute
+tool axis at t and ``height`` the cutter profile (``cam.tools``).  The result is an absolute
 z (mm), ``+inf`` where the point is farther than R from the segment's xy projection.
 
 Method (orient the segment so that z rises along it, slope m = dz / L_xy >= 0, and write

@@ -24,8 +24,8 @@ def add_arguments(p):
 
 def describe(design, grid: int = 97) -> dict:
     """The report dict of ``dexelmill design --json`` (keys per DESIGN.md and more)."""
-    from cam.differential import analyze_design, find_creases
-    from cam.heightfield import HeightField
+    from cam.design.differential import analyze_design, find_creases
+    from cam.design.heightfield import HeightField
 
     a = analyze_design(design, grid=grid)
     hf = HeightField(design)
@@ -116,8 +116,8 @@ def _text(r: dict) -> str:
 def write_mesh(design, path, chord_tol: float) -> dict:
     import trimesh
 
-    from cam.bezier import tessellate
-    from sim.output import atomic_path
+    from cam.design.bezier import tessellate
+    from cam.fileio import atomic_path
 
     V, F, owner, measured = tessellate(design, chord_tol)
     mesh = trimesh.Trimesh(V, F, process=True)  # merges the vertices shared by patches
@@ -128,7 +128,7 @@ def write_mesh(design, path, chord_tol: float) -> dict:
 
 
 def run(args) -> int:
-    from cam.design_io import load_design
+    from cam.design.design_io import load_design
     from cam.errors import InputError
 
     if not (args.chord_tol > 0):

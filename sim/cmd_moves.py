@@ -33,7 +33,7 @@ def add_arguments(parser):
 def run(args) -> int:
     from sim.gcode import (GcodeError, machining_time, move_counts, moves_to_rows, parse_file,
                            path_lengths)
-    from sim.output import atomic_path
+    from cam.fileio import atomic_path
 
     try:
         prog = parse_file(args.program, block_delete=args.block_delete, lenient=args.lenient,

@@ -25,14 +25,14 @@ def run(args) -> int:
     import json
     import math
 
-    from cam.design_io import load_design
+    from cam.design.design_io import load_design
     from cam.errors import InputError
-    from cam.gcode_writer import gcode_text, write_gcode
-    from cam.planner import plan
-    from cam.thesis_table import THESIS_TABLE_5_2, guess_die
+    from cam.output.gcode_writer import gcode_text, write_gcode
+    from cam.plan.planner import plan
+    from cam.plan.thesis_table import THESIS_TABLE_5_2, guess_die
     from sim.gcode import parse_string
-    from sim.output import write_text
-    from sim.tools import parse_tool_spec
+    from cam.fileio import write_text
+    from cam.tools import parse_tool_spec
 
     for name in ("tolerance", "scallop"):
         v = getattr(args, name)
@@ -54,7 +54,7 @@ def run(args) -> int:
     prog = parse_string(text, filename=args.out or "<plan>")
     stats = tp.stats(program=prog, file_bytes=info["file_bytes"], gcode_blocks=info["gcode_blocks"])
     if args.dxf:
-        from cam.dxf_writer import write_dxf
+        from cam.output.dxf_writer import write_dxf
         write_dxf(tp, args.dxf)
     if args.compare_thesis:
         key = guess_die(design.name + " " + str(args.design))

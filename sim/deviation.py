@@ -3,7 +3,7 @@
 deviation = machined - design; positive is material left (excess, scallop), negative a gouge.
 
 * **Vertical** deviation at node ``(x, y)``: ``z_machined - z_design(x, y)``, the design height
-  coming from :class:`cam.heightfield.HeightField` (exact, Newton on the patch, not a
+  coming from :class:`cam.design.heightfield.HeightField` (exact, Newton on the patch, not a
   tessellation).
 * **Normal** deviation: the signed Euclidean distance from the machined point
   ``P = (x, y, z_machined)`` to the design surface, positive on the tool (+Z normal) side.
@@ -128,7 +128,7 @@ def deviation_maps(z, x0, y0, dx, design, heightfield=None, normal: bool = True,
     import time
 
     if heightfield is None:
-        from cam.heightfield import HeightField
+        from cam.design.heightfield import HeightField
         heightfield = HeightField(design)
     t0 = time.perf_counter()
     z = np.asarray(z)
@@ -398,7 +398,7 @@ def _query_threads(hf, x, y, threads: int, chunk: int | None = None):
     than the height field's own 65k blocks) spread over ``threads`` threads (NumPy releases the
     GIL), joined in order.  Every point is solved on its own, so the result is the same as
     one call's (bit for bit: tested on the thesis-scale lattice)."""
-    from cam.heightfield import HeightQuery
+    from cam.design.heightfield import HeightQuery
     chunk = int(chunk or QUERY_CHUNK)
     n = x.size
     if n <= chunk:

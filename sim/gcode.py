@@ -26,7 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.gcode_interp import CCW, CW, LINEAR, MOVE_DTYPE, RAPID, Interpreter
+from cam.moves import (_PLANE_AXES, CCW, CW, LINEAR, MOVE_DTYPE, RAPID, arc_geometry,  # noqa: F401
+                       machining_time, move_counts, path_lengths)
+from sim.gcode_interp import Interpreter
 from sim.gcode_lexer import GcodeError
 
 __all__ = ["MOVE_DTYPE", "RAPID", "LINEAR", "CW", "CCW", "GcodeError", "Program",
@@ -35,9 +37,6 @@ __all__ = ["MOVE_DTYPE", "RAPID", "LINEAR", "CW", "CCW", "GcodeError", "Program"
 
 KIND_NAMES = {RAPID: "rapid", LINEAR: "linear", CW: "cw", CCW: "ccw"}
 PLANE_NAMES = {17: "xy", 18: "zx", 19: "yz"}
-# plane -> (first axis, second axis, normal axis): arcs turn counter-clockwise (G3) from the
-# first axis toward the second, i.e. positively about the normal (XY: Z, ZX: Y, YZ: X)
-_PLANE_AXES = {17: (0, 1, 2), 18: (2, 0, 1), 19: (1, 2, 0)}
 
 
 @dataclass
@@ -80,82 +79,6 @@ def parse_file(path, *, block_delete: bool = False, lenient: bool = False,
     text = data.decode("utf-8", errors="replace")
     return parse_string(text, str(path), block_delete=block_delete, lenient=lenient,
                         keep_going=keep_going, units=units)
-
-
-# ---------------------------------------------------------------------- arc geometry
-def arc_geometry(moves: np.ndarray):
-    """For each move: (r0, r1, sweep, axial) — start and end radius in the arc plane, the
-    signed sweep angle (positive counter-clockwise about the plane normal; full circles and
-    extra turns included, LinuxCNC's convention) and the travel along the normal. Zeros for
-    lines."""
-    n = len(moves)
-    r0 = np.zeros(n)
-    r1 = np.zeros(n)
-    sweep = np.zeros(n)
-    axial = np.zeros(n)
-    arcs = moves["kind"] >= CW
-    if not arcs.any():
-        return r0, r1, sweep, axial
-    m = moves[arcs]
-    ia = np.empty(len(m), int)
-    ib = np.empty(len(m), int)
-    inn = np.empty(len(m), int)
-    for p, (a, b, c) in _PLANE_AXES.items():
-        sel = m["plane"] == p
-        ia[sel], ib[sel], inn[sel] = a, b, c
-    k = np.arange(len(m))
-    s, e, c = m["start"], m["end"], m["center"]
-    u0, v0 = s[k, ia] - c[k, ia], s[k, ib] - c[k, ib]
-    u1, v1 = e[k, ia] - c[k, ia], e[k, ib] - c[k, ib]
-    t0 = np.arctan2(v0, u0)
-    t1 = np.arctan2(v1, u1)
-    ccw = m["kind"] == CCW
-    two_pi = 2 * np.pi
-    sw_ccw = np.where(t1 <= t0, t1 + two_pi, t1) - t0 + two_pi * m["turns"]
-    sw_cw = np.where(t1 >= t0, t1 - two_pi, t1) - t0 - two_pi * m["turns"]
-    r0[arcs] = np.hypot(u0, v0)
-    r1[arcs] = np.hypot(u1, v1)
-    sweep[arcs] = np.where(ccw, sw_ccw, sw_cw)
-    axial[arcs] = e[k, inn] - s[k, inn]
-    return r0, r1, sweep, axial
-
-
-def _lengths(moves):
-    d = moves["end"] - moves["start"]
-    length = np.sqrt((d * d).sum(axis=1))
-    arcs = moves["kind"] >= CW
-    if arcs.any():
-        r0, r1, sweep, axial = arc_geometry(moves)
-        planar = np.abs(sweep) * 0.5 * (r0 + r1)   # exact for circles; spirals: mean radius
-        length = np.where(arcs, np.hypot(planar, axial), length)
-    return length
-
-
-def path_lengths(moves: np.ndarray) -> dict:
-    """Exact path lengths in mm: ``{"feed": ..., "rapid": ...}`` (arcs and helices exact)."""
-    length = _lengths(moves)
-    rapid = moves["kind"] == RAPID
-    return {"feed": float(length[~rapid].sum()), "rapid": float(length[rapid].sum())}
-
-
-def machining_time(moves: np.ndarray, rapid_rate_mm_min: float = 5000.0, *,
-                   dwell_s: float = 0.0) -> float:
-    """Machining time in seconds: sum of length/feed over feed moves, length/rapid rate over
-    rapids, plus ``dwell_s`` (pass ``Program.dwell_s``). No acceleration limits (a lower
-    bound); zero-feed moves are timed at the rapid rate."""
-    if rapid_rate_mm_min <= 0:
-        raise ValueError("rapid rate must be positive")
-    length = _lengths(moves)
-    rate = np.where((moves["kind"] == RAPID) | (moves["feed"] <= 0), rapid_rate_mm_min,
-                    moves["feed"])
-    return float((length / rate).sum() * 60.0 + dwell_s)
-
-
-def move_counts(moves: np.ndarray) -> dict:
-    """``{"total", "rapid", "linear", "arc"}`` move counts."""
-    k = moves["kind"]
-    return {"total": int(len(moves)), "rapid": int((k == RAPID).sum()),
-            "linear": int((k == LINEAR).sum()), "arc": int((k >= CW).sum())}
 
 
 def linearize(moves: np.ndarray, chord_tol: float = 1e-3):

@@ -16,15 +16,10 @@ import re
 
 import numpy as np
 
+from cam.moves import CCW, CW, LINEAR, MOVE_DTYPE, RAPID  # noqa: F401
 from sim.gcode_lexer import G_GROUP, M_GROUP, BlockError, GcodeError, Reader, column_of
 from sim.gcode_scan import scan
 
-MOVE_DTYPE = np.dtype([
-    ("kind", "i1"), ("start", "f8", (3,)), ("end", "f8", (3,)), ("center", "f8", (3,)),
-    ("plane", "i1"), ("turns", "i4"), ("feed", "f8"), ("tool", "i4"), ("line", "i4"),
-    ("offset", "f8", (3,)),
-])
-RAPID, LINEAR, CW, CCW = 0, 1, 2, 3
 
 MM_PER_INCH = 25.4
 # LinuxCNC interp_internal.hh tolerances (program units)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim.output import atomic_path
+from cam.fileio import atomic_path
 
 
 def grid_stride(ny: int, nx: int, max_vertices: int) -> int:

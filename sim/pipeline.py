@@ -83,7 +83,7 @@ def load_design(design):
         return None
     if hasattr(design, "patches"):
         return design
-    from cam.design_io import load_design as _ld
+    from cam.design.design_io import load_design as _ld
     p = Path(design)
     if not p.exists():
         raise InputError("no such design file", file=str(p))
@@ -92,7 +92,7 @@ def load_design(design):
 
 def load_tools(tool=None, tools=None):
     """A Cutter, a tool spec string, a dict {T: Cutter|spec}, or a tool-table path."""
-    from sim import tools as T
+    from cam import tools as T
     if tool is not None and tools is not None:
         raise InputError("give either a tool spec or a tool table, not both")
     t = tool if tool is not None else tools
@@ -421,7 +421,7 @@ def _refine(z, mv, x0, y0, dx, dsg, hf, j, i, k, which):
 
 def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
              analysis_nodes=ANALYSIS_NODES, images=None):
-    from cam.heightfield import HeightField
+    from cam.design.heightfield import HeightField
     from sim import gcode
     from sim.deviation import deviation_maps, deviation_stats, find_gouges
     from sim.scallop import MoveGeometry, analyse_scallop
@@ -576,7 +576,7 @@ class _EarlyWriter:
         try:
             st = self.res.stock
             self.out.mkdir(parents=True, exist_ok=True)
-            from sim.output import atomic_path
+            from cam.fileio import atomic_path
             with atomic_path(self.out / "heightmap.npz") as tmp:
                 with open(tmp, "wb") as fh:
                     np.savez(fh, z=np.asarray(st.z), x0=float(st.x0), y0=float(st.y0),

@@ -70,7 +70,7 @@ def start_render(path, z, x0, y0, dx, deviation=None, width: int = 1024, height:
     """Start the render of :func:`render_surface` in a child process and return at once (the
     child runs on another core while the caller writes its other outputs)."""
     from sim.meshout import _pick, deviation_colors, grid_mesh
-    from sim.output import atomic_path
+    from cam.fileio import atomic_path
 
     verts, faces, (jr, ic) = grid_mesh(z, x0, y0, dx, max_vertices)
     verts[:, 2] *= z_exaggeration

@@ -7,7 +7,7 @@ import os
 
 import numpy as np
 
-from sim.output import atomic_path, write_text
+from cam.fileio import atomic_path, write_text
 
 FIG_SIZE_IN = (8.0, 6.0)
 FIG_DPI = 100            # images are exactly 800 x 600 pixels

@@ -55,7 +55,7 @@ class SimResult:
 
 def _cutters_per_move(moves, tools):
     """(list of distinct cutters, index per move into it or -1 if none)."""
-    from sim.tools import Cutter
+    from cam.tools import Cutter
     n = len(moves)
     if isinstance(tools, Cutter):
         return [tools], np.zeros(n, np.int64)

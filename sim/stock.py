@@ -94,7 +94,7 @@ class Stock:
     # -- files ---------------------------------------------------------------------------
     def save(self, path) -> None:
         """Write ``heightmap.npz`` (keys z, x0, y0, dx, move, bottom) atomically."""
-        from sim.output import atomic_path
+        from cam.fileio import atomic_path
         with atomic_path(path) as tmp:
             with open(tmp, "wb") as fh:
                 np.savez_compressed(fh, z=self.z, x0=self.x0, y0=self.y0, dx=self.dx,

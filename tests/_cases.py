@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 
-from cam.bezier import BezierPatch, Design
+from cam.design.bezier import BezierPatch, Design
 
 R_BALL = 2.5  # ball d = 5
 

@@ -3,8 +3,8 @@ forms eq. 3-11 / 3-17, finite differences, brute-force bounds)."""
 import numpy as np
 import pytest
 
-from cam.bezier import BezierPatch, Design, bernstein
-from cam.design_io import load_design
+from cam.design.bezier import BezierPatch, Design, bernstein
+from cam.design.design_io import load_design
 from conftest import ROOT
 
 CASE = ROOT / "data" / "designs" / "case_study_corrected.json"

@@ -7,7 +7,7 @@ import re
 import pytest
 
 from _cases import flat_design, flat_passes, raster_program
-from cam.design_io import save_design
+from cam.design.design_io import save_design
 from sim.cli import main
 
 

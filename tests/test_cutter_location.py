@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from cam.cutter_location import (CutterShape, DropCutter, ball_cl, profile_height, tessellate)
+from cam.plan.cutter_location import (CutterShape, DropCutter, ball_cl, profile_height, tessellate)
 from test_planner_surfaces import cylinder, cylinder_height, plane
 
 CUTTERS = [CutterShape(2.5, 2.5), CutterShape(3.0, 0.0), CutterShape(3.0, 1.0)]
@@ -79,7 +79,7 @@ def test_no_penetration_brute_force():
 
 def test_against_opencamlib():
     ocl = pytest.importorskip("opencamlib", reason="opencamlib not installed")
-    from cam.design_io import load_design
+    from cam.design.design_io import load_design
     import pathlib
     path = pathlib.Path(__file__).resolve().parents[1] / "data" / "designs" / "case_study_corrected.json"
     design = load_design(path) if path.exists() else cylinder(rho=6.0, half_angle_deg=60)
@@ -130,7 +130,7 @@ def test_drop_across_patch_seam(cut):
     the maximum on the other patch is found (a search confined to the seed's patch stopped on
     the seam, up to 4e-3 mm low)."""
     import pathlib
-    from cam.design_io import load_design
+    from cam.design.design_io import load_design
     path = pathlib.Path(__file__).resolve().parents[1] / "data" / "designs" / "cubic_bezier_die.json"
     design = load_design(path)
     x = np.array([0.412014, 2.589719, 1.77308, 8.850622, 12.661606, 6.0])
@@ -143,9 +143,9 @@ def test_flat_drop_on_rim_exact():
     edges) are exact: on the corrected case study at these points the zoom search alone left
     the tool 5e-3..1.1e-2 mm low; and on a convex cylinder."""
     import pathlib
-    from cam.design_io import load_design
+    from cam.design.design_io import load_design
     path = pathlib.Path(__file__).resolve().parents[1] / "data" / "designs" / "case_study_corrected.json"
-    from cam.heightfield import HeightField
+    from cam.design.heightfield import HeightField
     x = np.array([24.5856, 0.3342, 21.6434, 0.5436, 26.7702, 0.0851])
     y = np.array([0.0196, 12.9751, 0.0296, 8.4244, 8.3864, 9.3553])
     design = load_design(path)

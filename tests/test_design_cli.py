@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-from cam.design_io import DesignError, load_design, save_design
+from cam.design.design_io import DesignError, load_design, save_design
 from conftest import ROOT
 from sim.cli import main
 

@@ -10,7 +10,7 @@ from _cases import R_BALL, cylinder_design, flat_design, flat_passes, raster_pro
 
 
 def _hf(design):
-    from cam.heightfield import HeightField
+    from cam.design.heightfield import HeightField
     return HeightField(design)
 
 

@@ -4,9 +4,9 @@ import math
 import numpy as np
 import pytest
 
-from cam.bezier import BezierPatch, Design
-from cam.design_io import load_design
-from cam.differential import (CONCAVE, CONVEX, SADDLE, analyze_design, find_creases,
+from cam.design.bezier import BezierPatch, Design
+from cam.design.design_io import load_design
+from cam.design.differential import (CONCAVE, CONVEX, SADDLE, analyze_design, find_creases,
                               surface_properties)
 from conftest import ROOT
 
@@ -125,7 +125,7 @@ def test_polynomial_sphere_fit_curvature_within_fit_error(deg):
     we allow twice that (two parameter directions), h = the cap's half-width. Higher degree:
     smaller e and proportionally smaller curvature error.
     """
-    from cam.bezier import bernstein
+    from cam.design.bezier import bernstein
 
     rho, half = 10.0, math.radians(20)
     a = np.linspace(-half, half, 41)

@@ -4,9 +4,9 @@ import math
 import numpy as np
 import pytest
 
-from cam.bezier import BezierPatch, Design
-from cam.design_io import load_design
-from cam.heightfield import HeightField
+from cam.design.bezier import BezierPatch, Design
+from cam.design.design_io import load_design
+from cam.design.heightfield import HeightField
 from conftest import ROOT
 
 DESIGNS = ROOT / "data" / "designs"

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 from scipy.ndimage import binary_erosion
 
-from cam import scallop_formulas as sf
-from cam.gcode_writer import gcode_text
-from cam.heightfield import HeightField
-from cam.planner import plan
+from cam.plan import scallop_formulas as sf
+from cam.output.gcode_writer import gcode_text
+from cam.design.heightfield import HeightField
+from cam.plan.planner import plan
 from sim.gcode import parse_string
-from sim.tools import BallCutter, BullCutter, FlatCutter
+from cam.tools import BallCutter, BullCutter, FlatCutter
 from test_planner_surfaces import cylinder, plane
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -27,7 +27,7 @@ SURF = {
     # gentle troughs for those (flat d=6: rho 200; bull d=6 r=2: rho 30)
     "concave30": lambda: cylinder(rho=30.0, half_angle_deg=12, convex=False, length=6),
     "concave200": lambda: cylinder(rho=200.0, half_angle_deg=2, convex=False, length=6),
-    "case_study": lambda: __import__("cam.design_io", fromlist=["x"]).load_design(
+    "case_study": lambda: __import__("cam.design.design_io", fromlist=["x"]).load_design(
         ROOT / "data" / "designs" / "case_study_corrected.json"),
 }
 _cache = {}
@@ -231,7 +231,7 @@ def test_isoparametric_links_obey_tolerance(monkeypatch):
     line they are held to delta like the passes (forward deviation and the gouge measured
     exactly on the edges).  Straight links (the former behaviour) cut 0.0144 mm into the convex
     cylinder at any delta (their depth depends on the side step only): the check sees that."""
-    import cam.planner as planner
+    import cam.plan.planner as planner
     delta, h = 0.005, 0.05
     r = closed_loop("convex", BallCutter(5), delta, h, 0, strategy="isoparametric")
     assert r["tp"].forward_deviation <= delta * (1 + 1e-9)
@@ -246,7 +246,7 @@ def test_isoparametric_links_obey_tolerance(monkeypatch):
 
 
 def test_isoparametric_refuses_flat_end_mill():
-    from cam.planner import PlanError
+    from cam.plan.planner import PlanError
     with pytest.raises(PlanError, match="flat end mills"):
         plan(SURF["convex"](), FlatCutter(6), 0.01, 0.03, strategy="isoparametric")
 

@@ -1,6 +1,6 @@
 """Planned ball side steps on exact cylinders equal the closed-form convex / concave formulas.
 
-Reference (DESIGN.md, written out here independently of cam.scallop_formulas): for a ball of
+Reference (DESIGN.md, written out here independently of cam.plan.scallop_formulas): for a ball of
 radius R on a cylinder of radius rho, scallop h,
   convex:  cos t = [(rho+R)^2 + (rho+h)^2 - R^2] / [2 (rho+R)(rho+h)],  s = 2 rho t
   concave: cos t = [(rho-R)^2 + (rho-h)^2 - R^2] / [2 (rho-R)(rho-h)],  s = 2 rho t
@@ -14,8 +14,8 @@ import math
 import numpy as np
 import pytest
 
-from cam.planner import plan
-from sim.tools import BallCutter
+from cam.plan.planner import plan
+from cam.tools import BallCutter
 from tests.test_planner_surfaces import cylinder
 
 

@@ -5,7 +5,7 @@ check that the surfaces are what they claim (radius of curvature, heights).
 """
 import numpy as np
 
-from cam.bezier import BezierPatch, Design
+from cam.design.bezier import BezierPatch, Design
 
 
 def plane(x0=0.0, y0=0.0, x1=20.0, y1=16.0, z0=5.0, slope_x=0.0, slope_y=0.0) -> Design:

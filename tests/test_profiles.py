@@ -3,8 +3,8 @@ surfaces against their closed forms."""
 import numpy as np
 import pytest
 
-from cam.design_io import load_design
-from cam.profiles import (BUNDLED_DIES, CRHSProfile, acrhs_profile, compound_crhs_profile,
+from cam.design.design_io import load_design
+from cam.design.profiles import (BUNDLED_DIES, CRHSProfile, acrhs_profile, compound_crhs_profile,
                           cubic_bezier_die_profile, dcrhs_profile, revolution_design,
                           ucrhs_profile)
 from conftest import ROOT

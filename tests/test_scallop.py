@@ -40,7 +40,7 @@ def test_flat_raster_scallop(tmp_path, offset):
     d = flat_design(0, 6, 0, 8)
     res = _run(tmp_path, d, flat_passes(-1.0, 9.0, s), offset, "flat")
     h = scallop_closed_form(R_BALL, s)
-    from cam.scallop_formulas import scallop_height_flat
+    from cam.plan.scallop_formulas import scallop_height_flat
     assert abs(scallop_height_flat(R_BALL, s) - h) < 1e-12
     err, node_gap = _check(res, h)
     assert err < 1e-6          # exact envelopes: far inside the 1 µm requirement
@@ -61,7 +61,7 @@ def test_cylinder_raster_scallop(tmp_path, offset, convex):
     res = _run(tmp_path, d, cylinder_passes(rho, s, half, convex), offset,
                "convex" if convex else "concave")
     h = scallop_closed_form(R_BALL, s, rho, convex)
-    from cam.scallop_formulas import scallop_height
+    from cam.plan.scallop_formulas import scallop_height
     kappa = 1 / rho if convex else -1 / rho
     assert abs(scallop_height(R_BALL, s, kappa) - h) < 1e-9
     err, node_gap = _check(res, h)

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from cam import scallop_formulas as sf
+from cam.plan import scallop_formulas as sf
 
 
 def test_flat_roundtrip():

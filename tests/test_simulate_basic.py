@@ -9,7 +9,7 @@ from kernels.sweep import sweep_segments
 from sim.gcode import linearize, parse_string
 from sim.simulate import simulate
 from sim.stock import Stock
-from sim.tools import BallCutter, FlatCutter, parse_tool_spec
+from cam.tools import BallCutter, FlatCutter, parse_tool_spec
 
 PROG = """G21 G90 G17
 T5 M6

@@ -4,7 +4,7 @@ import numpy as np
 from sim.gcode import parse_string
 from sim.simulate import simulate
 from sim.stock import Stock
-from sim.tools import BallCutter
+from cam.tools import BallCutter
 
 
 def _run(text, top=0.0):

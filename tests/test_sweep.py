@@ -6,7 +6,7 @@ import pytest
 
 from kernels.reference import segment_envelope, sweep_segments_numpy
 from kernels.sweep import sweep_segments
-from sim.tools import BallCutter, BullCutter, FlatCutter
+from cam.tools import BallCutter, BullCutter, FlatCutter
 
 TOOLS = {"ball": BallCutter(2.0), "flat": FlatCutter(2.0), "bull": BullCutter(3.0, 0.5)}
 DX = 0.1

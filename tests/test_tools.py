@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from cam.errors import InputError
-from sim.tools import (BallCutter, BullCutter, Cutter, FlatCutter, load_tool_table,
+from cam.tools import (BallCutter, BullCutter, Cutter, FlatCutter, load_tool_table,
                        parse_tool_spec)
 from conftest import ROOT
 

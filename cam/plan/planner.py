@@ -5,7 +5,7 @@ Strategies
 ``zigzag`` (the thesis's choice): the tool tip (CL) runs in parallel vertical planes at angle
 ``angle_deg`` to the x axis in xy; passes alternate direction and are linked at their ends,
 outside the footprint.  Every CL height comes from the exact drop-cutter of
-:mod:`cam.cutter_location`, so every cutter is gouge-free by construction at the CL points; for
+:mod:`cam.plan.cutter_location`, so every cutter is gouge-free by construction at the CL points; for
 the ball the contact point found is the one whose normal offset CC + R n - R z is the tip (the
 ball's CC -> CL).  ``isoparametric``: CC points on iso-parameter curves (constant u or w) of
 each patch; ball CL by the normal offset, bull CL xy by the local contact offset; heights
@@ -37,7 +37,7 @@ profiles meet is solved exactly.  The excess (vertical times n_z, i.e. along the
 stay below h minus the current pass's forward-chord excess.  The largest such spacing is found by
 bisection, taken as the minimum over the pass (the smallest needed so that h holds everywhere).
 For the ball on flat ground this is exactly s = 2 sqrt(2Rh - h^2); on cylinders it is the
-convex/concave formula of :mod:`cam.scallop_formulas` (tests show both).
+convex/concave formula of :mod:`cam.plan.scallop_formulas` (tests show both).
 
 Passes extend past the footprint: along the feed by R + ``overrun`` (the tool fully leaves the
 design), across from q_min - R to where the last contact reaches q_max.  Outside the tool's
@@ -67,8 +67,8 @@ from typing import Optional
 
 import numpy as np
 
-from cam import scallop_formulas as sf
-from cam.cutter_location import (DropCutter, as_shape, ball_cl, bull_cl_offset, cutter_kind, cutter_spec,
+from cam.plan import scallop_formulas as sf
+from cam.plan.cutter_location import (DropCutter, as_shape, ball_cl, bull_cl_offset, cutter_kind, cutter_spec,
                                  profile_height, xy_newton_step)
 from cam.errors import InputError
 
@@ -172,7 +172,7 @@ class ToolPath:
             "warnings": list(self.warnings),
         }
         if program is not None:
-            from sim.gcode import machining_time, move_counts, path_lengths
+            from cam.moves import machining_time, move_counts, path_lengths
             out["gcode_blocks"] = gcode_blocks
             out["machining_time_s"] = float(machining_time(program.moves))
             pl = path_lengths(program.moves)
@@ -219,8 +219,8 @@ def plan(design, cutter, tolerance: float, scallop: float, strategy: str = "zigz
                         "--strategy zigzag, or a ball or bull-nose cutter)")
     if scallop >= R:
         raise PlanError(f"scallop {scallop} mm must be smaller than the tool radius {R} mm")
-    from cam.differential import analyze_design
-    from cam.heightfield import HeightField
+    from cam.design.differential import analyze_design
+    from cam.design.heightfield import HeightField
 
     warnings: list[str] = []
     ana = analyze_design(design, grid=49)
@@ -981,7 +981,7 @@ def _initial_side_step(ctx: _Ctx) -> float:
 # ---------------------------------------------------------------------------- isoparametric
 def _isoparametric(ctx: _Ctx, direction: str, progress: bool):
     """Iso-parameter curves of every patch: constant u (curves along w) or constant w."""
-    from cam.differential import normal_curvature, patch_orientation
+    from cam.design.differential import normal_curvature, patch_orientation
     passes, side, ccside = [], [], []
     worst_pred = 0.0
     k = 0

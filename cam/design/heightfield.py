@@ -17,7 +17,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from cam.differential import normal_curvature, patch_orientation
+from cam.design.differential import normal_curvature, patch_orientation
 
 _BLOCK = 1 << 16
 

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cam.cutter_location import profile_height
+from cam.plan.cutter_location import profile_height
 from cam.errors import InputError
 
 
@@ -68,7 +68,7 @@ class Cutter:
 
     def height(self, r):
         """Height of the cutting surface above the tip at radial distance ``r`` (inf beyond R;
-        ``cam.cutter_location.profile_height``, the one implementation of the profile)."""
+        ``cam.plan.cutter_location.profile_height``, the one implementation of the profile)."""
         h = profile_height(np.abs(np.asarray(r, dtype=float)), self.radius, self.corner)
         return float(h) if np.ndim(h) == 0 else h
 

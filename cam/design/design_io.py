@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cam.bezier import BezierPatch, Design
+from cam.design.bezier import BezierPatch, Design
 from cam.errors import InputError
 
 UNITS = {"mm": 1.0, "millimeter": 1.0, "millimetre": 1.0, "in": 25.4, "inch": 25.4}
@@ -134,7 +134,7 @@ def design_to_json(design: Design) -> dict:
 
 def save_design(design: Design, path) -> None:
     """Write a design JSON file atomically (one control point per line, readable diffs)."""
-    from sim.output import write_text
+    from cam.fileio import write_text
 
     doc = design_to_json(design)
     lines = ["{", f'  "name": {json.dumps(doc["name"])},', '  "units": "mm",', '  "patches": [']

@@ -1,7 +1,7 @@
 """Cutter-contact (CC) to cutter-location (CL) conversion for 3-axis ball, flat and bull cutters.
 
 The programmed point (CL) is the tool tip (DESIGN.md).  A cutter is anything with ``radius``
-(R) and ``corner`` (r) attributes (``sim.tools.Cutter`` or :class:`CutterShape`): r = R ball,
+(R) and ``corner`` (r) attributes (``cam.tools.Cutter`` or :class:`CutterShape`): r = R ball,
 r = 0 flat end mill, 0 < r < R bull nose.
 
 - Ball: the normal offset, tip = CC + R n - R z (n the unit surface normal toward +Z).
@@ -37,7 +37,7 @@ __all__ = ["CutterShape", "cutter_spec", "cutter_kind", "profile_height", "ball_
 
 @dataclasses.dataclass(frozen=True)
 class CutterShape:
-    """Minimal cutter description (radius R, corner radius r) for use without sim.tools."""
+    """Minimal cutter description (radius R, corner radius r) for use without cam.tools."""
     radius: float
     corner: float
 
@@ -78,7 +78,7 @@ def profile_height(d, radius: float, corner: float):
     radius, with a relative tolerance of 1e-12 at the rim, so a point found on the rim circle
     to rounding counts as under the tool).  Bull-nose profile: 0 up to a = radius - corner,
     then corner - sqrt(corner^2 - (d - a)^2); corner = radius is a ball, 0 a flat end mill.
-    The one implementation of the profile (``sim.tools.Cutter.height`` uses it)."""
+    The one implementation of the profile (``cam.tools.Cutter.height`` uses it)."""
     d = np.asarray(d, dtype=float)
     a = radius - corner
     t = np.maximum(d - a, 0.0)

@@ -29,7 +29,7 @@ import math
 
 import numpy as np
 
-from cam.bezier import BezierPatch, Design
+from cam.design.bezier import BezierPatch, Design
 
 
 class Profile:
@@ -283,10 +283,10 @@ BUNDLED_DIES = {"cubic_bezier_die.json": cubic_bezier_die_profile,
 
 
 def write_bundled_dies(folder) -> list[str]:
-    """(Re)write the die designs shipped in data/designs/ (``python -m cam.profiles DIR``)."""
+    """(Re)write the die designs shipped in data/designs/ (``python -m cam.design.profiles DIR``)."""
     from pathlib import Path
 
-    from cam.design_io import save_design
+    from cam.design.design_io import save_design
 
     out = []
     for fname, make in BUNDLED_DIES.items():

@@ -1,4 +1,4 @@
-"""G-code for LinuxCNC / Fanuc-style 3-axis controls from a planned :class:`cam.planner.ToolPath`.
+"""G-code for LinuxCNC / Fanuc-style 3-axis controls from a planned :class:`cam.plan.planner.ToolPath`.
 
 Layout::
 
@@ -19,7 +19,7 @@ Layout::
 
 No line numbers, one motion per block, modal G1/F written once per change, coordinates with
 ``decimals`` places (default 4, 0.1 µm).  Consecutive points that coincide after rounding are
-dropped.  Files are written atomically (``sim.output.atomic_path``).
+dropped.  Files are written atomically (``cam.fileio.atomic_path``).
 """
 from __future__ import annotations
 
@@ -41,7 +41,7 @@ def gcode_text(toolpath, decimals: int = 4, program_name: str | None = None) -> 
     """The program text and its number of blocks (lines between the two ``%``)."""
     tp = toolpath
     cut = tp.cutter
-    from cam.cutter_location import cutter_spec
+    from cam.plan.cutter_location import cutter_spec
     spec = cutter_spec(cut)
     out = ["%"]
     name = program_name or tp.design_name
@@ -104,7 +104,7 @@ def write_gcode(toolpath, path, decimals: int = 4) -> dict:
     """Write the program atomically; returns {"path", "gcode_blocks", "file_bytes"}."""
     from pathlib import Path
 
-    from sim.output import atomic_path
+    from cam.fileio import atomic_path
 
     text, blocks = gcode_text(toolpath, decimals=decimals)
     data = text.encode("ascii", "replace")

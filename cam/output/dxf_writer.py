@@ -22,7 +22,7 @@ def write_dxf(toolpath, path) -> dict:
     import ezdxf
     from pathlib import Path
 
-    from sim.output import atomic_path
+    from cam.fileio import atomic_path
 
     doc = ezdxf.new("R2010")
     doc.units = ezdxf.units.MM
