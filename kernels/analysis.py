@@ -1,5 +1,5 @@
 """Per-node analysis kernels (Taichi): the fast deviation path's interpolation and local
-quadric distance (see ``sim.deviation.deviation_maps_fast`` for the maths and error budget).
+quadric distance (see ``sim.analysis.deviation.deviation_maps_fast`` for the maths and error budget).
 
 ``interp_deviation(X0, X1, X2, W, z, valid_cell, c, h, out_dz, out_v, out_n, out_nz, ...)``
 evaluates, for every node (j, i) of ``z`` (ny, nx), the y-pass of the separable cubic

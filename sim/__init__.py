@@ -1,1 +1,17 @@
-"""dexelmill.sim: G-code interpreter, tools, stock, simulation, analysis, reports, CLI."""
+"""dexelmill.sim: the simulation side — run a G-code program through stock and judge the result.
+
+Rooms:
+
+* ``sim.gcode``: the RS274NGC interpreter (lexer, scan, interpreter) and its public face,
+  ``parse_file`` / ``parse_string`` / ``linearize``.
+* ``sim.simulation``: the simulation driver (moves + cutters + stock -> height map, through
+  ``kernels.sweep``); ``sim.stock``: the dexel stock (height field) and its files.
+* ``sim.analysis``: deviation (vertical and normal), gouges, scallop heights.
+* ``sim.output``: report.json, map images, meshes, the 3-D render.
+* ``sim.pipeline``: the whole job (parse, simulate, analyse, write) behind ``simulate``/``check``.
+* ``sim.cli``: the ``dexelmill`` command line, one module per command.
+* ``sim.testing``: limits for users' own pytest suites; ``sim.progress``: the progress bar.
+
+Layering: ``kernels`` <- ``cam`` <- ``sim``. ``sim`` may import ``cam`` and ``kernels``; neither
+imports ``sim``, and nothing here imports taichi (``tests/test_layering.py``).
+"""

@@ -23,7 +23,7 @@ DEFAULT_NODES = 1.0e7
 # crests still reconstructed exactly and the worst gouge / largest excess refined on the full
 # grid around the sampled extreme.
 ANALYSIS_NODES = 600_000
-# Fine grids (dx <= FAST_COARSE_MM / 3) use sim.deviation.deviation_maps_fast: exact heights on
+# Fine grids (dx <= FAST_COARSE_MM / 3) use sim.analysis.deviation.deviation_maps_fast: exact heights on
 # a coarse lattice, cubic interpolation with an a-priori error indicator and an a-posteriori
 # check, exact Newton where the indicator or the check says so (seams, steep walls, edges).
 FAST_COARSE_MM = 0.06
@@ -226,7 +226,7 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     ``images``/``render`` (bool), ``mesh`` ('ply'|'stl'|None), ``progress`` (bool),
     ``analysis_nodes`` (largest grid analysed node by node; see :func:`_analyse`)."""
     from sim import gcode
-    from sim.simulate import simulate
+    from sim.simulation import simulate
 
     _no_hugepages()
     t_start = time.perf_counter()
@@ -244,7 +244,7 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     # other core while the stock is sized, and draws each image as soon as its maps are final
     worker = None
     if out_dir is not None and images and dsg is not None:
-        from sim.report import ImageWorker
+        from sim.output.report import ImageWorker
         worker = ImageWorker()
     cutters = load_tools(tool, tools)
     R_m, r_m = tool_of_moves(moves, cutters)
@@ -350,11 +350,11 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     # shared machine); the image and render child processes are counted under "children"
     report["cpu_s"] = {k: round(float(v), 4) for k, v in cpu.items()}
     if out_dir is not None:
-        from sim.report import write_report
+        from sim.output.report import write_report
         write_report(Path(out_dir) / "report.json", report)
         res.files["report"] = str(Path(out_dir) / "report.json")
         _publish([res.files["report"]])
-    from sim.report import to_json
+    from sim.output.report import to_json
     res.report = to_json(report)
     return res
 
@@ -403,7 +403,7 @@ def _refine(z, mv, x0, y0, dx, dsg, hf, j, i, k, which):
     """Exact deviation on the full grid in a (2k+1)^2 window around node (j, i) (full-grid
     indices); returns (value, j, i) of the most negative normal deviation (which='gouge') or the
     largest vertical deviation (which='excess')."""
-    from sim.deviation import deviation_maps
+    from sim.analysis.deviation import deviation_maps
     ny, nx = z.shape
     j0, j1 = max(0, j - k), min(ny, j + k + 1)
     i0, i1 = max(0, i - k), min(nx, i + k + 1)
@@ -423,8 +423,8 @@ def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
              analysis_nodes=ANALYSIS_NODES, images=None):
     from cam.design.heightfield import HeightField
     from sim import gcode
-    from sim.deviation import deviation_maps, deviation_stats, find_gouges
-    from sim.scallop import MoveGeometry, analyse_scallop
+    from sim.analysis.deviation import deviation_maps, deviation_stats, find_gouges
+    from sim.analysis.scallop import MoveGeometry, analyse_scallop
 
     st = res.stock
     timing = {}
@@ -441,7 +441,7 @@ def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
     dev = None
     method = {"method": "exact"}
     if st.dx * 3 <= FAST_COARSE_MM and ny * nx <= FAST_MAX_NODES:
-        from sim.deviation import deviation_maps_fast
+        from sim.analysis.deviation import deviation_maps_fast
         dev, method = deviation_maps_fast(zf, st.x0, st.y0, st.dx, dsg, hf,
                                           coarse_mm=FAST_COARSE_MM, max_exact=analysis_nodes)
         if dev is not None:
@@ -490,7 +490,7 @@ def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
         timing["scallop_image_job"] = time.perf_counter() - t1
     # where the largest excess is, for check's messages
     if vstats["max_excess"] is not None:
-        from sim.deviation import nan_argext
+        from sim.analysis.deviation import nan_argext
         j, i = np.unravel_index(nan_argext(dev.vertical, largest=True), dev.vertical.shape)
         j, i = j * k, i * k
         if k > 1:
@@ -582,7 +582,7 @@ class _EarlyWriter:
                     np.savez(fh, z=np.asarray(st.z), x0=float(st.x0), y0=float(st.y0),
                              dx=float(st.dx), move=np.asarray(st.move, np.int32))
             if self.mesh == "stl":
-                from sim.meshout import write_mesh
+                from sim.output.mesh import write_mesh
                 self.mesh_info = write_mesh(self.out / "machined.stl", st.z, st.x0, st.y0,
                                             st.dx, deviation=None, max_vertices=self.maxv)
         except BaseException as exc:  # noqa: BLE001 - re-raised in finish()
@@ -599,11 +599,11 @@ class _EarlyWriter:
 
 
 class _Images:
-    """deviation.png and scallop.png, drawn by a :class:`sim.report.ImageWorker` child (the
+    """deviation.png and scallop.png, drawn by a :class:`sim.output.report.ImageWorker` child (the
     jobs it does not complete are drawn in this process)."""
 
     def __init__(self, out: Path, res, worker=None):
-        from sim.report import ImageWorker
+        from sim.output.report import ImageWorker
         self.out, self.res = out, res
         self.worker = worker if worker is not None else ImageWorker()
         self.sent: set = set()
@@ -614,21 +614,21 @@ class _Images:
         return g
 
     def deviation(self, dev, gouges, vstats, dx):
-        from sim.report import deviation_image_job
+        from sim.output.report import deviation_image_job
         self.out.mkdir(parents=True, exist_ok=True)
         self.worker.submit(deviation_image_job(self.out / "deviation.png", dev, gouges,
                                                self._grid(dx), vstats))
         self.sent.add("deviation")
 
     def scallop(self, dev, sc, gouges, dx):
-        from sim.report import scallop_image_job
+        from sim.output.report import scallop_image_job
         self.out.mkdir(parents=True, exist_ok=True)
         self.worker.submit(scallop_image_job(self.out / "scallop.png", dev, sc, gouges,
                                              self._grid(dx)))
         self.sent.add("scallop")
 
     def finish(self):
-        from sim.report import draw_map_png
+        from sim.output.report import draw_map_png
         for job in self.worker.finish():
             draw_map_png(job)
 
@@ -666,7 +666,7 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, earl
             ii = np.minimum(np.arange(nx) // k, dev_vals.shape[1] - 1)
             dev_vals = _LazyIndex(dev_vals, jj, ii)
     if mesh:
-        from sim.meshout import write_mesh
+        from sim.output.mesh import write_mesh
         name = "machined.ply" if mesh == "ply" else "machined.stl"
         if early.mesh_info is not None and name == "machined.stl":
             info = early.mesh_info
@@ -677,7 +677,7 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, earl
         res.files["mesh"] = str(out / name)
     job = None
     if render:   # the renderer is a child process: start it first, it runs beside the images
-        from sim.render import start_render
+        from sim.output.render import start_render
         with warnings.catch_warnings(record=True) as wl_start:
             warnings.simplefilter("always")
             job = start_render(out / "render.png", st.z, st.x0, st.y0, st.dx,

@@ -17,7 +17,7 @@ def _hf(design):
 @pytest.mark.parametrize("convex", [True, False])
 def test_normal_deviation_is_exact_distance(convex):
     """A height map that is the cylinder offset by d along its normal: normal deviation = d."""
-    from sim.deviation import deviation_maps, deviation_stats
+    from sim.analysis.deviation import deviation_maps, deviation_stats
     rho = 20.0
     d_off = 0.03
     design = cylinder_design(rho, 20.0, convex)
@@ -71,7 +71,7 @@ def test_dip_is_worst_gouge(tmp_path):
 
 
 def test_gouge_lines_from_provenance():
-    from sim.deviation import DeviationMaps, find_gouges
+    from sim.analysis.deviation import DeviationMaps, find_gouges
     dev = np.zeros((5, 6))
     dev[2, 3] = -0.02
     dev[1, 1] = -0.005
@@ -90,7 +90,7 @@ def test_gouge_lines_from_provenance():
 
 def test_fast_path_matches_exact():
     """Fine grids: interpolated exact heights + local quadric == exact Newton (1e-7 mm)."""
-    from sim.deviation import deviation_maps_fast
+    from sim.analysis.deviation import deviation_maps_fast
     design = cylinder_design(20.0, 14.0, True)
     hf = _hf(design)
     x0, y0, dx = 0.0, -5.2, 0.01
@@ -103,7 +103,7 @@ def test_fast_path_matches_exact():
     assert fast is not None and info["method"] == "interpolated", info
     assert info["interpolated_nodes"] > 0.6 * ny * nx
     # exact reference on a sample of nodes
-    from sim.deviation import signed_distance_points
+    from sim.analysis.deviation import signed_distance_points
     jj, ii = np.meshgrid(np.arange(0, ny, 7), np.arange(0, nx, 5), indexing="ij")
     d, zref = signed_distance_points(design, hf, x0 + ii * dx, y0 + jj * dx, z[jj, ii])
     ok = np.isfinite(zref)
@@ -116,8 +116,8 @@ def test_fast_path_matches_exact():
 def test_kernel_stats_match_numpy():
     """Row-parallel kernel statistics (large maps) == the NumPy path: same extremes, sums to
     rounding; the scallop pass gives the same region, map, first maximum and sums."""
-    from sim.deviation import DeviationMaps, _stats, deviation_stats
-    from sim.scallop import analyse_scallop
+    from sim.analysis.deviation import DeviationMaps, _stats, deviation_stats
+    from sim.analysis.scallop import analyse_scallop
     rng = np.random.default_rng(5)
     ny, nx = 61, 77
     v = rng.normal(0.0, 0.01, (ny, nx))
@@ -154,8 +154,8 @@ def test_kernel_stats_match_numpy():
 
 def test_kernel_image_reduction_matches_numpy(monkeypatch):
     """Block extremes for the images: the kernel (large maps) == the NumPy reduction."""
-    import sim.deviation as D
-    from sim.report import _reduce
+    import sim.analysis.deviation as D
+    from sim.output.report import _reduce
     rng = np.random.default_rng(7)
     a = rng.normal(size=(1003, 1507))
     a[rng.random(a.shape) < 0.3] = np.nan

@@ -461,14 +461,14 @@ def test_fast_path_matches_general_path_on_corpus(name, monkeypatch):
     complex by a trailing ';'), and when the file is read in many small pieces."""
     from pathlib import Path
 
-    import sim.gcode_interp
+    import sim.gcode.interp
     path = Path(__file__).resolve().parents[2] / "shared" / "data" / "gcode" / name
     if not path.exists():
         pytest.skip(f"corpus file {path} not found")
     text = path.read_text()
     fast = parse_string(text)
     slow = parse_string("\n".join(ln + " ;" for ln in text.split("\n")))
-    monkeypatch.setattr(sim.gcode_interp, "CHUNK_CHARS", 3001)
+    monkeypatch.setattr(sim.gcode.interp, "CHUNK_CHARS", 3001)
     pieces = parse_string(text)
     for field in MOVE_DTYPE.names:
         assert np.array_equal(fast.moves[field], slow.moves[field]), field

@@ -36,7 +36,7 @@ _cache = {}
 def closed_loop(surface, cutter, delta, h, angle, dx=0.05, strategy="zigzag", iso_direction="u"):
     """Plan, write, interpret and simulate; worst normal scallop and gouge in the finished
     region (mm)."""
-    from sim.simulate import simulate
+    from sim.simulation import simulate
     from sim.stock import Stock
     key = (surface, cutter.spec, delta, h, angle, dx, strategy, iso_direction)
     if key in _cache:
@@ -65,7 +65,7 @@ def closed_loop(surface, cutter, delta, h, angle, dx=0.05, strategy="zigzag", is
     # gouge over the whole footprint, its edges included (no erosion), at the nodes (the exact
     # signed distance: on steep walls near the edges dev * n_z is only first order; it is never
     # larger than the vertical depth, so nodes less than delta / 2 deep are not candidates) ...
-    from sim.deviation import signed_distance_points
+    from sim.analysis.deviation import signed_distance_points
     cand = q.inside & (dev < -0.5 * delta)
     gouge_nodes = 0.0
     if np.any(cand):
@@ -111,7 +111,7 @@ def _edge_envelope(d, moves, cutter, n=1201, insets=(0.0, 2e-4, 2e-3, 2e-2)):
 def edge_gouge(d, moves, cutter, hf, n=1201, insets=(0.0, 2e-4, 2e-3, 2e-2)):
     """Deepest gouge (mm, along the normal) of the program at points on the patch edges and
     at parameter insets just inside them (exact envelopes of the linearised moves)."""
-    from sim.deviation import signed_distance_points
+    from sim.analysis.deviation import signed_distance_points
     P, env = _edge_envelope(d, moves, cutter, n, insets)
     cut = np.isfinite(env) & (env < P[:, 2])
     if not np.any(cut):
@@ -125,7 +125,7 @@ def edge_scallop(d, moves, cutter, hf, n=1201, insets=(0.0, 2e-4, 2e-3, 2e-2)):
     """Largest scallop (mm, the exact signed distance of the swept envelope above the design)
     at points on the patch edges and just inside them, where the grid check two nodes in does
     not look (the worst scallop of a pass next to the footprint's edge is on the edge)."""
-    from sim.deviation import signed_distance_points
+    from sim.analysis.deviation import signed_distance_points
     P, env = _edge_envelope(d, moves, cutter, n, insets)
     ok = np.isfinite(env)
     sd, _ = signed_distance_points(d, hf, P[ok, 0], P[ok, 1], env[ok])
@@ -329,7 +329,7 @@ def test_floor_follows_boundary_no_gouge_at_edges():
     deep trough, crossed by the feed, and its open ends), the forward step could not converge on
     the jump and the leftover chords gouged the design along its edges (2 mm here)."""
     from scipy.spatial import cKDTree
-    from sim.simulate import simulate
+    from sim.simulation import simulate
     from sim.stock import Stock
     cutter, R = BallCutter(5), 2.5
     delta, h = 0.02, 0.1

@@ -83,7 +83,7 @@ def test_mesh_and_render(result):
 
 
 def test_mesh_decimation_bounds_size(tmp_path):
-    from sim.meshout import write_mesh
+    from sim.output.mesh import write_mesh
     z = np.random.default_rng(0).random((2001, 3001)) * 0.01
     info = write_mesh(tmp_path / "m.stl", z, 0, 0, 0.01, max_vertices=100_000)
     assert info["vertices"] <= 110_000 and info["stride"] >= 7

@@ -7,7 +7,7 @@ import pytest
 from cam.errors import InputError
 from kernels.sweep import sweep_segments
 from sim.gcode import linearize, parse_string
-from sim.simulate import simulate
+from sim.simulation import simulate
 from sim.stock import Stock
 from cam.tools import BallCutter, FlatCutter, parse_tool_spec
 

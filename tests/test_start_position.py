@@ -2,7 +2,7 @@
 import numpy as np
 
 from sim.gcode import parse_string
-from sim.simulate import simulate
+from sim.simulation import simulate
 from sim.stock import Stock
 from cam.tools import BallCutter
 

@@ -2,7 +2,7 @@
 
 open3d's ``OffscreenRenderer`` runs headless through software Vulkan (llvmpipe) when
 ``libvulkan1 mesa-vulkan-drivers`` are installed.  Rendering runs in a child process
-(``python -m sim.render``) so that a crash in the graphics stack (a segfault cannot be caught)
+(``python -m sim.output.render``) so that a crash in the graphics stack (a segfault cannot be caught)
 or a second renderer in one process cannot take the caller down; on any failure a warning is
 issued and ``render_surface`` returns False.
 """
@@ -69,7 +69,7 @@ def start_render(path, z, x0, y0, dx, deviation=None, width: int = 1024, height:
                  z_exaggeration: float = 1.0) -> RenderJob:
     """Start the render of :func:`render_surface` in a child process and return at once (the
     child runs on another core while the caller writes its other outputs)."""
-    from sim.meshout import _pick, deviation_colors, grid_mesh
+    from sim.output.mesh import _pick, deviation_colors, grid_mesh
     from cam.fileio import atomic_path
 
     verts, faces, (jr, ic) = grid_mesh(z, x0, y0, dx, max_vertices)
@@ -86,7 +86,7 @@ def start_render(path, z, x0, y0, dx, deviation=None, width: int = 1024, height:
                  size=np.array([width, height]))
         ctx = atomic_path(path)
         out = ctx.__enter__()
-        proc = subprocess.Popen([sys.executable, "-m", "sim.render", tmp, str(out)],
+        proc = subprocess.Popen([sys.executable, "-m", "sim.output.render", tmp, str(out)],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         return RenderJob(path, tmp, proc, ctx, out, timeout_s)
     except Exception as exc:  # noqa: BLE001 - reported by wait()

@@ -5,7 +5,7 @@ import sys
 
 
 def add_arguments(p) -> None:
-    from sim.cmd_simulate import add_arguments as sim_args
+    from sim.cli.simulate import add_arguments as sim_args
     sim_args(p)
     p.add_argument("--max-scallop", type=float, metavar="MM", help="largest allowed scallop")
     p.add_argument("--max-gouge", type=float, metavar="MM", help="largest allowed gouge depth")
@@ -15,7 +15,7 @@ def add_arguments(p) -> None:
 
 def run(args) -> int:
     from cam.errors import InputError
-    from sim.cmd_simulate import run_pipeline
+    from sim.cli.simulate import run_pipeline
     from sim.testing import check_limits
 
     if getattr(args, "design", None) is None:

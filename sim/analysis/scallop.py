@@ -1,7 +1,7 @@
 """Scallop map and statistics, with crests reconstructed between grid nodes.
 
 Scallop = the material left between passes inside the region the program finishes, measured
-along the design normal (the normal deviation of :mod:`sim.deviation`, positive part).
+along the design normal (the normal deviation of :mod:`sim.analysis.deviation`, positive part).
 
 Finished region: nodes inside the design footprint whose final height was produced by a feed
 move (provenance >= 0 and not a rapid), eroded by an optional boundary ``margin`` (mm) from the
@@ -416,11 +416,11 @@ def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
                     crests: bool = True, crest_spacing_mm: float = CREST_SPACING_MM,
                     min_kernel_nodes=None) -> ScallopResult:
     """Scallop map and statistics (mm) from deviation maps and provenance (maps of at least
-    ``min_kernel_nodes`` nodes, default ``sim.deviation.KERNEL_STATS_NODES``, in one
+    ``min_kernel_nodes`` nodes, default ``sim.analysis.deviation.KERNEL_STATS_NODES``, in one
     row-parallel kernel pass; the same values, sums rounded in another order)."""
-    from sim.deviation import signed_distance_points
+    from sim.analysis.deviation import signed_distance_points
 
-    from sim.deviation import _kernel_ok
+    from sim.analysis.deviation import _kernel_ok
     nd = dev_maps.normal
     if _kernel_ok(nd, min_nodes=min_kernel_nodes) and np.shape(move_map) == nd.shape:
         # one row-parallel pass: region, scallop map, sums and the first maximum per row
@@ -445,7 +445,7 @@ def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
         n_reg, s1, s2 = _sums(smap)
         if n_reg:
             # first largest node in C order (smap is NaN exactly outside the region)
-            from sim.deviation import nan_argext
+            from sim.analysis.deviation import nan_argext
             kf = nan_argext(smap, largest=True)
             jk, ik = np.unravel_index(kf, smap.shape)
     if n_reg == 0:
@@ -469,7 +469,7 @@ def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
             # the normal distance of a point above the surface never exceeds its vertical
             # offset, so only crests whose vertical excess beats the node maximum need the
             # (costlier) closest-point computation
-            from sim.deviation import _query_threads
+            from sim.analysis.deviation import _query_threads
             q = _query_threads(heightfield, c.x, c.y, min(2, os.cpu_count() or 1))
             vert = c.z - np.where(np.asarray(q.inside, bool), np.asarray(q.z, float), np.nan)
             with np.errstate(invalid="ignore"):

@@ -29,7 +29,7 @@ def _reduce(data, mask=None, max_nodes: int = MAX_IMAGE_NODES, where=None):
     m = None
     if mask is not None:
         m = mask[:my, :mx].reshape(my // s, s, mx // s, s).any(axis=(1, 3))
-    from sim.deviation import _kernel_ok
+    from sim.analysis.deviation import _kernel_ok
     if _kernel_ok(data):       # large float64 maps: one parallel pass, the same values
         from kernels import analysis as KA
         return KA.block_extreme(data, s, where), m, s
@@ -156,7 +156,7 @@ def scallop_image(path, dev_maps, scallop, gouges, grid):
 
 
 class ImageWorker:
-    """Draws map images in a child process (``python -m sim.report``), which imports
+    """Draws map images in a child process (``python -m sim.output.report``), which imports
     matplotlib at once and then draws each job it is sent, on another core than the caller's.
 
     ``submit(job)`` hands over a :func:`map_image_job` (pickled to a temporary file; only its
@@ -171,11 +171,11 @@ class ImageWorker:
         self.files: list = []
         env = dict(os.environ, MPLBACKEND="Agg")
         # the child imports this package from where this process found it
-        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+        root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
         env["PYTHONPATH"] = os.pathsep.join([root] + ([env["PYTHONPATH"]]
                                                       if env.get("PYTHONPATH") else []))
         try:
-            self.proc = subprocess.Popen([sys.executable, "-m", "sim.report"],
+            self.proc = subprocess.Popen([sys.executable, "-m", "sim.output.report"],
                                          stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                          stderr=subprocess.DEVNULL, text=True, env=env)
         except Exception:  # noqa: BLE001 - drawn in process then

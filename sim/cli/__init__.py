@@ -1,8 +1,13 @@
 """The ``dexelmill`` command line (contract in DESIGN.md).
 
-Each subcommand lives in its own module ``sim.cmd_<name>`` exposing ``add_arguments(parser)``
+Each subcommand lives in its own module ``sim.cli.<name>`` exposing ``add_arguments(parser)``
 and ``run(args) -> int``; heavy imports happen inside ``run`` so that ``--help`` stays fast.
 Exit codes: 0 success, 1 a ``check`` limit exceeded, 2 bad input or usage.
+
+The commands are a thin layer over the Python API of :mod:`sim` (``sim.simulate``,
+``sim.check``, ``sim.load_design``, ``sim.plan``) and the modules below it; they parse
+arguments, call, and print. May import anything in ``sim`` and ``cam``; nothing outside
+``sim.cli`` imports it (the console script and ``python -m sim.cli`` enter here).
 """
 from __future__ import annotations
 
@@ -14,12 +19,12 @@ import sys
 from cam.errors import InputError
 
 COMMANDS = {
-    "simulate": ("sim.cmd_simulate", "sweep a tool through stock along a G-code program"),
-    "check": ("sim.cmd_check", "simulate and check scallop/gouge/excess limits (exit 1 if exceeded)"),
-    "moves": ("sim.cmd_moves", "interpret a G-code program and list its canonical moves"),
-    "design": ("sim.cmd_design", "describe a Bezier design (bounds, curvature, height field)"),
-    "plan": ("sim.cmd_plan", "plan a finishing tool path on a design and write G-code/DXF"),
-    "demo": ("sim.cmd_demo", "plan, simulate and check the bundled die; results in out/demo"),
+    "simulate": ("sim.cli.simulate", "sweep a tool through stock along a G-code program"),
+    "check": ("sim.cli.check", "simulate and check scallop/gouge/excess limits (exit 1 if exceeded)"),
+    "moves": ("sim.cli.moves", "interpret a G-code program and list its canonical moves"),
+    "design": ("sim.cli.design", "describe a Bezier design (bounds, curvature, height field)"),
+    "plan": ("sim.cli.plan", "plan a finishing tool path on a design and write G-code/DXF"),
+    "demo": ("sim.cli.demo", "plan, simulate and check the bundled die; results in out/demo"),
 }
 
 

@@ -18,6 +18,12 @@ Machining-time model (:func:`machining_time`): every feed move takes its exact p
 (a straight, coordinated rapid at one rate, as LinuxCNC plans G0 in a line); dwells (G4, G82,
 G89) add their time. Acceleration is ignored, so the figure is a lower bound; feed moves with a
 zero feed are timed at the rapid rate (LinuxCNC's rs274 rejects them).
+
+The package: ``lexer`` (words, expressions, parameters, errors with FILE:LINE:COL),
+``scan`` (the vectorised scan of plain G0/G1 runs), ``interp`` (machine state and block
+execution); this module is their public face. The move record and its statistics live in
+:mod:`cam.moves` (the planner times its programs with them) and are re-exported here.
+May import: ``cam.moves``, ``cam.errors``; nothing else of dexelmill.
 """
 from __future__ import annotations
 
@@ -28,8 +34,8 @@ import numpy as np
 
 from cam.moves import (_PLANE_AXES, CCW, CW, LINEAR, MOVE_DTYPE, RAPID, arc_geometry,  # noqa: F401
                        machining_time, move_counts, path_lengths)
-from sim.gcode_interp import Interpreter
-from sim.gcode_lexer import GcodeError
+from sim.gcode.interp import Interpreter
+from sim.gcode.lexer import GcodeError
 
 __all__ = ["MOVE_DTYPE", "RAPID", "LINEAR", "CW", "CCW", "GcodeError", "Program",
            "parse_file", "parse_string", "linearize", "path_lengths", "machining_time",

@@ -17,8 +17,8 @@ import re
 import numpy as np
 
 from cam.moves import CCW, CW, LINEAR, MOVE_DTYPE, RAPID  # noqa: F401
-from sim.gcode_lexer import G_GROUP, M_GROUP, BlockError, GcodeError, Reader, column_of
-from sim.gcode_scan import scan
+from sim.gcode.lexer import G_GROUP, M_GROUP, BlockError, GcodeError, Reader, column_of
+from sim.gcode.scan import scan
 
 
 MM_PER_INCH = 25.4

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-DATA = Path(__file__).resolve().parents[1] / "data"
+DATA = Path(__file__).resolve().parents[2] / "data"
 DESIGN = DATA / "designs" / "cubic_bezier_die.json"
 ANGLE = 90.0         # degrees: passes across the die axis, along its circular sections
 TOOL = "ball:d=5"
