@@ -1,7 +1,17 @@
 """dexelmill.sim: the simulation side — run a G-code program through stock and judge the result.
 
+The Python API, for scripts and notebooks (each returns a dataclass; see :mod:`sim.api`):
+
+* ``sim.load_design(path)`` -> ``Design``
+* ``sim.plan(design, tool, tolerance, scallop, ...)`` -> ``PlanResult``
+* ``sim.simulate(program, tool, design=..., ...)`` -> ``SimulationResult``
+* ``sim.check(program, design, tool, max_scallop=..., ...)`` -> ``CheckResult``
+
+``import sim`` is cheap: taichi, open3d and matplotlib are imported when a function runs.
+
 Rooms:
 
+* ``sim.api``: the four functions above and their result types.
 * ``sim.gcode``: the RS274NGC interpreter (lexer, scan, interpreter) and its public face,
   ``parse_file`` / ``parse_string`` / ``linearize``.
 * ``sim.simulation``: the simulation driver (moves + cutters + stock -> height map, through
@@ -15,3 +25,9 @@ Rooms:
 Layering: ``kernels`` <- ``cam`` <- ``sim``. ``sim`` may import ``cam`` and ``kernels``; neither
 imports ``sim``, and nothing here imports taichi (``tests/test_layering.py``).
 """
+
+from sim.api import (CheckResult, PlanResult, SimulationResult, check, load_design, plan,
+                     simulate)
+
+__all__ = ["simulate", "check", "load_design", "plan", "SimulationResult", "CheckResult",
+           "PlanResult"]

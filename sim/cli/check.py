@@ -15,8 +15,8 @@ def add_arguments(p) -> None:
 
 def run(args) -> int:
     from cam.errors import InputError
-    from sim.cli.simulate import run_pipeline
-    from sim.testing import check_limits
+    from sim.api import check
+    from sim.cli.simulate import check_arguments, simulate_options
 
     if getattr(args, "design", None) is None:
         raise InputError("check needs --design D.json")
@@ -26,23 +26,18 @@ def run(args) -> int:
             raise InputError(f"--{name.replace('_', '-')} must be >= 0")
     if args.max_scallop is None and args.max_gouge is None and args.max_excess is None:
         raise InputError("give at least one of --max-scallop, --max-gouge, --max-excess")
-    report = run_pipeline(args, quiet=True)
-    bad = check_limits(report, args.max_scallop, args.max_gouge, args.max_excess)
-    sc, g, d = report["scallop_mm"], report["gouge"], report["deviation_mm"]
-    summary = (f"scallop max {_f(sc.get('max'))} mm, gouge max "
-               f"{_f((g.get('worst') or {}).get('depth_mm', 0.0))} mm ({g['cells']} cells), "
-               f"excess max {_f(d.get('max_excess'))} mm")
-    if bad:
-        for v in bad:
+    check_arguments(args)
+    opts = simulate_options(args, quiet=True)
+    design = opts.pop("design")
+    res = check(args.program, design, args.tool, max_scallop=args.max_scallop,
+                max_gouge=args.max_gouge, max_excess=args.max_excess, **opts)
+    if not res.ok:
+        for v in res.violations:
             print(f"FAIL: {v.message()}")
-        print(summary)
+        print(res.summary)
         return 1
-    print(f"OK: {summary}")
+    print(f"OK: {res.summary}")
     return 0
-
-
-def _f(v):
-    return "n/a" if v is None else f"{v:.4f}"
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -22,45 +22,25 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    import json
     import math
 
-    from cam.design.design_io import load_design
     from cam.errors import InputError
-    from cam.output.gcode_writer import gcode_text, write_gcode
-    from cam.plan.planner import plan
-    from cam.plan.thesis_table import THESIS_TABLE_5_2, guess_die
-    from sim.gcode import parse_string
-    from cam.fileio import write_text
-    from cam.tools import parse_tool_spec
+    from sim.api import plan
 
     for name in ("tolerance", "scallop"):
         v = getattr(args, name)
         if not (v > 0 and math.isfinite(v)):
             raise InputError(f"--{name} must be a positive number of mm, got {v:g}")
-    design = load_design(args.design)
-    cutter = parse_tool_spec(args.tool)
-    tp = plan(design, cutter, args.tolerance, args.scallop, strategy=args.strategy,
-              angle_deg=args.angle, feed=args.feed, spindle=args.spindle,
-              tool_number=args.tool_number, refuse_gouge=args.refuse_gouge)
-    for w in tp.warnings:
+    res = plan(args.design, args.tool, args.tolerance, args.scallop, strategy=args.strategy,
+               angle_deg=args.angle, feed=args.feed, spindle=args.spindle,
+               tool_number=args.tool_number, refuse_gouge=args.refuse_gouge, out=args.out,
+               dxf=args.dxf, stats=args.stats, compare_thesis=args.compare_thesis)
+    stats, cutter = res.stats, res.cutter
+    for w in res.warnings:
         print(f"dexelmill plan: warning: {w}")
-    if args.out:
-        info = write_gcode(tp, args.out)
-        text = open(args.out, encoding="ascii").read()
-    else:
-        text, blocks = gcode_text(tp)
-        info = {"gcode_blocks": blocks, "file_bytes": len(text.encode())}
-    prog = parse_string(text, filename=args.out or "<plan>")
-    stats = tp.stats(program=prog, file_bytes=info["file_bytes"], gcode_blocks=info["gcode_blocks"])
-    if args.dxf:
-        from cam.output.dxf_writer import write_dxf
-        write_dxf(tp, args.dxf)
     if args.compare_thesis:
-        key = guess_die(design.name + " " + str(args.design))
-        stats["thesis_table_5_2"] = THESIS_TABLE_5_2
-        stats["thesis_die"] = key
-        row = THESIS_TABLE_5_2.get(key) if key else None
+        key = stats["thesis_die"]
+        row = res.thesis_row
         if row:
             print(f"{'quantity':28s} {'ours':>14s} {'thesis (' + key + ')':>28s}")
             pairs = [("tolerance mm", args.tolerance, row["tolerance_u_w_mm"]),
@@ -81,8 +61,6 @@ def run(args) -> int:
                 print(f"{k:28s} {a_s:>14s} {str(b):>28s}")
         else:
             print("dexelmill plan: --compare-thesis: this design is not one of the thesis's dies")
-    if args.stats:
-        write_text(args.stats, json.dumps(stats, indent=2, default=float) + "\n")
     print(f"plan: {stats['passes']} passes, {stats['cc_points']} CC points, {stats['segments']} segments, "
           f"{stats['path_length_mm']:.1f} mm, {stats['gcode_blocks']} blocks, "
           f"{stats['machining_time_s'] / 60:.2f} min; side step {stats['side_step_mm']['min']:.4g}.."

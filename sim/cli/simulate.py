@@ -44,10 +44,9 @@ def add_arguments(p) -> None:
     p.add_argument("--no-render", action="store_true", help="skip the 3-D render (render.png)")
 
 
-def run_pipeline(args, quiet: bool = False) -> dict:
-    """Run the whole job for parsed ``args``; returns the report dict."""
+def check_arguments(args) -> None:
+    """Reject bad option values with one clear line (exit 2)."""
     from cam.errors import InputError
-    from sim import pipeline
 
     if args.tool is None and args.tools is None:
         raise InputError("give --tool SPEC or --tools TABLE")
@@ -58,17 +57,28 @@ def run_pipeline(args, quiet: bool = False) -> dict:
     for name in ("margin", "gouge_tol", "clearance"):
         if getattr(args, name, 0.0) < 0:
             raise InputError(f"--{name.replace('_', '-')} must be >= 0")
+
+
+def simulate_options(args, quiet: bool = False) -> dict:
+    """The keyword arguments of :func:`sim.simulate` / :func:`sim.check` for parsed ``args``."""
     mesh = getattr(args, "mesh", "ply")
-    return pipeline.run(args.program, design=args.design, tool=args.tool, tools=args.tools,
-                        stock=args.stock, out_dir=args.out, resolution=args.resolution,
-                        tcp=args.tcp, arch=args.arch, margin=args.margin,
-                        chord_tol=args.chord_tol, progress=not quiet,
-                        initial=getattr(args, "initial", None),
-                        clearance=getattr(args, "clearance", 1.0),
-                        gouge_tolerance=getattr(args, "gouge_tol", 1e-3),
-                        mesh=None if mesh == "none" else mesh,
-                        images=not getattr(args, "no_images", False),
-                        render=not getattr(args, "no_render", False))
+    return dict(design=args.design, tools=args.tools, stock=args.stock, out_dir=args.out,
+                resolution=args.resolution, tcp=args.tcp, arch=args.arch, margin=args.margin,
+                chord_tol=args.chord_tol, progress=not quiet,
+                initial=getattr(args, "initial", None),
+                clearance=getattr(args, "clearance", 1.0),
+                gouge_tolerance=getattr(args, "gouge_tol", 1e-3),
+                mesh=None if mesh == "none" else mesh,
+                images=not getattr(args, "no_images", False),
+                render=not getattr(args, "no_render", False))
+
+
+def run_pipeline(args, quiet: bool = False) -> dict:
+    """Run the whole job for parsed ``args``; returns the report dict."""
+    from sim.api import simulate
+
+    check_arguments(args)
+    return simulate(args.program, args.tool, **simulate_options(args, quiet)).report
 
 
 def run(args) -> int:
