@@ -11,7 +11,7 @@ import pytest
 
 from _cases import R_BALL, raster_program, scallop_closed_form
 from _march import read_moves, thickness
-from cam.bezier import BezierPatch, Design
+from cam.design.bezier import BezierPatch, Design
 from sim.pipeline import run_full
 
 DX = 0.04
