@@ -167,11 +167,18 @@ class ExactExtremes:
         (N,) of the thickness at their feet (``sigma`` +1 excess, -1 gouge), refined between
         samples.  ``floor``: a value already established (candidates bounded below it are
         skipped)."""
+        found = self.evaluate(P, bound, sigma, floor)
+        return self.refine(found, sigma, floor_extreme)
+
+    def evaluate(self, P, bound, sigma: int, floor: float = -np.inf, found=None) -> list:
+        """Exact thickness at the feet of candidates ``P`` in decreasing order of ``bound``,
+        until no remaining bound exceeds the best value (and ``floor``).  Returns the list
+        ``found`` of (value, patch, u, w), extended."""
         P = np.asarray(P, float).reshape(-1, 3)
         bound = np.asarray(bound, float).ravel()
         order = np.argsort(-bound, kind="stable")
-        best_v = floor
-        found = []            # (value, patch, u, w) of exact candidates
+        found = [] if found is None else found
+        best_v = max([floor] + [f[0] for f in found])
         pos = 0
         while pos < order.size:
             take = order[pos:pos + BATCH]
@@ -191,10 +198,13 @@ class ExactExtremes:
                               float(w[good][q])))
             if np.isfinite(val).any():
                 best_v = max(best_v, float(val.max()))
+        return found
+
+    def refine(self, found, sigma, floor_extreme: Extreme | None = None) -> Extreme | None:
+        """Pattern search from the best few distinct places of ``found``."""
         if not found:
             return floor_extreme
-        found.sort(key=lambda f: -f[0])
-        # refine from the best few distinct places
+        found = sorted(found, key=lambda f: -f[0])
         seeds = []
         for f in found:
             if len(seeds) >= REFINE_START:

@@ -519,6 +519,9 @@ def steep_edge_band(inside, normal_z, move_map, move_kind, dx):
     or None when the edge is nowhere steep."""
     ins = np.asarray(inside, bool)
     nz = np.asarray(normal_z)
+    with np.errstate(invalid="ignore"):
+        if not (np.fmin.reduce(nz, axis=None) < STEEP_EDGE_NZ):   # nowhere steep: no band
+            return None
     edge = np.zeros_like(ins)
     edge[1:] |= ins[1:] & ~ins[:-1]
     edge[:-1] |= ins[:-1] & ~ins[1:]
@@ -585,25 +588,38 @@ def _exact_scallop(smap, region, dev_maps, move_map, moves, x0, y0, dx, design, 
         creg = region if band is None else (region | band)
         c = reconstruct_crests(mv, creg, x0, y0, dx, geom, every=every, hot=hot)
         ncrest = int(c.x.size)
-        if ncrest:
-            q = _query_threads(heightfield, c.x, c.y, min(2, os.cpu_count() or 1))
-            ins = np.asarray(q.inside, bool)
-            vert = c.z - np.where(ins, np.asarray(q.z, float), np.nan)
-            with np.errstate(invalid="ignore"):
-                inn = np.nonzero(ins & (vert > 0.5 * node_max))[0]
-            out = np.nonzero(~ins)[0]
-            if inn.size:
-                d, _ = signed_distance_points(design, heightfield, c.x[inn], c.y[inn], c.z[inn])
-                ok = np.isfinite(d) & (d > 0)
-                P.append(np.stack([c.x[inn][ok], c.y[inn][ok], c.z[inn][ok]], axis=1))
-                B.append(d[ok])
-            if out.size:
-                # outside the footprint: no cheap bound; each is evaluated exactly
-                P.append(np.stack([c.x[out], c.y[out], c.z[out]], axis=1))
-                B.append(np.full(out.size, np.inf))
+    # the nodes (and the band's machined points) first: their best exact value is the floor
+    # below which no crest needs its (costlier) closest point
     P = np.concatenate(P)
     B = np.concatenate(B)
-    ext = exact.best(P, B, +1)
+    found = exact.evaluate(P, B, +1)
+    floor = max([f[0] for f in found], default=0.0)
+    ncand = int(P.shape[0])
+    if ncrest:
+        q = _query_threads(heightfield, c.x, c.y, min(2, os.cpu_count() or 1))
+        ins = np.asarray(q.inside, bool)
+        vert = c.z - np.where(ins, np.asarray(q.z, float), np.nan)
+        # a point over a height field is no farther from it than from its vertical foot, and
+        # the thickness at its foot is no larger than that distance: vert bounds it
+        with np.errstate(invalid="ignore"):
+            inn = np.nonzero(ins & (vert > floor))[0]
+        out = np.nonzero(~ins)[0]
+        P, B = [], []
+        if inn.size:
+            d, _ = signed_distance_points(design, heightfield, c.x[inn], c.y[inn], c.z[inn])
+            ok = np.isfinite(d) & (d > floor)
+            P.append(np.stack([c.x[inn][ok], c.y[inn][ok], c.z[inn][ok]], axis=1))
+            B.append(d[ok])
+        if out.size:
+            # outside the footprint (the steep edge's band): no cheap bound; each is
+            # evaluated exactly
+            P.append(np.stack([c.x[out], c.y[out], c.z[out]], axis=1))
+            B.append(np.full(out.size, np.inf))
+        if P:
+            P = np.concatenate(P)
+            ncand += int(P.shape[0])
+            found = exact.evaluate(P, np.concatenate(B), +1, floor, found=found)
+    ext = exact.refine(found, +1)
     if ext is None or not ext.value > 0:
         best, best_xy, best_moves = node_max, (float(x0 + jk_ik[1] * dx),
                                                float(y0 + jk_ik[0] * dx)), \
@@ -614,5 +630,5 @@ def _exact_scallop(smap, region, dev_maps, move_map, moves, x0, y0, dx, design, 
     res = ScallopResult(smap, region, best, best_xy, node_max, best_moves, s1 / n_reg,
                         float(np.sqrt(s2 / n_reg)), p99, ncrest, float(margin_mm), n_reg)
     res.extreme = ext
-    res.candidates = int(P.shape[0])
+    res.candidates = ncand
     return res

@@ -146,6 +146,12 @@ class MachinedSurface:
         self.r = np.ascontiguousarray(np.broadcast_to(np.asarray(corner, float),
                                                       (len(seg),))[ok])
         self.zmin = np.minimum(self.seg[:, 0, 2], self.seg[:, 1, 2])
+        # xy of each segment as columns (the pruning reads these per candidate pair)
+        self._sx0 = np.ascontiguousarray(self.seg[:, 0, 0])
+        self._sy0 = np.ascontiguousarray(self.seg[:, 0, 1])
+        self._sdx = np.ascontiguousarray(self.seg[:, 1, 0] - self.seg[:, 0, 0])
+        self._sdy = np.ascontiguousarray(self.seg[:, 1, 1] - self.seg[:, 0, 1])
+        self._sl2 = self._sdx * self._sdx + self._sdy * self._sdy
         self.top = top
         self.pad = float(pad)
         n = len(self.seg)
@@ -209,10 +215,25 @@ class MachinedSurface:
         pi = np.repeat(np.arange(N), cnt)
         k = np.arange(total) - np.repeat(np.cumsum(cnt) - cnt, cnt)
         si = self.entries[self.start[b][pi] + k]
-        s = self.seg[si]
-        rho = _point_segment_distance_xy(x[pi], y[pi], s[:, 0], s[:, 1]) - ext[pi]
-        lb = self.zmin[si] + _profile_v(np.maximum(rho, 0.0), self.R[si], self.r[si])
-        keep = lb <= zcap[pi] + 1e-9
+        # least horizontal distance from the points within ext of (x, y) to the segment
+        ddx, ddy, l2 = self._sdx[si], self._sdy[si], self._sl2[si]
+        wx = x[pi] - self._sx0[si]
+        wy = y[pi] - self._sy0[si]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t = np.clip((wx * ddx + wy * ddy) / l2, 0.0, 1.0)
+        t = np.where(l2 > 0, t, 0.0)
+        rho = np.hypot(wx - t * ddx, wy - t * ddy) - ext[pi]
+        R = self.R[si]
+        # lower bound: the lowest tip plus the profile at that distance (inf beyond R)
+        room = zcap[pi] + 1e-9 - self.zmin[si]
+        keep = rho <= R
+        if keep.any():
+            q = np.maximum(rho, 0.0)
+            r = self.r[si]
+            a = R - r
+            qq = np.clip(q - a, 0.0, None)
+            h = np.where(r > 0, r - np.sqrt(np.clip(r * r - qq * qq, 0.0, None)), 0.0)
+            keep &= h <= room
         return pi[keep], si[keep]
 
     def _lowest(self, x, y, pi, si, N):
@@ -295,25 +316,22 @@ class MachinedSurface:
         hi = np.full(N, np.nan)
         fhi = np.full(N, np.nan)
         pend = np.arange(N)
-        # grow the bracket until f(t_hi) >= 0 at a sample (first sign change on samples)
-        f0 = None
-        pairs_cache = {}
+        # the candidate pairs of each point, from the round that bracketed it: they hold every
+        # segment that can be below the ray anywhere on [0, t_hi], hence at the root too
+        PP, PS = [], []
         while pend.size:
             tp = t_hi[pend]
             ext = nxy[pend] * tp
             zcap = p[pend, 2] + np.maximum(dirv[pend, 2], 0.0) * tp
-            pi, si = self._pairs(p[pend, 0] + 0 * tp, p[pend, 1], ext, zcap)
-            # samples 0, tp/S, ..., tp
+            pi, si = self._pairs(p[pend, 0], p[pend, 1], ext, zcap)
+            # samples 0, tp/S, ..., tp: the first sign change brackets the first crossing
             ts = tp[:, None] * (np.arange(RAY_SAMPLES + 1) / RAY_SAMPLES)[None, :]
             fs = self._f(p[pend], dirv[pend], sig[pend], ts, pi, si)
-            if f0 is None:
-                f0 = fs[:, 0].copy()
             pos = fs >= 0
             first = np.argmax(pos, axis=1)
             has = pos.any(axis=1)
             at0 = has & (first == 0)
-            # p already on the other side: thickness 0
-            t[pend[at0]] = 0.0
+            t[pend[at0]] = 0.0          # p already on the other side: thickness 0
             br = has & (first > 0)
             k = first[br]
             rows = np.nonzero(br)[0]
@@ -321,15 +339,23 @@ class MachinedSurface:
             flo[pend[br]] = fs[rows, k - 1]
             hi[pend[br]] = ts[rows, k]
             fhi[pend[br]] = fs[rows, k]
-            pairs_cache.update({int(q): None for q in pend[br]})
+            keep = has[pi]
+            PP.append(pend[pi[keep]])
+            PS.append(si[keep])
             grow = ~has & (tp < cap * (1 - 1e-12))
             t_hi[pend[grow]] = np.minimum(tp[grow] * 4, cap)
             pend = pend[grow]
+        gp = np.concatenate(PP) if PP else np.zeros(0, np.int64)
+        gs = np.concatenate(PS) if PS else np.zeros(0, np.int64)
+        if len(PP) > 1:
+            o = np.argsort(gp, kind="stable")
+            gp, gs = gp[o], gs[o]
         todo = np.nonzero(np.isfinite(hi) & np.isnan(t))[0]
         if todo.size:
-            ext = nxy[todo] * hi[todo]
-            zcap = p[todo, 2] + np.maximum(dirv[todo, 2], 0.0) * hi[todo]
-            pi, si = self._pairs(p[todo, 0], p[todo, 1], ext, zcap)
+            remap = np.full(N, -1, np.int64)
+            remap[todo] = np.arange(todo.size)
+            sel = remap[gp] >= 0
+            pi, si = remap[gp[sel]], gs[sel]
             a, b = lo[todo].copy(), hi[todo].copy()
             fa, fb = flo[todo].copy(), fhi[todo].copy()
             side = np.zeros(todo.size, np.int8)
@@ -344,23 +370,25 @@ class MachinedSurface:
                                   (a[ia] * fb[ia] - b[ia] * fa[ia]) / np.where(den > 0, den, 1),
                                   0.5 * (a[ia] + b[ia]))
                 tt = np.where(np.isfinite(tt), np.clip(tt, a[ia], b[ia]), 0.5 * (a[ia] + b[ia]))
-                # sub-select the pairs of the active points
-                sel = act[pi]
-                remap = np.full(todo.size, -1, np.int64)
-                remap[ia] = np.arange(ia.size)
+                if ia.size == todo.size:
+                    qi, qs = pi, si
+                else:
+                    rm = np.full(todo.size, -1, np.int64)
+                    rm[ia] = np.arange(ia.size)
+                    m = act[pi]
+                    qi, qs = rm[pi[m]], si[m]
                 ft = self._f(p[todo[ia]], dirv[todo[ia]], sig[todo[ia]], tt[:, None],
-                             remap[pi[sel]], si[sel])[:, 0]
+                             qi, qs)[:, 0]
                 neg = ft < 0
                 na, nb = np.where(neg, tt, a[ia]), np.where(neg, b[ia], tt)
+                # Illinois: halve the retained end's value when the same side is kept twice
                 nfa = np.where(neg, ft, np.where(side[ia] == 1, fa[ia] * 0.5, fa[ia]))
                 nfb = np.where(neg, np.where(side[ia] == -1, fb[ia] * 0.5, fb[ia]), ft)
                 side[ia] = np.where(neg, -1, 1)
                 a[ia], b[ia], fa[ia], fb[ia] = na, nb, nfa, nfb
-                done = (nb - na < RAY_TOL) | (ft == 0)
-                # bisect when Illinois stalls (a jump: flat end mills' vertical walls)
-                act[ia[done]] = False
+                act[ia[(nb - na < RAY_TOL) | (ft == 0)]] = False
             t[todo] = b
-        # the hit: the move that is lowest there
+        # the hit: the move that is lowest there (from the same candidate pairs)
         ok = np.isfinite(t)
         mv = np.full(N, -1, np.int64)
         mv2 = np.full(N, -1, np.int64)
@@ -368,9 +396,16 @@ class MachinedSurface:
         if ok.any():
             k = np.nonzero(ok)[0]
             q = p[k] + t[k, None] * dirv[k]
-            zq = q[:, 2] + 1e-6
-            pi, si = self._pairs(q[:, 0], q[:, 1], np.zeros(k.size), zq)
-            z, arg, arg2 = self._lowest(q[:, 0], q[:, 1], pi, si, k.size)
+            remap = np.full(N, -1, np.int64)
+            remap[k] = np.arange(k.size)
+            sel = remap[gp] >= 0
+            z, arg, arg2 = self._lowest(q[:, 0], q[:, 1], remap[gp[sel]], gs[sel], k.size)
+            zero = t[k] == 0     # points on the other side: their own pairs were not kept
+            if zero.any():
+                kz = np.nonzero(zero)[0]
+                pz, sz = self._pairs(q[kz, 0], q[kz, 1], np.zeros(kz.size), q[kz, 2] + 1e-6)
+                _, az, az2 = self._lowest(q[kz, 0], q[kz, 1], pz, sz, kz.size)
+                arg[kz], arg2[kz] = az, az2
             mv[k] = np.where(arg >= 0, self.seg_move[np.maximum(arg, 0)], -1)
             mv2[k] = np.where(arg2 >= 0, self.seg_move[np.maximum(arg2, 0)], -1)
             hit[k] = q
