@@ -164,7 +164,7 @@ def check(program, design, tool=None, *, max_scallop=None, max_gouge=None, max_e
     for name, v in limits.items():
         if v is not None and v < 0:
             raise InputError(f"{name} must be >= 0")
-    result = simulate(program, tool, design=design, **simulate_options)
+    result = simulate(program, tool, design=design, limits=limits, **simulate_options)
     bad = check_limits(result.report, max_scallop, max_gouge, max_excess)
     return CheckResult(ok=not bad, violations=bad, limits=limits, simulation=result)
 

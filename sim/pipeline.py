@@ -220,14 +220,16 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
              gouge_tolerance=1e-3, chord_tol=1e-3, clearance=1.0, images=True, mesh="ply",
              render=True, progress=False, crests=True, parse_opts=None,
              max_mesh_vertices=500_000, analysis_nodes=ANALYSIS_NODES,
-             exact=True) -> PipelineResult:
+             exact=True, limits=None, html=True) -> PipelineResult:
     """Options: ``tools`` (table path/dict, instead of ``tool``), ``resolution`` (mm; default
     about 10^7 nodes), ``tcp`` ('tip'|'center'), ``arch``, ``initial`` (heightmap.npz to
     continue from), ``margin`` (mm, scallop boundary margin), ``gouge_tolerance`` (mm),
     ``images``/``render`` (bool), ``mesh`` ('ply'|'stl'|None), ``progress`` (bool),
     ``analysis_nodes`` (largest grid analysed node by node; see :func:`_analyse`), ``exact``
     (settle the maxima on the exact machined surface, :mod:`sim.analysis.extremes`; False keeps the
-    node and crest samples only, for benchmarks)."""
+    node and crest samples only, for benchmarks), ``limits`` (``{max_scallop, max_gouge,
+    max_excess}`` in mm, from ``check``: drawn in the images and judged in report.html),
+    ``html`` (write report.html, with a design)."""
     from sim import gcode
     from sim.simulation import simulate
 
@@ -238,7 +240,10 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     timing = {}
     cpu = {}
     t0, c0 = time.perf_counter(), time.process_time()
-    prog = load_program(program, **(parse_opts or {}))
+    from sim.progress import Progress
+    with Progress("parse", 1, enabled=None if progress else False) as bar:
+        prog = load_program(program, **(parse_opts or {}))
+        bar.update(1)
     moves = prog.moves
     timing["parse"] = time.perf_counter() - t0
     cpu["parse"] = time.process_time() - c0
@@ -297,7 +302,6 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
 
     res = PipelineResult(report, st, moves, prog, sim=simres)
     res.top = top
-    from sim.progress import Progress
     # the height map (and an STL, which has no colours) depend on the sweep only: written by a
     # background thread while the analysis runs (file I/O and NumPy release the GIL)
     early = None
@@ -307,6 +311,8 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
         early.start()
     t0, c0 = time.perf_counter(), time.process_time()
     imgs = _Images(Path(out_dir), res, worker) if worker is not None else None
+    if imgs is not None:
+        imgs.limits = dict(limits or {})
     try:
         if dsg is not None:
             with Progress("analysis", 1, enabled=None if progress else False) as bar:
@@ -356,6 +362,8 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     report["cpu_s"] = {k: round(float(v), 4) for k, v in cpu.items()}
     if out_dir is not None:
         from sim.output.report import write_report
+        if html and res.dev is not None:
+            _write_html(res, Path(out_dir), limits)
         write_report(Path(out_dir) / "report.json", report)
         res.files["report"] = str(Path(out_dir) / "report.json")
         _publish([res.files["report"]])
@@ -724,18 +732,23 @@ class _Images:
         g["dx"] = dx
         return g
 
+    limits: dict = {}
+
     def deviation(self, dev, gouges, vstats, dx):
-        from sim.output.report import deviation_image_job
+        """deviation.png (normal deviation) and deviation_vertical.png (vertical)."""
+        from sim.output.report import deviation_image_job, vertical_image_job
         self.out.mkdir(parents=True, exist_ok=True)
         self.worker.submit(deviation_image_job(self.out / "deviation.png", dev, gouges,
-                                               self._grid(dx), vstats))
+                                               self._grid(dx), vstats, self.limits))
+        self.worker.submit(vertical_image_job(self.out / "deviation_vertical.png", dev,
+                                              gouges, self._grid(dx), vstats, self.limits))
         self.sent.add("deviation")
 
     def scallop(self, dev, sc, gouges, dx):
         from sim.output.report import scallop_image_job
         self.out.mkdir(parents=True, exist_ok=True)
         self.worker.submit(scallop_image_job(self.out / "scallop.png", dev, sc, gouges,
-                                             self._grid(dx)))
+                                             self._grid(dx), self.limits))
         self.sent.add("scallop")
 
     def finish(self):
@@ -776,6 +789,8 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, earl
             jj = np.minimum(np.arange(ny) // k, dev_vals.shape[0] - 1)
             ii = np.minimum(np.arange(nx) // k, dev_vals.shape[1] - 1)
             dev_vals = _LazyIndex(dev_vals, jj, ii)
+    if res.dev is not None and res.report["analysis"]["stride"] == 1:
+        dev_vals = res.dev.normal   # mesh colours: the normal deviation too
     if mesh:
         from sim.output.mesh import write_mesh
         name = "machined.ply" if mesh == "ply" else "machined.stl"
@@ -789,14 +804,21 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, earl
     job = None
     if render:   # the renderer is a child process: start it first, it runs beside the images
         from sim.output.render import start_render
+        nd_vals = None
+        if res.dev is not None:   # coloured by the normal deviation (the limits' measure)
+            nd_vals = res.dev.normal
+            if res.report["analysis"]["stride"] > 1:
+                nd_vals = _LazyIndex(nd_vals, jj, ii)
+        gmm = getattr(res.gouges, "tolerance", None) if res.gouges is not None else None
         with warnings.catch_warnings(record=True) as wl_start:
             warnings.simplefilter("always")
             job = start_render(out / "render.png", st.z, st.x0, st.y0, st.dx,
-                               deviation=dev_vals)
+                               deviation=nd_vals, gouge_mm=gmm)
     try:
         if images and res.dev is not None:
             imgs.finish()
             res.files["deviation_png"] = str(out / "deviation.png")
+            res.files["deviation_vertical_png"] = str(out / "deviation_vertical.png")
             res.files["scallop_png"] = str(out / "scallop.png")
     except BaseException:
         if job is not None and job.proc is not None:
@@ -818,6 +840,18 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, earl
                 warnings.warn(str(w.message), RuntimeWarning)
     res.report["files"] = {k: os.path.basename(v) for k, v in res.files.items()}
     _publish(res.files.values())
+
+
+def _write_html(res, out: Path, limits):
+    """report.html (sim.output.html), timed under timing_s.html."""
+    from sim.output.html import write_html
+    t0 = time.perf_counter()
+    info = write_html(out / "report.html", res, limits)
+    res.files["report_html"] = str(out / "report.html")
+    res.report.setdefault("files", {})["report_html"] = "report.html"
+    res.report["html"] = info
+    res.report["timing_s"]["html"] = round(time.perf_counter() - t0, 4)
+    _publish([res.files["report_html"]])
 
 
 def _publish(paths):

@@ -1,42 +1,67 @@
-"""A minimal progress bar on stderr, shown only when stderr is a terminal and CI is unset."""
+"""Progress bars on stderr (rich), shown only when stderr is a terminal and not in CI.
+
+``with Progress("sweep", total) as p: p.update(n)``; ``total=None`` gives a bar without an end
+(planning, whose length is not known beforehand).  Silent (no output, no rich import) when
+stderr is not a TTY, when ``CI`` is set to anything but ``0``/``false``, or when
+``enabled=False``.
+"""
 from __future__ import annotations
 
 import os
 import sys
-import time
+
+
+def _in_ci() -> bool:
+    v = os.environ.get("CI", "")
+    return v.strip().lower() not in ("", "0", "false", "no")
+
+
+def bars_wanted(stream=None) -> bool:
+    """True when a progress bar should be drawn on ``stream`` (default stderr)."""
+    stream = stream or sys.stderr
+    try:
+        tty = stream.isatty()
+    except (AttributeError, ValueError):
+        tty = False
+    return bool(tty) and not _in_ci()
 
 
 class Progress:
-    """``with Progress("sweep", total) as p: p.update(n)``; silent when not on a TTY."""
+    """One labelled bar; ``update(n)`` advances it by ``n`` of ``total``."""
 
-    def __init__(self, label: str, total: int, stream=None, enabled: bool | None = None):
-        self.label, self.total = label, max(int(total), 1)
+    def __init__(self, label: str, total: int | None, stream=None, enabled: bool | None = None):
+        self.label = label
+        self.total = None if total is None else max(int(total), 1)
         self.stream = stream or sys.stderr
-        if enabled is None:
-            enabled = self.stream.isatty() and not os.environ.get("CI")
-        self.enabled = enabled
+        self.enabled = bars_wanted(self.stream) if enabled is None else bool(enabled)
         self.done = 0
-        self._last = 0.0
-        self._t0 = time.perf_counter()
+        self._rp = None
+        self._task = None
+
+    def __enter__(self):
+        if self.enabled:
+            try:
+                from rich.console import Console
+                from rich.progress import (BarColumn, Progress as _RP, TaskProgressColumn,
+                                           TextColumn, TimeElapsedColumn)
+                self._rp = _RP(TextColumn("{task.description:>10}"), BarColumn(),
+                               TaskProgressColumn(), TimeElapsedColumn(),
+                               console=Console(file=self.stream), transient=False)
+                self._rp.start()
+                self._task = self._rp.add_task(self.label, total=self.total)
+            except Exception:  # noqa: BLE001 - a display aid only
+                self._rp = None
+        return self
 
     def update(self, n: int = 1) -> None:
         self.done += n
-        if not self.enabled:
-            return
-        now = time.perf_counter()
-        if now - self._last < 0.1 and self.done < self.total:
-            return
-        self._last = now
-        frac = min(self.done / self.total, 1.0)
-        bar = "#" * int(30 * frac)
-        self.stream.write(f"\r{self.label:>10} [{bar:<30}] {100 * frac:5.1f}% "
-                          f"{now - self._t0:6.1f}s")
-        self.stream.flush()
-
-    def __enter__(self):
-        return self
+        if self._rp is not None:
+            self._rp.update(self._task, advance=n)
 
     def __exit__(self, *exc):
-        if self.enabled:
-            self.stream.write("\n")
-            self.stream.flush()
+        if self._rp is not None:
+            if self.total is not None and exc[0] is None:
+                self._rp.update(self._task, completed=self.total)
+            self._rp.stop()
+            self._rp = None
+        return False

@@ -27,7 +27,7 @@ def run(args) -> int:
     if args.max_scallop is None and args.max_gouge is None and args.max_excess is None:
         raise InputError("give at least one of --max-scallop, --max-gouge, --max-excess")
     check_arguments(args)
-    opts = simulate_options(args, quiet=True)
+    opts = simulate_options(args)   # bars on a terminal only
     design = opts.pop("design")
     res = check(args.program, design, args.tool, max_scallop=args.max_scallop,
                 max_gouge=args.max_gouge, max_excess=args.max_excess, **opts)

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 
 def add_arguments(p) -> None:
-    p.add_argument("design", help="design JSON (DESIGN.md)")
+    p.add_argument("design", help="design file (JSON Bezier patches, STEP, IGES, STL, DXF)")
     p.add_argument("--tool", required=True, help="tool spec, e.g. ball:d=5, flat:d=6, bull:d=10,r=1")
     p.add_argument("--tolerance", type=float, required=True, help="chord tolerance delta (mm)")
     p.add_argument("--scallop", type=float, required=True, help="scallop height h (mm)")
@@ -31,10 +31,14 @@ def run(args) -> int:
         v = getattr(args, name)
         if not (v > 0 and math.isfinite(v)):
             raise InputError(f"--{name} must be a positive number of mm, got {v:g}")
-    res = plan(args.design, args.tool, args.tolerance, args.scallop, strategy=args.strategy,
-               angle_deg=args.angle, feed=args.feed, spindle=args.spindle,
-               tool_number=args.tool_number, refuse_gouge=args.refuse_gouge, out=args.out,
-               dxf=args.dxf, stats=args.stats, compare_thesis=args.compare_thesis)
+    from sim.progress import Progress
+    with Progress("planning", None) as bar:   # a bar on a terminal only
+        res = plan(args.design, args.tool, args.tolerance, args.scallop,
+                   strategy=args.strategy, angle_deg=args.angle, feed=args.feed,
+                   spindle=args.spindle, tool_number=args.tool_number,
+                   refuse_gouge=args.refuse_gouge, out=args.out, dxf=args.dxf,
+                   stats=args.stats, compare_thesis=args.compare_thesis)
+        bar.update(1)
     stats, cutter = res.stats, res.cutter
     for w in res.warnings:
         print(f"dexelmill plan: warning: {w}")

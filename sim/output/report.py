@@ -51,17 +51,41 @@ def _reduce(data, mask=None, max_nodes: int = MAX_IMAGE_NODES, where=None):
     return red, m, s
 
 
+HIST_BINS = 80
+
+
+def _histogram(data_mm, where=None, bins: int = HIST_BINS):
+    """(counts, edges in µm) of the finite values of the full map (inside ``where``)."""
+    v = np.asarray(data_mm)
+    if where is not None:
+        v = v[np.asarray(where)]
+    v = v[np.isfinite(v)].ravel() * 1000.0
+    if v.size == 0:
+        return None
+    lo, hi = float(v.min()), float(v.max())
+    if hi <= lo:
+        hi = lo + 1e-3
+    counts, edges = np.histogram(v, bins=bins, range=(lo, hi))
+    return counts, edges
+
+
 def map_image_job(path, data_mm, x0, y0, dx, title: str, label: str = "deviation [µm]",
                   gouge_mask=None, worst=None, extra_points=None, vlim_um: float | None = None,
-                  where=None) -> dict:
+                  where=None, limits_um=None, hist_where=None,
+                  hist_label: str = "nodes in the design footprint") -> dict:
     """Everything :func:`draw_map_png` needs, with the map already reduced for display (small:
-    it can be drawn in another process)."""
+    it can be drawn in another process).  ``limits_um``: ``[(value_um, label)]`` drawn as
+    contour lines and marked on the colour bar; the histogram is of the full map's values
+    inside ``hist_where`` (default ``where``)."""
     data = np.asarray(data_mm)
     red, gm, s = _reduce(data, gouge_mask, where=where)
     ny, nx = data.shape
+    hw = hist_where if hist_where is not None else where
     return {"path": str(path), "red": red, "gm": gm, "s": s, "x0": float(x0), "y0": float(y0),
             "dx": float(dx), "ny": int(ny), "nx": int(nx), "title": title, "label": label,
-            "worst": worst, "extra_points": extra_points, "vlim_um": vlim_um}
+            "worst": worst, "extra_points": extra_points, "vlim_um": vlim_um,
+            "limits_um": list(limits_um or []), "hist": _histogram(data, hw),
+            "hist_label": hist_label}
 
 
 def save_map_png(path, data_mm, x0, y0, dx, title: str, label: str = "deviation [µm]",
@@ -71,16 +95,62 @@ def save_map_png(path, data_mm, x0, y0, dx, title: str, label: str = "deviation 
                                extra_points, vlim_um))
 
 
+GOUGE_COLOUR = "#ff00ff"    # gouges: a colour no one can miss
+OVER_COLOUR = "#ffd000"     # beyond the scallop limit
+
+
+def limit_cmap(vlim_um, low_limit_um=None, high_limit_um=None):
+    """RdBu_r over [-vlim, vlim] with the limits in the scale: magenta below ``-low_limit``,
+    yellow above ``high_limit`` (where they fall inside the range)."""
+    import matplotlib
+    from matplotlib.colors import LinearSegmentedColormap
+    base = matplotlib.colormaps["RdBu_r"]
+    lo_t = 0.0 if not low_limit_um else max(0.0, 0.5 - 0.5 * low_limit_um / vlim_um)
+    hi_t = 1.0 if not high_limit_um else min(1.0, 0.5 + 0.5 * high_limit_um / vlim_um)
+    pts = []
+    if lo_t > 0:
+        pts += [(0.0, GOUGE_COLOUR), (lo_t, GOUGE_COLOUR)]
+    for q in np.linspace(lo_t, hi_t, 33):
+        pts.append((float(q), base(float(q))))
+    if hi_t < 1:
+        pts += [(hi_t, OVER_COLOUR), (1.0, OVER_COLOUR)]
+    return LinearSegmentedColormap.from_list("dexelmill", pts, N=512)
+
+
+def _layout(width_mm: float, height_mm: float):
+    """Figure size (in) and axes rectangles (fractions) so that the map has the part's aspect
+    ratio and, with the histogram beside it, fills most of the figure."""
+    aspect = min(max(width_mm / max(height_mm, 1e-9), 0.2), 5.0)
+    top, bottom, left = 0.95, 0.5, 0.7           # title + legend band, x labels, y labels
+    cbar_gap, cbar_w, cbar_lab = 0.1, 0.16, 0.75
+    gap, right = 0.55, 0.75
+    map_h = 6.6
+    map_w = map_h * aspect
+    if map_w > 8.5:
+        map_w = 8.5
+        map_h = map_w / aspect
+    hist_w = 3.6 if aspect < 0.6 else 3.0
+    W = left + map_w + cbar_gap + cbar_w + cbar_lab + gap + hist_w + right
+    H = bottom + map_h + top
+    f = lambda x0, y0, w, h: [x0 / W, y0 / H, w / W, h / H]  # noqa: E731
+    ax_map = f(left, bottom, map_w, map_h)
+    ax_cb = f(left + map_w + cbar_gap, bottom, cbar_w, map_h)
+    ax_hist = f(W - right - hist_w, bottom, hist_w, map_h)
+    return (W, H), ax_map, ax_cb, ax_hist
+
+
 def draw_map_png(job: dict) -> None:
-    """Draw and write the image of a :func:`map_image_job`."""
+    """Draw and write the image of a :func:`map_image_job`: the map at the part's aspect
+    ratio, its colour bar (µm, limits marked), and beside it the histogram of the values."""
     import matplotlib
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
-    from matplotlib.colors import TwoSlopeNorm
+    from matplotlib.colors import Normalize
 
     red, gm, s = job["red"], job["gm"], job["s"]
     x0, y0, dx, ny, nx = job["x0"], job["y0"], job["dx"], job["ny"], job["nx"]
     worst, extra_points, vlim_um = job["worst"], job["extra_points"], job["vlim_um"]
+    limits = job.get("limits_um") or []
     um = np.asarray(red, float) * 1000.0
     fin = np.isfinite(um)
     if vlim_um is None:
@@ -89,32 +159,75 @@ def draw_map_png(job: dict) -> None:
             vlim_um = max(abs(lo), abs(hi), 0.1)
         else:
             vlim_um = 1.0
+    low = next((-v for v, _ in limits if v < 0), None)
+    high = next((v for v, _ in limits if v > 0), None)
+    for L in (low, high):   # a limit near the data's range is brought into the colour scale
+        if L and L < 2 * vlim_um:
+            vlim_um = max(vlim_um, 1.15 * L)
     extent = (x0 - dx / 2, x0 + (nx - 0.5) * dx, y0 - dx / 2, y0 + (ny - 0.5) * dx)
-    fig, ax = plt.subplots(figsize=FIG_SIZE_IN, dpi=FIG_DPI)
-    cmap = matplotlib.colormaps["RdBu_r"].with_extremes(bad="#d9d9d9")
+    (W, H), r_map, r_cb, r_hist = _layout(extent[1] - extent[0], extent[3] - extent[2])
+    fig = plt.figure(figsize=(W, H), dpi=FIG_DPI)
+    ax = fig.add_axes(r_map)
+    cax = fig.add_axes(r_cb)
+    hax = fig.add_axes(r_hist)
+    cmap = limit_cmap(vlim_um, low, high).with_extremes(bad="#d9d9d9")
+    norm = Normalize(-vlim_um, vlim_um)
     im = ax.imshow(np.ma.masked_invalid(um), origin="lower", extent=extent, cmap=cmap,
-                   norm=TwoSlopeNorm(0.0, -vlim_um, vlim_um), interpolation="nearest",
-                   aspect="equal")
-    cb = fig.colorbar(im, ax=ax, shrink=0.85, extend="both")
+                   norm=norm, interpolation="nearest", aspect="equal")
+    ax.set_facecolor("#d9d9d9")
+    cb = fig.colorbar(im, cax=cax, extend="both")
     cb.set_label(job["label"])
+    handles = []
+    from matplotlib.lines import Line2D
+    for v, lab in limits:
+        if fin.any() and np.nanmin(um) < v < np.nanmax(um):
+            ys_ = y0 + (np.arange(um.shape[0]) * s + (s - 1) / 2) * dx
+            xs_ = x0 + (np.arange(um.shape[1]) * s + (s - 1) / 2) * dx
+            ax.contour(xs_, ys_, np.ma.masked_invalid(um), levels=[v], colors="black",
+                       linewidths=1.0, linestyles="--")
+        if -vlim_um < v < vlim_um:
+            cax.axhline(v, color="black", lw=1.5, ls="--")
+        handles.append(Line2D([], [], color="black", lw=1.0, ls="--", label=lab))
     if gm is not None and gm.any():
         ys_ = y0 + (np.arange(gm.shape[0]) * s + (s - 1) / 2) * dx
         xs_ = x0 + (np.arange(gm.shape[1]) * s + (s - 1) / 2) * dx
-        ax.contour(xs_, ys_, gm.astype(float), levels=[0.5], colors="black", linewidths=1.2)
-        ax.plot([], [], color="black", lw=1.2, label="gouge (outline)")
+        ax.contour(xs_, ys_, gm.astype(float), levels=[0.5], colors=GOUGE_COLOUR,
+                   linewidths=1.6)
+        handles.append(Line2D([], [], color=GOUGE_COLOUR, lw=1.6, label="gouge (outline)"))
     if worst:
-        ax.plot([worst["x"]], [worst["y"]], marker="x", color="magenta", ms=12, mew=2.5,
-                label=f"worst gouge {worst['depth_mm'] * 1000:.1f} µm"
-                      + (f" (line {worst['line']})" if worst.get("line") else ""))
+        h, = ax.plot([worst["x"]], [worst["y"]], marker="x", color=GOUGE_COLOUR, ms=12,
+                     mew=2.5, ls="none",
+                     label=f"worst gouge {worst['depth_mm'] * 1000:.1f} µm"
+                           + (f" (line {worst['line']})" if worst.get("line") else ""))
+        handles.append(h)
     if extra_points:
         for (px, py, lab) in extra_points:
-            ax.plot([px], [py], marker="+", color="darkgreen", ms=12, mew=2, label=lab)
-    if (gm is not None and gm.any()) or worst or extra_points:
-        ax.legend(loc="upper right", fontsize=8, framealpha=0.8)
+            h, = ax.plot([px], [py], marker="+", color="darkgreen", ms=14, mew=2.5, ls="none",
+                         label=lab)
+            handles.append(h)
+    ax.set_xlim(extent[0], extent[1])
+    ax.set_ylim(extent[2], extent[3])
     ax.set_xlabel("x [mm]")
     ax.set_ylabel("y [mm]")
-    fig.suptitle(job["title"], fontsize=10)
-    fig.tight_layout()
+    hist = job.get("hist")
+    if hist is not None:
+        counts, edges = hist
+        centres = (edges[:-1] + edges[1:]) / 2
+        cols = cmap(norm(np.clip(centres, -vlim_um, vlim_um)))
+        hax.bar(centres, np.maximum(counts, 0), width=np.diff(edges), color=cols,
+                edgecolor="#555555", linewidth=0.3, log=True)
+        for v, _ in limits:
+            if edges[0] - 0.2 * (edges[-1] - edges[0]) < v < edges[-1] + 0.2 * (edges[-1] - edges[0]):
+                hax.axvline(v, color="black", ls="--", lw=1.0)
+    hax.set_xlabel(job["label"])
+    hax.set_ylabel(job.get("hist_label", "nodes"))
+    hax.set_facecolor("#f4f6f8")
+    hax.yaxis.set_label_position("right")
+    hax.yaxis.tick_right()
+    fig.suptitle(job["title"], fontsize=10, y=1 - 0.06 / H)
+    if handles:   # the legend in the band above the plots, outside the data
+        fig.legend(handles=handles, loc="upper center", ncol=min(len(handles), 3),
+                   fontsize=8, frameon=False, bbox_to_anchor=(0.5, 1 - 0.55 / H))
     with atomic_path(job["path"]) as tmp:
         fig.savefig(tmp, dpi=FIG_DPI)
     plt.close(fig)
@@ -124,19 +237,55 @@ def _fmt_um(v):
     return "n/a" if v is None else f"{v * 1000:.1f} µm"
 
 
-def deviation_image_job(path, dev_maps, gouges, grid, vstats) -> dict:
-    title = (f"vertical deviation (machined − design)\nmax excess {_fmt_um(vstats['max_excess'])}, "
-             f"max gouge {_fmt_um(vstats['max_gouge'])}"
-             + (f", {gouges.cells} gouge cells" if gouges is not None and gouges.cells else ""))
-    return map_image_job(path, dev_maps.vertical, grid["x0"], grid["y0"], grid["dx"], title,
+def _limits_um(limits: dict | None, which: str) -> list:
+    """[(value_um, label)] of the check limits that apply to a map."""
+    limits = limits or {}
+    out = []
+    if which in ("normal",) and limits.get("max_gouge") is not None:
+        out.append((-limits["max_gouge"] * 1000, f"gouge limit {limits['max_gouge'] * 1000:.1f} µm"))
+    if which in ("normal", "scallop") and limits.get("max_scallop") is not None:
+        out.append((limits["max_scallop"] * 1000,
+                    f"scallop limit {limits['max_scallop'] * 1000:.1f} µm"))
+    if which == "vertical" and limits.get("max_excess") is not None:
+        out.append((limits["max_excess"] * 1000,
+                    f"excess limit {limits['max_excess'] * 1000:.1f} µm"))
+    return out
+
+
+def deviation_image_job(path, dev_maps, gouges, grid, vstats=None, limits=None) -> dict:
+    """deviation.png: the NORMAL deviation (the measure every limit uses)."""
+    nd = dev_maps.normal
+    hi = float(np.nanmax(nd)) if np.isfinite(nd).any() else None
+    w = None if gouges is None else gouges.worst
+    deep = (w["depth_mm"] if w else (max(0.0, -float(np.nanmin(nd)))
+                                      if np.isfinite(nd).any() else None))
+    title = ("Normal deviation: thickness along the design normal, machined − design "
+             "[µm] (+ material left, − gouge)\n"
+             f"largest excess (nodes) {_fmt_um(hi)}, deepest gouge {_fmt_um(deep)}"
+             + (f" at line {w['line']}" if w and w.get("line") else "")
+             + (f", {gouges.cells} gouge nodes" if gouges is not None and gouges.cells else ""))
+    return map_image_job(path, nd, grid["x0"], grid["y0"], grid["dx"], title,
+                         label="normal deviation [µm]",
                          gouge_mask=None if gouges is None or not gouges.cells
-                         else gouges.mask,
-                         worst=None if gouges is None else gouges.worst)
+                         else gouges.mask, worst=w,
+                         limits_um=_limits_um(limits, "normal"), hist_where=dev_maps.inside)
 
 
-def scallop_image_job(path, dev_maps, scallop, gouges, grid) -> dict:
-    title = (f"normal deviation in the finished region\nscallop max {_fmt_um(scallop.max)}, "
-             f"p99 {_fmt_um(scallop.p99)}, mean {_fmt_um(scallop.mean)}")
+def vertical_image_job(path, dev_maps, gouges, grid, vstats, limits=None) -> dict:
+    """deviation_vertical.png: the VERTICAL deviation (machined z − design z)."""
+    title = ("Vertical deviation: machined z − design z at each node [µm] "
+             "(large on steep walls; the limits use the normal deviation)\n"
+             f"max above {_fmt_um(vstats['max_excess'])}, max below "
+             f"{_fmt_um(vstats['max_gouge'])}")
+    return map_image_job(path, dev_maps.vertical, grid["x0"], grid["y0"], grid["dx"], title,
+                         label="vertical deviation [µm]", where=dev_maps.inside,
+                         limits_um=_limits_um(limits, "vertical"))
+
+
+def scallop_image_job(path, dev_maps, scallop, gouges, grid, limits=None) -> dict:
+    title = ("Scallop height: normal deviation in the finished region [µm]\n"
+             f"max {_fmt_um(scallop.max)} (exact), p99 {_fmt_um(scallop.p99)}, "
+             f"mean {_fmt_um(scallop.mean)}")
     pts = None
     if scallop.max_xy is not None:
         pts = [(scallop.max_xy[0], scallop.max_xy[1], f"max scallop {_fmt_um(scallop.max)}")]
@@ -144,15 +293,21 @@ def scallop_image_job(path, dev_maps, scallop, gouges, grid) -> dict:
                          label="normal deviation [µm]",
                          gouge_mask=None if gouges is None or not gouges.cells
                          else (gouges.mask & scallop.region),
-                         worst=None, extra_points=pts, where=scallop.region)
+                         worst=None, extra_points=pts, where=scallop.region,
+                         limits_um=_limits_um(limits, "scallop"),
+                         hist_label="nodes in the finished region")
 
 
-def deviation_image(path, dev_maps, gouges, grid, vstats):
-    draw_map_png(deviation_image_job(path, dev_maps, gouges, grid, vstats))
+def deviation_image(path, dev_maps, gouges, grid, vstats, limits=None):
+    draw_map_png(deviation_image_job(path, dev_maps, gouges, grid, vstats, limits))
 
 
-def scallop_image(path, dev_maps, scallop, gouges, grid):
-    draw_map_png(scallop_image_job(path, dev_maps, scallop, gouges, grid))
+def vertical_image(path, dev_maps, gouges, grid, vstats, limits=None):
+    draw_map_png(vertical_image_job(path, dev_maps, gouges, grid, vstats, limits))
+
+
+def scallop_image(path, dev_maps, scallop, gouges, grid, limits=None):
+    draw_map_png(scallop_image_job(path, dev_maps, scallop, gouges, grid, limits))
 
 
 class ImageWorker:

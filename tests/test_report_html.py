@@ -1,0 +1,194 @@
+"""report.html in a real headless Chromium (Debian's chromium + chromium-driver, selenium), on
+the frozen demo program (issue 15).
+
+What the page must do, checked against the report and the provenance map, not against the
+page's own data: no console errors; after the scripts run the page holds the worst gouge's
+G-code line and the largest scallop; hovering a known node shows that node's line (the line of
+``stock.move`` at that node, looked up here); clicking the first row of the gouge table zooms
+the maps to the worst gouge; a screenshot is kept under ``out/test-artifacts/``.
+
+Where the browser cannot start, the tests skip and say why; they never pass without it.
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PROGRAM = ROOT / "tests" / "data" / "demo_finish.nc"
+DESIGN = ROOT / "data" / "designs" / "cubic_bezier_die.json"
+ARTIFACTS = ROOT / "out" / "test-artifacts"
+LIMITS = {"max_scallop": 0.06, "max_gouge": 0.02}
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    """The demo's check on the frozen program (the demo's grid, 0.02 mm)."""
+    from sim.api import check
+    out = tmp_path_factory.mktemp("html")
+    r = check(str(PROGRAM), str(DESIGN), "ball:d=5", resolution=0.02, out_dir=str(out),
+              images=False, render=False, mesh=None, **LIMITS)
+    return out, r
+
+
+def _driver():
+    try:
+        from selenium import webdriver
+        from selenium.webdriver.chrome.service import Service
+    except ImportError as exc:  # pragma: no cover - make test installs it
+        pytest.skip(f"browser tests need selenium ({exc}); run make test")
+    binary = shutil.which("chromium") or shutil.which("chromium-browser")
+    drv = shutil.which("chromedriver")
+    if not binary or not drv:
+        pytest.skip("browser tests need Debian's chromium and chromium-driver "
+                    "(make sysdeps installs them); not found on PATH")
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = binary
+    for a in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage",
+              "--window-size=1400,1000", "--enable-unsafe-swiftshader",
+              "--use-angle=swiftshader", "--disable-gpu-sandbox"):
+        opts.add_argument(a)
+    opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    try:
+        return webdriver.Chrome(service=Service(drv), options=opts)
+    except Exception as exc:  # noqa: BLE001 - say why, never pass silently
+        pytest.skip(f"headless chromium could not start: {str(exc).splitlines()[0]}")
+
+
+@pytest.fixture(scope="module")
+def page(demo):
+    from selenium.webdriver.support.ui import WebDriverWait
+    out, _ = demo
+    d = _driver()
+    try:
+        d.get((out / "report.html").resolve().as_uri())
+        WebDriverWait(d, 120).until(
+            lambda drv: drv.execute_script("return document.body.dataset.ready === '1'"))
+        yield d
+    finally:
+        d.quit()
+
+
+def test_self_contained_and_small(demo):
+    out, r = demo
+    text = (out / "report.html").read_text(encoding="utf-8")
+    size = (out / "report.html").stat().st_size
+    assert size <= 20e6, size
+    # nothing loaded from the network: no src/href to http(s), no fetch of a CDN
+    assert not re.search(r"""(src|href)\s*=\s*["']https?://""", text)
+    assert not re.search(r"<script[^>]*\ssrc=", text)
+    assert not re.search(r"<link[^>]*\shref=", text)
+    assert r.report["files"]["report_html"] == "report.html"
+    assert (out / "report.json").exists()
+
+
+def test_no_console_errors(page):
+    logs = page.get_log("browser")
+    bad = [e for e in logs if e["level"] == "SEVERE"]
+    assert not bad, bad
+
+
+def test_page_holds_worst_gouge_line_and_max_scallop(page, demo):
+    _, r = demo
+    rep = r.report
+    w = rep["gouge"]["worst"]
+    body = page.find_element("tag name", "body").text
+    row = page.find_element("css selector", "#gouge-table tbody tr").text
+    assert str(w["line"]) in row.split()
+    assert f"{w['depth_mm'] * 1000:.1f}" in row
+    srow = page.find_element("css selector", "#scallop-table tbody tr").text
+    assert f"{rep['scallop_mm']['max'] * 1000:.1f}" in srow
+    assert f"{rep['scallop_mm']['max'] * 1000:.1f} µm" in body
+    # the verdict names each limit and its outcome
+    verdict = page.find_element("id", "verdict").text
+    assert "scallop" in verdict and "gouge" in verdict
+    assert verdict.count("PASS") == (2 if r.ok else verdict.count("PASS"))
+    # the listing marks the worst gouge's line
+    cls = page.find_element("id", f"L{w['line']}").get_attribute("class")
+    assert "gouge" in cls
+
+
+def _node_pixel(d, div, x, y):
+    """Viewport pixel of data point (x, y) on a plotly map."""
+    return d.execute_script("""
+        const gd = document.getElementById(arguments[0]);
+        const fl = gd._fullLayout, r = gd.getBoundingClientRect();
+        return [r.left + fl._size.l + fl.xaxis.l2p(arguments[1]),
+                r.top + fl._size.t + fl.yaxis.l2p(arguments[2])];""", div, x, y)
+
+
+def test_hover_shows_the_line_of_the_move_that_cut_the_node(page, demo):
+    from selenium.webdriver.common.action_chains import ActionChains
+    out, r = demo
+    res_stock = r.simulation.stock
+    data = json.loads(page.execute_script(
+        "return JSON.stringify({x: D.x, y: D.y, step: D.step})"))
+    k = r.report["analysis"]["stride"]
+    dxa = r.report["grid"]["dx"] * k
+    # a node in the middle of the die, cut by a move; its line from the provenance map here
+    from sim.gcode import parse_file
+    moves = parse_file(str(PROGRAM)).moves
+    ci, cj = len(data["x"]) // 3, len(data["y"]) // 2
+    x, y = data["x"][ci], data["y"][cj]
+    J, I = int(round((y - r.report["grid"]["y0"]) / r.report["grid"]["dx"])), \
+        int(round((x - r.report["grid"]["x0"]) / r.report["grid"]["dx"]))
+    m = int(np.asarray(res_stock.move)[J, I])
+    assert m >= 0
+    line = int(moves["line"][m])
+    block = PROGRAM.read_text().splitlines()[line - 1].strip()
+    page.execute_script("document.getElementById('map-normal').scrollIntoView({block:'center'})")
+    px, py = _node_pixel(page, "map-normal", x, y)
+    body = page.find_element("tag name", "body")
+    ActionChains(page).move_to_element_with_offset(
+        body, int(px - body.rect["width"] / 2), int(py - body.rect["height"] / 2)).perform()
+    page.implicitly_wait(1)
+    txt = page.execute_script(
+        "const h = document.querySelector('#map-normal .hovertext');"
+        "return h ? h.textContent : ''")
+    if not txt:   # a second nudge (the first move may land before plotly binds its handlers)
+        ActionChains(page).move_by_offset(1, 0).perform()
+        txt = page.execute_script(
+            "const h = document.querySelector('#map-normal .hovertext');"
+            "return h ? h.textContent : ''")
+    assert f"G-code line {line}:" in txt, (txt, line)
+    assert block[:20] in txt
+    assert f"x {x:.3f} mm" in txt and f"y {y:.3f} mm" in txt
+    v = r.simulation.deviation.normal[J // k, I // k] * 1000
+    assert f"{v:.1f} µm" in txt
+
+
+def test_click_first_gouge_row_zooms_there(page, demo):
+    _, r = demo
+    w = r.report["gouge"]["worst"]
+    before = page.execute_script(
+        "return document.getElementById('map-normal')._fullLayout.xaxis.range.slice()")
+    page.execute_script("document.getElementById('gouge-table').scrollIntoView()")
+    page.find_element("css selector", "#gouge-table tbody tr").click()
+    xr = page.execute_script(
+        "return document.getElementById('map-normal')._fullLayout.xaxis.range.slice()")
+    yr = page.execute_script(
+        "return document.getElementById('map-normal')._fullLayout.yaxis.range.slice()")
+    assert xr[0] < w["x"] < xr[1] and yr[0] < w["y"] < yr[1]
+    assert (xr[1] - xr[0]) < 0.5 * (before[1] - before[0])
+    ctx = page.find_element("id", "context").text
+    assert f"{w['line']}" in ctx
+    block = PROGRAM.read_text().splitlines()[w["line"] - 1].strip()
+    assert block in ctx
+
+
+def test_screenshot_artifact(page):
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    page.execute_script("window.scrollTo(0, 0)")
+    p = ARTIFACTS / "report_html.png"
+    assert page.save_screenshot(str(p))
+    page.execute_script("document.getElementById('surface').scrollIntoView()")
+    page.save_screenshot(str(ARTIFACTS / "report_html_3d.png"))
+    import matplotlib.image as mpimg
+    img = mpimg.imread(p)
+    assert img.shape[0] >= 900 and img[..., :3].std() > 0.05
