@@ -7,13 +7,16 @@ export TI_SKIP_VERSION_CHECK := ON
 
 .PHONY: demo test deps sysdeps bench clean
 
-# Debian packages open3d needs to import (libusb) and to render offscreen (Vulkan, software).
+# Debian packages open3d needs to import (libusb) and to render offscreen (Vulkan, software),
+# and the headless browser the report.html tests drive (chromium + chromium-driver, selenium).
 sysdeps:
-	@if ! ldconfig -p | grep -q libusb-1.0.so.0 || ! ldconfig -p | grep -q libvulkan.so.1; then \
+	@if ! ldconfig -p | grep -q libusb-1.0.so.0 || ! ldconfig -p | grep -q libvulkan.so.1 \
+	    || ! command -v chromium >/dev/null || ! command -v chromedriver >/dev/null; then \
 	  if [ "$$(id -u)" = 0 ]; then \
 	    apt-get update -qq && apt-get install -y -qq --no-install-recommends \
-	      libusb-1.0-0 libvulkan1 mesa-vulkan-drivers libgl1 libegl1 libgomp1 >/dev/null; \
-	  else echo "need root or: sudo apt-get install libusb-1.0-0 libvulkan1 mesa-vulkan-drivers" >&2; fi; \
+	      libusb-1.0-0 libvulkan1 mesa-vulkan-drivers libgl1 libegl1 libgomp1 \
+	      chromium chromium-driver fonts-dejavu-core >/dev/null; \
+	  else echo "need root or: sudo apt-get install libusb-1.0-0 libvulkan1 mesa-vulkan-drivers chromium chromium-driver" >&2; fi; \
 	fi
 
 $(STAMP): pyproject.toml
@@ -29,6 +32,7 @@ demo: $(STAMP)
 	$(BIN)/dexelmill demo --out out/demo
 
 test: $(STAMP)
+	$(MAKE) sysdeps
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)

@@ -154,6 +154,41 @@ def run_real(name: str, res: float, out_root: Path) -> dict:
     return r
 
 
+def render_ratio(tmp: Path, job: str = "cameo", repeats: int = 2) -> dict:
+    """Default ``simulate`` (report, images, mesh) with and without the 3-D render, alternately,
+    in one run: the render's share of the wall time (issue 15: at most 1/3).  ``job``:
+    ``cameo`` (0.1 mm, no design: the issue's case) or ``demo`` (the frozen demo program with
+    its design, 0.02 mm)."""
+    import sim
+    if job == "demo":
+        prog, tool = ROOT / "tests" / "data" / "demo_finish.nc", "ball:d=5"
+        opts = dict(design=str(ROOT / "data" / "designs" / "cubic_bezier_die.json"),
+                    resolution=0.02)
+    else:
+        name, tool, stock = JOBS["cameo"]
+        prog = SHARED / name
+        opts = dict(stock=stock, resolution=0.1)
+    walls = {True: [], False: []}
+    for k in range(repeats):
+        for render in (True, False):
+            t0 = time.perf_counter()
+            r = sim.simulate(str(prog), tool, out_dir=str(tmp / f"ratio_{render}_{k}"),
+                             render=render, **opts)
+            walls[render].append(time.perf_counter() - t0)
+            if render and "render_png" not in r.files:
+                raise SystemExit("render failed: " + "; ".join(r.report["warnings"]))
+    w_r, w_n = min(walls[True]), min(walls[False])
+    out = {"job": f"render_ratio_{job}", "with_render_s": round(w_r, 3),
+           "without_render_s": round(w_n, 3), "render_share": round((w_r - w_n) / w_r, 3),
+           "with_over_without": round(w_r / w_n, 3), "runs": {str(k): [round(x, 3) for x in v]
+                                                             for k, v in walls.items()},
+           "load_avg": round(os.getloadavg()[0], 2)}
+    print(f"render ratio ({job}): with render {w_r:.2f} s, without {w_n:.2f} s; the render is "
+          f"{100 * out['render_share']:.0f}% of the wall time (goal <= 33%), "
+          f"with/without {out['with_over_without']:.2f}", flush=True)
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", choices=("thesis", "tiger", "cameo"))
@@ -161,10 +196,18 @@ def main(argv=None) -> int:
     ap.add_argument("--json", help="write the results here")
     ap.add_argument("--exact-cost", action="store_true",
                     help="thesis-scale job with and without the exact extremes, alternately")
+    ap.add_argument("--render-ratio", choices=("cameo", "demo"),
+                    help="only: default simulate with and without the 3-D render, alternately")
     a = ap.parse_args(argv)
     results = []
     with tempfile.TemporaryDirectory(prefix="dexelmill_bench_") as tmp:
         tmp = Path(tmp)
+        if a.render_ratio:
+            r = render_ratio(tmp, a.render_ratio)
+            print(json.dumps(r), flush=True)
+            if a.json:
+                Path(a.json).write_text(json.dumps(r, indent=2) + "\n")
+            return 0
         if a.exact_cost:
             exact_cost(tmp)
             return 0

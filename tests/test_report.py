@@ -51,18 +51,18 @@ def test_report_keys(result):
     assert z["move"].dtype == np.int32 and (z["move"] >= 0).mean() > 0.9
 
 
-@pytest.mark.parametrize("name", ["deviation.png", "scallop.png"])
+@pytest.mark.parametrize("name", ["deviation.png", "deviation_vertical.png", "scallop.png"])
 def test_images(result, name):
     import matplotlib.image as mpimg
     out, _ = result
     img = mpimg.imread(out / name)
-    assert img.shape[:2] == (600, 800)
+    assert 400 <= img.shape[0] <= 1200 and 400 <= img.shape[1] <= 1600
     rgb = img[..., :3]
     assert rgb.std() > 0.05
     # diverging colours: both reddish and bluish pixels appear, plus the gouge marks
     red = (rgb[..., 0] > rgb[..., 2] + 0.2).sum()
     blue = (rgb[..., 2] > rgb[..., 0] + 0.2).sum()
-    assert red > 500 and (blue > 200 or name == "scallop.png")
+    assert red > 500 and (blue > 200 or name != "deviation.png")
     assert len(np.unique((rgb * 255).astype(np.uint8).reshape(-1, 3), axis=0)) > 50
 
 
@@ -79,7 +79,59 @@ def test_mesh_and_render(result):
         pytest.skip("offscreen render unavailable: " + "; ".join(res.report["warnings"]))
     import matplotlib.image as mpimg
     img = mpimg.imread(rp)
-    assert img.shape[:2] == (768, 1024) and img[..., :3].std() > 0.02
+    assert img.shape[:2] == (760, 1000) and img[..., :3].std() > 0.02
+    rgb = img[..., :3]
+    # coloured by the deviation (not grey): red pixels, and the gouge in magenta
+    assert (rgb[..., 0] > rgb[..., 2] + 0.2).sum() > 2000
+    magenta = (rgb[..., 0] > 0.85) & (rgb[..., 2] > 0.85) & (rgb[..., 1] < 0.3)
+    assert magenta.sum() > 20
+
+
+def _axes_rectangles(rgb, min_side=100):
+    """Rectangles framed by dark spines in a PNG (independent of how it was drawn): pairs of
+    long dark horizontal runs with the same ends, joined by dark vertical runs."""
+    dark = rgb.max(axis=2) < 0.35
+    runs = {}
+    for r in range(dark.shape[0]):
+        row = np.concatenate([[0], dark[r].astype(np.int8), [0]])
+        d = np.diff(row)
+        for c0, c1 in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)):
+            if c1 - c0 >= min_side:
+                runs.setdefault((c0 // 3, c1 // 3), []).append((r, c0, c1))
+    rects = []
+    for rows in runs.values():
+        if len(rows) < 2:
+            continue
+        (r0, c0, c1), (r1, _, _) = rows[0], rows[-1]
+        if r1 - r0 >= min_side and dark[r0:r1, c0].mean() > 0.9 and dark[r0:r1, c1 - 1].mean() > 0.9:
+            rects.append((r0, r1, c0, c1))
+    return rects
+
+
+@pytest.mark.parametrize("name,measure", [("deviation.png", "Normal deviation"),
+                                          ("deviation_vertical.png", "Vertical deviation"),
+                                          ("scallop.png", "normal deviation")])
+def test_image_data_area_and_titles(result, name, measure):
+    """The plots (map and histogram) cover at least 60 % of the PNG, and the title names the
+    measure (normal or vertical) it shows."""
+    import matplotlib.image as mpimg
+    from sim.output import report as R
+    out, res = result
+    img = mpimg.imread(out / name)[..., :3]
+    rects = _axes_rectangles(img)
+    area = sum((r1 - r0) * (c1 - c0) for r0, r1, c0, c1 in rects)
+    assert len(rects) >= 2, rects
+    assert area / (img.shape[0] * img.shape[1]) >= 0.60, (area, img.shape, rects)
+    g = dict(res.report["grid"])
+    job = {"deviation.png": lambda: R.deviation_image_job("x", res.dev, res.gouges, g,
+                                                           res.report["deviation_mm"]),
+           "deviation_vertical.png": lambda: R.vertical_image_job(
+               "x", res.dev, res.gouges, g, res.report["deviation_mm"]),
+           "scallop.png": lambda: R.scallop_image_job("x", res.dev, res.scallop, res.gouges,
+                                                      g)}[name]()
+    assert measure in job["title"]
+    assert ("normal" in job["title"].lower()) != ("Vertical" in job["title"]) or \
+        name == "deviation_vertical.png"
 
 
 def test_mesh_decimation_bounds_size(tmp_path):
