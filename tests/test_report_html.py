@@ -129,8 +129,8 @@ def _node_pixel(d, div, x, y):
     return d.execute_script("""
         const gd = document.getElementById(arguments[0]);
         const fl = gd._fullLayout, r = gd.getBoundingClientRect();
-        return [r.left + fl._size.l + fl.xaxis.l2p(arguments[1]),
-                r.top + fl._size.t + fl.yaxis.l2p(arguments[2])];""", div, x, y)
+        return [r.left + fl.xaxis._offset + fl.xaxis.l2p(arguments[1]),
+                r.top + fl.yaxis._offset + fl.yaxis.l2p(arguments[2])];""", div, x, y)
 
 
 def test_hover_shows_the_line_of_the_move_that_cut_the_node(page, demo):
