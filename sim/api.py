@@ -57,8 +57,9 @@ class SimulationResult:
 
     @property
     def excess_max(self) -> Optional[float]:
-        """Largest material left over the design in mm (vertical), None without a design."""
-        return (self.report.get("deviation_mm") or {}).get("max_excess")
+        """Largest material left over the design in mm, along the design normal (the measure
+        of ``max_excess``); None without a design."""
+        return (self.report.get("normal_deviation_mm") or {}).get("max_excess")
 
 
 @dataclass
@@ -80,7 +81,7 @@ class CheckResult:
         """One line: scallop max, gouge max (cells), excess max — what ``dexelmill check``
         prints."""
         report = self.simulation.report
-        sc, g, d = report["scallop_mm"], report["gouge"], report["deviation_mm"]
+        sc, g, d = report["scallop_mm"], report["gouge"], report["normal_deviation_mm"]
         return (f"scallop max {_f(sc.get('max'))} mm, gouge max "
                 f"{_f((g.get('worst') or {}).get('depth_mm', 0.0))} mm ({g['cells']} cells), "
                 f"excess max {_f(d.get('max_excess'))} mm")
@@ -150,7 +151,8 @@ def check(program, design, tool=None, *, max_scallop=None, max_gouge=None, max_e
           **simulate_options) -> CheckResult:
     """Simulate ``program`` against ``design`` (see :func:`simulate` for the options) and hold
     it to the limits, in mm: ``max_scallop`` (scallop height along the normal), ``max_gouge``
-    (gouge depth), ``max_excess`` (material left, vertical). At least one limit is needed.
+    (gouge depth), ``max_excess`` (material left), all along the design normal. At least one
+    limit is needed.
     Returns a :class:`CheckResult`; ``ok`` is False when a limit is exceeded (nothing is
     raised for that: see :func:`sim.testing.assert_within_limits` for tests)."""
     from cam.errors import InputError

@@ -547,8 +547,24 @@ def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
         geom = MoveGeometry.build(len(moves), segs, seg_move, R_m, r_m)
     sc = analyse_scallop(dev, mv, moves, st.x0, st.y0, dxa, dsg, hf, geom,
                          margin_mm=margin, crests=crests, exact=ex)
-    if sc.max is not None and nstats["max_excess"] is not None:
-        nstats["max_excess"] = max(nstats["max_excess"], sc.max)
+    # where the largest excess along the normal is (the --max-excess limit's measure): the
+    # scallop's exact maximum when it is the largest, else the node's
+    if nstats["max_excess"] is not None:
+        from sim.analysis.deviation import nan_argext
+        kf = nan_argext(dev.normal, largest=True)
+        if sc.max is not None and sc.max >= nstats["max_excess"]:
+            nstats["max_excess"] = sc.max
+            at = dict(sc.to_json()["max_at"] or {})
+            at["lines"] = sorted({int(moves["line"][m]) for m in sc.max_moves if m >= 0})
+            at["line"] = at["lines"][0] if at["lines"] else None
+            nstats["max_excess_at"] = at
+        elif kf is not None:
+            j, i = np.unravel_index(kf, dev.normal.shape)
+            m = int(mv[j, i])
+            nstats["max_excess_at"] = {"x": float(st.x0 + i * dxa), "y": float(st.y0 + j * dxa),
+                                       "line": int(moves["line"][m]) if m >= 0 else None,
+                                       "where": "node (machined point; the thickness is its "
+                                                "distance to the design)"}
     timing["scallop"] = time.perf_counter() - t1
     if images is not None and k == 1:   # final too: drawn while the rest is written
         t1 = time.perf_counter()
@@ -631,6 +647,8 @@ def _exact_setup(res, dsg, moves, R_m, r_m, chord_tol, margin, dev, mv, hf, st, 
 
 
 GOUGE_CANDIDATES = 256   # deepest nodes handed to the exact gouge step
+GOUGE_BLOCKS = 64        # and the deepest node of this many of the deepest blocks
+GOUGE_BLOCK_MM = 1.0     # block size (mm)
 
 
 def _exact_gouge(dev, z, x0, y0, dx, exact):
@@ -645,10 +663,32 @@ def _exact_gouge(dev, z, x0, y0, dx, exact):
     if cand.size > GOUGE_CANDIDATES:
         cand = cand[np.argpartition(nd.reshape(-1)[cand], GOUGE_CANDIDATES - 1)
                     [:GOUGE_CANDIDATES]]
-    j, i = np.divmod(cand, nd.shape[1])
+    # and the deepest node of each of the GOUGE_BLOCKS deepest 1 mm blocks, evaluated whatever
+    # their bound: a gouge between sparse nodes (a steep wall) can be deeper than its nodes
+    ny, nx = nd.shape
+    b = max(1, int(round(GOUGE_BLOCK_MM / dx)))
+    nby, nbx = -(-ny // b), -(-nx // b)
+    pad = np.full((nby * b, nbx * b), np.nan)
+    pad[:ny, :nx] = nd
+    with np.errstate(invalid="ignore"):
+        bmin = np.fmin.reduce(np.fmin.reduce(pad.reshape(nby, b, nbx, b), axis=3), axis=1)
+        blocks = np.flatnonzero(bmin.reshape(-1) < 0)
+    if blocks.size > GOUGE_BLOCKS:
+        blocks = blocks[np.argpartition(bmin.reshape(-1)[blocks], GOUGE_BLOCKS - 1)
+                        [:GOUGE_BLOCKS]]
+    extra = []
+    for bk in blocks:
+        by, bx = divmod(int(bk), nbx)
+        sub = pad[by * b:(by + 1) * b, bx * b:(bx + 1) * b]
+        jj, ii = np.unravel_index(int(np.nanargmin(sub)), sub.shape)
+        extra.append((by * b + jj) * nx + bx * b + ii)
+    cand = np.concatenate([np.asarray(extra, np.int64), cand])
+    j, i = np.divmod(cand, nx)
     zm = dev.design_z[j, i] + dev.vertical[j, i]
     P = np.stack([x0 + i * dx, y0 + j * dx, zm], axis=1)
-    return exact.best(P, -nd[j, i], -1)
+    bound = -nd[j, i]
+    bound[:len(extra)] = np.inf
+    return exact.best(P, bound, -1)
 
 
 class _LazyIndex:

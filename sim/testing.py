@@ -45,10 +45,12 @@ def check_limits(report: dict, max_scallop=None, max_gouge=None, max_excess=None
     if max_gouge is not None and w is not None and w["depth_mm"] > max_gouge:
         lines = list(g.get("lines") or ([w["line"]] if w.get("line") else []))[:10]
         out.append(Violation("gouge", w["depth_mm"], max_gouge, w["x"], w["y"], lines))
-    d = report["deviation_mm"]
+    # excess along the design normal (DESIGN.md: the measure every limit uses); reports that
+    # predate it carry the vertical measure only
+    d = report.get("normal_deviation_mm") or report["deviation_mm"]
     if max_excess is not None and d.get("max_excess") is not None and d["max_excess"] > max_excess:
         at = d.get("max_excess_at") or {}
-        ln = [at["line"]] if at.get("line") else []
+        ln = list(at.get("lines") or ([at["line"]] if at.get("line") else []))
         out.append(Violation("excess", d["max_excess"], max_excess, at.get("x"), at.get("y"), ln))
     return out
 

@@ -11,11 +11,12 @@ that limits are checked against are therefore settled here, on the exact machine
    is on the surface) and a crest point's (a point on or above the surface) bound the
    thickness at their foot from above: the ray from the foot along the normal leaves the
    material no later than at that point.
-2. **Exact values, best first.**  Candidates are taken in decreasing order of their bound; each
+2. **Exact values, best first.**  Candidates are taken in decreasing order of their bound (an
+   infinite bound: always evaluated); each
    gets its design point (closest point on the patches, seeded from the design's tessellation),
    its normal, and the exact thickness along it (:meth:`MachinedSurface.thickness`).  When the
    next bound is no larger than the best exact value, no remaining candidate can beat it.
-3. **Refinement between samples.**  From the best few, a compass search over the patch
+3. **Refinement between samples.**  From the best few places (0.5 mm apart), a pattern search over the patch
    parameters (steps from about a node's footprint on the design down to 1e-4 mm) maximises
    the exact thickness; the patch domain bounds it, so the search reaches the footprint's edge.
 
@@ -29,9 +30,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-REFINE_START = 8          # best exact candidates refined by compass search
+REFINE_START = 8          # places refined by pattern search down to REFINE_MIN_STEP
+REFINE_POOL = 16          # places refined first down to REFINE_COARSE_STEP
+REFINE_COARSE_STEP = 0.005
 REFINE_MIN_STEP = 1e-4    # mm: final compass step on the design
 BATCH = 512               # candidates evaluated exactly per round
+SEED_POOL = 512           # best exact candidates the refinement seeds are chosen from
+SEED_SPREAD_MM = 0.5      # refinement seeds at least this far apart on the design
 
 
 @dataclass
@@ -204,28 +209,44 @@ class ExactExtremes:
         """Pattern search from the best few distinct places of ``found``."""
         if not found:
             return floor_extreme
-        found = sorted(found, key=lambda f: -f[0])
-        seeds = []
-        for f in found:
-            if len(seeds) >= REFINE_START:
+        found = sorted(found, key=lambda f: -f[0])[:SEED_POOL]
+        # the best few, at least SEED_SPREAD_MM apart on the design (several places, not one
+        # place many times)
+        pts = self.feet.frame(np.array([f[1] for f in found]), np.array([f[2] for f in found]),
+                              np.array([f[3] for f in found]))[0]
+        seeds, where = [], []
+        for f, q in zip(found, pts):
+            if len(seeds) >= REFINE_POOL:
                 break
-            if all(f[1] != s[1] or abs(f[2] - s[2]) + abs(f[3] - s[3]) > 1e-6 for s in seeds):
+            if all(np.linalg.norm(q - w) > SEED_SPREAD_MM for w in where):
                 seeds.append(f)
-        ext = self._refine(seeds, sigma)
+                where.append(q)
+        # two stages: every place to REFINE_COARSE_STEP, then the best REFINE_START to the end
+        if len(seeds) > REFINE_START:
+            coarse = self._refine(seeds, sigma, min_step=REFINE_COARSE_STEP, states=True)
+            coarse.sort(key=lambda f: -f[0])
+            ext = self._refine(coarse[:REFINE_START], sigma, step0=2 * REFINE_COARSE_STEP)
+        else:
+            ext = self._refine(seeds, sigma)
         if floor_extreme is not None and (ext is None or floor_extreme.value >= ext.value):
             return floor_extreme
         return ext
 
-    def _refine(self, seeds, sigma) -> Extreme | None:
+    def _refine(self, seeds, sigma, min_step: float = REFINE_MIN_STEP, step0=None,
+                states: bool = False):
         """Pattern search from each seed: the 3 x 3 offsets around it (steps in mm on the
         design, along u and w) are evaluated exactly; it moves to the best, or halves the step
-        when the centre is best, down to REFINE_MIN_STEP."""
+        when the centre is best, down to ``min_step``.  Returns the best :class:`Extreme`, or
+        with ``states`` every seed's final (value, patch, u, w)."""
         patch = np.array([s[1] for s in seeds], np.int64)
         u = np.array([s[2] for s in seeds])
         w = np.array([s[3] for s in seeds])
         val, S, n, lu, lw, th = self._values(patch, u, w, sigma, np.array([s[0] for s in seeds]))
         # first step: about one node's footprint on the design (dx / n_z on walls), <= 0.5 mm
-        step = np.clip(self.dx / np.maximum(n[:, 2], 0.05), 0.5 * self.dx, 0.5)
+        if step0 is None:
+            step = np.clip(self.dx / np.maximum(n[:, 2], 0.05), 0.5 * self.dx, 0.5)
+        else:
+            step = np.full(val.size, float(step0))
         g = np.arange(-1, 2, dtype=float)
         off = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2)   # (25, 2)
         off = off[np.argsort(np.abs(off).sum(axis=1), kind="stable")]        # centre first
@@ -253,10 +274,13 @@ class ExactExtremes:
             th.hit[gi] = th2.hit[sel]
             ng = ia[~gain]
             step[ng] /= 2.0
-            act[ng] = step[ng] >= REFINE_MIN_STEP
+            act[ng] = step[ng] >= min_step
             # a seed that cannot catch up with the best within a few steps is dropped (the
             # thickness changes by about the distance moved at most, for slopes up to 1)
             act &= val >= val.max() - 3 * step
+        if states:
+            return [(float(val[k]), int(patch[k]), float(u[k]), float(w[k]))
+                    for k in range(val.size) if np.isfinite(val[k])]
         if not np.isfinite(val).any() or val.max() == -np.inf:
             return None
         b = int(np.argmax(val))

@@ -509,7 +509,7 @@ def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
 # nodes and crests are candidates too, this far (mm, at least 2 nodes) outside: on a steep wall
 # the machined surface over the design points next to the edge stands off the wall, beyond the
 # edge in xy (by about the thickness times sin(slope)), so no node inside sees it
-EDGE_BAND_MM = 0.2
+EDGE_BAND_MM = 0.1
 STEEP_EDGE_NZ = 0.9
 NODE_CANDIDATES = 4096     # largest region nodes handed to the exact step
 
@@ -574,9 +574,11 @@ def _exact_scallop(smap, region, dev_maps, move_map, moves, x0, y0, dx, design, 
         zb = np.asarray(exact.surface.height(x0 + bi * dx, y0 + bj * dx)[0])
         Pb = np.stack([x0 + bi * dx, y0 + bj * dx, zb], axis=1)
         _, _, _, db, eb = exact.feet.feet(Pb, k=2)
-        okb = np.isfinite(db) & (db > 0)
+        # interior feet only: a foot clamped on the edge is no design point's normal through
+        # that machined point (the refinement reaches the edge from the interior ones)
+        okb = np.isfinite(db) & (db > 0) & ~eb
         P.append(Pb[okb])
-        B.append(np.where(eb[okb], np.inf, db[okb]))
+        B.append(db[okb])
     ncrest = 0
     if crests and geom is not None:
         every = max(1, int(round(crest_spacing_mm / dx)))
@@ -611,10 +613,13 @@ def _exact_scallop(smap, region, dev_maps, move_map, moves, x0, y0, dx, design, 
             P.append(np.stack([c.x[inn][ok], c.y[inn][ok], c.z[inn][ok]], axis=1))
             B.append(d[ok])
         if out.size:
-            # outside the footprint (the steep edge's band): no cheap bound; each is
-            # evaluated exactly
-            P.append(np.stack([c.x[out], c.y[out], c.z[out]], axis=1))
-            B.append(np.full(out.size, np.inf))
+            # outside the footprint (the steep edge's band): the distance to the design bounds
+            # the thickness at interior feet
+            Po = np.stack([c.x[out], c.y[out], c.z[out]], axis=1)
+            _, _, _, do, eo = exact.feet.feet(Po, k=2)
+            oko = np.isfinite(do) & (do > floor) & ~eo
+            P.append(Po[oko])
+            B.append(do[oko])
         if P:
             P = np.concatenate(P)
             ncand += int(P.shape[0])

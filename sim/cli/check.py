@@ -10,7 +10,7 @@ def add_arguments(p) -> None:
     p.add_argument("--max-scallop", type=float, metavar="MM", help="largest allowed scallop")
     p.add_argument("--max-gouge", type=float, metavar="MM", help="largest allowed gouge depth")
     p.add_argument("--max-excess", type=float, metavar="MM",
-                   help="largest allowed material left (vertical) over the design")
+                   help="largest allowed material left over the design, along its normal")
 
 
 def run(args) -> int:

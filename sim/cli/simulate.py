@@ -89,10 +89,10 @@ def run(args) -> int:
           f"(dx {g['dx']:g} mm) in {t.get('total', 0):.2f} s (sweep {t.get('sweep', 0):.2f} s); "
           f"results in {args.out}")
     if "scallop_mm" in rep:
-        sc, gg, dv = rep["scallop_mm"], rep["gouge"], rep["deviation_mm"]
+        sc, gg, dv = rep["scallop_mm"], rep["gouge"], rep["normal_deviation_mm"]
         w = gg.get("worst")
-        print(f"scallop max {_um(sc.get('max'))}, p99 {_um(sc.get('p99'))}; excess max "
-              f"{_um(dv.get('max_excess'))}; gouge "
+        print(f"along the design normal: scallop max {_um(sc.get('max'))}, p99 "
+              f"{_um(sc.get('p99'))}; excess max {_um(dv.get('max_excess'))}; gouge "
               + (f"max {_um(w['depth_mm'])} at x={w['x']:.3f} y={w['y']:.3f} (line {w['line']}), "
                  f"{gg['cells']} cells" if w else "none"))
     for c in rep.get("rapid_collisions", [])[:10]:

@@ -107,14 +107,14 @@ def verdict(report: dict, limits: dict | None) -> list:
     """Rows ``{name, measure, value_mm, limit_mm, ok}`` for scallop, gouge and excess."""
     sc = report.get("scallop_mm") or {}
     g = report.get("gouge") or {}
-    d = report.get("deviation_mm") or {}
+    d = report.get("normal_deviation_mm") or report.get("deviation_mm") or {}
     limits = limits or {}
     rows = [
         ("scallop", "largest scallop, along the design normal", sc.get("max"),
          limits.get("max_scallop")),
         ("gouge", "deepest gouge, along the design normal",
          (g.get("worst") or {}).get("depth_mm", 0.0) if g else None, limits.get("max_gouge")),
-        ("excess", "most material left, vertical (machined z - design z)",
+        ("excess", "most material left, along the design normal",
          d.get("max_excess"), limits.get("max_excess")),
     ]
     out = []
