@@ -11,6 +11,9 @@ Machining-time model (:func:`machining_time`): every feed move takes its exact p
 (a straight, coordinated rapid at one rate, as LinuxCNC plans G0 in a line); dwells (G4, G82,
 G89) add their time. Acceleration is ignored, so the figure is a lower bound; feed moves with a
 zero feed are timed at the rapid rate (LinuxCNC's rs274 rejects them).
+
+``line`` is the 1-based source line in the file numbered ``file`` (0 = the main program,
+k > 0 = the k-th subroutine file the interpreter opened; ``sim.gcode.Program.files``).
 """
 from __future__ import annotations
 
@@ -22,7 +25,7 @@ __all__ = ["MOVE_DTYPE", "RAPID", "LINEAR", "CW", "CCW", "arc_geometry", "path_l
 MOVE_DTYPE = np.dtype([
     ("kind", "i1"), ("start", "f8", (3,)), ("end", "f8", (3,)), ("center", "f8", (3,)),
     ("plane", "i1"), ("turns", "i4"), ("feed", "f8"), ("tool", "i4"), ("line", "i4"),
-    ("offset", "f8", (3,)),
+    ("offset", "f8", (3,)), ("file", "i2"),
 ])
 RAPID, LINEAR, CW, CCW = 0, 1, 2, 3
 

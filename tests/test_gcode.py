@@ -27,7 +27,8 @@ def rel_center(prog, k):
 
 # --------------------------------------------------------------------------- API shape
 def test_move_dtype_fields():
-    names = ["kind", "start", "end", "center", "plane", "turns", "feed", "tool", "line", "offset"]
+    names = ["kind", "start", "end", "center", "plane", "turns", "feed", "tool", "line", "offset",
+             "file"]
     assert list(MOVE_DTYPE.names) == names
     assert MOVE_DTYPE["kind"] == np.int8 and MOVE_DTYPE["plane"] == np.int8
     assert MOVE_DTYPE["start"].shape == (3,) and MOVE_DTYPE["offset"].shape == (3,)
@@ -319,7 +320,7 @@ def test_parameters_and_expressions():
 # --------------------------------------------------------------------------- unsupported
 @pytest.mark.parametrize("text,word,col", [
     ("G0 X0 Y0\nG41 D1 G1 X1 F1", "G41", 1), ("G0 X0\nG1 F1 G42 X1", "G42", 7),
-    ("G0 X1\nM98 P1000", "M98", 1), ("G0 X1\no100 sub\no100 endsub", "O100 sub", 1),
+    ("G0 X1\nM98 P1000", "M98", 1),
     ("G0 X1\nG33.1 Z-1 K1", "G33.1", 1), ("G0 X1\nG0 A10", "A10", 4),
     ("G0 X1\nG5.2 X1", "G5.2", 1), ("G0 X1\nG84 X1 Z-1 R1", "G84", 1),
 ])
@@ -333,9 +334,11 @@ def test_recognised_but_unsupported(text, word, col):
     assert prog.warnings[0].startswith(f"t.ngc:2:{col}: warning:")
 
 
-def test_lenient_skips_subroutine_bodies():
-    prog = P("o100 sub\nG0 X99\no100 endsub\nG0 X1\no100 call [1]", lenient=True)
-    assert ends(prog) == [(1, 0, 0)] and len(prog.warnings) == 2
+def test_subroutine_definition_is_skipped_and_call_runs_it():
+    """The body runs only when called, with #1 = the first argument, and #1 is restored."""
+    prog = P("#1=7\no100 sub\nG0 X[#1*99]\no100 endsub\nG0 X1\no100 call [2]\nG0 Y#1\nM2")
+    assert ends(prog) == [(1, 0, 0), (198, 0, 0), (198, 7, 0)]
+    assert prog.moves["line"].tolist() == [5, 3, 7] and not prog.warnings
 
 
 def test_unknown_codes_are_errors():
@@ -468,7 +471,7 @@ def test_fast_path_matches_general_path_on_corpus(name, monkeypatch):
     text = path.read_text()
     fast = parse_string(text)
     slow = parse_string("\n".join(ln + " ;" for ln in text.split("\n")))
-    monkeypatch.setattr(sim.gcode.interp, "CHUNK_CHARS", 3001)
+    monkeypatch.setattr(sim.gcode.interp, "CHUNK_LINES", 101)
     pieces = parse_string(text)
     for field in MOVE_DTYPE.names:
         assert np.array_equal(fast.moves[field], slow.moves[field]), field

@@ -10,7 +10,7 @@ from pathlib import Path
 from sim.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
-COLUMNS = "line,kind,x,y,z,cx,cy,cz,plane,turns,feed,tool".split(",")
+COLUMNS = "line,kind,x,y,z,cx,cy,cz,plane,turns,feed,tool,file".split(",")
 
 
 def write(tmp_path, text, name="p.ngc"):

@@ -1,7 +1,8 @@
 """``dexelmill moves PROGRAM [--csv OUT.csv]``: interpret a G-code program and list its moves.
 
 One CSV row per canonical motion (canned cycles and G28/G30 expanded), columns
-``line,kind,x,y,z,cx,cy,cz,plane,turns,feed,tool`` (DESIGN.md): end point and arc centre in mm
+``line,kind,x,y,z,cx,cy,cz,plane,turns,feed,tool,file`` (DESIGN.md; ``file`` is empty for
+the program itself and the subroutine file's path for blocks read from one): end point and arc centre in mm
 relative to the active G5x/G92 origin, as LinuxCNC's canonical commands report them, so rows
 compare one to one with ``../shared/tools/lcnc/lcnc_moves.sh``. A summary (move counts, path
 lengths, machining time) goes to stderr with ``--summary``.
@@ -21,6 +22,13 @@ def add_arguments(parser):
     parser.add_argument("--lenient", action="store_true",
                         help="warn about recognised but unsimulated features (cutter "
                              "compensation, o-word subroutines, tapping...) instead of failing")
+    parser.add_argument("--subroutines", action="append", default=[], metavar="DIR",
+                        help="directory searched for NAME.ngc when 'O<NAME> call' names a "
+                             "subroutine the program does not define (repeatable, searched "
+                             "in order; LinuxCNC's SUBROUTINE_PATH)")
+    parser.add_argument("--max-blocks", type=int, default=10 ** 8, metavar="N",
+                        help="stop with an error after N executed blocks (a program that "
+                             "loops forever; default 100000000)")
     parser.add_argument("--keep-going", action="store_true",
                         help="report every error in the file, not only the first")
     parser.add_argument("--summary", action="store_true",
@@ -37,7 +45,8 @@ def run(args) -> int:
 
     try:
         prog = parse_file(args.program, block_delete=args.block_delete, lenient=args.lenient,
-                          keep_going=args.keep_going, units="inch" if args.inch else "mm")
+                          keep_going=args.keep_going, units="inch" if args.inch else "mm",
+                          subroutines=args.subroutines, max_blocks=args.max_blocks)
     except GcodeError as exc:
         if len(exc.errors) > 1 and not getattr(args, "debug", False):
             for line in exc.lines():
@@ -46,7 +55,7 @@ def run(args) -> int:
         raise
     for w in prog.warnings:
         print(w, file=sys.stderr)
-    text = "\n".join(moves_to_rows(prog.moves)) + "\n"
+    text = "\n".join(moves_to_rows(prog.moves, prog.files)) + "\n"
     if args.csv:
         with atomic_path(args.csv) as tmp:
             with open(tmp, "w", encoding="utf-8", newline="\n") as fh:

@@ -34,7 +34,7 @@ import numpy as np
 
 from cam.moves import (_PLANE_AXES, CCW, CW, LINEAR, MOVE_DTYPE, RAPID, arc_geometry,  # noqa: F401
                        machining_time, move_counts, path_lengths)
-from sim.gcode.interp import Interpreter
+from sim.gcode.interp import MAX_BLOCKS, Interpreter
 from sim.gcode.lexer import GcodeError
 
 __all__ = ["MOVE_DTYPE", "RAPID", "LINEAR", "CW", "CCW", "GcodeError", "Program",
@@ -50,33 +50,42 @@ class Program:
     """An interpreted program: ``moves`` (MOVE_DTYPE array), ``warnings`` (one line each),
     ``source`` (file name), ``tools_used`` (T numbers loaded by M6/M61, in order; T0 is
     LinuxCNC's empty spindle, tool -1 in the moves, and is not listed),
-    ``dwell_s`` (total G4/G82/G89 dwell), ``lines`` (source line count)."""
+    ``dwell_s`` (total G4/G82/G89 dwell), ``lines`` (source line count), ``files`` (the
+    program then every subroutine file opened; a move's ``file`` field indexes it)."""
     moves: np.ndarray
     warnings: list = field(default_factory=list)
     source: str = "<string>"
     tools_used: list = field(default_factory=list)
     dwell_s: float = 0.0
     lines: int = 0
+    files: list = field(default_factory=list)
 
 
 def parse_string(text: str, filename: str = "<string>", *, block_delete: bool = False,
-                 lenient: bool = False, keep_going: bool = False, units: str = "mm") -> Program:
+                 lenient: bool = False, keep_going: bool = False, units: str = "mm",
+                 subroutines=(), max_blocks: int = MAX_BLOCKS) -> Program:
     """Interpret G-code ``text``. ``units`` is the start-up unit ("mm" = G21, "inch" = G20).
 
     Raises :class:`GcodeError` (``FILE:LINE:COL: message``); with ``keep_going`` it reads on
     and the error's ``errors`` lists all of them. With ``lenient``, recognised but
     unsimulated features (cutter compensation, o-word subroutines, tapping...) give warnings
-    instead of errors. ``block_delete`` skips blocks starting with ``/``."""
+    instead of errors. ``block_delete`` skips blocks starting with ``/``. ``subroutines``:
+    directories searched, in order, for ``NAME.ngc`` when ``O<NAME> call`` names a
+    subroutine the program does not define (LinuxCNC's SUBROUTINE_PATH). ``max_blocks``:
+    executed blocks after which a looping program stops with an error."""
     interp = Interpreter(filename, block_delete=block_delete, lenient=lenient,
-                         keep_going=keep_going, units=units)
+                         keep_going=keep_going, units=units, subroutines=subroutines,
+                         max_blocks=max_blocks)
     moves = interp.run(text)
     return Program(moves=moves, warnings=interp.warnings, source=str(filename),
                    tools_used=list(interp.tools_used), dwell_s=interp.dwell,
-                   lines=text.count("\n") + (0 if text.endswith("\n") or not text else 1))
+                   lines=text.count("\n") + (0 if text.endswith("\n") or not text else 1),
+                   files=[s.name for s in interp.sources])
 
 
 def parse_file(path, *, block_delete: bool = False, lenient: bool = False,
-               keep_going: bool = False, units: str = "mm") -> Program:
+               keep_going: bool = False, units: str = "mm", subroutines=(),
+               max_blocks: int = MAX_BLOCKS) -> Program:
     """Interpret the G-code file at ``path`` (see :func:`parse_string`)."""
     try:
         data = Path(path).read_bytes()
@@ -84,7 +93,8 @@ def parse_file(path, *, block_delete: bool = False, lenient: bool = False,
         raise GcodeError(f"cannot read G-code file: {exc.strerror or exc}", str(path)) from None
     text = data.decode("utf-8", errors="replace")
     return parse_string(text, str(path), block_delete=block_delete, lenient=lenient,
-                        keep_going=keep_going, units=units)
+                        keep_going=keep_going, units=units, subroutines=subroutines,
+                        max_blocks=max_blocks)
 
 
 def linearize(moves: np.ndarray, chord_tol: float = 1e-3):
@@ -155,19 +165,27 @@ def _arc_points(m, owner, t, r0, r1, sweep, axial):
     return out
 
 
-def moves_to_rows(moves: np.ndarray):
+def moves_to_rows(moves: np.ndarray, files=None):
     """CSV lines (DESIGN.md ``moves`` columns, header first): end point and arc centre in mm
     relative to the active origin (as LinuxCNC reports them); centre and feed columns are
-    empty for lines and rapids respectively."""
-    out = ["line,kind,x,y,z,cx,cy,cz,plane,turns,feed,tool"]
+    empty for lines and rapids respectively; ``file`` is empty for the main program and the
+    subroutine file's path (``files``, :attr:`Program.files`) for blocks read from one."""
+    out = ["line,kind,x,y,z,cx,cy,cz,plane,turns,feed,tool,file"]
+    names = [""] + [str(f) for f in (files or [])[1:]]
     rel = (moves["end"] - moves["offset"]).tolist()
     cen = (moves["center"] - moves["offset"]).tolist()
     cols = zip(moves["line"].tolist(), moves["kind"].tolist(), rel, cen,
                moves["plane"].tolist(), moves["turns"].tolist(), moves["feed"].tolist(),
-               moves["tool"].tolist())
-    for line, kind, (x, y, z), (cx, cy, cz), plane, turns, feed, tool in cols:
+               moves["tool"].tolist(), moves["file"].tolist())
+    for line, kind, (x, y, z), (cx, cy, cz), plane, turns, feed, tool, fi in cols:
         c = f"{cx:.6f},{cy:.6f},{cz:.6f}" if kind >= CW else ",,"
         fd = "" if kind == RAPID else f"{feed:.10g}"
         out.append(f"{line},{KIND_NAMES[kind]},{x:.6f},{y:.6f},{z:.6f},{c},"
-                   f"{PLANE_NAMES[plane]},{turns},{fd},{tool}")
+                   f"{PLANE_NAMES[plane]},{turns},{fd},{tool},{_csv_field(names[fi])}")
     return out
+
+
+def _csv_field(text: str) -> str:
+    if any(c in text for c in ',"\n'):
+        return '"' + text.replace('"', '""') + '"'
+    return text

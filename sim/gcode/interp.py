@@ -11,13 +11,17 @@ distance modes, retract mode, G10/G28/G30/G92 (group 0), motion, then M0/M1/M2/M
 """
 from __future__ import annotations
 
+import bisect
 import math
+import os
 import re
 
 import numpy as np
 
 from cam.moves import CCW, CW, LINEAR, MOVE_DTYPE, RAPID  # noqa: F401
-from sim.gcode.lexer import G_GROUP, M_GROUP, BlockError, GcodeError, Reader, column_of
+from sim.gcode.lexer import G_GROUP, M_GROUP, BlockError, GcodeError, Reader, clean_line, column_of
+from sim.gcode.oword import Flow
+from sim.gcode.params import SystemParams
 from sim.gcode.scan import scan
 
 
@@ -30,7 +34,8 @@ TINY = 1e-12
 G83_RAPID_DELTA_INCH = 0.010
 
 UNSUPPORTED_G = {
-    50: "cubic spline", 51: "quadratic spline", 52: "NURBS", 53: "NURBS", 70: "lathe diameter mode",
+    50: "cubic spline", 51: "quadratic spline", 52: "NURBS", 53: "NURBS",
+    70: "lathe diameter mode",
     80: "lathe radius mode", 171: "UVW plane", 181: "UVW plane", 191: "UVW plane",
     330: "spindle-synchronised motion", 331: "rigid tapping", 382: "probing", 383: "probing",
     384: "probing", 385: "probing", 410: "cutter radius compensation",
@@ -42,15 +47,40 @@ UNSUPPORTED_G = {
 CYCLES = {730, 810, 820, 830, 850, 890}
 AXIS_USERS = {100, 280, 300, 920, 431}       # non-motion codes that take the axis words
 MOTION_SIMULATED = {0, 10, 20, 30, 800} | CYCLES
-UNSUPPORTED_M = {70: "modal state save", 71: "modal state invalidate", 72: "modal state restore",
-                 73: "modal state autorestore", 98: "subroutine call (Fanuc)",
-                 99: "subroutine return (Fanuc)", 19: "spindle orientation"}
+UNSUPPORTED_M = {98: "subroutine call (Fanuc)", 99: "subroutine return (Fanuc)",
+                 19: "spindle orientation"}
 
 # plane -> (first axis, second axis, normal axis), offset letters (LinuxCNC's arc order)
 PLANES = {17: (0, 1, 2, "I", "J", "K"), 18: (2, 0, 1, "K", "I", "J"), 19: (1, 2, 0, "J", "K", "I")}
 AXES = "XYZ"
 FAST_MIN_RUN = 12
-CHUNK_CHARS = 1 << 20
+CHUNK_LINES = 1 << 15
+MAX_BLOCKS = 10 ** 8
+_N_WORD = re.compile(r"N[0-9.]*")
+
+
+class Source:
+    """One G-code file: its name, raw lines, and the vectorised scan of each chunk of
+    CHUNK_LINES lines (computed when first needed, the last one kept)."""
+
+    def __init__(self, name: str, text: str):
+        self.name = name
+        lines = text.split("\n")
+        if lines and lines[-1] == "":
+            lines.pop()
+        self.lines = lines
+        self.eof_line = max(text.count("\n") + (0 if text.endswith("\n") or not text else 1), 1)
+        self._scan_k = -1
+        self._scan = None
+        self._complex = None
+
+    def scan(self, k: int):
+        if k != self._scan_k:
+            part = self.lines[k * CHUNK_LINES:(k + 1) * CHUNK_LINES]
+            self._scan = scan("\n".join(part) + "\n", len(part))
+            self._complex = self._scan["complex"]
+            self._scan_k = k
+        return self._scan, self._complex
 
 
 def _gname(code: int) -> str:
@@ -59,10 +89,19 @@ def _gname(code: int) -> str:
 
 class Interpreter:
     def __init__(self, filename="<string>", block_delete=False, lenient=False,
-                 keep_going=False, units="mm"):
+                 keep_going=False, units="mm", subroutines=(), max_blocks=MAX_BLOCKS):
         if units not in ("mm", "inch"):
             raise ValueError("units must be 'mm' or 'inch'")
         self.file = str(filename)
+        self.subroutines = [str(d) for d in subroutines]
+        self.max_blocks = int(max_blocks)
+        self.blocks = 0
+        self.sources = []
+        self.src = 0
+        self.pc = 0
+        self.flow = Flow()
+        self.spindle_dir = 0                 # 0 off, 1 cw, -1 ccw
+        self.mist = self.flood = False
         self.block_delete = block_delete
         self.lenient = lenient
         self.keep_going = keep_going
@@ -84,6 +123,7 @@ class Interpreter:
         self.inverse_time = False
         self.spindle = 0.0
         self.selected = 0
+        self.selected_set = False
         self.tool = -1
         self.tools_used = []
         self.retract_r = True                # G99 (R plane) is LinuxCNC's start-up mode
@@ -92,7 +132,8 @@ class Interpreter:
         self.dwell = 0.0
         self.params = {}
         self.named = {}
-        self.reader = Reader(self.params, self.named)
+        self.sys = SystemParams(self)
+        self.reader = Reader(self.params, self.named, self.sys.lookup, self.sys.numbered)
         self.rows = []
         self.chunks = []
         self.warnings = []
@@ -100,54 +141,108 @@ class Interpreter:
         self.ended = False
         self.percent_mode = False
         self.zero_feed_warned = False
-        self.skip_sub = None
 
     # ------------------------------------------------------------------ driving
     def run(self, text: str):
-        """Interpret ``text``; the file is read in pieces of about CHUNK_CHARS characters
-        (whole lines), so that the scanner's temporaries stay small whatever the file size."""
-        n_text = len(text)
-        start = 0
+        """Interpret ``text`` (the main program): lines are read one after another as
+        LinuxCNC reads them, runs of plain G0..G3 lines at once through the vectorised scan,
+        and O-word flow moves the read position (:mod:`sim.gcode.oword`)."""
+        self.sources.append(Source(self.file, text))
+        self.src, self.pc = 0, 0
         self.line_base = 0
-        while start < n_text and not self.ended:
-            stop = text.find("\n", min(start + CHUNK_CHARS, n_text - 1))
-            stop = n_text if stop < 0 else stop + 1
-            self._run_chunk(text[start:stop])
-            start = stop
-        self.eof_line = max(text.count("\n") + (0 if text.endswith("\n") or not text else 1), 1)
-        if not self.ended:
-            self._record_error(GcodeError("file ended with no program end (M2/M30)",
-                                          self.file, self.eof_line, None))
-        self._flush()
+        try:
+            self._loop()
+        finally:
+            self._flush()
+        self.eof_line = self.sources[0].eof_line
         if self.errors:
             first = self.errors[0]
             raise GcodeError(first.message, first.file, first.line, first.col, errors=self.errors)
         moves = np.concatenate(self.chunks) if self.chunks else np.zeros(0, MOVE_DTYPE)
         return moves
 
-    def _run_chunk(self, chunk: str):
-        raw_lines = chunk.split("\n")
-        if raw_lines and raw_lines[-1] == "":
-            raw_lines.pop()
-        nlines = len(raw_lines)
-        fast = self._fast_columns(chunk, nlines)
-        complex_idx = fast["complex"]
-        ci = 0
-        i = 0
-        ncx = len(complex_idx)
-        base = self.line_base
-        while i < nlines and not self.ended:
-            while ci < ncx and complex_idx[ci] < i:
-                ci += 1
-            nxt = complex_idx[ci] if ci < ncx else nlines
-            if nxt - i >= FAST_MIN_RUN and base + i > 0 and self.skip_sub is None:
-                done = self._fast_run(fast, i, nxt)
-                i += done
-                if done:
+    # ---- read position (used by sim.gcode.oword)
+    def position(self):
+        """(source index, next line index, current 1-based line) of the reader."""
+        return self.src, self.pc, self.lineno
+
+    def jump(self, src: int, index: int):
+        """Continue reading at 0-based line ``index`` of source ``src``."""
+        self.src = src
+        self.pc = index
+        self.file = self.sources[src].name
+
+    def source_name(self, src: int) -> str:
+        return self.sources[src].name
+
+    def open_sub(self, name: str):
+        """Index of the source NAME.ngc found on the subroutine path (read once), or None."""
+        for k, s in enumerate(self.sources):
+            if k and os.path.basename(s.name) == f"{name}.ngc":
+                return k
+        for d in self.subroutines:
+            path = os.path.join(d, f"{name}.ngc")
+            if os.path.isfile(path):
+                try:
+                    with open(path, "rb") as fh:
+                        text = fh.read().decode("utf-8", errors="replace")
+                except OSError:
                     continue
-            self._line(raw_lines[i], base + i + 1)
-            i += 1
-        self.line_base = base + nlines
+                self.sources.append(Source(path, text))
+                return len(self.sources) - 1
+        return None
+
+    def _loop(self):
+        flow = self.flow
+        while not self.ended:
+            src = self.sources[self.src]
+            i = self.pc
+            lines = src.lines
+            if i >= len(lines):
+                self._eof(src)
+                return
+            if flow.skipping_o is None and i > 0 and not self.inverse_time:
+                k = i // CHUNK_LINES
+                base = k * CHUNK_LINES
+                fast, cx = src.scan(k)
+                local = i - base
+                ci = bisect.bisect_left(cx, local)
+                nxt = cx[ci] if ci < len(cx) else min(len(lines) - base, CHUNK_LINES)
+                if nxt - local >= FAST_MIN_RUN:
+                    self.line_base = base
+                    done = self._fast_run(fast, local, nxt)
+                    if done:
+                        self.pc = i + done
+                        self.blocks += done
+                        if self.blocks > self.max_blocks:
+                            self._too_many_blocks()
+                        continue
+            self.pc = i + 1
+            self.blocks += 1
+            if self.blocks > self.max_blocks:
+                self.lineno = i + 1
+                self._too_many_blocks()
+            self._line(lines[i], i + 1)
+
+    def _too_many_blocks(self):
+        stack = " <- ".join(f"O<{f.sub_name}>" for f in reversed(self.flow.frames[1:]))
+        where = f" (in {stack})" if stack else ""
+        err = GcodeError(f"more than {self.max_blocks} blocks executed (--max-blocks): the "
+                         f"program loops{where}", self.file, self.lineno, None)
+        self.errors.append(err)
+        self._flush()
+        raise GcodeError(err.message, err.file, err.line, err.col, errors=self.errors)
+
+    def _eof(self, src):
+        flow = self.flow
+        if flow.skipping_to_sub is not None:
+            msg = (f"end of file while seeking o-word O<{flow.skipping_to_sub}> from line "
+                   f"{flow.skipping_start} (not defined, and no {flow.skipping_to_sub}.ngc on "
+                   f"the subroutine path)")
+        else:
+            msg = "file ended with no program end (M2/M30)"
+        self._record_error(GcodeError(msg, src.name, src.eof_line, None))
+        self.ended = True
 
     def _record_error(self, err: GcodeError):
         self.errors.append(err)
@@ -155,10 +250,29 @@ class Interpreter:
             self._flush()
             raise GcodeError(err.message, err.file, err.line, err.col, errors=self.errors)
 
+    def _skipped_line(self, raw: str):
+        """While LinuxCNC skips to a label it reads only O-word lines."""
+        text, _, _ = clean_line(raw)
+        if not text:
+            return
+        i = 0
+        if text[0] == "/":
+            if self.block_delete:
+                return
+            i = 1
+        if i < len(text) and text[i] == "N":
+            i = _N_WORD.match(text, i).end()
+        if i < len(text) and text[i] == "O":
+            ol = self.flow.read(self.reader, text, i)
+            self.flow.control(self, ol, self.src, self.pc - 1, self.lineno)
+
     def _line(self, raw: str, lineno: int):
         self.lineno = lineno
         self.raw = raw
         try:
+            if self.flow.skipping_o is not None:
+                self._skipped_line(raw)
+                return
             b = self.reader.read(raw, self.block_delete)
             if lineno == 1 and b.percent:
                 self.percent_mode = True
@@ -171,10 +285,6 @@ class Interpreter:
                     return
                 raise BlockError("bad character '%' used (a '%' line is only allowed "
                                  "first and last)", 0)
-            if self.skip_sub is not None:
-                if b.oword and re.match(rf"O{re.escape(self.skip_sub)}ENDSUB", b.oword):
-                    self.skip_sub = None
-                return
             self._execute(b)
         except BlockError as exc:
             self._record_error(GcodeError(exc.message, self.file, lineno,
@@ -217,7 +327,7 @@ class Interpreter:
             self.warnings.append(f"{self.file}:{self.lineno}: warning: feed move with zero feed "
                                  "rate (LinuxCNC's rs274 rejects this)")
         self.rows.append((kind, self.mpos, e, c, self.plane, turns, feed, self.tool,
-                          self.lineno, o))
+                          self.lineno, o, self.src))
         self.mpos = e
         self.cur = [end[0], end[1], end[2]]
 
@@ -239,7 +349,7 @@ class Interpreter:
         done (0: let the general path take line i). Anything LinuxCNC would reject (zero feed,
         a bad arc, an I word without G2/G3...) ends the run before that line, so that the
         block reader reports it exactly."""
-        if self.inverse_time or self.skip_sub is not None:
+        if self.inverse_time:
             return 0
         g = fast["g"][i:j]
         cols = {k: (fast[k][0][i:j], fast[k][1][i:j]) for k in "XYZFIJKR"}
@@ -331,6 +441,7 @@ class Interpreter:
             arr["plane"] = self.plane
             arr["tool"] = self.tool
             arr["line"] = rows + (self.line_base + i + 1)
+            arr["file"] = self.src
             arr["offset"] = o
             if not self.zero_feed_warned and np.any((kind >= 1) & (feed[rows] <= 0)):
                 self.lineno = (int(rows[np.argmax((kind >= 1) & (feed[rows] <= 0))])
@@ -351,14 +462,15 @@ class Interpreter:
 
     # ------------------------------------------------------------------ one block
     def _execute(self, b):
+        if b.oword is not None:
+            ol = self.flow.read(self.reader, b.text, b.opos)
+            self.flow.control(self, ol, self.src, self.pc - 1, self.lineno)
+            return
         for key, value in b.assigns:
             if isinstance(key, str):
-                self.named[key] = value
+                self.sys.assign(key, value)
             else:
                 self.params[key] = value
-        if b.oword is not None:
-            self._oword(b)
-            return
         words = b.words
         for letter in "ABCUVW":
             if letter in words:
@@ -435,6 +547,7 @@ class Interpreter:
             if t < 0 or t > 2 ** 31 - 1 or abs(t - round(t)) > 1e-4:
                 raise BlockError("T word must be a non-negative integer", pos)
             self.selected = int(round(t))
+            self.selected_set = True
         mt = mcodes.get(6)
         if mt:
             if mt[0] == 6:
@@ -827,19 +940,6 @@ class Interpreter:
                     self.coord[k][a] = self.mpos[a] - self.g92[a] - v
         if k == self.cs:
             self._set_origin()
-
-    def _oword(self, b):
-        m = re.match(r"O(\d+|<[^>]*>)(SUB|ENDSUB|CALL|DO|WHILE|ENDWHILE|IF|ELSEIF|ELSE|ENDIF|"
-                     r"BREAK|CONTINUE|RETURN|REPEAT|ENDREPEAT)?", b.oword)
-        if m and m.group(2) is None and b.oword[m.end():] == "":
-            return                               # a bare O program number: ignored
-        what = m.group(2) if m else None
-        if not what:
-            raise BlockError(f"unknown O word '{b.oword[:20]}'", 0)
-        self._unsupported(f"O{m.group(1)} {what.lower()}", "o-word program flow", 0)
-        if what == "SUB":
-            self.skip_sub = m.group(1)    # lenient: skip the definition, as a controller would
-
 
 def arc_length_prog(start, end, center, a, b, n, ccw, turns):
     sweep = arc_sweep(start[a] - center[a], start[b] - center[b],

@@ -72,15 +72,35 @@ M_GROUP = {0: 4, 1: 4, 2: 4, 30: 4, 60: 4, 3: 7, 4: 7, 5: 7, 6: 6, 61: 6, 7: 8, 
 
 # letters that may carry a value in a block (LinuxCNC's set), with those we simulate
 AXIS_LETTERS = "XYZ"
-KNOWN_LETTERS = set("ABCDEFGHIJKLMNPQRSTUVWXYZ")
+KNOWN_LETTERS = set("ABCDEFGHIJKLMNPQRSTUVWXYZ@^")   # @ polar radius, ^ polar angle (deg)
+TOLERANCE_EQUAL = 0.0001       # LinuxCNC: EQ / NE compare within this
 
-_UNARY = {"ABS": abs, "ACOS": lambda v: math.degrees(math.acos(v)),
-          "ASIN": lambda v: math.degrees(math.asin(v)),
-          "COS": lambda v: math.cos(math.radians(v)), "EXP": math.exp,
-          "FIX": math.floor, "FUP": math.ceil, "LN": math.log,
-          "ROUND": lambda v: float(math.floor(v + 0.5)) if v >= 0 else -float(math.floor(-v + 0.5)),
-          "SIN": lambda v: math.sin(math.radians(v)), "SQRT": math.sqrt,
-          "TAN": lambda v: math.tan(math.radians(v))}
+def _checked(name, ok, f):
+    def g(v):
+        if not ok(v):
+            raise BlockError(name)
+        return f(v)
+    return g
+
+
+def _round(v):
+    """LinuxCNC's ROUND: (int)(v +- 0.5), i.e. half away from zero, truncated to an int."""
+    r = v + (-0.5 if v < 0.0 else 0.5)
+    return float(math.trunc(r))
+
+
+_UNARY = {"ABS": abs,
+          "ACOS": _checked("argument to ACOS out of range", lambda v: -1.0 <= v <= 1.0,
+                           lambda v: math.acos(v) * 180.0 / math.pi),
+          "ASIN": _checked("argument to ASIN out of range", lambda v: -1.0 <= v <= 1.0,
+                           lambda v: math.asin(v) * 180.0 / math.pi),
+          "COS": lambda v: math.cos(v * math.pi / 180.0), "EXP": math.exp,
+          "FIX": math.floor, "FUP": math.ceil,
+          "LN": _checked("zero or negative argument to LN", lambda v: v > 0.0, math.log),
+          "ROUND": _round,
+          "SIN": lambda v: math.sin(v * math.pi / 180.0),
+          "SQRT": _checked("negative argument to SQRT", lambda v: v >= 0.0, math.sqrt),
+          "TAN": lambda v: math.tan(v * math.pi / 180.0)}
 _UNARY_NAMES = sorted(list(_UNARY) + ["ATAN", "EXISTS"], key=len, reverse=True)
 # binary operators by precedence (LinuxCNC: ** highest, then * / MOD, + -, relational, logical)
 _BINOPS = [("**", 4), ("*", 3), ("/", 3), ("MOD", 3), ("+", 2), ("-", 2),
@@ -90,23 +110,26 @@ _BINOPS = [("**", 4), ("*", 3), ("/", 3), ("MOD", 3), ("+", 2), ("-", 2),
 
 def _binop(op, a, b):
     if op == "**":
-        return a ** b
+        if a < 0.0 and math.floor(b) != b:
+            raise BlockError("attempt to raise negative to non-integer power")
+        return math.pow(a, b)
     if op == "*":
         return a * b
     if op == "/":
         if b == 0:
             raise BlockError("attempt to divide by zero")
         return a / b
-    if op == "MOD":
-        return math.fmod(a, b) if b else 0.0
+    if op == "MOD":                       # LinuxCNC: always a non-negative answer
+        r = math.fmod(a, b) if b else math.nan
+        return r + abs(b) if r < 0.0 else r
     if op == "+":
         return a + b
     if op == "-":
         return a - b
     if op == "EQ":
-        return float(a == b)
+        return float(abs(a - b) < TOLERANCE_EQUAL)
     if op == "NE":
-        return float(a != b)
+        return float(abs(a - b) >= TOLERANCE_EQUAL)
     if op == "GT":
         return float(a > b)
     if op == "GE":
@@ -128,7 +151,7 @@ class Block:
     ``oword`` (text) and ``text`` (the cleaned, upper-case line)."""
 
     __slots__ = ("words", "g", "m", "assigns", "comment", "message", "oword", "text",
-                 "deleted", "percent", "n")
+                 "deleted", "percent", "n", "opos", "comments")
 
     def __init__(self):
         self.words = {}
@@ -138,6 +161,8 @@ class Block:
         self.comment = None
         self.message = None
         self.oword = None
+        self.opos = 0
+        self.comments = ()
         self.text = ""
         self.deleted = False
         self.percent = False
@@ -210,9 +235,13 @@ class Reader:
     """Reads the cleaned text of one block. ``params`` is the interpreter's numbered
     parameter dict, ``named`` the named ones."""
 
-    def __init__(self, params: dict, named: dict):
+    def __init__(self, params: dict, named: dict, lookup=None, numbered=None):
         self.params = params
         self.named = named
+        # lookup(name) -> value or None: scoped and system named parameters (the
+        # interpreter's); numbered(key) -> value or None: computed numbered ones
+        self.lookup = lookup if lookup is not None else named.get
+        self.numbered = numbered
 
     # ---- public
     def read(self, raw: str, block_delete: bool) -> Block:
@@ -220,6 +249,7 @@ class Reader:
         text, comments, semi = clean_line(raw)
         b.text = text
         if comments:
+            b.comments = comments
             last = comments[-1]
             b.comment = last
             for c in comments:
@@ -258,8 +288,9 @@ class Reader:
                 b.assigns.append((key, self._real()))
             elif c == "O" and first:
                 b.oword = text[self.i:]
+                b.opos = self.i
                 self.i = len(text)
-            elif "A" <= c <= "Z":
+            elif "A" <= c <= "Z" or c == "@" or c == "^":
                 self.i += 1
                 if self.i >= len(text):
                     raise BlockError(f"missing value after {c} word", pos)
@@ -352,10 +383,24 @@ class Reader:
         pos = self.i
         key = self._param_key()
         if isinstance(key, str):
-            if key not in self.named:
+            v = self.lookup(key)
+            if v is None:
                 raise BlockError(f"named parameter #<{key}> not defined", pos)
-            return self.named[key]
+            return v
+        if self.numbered is not None:
+            v = self.numbered(key)
+            if v is not None:
+                return v
         return self.params.get(key, 0.0)
+
+    def start(self, text: str, i: int):
+        """Read values from ``text`` at index ``i`` (O-word lines)."""
+        self.s = text
+        self.i = i
+
+    def real(self) -> float:
+        """One value at the current index (a number, parameter, expression or function)."""
+        return self._real()
 
     def _unary(self):
         s, i = self.s, self.i
@@ -370,7 +415,7 @@ class Reader:
                     if not m or self._peek_at(m.end()) != "]":
                         raise BlockError("EXISTS needs [#<name>]", self.i)
                     self.i = m.end() + 1
-                    return float(m.group(1).lower() in self.named)
+                    return float(self.lookup(m.group(1).lower()) is not None)
                 if self._peek() != "[":
                     raise BlockError(f"left bracket missing after {name}", self.i)
                 self.i += 1
@@ -383,6 +428,9 @@ class Reader:
                     return math.degrees(math.atan2(a, b))
                 try:
                     return float(_UNARY[name](a))
+                except BlockError as exc:
+                    exc.pos = i
+                    raise
                 except (ValueError, OverflowError):
                     raise BlockError(f"argument out of range for {name}", i) from None
         raise BlockError(f"unknown word or function at '{s[i:i + 6]}'", i)
