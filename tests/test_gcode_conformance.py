@@ -30,7 +30,7 @@ PLANE_LCNC = {17: 1, 19: 2, 18: 3}
 
 CORPUS_FILES = sorted(p for p in CORPUS.rglob("*") if p.suffix in (".nc", ".ngc", ".gcode"))
 # LinuxCNC accepts these, but they need features dexelmill recognises and does not simulate
-NEEDS_LENIENT = {"mmount.ngc": ("O100", 30)}
+NEEDS_LENIENT = {"mmount.ngc": ("G41", 86)}
 # LinuxCNC rejects these (its message, and the line)
 REJECTED = {"helical-thread-milling.gcode": ("no percent sign or program end", 16)}
 
@@ -59,6 +59,8 @@ def collect_reference(proc):
         f = ln.split("\t")
         if f[1] in ("RAPID", "FEED", "ARC"):
             rows.append((int(f[0]), f[1], [float(v) for v in f[2:]], tool))
+        elif f[1] == "PROBE":      # G38.x: a feed move to the target (feed not printed)
+            rows.append((int(f[0]), "FEED", [float(v) for v in f[2:5]] + [None], tool))
         elif f[1] == "TOOL":
             tool = int(f[2])
     for ln in err.splitlines():
@@ -105,7 +107,7 @@ def row_mismatch(a, b):
             if int(u) != int(v):
                 return f"{name} {u} != {v}"
         elif name == "f":
-            if abs(u - v) > PRINT_TOL + 1e-9 * abs(v):
+            if v is not None and abs(u - v) > PRINT_TOL + 1e-9 * abs(v):
                 return f"feed {u} != {v}"
         elif abs(u - v) > TOL + PRINT_TOL:
             return f"{name} {u!r} != {v!r}"
@@ -179,14 +181,14 @@ def test_corpus_file_matches_linuxcnc(path, corpus_reference):
 
 @needs_ref
 def test_mmount_lenient_cycles_match_linuxcnc(corpus_reference):
-    """mmount.ngc uses o-word subroutines, G41 and G33.1 tapping: with --lenient we warn
-    about each, and every row up to the first subroutine call plus every row of its G81 /
-    G83 canned-cycle blocks still equals LinuxCNC's expansion exactly."""
+    """mmount.ngc uses o-word subroutines (run), G41 and G33.1 tapping (not simulated): with
+    --lenient we warn about the last two, and every row up to the first subroutine call plus
+    every row of its G81 / G83 canned-cycle blocks still equals LinuxCNC's expansion."""
     path = CORPUS / "mmount.ngc"
     ref, _ = corpus_reference[path.name]
     prog = parse_file(path, lenient=True)
     text = " ".join(prog.warnings)
-    for word in ("O100 sub", "O100 call", "G41", "G33.1"):
+    for word in ("G41", "G33.1"):
         assert word in text
     ours = our_rows(prog.moves)
     src = path.read_text().splitlines()

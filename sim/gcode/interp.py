@@ -37,14 +37,14 @@ UNSUPPORTED_G = {
     50: "cubic spline", 51: "quadratic spline", 52: "NURBS", 53: "NURBS",
     70: "lathe diameter mode",
     80: "lathe radius mode", 171: "UVW plane", 181: "UVW plane", 191: "UVW plane",
-    330: "spindle-synchronised motion", 331: "rigid tapping", 382: "probing", 383: "probing",
-    384: "probing", 385: "probing", 410: "cutter radius compensation",
+    330: "spindle-synchronised motion", 331: "rigid tapping", 410: "cutter radius compensation",
     411: "cutter radius compensation", 420: "cutter radius compensation",
     421: "cutter radius compensation", 432: "tool length offset G43.2", 760: "threading cycle",
     840: "tapping cycle", 860: "boring cycle", 870: "back boring cycle", 880: "boring cycle",
     950: "feed per revolution",
 }
 CYCLES = {730, 810, 820, 830, 850, 890}
+PROBES = {382, 383, 384, 385}
 AXIS_USERS = {100, 280, 300, 920, 431}       # non-motion codes that take the axis words
 MOTION_SIMULATED = {0, 10, 20, 30, 800} | CYCLES
 UNSUPPORTED_M = {98: "subroutine call (Fanuc)", 99: "subroutine return (Fanuc)",
@@ -239,9 +239,11 @@ class Interpreter:
             msg = (f"end of file while seeking o-word O<{flow.skipping_to_sub}> from line "
                    f"{flow.skipping_start} (not defined, and no {flow.skipping_to_sub}.ngc on "
                    f"the subroutine path)")
+            line = flow.skipping_start     # LinuxCNC reports the line of the call
         else:
             msg = "file ended with no program end (M2/M30)"
-        self._record_error(GcodeError(msg, src.name, src.eof_line, None))
+            line = src.eof_line
+        self._record_error(GcodeError(msg, src.name, line, None))
         self.ended = True
 
     def _record_error(self, err: GcodeError):
@@ -513,6 +515,15 @@ class Interpreter:
         g0 = groups.get(0, (None, None))[0]
         gmot = groups.get(1, (None, None))[0]
         axis_words = any(a in words for a in AXES)
+        if "@" in words or "^" in words:
+            w = words.get("@") or words.get("^")
+            if self.plane != 17:
+                raise BlockError("cannot use polar coordinate except in G17 plane", w[1])
+            if "X" in words:
+                raise BlockError("cannot specify both polar coordinate and X word", w[1])
+            if "Y" in words:
+                raise BlockError("cannot specify both polar coordinate and Y word", w[1])
+            axis_words = True
         if (not axis_words and self.motion in (20, 30) and 1 not in groups
                 and any(k in words for k in "IJK")):
             axis_words = True       # LinuxCNC: I/J/K alone repeat the modal arc (full circle)
@@ -563,6 +574,33 @@ class Interpreter:
                 self.tool = -1                  # T0 is LinuxCNC's empty spindle
             if self.tool >= 0 and self.tool not in self.tools_used:
                 self.tools_used.append(self.tool)
+        # 7. spindle and M70..M73 (LinuxCNC's group 7), 8. coolant
+        ms7 = mcodes.get(7)
+        if ms7:
+            code = ms7[0]
+            if code in (3, 4, 5):
+                self.spindle_dir = {3: 1, 4: -1, 5: 0}[code]
+            elif code in (70, 73):
+                frame = self.flow.frames[-1]
+                frame.context = self._context()
+                frame.context_valid = True
+                if code == 73 and self.flow.level:
+                    frame.restore_on_return = True
+            elif code == 71:
+                self.flow.frames[-1].context_valid = False
+            elif code == 72:
+                frame = self.flow.frames[-1]
+                if not frame.context_valid:
+                    raise BlockError("cannot restore context from invalid stack frame - "
+                                     "missing M70/M73?", ms7[1])
+                self.restore_context(frame.context)
+        for code, _ in b.m:
+            if code == 7:
+                self.mist = True
+            elif code == 8:
+                self.flood = True
+            elif code == 9:
+                self.mist = self.flood = False
         # 10. dwell
         if g0 == 40:
             if "P" not in words:
@@ -617,7 +655,7 @@ class Interpreter:
             mot = self.motion
             if mot is None:
                 raise BlockError("cannot use axis values without a G code that uses them "
-                                 "(G80 is active)", words[next(a for a in AXES if a in words)][1])
+                                 "(G80 is active)", words[next(a for a in AXES + "@^" if a in words)][1])
         if g53:
             if mot not in (0, 10):
                 raise BlockError("must use G0 or G1 with G53", groups[0][1])
@@ -641,6 +679,44 @@ class Interpreter:
         if ms and ms[0] in (2, 30):
             self.ended = True
 
+    # ---- M70..M73 modal state
+    def _context(self) -> dict:
+        """The modal state M70/M73 save (LinuxCNC's save_settings; motion mode excluded)."""
+        return {"units": 200 if self.scale != 1.0 else 210, "feed": self.feed,
+                "speed": self.spindle, "plane": self.plane * 10,
+                "distance": 900 if self.absolute else 910,
+                "feed_mode": 930 if self.inverse_time else 940,
+                "coord": 540 + 10 * self.cs if self.cs < 6 else 590 + self.cs - 5,
+                "retract": 990 if self.retract_r else 980,
+                "ijk": 901 if self.ijk_absolute else 911,
+                "spindle": {1: 3, -1: 4, 0: 5}[self.spindle_dir],
+                "mist": 7 if self.mist else 9, "flood": 8 if self.flood else 9}
+
+    def restore_context(self, saved: dict):
+        """LinuxCNC's restore_settings: G20/G21 first, then one block of the F, S and G codes
+        that differ (F printed with one decimal, as LinuxCNC does), then the M codes."""
+        now = self._context()
+        line, raw = self.lineno, self.raw
+        blocks = []
+        if saved["units"] != now["units"]:
+            blocks.append(_gname(saved["units"]))
+        cmd = ""
+        if saved["feed"] != now["feed"]:
+            cmd += f" F{saved['feed']:.1f}"
+        if saved["speed"] != now["speed"]:
+            cmd += f" S{saved['speed']:.0f}"
+        for key in ("plane", "distance", "feed_mode", "coord", "retract", "ijk"):
+            if saved[key] != now[key]:
+                cmd += " " + _gname(saved[key])
+        if cmd:
+            blocks.append(cmd)
+        for key in ("spindle", "mist", "flood"):
+            if saved[key] != now[key]:
+                blocks.append(f"M{saved[key]}")
+        for text in blocks:
+            self._execute(self.reader.read(text, False))
+        self.lineno, self.raw = line, raw
+
     def _check_words(self, words, g0, mot, groups):
         if mot == -1:
             return                              # unsupported motion (lenient): words unused
@@ -657,6 +733,8 @@ class Interpreter:
     def _target(self, words, g53=False):
         t = list(self.cur)
         s = self.scale
+        if "@" in words or "^" in words:
+            return self._polar_target(words, g53)
         for a, letter in enumerate(AXES):
             w = words.get(letter)
             if w is None:
@@ -668,6 +746,47 @@ class Interpreter:
                 t[a] = v
             else:
                 t[a] = self.cur[a] + v
+        return t
+
+    def _polar_target(self, words, g53):
+        """LinuxCNC's find_ends with ``@`` (radius) / ``^`` (angle, degrees) in G17."""
+        if g53:
+            raise BlockError("cannot use polar coordinates with G53", None)
+        t = list(self.cur)
+        if "Z" in words:
+            t[2] = words["Z"][0] if self.absolute else self.cur[2] + words["Z"][0]
+        px, py = self.cur[0], self.cur[1]
+        d2r = math.pi / 180.0
+        if self.absolute:
+            if "@" in words and "^" in words:
+                px = words["@"][0] * math.cos(words["^"][0] * d2r)
+                py = words["@"][0] * math.sin(words["^"][0] * d2r)
+            elif "@" in words:
+                if px == 0 and py == 0:
+                    raise BlockError("must specify angle in polar coordinate if at the origin",
+                                     words["@"][1])
+                th = math.atan2(py, px)
+                px, py = words["@"][0] * math.cos(th), words["@"][0] * math.sin(th)
+            else:
+                rad = math.hypot(py, px)
+                px = rad * math.cos(words["^"][0] * d2r)
+                py = rad * math.sin(words["^"][0] * d2r)
+        else:
+            if "@" in words:
+                if px == 0 and py == 0:
+                    raise BlockError("incremental motion with polar coordinates is "
+                                     "indeterminate when at the origin", words["@"][1])
+                th = math.atan2(py, px)
+                rad = math.hypot(py, px) + words["@"][0]
+                px, py = rad * math.cos(th), rad * math.sin(th)
+            if "^" in words:
+                if px == 0 and py == 0:
+                    raise BlockError("G91 motion with polar coordinates is indeterminate "
+                                     "when at the origin", words["^"][1])
+                th = math.atan2(py, px) + words["^"][0] * d2r
+                rad = math.hypot(py, px)
+                px, py = rad * math.cos(th), rad * math.sin(th)
+        t[0], t[1] = px, py
         return t
 
     def _feed_mm(self, length_prog, words, pos, what="do G1"):
@@ -682,13 +801,29 @@ class Interpreter:
     def _motion(self, mot, words, g53, groups):
         pos = groups[1][1] if 1 in groups else None
         end = self._target(words, g53)
-        if mot == 0:
+        if mot in PROBES:
+            self._probe(mot, end, pos)
+        elif mot == 0:
             self._emit(RAPID, end)
         elif mot == 10:
             length = math.dist(self.cur, end)
             self._emit(LINEAR, end, feed=self._feed_mm(length, words, pos))
         else:
             self._arc(mot, words, end, pos)
+
+    def _probe(self, mot, end, pos):
+        """G38.2..G38.5 as LinuxCNC's preview runs them: a feed move to the target (no
+        contact is simulated), after which #5061..#5063 hold the target and #5070 is 0."""
+        if self.feed == 0.0:
+            raise BlockError("cannot probe with zero feed rate", pos)
+        if self.inverse_time:
+            raise BlockError("cannot probe with inverse time feed mode", pos)
+        if mot in (382, 384) and end == self.cur:
+            raise BlockError("start point too close to probe point", pos)
+        self._emit(LINEAR, end, feed=self.feed * self.scale)
+        for a in range(3):
+            self.params[5061 + a] = end[a]
+        self.params[5070] = 0.0
 
     def _arc(self, mot, words, end, pos):
         a, b, n = PLANES[self.plane][:3]
@@ -813,15 +948,24 @@ class Interpreter:
         if self.cycle_il is None:               # LinuxCNC's initial level (cycle_il)
             self.cycle_il = current_cc
         old_cc = self.cycle_il
+        rad_inc = th_inc = 0.0
+        polar = "@" in words or "^" in words
         if self.absolute:
             inc_a = inc_b = 0.0
             r = rword
             cc = zword
             aa = words[la][0] if la in words else cur[a]
             bb = words[lb][0] if lb in words else cur[b]
+            if polar:
+                rad = words["@"][0] if "@" in words else math.hypot(cur[1], cur[0])
+                th = (words["^"][0] * (math.pi / 180.0) if "^" in words
+                      else math.atan2(cur[1], cur[0]))
+                aa, bb = rad * math.cos(th), rad * math.sin(th)
         else:
             inc_a = words[la][0] if la in words else 0.0
             inc_b = words[lb][0] if lb in words else 0.0
+            rad_inc = words["@"][0] if "@" in words else 0.0
+            th_inc = words["^"][0] * (math.pi / 180.0) if "^" in words else 0.0
             r = rword + old_cc
             cc = r + zword
             aa, bb = cur[a], cur[b]
@@ -842,6 +986,13 @@ class Interpreter:
         for rep in range(reps):
             aa += inc_a
             bb += inc_b
+            if rad_inc or th_inc:
+                if aa == 0 and bb == 0:
+                    raise BlockError("incremental motion with polar coordinates is "
+                                     "indeterminate when at the origin", pos)
+                t = math.atan2(bb, aa) + th_inc
+                rad = math.hypot(bb, aa) + rad_inc
+                aa, bb = rad * math.cos(t), rad * math.sin(t)
             if rep == 0 and current_cc > r:
                 self._emit(RAPID, pt(aa, bb, current_cc))
                 self._emit(RAPID, pt(aa, bb, r))
