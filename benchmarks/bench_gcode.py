@@ -7,7 +7,9 @@ Times are the best of N runs (wall clock). ``ours`` = ``sim.gcode.parse_file`` (
 interpreting, building the move array). ``rs274`` = the official standalone interpreter
 (``../shared/tools/lcnc/rs274.sh -t tools_generic.tbl -g FILE``, output to /dev/null), whole
 process; ``rs274 net`` subtracts its start-up time measured on a two-line program. The issue's
-goal is >= 200,000 lines/s on tiger.nc and cameo.nc; ``--strict`` exits 1 if that is missed.
+goal is >= 200,000 lines/s on tiger.nc and cameo.nc and at least 2x rs274's whole-process
+time there; ``--strict`` exits 1 if either is missed. LinuxCNC's own 3D_Chips.ngc (from the
+unpacked reference's ncfiles/) is timed too, lines/s against rs274.
 """
 from __future__ import annotations
 
@@ -28,6 +30,8 @@ TOOLS = SHARED / "tools" / "lcnc" / "tools_generic.tbl"
 DEFAULT = ["tiger.nc", "cameo.nc", "flower_mold.nc", "LHchips4.ngc", "botomata_bottom.nc",
            "ordbot_handle.nc"]
 GOAL = 200_000
+NCFILES = (Path(os.environ.get("LCNC_REF", Path.home() / ".cache/lcnc-ref")) / "extract" / "usr"
+           / "share" / "linuxcnc" / "ncfiles")
 
 
 def best(fn, repeat):
@@ -63,6 +67,8 @@ def main(argv=None) -> int:
     from sim.gcode import parse_file
 
     files = [Path(f) for f in args.files] or [CORPUS / f for f in DEFAULT]
+    if not args.files and (NCFILES / "3D_Chips.ngc").exists():
+        files.append(NCFILES / "3D_Chips.ngc")
     with tempfile.TemporaryDirectory() as tmp:
         # private $HOME for rs274 (it writes .tool.mmap there), linking the installation
         home = None
@@ -90,14 +96,16 @@ def main(argv=None) -> int:
             sn = f"{net / t:7.1f}x" if net is not None else f"{'n/a':>8}"
             print(f"{path.name:<22}{lines:>8}{len(prog.moves):>8}{t:9.3f}{rate:11,.0f}{rs}{ns}"
                   f"{sp}{sn}")
-            if path.name in ("tiger.nc", "cameo.nc") and rate < GOAL:
+            if path.name in ("tiger.nc", "cameo.nc") and (
+                    rate < GOAL or (r is not None and r / t < 2.0)):
                 ok = False
         if startup is not None:
             print(f"(rs274 start-up on a 2-line program: {startup:.3f} s; x total = rs274 s / "
                   "ours s, x net = rs274 net / ours s; net is noisy for small files)")
         else:
             print("(LinuxCNC reference not installed: sh ../shared/tools/lcnc/setup.sh)")
-        print(f"goal >= {GOAL:,} lines/s on tiger.nc and cameo.nc: {'met' if ok else 'MISSED'}")
+        print(f"goal >= {GOAL:,} lines/s and >= 2x rs274 on tiger.nc and cameo.nc: "
+              f"{'met' if ok else 'MISSED'}")
     return 1 if (args.strict and not ok) else 0
 
 

@@ -289,8 +289,11 @@ class Interpreter:
                                  "first and last)", 0)
             self._execute(b)
         except BlockError as exc:
-            self._record_error(GcodeError(exc.message, self.file, lineno,
-                                          column_of(raw, exc.pos)))
+            msg = exc.message
+            if self.flow.level:
+                msg += (f" (in O<{self.flow.frames[-1].sub_name}>, called from line "
+                        f"{self.flow.frames[0].ret_line})")
+            self._record_error(GcodeError(msg, self.file, lineno, column_of(raw, exc.pos)))
         except (OverflowError, ValueError, ZeroDivisionError) as exc:
             self._record_error(GcodeError(f"numeric error: {exc}", self.file, lineno, None))
         except RecursionError:

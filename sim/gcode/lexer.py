@@ -343,6 +343,15 @@ class Reader:
         return self.s[self.i] if self.i < len(self.s) else ""
 
     def _real(self) -> float:
+        """A value; like LinuxCNC, a NaN or infinite value is an error wherever it appears."""
+        pos = self.i
+        v = self._value()
+        if not math.isfinite(v):
+            raise BlockError("calculation resulted in 'not a number'" if v != v else
+                             "calculation resulted in 'infinity'", pos)
+        return v
+
+    def _value(self) -> float:
         s, i = self.s, self.i
         c = s[i] if i < len(s) else ""
         if c == "[":
@@ -354,7 +363,7 @@ class Reader:
             return self._param_value()
         if c.isalpha():
             return self._unary()
-        if c in "+-" and i + 1 < len(s) and (s[i + 1] in "#[" or s[i + 1].isalpha()):
+        if c in "+-" and i + 1 < len(s) and (s[i + 1] in "#[+-" or s[i + 1].isalpha()):
             self.i += 1                      # LinuxCNC accepts a sign before #1, [..], SIN[..]
             v = self._real()
             return -v if c == "-" else v
