@@ -424,6 +424,17 @@ def _high_percentiles(a, n, qs):
 CREST_SPACING_MM = 0.04   # along-crest sampling of the crest reconstruction on fine grids
 
 
+def _crest_sampling(crest_spacing_mm, dx, region, smap, p999):
+    """(every, hot): the crest edges kept along each crest (every ``every``-th) and the nodes
+    in the top 0.1 % of the scallop map whose edges are all kept (None when every edge is)."""
+    every = max(1, int(round(crest_spacing_mm / dx)))
+    hot = None
+    if every > 1:
+        with np.errstate(invalid="ignore"):
+            hot = region & (smap >= p999)
+    return every, hot
+
+
 def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
                     geom: MoveGeometry | None, margin_mm: float = 0.0,
                     crests: bool = True, crest_spacing_mm: float = CREST_SPACING_MM,
@@ -475,11 +486,7 @@ def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
                               heightfield, geom, margin_mm, crests, crest_spacing_mm, exact,
                               node_max, (jk, ik), n_reg, s1, s2, p99, p999)
     if crests and geom is not None:
-        every = max(1, int(round(crest_spacing_mm / dx)))
-        hot = None
-        if every > 1:
-            with np.errstate(invalid="ignore"):
-                hot = region & (smap >= p999)
+        every, hot = _crest_sampling(crest_spacing_mm, dx, region, smap, p999)
         c = reconstruct_crests(move_map, region, x0, y0, dx, geom, every=every, hot=hot)
         ncrest = int(c.x.size)
         if ncrest:
@@ -581,11 +588,7 @@ def _exact_scallop(smap, region, dev_maps, move_map, moves, x0, y0, dx, design, 
         B.append(db[okb])
     ncrest = 0
     if crests and geom is not None:
-        every = max(1, int(round(crest_spacing_mm / dx)))
-        hot = None
-        if every > 1:
-            with np.errstate(invalid="ignore"):
-                hot = region & (smap >= p999)
+        every, hot = _crest_sampling(crest_spacing_mm, dx, region, smap, p999)
         # the crest region: finished nodes in the footprint and the steep edge's band
         creg = region if band is None else (region | band)
         c = reconstruct_crests(mv, creg, x0, y0, dx, geom, every=every, hot=hot)
