@@ -646,6 +646,11 @@ def _exact_setup(res, dsg, moves, R_m, r_m, chord_tol, margin, dev, mv, hf, st, 
     return surface, exact, n_fixed
 
 
+def nan_argext_min(a):
+    from sim.analysis.deviation import nan_argext
+    return nan_argext(a, largest=False)
+
+
 GOUGE_CANDIDATES = 256   # deepest nodes handed to the exact gouge step
 GOUGE_BLOCKS = 64        # and the deepest node of this many of the deepest blocks
 GOUGE_BLOCK_MM = 1.0     # block size (mm)
@@ -658,6 +663,13 @@ def _exact_gouge(dev, z, x0, y0, dx, exact):
     lo = np.fmin.reduce(nd, axis=None) if nd.size else np.nan
     if not (lo < 0):
         return None
+    from sim.analysis.extremes import REFINE_FLOOR
+    if -lo < REFINE_FLOOR:
+        # nothing deeper than a tenth of a micrometre at the nodes: the deepest one, exact
+        kf = nan_argext_min(nd)
+        j, i = np.divmod(np.array([kf]), nd.shape[1])
+        zm = dev.design_z[j, i] + dev.vertical[j, i]
+        return exact.best(np.stack([x0 + i * dx, y0 + j * dx, zm], axis=1), -nd[j, i], -1)
     with np.errstate(invalid="ignore"):
         cand = np.flatnonzero(nd.reshape(-1) < 0)
     if cand.size > GOUGE_CANDIDATES:
@@ -667,11 +679,11 @@ def _exact_gouge(dev, z, x0, y0, dx, exact):
     # their bound: a gouge between sparse nodes (a steep wall) can be deeper than its nodes
     ny, nx = nd.shape
     b = max(1, int(round(GOUGE_BLOCK_MM / dx)))
-    nby, nbx = -(-ny // b), -(-nx // b)
-    pad = np.full((nby * b, nbx * b), np.nan)
-    pad[:ny, :nx] = nd
+    nbx = -(-nx // b)
     with np.errstate(invalid="ignore"):
-        bmin = np.fmin.reduce(np.fmin.reduce(pad.reshape(nby, b, nbx, b), axis=3), axis=1)
+        # along the rows first (contiguous), then over the (ny, blocks x) result
+        bmin = np.fmin.reduceat(np.fmin.reduceat(nd, np.arange(0, nx, b), axis=1),
+                                np.arange(0, ny, b), axis=0)       # (blocks y, blocks x)
         blocks = np.flatnonzero(bmin.reshape(-1) < 0)
     if blocks.size > GOUGE_BLOCKS:
         blocks = blocks[np.argpartition(bmin.reshape(-1)[blocks], GOUGE_BLOCKS - 1)
@@ -679,7 +691,7 @@ def _exact_gouge(dev, z, x0, y0, dx, exact):
     extra = []
     for bk in blocks:
         by, bx = divmod(int(bk), nbx)
-        sub = pad[by * b:(by + 1) * b, bx * b:(bx + 1) * b]
+        sub = nd[by * b:(by + 1) * b, bx * b:(bx + 1) * b]
         jj, ii = np.unravel_index(int(np.nanargmin(sub)), sub.shape)
         extra.append((by * b + jj) * nx + bx * b + ii)
     cand = np.concatenate([np.asarray(extra, np.int64), cand])

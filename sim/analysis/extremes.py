@@ -33,6 +33,7 @@ import numpy as np
 REFINE_START = 8          # places refined by pattern search down to REFINE_MIN_STEP
 REFINE_POOL = 16          # places refined first down to REFINE_COARSE_STEP
 REFINE_COARSE_STEP = 0.005
+REFINE_FLOOR = 1e-4       # mm: smaller maxima are not refined
 REFINE_MIN_STEP = 1e-4    # mm: final compass step on the design
 BATCH = 512               # candidates evaluated exactly per round
 SEED_POOL = 512           # best exact candidates the refinement seeds are chosen from
@@ -206,10 +207,13 @@ class ExactExtremes:
         return found
 
     def refine(self, found, sigma, floor_extreme: Extreme | None = None) -> Extreme | None:
-        """Pattern search from the best few distinct places of ``found``."""
+        """Pattern search from the best few distinct places of ``found`` (none when the best
+        exact value is below REFINE_FLOOR: a tenth of a micrometre is reported as sampled)."""
         if not found:
             return floor_extreme
         found = sorted(found, key=lambda f: -f[0])[:SEED_POOL]
+        if found[0][0] < REFINE_FLOOR:
+            found = found[:1]
         # the best few, at least SEED_SPREAD_MM apart on the design (several places, not one
         # place many times)
         pts = self.feet.frame(np.array([f[1] for f in found]), np.array([f[2] for f in found]),
@@ -222,7 +226,9 @@ class ExactExtremes:
                 seeds.append(f)
                 where.append(q)
         # two stages: every place to REFINE_COARSE_STEP, then the best REFINE_START to the end
-        if len(seeds) > REFINE_START:
+        if found[0][0] < REFINE_FLOOR:
+            ext = self._refine(seeds[:1], sigma, min_step=np.inf)
+        elif len(seeds) > REFINE_START:
             coarse = self._refine(seeds, sigma, min_step=REFINE_COARSE_STEP, states=True)
             coarse.sort(key=lambda f: -f[0])
             ext = self._refine(coarse[:REFINE_START], sigma, step0=2 * REFINE_COARSE_STEP)
