@@ -241,8 +241,12 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     cpu = {}
     t0, c0 = time.perf_counter(), time.process_time()
     from sim.progress import Progress
+    cutters = load_tools(tool, tools)
+    parse_opts = dict(parse_opts or {})
+    if isinstance(cutters, dict):              # a tool table: G41/G42 diameters
+        parse_opts.setdefault("tools", cutters)
     with Progress("parse", 1, enabled=None if progress else False) as bar:
-        prog = load_program(program, **(parse_opts or {}))
+        prog = load_program(program, **parse_opts)
         bar.update(1)
     moves = prog.moves
     timing["parse"] = time.perf_counter() - t0
@@ -254,7 +258,6 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     if out_dir is not None and images and dsg is not None:
         from sim.output.report import ImageWorker
         worker = ImageWorker()
-    cutters = load_tools(tool, tools)
     R_m, r_m = tool_of_moves(moves, cutters)
     cutting = moves["kind"] != 0
     bad = cutting & ~np.isfinite(R_m)

@@ -30,7 +30,7 @@ PLANE_LCNC = {17: 1, 19: 2, 18: 3}
 
 CORPUS_FILES = sorted(p for p in CORPUS.rglob("*") if p.suffix in (".nc", ".ngc", ".gcode"))
 # LinuxCNC accepts these, but they need features dexelmill recognises and does not simulate
-NEEDS_LENIENT = {"mmount.ngc": ("G41", 86)}
+NEEDS_LENIENT = {"mmount.ngc": ("G33.1", 314)}
 # LinuxCNC rejects these (its message, and the line)
 REJECTED = {"helical-thread-milling.gcode": ("no percent sign or program end", 16)}
 
@@ -180,31 +180,19 @@ def test_corpus_file_matches_linuxcnc(path, corpus_reference):
 
 
 @needs_ref
-def test_mmount_lenient_cycles_match_linuxcnc(corpus_reference):
-    """mmount.ngc uses o-word subroutines (run), G41 and G33.1 tapping (not simulated): with
-    --lenient we warn about the last two, and every row up to the first subroutine call plus
-    every row of its G81 / G83 canned-cycle blocks still equals LinuxCNC's expansion."""
+def test_mmount_lenient_matches_linuxcnc(corpus_reference):
+    """mmount.ngc uses o-word subroutines, G41 cutter compensation (both simulated) and G33.1
+    rigid tapping (not simulated; refused on its line, see NEEDS_LENIENT). With --lenient we
+    warn about G33.1 only, and every row equals LinuxCNC's (its RIGID_TAP calls end where
+    they start, so they add no RAPID/FEED/ARC rows)."""
     path = CORPUS / "mmount.ngc"
-    ref, _ = corpus_reference[path.name]
+    ref, ref_error = corpus_reference[path.name]
+    assert ref_error is None
     prog = parse_file(path, lenient=True)
-    text = " ".join(prog.warnings)
-    for word in ("G41", "G33.1"):
-        assert word in text
-    ours = our_rows(prog.moves)
-    src = path.read_text().splitlines()
-    sub = (src.index("o100 sub") + 1, src.index("o100 endsub") + 1)
-    first_call = next(k for k, r in enumerate(ref) if sub[0] <= r[0] <= sub[1])
-    assert first_call > 60
-    assert not compare(ours[:first_call], ref[:first_call])
-    cycle_lines = [i + 1 for i, s in enumerate(src) if s.startswith(("G81", "G83"))]
-    assert len(cycle_lines) == 14       # 5 x G81, 9 x G83
-    rows = 0
-    for line in cycle_lines:
-        a = [r for r in ours if r[0] == line]
-        b = [r for r in ref if r[0] == line]
-        assert a and not compare(a, b), (line, compare(a, b))
-        rows += len(a)
-    assert rows > 100
+    assert prog.warnings and all("G33.1" in w for w in prog.warnings), prog.warnings
+    assert len(ref) > 500
+    problems = compare(our_rows(prog.moves), ref)
+    assert not problems, "\n".join(problems)
 
 
 # ----------------------------------------------------------------------------- probes

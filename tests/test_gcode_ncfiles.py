@@ -20,19 +20,12 @@ from test_gcode_conformance import (HAVE_REF, LCNC_HOME, collect_reference, comp
                                     start_reference)
 
 NCFILES = LCNC_HOME / "extract" / "usr" / "share" / "linuxcnc" / "ncfiles"
-MIN_SHARE = 32 / 42      # raise as features land; the issue asks for 0.95
+MIN_SHARE = 38 / 42      # raise as features land; the issue asks for 0.95
 # program -> (what our interpreter says, the reason it is left out)
 LEFT_OUT = {
-    "comp.ngc": ("G42", "cutter radius compensation G41/G42 is not implemented yet"),
-    "comp-g1.ngc": ("G41", "cutter radius compensation G41/G42 is not implemented yet"),
-    "comp311.ngc": ("G41", "cutter radius compensation G41/G42 is not implemented yet"),
-    "comp311_2.ngc": ("G41", "cutter radius compensation G41/G42 is not implemented yet"),
-    "gmoccapy_2_tools_with_cutter_radius_compensation.ngc":
-        ("G41", "cutter radius compensation G41/G42 is not implemented yet"),
-    "mmount.ngc": ("G41", "cutter radius compensation G41/G42 is not implemented yet "
-                          "(and G33.1 rigid tapping is not simulated)"),
-    "useful-subroutines.ngc": ("G41", "cutter radius compensation G41/G42 is not implemented"),
-    "g76.ngc": ("G41", "a lathe threading program (G7, G76, G41 on a lathe)"),
+    "g76.ngc": ("G76", "a lathe threading program (G7 diameter mode, G76 threading)"),
+    "mmount.ngc": ("G33.1", "G33.1 rigid tapping is not simulated (with --lenient every other "
+                            "row matches, see test_gcode_conformance)"),
     "threading.ngc": ("G33", "spindle-synchronised threading (G33) is not simulated"),
     "systems.ngc": ("G5.1", "G5.1 quadratic splines are not implemented yet"),
 }

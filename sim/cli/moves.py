@@ -29,6 +29,9 @@ def add_arguments(parser):
     parser.add_argument("--max-blocks", type=int, default=10 ** 8, metavar="N",
                         help="stop with an error after N executed blocks (a program that "
                              "loops forever; default 100000000)")
+    parser.add_argument("--tools", metavar="TABLE",
+                        help="tool table (JSON or LinuxCNC .tbl): diameters for G41/G42 "
+                             "cutter radius compensation (default: every tool diameter 0)")
     parser.add_argument("--keep-going", action="store_true",
                         help="report every error in the file, not only the first")
     parser.add_argument("--summary", action="store_true",
@@ -43,10 +46,15 @@ def run(args) -> int:
                            path_lengths)
     from cam.fileio import atomic_path
 
+    tools = None
+    if args.tools:
+        from cam.tools import load_tool_table
+        tools = load_tool_table(args.tools)
     try:
         prog = parse_file(args.program, block_delete=args.block_delete, lenient=args.lenient,
                           keep_going=args.keep_going, units="inch" if args.inch else "mm",
-                          subroutines=args.subroutines, max_blocks=args.max_blocks)
+                          subroutines=args.subroutines, max_blocks=args.max_blocks,
+                          tools=tools)
     except GcodeError as exc:
         if len(exc.errors) > 1 and not getattr(args, "debug", False):
             for line in exc.lines():

@@ -42,6 +42,11 @@ def add_arguments(p) -> None:
                    help="machined surface mesh: ply with deviation colours (default), stl, none")
     p.add_argument("--no-images", action="store_true", help="skip deviation.png / scallop.png")
     p.add_argument("--no-render", action="store_true", help="skip the 3-D render (render.png)")
+    p.add_argument("--subroutines", action="append", default=[], metavar="DIR",
+                   help="directory searched for NAME.ngc subroutine files (repeatable; "
+                        "LinuxCNC's SUBROUTINE_PATH)")
+    p.add_argument("--max-blocks", type=int, default=10 ** 8, metavar="N",
+                   help="stop with an error after N executed blocks (default 100000000)")
 
 
 def check_arguments(args) -> None:
@@ -70,7 +75,9 @@ def simulate_options(args, quiet: bool = False) -> dict:
                 gouge_tolerance=getattr(args, "gouge_tol", 1e-3),
                 mesh=None if mesh == "none" else mesh,
                 images=not getattr(args, "no_images", False),
-                render=not getattr(args, "no_render", False))
+                render=not getattr(args, "no_render", False),
+                parse_opts=dict(subroutines=getattr(args, "subroutines", []),
+                                max_blocks=getattr(args, "max_blocks", 10 ** 8)))
 
 
 def run_pipeline(args, quiet: bool = False) -> dict:

@@ -63,7 +63,7 @@ class Program:
 
 def parse_string(text: str, filename: str = "<string>", *, block_delete: bool = False,
                  lenient: bool = False, keep_going: bool = False, units: str = "mm",
-                 subroutines=(), max_blocks: int = MAX_BLOCKS) -> Program:
+                 subroutines=(), max_blocks: int = MAX_BLOCKS, tools=None) -> Program:
     """Interpret G-code ``text``. ``units`` is the start-up unit ("mm" = G21, "inch" = G20).
 
     Raises :class:`GcodeError` (``FILE:LINE:COL: message``); with ``keep_going`` it reads on
@@ -72,10 +72,12 @@ def parse_string(text: str, filename: str = "<string>", *, block_delete: bool = 
     instead of errors. ``block_delete`` skips blocks starting with ``/``. ``subroutines``:
     directories searched, in order, for ``NAME.ngc`` when ``O<NAME> call`` names a
     subroutine the program does not define (LinuxCNC's SUBROUTINE_PATH). ``max_blocks``:
-    executed blocks after which a looping program stops with an error."""
+    executed blocks after which a looping program stops with an error. ``tools``: tool
+    number -> diameter in mm (or -> a cutter with ``diameter``) for G41/G42 cutter radius
+    compensation; without it every tool has diameter 0, as in the reference's default table."""
     interp = Interpreter(filename, block_delete=block_delete, lenient=lenient,
                          keep_going=keep_going, units=units, subroutines=subroutines,
-                         max_blocks=max_blocks)
+                         max_blocks=max_blocks, tool_diameters=tool_diameters(tools))
     moves = interp.run(text)
     return Program(moves=moves, warnings=interp.warnings, source=str(filename),
                    tools_used=list(interp.tools_used), dwell_s=interp.dwell,
@@ -85,7 +87,7 @@ def parse_string(text: str, filename: str = "<string>", *, block_delete: bool = 
 
 def parse_file(path, *, block_delete: bool = False, lenient: bool = False,
                keep_going: bool = False, units: str = "mm", subroutines=(),
-               max_blocks: int = MAX_BLOCKS) -> Program:
+               max_blocks: int = MAX_BLOCKS, tools=None) -> Program:
     """Interpret the G-code file at ``path`` (see :func:`parse_string`)."""
     try:
         data = Path(path).read_bytes()
@@ -94,7 +96,14 @@ def parse_file(path, *, block_delete: bool = False, lenient: bool = False,
     text = data.decode("utf-8", errors="replace")
     return parse_string(text, str(path), block_delete=block_delete, lenient=lenient,
                         keep_going=keep_going, units=units, subroutines=subroutines,
-                        max_blocks=max_blocks)
+                        max_blocks=max_blocks, tools=tools)
+
+
+def tool_diameters(tools):
+    """{tool number: diameter mm} from a mapping of numbers to diameters or cutters."""
+    if tools is None:
+        return None
+    return {int(k): float(getattr(v, "diameter", v)) for k, v in dict(tools).items()}
 
 
 def linearize(moves: np.ndarray, chord_tol: float = 1e-3):

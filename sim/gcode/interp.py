@@ -19,6 +19,7 @@ import re
 import numpy as np
 
 from cam.moves import CCW, CW, LINEAR, MOVE_DTYPE, RAPID  # noqa: F401
+from sim.gcode.cutcomp import CutterComp
 from sim.gcode.lexer import G_GROUP, M_GROUP, BlockError, GcodeError, Reader, clean_line, column_of
 from sim.gcode.oword import Flow
 from sim.gcode.params import SystemParams
@@ -37,9 +38,8 @@ UNSUPPORTED_G = {
     50: "cubic spline", 51: "quadratic spline", 52: "NURBS", 53: "NURBS",
     70: "lathe diameter mode",
     80: "lathe radius mode", 171: "UVW plane", 181: "UVW plane", 191: "UVW plane",
-    330: "spindle-synchronised motion", 331: "rigid tapping", 410: "cutter radius compensation",
-    411: "cutter radius compensation", 420: "cutter radius compensation",
-    421: "cutter radius compensation", 432: "tool length offset G43.2", 760: "threading cycle",
+    330: "spindle-synchronised motion", 331: "rigid tapping",
+    432: "tool length offset G43.2", 760: "threading cycle",
     840: "tapping cycle", 860: "boring cycle", 870: "back boring cycle", 880: "boring cycle",
     950: "feed per revolution",
 }
@@ -89,7 +89,8 @@ def _gname(code: int) -> str:
 
 class Interpreter:
     def __init__(self, filename="<string>", block_delete=False, lenient=False,
-                 keep_going=False, units="mm", subroutines=(), max_blocks=MAX_BLOCKS):
+                 keep_going=False, units="mm", subroutines=(), max_blocks=MAX_BLOCKS,
+                 tool_diameters=None):
         if units not in ("mm", "inch"):
             raise ValueError("units must be 'mm' or 'inch'")
         self.file = str(filename)
@@ -141,6 +142,10 @@ class Interpreter:
         self.ended = False
         self.percent_mode = False
         self.zero_feed_warned = False
+        # tool number -> diameter (mm) for G41/G42; None: every tool has diameter 0 (the
+        # reference's default table)
+        self.tool_diameters = None if tool_diameters is None else dict(tool_diameters)
+        self.comp = CutterComp(self)
 
     # ------------------------------------------------------------------ driving
     def run(self, text: str):
@@ -201,7 +206,8 @@ class Interpreter:
             if i >= len(lines):
                 self._eof(src)
                 return
-            if flow.skipping_o is None and i > 0 and not self.inverse_time:
+            if (flow.skipping_o is None and i > 0 and not self.inverse_time
+                    and not self.comp.side and not self.comp.arc_not_allowed):
                 k = i // CHUNK_LINES
                 base = k * CHUNK_LINES
                 fast, cx = src.scan(k)
@@ -321,7 +327,20 @@ class Interpreter:
             self.chunks.append(np.array(self.rows, dtype=MOVE_DTYPE))
             self.rows = []
 
-    def _emit(self, kind, end, center=None, turns=0, feed=0.0):
+    def emit_queued(self, kind, end, center, turns, feed, line):
+        """A move from the cutter-compensation queue (plane coordinates, program units) with
+        the line it came from; the current point is the compensation's business."""
+        a, b, n = PLANES[self.plane][:3]
+        e = [0.0, 0.0, 0.0]
+        e[a], e[b], e[n] = end
+        c = None
+        if center is not None:
+            c = [0.0, 0.0, 0.0]
+            c[a], c[b] = center
+            c[n] = (self.mpos[n] - self.origin[n]) / self.scale
+        self._emit(kind, e, c, turns, feed, line=line, set_cur=False)
+
+    def _emit(self, kind, end, center=None, turns=0, feed=0.0, line=None, set_cur=True):
         s = self.scale
         o = self.origin
         e = (end[0] * s + o[0], end[1] * s + o[1], end[2] * s + o[2])
@@ -332,9 +351,10 @@ class Interpreter:
             self.warnings.append(f"{self.file}:{self.lineno}: warning: feed move with zero feed "
                                  "rate (LinuxCNC's rs274 rejects this)")
         self.rows.append((kind, self.mpos, e, c, self.plane, turns, feed, self.tool,
-                          self.lineno, o, self.src))
+                          self.lineno if line is None else line, o, self.src))
         self.mpos = e
-        self.cur = [end[0], end[1], end[2]]
+        if set_cur:
+            self.cur = [end[0], end[1], end[2]]
 
     def _set_origin(self):
         """Recompute the active origin and keep the tool where it is (LinuxCNC does too)."""
@@ -565,6 +585,9 @@ class Interpreter:
         mt = mcodes.get(6)
         if mt:
             if mt[0] == 6:
+                if self.comp.side:
+                    raise BlockError("cannot change tools with cutter radius compensation on",
+                                     mt[1])
                 self.tool = self.selected
             else:   # M61 Qn
                 if "Q" not in words:
@@ -577,6 +600,9 @@ class Interpreter:
                 self.tool = -1                  # T0 is LinuxCNC's empty spindle
             if self.tool >= 0 and self.tool not in self.tools_used:
                 self.tools_used.append(self.tool)
+            resync = True
+        else:
+            resync = False
         # 7. spindle and M70..M73 (LinuxCNC's group 7), 8. coolant
         ms7 = mcodes.get(7)
         if ms7:
@@ -613,7 +639,15 @@ class Interpreter:
             self.dwell += words["P"][0]
         # 11. plane
         if 2 in groups:
-            self.plane = groups[2][0] // 10
+            code, pos = groups[2]
+            if self.comp.side:
+                if code // 10 != self.plane:
+                    raise BlockError("cannot change planes with cutter radius compensation on",
+                                     pos)
+                if code == 190:
+                    raise BlockError("cutter radius compensation allowed only in XY, XZ planes",
+                                     pos)
+            self.plane = code // 10
         # 12. units
         if 6 in groups:
             new = MM_PER_INCH if groups[6][0] == 200 else 1.0
@@ -621,9 +655,29 @@ class Interpreter:
                 k = self.scale / new
                 self.cur = [v * k for v in self.cur]
                 self.feed *= k      # (LinuxCNC keeps the canned-cycle R/Z numbers as they are)
+                self.comp.scale(k)
                 self.scale = new
-        # 13-14. cutter comp (G40 only) and tool length (no effect on the tip path)
+        # 13. cutter radius compensation (sim.gcode.cutcomp)
+        if 7 in groups:
+            code, pos = groups[7]
+            if code == 400:
+                self.comp.turn_off(pos)
+            else:
+                self.comp.turn_on(code, words, pos, self._tool_diameter)
+        # 14. tool length offset (no effect on the tip path)
+        if 8 in groups and self.comp.side:
+            raise BlockError("cannot change tool offset with cutter radius compensation on",
+                             groups[8][1])
         # 15. coordinate system
+        if 12 in groups and self.comp.side:
+            raise BlockError("cannot change coordinate systems with cutter radius "
+                             "compensation on", groups[12][1])
+        if 13 in groups and self.comp.side:
+            raise BlockError("cannot change control mode with cutter radius compensation on",
+                             groups[13][1])
+        if 10 in groups and self.comp.side:
+            raise BlockError("cannot change retract mode with cutter radius compensation on",
+                             groups[10][1])
         if 12 in groups:
             code = groups[12][0]
             self.cs = (code - 540) // 10 if code % 10 == 0 else 5 + code % 10
@@ -641,6 +695,17 @@ class Interpreter:
                           groups)
         # 19. group 0
         g53 = g0 == 530
+        if self.comp.side and g0 is not None:
+            why = {280: "cannot use G28 or G30 with cutter radius comp",
+                   300: "cannot use G28 or G30 with cutter radius comp",
+                   281: "cannot set reference point with cutter compensation in effect",
+                   301: "cannot set reference point with cutter compensation in effect",
+                   920: "cannot change axis offsets with cutter radius comp",
+                   921: "cannot change axis offsets with cutter radius comp",
+                   922: "cannot change axis offsets with cutter radius comp",
+                   923: "cannot change axis offsets with cutter radius comp"}.get(g0)
+            if why:
+                raise BlockError(why, groups[0][1])
         if g0 == 100:
             self._g10(words, groups[0][1])
         elif g0 in (280, 300):
@@ -672,6 +737,9 @@ class Interpreter:
                 self.cycle_il = None
             else:
                 if mot in CYCLES:
+                    if self.comp.side:
+                        raise BlockError("cannot use canned cycles with cutter compensation on",
+                                         groups[1][1] if 1 in groups else None)
                     self._cycle(mot, words, groups)
                 else:
                     self.cycle_il = None
@@ -679,8 +747,33 @@ class Interpreter:
                 self.motion = mot
         # 21. stops
         ms = mcodes.get(4)
+        if ms and self.comp.side:
+            if ms[0] in (2, 30):
+                self.comp.program_end(ms[1])
+            else:
+                cx, cy, _ = self.comp.current()
+                self.comp.move_endpoint_and_flush(cx, cy, ms[1])
+                self.comp.dequeue()
         if ms and ms[0] in (2, 30):
             self.ended = True
+        if resync:
+            self.cur = self._last_straight()
+
+    def _last_straight(self):
+        """Where LinuxCNC's interpreter believes the tool is after M6/M61: it re-reads the
+        position from the canon layer, which (in the reference's gcode module) is the end of
+        the last straight move (traverse, feed or probe), arcs not counted."""
+        s = self.scale
+        for row in reversed(self.rows):
+            if row[0] <= LINEAR:
+                e, o = row[2], row[9]
+                return [(e[k] - o[k]) / s for k in range(3)]
+        for chunk in reversed(self.chunks):
+            idx = np.flatnonzero(chunk["kind"] <= LINEAR)
+            if len(idx):
+                r = chunk[idx[-1]]
+                return [float(r["end"][k] - r["offset"][k]) / s for k in range(3)]
+        return [0.0, 0.0, 0.0]
 
     # ---- M70..M73 modal state
     def _context(self) -> dict:
@@ -730,11 +823,38 @@ class Interpreter:
                 raise BlockError(f"{letter} word with no G2 or G3 to use it", words[letter][1])
         if "R" in words and not (arc or cyc or g0 == 100):
             raise BlockError("R word with no G code that uses it", words["R"][1])
+        if "D" in words and groups.get(7, (400,))[0] == 400 and 14 not in groups:
+            raise BlockError("D word with no G41, G41.1, G42, G42.1 or G96 to use it",
+                             words["D"][1])
         if "L" in words and not (cyc or g0 == 100):
             raise BlockError("L word with no canned cycle or G10 to use it", words["L"][1])
 
+    def _base(self):
+        """The point unspecified axes keep: the programmed point for the axes of the
+        compensation plane once compensation has moved (LinuxCNC find_ends)."""
+        if self.comp.side and not self.comp.firstmove:
+            t = list(self.cur)
+            p = self.comp.program
+            t[0] = p[0]
+            if self.plane == 17:
+                t[1] = p[1]
+            else:
+                t[2] = p[2]
+            return t
+        return list(self.cur)
+
+    def _tool_diameter(self, tool, pos):
+        if self.tool_diameters is None:
+            return 0.0
+        if tool is None or tool == 0:
+            return self.tool_diameters.get(self.tool, 0.0) if self.tool > 0 else 0.0
+        if tool not in self.tool_diameters:
+            raise BlockError(f"requested tool {tool} not found in the tool table", pos)
+        return self.tool_diameters[tool]
+
     def _target(self, words, g53=False):
-        t = list(self.cur)
+        t = self._base()
+        base = list(t)
         s = self.scale
         if "@" in words or "^" in words:
             return self._polar_target(words, g53)
@@ -748,17 +868,17 @@ class Interpreter:
             elif self.absolute:
                 t[a] = v
             else:
-                t[a] = self.cur[a] + v
+                t[a] = base[a] + v
         return t
 
     def _polar_target(self, words, g53):
         """LinuxCNC's find_ends with ``@`` (radius) / ``^`` (angle, degrees) in G17."""
         if g53:
             raise BlockError("cannot use polar coordinates with G53", None)
-        t = list(self.cur)
+        t = self._base()
         if "Z" in words:
-            t[2] = words["Z"][0] if self.absolute else self.cur[2] + words["Z"][0]
-        px, py = self.cur[0], self.cur[1]
+            t[2] = words["Z"][0] if self.absolute else t[2] + words["Z"][0]
+        px, py = t[0], t[1]
         d2r = math.pi / 180.0
         if self.absolute:
             if "@" in words and "^" in words:
@@ -804,11 +924,31 @@ class Interpreter:
     def _motion(self, mot, words, g53, groups):
         pos = groups[1][1] if 1 in groups else None
         end = self._target(words, g53)
+        comp = self.comp
         if mot in PROBES:
+            if comp.side:
+                raise BlockError("cannot probe with cutter radius comp on", pos)
             self._probe(mot, end, pos)
+        elif comp.active:
+            if g53:
+                raise BlockError("cannot use G53 with cutter radius comp", groups[0][1])
+            if mot in (0, 10):
+                feed = 0.0
+                if mot == 10:
+                    feed = self._feed_mm(math.dist(comp.program, end), words, pos)
+                comp.straight(RAPID if mot == 0 else LINEAR, end, feed, self.lineno, pos)
+            else:
+                if comp.arc_not_allowed:
+                    raise BlockError("the move just after exiting cutter compensation mode "
+                                     "must be straight, not an arc", pos)
+                feed = self._feed_mm(0.0, words, pos, "make arc")
+                comp.arc(mot, words, end, feed, self.lineno, pos,
+                         lambda start, stop: self._arc_center(mot, start, stop, words, pos))
         elif mot == 0:
+            comp.arc_not_allowed = False
             self._emit(RAPID, end)
         elif mot == 10:
+            comp.arc_not_allowed = False
             length = math.dist(self.cur, end)
             self._emit(LINEAR, end, feed=self._feed_mm(length, words, pos))
         else:
@@ -829,6 +969,9 @@ class Interpreter:
         self.params[5070] = 0.0
 
     def _arc(self, mot, words, end, pos):
+        if self.comp.arc_not_allowed:
+            raise BlockError("the move just after exiting cutter compensation mode must be "
+                             "straight, not an arc", pos)
         a, b, n = PLANES[self.plane][:3]
         cur = self.cur
         center, p = self._arc_center(mot, cur, end, words, pos)
