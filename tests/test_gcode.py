@@ -319,7 +319,6 @@ def test_parameters_and_expressions():
 
 # --------------------------------------------------------------------------- unsupported
 @pytest.mark.parametrize("text,word,col", [
-    ("G0 X0 Y0\nG41 D1 G1 X1 F1", "G41", 1), ("G0 X0\nG1 F1 G42 X1", "G42", 7),
     ("G0 X1\nM98 P1000", "M98", 1),
     ("G0 X1\nG33.1 Z-1 K1", "G33.1", 1), ("G0 X1\nG0 A10", "A10", 4),
     ("G0 X1\nG5.2 X1", "G5.2", 1), ("G0 X1\nG84 X1 Z-1 R1", "G84", 1),

@@ -17,12 +17,19 @@ import pytest
 
 from sim.gcode import GcodeError, parse_file
 from test_gcode_conformance import (HAVE_REF, LCNC_HOME, collect_reference, compare, our_rows,
-                                    start_reference)
+                                    row_mismatch, start_reference)
 
 NCFILES = LCNC_HOME / "extract" / "usr" / "share" / "linuxcnc" / "ncfiles"
-MIN_SHARE = 38 / 42      # raise as features land; the issue asks for 0.95
+MIN_SHARE = 35 / 42      # raise as features land; the issue asks for 0.95
 # program -> (what our interpreter says, the reason it is left out)
+TOOL_CHANGE_AFTER_ARC = ("", "deliberate difference: after T4 M6 that follows an arc, the "
+                        "reference's preview module re-reads the position from the last "
+                        "straight move; dexelmill keeps the true one (test_gcode.py "
+                        "test_tool_change_after_arc_keeps_the_true_position)")
 LEFT_OUT = {
+    "comp-g1.ngc": TOOL_CHANGE_AFTER_ARC,
+    "comp311.ngc": TOOL_CHANGE_AFTER_ARC,
+    "comp311_2.ngc": TOOL_CHANGE_AFTER_ARC,
     "g76.ngc": ("G76", "a lathe threading program (G7 diameter mode, G76 threading)"),
     "mmount.ngc": ("G33.1", "G33.1 rigid tapping is not simulated (with --lenient every other "
                             "row matches, see test_gcode_conformance)"),
@@ -73,6 +80,20 @@ def test_ncfile_matches_linuxcnc(path, reference):
             parse_file(path)
         assert exc.value.line == ERROR_IN_SUB.get(path.name, ref_error[0]), \
             (str(exc.value), ref_error)
+        return
+    if LEFT_OUT.get(path.name) is TOOL_CHANGE_AFTER_ARC:
+        # the only rows that differ are the ones LinuxCNC's preview puts at the stale
+        # position (the end of the last straight move) where we keep the arc's end
+        ours = our_rows(parse_file(path).moves)
+        assert len(ours) == len(ref)
+        bad = [k for k in range(len(ref)) if row_mismatch(ours[k], ref[k])]
+        assert 1 <= len(bad) <= 2, bad
+        for k in bad:
+            last_arc = max(j for j in range(k) if ref[j][1] == "ARC")
+            last_line = max(j for j in range(k) if ref[j][1] != "ARC")
+            assert ours[k][2][:2] == pytest.approx(ref[last_arc][2][:2], abs=1e-6)
+            assert ref[k][2][:2] == pytest.approx(ref[last_line][2][:2], abs=1e-6)
+            assert ours[k][2][2] == pytest.approx(ref[k][2][2], abs=1e-6)
         return
     if path.name in LEFT_OUT:
         word, _ = LEFT_OUT[path.name]

@@ -600,9 +600,7 @@ class Interpreter:
                 self.tool = -1                  # T0 is LinuxCNC's empty spindle
             if self.tool >= 0 and self.tool not in self.tools_used:
                 self.tools_used.append(self.tool)
-            resync = True
-        else:
-            resync = False
+
         # 7. spindle and M70..M73 (LinuxCNC's group 7), 8. coolant
         ms7 = mcodes.get(7)
         if ms7:
@@ -756,24 +754,6 @@ class Interpreter:
                 self.comp.dequeue()
         if ms and ms[0] in (2, 30):
             self.ended = True
-        if resync:
-            self.cur = self._last_straight()
-
-    def _last_straight(self):
-        """Where LinuxCNC's interpreter believes the tool is after M6/M61: it re-reads the
-        position from the canon layer, which (in the reference's gcode module) is the end of
-        the last straight move (traverse, feed or probe), arcs not counted."""
-        s = self.scale
-        for row in reversed(self.rows):
-            if row[0] <= LINEAR:
-                e, o = row[2], row[9]
-                return [(e[k] - o[k]) / s for k in range(3)]
-        for chunk in reversed(self.chunks):
-            idx = np.flatnonzero(chunk["kind"] <= LINEAR)
-            if len(idx):
-                r = chunk[idx[-1]]
-                return [float(r["end"][k] - r["offset"][k]) / s for k in range(3)]
-        return [0.0, 0.0, 0.0]
 
     # ---- M70..M73 modal state
     def _context(self) -> dict:
