@@ -56,14 +56,14 @@ def test_options_inch_block_delete(tmp_path, capsys):
 
 
 def test_error_one_line_exit_2_no_output(tmp_path, capsys):
-    p = write(tmp_path, "G0 X1\nG0 X2 G41\nM2\n")
+    p = write(tmp_path, "G0 X1\nX2 G33.1 Z-1 K1\nM2\n")
     out = tmp_path / "m.csv"
     assert main(["moves", str(p), "--csv", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith(f"{p}:2:7: G41 (cutter radius compensation)")
+    assert len(err) == 1 and err[0].startswith(f"{p}:2:4: G33.1 (rigid tapping)")
     assert not out.exists()
     assert main(["moves", str(p), "--lenient", "--csv", str(out)]) == 0
-    assert "warning: G41" in capsys.readouterr().err and out.exists()
+    assert "warning: G33.1" in capsys.readouterr().err and out.exists()
 
 
 def test_keep_going_reports_every_error(tmp_path, capsys):
