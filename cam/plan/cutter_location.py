@@ -241,14 +241,18 @@ class DropCutter:
             keys = list(zip(x.tolist(), y.tolist()))
             miss = np.fromiter((k not in cache for k in keys), dtype=bool, count=N)
             im = np.nonzero(miss)[0]
+            rows = np.empty((N, 7))
+            ih = np.nonzero(~miss)[0]
+            if ih.size:        # the hits first: a full cache is cleared below
+                rows[ih] = np.array([cache[keys[i]] for i in ih.tolist()], dtype=float)
             if im.size:
                 res = self._drop(x[im], y[im], True, chunk)
                 if len(cache) + im.size > self.cache_size:
                     cache.clear()
-                for i, row in zip(im.tolist(), zip(*[np.asarray(a).tolist() for a in (
-                        res[0], res[1][:, 0], res[1][:, 1], res[1][:, 2], res[2], res[3], res[4])])):
-                    cache[keys[i]] = row
-            rows = np.array([cache[k] for k in keys], dtype=float).reshape(N, 7)
+                new = np.column_stack([res[0], res[1], res[2], res[3], res[4]])
+                rows[im] = new
+                for i, row in zip(im.tolist(), new.tolist()):
+                    cache[keys[i]] = tuple(row)
             z = rows[:, 0]
             cc = np.ascontiguousarray(rows[:, 1:4])
             patch = rows[:, 4].astype(np.int32)

@@ -76,6 +76,8 @@ __all__ = ["PlanPass", "ToolPath", "plan", "PlanError"]
 
 
 _DEBUG = False
+WALL_STEEP = 3.0      # a wall: design slope |n_xy| / n_z above this (as _wall_info's CL slope)
+WALL_FMIN = 0.5       # facing along the pass: |n_xy . d| / |n_xy| at least this (within 60 deg)
 
 
 class PlanError(InputError):
@@ -106,7 +108,8 @@ class ToolPath:
     forward_deviation: float        # worst deviation of a straight CL move from the true path
     forward_gouge_side: float       # worst deviation below the true path (tool too low)
     forward_excess_side: float      # worst deviation above
-    predicted_scallop: float        # worst scallop estimated by the side-step search
+    predicted_scallop: float        # worst scallop (mm): the side-step search's estimate off
+                                    # the steep walls along the pass, exact on them (wall_excess)
     min_radius_of_curvature: Optional[float]
     min_concave_radius: Optional[float]
     warnings: list
@@ -115,6 +118,8 @@ class ToolPath:
     spindle: float = 10000.0
     tool_number: int = 1
     design_analysis: Optional[dict] = None
+    wall_excess: Optional[float] = None   # exact worst thickness (mm, along the design normal)
+                                          # on steep walls along the pass, on the planned passes
 
     # --------------------------------------------------------------------- derived data
     def cl_polyline(self) -> np.ndarray:
@@ -264,7 +269,7 @@ def plan(design, cutter, tolerance: float, scallop: float, strategy: str = "zigz
         clearance=float(clearance), floor=boundary.min_floor, side_steps=np.asarray(side, float),
         cc_side_steps=np.asarray(ccside, float), forward_deviation=ctx.worst_dev,
         forward_gouge_side=ctx.worst_gouge, forward_excess_side=ctx.worst_excess,
-        predicted_scallop=float(worst_pred), min_radius_of_curvature=rmin,
+        predicted_scallop=float(worst_pred), wall_excess=ctx.wall_excess, min_radius_of_curvature=rmin,
         min_concave_radius=rcon, warnings=warnings, feed=float(feed),
         plunge_feed=float(plunge_feed if plunge_feed else feed / 3.0), spindle=float(spindle),
         tool_number=int(tool_number), design_analysis=ana)
@@ -473,6 +478,7 @@ class _Ctx:
         self.worst_dev = 0.0
         self.worst_gouge = 0.0
         self.worst_excess = 0.0
+        self.wall_excess = None      # exact worst excess on steep walls along the pass (mm)
 
     def H(self, d):
         return profile_height(d, self.R, self.r)
@@ -685,9 +691,26 @@ def _sections_from_drop(ctx, origin, d, c, qs, ps):
     return _Section(qs, res.z.reshape(sh), ccq.reshape(sh), res.touched.reshape(sh)), res
 
 
-def _scallop_between(ctx, origin, d, c, ps, secs, a_sec, cands, qmin, qmax, nx: int = 10):
-    """Worst normal excess, per candidate, between the contacts of ``a_sec`` (one pass) and of
-    each candidate pass, under the lower envelope of the silhouettes of ``secs`` + candidate."""
+def _along_wall(normal, d, steep: float = WALL_STEEP, fmin: float = WALL_FMIN):
+    """Whether design normals ``normal`` (..., 3) belong to a steep wall facing ALONG the pass
+    direction ``d``: slope |n_xy| / n_z above ``steep`` and the horizontal normal within
+    acos(``fmin``) of +-d.  There the cross-section model (vertical gap times n_z, candidate
+    heights linear between along-samples 0.5 mm apart) is meaningless (a 1.8 mm vertical gap on
+    a climb of several mm), so those points are measured exactly instead
+    (:func:`_exact_wall_excess`)."""
+    nh = np.hypot(normal[..., 0], normal[..., 1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        f = np.abs(normal[..., 0] * d[0] + normal[..., 1] * d[1]) / nh
+        return (nh > steep * np.abs(normal[..., 2])) & (f >= fmin)
+
+
+def _scallop_between(ctx, origin, d, c, ps, secs, a_sec, cands, qmin, qmax, nx: int = 10,
+                     walls: bool = False):
+    """Worst normal excess (mm), per candidate, between the contacts of ``a_sec`` (one pass) and
+    of each candidate pass, under the lower envelope of the silhouettes of ``secs`` + candidate,
+    vertical gap times n_z, at cross-section samples OFF the steep walls facing along the pass
+    (:func:`_along_wall`).  ``walls=True``: also the design points (K, 3) and unit normals
+    (K, 3) of the excluded wall samples of candidate 0, for the exact measure."""
     C = cands.q.size
     M = ps.size
     qa = a_sec.q[0]
@@ -728,9 +751,46 @@ def _scallop_between(ctx, origin, d, c, ps, secs, a_sec, cands, qmin, qmax, nx: 
         env = np.minimum(env, _swept(ctx, ps, s_, Pp, X))
     with np.errstate(invalid="ignore"):
         ex = (env - hq.z) * hq.normal[..., 2]
-    ok = hq.inside & np.isfinite(ex) & ((hi - lo) > 1e-9)[..., None]
-    ex = np.where(ok, ex, -np.inf)
-    return ex.reshape(C, -1).max(axis=1)
+    inside = hq.inside & ((hi - lo) > 1e-9)[..., None]
+    wall = inside & _along_wall(hq.normal, d)
+    ok = inside & np.isfinite(ex) & ~wall
+    ex = np.where(ok, ex, -np.inf).reshape(C, -1).max(axis=1)
+    if not walls:
+        return ex
+    w0 = wall[0]
+    pts = np.column_stack([(origin[0] + Pp * d[0] + X * c[0])[0][w0],
+                           (origin[1] + Pp * d[1] + X * c[1])[0][w0], hq.z[0][w0]])
+    return ex, pts, hq.normal[0][w0]
+
+
+def _pass_segments(passes):
+    """Tip segments (K, 2, 3) of emitted passes' CL polylines and of the straight links
+    between consecutive passes (as the G-code writer emits them)."""
+    segs = []
+    for i, p in enumerate(passes):
+        cl = np.asarray(p.cl, float)
+        if i > 0 and len(passes[i - 1].cl):
+            segs.append(np.stack([passes[i - 1].cl[-1:], cl[:1]], axis=1))
+        if len(cl) > 1:
+            segs.append(np.stack([cl[:-1], cl[1:]], axis=1))
+    return np.concatenate(segs) if segs else np.zeros((0, 2, 3))
+
+
+def _exact_wall_excess(ctx, passes, pts, nrm, links: bool = False):
+    """Exact thickness of material (mm) along the design normal ``nrm`` (K, 3, unit, tool side)
+    from design points ``pts`` (K, 3) to the swept envelope of the cutter along ``passes``
+    (their CL polylines and links; :class:`cam.swept.MachinedSurface`), per point.  Passes not
+    yet planned can only remove material, so with the passes known so far it bounds the final
+    thickness from above.  +inf where the ray does not leave the material within 0.5 mm."""
+    from cam.swept import MachinedSurface
+    if len(pts) == 0:
+        return np.zeros(0)
+    segs = (_pass_segments(passes) if links else
+            np.concatenate([_pass_segments([p]) for p in passes]))
+    top = float(ctx.design.bounds[1, 2]) + 1.0
+    ms = MachinedSurface(segs, np.arange(len(segs)), ctx.R, ctx.r, top, pad=0.5)
+    t = ms.thickness(pts, nrm, 1.0, t_hint=np.full(len(pts), 0.5 * ctx.h)).t
+    return np.where(np.isfinite(t), t, np.inf)
 
 
 def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
@@ -768,6 +828,7 @@ def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
     guess = _initial_side_step(ctx)
     qs_out = []              # cross positions of the emitted passes
     emitted = False
+    wall_pts, wall_nrm = [], []     # design points on steep walls along the pass (exact measure)
     while True:
         P, CL, CC, T = _adaptive_line(ctx, origin, d, c, q, p0, p1)[:4]
         e_fwd = ctx.last_excess
@@ -830,6 +891,8 @@ def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
             cap = min(cap, wcap)
             D, e_D, cand = _side_step_search(ctx, origin, d, c, ps, secs, cur, q, qmin, qmax,
                                              h_side, min(guess, cap), cap)
+        if emitted:
+            _wall_points(ctx, origin, d, c, ps, secs, cur, cand, qmin, qmax, wall_pts, wall_nrm)
         worst_pred = max(worst_pred, e_D + e_fwd)
         both = cur.touched[0] & cand.touched[0]
         if np.any(both) and emitted:
@@ -841,7 +904,31 @@ def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
         if k > 20000:
             raise PlanError("too many passes (scallop too small for this tool?)")
     side = list(np.diff(qs_out))             # spacing between consecutive emitted passes
+    if wall_pts:
+        # a posteriori on the whole plan (every pass and link): the exact wall excess
+        tw = _exact_wall_excess(ctx, passes, np.concatenate(wall_pts), np.concatenate(wall_nrm),
+                                links=True)
+        ctx.wall_excess = float(np.max(tw))
+        worst_pred = max(worst_pred, ctx.wall_excess)
+        if ctx.wall_excess > ctx.h:
+            P_ = np.concatenate(wall_pts)
+            i = int(np.argmax(tw))
+            ctx.warnings.append(f"scallop {ctx.h} mm exceeded on a steep wall along the pass: "
+                                f"{ctx.wall_excess:.4f} mm along the design normal at x="
+                                f"{P_[i, 0]:.3f} y={P_[i, 1]:.3f} z={P_[i, 2]:.3f} (exact, on the "
+                                f"planned passes)")
     return passes, side, (np.concatenate(ccside) if ccside else np.zeros(0)), worst_pred
+
+
+def _wall_points(ctx, origin, d, c, ps, secs, cur, cand, qmin, qmax, wall_pts, wall_nrm):
+    """Collect the design points and normals of the cross-section samples between the current
+    pass's contacts and the chosen next pass's that lie on steep walls facing along the pass
+    (:func:`_along_wall`; the search leaves those to :func:`_wall_cap`): they are measured
+    exactly against the finished plan (:func:`_exact_wall_excess`)."""
+    _, pts, nrm = _scallop_between(ctx, origin, d, c, ps, secs, cur, cand, qmin, qmax, walls=True)
+    if len(pts):
+        wall_pts.append(pts)
+        wall_nrm.append(nrm)
 
 
 def _wall_info(ctx, d, c, origin, P, CL, CC, T, q, steep: float = 3.0, fmin: float = 0.5):
@@ -964,8 +1051,9 @@ def _side_step_search(ctx, origin, d, c, ps, secs, cur, q, qmin, qmax, h_side, g
         D = max(0.25 * guess, 1e-3)
         sec, _ = _sections_from_drop(ctx, origin, d, c, q + D, ps)
         e = _scallop_between(ctx, origin, d, c, ps, secs, cur, sec, qmin, qmax)[0]
-        ctx.warnings.append(f"scallop {ctx.h} mm not reachable near cross position q={q:.3f} mm "
-                            f"(estimated {e:.4f} mm at the minimum step)")
+        if e > h_side:       # (the excess need not grow with the step: it may hold here)
+            ctx.warnings.append(f"scallop {ctx.h} mm not reachable near cross position q={q:.3f} mm "
+                                f"(estimated {e:.4f} mm at the minimum step)")
         best = (D, e, sec)
     return best
 
