@@ -705,12 +705,14 @@ def _along_wall(normal, d, steep: float = WALL_STEEP, fmin: float = WALL_FMIN):
 
 
 def _scallop_between(ctx, origin, d, c, ps, secs, a_sec, cands, qmin, qmax, nx: int = 10,
-                     walls: bool = False):
+                     walls: bool = False, off_walls: bool = False):
     """Worst normal excess (mm), per candidate, between the contacts of ``a_sec`` (one pass) and
     of each candidate pass, under the lower envelope of the silhouettes of ``secs`` + candidate,
-    vertical gap times n_z, at cross-section samples OFF the steep walls facing along the pass
-    (:func:`_along_wall`).  ``walls=True``: also the design points (K, 3) and unit normals
-    (K, 3) of the excluded wall samples of candidate 0, for the exact measure."""
+    vertical gap times n_z.  The side-step search takes every sample (its steps on steep walls
+    facing along the pass stay conservative); ``off_walls=True`` (or ``walls=True``) leaves out
+    the samples on those walls (:func:`_along_wall`), where this model is meaningless, for the
+    predicted scallop and the warnings; ``walls=True`` also returns the design points (K, 3)
+    and unit normals (K, 3) of those wall samples of candidate 0, for the exact measure."""
     C = cands.q.size
     M = ps.size
     qa = a_sec.q[0]
@@ -753,7 +755,7 @@ def _scallop_between(ctx, origin, d, c, ps, secs, a_sec, cands, qmin, qmax, nx: 
         ex = (env - hq.z) * hq.normal[..., 2]
     inside = hq.inside & ((hi - lo) > 1e-9)[..., None]
     wall = inside & _along_wall(hq.normal, d)
-    ok = inside & np.isfinite(ex) & ~wall
+    ok = inside & np.isfinite(ex) & ~(wall if (walls or off_walls) else False)
     ex = np.where(ok, ex, -np.inf).reshape(C, -1).max(axis=1)
     if not walls:
         return ex
@@ -892,7 +894,8 @@ def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
             D, e_D, cand = _side_step_search(ctx, origin, d, c, ps, secs, cur, q, qmin, qmax,
                                              h_side, min(guess, cap), cap)
         if emitted:
-            _wall_points(ctx, origin, d, c, ps, secs, cur, cand, qmin, qmax, wall_pts, wall_nrm)
+            e_D = _wall_points(ctx, origin, d, c, ps, secs, cur, cand, qmin, qmax, wall_pts,
+                               wall_nrm)
         worst_pred = max(worst_pred, e_D + e_fwd)
         both = cur.touched[0] & cand.touched[0]
         if np.any(both) and emitted:
@@ -923,12 +926,14 @@ def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
 def _wall_points(ctx, origin, d, c, ps, secs, cur, cand, qmin, qmax, wall_pts, wall_nrm):
     """Collect the design points and normals of the cross-section samples between the current
     pass's contacts and the chosen next pass's that lie on steep walls facing along the pass
-    (:func:`_along_wall`; the search leaves those to :func:`_wall_cap`): they are measured
-    exactly against the finished plan (:func:`_exact_wall_excess`)."""
-    _, pts, nrm = _scallop_between(ctx, origin, d, c, ps, secs, cur, cand, qmin, qmax, walls=True)
+    (:func:`_along_wall`): they are measured exactly against the finished plan
+    (:func:`_exact_wall_excess`).  Returns the cross-section estimate (mm) off those walls."""
+    e_off, pts, nrm = _scallop_between(ctx, origin, d, c, ps, secs, cur, cand, qmin, qmax,
+                                       walls=True)
     if len(pts):
         wall_pts.append(pts)
         wall_nrm.append(nrm)
+    return float(e_off[0])
 
 
 def _wall_info(ctx, d, c, origin, P, CL, CC, T, q, steep: float = 3.0, fmin: float = 0.5):
@@ -1050,11 +1055,14 @@ def _side_step_search(ctx, origin, d, c, ps, secs, cur, q, qmin, qmax, h_side, g
     if best is None:
         D = max(0.25 * guess, 1e-3)
         sec, _ = _sections_from_drop(ctx, origin, d, c, q + D, ps)
-        e = _scallop_between(ctx, origin, d, c, ps, secs, cur, sec, qmin, qmax)[0]
+        e_all = _scallop_between(ctx, origin, d, c, ps, secs, cur, sec, qmin, qmax)[0]
+        # the warning reads the samples off the steep walls along the pass only (those are
+        # measured exactly on the planned passes, :func:`_exact_wall_excess`)
+        e = _scallop_between(ctx, origin, d, c, ps, secs, cur, sec, qmin, qmax, off_walls=True)[0]
         if e > h_side:       # (the excess need not grow with the step: it may hold here)
             ctx.warnings.append(f"scallop {ctx.h} mm not reachable near cross position q={q:.3f} mm "
                                 f"(estimated {e:.4f} mm at the minimum step)")
-        best = (D, e, sec)
+        best = (D, e_all, sec)
     return best
 
 def _initial_side_step(ctx: _Ctx) -> float:
