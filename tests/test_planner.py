@@ -231,7 +231,7 @@ def test_isoparametric_links_obey_tolerance(monkeypatch):
     line they are held to delta like the passes (forward deviation and the gouge measured
     exactly on the edges).  Straight links (the former behaviour) cut 0.0144 mm into the convex
     cylinder at any delta (their depth depends on the side step only): the check sees that."""
-    import cam.plan.planner as planner
+    import cam.plan.isoparametric as iso
     delta, h = 0.005, 0.05
     r = closed_loop("convex", BallCutter(5), delta, h, 0, strategy="isoparametric")
     assert r["tp"].forward_deviation <= delta * (1 + 1e-9)
@@ -239,7 +239,7 @@ def test_isoparametric_links_obey_tolerance(monkeypatch):
     assert r["scallop"] <= SCALLOP_BOUND * h
     d = r["d"]
     hf = HeightField(d)
-    monkeypatch.setattr(planner, "_route_links", lambda ctx, passes: None)
+    monkeypatch.setattr(iso, "_route_links", lambda ctx, passes: None)
     tp = plan(d, BallCutter(5), delta, h, strategy="isoparametric", heightfield=hf)
     g = edge_gouge(d, parse_string(gcode_text(tp)[0]).moves, BallCutter(5), hf)
     assert g > 2 * delta

@@ -1,0 +1,207 @@
+"""The side step from a scallop height: the lower envelope of neighbouring passes in the
+cross-section, the excess it leaves on the design, and the search for the largest
+spacing that holds h.
+
+Part of :mod:`cam.plan.planner` (see its docstring for the method).
+"""
+from __future__ import annotations
+import numpy as np
+from cam.plan import scallop_formulas as sf
+from cam.plan.forward import _Ctx
+
+
+_DEBUG = False
+
+
+WALL_STEEP = 3.0      # a wall: design slope |n_xy| / n_z above this (as _wall_info's CL slope)
+
+
+WALL_FMIN = 0.5       # facing along the pass: |n_xy . d| / |n_xy| at least this (within 60 deg)
+
+
+def _along_wall(normal, d, steep: float = WALL_STEEP, fmin: float = WALL_FMIN):
+    """Whether design normals ``normal`` (..., 3) belong to a steep wall facing ALONG the pass
+    direction ``d``: slope |n_xy| / n_z above ``steep`` and the horizontal normal within
+    acos(``fmin``) of +-d.  There the cross-section model (vertical gap times n_z, candidate
+    heights linear between along-samples 0.5 mm apart) is meaningless (a 1.8 mm vertical gap on
+    a climb of several mm), so those points are measured exactly instead
+    (:func:`_exact_wall_excess`)."""
+    nh = np.hypot(normal[..., 0], normal[..., 1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        f = np.abs(normal[..., 0] * d[0] + normal[..., 1] * d[1]) / nh
+        return (nh > steep * np.abs(normal[..., 2])) & (f >= fmin)
+
+
+# ---------------------------------------------------------------------------- side step
+class _Section:
+    """CL heights of one or more passes (axis 0: candidates) at the along-samples, with the
+    cross coordinate of each contact point (NaN where the tool touches nothing)."""
+
+    def __init__(self, q, z, ccq, touched):
+        self.q = np.atleast_1d(np.asarray(q, float))
+        self.z = np.atleast_2d(z)
+        self.ccq = np.atleast_2d(ccq)
+        self.touched = np.atleast_2d(touched)
+
+    polyline = None          # (P, Z) of the programmed pass, when known
+
+    def take(self, i):
+        return _Section(self.q[i], self.z[i], self.ccq[i], self.touched[i])
+
+
+def _swept(ctx, ps, sec, Pp, X, nt: int = 33):
+    """Lower envelope of the tool moved along pass ``sec`` (per candidate row), at points
+    (Pp along, X across): min over the tool positions p' within reach of
+    z(p') + height(sqrt((p' - p)^2 + (x - q)^2)), with the exact ends of the reach included
+    (the flat end's rim).  z(p') from the programmed polyline where known, else by linear
+    interpolation of the dropped heights at the along-samples."""
+    C = sec.q.size
+    out = np.full(X.shape, np.inf)
+    tt = np.linspace(-1.0, 1.0, nt)
+    rows = range(X.shape[0])
+    for row in rows:
+        ci = row if C == X.shape[0] else 0
+        q = sec.q[ci]
+        xr = X[row] - q
+        pr = Pp[row]
+        reach = np.sqrt(np.maximum(ctx.R * ctx.R - xr * xr, 0.0))
+        inr = np.abs(xr) <= ctx.R
+        T = reach[..., None] * tt
+        PP = pr[..., None] + T
+        if sec.polyline is not None:
+            zz = np.interp(PP, sec.polyline[0], sec.polyline[1])
+        else:
+            zz = np.interp(PP, ps, sec.z[ci])
+        val = zz + ctx.H(np.sqrt(T * T + (xr * xr)[..., None]) * (1 - 1e-12))
+        e = np.min(val, axis=-1)
+        out[row] = np.where(inr, e, np.inf)
+    return out
+
+
+def _sections_from_drop(ctx, origin, d, c, qs, ps):
+    qs = np.atleast_1d(np.asarray(qs, float))
+    P = np.broadcast_to(ps[None, :], (qs.size, ps.size))
+    Q = np.broadcast_to(qs[:, None], P.shape)
+    res = ctx.cl_z((origin[0] + P * d[0] + Q * c[0]).reshape(-1),
+                   (origin[1] + P * d[1] + Q * c[1]).reshape(-1))
+    ccq = np.where(res.touched, (res.cc[:, 0] - origin[0]) * c[0] + (res.cc[:, 1] - origin[1]) * c[1],
+                   np.nan)
+    sh = P.shape
+    return _Section(qs, res.z.reshape(sh), ccq.reshape(sh), res.touched.reshape(sh)), res
+
+
+def _scallop_between(ctx, origin, d, c, ps, secs, a_sec, cands, qmin, qmax, nx: int = 10,
+                     walls: bool = False, off_walls: bool = False):
+    """Worst normal excess (mm), per candidate, between the contacts of ``a_sec`` (one pass) and
+    of each candidate pass, under the lower envelope of the silhouettes of ``secs`` + candidate,
+    vertical gap times n_z.  The side-step search takes every sample (its steps on steep walls
+    facing along the pass stay conservative); ``off_walls=True`` (or ``walls=True``) leaves out
+    the samples on those walls (:func:`_along_wall`), where this model is meaningless, for the
+    predicted scallop and the warnings; ``walls=True`` also returns the design points (K, 3)
+    and unit normals (K, 3) of those wall samples of candidate 0, for the exact measure."""
+    C = cands.q.size
+    M = ps.size
+    qa = a_sec.q[0]
+    qb = cands.q[:, None] * np.ones((1, M))
+    lo = np.where(np.isfinite(a_sec.ccq[0]), a_sec.ccq[0], qa)[None, :] * np.ones((C, 1))
+    hi = np.where(np.isfinite(cands.ccq), cands.ccq, qb)
+    lo, hi = np.minimum(lo, hi), np.maximum(lo, hi)
+    lo = np.maximum(lo, qmin)
+    hi = np.minimum(hi, qmax)
+    # the ends of the cross range too: on the footprint's edge next to a pass that does not
+    # reach the design, the excess is largest right at the edge
+    t = np.concatenate([[0.0], (np.arange(nx) + 0.5) / nx, [1.0]])
+    X = lo[..., None] + (hi - lo)[..., None] * t
+    # cusp: where the two silhouettes meet.  Their difference is monotone wherever both are
+    # defined (|x - qa|, |x - qb| <= R), so bisect on x over that range within the contacts: on
+    # a slope across the feed the cusp lies beyond the uphill pass's axis (outside [qa, qb])
+    za = a_sec.z[0][None, :]
+    zb = cands.z
+    xl = np.maximum(lo, qb - ctx.R)
+    xr = np.maximum(np.minimum(hi, qa + ctx.R), xl)
+    for _ in range(40):
+        xm = 0.5 * (xl + xr)
+        f = (za + ctx.H(np.abs(xm - qa))) - (zb + ctx.H(np.abs(qb - xm)))
+        f = np.where(np.isnan(f), 1.0, f)
+        left = f < 0
+        xl = np.where(left, xm, xl)
+        xr = np.where(left, xr, xm)
+    X = np.concatenate([X, (0.5 * (xl + xr))[..., None]], axis=-1)
+    X = np.clip(X, lo[..., None], hi[..., None])
+    Pp = np.broadcast_to(ps[None, :, None], X.shape)
+    hq = ctx.hf.query(origin[0] + Pp * d[0] + X * c[0], origin[1] + Pp * d[1] + X * c[1])
+    env = _swept(ctx, ps, cands, Pp, X)
+    # a candidate whose tool touches the design nowhere (it grazes the boundary at distance R)
+    # cuts nothing: its rim meets the edge line only in the limit, so it is no part of the
+    # envelope (it would hide the excess the other pass leaves right at the edge)
+    env = np.where(np.any(cands.touched, axis=1)[:, None, None], env, np.inf)
+    for s_ in secs:
+        env = np.minimum(env, _swept(ctx, ps, s_, Pp, X))
+    with np.errstate(invalid="ignore"):
+        ex = (env - hq.z) * hq.normal[..., 2]
+    inside = hq.inside & ((hi - lo) > 1e-9)[..., None]
+    wall = inside & _along_wall(hq.normal, d)
+    ok = inside & np.isfinite(ex) & ~(wall if (walls or off_walls) else False)
+    ex = np.where(ok, ex, -np.inf).reshape(C, -1).max(axis=1)
+    if not walls:
+        return ex
+    w0 = wall[0]
+    pts = np.column_stack([(origin[0] + Pp * d[0] + X * c[0])[0][w0],
+                           (origin[1] + Pp * d[1] + X * c[1])[0][w0], hq.z[0][w0]])
+    return ex, pts, hq.normal[0][w0]
+
+
+def _side_step_search(ctx, origin, d, c, ps, secs, cur, q, qmin, qmax, h_side, guess, cap,
+                      ncand: int = 6, rounds: int = 4):
+    """Largest spacing D <= cap whose scallop stays <= h_side (candidates in batches)."""
+    lo_D = 0.0
+    cands = np.unique(np.clip(guess * 1.25 ** np.arange(-3, ncand - 3), 1e-3, cap))
+    best = None
+    for rnd in range(rounds):
+        sec, _ = _sections_from_drop(ctx, origin, d, c, q + cands, ps)
+        ex = _scallop_between(ctx, origin, d, c, ps, secs, cur, sec, qmin, qmax)
+        ok = ex <= h_side
+        if _DEBUG:
+            print("   cands", np.round(cands, 4), "ex", np.round(ex, 4), "h_side", h_side)
+        # the largest candidate below the first failure
+        fail = np.nonzero(~ok)[0]
+        nok = fail[0] if fail.size else cands.size
+        if nok > 0:
+            best = (cands[nok - 1], ex[nok - 1], sec.take(nok - 1))
+            lo_D = cands[nok - 1]
+        if nok == cands.size:
+            if cands[-1] >= cap - 1e-12:
+                break
+            hi_D = min(cands[-1] * 2.0, cap)
+            cands = np.linspace(cands[-1], hi_D, ncand + 1)[1:]
+            continue
+        hi_D = cands[nok]
+        if nok == 0 and lo_D == 0.0:
+            if hi_D <= 1e-3 + 1e-12:
+                break
+            cands = np.unique(np.clip(hi_D * 0.5 ** np.arange(ncand, 0, -1), 1e-3, cap))
+            continue
+        if hi_D - lo_D < 1e-3 * hi_D:
+            break
+        cands = np.linspace(lo_D, hi_D, ncand + 2)[1:-1]
+    if best is None:
+        D = max(0.25 * guess, 1e-3)
+        sec, _ = _sections_from_drop(ctx, origin, d, c, q + D, ps)
+        e_all = _scallop_between(ctx, origin, d, c, ps, secs, cur, sec, qmin, qmax)[0]
+        # the warning reads the samples off the steep walls along the pass only (those are
+        # measured exactly on the planned passes, :func:`_exact_wall_excess`)
+        e = _scallop_between(ctx, origin, d, c, ps, secs, cur, sec, qmin, qmax, off_walls=True)[0]
+        if e > h_side:       # (the excess need not grow with the step: it may hold here)
+            ctx.warnings.append(f"scallop {ctx.h} mm not reachable near cross position q={q:.3f} mm "
+                                f"(estimated {e:.4f} mm at the minimum step)")
+        best = (D, e_all, sec)
+    return best
+
+
+def _initial_side_step(ctx: _Ctx) -> float:
+    R, r, h = ctx.R, ctx.r, ctx.h
+    if ctx.kind == "ball":
+        return float(sf.side_step_flat(R, h))
+    if ctx.kind == "flat":
+        return 2.0 * R * 0.5
+    return float(2 * (R - r) * 0.5 + sf.side_step_flat(r, h))
