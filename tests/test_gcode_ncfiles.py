@@ -20,7 +20,7 @@ from test_gcode_conformance import (HAVE_REF, LCNC_HOME, collect_reference, comp
                                     row_mismatch, start_reference)
 
 NCFILES = LCNC_HOME / "extract" / "usr" / "share" / "linuxcnc" / "ncfiles"
-MIN_SHARE = 35 / 42      # raise as features land; the issue asks for 0.95
+MIN_SHARE = 36 / 42      # raise as features land; the issue asks for 0.95
 # program -> (what our interpreter says, the reason it is left out)
 TOOL_CHANGE_AFTER_ARC = ("", "deliberate difference: after T4 M6 that follows an arc, the "
                         "reference's preview module re-reads the position from the last "
@@ -34,7 +34,6 @@ LEFT_OUT = {
     "mmount.ngc": ("G33.1", "G33.1 rigid tapping is not simulated (with --lenient every other "
                             "row matches, see test_gcode_conformance)"),
     "threading.ngc": ("G33", "spindle-synchronised threading (G33) is not simulated"),
-    "systems.ngc": ("G5.1", "G5.1 quadratic splines are not implemented yet"),
 }
 # LinuxCNC rejects these for an error inside a called subroutine: lcnc_moves.sh reports the
 # line of its last canonical call, not the failing line; we name the failing line itself

@@ -24,6 +24,7 @@ from sim.gcode.lexer import G_GROUP, M_GROUP, BlockError, GcodeError, Reader, cl
 from sim.gcode.oword import Flow
 from sim.gcode.params import SystemParams
 from sim.gcode.scan import scan
+from sim.gcode.splines import nurbs_points
 
 
 MM_PER_INCH = 25.4
@@ -35,7 +36,6 @@ TINY = 1e-12
 G83_RAPID_DELTA_INCH = 0.010
 
 UNSUPPORTED_G = {
-    50: "cubic spline", 51: "quadratic spline", 52: "NURBS", 53: "NURBS",
     70: "lathe diameter mode",
     80: "lathe radius mode", 171: "UVW plane", 181: "UVW plane", 191: "UVW plane",
     330: "spindle-synchronised motion", 331: "rigid tapping",
@@ -46,7 +46,8 @@ UNSUPPORTED_G = {
 CYCLES = {730, 810, 820, 830, 850, 890}
 PROBES = {382, 383, 384, 385}
 AXIS_USERS = {100, 280, 300, 920, 431}       # non-motion codes that take the axis words
-MOTION_SIMULATED = {0, 10, 20, 30, 800} | CYCLES
+SPLINES = {50, 51, 52}
+MOTION_SIMULATED = {0, 10, 20, 30, 800} | CYCLES | SPLINES
 UNSUPPORTED_M = {98: "subroutine call (Fanuc)", 99: "subroutine return (Fanuc)",
                  19: "spindle orientation"}
 
@@ -130,6 +131,9 @@ class Interpreter:
         self.retract_r = True                # G99 (R plane) is LinuxCNC's start-up mode
         self.cycle_r = self.cycle_cc = self.cycle_p = self.cycle_q = None
         self.cycle_il = None
+        self.spline_ij = (0.0, 0.0)          # G5 without I/J: the last G5's -P/-Q
+        self.nurbs = []                      # G5.2 control points (x, y, weight)
+        self.nurbs_order = 3
         self.dwell = 0.0
         self.params = {}
         self.named = {}
@@ -537,6 +541,9 @@ class Interpreter:
             mcodes.setdefault(grp, (code, pos))
         g0 = groups.get(0, (None, None))[0]
         gmot = groups.get(1, (None, None))[0]
+        if g0 == 53 and gmot not in (None, 52):
+            raise BlockError("between G5.2 and G5.3 codes, only additional G5.2 codes are "
+                             "allowed", groups[0][1])
         axis_words = any(a in words for a in AXES)
         if "@" in words or "^" in words:
             w = words.get("@") or words.get("^")
@@ -693,6 +700,7 @@ class Interpreter:
                           groups)
         # 19. group 0
         g53 = g0 == 530
+        modal = self.motion         # the block's motion as read (G5.3 below ends G5.2)
         if self.comp.side and g0 is not None:
             why = {280: "cannot use G28 or G30 with cutter radius comp",
                    300: "cannot use G28 or G30 with cutter radius comp",
@@ -715,10 +723,12 @@ class Interpreter:
                 self.params[base + a] = self.mpos[a] / self.scale
         elif g0 in (920, 921, 922, 923):
             self._g92(g0, words, groups[0][1])
+        elif g0 == 53:
+            self._nurbs_end(groups[0][1])
         # 20. motion
         mot = gmot
         if mot is None and axis_words and g0 not in AXIS_USERS:
-            mot = self.motion
+            mot = modal
             if mot is None:
                 raise BlockError("cannot use axis values without a G code that uses them "
                                  "(G80 is active)", words[next(a for a in AXES + "@^" if a in words)][1])
@@ -734,7 +744,18 @@ class Interpreter:
                 self.motion = None
                 self.cycle_il = None
             else:
-                if mot in CYCLES:
+                if mot in SPLINES:
+                    self.cycle_il = None
+                    if mot == 52:
+                        if self.comp.side:
+                            self._unsupported(_gname(mot), "NURBS with cutter compensation",
+                                              groups[1][1] if 1 in groups else None)
+                        else:
+                            self._nurbs_point(words, groups[1][1] if 1 in groups else None)
+                    else:
+                        self._spline(mot, words, groups[1][1] if 1 in groups else None)
+                        mot = self.motion       # LinuxCNC: G5/G5.1 leave the motion mode be
+                elif mot in CYCLES:
                     if self.comp.side:
                         raise BlockError("cannot use canned cycles with cutter compensation on",
                                          groups[1][1] if 1 in groups else None)
@@ -799,14 +820,14 @@ class Interpreter:
         arc = mot in (20, 30)
         cyc = mot in CYCLES
         for letter in "IJK":
-            if letter in words and not arc:
+            if letter in words and not arc and not (letter != "K" and mot in (50, 51)):
                 raise BlockError(f"{letter} word with no G2 or G3 to use it", words[letter][1])
         if "R" in words and not (arc or cyc or g0 == 100):
             raise BlockError("R word with no G code that uses it", words["R"][1])
         if "D" in words and groups.get(7, (400,))[0] == 400 and 14 not in groups:
             raise BlockError("D word with no G41, G41.1, G42, G42.1 or G96 to use it",
                              words["D"][1])
-        if "L" in words and not (cyc or g0 == 100):
+        if "L" in words and not (cyc or g0 == 100 or mot == 52):
             raise BlockError("L word with no canned cycle or G10 to use it", words["L"][1])
 
     def _base(self):
@@ -1158,6 +1179,99 @@ class Interpreter:
             self.cycle_p = p
         if q is not None:
             self.cycle_q = q
+
+    # ---- splines (sim.gcode.splines): LinuxCNC's convert_spline / convert_nurbs
+    def _spline_feed(self, words, pos, what):
+        """The feed rate of a spline's straight pieces (mm/min): the modal rate, or under
+        G93 the rate canon last got (LinuxCNC sets none for a spline: the last inverse-time
+        move's)."""
+        if self.inverse_time:
+            if what == "make arc" and "F" not in words:
+                raise BlockError("F word missing with inverse time arc move", pos)
+            for rows in [self.rows] + self.chunks[::-1]:
+                for r in reversed(rows):
+                    if r[0] != RAPID:
+                        return float(r[6])
+            return 0.0
+        if self.feed == 0.0 and not self.feed_unset:
+            raise BlockError("cannot make a NURBS with 0 feedrate" if what == "NURBS"
+                             else "cannot make arc with zero feed rate", pos)
+        return self.feed * self.scale
+
+    def _emit_nurbs(self, pts, k, feed):
+        z = self.cur[2]
+        for x, y in nurbs_points(pts, k):
+            self._emit(LINEAR, [x, y, z], feed=feed)
+
+    def _spline(self, mot, words, pos):
+        """G5 / G5.1: one cubic / quadratic NURBS from the current point (XY plane only)."""
+        if self.comp.side:
+            raise BlockError("cannot convert spline with cutter radius compensation", pos)
+        feed = self._spline_feed(words, pos, "make arc")
+        if self.plane != 17:
+            raise BlockError("splines must be in the XY plane", pos)
+        if "Z" in words:
+            raise BlockError("splines may not have motion in Z, A, B, or C", words["Z"][1])
+        x0, y0 = self.cur[0], self.cur[1]
+        has_i, has_j = "I" in words, "J" in words
+        if mot == 51:
+            if not (has_i and has_j):
+                raise BlockError("must specify both I and J with G5.1", pos)
+            end = self._target(words)
+            pts = [(x0, y0, 1.0), (x0 + words["I"][0], y0 + words["J"][0], 1.0),
+                   (end[0], end[1], 1.0)]
+            self._emit_nurbs(pts, 3, feed)
+            return
+        if has_i and has_j:
+            i, j = words["I"][0], words["J"][0]
+        elif has_i or has_j:
+            raise BlockError("must specify both I and J, or neither", pos)
+        else:
+            i, j = self.spline_ij
+        end = self._target(words)
+        if "P" not in words or "Q" not in words:
+            raise BlockError("must specify both P and Q with G5", pos)
+        p, q = words["P"][0], words["Q"][0]
+        pts = [(x0, y0, 1.0), (x0 + i, y0 + j, 1.0), (end[0] + p, end[1] + q, 1.0),
+               (end[0], end[1], 1.0)]
+        self._emit_nurbs(pts, 4, feed)
+        self.spline_ij = (-p, -q)
+
+    def _nurbs_point(self, words, pos):
+        """G5.2: one more control point (X Y, weight P, order L); nothing moves until G5.3.
+        Incremental X/Y count from the point before the G5.2 blocks, as LinuxCNC's do."""
+        has_x, has_y = "X" in words, "Y" in words
+        if has_x != has_y:
+            raise BlockError("you must specify both X and Y coordinates for control points",
+                             pos)
+        p = words["P"][0] if "P" in words else -1.0
+        if not has_x and p > 0 and self.nurbs:
+            raise BlockError("can specify P without X and Y only for the first control point",
+                             pos)
+        if p <= 0 and self.nurbs:
+            raise BlockError("must specify positive weight P for every control point", pos)
+        self._spline_feed(words, pos, "NURBS")
+        if self.motion != 52:
+            self.nurbs = []
+        if not self.nurbs:
+            self.nurbs.append((self.cur[0], self.cur[1], p if not has_x and p > 0 else 1.0))
+            self.nurbs_order = 3
+        if "L" in words and words["L"][0] > 3:
+            self.nurbs_order = int(words["L"][0])
+        if has_x:
+            end = self._target(words)
+            self.nurbs.append((end[0], end[1], p))
+
+    def _nurbs_end(self, pos):
+        """G5.3: feed the collected NURBS."""
+        if self.motion != 52:
+            raise BlockError("cannot use G5.3 without G5.2 first", pos)
+        if len(self.nurbs) < self.nurbs_order:
+            raise BlockError("you must specify a number of control points at least equal to "
+                             f"the order L = {self.nurbs_order}", pos)
+        self._emit_nurbs(self.nurbs, self.nurbs_order, self._spline_feed({}, pos, ""))
+        self.nurbs = []
+        self.motion = None
 
     # ---- group 0
     def _home(self, code, words):
