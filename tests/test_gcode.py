@@ -319,7 +319,7 @@ def test_parameters_and_expressions():
 
 # --------------------------------------------------------------------------- unsupported
 @pytest.mark.parametrize("text,word,col", [
-    ("G0 X1\nM98 P1000", "M98", 1),
+    ("G0 X1\nM19", "M19", 1),
     ("G0 X1\nG33.1 Z-1 K1", "G33.1", 1), ("G0 X1\nG0 A10", "A10", 4),
     ("G0 X1\nG86 X1 Z-1 R1", "G86", 1), ("G0 X1\nG84 X1 Z-1 R1", "G84", 1),
 ])

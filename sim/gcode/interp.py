@@ -48,8 +48,7 @@ PROBES = {382, 383, 384, 385}
 AXIS_USERS = {100, 280, 300, 920, 431}       # non-motion codes that take the axis words
 SPLINES = {50, 51, 52}
 MOTION_SIMULATED = {0, 10, 20, 30, 800} | CYCLES | SPLINES
-UNSUPPORTED_M = {98: "subroutine call (Fanuc)", 99: "subroutine return (Fanuc)",
-                 19: "spindle orientation"}
+UNSUPPORTED_M = {19: "spindle orientation"}
 
 # plane -> (first axis, second axis, normal axis), offset letters (LinuxCNC's arc order)
 PLANES = {17: (0, 1, 2, "I", "J", "K"), 18: (2, 0, 1, "K", "I", "J"), 19: (1, 2, 0, "J", "K", "I")}
@@ -501,6 +500,9 @@ class Interpreter:
             else:
                 self.params[key] = value
         words = b.words
+        for code, pos in b.m:
+            if code in (98, 99) and self._fanuc(b, code, pos):
+                return
         for letter in "ABCUVW":
             if letter in words:
                 self._unsupported(f"{letter}{words[letter][0]:g}", "rotary/extra axis",
@@ -767,14 +769,48 @@ class Interpreter:
         # 21. stops
         ms = mcodes.get(4)
         if ms and self.comp.side:
-            if ms[0] in (2, 30):
+            if ms[0] in (2, 30, 99):
                 self.comp.program_end(ms[1])
             else:
                 cx, cy, _ = self.comp.current()
                 self.comp.move_endpoint_and_flush(cx, cy, ms[1])
                 self.comp.dequeue()
-        if ms and ms[0] in (2, 30):
+        if ms and ms[0] in (2, 30, 99):
             self.ended = True
+
+    # ---- M98 / M99 (Fanuc-style subprograms, sim.gcode.oword)
+    def _fanuc(self, b, code, pos):
+        """M98/M99 as LinuxCNC 2.9 reads them: an O-word-like line only when the M word
+        comes first (after / and N); M99 in the main program ends it like M2. True when
+        the line was a call or a return (nothing else on it runs)."""
+        text = b.text
+        start = 1 if text.startswith("/") else 0
+        if text.startswith("N", start):
+            start = _N_WORD.match(text, start).end()
+        first = pos == start
+        if code == 98:
+            if not first:
+                raise BlockError("unknown M code used: M98 (M98 must start its line)", pos)
+            if "P" not in b.words:
+                raise BlockError("found 'M98' code with no P-word", pos)
+            pv = b.words["P"][0]
+            n = math.floor(pv)
+            if pv - n > 0.9999:
+                n = math.ceil(pv)
+            elif pv - n > 0.0001:
+                raise BlockError("non-integer value for integer", b.words["P"][1])
+            loops = None
+            if "L" in b.words:
+                loops = int(math.floor(b.words["L"][0] + 0.5))
+            self.flow.m98(self, int(n), loops, self.lineno)
+            return True
+        if self.flow.level == 0:
+            return False                        # M99 in the main program: M2 (below)
+        if not first:
+            raise BlockError("M99 returns from a subprogram only at the start of its line",
+                             pos)
+        self.flow.m99(self)
+        return True
 
     # ---- M70..M73 modal state
     def _context(self) -> dict:

@@ -66,6 +66,8 @@ class Frame:
     context: dict | None = None
     context_valid: bool = False
     restore_on_return: bool = False
+    call_type: str = ""          # "" (main program), "CALL" (O... call) or "M98"
+    m98_loop: int = -1           # remaining M98 L repeats of the call made from this frame
 
 
 class Flow:
@@ -186,6 +188,11 @@ class Flow:
         if kind is None:
             return
         if kind in ("SUB", ""):
+            ct = self.frames[-1].call_type
+            if kind == "" and ct not in ("", "M98"):
+                raise BlockError("Fanuc 'O....' subroutine must be called with 'M98'", 0)
+            if kind == "SUB" and ct not in ("", "CALL"):
+                raise BlockError("'O.... sub' subroutine must be called with 'O.... call'", 0)
             if self.skipping_o is not None:
                 self._save(name, kind, src, index, lineno, interp)
                 self.skipping_o = None
@@ -203,6 +210,8 @@ class Flow:
             if self.level == 0 and self.sub_name is None:
                 raise BlockError(f"not in a subroutine definition: 'O{ol.label} "
                                  f"{kind.lower()}'", 0)
+            if self.frames[-1].call_type == "M98":
+                raise BlockError("Fanuc 'O....' subroutine definition must end with 'M99'", 0)
             self._return(interp, ol)
             return
         if kind == "CALL":
@@ -215,7 +224,7 @@ class Flow:
             for k in range(SUB_PARAMS):
                 params[k + 1] = ol.args[k] if k < len(ol.args) else 0.0
             caller.ret_src, caller.ret_index, caller.ret_line = interp.position()
-            self.frames.append(Frame(sub_name=name))
+            self.frames.append(Frame(sub_name=name, call_type="CALL"))
             self._back_to(interp, ol, lineno)
             return
         if kind == "DO":
@@ -324,6 +333,44 @@ class Flow:
                 self._back_to(interp, ol, lineno)
             return
         self._back_to(interp, ol, lineno)
+
+    # ------------------------------------------------------------------ M98 / M99
+    def m98(self, interp, number: int, loops: int | None, lineno: int):
+        """Fanuc-style ``M98 P<number> [L<loops>]`` (LinuxCNC 2.9's CT_NGC_M98_SUB): a call
+        to the bare ``O<number>`` program that ends with M99. #1..#30 are the caller's (not
+        saved, not replaced); with L the call repeats by returning to the M98 line."""
+        if self.level + 1 >= SUB_LEVELS:
+            raise BlockError(f"too many subroutine levels (LinuxCNC allows {SUB_LEVELS - 1} "
+                             "nested calls)", 0)
+        caller = self.frames[-1]
+        caller.ret_src, caller.ret_index, caller.ret_line = interp.position()
+        if loops is not None:
+            if caller.m98_loop == -1:
+                caller.m98_loop = loops
+            caller.m98_loop -= 1
+            if caller.m98_loop > 0:
+                caller.ret_index -= 1            # come back to this M98 line
+            else:
+                caller.m98_loop = -1
+            if loops == 0:
+                return                           # M98 L0: no call
+        name = str(number)
+        self.frames.append(Frame(sub_name=name, call_type="M98"))
+        self._back_to(interp, OLine("CALL", name, name), lineno)
+
+    def m99(self, interp):
+        """``M99`` at the start of a line inside a subprogram: return from it."""
+        if self.frames[-1].call_type != "M98":
+            raise BlockError("'O.... endsub' or 'O.... return' must follow 'O.... sub' "
+                             "subroutine definition", 0)
+        self.return_value = 0.0
+        self.value_returned = 0
+        leaving = self.frames.pop()
+        caller = self.frames[-1]
+        interp.jump(caller.ret_src, caller.ret_index)
+        if leaving.restore_on_return and leaving.context_valid:
+            interp.restore_context(leaving.context)
+        self.sub_name = caller.sub_name
 
     # ------------------------------------------------------------------ helpers
     def _save(self, name, kind, src, index, lineno, interp):
