@@ -220,11 +220,13 @@ def test_inverse_time_feed():
 
 
 def test_spindle_tools_and_length_offsets():
-    prog = P("S1000 M3\nT5 M6 G43 H5\nG0 X1\nT7\nG0 X2\nM6 G43.1 Z0.5\nG0 X3 M4\nG49 M5\n"
+    prog = P("S1000 M3\nT5 M6 G43 H5\nG0 X1\nT7\nG0 X2\nM6\nG43.1 Z0.5\nG0 X3 M4\nG49 M5\n"
              "T0 M6\nG0 X4\nM61 Q9\nG0 X5")
     assert list(prog.moves["tool"]) == [5, 5, 7, -1, 9]
     assert prog.tools_used == [5, 7, 9]           # T0 = empty spindle (-1), not a tool
-    assert ends(prog)[2] == (3, 0, 0)            # G43: the programmed point stays the tip
+    # G43.1 Z0.5: the controlled point moves 0.5 down the tool, the current Z reads -0.5
+    assert ends(prog)[2] == (3, 0, -0.5)
+    assert ends(prog)[3] == (4, 0, 0)            # G49: back
 
 
 def test_zero_feed_rules_as_linuxcnc():

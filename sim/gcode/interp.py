@@ -39,7 +39,7 @@ UNSUPPORTED_G = {
     70: "lathe diameter mode",
     80: "lathe radius mode", 171: "UVW plane", 181: "UVW plane", 191: "UVW plane",
     330: "spindle-synchronised motion", 331: "rigid tapping",
-    432: "tool length offset G43.2", 760: "threading cycle",
+    760: "threading cycle",
     840: "tapping cycle", 860: "boring cycle", 870: "back boring cycle", 880: "boring cycle",
     950: "feed per revolution",
 }
@@ -149,6 +149,10 @@ class Interpreter:
         # reference's default table)
         self.tool_diameters = None if tool_diameters is None else dict(tool_diameters)
         self.comp = CutterComp(self)
+        # tool table writes (G10 L1/L10/L11): tool -> [x, y, z] offsets mm, tool -> diameter mm
+        self.tool_offsets = {}
+        self.tool_written_diameter = {}
+        self.tlo = [0.0, 0.0, 0.0]           # tool length offset in force (G43...), mm
 
     # ------------------------------------------------------------------ driving
     def run(self, text: str):
@@ -675,6 +679,8 @@ class Interpreter:
         if 8 in groups and self.comp.side:
             raise BlockError("cannot change tool offset with cutter radius compensation on",
                              groups[8][1])
+        if 8 in groups:
+            self._tool_length(groups[8][0], words, groups[8][1])
         # 15. coordinate system
         if 12 in groups and self.comp.side:
             raise BlockError("cannot change coordinate systems with cutter radius "
@@ -881,6 +887,9 @@ class Interpreter:
         return list(self.cur)
 
     def _tool_diameter(self, tool, pos):
+        t = self.tool if tool is None or tool == 0 else tool
+        if t in self.tool_written_diameter:
+            return self.tool_written_diameter[t]
         if self.tool_diameters is None:
             return 0.0
         if tool is None or tool == 0:
@@ -1309,6 +1318,66 @@ class Interpreter:
         self.nurbs = []
         self.motion = None
 
+    # ---- tool table writes and tool length offsets (LinuxCNC convert_setup_tool,
+    # convert_tool_length_offset). Moves stay the programmed (controlled) point, as the
+    # reference reports them; a new offset shifts the current point by the change.
+    def _check_tool(self, tool, pos):
+        ok = (0 <= tool <= 999 if self.tool_diameters is None
+              else tool == 0 or tool in self.tool_diameters or tool in self.tool_offsets
+              or tool in self.tool_written_diameter)
+        if not ok:
+            raise BlockError(f"requested tool {tool} not found in the tool table", pos)
+
+    def _setup_tool(self, L, words, pos):
+        pv = words["P"][0] if "P" in words else -1.0
+        tool = int(pv + 0.5) if pv >= 0 else int(pv - 0.5)
+        if abs(pv - tool) > 0.0001:
+            raise BlockError("P value not an integer with G10", words["P"][1])
+        if tool < 1:
+            raise BlockError(f"P value out of range with G10 L{L}", pos)
+        self._check_tool(tool, pos)
+        if not any(k in words for k in "XYZRQIJ"):
+            raise BlockError("G10 L1 without offsets has no effect", pos)
+        s = self.scale
+        off = self.tool_offsets.setdefault(tool, [0.0, 0.0, 0.0])
+        if L == 1:
+            for a, letter in enumerate(AXES):
+                if letter in words:
+                    off[a] = words[letter][0] * s
+        else:
+            k = 8 if L == 11 else self.cs
+            for a, letter in enumerate(AXES):
+                if letter in words:
+                    nose = self.cur[a] * s + self.origin[a] + self.tlo[a]
+                    base = self.coord[k][a] + (0.0 if L == 11 else self.g92[a])
+                    off[a] = nose - base - words[letter][0] * s
+        if "R" in words:
+            self.tool_written_diameter[tool] = 2.0 * words["R"][0] * s
+
+    def _tool_length(self, code, words, pos):
+        s = self.scale
+        new = [0.0, 0.0, 0.0]
+        if code == 431:                         # G43.1: the offsets are the axis words
+            for a, letter in enumerate(AXES):
+                if letter in words:
+                    new[a] = words[letter][0] * s
+        elif code in (430, 432):
+            if "H" in words:
+                hv = words["H"][0]
+                h = round(hv)
+                if hv < 0 or abs(hv - h) > 0.0001:
+                    raise BlockError("H word must be a non-negative integer", words["H"][1])
+            else:
+                h = max(self.tool, 0)           # the tool in the spindle (none: zeros)
+            if h != 0:
+                self._check_tool(h, pos)
+            tab = self.tool_offsets.get(h, [0.0, 0.0, 0.0]) if h != 0 else [0.0, 0.0, 0.0]
+            base = self.tlo if code == 432 else [0.0, 0.0, 0.0]
+            new = [base[a] + tab[a] for a in range(3)]
+        for a in range(3):
+            self.cur[a] += (self.tlo[a] - new[a]) / s
+        self.tlo = new
+
     # ---- group 0
     def _home(self, code, words):
         mid = self._target(words)
@@ -1346,7 +1415,7 @@ class Interpreter:
             raise BlockError("L word missing with G10", pos)
         L = round(words["L"][0])
         if L in (1, 10, 11):
-            return                              # tool table entry: no effect on the tip path
+            return self._setup_tool(L, words, pos)
         if L not in (2, 20):
             raise BlockError(f"G10 L{L} is not supported", words["L"][1])
         if "P" not in words:

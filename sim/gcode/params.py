@@ -99,6 +99,8 @@ class SystemParams:
             return it.cur[key - 5420] if key <= 5422 else 0.0
         if key == 5400:
             return float(max(it.tool, 0))
+        if 5401 <= key <= 5409:
+            return it.tlo[key - 5401] / s if key <= 5403 else 0.0
         if key == 5220:
             return float(it.cs + 1)
         if 5221 <= key <= 5389:
