@@ -15,7 +15,9 @@ position (``interp.jump``) and by call frames.
 Labels of ``if``/``while``/``do``/``repeat`` are local to the subroutine they appear in
 (LinuxCNC qualifies them as ``SUB#LABEL``); ``sub``/``endsub``/``call``/``return`` labels are
 global. ``#1``..``#30`` are the call arguments, saved and restored around every call; named
-parameters without a leading ``_`` are local to a call frame.
+parameters without a leading ``_`` are local to a call frame. Fanuc-style ``M98 P<n> L<k>``
+calls (:meth:`Flow.m98`) run the bare ``O<n>`` block up to ``M99`` (:meth:`Flow.m99`) with
+the caller's #1..#30, repeating k times.
 """
 from __future__ import annotations
 
