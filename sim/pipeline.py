@@ -252,10 +252,11 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     timing["parse"] = time.perf_counter() - t0
     cpu["parse"] = time.process_time() - c0
     dsg = load_design(design)
-    # the images are drawn by a child process: started now, it imports matplotlib on the
-    # other core while the stock is sized, and draws each image as soon as its maps are final
+    # the images and the render are drawn by a child process: started now, it imports
+    # matplotlib on the other core while the stock is sized and swept, and draws each image as
+    # soon as its maps are final
     worker = None
-    if out_dir is not None and images and dsg is not None:
+    if out_dir is not None and ((images and dsg is not None) or render):
         from sim.output.report import ImageWorker
         worker = ImageWorker()
     R_m, r_m = tool_of_moves(moves, cutters)
@@ -313,7 +314,8 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
                              max_mesh_vertices)
         early.start()
     t0, c0 = time.perf_counter(), time.process_time()
-    imgs = _Images(Path(out_dir), res, worker) if worker is not None else None
+    imgs = _Images(Path(out_dir), res, worker) \
+        if worker is not None and images and dsg is not None else None
     if imgs is not None:
         imgs.limits = dict(limits or {})
     try:
@@ -331,11 +333,11 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
                 if early is not None:
                     early.finish()
                 _write_outputs(res, Path(out_dir), images, mesh, render, max_mesh_vertices,
-                               early=early, imgs=imgs)
+                               early=early, imgs=imgs, worker=worker)
                 bar.update(1)
     finally:
-        if imgs is not None:
-            imgs.close()
+        if worker is not None:
+            worker.kill()
     timing["output"] = time.perf_counter() - t0
     cpu["output"] = time.process_time() - c0
     timing["total"] = time.perf_counter() - t_start
@@ -774,7 +776,7 @@ class _EarlyWriter:
 
 class _Images:
     """deviation.png and scallop.png, drawn by a :class:`sim.output.report.ImageWorker` child (the
-    jobs it does not complete are drawn in this process)."""
+    jobs it does not complete are drawn in this process, by :func:`_write_outputs`)."""
 
     def __init__(self, out: Path, res, worker=None):
         from sim.output.report import ImageWorker
@@ -806,28 +808,49 @@ class _Images:
                                              self._grid(dx), self.limits))
         self.sent.add("scallop")
 
-    def finish(self):
-        from sim.output.report import draw_map_png
-        for job in self.worker.finish():
-            draw_map_png(job)
-
-    def close(self):
-        self.worker.kill()
 
 
 def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, early=None,
-                   imgs=None):
+                   imgs=None, worker=None):
     out.mkdir(parents=True, exist_ok=True)
     st = res.stock
+    if imgs is not None:
+        worker = imgs.worker
     if images and res.dev is not None:
         # hand the images to the drawing process first; the mesh is written meanwhile
         if imgs is None:
-            imgs = _Images(out, res)
+            imgs = _Images(out, res, worker)
+            worker = imgs.worker
         dxa = res.report["analysis"]["dx_mm"]
         if "deviation" not in imgs.sent:
             imgs.deviation(res.dev, res.gouges, res.report["deviation_mm"], dxa)
         if "scallop" not in imgs.sent:
             imgs.scallop(res.dev, res.scallop, res.gouges, dxa)
+    jj = ii = None
+    if res.dev is not None and res.report["analysis"]["stride"] > 1:
+        # nearest analysed node for each full-grid node (mesh and render colours)
+        k = res.report["analysis"]["stride"]
+        ny, nx = np.asarray(st.z).shape
+        jj = np.minimum(np.arange(ny) // k, res.dev.vertical.shape[0] - 1)
+        ii = np.minimum(np.arange(nx) // k, res.dev.vertical.shape[1] - 1)
+    rjob = child = None
+    render_warnings = []
+    if render:   # reduced here, drawn by the image process (or a child of its own) meanwhile
+        from sim.output.render import render_job, start_job
+        nd_vals = None
+        if res.dev is not None:   # coloured by the normal deviation (the limits' measure)
+            nd_vals = res.dev.normal if jj is None else _LazyIndex(res.dev.normal, jj, ii)
+        gmm = getattr(res.gouges, "tolerance", None) if res.gouges is not None else None
+        try:
+            rjob = render_job(out / "render.png", st.z, st.x0, st.y0, st.dx,
+                              deviation=nd_vals, gouge_mm=gmm)
+        except Exception as exc:  # noqa: BLE001 - the render is optional
+            render_warnings.append(f"render skipped ({exc})")
+        if rjob is not None:
+            if worker is not None and worker.proc is not None:
+                worker.submit(rjob)
+            else:
+                child = start_job(rjob)
     if early is None:
         early = _EarlyWriter(res, out, None, max_mesh_vertices)
         early.run()
@@ -837,62 +860,49 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, earl
     res.files["heightmap"] = str(out / "heightmap.npz")
     dev_vals = None
     if res.dev is not None:
-        k = res.report["analysis"]["stride"]
-        dev_vals = res.dev.vertical
-        if k > 1:  # nearest analysed node for each full-grid node (mesh colours only)
-            ny, nx = np.asarray(st.z).shape
-            jj = np.minimum(np.arange(ny) // k, dev_vals.shape[0] - 1)
-            ii = np.minimum(np.arange(nx) // k, dev_vals.shape[1] - 1)
-            dev_vals = _LazyIndex(dev_vals, jj, ii)
+        dev_vals = res.dev.vertical if jj is None else _LazyIndex(res.dev.vertical, jj, ii)
     if res.dev is not None and res.report["analysis"]["stride"] == 1:
         dev_vals = res.dev.normal   # mesh colours: the normal deviation too
-    if mesh:
-        from sim.output.mesh import write_mesh
-        name = "machined.ply" if mesh == "ply" else "machined.stl"
-        if early.mesh_info is not None and name == "machined.stl":
-            info = early.mesh_info
-        else:
-            info = write_mesh(out / name, st.z, st.x0, st.y0, st.dx, deviation=dev_vals,
-                              max_vertices=max_mesh_vertices)
-        res.report["mesh"] = info
-        res.files["mesh"] = str(out / name)
-    job = None
-    if render:   # the renderer is a child process: start it first, it runs beside the images
-        from sim.output.render import start_render
-        nd_vals = None
-        if res.dev is not None:   # coloured by the normal deviation (the limits' measure)
-            nd_vals = res.dev.normal
-            if res.report["analysis"]["stride"] > 1:
-                nd_vals = _LazyIndex(nd_vals, jj, ii)
-        gmm = getattr(res.gouges, "tolerance", None) if res.gouges is not None else None
-        with warnings.catch_warnings(record=True) as wl_start:
-            warnings.simplefilter("always")
-            job = start_render(out / "render.png", st.z, st.x0, st.y0, st.dx,
-                               deviation=nd_vals, gouge_mm=gmm)
     try:
+        if mesh:
+            from sim.output.mesh import write_mesh
+            name = "machined.ply" if mesh == "ply" else "machined.stl"
+            if early.mesh_info is not None and name == "machined.stl":
+                info = early.mesh_info
+            else:
+                info = write_mesh(out / name, st.z, st.x0, st.y0, st.dx, deviation=dev_vals,
+                                  max_vertices=max_mesh_vertices)
+            res.report["mesh"] = info
+            res.files["mesh"] = str(out / name)
+        left = worker.finish() if worker is not None else []
+        if rjob is not None and any(j is rjob for j in left):
+            child = start_job(rjob)   # the image process did not draw it: a child of its own
+        from sim.output.report import draw_map_png
+        for j in left:
+            if j is not rjob:
+                draw_map_png(j)
         if images and res.dev is not None:
-            imgs.finish()
             res.files["deviation_png"] = str(out / "deviation.png")
             res.files["deviation_vertical_png"] = str(out / "deviation_vertical.png")
             res.files["scallop_png"] = str(out / "scallop.png")
     except BaseException:
-        if job is not None and job.proc is not None:
-            job.proc.kill()
+        if child is not None and child.proc is not None:
+            child.proc.kill()
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                job.wait()
+                child.wait()
         raise
-    if job is not None:
+    ok = rjob is not None
+    if child is not None:
         with warnings.catch_warnings(record=True) as wl:
             warnings.simplefilter("always")
-            ok = job.wait()
-        wl = list(wl_start) + list(wl)
-        if ok:
-            res.files["render_png"] = str(out / "render.png")
-        else:
-            for w in wl:
-                res.report["warnings"].append(str(w.message))
-                warnings.warn(str(w.message), RuntimeWarning)
+            ok = child.wait()
+        render_warnings += [str(w.message) for w in wl]
+    if ok:
+        res.files["render_png"] = str(out / "render.png")
+    for w in render_warnings:
+        res.report["warnings"].append(w)
+        warnings.warn(w, RuntimeWarning)
     res.report["files"] = {k: os.path.basename(v) for k, v in res.files.items()}
     _publish(res.files.values())
 

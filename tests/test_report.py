@@ -79,12 +79,23 @@ def test_mesh_and_render(result):
         pytest.skip("offscreen render unavailable: " + "; ".join(res.report["warnings"]))
     import matplotlib.image as mpimg
     img = mpimg.imread(rp)
-    assert img.shape[:2] == (760, 1000) and img[..., :3].std() > 0.02
+    # the frame sized around the map at the part's aspect ratio (6 x 8 mm here)
+    assert 400 <= img.shape[1] <= 1200 and 400 <= img.shape[0] <= 1200
+    assert img[..., :3].std() > 0.02
     rgb = img[..., :3]
     # coloured by the deviation (not grey): red pixels, and the gouge in magenta
     assert (rgb[..., 0] > rgb[..., 2] + 0.2).sum() > 2000
     magenta = (rgb[..., 0] > 0.85) & (rgb[..., 2] > 0.85) & (rgb[..., 1] < 0.3)
     assert magenta.sum() > 20
+    # the view fills the frame: the map (framed by its dark spines) covers at least 60 % of
+    # the picture, and the part at least 90 % of the map (here the design is the whole stock)
+    rects = _axes_rectangles(rgb)
+    assert rects, "no framed map found"
+    r0, r1, c0, c1 = max(rects, key=lambda r: (r[1] - r[0]) * (r[3] - r[2]))
+    assert (r1 - r0) * (c1 - c0) >= 0.6 * rgb.shape[0] * rgb.shape[1], (rects, rgb.shape)
+    inner = rgb[r0 + 2:r1 - 2, c0 + 2:c1 - 2]
+    background = np.abs(inner - 0.902).max(axis=2) < 0.01    # the axes' grey: no data
+    assert background.mean() < 0.1
 
 
 def _axes_rectangles(rgb, min_side=100):

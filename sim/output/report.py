@@ -314,7 +314,8 @@ class ImageWorker:
     """Draws map images in a child process (``python -m sim.output.report``), which imports
     matplotlib at once and then draws each job it is sent, on another core than the caller's.
 
-    ``submit(job)`` hands over a :func:`map_image_job` (pickled to a temporary file; only its
+    ``submit(job)`` hands over a :func:`map_image_job` or a :func:`sim.output.render.render_job`
+    (pickled to a temporary file; only its
     name goes through the pipe, so the caller never blocks); ``finish()`` waits and returns
     the jobs that were not drawn, which the caller draws itself (same code, same images)."""
 
@@ -403,7 +404,11 @@ def _worker() -> int:
             continue
         with open(name, "rb") as fh:
             job = pickle.load(fh)
-        draw_map_png(job)
+        if job.get("kind") == "render":      # render.png (sim.output.render)
+            from sim.output.render import draw_render_png
+            draw_render_png(job)
+        else:
+            draw_map_png(job)
         print("ok " + job["path"], flush=True)
     return 0
 
