@@ -258,7 +258,7 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     worker = None
     if out_dir is not None and ((images and dsg is not None) or render):
         from sim.output.report import ImageWorker
-        worker = ImageWorker()
+        worker = ImageWorker(matplotlib=images and dsg is not None)   # else: the render only
     R_m, r_m = tool_of_moves(moves, cutters)
     cutting = moves["kind"] != 0
     bad = cutting & ~np.isfinite(R_m)

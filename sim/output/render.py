@@ -131,13 +131,80 @@ def _nice(x: float) -> float:
     return 10 * e
 
 
+# colour maps as their anchor colours, interpolated linearly (matplotlib's RdBu_r is exactly
+# this interpolation of ColorBrewer's 11 RdBu colours; viridis sampled at 9 points), so the
+# render needs no matplotlib: numpy and Pillow only (a tenth of matplotlib's import time)
+_RDBU_R = ["#053061", "#2166ac", "#4393c3", "#92c5de", "#d1e5f0", "#f7f7f7", "#fddbc7",
+           "#f4a582", "#d6604d", "#b2182b", "#67001f"]
+_VIRIDIS = ["#440154", "#472d7b", "#3b528b", "#2c728e", "#21918c", "#28ae80", "#5ec962",
+            "#addc30", "#fde725"]
+
+
+def _rgb(hex_colour: str) -> np.ndarray:
+    h = hex_colour.lstrip("#")
+    return np.array([int(h[k:k + 2], 16) for k in (0, 2, 4)], np.float64) / 255.0
+
+
+def colour_map(t, anchors) -> np.ndarray:
+    """RGB (..., 3) in [0, 1] of ``t`` in [0, 1] on the colours ``anchors`` (linear)."""
+    a = np.array([_rgb(c) for c in anchors])
+    q = np.linspace(0.0, 1.0, len(a))
+    t = np.clip(np.asarray(t, np.float64), 0.0, 1.0)
+    return np.stack([np.interp(t, q, a[:, k]) for k in range(3)], axis=-1)
+
+
+def hillshade(z, step, azdeg: float = 315.0, altdeg: float = 45.0) -> np.ndarray:
+    """Relative illumination of the surface (0.5 on a level surface, darker facing away from
+    the light, lighter facing it; clipped to [0, 1])."""
+    gy, gx = np.gradient(z, step, step)
+    az, alt = np.radians(azdeg), np.radians(altdeg)
+    # light from the azimuth (clockwise from north = +y), the normal (-gx, -gy, 1)/|n|
+    lx, ly, lz = np.cos(alt) * np.sin(az), np.cos(alt) * np.cos(az), np.sin(alt)
+    intensity = (-gx * lx - gy * ly + lz) / np.sqrt(1.0 + gx * gx + gy * gy)
+    return np.clip(0.5 + (intensity - lz), 0.0, 1.0)
+
+
+def _soft_light(rgb, i):
+    """Pegtop soft light: a level surface (i = 0.5) keeps its colour exactly."""
+    i = i[..., None]
+    return 2.0 * i * rgb + (1.0 - 2.0 * i) * rgb * rgb
+
+
+def _font(px: int):
+    from PIL import ImageFont
+    import importlib.util
+    cands = []
+    spec = importlib.util.find_spec("matplotlib")   # its bundled DejaVu Sans, not imported
+    if spec is not None and spec.submodule_search_locations:
+        cands.append(os.path.join(list(spec.submodule_search_locations)[0], "mpl-data", "fonts",
+                                  "ttf", "DejaVuSans.ttf"))
+    cands.append("DejaVuSans.ttf")                  # Pillow searches the system's fonts
+    for c in cands:
+        try:
+            return ImageFont.truetype(c, px)
+        except OSError:
+            continue
+    try:
+        return ImageFont.load_default(size=px)
+    except TypeError:
+        return ImageFont.load_default()
+
+
+def _ticks(vmin: float, vmax: float, n: int = 6):
+    step = _nice((vmax - vmin) / n)
+    k0, k1 = math.ceil(vmin / step - 1e-9), math.floor(vmax / step + 1e-9)
+    return [k * step for k in range(k0, k1 + 1)], step
+
+
+def _fmt_tick(v: float, step: float) -> str:
+    d = max(0, -int(math.floor(math.log10(step)))) if step < 1 else 0
+    s = f"{v:.{d}f}"
+    return "0" if float(s) == 0 else s.replace("-", "−")
+
+
 def draw_render_png(job: dict) -> None:
-    """Draw and write (atomically) the picture of a :func:`render_job`."""
-    import matplotlib
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-    from matplotlib.colors import LightSource, Normalize, to_rgb
-    from matplotlib.patches import Rectangle
+    """Draw and write (atomically) the picture of a :func:`render_job` (numpy and Pillow)."""
+    from PIL import Image, ImageDraw
 
     from cam.fileio import atomic_path
     from sim.output.report import GOUGE_COLOUR
@@ -155,62 +222,85 @@ def draw_render_png(job: dict) -> None:
         if fin.any():
             lo_, hi_ = np.percentile(um[fin], [0.5, 99.5])
             vlim = max(abs(lo_), abs(hi_), 1.0)
-        norm = Normalize(-vlim, vlim)           # diverging, centred on zero
-        cmap = matplotlib.colormaps["RdBu_r"]
+        vmin, vmax, anchors = -vlim, vlim, _RDBU_R      # diverging, centred on zero
         val, label = um, job["label"]
     else:
         fin = zfin
-        zmin, zmax = (float(zz[fin].min()), float(zz[fin].max())) if fin.any() else (0.0, 1.0)
-        norm = Normalize(zmin, zmax if zmax > zmin else zmin + 1e-3)
-        cmap = matplotlib.colormaps["cividis"]
-        val, label = zz, "height z [mm]"
-    rgb = cmap(norm(np.where(fin, val, norm.vmin)))[..., :3]
-    # hillshading: the relief of the machined surface (light from the north-west)
-    zf = np.where(zfin, zz, np.nanmin(zz) if zfin.any() else 0.0)
+        vmin, vmax = (float(zz[fin].min()), float(zz[fin].max())) if fin.any() else (0.0, 1.0)
+        if vmax <= vmin:
+            vmax = vmin + 1e-3
+        anchors, val, label = _VIRIDIS, zz, "height z [mm]"
+    rgb = colour_map((np.where(fin, val, vmin) - vmin) / (vmax - vmin), anchors)
     step = s * dx
-    ls = LightSource(azdeg=315, altdeg=45)
-    shaded = ls.shade_rgb(rgb, zf, fraction=1.0, blend_mode="soft", vert_exag=1.0,
-                          dx=step, dy=step)
+    zf = np.where(zfin, zz, np.nanmin(zz) if zfin.any() else 0.0)
+    shaded = _soft_light(rgb, hillshade(zf, step))
     gm = np.zeros(zz.shape, bool)
     if has_dev and gouge is not None and job.get("low") is not None:
         with np.errstate(invalid="ignore"):
             gm = np.isfinite(job["low"]) & (np.asarray(job["low"]) < -gouge)
-        shaded[gm] = to_rgb(GOUGE_COLOUR)       # unshaded: a colour no one can miss
-    rgba = np.concatenate([shaded, np.where(fin | zfin, 1.0, 0.0)[..., None]], axis=-1)
+        shaded[gm] = _rgb(GOUGE_COLOUR)        # unshaded: a colour no one can miss
+    grey = np.array([230, 230, 230], np.uint8)   # the axes' background: no data
+    pix = np.where((fin | zfin)[..., None], np.clip(shaded * 255 + 0.5, 0, 255).astype(np.uint8),
+                   grey)
 
     w_mm, h_mm = nx * dx, ny * dx
-    (W, H), r_map, r_cb, _ = render_layout(w_mm, h_mm, job.get("map_px", RENDER_MAP_PX))
-    fig = plt.figure(figsize=(W, H), dpi=RENDER_DPI)
-    ax = fig.add_axes(r_map)
-    extent = (x0 - dx / 2, x0 + (nx - 0.5) * dx, y0 - dx / 2, y0 + (ny - 0.5) * dx)
-    ax.imshow(rgba, origin="lower", extent=(extent[0], extent[0] + zz.shape[1] * step,
-                                            extent[2], extent[2] + zz.shape[0] * step),
-              interpolation="nearest", aspect="equal")
-    ax.set_xlim(extent[0], extent[1])
-    ax.set_ylim(extent[2], extent[3])
-    ax.set_facecolor("#e6e6e6")
-    for sp in ax.spines.values():   # a dark frame (tests find the map by it)
-        sp.set_color("#333333")
-    ax.set_xticks([])
-    ax.set_yticks([])
+    (W, H), r_map, r_cb, (pw, ph) = render_layout(w_mm, h_mm, job.get("map_px", RENDER_MAP_PX))
+    Wp, Hp = int(round(W * RENDER_DPI)), int(round(H * RENDER_DPI))
+    box = lambda r: (int(round(r[0] * Wp)), int(round((1 - r[1] - r[3]) * Hp)),  # noqa: E731
+                     int(round((r[0] + r[2]) * Wp)), int(round((1 - r[1]) * Hp)))
+    img = Image.new("RGB", (Wp, Hp), "white")
+    d = ImageDraw.Draw(img)
+    mx0, my0, mx1, my1 = box(r_map)
+    pw, ph = mx1 - mx0, my1 - my0
+    # the reduced map covers zz.shape * s nodes (the last blocks partly outside the part)
+    fw, fh = zz.shape[1] * s / nx, zz.shape[0] * s / ny
+    tile = Image.fromarray(pix[::-1]).resize((max(1, round(pw * fw)), max(1, round(ph * fh))),
+                                              Image.NEAREST)
+    tile = tile.crop((0, tile.height - ph, pw, tile.height))
+    img.paste(tile, (mx0, my0))
+    px_mm = pw / w_mm                               # pixels per mm (equal in x and y)
+    to_px = lambda x, y: (mx0 + (x - (x0 - dx / 2)) * px_mm,  # noqa: E731
+                          my1 - (y - (y0 - dx / 2)) * px_mm)
     if gm.any():
         jj, ii = np.nonzero(gm)
         if len(jj) <= 400:   # small gouges: ringed as well
-            ax.scatter(extent[0] + (ii + 0.5) * step, extent[2] + (jj + 0.5) * step, s=70,
-                       facecolors="none", edgecolors=GOUGE_COLOUR, linewidths=1.5)
+            for j, i in zip(jj, ii):
+                cx, cy = to_px(x0 - dx / 2 + (i + 0.5) * step, y0 - dx / 2 + (j + 0.5) * step)
+                d.ellipse((cx - 6, cy - 6, cx + 6, cy + 6), outline=GOUGE_COLOUR, width=2)
+    d.rectangle((mx0 - 1, my0 - 1, mx1, my1), outline="#333333", width=1)   # a dark frame
+    f_small, f_mid = _font(12), _font(13)
     # scale bar: a round length, bottom left, on a white box
     L = _nice(0.2 * w_mm)
-    pad = 0.03 * min(w_mm, h_mm)
-    bx, by = extent[0] + 2 * pad, extent[2] + 2 * pad
-    ax.add_patch(Rectangle((bx - pad, by - pad), L + 2 * pad, 0.07 * h_mm + 2 * pad,
-                           facecolor="white", edgecolor="none", alpha=0.8, zorder=3))
-    ax.plot([bx, bx + L], [by, by], color="black", lw=4, solid_capstyle="butt", zorder=4)
-    ax.text(bx + L / 2, by + 0.015 * h_mm, f"{L:g} mm", ha="center", va="bottom", fontsize=10,
-            zorder=4)
-    cax = fig.add_axes(r_cb)
-    sm = matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap)
-    cb = fig.colorbar(sm, cax=cax, extend="both" if has_dev else "neither")
-    cb.set_label(label)
+    Lp = L * px_mm
+    pad = max(8, int(0.03 * min(pw, ph)))
+    bx, by = mx0 + 2 * pad, my1 - 2 * pad
+    d.rectangle((bx - pad, by - 30 - pad // 2, bx + Lp + pad, by + pad), fill="white")
+    d.rectangle((bx, by - 4, bx + Lp, by), fill="black")
+    d.text((bx + Lp / 2, by - 8), f"{L:g} mm", fill="black", font=f_mid, anchor="md")
+    # colour bar, with the ends pointed where values go beyond it
+    cx0, cy0, cx1, cy1 = box(r_cb)
+    tri = (cx1 - cx0) if has_dev else 0
+    gy0, gy1 = cy0 + tri, cy1 - tri
+    t = np.linspace(1.0, 0.0, max(gy1 - gy0, 2))
+    bar = (colour_map(t, anchors) * 255 + 0.5).astype(np.uint8)
+    img.paste(Image.fromarray(np.repeat(bar[:, None, :], cx1 - cx0, axis=1)), (cx0, gy0))
+    if tri:
+        top, bot = colour_map(1.0, anchors), colour_map(0.0, anchors)
+        d.polygon([(cx0, gy0), (cx1, gy0), ((cx0 + cx1) / 2, cy0)],
+                  fill=tuple(int(v * 255) for v in top), outline="#333333")
+        d.polygon([(cx0, gy1), (cx1, gy1), ((cx0 + cx1) / 2, cy1)],
+                  fill=tuple(int(v * 255) for v in bot), outline="#333333")
+    d.rectangle((cx0, gy0, cx1, gy1), outline="#333333", width=1)
+    ticks, tstep = _ticks(vmin, vmax)
+    for v in ticks:
+        ty = gy1 - (v - vmin) / (vmax - vmin) * (gy1 - gy0)
+        d.line((cx1, ty, cx1 + 5, ty), fill="black", width=1)
+        d.text((cx1 + 8, ty), _fmt_tick(v, tstep), fill="black", font=f_mid, anchor="lm")
+    lab_w = int(d.textlength(label, font=f_mid)) + 4
+    lab = Image.new("RGB", (lab_w, 18), "white")
+    ImageDraw.Draw(lab).text((2, 9), label, fill="black", font=f_mid, anchor="lm")
+    lab = lab.rotate(90, expand=True)
+    img.paste(lab, (min(cx1 + 58, Wp - lab.width - 2), (cy0 + cy1 - lab.height) // 2))
     view = (f"plan view of {w_mm:.1f} × {h_mm:.1f} mm (x right, y up), shaded relief "
             "(light from the north-west)")
     if has_dev:
@@ -220,10 +310,9 @@ def draw_render_png(job: dict) -> None:
                     if gouge is not None else "") + "\n" + view)
     else:
         title = "Machined surface coloured by its height [mm] (no design given)\n" + view
-    fig.text(0.01, 1 - 0.05 / H, title, fontsize=9, va="top", linespacing=1.3)
+    d.multiline_text((8, 6), title, fill="black", font=f_small, spacing=4)
     with atomic_path(job["path"]) as tmp:
-        fig.savefig(tmp, dpi=RENDER_DPI, format="png")
-    plt.close(fig)
+        img.save(tmp, format="PNG", compress_level=3)
 
 
 # ------------------------------------------------------------- in a child process of its own
