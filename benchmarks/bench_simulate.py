@@ -154,11 +154,13 @@ def run_real(name: str, res: float, out_root: Path) -> dict:
     return r
 
 
-def render_ratio(tmp: Path, job: str = "cameo", repeats: int = 2) -> dict:
-    """Default ``simulate`` (report, images, mesh) with and without the 3-D render, alternately,
-    in one run: the render's share of the wall time (issue 15: at most 1/3).  ``job``:
-    ``cameo`` (0.1 mm, no design: the issue's case) or ``demo`` (the frozen demo program with
-    its design, 0.02 mm)."""
+def render_ratio(tmp: Path, job: str = "cameo", repeats: int = 3) -> dict:
+    """Default ``simulate`` (report, images, mesh) with and without the render, alternately,
+    in one run, after one warm-up run (Taichi's start-up and kernel loading are paid once per
+    process, by the first run): the render's share of the wall time (issue 15: at most 1/3),
+    from the best run of each kind (and, less sensitive to one lucky run, the medians).
+    ``job``: ``cameo`` (0.1 mm, no design: the issue's case) or ``demo`` (the frozen demo
+    program with its design, 0.02 mm)."""
     import sim
     if job == "demo":
         prog, tool = ROOT / "tests" / "data" / "demo_finish.nc", "ball:d=5"
@@ -168,6 +170,8 @@ def render_ratio(tmp: Path, job: str = "cameo", repeats: int = 2) -> dict:
         name, tool, stock = JOBS["cameo"]
         prog = SHARED / name
         opts = dict(stock=stock, resolution=0.1)
+    load0 = load_avg()
+    sim.simulate(str(prog), tool, out_dir=str(tmp / "ratio_warmup"), render=False, **opts)
     walls = {True: [], False: []}
     for k in range(repeats):
         for render in (True, False):
@@ -178,14 +182,18 @@ def render_ratio(tmp: Path, job: str = "cameo", repeats: int = 2) -> dict:
             if render and "render_png" not in r.files:
                 raise SystemExit("render failed: " + "; ".join(r.report["warnings"]))
     w_r, w_n = min(walls[True]), min(walls[False])
+    m_r, m_n = float(np.median(walls[True])), float(np.median(walls[False]))
     out = {"job": f"render_ratio_{job}", "with_render_s": round(w_r, 3),
            "without_render_s": round(w_n, 3), "render_share": round((w_r - w_n) / w_r, 3),
-           "with_over_without": round(w_r / w_n, 3), "runs": {str(k): [round(x, 3) for x in v]
-                                                             for k, v in walls.items()},
-           "load_avg": round(os.getloadavg()[0], 2)}
-    print(f"render ratio ({job}): with render {w_r:.2f} s, without {w_n:.2f} s; the render is "
-          f"{100 * out['render_share']:.0f}% of the wall time (goal <= 33%), "
-          f"with/without {out['with_over_without']:.2f}", flush=True)
+           "with_over_without": round(w_r / w_n, 3),
+           "median_render_share": round((m_r - m_n) / m_r, 3),
+           "runs": {str(k): [round(x, 3) for x in v] for k, v in walls.items()},
+           "load_avg_before": load0, "load_avg": load_avg()}
+    print(f"render ratio ({job}): with render {w_r:.2f} s, without {w_n:.2f} s (best of "
+          f"{repeats}); the render is {100 * out['render_share']:.0f}% of the wall time (goal "
+          f"<= 33%), with/without {out['with_over_without']:.2f}; medians {m_r:.2f} / "
+          f"{m_n:.2f} s: {100 * out['median_render_share']:.0f}%; 1-minute load "
+          f"{load0} before, {out['load_avg']} after", flush=True)
     return out
 
 

@@ -252,13 +252,13 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     timing["parse"] = time.perf_counter() - t0
     cpu["parse"] = time.process_time() - c0
     dsg = load_design(design)
-    # the images and the render are drawn by a child process: started now, it imports
-    # matplotlib on the other core while the stock is sized and swept, and draws each image as
-    # soon as its maps are final
+    # the images (and the render, sent after them) are drawn by a child process: started now,
+    # it imports matplotlib on the other core while the stock is sized and swept, and draws
+    # each image as soon as its maps are final
     worker = None
-    if out_dir is not None and ((images and dsg is not None) or render):
+    if out_dir is not None and images and dsg is not None:
         from sim.output.report import ImageWorker
-        worker = ImageWorker(matplotlib=images and dsg is not None)   # else: the render only
+        worker = ImageWorker()
     R_m, r_m = tool_of_moves(moves, cutters)
     cutting = moves["kind"] != 0
     bad = cutting & ~np.isfinite(R_m)
@@ -314,8 +314,7 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
                              max_mesh_vertices)
         early.start()
     t0, c0 = time.perf_counter(), time.process_time()
-    imgs = _Images(Path(out_dir), res, worker) \
-        if worker is not None and images and dsg is not None else None
+    imgs = _Images(Path(out_dir), res, worker) if worker is not None else None
     if imgs is not None:
         imgs.limits = dict(limits or {})
     try:
@@ -835,22 +834,24 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, earl
         ii = np.minimum(np.arange(nx) // k, res.dev.vertical.shape[1] - 1)
     rjob = child = None
     render_warnings = []
-    if render:   # reduced here, drawn by the image process (or a child of its own) meanwhile
-        from sim.output.render import render_job, start_job
+    if render:
+        # drawn meanwhile (numpy + Pillow, a fraction of a second): by the image process when
+        # one runs (after the maps), else in a thread of this process beside the mesh writing
+        from sim.output.render import RenderThread, render_job
         nd_vals = None
         if res.dev is not None:   # coloured by the normal deviation (the limits' measure)
             nd_vals = res.dev.normal if jj is None else _LazyIndex(res.dev.normal, jj, ii)
         gmm = getattr(res.gouges, "tolerance", None) if res.gouges is not None else None
-        try:
-            rjob = render_job(out / "render.png", st.z, st.x0, st.y0, st.dx,
-                              deviation=nd_vals, gouge_mm=gmm)
-        except Exception as exc:  # noqa: BLE001 - the render is optional
-            render_warnings.append(f"render skipped ({exc})")
-        if rjob is not None:
-            if worker is not None and worker.proc is not None:
+        if worker is not None and worker.proc is not None:
+            try:
+                rjob = render_job(out / "render.png", st.z, st.x0, st.y0, st.dx,
+                                  deviation=nd_vals, gouge_mm=gmm)
                 worker.submit(rjob)
-            else:
-                child = start_job(rjob)
+            except Exception as exc:  # noqa: BLE001 - the render is optional
+                render_warnings.append(f"render skipped ({exc})")
+        else:
+            child = RenderThread(out / "render.png", st.z, st.x0, st.y0, st.dx,
+                                 deviation=nd_vals, gouge_mm=gmm)
     if early is None:
         early = _EarlyWriter(res, out, None, max_mesh_vertices)
         early.run()
@@ -876,7 +877,8 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, earl
             res.files["mesh"] = str(out / name)
         left = worker.finish() if worker is not None else []
         if rjob is not None and any(j is rjob for j in left):
-            child = start_job(rjob)   # the image process did not draw it: a child of its own
+            from sim.output.render import start_job   # the image process did not draw it
+            child = start_job(rjob)
         from sim.output.report import draw_map_png
         for j in left:
             if j is not rjob:
@@ -892,7 +894,7 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, earl
                 warnings.simplefilter("ignore")
                 child.wait()
         raise
-    ok = rjob is not None
+    ok = rjob is not None and not render_warnings
     if child is not None:
         with warnings.catch_warnings(record=True) as wl:
             warnings.simplefilter("always")

@@ -60,23 +60,39 @@ def render_layout(width_mm: float, height_mm: float, map_px: int = RENDER_MAP_PX
     return (W, H), ax_map, ax_cb, (int(map_w * dpi), int(map_h * dpi))
 
 
-def _block_stats(a, s):
-    """(mean, min) of the finite values in s x s blocks (the last blocks may be partial;
-    all-NaN blocks give NaN)."""
+def _strided(x, s, axis, ufunc):
+    """``ufunc`` over runs of ``s`` along ``axis`` (the last run may be shorter): the first
+    of each run, combined in place with the k-th of each run, k = 1..s-1 (strided slices:
+    much faster than ``reduceat`` along the rows)."""
+    x = np.moveaxis(x, axis, 0)
+    out = np.array(x[0::s], dtype=np.float64)
+    for k in range(1, s):
+        part = x[k::s]
+        ufunc(out[:len(part)], part, out=out[:len(part)])
+    return np.moveaxis(out, 0, axis)
+
+
+def _block_stats(a, s, want_min: bool = True):
+    """(mean, min or None) of the finite values in s x s blocks (the last blocks may be
+    partial; all-NaN blocks give NaN), over the rows, then the columns, by strided slices (no
+    padded copy; a map without NaN skips the masking): some 20 ms for 3.5 million nodes."""
     a = np.asarray(a, dtype=np.float64)
     if s == 1:
-        return a, a
+        return a, (a if want_min else None)
     ny, nx = a.shape
-    my, mx = -(-ny // s) * s, -(-nx // s) * s
-    if (my, mx) != (ny, nx):
-        a = np.pad(a, ((0, my - ny), (0, mx - nx)), constant_values=np.nan)
-    b = a.reshape(my // s, s, mx // s, s)
-    fin = np.isfinite(b)
-    n = fin.sum(axis=(1, 3))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mean = np.where(fin, b, 0.0).sum(axis=(1, 3)) / n
-        lo = np.fmin.reduce(np.fmin.reduce(b, axis=3), axis=1)
-    mean[n == 0] = np.nan
+
+    def red(x, ufunc):
+        return _strided(_strided(x, s, 0, ufunc), s, 1, ufunc)
+    fin = np.isfinite(a)
+    if fin.all():
+        cnt = lambda n: np.diff(np.append(np.arange(0, n, s), n))  # noqa: E731
+        mean = red(a, np.add) / np.outer(cnt(ny), cnt(nx))
+    else:
+        n = red(fin.astype(np.float64), np.add)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = red(np.where(fin, a, 0.0), np.add) / n
+        mean[n == 0] = np.nan
+    lo = red(a, np.fmin) if want_min else None
     return mean, lo
 
 
@@ -111,10 +127,10 @@ def render_job(path, z, x0, y0, dx, deviation=None, gouge_mm: float | None = Non
     s = max(1, int(math.ceil(max((j1 - j0) / max(ph, 1), (i1 - i0) / max(pw, 1)))))
     if dv is not None:
         dc = dv[j0:j1, i0:i1]
-        cv, lo = _block_stats(dc, s)
-        zz, _ = _block_stats(np.where(np.isfinite(dc), zc, np.nan), s)   # footprint only
+        cv, lo = _block_stats(dc, s, want_min=gouge_mm is not None)
+        zz, _ = _block_stats(np.where(np.isfinite(dc), zc, np.nan), s, False)   # footprint only
     else:
-        zz, _ = _block_stats(zc, s)
+        zz, _ = _block_stats(zc, s, False)
         cv = lo = None
     f32 = lambda a: None if a is None else np.asarray(a, np.float32)  # noqa: E731
     return {"kind": "render", "path": str(path), "z": f32(zz * z_exaggeration), "c": f32(cv),
@@ -312,7 +328,7 @@ def draw_render_png(job: dict) -> None:
         title = "Machined surface coloured by its height [mm] (no design given)\n" + view
     d.multiline_text((8, 6), title, fill="black", font=f_small, spacing=4)
     with atomic_path(job["path"]) as tmp:
-        img.save(tmp, format="PNG", compress_level=3)
+        img.save(tmp, format="PNG", compress_level=1)   # fast; about 0.5 MB
 
 
 # ------------------------------------------------------------- in a child process of its own
@@ -390,6 +406,35 @@ def start_render(path, z, x0, y0, dx, deviation=None, map_px: int = RENDER_MAP_P
     except Exception as exc:  # noqa: BLE001 - reported by wait()
         return RenderJob(str(path), None, None, timeout_s, error=exc)
     return start_job(job, timeout_s)
+
+
+class RenderThread:
+    """The render built and drawn in a thread of the caller (numpy's reductions and Pillow's
+    PNG encoder release the GIL, so it runs beside the caller's mesh writing); ``wait()`` ->
+    True on success (warns otherwise).  No process start-up: what ``simulate`` uses when no
+    image process is running."""
+
+    proc = None
+
+    def __init__(self, path, z, x0, y0, dx, **opts):
+        import threading
+        self.path, self.error = str(path), None
+        args = (path, z, x0, y0, dx)
+
+        def run():
+            try:
+                draw_render_png(render_job(*args, **opts))
+            except BaseException as exc:  # noqa: BLE001 - reported by wait()
+                self.error = exc
+        self.thread = threading.Thread(target=run, name="dexelmill-render", daemon=True)
+        self.thread.start()
+
+    def wait(self) -> bool:
+        self.thread.join()
+        if self.error is not None:
+            warnings.warn(f"render skipped ({self.error})", RuntimeWarning, stacklevel=2)
+            return False
+        return True
 
 
 def _child(pkl: str) -> int:

@@ -314,15 +314,12 @@ class ImageWorker:
     """Draws map images in a child process (``python -m sim.output.report``), which imports
     matplotlib at once and then draws each job it is sent, on another core than the caller's.
 
-    ``matplotlib=False``: only the render is expected (numpy and Pillow), so the child does
-    not import matplotlib until a map job comes.
-
     ``submit(job)`` hands over a :func:`map_image_job` or a :func:`sim.output.render.render_job`
     (pickled to a temporary file; only its
     name goes through the pipe, so the caller never blocks); ``finish()`` waits and returns
     the jobs that were not drawn, which the caller draws itself (same code, same images)."""
 
-    def __init__(self, timeout_s: float = 120.0, matplotlib: bool = True):
+    def __init__(self, timeout_s: float = 120.0):
         import subprocess
         import sys
         self.timeout_s = timeout_s
@@ -334,8 +331,7 @@ class ImageWorker:
         env["PYTHONPATH"] = os.pathsep.join([root] + ([env["PYTHONPATH"]]
                                                       if env.get("PYTHONPATH") else []))
         try:
-            self.proc = subprocess.Popen([sys.executable, "-m", "sim.output.report"]
-                                         + ([] if matplotlib else ["--render-only"]),
+            self.proc = subprocess.Popen([sys.executable, "-m", "sim.output.report"],
                                          stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                          stderr=subprocess.DEVNULL, text=True, env=env)
         except Exception:  # noqa: BLE001 - drawn in process then
@@ -395,16 +391,13 @@ class ImageWorker:
         return [j for j in self.jobs if j["path"] not in done or not os.path.exists(j["path"])]
 
 
-def _worker(argv=()) -> int:
+def _worker() -> int:
     """Child side of :class:`ImageWorker`: one pickled job file name per stdin line."""
     import pickle
     import sys
-    import PIL.Image  # noqa: F401 - the render's drawing library
-    import PIL.ImageDraw  # noqa: F401
-    if "--render-only" not in argv:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot  # noqa: F401 - the import is most of the start-up cost
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot  # noqa: F401 - the import is most of the start-up cost
     for line in sys.stdin:
         name = line.strip()
         if not name:
@@ -447,4 +440,4 @@ def to_json(report: dict) -> dict:
 
 if __name__ == "__main__":
     import sys
-    sys.exit(_worker(sys.argv[1:]))
+    sys.exit(_worker())
