@@ -1,23 +1,26 @@
 """render.png: the machined surface as a shaded relief, coloured by the normal deviation.
 
-A plan view of the height map, hill-shaded (``matplotlib.colors.LightSource``, light from the
-north-west) so the form, the passes and the scallops read as relief, and coloured by the normal
-deviation on a diverging map centred on zero (colour bar in µm); nodes deeper than the gouge
-tolerance are magenta; a scale bar in mm.  The view is cropped to the design's footprint and
-the frame has the part's aspect ratio, so the part fills it.  Without a design the colours
-are the height.
+A plan view of the height map, hill-shaded (light from the north-west, blended as soft light
+so that a level surface keeps its colour exactly) so the form, the passes and the scallops
+read as relief, and coloured by the normal deviation on a diverging map centred on zero
+(RdBu_r, colour bar in µm); nodes deeper than the gouge tolerance are magenta (and ringed
+when there are few); a scale bar in mm.  The view is cropped to the design's footprint and
+the frame is sized around the map at the part's aspect ratio, so the part fills it.  Without a
+design the colours are the height (viridis, mm).
 
-The map is reduced in the caller to at most one node per pixel of the picture (block means;
-the gouge test uses each block's deepest node, so a gouge a node wide still shows) and drawn
-as one image (``imshow``): a fraction of a second of drawing, where the earlier orthographic
-3-D quad mesh took 1.5-3 s and hid the gouges behind the form.
+The map is reduced to at most one node per pixel of the picture (block means; the gouge test
+uses each block's deepest node, so a gouge one node wide still shows) and drawn with numpy and
+Pillow only: about 0.15 s of CPU and no matplotlib import (1.2 s of CPU on these machines),
+where the earlier matplotlib orthographic 3-D view of 16,000 quads took 1.5-3 s of drawing
+and hid the gouges behind the form.
 
 :func:`render_job` builds the (small, picklable) job and :func:`draw_render_png` draws it.
-``simulate`` hands the job to its image child process (:class:`sim.output.report.ImageWorker`,
-started at the beginning of the job, so Python's start-up and matplotlib's import overlap
-the sweep); :func:`render_surface` / :func:`start_render` draw it in a child process of their
-own (``python -m sim.output.render JOB.pkl OUT.png``).  On any failure a warning is issued
-and ``render_surface`` / ``RenderJob.wait`` return False.
+``simulate`` hands the job to its image process (:class:`sim.output.report.ImageWorker`,
+started at the beginning of the job when there is a design), after the maps; without one it
+draws it in a thread (:class:`RenderThread`) beside the mesh writing.  :func:`render_surface` /
+:func:`start_render` draw it in a child process of their own
+(``python -m sim.output.render JOB.pkl``).  On any failure a warning is issued and
+``render_surface`` / ``wait()`` return False.
 """
 from __future__ import annotations
 
@@ -282,7 +285,7 @@ def draw_render_png(job: dict) -> None:
         if len(jj) <= 400:   # small gouges: ringed as well
             for j, i in zip(jj, ii):
                 cx, cy = to_px(x0 - dx / 2 + (i + 0.5) * step, y0 - dx / 2 + (j + 0.5) * step)
-                d.ellipse((cx - 6, cy - 6, cx + 6, cy + 6), outline=GOUGE_COLOUR, width=2)
+                d.ellipse((cx - 10, cy - 10, cx + 10, cy + 10), outline=GOUGE_COLOUR, width=3)
     d.rectangle((mx0 - 1, my0 - 1, mx1, my1), outline="#333333", width=1)   # a dark frame
     f_small, f_mid = _font(12), _font(13)
     # scale bar: a round length, bottom left, on a white box
