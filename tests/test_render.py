@@ -79,3 +79,21 @@ def test_failures_warn_and_return_false(tmp_path):
     assert any("render skipped" in str(w.message) for w in wl)
     assert R.render_surface(tmp_path / "ok.png", z + np.arange(10) * 0.01, 0, 0, 0.1)
     assert (tmp_path / "ok.png").stat().st_size > 1000
+
+
+def test_tall_part_turned_to_fill_a_wide_frame(tmp_path):
+    """A part four times as long in y as in x is shown a quarter turn clockwise (y to the
+    right): the picture is wider than tall, and a gouge near (x small, y large) lands near the
+    top right."""
+    ny, nx, dx = 2000, 500, 0.02
+    dev = np.full((ny, nx), 0.001)
+    dev[1800, 50] = -0.05
+    job = R.render_job(tmp_path / "t.png", np.zeros((ny, nx)), 0.0, 0.0, dx, deviation=dev,
+                       gouge_mm=0.002)
+    assert job["turn"]
+    R.draw_render_png(job)
+    rgb = _img(tmp_path / "t.png")
+    assert rgb.shape[1] > 2 * rgb.shape[0]
+    magenta = (rgb[..., 0] > 0.85) & (rgb[..., 2] > 0.85) & (rgb[..., 1] < 0.3)
+    rr, cc = np.nonzero(magenta)
+    assert cc.mean() > 0.7 * rgb.shape[1] * 0.85 and rr.mean() < 0.6 * rgb.shape[0]

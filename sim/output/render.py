@@ -40,6 +40,8 @@ RENDER_DPI = 100
 _TOP, _BOTTOM, _LEFT, _RIGHT_PAD = 0.72, 0.12, 0.12, 0.12
 _CB_GAP, _CB_W, _CB_LAB = 0.18, 0.22, 0.85
 _MIN_W, _MIN_H = 6.0, 3.5   # the title and the colour bar need this much (in)
+ROTATE_BELOW = 0.6          # parts narrower than this (width / height) are shown turned
+MAX_RINGS = 150             # gouge blocks ringed when there are at most this many
 
 
 def render_layout(width_mm: float, height_mm: float, map_px: int = RENDER_MAP_PX,
@@ -126,7 +128,10 @@ def render_job(path, z, x0, y0, dx, deviation=None, gouge_mm: float | None = Non
     j0, j1, i0, i1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
     zc = z[j0:j1, i0:i1]
     w_mm, h_mm = (i1 - i0) * dx, (j1 - j0) * dx
-    _, _, _, (pw, ph) = render_layout(w_mm, h_mm, map_px)
+    turn = w_mm < ROTATE_BELOW * h_mm     # a tall part is shown turned, to fill a wide frame
+    _, _, _, (pw, ph) = render_layout(*((h_mm, w_mm) if turn else (w_mm, h_mm)), map_px)
+    if turn:
+        pw, ph = ph, pw
     s = max(1, int(math.ceil(max((j1 - j0) / max(ph, 1), (i1 - i0) / max(pw, 1)))))
     if dv is not None:
         dc = dv[j0:j1, i0:i1]
@@ -138,7 +143,7 @@ def render_job(path, z, x0, y0, dx, deviation=None, gouge_mm: float | None = Non
     f32 = lambda a: None if a is None else np.asarray(a, np.float32)  # noqa: E731
     return {"kind": "render", "path": str(path), "z": f32(zz * z_exaggeration), "c": f32(cv),
             "low": f32(lo), "s": s, "x0": float(x0 + i0 * dx), "y0": float(y0 + j0 * dx),
-            "dx": float(dx), "ny": j1 - j0, "nx": i1 - i0, "map_px": int(map_px),
+            "dx": float(dx), "ny": j1 - j0, "nx": i1 - i0, "map_px": int(map_px), "turn": bool(turn),
             "gouge_mm": None if gouge_mm is None else float(gouge_mm), "label": label}
 
 
@@ -249,21 +254,30 @@ def draw_render_png(job: dict) -> None:
         if vmax <= vmin:
             vmax = vmin + 1e-3
         anchors, val, label = _VIRIDIS, zz, "height z [mm]"
-    rgb = colour_map((np.where(fin, val, vmin) - vmin) / (vmax - vmin), anchors)
-    step = s * dx
-    zf = np.where(zfin, zz, np.nanmin(zz) if zfin.any() else 0.0)
-    shaded = _soft_light(rgb, hillshade(zf, step))
     gm = np.zeros(zz.shape, bool)
     if has_dev and gouge is not None and job.get("low") is not None:
         with np.errstate(invalid="ignore"):
             gm = np.isfinite(job["low"]) & (np.asarray(job["low"]) < -gouge)
-        shaded[gm] = _rgb(GOUGE_COLOUR)        # unshaded: a colour no one can miss
+    gj, gi = np.nonzero(gm)
+    # to the screen: row 0 at the top; a tall part turned a quarter turn clockwise (y to the
+    # right, x down: a rotation, not a mirror image)
+    turn = bool(job.get("turn"))
+    scr = (lambda a: a.T) if turn else (lambda a: a[::-1])  # noqa: E731
+    zz, val, fin, zfin, gm = scr(zz), scr(val), scr(fin), scr(zfin), scr(gm)
+    rgb = colour_map((np.where(fin, val, vmin) - vmin) / (vmax - vmin), anchors)
+    step = s * dx
+    zf = np.where(zfin, zz, np.nanmin(zz) if zfin.any() else 0.0)
+    # light from the upper left of the picture (hillshade() takes row 0 as the south)
+    shaded = _soft_light(rgb, hillshade(zf[::-1], step)[::-1])
+    shaded[gm] = _rgb(GOUGE_COLOUR)            # unshaded: a colour no one can miss
     grey = np.array([230, 230, 230], np.uint8)   # the axes' background: no data
     pix = np.where((fin | zfin)[..., None], np.clip(shaded * 255 + 0.5, 0, 255).astype(np.uint8),
                    grey)
 
-    w_mm, h_mm = nx * dx, ny * dx
-    (W, H), r_map, r_cb, (pw, ph) = render_layout(w_mm, h_mm, job.get("map_px", RENDER_MAP_PX))
+    w_mm, h_mm = nx * dx, ny * dx          # the part's extent along x and y
+    sw_mm, sh_mm = (h_mm, w_mm) if turn else (w_mm, h_mm)   # on the screen
+    (W, H), r_map, r_cb, (pw, ph) = render_layout(sw_mm, sh_mm,
+                                                  job.get("map_px", RENDER_MAP_PX))
     Wp, Hp = int(round(W * RENDER_DPI)), int(round(H * RENDER_DPI))
     box = lambda r: (int(round(r[0] * Wp)), int(round((1 - r[1] - r[3]) * Hp)),  # noqa: E731
                      int(round((r[0] + r[2]) * Wp)), int(round((1 - r[1]) * Hp)))
@@ -272,24 +286,24 @@ def draw_render_png(job: dict) -> None:
     mx0, my0, mx1, my1 = box(r_map)
     pw, ph = mx1 - mx0, my1 - my0
     # the reduced map covers zz.shape * s nodes (the last blocks partly outside the part)
-    fw, fh = zz.shape[1] * s / nx, zz.shape[0] * s / ny
-    tile = Image.fromarray(pix[::-1]).resize((max(1, round(pw * fw)), max(1, round(ph * fh))),
-                                              Image.NEAREST)
-    tile = tile.crop((0, tile.height - ph, pw, tile.height))
+    # the reduced map covers s times its shape in nodes: the last blocks reach past the part's
+    # top (right when turned) and right (bottom when turned) edges, cropped off here
+    sn_x, sn_y = (ny, nx) if turn else (nx, ny)
+    fw, fh = zz.shape[1] * s / sn_x, zz.shape[0] * s / sn_y
+    tile = Image.fromarray(pix).resize((max(1, round(pw * fw)), max(1, round(ph * fh))),
+                                       Image.NEAREST)
+    tile = tile.crop((0, 0, pw, ph) if turn else (0, tile.height - ph, pw, tile.height))
     img.paste(tile, (mx0, my0))
-    px_mm = pw / w_mm                               # pixels per mm (equal in x and y)
-    to_px = lambda x, y: (mx0 + (x - (x0 - dx / 2)) * px_mm,  # noqa: E731
-                          my1 - (y - (y0 - dx / 2)) * px_mm)
-    if gm.any():
-        jj, ii = np.nonzero(gm)
-        if len(jj) <= 400:   # small gouges: ringed as well
-            for j, i in zip(jj, ii):
-                cx, cy = to_px(x0 - dx / 2 + (i + 0.5) * step, y0 - dx / 2 + (j + 0.5) * step)
-                d.ellipse((cx - 10, cy - 10, cx + 10, cy + 10), outline=GOUGE_COLOUR, width=3)
+    px_mm = pw / sw_mm                              # pixels per mm (equal in x and y)
+    if 0 < len(gj) <= MAX_RINGS:   # small gouges: ringed as well
+        for j, i in zip(gj, gi):
+            u, v = (j + 0.5) * step * px_mm, (i + 0.5) * step * px_mm   # along y, along x
+            cx, cy = (mx0 + u, my0 + v) if turn else (mx0 + v, my1 - u)
+            d.ellipse((cx - 10, cy - 10, cx + 10, cy + 10), outline=GOUGE_COLOUR, width=3)
     d.rectangle((mx0 - 1, my0 - 1, mx1, my1), outline="#333333", width=1)   # a dark frame
     f_small, f_mid = _font(12), _font(13)
     # scale bar: a round length, bottom left, on a white box
-    L = _nice(0.2 * w_mm)
+    L = _nice(0.2 * sw_mm)
     Lp = L * px_mm
     pad = max(8, int(0.03 * min(pw, ph)))
     bx, by = mx0 + 2 * pad, my1 - 2 * pad
@@ -320,8 +334,9 @@ def draw_render_png(job: dict) -> None:
     ImageDraw.Draw(lab).text((2, 9), label, fill="black", font=f_mid, anchor="lm")
     lab = lab.rotate(90, expand=True)
     img.paste(lab, (min(cx1 + 58, Wp - lab.width - 2), (cy0 + cy1 - lab.height) // 2))
-    view = (f"plan view of {w_mm:.1f} × {h_mm:.1f} mm (x right, y up), shaded relief "
-            "(light from the north-west)")
+    view = (f"plan view of {w_mm:.1f} × {h_mm:.1f} mm ("
+            + ("turned a quarter turn clockwise: y to the right, x down" if turn
+               else "x to the right, y up") + "), shaded relief (light from the upper left)")
     if has_dev:
         title = ("Machined surface coloured by the normal deviation, machined − design [µm]\n"
                  "red: material left, blue: below the design"
