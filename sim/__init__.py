@@ -17,7 +17,7 @@ Rooms:
 * ``sim.simulation``: the simulation driver (moves + cutters + stock -> height map, through
   ``kernels.sweep``); ``sim.stock``: the dexel stock (height field) and its files.
 * ``sim.analysis``: deviation (vertical and normal), gouges, scallop heights.
-* ``sim.output``: report.json, map images, meshes, the 3-D render.
+* ``sim.output``: report.json, map images, meshes, render.png (shaded relief).
 * ``sim.pipeline``: the whole job (parse, simulate, analyse, write) behind ``simulate``/``check``.
 * ``sim.cli``: the ``dexelmill`` command line, one module per command.
 * ``sim.testing``: limits for users' own pytest suites; ``sim.progress``: the progress bar.

@@ -1,4 +1,4 @@
-"""report.json keys (DESIGN.md), images, mesh and 3-D render (issue 5)."""
+"""report.json keys (DESIGN.md), images, mesh and render.png (issues 5, 15)."""
 from __future__ import annotations
 
 import json
