@@ -37,7 +37,7 @@ import numpy as np
 RENDER_MAP_PX = 800         # the map's longer side; the frame is sized around it
 RENDER_DPI = 100
 # layout in inches: title band, margins, colour bar and its label
-_TOP, _BOTTOM, _LEFT, _RIGHT_PAD = 0.72, 0.12, 0.12, 0.12
+_TOP, _BOTTOM, _LEFT, _RIGHT_PAD = 0.72, 0.32, 0.12, 0.12   # the scale bar below the map
 _CB_GAP, _CB_W, _CB_LAB = 0.18, 0.22, 0.85
 _MIN_W, _MIN_H = 6.0, 3.5   # the title and the colour bar need this much (in)
 ROTATE_BELOW = 0.6          # parts narrower than this (width / height) are shown turned
@@ -302,14 +302,14 @@ def draw_render_png(job: dict) -> None:
             d.ellipse((cx - 10, cy - 10, cx + 10, cy + 10), outline=GOUGE_COLOUR, width=3)
     d.rectangle((mx0 - 1, my0 - 1, mx1, my1), outline="#333333", width=1)   # a dark frame
     f_small, f_mid = _font(12), _font(13)
-    # scale bar: a round length, bottom left, on a white box
+    # scale bar: a round length, below the map's left end (it hides no data)
     L = _nice(0.2 * sw_mm)
     Lp = L * px_mm
-    pad = max(8, int(0.03 * min(pw, ph)))
-    bx, by = mx0 + 2 * pad, my1 - 2 * pad
-    d.rectangle((bx - pad, by - 30 - pad // 2, bx + Lp + pad, by + pad), fill="white")
-    d.rectangle((bx, by - 4, bx + Lp, by), fill="black")
-    d.text((bx + Lp / 2, by - 8), f"{L:g} mm", fill="black", font=f_mid, anchor="md")
+    bx, by = mx0, my1 + 14
+    d.rectangle((bx, by - 2, bx + Lp, by + 2), fill="black")
+    d.line((bx, by - 6, bx, by + 6), fill="black", width=2)
+    d.line((bx + Lp, by - 6, bx + Lp, by + 6), fill="black", width=2)
+    d.text((bx + Lp + 8, by), f"{L:g} mm", fill="black", font=f_mid, anchor="lm")
     # colour bar, with the ends pointed where values go beyond it
     cx0, cy0, cx1, cy1 = box(r_cb)
     tri = (cx1 - cx0) if has_dev else 0
