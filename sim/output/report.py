@@ -246,7 +246,8 @@ def _limits_um(limits: dict | None, which: str) -> list:
     if which in ("normal", "scallop") and limits.get("max_scallop") is not None:
         out.append((limits["max_scallop"] * 1000,
                     f"scallop limit {limits['max_scallop'] * 1000:.1f} µm"))
-    if which == "vertical" and limits.get("max_excess") is not None:
+    # the excess limit is along the normal too (DESIGN.md: every limit uses the normal measure)
+    if which == "normal" and limits.get("max_excess") is not None:
         out.append((limits["max_excess"] * 1000,
                     f"excess limit {limits['max_excess'] * 1000:.1f} µm"))
     return out
