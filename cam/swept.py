@@ -40,7 +40,6 @@ from kernels.reference import REACH_REL, VERTICAL_EPS, _bull_root
 
 RAY_TOL = 1e-10          # mm: bracket width at which a thickness root is final
 RAY_SAMPLES = 8          # samples of the bracket before the root (first sign change)
-PAIR_BLOCK = 4_000_000   # (point, segment) pairs per vectorised block
 
 
 def _profile_v(rho, R, r):
@@ -108,17 +107,6 @@ def _group_min(e, pi, N):
         starts = np.flatnonzero(np.r_[True, pi[1:] != pi[:-1]])
         out[pi[starts]] = np.minimum.reduceat(e, starts)
     return out
-
-
-def _point_segment_distance_xy(x, y, p0, p1):
-    """Horizontal distance from (x, y) to the xy projection of segment p0 -> p1 (pairs)."""
-    dx = p1[:, 0] - p0[:, 0]
-    dy = p1[:, 1] - p0[:, 1]
-    L2 = dx * dx + dy * dy
-    with np.errstate(invalid="ignore", divide="ignore"):
-        t = np.where(L2 > 0, ((x - p0[:, 0]) * dx + (y - p0[:, 1]) * dy) / L2, 0.0)
-    t = np.clip(t, 0.0, 1.0)
-    return np.hypot(x - p0[:, 0] - t * dx, y - p0[:, 1] - t * dy)
 
 
 @dataclass

@@ -517,7 +517,7 @@ def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
             nstats["max_gouge"] = max(nstats["max_gouge"] or 0.0, -r[0])
             vstats["max_gouge"] = max(vstats["max_gouge"] or 0.0, -r[1])
     # the deepest gouge along the normal, settled on the exact surface (between nodes too)
-    gx = _exact_gouge(dev, zf if k == 1 else z, st.x0, st.y0, dxa, ex) if ex else None
+    gx = _exact_gouge(dev, st.x0, st.y0, dxa, ex) if ex else None
     if gx is not None and gx.value > 0:
         m = gx.moves[0] if gx.moves else -1
         zm_p, _ = surface.height(np.array([gx.point[0]]), np.array([gx.point[1]]))
@@ -650,17 +650,12 @@ def _exact_setup(res, dsg, moves, R_m, r_m, chord_tol, margin, dev, mv, hf, st, 
     return surface, exact, n_fixed
 
 
-def nan_argext_min(a):
-    from sim.analysis.deviation import nan_argext
-    return nan_argext(a, largest=False)
-
-
 GOUGE_CANDIDATES = 256   # deepest nodes handed to the exact gouge step
 GOUGE_BLOCKS = 64        # and the deepest node of this many of the deepest blocks
 GOUGE_BLOCK_MM = 1.0     # block size (mm)
 
 
-def _exact_gouge(dev, z, x0, y0, dx, exact):
+def _exact_gouge(dev, x0, y0, dx, exact):
     """The deepest gouge along the normal on the exact surface, from the deepest nodes (their
     closest-point depths bound the depth at their feet) refined between them."""
     nd = dev.normal
@@ -670,7 +665,8 @@ def _exact_gouge(dev, z, x0, y0, dx, exact):
     from sim.analysis.extremes import REFINE_FLOOR
     if -lo < REFINE_FLOOR:
         # nothing deeper than a tenth of a micrometre at the nodes: the deepest one, exact
-        kf = nan_argext_min(nd)
+        from sim.analysis.deviation import nan_argext
+        kf = nan_argext(nd, largest=False)
         j, i = np.divmod(np.array([kf]), nd.shape[1])
         zm = dev.design_z[j, i] + dev.vertical[j, i]
         return exact.best(np.stack([x0 + i * dx, y0 + j * dx, zm], axis=1), -nd[j, i], -1)

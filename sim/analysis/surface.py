@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cam.swept import (PAIR_BLOCK, RAY_SAMPLES, RAY_TOL, MachinedSurface, Thickness,  # noqa: F401
+from cam.swept import (RAY_SAMPLES, RAY_TOL, MachinedSurface, Thickness,  # noqa: F401
                        envelope_pairs)
 
 
