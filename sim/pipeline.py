@@ -229,7 +229,7 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     (settle the maxima on the exact machined surface, :mod:`sim.analysis.extremes`; False keeps the
     node and crest samples only, for benchmarks), ``limits`` (``{max_scallop, max_gouge,
     max_excess}`` in mm, from ``check``: drawn in the images and judged in report.html),
-    ``html`` (write report.html, with a design)."""
+    ``html`` (write report.html)."""
     from sim import gcode
     from sim.simulation import simulate
 
@@ -366,7 +366,7 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     report["cpu_s"] = {k: round(float(v), 4) for k, v in cpu.items()}
     if out_dir is not None:
         from sim.output.report import write_report
-        if html and res.dev is not None:
+        if html:   # with a design or without (the height map)
             _write_html(res, Path(out_dir), limits)
         write_report(Path(out_dir) / "report.json", report)
         res.files["report"] = str(Path(out_dir) / "report.json")

@@ -270,6 +270,7 @@ def page_data(res, limits: dict | None = None) -> dict:
         for ln in r["lines"]:
             marked.setdefault(int(ln), "scallop")
     return {
+        "mode": "design",
         "title": Path(str(rep.get("program") or "program")).name,
         "program_path": rep.get("program"),
         "design": rep.get("design"),
@@ -303,6 +304,48 @@ def page_data(res, limits: dict | None = None) -> dict:
     }
 
 
+def page_data_plain(res) -> dict:
+    """What the page shows for a job without a design: the machined height map (hover: x, y,
+    z and the G-code line and block of the move that cut the node), the 3-D surface coloured
+    by its height, and the program listing with the rapids that cut material marked.  No
+    deviation, no verdict (nothing to compare with)."""
+    rep = res.report
+    st = res.stock
+    grid = rep["grid"]
+    dx = grid["dx"]
+    z = np.asarray(st.z)
+    ny, nx = z.shape
+    lines_full = np.asarray(res.moves["line"])
+    s = _step(ny, nx, MAP_CELLS)
+    zm = z[::s, ::s]
+    lines = _line_of(np.asarray(st.move)[::s, ::s], lines_full)
+    s3 = _step(ny, nx, SURFACE_CELLS)
+    fin = np.isfinite(zm)
+    zlo, zhi = (float(zm[fin].min()), float(zm[fin].max())) if fin.any() else (0.0, 1.0)
+    marked = {}
+    for c in rep.get("rapid_collisions") or []:
+        if c.get("line"):
+            marked[int(c["line"])] = "gouge"
+    return {
+        "mode": "plain",
+        "title": Path(str(rep.get("program") or "program")).name,
+        "program_path": rep.get("program"), "design": None, "tool": rep.get("tool"),
+        "grid": grid, "analysis_dx": dx, "step": s, "dx_shown": dx * s,
+        "x": (grid["x0"] + np.arange(0, nx, s) * dx).round(4).tolist(),
+        "y": (grid["y0"] + np.arange(0, ny, s) * dx).round(4).tolist(),
+        "height": _rounded(zm, 4), "lines": lines.tolist(), "zrange": [zlo, zhi],
+        "surface": {"x": (grid["x0"] + np.arange(0, nx, s3) * dx).round(4).tolist(),
+                    "y": (grid["y0"] + np.arange(0, ny, s3) * dx).round(4).tolist(),
+                    "z": _rounded(z[::s3, ::s3], 4), "step": s3},
+        "collisions": [{"line": c.get("line"), "depth_mm": c.get("depth_mm")}
+                       for c in (rep.get("rapid_collisions") or [])[:TABLE_ROWS]],
+        "summary": {"moves": rep.get("moves"), "machining_time_s": rep.get("machining_time_s"),
+                    "nodes": (rep.get("stock") or {}).get("nodes")},
+        "program": _program_lines(rep),
+        "marked": {str(k): v for k, v in sorted(marked.items())},
+    }
+
+
 def _dumps(obj) -> str:
     from sim.output.report import _clean
     return json.dumps(_clean(obj), separators=(",", ":"), allow_nan=False).replace("</", "<\\/")
@@ -317,10 +360,11 @@ def render_html(data: dict) -> str:
 
 
 def write_html(path, res, limits: dict | None = None) -> dict:
-    """Write report.html for a :class:`sim.pipeline.PipelineResult` with a design analysis;
-    returns ``{"bytes", "seconds", "map_step", "surface_step"}``."""
+    """Write report.html for a :class:`sim.pipeline.PipelineResult` (with a design analysis,
+    or without one: the machined height map); returns ``{"bytes", "seconds", "map_step",
+    "surface_step"}``."""
     t0 = time.perf_counter()
-    data = page_data(res, limits)
+    data = page_data(res, limits) if res.dev is not None else page_data_plain(res)
     text = render_html(data)
     write_text(path, text)
     return {"bytes": len(text.encode()), "seconds": round(time.perf_counter() - t0, 3),
@@ -364,47 +408,56 @@ pre{font-size:12px;margin:0}
 </style></head><body>
 <header><h1 id="title">dexelmill report</h1><p id="subtitle"></p></header>
 <main>
-<section id="verdict-section"><h2>Verdict per limit</h2><table id="verdict"><thead><tr>
+<section class="plain-only" id="plain-section"><h2>Machined surface (no design given)</h2>
+<p class="note" id="plain-note"></p>
+<div class="row"><div id="map-height" class="map"></div></div></section>
+
+<section class="design-only" id="verdict-section"><h2>Verdict per limit</h2><table id="verdict"><thead><tr>
 <th class="t">quantity</th><th class="t">measure</th><th>value</th><th>limit</th><th>verdict</th>
 </tr></thead><tbody></tbody></table><p class="note" id="summary"></p></section>
 
-<section><h2>Deviation along the design normal (machined &minus; design; blue: gouge, red: material left)</h2>
+<section class="design-only"><h2>Deviation along the design normal (machined &minus; design; blue: gouge, red: material left)</h2>
 <div class="row"><div id="map-normal" class="map"></div><div id="hist-normal" class="hist"></div></div>
 <p class="note" id="map-note"></p></section>
 
-<section><h2>Worst places (click a row: the maps zoom there and the program lines around it show)</h2>
+<section class="design-only"><h2>Worst places (click a row: the maps zoom there and the program lines around it show)</h2>
 <div class="row"><div><h2>Gouges (depth along the normal)</h2>
 <table class="worst" id="gouge-table"><thead><tr><th>#</th><th>x [mm]</th><th>y [mm]</th><th>depth [µm]</th><th>G-code line</th><th class="t">how found</th></tr></thead><tbody></tbody></table></div>
 <div><h2>Scallops (height along the normal)</h2>
 <table class="worst" id="scallop-table"><thead><tr><th>#</th><th>x [mm]</th><th>y [mm]</th><th>height [µm]</th><th>G-code line</th><th class="t">how found</th></tr></thead><tbody></tbody></table></div></div>
 <h2>Program around the selected place</h2><pre id="context">(click a row above)</pre></section>
 
-<section><h2>Scallop height in the finished region (along the design normal)</h2>
+<section class="design-only"><h2>Scallop height in the finished region (along the design normal)</h2>
 <div id="map-scallop" class="map"></div></section>
 
-<section><h2>3-D machined surface coloured by the normal deviation (drag to turn, scroll to zoom)</h2>
+<section><h2 id="surface-title">3-D machined surface coloured by the normal deviation (drag to turn, scroll to zoom)</h2>
 <div id="surface" style="width:1000px;height:640px"></div></section>
 
-<section><h2>Vertical deviation (machined z &minus; design z; large on steep walls, not the measure the limits use)</h2>
+<section class="design-only"><h2>Vertical deviation (machined z &minus; design z; large on steep walls, not the measure the limits use)</h2>
 <div id="map-vertical" class="map"></div></section>
 
-<section><h2>Program listing (<span style="background:#fce4ec;color:#ad1457">gouged</span>,
-<span style="background:#fff8e1;color:#8d6e00">largest scallop</span>)</h2><div id="listing"></div></section>
+<section><h2>Program listing <span class="design-only">(<span style="background:#fce4ec;color:#ad1457">gouged</span>,
+<span style="background:#fff8e1;color:#8d6e00">largest scallop</span>)</span><span class="plain-only">(<span
+style="background:#fce4ec;color:#ad1457">rapid moves that cut material</span>)</span></h2><div id="listing"></div></section>
 </main>
 <script>%%PLOTLYJS%%</script>
 <script type="application/json" id="report-data">%%DATA%%</script>
 <script>
 "use strict";
 const D = JSON.parse(document.getElementById("report-data").textContent);
+const DESIGN = D.mode === "design";
+document.querySelectorAll(DESIGN ? ".plain-only" : ".design-only").forEach(e => e.remove());
 const fmt = (v, d) => (v === null || v === undefined) ? "n/a" : Number(v).toFixed(d);
 const um = v => (v === null || v === undefined) ? "n/a" : (1000 * v).toFixed(1) + " µm";
+const nth = k => k === 1 ? "every node" : "every " + k + (k % 10 === 2 && k % 100 !== 12 ? "nd"
+  : k % 10 === 3 && k % 100 !== 13 ? "rd" : "th") + " node";
 document.getElementById("title").textContent = "dexelmill report: " + D.title;
 document.getElementById("subtitle").textContent =
-  "program " + (D.program_path || "?") + " · design " + (D.design || "?") + " · grid " +
+  "program " + (D.program_path || "?") + " · design " + (D.design || "none") + " · grid " +
   D.grid.nx + " × " + D.grid.ny + " nodes at " + D.grid.dx + " mm";
 
 // verdict
-(function () {
+if (DESIGN) (function () {
   const tb = document.querySelector("#verdict tbody");
   for (const r of D.verdict) {
     const tr = document.createElement("tr");
@@ -422,7 +475,7 @@ document.getElementById("subtitle").textContent =
     `max gouge ${um(vd.max_gouge)} · gouge cells ${s.gouge_cells} · ` +
     `${s.moves ? s.moves.total : "?"} moves, machining time ${fmt(s.machining_time_s / 60, 1)} min`;
   document.getElementById("map-note").textContent =
-    `Maps show every ${D.step}th node of the ${D.analysis_dx} mm analysis grid ` +
+    `Maps show ${nth(D.step)} of the ${D.analysis_dx} mm analysis grid ` +
     `(${D.dx_shown.toFixed(3)} mm apart); each cell is a real node with its own value and the ` +
     `move that cut it. Grey: outside the design. Colour scale: ` +
     (D.limits_um.max_gouge && D.limits_um.max_gouge < D.vlim.normal ? `magenta below −${D.limits_um.max_gouge.toFixed(1)} µm (gouge limit); ` : "") +
@@ -473,7 +526,7 @@ function mapFigure(div, key, label, limits) {
                                               scrollZoom: true});
 }
 const GOUGE = "#ff00ff";
-const LIM = D.limits_um;
+const LIM = D.limits_um || {};
 const nlim = [], slim = [];
 if (LIM.max_gouge) nlim.push({v: -LIM.max_gouge, name: "gouge limit −" + LIM.max_gouge.toFixed(1) + " µm"});
 if (LIM.max_scallop) { nlim.push({v: LIM.max_scallop, name: "scallop limit " + LIM.max_scallop.toFixed(1) + " µm"});
@@ -481,12 +534,34 @@ if (LIM.max_scallop) { nlim.push({v: LIM.max_scallop, name: "scallop limit " + L
 const ready = [];
 const T0 = performance.now(); const TIMES = {};
 const timed = (name, p) => { ready.push(p.then(() => { TIMES[name] = performance.now() - T0; })); };
-timed("normal", mapFigure("map-normal", "normal", "normal deviation", nlim));
-timed("scallop", mapFigure("map-scallop", "scallop", "scallop height", slim));
-timed("vertical", mapFigure("map-vertical", "vertical", "vertical deviation", []));
+if (DESIGN) {
+  timed("normal", mapFigure("map-normal", "normal", "normal deviation", nlim));
+  timed("scallop", mapFigure("map-scallop", "scallop", "scallop height", slim));
+  timed("vertical", mapFigure("map-vertical", "vertical", "vertical deviation", []));
+} else {
+  // no design: the machined height map, hover with the line that cut each node
+  const s = D.summary;
+  document.getElementById("plain-note").textContent =
+    `Height z of the machined surface at ${nth(D.step)} of the ${D.grid.dx} mm grid ` +
+    `(${D.dx_shown.toFixed(3)} mm apart; each cell a real node). Hover a point: x, y, z and ` +
+    `the G-code line and block of the move that cut it. ${s.moves ? s.moves.total : "?"} moves, ` +
+    `machining time ${fmt(s.machining_time_s / 60, 1)} min. ` +
+    (D.collisions.length ? `Rapid moves that cut material: lines ` +
+      D.collisions.map(c => c.line).join(", ") + ". " : "No rapid move cut material. ") +
+    "Give --design to compare with a design: deviation, scallops, gouges, verdicts.";
+  timed("height", Plotly.newPlot("map-height", [{type: "heatmap", x: D.x, y: D.y, z: D.height,
+    text: HOVER, colorscale: "Viridis", zmin: D.zrange[0], zmax: D.zrange[1], zsmooth: false,
+    hoverongaps: false, colorbar: {title: {text: "height z [mm]", side: "right"}},
+    hovertemplate: "x %{x:.3f} mm, y %{y:.3f} mm<br>z %{z:.4f} mm<br>%{text}<extra></extra>"}],
+    {margin: {l: 60, r: 10, t: 30, b: 50},
+     xaxis: {title: {text: "x [mm]"}, constrain: "domain"},
+     yaxis: {title: {text: "y [mm]"}, scaleanchor: "x", scaleratio: 1, constrain: "domain"},
+     hovermode: "closest", plot_bgcolor: "#d9d9d9"},
+    {responsive: false, displaylogo: false, scrollZoom: true}));
+}
 
 // histogram of the normal deviation in the design footprint
-(function () {
+if (DESIGN) (function () {
   const v = [];
   for (const row of D.normal) for (const x of row) if (x !== null) v.push(x);
   const sh = [];
@@ -503,11 +578,15 @@ timed("vertical", mapFigure("map-vertical", "vertical", "vertical deviation", []
 // 3-D surface
 (function () {
   const S = D.surface;
-  ready.push(Plotly.newPlot("surface", [{type: "surface", x: S.x, y: S.y, z: S.z,
-    surfacecolor: S.c, colorscale: D.scale.normal, cmin: -D.vlim.normal, cmax: D.vlim.normal,
-    colorbar: {title: {text: "normal deviation [µm]", side: "right"}},
-    hovertemplate: "x %{x:.2f} mm, y %{y:.2f} mm, z %{z:.3f} mm<br>%{surfacecolor:.1f} µm<extra></extra>",
-    lighting: {ambient: 0.55, diffuse: 0.7, specular: 0.15, roughness: 0.6}}],
+  const col = DESIGN ? {surfacecolor: S.c, colorscale: D.scale.normal, cmin: -D.vlim.normal,
+    cmax: D.vlim.normal, colorbar: {title: {text: "normal deviation [µm]", side: "right"}},
+    hovertemplate: "x %{x:.2f} mm, y %{y:.2f} mm, z %{z:.3f} mm<br>%{surfacecolor:.1f} µm<extra></extra>"}
+    : {colorscale: "Viridis", colorbar: {title: {text: "height z [mm]", side: "right"}},
+       hovertemplate: "x %{x:.2f} mm, y %{y:.2f} mm, z %{z:.3f} mm<extra></extra>"};
+  if (!DESIGN) document.getElementById("surface-title").textContent =
+    "3-D machined surface coloured by its height (drag to turn, scroll to zoom)";
+  ready.push(Plotly.newPlot("surface", [Object.assign({type: "surface", x: S.x, y: S.y, z: S.z,
+    lighting: {ambient: 0.55, diffuse: 0.7, specular: 0.15, roughness: 0.6}}, col)],
     {margin: {l: 0, r: 0, t: 0, b: 0},
      scene: {aspectmode: "data", xaxis: {title: {text: "x [mm]"}}, yaxis: {title: {text: "y [mm]"}},
              zaxis: {title: {text: "z [mm]"}}, camera: {eye: {x: -0.9, y: -1.4, z: 1.0}}}},
@@ -545,8 +624,8 @@ function showLines(ln) {
 
 function zoomTo(x, y) {
   const w = Math.max(1.0, 12 * D.dx_shown);
-  for (const id of ["map-normal", "map-scallop", "map-vertical"])
-    Plotly.relayout(id, {"xaxis.range": [x - w, x + w], "yaxis.range": [y - w, y + w]});
+  for (const id of ["map-normal", "map-scallop", "map-vertical", "map-height"])
+    if (document.getElementById(id)) Plotly.relayout(id, {"xaxis.range": [x - w, x + w], "yaxis.range": [y - w, y + w]});
 }
 
 function fillTable(id, rows) {
@@ -566,8 +645,7 @@ function fillTable(id, rows) {
   });
   if (!rows.length) tb.innerHTML = '<tr><td colspan="6" class="t">none</td></tr>';
 }
-fillTable("gouge-table", D.gouges);
-fillTable("scallop-table", D.scallops);
+if (DESIGN) { fillTable("gouge-table", D.gouges); fillTable("scallop-table", D.scallops); }
 Promise.all(ready).then(() => { document.body.dataset.ready = "1";
   document.body.dataset.times = JSON.stringify(TIMES); });
 </script></body></html>
