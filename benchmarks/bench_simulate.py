@@ -173,12 +173,18 @@ def render_ratio(tmp: Path, job: str = "cameo", repeats: int = 3) -> dict:
     load0 = load_avg()
     sim.simulate(str(prog), tool, out_dir=str(tmp / "ratio_warmup"), render=False, **opts)
     walls = {True: [], False: []}
+    cpus = {True: [], False: []}
+
+    def cpu_all():   # this process and its waited-for children (the image process)
+        a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
     for k in range(repeats):
         for render in (True, False):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), cpu_all()
             r = sim.simulate(str(prog), tool, out_dir=str(tmp / f"ratio_{render}_{k}"),
                              render=render, **opts)
             walls[render].append(time.perf_counter() - t0)
+            cpus[render].append(cpu_all() - c0)
             if render and "render_png" not in r.files:
                 raise SystemExit("render failed: " + "; ".join(r.report["warnings"]))
     w_r, w_n = min(walls[True]), min(walls[False])
@@ -188,11 +194,16 @@ def render_ratio(tmp: Path, job: str = "cameo", repeats: int = 3) -> dict:
            "with_over_without": round(w_r / w_n, 3),
            "median_render_share": round((m_r - m_n) / m_r, 3),
            "runs": {str(k): [round(x, 3) for x in v] for k, v in walls.items()},
+           "cpu_with_render_s": round(min(cpus[True]), 3),
+           "cpu_without_render_s": round(min(cpus[False]), 3),
+           "cpu_render_share": round(1 - min(cpus[False]) / min(cpus[True]), 3),
            "load_avg_before": load0, "load_avg": load_avg()}
     print(f"render ratio ({job}): with render {w_r:.2f} s, without {w_n:.2f} s (best of "
           f"{repeats}); the render is {100 * out['render_share']:.0f}% of the wall time (goal "
           f"<= 33%), with/without {out['with_over_without']:.2f}; medians {m_r:.2f} / "
-          f"{m_n:.2f} s: {100 * out['median_render_share']:.0f}%; 1-minute load "
+          f"{m_n:.2f} s: {100 * out['median_render_share']:.0f}%; CPU seconds (all threads and "
+          f"child processes, best of {repeats}) {out['cpu_with_render_s']:.2f} / "
+          f"{out['cpu_without_render_s']:.2f}: {100 * out['cpu_render_share']:.0f}%; 1-minute load "
           f"{load0} before, {out['load_avg']} after", flush=True)
     return out
 

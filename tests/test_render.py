@@ -81,19 +81,41 @@ def test_failures_warn_and_return_false(tmp_path):
     assert (tmp_path / "ok.png").stat().st_size > 1000
 
 
-def test_tall_part_turned_to_fill_a_wide_frame(tmp_path):
-    """A part four times as long in y as in x is shown a quarter turn clockwise (y to the
-    right): the picture is wider than tall, and a gouge near (x small, y large) lands near the
-    top right."""
-    ny, nx, dx = 2000, 500, 0.02
-    dev = np.full((ny, nx), 0.001)
-    dev[1800, 50] = -0.05
-    job = R.render_job(tmp_path / "t.png", np.zeros((ny, nx)), 0.0, 0.0, dx, deviation=dev,
-                       gouge_mm=0.002)
-    assert job["turn"]
+def _blue(rgb):
+    return (rgb[..., 2] > rgb[..., 0] + 0.2) & (rgb[..., 2] > 0.3)
+
+
+@pytest.mark.parametrize("tall", [False, True])
+def test_a_wall_hides_the_floor_behind_it(tmp_path, tall):
+    """A floor (z = 0) with a wall H high across the part's middle, seen from above at the
+    elevation el: from either side, the floor within H / tan(el) behind the wall is hidden
+    (first principles: the line of sight over the wall's top falls at that slope).  Blue bands
+    of depth D = 0.8 H / tan(el) on both sides of the wall: exactly one shows, D sin(el) tall
+    on the screen (a parallel projection: px per mm from the part's width across)."""
+    import math
+    dx, H = 0.05, 4.0
+    n_long, n_short = 1200, 600          # 60 x 30 mm (or 30 x 60 mm)
+    el = math.radians(R.VIEW_ELEVATION)
+    D = 0.8 * H / math.tan(el)
+    t = (np.arange(n_short) - n_short / 2) * dx          # across the wall, mm
+    wall = np.abs(t) < 0.5
+    band = (np.abs(t) >= 0.5) & (np.abs(t) < 0.5 + D)
+    z1 = np.where(wall, H, 0.0)
+    d1 = np.where(band, -0.004, 0.004)
+    z = np.repeat(z1[:, None], n_long, axis=1)          # rows along y: wall along x
+    dev = np.repeat(d1[:, None], n_long, axis=1)
+    if tall:                                            # the wall along y
+        z, dev = z.T.copy(), dev.T.copy()
+    job = R.render_job(tmp_path / "w.png", z, 0.0, 0.0, dx, deviation=dev)
+    job["offset"] = 0.0                                 # straight across the wall
     R.draw_render_png(job)
-    rgb = _img(tmp_path / "t.png")
-    assert rgb.shape[1] > 2 * rgb.shape[0]
-    magenta = (rgb[..., 0] > 0.85) & (rgb[..., 2] > 0.85) & (rgb[..., 1] < 0.3)
-    rr, cc = np.nonzero(magenta)
-    assert cc.mean() > 0.7 * rgb.shape[1] * 0.85 and rr.mean() < 0.6 * rgb.shape[0]
+    rgb = _img(tmp_path / "w.png")
+    part = (rgb.min(axis=2) < 0.97) & (rgb.max(axis=2) > 0.3)
+    rows = np.flatnonzero(part[:, :int(0.8 * rgb.shape[1])].sum(axis=1) > 200)
+    cols = np.flatnonzero(part[rows[0]:rows[-1]].any(axis=0))
+    # the part's width across the picture: the longer side, 60 mm
+    px_mm = (np.percentile(cols, 99) - np.percentile(cols, 1)) / (n_long * dx)
+    mid = int(np.percentile(cols, 40))                 # a column through the map
+    tall_px = np.flatnonzero(_blue(rgb)[:, mid]).size
+    expect = D * math.sin(el) * px_mm
+    assert 0.75 * expect < tall_px < 1.3 * expect, (tall_px, expect)

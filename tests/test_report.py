@@ -87,15 +87,18 @@ def test_mesh_and_render(result):
     assert (rgb[..., 0] > rgb[..., 2] + 0.2).sum() > 2000
     magenta = (rgb[..., 0] > 0.85) & (rgb[..., 2] > 0.85) & (rgb[..., 1] < 0.3)
     assert magenta.sum() > 20
-    # the view fills the frame: the map (framed by its dark spines) covers at least 60 % of
-    # the picture, and the part at least 90 % of the map (here the design is the whole stock)
-    rects = _axes_rectangles(rgb)
-    assert rects, "no framed map found"
-    r0, r1, c0, c1 = max(rects, key=lambda r: (r[1] - r[0]) * (r[3] - r[2]))
-    assert (r1 - r0) * (c1 - c0) >= 0.6 * rgb.shape[0] * rgb.shape[1], (rects, rgb.shape)
-    inner = rgb[r0 + 2:r1 - 2, c0 + 2:c1 - 2]
-    background = np.abs(inner - 0.902).max(axis=2) < 0.01    # the axes' grey: no data
-    assert background.mean() < 0.1
+    # the view fills the frame: the surface (the largest non-white region, independent of how
+    # it was drawn) spans a box of at least 60 % of the picture, and covers most of that box
+    # (a flat part here: nothing is hidden)
+    from scipy import ndimage
+    coloured = rgb.min(axis=2) < 0.995          # the background is white
+    lab, n = ndimage.label(coloured)
+    sizes = ndimage.sum(coloured, lab, index=np.arange(1, n + 1))
+    k = int(np.argmax(sizes)) + 1
+    sl = ndimage.find_objects(lab)[k - 1]
+    box = (sl[0].stop - sl[0].start) * (sl[1].stop - sl[1].start)
+    assert box >= 0.6 * rgb.shape[0] * rgb.shape[1], (sl, rgb.shape)
+    assert sizes[k - 1] >= 0.8 * box
 
 
 def _axes_rectangles(rgb, min_side=100):

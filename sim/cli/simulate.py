@@ -3,7 +3,7 @@
 Writes ``heightmap.npz`` (z, x0, y0, dx, move) and ``report.json`` (grid, moves, path lengths,
 machining time, timings) to ``--out``; with ``--design`` also the deviation / normal deviation /
 scallop / gouge analysis, ``deviation.png``, ``scallop.png``, ``machined.ply`` (deviation
-colours) and a shaded-relief render ``render.png``.  (First version by the issue-4 work; design analysis,
+colours) and a 3-D view ``render.png``.  (First version by the issue-4 work; design analysis,
 --initial, images and progress added with issue 5.)
 """
 from __future__ import annotations
@@ -41,7 +41,7 @@ def add_arguments(p) -> None:
     p.add_argument("--mesh", choices=("ply", "stl", "none"), default="ply",
                    help="machined surface mesh: ply with deviation colours (default), stl, none")
     p.add_argument("--no-images", action="store_true", help="skip deviation.png / scallop.png")
-    p.add_argument("--no-render", action="store_true", help="skip the shaded-relief render (render.png)")
+    p.add_argument("--no-render", action="store_true", help="skip the 3-D view of the machined surface (render.png)")
     p.add_argument("--subroutines", action="append", default=[], metavar="DIR",
                    help="directory searched for NAME.ngc subroutine files (repeatable; "
                         "LinuxCNC's SUBROUTINE_PATH)")

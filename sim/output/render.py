@@ -1,18 +1,23 @@
-"""render.png: the machined surface as a shaded relief, coloured by the normal deviation.
+"""render.png: a 3-D view of the machined surface, coloured by the normal deviation.
 
-A plan view of the height map, hill-shaded (light from the north-west, blended as soft light
-so that a level surface keeps its colour exactly) so the form, the passes and the scallops
-read as relief, and coloured by the normal deviation on a diverging map centred on zero
-(RdBu_r, colour bar in µm); nodes deeper than the gouge tolerance are magenta (and ringed
-when there are few); a scale bar in mm.  The view is cropped to the design's footprint and
-the frame is sized around the map at the part's aspect ratio, so the part fills it.  Without a
-design the colours are the height (viridis, mm).
+An oblique parallel projection of the height map seen from above (:data:`VIEW_ELEVATION`
+degrees), the part's longer side across the picture; of the six views tried (from the front
+or the back, straight or :data:`VIEW_OFFSET` degrees to either side) the one whose surface
+fills its frame best is drawn (:func:`choose_view`), and the frame is sized around it, so the
+design fills the picture.  Each pixel column is ray-cast through the height map by the horizon
+method (:func:`raster`: exact occlusion for a parallel projection, up to the sampling).  The
+surface is Lambert-shaded (light over the viewer's left shoulder, blended as soft light so
+that a level surface keeps its colour exactly) and coloured by the normal deviation on a
+diverging map centred on zero (RdBu_r, colour bar in µm); nodes deeper than the gouge
+tolerance are magenta, unshaded, and ringed when there are few (a thin ring where the
+surface hides them from this side).  A scale bar (lengths across the picture are true in a
+parallel projection) and the x, y, z directions.  Cropped to the design's footprint; without
+a design the whole stock, coloured by the height (viridis, mm).
 
-The map is reduced to at most one node per pixel of the picture (block means; the gouge test
-uses each block's deepest node, so a gouge one node wide still shows) and drawn with numpy and
-Pillow only: about 0.15 s of CPU and no matplotlib import (1.2 s of CPU on these machines),
-where the earlier matplotlib orthographic 3-D view of 16,000 quads took 1.5-3 s of drawing
-and hid the gouges behind the form.
+The map is reduced to at most :data:`RENDER_MAP_PX` nodes along its longer side (block
+means; the gouge test uses each block's deepest node, so a gouge one node wide still shows)
+and drawn with numpy and Pillow only (no matplotlib import): about 0.3-0.5 s of CPU on these
+machines.
 
 :func:`render_job` builds the (small, picklable) job and :func:`draw_render_png` draws it.
 ``simulate`` hands the job to its image process (:class:`sim.output.report.ImageWorker`,
@@ -37,10 +42,9 @@ import numpy as np
 RENDER_MAP_PX = 800         # the map's longer side; the frame is sized around it
 RENDER_DPI = 100
 # layout in inches: title band, margins, colour bar and its label
-_TOP, _BOTTOM, _LEFT, _RIGHT_PAD = 0.72, 0.32, 0.12, 0.12   # the scale bar below the map
+_TOP, _BOTTOM, _LEFT, _RIGHT_PAD = 0.95, 0.32, 0.12, 0.12   # the scale bar below the map
 _CB_GAP, _CB_W, _CB_LAB = 0.18, 0.22, 0.85
 _MIN_W, _MIN_H = 6.0, 3.5   # the title and the colour bar need this much (in)
-ROTATE_BELOW = 0.6          # parts narrower than this (width / height) are shown turned
 MAX_RINGS = 150             # gouge blocks ringed when there are at most this many
 
 
@@ -105,8 +109,9 @@ def render_job(path, z, x0, y0, dx, deviation=None, gouge_mm: float | None = Non
                map_px: int = RENDER_MAP_PX, z_exaggeration: float = 1.0,
                label: str = "normal deviation [µm]") -> dict:
     """Everything :func:`draw_render_png` needs, the maps cropped to the design's footprint
-    (the finite deviation; without one, the whole stock) and reduced to at most one node per
-    pixel of the map: small, so it can be drawn in another process.
+    (the finite deviation; without one, the whole stock) and reduced to at most ``map_px``
+    nodes along the longer side (block means; ``low``: each block's deepest deviation, so a
+    gouge one node wide still shows): small, so it can be drawn in another process.
 
     ``deviation`` (mm, full grid: an array or anything ``np.asarray`` materialises)."""
     z = np.asarray(z)
@@ -127,23 +132,19 @@ def render_job(path, z, x0, y0, dx, deviation=None, gouge_mm: float | None = Non
             rows, cols = np.arange(ny), np.arange(nx)
     j0, j1, i0, i1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
     zc = z[j0:j1, i0:i1]
-    w_mm, h_mm = (i1 - i0) * dx, (j1 - j0) * dx
-    turn = w_mm < ROTATE_BELOW * h_mm     # a tall part is shown turned, to fill a wide frame
-    _, _, _, (pw, ph) = render_layout(*((h_mm, w_mm) if turn else (w_mm, h_mm)), map_px)
-    if turn:
-        pw, ph = ph, pw
-    s = max(1, int(math.ceil(max((j1 - j0) / max(ph, 1), (i1 - i0) / max(pw, 1)))))
+    s = max(1, int(math.ceil(max(j1 - j0, i1 - i0) / max(map_px, 1))))
     if dv is not None:
         dc = dv[j0:j1, i0:i1]
         cv, lo = _block_stats(dc, s, want_min=gouge_mm is not None)
-        zz, _ = _block_stats(np.where(np.isfinite(dc), zc, np.nan), s, False)   # footprint only
+        zz, _ = _block_stats(np.where(np.isfinite(dc), zc, np.nan), s, False)  # footprint only
     else:
         zz, _ = _block_stats(zc, s, False)
         cv = lo = None
     f32 = lambda a: None if a is None else np.asarray(a, np.float32)  # noqa: E731
     return {"kind": "render", "path": str(path), "z": f32(zz * z_exaggeration), "c": f32(cv),
             "low": f32(lo), "s": s, "x0": float(x0 + i0 * dx), "y0": float(y0 + j0 * dx),
-            "dx": float(dx), "ny": j1 - j0, "nx": i1 - i0, "map_px": int(map_px), "turn": bool(turn),
+            "dx": float(dx), "ny": j1 - j0, "nx": i1 - i0, "map_px": int(map_px),
+            "z_exaggeration": float(z_exaggeration),
             "gouge_mm": None if gouge_mm is None else float(gouge_mm), "label": label}
 
 
@@ -226,8 +227,163 @@ def _fmt_tick(v: float, step: float) -> str:
     return "0" if float(s) == 0 else s.replace("-", "−")
 
 
+VIEW_ELEVATION = 60.0       # degrees above the horizon
+VIEW_OFFSET = 20.0          # degrees between the viewing direction and the part's short axis
+
+
+def view_vectors(width_mm: float, height_mm: float, elevation: float = VIEW_ELEVATION,
+                 offset: float = VIEW_OFFSET, side: int = 1):
+    """(h, r, elevation in rad): the horizontal viewing direction ``h`` (unit, from the
+    camera into the scene) and the screen's right ``r``, chosen so that the part's longer
+    side runs across the picture (x for a wide part, y for a tall one); the camera looks
+    ``offset`` degrees off the shorter side, from the front (``side`` 1) or the back (-1),
+    from above at ``elevation``."""
+    a = math.radians(offset)
+    if width_mm >= height_mm:     # looking roughly along +y (side 1): x runs to the right
+        h = side * np.array([math.sin(a), math.cos(a)])
+    else:                         # looking roughly along -x (side 1): y runs to the right
+        h = side * np.array([-math.cos(a), math.sin(a)])
+    r = np.array([h[1], -h[0]])
+    return h, r, math.radians(elevation)
+
+
+def _frame(zz, X0, Y0, step, h, r, el):
+    """(umin, umax, vmin, vmax) in mm: every node projected, half a node of margin."""
+    jj, ii = np.nonzero(np.isfinite(zz))
+    if jj.size == 0:
+        return -1.0, 1.0, -1.0, 1.0
+    U, V, _ = project(X0 + ii * step, Y0 + jj * step, zz[jj, ii], h, r, el)
+    pad = 0.5 * step
+    return float(U.min()) - pad, float(U.max()) + pad, float(V.min()) - pad, float(V.max()) + pad
+
+
+def choose_view(zz, X0, Y0, step, width_mm, height_mm, elevation=VIEW_ELEVATION,
+                offset=None, probe_px: int = 160):
+    """The view (h, r, el) that fills its frame best: from the front or the back, straight
+    or ``VIEW_OFFSET`` degrees to either side (the longer side of the part across), each
+    drawn small (``probe_px`` wide) and scored by the share of its frame the surface covers
+    (a slope that falls away from the camera faster than the line of sight hides what lies
+    behind it, and an open end lets one see through)."""
+    offs = (VIEW_OFFSET, -VIEW_OFFSET, 0.0) if offset is None else (offset,)
+    # the probes on every q-th node (about probe_px / 2 nodes along the longer side)
+    q = max(1, int(max(zz.shape) // max(probe_px // 2, 1)))
+    zq = zz[::q, ::q]
+    best = None
+    for side in (1, -1):
+        for off in offs:
+            h, r, el = view_vectors(width_mm, height_mm, elevation, off, side)
+            u0, u1, v0, v1 = _frame(zq, X0, Y0, step * q, h, r, el)
+            px_mm = probe_px / max(u1 - u0, 1e-9)
+            ph = max(2, int(round((v1 - v0) * px_mm)))
+            jn, _, _ = raster(zq, X0, Y0, step * q, h, r, el, px_mm, probe_px, ph, u0, v1,
+                              oversample=1.0)
+            score = float((jn >= 0).mean())
+            if best is None or score > best[0] + 0.02:   # ties: the earlier (oblique) view
+                best = (score, h, r, el)
+    return best[1], best[2], best[3]
+
+
+def project(x, y, z, h, r, el):
+    """Parallel projection: (u across the picture, v up the picture, t depth along the
+    ground, away from the camera), all in mm."""
+    u = x * r[0] + y * r[1]
+    t = x * h[0] + y * h[1]
+    v = t * math.sin(el) + z * math.cos(el)
+    return u, v, t
+
+
+def _bilinear(a, fj, fi):
+    """``a`` at fractional indices (row fj, column fi), bilinear where the four nodes are
+    finite, else the nearest node (NaN outside)."""
+    ny, nx = a.shape
+    j = np.clip(np.floor(fj).astype(np.int64), 0, max(ny - 2, 0))
+    i = np.clip(np.floor(fi).astype(np.int64), 0, max(nx - 2, 0))
+    j1, i1 = np.minimum(j + 1, ny - 1), np.minimum(i + 1, nx - 1)
+    b, c = np.clip(fj - j, 0, 1), np.clip(fi - i, 0, 1)
+    out = ((1 - b) * ((1 - c) * a[j, i] + c * a[j, i1])
+           + b * ((1 - c) * a[j1, i] + c * a[j1, i1]))
+    bad = ~np.isfinite(out)
+    if bad.any():
+        jn = np.clip(np.rint(fj[bad]).astype(np.int64), 0, ny - 1)
+        inn = np.clip(np.rint(fi[bad]).astype(np.int64), 0, nx - 1)
+        out[bad] = a[jn, inn]
+    outside = (fj < -0.5) | (fj > ny - 0.5) | (fi < -0.5) | (fi > nx - 0.5)
+    out[outside] = np.nan
+    return out
+
+
+def raster(zz, x0, y0, step, h, r, el, px_mm, width_px, height_px, umin, vmax,
+           oversample: float = 1.5):
+    """Ray-cast the height map ``zz`` (rows along y, spacing ``step`` mm, node (0, 0) at
+    (x0, y0)) in parallel projection onto ``height_px`` x ``width_px`` pixels (pixel
+    column c at u = umin + (c + 0.5) / px_mm, row p at v = vmax - (p + 0.5) / px_mm).
+    Returns (row index, column index) of the node each pixel sees, -1 where it sees
+    nothing, and the depth t (mm) of that point.
+
+    Each pixel column is a vertical plane of constant u; the surface is sampled along it
+    from the camera outward, and a pixel at height v sees the first sample whose projected
+    height reaches v (a running maximum and a search: the horizon method of height-field
+    renderers, exact for a parallel projection up to the sampling)."""
+    ny, nx = zz.shape
+    xs = x0 + np.array([0, nx - 1, 0, nx - 1]) * step
+    ys = y0 + np.array([0, 0, ny - 1, ny - 1]) * step
+    tc = xs * h[0] + ys * h[1]
+    tmin, tmax = float(tc.min()), float(tc.max())
+    sin_el = math.sin(el)
+    dt = min(step, 1.0 / (px_mm * max(sin_el, 1e-3))) / oversample
+    nt = max(2, int(math.ceil((tmax - tmin) / dt)) + 1)
+    u = umin + (np.arange(width_px) + 0.5) / px_mm
+    t = tmin + np.arange(nt) * dt
+    # world xy of the samples: (u, t) -> (x, y), the inverse of the orthonormal (r, h)
+    X = u[:, None] * r[0] + t[None, :] * h[0]
+    Y = u[:, None] * r[1] + t[None, :] * h[1]
+    fi, fj = (X - x0) / step, (Y - y0) / step
+    Z = _bilinear(zz, fj.ravel(), fi.ravel()).reshape(X.shape)
+    V = t[None, :] * sin_el + Z * math.cos(el)
+    fin = np.isfinite(V)
+    vfloor = vmax - (height_px + 2) / px_mm
+    V = np.where(fin, V, vfloor - 1.0)
+    H = np.maximum.accumulate(V, axis=1)        # the horizon, from the camera outward
+    span = float(np.max(H) - (vfloor - 1.0)) + 10.0
+    off = (np.arange(width_px) * span)[:, None]
+    vq = vmax - (np.arange(height_px) + 0.5) / px_mm
+    k = np.searchsorted((H - vfloor + 1.0 + off).ravel(),
+                        ((vq[None, :] - vfloor + 1.0) + off).ravel()).reshape(width_px, height_px)
+    k -= (np.arange(width_px) * nt)[:, None]
+    hit = (k >= 0) & (k < nt)
+    kk = np.clip(k, 0, nt - 1)
+    cc = np.broadcast_to(np.arange(width_px)[:, None], k.shape)
+    # a ray that first meets the surface at its edge (no sample of the surface just before)
+    # and more than a pixel below its top sees the section of the part there, not its
+    # surface: left empty
+    prev = np.zeros_like(fin)
+    prev[:, 1:] = fin[:, :-1]
+    hit &= prev[cc, kk] | (V[cc, kk] - vq[None, :] <= 1.0 / px_mm)
+    jn = np.rint(fj[cc, kk]).astype(np.int64)
+    inn = np.rint(fi[cc, kk]).astype(np.int64)
+    hit &= (jn >= 0) & (jn < ny) & (inn >= 0) & (inn < nx)
+    jn = np.where(hit, np.clip(jn, 0, ny - 1), -1)
+    inn = np.where(hit, np.clip(inn, 0, nx - 1), -1)
+    depth = np.where(hit, t[kk], np.nan)
+    return jn.T, inn.T, depth.T
+
+
+def node_shading(zz, step, h, r, el):
+    """Lambert light on each node (light from above, behind the viewer's left shoulder),
+    mapped to 0.5 on a level surface (soft light keeps its colour), darker facing away."""
+    zf = np.where(np.isfinite(zz), zz, np.nanmean(zz) if np.isfinite(zz).any() else 0.0)
+    gy, gx = np.gradient(zf, step, step) if min(zz.shape) > 1 else (np.zeros_like(zf),) * 2
+    L = np.array([-0.45 * h[0] - 0.55 * r[0], -0.45 * h[1] - 0.55 * r[1], 0.75])
+    L /= np.linalg.norm(L)
+    lam = (-gx * L[0] - gy * L[1] + L[2]) / np.sqrt(1.0 + gx * gx + gy * gy)
+    return np.clip(0.5 + 0.9 * (lam - L[2]), 0.05, 0.95)
+
+
 def draw_render_png(job: dict) -> None:
-    """Draw and write (atomically) the picture of a :func:`render_job` (numpy and Pillow)."""
+    """Draw and write (atomically) the picture of a :func:`render_job` (numpy and Pillow): an
+    oblique parallel projection of the machined surface, seen from above at
+    :data:`VIEW_ELEVATION` with the part's longer side across the picture, shaded, coloured by
+    the normal deviation (diverging, centred on zero) or, without a design, by the height."""
     from PIL import Image, ImageDraw
 
     from cam.fileio import atomic_path
@@ -235,7 +391,10 @@ def draw_render_png(job: dict) -> None:
 
     zz = np.asarray(job["z"], np.float64)
     s, dx = job["s"], job["dx"]
-    x0, y0, nx, ny = job["x0"], job["y0"], job["nx"], job["ny"]
+    step = s * dx
+    # the node (block centre) coordinates
+    X0, Y0 = job["x0"] + (s - 1) / 2 * dx, job["y0"] + (s - 1) / 2 * dx
+    nx, ny = job["nx"], job["ny"]
     gouge = job.get("gouge_mm")
     has_dev = job.get("c") is not None
     zfin = np.isfinite(zz)
@@ -246,76 +405,88 @@ def draw_render_png(job: dict) -> None:
         if fin.any():
             lo_, hi_ = np.percentile(um[fin], [0.5, 99.5])
             vlim = max(abs(lo_), abs(hi_), 1.0)
-        vmin, vmax, anchors = -vlim, vlim, _RDBU_R      # diverging, centred on zero
+        vmin, vmax_c, anchors = -vlim, vlim, _RDBU_R      # diverging, centred on zero
         val, label = um, job["label"]
     else:
         fin = zfin
-        vmin, vmax = (float(zz[fin].min()), float(zz[fin].max())) if fin.any() else (0.0, 1.0)
-        if vmax <= vmin:
-            vmax = vmin + 1e-3
+        vmin, vmax_c = (float(zz[fin].min()), float(zz[fin].max())) if fin.any() else (0.0, 1.0)
+        if vmax_c <= vmin:
+            vmax_c = vmin + 1e-3
         anchors, val, label = _VIRIDIS, zz, "height z [mm]"
     gm = np.zeros(zz.shape, bool)
     if has_dev and gouge is not None and job.get("low") is not None:
         with np.errstate(invalid="ignore"):
             gm = np.isfinite(job["low"]) & (np.asarray(job["low"]) < -gouge)
     gj, gi = np.nonzero(gm)
-    # to the screen: row 0 at the top; a tall part turned a quarter turn clockwise (y to the
-    # right, x down: a rotation, not a mirror image)
-    turn = bool(job.get("turn"))
-    scr = (lambda a: a.T) if turn else (lambda a: a[::-1])  # noqa: E731
-    zz, val, fin, zfin, gm = scr(zz), scr(val), scr(fin), scr(zfin), scr(gm)
-    rgb = colour_map((np.where(fin, val, vmin) - vmin) / (vmax - vmin), anchors)
-    step = s * dx
-    zf = np.where(zfin, zz, np.nanmin(zz) if zfin.any() else 0.0)
-    # light from the upper left of the picture (hillshade() takes row 0 as the south)
-    shaded = _soft_light(rgb, hillshade(zf[::-1], step)[::-1])
-    shaded[gm] = _rgb(GOUGE_COLOUR)            # unshaded: a colour no one can miss
-    grey = np.array([230, 230, 230], np.uint8)   # the axes' background: no data
-    pix = np.where((fin | zfin)[..., None], np.clip(shaded * 255 + 0.5, 0, 255).astype(np.uint8),
-                   grey)
 
-    w_mm, h_mm = nx * dx, ny * dx          # the part's extent along x and y
-    sw_mm, sh_mm = (h_mm, w_mm) if turn else (w_mm, h_mm)   # on the screen
-    (W, H), r_map, r_cb, (pw, ph) = render_layout(sw_mm, sh_mm,
-                                                  job.get("map_px", RENDER_MAP_PX))
+    w_mm, h_mm = nx * dx, ny * dx
+    elev = float(job.get("elevation", VIEW_ELEVATION))
+    hvec, rvec, el = choose_view(zz, X0, Y0, step, w_mm, h_mm, elev, job.get("offset"))
+    # node colours: the deviation's (grey: the stock around the design), shaded
+    rgb = colour_map((np.where(fin, val, vmin) - vmin) / (vmax_c - vmin), anchors)
+    rgb[~fin] = _rgb("#b8b8b8")        # (not drawn: no height there)
+    shaded = _soft_light(rgb, node_shading(zz, step, hvec, rvec, el))
+    shaded[gm] = _rgb(GOUGE_COLOUR)            # unshaded: a colour no one can miss
+    node_pix = np.clip(shaded * 255 + 0.5, 0, 255).astype(np.uint8)
+
+    # the picture's extent: every node projected
+    umin, umax, vmin_p, vmax_p = _frame(zz, X0, Y0, step, hvec, rvec, el)
+    sw_mm, sh_mm = umax - umin, vmax_p - vmin_p
+    (W, H), r_map, r_cb, _ = render_layout(sw_mm, sh_mm, job.get("map_px", RENDER_MAP_PX))
     Wp, Hp = int(round(W * RENDER_DPI)), int(round(H * RENDER_DPI))
-    box = lambda r: (int(round(r[0] * Wp)), int(round((1 - r[1] - r[3]) * Hp)),  # noqa: E731
-                     int(round((r[0] + r[2]) * Wp)), int(round((1 - r[1]) * Hp)))
-    img = Image.new("RGB", (Wp, Hp), "white")
-    d = ImageDraw.Draw(img)
+    box = lambda rr: (int(round(rr[0] * Wp)), int(round((1 - rr[1] - rr[3]) * Hp)),  # noqa: E731
+                      int(round((rr[0] + rr[2]) * Wp)), int(round((1 - rr[1]) * Hp)))
     mx0, my0, mx1, my1 = box(r_map)
     pw, ph = mx1 - mx0, my1 - my0
-    # the reduced map covers zz.shape * s nodes (the last blocks partly outside the part)
-    # the reduced map covers s times its shape in nodes: the last blocks reach past the part's
-    # top (right when turned) and right (bottom when turned) edges, cropped off here
-    sn_x, sn_y = (ny, nx) if turn else (nx, ny)
-    fw, fh = zz.shape[1] * s / sn_x, zz.shape[0] * s / sn_y
-    tile = Image.fromarray(pix).resize((max(1, round(pw * fw)), max(1, round(ph * fh))),
-                                       Image.NEAREST)
-    tile = tile.crop((0, 0, pw, ph) if turn else (0, tile.height - ph, pw, tile.height))
-    img.paste(tile, (mx0, my0))
-    px_mm = pw / sw_mm                              # pixels per mm (equal in x and y)
-    if 0 < len(gj) <= MAX_RINGS:   # small gouges: ringed as well
-        for j, i in zip(gj, gi):
-            u, v = (j + 0.5) * step * px_mm, (i + 0.5) * step * px_mm   # along y, along x
-            cx, cy = (mx0 + u, my0 + v) if turn else (mx0 + v, my1 - u)
-            d.ellipse((cx - 10, cy - 10, cx + 10, cy + 10), outline=GOUGE_COLOUR, width=3)
-    d.rectangle((mx0 - 1, my0 - 1, mx1, my1), outline="#333333", width=1)   # a dark frame
+    px_mm = min(pw / sw_mm, ph / sh_mm)
+    jn, inn, depth = raster(zz, X0, Y0, step, hvec, rvec, el, px_mm, pw, ph, umin, vmax_p)
+    hit = jn >= 0
+    pix = np.full((ph, pw, 3), 255, np.uint8)
+    pix[hit] = node_pix[jn[hit], inn[hit]]
+    img = Image.new("RGB", (Wp, Hp), "white")
+    img.paste(Image.fromarray(pix), (mx0, my0))
+    d = ImageDraw.Draw(img)
+    to_px = lambda u, v: (mx0 + (u - umin) * px_mm, my0 + (vmax_p - v) * px_mm)  # noqa: E731
+    # gouges: ringed when few (dimmer where the surface hides them from this side)
+    if 0 < len(gj) <= MAX_RINGS:
+        gu, gv, gt = project(X0 + gi * step, Y0 + gj * step, zz[gj, gi], hvec, rvec, el)
+        for u, v, t in zip(gu, gv, gt):
+            cx, cy = to_px(u, v)
+            c_, r_ = int(cx - mx0), int(cy - my0)
+            seen = (0 <= r_ < ph and 0 <= c_ < pw and np.isfinite(depth[r_, c_])
+                    and depth[r_, c_] > t - 3 * step)
+            d.ellipse((cx - 10, cy - 10, cx + 10, cy + 10), outline=GOUGE_COLOUR,
+                      width=3 if seen else 1)
     f_small, f_mid = _font(12), _font(13)
-    # scale bar: a round length, below the map's left end (it hides no data)
+    # scale bar: lengths across the picture are true (a parallel projection)
     L = _nice(0.2 * sw_mm)
     Lp = L * px_mm
-    bx, by = mx0, my1 + 14
+    bx, by = mx0 + 4, my1 + 14
     d.rectangle((bx, by - 2, bx + Lp, by + 2), fill="black")
     d.line((bx, by - 6, bx, by + 6), fill="black", width=2)
     d.line((bx + Lp, by - 6, bx + Lp, by + 6), fill="black", width=2)
-    d.text((bx + Lp + 8, by), f"{L:g} mm", fill="black", font=f_mid, anchor="lm")
+    d.text((bx + Lp + 8, by), f"{L:g} mm (across the picture)", fill="black", font=f_mid,
+           anchor="lm")
+    # axes: the directions of x, y and z on the screen
+    axes = [(name, col, side, project(vec[0], vec[1], vec[2], hvec, rvec, el)[:2])
+            for vec, name, col, side in (((1, 0, 0), "x", "#c62828", 1),
+                                         ((0, 1, 0), "y", "#2e7d32", 1),
+                                         ((0, 0, 1), "z", "#1565c0", -1))]
+    # the origin placed so that the arrows and their labels stay inside the map's corner
+    ox = mx1 - 12 - 50 * max(0.0, max(a[3][0] for a in axes))
+    oy = my1 - 12 - 50 * max(0.0, -min(a[3][1] for a in axes))
+    for name, col, side, (du, dv) in axes:
+        ex, ey = ox + 38 * du, oy - 38 * dv
+        d.line((ox, oy, ex, ey), fill=col, width=3)
+        n = math.hypot(du, dv) or 1.0     # the label beside the tip (z: on the other side)
+        d.text((ex + 9 * du / n - side * 9 * dv / n, ey - 9 * dv / n - side * 9 * du / n), name,
+               fill=col, font=f_mid, anchor="mm")
     # colour bar, with the ends pointed where values go beyond it
     cx0, cy0, cx1, cy1 = box(r_cb)
     tri = (cx1 - cx0) if has_dev else 0
     gy0, gy1 = cy0 + tri, cy1 - tri
-    t = np.linspace(1.0, 0.0, max(gy1 - gy0, 2))
-    bar = (colour_map(t, anchors) * 255 + 0.5).astype(np.uint8)
+    tt = np.linspace(1.0, 0.0, max(gy1 - gy0, 2))
+    bar = (colour_map(tt, anchors) * 255 + 0.5).astype(np.uint8)
     img.paste(Image.fromarray(np.repeat(bar[:, None, :], cx1 - cx0, axis=1)), (cx0, gy0))
     if tri:
         top, bot = colour_map(1.0, anchors), colour_map(0.0, anchors)
@@ -324,9 +495,9 @@ def draw_render_png(job: dict) -> None:
         d.polygon([(cx0, gy1), (cx1, gy1), ((cx0 + cx1) / 2, cy1)],
                   fill=tuple(int(v * 255) for v in bot), outline="#333333")
     d.rectangle((cx0, gy0, cx1, gy1), outline="#333333", width=1)
-    ticks, tstep = _ticks(vmin, vmax)
+    ticks, tstep = _ticks(vmin, vmax_c)
     for v in ticks:
-        ty = gy1 - (v - vmin) / (vmax - vmin) * (gy1 - gy0)
+        ty = gy1 - (v - vmin) / (vmax_c - vmin) * (gy1 - gy0)
         d.line((cx1, ty, cx1 + 5, ty), fill="black", width=1)
         d.text((cx1 + 8, ty), _fmt_tick(v, tstep), fill="black", font=f_mid, anchor="lm")
     lab_w = int(d.textlength(label, font=f_mid)) + 4
@@ -334,13 +505,16 @@ def draw_render_png(job: dict) -> None:
     ImageDraw.Draw(lab).text((2, 9), label, fill="black", font=f_mid, anchor="lm")
     lab = lab.rotate(90, expand=True)
     img.paste(lab, (min(cx1 + 58, Wp - lab.width - 2), (cy0 + cy1 - lab.height) // 2))
-    view = (f"plan view of {w_mm:.1f} × {h_mm:.1f} mm ("
-            + ("turned a quarter turn clockwise: y to the right, x down" if turn
-               else "x to the right, y up") + "), shaded relief (light from the upper left)")
+    ex = job.get("z_exaggeration", 1.0)
+    view = (f"3-D view of {w_mm:.1f} × {h_mm:.1f} mm from above at {elev:.0f}°, "
+            + ("x" if w_mm >= h_mm else "y") + " across the picture, parallel projection"
+            + (f", z × {ex:g}" if ex != 1 else "") + ", shaded")
     if has_dev:
         title = ("Machined surface coloured by the normal deviation, machined − design [µm]\n"
                  "red: material left, blue: below the design"
-                 + (f", magenta: a node deeper than {gouge * 1000:.1f} µm (gouge)"
+                 + (f",\nmagenta: deeper than {gouge * 1000:.1f} µm (gouge; "
+                    f"{len(gj)} display cells" + (", ringed" if 0 < len(gj) <= MAX_RINGS
+                                                  else "") + ")"
                     if gouge is not None else "") + "\n" + view)
     else:
         title = "Machined surface coloured by its height [mm] (no design given)\n" + view
