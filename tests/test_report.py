@@ -101,30 +101,43 @@ def test_mesh_and_render(result):
     assert sizes[k - 1] >= 0.8 * box
 
 
-def _axes_rectangles(rgb, min_side=100):
+def _axes_rectangles(rgb, min_side=100, tol=6):
     """Rectangles framed by dark spines in a PNG (independent of how it was drawn): pairs of
-    long dark horizontal runs with the same ends, joined by dark vertical runs."""
+    long dark horizontal runs with the same ends (within ``tol`` pixels: a tick mark at a
+    corner lengthens a run), joined by dark vertical runs at both ends."""
     dark = rgb.max(axis=2) < 0.35
-    runs = {}
+    runs = []
     for r in range(dark.shape[0]):
         row = np.concatenate([[0], dark[r].astype(np.int8), [0]])
         d = np.diff(row)
         for c0, c1 in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)):
             if c1 - c0 >= min_side:
-                runs.setdefault((c0 // 3, c1 // 3), []).append((r, c0, c1))
+                runs.append((r, c0, c1))
+
+    def vertical(r0, r1, c):
+        return max(dark[r0:r1, cc].mean() for cc in range(max(c - 2, 0), min(c + 3, dark.shape[1])))
     rects = []
-    for rows in runs.values():
-        if len(rows) < 2:
-            continue
-        (r0, c0, c1), (r1, _, _) = rows[0], rows[-1]
-        if r1 - r0 >= min_side and dark[r0:r1, c0].mean() > 0.9 and dark[r0:r1, c1 - 1].mean() > 0.9:
-            rects.append((r0, r1, c0, c1))
-    return rects
+    for k, (r0, a0, a1) in enumerate(runs):
+        for (r1, b0, b1) in runs[k + 1:]:
+            if r1 - r0 < min_side or abs(a0 - b0) > tol or abs(a1 - b1) > tol:
+                continue
+            c0, c1 = max(a0, b0), min(a1, b1)
+            if vertical(r0, r1, c0) > 0.9 and vertical(r0, r1, c1 - 1) > 0.9:
+                rects.append((r0, r1, c0, c1))
+                break
+    # nested duplicates (a spine two pixels thick) dropped: keep rectangles that overlap no
+    # larger one found earlier
+    out = []
+    for r in sorted(rects, key=lambda q: -(q[1] - q[0]) * (q[3] - q[2])):
+        if not any(r[0] >= o[0] - tol and r[1] <= o[1] + tol and r[2] >= o[2] - tol
+                   and r[3] <= o[3] + tol for o in out):
+            out.append(r)
+    return out
 
 
 @pytest.mark.parametrize("name,measure", [("deviation.png", "Normal deviation"),
                                           ("deviation_vertical.png", "Vertical deviation"),
-                                          ("scallop.png", "normal deviation")])
+                                          ("scallop.png", "along the design normal")])
 def test_image_data_area_and_titles(result, name, measure):
     """The plots (map and histogram) cover at least 60 % of the PNG, and the title names the
     measure (normal or vertical) it shows."""
@@ -154,3 +167,59 @@ def test_mesh_decimation_bounds_size(tmp_path):
     info = write_mesh(tmp_path / "m.stl", z, 0, 0, 0.01, max_vertices=100_000)
     assert info["vertices"] <= 110_000 and info["stride"] >= 7
     assert (tmp_path / "m.stl").stat().st_size < 12e6
+
+
+def _synthetic_maps(w_mm, h_mm, dx=0.05):
+    """A part w x h mm: deviation ±4 µm ripples, one 30 µm deep gouge disc, a 1 mm rim
+    outside the design; the vertical deviation 3 x the normal; as the objects the image jobs
+    read."""
+    from types import SimpleNamespace as NS
+    ny, nx = int(round(h_mm / dx)), int(round(w_mm / dx))
+    y, x = np.mgrid[0:ny, 0:nx] * dx
+    inside = (x > 1) & (x < w_mm - 1) & (y > 1) & (y < h_mm - 1)
+    nd = 0.004 + 0.004 * np.sin(x * 6) * np.cos(y * 5)
+    gx, gy = 0.3 * w_mm, 0.7 * h_mm
+    nd[(x - gx) ** 2 + (y - gy) ** 2 < 1] = -0.03
+    nd[~inside] = np.nan
+    dev = NS(normal=nd, vertical=3 * nd, inside=inside)
+    mask = np.nan_to_num(nd) < -0.001
+    gouges = NS(mask=mask, cells=int(mask.sum()), tolerance=0.001,
+                worst={"x": gx, "y": gy, "depth_mm": 0.03, "line": 12})
+    region = inside & ~mask
+    sc = NS(region=region, max=float(np.nanmax(nd)), p99=0.0075, mean=0.004,
+            max_xy=(w_mm / 2, h_mm / 2))
+    vstats = {"max_excess": 3 * float(np.nanmax(nd)), "max_gouge": 0.09}
+    grid = {"x0": 0.0, "y0": 0.0, "dx": dx, "nx": nx, "ny": ny}
+    return dev, gouges, sc, vstats, grid
+
+
+@pytest.mark.parametrize("which", ["deviation", "vertical", "scallop"])
+@pytest.mark.parametrize("w_mm,h_mm", [(60.0, 18.0), (18.0, 60.0)], ids=["wide", "tall"])
+def test_images_fill_the_figure_for_wide_and_tall_parts(tmp_path, which, w_mm, h_mm):
+    """A wide part and a tall one (drawn turned): the map and the histogram cover at least
+    60 % of the PNG, the map at the part's aspect ratio (the framed map's sides in the ratio
+    of the part's, either way round), and the title names normal or vertical deviation."""
+    import matplotlib.image as mpimg
+    from sim.output import report as R
+    dev, gouges, sc, vstats, grid = _synthetic_maps(w_mm, h_mm)
+    limits = {"max_gouge": 0.02, "max_scallop": 0.06}
+    path = tmp_path / f"{which}.png"
+    job = {"deviation": lambda: R.deviation_image_job(path, dev, gouges, grid, vstats, limits),
+           "vertical": lambda: R.vertical_image_job(path, dev, gouges, grid, vstats, limits),
+           "scallop": lambda: R.scallop_image_job(path, dev, sc, gouges, grid, limits)}[which]()
+    R.draw_map_png(job)
+    img = mpimg.imread(path)[..., :3]
+    rects = _axes_rectangles(img)
+    assert len(rects) >= 2, rects
+    area = sum((r1 - r0) * (c1 - c0) for r0, r1, c0, c1 in rects)
+    assert area / (img.shape[0] * img.shape[1]) >= 0.60, (area, img.shape, rects)
+    # the map: the framed rectangle whose sides are in the part's ratio (60:18 = 3.33)
+    ratios = [max(r1 - r0, c1 - c0) / min(r1 - r0, c1 - c0) for r0, r1, c0, c1 in rects]
+    assert any(abs(q - 60 / 18) < 0.1 for q in ratios), ratios
+    title = job["title"]
+    if which == "vertical":
+        assert title.startswith("Vertical deviation: machined z − design z")
+    else:
+        assert "normal deviation" in title.lower() and "along the design normal" in title
+        assert "vertical" not in title.lower()
+    assert "[µm]" in title

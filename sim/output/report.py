@@ -117,26 +117,49 @@ def limit_cmap(vlim_um, low_limit_um=None, high_limit_um=None):
     return LinearSegmentedColormap.from_list("dexelmill", pts, N=512)
 
 
+TURN_BELOW = 0.6   # parts narrower than this (width / height) are drawn a quarter turn round
+
+
 def _layout(width_mm: float, height_mm: float):
-    """Figure size (in) and axes rectangles (fractions) so that the map has the part's aspect
-    ratio and, with the histogram beside it, fills most of the figure."""
-    aspect = min(max(width_mm / max(height_mm, 1e-9), 0.2), 5.0)
-    top, bottom, left = 0.95, 0.5, 0.7           # title + legend band, x labels, y labels
+    """Figure size (in) and axes rectangles (fractions) of the map, its colour bar and the
+    histogram, so that the map has the part's aspect ratio (``width_mm`` across the screen)
+    and, with the histogram beside it (to the right, or under a wide map), fills most of the
+    figure: of the two arrangements the one whose plots cover more of the figure."""
+    aspect = min(max(width_mm / max(height_mm, 1e-9), 0.2), 8.0)
+    top, bottom, left = 0.95, 0.5, 0.75          # title + legend band, x labels, y labels
     cbar_gap, cbar_w, cbar_lab = 0.1, 0.16, 0.75
-    gap, right = 0.55, 0.75
+    f = None
+    best = None
+    # (a) the histogram right of the map and its colour bar, as tall as the map
     map_h = 6.6
     map_w = map_h * aspect
-    if map_w > 8.5:
-        map_w = 8.5
-        map_h = map_w / aspect
-    hist_w = 3.6 if aspect < 0.6 else 3.0
+    if map_w > 9.0:
+        map_w, map_h = 9.0, 9.0 / aspect
+    gap, right, hist_w = 0.55, 0.75, 3.6
     W = left + map_w + cbar_gap + cbar_w + cbar_lab + gap + hist_w + right
     H = bottom + map_h + top
-    f = lambda x0, y0, w, h: [x0 / W, y0 / H, w / W, h / H]  # noqa: E731
-    ax_map = f(left, bottom, map_w, map_h)
-    ax_cb = f(left + map_w + cbar_gap, bottom, cbar_w, map_h)
-    ax_hist = f(W - right - hist_w, bottom, hist_w, map_h)
-    return (W, H), ax_map, ax_cb, ax_hist
+    frac = (map_w + hist_w) * map_h / (W * H)
+    best = (frac, W, H, (left, bottom, map_w, map_h),
+            (left + map_w + cbar_gap, bottom, cbar_w, map_h),
+            (W - right - hist_w, bottom, hist_w, map_h))
+    # (b) the histogram under the map, as wide as the map
+    map_w = 11.0
+    map_h = map_w / aspect
+    if map_h > 6.0:
+        map_h, map_w = 6.0, 6.0 * aspect
+    hist_h = max(2.6, min(3.4, 0.6 * map_h))
+    mid, right = 0.6, 0.15                      # the map's x labels; right of the colour bar
+    W = left + map_w + cbar_gap + cbar_w + cbar_lab + right
+    H = bottom + hist_h + mid + map_h + top
+    frac_b = map_w * (map_h + hist_h) / (W * H)
+    if frac_b > best[0]:
+        y_map = bottom + hist_h + mid
+        best = (frac_b, W, H, (left, y_map, map_w, map_h),
+                (left + map_w + cbar_gap, y_map, cbar_w, map_h),
+                (left, bottom, map_w, hist_h))
+    _, W, H, r_map, r_cb, r_hist = best
+    f = lambda r: [r[0] / W, r[1] / H, r[2] / W, r[3] / H]  # noqa: E731
+    return (W, H), f(r_map), f(r_cb), f(r_hist)
 
 
 def draw_map_png(job: dict) -> None:
@@ -161,19 +184,42 @@ def draw_map_png(job: dict) -> None:
             vlim_um = 1.0
     low = next((-v for v, _ in limits if v < 0), None)
     high = next((v for v, _ in limits if v > 0), None)
-    for L in (low, high):   # a limit near the data's range is brought into the colour scale
-        if L and L < 2 * vlim_um:
+    lo_d = float(np.nanmin(um)) if fin.any() else 0.0
+    hi_d = float(np.nanmax(um)) if fin.any() else 0.0
+    # a limit near the data's range, or one the data go beyond, is brought into the colour
+    # scale (the nodes beyond it then show in the limit's colour)
+    for L, beyond in ((low, low is not None and lo_d < -low),
+                      (high, high is not None and hi_d > high)):
+        if L and (L < 2 * vlim_um or beyond):
             vlim_um = max(vlim_um, 1.15 * L)
     extent = (x0 - dx / 2, x0 + (nx - 0.5) * dx, y0 - dx / 2, y0 + (ny - 0.5) * dx)
-    (W, H), r_map, r_cb, r_hist = _layout(extent[1] - extent[0], extent[3] - extent[2])
+    w_mm, h_mm = extent[1] - extent[0], extent[3] - extent[2]
+    # a tall part is drawn a quarter turn clockwise (y to the right, x down: a rotation, not a
+    # mirror image), so that it fills a wide figure
+    turn = w_mm < TURN_BELOW * h_mm
+    if turn:
+        P = lambda x, y: (y, x)                                   # noqa: E731
+        disp = lambda a: np.asarray(a).T                          # noqa: E731
+        d_extent, origin = (extent[2], extent[3], extent[1], extent[0]), "upper"
+    else:
+        P = lambda x, y: (x, y)                                   # noqa: E731
+        disp = lambda a: np.asarray(a)                            # noqa: E731
+        d_extent, origin = extent, "lower"
+    (W, H), r_map, r_cb, r_hist = _layout(*((h_mm, w_mm) if turn else (w_mm, h_mm)))
     fig = plt.figure(figsize=(W, H), dpi=FIG_DPI)
     ax = fig.add_axes(r_map)
     cax = fig.add_axes(r_cb)
     hax = fig.add_axes(r_hist)
     cmap = limit_cmap(vlim_um, low, high).with_extremes(bad="#d9d9d9")
     norm = Normalize(-vlim_um, vlim_um)
-    im = ax.imshow(np.ma.masked_invalid(um), origin="lower", extent=extent, cmap=cmap,
+    im = ax.imshow(disp(np.ma.masked_invalid(um)), origin=origin, extent=d_extent, cmap=cmap,
                    norm=norm, interpolation="nearest", aspect="equal")
+
+    def contour(xs_, ys_, arr, **kw):
+        if turn:
+            ax.contour(ys_, xs_, arr.T, **kw)
+        else:
+            ax.contour(xs_, ys_, arr, **kw)
     ax.set_facecolor("#d9d9d9")
     cb = fig.colorbar(im, cax=cax, extend="both")
     cb.set_label(job["label"])
@@ -183,32 +229,41 @@ def draw_map_png(job: dict) -> None:
         if fin.any() and np.nanmin(um) < v < np.nanmax(um):
             ys_ = y0 + (np.arange(um.shape[0]) * s + (s - 1) / 2) * dx
             xs_ = x0 + (np.arange(um.shape[1]) * s + (s - 1) / 2) * dx
-            ax.contour(xs_, ys_, np.ma.masked_invalid(um), levels=[v], colors="black",
-                       linewidths=1.0, linestyles="--")
+            contour(xs_, ys_, np.ma.masked_invalid(um), levels=[v], colors="black",
+                    linewidths=1.0, linestyles="--")
         if -vlim_um < v < vlim_um:
             cax.axhline(v, color="black", lw=1.5, ls="--")
-        handles.append(Line2D([], [], color="black", lw=1.0, ls="--", label=lab))
+        reached = fin.any() and (np.nanmin(um) <= v if v < 0 else np.nanmax(um) >= v)
+        handles.append(Line2D([], [], color="black", lw=1.0, ls="--",
+                              label=lab + ("" if reached else " (not reached)")))
     if gm is not None and gm.any():
         ys_ = y0 + (np.arange(gm.shape[0]) * s + (s - 1) / 2) * dx
         xs_ = x0 + (np.arange(gm.shape[1]) * s + (s - 1) / 2) * dx
-        ax.contour(xs_, ys_, gm.astype(float), levels=[0.5], colors=GOUGE_COLOUR,
-                   linewidths=1.6)
+        contour(xs_, ys_, gm.astype(float), levels=[0.5], colors=GOUGE_COLOUR,
+                linewidths=1.6)
         handles.append(Line2D([], [], color=GOUGE_COLOUR, lw=1.6, label="gouge (outline)"))
     if worst:
-        h, = ax.plot([worst["x"]], [worst["y"]], marker="x", color=GOUGE_COLOUR, ms=12,
-                     mew=2.5, ls="none",
+        px_, py_ = P(worst["x"], worst["y"])
+        h, = ax.plot([px_], [py_], marker="X", markerfacecolor=GOUGE_COLOUR,
+                     markeredgecolor="black", ms=13, mew=1.2, ls="none",
                      label=f"worst gouge {worst['depth_mm'] * 1000:.1f} µm"
                            + (f" (line {worst['line']})" if worst.get("line") else ""))
         handles.append(h)
     if extra_points:
         for (px, py, lab) in extra_points:
+            px, py = P(px, py)
             h, = ax.plot([px], [py], marker="+", color="darkgreen", ms=14, mew=2.5, ls="none",
                          label=lab)
             handles.append(h)
-    ax.set_xlim(extent[0], extent[1])
-    ax.set_ylim(extent[2], extent[3])
-    ax.set_xlabel("x [mm]")
-    ax.set_ylabel("y [mm]")
+    ax.set_xlim(d_extent[0], d_extent[1])
+    ax.set_ylim(d_extent[2], d_extent[3])
+    if turn:
+        ax.set_xlabel("y [mm]   (the map turned a quarter turn clockwise: y to the right, "
+                      "x down)")
+        ax.set_ylabel("x [mm]")
+    else:
+        ax.set_xlabel("x [mm]")
+        ax.set_ylabel("y [mm]")
     hist = job.get("hist")
     if hist is not None:
         counts, edges = hist
@@ -216,13 +271,29 @@ def draw_map_png(job: dict) -> None:
         cols = cmap(norm(np.clip(centres, -vlim_um, vlim_um)))
         hax.bar(centres, np.maximum(counts, 0), width=np.diff(edges), color=cols,
                 edgecolor="#555555", linewidth=0.3, log=True)
-        for v, _ in limits:
-            if edges[0] - 0.2 * (edges[-1] - edges[0]) < v < edges[-1] + 0.2 * (edges[-1] - edges[0]):
+        lo_e, hi_e = float(edges[0]), float(edges[-1])
+        span = hi_e - lo_e
+        x_lo, x_hi = lo_e - 0.02 * span, hi_e + 0.02 * span
+        far = []
+        for v, lab in limits:   # a limit within a span of the data: drawn, the axis widened
+            if lo_e - span <= v <= hi_e + span:
+                x_lo, x_hi = min(x_lo, v - 0.03 * span), max(x_hi, v + 0.03 * span)
+            else:
+                far.append((v, lab))
+        hax.set_xlim(x_lo, x_hi)
+        for v, lab in limits:
+            if x_lo <= v <= x_hi:
                 hax.axvline(v, color="black", ls="--", lw=1.0)
+        for v, lab in far:      # beyond: named at the edge it lies past
+            hax.annotate(f"{lab} →" if v > 0 else f"← {lab}", xy=(1.0 if v > 0 else 0.0, 0.97),
+                         xycoords="axes fraction", ha="right" if v > 0 else "left", va="top",
+                         fontsize=8)
     hax.set_xlabel(job["label"])
-    hax.set_ylabel(job.get("hist_label", "nodes"))
+    hax.set_ylabel("nodes (log scale)")
+    hax.text(0.01, 0.97, job.get("hist_label", "nodes"), transform=hax.transAxes, ha="left",
+             va="top", fontsize=8)
     hax.set_facecolor("#f4f6f8")
-    hax.yaxis.set_label_position("right")
+    hax.yaxis.set_label_position("right")     # (under a wide map: below its colour bar)
     hax.yaxis.tick_right()
     fig.suptitle(job["title"], fontsize=10, y=1 - 0.06 / H)
     if handles:   # the legend in the band above the plots, outside the data
@@ -284,7 +355,8 @@ def vertical_image_job(path, dev_maps, gouges, grid, vstats, limits=None) -> dic
 
 
 def scallop_image_job(path, dev_maps, scallop, gouges, grid, limits=None) -> dict:
-    title = ("Scallop height: normal deviation in the finished region [µm]\n"
+    title = ("Scallop height: normal deviation (thickness along the design normal, machined "
+             "− design) in the finished region [µm]\n"
              f"max {_fmt_um(scallop.max)} (exact), p99 {_fmt_um(scallop.p99)}, "
              f"mean {_fmt_um(scallop.mean)}")
     pts = None
