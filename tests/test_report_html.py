@@ -115,13 +115,46 @@ def test_page_holds_worst_gouge_line_and_max_scallop(page, demo):
     srow = page.find_element("css selector", "#scallop-table tbody tr").text
     assert f"{rep['scallop_mm']['max'] * 1000:.1f}" in srow
     assert f"{rep['scallop_mm']['max'] * 1000:.1f} µm" in body
-    # the verdict names each limit and its outcome
-    verdict = page.find_element("id", "verdict").text
-    assert "scallop" in verdict and "gouge" in verdict
-    assert verdict.count("PASS") == (2 if r.ok else verdict.count("PASS"))
-    # the listing marks the worst gouge's line
+    # the verdict per limit: value, limit and outcome, judged here from report.json
+    values = {"scallop": rep["scallop_mm"]["max"],
+              "gouge": (rep["gouge"].get("worst") or {}).get("depth_mm", 0.0),
+              "excess": rep["normal_deviation_mm"]["max_excess"]}
+    rows = {tr.find_elements("tag name", "td")[0].text: tr.text for tr in
+            page.find_elements("css selector", "#verdict tbody tr")}
+    assert set(rows) == {"scallop", "gouge", "excess"}, rows
+    for name, key in (("scallop", "max_scallop"), ("gouge", "max_gouge"),
+                      ("excess", "max_excess")):
+        row = rows[name]
+        assert f"{values[name] * 1000:.1f} µm" in row, (name, row)
+        if key in LIMITS:
+            assert f"{LIMITS[key] * 1000:.1f} µm" in row
+            assert ("PASS" if values[name] <= LIMITS[key] else "FAIL") in row, (name, row)
+        else:
+            assert "no limit given" in row and "PASS" not in row and "FAIL" not in row
+    # the listing marks the worst gouge's line and the largest scallop's
     cls = page.find_element("id", f"L{w['line']}").get_attribute("class")
     assert "gouge" in cls
+    for ln in rep["scallop_mm"]["max_lines"]:
+        assert page.find_element("id", f"L{ln}").get_attribute("class") in ("scallop", "gouge")
+    assert page.find_element("id", "L1").get_attribute("class") == ""
+
+
+def test_maps_zoomable_and_3d_surface_is_webgl_and_decimated(page, demo):
+    """The maps zoom by scrolling and by dragging a box (plotly's zoom mode); the 3-D surface
+    is drawn by WebGL and carries at most SURFACE_CELLS vertices."""
+    from sim.output.html import SURFACE_CELLS
+    info = json.loads(page.execute_script("""
+        const gd = document.getElementById('map-normal'), s = document.getElementById('surface');
+        const tr = s.data[0];
+        const cv = s.querySelector('canvas');
+        let gl = false;
+        if (cv) { gl = !!(cv.getContext('webgl2') || cv.getContext('webgl')
+                          || cv.getContext('experimental-webgl')); }
+        return JSON.stringify({scroll: gd._context.scrollZoom, drag: gd._fullLayout.dragmode,
+          type: tr.type, nz: tr.z.length, nx: tr.z[0].length, canvas: !!cv, gl: gl});"""))
+    assert info["scroll"] in (True, "cartesian") and info["drag"] == "zoom", info
+    assert info["type"] == "surface" and info["canvas"] and info["gl"], info
+    assert 0 < info["nz"] * info["nx"] <= SURFACE_CELLS * 1.05, info
 
 
 def _node_pixel(d, div, x, y):
@@ -202,3 +235,89 @@ def test_screenshot_artifact(page):
     import matplotlib.image as mpimg
     img = mpimg.imread(p)
     assert img.shape[0] >= 700 and img[..., :3].std() > 0.05
+
+
+# ------------------------------------------------------------------ without a design
+
+PLAIN = """G21 G90 G17
+G0 Z5
+G0 X0 Y0
+G1 Z-1 F300
+G1 X20
+G1 Y10
+G2 X10 Y10 I-5 J0
+G1 X0 Y15
+G0 Z5
+M2
+"""
+
+
+@pytest.fixture(scope="module")
+def plain(tmp_path_factory):
+    """simulate without a design: report.html holds the machined height map."""
+    from sim.api import simulate
+    d = tmp_path_factory.mktemp("plain")
+    prog = d / "plain.nc"
+    prog.write_text(PLAIN)
+    r = simulate(str(prog), "ball:d=4", resolution=0.05, out_dir=str(d / "out"), images=False,
+                 render=False, mesh=None)
+    return d / "out", prog, r
+
+
+def test_simulate_without_design_writes_report_html(plain):
+    out, _, r = plain
+    assert (out / "report.html").exists() and r.report["files"]["report_html"] == "report.html"
+    text = (out / "report.html").read_text(encoding="utf-8")
+    assert not re.search(r"<script[^>]*\ssrc=", text)
+
+
+def test_page_without_design_hover_shows_the_line(plain):
+    """No console errors; no verdict or gouge table (nothing to judge); hovering a node of the
+    height map shows x, y, z and the G-code line and block of the move that cut it (from the
+    height map's provenance, read here from heightmap.npz)."""
+    from selenium.webdriver.common.actions.action_builder import ActionBuilder
+    from selenium.webdriver.support.ui import WebDriverWait
+    import time
+    out, prog, r = plain
+    hm = np.load(out / "heightmap.npz")
+    from sim.gcode import parse_file
+    moves = parse_file(str(prog)).moves
+    d = _driver()
+    try:
+        d.get((out / "report.html").resolve().as_uri())
+        WebDriverWait(d, 120).until(
+            lambda drv: drv.execute_script("return document.body.dataset.ready === '1'"))
+        assert not [e for e in d.get_log("browser") if e["level"] == "SEVERE"]
+        assert not d.find_elements("id", "verdict") and not d.find_elements("id", "gouge-table")
+        assert d.execute_script("return document.getElementById('surface').data[0].type") \
+            == "surface"
+        data = json.loads(d.execute_script("return JSON.stringify({x: D.x, y: D.y})"))
+        # a node on the G1 X20 pass (y = 0, x = 10): cut by that move
+        i = int(np.argmin(np.abs(np.array(data["x"]) - 10.0)))
+        j = int(np.argmin(np.abs(np.array(data["y"]) - 0.0)))
+        x, y = data["x"][i], data["y"][j]
+        I = int(round((x - float(hm["x0"])) / float(hm["dx"])))
+        J = int(round((y - float(hm["y0"])) / float(hm["dx"])))
+        m = int(hm["move"][J, I])
+        assert m >= 0
+        line = int(moves["line"][m])
+        assert PLAIN.splitlines()[line - 1] == "G1 X20"
+        d.execute_script("document.getElementById('map-height').scrollIntoView({block:'center'})")
+        px, py = _node_pixel(d, "map-height", x, y)
+        txt = ""
+        for nudge in (0, 1, 0):
+            ab = ActionBuilder(d)
+            ab.pointer_action.move_to_location(int(round(px)) + nudge, int(round(py)))
+            ab.perform()
+            time.sleep(0.5)
+            txt = d.execute_script("const h = document.querySelector('#map-height .hovertext');"
+                                   "return h ? h.textContent : ''")
+            if txt:
+                break
+        assert f"G-code line {line}: G1 X20" in txt, (txt, line)
+        assert f"x {x:.3f} mm" in txt and f"y {y:.3f} mm" in txt
+        assert f"z {float(hm['z'][J, I]):.4f} mm" in txt
+        ARTIFACTS.mkdir(parents=True, exist_ok=True)
+        d.save_screenshot(str(ARTIFACTS / "report_html_no_design.png"))
+    finally:
+        d.quit()
