@@ -158,12 +158,14 @@ def test_maps_zoomable_and_3d_surface_is_webgl_and_decimated(page, demo):
 
 
 def _node_pixel(d, div, x, y):
-    """Viewport pixel of data point (x, y) on a plotly map."""
+    """Viewport pixel of the part's point (x, y) on a plotly map (a tall part's maps are
+    turned a quarter turn: y along the screen's horizontal axis, x down)."""
     return d.execute_script("""
         const gd = document.getElementById(arguments[0]);
         const fl = gd._fullLayout, r = gd.getBoundingClientRect();
-        return [r.left + fl.xaxis._offset + fl.xaxis.l2p(arguments[1]),
-                r.top + fl.yaxis._offset + fl.yaxis.l2p(arguments[2])];""", div, x, y)
+        const [a, b] = TURN ? [arguments[2], arguments[1]] : [arguments[1], arguments[2]];
+        return [r.left + fl.xaxis._offset + fl.xaxis.l2p(a),
+                r.top + fl.yaxis._offset + fl.yaxis.l2p(b)];""", div, x, y)
 
 
 def test_hover_shows_the_line_of_the_move_that_cut_the_node(page, demo):
@@ -213,12 +215,15 @@ def test_click_first_gouge_row_zooms_there(page, demo):
         "return document.getElementById('map-normal')._fullLayout.xaxis.range.slice()")
     page.execute_script("document.getElementById('gouge-table').scrollIntoView()")
     page.find_element("css selector", "#gouge-table tbody tr").click()
-    xr = page.execute_script(
+    hr = page.execute_script(
         "return document.getElementById('map-normal')._fullLayout.xaxis.range.slice()")
-    yr = page.execute_script(
-        "return document.getElementById('map-normal')._fullLayout.yaxis.range.slice()")
-    assert xr[0] < w["x"] < xr[1] and yr[0] < w["y"] < yr[1]
-    assert (xr[1] - xr[0]) < 0.5 * (before[1] - before[0])
+    vr = sorted(page.execute_script(
+        "return document.getElementById('map-normal')._fullLayout.yaxis.range.slice()"))
+    # the screen's axes: (x, y), or (y, x) for a tall part's turned maps (the demo's die)
+    turn = page.execute_script("return TURN")
+    a, b = (w["y"], w["x"]) if turn else (w["x"], w["y"])
+    assert hr[0] < a < hr[1] and vr[0] < b < vr[1], (hr, vr, turn)
+    assert (hr[1] - hr[0]) < 0.5 * (before[1] - before[0])
     ctx = page.find_element("id", "context").text
     assert f"{w['line']}" in ctx
     block = PROGRAM.read_text().splitlines()[w["line"] - 1].strip()

@@ -494,34 +494,56 @@ function blockText(ln) {
 }
 const HOVER = D.lines.map(row => row.map(blockText));
 
+// a tall part is shown a quarter turn clockwise (y to the right, x down: a rotation, not a
+// mirror image), so that its maps are wide; S(x, y) -> the screen axes' coordinates
+const TURN = (D.x[D.x.length - 1] - D.x[0]) < 0.6 * (D.y[D.y.length - 1] - D.y[0]);
+const transpose = a => a.length ? a[0].map((_, i) => a.map(r => r[i])) : a;
+const S = (x, y) => TURN ? [y, x] : [x, y];
+const SX = TURN ? D.y : D.x, SY = TURN ? D.x : D.y;
+const onScreen = a => TURN ? transpose(a) : a;
+const HOVER_S = onScreen(HOVER);
+const XY = TURN ? "x %{y:.3f} mm, y %{x:.3f} mm" : "x %{x:.3f} mm, y %{y:.3f} mm";
+function mapAxes() {
+  return {xaxis: {title: {text: TURN ? "y [mm]  (map turned a quarter turn clockwise: y to the right, x down)"
+                                     : "x [mm]"}, constrain: "domain"},
+          yaxis: {title: {text: TURN ? "x [mm]" : "y [mm]"}, scaleanchor: "x", scaleratio: 1,
+                  constrain: "domain", autorange: TURN ? "reversed" : true}};
+}
+function sizeMap(div) {   // the plot area at the part's aspect ratio, wide parts wider
+  const a = (SX[SX.length - 1] - SX[0]) / Math.max(SY[SY.length - 1] - SY[0], 1e-9);
+  const w = a > 1.4 ? 1150 : 760;
+  const el = document.getElementById(div);
+  el.style.width = w + "px";
+  el.style.height = Math.round(Math.min(720, Math.max(340, (w - 170) / a + 140))) + "px";
+}
+
 function mapFigure(div, key, label, limits) {
+  sizeMap(div);
   const traces = [{
-    type: "heatmap", x: D.x, y: D.y, z: D[key], text: HOVER, colorscale: D.scale[key],
+    type: "heatmap", x: SX, y: SY, z: onScreen(D[key]), text: HOVER_S, colorscale: D.scale[key],
     zmin: -D.vlim[key], zmax: D.vlim[key], zsmooth: false, hoverongaps: false,
     colorbar: {title: {text: label + " [µm]", side: "right"}},
-    hovertemplate: "x %{x:.3f} mm, y %{y:.3f} mm<br>" + label + " %{z:.1f} µm<br>%{text}<extra></extra>",
+    hovertemplate: XY + "<br>" + label + " %{z:.1f} µm<br>%{text}<extra></extra>",
   }];
   for (const C of (D.contours[key] || [])) {
-    traces.push({type: "scatter", mode: "lines", x: C.x, y: C.y, name: C.name,
+    traces.push({type: "scatter", mode: "lines", x: TURN ? C.y : C.x, y: TURN ? C.x : C.y, name: C.name,
       line: {color: "black", width: 1.2}, hoverinfo: "skip", connectgaps: false});
   }
   const mk = (rows, name, sym, col) => ({type: "scatter", mode: "markers", name: name,
-    x: rows.slice(0, 1).map(r => r.x), y: rows.slice(0, 1).map(r => r.y),
+    x: rows.slice(0, 1).map(r => S(r.x, r.y)[0]), y: rows.slice(0, 1).map(r => S(r.x, r.y)[1]),
     marker: {symbol: sym, size: 14, color: col, line: {width: 2, color: "black"}},
-    hovertemplate: name + "<br>x %{x:.3f} mm, y %{y:.3f} mm<extra></extra>"});
+    hovertemplate: name + "<br>" + XY + "<extra></extra>"});
   if (key !== "vertical") {
     if (D.gouges.length > 1) traces.push({type: "scatter", mode: "markers", name: "other gouges",
-      x: D.gouges.slice(1).map(r => r.x), y: D.gouges.slice(1).map(r => r.y),
+      x: D.gouges.slice(1).map(r => S(r.x, r.y)[0]), y: D.gouges.slice(1).map(r => S(r.x, r.y)[1]),
       marker: {symbol: "circle-open", size: 10, color: GOUGE, line: {width: 2}},
-      hovertemplate: "gouge<br>x %{x:.3f} mm, y %{y:.3f} mm<extra></extra>"});
+      hovertemplate: "gouge<br>" + XY + "<extra></extra>"});
     if (D.gouges.length) traces.push(mk(D.gouges, "worst gouge " + D.gouges[0].value_um.toFixed(1) + " µm", "x", GOUGE));
     if (D.scallops.length) traces.push(mk(D.scallops, "max scallop " + D.scallops[0].value_um.toFixed(1) + " µm", "cross", "#00c853"));
   }
-  const layout = {margin: {l: 60, r: 10, t: 30, b: 50},
-    xaxis: {title: {text: "x [mm]"}, constrain: "domain"},
-    yaxis: {title: {text: "y [mm]"}, scaleanchor: "x", scaleratio: 1, constrain: "domain"},
+  const layout = Object.assign({margin: {l: 60, r: 10, t: 30, b: 50},
     legend: {orientation: "h", x: 0, y: 1.02, yanchor: "bottom", font: {size: 11}},
-    hovermode: "closest", plot_bgcolor: "#d9d9d9"};
+    hovermode: "closest", plot_bgcolor: "#d9d9d9"}, mapAxes());
   return Plotly.newPlot(div, traces, layout, {responsive: false, displaylogo: false,
                                               scrollZoom: true});
 }
@@ -549,14 +571,13 @@ if (DESIGN) {
     (D.collisions.length ? `Rapid moves that cut material: lines ` +
       D.collisions.map(c => c.line).join(", ") + ". " : "No rapid move cut material. ") +
     "Give --design to compare with a design: deviation, scallops, gouges, verdicts.";
-  timed("height", Plotly.newPlot("map-height", [{type: "heatmap", x: D.x, y: D.y, z: D.height,
-    text: HOVER, colorscale: "Viridis", zmin: D.zrange[0], zmax: D.zrange[1], zsmooth: false,
+  sizeMap("map-height");
+  timed("height", Plotly.newPlot("map-height", [{type: "heatmap", x: SX, y: SY, z: onScreen(D.height),
+    text: HOVER_S, colorscale: "Viridis", zmin: D.zrange[0], zmax: D.zrange[1], zsmooth: false,
     hoverongaps: false, colorbar: {title: {text: "height z [mm]", side: "right"}},
-    hovertemplate: "x %{x:.3f} mm, y %{y:.3f} mm<br>z %{z:.4f} mm<br>%{text}<extra></extra>"}],
-    {margin: {l: 60, r: 10, t: 30, b: 50},
-     xaxis: {title: {text: "x [mm]"}, constrain: "domain"},
-     yaxis: {title: {text: "y [mm]"}, scaleanchor: "x", scaleratio: 1, constrain: "domain"},
-     hovermode: "closest", plot_bgcolor: "#d9d9d9"},
+    hovertemplate: XY + "<br>z %{z:.4f} mm<br>%{text}<extra></extra>"}],
+    Object.assign({margin: {l: 60, r: 10, t: 30, b: 50},
+     hovermode: "closest", plot_bgcolor: "#d9d9d9"}, mapAxes()),
     {responsive: false, displaylogo: false, scrollZoom: true}));
 }
 
@@ -625,7 +646,11 @@ function showLines(ln) {
 function zoomTo(x, y) {
   const w = Math.max(1.0, 12 * D.dx_shown);
   for (const id of ["map-normal", "map-scallop", "map-vertical", "map-height"])
-    if (document.getElementById(id)) Plotly.relayout(id, {"xaxis.range": [x - w, x + w], "yaxis.range": [y - w, y + w]});
+    if (document.getElementById(id)) {
+      const [a, b] = S(x, y);
+      Plotly.relayout(id, {"xaxis.range": [a - w, a + w],
+                           "yaxis.range": TURN ? [b + w, b - w] : [b - w, b + w]});
+    }
 }
 
 function fillTable(id, rows) {
