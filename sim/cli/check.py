@@ -7,6 +7,9 @@ import sys
 def add_arguments(p) -> None:
     from sim.cli.simulate import add_arguments as sim_args
     sim_args(p)
+    for act in p._actions:          # the design is what check compares with: required here
+        if act.dest == "design":
+            act.help = "design to compare against (required)"
     p.add_argument("--max-scallop", type=float, metavar="MM", help="largest allowed scallop")
     p.add_argument("--max-gouge", type=float, metavar="MM", help="largest allowed gouge depth")
     p.add_argument("--max-excess", type=float, metavar="MM",
