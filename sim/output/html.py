@@ -581,8 +581,10 @@ if (DESIGN) {
     {responsive: false, displaylogo: false, scrollZoom: true}));
 }
 
-// histogram of the normal deviation in the design footprint
+// histogram of the normal deviation in the design footprint (under a wide map: as wide)
 if (DESIGN) (function () {
+  const m = document.getElementById("map-normal"), h = document.getElementById("hist-normal");
+  if (parseInt(m.style.width) > 1000) { h.style.width = m.style.width; h.style.height = "320px"; }
   const v = [];
   for (const row of D.normal) for (const x of row) if (x !== null) v.push(x);
   const sh = [];

@@ -285,7 +285,8 @@ def draw_map_png(job: dict) -> None:
             if x_lo <= v <= x_hi:
                 hax.axvline(v, color="black", ls="--", lw=1.0)
         for v, lab in far:      # beyond: named at the edge it lies past
-            hax.annotate(f"{lab} →" if v > 0 else f"← {lab}", xy=(1.0 if v > 0 else 0.0, 0.97),
+            hax.annotate(f"{lab} →" if v > 0 else f"← {lab}",
+                         xy=(0.995 if v > 0 else 0.005, 0.97 if v > 0 else 0.90),
                          xycoords="axes fraction", ha="right" if v > 0 else "left", va="top",
                          fontsize=8)
     hax.set_xlabel(job["label"])
