@@ -450,8 +450,12 @@ def draw_render_png(job: dict) -> None:
     # gouges: ringed when few (dimmer where the surface hides them from this side)
     if 0 < len(gj) <= MAX_RINGS:
         gu, gv, gt = project(X0 + gi * step, Y0 + gj * step, zz[gj, gi], hvec, rvec, el)
-        for u, v, t in zip(gu, gv, gt):
-            cx, cy = to_px(u, v)
+        kept = []     # one ring for the cells within 12 px of each other (deepest first)
+        for q in np.argsort(np.asarray(job["low"])[gj, gi]):
+            cx, cy = to_px(gu[q], gv[q])
+            if all((cx - a) ** 2 + (cy - b) ** 2 > 144 for a, b, _ in kept):
+                kept.append((cx, cy, gt[q]))
+        for cx, cy, t in kept:
             c_, r_ = int(cx - mx0), int(cy - my0)
             seen = (0 <= r_ < ph and 0 <= c_ < pw and np.isfinite(depth[r_, c_])
                     and depth[r_, c_] > t - 3 * step)
