@@ -5,7 +5,10 @@ scallop maps (zoomable; hovering a node shows x, y, the value and the G-code lin
 the move that cut it, from the provenance map); a table of the worst gouges and scallops
 (clicking a row zooms the maps there and shows the program lines around it); the 3-D machined
 surface coloured by the normal deviation (WebGL); the program listing with the lines that
-gouged or exceeded a limit marked.
+gouged or exceeded a limit marked.  Without a design (:func:`page_data_plain`): the machined
+height map with the same hover, the 3-D surface coloured by height, the listing with the rapids
+that cut material marked.  A tall part's maps are shown a quarter turn clockwise (y to the
+right, x down), so that they are wide.
 
 The maps are shown on every ``s``-th node of the analysis grid (``s`` chosen so that a map has
 at most :data:`MAP_CELLS` cells: the demo's page stays well under 20 MB); every cell shown is

@@ -128,8 +128,6 @@ def _layout(width_mm: float, height_mm: float):
     aspect = min(max(width_mm / max(height_mm, 1e-9), 0.2), 8.0)
     top, bottom, left = 0.95, 0.5, 0.75          # title + legend band, x labels, y labels
     cbar_gap, cbar_w, cbar_lab = 0.1, 0.16, 0.75
-    f = None
-    best = None
     # (a) the histogram right of the map and its colour bar, as tall as the map
     map_h = 6.6
     map_w = map_h * aspect
