@@ -223,3 +223,25 @@ def test_images_fill_the_figure_for_wide_and_tall_parts(tmp_path, which, w_mm, h
         assert "normal deviation" in title.lower() and "along the design normal" in title
         assert "vertical" not in title.lower()
     assert "[µm]" in title
+
+
+def test_html_page_data_judges_a_failing_gouge(result):
+    """report.html's data for the job with the 50 µm dip held to a 20 µm gouge limit: the
+    gouge row fails with the report's depth, the scallop row passes or fails by the report's
+    maximum, the colour scale takes in the limit (magenta below it), the dip's line is marked
+    in the listing, and the worst gouge heads the table."""
+    from sim.output import html as H
+    _, res = result
+    lim = {"max_gouge": 0.02, "max_scallop": 1.0}
+    data = H.page_data(res, lim)
+    rows = {r["name"]: r for r in data["verdict"]}
+    depth = res.report["gouge"]["worst"]["depth_mm"]
+    assert rows["gouge"]["value_mm"] == pytest.approx(depth) and rows["gouge"]["ok"] is False
+    assert rows["scallop"]["ok"] is (res.report["scallop_mm"]["max"] <= 1.0)
+    assert rows["excess"]["ok"] is None
+    assert data["vlim"]["normal"] >= 20.0
+    assert any(c == H.GOUGE_COLOUR for _, c in data["scale"]["normal"])
+    w = res.report["gouge"]["worst"]
+    assert data["marked"][str(w["line"])] == "gouge"
+    assert data["gouges"][0]["line"] == w["line"]
+    assert data["gouges"][0]["value_um"] == pytest.approx(depth * 1000)

@@ -74,12 +74,18 @@ def diverging_scale(vlim_um: float, low_limit_um=None, high_limit_um=None, n: in
 
 
 def _vlim(um_values, *limits_um) -> float:
+    """Half-range of the colour scale (µm): the 0.5-99.5 percentiles' larger magnitude, widened
+    to take in each signed limit (negative: a gouge limit) that the data go beyond, so that
+    the nodes past it show in the limit's colour."""
     v = np.asarray(um_values, float)
     v = v[np.isfinite(v)]
     lim = 1.0
     if v.size:
         lo, hi = np.percentile(v, [0.5, 99.5])
         lim = max(abs(lo), abs(hi), 1.0)
+        for L in limits_um:
+            if L is not None and ((L < 0 and v.min() < L) or (L > 0 and v.max() > L)):
+                lim = max(lim, 1.15 * abs(L))
     return float(lim)
 
 
@@ -245,7 +251,8 @@ def page_data(res, limits: dict | None = None) -> dict:
     z3 = np.where(dev.inside, z_a, np.nan)[::s3, ::s3]
     c3 = dev.normal[::s3, ::s3]
     prog = _program_lines(rep)
-    vl_normal = _vlim(normal * 1e3, lim_um.get("max_gouge"), lim_um.get("max_scallop"))
+    vl_normal = _vlim(normal * 1e3, -(lim_um.get("max_gouge") or 0) or None,
+                      lim_um.get("max_scallop"))
     vl_scallop = _vlim(smap * 1e3, lim_um.get("max_scallop"))
     vl_vertical = _vlim(vertical * 1e3)
     contours = {"normal": [], "scallop": []}
