@@ -605,7 +605,7 @@ if (DESIGN) (function () {
     {margin: {l: 60, r: 10, t: 30, b: 50}, shapes: sh, bargap: 0,
      xaxis: {title: {text: "normal deviation [µm]"}}, yaxis: {title: {text: "nodes shown"}, type: "log"},
      title: {text: "nodes in the design footprint", font: {size: 12}}},
-    {displaylogo: false}));
+    {displaylogo: false, displayModeBar: false}));
 })();
 
 // 3-D surface
