@@ -100,6 +100,27 @@ def _gpu_present(arch: str) -> bool:
     return True
 
 
+def _quiet_source_positions() -> None:
+    """Skip Taichi's per-statement source excerpts while it turns a kernel's Python into IR.
+
+    Taichi formats, for every statement of every kernel it builds, the source line with a
+    caret underline (textwrap), only for its own error messages: about half of the Python
+    work of building a kernel, paid again at every process start because the offline cache
+    is looked up after that step.  With ``DEXELMILL_TAICHI_DEBUG=1`` the excerpts stay
+    (Taichi's compile errors then point at the kernel line).  Without them the cache key no
+    longer depends on line numbers and file paths either, so the cache survives edits
+    elsewhere in a kernel's module and other checkouts."""
+    if os.environ.get("DEXELMILL_TAICHI_DEBUG"):
+        return
+    try:
+        from taichi.lang.ast import ast_transformer_utils as _atu
+        ctx = getattr(_atu, "ASTTransformerContext", None)
+        if ctx is not None and hasattr(ctx, "get_pos_info"):
+            ctx.get_pos_info = lambda self, node: ""
+    except Exception:  # noqa: BLE001 - a speed-up only; Taichi's own behaviour otherwise
+        pass
+
+
 def init(arch: str = "cpu", threads=None) -> str:
     """Start Taichi once for this process on ``arch`` (cpu | cuda | vulkan | auto).
 
@@ -123,6 +144,7 @@ def init(arch: str = "cpu", threads=None) -> str:
         threads = int(os.environ["DEXELMILL_THREADS"])
     t0 = time.perf_counter()
     import taichi as ti
+    _quiet_source_positions()
     want = arch
     if arch != "cpu" and not _gpu_present(arch):
         print(f"dexelmill: no {arch} device found; running the sweep on the CPU", file=sys.stderr)
