@@ -24,6 +24,7 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q -e '.[test]'
+	$(BIN)/python -m kernels.warm   # Taichi's offline cache: later runs load, not compile
 	touch $(STAMP)
 
 deps: $(STAMP)

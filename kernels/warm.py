@@ -1,0 +1,57 @@
+"""Fill Taichi's offline cache with every kernel dexelmill uses (run once after installing).
+
+``python -m kernels.warm`` (``make deps`` runs it) builds and runs, on tiny inputs, the sweep
+kernels for the ball, flat and bull-nose tools in float64 and float32 and the analysis
+kernels.  A later process then loads each kernel from the cache (about 1 s) instead of
+compiling it (5-10 s each on a 2-core machine).  The cache lives in Taichi's default place
+(``~/.cache/taichi``, or ``TI_OFFLINE_CACHE_FILE_PATH``); running this again is harmless.
+"""
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+
+def warm(arch: str = "cpu") -> dict:
+    """Build every kernel once; returns {kernel: seconds}."""
+    from kernels import analysis as KA
+    from kernels import sweep as K
+    K.init(arch)
+    out = {}
+    seg = np.array([[[0.0, 0.0, 0.5], [0.3, 0.1, 0.2]]])
+    for name, R, r in (("ball", 1.0, 1.0), ("flat", 1.0, 0.0), ("bull", 1.0, 0.3)):
+        for dt in (np.float64, np.float32):
+            t0 = time.perf_counter()
+            z = np.ones((4, 4), dt)
+            K.sweep_segments(z, np.full(z.shape, -1, np.int32), 0.0, 0.0, 0.1, seg,
+                             np.zeros(1, np.int32), R, r, arch=arch)
+            out[f"sweep {name} {np.dtype(dt).name}"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    a = np.zeros((4, 4))
+    KA.row_stats(a, a)
+    KA.scallop_rows(a, np.ones(a.shape, bool), np.zeros(a.shape, np.int32), np.ones(2, bool))
+    KA.block_extreme(a, 2)
+    out["analysis statistics"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    c, n = 1, 4
+    X = np.zeros((n + 3, n))
+    outs = [np.empty((n, n)) for _ in range(4)]
+    KA.interp_deviation(X, X, X, np.zeros((3, c, 4)), np.zeros((n, n)),
+                        np.ones((n, n), np.int8), c, 0.1, *outs, Zc=np.zeros((n + 3, n + 3)))
+    out["analysis interpolation"] = time.perf_counter() - t0
+    return out
+
+
+def main() -> int:
+    t0 = time.perf_counter()
+    done = warm(sys.argv[1] if len(sys.argv) > 1 else "cpu")
+    for k, v in done.items():
+        print(f"  {k:<26}{v:6.2f} s")
+    print(f"Taichi offline cache warm ({time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
