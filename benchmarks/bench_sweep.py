@@ -10,7 +10,26 @@ and with the plain NumPy reference (float64) in the same run.
 segment's reach (xy distance <= R), counted by the kernel itself; the NumPy rate uses the same
 count over its wall time (it evaluates the whole bounding box of each segment).
 
+Realistic programs (``--programs``, the default runs them after the raster table): the same
+kernels on CAM-like jobs, each with the NumPy reference timed on the first part of its
+segments in the same run, and the cost per segment:
+
+* short-segment raster: 41 passes of 80 segments of 0.5 mm (40 x 20 mm, 0.5 mm side step,
+  dome z = 5 sin sin, plus the 40 links: 3,320 segments), ball d = 5, 2001 x 1001 nodes at
+  0.02 mm;
+* the long-segment raster above (ball d = 5), for comparison;
+* the demo's planned program (tests/data/demo_finish.nc), ball d = 5 at 0.02 mm over the feed
+  moves' extent + R;
+* tiger.nc (flat d = 2.5) and cameo.nc (ball d = 2) from ../shared/data/gcode at 0.1 mm on the
+  stock boxes of bench_simulate.py.
+
+``--process`` times whole ``dexelmill simulate`` processes (start-up included; no images,
+render or mesh): the short-segment raster written as G-code, against the NumPy reference's
+time for the whole raster (extrapolated from its part), and a small job (9 moves, 151 x 91
+nodes) for the start-up alone.
+
 Usage: python benchmarks/bench_sweep.py [--threads N] [--numpy-fraction F] [--arch cpu|cuda]
+       [--only raster|programs|process] [--repeat N]
 """
 import argparse
 import os
@@ -51,6 +70,163 @@ def rotated(segs, deg=20.0, scale=0.8):
     return out
 
 
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "data" / "gcode"
+
+
+def dome_raster(W, H, passes, per_pass, amp=5.0):
+    """Zig-zag raster along X over a W x H mm dome z = amp sin(pi x / W) sin(pi y / H):
+    ``passes`` passes of ``per_pass`` equal segments, joined by links (N, 2, 3)."""
+    f = lambda x, y: amp * np.sin(np.pi * x / W) * np.sin(np.pi * y / H)  # noqa: E731
+    pts = []
+    for k, y in enumerate(np.linspace(0.0, H, passes)):
+        xs = np.linspace(0.0, W, per_pass + 1)
+        if k % 2:
+            xs = xs[::-1]
+        pts.extend((x, y, f(x, y)) for x in xs)
+    pts = np.array(pts)
+    return np.stack([pts[:-1], pts[1:]], axis=1)
+
+
+def _gcode_segments(path):
+    from sim.gcode import linearize, parse_file
+    prog = parse_file(path)
+    segs, seg_move = linearize(prog.moves, chord_tol=1e-3)
+    return segs, np.asarray(seg_move, np.int32), prog.moves
+
+
+def programs():
+    """[(name, segments, ids, R, r, (ny, nx), x0, y0, dx, top)] of the realistic jobs."""
+    out = []
+    s = dome_raster(40.0, 20.0, 41, 80)
+    out.append(("short raster 0.5 mm, ball d=5", s, np.arange(len(s), dtype=np.int32), 2.5,
+                2.5, (1001, 2001), 0.0, 0.0, 0.02, 6.0))
+    s = raster()
+    out.append(("long raster 20 mm, ball d=5", s, np.arange(len(s), dtype=np.int32), 2.5, 2.5,
+                (NY, NX), 0.0, 0.0, DX, 6.0))
+    demo = ROOT / "tests" / "data" / "demo_finish.nc"
+    if demo.exists():
+        s, m, mv = _gcode_segments(demo)
+        feed = mv["kind"] != 0
+        pts = np.concatenate([mv["start"][feed], mv["end"][feed]])
+        lo, hi = pts[:, :2].min(0) - 2.5, pts[:, :2].max(0) + 2.5
+        dx = 0.02
+        shape = (int((hi[1] - lo[1]) / dx) + 1, int((hi[0] - lo[0]) / dx) + 1)
+        out.append(("demo finish.nc, ball d=5", s, m, 2.5, 2.5, shape, lo[0], lo[1], dx,
+                    float(pts[:, 2].max()) + 1.0))
+    for name, R, r, box in (("tiger.nc", 1.25, 0.0, (-2, -1, 92, 89)),
+                            ("cameo.nc", 1.0, 1.0, (-83.6, -104.153, 83.6, 103.747))):
+        if (SHARED / name).exists():
+            s, m, _ = _gcode_segments(SHARED / name)
+            dx = 0.1
+            shape = (int((box[3] - box[1]) / dx + 1e-9) + 1, int((box[2] - box[0]) / dx + 1e-9) + 1)
+            tool = "flat d=2.5" if r == 0 else "ball d=2"
+            out.append((f"{name}, {tool}", s, m, R, r, shape, box[0], box[1], dx, 0.0))
+    return out
+
+
+def run_programs(K, arch, repeat, frac):
+    from kernels.reference import sweep_segments_numpy
+    threads = K.timings()["threads"]
+    print(f"\nrealistic programs (float64 maps, {threads} threads; kernel: best of {repeat} after "
+          f"a warm-up run, spread = slowest / best; NumPy reference on the first "
+          f"{100 * frac:.0f} % of the segments, rate = the kernel's node evaluations on that "
+          f"part / NumPy's time; load average before {os.getloadavg()[0]:.1f})")
+    print(f"{'job':<32}{'nodes':>10}{'segs':>7}{'evals':>8}{'wall s':>8}{'spread':>7}{'cpu s':>7}"
+          f"{'us/seg':>8}{'M/s':>6}{'(cpu)':>6}{'NumPy s':>10}{'x NumPy':>8}{'(cpu)':>6}")
+    rows = []
+    for name, S, I, R, r, shape, x0, y0, dx, top in programs():
+        walls, cpus = [], []
+        for k in range(repeat + 1):
+            z = np.full(shape, top)
+            mv = np.full(shape, -1, np.int32)
+            t0, c0 = time.perf_counter(), time.process_time()
+            K.sweep_segments(z, mv, x0, y0, dx, S, I, R, r, arch=arch)
+            if k:
+                walls.append(time.perf_counter() - t0)
+                cpus.append(time.process_time() - c0)
+        ev = K.last_stats()["evals"]
+        w, c = min(walls), min(cpus)
+        n = max(1, int(len(S) * frac))
+        z = np.full(shape, top)
+        mv = np.full(shape, -1, np.int32)
+        t0, c0 = time.perf_counter(), time.process_time()
+        sweep_segments_numpy(z, mv, x0, y0, dx, S[:n], I[:n], R, r)
+        t_np, c_np = time.perf_counter() - t0, time.process_time() - c0
+        t_full, c_full = t_np * len(S) / n, c_np * len(S) / n   # NumPy's cost is per segment
+        rate, rate_cpu = ev / w, ev / (c / threads)
+        rows.append((name, ev, w, t_full))
+        print(f"{name:<32}{shape[0] * shape[1] / 1e6:>9.1f}M{len(S):>7}{ev / 1e6:>7.0f}M{w:>8.3f}"
+              f"{max(walls) / w:>7.2f}{c:>7.2f}{1e6 * w / len(S):>8.1f}{rate / 1e6:>6.0f}"
+              f"{rate_cpu / 1e6:>6.0f}{t_full:>10.1f}{t_full / w:>8.1f}{c_full / c:>6.1f}")
+    print("us/seg = kernel wall time per segment; M/s = million node evaluations per second, "
+          "(cpu) = per CPU second of this process x threads (what an idle machine would give); "
+          "NumPy s = the reference's wall time for the whole job, extrapolated from its part by "
+          "the segment count (its cost is per segment: each one's bounding box); x NumPy = "
+          "NumPy s / kernel wall, (cpu) = the same in CPU seconds (the kernel's all threads). "
+          f"Load average after {os.getloadavg()[0]:.1f}.")
+    return rows
+
+
+SMALL_NC = """G21 G90 G17
+G0 Z5
+G0 X0 Y0
+G1 Z-0.5 F600
+G1 X10
+G1 Y2
+G1 X0
+G1 Y4
+G1 X10
+G0 Z5
+M2
+"""
+
+
+def _raster_gcode(segs) -> str:
+    lines = ["G21 G90 G17", "G0 Z10", "G0 X%.4f Y%.4f" % tuple(segs[0, 0, :2]),
+             "G1 Z%.4f F2000" % segs[0, 0, 2]]
+    lines += ["G1 X%.4f Y%.4f Z%.4f" % tuple(p) for p in segs[:, 1]]
+    return "\n".join(lines + ["G0 Z10", "M2"]) + "\n"
+
+
+def run_process(numpy_full_s, repeat):
+    """Whole ``dexelmill simulate`` processes: the short raster and a small job."""
+    import resource
+    import subprocess
+    import tempfile
+    segs = dome_raster(40.0, 20.0, 41, 80)
+    env = dict(os.environ, PYTHONPATH=str(ROOT), TI_SKIP_VERSION_CHECK="ON")
+    print(f"\nwhole simulate processes (python -m sim.cli simulate ... --no-images --no-render "
+          f"--mesh none), {repeat} runs each after a warm-up run; load average before "
+          f"{os.getloadavg()[0]:.1f}")
+    with tempfile.TemporaryDirectory(prefix="dexelmill_bench_") as tmp:
+        tmp = Path(tmp)
+        (tmp / "raster.nc").write_text(_raster_gcode(segs))
+        (tmp / "small.nc").write_text(SMALL_NC)
+        jobs = [("short raster (2001 x 1001 nodes)", "raster.nc", "0,0,-10:40,20,6", "0.02"),
+                ("small job (151 x 91 nodes)", "small.nc", "-2.5,-2.5,-5:12.5,6.5,0", "0.1")]
+        for name, prog, box, res in jobs:
+            walls, cpus = [], []
+            for k in range(repeat + 1):
+                r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+                t0 = time.perf_counter()
+                subprocess.run([sys.executable, "-m", "sim.cli", "simulate", str(tmp / prog),
+                                "--tool", "ball:d=5", "--stock", box, "--resolution", res,
+                                "--no-images", "--no-render", "--mesh", "none", "--out",
+                                str(tmp / "out")], env=env, check=True, cwd=ROOT,
+                               stdout=subprocess.DEVNULL)
+                r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+                if k:
+                    walls.append(time.perf_counter() - t0)
+                    cpus.append(r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime)
+            w = min(walls)
+            ratio = (f", NumPy (whole raster, extrapolated) {numpy_full_s:.1f} s: "
+                     f"{numpy_full_s / w:.1f}x" if numpy_full_s and "raster" in name else "")
+            print(f"  {name:<34} wall best {w:.2f} s (runs {', '.join(f'{x:.2f}' for x in walls)}),"
+                  f" CPU {min(cpus):.2f} s{ratio}")
+    print(f"  load average after {os.getloadavg()[0]:.1f}")
+
+
 def _time_kernel(K, segs, ids, R, r, dt, arch, repeat):
     best = None
     for _ in range(repeat + 1):                # the first run also loads/compiles
@@ -74,11 +250,24 @@ def main():
                          "(default: 0.5 for ball/flat, 0.1 for bull)")
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--no-rotated", action="store_true")
+    ap.add_argument("--only", choices=("raster", "programs", "process"))
+    ap.add_argument("--programs-numpy-fraction", type=float, default=0.25)
     args = ap.parse_args()
     from kernels import sweep as K
-    from kernels.reference import sweep_segments_numpy
 
     arch = K.init(args.arch, threads=args.threads)
+    if args.only in (None, "raster"):
+        raster_table(K, arch, args)
+    numpy_full = None
+    if args.only in (None, "programs", "process"):
+        rows = run_programs(K, arch, args.repeat, args.programs_numpy_fraction)
+        numpy_full = rows[0][3]
+    if args.only in (None, "process"):
+        run_process(numpy_full, args.repeat)
+
+
+def raster_table(K, arch, args):
+    from kernels.reference import sweep_segments_numpy
     segs = raster()
     ids = np.arange(len(segs), dtype=np.int32)
     threads = K.timings()["threads"]
