@@ -129,9 +129,9 @@ def run_programs(K, arch, repeat, frac):
     from kernels.reference import sweep_segments_numpy
     threads = K.timings()["threads"]
     print(f"\nrealistic programs (float64 maps, {threads} threads; kernel: best of {repeat} after "
-          f"a warm-up run, spread = slowest / best; NumPy reference on the first "
-          f"{100 * frac:.0f} % of the segments, rate = the kernel's node evaluations on that "
-          f"part / NumPy's time; load average before {os.getloadavg()[0]:.1f})")
+          f"a warm-up run, spread = slowest / best; NumPy reference on every "
+          f"{max(1, int(round(1 / frac)))}th segment; load average before "
+          f"{os.getloadavg()[0]:.1f})")
     print(f"{'job':<32}{'nodes':>10}{'segs':>7}{'evals':>8}{'wall s':>8}{'spread':>7}{'cpu s':>7}"
           f"{'us/seg':>8}{'M/s':>6}{'(cpu)':>6}{'NumPy s':>10}{'x NumPy':>8}{'(cpu)':>6}")
     rows = []
@@ -147,11 +147,12 @@ def run_programs(K, arch, repeat, frac):
                 cpus.append(time.process_time() - c0)
         ev = K.last_stats()["evals"]
         w, c = min(walls), min(cpus)
-        n = max(1, int(len(S) * frac))
+        step = max(1, int(round(1 / frac)))      # every step-th segment: a fair sample
+        n = len(S[::step])
         z = np.full(shape, top)
         mv = np.full(shape, -1, np.int32)
         t0, c0 = time.perf_counter(), time.process_time()
-        sweep_segments_numpy(z, mv, x0, y0, dx, S[:n], I[:n], R, r)
+        sweep_segments_numpy(z, mv, x0, y0, dx, S[::step], I[::step], R, r)
         t_np, c_np = time.perf_counter() - t0, time.process_time() - c0
         t_full, c_full = t_np * len(S) / n, c_np * len(S) / n   # NumPy's cost is per segment
         rate, rate_cpu = ev / w, ev / (c / threads)
@@ -161,7 +162,7 @@ def run_programs(K, arch, repeat, frac):
               f"{rate_cpu / 1e6:>6.0f}{t_full:>10.1f}{t_full / w:>8.1f}{c_full / c:>6.1f}")
     print("us/seg = kernel wall time per segment; M/s = million node evaluations per second, "
           "(cpu) = per CPU second of this process x threads (what an idle machine would give); "
-          "NumPy s = the reference's wall time for the whole job, extrapolated from its part by "
+          "NumPy s = the reference's wall time for the whole job, extrapolated from its sample by "
           "the segment count (its cost is per segment: each one's bounding box); x NumPy = "
           "NumPy s / kernel wall, (cpu) = the same in CPU seconds (the kernel's all threads). "
           f"Load average after {os.getloadavg()[0]:.1f}.")
