@@ -24,13 +24,14 @@ import time
 import numpy as np
 
 from kernels import sweep as _S
+from kernels import taichi_runtime as _R
 
 _k: dict = {}
 _timing = {"compile_s": 0.0}
 
 
 def _build(zdt):
-    ti = _S._ti
+    ti = _R._ti
 
     @ti.func
     def lag(t, der: ti.template()):
@@ -209,7 +210,7 @@ def _build(zdt):
 
 
 def _build_stats():
-    ti = _S._ti
+    ti = _R._ti
     # Taichi compiles with fast math: comparisons cannot be trusted to see NaN or inf, so
     # these kernels classify values by their bits (integer operations)
     ABS = 0x7FFFFFFFFFFFFFFF
@@ -438,7 +439,7 @@ def interp_deviation(X0, X1, X2, W, z, valid_cell, c, h, out_dz, out_v, out_n, o
     kern = _k.get(key)
     first = kern is None
     if first:
-        kern = _build(_S._ti.f32 if z.dtype == np.float32 else _S._ti.f64)
+        kern = _build(_R._ti.f32 if z.dtype == np.float32 else _R._ti.f64)
         _k[key] = kern
     t0 = time.perf_counter()
     kern(np.ascontiguousarray(X0), np.ascontiguousarray(X1), np.ascontiguousarray(X2),

@@ -1,0 +1,95 @@
+"""Segment parameters and row bands for the sweep kernels (NumPy, float64 maths).
+
+``prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np)`` orients every
+segment so that z rises along it and returns (segf (N, 16) in the kernel's precision, segi
+(N, 6) int32, bptr, bseg: CSR lists of the segments (ascending) whose reach crosses each band
+of BAND rows, number of segments inside the grid).  Coordinates are local to each segment:
+the start's nearest node (ic, jc) and its offset (fx, fy) in mm.
+"""
+import numpy as np
+
+VERTICAL_EPS = 1e-9   # mm: shorter xy extent -> vertical segment (tool axis fixed)
+BAND = 4              # rows per band of the segment lists
+
+# segment parameter columns
+_F_FX, _F_FY, _F_EX, _F_EY, _F_L, _F_Z0, _F_Z1, _F_M, _F_C1, _F_K, _F_M4, _F_C3, _F_C2, \
+    _F_CQ1, _F_CQ0, _F_Q0 = range(16)
+_NF = 16
+_I_IC, _I_JC, _I_JLO, _I_JHI, _I_MOVE, _I_FLAGS = range(6)
+_NI = 6
+
+
+def prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np):
+    """Segment parameters (float64 maths, stored in the kernel's precision) and row bands."""
+    seg = np.asarray(segments, dtype=np.float64).reshape(-1, 2, 3)
+    mov = np.asarray(seg_move, dtype=np.int64).reshape(-1)
+    p0 = seg[:, 0].copy()
+    p1 = seg[:, 1].copy()
+    flip = p0[:, 2] > p1[:, 2]
+    p0[flip], p1[flip] = seg[flip, 1], seg[flip, 0]
+    d = p1 - p0
+    L = np.hypot(d[:, 0], d[:, 1])
+    vert = L < VERTICAL_EPS
+    Ls = np.where(vert, 1.0, L)
+    ex = np.where(vert, 1.0, d[:, 0] / Ls)
+    ey = np.where(vert, 0.0, d[:, 1] / Ls)
+    m = np.where(vert, 0.0, d[:, 2] / Ls)
+    L = np.where(vert, 0.0, L)
+    z1 = np.where(vert, p0[:, 2], p1[:, 2])
+    horiz = vert | (m == 0)
+    ic = np.rint((p0[:, 0] - x0) / dx)
+    jc = np.rint((p0[:, 1] - y0) / dx)
+    fx = p0[:, 0] - x0 - ic * dx
+    fy = p0[:, 1] - y0 - jc * dx
+    ylo = np.minimum(p0[:, 1], p1[:, 1]) - R
+    yhi = np.maximum(p0[:, 1], p1[:, 1]) + R
+    xlo = np.minimum(p0[:, 0], p1[:, 0]) - R
+    xhi = np.maximum(p0[:, 0], p1[:, 0]) + R
+    jlo = np.maximum(np.ceil((ylo - y0) / dx - 1e-3), 0)
+    jhi = np.minimum(np.floor((yhi - y0) / dx + 1e-3), ny - 1)
+    inside = (jlo <= jhi) & (xhi >= x0 - dx) & (xlo <= x0 + dx * nx)
+    inside &= np.isfinite(seg).all(axis=(1, 2))
+    inside &= (np.abs(ic) < 2 ** 30) & (np.abs(jc) < 2 ** 30)
+    k = np.sqrt(1.0 + m * m)
+    a = R - r
+    M4 = 1.0 + m * m
+    m2r2 = m * m * r * r
+    segf = np.zeros((len(seg), _NF), np.float64)
+    segf[:, _F_FX], segf[:, _F_FY], segf[:, _F_EX], segf[:, _F_EY] = fx, fy, ex, ey
+    segf[:, _F_L], segf[:, _F_Z0], segf[:, _F_Z1], segf[:, _F_M] = L, p0[:, 2], z1, m
+    segf[:, _F_C1], segf[:, _F_K] = m / k, k
+    segf[:, _F_M4], segf[:, _F_C3] = M4, 2 * a * M4
+    segf[:, _F_C2], segf[:, _F_CQ1], segf[:, _F_CQ0] = M4 * a * a - m2r2, -2 * a * m2r2, -m2r2 * a * a
+    segf[:, _F_Q0] = r * m / np.sqrt(M4)
+    segi = np.zeros((len(seg), _NI), np.int64)
+    segi[:, _I_IC] = np.where(inside, ic, 0)
+    segi[:, _I_JC] = np.where(inside, jc, 0)
+    segi[:, _I_JLO] = np.where(inside, jlo, 1)
+    segi[:, _I_JHI] = np.where(inside, jhi, 0)
+    segi[:, _I_MOVE] = mov
+    xal = ~vert & (d[:, 1] == 0)
+    segi[:, _I_FLAGS] = (vert.astype(np.int64) | (horiz.astype(np.int64) << 1)
+                         | (xal.astype(np.int64) << 2))
+    # row bands: CSR lists of segment indices (ascending) per band of BAND rows
+    idx = np.nonzero(inside)[0]
+    b0 = (jlo[idx] // BAND).astype(np.int64)
+    b1 = (jhi[idx] // BAND).astype(np.int64)
+    cnt = b1 - b0 + 1
+    nb = (ny + BAND - 1) // BAND
+    rep_seg = np.repeat(idx, cnt)
+    offs = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    rep_band = np.repeat(b0, cnt) + offs
+    order = np.argsort(rep_band, kind="stable")
+    bseg = rep_seg[order].astype(np.int32)
+    bptr = np.zeros(nb + 1, np.int64)
+    np.add.at(bptr, rep_band + 1, 1)
+    bptr = np.cumsum(bptr).astype(np.int32)
+    if len(bseg) == 0:
+        bseg = np.zeros(1, np.int32)
+    return (np.ascontiguousarray(segf.astype(real_np)), np.ascontiguousarray(segi.astype(np.int32)),
+            bptr, bseg, int(inside.sum()))
+
+
+
+
+__all__ = ["prepare", "BAND", "VERTICAL_EPS"]

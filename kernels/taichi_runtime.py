@@ -1,0 +1,100 @@
+"""Taichi for dexelmill: started once per process, on the CPU or a GPU.
+
+``init(arch="cpu", threads=None)`` starts Taichi (cpu | cuda | vulkan | auto; a GPU that is
+not present falls back to the CPU with one line on stderr); ``timings()`` gives the start-up
+and kernel-build seconds and the arch.  ``_ti`` is the taichi module once started, ``_state``
+the per-process state the kernel modules share (arch, threads, built kernels, GPU fields).
+Only the modules of ``kernels/`` import this.
+"""
+import contextlib
+import ctypes.util
+import io
+import os
+import sys
+import time
+
+_ti = None
+_state: dict = {"arch": None, "threads": None, "init_s": 0.0, "compile_s": 0.0,
+                "kernels": {}, "requested": None}
+
+
+def _gpu_present(arch: str) -> bool:
+    if arch == "cuda":
+        return ctypes.util.find_library("cuda") is not None or os.path.exists("/dev/nvidia0")
+    if arch == "vulkan":
+        return ctypes.util.find_library("vulkan") is not None
+    return True
+
+
+def _quiet_source_positions() -> None:
+    """Skip Taichi's per-statement source excerpts while it turns a kernel's Python into IR.
+
+    Taichi formats, for every statement of every kernel it builds, the source line with a
+    caret underline (textwrap), only for its own error messages: about half of the Python
+    work of building a kernel, paid again at every process start because the offline cache
+    is looked up after that step.  With ``DEXELMILL_TAICHI_DEBUG=1`` the excerpts stay
+    (Taichi's compile errors then point at the kernel line).  Without them the cache key no
+    longer depends on line numbers and file paths either, so the cache survives edits
+    elsewhere in a kernel's module and other checkouts."""
+    if os.environ.get("DEXELMILL_TAICHI_DEBUG"):
+        return
+    try:
+        from taichi.lang.ast import ast_transformer_utils as _atu
+        ctx = getattr(_atu, "ASTTransformerContext", None)
+        if ctx is not None and hasattr(ctx, "get_pos_info"):
+            ctx.get_pos_info = lambda self, node: ""
+    except Exception:  # noqa: BLE001 - a speed-up only; Taichi's own behaviour otherwise
+        pass
+
+
+def init(arch: str = "cpu", threads=None) -> str:
+    """Start Taichi once for this process on ``arch`` (cpu | cuda | vulkan | auto).
+
+    A GPU arch that is not present falls back to the CPU with a one-line message on stderr.
+    Later calls with another arch keep the first one (Taichi starts once per process).
+    Returns the arch actually used ("cpu", "cuda" or "vulkan").
+    """
+    global _ti
+    arch = (arch or "cpu").lower()
+    if arch in ("x64", "cpu"):
+        arch = "cpu"
+    if arch in ("auto", "gpu"):
+        arch = "cuda" if _gpu_present("cuda") else "cpu"
+    if arch not in ("cpu", "cuda", "vulkan"):
+        raise ValueError(f"unknown arch {arch!r} (cpu, cuda, vulkan, auto)")
+    if _ti is not None:
+        return _state["arch"]
+    os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
+    os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")
+    if threads is None and os.environ.get("DEXELMILL_THREADS"):
+        threads = int(os.environ["DEXELMILL_THREADS"])
+    t0 = time.perf_counter()
+    import taichi as ti
+    _quiet_source_positions()
+    want = arch
+    if arch != "cpu" and not _gpu_present(arch):
+        print(f"dexelmill: no {arch} device found; running the sweep on the CPU", file=sys.stderr)
+        arch = "cpu"
+    kw = dict(log_level="error", offline_cache=True)
+    if threads:
+        kw["cpu_max_num_threads"] = int(threads)
+    with contextlib.redirect_stdout(io.StringIO()):
+        ti.init(arch={"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan}[arch], **kw)
+    got = ti.lang.impl.current_cfg().arch
+    actual = {ti.x64: "cpu", ti.cuda: "cuda", ti.vulkan: "vulkan"}.get(got, str(got))
+    if actual != arch:
+        print(f"dexelmill: {arch} unavailable; running the sweep on the CPU", file=sys.stderr)
+    _ti = ti
+    _state.update(arch=actual, requested=want, threads=threads or os.cpu_count(),
+                  init_s=time.perf_counter() - t0)
+    return actual
+
+
+def timings() -> dict:
+    """Taichi start-up and compilation times of this process (seconds) and the arch."""
+    return {"init_s": _state["init_s"], "compile_s": _state["compile_s"],
+            "arch": _state["arch"], "threads": _state["threads"]}
+
+
+
+__all__ = ["init", "timings"]
