@@ -415,9 +415,13 @@ def _worker() -> int:
 
 
 def _clean(o):
+    """``o`` with NumPy scalars and arrays as Python values and non-finite floats as None
+    (JSON-able); lists of plain floats (the maps of report.html) in one comprehension."""
     if isinstance(o, dict):
         return {str(k): _clean(v) for k, v in o.items()}
     if isinstance(o, (list, tuple)):
+        if o and all(type(v) is float for v in o):
+            return [v if math.isfinite(v) else None for v in o]
         return [_clean(v) for v in o]
     if isinstance(o, (np.integer,)):
         return int(o)
