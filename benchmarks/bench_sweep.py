@@ -11,7 +11,7 @@ segment's reach (xy distance <= R), counted by the kernel itself; the NumPy rate
 count over its wall time (it evaluates the whole bounding box of each segment).
 
 Realistic programs (``--programs``, the default runs them after the raster table): the same
-kernels on CAM-like jobs, each with the NumPy reference timed on the first part of its
+kernels on CAM-like jobs, each with the NumPy reference timed on every 4th of its
 segments in the same run, and the cost per segment:
 
 * short-segment raster: 41 passes of 80 segments of 0.5 mm (40 x 20 mm, 0.5 mm side step,
