@@ -10,7 +10,7 @@ and with the plain NumPy reference (float64) in the same run.
 segment's reach (xy distance <= R), counted by the kernel itself; the NumPy rate uses the same
 count over its wall time (it evaluates the whole bounding box of each segment).
 
-Realistic programs (``--programs``, the default runs them after the raster table): the same
+Realistic programs (``--only programs``; the default runs them after the raster table): the same
 kernels on CAM-like jobs, each with the NumPy reference timed on every 4th of its
 segments in the same run, and the cost per segment:
 
