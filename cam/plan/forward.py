@@ -143,7 +143,7 @@ def _adaptive_line(ctx: _Ctx, origin, d, q_dir, q, p0, p1):
         zt = rt.z.reshape(pt.shape)
         gg, ee = _chord_dev(P[idx], Z[idx], P[idx + 1], Z[idx + 1], pt, zt)
         G[idx], E[idx] = gg.max(axis=1), ee.max(axis=1)
-        bad = ((G[idx] > ctx.delta) | (E[idx] > ctx.excess_budget / 0.95)) & ((bb - a) > 2 * ctx.min_seg)
+        bad = ((G[idx] > ctx.gouge_budget) | (E[idx] > ctx.excess_budget / 0.95)) & ((bb - a) > 2 * ctx.min_seg)
         if not np.any(bad):
             break
         j = np.nonzero(bad)[0] * 7 + 3

@@ -39,6 +39,17 @@ bisection, taken as the minimum over the pass (the smallest needed so that h hol
 For the ball on flat ground this is exactly s = 2 sqrt(2Rh - h^2); on cylinders it is the
 convex/concave formula of :mod:`cam.plan.scallop_formulas` (tests show both).
 
+On steep walls that face along the passes (slope above 3:1, the horizontal normal within 60
+degrees of the feed) the cross-section model is meaningless: the cusps between passes stand on
+the wall, and the passes' heights there are not known between along-samples.  The search leaves
+those samples out, and the step it finds is then held exactly (:func:`cam.plan.walls.hold_walls`):
+the next pass is planned in full, and at design points between the two passes' contact curves
+on the wall the thickness of material along the design normal is solved against the swept
+envelope of the passes (:mod:`cam.swept`, the same measure ``check`` reports).  While it
+exceeds 0.95 h the step shrinks.  After planning, the same measure on the whole plan (every
+pass and link) gives ``ToolPath.wall_excess``; ``predicted_scallop`` is the larger of it and
+the cross-section estimate off the walls plus the forward excess.
+
 Passes extend past the footprint: along the feed by R + ``overrun`` (the tool fully leaves the
 design), across from q_min - R to where the last contact reaches q_max.  Outside the tool's
 reach of the design the tip stays at a per-point floor, floor(x, y) = z_b - height(R), z_b the

@@ -153,13 +153,15 @@ def _scallop_between(ctx, origin, d, c, ps, secs, a_sec, cands, qmin, qmax, nx: 
 
 def _side_step_search(ctx, origin, d, c, ps, secs, cur, q, qmin, qmax, h_side, guess, cap,
                       ncand: int = 6, rounds: int = 4):
-    """Largest spacing D <= cap whose scallop stays <= h_side (candidates in batches)."""
+    """Largest spacing D <= cap whose cross-section scallop stays <= h_side (candidates in
+    batches), on the samples off the steep walls along the pass (:func:`_along_wall`): on those
+    the zig-zag measures the chosen pass exactly instead (:func:`cam.plan.walls.hold_walls`)."""
     lo_D = 0.0
     cands = np.unique(np.clip(guess * 1.25 ** np.arange(-3, ncand - 3), 1e-3, cap))
     best = None
     for rnd in range(rounds):
         sec, _ = _sections_from_drop(ctx, origin, d, c, q + cands, ps)
-        ex = _scallop_between(ctx, origin, d, c, ps, secs, cur, sec, qmin, qmax)
+        ex = _scallop_between(ctx, origin, d, c, ps, secs, cur, sec, qmin, qmax, off_walls=True)
         ok = ex <= h_side
         if _DEBUG:
             print("   cands", np.round(cands, 4), "ex", np.round(ex, 4), "h_side", h_side)
@@ -187,14 +189,11 @@ def _side_step_search(ctx, origin, d, c, ps, secs, cur, q, qmin, qmax, h_side, g
     if best is None:
         D = max(0.25 * guess, 1e-3)
         sec, _ = _sections_from_drop(ctx, origin, d, c, q + D, ps)
-        e_all = _scallop_between(ctx, origin, d, c, ps, secs, cur, sec, qmin, qmax)[0]
-        # the warning reads the samples off the steep walls along the pass only (those are
-        # measured exactly on the planned passes, :func:`_exact_wall_excess`)
         e = _scallop_between(ctx, origin, d, c, ps, secs, cur, sec, qmin, qmax, off_walls=True)[0]
         if e > h_side:       # (the excess need not grow with the step: it may hold here)
             ctx.warnings.append(f"scallop {ctx.h} mm not reachable near cross position q={q:.3f} mm "
                                 f"(estimated {e:.4f} mm at the minimum step)")
-        best = (D, e_all, sec)
+        best = (D, e, sec)
     return best
 
 

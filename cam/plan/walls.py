@@ -6,9 +6,25 @@ there (their swept envelope, :mod:`cam.swept`).
 Part of :mod:`cam.plan.planner` (see its docstring for the method).
 """
 from __future__ import annotations
+import dataclasses
 import math
 import numpy as np
-from cam.plan.sidestep import _scallop_between
+from cam.plan.sidestep import _along_wall
+
+WALL_BUDGET = 0.95    # share of h the exact thickness on a wall between two passes may take
+                      # (the rest covers the crest falling between the cross samples)
+WALL_SPACING = 0.15    # mm: coarse wall samples' spacing along the patch's control net
+WALL_REFINE = 7        # a refined cell: WALL_REFINE x WALL_REFINE points
+WALL_REFINE_TOP = 24   # coarse samples refined per check (the thickest)
+WALL_GRID_MAX = 1500   # at most this many wall samples per patch parameter
+WALL_TRIES = 6        # exact checks (each plans the candidate pass) before the step is kept
+
+
+class _Polyline:
+    """A CL polyline (K, 3) standing in for a pass (``.cl``)."""
+
+    def __init__(self, cl):
+        self.cl = np.asarray(cl, float)
 
 
 def _pass_segments(passes):
@@ -33,6 +49,7 @@ def _exact_wall_excess(ctx, passes, pts, nrm, links: bool = False):
     from cam.swept import MachinedSurface
     if len(pts) == 0:
         return np.zeros(0)
+    passes = [p if hasattr(p, "cl") else _Polyline(p) for p in passes]
     segs = (_pass_segments(passes) if links else
             np.concatenate([_pass_segments([p]) for p in passes]))
     top = float(ctx.design.bounds[1, 2]) + 1.0
@@ -41,17 +58,137 @@ def _exact_wall_excess(ctx, passes, pts, nrm, links: bool = False):
     return np.where(np.isfinite(t), t, np.inf)
 
 
-def _wall_points(ctx, origin, d, c, ps, secs, cur, cand, qmin, qmax, wall_pts, wall_nrm):
-    """Collect the design points and normals of the cross-section samples between the current
-    pass's contacts and the chosen next pass's that lie on steep walls facing along the pass
-    (:func:`_along_wall`): they are measured exactly against the finished plan
-    (:func:`_exact_wall_excess`).  Returns the cross-section estimate (mm) off those walls."""
-    e_off, pts, nrm = _scallop_between(ctx, origin, d, c, ps, secs, cur, cand, qmin, qmax,
-                                       walls=True)
-    if len(pts):
-        wall_pts.append(pts)
-        wall_nrm.append(nrm)
-    return float(e_off[0])
+@dataclasses.dataclass
+class WallSamples:
+    """Design points on the steep walls along the passes (:func:`cam.plan.sidestep._along_wall`),
+    on a coarse grid in each patch's parameters, with their unit normals (tool side), the cross
+    position ``qt`` (mm) of the tool axis that touches each one (its contact offset: the ball's
+    centre at p + R n, a flat or bull cutter's axis at p + r n + (R - r) n_xy / |n_xy|), sorted
+    by ``qt``, and their patch parameters for local refinement."""
+    pts: np.ndarray
+    nrm: np.ndarray
+    qt: np.ndarray
+    patch: np.ndarray
+    uw: np.ndarray          # (K, 2) patch parameters
+    step: np.ndarray        # (K, 2) the grid's parameter spacing there
+    sign: np.ndarray        # per patch: +1 / -1, the tool side of Su x Sw
+
+    def between(self, qa: float, qb: float) -> slice:
+        """The samples touched by a tool axis between cross positions qa <= qb."""
+        i, j = np.searchsorted(self.qt, [qa, qb])
+        return slice(int(i), int(j))
+
+    def refine(self, design, idx, n: int = WALL_REFINE):
+        """Points and normals on an n x n parameter grid spanning one grid cell around each
+        sample ``idx`` (the crest between two passes falls between the coarse samples)."""
+        t = np.linspace(-0.5, 0.5, n)
+        a, b = np.meshgrid(t, t, indexing="ij")
+        uw = self.uw[idx][:, None, :] + self.step[idx][:, None, :] * np.stack(
+            [a.ravel(), b.ravel()], axis=-1)[None]
+        uw = np.clip(uw, 0.0, 1.0).reshape(-1, 2)
+        pk = np.repeat(self.patch[idx], n * n)
+        dv = design.evaluate(pk, uw[:, 0], uw[:, 1], order=1)
+        nn = np.cross(dv.Su, dv.Sw) * self.sign[pk][:, None]
+        ln = np.linalg.norm(nn, axis=1)
+        ok = ln > 1e-12
+        return dv.S[ok], nn[ok] / ln[ok, None]
+
+
+def wall_samples(ctx, d, c) -> WallSamples:
+    """The design's wall samples for passes along ``d`` (cross direction ``c``): each patch on a
+    parameter grid about ``WALL_SPACING`` mm apart along its control net (at most
+    ``WALL_GRID_MAX`` per direction), its edges included, kept where the wall faces along the
+    pass."""
+    P, N, Q, K, UW, ST = [], [], [], [], [], []
+    R, r = ctx.R, ctx.r
+    sign = np.ones(len(ctx.design.patches))
+    for k, patch in enumerate(ctx.design.patches):
+        net = np.asarray(patch.points, float)[..., :3]
+        lu = float(np.max(np.sum(np.linalg.norm(np.diff(net, axis=0), axis=-1), axis=0)))
+        lw = float(np.max(np.sum(np.linalg.norm(np.diff(net, axis=1), axis=-1), axis=1)))
+        nu = int(np.clip(math.ceil(lu / WALL_SPACING) + 1, 8, WALL_GRID_MAX))
+        nw = int(np.clip(math.ceil(lw / WALL_SPACING) + 1, 8, WALL_GRID_MAX))
+        U, W, dv = patch.grid(nu, nw, order=1)
+        n = np.cross(dv.Su, dv.Sw).reshape(-1, 3)
+        S = dv.S.reshape(-1, 3)
+        ln = np.linalg.norm(n, axis=1)
+        ok = ln > 1e-12
+        n = np.where(ok[:, None], n / np.where(ok, ln, 1.0)[:, None], np.nan)
+        # the tool side: the patch's orientation, from its normals' vertical components
+        if np.nansum(n[:, 2]) < 0:
+            n, sign[k] = -n, -1.0
+        keep = ok & _along_wall(n, d)
+        if not np.any(keep):
+            continue
+        S, n = S[keep], n[keep]
+        nh = np.hypot(n[:, 0], n[:, 1])
+        axis = S[:, :2] + r * n[:, :2] + (R - r) * n[:, :2] / nh[:, None]
+        P.append(S)
+        N.append(n)
+        Q.append(axis[:, 0] * c[0] + axis[:, 1] * c[1])
+        K.append(np.full(len(S), k))
+        UW.append(np.column_stack([U.reshape(-1)[keep], W.reshape(-1)[keep]]))
+        ST.append(np.tile([1.0 / (nu - 1), 1.0 / (nw - 1)], (len(S), 1)))
+    if not P:
+        z = np.zeros((0, 3))
+        return WallSamples(z, z, np.zeros(0), np.zeros(0, int), np.zeros((0, 2)),
+                           np.zeros((0, 2)), sign)
+    cat = [np.concatenate(a) for a in (P, N, Q, K, UW, ST)]
+    o = np.argsort(cat[2], kind="stable")
+    return WallSamples(*[a[o] for a in cat], sign)
+
+
+def wall_thickness(ctx, walls, sel, passes):
+    """Exact thickness (mm) along the normal on the wall samples ``sel`` (a slice of
+    ``walls``) against the swept envelope of ``passes``: the coarse samples, then a finer grid
+    around the ``WALL_REFINE_TOP`` thickest.  Returns (max thickness, points, normals) with the
+    refined points included; non-finite thicknesses (a ray meeting ground no pass has cut yet)
+    are left out of the maximum."""
+    pts, nrm = walls.pts[sel], walls.nrm[sel]
+    if len(pts) == 0:
+        return None, pts, nrm
+    t = _exact_wall_excess(ctx, passes, pts, nrm)
+    fin = np.isfinite(t)
+    if not np.any(fin):
+        return 0.0, pts, nrm
+    top = np.nonzero(fin)[0][np.argsort(-t[fin])[:WALL_REFINE_TOP]]
+    rp, rn = walls.refine(ctx.design, np.arange(sel.start, sel.stop)[top])
+    tr = _exact_wall_excess(ctx, passes, rp, rn)
+    ew = float(max(np.max(t[fin]), np.max(tr[np.isfinite(tr)], initial=0.0)))
+    return ew, np.concatenate([pts, rp]), np.concatenate([nrm, rn])
+
+
+def hold_walls(ctx, walls, q, D, known, line_at, recut):
+    """Hold h exactly on the steep walls along the pass between the current pass (cross
+    position ``q``) and the next at ``q + D``.  The wall samples a tool axis between the two
+    touches (``walls``: :class:`WallSamples`) are measured along the normal against the swept
+    envelope of the passes ``known`` (CL polylines, the current one last) and of the next pass
+    itself, planned in full (``line_at(q)``: (P, CL, CC, T)).  Passes planned later only remove
+    material; the thickness on the whole plan is measured afterwards.  While it exceeds
+    ``WALL_BUDGET h`` the step shrinks (the cusp on a wall grows about as the square of the
+    spacing).  ``recut(D)`` is called for every new step.  Returns ``(D, e_wall, pts, nrm)``:
+    the step, the exact wall thickness (None without wall samples), the points and normals."""
+    budget = WALL_BUDGET * ctx.h
+    res = []
+    for _ in range(WALL_TRIES):
+        sel = walls.between(q, q + D)
+        if sel.stop <= sel.start:
+            return D, None, walls.pts[sel], walls.nrm[sel]
+        nxt = line_at(q + D)
+        ew, pts, nrm = wall_thickness(ctx, walls, sel, known + [nxt[1]])
+        res.append((D, ew, pts, nrm))
+        if ew <= budget:
+            return res[-1]
+        D = D * float(np.clip(math.sqrt(budget / ew), 0.5, 0.9))
+        if D < 1e-3:
+            break
+        recut(D)
+    best = min(res, key=lambda r_: r_[1])
+    ctx.warnings.append(f"scallop {ctx.h} mm not reachable near cross position q={q:.3f} mm "
+                        f"(estimated {best[1]:.4f} mm exactly on a steep wall along the pass, "
+                        f"at step {best[0]:.4f} mm)")
+    recut(best[0])
+    return best
 
 
 def _wall_info(ctx, d, c, origin, P, CL, CC, T, q, steep: float = 3.0, fmin: float = 0.5):
@@ -105,33 +242,3 @@ def _edge_wall_shift(walls, q, qmin, h) -> float:
         ex = np.where(ok & (L > lmax), (L - lmax) * wl["f"], 0.0)
         need = max(need, float(np.max(ex, initial=0.0)))
     return need
-
-
-def _wall_cap(walls, prev, h) -> float:
-    """Largest side step that holds ``h`` on the steep walls of ``walls`` (``_wall_info``).
-    There the cusps between consecutive passes stand ON the wall, horizontally (about along
-    its normal), which the cross-section model of the side-step search does not see: for
-    circles of the cutter's width w tangent to a straight wall, their centres s_c apart,
-    w - sqrt(w^2 - (s_c/2)^2).  A wall that is concave in plan (seen from the tool) spreads the
-    contacts and deepens the cusp: its curvature kappa comes from how the contacts' cross
-    offsets changed from the previous pass at the same heights, and the width w is replaced by
-    w (1 - w kappa).  The centres are s / |n.d| apart along the wall."""
-    cap = math.inf
-    for sgn, wl in walls.items():
-        w = float(np.min(wl["w"]))
-        f = float(np.min(wl["f"]))
-        kap = 0.0
-        pw = prev.get(sgn) if prev else None
-        if pw is not None and wl["q"] - pw["q"] > 1e-9:
-            dq = wl["q"] - pw["q"]
-            zz = wl["z"]
-            m = (zz >= pw["z"][0]) & (zz <= pw["z"][-1])
-            if np.any(m):
-                doff = wl["off"][m] - np.interp(zz[m], pw["z"], pw["off"])
-                dyc = dq + doff
-                k = np.where(dyc > 1e-9, doff / np.maximum(dyc, 1e-9) / wl["w"][m], 0.0)
-                kap = float(np.clip(np.max(k), 0.0, 0.8 / w))
-        we = w * (1.0 - w * kap)
-        if h < we:
-            cap = min(cap, f * 2.0 * math.sqrt(2.0 * we * h - h * h))
-    return cap

@@ -7,9 +7,30 @@ from __future__ import annotations
 import math
 import numpy as np
 from cam.plan.forward import _Ctx, _adaptive_line
-from cam.plan.sidestep import _Section, _initial_side_step, _scallop_between, _sections_from_drop, _side_step_search
+from cam.plan.sidestep import (_Section, _along_wall, _initial_side_step, _scallop_between,
+                               _sections_from_drop, _side_step_search)
 from cam.plan.toolpath import PlanError, PlanPass
-from cam.plan.walls import _edge_wall_shift, _exact_wall_excess, _wall_cap, _wall_info, _wall_points
+from cam.plan.walls import _edge_wall_shift, _exact_wall_excess, _wall_info, hold_walls, wall_samples
+
+
+def _interp_error(ctx, d, P, CL, CC, T, ps, inside):
+    """Error (mm) of the linear interpolation between the along-samples ``ps`` of a pass's CL
+    heights, against its true polyline, where the tool axis is over the design.  The intervals
+    between samples where the pass touches a steep wall along it (:func:`_along_wall`) are left
+    out: there the cross-section model, which this error corrects, is not used (the walls are
+    measured exactly on the planned passes)."""
+    inr = (P >= ps[0]) & (P <= ps[-1]) & inside
+    err = np.abs(np.interp(P, ps, np.interp(ps, P, CL[:, 2])) - CL[:, 2])
+    k = np.clip(np.searchsorted(ps, P) - 1, 0, ps.size - 2)
+    wall = np.zeros(P.size, bool)
+    if np.any(T):
+        hq = ctx.hf.query(CC[T, 0], CC[T, 1])
+        wall[np.nonzero(T)[0]] = hq.inside & _along_wall(hq.normal, d)
+    if np.any(wall):
+        # the interval of each wall contact and its neighbours (the contact leads the axis)
+        bad = np.unique(np.concatenate([k[wall] - 1, k[wall], k[wall] + 1]))
+        inr &= ~np.isin(k, bad)
+    return float(np.max(err[inr], initial=0.0))
 
 
 def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
@@ -41,15 +62,29 @@ def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
     # bottom reaches it)
     q = qmin - R if ctx.kind == "ball" else qmin
     prev_sec = None
-    prev_walls = None
     q_prev = None
     k = 0
     guess = _initial_side_step(ctx)
     qs_out = []              # cross positions of the emitted passes
     emitted = False
     wall_pts, wall_nrm = [], []     # design points on steep walls along the pass (exact measure)
+    lines = {}                      # passes planned ahead (the exact wall check), by q
+    wsamples = wall_samples(ctx, d, c)
+
+    def line_at(qq):
+        if qq not in lines:
+            P_, CL_, CC_, T_ = _adaptive_line(ctx, origin, d, c, qq, p0, p1)[:4]
+            lines[qq] = (P_, CL_, CC_, T_, ctx.last_excess, ctx.last_inside)
+        return lines[qq][:4]
+
+    def take_line(qq):
+        line_at(qq)
+        P_, CL_, CC_, T_, ctx.last_excess, ctx.last_inside = lines.pop(qq)
+        lines.clear()
+        return P_, CL_, CC_, T_
+
     while True:
-        P, CL, CC, T = _adaptive_line(ctx, origin, d, c, q, p0, p1)[:4]
+        P, CL, CC, T = take_line(q)
         e_fwd = ctx.last_excess
         # a pass whose tool never reaches into the design (it only grazes the boundary at
         # distance R) cuts nothing: not emitted, nor part of the envelope that bounds the next
@@ -66,7 +101,7 @@ def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
                 if lim <= 1e-6:
                     break
                 q = max(q - 1.05 * lim, q_prev + 1e-3 if q_prev is not None else qmin, qmin)
-                P, CL, CC, T = _adaptive_line(ctx, origin, d, c, q, p0, p1)[:4]
+                P, CL, CC, T = take_line(q)
                 e_fwd = ctx.last_excess
                 emitted = bool(np.any(ctx.reaches(CL[:, 0], CL[:, 1], ctx.last_inside)))
         if emitted:
@@ -81,11 +116,11 @@ def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
         sec_true, _ = _sections_from_drop(ctx, origin, d, c, q, ps)
         cur = _Section(q, np.interp(ps, P, CL[:, 2]), sec_true.ccq[0], sec_true.touched[0])
         cur.polyline = (P, CL[:, 2])
+        cur.polyline_cl = CL
         # the candidate pass is known at the along-samples only: the error of its linear
         # interpolation (measured on this pass, whose true polyline is known) and the forward
         # chord excess it will have (this pass's) come off the side-step budget
-        e_int = float(np.max(np.abs(np.interp(P, ps, np.interp(ps, P, CL[:, 2])) - CL[:, 2])[
-            (P >= ps[0]) & (P <= ps[-1]) & ctx.last_inside], initial=0.0))
+        e_int = _interp_error(ctx, d, P, CL, CC, T, ps, ctx.last_inside)
         h_side = ctx.h - min(e_fwd + e_int, 0.5 * ctx.h)
         # a pass that is not emitted cuts nothing (its rim grazes the footprint's edge line at
         # most): not part of the envelope that bounds the next pass's scallop
@@ -98,21 +133,26 @@ def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
                             np.zeros(ps.size, bool))
             if _scallop_between(ctx, origin, d, c, ps, secs, cur, edge, qmin, qmax)[0] <= h_side:
                 break
-        walls = _wall_info(ctx, d, c, origin, P, CL, CC, T, q)
         cap = min(dmax, qmax + R - q)
-        wcap = _wall_cap(walls, prev_walls, ctx.h - e_fwd)
-        prev_walls = walls
         D, e_D, cand = _side_step_search(ctx, origin, d, c, ps, secs, cur, q, qmin, qmax,
                                          h_side, min(guess, cap), cap)
-        if D > wcap:
-            # the cusps on a steep wall along the pass would exceed h: search again below
-            # the wall's cap (a search capped from the start takes other candidates)
-            cap = min(cap, wcap)
-            D, e_D, cand = _side_step_search(ctx, origin, d, c, ps, secs, cur, q, qmin, qmax,
-                                             h_side, min(guess, cap), cap)
         if emitted:
-            e_D = _wall_points(ctx, origin, d, c, ps, secs, cur, cand, qmin, qmax, wall_pts,
-                               wall_nrm)
+            # on the steep walls along the pass: exact, against the next pass planned in full
+            known = [p_.cl for p_ in passes[-4:]]
+            lines[q] = (P, CL, CC, T, None, None)
+            hold = {}
+
+            def recut(D_):
+                hold["cand"] = _sections_from_drop(ctx, origin, d, c, q + D_, ps)[0]
+
+            D, e_w, pts_w, nrm_w = hold_walls(ctx, wsamples, q, D, known, line_at, recut)
+            if "cand" in hold:
+                cand = hold["cand"]
+                e_D = _scallop_between(ctx, origin, d, c, ps, secs, cur, cand, qmin, qmax,
+                                       off_walls=True)[0]
+            if e_w is not None:
+                wall_pts.append(pts_w)
+                wall_nrm.append(nrm_w)
         worst_pred = max(worst_pred, e_D + e_fwd)
         both = cur.touched[0] & cand.touched[0]
         if np.any(both) and emitted:
