@@ -460,14 +460,14 @@ def _refine(z, mv, x0, y0, dx, dsg, hf, j, i, k, which):
 
 def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
              analysis_nodes=ANALYSIS_NODES, images=None, exact=True):
-    from cam.design.heightfield import HeightField
+    from cam.design.heightfield import make_height_field
     from sim import gcode
     from sim.analysis.deviation import deviation_maps, deviation_stats, find_gouges
     from sim.analysis.scallop import MoveGeometry, analyse_scallop
 
     st = res.stock
     timing = {}
-    hf = HeightField(dsg)
+    hf = make_height_field(dsg)
     if not getattr(hf, "is_height_field", True):
         res.report["warnings"].append("design is not a height field everywhere over its "
                                       "footprint; deviation uses the top sheet")

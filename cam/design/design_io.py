@@ -105,7 +105,30 @@ def parse_design(doc, fname: str = "<design>") -> Design:
                   source=fname)
 
 
+CAD_SUFFIXES = (".step", ".stp", ".iges", ".igs")
+MESH_SUFFIXES = (".stl", ".obj", ".ply")
+DESIGN_SUFFIXES = (".json",) + CAD_SUFFIXES + MESH_SUFFIXES + (".dxf",)
+
+
 def load_design(path) -> Design:
+    """Read a design file by its suffix: JSON (this module), STEP/IGES
+    (:mod:`cam.design.step`), STL/OBJ/PLY (:mod:`cam.design.mesh`), DXF
+    (:mod:`cam.design.dxf_faces`). Raises DesignError (an InputError) on bad input."""
+    fname = os.fspath(path)
+    ext = Path(fname).suffix.lower()
+    if ext in CAD_SUFFIXES:
+        from cam.design.step import load_cad
+        return load_cad(fname)
+    if ext in MESH_SUFFIXES:
+        from cam.design.mesh import load_mesh
+        return load_mesh(fname)
+    if ext == ".dxf":
+        from cam.design.dxf_faces import load_dxf
+        return load_dxf(fname)
+    return load_json(fname)
+
+
+def load_json(path) -> Design:
     """Read and validate a design JSON file; raises DesignError (an InputError) on bad input."""
     fname = os.fspath(path)
     try:

@@ -226,9 +226,12 @@ class HeightField:
                 m = self._params[:, 0] == k
                 self._trees.append((cKDTree(self._verts3d[m, :2]), self._params[m, 1:]))
         for k, (tree, par) in enumerate(self._trees):
-            todo = idx[~inside[idx] & (seedpatch[idx] != k)]
-            if todo.size == 0:
+            left = idx[~inside[idx]]
+            if left.size == 0:
                 break
+            todo = left[seedpatch[left] != k]
+            if todo.size == 0:
+                continue
             lo, hi = self._patch_bbox[k]
             m = ((x[todo] >= lo[0] - self.margin) & (x[todo] <= hi[0] + self.margin)
                  & (y[todo] >= lo[1] - self.margin) & (y[todo] <= hi[1] + self.margin))
@@ -350,3 +353,10 @@ class HeightField:
         self._hf_report = dict(height_field=not folds and not overlaps, folds=folds,
                                overlaps=overlaps, checked_points=int(samples))
         return self._hf_report
+
+
+def make_height_field(design):
+    """The height field of any design: the design's own (trimmed B-rep, mesh) when it has one,
+    else :class:`HeightField`."""
+    own = getattr(design, "height_field", None)
+    return own() if callable(own) else HeightField(design)

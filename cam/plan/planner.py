@@ -103,7 +103,7 @@ def plan(design, cutter, tolerance: float, scallop: float, strategy: str = "zigz
     if scallop >= R:
         raise PlanError(f"scallop {scallop} mm must be smaller than the tool radius {R} mm")
     from cam.design.differential import analyze_design
-    from cam.design.heightfield import HeightField
+    from cam.design.heightfield import make_height_field
 
     warnings: list[str] = []
     ana = analyze_design(design, grid=49)
@@ -119,7 +119,7 @@ def plan(design, cutter, tolerance: float, scallop: float, strategy: str = "zigz
         if refuse_gouge:
             raise PlanError(msg, file=getattr(design, "source", None))
         warnings.append(msg)
-    hf = heightfield if heightfield is not None else HeightField(design)
+    hf = heightfield if heightfield is not None else make_height_field(design)
     dc = dropcutter if dropcutter is not None else DropCutter(design, shape)
     b = design.bounds
     floor = float(b[0, 2] - profile_height(R, R, r))

@@ -140,8 +140,8 @@ def deviation_maps(z, x0, y0, dx, design, heightfield=None, normal: bool = True,
     import time
 
     if heightfield is None:
-        from cam.design.heightfield import HeightField
-        heightfield = HeightField(design)
+        from cam.design.heightfield import make_height_field
+        heightfield = make_height_field(design)
     t0 = time.perf_counter()
     z = np.asarray(z)
     ny, nx = z.shape

@@ -121,6 +121,10 @@ class DesignFeet:
             d, _, fu, fw, edge = closest_point_distance(
                 self.design, pk, par[:, 1], par[:, 2], P[:, 0], P[:, 1], P[:, 2],
                 return_foot=True)
+            # a foot in a trimmed-out part of a face (a hole) counts as clamped
+            trim = getattr(self.design, "inside_trim", None)
+            if trim is not None:
+                edge = edge | ~trim(pk, fu, fw)
             # interior beats clamped; then the nearer
             key = np.abs(d) + np.where(edge, 1e6, 0.0)
             better = np.isfinite(d) & (key < best_d)
@@ -164,6 +168,9 @@ class ExactExtremes:
             ok &= th.move >= 0
         if self.region_ok is not None and ok.any():
             ok &= np.asarray(self.region_ok(S[:, 0], S[:, 1]), bool)
+        trim = getattr(self.feet.design, "inside_trim", None)
+        if trim is not None and ok.any():  # trimmed faces: a hole is not design
+            ok &= trim(patch, u, w)
         val = np.where(ok, th.t, -np.inf)
         return val, S, n, lu, lw, th
 

@@ -11,9 +11,11 @@ from __future__ import annotations
 import json
 import sys
 
+import numpy as np
+
 
 def add_arguments(p):
-    p.add_argument("design", help="design JSON file")
+    p.add_argument("design", help="design file: .json, .step/.stp, .iges/.igs, .stl/.obj/.ply, .dxf")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.add_argument("--mesh", metavar="OUT.stl", help="write a triangle mesh of the design")
     p.add_argument("--chord-tol", type=float, default=0.01, metavar="MM",
@@ -25,21 +27,43 @@ def add_arguments(p):
 def describe(design, grid: int = 97) -> dict:
     """The report dict of ``dexelmill design --json`` (keys per DESIGN.md and more)."""
     from cam.design.differential import analyze_design, find_creases
-    from cam.design.heightfield import HeightField
+    from cam.design.heightfield import make_height_field
 
+    kind = getattr(design, "kind", "json")
+    if kind == "mesh":
+        return _describe_mesh(design)
     a = analyze_design(design, grid=grid)
-    hf = HeightField(design)
-    hfr = hf.height_field_report()
+    hf = make_height_field(design)
+    hfr = dict(hf.height_field_report())
+    hfr.setdefault("undercut_faces", [])
+    hfr.setdefault("footprint_area_lost_mm2", 0.0)
     b = design.bounds
     fr = a["area_fractions"]
+    info = getattr(design, "info", {})
+    if kind == "brep":
+        faces = info["faces"]
+        extra = {"format": info["format"], "file_units": info["file_units"],
+                 "faces": len(info["used_faces"]), "faces_in_file": info["face_count"],
+                 "used_faces": info["used_faces"], "trimmed_faces": info["trimmed_faces"],
+                 "face_list": faces, "conversion_error_mm": info["conversion_error_mm"],
+                 "analytic_distance_mm": info["analytic_distance_mm"],
+                 "trim_tolerance_mm": info["trim_tolerance_mm"], "warnings": info["warnings"]}
+        area = design.area
+    else:
+        extra = {"format": "JSON", "file_units": getattr(design, "file_units", "mm"),
+                 "faces": len(design.patches), "trimmed_faces": [], "warnings": []}
+        area = a["area_mm2"]
     return {
         "name": design.name,
         "source": design.source,
+        **extra,
+        "units": "mm",
+        "triangles": None,
         "patches": len(design.patches),
         "degrees": [list(p.degree) for p in design.patches],
         "rational": [p.rational for p in design.patches],
         "bounds": b.tolist(),
-        "area_mm2": a["area_mm2"],
+        "area_mm2": area,
         "min_radius_of_curvature_mm": a["min_radius_of_curvature_mm"],
         "min_radius_at": a["min_radius_at"],
         "min_concave_radius_mm": a["min_concave_radius_mm"],
@@ -57,6 +81,24 @@ def describe(design, grid: int = 97) -> dict:
     }
 
 
+def _describe_mesh(design) -> dict:
+    """The same keys for a triangle mesh (no patches, no curvature: the mesh is exact only to
+    its own chord error)."""
+    hf = design.height_field()
+    hfr = hf.height_field_report()
+    info = design.info
+    return {"name": design.name, "source": design.source, "format": info["format"],
+            "file_units": info["file_units"], "units": "mm", "patches": 0,
+            "triangles": info["triangles"], "faces": info["triangles"], "trimmed_faces": [],
+            "bounds": design.bounds.tolist(), "area_mm2": info["area_mm2"],
+            "min_radius_of_curvature_mm": None, "min_concave_radius_mm": None,
+            "degenerate_points": [], "degenerate_count": 0,
+            "height_field": bool(hfr["height_field"]), "height_field_report": hfr,
+            "watertight": info["watertight"], "chord_error_mm": info["chord_error_mm"],
+            "accuracy": "exact to the mesh; the mesh is within its chord error of the part",
+            "warnings": info["warnings"]}
+
+
 def _fmt_at(at):
     if not at:
         return ""
@@ -64,7 +106,24 @@ def _fmt_at(at):
     return f" at ({x:.4g}, {y:.4g}, {z:.4g}) [patch {at['patch']}, u={at['u']:.4f}, w={at['w']:.4f}]"
 
 
+def _text_mesh(r: dict) -> str:
+    b = r["bounds"]
+    ce = r["chord_error_mm"]
+    L = [f"design: {r['name']}", f"file: {r['source']}",
+         f"mesh ({r['format']}): {r['triangles']} triangles, watertight: {'yes' if r['watertight'] else 'no'}",
+         f"bounds (mm): x {b[0][0]:.6g} .. {b[1][0]:.6g}, y {b[0][1]:.6g} .. {b[1][1]:.6g}, "
+         f"z {b[0][2]:.6g} .. {b[1][2]:.6g}",
+         f"surface area: {r['area_mm2']:.4g} mm^2",
+         "estimated chord error (deflection): " + ("unknown" if ce is None else f"{ce:.3g} mm")
+         + " -- queries are exact to the mesh, the mesh is this close to the part",
+         "height field over xy: " + ("yes" if r["height_field"] else
+                                     f"NO (footprint area lost to undercuts {r['height_field_report']['footprint_area_lost_mm2']:.4g} mm^2)")]
+    return "\n".join(L)
+
+
 def _text(r: dict) -> str:
+    if r["patches"] == 0:
+        return _text_mesh(r)
     b = r["bounds"]
     degs = {}
     for d, rat in zip(r["degrees"], r["rational"]):
@@ -73,6 +132,10 @@ def _text(r: dict) -> str:
     L = [f"design: {r['name']}"]
     if r["source"]:
         L.append(f"file: {r['source']}")
+    if r.get("format") in ("STEP", "IGES"):
+        L.append(f"{r['format']} ({r['file_units']}): {r['faces']} of {r['faces_in_file']} faces seen from +Z "
+                 f"(faces {r['used_faces']}), trimmed: {r['trimmed_faces'] or 'none'}; "
+                 f"conversion error {r['conversion_error_mm']:.2g} mm")
     L.append(f"patches: {r['patches']} (" + ", ".join(f"{n} x degree {k}" for k, n in degs.items()) + ")")
     L.append(f"bounds (mm): x {b[0][0]:.6g} .. {b[1][0]:.6g}, y {b[0][1]:.6g} .. {b[1][1]:.6g}, "
              f"z {b[0][2]:.6g} .. {b[1][2]:.6g}")
@@ -91,7 +154,9 @@ def _text(r: dict) -> str:
     if r["height_field"]:
         L.append(f"height field over xy: yes ({hf['checked_points']} vertical lines checked)")
     else:
-        L.append(f"height field over xy: NO ({len(hf['folds'])} fold samples, {len(hf['overlaps'])} overlaps)")
+        L.append(f"height field over xy: NO ({len(hf['folds'])} fold samples, {len(hf['overlaps'])} overlaps, "
+                 f"{len(hf.get('undercut_faces', []))} undercut faces, footprint area lost "
+                 f"{hf.get('footprint_area_lost_mm2', 0.0):.4g} mm^2)")
         for fo in hf["folds"][:3]:
             L.append(f"  fold{_fmt_at(fo)}")
         for ov in hf["overlaps"][:3]:
@@ -119,12 +184,51 @@ def write_mesh(design, path, chord_tol: float) -> dict:
     from cam.design.bezier import tessellate
     from cam.fileio import atomic_path
 
-    V, F, owner, measured = tessellate(design, chord_tol)
+    if getattr(design, "kind", "") == "mesh":
+        V, F, measured = design.vertices, design.triangles, 0.0
+        owner = None
+    else:
+        V, F, owner, measured = tessellate(design, chord_tol)
+    note = None
+    if getattr(design, "loops", None):
+        # trimmed faces: keep the triangles whose centroid (in parameters) is on the face
+        from cam.design.bezier import tessellate as _t  # noqa: F401  (same grid as above)
+        cen = V[F].mean(1)
+        keep = np.zeros(len(F), bool)
+        for k in np.unique(owner):
+            sel = np.nonzero(owner == k)[0]
+            hf_uv = _uv_of(design.patches[int(k)], cen[sel])
+            keep[sel] = design.inside_trim(np.full(sel.size, k), hf_uv[:, 0], hf_uv[:, 1])
+        F = F[keep]
+        note = "trimming loops followed to within one triangle"
     mesh = trimesh.Trimesh(V, F, process=True)  # merges the vertices shared by patches
     with atomic_path(path) as tmp:
         mesh.export(str(tmp))
-    return dict(path=str(path), vertices=int(len(mesh.vertices)), triangles=int(len(mesh.faces)),
-                chord_tolerance_mm=chord_tol, measured_max_deviation_mm=measured)
+    out = dict(path=str(path), vertices=int(len(mesh.vertices)), triangles=int(len(mesh.faces)),
+               chord_tolerance_mm=chord_tol, measured_max_deviation_mm=measured)
+    if note:
+        out["note"] = note
+    return out
+
+
+def _uv_of(patch, P):
+    """Parameters of points that lie on a patch (its tessellation's centroids are within the
+    chord tolerance): nearest sample of a 65 x 65 grid, then Gauss-Newton."""
+    from scipy.spatial import cKDTree
+
+    U, W, d = patch.grid(65, 65, order=0)
+    _, j = cKDTree(d.S.reshape(-1, 3)).query(P)
+    u, w = U.ravel()[j], W.ravel()[j]
+    for _ in range(8):
+        e = patch.evaluate(u, w, order=1)
+        r = P - e.S
+        a, b, c = (np.einsum("ij,ij->i", e.Su, e.Su), np.einsum("ij,ij->i", e.Su, e.Sw),
+                   np.einsum("ij,ij->i", e.Sw, e.Sw))
+        g1, g2 = np.einsum("ij,ij->i", r, e.Su), np.einsum("ij,ij->i", r, e.Sw)
+        det = np.where(np.abs(a * c - b * b) > 1e-300, a * c - b * b, 1.0)
+        u = np.clip(u + (c * g1 - b * g2) / det, 0, 1)
+        w = np.clip(w + (a * g2 - b * g1) / det, 0, 1)
+    return np.stack([u, w], 1)
 
 
 def run(args) -> int:

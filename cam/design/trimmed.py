@@ -1,0 +1,398 @@
+"""Trimmed B-rep designs: Bezier patches that belong to trimmed faces, and their height field.
+
+A :class:`TrimmedDesign` is a :class:`cam.design.bezier.Design` whose patches are the exact
+rational Bezier pieces of CAD faces (see :mod:`cam.design.step`). Patch ``k`` covers the box
+``patch_box[k] = (U0, U1, V0, V1)`` of its face's (U, V) parameters: ``U = U0 + u (U1 - U0)``.
+Each trimmed face keeps its trimming loops as closed UV polygons (outer and inner wires,
+sampled so that the surface along each chord stays within ``trim_tol_mm`` of the 3-D edge);
+a point belongs to the face when it lies inside an odd number of its loops.
+
+Every query that the analysis makes honours the loops: :class:`TrimmedHeightField` (heights,
+normals, footprint: a hole or pocket in a face is not that face) and :meth:`inside_trim`
+(closest points, extremes). Area and bounds are of the trimmed faces.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Optional
+
+import numpy as np
+
+from cam.design.bezier import Design
+from cam.design.heightfield import HeightField, _tess_count
+
+
+@dataclasses.dataclass
+class TrimmedDesign(Design):
+    """Design made of the Bezier pieces of trimmed faces (module doc).
+
+    ``patch_face`` (P,) face index of each patch; ``patch_box`` (P, 4) its (U0, U1, V0, V1);
+    ``loops``: {face: [UV polygon (M, 2), ...]} for trimmed faces (outer first);
+    ``edge_points``: (E, 3) points on the used faces' 3-D boundary edges (for bounds);
+    ``info``: what the reader reports (units, faces, skin, conversion checks)."""
+    patch_face: np.ndarray = None
+    patch_box: np.ndarray = None
+    loops: dict = dataclasses.field(default_factory=dict)
+    edge_points: Optional[np.ndarray] = None
+    info: dict = dataclasses.field(default_factory=dict)
+    trim_tol_mm: float = 1e-5
+    kind: str = "brep"
+
+    def __post_init__(self):
+        self.patch_face = np.asarray(self.patch_face, np.int64)
+        self.patch_box = np.asarray(self.patch_box, float).reshape(-1, 4)
+        self._paths = {}
+
+    # ----------------------------------------------------------------- trims
+    def to_face_uv(self, patch, u, w):
+        b = self.patch_box[np.asarray(patch, np.int64)]
+        return b[..., 0] + np.asarray(u) * (b[..., 1] - b[..., 0]), b[..., 2] + np.asarray(w) * (b[..., 3] - b[..., 2])
+
+    def _raster(self, f, n: int = 256):
+        """Cell classification of a face's UV box: 1 inside, 0 outside, -1 near a loop
+        (cells the loops pass through, dilated by one); inside/outside by one exact test per
+        connected region of loop-free cells."""
+        if f in self._paths and "raster" in self._paths[f]:
+            return self._paths[f]["raster"]
+        from scipy import ndimage
+
+        allp = np.concatenate(self.loops[f])
+        lo, hi = allp.min(0), allp.max(0)
+        span = np.maximum(hi - lo, 1e-12)
+        lo, span = lo - 1e-3 * span, span * 1.002
+        cell = span / n
+        marks = np.zeros((n, n), bool)
+        for lp in self.loops[f]:
+            seg = np.diff(lp, axis=0)
+            m = np.maximum(1, np.ceil(np.max(np.abs(seg) / (0.25 * cell), axis=1)).astype(int))
+            rep = np.repeat(np.arange(len(seg)), m)
+            frac = (np.arange(rep.size) - np.repeat(np.cumsum(m) - m, m)) / np.repeat(m, m)
+            pts = np.vstack([lp[rep] + seg[rep] * frac[:, None], lp[-1:]])
+            ij = np.clip(((pts - lo) / cell).astype(int), 0, n - 1)
+            marks[ij[:, 0], ij[:, 1]] = True
+        marks = ndimage.binary_dilation(marks, iterations=1)
+        lab, nl = ndimage.label(~marks)
+        cls = np.full((n, n), -1, np.int8)
+        if nl:
+            idx = ndimage.find_objects(lab)
+            reps = []
+            for r, sl in enumerate(idx, start=1):
+                sub = np.argwhere(lab[sl] == r)[0]
+                reps.append((sl[0].start + sub[0], sl[1].start + sub[1]))
+            reps = np.array(reps)
+            c = lo + (reps + 0.5) * cell
+            inside = self._exact_inside(f, c)
+            table = np.concatenate([[-1], inside.astype(np.int8)])
+            cls = table[lab].astype(np.int8)
+        out = (lo, cell, n, cls)
+        self._paths.setdefault(f, {})["raster"] = out
+        return out
+
+    def _exact_inside(self, f, pts):
+        from matplotlib.path import Path
+        d = self._paths.setdefault(f, {})
+        if "paths" not in d:
+            d["paths"] = [Path(lp, closed=False) for lp in self.loops[f]]
+        ins = np.zeros(len(pts), bool)
+        for path in d["paths"]:
+            ins ^= path.contains_points(pts)
+        return ins
+
+    def inside_face(self, face: int, U, V) -> np.ndarray:
+        """Whether face-UV points lie inside the face's trimming loops (even-odd rule over the
+        UV polygons; a raster of the UV box answers points away from the loops)."""
+        U = np.asarray(U, float).ravel()
+        V = np.asarray(V, float).ravel()
+        if face not in self.loops:
+            return np.ones(U.size, bool)
+        lo, cell, n, cls = self._raster(face)
+        i = np.floor((U - lo[0]) / cell[0]).astype(np.int64)
+        j = np.floor((V - lo[1]) / cell[1]).astype(np.int64)
+        inb = (i >= 0) & (i < n) & (j >= 0) & (j < n)
+        c = np.zeros(U.size, np.int8)
+        c[inb] = cls[i[inb], j[inb]]
+        out = c == 1
+        near = np.nonzero(c == -1)[0]
+        if near.size:
+            out[near] = self._exact_inside(face, np.stack([U[near], V[near]], 1))
+        return out
+
+    def inside_trim(self, patch, u, w) -> np.ndarray:
+        """Whether patch parameters (arrays) lie on the trimmed face (not in a hole)."""
+        patch = np.asarray(patch, np.int64).ravel()
+        u = np.asarray(u, float).ravel()
+        w = np.asarray(w, float).ravel()
+        patch, u, w = np.broadcast_arrays(patch, u, w)
+        out = np.ones(patch.size, bool)
+        ok = (patch >= 0) & np.isfinite(u) & np.isfinite(w)
+        out &= ok
+        if not self.loops:
+            return out
+        faces = self.patch_face[np.where(ok, patch, 0)]
+        for f in np.unique(faces[ok]):
+            f = int(f)
+            if f not in self.loops:
+                continue
+            sel = np.nonzero(ok & (faces == f))[0]
+            U, V = self.to_face_uv(patch[sel], u[sel], w[sel])
+            out[sel] = self.inside_face(f, U, V)
+        return out
+
+    def face_patches(self, face: int) -> np.ndarray:
+        return np.nonzero(self.patch_face == face)[0]
+
+    def eval_face(self, face: int, U, V, order: int = 0):
+        """S (and derivatives with respect to the face's U, V) at face parameters."""
+        U = np.asarray(U, float).ravel()
+        V = np.asarray(V, float).ravel()
+        ks = self.face_patches(face)
+        b = self.patch_box[ks]
+        # the patch whose box holds (U, V) (nearest box for points just outside)
+        du = np.maximum(np.maximum(b[None, :, 0] - U[:, None], U[:, None] - b[None, :, 1]), 0)
+        dv = np.maximum(np.maximum(b[None, :, 2] - V[:, None], V[:, None] - b[None, :, 3]), 0)
+        j = np.argmin(du + dv, axis=1)
+        k = ks[j]
+        bb = b[j]
+        su, sv = bb[:, 1] - bb[:, 0], bb[:, 3] - bb[:, 2]
+        d = self.evaluate(k, (U - bb[:, 0]) / su, (V - bb[:, 2]) / sv, order=max(order, 0))
+        if order == 0:
+            return d.S
+        return d.S, d.Su / su[:, None], d.Sw / sv[:, None]
+
+    # ----------------------------------------------------------------- measures
+    @property
+    def area(self) -> float:
+        """Area of the trimmed faces (mm^2): Gauss quadrature over untrimmed faces, Green's
+        theorem over the UV trimming loops of trimmed ones (module :func:`trimmed_face_area`)."""
+        if getattr(self, "_area", None) is None:
+            tot = 0.0
+            for f in np.unique(self.patch_face):
+                tot += face_area(self, int(f))
+            self._area = tot
+        return self._area
+
+    @property
+    def bounds(self) -> np.ndarray:
+        if getattr(self, "_bounds", None) is None:
+            if not self.loops:
+                return Design.bounds.fget(self)
+            self._bounds = _trimmed_bounds(self)
+        return self._bounds.copy()
+
+    def height_field(self):
+        """The height field: trims honoured, or the plain one when no used face is trimmed."""
+        return TrimmedHeightField(self) if self.loops else HeightField(self)
+
+
+_GL = {}
+
+
+def _gauss(n):
+    if n not in _GL:
+        _GL[n] = np.polynomial.legendre.leggauss(n)
+    return _GL[n]
+
+
+def _area_element(design, k, u, w):
+    d = design.patches[int(k)].evaluate(u, w, order=1)
+    return np.linalg.norm(np.cross(d.Su, d.Sw), axis=-1)
+
+
+def face_area(design: TrimmedDesign, face: int, n: int = 16) -> float:
+    """Area of one face (mm^2). Untrimmed: n x n Gauss-Legendre per patch. Trimmed: for each
+    loop the line integral of G(U, V) dV with G = int_{U_min}^{U} |S_U x S_V| dU (Green), the
+    inner integral by Gauss-Legendre per patch span, 4 Gauss points per polygon chord; the
+    face is |outer| - sum |inner| (loops' orientation does not matter)."""
+    ks = design.face_patches(face)
+    x, wt = _gauss(n)
+    t = 0.5 * (x + 1.0)
+    if face not in design.loops:
+        U, W = np.meshgrid(t, t, indexing="ij")
+        WW = np.outer(wt, wt) * 0.25
+        return float(sum(np.sum(_area_element(design, k, U, W) * WW) for k in ks))
+    box = design.patch_box[ks]
+    vmin, vmax = float(box[:, 2].min()), float(box[:, 3].max())
+    xg, wg = _gauss(4)
+    vals = []
+    for lp in design.loops[face]:
+        p0, p1 = lp[:-1], lp[1:]
+        tq = 0.5 * (xg + 1.0)
+        Q = p0[:, None, :] + (p1 - p0)[:, None, :] * tq[None, :, None]       # (S, 4, 2)
+        dV = (p1[:, 1] - p0[:, 1])[:, None] * (0.5 * wg)[None, :]             # (S, 4)
+        Uq, Vq = Q[..., 0].ravel(), Q[..., 1].ravel()
+        Vc = np.clip(Vq, vmin, vmax)
+        G = np.zeros(Uq.size)
+        for k, bx in zip(ks, box):
+            # half-open V spans so that a point on a break belongs to one row of patches
+            inv = (Vc >= bx[2]) & ((Vc < bx[3]) | ((bx[3] >= vmax) & (Vc <= bx[3])))
+            hi = np.minimum(Uq, bx[1])
+            m = inv & (hi > bx[0])
+            if not m.any():
+                continue
+            idx = np.nonzero(m)[0]
+            a, b = bx[0], hi[idx]
+            su, sv = bx[1] - bx[0], bx[3] - bx[2]
+            s = a + (b - a)[:, None] * t[None, :]                               # (m, n)
+            wl = np.broadcast_to(((Vc[idx] - bx[2]) / sv)[:, None], s.shape)
+            g = _area_element(design, k, (s - bx[0]) / su, wl) / (su * sv)
+            G[idx] += np.sum(g * wt[None, :], axis=1) * 0.5 * (b - a)
+        vals.append(abs(float(np.sum(G.reshape(dV.shape) * dV))))
+    return vals[0] - sum(vals[1:])
+
+
+def _trimmed_bounds(design: TrimmedDesign) -> np.ndarray:
+    """Bounds of the trimmed faces: interior extremes (grid samples inside the trims, then a
+    bounded local optimisation kept if it stays inside) and the 3-D boundary edge points."""
+    from scipy.optimize import minimize
+
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    if design.edge_points is not None and len(design.edge_points):
+        lo = np.minimum(lo, design.edge_points.min(0))
+        hi = np.maximum(hi, design.edge_points.max(0))
+    for k, p in enumerate(design.patches):
+        U, W, d = p.grid(41, 41, order=0)
+        ins = design.inside_trim(np.full(U.size, k), U.ravel(), W.ravel()).reshape(U.shape)
+        if not ins.any():
+            continue
+        S = d.S
+        for c in range(3):
+            for sign in (1.0, -1.0):
+                vals = np.where(ins, sign * S[..., c], np.inf)
+                i, j = np.unravel_index(np.argmin(vals), vals.shape)
+                best = vals[i, j]
+
+                def f(x, c=c, sign=sign, p=p):
+                    dd = p.evaluate(np.array([x[0]]), np.array([x[1]]), order=1)
+                    return sign * dd.S[0, c], sign * np.array([dd.Su[0, c], dd.Sw[0, c]])
+
+                r = minimize(f, np.array([U[i, j], W[i, j]]), jac=True, method="L-BFGS-B",
+                             bounds=[(0, 1), (0, 1)], options=dict(ftol=1e-15, gtol=1e-13, maxiter=50))
+                if design.inside_trim([k], [r.x[0]], [r.x[1]])[0]:
+                    best = min(best, float(r.fun))
+                if sign > 0:
+                    lo[c] = min(lo[c], best)
+                else:
+                    hi[c] = max(hi[c], -best)
+    return np.array([lo, hi])
+
+
+class TrimmedHeightField(HeightField):
+    """z(x, y) of a trimmed design: :class:`HeightField` with the trims honoured.
+
+    The seed tessellation keeps the grid quads of each patch that touch its trimmed face (a
+    quad is kept when it or a neighbour has a vertex inside the loops); a vertical ray from
+    above on that 3-D tessellation seeds the face met first (the skin seen from +Z); Newton
+    on the patch is exact and its solution counts only if it lies inside the trim, otherwise
+    the other patches under the point are tried."""
+
+    def __init__(self, design: TrimmedDesign, tol: float = 1e-12, max_iter: int = 40):
+        import open3d as o3d
+
+        self.design = design
+        self.tol = float(tol)
+        self.max_iter = int(max_iter)
+        from cam.design.differential import patch_orientation
+        self.orientation = np.array([patch_orientation(p) for p in design.patches])
+        verts, tris, params = [], [], []
+        off = 0
+        self._patch_bbox = []
+        margin = 0.0
+        for k, p in enumerate(design.patches):
+            nu, nw = _tess_count(p, lo=8, hi=128, target_mm=0.5)
+            U, W, d = p.grid(nu, nw, order=0)
+            S = d.S
+            ins = design.inside_trim(np.full(U.size, k), U.ravel(), W.ravel()).reshape(U.shape)
+            q = ins[:-1, :-1] | ins[1:, :-1] | ins[1:, 1:] | ins[:-1, 1:]
+            qd = q.copy()
+            qd[1:] |= q[:-1]
+            qd[:-1] |= q[1:]
+            qd[:, 1:] |= q[:, :-1]
+            qd[:, :-1] |= q[:, 1:]
+            idx = np.arange(nu * nw).reshape(nu, nw) + off
+            a, b, c, e = (idx[:-1, :-1][qd], idx[1:, :-1][qd], idx[1:, 1:][qd], idx[:-1, 1:][qd])
+            tris.append(np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, e], 1)]))
+            verts.append(S.reshape(-1, 3))
+            params.append(np.stack([np.full(U.size, k, float), U.ravel(), W.ravel()], 1))
+            off += nu * nw
+            self._patch_bbox.append((S[..., :2].reshape(-1, 2).min(0), S[..., :2].reshape(-1, 2).max(0)))
+            for axis in (0, 1):
+                for e0 in (0, -1):
+                    edge = S[e0] if axis == 0 else S[:, e0]
+                    fine = p.evaluate(*((np.full(2 * len(edge) - 1, float(e0 != 0)),
+                                         np.linspace(0, 1, 2 * len(edge) - 1))[::1 if axis == 0 else -1]),
+                                      order=0).S
+                    mid = 0.5 * (fine[:-2:2, :2] + fine[2::2, :2])
+                    margin = max(margin, float(np.max(np.linalg.norm(fine[1:-1:2, :2] - mid, axis=-1))))
+        V = np.concatenate(verts)
+        T = np.concatenate(tris).astype(np.int64)
+        P = np.concatenate(params)
+        used = np.unique(T)
+        remap = np.full(len(V), -1, np.int64)
+        remap[used] = np.arange(used.size)
+        self._verts3d = V[used]
+        self._tris = remap[T]
+        self._params = P[used]
+        # trim loops are polygons: a boundary point can be a chord's sag away from the grid
+        self.margin = 1.5 * margin + 1e-3
+        Vf = self._verts3d.copy()
+        Vf[:, 2] = 0.0
+        self._o3d = o3d
+        self._scene = o3d.t.geometry.RaycastingScene()
+        self._scene.add_triangles(o3d.core.Tensor(Vf.astype(np.float32)),
+                                  o3d.core.Tensor(self._tris.astype(np.uint32)))
+        self._scene3 = o3d.t.geometry.RaycastingScene()
+        self._scene3.add_triangles(o3d.core.Tensor(self._verts3d.astype(np.float32)),
+                                   o3d.core.Tensor(self._tris.astype(np.uint32)))
+        self._top = float(self._verts3d[:, 2].max()) + 1.0
+        self._hf_report = None
+
+    def _seed(self, x, y):
+        o3d = self._o3d
+        rays = np.zeros((x.size, 6), np.float32)
+        rays[:, 0], rays[:, 1], rays[:, 2], rays[:, 5] = x, y, self._top, -1.0
+        r = self._scene3.cast_rays(o3d.core.Tensor(rays))
+        hit = np.isfinite(r["t_hit"].numpy())
+        patch = np.full(x.size, -1, np.int64)
+        u = np.full(x.size, 0.5)
+        w = np.full(x.size, 0.5)
+        if hit.any():
+            prim = r["primitive_ids"].numpy().astype(np.int64)[hit]
+            uv = r["primitive_uvs"].numpy().astype(np.float64)[hit]
+            tri = self._tris[prim]
+            b1, b2 = uv[:, 0], uv[:, 1]
+            b0 = 1.0 - b1 - b2
+            P = self._params
+            seed = b0[:, None] * P[tri[:, 0]] + b1[:, None] * P[tri[:, 1]] + b2[:, None] * P[tri[:, 2]]
+            patch[hit] = P[tri[:, 0], 0].astype(np.int64)
+            u[hit] = np.clip(seed[:, 1], 1e-3, 1 - 1e-3)
+            w[hit] = np.clip(seed[:, 2], 1e-3, 1 - 1e-3)
+        miss = np.nonzero(~hit)[0]
+        if miss.size:  # flat projection, then the nearest triangle within the margin
+            patch[miss], u[miss], w[miss] = super()._seed(x[miss], y[miss])
+        return patch, u, w
+
+    def _newton(self, k, x, y, u, w):
+        ua, wa, S, Nrm, conv = super()._newton(k, x, y, u, w)
+        if conv.any():
+            i = np.nonzero(conv)[0]
+            conv[i] = self.design.inside_trim(np.full(i.size, k), ua[i], wa[i])
+        return ua, wa, S, Nrm, conv
+
+    def _solve(self, x, y):
+        z, normal, inside, po, uo, wo = super()._solve(x, y)
+        # the skin seen from +Z: where several faces answer, the highest one
+        # (the retry takes the first success; only undercut designs have several)
+        return z, normal, inside, po, uo, wo
+
+    def height_field_report(self, n: int = 65, samples: int = 200_000) -> dict:
+        if self._hf_report is None:
+            skin = self.design.info.get("skin")
+            if skin is not None:
+                self._hf_report = dict(height_field=not skin["undercut_faces"], folds=[],
+                                       overlaps=[], checked_points=skin["checked_points"],
+                                       undercut_faces=skin["undercut_faces"],
+                                       footprint_area_lost_mm2=skin["footprint_area_lost_mm2"])
+            else:
+                self._hf_report = super().height_field_report(n, samples)
+        return self._hf_report

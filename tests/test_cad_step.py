@@ -1,0 +1,258 @@
+"""STEP and IGES designs (cam.design.step), checked against OpenCascade's own geometry.
+
+The parts are built here with OCP: a box whose top is a B-spline surface z = f(x, y) with a
+cylindrical through hole and a blind pocket; a die half-cavity revolved about a horizontal
+axis (cylinder, sphere and cone faces, periodic, cut in half); the first part written in
+inches. Each is written to STEP and IGES and read back; heights and normals are compared with
+OCP's ray/face intersection (IntCurvesFace_ShapeIntersector, the first face met by a vertical
+ray from above) at random points, area with BRepGProp, bounds with BRepBndLib.AddOptimal.
+"""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+OCP = pytest.importorskip("OCP", reason="needs the dexelmill[cad] extra (cadquery-ocp-novtk)")
+
+from OCP.BRepAlgoAPI import BRepAlgoAPI_Common, BRepAlgoAPI_Cut  # noqa: E402
+from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeEdge, BRepBuilderAPI_MakeFace, \
+    BRepBuilderAPI_MakeShell, BRepBuilderAPI_MakeWire  # noqa: E402
+from OCP.BRepPrimAPI import BRepPrimAPI_MakeBox, BRepPrimAPI_MakeCylinder, \
+    BRepPrimAPI_MakeHalfSpace, BRepPrimAPI_MakeRevol  # noqa: E402
+from OCP.GeomAPI import GeomAPI_PointsToBSplineSurface  # noqa: E402
+from OCP.gp import gp_Ax1, gp_Ax2, gp_Dir, gp_Lin, gp_Pnt  # noqa: E402
+import OCP.collections as C  # noqa: E402
+
+from cam.design.design_io import load_design  # noqa: E402
+from cam.design.heightfield import make_height_field  # noqa: E402
+from cam.design.step import write_shape  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+N_POINTS = 4000
+
+
+def f_top(x, y):
+    return 20.0 + 3.0 * np.sin(x / 30.0) + 2.0 * np.cos(y / 25.0)
+
+
+def box_part():
+    """100 x 60 box, top z = f(x, y) (B-spline through an 8 x 8 grid), hole r 6 at (25, 30),
+    pocket 30 x 30 to z = 12 at (55..85, 15..45)."""
+    n = 8
+    arr = C.Array2_gp_Pnt(1, n, 1, n)
+    for i in range(n):
+        for j in range(n):
+            x, y = -5 + 110 * i / (n - 1), -5 + 70 * j / (n - 1)
+            arr.SetValue(i + 1, j + 1, gp_Pnt(x, y, float(f_top(x, y))))
+    surf = GeomAPI_PointsToBSplineSurface(arr, 3, 3).Surface()
+    hs = BRepPrimAPI_MakeHalfSpace(BRepBuilderAPI_MakeShell(surf).Shell(), gp_Pnt(50, 30, 0)).Solid()
+    part = BRepAlgoAPI_Common(BRepPrimAPI_MakeBox(gp_Pnt(0, 0, 0), 100, 60, 40).Shape(), hs).Shape()
+    cyl = BRepPrimAPI_MakeCylinder(gp_Ax2(gp_Pnt(25, 30, -1), gp_Dir(0, 0, 1)), 6, 60).Shape()
+    part = BRepAlgoAPI_Cut(part, cyl).Shape()
+    pocket = BRepPrimAPI_MakeBox(gp_Pnt(55, 15, 12), 30, 30, 40).Shape()
+    return BRepAlgoAPI_Cut(part, pocket).Shape()
+
+
+def cavity_part():
+    """Block 0..70 x -20..20 x -25..0 with a half-cavity revolved about the x axis (z = 0):
+    a cone r 4 -> 10 over x 5..15, a cylinder r 10 to x 45, a sphere cap r 10 to x 55."""
+    pts = [gp_Pnt(5, 0, 0), gp_Pnt(5, 0, -4), gp_Pnt(15, 0, -10), gp_Pnt(45, 0, -10)]
+    edges = [BRepBuilderAPI_MakeEdge(pts[i], pts[i + 1]).Edge() for i in range(3)]
+    from OCP.GC import GC_MakeArcOfCircle
+    arc = GC_MakeArcOfCircle(pts[3], gp_Pnt(45 + 10 * math.cos(math.pi / 4), 0,
+                                             -10 * math.sin(math.pi / 4)), gp_Pnt(55, 0, 0)).Value()
+    edges.append(BRepBuilderAPI_MakeEdge(arc).Edge())
+    edges.append(BRepBuilderAPI_MakeEdge(gp_Pnt(55, 0, 0), pts[0]).Edge())
+    wb = BRepBuilderAPI_MakeWire()
+    for e in edges:
+        wb.Add(e)
+    face = BRepBuilderAPI_MakeFace(wb.Wire()).Face()
+    rev = BRepPrimAPI_MakeRevol(face, gp_Ax1(gp_Pnt(0, 0, 0), gp_Dir(1, 0, 0)), 2 * math.pi).Shape()
+    block = BRepPrimAPI_MakeBox(gp_Pnt(0, -20, -25), 70, 40, 25).Shape()
+    return BRepAlgoAPI_Cut(block, rev).Shape()
+
+
+def ocp_faces(shape):
+    from OCP.TopAbs import TopAbs_FACE
+    from OCP.TopExp import TopExp_Explorer
+    from OCP.TopoDS import TopoDS
+    out, e = [], TopExp_Explorer(shape, TopAbs_FACE)
+    while e.More():
+        out.append(TopoDS.Face(e.Current()))
+        e.Next()
+    return out
+
+
+def read_back(path):
+    """The shape as OCP reads it (independent of cam.design.step)."""
+    if path.suffix in (".step", ".stp"):
+        from OCP.STEPControl import STEPControl_Reader
+        r = STEPControl_Reader()
+    else:
+        from OCP.IGESControl import IGESControl_Reader
+        r = IGESControl_Reader()
+    r.ReadFile(str(path))
+    r.TransferRoots()
+    return r.OneShape()
+
+
+def ray_reference(shape, x, y, top):
+    """First hit of a vertical ray from above: (z, unit normal with n_z >= 0) or NaN."""
+    from OCP.BRepAdaptor import BRepAdaptor_Surface
+    from OCP.BRepLProp import BRepLProp_SLProps
+    from OCP.IntCurvesFace import IntCurvesFace_ShapeIntersector
+
+    it = IntCurvesFace_ShapeIntersector()
+    it.Load(shape, 1e-9)
+    z = np.full(x.size, np.nan)
+    n = np.full((x.size, 3), np.nan)
+    for i, (xi, yi) in enumerate(zip(x, y)):
+        it.Perform(gp_Lin(gp_Pnt(float(xi), float(yi), top), gp_Dir(0, 0, -1)), -1e9, 1e9)
+        if not it.IsDone() or it.NbPnt() == 0:
+            continue
+        k = min(range(1, it.NbPnt() + 1), key=lambda j: it.WParameter(j))
+        z[i] = it.Pnt(k).Z()
+        props = BRepLProp_SLProps(BRepAdaptor_Surface(it.Face(k)), it.UParameter(k),
+                                  it.VParameter(k), 1, 1e-9)
+        if props.IsNormalDefined():
+            d = props.Normal()
+            v = np.array([d.X(), d.Y(), d.Z()])
+            n[i] = v if v[2] >= 0 else -v
+    return z, n
+
+
+def area_bounds_reference(shape, faces):
+    from OCP.Bnd import Bnd_Box
+    from OCP.BRepBndLib import BRepBndLib
+    from OCP.BRepGProp import BRepGProp
+    from OCP.GProp import GProp_GProps
+
+    area = 0.0
+    box = Bnd_Box()
+    for k in faces:
+        g = GProp_GProps()
+        BRepGProp.SurfaceProperties_s(ocp_faces(shape)[k], g, 1e-12)
+        area += g.Mass()
+        BRepBndLib.AddOptimal_s(ocp_faces(shape)[k], box, False, False)
+    lo, hi = box.CornerMin(), box.CornerMax()
+    return area, np.array([[lo.X(), lo.Y(), lo.Z()], [hi.X(), hi.Y(), hi.Z()]])
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cad")
+    box, cav = box_part(), cavity_part()
+    out = {}
+    for name, shape in (("box", box), ("cavity", cav)):
+        for ext in (".step", ".igs"):
+            p = d / f"{name}{ext}"
+            write_shape(shape, p)
+            out[name + ext] = p
+    p = d / "box_inch.step"
+    write_shape(box, p, unit="INCH")
+    out["box_inch.step"] = p
+    return out
+
+
+def _compare(path, xy_box, rng, top):
+    design = load_design(path)
+    shape = read_back(path)
+    x = rng.uniform(xy_box[0], xy_box[1], N_POINTS)
+    y = rng.uniform(xy_box[2], xy_box[3], N_POINTS)
+    q = make_height_field(design).query(x, y)
+    zr, nr = ray_reference(shape, x, y, top)
+    return design, shape, x, y, q, zr, nr
+
+
+@pytest.mark.parametrize("name", ["box.step", "box.igs", "box_inch.step"])
+def test_box_heights_normals_holes(files, name):
+    rng = np.random.default_rng(7)
+    design, shape, x, y, q, zr, nr = _compare(files[name], (-3, 103, -3, 63), rng, 100.0)
+    hit = np.isfinite(zr)
+    assert np.array_equal(q.inside, hit), np.count_nonzero(q.inside != hit)
+    # the hole (r 6 at (25, 30)) and outside the box are not design; the pocket is its floor
+    in_hole = np.hypot(x - 25, y - 30) < 6 - 1e-6
+    assert not q.inside[in_hole].any() and in_hole.sum() > 20
+    in_pocket = (x > 55 + 1e-6) & (x < 85 - 1e-6) & (y > 15 + 1e-6) & (y < 45 - 1e-6)
+    assert np.allclose(q.z[in_pocket], 12.0, atol=1e-9, rtol=0) and in_pocket.sum() > 200
+    on_top = q.inside & ~in_pocket
+    assert on_top.sum() > 2000
+    assert np.max(np.abs(q.z[hit] - zr[hit])) < 1e-6
+    assert np.max(np.linalg.norm(q.normal[hit] - nr[hit], axis=1)) < 1e-6
+    # the B-spline interpolates f at its grid only: f is no reference, OCP's surface is
+    assert np.max(np.abs(q.z[on_top] - f_top(x[on_top], y[on_top]))) < 0.2
+    info = design.info
+    assert info["file_units"] == ("inch" if "inch" in name else "mm")
+    assert len(info["trimmed_faces"]) == 1 and info["conversion_error_mm"] < 1e-9
+
+
+@pytest.mark.parametrize("name", ["box.step", "box.igs", "box_inch.step", "cavity.step", "cavity.igs"])
+def test_area_and_bounds_against_brepgprop(files, name):
+    design = load_design(files[name])
+    shape = read_back(files[name])
+    area, bounds = area_bounds_reference(shape, design.info["used_faces"])
+    assert abs(design.area - area) <= 1e-6 * area, (design.area, area)
+    diag = np.linalg.norm(bounds[1] - bounds[0])
+    assert np.max(np.abs(design.bounds - bounds)) <= 1e-6 * diag, (design.bounds, bounds)
+
+
+@pytest.mark.parametrize("name", ["cavity.step", "cavity.igs"])
+def test_cavity_heights_normals(files, name):
+    rng = np.random.default_rng(11)
+    design, shape, x, y, q, zr, nr = _compare(files[name], (-2, 72, -22, 22), rng, 50.0)
+    hit = np.isfinite(zr)
+    assert np.array_equal(q.inside, hit), np.count_nonzero(q.inside != hit)
+    # near the cavity's rim the surface is vertical and z is ill-conditioned in xy: compare
+    # along the normal (the distance between the surfaces), and the normals
+    d = np.abs(q.z[hit] - zr[hit]) * nr[hit, 2]
+    assert np.max(d) < 1e-6
+    steep = nr[hit, 2] > 0.05
+    assert np.max(np.linalg.norm(q.normal[hit][steep] - nr[hit][steep], axis=1)) < 1e-6
+    # the cavity: closed forms of the cylinder (x 15..45) and the sphere cap
+    cyl = hit & (x > 15) & (x < 45) & (np.abs(y) < 9.9)
+    assert np.max(np.abs(q.z[cyl] + np.sqrt(100 - y[cyl] ** 2))) < 1e-9 and cyl.sum() > 500
+    kinds = {f["surface"] for f in design.info["faces"] if f["used"]}
+    assert {"Geom_CylindricalSurface", "Geom_SphericalSurface", "Geom_ConicalSurface",
+            "Geom_Plane"} <= kinds
+    assert design.info["analytic_distance_mm"] < 1e-9
+
+
+def test_inch_part_is_converted_to_mm(files):
+    a = load_design(files["box.step"])
+    b = load_design(files["box_inch.step"])
+    assert np.allclose(a.bounds, b.bounds, atol=1e-9, rtol=0)
+    assert np.allclose(a.bounds[1, :2], [100, 60], atol=1e-9, rtol=0)
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "sim.cli", *map(str, args)], capture_output=True,
+                          text=True, cwd=ROOT)
+
+
+def test_design_json_keys(files):
+    r = _cli("design", files["box.step"], "--json")
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(r.stdout)
+    for k in ("bounds", "area_mm2", "patches", "triangles", "faces", "trimmed_faces",
+              "height_field", "height_field_report", "units", "min_radius_of_curvature_mm",
+              "min_concave_radius_mm"):
+        assert k in rep, k
+    assert rep["units"] == "mm" and rep["file_units"] == "mm"
+    assert rep["height_field"] is True and rep["height_field_report"]["footprint_area_lost_mm2"] == 0
+    assert rep["trimmed_faces"] == [2] and rep["patches"] >= 2 and rep["triangles"] is None
+
+
+def test_bad_step_exits_2_one_line(tmp_path, files):
+    bad = tmp_path / "cut.step"
+    bad.write_bytes(files["box.step"].read_bytes()[:3000])
+    for p in (bad, tmp_path / "missing.step"):
+        r = _cli("design", p)
+        assert r.returncode == 2
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and str(p) in lines[0] and "Traceback" not in r.stderr, r.stderr
