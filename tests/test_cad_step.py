@@ -256,3 +256,54 @@ def test_bad_step_exits_2_one_line(tmp_path, files):
         assert r.returncode == 2
         lines = r.stderr.strip().splitlines()
         assert len(lines) == 1 and str(p) in lines[0] and "Traceback" not in r.stderr, r.stderr
+
+
+def _leaves(d, path=()):
+    if isinstance(d, dict):
+        for k, v in d.items():
+            yield from _leaves(v, path + (k,))
+    elif isinstance(d, (list, tuple)):
+        for i, v in enumerate(d):
+            yield from _leaves(v, path + (i,))
+    else:
+        yield path, d
+
+
+def test_die_json_and_step_give_the_same_check_report(tmp_path):
+    """The demo's cubic-Bezier die written to STEP by dexelmill (write_step) and read back:
+    same verdicts, same maxima at the same places (STEP stores 15 significant digits, so
+    control points move by ~1e-13 mm and figures by ~1e-8 mm)."""
+    from cam.design.step import write_step
+    from sim.pipeline import run_full
+    from sim.testing import check_limits
+
+    src = ROOT / "data" / "designs" / "cubic_bezier_die.json"
+    step = tmp_path / "die.step"
+    write_step(load_design(src), step)
+    reps = [run_full(str(ROOT / "tests" / "data" / "demo_finish.nc"), str(p), "ball:d=5", "auto",
+                     None, resolution=0.1, images=False, render=False, mesh=None).report
+            for p in (src, step)]
+    a, b = (dict(_leaves({k: v for k, v in r.items() if k not in ("timing_s", "design", "cpu_s")}))
+            for r in reps)
+    assert a.keys() == b.keys()
+    # the die is mirror-symmetric about y = 0: a maximum found at a tie may come out at either
+    # mirror point (and then names the mirror moves)
+    mirror = {"y", 1}
+    skip = {"line", "lines", "move", "moves", "max_lines", "max_moves", "clamped_nodes"}
+    for k in a:
+        if any("timing" in str(p) for p in k) or skip & set(map(str, k)):
+            continue
+        x, y = a[k], b[k]
+        if isinstance(x, float) and isinstance(y, float):
+            if k[-1] in mirror and any(str(p).endswith("_at") or p == "worst" for p in k):
+                x, y = abs(x), abs(y)
+            assert abs(x - y) <= 1e-6, (k, x, y)
+        else:
+            assert x == y, (k, x, y)
+    assert sorted(reps[0]["gouge"]["lines"]) == sorted(reps[1]["gouge"]["lines"])
+    for lim in ({"max_scallop": 0.06, "max_gouge": 0.02}, {"max_gouge": 0.001}):
+        va, vb = (check_limits(r, **lim) for r in reps)
+        assert [(v.what, v.limit, sorted(v.lines)) for v in va] == \
+            [(v.what, v.limit, sorted(v.lines)) for v in vb]
+        assert all(abs(p.value - q.value) <= 1e-6 and abs(abs(p.y) - abs(q.y)) <= 1e-6
+                   for p, q in zip(va, vb))

@@ -387,16 +387,16 @@ def _vertical(pl, n: int = 9) -> bool:
 
 def load_cad(path):
     """Read a STEP/IGES file as a :class:`cam.design.trimmed.TrimmedDesign` (module doc)."""
+    fname = os.fspath(path)
+    if not Path(fname).exists():
+        raise CadError("no such design file", file=fname)
+    _ocp(fname)
     from OCP.BRep import BRep_Tool
     from OCP.Bnd import Bnd_Box
     from OCP.BRepBndLib import BRepBndLib
 
     from cam.design.trimmed import TrimmedDesign
 
-    fname = os.fspath(path)
-    _ocp(fname)
-    if not Path(fname).exists():
-        raise CadError("no such design file", file=fname)
     shape, units = read_shape(fname)
     faces = faces_of(shape)
     if not faces:
