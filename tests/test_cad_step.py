@@ -307,3 +307,12 @@ def test_die_json_and_step_give_the_same_check_report(tmp_path):
             [(v.what, v.limit, sorted(v.lines)) for v in vb]
         assert all(abs(p.value - q.value) <= 1e-6 and abs(abs(p.y) - abs(q.y)) <= 1e-6
                    for p, q in zip(va, vb))
+
+
+def test_missing_ocp_exits_2_saying_how_to_install(files):
+    code = ("import sys; sys.modules['OCP'] = None; from sim.cli import main; "
+            f"sys.exit(main(['design', {str(files['box.step'])!r}]))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "pip install 'dexelmill[cad]'" in lines[0], r.stderr

@@ -64,6 +64,8 @@ def closest_point_distance(design, patch_idx, u, w, px, py, pz, iters: int = 12,
     clamped on a patch edge (there the distance is to the edge, not along a normal).
     """
     patch_idx = np.asarray(patch_idx)
+    if getattr(design, "signed_distance", None) is not None:
+        return _mesh_distance(design, patch_idx, px, py, pz, vsign, return_foot)
     d = np.full(px.shape, np.nan)
     nz_out = np.full(px.shape, np.nan)
     fu = np.full(px.shape, np.nan)
@@ -132,6 +134,27 @@ def closest_point_distance(design, patch_idx, u, w, px, py, pz, iters: int = 12,
     if return_foot:
         return d, nz_out, fu, fw, fedge
     return d, nz_out
+
+
+def _mesh_distance(design, patch_idx, px, py, pz, vsign, return_foot):
+    """closest_point_distance for a mesh design: the exact closest point on the mesh
+    (open3d), signed by the facet's +Z side (or by ``vsign``)."""
+    px, py, pz = (np.asarray(a, float).ravel() for a in (px, py, pz))
+    ok = np.asarray(patch_idx).ravel() >= 0
+    d = np.full(px.shape, np.nan)
+    nz = np.full(px.shape, np.nan)
+    fu = np.full(px.shape, np.nan)
+    fw = np.full(px.shape, np.nan)
+    if ok.any():
+        P = np.stack([px[ok], py[ok], pz[ok]], 1)
+        vs = None if vsign is None else np.asarray(vsign, float).ravel()[ok]
+        dd, C, fn = design.signed_distance(P, vs)
+        p = design.patches[0]
+        d[ok], nz[ok] = dd, fn[:, 2]
+        fu[ok], fw[ok] = (C[:, 0] - p.x0) / p.lx, (C[:, 1] - p.y0) / p.ly
+    if return_foot:
+        return d, nz, fu, fw, np.zeros(px.shape, bool)
+    return d, nz
 
 
 def deviation_maps(z, x0, y0, dx, design, heightfield=None, normal: bool = True,
