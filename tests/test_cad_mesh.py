@@ -4,8 +4,6 @@ interpolation on a known grid mesh, point-triangle distances over every triangle
 chord-error estimate against the closed form of a faceted cylinder, bad input."""
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -143,9 +141,22 @@ def test_dxf_3dfaces_units_and_skipped_entities(tmp_path):
     assert np.allclose(d.height_field().query(x, y).z, zr, atol=1e-9, rtol=0)
 
 
+class _Run:
+    def __init__(self, rc, out, err):
+        self.returncode, self.stdout, self.stderr = rc, out, err
+
+
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "sim.cli", *map(str, args)], capture_output=True,
-                          text=True, cwd=ROOT)
+    """dexelmill in this process (its exit status, stdout, stderr)."""
+    import contextlib
+    import io
+
+    from sim.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = main([str(a) for a in args])
+    return _Run(rc, out.getvalue(), err.getvalue())
 
 
 def test_bad_meshes_exit_2_one_line(tmp_path):

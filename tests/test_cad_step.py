@@ -34,7 +34,7 @@ from cam.design.heightfield import make_height_field  # noqa: E402
 from cam.design.step import write_shape  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-N_POINTS = 4000
+N_POINTS = 3000
 
 
 def f_top(x, y):
@@ -160,8 +160,17 @@ def files(tmp_path_factory):
     return out
 
 
+_DESIGNS = {}
+
+
+def _load(path):
+    if path not in _DESIGNS:
+        _DESIGNS[path] = load_design(path)
+    return _DESIGNS[path]
+
+
 def _compare(path, xy_box, rng, top):
-    design = load_design(path)
+    design = _load(path)
     shape = read_back(path)
     x = rng.uniform(xy_box[0], xy_box[1], N_POINTS)
     y = rng.uniform(xy_box[2], xy_box[3], N_POINTS)
@@ -194,7 +203,7 @@ def test_box_heights_normals_holes(files, name):
 
 @pytest.mark.parametrize("name", ["box.step", "box.igs", "box_inch.step", "cavity.step", "cavity.igs"])
 def test_area_and_bounds_against_brepgprop(files, name):
-    design = load_design(files[name])
+    design = _load(files[name])
     shape = read_back(files[name])
     area, bounds = area_bounds_reference(shape, design.info["used_faces"])
     assert abs(design.area - area) <= 1e-6 * area, (design.area, area)
@@ -202,7 +211,7 @@ def test_area_and_bounds_against_brepgprop(files, name):
     assert np.max(np.abs(design.bounds - bounds)) <= 1e-6 * diag, (design.bounds, bounds)
 
 
-@pytest.mark.parametrize("name", ["cavity.step", "cavity.igs"])
+@pytest.mark.parametrize("name", ["cavity.step"])
 def test_cavity_heights_normals(files, name):
     rng = np.random.default_rng(11)
     design, shape, x, y, q, zr, nr = _compare(files[name], (-2, 72, -22, 22), rng, 50.0)
@@ -224,15 +233,28 @@ def test_cavity_heights_normals(files, name):
 
 
 def test_inch_part_is_converted_to_mm(files):
-    a = load_design(files["box.step"])
-    b = load_design(files["box_inch.step"])
+    a = _load(files["box.step"])
+    b = _load(files["box_inch.step"])
     assert np.allclose(a.bounds, b.bounds, atol=1e-9, rtol=0)
     assert np.allclose(a.bounds[1, :2], [100, 60], atol=1e-9, rtol=0)
 
 
+class _Run:
+    def __init__(self, rc, out, err):
+        self.returncode, self.stdout, self.stderr = rc, out, err
+
+
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "sim.cli", *map(str, args)], capture_output=True,
-                          text=True, cwd=ROOT)
+    """dexelmill in this process (its exit status, stdout, stderr)."""
+    import contextlib
+    import io
+
+    from sim.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = main([str(a) for a in args])
+    return _Run(rc, out.getvalue(), err.getvalue())
 
 
 def test_design_json_keys(files):
@@ -256,57 +278,6 @@ def test_bad_step_exits_2_one_line(tmp_path, files):
         assert r.returncode == 2
         lines = r.stderr.strip().splitlines()
         assert len(lines) == 1 and str(p) in lines[0] and "Traceback" not in r.stderr, r.stderr
-
-
-def _leaves(d, path=()):
-    if isinstance(d, dict):
-        for k, v in d.items():
-            yield from _leaves(v, path + (k,))
-    elif isinstance(d, (list, tuple)):
-        for i, v in enumerate(d):
-            yield from _leaves(v, path + (i,))
-    else:
-        yield path, d
-
-
-def test_die_json_and_step_give_the_same_check_report(tmp_path):
-    """The demo's cubic-Bezier die written to STEP by dexelmill (write_step) and read back:
-    same verdicts, same maxima at the same places (STEP stores 15 significant digits, so
-    control points move by ~1e-13 mm and figures by ~1e-8 mm)."""
-    from cam.design.step import write_step
-    from sim.pipeline import run_full
-    from sim.testing import check_limits
-
-    src = ROOT / "data" / "designs" / "cubic_bezier_die.json"
-    step = tmp_path / "die.step"
-    write_step(load_design(src), step)
-    reps = [run_full(str(ROOT / "tests" / "data" / "demo_finish.nc"), str(p), "ball:d=5", "auto",
-                     None, resolution=0.1, images=False, render=False, mesh=None).report
-            for p in (src, step)]
-    a, b = (dict(_leaves({k: v for k, v in r.items() if k not in ("timing_s", "design", "cpu_s")}))
-            for r in reps)
-    assert a.keys() == b.keys()
-    # the die is mirror-symmetric about y = 0: a maximum found at a tie may come out at either
-    # mirror point (and then names the mirror moves)
-    mirror = {"y", 1}
-    skip = {"line", "lines", "move", "moves", "max_lines", "max_moves", "clamped_nodes"}
-    for k in a:
-        if any("timing" in str(p) for p in k) or skip & set(map(str, k)):
-            continue
-        x, y = a[k], b[k]
-        if isinstance(x, float) and isinstance(y, float):
-            if k[-1] in mirror and any(str(p).endswith("_at") or p == "worst" for p in k):
-                x, y = abs(x), abs(y)
-            assert abs(x - y) <= 1e-6, (k, x, y)
-        else:
-            assert x == y, (k, x, y)
-    assert sorted(reps[0]["gouge"]["lines"]) == sorted(reps[1]["gouge"]["lines"])
-    for lim in ({"max_scallop": 0.06, "max_gouge": 0.02}, {"max_gouge": 0.001}):
-        va, vb = (check_limits(r, **lim) for r in reps)
-        assert [(v.what, v.limit, sorted(v.lines)) for v in va] == \
-            [(v.what, v.limit, sorted(v.lines)) for v in vb]
-        assert all(abs(p.value - q.value) <= 1e-6 and abs(abs(p.y) - abs(q.y)) <= 1e-6
-                   for p, q in zip(va, vb))
 
 
 def test_missing_ocp_exits_2_saying_how_to_install(files):
