@@ -93,6 +93,9 @@ def plan(design, cutter, tolerance: float, scallop: float, strategy: str = "zigz
         raise PlanError(f"scallop must be a positive number of mm, got {scallop!r}")
     if strategy not in ("zigzag", "isoparametric"):
         raise PlanError(f"unknown strategy {strategy!r} (zigzag or isoparametric)")
+    if getattr(design, "kind", "") == "mesh":
+        raise PlanError("planning needs Bezier patches (a JSON, STEP or IGES design); a mesh "
+                        "design can be checked, not planned on", file=getattr(design, "source", None))
     shape = as_shape(cutter)
     R, r = shape.radius, shape.corner
     if strategy == "isoparametric" and cutter_kind(shape) == "flat":
@@ -106,6 +109,10 @@ def plan(design, cutter, tolerance: float, scallop: float, strategy: str = "zigz
     from cam.design.heightfield import make_height_field
 
     warnings: list[str] = []
+    if getattr(design, "loops", None):
+        warnings.append("the design has trimmed faces (holes, pockets): the planner does not "
+                        "follow the trims yet; it plans over each face's untrimmed surface, so "
+                        "it leaves material in a pocket or over a hole (check the result)")
     ana = analyze_design(design, grid=49)
     rmin = ana.get("min_radius_of_curvature_mm")
     rcon = ana.get("min_concave_radius_mm")

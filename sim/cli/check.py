@@ -19,7 +19,7 @@ def run(args) -> int:
     from sim.cli.simulate import check_arguments, simulate_options
 
     if getattr(args, "design", None) is None:
-        raise InputError("check needs --design D.json")
+        raise InputError("check needs --design D (.json, .step, .iges, .stl, .obj, .ply or .dxf)")
     for name in ("max_scallop", "max_gouge", "max_excess"):
         v = getattr(args, name)
         if v is not None and v < 0:

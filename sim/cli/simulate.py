@@ -11,7 +11,8 @@ from __future__ import annotations
 
 def add_arguments(p) -> None:
     p.add_argument("program", metavar="PROGRAM", help="G-code file")
-    p.add_argument("--design", metavar="D.json", help="design to compare against (optional)")
+    p.add_argument("--design", metavar="D", help="design to compare against (optional): .json, "
+                   ".step/.stp, .iges/.igs (the cad extra), .stl/.obj/.ply or .dxf")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--tool", metavar="SPEC", help="tool spec, e.g. ball:d=5, flat:d=6, bull:d=10,r=1")
     g.add_argument("--tools", metavar="TABLE", help="tool table (JSON or LinuxCNC .tbl)")
