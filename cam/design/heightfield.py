@@ -52,6 +52,8 @@ def _tess_count(patch, lo=8, hi=96, target_mm=1.0) -> tuple[int, int]:
 class HeightField:
     """z(x, y) of a design that is a height field over its xy footprint (see module doc)."""
 
+    block = _BLOCK  # points per solve (per-patch work is vectorised within a block)
+
     def __init__(self, design, tol: float = 1e-12, max_iter: int = 40):
         import open3d as o3d
 
@@ -260,8 +262,8 @@ class HeightField:
         po = np.empty(n, np.int64)
         uo = np.empty(n)
         wo = np.empty(n)
-        for s in range(0, n, _BLOCK):
-            e = min(n, s + _BLOCK)
+        for s in range(0, n, self.block):
+            e = min(n, s + self.block)
             z[s:e], nr[s:e], ins[s:e], po[s:e], uo[s:e], wo[s:e] = self._solve(xf[s:e], yf[s:e])
         return HeightQuery(z.reshape(shape), nr.reshape(shape + (3,)), ins.reshape(shape),
                            po.reshape(shape), uo.reshape(shape), wo.reshape(shape))

@@ -48,73 +48,65 @@ class TrimmedDesign(Design):
         b = self.patch_box[np.asarray(patch, np.int64)]
         return b[..., 0] + np.asarray(u) * (b[..., 1] - b[..., 0]), b[..., 2] + np.asarray(w) * (b[..., 3] - b[..., 2])
 
-    def _raster(self, f, n: int = 256):
-        """Cell classification of a face's UV box: 1 inside, 0 outside, -1 near a loop
-        (cells the loops pass through, dilated by one); inside/outside by one exact test per
-        connected region of loop-free cells."""
-        if f in self._paths and "raster" in self._paths[f]:
-            return self._paths[f]["raster"]
+    def _loop_rasters(self, f, n: int = 512):
+        """Per loop of face ``f``: (lo, cell, cls, Path) with ``cls`` the cells of the loop's
+        UV box: 1 inside the loop, 0 outside, -1 near it (cells the polygon passes through,
+        dilated by one); inside/outside by one exact test per connected region of the rest."""
+        d = self._paths.setdefault(f, {})
+        if "rasters" in d:
+            return d["rasters"]
+        from matplotlib.path import Path
         from scipy import ndimage
 
-        allp = np.concatenate(self.loops[f])
-        lo, hi = allp.min(0), allp.max(0)
-        span = np.maximum(hi - lo, 1e-12)
-        lo, span = lo - 1e-3 * span, span * 1.002
-        cell = span / n
-        marks = np.zeros((n, n), bool)
+        out = []
         for lp in self.loops[f]:
+            lo, hi = lp.min(0), lp.max(0)
+            span = np.maximum(hi - lo, 1e-12)
+            lo, span = lo - 2e-3 * span, span * 1.004
+            cell = span / n
             seg = np.diff(lp, axis=0)
             m = np.maximum(1, np.ceil(np.max(np.abs(seg) / (0.25 * cell), axis=1)).astype(int))
             rep = np.repeat(np.arange(len(seg)), m)
             frac = (np.arange(rep.size) - np.repeat(np.cumsum(m) - m, m)) / np.repeat(m, m)
             pts = np.vstack([lp[rep] + seg[rep] * frac[:, None], lp[-1:]])
             ij = np.clip(((pts - lo) / cell).astype(int), 0, n - 1)
+            marks = np.zeros((n, n), bool)
             marks[ij[:, 0], ij[:, 1]] = True
-        marks = ndimage.binary_dilation(marks, iterations=1)
-        lab, nl = ndimage.label(~marks)
-        cls = np.full((n, n), -1, np.int8)
-        if nl:
-            idx = ndimage.find_objects(lab)
-            reps = []
-            for r, sl in enumerate(idx, start=1):
-                sub = np.argwhere(lab[sl] == r)[0]
-                reps.append((sl[0].start + sub[0], sl[1].start + sub[1]))
-            reps = np.array(reps)
-            c = lo + (reps + 0.5) * cell
-            inside = self._exact_inside(f, c)
-            table = np.concatenate([[-1], inside.astype(np.int8)])
-            cls = table[lab].astype(np.int8)
-        out = (lo, cell, n, cls)
-        self._paths.setdefault(f, {})["raster"] = out
+            marks = ndimage.binary_dilation(marks, iterations=1)
+            lab, nl = ndimage.label(~marks)
+            path = Path(lp, closed=False)
+            cls = np.full((n, n), -1, np.int8)
+            if nl:
+                reps = []
+                for r, sl in enumerate(ndimage.find_objects(lab), start=1):
+                    sub = np.argwhere(lab[sl] == r)[0]
+                    reps.append((sl[0].start + sub[0], sl[1].start + sub[1]))
+                c = lo + (np.array(reps) + 0.5) * cell
+                table = np.concatenate([[-1], path.contains_points(c).astype(np.int8)])
+                cls = table[lab].astype(np.int8)
+            out.append((lo, cell, cls, path))
+        d["rasters"] = out
         return out
-
-    def _exact_inside(self, f, pts):
-        from matplotlib.path import Path
-        d = self._paths.setdefault(f, {})
-        if "paths" not in d:
-            d["paths"] = [Path(lp, closed=False) for lp in self.loops[f]]
-        ins = np.zeros(len(pts), bool)
-        for path in d["paths"]:
-            ins ^= path.contains_points(pts)
-        return ins
 
     def inside_face(self, face: int, U, V) -> np.ndarray:
         """Whether face-UV points lie inside the face's trimming loops (even-odd rule over the
-        UV polygons; a raster of the UV box answers points away from the loops)."""
+        UV polygons). Each loop answers from a raster of its UV box away from the loop, by the
+        exact point-in-polygon test (matplotlib) in the band of cells it passes through."""
         U = np.asarray(U, float).ravel()
         V = np.asarray(V, float).ravel()
         if face not in self.loops:
             return np.ones(U.size, bool)
-        lo, cell, n, cls = self._raster(face)
-        i = np.floor((U - lo[0]) / cell[0]).astype(np.int64)
-        j = np.floor((V - lo[1]) / cell[1]).astype(np.int64)
-        inb = (i >= 0) & (i < n) & (j >= 0) & (j < n)
-        c = np.zeros(U.size, np.int8)
-        c[inb] = cls[i[inb], j[inb]]
-        out = c == 1
-        near = np.nonzero(c == -1)[0]
-        if near.size:
-            out[near] = self._exact_inside(face, np.stack([U[near], V[near]], 1))
+        out = np.zeros(U.size, bool)
+        for lo, cell, cls, path in self._loop_rasters(face):
+            n = cls.shape[0]
+            i = np.floor((U - lo[0]) / cell[0]).astype(np.int64)
+            j = np.floor((V - lo[1]) / cell[1]).astype(np.int64)
+            inb = np.nonzero((i >= 0) & (i < n) & (j >= 0) & (j < n))[0]
+            c = cls[i[inb], j[inb]]
+            out[inb[c == 1]] ^= True
+            near = inb[c == -1]
+            if near.size:
+                out[near] ^= path.contains_points(np.stack([U[near], V[near]], 1))
         return out
 
     def inside_trim(self, patch, u, w) -> np.ndarray:
@@ -286,6 +278,8 @@ class TrimmedHeightField(HeightField):
     on the patch is exact and its solution counts only if it lies inside the trim, otherwise
     the other patches under the point are tried."""
 
+    block = 1 << 19  # many patches: larger blocks amortise the per-patch Newton overhead
+
     def __init__(self, design: TrimmedDesign, tol: float = 1e-12, max_iter: int = 40):
         import open3d as o3d
 
@@ -380,9 +374,33 @@ class TrimmedHeightField(HeightField):
         return ua, wa, S, Nrm, conv
 
     def _solve(self, x, y):
-        z, normal, inside, po, uo, wo = super()._solve(x, y)
-        # the skin seen from +Z: where several faces answer, the highest one
-        # (the retry takes the first success; only undercut designs have several)
+        """As HeightField._solve, with the trim test once over all converged points (not per
+        patch); the points it rejects are retried on the other patches under them."""
+        n = x.size
+        patch, u, w = self._seed(x, y)
+        z = np.full(n, np.nan)
+        normal = np.full((n, 3), np.nan)
+        inside = np.zeros(n, bool)
+        uo = np.full(n, np.nan)
+        wo = np.full(n, np.nan)
+        po = np.full(n, -1, np.int64)
+        for k in np.unique(patch):
+            if k < 0:
+                continue
+            sel = np.nonzero(patch == k)[0]
+            ua, wa, S, Nr, conv = HeightField._newton(self, int(k), x[sel], y[sel], u[sel], w[sel])
+            good = sel[conv]
+            z[good], normal[good], inside[good] = S[conv, 2], Nr[conv], True
+            uo[good], wo[good], po[good] = ua[conv], wa[conv], k
+        i = np.nonzero(inside)[0]
+        ok = self.design.inside_trim(po[i], uo[i], wo[i])
+        out = i[~ok]
+        inside[out], z[out], normal[out], po[out], uo[out], wo[out] = False, np.nan, np.nan, -1, np.nan, np.nan
+        retry = np.nonzero(~inside & (patch >= 0))[0]
+        if retry.size and len(self.design.patches) > 1:
+            self._retry_other_patches(retry, patch, x, y, z, normal, inside, uo, wo, po)
+        flip = normal[:, 2] < 0
+        normal[flip] *= -1
         return z, normal, inside, po, uo, wo
 
     def height_field_report(self, n: int = 65, samples: int = 200_000) -> dict:
