@@ -287,3 +287,27 @@ def test_missing_ocp_exits_2_saying_how_to_install(files):
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "pip install 'dexelmill[cad]'" in lines[0], r.stderr
+
+
+def test_undercut_is_reported_and_the_skin_is_the_first_face_from_above(tmp_path):
+    """A 40 x 40 x 20 block with a slot 10..30 x 0..20 x 5..10 cut in from its side: the slot's
+    floor (z = 5) faces +Z but lies under the top (z = 20): 400 mm^2 of footprint is undercut."""
+    block = BRepPrimAPI_MakeBox(gp_Pnt(0, 0, 0), 40, 40, 20).Shape()
+    slot = BRepPrimAPI_MakeBox(gp_Pnt(10, -1, 5), 20, 21, 5).Shape()
+    p = tmp_path / "slot.step"
+    write_shape(BRepAlgoAPI_Cut(block, slot).Shape(), p)
+    r = _cli("design", p, "--json")
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(r.stdout)
+    hf = rep["height_field_report"]
+    assert rep["height_field"] is False
+    assert abs(hf["footprint_area_lost_mm2"] - 400.0) <= 1e-6 * 400
+    floor = [f["face"] for f in rep["face_list"] if f["surface"] == "Geom_Plane"
+             and f["face"] in [u["face"] for u in hf["undercut_faces"]]]
+    assert len(floor) == 1
+    design = load_design(p)
+    rng = np.random.default_rng(2)
+    x, y = rng.uniform(0, 40, 500), rng.uniform(0, 40, 500)
+    q = make_height_field(design).query(x, y)
+    zr, _ = ray_reference(read_back(p), x, y, 100.0)
+    assert np.allclose(q.z, zr, atol=1e-9, rtol=0) and np.allclose(q.z, 20.0, atol=1e-9, rtol=0)

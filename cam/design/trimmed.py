@@ -173,7 +173,9 @@ class TrimmedDesign(Design):
 
     def height_field(self):
         """The height field: trims honoured, or the plain one when no used face is trimmed."""
-        return TrimmedHeightField(self) if self.loops else HeightField(self)
+        hf = TrimmedHeightField(self) if self.loops else HeightField(self)
+        hf._hf_report = skin_report(self)
+        return hf
 
 
 _GL = {}
@@ -267,6 +269,17 @@ def _trimmed_bounds(design: TrimmedDesign) -> np.ndarray:
                 else:
                     hi[c] = max(hi[c], -best)
     return np.array([lo, hi])
+
+
+def skin_report(design) -> Optional[dict]:
+    """The height-field report of a B-rep design from its reader's skin analysis (faces that
+    face +Z under another face: undercuts, and the footprint area they lose), or None."""
+    skin = design.info.get("skin")
+    if skin is None:
+        return None
+    return dict(height_field=not skin["undercut_faces"], folds=[], overlaps=[],
+                checked_points=skin["checked_points"], undercut_faces=skin["undercut_faces"],
+                footprint_area_lost_mm2=skin["footprint_area_lost_mm2"])
 
 
 class TrimmedHeightField(HeightField):
@@ -405,12 +418,5 @@ class TrimmedHeightField(HeightField):
 
     def height_field_report(self, n: int = 65, samples: int = 200_000) -> dict:
         if self._hf_report is None:
-            skin = self.design.info.get("skin")
-            if skin is not None:
-                self._hf_report = dict(height_field=not skin["undercut_faces"], folds=[],
-                                       overlaps=[], checked_points=skin["checked_points"],
-                                       undercut_faces=skin["undercut_faces"],
-                                       footprint_area_lost_mm2=skin["footprint_area_lost_mm2"])
-            else:
-                self._hf_report = super().height_field_report(n, samples)
+            self._hf_report = skin_report(self.design) or super().height_field_report(n, samples)
         return self._hf_report
