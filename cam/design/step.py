@@ -146,9 +146,14 @@ def convert_face(face):
     from cam.design.bezier import BezierPatch
 
     kind = BRep_Tool.Surface_s(face).DynamicType().Name()
-    conv = BRepBuilderAPI_NurbsConvert(face, True)
-    nf = TopoDS.Face(conv.Shape())  # (OCP returns a reference into conv: keep conv alive)
-    _KEEP.append(conv)
+    if kind in ("Geom_BSplineSurface", "Geom_BezierSurface"):
+        # already polynomial/rational in its own parameters: NurbsConvert would only rebuild
+        # the edges' curves (seconds for a face with many trimming edges), the same surface
+        nf = face
+    else:
+        conv = BRepBuilderAPI_NurbsConvert(face, True)
+        nf = TopoDS.Face(conv.Shape())  # (OCP returns a reference into conv: keep conv alive)
+        _KEEP.append(conv)
     bs = GeomConvert.SurfaceToBSplineSurface_s(BRep_Tool.Surface_s(nf))
     bs = bs.Copy()  # (OCP returns it as Geom_BSplineSurface)
     u0, u1, v0, v1 = BRepTools.UVBounds_s(nf)
@@ -186,8 +191,30 @@ def convert_face(face):
     return nf, out, bs, (cu0, cu1, cv0, cv1), kind
 
 
-def _edge_samples(edge, face, surf, tol: float):
-    """UV polygon of one oriented edge on a face (wire order) and its 3-D points."""
+def _face_eval(pl, U, V):
+    """Points of a face at face parameters (U, V), through its Bezier patches ``pl`` (a grid
+    of knot spans: the span of each point by binary search, clamped at the ends)."""
+    U = np.asarray(U, float)
+    V = np.asarray(V, float)
+    box = np.array([b for _, b in pl])
+    ub, vb = np.unique(box[:, 0]), np.unique(box[:, 2])
+    i = np.clip(np.searchsorted(ub, U, side="right") - 1, 0, len(ub) - 1)
+    j = np.clip(np.searchsorted(vb, V, side="right") - 1, 0, len(vb) - 1)
+    cell = {(int(a), int(c)): k for k, (a, c) in enumerate(zip(np.searchsorted(ub, box[:, 0]),
+                                                              np.searchsorted(vb, box[:, 2])))}
+    key = i * len(vb) + j
+    out = np.empty((U.size, 3))
+    for kk in np.unique(key):
+        m = key == kk
+        p, (u0, u1, v0, v1) = pl[cell[(int(kk // len(vb)), int(kk % len(vb)))]]
+        out[m] = p.evaluate((U[m] - u0) / (u1 - u0), (V[m] - v0) / (v1 - v0), order=0).S
+    return out
+
+
+def _edge_samples(edge, face, pl, tol: float):
+    """UV polygon of one oriented edge on a face (wire order) and its 3-D points: uniform in
+    the edge's parameter, as many as make the surface at every UV chord's midpoint lie within
+    ``tol`` of the 3-D edge (the sag falls as 1/n^2: one predicted jump, then doubling)."""
     from OCP.BRep import BRep_Tool
     from OCP.BRepAdaptor import BRepAdaptor_Curve, BRepAdaptor_Curve2d
     from OCP.TopAbs import TopAbs_REVERSED
@@ -199,45 +226,52 @@ def _edge_samples(edge, face, surf, tol: float):
     degenerate = BRep_Tool.Degenerated_s(edge)
     c3 = None if degenerate else BRepAdaptor_Curve(edge)
 
-    def uv(t):
-        p = c2.Value(t)
-        return p.X(), p.Y()
+    def uv(ts):
+        return np.array([(lambda p: (p.X(), p.Y()))(c2.Value(t)) for t in ts])
 
-    def xyz(t):
-        p = c3.Value(t)
-        return p.X(), p.Y(), p.Z()
+    def xyz(ts):
+        return np.array([(lambda p: (p.X(), p.Y(), p.Z()))(c3.Value(t)) for t in ts])
 
-    def s3(U, V):
-        p = surf.Value(U, V)
-        return p.X(), p.Y(), p.Z()
-
-    n = 8
-    while True:
+    if degenerate:
+        ts = np.linspace(t0, t1, 9)
+        return uv(ts), None
+    n = 16
+    for _ in range(12):
         ts = np.linspace(t0, t1, n + 1)
-        P2 = np.array([uv(t) for t in ts])
-        if degenerate or n >= 1 << 14:
-            break
-        tm = 0.5 * (ts[:-1] + ts[1:])
+        P2 = uv(ts)
         mid = 0.5 * (P2[:-1] + P2[1:])
-        Sm = np.array([s3(U, V) for U, V in mid])
-        Cm = np.array([xyz(t) for t in tm])
-        err = float(np.max(np.linalg.norm(Sm - Cm, axis=1)))
-        if err <= tol:
+        err = float(np.max(np.linalg.norm(_face_eval(pl, mid[:, 0], mid[:, 1])
+                                          - xyz(0.5 * (ts[:-1] + ts[1:])), axis=1)))
+        if err <= tol or n >= 1 << 15:
             break
-        n *= 2 if err < 100 * tol else 4
-    P3 = None if degenerate else np.array([xyz(t) for t in ts])
-    return P2, P3
+        n = int(min(1 << 15, max(2 * n, np.ceil(n * np.sqrt(err / tol) * 1.2))))
+    P3 = xyz(ts)
+    # the edge's extremes in x, y, z, refined between samples (for the design's bounds)
+    from scipy.optimize import minimize_scalar
+
+    lo_t, hi_t = min(t0, t1), max(t0, t1)
+    extra = []
+    for c in range(3):
+        for sign in (1.0, -1.0):
+            i = int(np.argmin(sign * P3[:, c]))
+            a, b = ts[max(i - 1, 0)], ts[min(i + 1, len(ts) - 1)]
+            a, b = max(min(a, b), lo_t), min(max(a, b), hi_t)
+            if b > a:
+                r = minimize_scalar(lambda t: sign * xyz([t])[0, c], bounds=(a, b),
+                                    method="bounded", options=dict(xatol=1e-9 * (b - a), maxiter=60))
+                extra.append(xyz([r.x])[0])
+    return P2, np.vstack([P3] + extra) if extra else P3
 
 
-def face_loops(nface, tol: float = TRIM_TOL_MM):
-    """Closed UV polygons of a face's wires (outer first) and the 3-D edge points."""
+def face_loops(nface, pl, tol: float = TRIM_TOL_MM):
+    """Closed UV polygons of a face's wires (outer first) and the 3-D edge points; ``pl`` the
+    face's Bezier patches (the surface the polygons are checked on)."""
     from OCP.BRep import BRep_Tool
     from OCP.BRepTools import BRepTools, BRepTools_WireExplorer
     from OCP.TopAbs import TopAbs_WIRE
     from OCP.TopExp import TopExp_Explorer
     from OCP.TopoDS import TopoDS
 
-    surf = BRep_Tool.Surface_s(nface)
     outer = BRepTools.OuterWire_s(nface)
     loops, pts3 = [], []
     e = TopExp_Explorer(nface, TopAbs_WIRE)
@@ -246,7 +280,7 @@ def face_loops(nface, tol: float = TRIM_TOL_MM):
         ex = BRepTools_WireExplorer(wire, nface)
         poly = []
         while ex.More():
-            P2, P3 = _edge_samples(ex.Current(), nface, surf, tol)
+            P2, P3 = _edge_samples(ex.Current(), nface, pl, tol)
             poly.append(P2 if not poly else P2[1:])
             if P3 is not None:
                 pts3.append(P3)
@@ -372,6 +406,21 @@ def _check_patches(bs, orig_surf, patches, n: int = 4):
     return e_bs, e_orig
 
 
+def _analytic_wall(face) -> bool:
+    """A vertical wall known from its analytic type: a plane
+    whose normal is horizontal, a cylinder whose axis is vertical (no area seen from +Z)."""
+    from OCP.BRepAdaptor import BRepAdaptor_Surface
+    from OCP.GeomAbs import GeomAbs_Cylinder, GeomAbs_Plane
+
+    s = BRepAdaptor_Surface(face, True)
+    t = s.GetType()
+    if t == GeomAbs_Plane:
+        return abs(s.Plane().Axis().Direction().Z()) < 1e-12
+    if t == GeomAbs_Cylinder:
+        return abs(abs(s.Cylinder().Axis().Direction().Z()) - 1.0) < 1e-12
+    return False
+
+
 def _vertical(pl, n: int = 9) -> bool:
     """Whether every patch of a face is a vertical wall (|n_z| < 1e-9 on an n x n grid):
     such faces have no area seen from +Z."""
@@ -420,9 +469,13 @@ def load_cad(path):
         if k not in used:
             finfo.append(entry)
             continue
+        if _analytic_wall(f):
+            entry.update(used=False, vertical=True)
+            finfo.append(entry)
+            continue
         try:
             nf, pl, bs, uvbox, kind = convert_face(f)
-            lps, p3 = face_loops(nf)
+            lps, p3 = face_loops(nf, pl)
         except Exception as exc:  # OCP raises Standard_Failure subclasses
             warnings.append(f"face {k} ({kind}) skipped: cannot convert it ({exc})")
             entry["used"] = False
