@@ -468,6 +468,8 @@ def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
     st = res.stock
     timing = {}
     hf = make_height_field(dsg)
+    for w in getattr(dsg, "info", {}).get("warnings", []):
+        res.report["warnings"].append(f"design: {w}")
     if not getattr(hf, "is_height_field", True):
         res.report["warnings"].append("design is not a height field everywhere over its "
                                       "footprint; deviation uses the top sheet")

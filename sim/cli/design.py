@@ -200,7 +200,9 @@ def write_mesh(design, path, chord_tol: float) -> dict:
             hf_uv = _uv_of(design.patches[int(k)], cen[sel])
             keep[sel] = design.inside_trim(np.full(sel.size, k), hf_uv[:, 0], hf_uv[:, 1])
         F = F[keep]
-        note = "trimming loops followed to within one triangle"
+        edge = float(np.max(np.linalg.norm(V[F[:, 1]] - V[F[:, 0]], axis=1))) if len(F) else 0.0
+        note = (f"trimmed faces: triangles kept whose centre is on the face, so the mesh follows "
+                f"the trimming loops only to within one triangle (edges up to {edge:.3g} mm)")
     mesh = trimesh.Trimesh(V, F, process=True)  # merges the vertices shared by patches
     with atomic_path(path) as tmp:
         mesh.export(str(tmp))
@@ -252,4 +254,8 @@ def run(args) -> int:
             m = report["mesh"]
             print(f"mesh: {m['path']} ({m['triangles']} triangles, chord tolerance {m['chord_tolerance_mm']} mm, "
                   f"measured max deviation {m['measured_max_deviation_mm']:.2g} mm)")
+            if m.get("note"):
+                print(f"  {m['note']}")
+        for w in report.get("warnings", []):
+            print(f"dexelmill design: warning: {w}", file=sys.stderr)
     return 0
