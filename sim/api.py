@@ -116,8 +116,11 @@ def _f(v):
 
 # ---------------------------------------------------------------------------- functions
 def load_design(path):
-    """Read a design file (DESIGN.md's design JSON) and return a :class:`cam.design.bezier.Design`
-    (patches, bounds, name, source). Raises :class:`cam.errors.InputError` on a bad file."""
+    """Read a design file by its suffix and return a :class:`cam.design.bezier.Design`
+    (patches, bounds, name, source): ``.json`` (DESIGN.md's design JSON), ``.step/.stp/.iges/.igs``
+    (a :class:`cam.design.trimmed.TrimmedDesign`, needs the ``dexelmill[cad]`` extra),
+    ``.stl/.obj/.ply/.dxf`` (a :class:`cam.design.mesh.MeshDesign`). Raises
+    :class:`cam.errors.InputError` on a bad file."""
     from cam.design.design_io import load_design as _load
 
     return _load(path)

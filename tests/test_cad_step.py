@@ -273,7 +273,11 @@ def test_design_json_keys(files):
 def test_bad_step_exits_2_one_line(tmp_path, files):
     bad = tmp_path / "cut.step"
     bad.write_bytes(files["box.step"].read_bytes()[:3000])
-    for p in (bad, tmp_path / "missing.step"):
+    curves = tmp_path / "curves.step"   # a file with no surfaces: one edge
+    write_shape(BRepBuilderAPI_MakeEdge(gp_Pnt(0, 0, 0), gp_Pnt(1, 2, 3)).Edge(), curves)
+    junk = tmp_path / "junk.igs"
+    junk.write_text("this is not IGES\n")
+    for p in (bad, tmp_path / "missing.step", curves, junk):
         r = _cli("design", p)
         assert r.returncode == 2
         lines = r.stderr.strip().splitlines()
