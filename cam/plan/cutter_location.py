@@ -182,6 +182,12 @@ class DropCutter:
         self.ws = np.concatenate(ws)
         self.steps = np.array(steps)
         ok = np.all(np.isfinite(self.pts), axis=1)
+        trim = getattr(design, "inside_trim", None)
+        if trim is not None and getattr(design, "loops", None):
+            # trimmed B-rep faces: seed only from points on the faces (not in a hole); the
+            # search around a seed may reach a face's untrimmed extension, which lies on or
+            # above the trimmed face, so the tool rests no lower than on the face itself
+            ok &= trim(self.pid, self.us, self.ws)
         self.pts, self.pid, self.us, self.ws = self.pts[ok], self.pid[ok], self.us[ok], self.ws[ok]
         self.pz = np.ascontiguousarray(self.pts[:, 2])
         self.tree = cKDTree(self.pts[:, :2])

@@ -110,9 +110,9 @@ def plan(design, cutter, tolerance: float, scallop: float, strategy: str = "zigz
 
     warnings: list[str] = []
     if getattr(design, "loops", None):
-        warnings.append("the design has trimmed faces (holes, pockets): the planner does not "
-                        "follow the trims yet; it plans over each face's untrimmed surface, so "
-                        "it leaves material in a pocket or over a hole (check the result)")
+        warnings.append("the design has trimmed faces (holes, pockets): the drop-cutter seeds "
+                        "only from the faces, but near a trimming edge it may rest on a face's "
+                        "untrimmed extension (material left there, no gouge); check the result")
     ana = analyze_design(design, grid=49)
     rmin = ana.get("min_radius_of_curvature_mm")
     rcon = ana.get("min_concave_radius_mm")
