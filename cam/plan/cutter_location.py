@@ -185,8 +185,8 @@ class DropCutter:
         trim = getattr(design, "inside_trim", None)
         if trim is not None and getattr(design, "loops", None):
             # trimmed B-rep faces: seed only from points on the faces (not in a hole); the
-            # search around a seed may reach a face's untrimmed extension, which lies on or
-            # above the trimmed face, so the tool rests no lower than on the face itself
+            # search around a seed may reach a face's untrimmed extension; that surface contains
+            # the face, so the tool rests there no lower than on the face itself
             ok &= trim(self.pid, self.us, self.ws)
         self.pts, self.pid, self.us, self.ws = self.pts[ok], self.pid[ok], self.us[ok], self.ws[ok]
         self.pz = np.ascontiguousarray(self.pts[:, 2])
