@@ -52,6 +52,8 @@ def _tess_count(patch, lo=8, hi=96, target_mm=1.0) -> tuple[int, int]:
 class HeightField:
     """z(x, y) of a design that is a height field over its xy footprint (see module doc)."""
 
+    block = _BLOCK  # points per solve (per-patch work is vectorised within a block)
+
     def __init__(self, design, tol: float = 1e-12, max_iter: int = 40):
         import open3d as o3d
 
@@ -226,9 +228,12 @@ class HeightField:
                 m = self._params[:, 0] == k
                 self._trees.append((cKDTree(self._verts3d[m, :2]), self._params[m, 1:]))
         for k, (tree, par) in enumerate(self._trees):
-            todo = idx[~inside[idx] & (seedpatch[idx] != k)]
-            if todo.size == 0:
+            left = idx[~inside[idx]]
+            if left.size == 0:
                 break
+            todo = left[seedpatch[left] != k]
+            if todo.size == 0:
+                continue
             lo, hi = self._patch_bbox[k]
             m = ((x[todo] >= lo[0] - self.margin) & (x[todo] <= hi[0] + self.margin)
                  & (y[todo] >= lo[1] - self.margin) & (y[todo] <= hi[1] + self.margin))
@@ -257,8 +262,8 @@ class HeightField:
         po = np.empty(n, np.int64)
         uo = np.empty(n)
         wo = np.empty(n)
-        for s in range(0, n, _BLOCK):
-            e = min(n, s + _BLOCK)
+        for s in range(0, n, self.block):
+            e = min(n, s + self.block)
             z[s:e], nr[s:e], ins[s:e], po[s:e], uo[s:e], wo[s:e] = self._solve(xf[s:e], yf[s:e])
         return HeightQuery(z.reshape(shape), nr.reshape(shape + (3,)), ins.reshape(shape),
                            po.reshape(shape), uo.reshape(shape), wo.reshape(shape))
@@ -350,3 +355,10 @@ class HeightField:
         self._hf_report = dict(height_field=not folds and not overlaps, folds=folds,
                                overlaps=overlaps, checked_points=int(samples))
         return self._hf_report
+
+
+def make_height_field(design):
+    """The height field of any design: the design's own (trimmed B-rep, mesh) when it has one,
+    else :class:`HeightField`."""
+    own = getattr(design, "height_field", None)
+    return own() if callable(own) else HeightField(design)

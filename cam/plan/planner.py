@@ -104,6 +104,9 @@ def plan(design, cutter, tolerance: float, scallop: float, strategy: str = "zigz
         raise PlanError(f"scallop must be a positive number of mm, got {scallop!r}")
     if strategy not in ("zigzag", "isoparametric"):
         raise PlanError(f"unknown strategy {strategy!r} (zigzag or isoparametric)")
+    if getattr(design, "kind", "") == "mesh":
+        raise PlanError("planning needs Bezier patches (a JSON, STEP or IGES design); a mesh "
+                        "design can be checked, not planned on", file=getattr(design, "source", None))
     shape = as_shape(cutter)
     R, r = shape.radius, shape.corner
     if strategy == "isoparametric" and cutter_kind(shape) == "flat":
@@ -114,9 +117,13 @@ def plan(design, cutter, tolerance: float, scallop: float, strategy: str = "zigz
     if scallop >= R:
         raise PlanError(f"scallop {scallop} mm must be smaller than the tool radius {R} mm")
     from cam.design.differential import analyze_design
-    from cam.design.heightfield import HeightField
+    from cam.design.heightfield import make_height_field
 
     warnings: list[str] = []
+    if getattr(design, "loops", None):
+        warnings.append("the design has trimmed faces (holes, pockets): the drop-cutter seeds "
+                        "only from the faces, but near a trimming edge it may rest on a face's "
+                        "untrimmed extension (material left there, no gouge); check the result")
     ana = analyze_design(design, grid=49)
     rmin = ana.get("min_radius_of_curvature_mm")
     rcon = ana.get("min_concave_radius_mm")
@@ -130,7 +137,7 @@ def plan(design, cutter, tolerance: float, scallop: float, strategy: str = "zigz
         if refuse_gouge:
             raise PlanError(msg, file=getattr(design, "source", None))
         warnings.append(msg)
-    hf = heightfield if heightfield is not None else HeightField(design)
+    hf = heightfield if heightfield is not None else make_height_field(design)
     dc = dropcutter if dropcutter is not None else DropCutter(design, shape)
     b = design.bounds
     floor = float(b[0, 2] - profile_height(R, R, r))
