@@ -38,16 +38,17 @@ G83_RAPID_DELTA_INCH = 0.010
 UNSUPPORTED_G = {
     70: "lathe diameter mode",
     80: "lathe radius mode", 171: "UVW plane", 181: "UVW plane", 191: "UVW plane",
-    330: "spindle-synchronised motion", 331: "rigid tapping",
+    331: "rigid tapping",
     760: "threading cycle",
-    840: "tapping cycle", 860: "boring cycle", 870: "back boring cycle", 880: "boring cycle",
+    740: "left-hand tapping cycle", 840: "tapping cycle", 860: "boring cycle",
+    870: "back boring cycle", 880: "boring cycle",
     950: "feed per revolution",
 }
 CYCLES = {730, 810, 820, 830, 850, 890}
 PROBES = {382, 383, 384, 385}
 AXIS_USERS = {100, 280, 300, 920, 431}       # non-motion codes that take the axis words
 SPLINES = {50, 51, 52}
-MOTION_SIMULATED = {0, 10, 20, 30, 800} | CYCLES | SPLINES
+MOTION_SIMULATED = {0, 10, 20, 30, 330, 800} | CYCLES | SPLINES
 UNSUPPORTED_M = {19: "spindle orientation"}
 
 # plane -> (first axis, second axis, normal axis), offset letters (LinuxCNC's arc order)
@@ -123,6 +124,7 @@ class Interpreter:
         self.feed_unset = True               # no F yet: LinuxCNC then allows feed moves
         self.inverse_time = False
         self.spindle = 0.0
+        self.css = False                     # G96 constant surface speed (G97: rpm)
         self.selected = 0
         self.selected_set = False
         self.tool = -1
@@ -325,7 +327,7 @@ class Interpreter:
             self.warnings.append(f"{self.file}:{self.lineno}:{col}: warning: {word} ({what}) "
                                  "is not simulated; ignored")
             return
-        raise BlockError(f"{word} ({what}) is not supported; --lenient ignores it with a warning",
+        raise BlockError(f"{word} ({what}) is not simulated; --lenient ignores it with a warning",
                          pos)
 
     # ------------------------------------------------------------------ output
@@ -648,6 +650,8 @@ class Interpreter:
             if words["P"][0] < 0:
                 raise BlockError("negative P word used with G4", words["P"][1])
             self.dwell += words["P"][0]
+        if 14 in groups:
+            self.css = groups[14][0] == 960
         # 11. plane
         if 2 in groups:
             code, pos = groups[2]
@@ -862,8 +866,14 @@ class Interpreter:
         arc = mot in (20, 30)
         cyc = mot in CYCLES
         for letter in "IJK":
-            if letter in words and not arc and not (letter != "K" and mot in (50, 51)):
+            if letter in words and not arc and not (letter != "K" and mot in (50, 51)) \
+                    and not (letter == "K" and mot == 330):
                 raise BlockError(f"{letter} word with no G2 or G3 to use it", words[letter][1])
+        if mot == 330:
+            if "K" not in words:
+                raise BlockError("K word missing with g33/g33.1", groups.get(1, (0, None))[1])
+            if "F" in words:
+                raise BlockError("F word used with a g33/g33.1", words["F"][1])
         if "R" in words and not (arc or cyc or g0 == 100):
             raise BlockError("R word with no G code that uses it", words["R"][1])
         if "D" in words and groups.get(7, (400,))[0] == 400 and 14 not in groups:
@@ -975,6 +985,9 @@ class Interpreter:
             if comp.side:
                 raise BlockError("cannot probe with cutter radius comp on", pos)
             self._probe(mot, end, pos)
+        elif comp.active and mot == 330:
+            self._unsupported("G33", "spindle-synchronised motion with cutter radius "
+                              "compensation", pos)
         elif comp.active:
             if g53:
                 raise BlockError("cannot use G53 with cutter radius comp", groups[0][1])
@@ -997,8 +1010,23 @@ class Interpreter:
             comp.arc_not_allowed = False
             length = math.dist(self.cur, end)
             self._emit(LINEAR, end, feed=self._feed_mm(length, words, pos))
+        elif mot == 330:
+            comp.arc_not_allowed = False
+            self._thread(words, end, pos)
         else:
             self._arc(mot, words, end, pos)
+
+    def _thread(self, words, end, pos):
+        """G33 (spindle-synchronised motion, LinuxCNC convert_straight): geometrically a
+        straight feed; the axes advance K (program units) per spindle revolution, so the
+        feed is |K| x S (mm/min). LinuxCNC's preview prints the F rate in force instead."""
+        if self.spindle_dir == 0:
+            raise BlockError("Spindle not turning in G33", pos)
+        if self.css:
+            self._unsupported("G33", "spindle-synchronised motion at constant surface speed "
+                              "(G96)", pos)
+            return
+        self._emit(LINEAR, end, feed=abs(words["K"][0]) * self.spindle * self.scale)
 
     def _probe(self, mot, end, pos):
         """G38.2..G38.5 as LinuxCNC's preview runs them: a feed move to the target (no
