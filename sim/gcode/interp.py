@@ -11,7 +11,6 @@ distance modes, retract mode, G10/G28/G30/G92 (group 0), motion, then M0/M1/M2/M
 """
 from __future__ import annotations
 
-import bisect
 import math
 import os
 import re
@@ -19,8 +18,9 @@ import re
 import numpy as np
 
 from cam.moves import CCW, CW, LINEAR, MOVE_DTYPE, RAPID  # noqa: F401
+from sim.gcode.compiled import FastReader
 from sim.gcode.cutcomp import CutterComp
-from sim.gcode.lexer import G_GROUP, M_GROUP, BlockError, GcodeError, Reader, clean_line, column_of
+from sim.gcode.lexer import G_GROUP, M_GROUP, BlockError, GcodeError, clean_line, column_of
 from sim.gcode.oword import Flow
 from sim.gcode.params import SystemParams
 from sim.gcode.scan import scan
@@ -58,6 +58,7 @@ FAST_MIN_RUN = 12
 CHUNK_LINES = 1 << 15
 MAX_BLOCKS = 10 ** 8
 _N_WORD = re.compile(r"N[0-9.]*")
+_QUICK = frozenset("XYZF")                   # the words of a block _quick() can run
 
 
 class Source:
@@ -79,7 +80,11 @@ class Source:
         if k != self._scan_k:
             part = self.lines[k * CHUNK_LINES:(k + 1) * CHUNK_LINES]
             self._scan = scan("\n".join(part) + "\n", len(part))
-            self._complex = self._scan["complex"]
+            # run[j]: how many plain lines start at line j of the chunk (0: j is complex)
+            cx = np.asarray(self._scan["complex"], dtype=np.int64)
+            at = np.arange(len(part))
+            ends = np.append(cx, len(part))[np.searchsorted(cx, at)]
+            self._complex = (ends - at).tolist()
             self._scan_k = k
         return self._scan, self._complex
 
@@ -139,9 +144,10 @@ class Interpreter:
         self.params = {}
         self.named = {}
         self.sys = SystemParams(self)
-        self.reader = Reader(self.params, self.named, self.sys.lookup, self.sys.numbered)
+        self.reader = FastReader(self.params, self.named, self.sys.lookup, self.sys.numbered)
         self.rows = []
         self.chunks = []
+        self._skip_cache = {}                # raw line -> (text, O index) or False
         self.warnings = []
         self.errors = []
         self.ended = False
@@ -219,13 +225,11 @@ class Interpreter:
                     and not self.comp.side and not self.comp.arc_not_allowed):
                 k = i // CHUNK_LINES
                 base = k * CHUNK_LINES
-                fast, cx = src.scan(k)
+                fast, run = src.scan(k)
                 local = i - base
-                ci = bisect.bisect_left(cx, local)
-                nxt = cx[ci] if ci < len(cx) else min(len(lines) - base, CHUNK_LINES)
-                if nxt - local >= FAST_MIN_RUN:
+                if run[local] >= FAST_MIN_RUN:
                     self.line_base = base
-                    done = self._fast_run(fast, local, nxt)
+                    done = self._fast_run(fast, local, local + run[local])
                     if done:
                         self.pc = i + done
                         self.blocks += done
@@ -269,19 +273,32 @@ class Interpreter:
 
     def _skipped_line(self, raw: str):
         """While LinuxCNC skips to a label it reads only O-word lines."""
+        o = self._skip_cache.get(raw)
+        if o is None:
+            o = self._o_word(raw)
+            if len(self._skip_cache) >= 1 << 16:
+                self._skip_cache.clear()
+            self._skip_cache[raw] = o
+        if o:
+            text, i = o
+            ol = self.flow.read(self.reader, text, i)
+            self.flow.control(self, ol, self.src, self.pc - 1, self.lineno)
+
+    def _o_word(self, raw: str):
+        """(cleaned text, index of its O) of an O-word line, else False."""
         text, _, _ = clean_line(raw)
         if not text:
-            return
+            return False
         i = 0
         if text[0] == "/":
             if self.block_delete:
-                return
+                return False
             i = 1
         if i < len(text) and text[i] == "N":
             i = _N_WORD.match(text, i).end()
         if i < len(text) and text[i] == "O":
-            ol = self.flow.read(self.reader, text, i)
-            self.flow.control(self, ol, self.src, self.pc - 1, self.lineno)
+            return text, i
+        return False
 
     def _line(self, raw: str, lineno: int):
         self.lineno = lineno
@@ -499,6 +516,17 @@ class Interpreter:
         if b.oword is not None:
             ol = self.flow.read(self.reader, b.text, b.opos)
             self.flow.control(self, ol, self.src, self.pc - 1, self.lineno)
+            return
+        if not b.g and not b.m and not b.words:         # assignments only (and N)
+            for key, value in b.assigns:
+                if isinstance(key, str):
+                    self.sys.assign(key, value)
+                else:
+                    self.params[key] = value
+            return
+        if (not b.g and not b.m and not b.assigns and self.motion in (0, 10)
+                and _QUICK.issuperset(b.words) and not self.comp.side
+                and not self.inverse_time and self._quick(b.words)):
             return
         for key, value in b.assigns:
             if isinstance(key, str):
@@ -787,6 +815,34 @@ class Interpreter:
                 self.comp.dequeue()
         if ms and ms[0] in (2, 30, 99):
             self.ended = True
+
+    def _quick(self, words) -> bool:
+        """A block of only X/Y/Z/F words (and N) in G0/G1 without compensation or G93: what
+        the general path below does with it, without its checks (none can fail here). False,
+        with nothing changed, where one might (a negative or zero feed, no axis word)."""
+        f = words.get("F")
+        if f is not None and f[0] < 0.0:
+            return False
+        if not ("X" in words or "Y" in words or "Z" in words):
+            return False
+        if self.motion == 10 and (self.feed if f is None else f[0]) == 0.0 \
+                and (f is not None or not self.feed_unset):
+            return False
+        if f is not None:
+            self.feed = f[0]
+            self.feed_unset = False
+        t = list(self.cur)
+        for a, letter in enumerate(AXES):
+            w = words.get(letter)
+            if w is not None:
+                t[a] = w[0] if self.absolute else t[a] + w[0]
+        self.cycle_il = None
+        self.comp.arc_not_allowed = False
+        if self.motion == 0:
+            self._emit(RAPID, t)
+        else:
+            self._emit(LINEAR, t, feed=self.feed * self.scale)
+        return True
 
     # ---- M98 / M99 (Fanuc-style subprograms, sim.gcode.oword)
     def _fanuc(self, b, code, pos):

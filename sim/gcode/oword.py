@@ -21,6 +21,8 @@ the caller's #1..#30, repeating k times.
 """
 from __future__ import annotations
 
+import math
+import re
 from dataclasses import dataclass, field
 
 from sim.gcode.lexer import BlockError
@@ -32,6 +34,8 @@ GLOBAL = {"SUB", "", "ENDSUB", "CALL", "RETURN"}
 TESTED = {"WHILE", "REPEAT", "IF", "ELSEIF"}
 SUB_PARAMS = 30            # #1..#30
 SUB_LEVELS = 10            # LinuxCNC INTERP_SUB_ROUTINE_LEVELS: call_level must stay below
+HEAD_CACHE = 1 << 16       # O-line heads remembered (emptied when full)
+_UNSIGNED = re.compile(r"(?:\d+\.?\d*|\.\d+)")
 
 
 @dataclass
@@ -89,6 +93,7 @@ class Flow:
         self.return_value = 0.0
         self.value_returned = 0
         self.frames = [Frame()]
+        self._heads = {}       # (text, index) -> static (label, keyword, index after) or False
 
     @property
     def level(self) -> int:
@@ -98,6 +103,21 @@ class Flow:
     def read(self, reader, text: str, i: int) -> OLine:
         """Parse the O-line ``text`` (cleaned, upper case) whose ``O`` is at ``i``, evaluating
         its expressions only where LinuxCNC does (not while skipping to another label)."""
+        key = (text, i)
+        head = self._heads.get(key)
+        if head is None:
+            head = _static_head(text, i)
+            if len(self._heads) >= HEAD_CACHE:
+                self._heads.clear()
+            self._heads[key] = head
+        if head is False:
+            label, kind, i = self._head(reader, text, i)
+        else:
+            label, kind, i = head
+        return self._rest(reader, text, label, kind, i)
+
+    def _head(self, reader, text: str, i: int):
+        """(label, keyword, index after it) of the O-line, the label's value evaluated."""
         i += 1
         if i < len(text) and text[i] == "<":
             j = text.find(">", i)
@@ -122,6 +142,9 @@ class Flow:
         else:
             if i >= len(text):
                 kind = ""
+        return label, kind, i
+
+    def _rest(self, reader, text: str, label: str, kind, i: int) -> OLine:
         if kind in GLOBAL:
             name = label
         else:
@@ -421,7 +444,34 @@ class Flow:
             self.sub_name = None
 
 
+def _static_head(text: str, i: int):
+    """(label, keyword, index after it) of the O-line at ``i`` when its label is a name or a
+    plain number (what Flow._head reads there without evaluating anything), else False."""
+    i += 1
+    if i < len(text) and text[i] == "<":
+        j = text.find(">", i)
+        if j < 0:
+            return False
+        label = text[i + 1:j].lower()
+        i = j + 1
+    else:
+        m = _UNSIGNED.match(text, i)
+        if not m:
+            return False
+        v = float(m.group())
+        if not math.isfinite(v):
+            return False
+        n = round(v)
+        if abs(v - n) > 0.0001:
+            return False
+        label = str(int(n))
+        i = m.end()
+    for kw in KEYWORDS:
+        if text.startswith(kw, i):
+            return label, kw, i + len(kw)
+    return label, ("" if i >= len(text) else None), i
+
+
 def _round_int(v: float) -> int:
     """LinuxCNC's round_to_int: (int) floor(v + 0.5)."""
-    import math
     return int(math.floor(v + 0.5))
