@@ -1,20 +1,24 @@
-"""G-code interpreter speed: sim.gcode lines/s on the large corpus files against LinuxCNC's
-``rs274`` on the same files.
+"""G-code interpreter speed: sim.gcode blocks/s on the large corpus files, LinuxCNC's own
+3D_Chips.ngc and a generated loop program, against LinuxCNC's ``rs274`` on the same files.
 
     python benchmarks/bench_gcode.py [--repeat N] [--strict] [FILES...]
 
-Times are the best of N runs (wall clock). ``ours`` = ``sim.gcode.parse_file`` (reading,
-interpreting, building the move array). ``rs274`` = the official standalone interpreter
-(``../shared/tools/lcnc/rs274.sh -t tools_generic.tbl -g FILE``, output to /dev/null), whole
-process; ``rs274 net`` subtracts its start-up time measured on a two-line program. The issue's
-goal is >= 200,000 lines/s on tiger.nc and cameo.nc and at least 2x rs274's whole-process
-time there; ``--strict`` exits 1 if either is missed. LinuxCNC's own 3D_Chips.ngc (from the
-unpacked reference's ncfiles/) is timed too, lines/s against rs274.
+Times are the best of N runs, wall clock and CPU seconds. ``ours`` = ``sim.gcode.parse_file``
+(reading, interpreting, building the move array; CPU = process time). ``rs274`` = the official
+standalone interpreter (``../shared/tools/lcnc/rs274.sh -t tools_generic.tbl -g FILE``, output
+to /dev/null), whole process (CPU = the child's user + system time); its start-up, measured
+on a two-line program, is printed below the table. ``blocks`` = blocks executed (a loop's
+body counts each time). The issue's goal is >= 200,000 lines/s on tiger.nc and cameo.nc and at
+least 2x rs274's whole-process time there; ``--strict`` exits 1 if either is missed. The
+1-minute load average is printed before and after (the machine may be shared): compare the
+CPU columns when it is high. ``loops.ngc`` (written by this script) runs 20,000 calls of a
+subroutine with an if/else and trigonometric expressions from a while loop.
 """
 from __future__ import annotations
 
 import argparse
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -34,13 +38,38 @@ NCFILES = (Path(os.environ.get("LCNC_REF", Path.home() / ".cache/lcnc-ref")) / "
            / "share" / "linuxcnc" / "ncfiles")
 
 
-def best(fn, repeat):
-    times = []
+LOOPS = """G21 G90 G17 F500
+o<step> sub
+  o1 if [[#1 MOD 2] EQ 0]
+    G1 X[#2*COS[#1*0.36]] Y[#2*SIN[#1*0.36]] Z[-#1/20000]
+  o1 else
+    G1 X[#2*COS[#1*0.36]] Y[#2*SIN[#1*0.36]]
+  o1 endif
+o<step> endsub
+#<i> = 0
+o100 while [#<i> LT 20000]
+  o<step> call [#<i>] [10 + #<i>/1000]
+  #<i> = [#<i> + 1]
+o100 endwhile
+G0 Z5
+M2
+"""
+
+
+def best(fn, repeat, cpu=time.process_time):
+    """(best wall s, best CPU s) of ``repeat`` runs; ``cpu()`` reads the CPU clock."""
+    walls, cpus = [], []
     for _ in range(repeat):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), cpu()
         fn()
-        times.append(time.perf_counter() - t)
-    return min(times)
+        walls.append(time.perf_counter() - t)
+        cpus.append(cpu() - c)
+    return min(walls), min(cpus)
+
+
+def child_cpu():
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
 
 
 def rs274_time(path, repeat, home):
@@ -55,7 +84,14 @@ def rs274_time(path, repeat, home):
         subprocess.run(["sh", str(RS274), "-t", str(TOOLS), "-g", str(path)], env=env,
                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                        stdin=subprocess.DEVNULL, check=False)
-    return best(go, repeat)
+    return best(go, repeat, child_cpu)
+
+
+def blocks_executed(path):
+    from sim.gcode.interp import Interpreter
+    it = Interpreter(str(path), lenient=True)
+    it.run(Path(path).read_bytes().decode("utf-8", errors="replace"))
+    return it.blocks
 
 
 def main(argv=None) -> int:
@@ -69,7 +105,12 @@ def main(argv=None) -> int:
     files = [Path(f) for f in args.files] or [CORPUS / f for f in DEFAULT]
     if not args.files and (NCFILES / "3D_Chips.ngc").exists():
         files.append(NCFILES / "3D_Chips.ngc")
+    print(f"load average before: {os.getloadavg()[0]:.2f}")
     with tempfile.TemporaryDirectory() as tmp:
+        if not args.files:
+            loops = Path(tmp) / "loops.ngc"
+            loops.write_text(LOOPS)
+            files.append(loops)
         # private $HOME for rs274 (it writes .tool.mmap there), linking the installation
         home = None
         ref = Path(os.environ.get("LCNC_REF", Path.home() / ".cache/lcnc-ref")) / "extract"
@@ -80,30 +121,31 @@ def main(argv=None) -> int:
         tiny = Path(tmp) / "tiny.ngc"
         tiny.write_text("G0 X1\nM2\n")
         startup = rs274_time(tiny, args.repeat, home)
-        print(f"{'file':<22}{'lines':>8}{'moves':>8}{'ours s':>9}{'lines/s':>11}"
-              f"{'rs274 s':>9}{'rs274 net':>10}{'x total':>9}{'x net':>8}")
+        print(f"{'file':<20}{'blocks':>8}{'moves':>8}{'ours s':>8}{'blocks/s':>10}"
+              f"{'rs274 s':>9}{'x wall':>8}{'ours cpu':>10}{'rs274 cpu':>10}{'x cpu':>7}")
         ok = True
         for path in files:
-            lines = path.read_bytes().count(b"\n")
+            nblocks = blocks_executed(path)
             prog = parse_file(path, lenient=True)
-            t = best(lambda: parse_file(path, lenient=True), args.repeat)
-            rate = lines / t
+            t, tc = best(lambda: parse_file(path, lenient=True), args.repeat)
             r = rs274_time(path, args.repeat, home)
-            rs = f"{r:9.3f}" if r is not None else f"{'n/a':>9}"
-            net = r - startup if r is not None and startup is not None else None
-            ns = f"{net:10.3f}" if net is not None else f"{'n/a':>10}"
-            sp = f"{r / t:8.1f}x" if r is not None else f"{'n/a':>9}"
-            sn = f"{net / t:7.1f}x" if net is not None else f"{'n/a':>8}"
-            print(f"{path.name:<22}{lines:>8}{len(prog.moves):>8}{t:9.3f}{rate:11,.0f}{rs}{ns}"
-                  f"{sp}{sn}")
+            rate = nblocks / t
+            if r is None:
+                ref_cols = f"{'n/a':>9}{'n/a':>8}{tc:10.3f}{'n/a':>10}{'n/a':>7}"
+            else:
+                ref_cols = (f"{r[0]:9.3f}{r[0] / t:7.1f}x{tc:10.3f}{r[1]:10.3f}"
+                            f"{r[1] / tc:6.1f}x")
+            print(f"{path.name:<20}{nblocks:>8}{len(prog.moves):>8}{t:8.3f}{rate:10,.0f}"
+                  f"{ref_cols}")
             if path.name in ("tiger.nc", "cameo.nc") and (
-                    rate < GOAL or (r is not None and r / t < 2.0)):
+                    rate < GOAL or (r is not None and r[0] / t < 2.0)):
                 ok = False
         if startup is not None:
-            print(f"(rs274 start-up on a 2-line program: {startup:.3f} s; x total = rs274 s / "
-                  "ours s, x net = rs274 net / ours s; net is noisy for small files)")
+            print(f"(rs274 start-up on a 2-line program: {startup[0]:.3f} s wall, "
+                  f"{startup[1]:.3f} s CPU; x = rs274 / ours)")
         else:
             print("(LinuxCNC reference not installed: sh ../shared/tools/lcnc/setup.sh)")
+        print(f"load average after: {os.getloadavg()[0]:.2f}")
         print(f"goal >= {GOAL:,} lines/s and >= 2x rs274 on tiger.nc and cameo.nc: "
               f"{'met' if ok else 'MISSED'}")
     return 1 if (args.strict and not ok) else 0

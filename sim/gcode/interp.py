@@ -524,9 +524,9 @@ class Interpreter:
                 else:
                     self.params[key] = value
             return
-        if (not b.g and not b.m and not b.assigns and self.motion in (0, 10)
+        if (not b.m and not b.assigns and len(b.g) <= 1 and self.motion in (None, 0, 10)
                 and _QUICK.issuperset(b.words) and not self.comp.side
-                and not self.inverse_time and self._quick(b.words)):
+                and not self.inverse_time and self._quick(b)):
             return
         for key, value in b.assigns:
             if isinstance(key, str):
@@ -816,16 +816,23 @@ class Interpreter:
         if ms and ms[0] in (2, 30, 99):
             self.ended = True
 
-    def _quick(self, words) -> bool:
-        """A block of only X/Y/Z/F words (and N) in G0/G1 without compensation or G93: what
-        the general path below does with it, without its checks (none can fail here). False,
-        with nothing changed, where one might (a negative or zero feed, no axis word)."""
+    def _quick(self, b) -> bool:
+        """A block of only X/Y/Z/F words (and N), with G0 or G1 or in G0/G1 mode, without
+        compensation or G93: what the general path below does with it, without its checks
+        (none can fail here). False, with nothing changed, where one might (a negative or
+        zero feed) or where it is something else (another G code, no axis word and no G)."""
+        words = b.words
+        mot = self.motion
+        if b.g:
+            mot = b.g[0][0]
+            if mot != 0 and mot != 10:
+                return False
+        elif mot is None or not ("X" in words or "Y" in words or "Z" in words):
+            return False
         f = words.get("F")
         if f is not None and f[0] < 0.0:
             return False
-        if not ("X" in words or "Y" in words or "Z" in words):
-            return False
-        if self.motion == 10 and (self.feed if f is None else f[0]) == 0.0 \
+        if mot == 10 and (self.feed if f is None else f[0]) == 0.0 \
                 and (f is not None or not self.feed_unset):
             return False
         if f is not None:
@@ -838,10 +845,11 @@ class Interpreter:
                 t[a] = w[0] if self.absolute else t[a] + w[0]
         self.cycle_il = None
         self.comp.arc_not_allowed = False
-        if self.motion == 0:
+        if mot == 0:
             self._emit(RAPID, t)
         else:
             self._emit(LINEAR, t, feed=self.feed * self.scale)
+        self.motion = mot
         return True
 
     # ---- M98 / M99 (Fanuc-style subprograms, sim.gcode.oword)
