@@ -1,4 +1,4 @@
-"""Blocks and expressions compiled once into Python closures, for lines that are read again
+"""Blocks and expressions compiled once into generated Python, for lines that are read again
 and again (loop bodies, subroutines) or that share one shape (generated programs whose lines
 differ only in their numbers, such as ``Y[#<yscale>*-56.12]Z[#<zscale>*-27.725]``).
 
@@ -12,6 +12,8 @@ compiled line is evaluated (values are only read), so falling back is always saf
 A line is compiled on its *shape*: the cleaned text with every unsigned number replaced by
 :data:`HOLE` (``<names>`` kept as written). The compiled block takes the line's numbers as a
 list of floats. O-word expressions are compiled on their own text (numbers as constants).
+Compiling costs more than reading a line once, so a shape or an O-word expression is
+compiled only when it has been met COMPILE_AFTER times.
 """
 from __future__ import annotations
 
@@ -33,10 +35,6 @@ _NAME_DIGIT = re.compile(r"<[^>\d]*\d")
 
 class CompileError(Exception):
     """The line cannot be compiled (the Reader reports why)."""
-
-
-def _fail(*_):
-    raise CompileError
 
 
 def split_shape(text: str):
@@ -304,9 +302,10 @@ _PENDING = "pending"
 
 class FastReader(Reader):
     """A :class:`Reader` that evaluates lines compiled by :class:`Compiler` where it can: a
-    line's shape is compiled once it has been met COMPILE_AFTER times, a raw line's cleaning and numbers
-    are remembered, and O-word expressions are compiled on their text. Anything the compiled
-    form cannot do (an error, a NUL in the text, ``/`` or ``%`` lines) goes to the Reader."""
+    line's shape is compiled once it has been met COMPILE_AFTER times, a raw line's cleaning
+    and numbers are remembered, and O-word expressions are compiled on their text. Anything
+    the compiled form cannot do (an error, a NUL in the text, ``/`` or ``%`` lines) goes to
+    the Reader."""
 
     def __init__(self, params: dict, named: dict, lookup=None, numbered=None):
         super().__init__(params, named, lookup, numbered)
