@@ -213,19 +213,19 @@ class Interpreter:
         return None
 
     def _loop(self):
-        flow = self.flow
+        flow, comp, sources = self.flow, self.comp, self.sources
         while not self.ended:
-            src = self.sources[self.src]
+            src = sources[self.src]
             i = self.pc
             lines = src.lines
             if i >= len(lines):
                 self._eof(src)
                 return
             if (flow.skipping_o is None and i > 0 and not self.inverse_time
-                    and not self.comp.side and not self.comp.arc_not_allowed):
+                    and not comp.side and not comp.arc_not_allowed):
                 k = i // CHUNK_LINES
                 base = k * CHUNK_LINES
-                fast, run = src.scan(k)
+                fast, run = (src._scan, src._complex) if k == src._scan_k else src.scan(k)
                 local = i - base
                 if run[local] >= FAST_MIN_RUN:
                     self.line_base = base
