@@ -11,7 +11,6 @@ distance modes, retract mode, G10/G28/G30/G92 (group 0), motion, then M0/M1/M2/M
 """
 from __future__ import annotations
 
-import bisect
 import math
 import os
 import re
@@ -19,8 +18,9 @@ import re
 import numpy as np
 
 from cam.moves import CCW, CW, LINEAR, MOVE_DTYPE, RAPID  # noqa: F401
+from sim.gcode.compiled import FastReader
 from sim.gcode.cutcomp import CutterComp
-from sim.gcode.lexer import G_GROUP, M_GROUP, BlockError, GcodeError, Reader, clean_line, column_of
+from sim.gcode.lexer import G_GROUP, M_GROUP, BlockError, GcodeError, clean_line, column_of
 from sim.gcode.oword import Flow
 from sim.gcode.params import SystemParams
 from sim.gcode.scan import scan
@@ -38,16 +38,17 @@ G83_RAPID_DELTA_INCH = 0.010
 UNSUPPORTED_G = {
     70: "lathe diameter mode",
     80: "lathe radius mode", 171: "UVW plane", 181: "UVW plane", 191: "UVW plane",
-    330: "spindle-synchronised motion", 331: "rigid tapping",
+    331: "rigid tapping",
     760: "threading cycle",
-    840: "tapping cycle", 860: "boring cycle", 870: "back boring cycle", 880: "boring cycle",
+    740: "left-hand tapping cycle", 840: "tapping cycle", 860: "boring cycle",
+    870: "back boring cycle", 880: "boring cycle",
     950: "feed per revolution",
 }
 CYCLES = {730, 810, 820, 830, 850, 890}
 PROBES = {382, 383, 384, 385}
 AXIS_USERS = {100, 280, 300, 920, 431}       # non-motion codes that take the axis words
 SPLINES = {50, 51, 52}
-MOTION_SIMULATED = {0, 10, 20, 30, 800} | CYCLES | SPLINES
+MOTION_SIMULATED = {0, 10, 20, 30, 330, 800} | CYCLES | SPLINES
 UNSUPPORTED_M = {19: "spindle orientation"}
 
 # plane -> (first axis, second axis, normal axis), offset letters (LinuxCNC's arc order)
@@ -57,6 +58,7 @@ FAST_MIN_RUN = 12
 CHUNK_LINES = 1 << 15
 MAX_BLOCKS = 10 ** 8
 _N_WORD = re.compile(r"N[0-9.]*")
+_QUICK = frozenset("XYZF")                   # the words of a block _quick() can run
 
 
 class Source:
@@ -78,7 +80,11 @@ class Source:
         if k != self._scan_k:
             part = self.lines[k * CHUNK_LINES:(k + 1) * CHUNK_LINES]
             self._scan = scan("\n".join(part) + "\n", len(part))
-            self._complex = self._scan["complex"]
+            # run[j]: how many plain lines start at line j of the chunk (0: j is complex)
+            cx = np.asarray(self._scan["complex"], dtype=np.int64)
+            at = np.arange(len(part))
+            ends = np.append(cx, len(part))[np.searchsorted(cx, at)]
+            self._complex = (ends - at).tolist()
             self._scan_k = k
         return self._scan, self._complex
 
@@ -123,6 +129,7 @@ class Interpreter:
         self.feed_unset = True               # no F yet: LinuxCNC then allows feed moves
         self.inverse_time = False
         self.spindle = 0.0
+        self.css = False                     # G96 constant surface speed (G97: rpm)
         self.selected = 0
         self.selected_set = False
         self.tool = -1
@@ -137,9 +144,10 @@ class Interpreter:
         self.params = {}
         self.named = {}
         self.sys = SystemParams(self)
-        self.reader = Reader(self.params, self.named, self.sys.lookup, self.sys.numbered)
+        self.reader = FastReader(self.params, self.named, self.sys.lookup, self.sys.numbered)
         self.rows = []
         self.chunks = []
+        self._skip_cache = {}                # raw line -> (text, O index) or False
         self.warnings = []
         self.errors = []
         self.ended = False
@@ -205,25 +213,23 @@ class Interpreter:
         return None
 
     def _loop(self):
-        flow = self.flow
+        flow, comp, sources = self.flow, self.comp, self.sources
         while not self.ended:
-            src = self.sources[self.src]
+            src = sources[self.src]
             i = self.pc
             lines = src.lines
             if i >= len(lines):
                 self._eof(src)
                 return
             if (flow.skipping_o is None and i > 0 and not self.inverse_time
-                    and not self.comp.side and not self.comp.arc_not_allowed):
+                    and not comp.side and not comp.arc_not_allowed):
                 k = i // CHUNK_LINES
                 base = k * CHUNK_LINES
-                fast, cx = src.scan(k)
+                fast, run = (src._scan, src._complex) if k == src._scan_k else src.scan(k)
                 local = i - base
-                ci = bisect.bisect_left(cx, local)
-                nxt = cx[ci] if ci < len(cx) else min(len(lines) - base, CHUNK_LINES)
-                if nxt - local >= FAST_MIN_RUN:
+                if run[local] >= FAST_MIN_RUN:
                     self.line_base = base
-                    done = self._fast_run(fast, local, nxt)
+                    done = self._fast_run(fast, local, local + run[local])
                     if done:
                         self.pc = i + done
                         self.blocks += done
@@ -267,19 +273,32 @@ class Interpreter:
 
     def _skipped_line(self, raw: str):
         """While LinuxCNC skips to a label it reads only O-word lines."""
+        o = self._skip_cache.get(raw)
+        if o is None:
+            o = self._o_word(raw)
+            if len(self._skip_cache) >= 1 << 16:
+                self._skip_cache.clear()
+            self._skip_cache[raw] = o
+        if o:
+            text, i = o
+            ol = self.flow.read(self.reader, text, i)
+            self.flow.control(self, ol, self.src, self.pc - 1, self.lineno)
+
+    def _o_word(self, raw: str):
+        """(cleaned text, index of its O) of an O-word line, else False."""
         text, _, _ = clean_line(raw)
         if not text:
-            return
+            return False
         i = 0
         if text[0] == "/":
             if self.block_delete:
-                return
+                return False
             i = 1
         if i < len(text) and text[i] == "N":
             i = _N_WORD.match(text, i).end()
         if i < len(text) and text[i] == "O":
-            ol = self.flow.read(self.reader, text, i)
-            self.flow.control(self, ol, self.src, self.pc - 1, self.lineno)
+            return text, i
+        return False
 
     def _line(self, raw: str, lineno: int):
         self.lineno = lineno
@@ -325,7 +344,7 @@ class Interpreter:
             self.warnings.append(f"{self.file}:{self.lineno}:{col}: warning: {word} ({what}) "
                                  "is not simulated; ignored")
             return
-        raise BlockError(f"{word} ({what}) is not supported; --lenient ignores it with a warning",
+        raise BlockError(f"{word} ({what}) is not simulated; --lenient ignores it with a warning",
                          pos)
 
     # ------------------------------------------------------------------ output
@@ -498,6 +517,17 @@ class Interpreter:
             ol = self.flow.read(self.reader, b.text, b.opos)
             self.flow.control(self, ol, self.src, self.pc - 1, self.lineno)
             return
+        if not b.g and not b.m and not b.words:         # assignments only (and N)
+            for key, value in b.assigns:
+                if isinstance(key, str):
+                    self.sys.assign(key, value)
+                else:
+                    self.params[key] = value
+            return
+        if (not b.m and not b.assigns and len(b.g) <= 1 and self.motion in (None, 0, 10)
+                and _QUICK.issuperset(b.words) and not self.comp.side
+                and not self.inverse_time and self._quick(b)):
+            return
         for key, value in b.assigns:
             if isinstance(key, str):
                 self.sys.assign(key, value)
@@ -648,6 +678,8 @@ class Interpreter:
             if words["P"][0] < 0:
                 raise BlockError("negative P word used with G4", words["P"][1])
             self.dwell += words["P"][0]
+        if 14 in groups:
+            self.css = groups[14][0] == 960
         # 11. plane
         if 2 in groups:
             code, pos = groups[2]
@@ -784,6 +816,42 @@ class Interpreter:
         if ms and ms[0] in (2, 30, 99):
             self.ended = True
 
+    def _quick(self, b) -> bool:
+        """A block of only X/Y/Z/F words (and N), with G0 or G1 or in G0/G1 mode, without
+        compensation or G93: what the general path below does with it, without its checks
+        (none can fail here). False, with nothing changed, where one might (a negative or
+        zero feed) or where it is something else (another G code, no axis word and no G)."""
+        words = b.words
+        mot = self.motion
+        if b.g:
+            mot = b.g[0][0]
+            if mot != 0 and mot != 10:
+                return False
+        elif mot is None or not ("X" in words or "Y" in words or "Z" in words):
+            return False
+        f = words.get("F")
+        if f is not None and f[0] < 0.0:
+            return False
+        if mot == 10 and (self.feed if f is None else f[0]) == 0.0 \
+                and (f is not None or not self.feed_unset):
+            return False
+        if f is not None:
+            self.feed = f[0]
+            self.feed_unset = False
+        t = list(self.cur)
+        for a, letter in enumerate(AXES):
+            w = words.get(letter)
+            if w is not None:
+                t[a] = w[0] if self.absolute else t[a] + w[0]
+        self.cycle_il = None
+        self.comp.arc_not_allowed = False
+        if mot == 0:
+            self._emit(RAPID, t)
+        else:
+            self._emit(LINEAR, t, feed=self.feed * self.scale)
+        self.motion = mot
+        return True
+
     # ---- M98 / M99 (Fanuc-style subprograms, sim.gcode.oword)
     def _fanuc(self, b, code, pos):
         """M98/M99 as LinuxCNC 2.9 reads them: an O-word-like line only when the M word
@@ -862,8 +930,14 @@ class Interpreter:
         arc = mot in (20, 30)
         cyc = mot in CYCLES
         for letter in "IJK":
-            if letter in words and not arc and not (letter != "K" and mot in (50, 51)):
+            if letter in words and not arc and not (letter != "K" and mot in (50, 51)) \
+                    and not (letter == "K" and mot == 330):
                 raise BlockError(f"{letter} word with no G2 or G3 to use it", words[letter][1])
+        if mot == 330:
+            if "K" not in words:
+                raise BlockError("K word missing with g33/g33.1", groups.get(1, (0, None))[1])
+            if "F" in words:
+                raise BlockError("F word used with a g33/g33.1", words["F"][1])
         if "R" in words and not (arc or cyc or g0 == 100):
             raise BlockError("R word with no G code that uses it", words["R"][1])
         if "D" in words and groups.get(7, (400,))[0] == 400 and 14 not in groups:
@@ -975,6 +1049,9 @@ class Interpreter:
             if comp.side:
                 raise BlockError("cannot probe with cutter radius comp on", pos)
             self._probe(mot, end, pos)
+        elif comp.active and mot == 330:
+            self._unsupported("G33", "spindle-synchronised motion with cutter radius "
+                              "compensation", pos)
         elif comp.active:
             if g53:
                 raise BlockError("cannot use G53 with cutter radius comp", groups[0][1])
@@ -997,8 +1074,23 @@ class Interpreter:
             comp.arc_not_allowed = False
             length = math.dist(self.cur, end)
             self._emit(LINEAR, end, feed=self._feed_mm(length, words, pos))
+        elif mot == 330:
+            comp.arc_not_allowed = False
+            self._thread(words, end, pos)
         else:
             self._arc(mot, words, end, pos)
+
+    def _thread(self, words, end, pos):
+        """G33 (spindle-synchronised motion, LinuxCNC convert_straight): geometrically a
+        straight feed; the axes advance K (program units) per spindle revolution, so the
+        feed is |K| x S (mm/min). LinuxCNC's preview prints the F rate in force instead."""
+        if self.spindle_dir == 0:
+            raise BlockError("Spindle not turning in G33", pos)
+        if self.css:
+            self._unsupported("G33", "spindle-synchronised motion at constant surface speed "
+                              "(G96)", pos)
+            return
+        self._emit(LINEAR, end, feed=abs(words["K"][0]) * self.spindle * self.scale)
 
     def _probe(self, mot, end, pos):
         """G38.2..G38.5 as LinuxCNC's preview runs them: a feed move to the target (no
