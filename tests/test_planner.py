@@ -185,20 +185,13 @@ def test_closed_loop_case_study(cutter, delta, h):
     assert tp.forward_deviation <= delta * (1 + 1e-9)
     assert r["gouge_edge"] <= delta
     assert r["scallop"] <= SCALLOP_BOUND * h
-    # and exactly on the footprint's edges (ball d=5 at 0.02 / 0.06: 0.0610 mm at the corner
-    # (3.75, 0) when the pass that does not reach the design hid the edge from the side-step
-    # search; 0.0554 mm with the pass fix, 0.0477 mm with the wall cap)
+    # and exactly on the footprint's edges (a pass that does not reach the design once hid the
+    # edge from the side-step search: 0.0610 mm for the ball d=5 at 0.02 / 0.06 at the corner
+    # (3.75, 0)); the cusps that consecutive passes leave ON the steep end walls, facing along
+    # the pass, are held by the planner's exact measure there (cam.plan.walls.hold_walls)
     se = edge_scallop(r["d"], r["prog"].moves, cutter, HeightField(r["d"]))
     print(f"  scallop on the edges {se:.4f}")
-    if (cutter.shape, delta) in EDGE_SCALLOP_OPEN:
-        return
     assert se <= SCALLOP_BOUND * h
-
-
-# none open: the cusps that consecutive passes (and the first pass and the footprint's edge)
-# leave ON a steep wall facing along the pass are held to h by the planner's wall cap (before:
-# ball 0.05 / 0.15 0.1608 mm at the corner (3.78, 0), flat 0.02 / 0.1 0.1079 mm on the end walls)
-EDGE_SCALLOP_OPEN = set()
 
 
 # isoparametric strategy, ball and bull-nose: curves of constant u (straight, along the
