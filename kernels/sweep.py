@@ -850,8 +850,11 @@ def _warm(real_name: str, kind: int, shape):
     _state["compile_s"] += time.perf_counter() - t0
 
 
-def _prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np):
-    """Segment parameters (float64 maths, stored in the kernel's precision) and row bands."""
+def _prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np, origin=(0, 0)):
+    """Segment parameters (float64 maths, stored in the kernel's precision) and row bands.
+    ``origin`` (j0, i0): global node index of the window's first node; (x0, y0) is the global
+    grid's origin, so a window computes exactly what the whole grid computes there."""
+    oj, oi = int(origin[0]), int(origin[1])
     seg = np.asarray(segments, dtype=np.float64).reshape(-1, 2, 3)
     mov = np.asarray(seg_move, dtype=np.int64).reshape(-1)
     p0 = seg[:, 0].copy()
@@ -876,9 +879,11 @@ def _prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np):
     yhi = np.maximum(p0[:, 1], p1[:, 1]) + R
     xlo = np.minimum(p0[:, 0], p1[:, 0]) - R
     xhi = np.maximum(p0[:, 0], p1[:, 0]) + R
-    jlo = np.maximum(np.ceil((ylo - y0) / dx - 1e-3), 0)
-    jhi = np.minimum(np.floor((yhi - y0) / dx + 1e-3), ny - 1)
-    inside = (jlo <= jhi) & (xhi >= x0 - dx) & (xlo <= x0 + dx * nx)
+    ic -= oi
+    jc -= oj
+    jlo = np.maximum(np.ceil((ylo - y0) / dx - 1e-3) - oj, 0)
+    jhi = np.minimum(np.floor((yhi - y0) / dx + 1e-3) - oj, ny - 1)
+    inside = (jlo <= jhi) & (xhi >= x0 + dx * (oi - 1)) & (xlo <= x0 + dx * (oi + nx))
     inside &= np.isfinite(seg).all(axis=(1, 2))
     inside &= (np.abs(ic) < 2 ** 30) & (np.abs(jc) < 2 ** 30)
     k = np.sqrt(1.0 + m * m)
@@ -921,13 +926,13 @@ def _prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np):
             bptr, bseg, int(inside.sum()))
 
 
-def _launch(zt, mt, shape, dtype, x0, y0, dx, segments, seg_move, R, r, kind):
+def _launch(zt, mt, shape, dtype, x0, y0, dx, segments, seg_move, R, r, kind, origin=(0, 0)):
     """One kernel launch; ``zt``, ``mt``: the map as numpy arrays (CPU) or fields (GPU)."""
     ny, nx = shape
     real_name = "f32" if dtype == np.float32 else "f64"
     t0 = time.perf_counter()
     segf, segi, bptr, bseg, n_in = _prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind,
-                                            dtype)
+                                            dtype, origin)
     _acc["prepare_s"] += time.perf_counter() - t0
     gpu = _state["arch"] != "cpu"
     cblock = 256 if gpu else max(CHUNK, ((nx + CHUNK - 1) // CHUNK) * CHUNK)
@@ -947,7 +952,7 @@ def _launch(zt, mt, shape, dtype, x0, y0, dx, segments, seg_move, R, r, kind):
 
 
 def sweep_segments(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch="cpu",
-                   progress=None, removed=None) -> None:
+                   progress=None, removed=None, origin=(0, 0)) -> None:
     """Lower ``z`` in place to the envelope of the tool swept along ``segments``; set ``move``.
 
     ``z``: (ny, nx) float32/float64 C-contiguous (computations in that precision);
@@ -957,6 +962,9 @@ def sweep_segments(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch
     receiving the number of segments done after each launch.  ``removed``: optional float
     array (N,) that receives, per segment, the largest depth of material it removed when it
     was applied (0 where it removed nothing) -- used to flag rapids that cut.
+    ``origin`` (j0, i0): ``z`` is the window of a larger grid (origin x0, y0) whose first node
+    is that grid's node (j0, i0); the window gets bit for bit what the whole grid gets there
+    (segment coordinates stay relative to the whole grid's nodes).
     """
     if z.dtype not in (np.float32, np.float64) or z.ndim != 2 or not z.flags.c_contiguous:
         raise ValueError("z must be a C-contiguous 2-D float32 or float64 array")
@@ -991,7 +999,7 @@ def sweep_segments(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch
     launches = 0
     for b in range(0, len(segments), BATCH):
         ev, ni, rem = _launch(zt, mt, z.shape, z.dtype, x0, y0, dx, segments[b:b + BATCH],
-                              seg_move[b:b + BATCH], R, r, kind)
+                              seg_move[b:b + BATCH], R, r, kind, origin)
         if removed is not None:
             removed[b:b + len(rem)] = rem
         total_evals += ev

@@ -78,10 +78,91 @@ def _cutters_per_move(moves, tools):
     return distinct, idx
 
 
+@dataclass
+class SegmentPlan:
+    """The straight segments a program sweeps, in program order: ``segs`` (N, 2, 3) tool-tip
+    mm, ``seg_move`` (N,) move index, ``seg_tool`` (N,) index into ``cutters`` (-1: none),
+    ``sel`` the indices swept (program order), ``feed`` per move."""
+    segs: np.ndarray
+    seg_move: np.ndarray
+    seg_tool: np.ndarray
+    sel: np.ndarray
+    cutters: list
+    feed: np.ndarray
+    leading_moves_above: int = 0
+    warnings: list = field(default_factory=list)
+    linearize_s: float = 0.0
+
+
+def plan_segments(moves, tools, top, chord_tol=1e-3, rapids=True) -> SegmentPlan:
+    """Linearise ``moves`` and pick the segments to sweep (see the module docstring); ``top``
+    is the stock's highest point (mm): the first move that changes Z comes down from above it."""
+    from sim.gcode import linearize
+    moves = np.asarray(moves)
+    warns = []
+    cutters, cidx = _cutters_per_move(moves, tools)
+    feed = moves["kind"] != 0
+    missing = feed & (cidx < 0)
+    if missing.any():
+        k = int(np.flatnonzero(missing)[0])
+        raise InputError(f"cutting move with tool T{int(moves['tool'][k])}, which the tool "
+                         "table does not define", line=int(moves["line"][k]))
+    if (~feed & (cidx < 0)).any():
+        warns.append("some rapids have no tool defined; they were not checked for "
+                     "collisions")
+    t0 = time.perf_counter()
+    segs, seg_move = linearize(moves, chord_tol=chord_tol)
+    lin_s = time.perf_counter() - t0
+    seg_move = np.asarray(seg_move, np.int64)
+    seg_tool = cidx[seg_move]
+    use = seg_tool >= 0
+    k = _first_z_change(moves)
+    lead = 0
+    if k >= 0:
+        use &= seg_move >= k
+        first = int(np.searchsorted(seg_move, k))
+        segs[first, 0, 2] = max(segs[first, 0, 2], top + 1.0)
+        lead = k
+    if not rapids:
+        use &= feed[seg_move]
+    return SegmentPlan(segs, seg_move, seg_tool, np.flatnonzero(use), cutters, feed, lead,
+                       warns, lin_s)
+
+
+def cutter_runs(plan: SegmentPlan, sel=None):
+    """Consecutive runs of the same cutter among ``sel`` (default ``plan.sel``), in order:
+    a list of (cutter, segment indices)."""
+    sel = plan.sel if sel is None else np.asarray(sel)
+    if len(sel) == 0:
+        return []
+    tl = plan.seg_tool[sel]
+    cuts = np.flatnonzero(np.diff(tl)) + 1
+    return [(plan.cutters[int(plan.seg_tool[part[0]])], part) for part in np.split(sel, cuts)]
+
+
+def rapid_collisions(plan: SegmentPlan, moves, removed, collision_tol=1e-4):
+    """``[{"move", "line", "depth_mm", "tool"}]`` for rapids whose segments removed more than
+    ``collision_tol`` mm (``removed``: per segment, the largest depth it removed), and the
+    warning line (or None)."""
+    rap = ~plan.feed[plan.seg_move] & (removed > collision_tol)
+    out = []
+    if not rap.any():
+        return out, None
+    per_move = {}
+    for s in np.flatnonzero(rap):
+        m = int(plan.seg_move[s])
+        per_move[m] = max(per_move.get(m, 0.0), float(removed[s]))
+    for m, depth in sorted(per_move.items()):
+        out.append({"move": m, "line": int(moves["line"][m]),
+                    "depth_mm": depth, "tool": int(moves["tool"][m])})
+    lines = ", ".join(str(c["line"]) for c in out[:10])
+    more = "" if len(out) <= 10 else f" (+{len(out) - 10} more)"
+    return out, f"{len(out)} rapid move(s) cut material: line(s) {lines}{more}"
+
+
 def simulate(moves, tools, stock, arch="cpu", chord_tol=1e-3, progress=True, *,
              collision_tol=1e-4, rapids=True) -> SimResult:
     """Sweep every move's tool through ``stock`` (see the module docstring)."""
-    from sim.gcode import linearize
     from sim.progress import Progress
     from kernels import sweep as K
 
@@ -92,32 +173,12 @@ def simulate(moves, tools, stock, arch="cpu", chord_tol=1e-3, progress=True, *,
     if len(moves) == 0:
         res.warnings.append("program has no moves")
         return res
-    cutters, cidx = _cutters_per_move(moves, tools)
-    feed = moves["kind"] != 0
-    missing = feed & (cidx < 0)
-    if missing.any():
-        k = int(np.flatnonzero(missing)[0])
-        raise InputError(f"cutting move with tool T{int(moves['tool'][k])}, which the tool "
-                         "table does not define", line=int(moves["line"][k]))
-    if (~feed & (cidx < 0)).any():
-        res.warnings.append("some rapids have no tool defined; they were not checked for "
-                            "collisions")
-
-    t0 = time.perf_counter()
-    segs, seg_move = linearize(moves, chord_tol=chord_tol)
-    timing["linearize"] = time.perf_counter() - t0
-    seg_move = np.asarray(seg_move, np.int64)
-    seg_tool = cidx[seg_move]
-    use = seg_tool >= 0
-    k = _first_z_change(moves)
-    if k >= 0:
-        use &= seg_move >= k
-        first = int(np.searchsorted(seg_move, k))
-        top = float(np.nanmax(stock.z)) if stock.z.size else 0.0
-        segs[first, 0, 2] = max(segs[first, 0, 2], top + 1.0)
-        res.leading_moves_above = k
-    if not rapids:
-        use &= feed[seg_move]
+    top = float(np.nanmax(stock.z)) if stock.z.size else 0.0
+    plan = plan_segments(moves, tools, top, chord_tol=chord_tol, rapids=rapids)
+    res.warnings += plan.warnings
+    res.leading_moves_above = plan.leading_moves_above
+    timing["linearize"] = plan.linearize_s
+    segs, seg_move = plan.segs, plan.seg_move
 
     t0 = time.perf_counter()
     started = K.timings()["arch"] is not None     # Taichi starts once per process
@@ -128,42 +189,26 @@ def simulate(moves, tools, stock, arch="cpu", chord_tol=1e-3, progress=True, *,
     res.precision = "f32" if stock.z.dtype == np.float32 else "f64"
 
     # consecutive runs of the same cutter, in program order
-    sel = np.flatnonzero(use)
     removed = np.zeros(len(segs))
     evals = 0
-    with Progress("sweep", max(len(sel), 1), enabled=None if progress else False) as bar:
-        if len(sel):
-            tl = seg_tool[sel]
-            cuts = np.flatnonzero(np.diff(tl)) + 1
-            for part in np.split(sel, cuts):
-                c = cutters[int(seg_tool[part[0]])]
-                rem = np.zeros(len(part), stock.z.dtype)
-                K.sweep_segments(stock.z, stock.move, stock.x0, stock.y0, stock.dx, segs[part],
-                                 seg_move[part].astype(np.int32), c.radius, c.corner, arch=arch,
-                                 progress=bar.update, removed=rem)
-                removed[part] = rem
-                evals += K.last_stats().get("evals", 0)
+    with Progress("sweep", max(len(plan.sel), 1), enabled=None if progress else False) as bar:
+        for c, part in cutter_runs(plan):
+            rem = np.zeros(len(part), stock.z.dtype)
+            K.sweep_segments(stock.z, stock.move, stock.x0, stock.y0, stock.dx, segs[part],
+                             seg_move[part].astype(np.int32), c.radius, c.corner, arch=arch,
+                             progress=bar.update, removed=rem)
+            removed[part] = rem
+            evals += K.last_stats().get("evals", 0)
     t_sweep = time.perf_counter() - t0
     timing["compile"] = K.timings()["compile_s"] - compile0
     timing["sweep"] = t_sweep - timing["compile"]
     if math.isfinite(stock.bottom):
         np.maximum(stock.z, stock.z.dtype.type(stock.bottom), out=stock.z)
 
-    # rapids that removed material
-    rap = ~feed[seg_move] & (removed > collision_tol)
-    if rap.any():
-        per_move = {}
-        for s in np.flatnonzero(rap):
-            m = int(seg_move[s])
-            per_move[m] = max(per_move.get(m, 0.0), float(removed[s]))
-        for m, depth in sorted(per_move.items()):
-            res.collisions.append({"move": m, "line": int(moves["line"][m]),
-                                   "depth_mm": depth, "tool": int(moves["tool"][m])})
-        lines = ", ".join(str(c["line"]) for c in res.collisions[:10])
-        more = "" if len(res.collisions) <= 10 else f" (+{len(res.collisions) - 10} more)"
-        res.warnings.append(f"{len(res.collisions)} rapid move(s) cut material: line(s) "
-                            f"{lines}{more}")
-    res.segments = int(use.sum())
+    res.collisions, w = rapid_collisions(plan, moves, removed, collision_tol)
+    if w:
+        res.warnings.append(w)
+    res.segments = len(plan.sel)
     res.evals = int(evals)
     timing["total"] = time.perf_counter() - t_all
     res.timing_s = {k: round(float(v), 6) for k, v in timing.items()}
@@ -177,4 +222,5 @@ def _first_z_change(moves) -> int:
     return int(changed[0]) if len(changed) else -1
 
 
-__all__ = ["simulate", "SimResult"]
+__all__ = ["simulate", "SimResult", "SegmentPlan", "plan_segments", "cutter_runs",
+           "rapid_collisions"]
