@@ -220,7 +220,8 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
              gouge_tolerance=1e-3, chord_tol=1e-3, clearance=1.0, images=True, mesh="ply",
              render=True, progress=False, crests=True, parse_opts=None,
              max_mesh_vertices=500_000, analysis_nodes=ANALYSIS_NODES,
-             exact=True, limits=None, html=True) -> PipelineResult:
+             exact=True, limits=None, html=True, tile=None, memory=None, workers=None,
+             scheduler=None, resume=False) -> PipelineResult:
     """Options: ``tools`` (table path/dict, instead of ``tool``), ``resolution`` (mm; default
     about 10^7 nodes), ``tcp`` ('tip'|'center'), ``arch``, ``initial`` (heightmap.npz to
     continue from), ``margin`` (mm, scallop boundary margin), ``gouge_tolerance`` (mm),
@@ -229,7 +230,9 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     (settle the maxima on the exact machined surface, :mod:`sim.analysis.extremes`; False keeps the
     node and crest samples only, for benchmarks), ``limits`` (``{max_scallop, max_gouge,
     max_excess}`` in mm, from ``check``: drawn in the images and judged in report.html),
-    ``html`` (write report.html, with a design)."""
+    ``html`` (write report.html, with a design).  Tiles (:mod:`sim.tiled`): ``tile`` (N, (ty,
+    tx) or 'auto'), ``memory`` (GB; default half the RAM), ``workers`` (a Dask LocalCluster of
+    K processes), ``scheduler`` (tcp://HOST:PORT of a running Dask cluster), ``resume``."""
     from sim import gcode
     from sim.simulation import simulate
 
@@ -271,23 +274,42 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     if tcp == "center":
         moves = tcp_to_tip(moves, r_m)
     radius = float(np.nanmax(R_m)) if np.isfinite(R_m).any() else 0.0
-    st, stock_how = make_stock(stock, moves, dsg, radius, resolution, initial, clearance)
-    ny, nx = np.asarray(st.z).shape
-
-    top = _stock_top(st, stock_how) if dsg is not None else None
+    from sim import tiling as TL
+    spec = TL.stock_spec(stock, moves, dsg, radius, resolution, initial, clearance)
+    tiles = TL.choose_tiles(tile, memory, spec, dsg is not None, workers, scheduler)
+    trun = None
     t0, c0 = time.perf_counter(), time.process_time()
-    simres = simulate(moves, cutters, st, arch=arch, chord_tol=chord_tol, progress=progress)
+    if tiles is None:
+        st, stock_how = make_stock(stock, moves, dsg, radius, resolution, initial, clearance)
+        top = _stock_top(st, stock_how) if dsg is not None else None
+        t0, c0 = time.perf_counter(), time.process_time()
+        simres = simulate(moves, cutters, st, arch=arch, chord_tol=chord_tol, progress=progress)
+    else:
+        stock_how = spec.how
+        trun = TL.run_tiled(moves, cutters, spec, tiles, out_dir, workers=workers,
+                            scheduler=scheduler, resume=resume, arch=arch, chord_tol=chord_tol,
+                            progress=progress)
+        simres = trun.sim
+        st = simres.stock if simres.stock is not None else TL.assemble(trun, spec, dsg)
+        top = None
+        if dsg is not None:
+            top = _stock_top(TL.initial_stock(spec), stock_how) if stock_how == "initial" \
+                else spec.top
+    if st is not None:      # the untiled grid (or the tiled one read back) as swept
+        spec.x0, spec.y0, spec.dx = float(st.x0), float(st.y0), float(st.dx)
+        spec.ny, spec.nx = np.asarray(st.z).shape
+    ny, nx = spec.ny, spec.nx
     timing["sweep"] = time.perf_counter() - t0
     cpu["sweep"] = time.process_time() - c0
 
-    grid = {"x0": float(st.x0), "y0": float(st.y0), "dx": float(st.dx), "nx": int(nx),
+    grid = {"x0": float(spec.x0), "y0": float(spec.y0), "dx": float(spec.dx), "nx": int(nx),
             "ny": int(ny)}
     report = {
         "program": str(getattr(prog, "source", "")),
         "design": None if dsg is None else (getattr(dsg, "source", None) or dsg.name),
         "tool": _tool_json(cutters),
         "tcp": tcp,
-        "stock": {"how": stock_how, "resolution_mm": float(st.dx),
+        "stock": {"how": stock_how, "resolution_mm": float(spec.dx),
                   "resolution_default": resolution is None and initial is None,
                   "nodes": int(nx * ny)},
         "grid": grid,
@@ -301,6 +323,8 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
         sj = simres.to_json()
         sj.pop("collisions", None)
         report["simulation"] = sj
+    if trun is not None:
+        report["tiles"] = trun.info
     for w in _sim_warnings(simres):
         report["warnings"].append(w)
 
@@ -309,7 +333,10 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     # the height map (and an STL, which has no colours) depend on the sweep only: written by a
     # background thread while the analysis runs (file I/O and NumPy release the GIL)
     early = None
-    if out_dir is not None and dsg is not None and _overlap_ok(cpu["sweep"], timing["sweep"]):
+    if trun is not None:
+        res.tiled = trun
+    if out_dir is not None and dsg is not None and trun is None and \
+            _overlap_ok(cpu["sweep"], timing["sweep"]):
         early = _EarlyWriter(res, Path(out_dir), mesh if mesh == "stl" else None,
                              max_mesh_vertices)
         early.start()
@@ -809,6 +836,12 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, earl
                    imgs=None, worker=None):
     out.mkdir(parents=True, exist_ok=True)
     st = res.stock
+    trun = getattr(res, "tiled", None)
+    if trun is not None and st is None:
+        # a tiled job without the map in memory: the mesh and the render from the preview
+        from sim.stock import Stock
+        g = trun.grid
+        st = Stock(g.x0, g.y0, g.dx * trun.step, np.ascontiguousarray(trun.preview))
     if imgs is not None:
         worker = imgs.worker
     if images and res.dev is not None:
@@ -848,13 +881,17 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, earl
         else:
             child = RenderThread(out / "render.png", st.z, st.x0, st.y0, st.dx,
                                  deviation=nd_vals, gouge_mm=gmm)
-    if early is None:
+    if trun is not None:              # the tiles wrote heightmap.zarr
         early = _EarlyWriter(res, out, None, max_mesh_vertices)
-        early.run()
-        early.finish()
-    elif early.thread is not None:
-        early.finish()
-    res.files["heightmap"] = str(out / "heightmap.npz")
+        res.files["heightmap"] = str(out / "heightmap.zarr")
+    else:
+        if early is None:
+            early = _EarlyWriter(res, out, None, max_mesh_vertices)
+            early.run()
+            early.finish()
+        elif early.thread is not None:
+            early.finish()
+        res.files["heightmap"] = str(out / "heightmap.npz")
     dev_vals = None
     if res.dev is not None:
         dev_vals = res.dev.vertical if jj is None else _LazyIndex(res.dev.vertical, jj, ii)
@@ -922,6 +959,8 @@ def _publish(paths):
     mask = os.umask(0)
     os.umask(mask)
     for p in paths:
+        if os.path.isdir(p):          # heightmap.zarr
+            continue
         try:
             os.chmod(p, 0o666 & ~mask)
         except OSError:

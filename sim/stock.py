@@ -102,7 +102,13 @@ class Stock:
 
     @classmethod
     def load(cls, path) -> "Stock":
+        """Read ``heightmap.npz`` or a tiled job's ``heightmap.zarr`` (whole, into memory)."""
+        from sim import tilestore
         path = Path(path)
+        if tilestore.is_zarr(path):
+            x0, y0, dx, bottom, z, move = tilestore.load_heightmap(path)
+            return cls(x0, y0, dx, np.asarray(z[...]), None if move is None else
+                       np.asarray(move[...]), bottom)
         try:
             with np.load(path) as f:
                 z = f["z"]

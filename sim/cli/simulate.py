@@ -21,9 +21,9 @@ def add_arguments(p) -> None:
                         "moves' extent + R)")
     p.add_argument("--clearance", type=float, default=1.0, metavar="MM",
                    help="auto stock: material above the highest design point (default 1 mm)")
-    p.add_argument("--initial", metavar="HEIGHTMAP.npz",
-                   help="continue from an earlier run's heightmap.npz (e.g. roughing, then "
-                        "finishing); its grid replaces --stock/--resolution")
+    p.add_argument("--initial", metavar="HEIGHTMAP",
+                   help="continue from an earlier run's heightmap.npz or heightmap.zarr (e.g. "
+                        "roughing, then finishing); its grid replaces --stock/--resolution")
     p.add_argument("--resolution", type=float, metavar="MM",
                    help="node spacing in mm (default: about 10^7 nodes, stated in the report)")
     p.add_argument("--out", default="out/simulate", metavar="DIR", help="output folder")
@@ -42,6 +42,19 @@ def add_arguments(p) -> None:
                    help="machined surface mesh: ply with deviation colours (default), stl, none")
     p.add_argument("--no-images", action="store_true", help="skip deviation.png / scallop.png")
     p.add_argument("--no-render", action="store_true", help="skip the shaded-relief render (render.png)")
+    t = p.add_argument_group("tiles (out-of-core and distributed; docs/tiles.md)")
+    t.add_argument("--tile", metavar="N|NYxNX|auto",
+                   help="sweep in tiles of N x N nodes into heightmap.zarr (auto: only when "
+                        "the untiled job would exceed --memory)")
+    t.add_argument("--memory", type=float, metavar="GB",
+                   help="memory budget for --tile auto (default half the RAM)")
+    t.add_argument("--workers", type=int, metavar="K",
+                   help="run the tiles on a Dask LocalCluster of K processes")
+    t.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                   help="run the tiles on a running Dask cluster (workers need dexelmill and "
+                        "the --out path, local or an fsspec URL)")
+    t.add_argument("--resume", action="store_true",
+                   help="continue a killed tiled run from the tiles already in heightmap.zarr")
     p.add_argument("--subroutines", action="append", default=[], metavar="DIR",
                    help="directory searched for NAME.ngc subroutine files (repeatable; "
                         "LinuxCNC's SUBROUTINE_PATH)")
@@ -59,6 +72,12 @@ def check_arguments(args) -> None:
         raise InputError(f"--resolution must be positive, got {args.resolution:g}")
     if not args.chord_tol > 0:
         raise InputError("--chord-tol must be positive")
+    if getattr(args, "workers", None) is not None and args.workers < 1:
+        raise InputError(f"--workers must be at least 1, got {args.workers}")
+    if getattr(args, "workers", None) and getattr(args, "scheduler", None):
+        raise InputError("give either --workers or --scheduler, not both")
+    if getattr(args, "memory", None) is not None and not args.memory > 0:
+        raise InputError(f"--memory must be positive, got {args.memory:g}")
     for name in ("margin", "gouge_tol", "clearance"):
         if getattr(args, name, 0.0) < 0:
             raise InputError(f"--{name.replace('_', '-')} must be >= 0")
@@ -75,6 +94,10 @@ def simulate_options(args, quiet: bool = False) -> dict:
                 gouge_tolerance=getattr(args, "gouge_tol", 1e-3),
                 mesh=None if mesh == "none" else mesh,
                 images=not getattr(args, "no_images", False),
+                tile=getattr(args, "tile", None), memory=getattr(args, "memory", None),
+                workers=getattr(args, "workers", None),
+                scheduler=getattr(args, "scheduler", None),
+                resume=getattr(args, "resume", False),
                 render=not getattr(args, "no_render", False),
                 parse_opts=dict(subroutines=getattr(args, "subroutines", []),
                                 max_blocks=getattr(args, "max_blocks", 10 ** 8)))

@@ -1,0 +1,196 @@
+"""The pipeline's side of tiles: the stock's grid without allocating it, ``--tile N|auto``
+with ``--memory GB``, and the tiled sweep into ``OUT/heightmap.zarr``.
+
+Memory model (bytes per node; measured on tiger.nc, see docs/performance.md): the untiled
+sweep holds z (8) and provenance (4); the outputs and the design analysis roughly
+``UNTILED_BYTES`` more per node with a design and ``UNTILED_BYTES_NODESIGN`` without.  A tile
+task holds its maps, a widened copy for bull-nose tools and the compressed chunks: about
+``TILE_BYTES`` per tile node.
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from cam.errors import InputError
+
+UNTILED_BYTES = 160          # per node, with a design (maps of the analysis)
+UNTILED_BYTES_NODESIGN = 40  # per node, sweep + mesh + render
+TILE_BYTES = 48              # per tile node in a task
+TILE_MAX = 4096              # auto tiles: at most TILE_MAX x TILE_MAX nodes
+TILE_MIN = 256
+
+
+@dataclass
+class StockSpec:
+    """The stock's grid (global node counts, mm), its top and bottom, and where its initial
+    heights come from (None: a box; a heightmap.npz / .zarr path)."""
+    x0: float
+    y0: float
+    dx: float
+    nx: int
+    ny: int
+    top: float
+    bottom: float
+    how: str
+    initial: str | None = None
+
+
+def stock_spec(stock, moves, design, radius, resolution, initial, clearance=1.0) -> StockSpec:
+    """As :func:`sim.pipeline.make_stock` without allocating the map."""
+    from sim import tilestore
+    from sim.pipeline import auto_box, default_resolution, parse_box
+    if initial is not None:
+        p = str(initial)
+        if tilestore.is_zarr(p):
+            x0, y0, dx, bottom, z, _m = tilestore.load_heightmap(p)
+            ny, nx = z.shape
+            top = _zarr_max(z)
+        else:
+            from sim.stock import Stock
+            st = Stock.load(p)
+            x0, y0, dx, bottom = st.x0, st.y0, st.dx, st.bottom
+            ny, nx = st.z.shape
+            top = float(np.nanmax(st.z)) if st.z.size else 0.0
+        return StockSpec(x0, y0, dx, nx, ny, top, bottom, "initial", p)
+    if stock is None or stock == "auto":
+        lo, hi = auto_box(moves, design, radius, clearance)
+        how = "auto"
+    elif isinstance(stock, str):
+        lo, hi = parse_box(stock)
+        how = "box"
+    else:
+        lo, hi = np.asarray(stock[0], float), np.asarray(stock[1], float)
+        how = "box"
+    dx = float(resolution) if resolution else default_resolution(lo, hi)
+    if not dx > 0:
+        raise InputError(f"resolution must be positive, got {resolution}")
+    nx = int(math.floor((hi[0] - lo[0]) / dx + 1e-9)) + 1     # as Stock.box
+    ny = int(math.floor((hi[1] - lo[1]) / dx + 1e-9)) + 1
+    return StockSpec(float(lo[0]), float(lo[1]), dx, nx, ny, float(hi[2]), float(lo[2]), how)
+
+
+def _zarr_max(z) -> float:
+    """Largest value of a zarr array, chunk row by chunk row."""
+    ch = z.chunks[0]
+    m = -math.inf
+    for j in range(0, z.shape[0], ch):
+        blk = np.asarray(z[j:j + ch])
+        if blk.size and np.isfinite(blk).any():
+            m = max(m, float(np.nanmax(blk)))
+    return m if math.isfinite(m) else 0.0
+
+
+def total_memory_gb() -> float:
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 1e9
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - not POSIX
+        return 8.0
+
+
+def untiled_gb(spec: StockSpec, design: bool) -> float:
+    return spec.nx * spec.ny * (UNTILED_BYTES if design else UNTILED_BYTES_NODESIGN) / 1e9
+
+
+def choose_tiles(tile, memory, spec: StockSpec, design: bool, workers=None, scheduler=None):
+    """The tile size (ty, tx) of the job, or None for an untiled job.
+
+    ``tile``: None (untiled unless ``workers``/``scheduler`` ask for a cluster, which implies
+    auto), an int N (N x N), (ty, tx), or 'auto': tiles whenever the untiled job would need
+    more than ``memory`` GB (default half the RAM), sized so that every worker's tile fits
+    in that memory too."""
+    mem = float(memory) if memory is not None else total_memory_gb() / 2
+    if not mem > 0:
+        raise InputError(f"--memory must be positive, got {memory}")
+    if tile is None and not workers and not scheduler:
+        if spec.nx * spec.ny > 2.0e9:
+            raise InputError(f"resolution {spec.dx} mm gives {spec.nx * spec.ny:.3g} nodes; "
+                             "use a coarser grid or --tile auto")
+        return None
+    if tile is None or (isinstance(tile, str) and tile == "auto"):
+        if not workers and not scheduler and untiled_gb(spec, design) <= mem:
+            return None
+        k = max(1, int(workers or 1))
+        n = int(math.sqrt(mem * 1e9 / 2 / k / TILE_BYTES)) // 64 * 64
+        n = max(TILE_MIN, min(TILE_MAX, n))
+        return _analysable((n, n), spec, design, mem)
+    if isinstance(tile, str):
+        try:
+            parts = [int(v) for v in tile.lower().replace("x", ",").split(",")]
+        except ValueError:
+            raise InputError(f"bad --tile {tile!r} (expected N, NYxNX or auto)") from None
+        tile = parts[0] if len(parts) == 1 else tuple(parts[:2])
+    ty, tx = (tile, tile) if isinstance(tile, int) else (int(tile[0]), int(tile[1]))
+    if ty < 1 or tx < 1:
+        raise InputError("--tile must be at least 1 node")
+    return _analysable((ty, tx), spec, design, mem)
+
+
+def _analysable(tiles, spec, design, mem):
+    """The design analysis reads the whole tiled map back into memory: refuse a job whose
+    analysis would not fit (before sweeping anything)."""
+    if design and untiled_gb(spec, True) > mem:
+        raise InputError(f"the design analysis of {spec.nx * spec.ny:.3g} nodes needs about "
+                         f"{untiled_gb(spec, True):.1f} GB (--memory {mem:.1f} GB); tiled "
+                         "analysis is not available: simulate without --design, or use a "
+                         "coarser grid")
+    return tiles
+
+
+def run_tiled(moves, cutters, spec: StockSpec, tiles, out_dir, *, workers=None, scheduler=None,
+              resume=False, arch="cpu", chord_tol=1e-3, progress=False):
+    """The tiled sweep of the job into ``out_dir/heightmap.zarr`` (in memory without an
+    output folder); returns a :class:`sim.tiled.TiledRun`."""
+    from pathlib import Path
+    from sim.engine import make_engine
+    from sim.tiled import simulate_tiled
+    from sim.tiles import tile_grid
+    grid = tile_grid(spec.x0, spec.y0, spec.dx, spec.nx, spec.ny, tiles)
+    out = None
+    if out_dir is not None:
+        s = str(out_dir)
+        out = (s.rstrip("/") + "/heightmap.zarr") if "://" in s else str(Path(s) / "heightmap.zarr")
+        if "://" not in s:
+            Path(s).mkdir(parents=True, exist_ok=True)
+    initial = None
+    if spec.initial is not None:
+        from sim import tilestore
+        if tilestore.is_zarr(spec.initial):
+            initial = spec.initial
+        else:
+            initial = initial_stock(spec).z
+    engine = make_engine(workers, scheduler)
+    try:
+        return simulate_tiled(moves, cutters, grid, top=spec.top, bottom=spec.bottom,
+                              initial=initial, out=out, engine=engine, resume=resume, arch=arch,
+                              chord_tol=chord_tol, progress=progress)
+    finally:
+        engine.close()
+
+
+def initial_stock(spec: StockSpec):
+    """The initial map in memory (npz or zarr), provenance reset."""
+    from sim.stock import Stock
+    st = Stock.load(spec.initial)
+    st.move = np.full(st.z.shape, -1, np.int32)
+    return st
+
+
+def assemble(trun, spec: StockSpec, design):
+    """The whole machined map in memory for the design analysis (None without a design: the
+    outputs then come from the preview).  Refused when it would exceed the memory budget."""
+    if design is None:
+        return None
+    from sim import tilestore
+    from sim.stock import Stock
+    if trun.out is None:
+        return trun.sim.stock
+    x0, y0, dx, bottom, z, mv = tilestore.load_heightmap(out)
+    return Stock(x0, y0, dx, np.asarray(z[...]), np.asarray(mv[...]), bottom)
+
+
+__all__ = ["StockSpec", "stock_spec", "choose_tiles", "run_tiled", "initial_stock", "assemble",
+           "untiled_gb", "total_memory_gb"]
