@@ -188,7 +188,7 @@ def assemble(trun, spec: StockSpec, design):
     from sim.stock import Stock
     if trun.out is None:
         return trun.sim.stock
-    x0, y0, dx, bottom, z, mv = tilestore.load_heightmap(out)
+    x0, y0, dx, bottom, z, mv = tilestore.load_heightmap(trun.out)
     return Stock(x0, y0, dx, np.asarray(z[...]), np.asarray(mv[...]), bottom)
 
 

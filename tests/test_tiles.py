@@ -1,0 +1,206 @@
+"""Tiled sweeps (issue 14): heights, provenance, rapid collisions and reports bit for bit those
+of the untiled sweep, for tile sizes 1 x N, 7 x 7, 64, 512 and auto, tiles smaller than the
+tool, ball / flat / bull-nose and tool changes; heightmap.zarr and --initial from it.
+
+The reference is the untiled sweep of the same program on the same grid (itself checked
+against the NumPy closed forms in test_sweep.py); the tile index is checked against a brute
+force distance test written here."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from conftest import SHARED
+from cam.tools import Cutter
+from sim.gcode import parse_string
+from sim.simulation import simulate
+from sim.stock import Stock
+from sim.tiled import simulate_tiled
+from sim.tiles import SegmentIndex, tile_grid
+
+TIGER = SHARED / "data" / "gcode" / "tiger.nc"
+
+
+def _random_program(seed, n=60):
+    """Random G0/G1/G2/G3 moves over a 12 x 10 mm block with a tool change (T1 -> T2)."""
+    rng = np.random.default_rng(seed)
+    lines = ["G21 G90 G17", "T1 M6", "G0 Z3", "G0 X1 Y1"]
+    cx, cy = 1.0, 1.0
+    for k in range(n):
+        if k == n // 2:
+            lines += ["G0 Z3", "T2 M6", "G0 Z3"]
+        x, y = rng.uniform(0, 12), rng.uniform(0, 10)
+        z = rng.uniform(-1.5, 0.3)
+        kind = rng.choice(["G0", "G1", "G1", "G2", "G3", "G1X"])
+        if kind == "G1X":      # an x-aligned pass (the kernel's per-row closed forms)
+            lines.append(f"G1 X{x:.4f} Z{z:.4f} F800")
+            cx = float(f"{x:.4f}")
+            continue
+        elif kind in ("G2", "G3"):
+            r = max(0.5 * math.hypot(x - cx, y - cy) * rng.uniform(1.05, 2.0), 0.5)
+            lines.append(f"{kind} X{x:.4f} Y{y:.4f} Z{z:.4f} R{r:.4f} F800")
+        else:
+            lines.append(f"{kind} X{x:.4f} Y{y:.4f} Z{z:.4f} F800")
+        cx, cy = float(f"{x:.4f}"), float(f"{y:.4f}")
+    lines.append("M2")
+    return parse_string("\n".join(lines) + "\n").moves
+
+
+def _untiled(moves, tools, box, dx, dtype=np.float64):
+    st = Stock.box(*box, dx, dtype=dtype)
+    res = simulate(moves, tools, st, progress=False)
+    return st, res
+
+
+def _tiled(moves, tools, box, dx, tile, dtype=np.float64, **kw):
+    st0 = Stock.box(*box, dx)
+    g = tile_grid(st0.x0, st0.y0, st0.dx, st0.nx, st0.ny, tile)
+    return simulate_tiled(moves, tools, g, top=box[5], bottom=box[2], dtype=dtype, **kw)
+
+
+TOOLSETS = {
+    "ball+flat": {1: Cutter(3.0, 1.5), 2: Cutter(2.0, 0.0)},
+    "bull+ball": {1: Cutter(4.0, 0.5), 2: Cutter(1.6, 0.8)},
+}
+
+
+@pytest.mark.parametrize("tools", sorted(TOOLSETS))
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_random_programs_bit_identical(tools, dtype):
+    cutters = TOOLSETS[tools]
+    box = (-0.37, -0.21, -2.0, 12.4, 10.3, 0.0)
+    dx = 0.13
+    for seed in (1,):
+        moves = _random_program(seed)
+        st, res = _untiled(moves, cutters, box, dx, dtype)
+        assert res.collisions, "the random program has rapids through the stock"
+        # 1 x N rows, 7 x 7 (smaller than every tool), a column strip, 64, 512 (one tile)
+        for tile in [(1, st.nx), (7, 7), (st.ny, 5), 64, 512]:
+            tr = _tiled(moves, cutters, box, dx, tile, dtype)
+            t = tr.sim.stock
+            assert t.z.dtype == st.z.dtype
+            assert np.array_equal(t.z, st.z), (seed, tile)
+            assert np.array_equal(t.move, st.move), (seed, tile)
+            assert tr.sim.collisions == res.collisions, (seed, tile)
+            assert tr.info["count"] == math.ceil(st.ny / min(tile if isinstance(tile, int)
+                                                             else tile[0], st.ny)) * \
+                math.ceil(st.nx / min(tile if isinstance(tile, int) else tile[1], st.nx))
+
+
+def test_segment_index_against_brute_force():
+    """Every (segment, tile) pair whose xy distance is within the reach is indexed, in
+    program order, and pairs farther than the reach plus a node are not."""
+    rng = np.random.default_rng(5)
+    n = 400
+    segs = rng.uniform(-2, 14, (n, 2, 3))
+    segs[::7, 1, :2] = segs[::7, 0, :2]                # vertical plunges
+    R = rng.uniform(0.2, 3.0, n)
+    g = tile_grid(0.0, 0.0, 0.1, 121, 97, (13, 17))
+    idx = SegmentIndex(g, segs, R)
+    # brute force: dense sampling of each segment against each tile's rectangle
+    t = np.linspace(0, 1, 801)
+    for a, b in g.tiles():
+        j0, j1, i0, i1 = g.bounds(a, b)
+        lo = np.array([i0 * g.dx, j0 * g.dx])
+        hi = np.array([(i1 - 1) * g.dx, (j1 - 1) * g.dx])
+        got = idx.segments(a, b)
+        assert np.all(np.diff(got) > 0)
+        for s in range(n):
+            p = segs[s, 0, :2] + t[:, None] * (segs[s, 1, :2] - segs[s, 0, :2])
+            d = np.hypot(*np.maximum(np.maximum(lo - p, p - hi), 0).T).min()
+            if d <= R[s] * 0.999:
+                assert s in got, (a, b, s, d, R[s])
+            elif d > R[s] + g.dx:
+                assert s not in got, (a, b, s, d, R[s])
+
+
+@pytest.fixture(scope="module")
+def tiger():
+    from sim.gcode import parse_file
+    return parse_file(str(TIGER)).moves
+
+
+def test_tiger_005_bit_identical(tiger, tmp_path):
+    """tiger.nc (67,424 moves, flat d = 2.5) at 0.05 mm: 1,883 x 1,821 nodes."""
+    tool = Cutter(2.5, 0.0)
+    from sim.pipeline import auto_box
+    lo, hi = auto_box(tiger, None, 1.25)
+    box = (*lo, *hi)
+    st, res = _untiled(tiger, tool, box, 0.05)
+    assert st.nx * st.ny > 3_000_000
+    for tile, out in [(512, tmp_path / "t512.zarr")]:
+        tr = _tiled(tiger, tool, box, 0.05, tile, out=None if out is None else str(out))
+        if out is None:
+            z, mv = tr.sim.stock.z, tr.sim.stock.move
+        else:
+            import zarr
+            grp = zarr.open_group(str(out), mode="r")
+            assert grp["z"].chunks == (512, 512) and grp["move"].chunks == (512, 512)
+            assert grp.attrs["x0"] == st.x0 and grp.attrs["dx"] == 0.05
+            assert grp.attrs["complete"] is True
+            z, mv = grp["z"][...], grp["move"][...]
+        assert np.array_equal(z, st.z), tile
+        assert np.array_equal(mv, st.move), tile
+        assert tr.sim.collisions == res.collisions
+
+
+def _report_core(rep):
+    """The report without timings, files, tiles and the host's figures."""
+    drop = {"timing_s", "cpu_s", "files", "tiles", "simulation", "html", "mesh"}
+    out = {k: v for k, v in rep.items() if k not in drop}
+    if "analysis" in out:
+        out["analysis"] = {k: v for k, v in out["analysis"].items() if k != "timing_s"}
+    return out
+
+
+def test_cli_tile_auto_and_design_reports_identical(tmp_path):
+    """simulate --tile auto with a small --memory, and check --tile 7 with a design: the
+    maps and every reported maximum, location and line equal the untiled run's."""
+    from _cases import flat_design, flat_passes, raster_program
+    from cam.design.design_io import save_design
+    from sim.cli import main
+    design = tmp_path / "flat.json"
+    save_design(flat_design(0, 6, 0, 8), design)
+    passes = flat_passes(-1.0, 9.0, 0.8)
+    k = len(passes) // 2
+    text, first = raster_program(passes, extra={k: ["G1 X2", "G1 Z-0.03", "G1 X3", "G1 Z0",
+                                                    "G1 X9"]})
+    prog = tmp_path / "prog.nc"
+    prog.write_text(text)
+    common = ["--design", str(design), "--tool", "ball:d=5", "--resolution", "0.05",
+              "--no-render", "--mesh", "none", "--no-images"]
+    assert main(["simulate", str(prog), *common, "--out", str(tmp_path / "u")]) == 0
+    assert main(["simulate", str(prog), *common, "--out", str(tmp_path / "t"), "--tile",
+                 "7"]) == 0
+    ru = json.loads((tmp_path / "u" / "report.json").read_text())
+    rt = json.loads((tmp_path / "t" / "report.json").read_text())
+    assert rt["tiles"]["tile"] == [7, 7] and rt["tiles"]["count"] > 100
+    assert _report_core(rt) == _report_core(ru)
+    assert ru["gouge"]["worst"]["line"] in (first[k] + 1, first[k] + 2)   # the plunge, its pass
+    hu = np.load(tmp_path / "u" / "heightmap.npz")
+    st = Stock.load(tmp_path / "t" / "heightmap.zarr")
+    assert np.array_equal(st.z, hu["z"]) and np.array_equal(st.move, hu["move"])
+    # --tile auto: a 0.01 GB budget tiles this 0.5 M-node job; no design
+    assert main(["simulate", str(prog), "--tool", "ball:d=5", "--resolution", "0.02",
+                 "--mesh", "none", "--no-render", "--out", str(tmp_path / "a"), "--tile",
+                 "auto", "--memory", "0.01"]) == 0
+    assert main(["simulate", str(prog), "--tool", "ball:d=5", "--resolution", "0.02",
+                 "--mesh", "none", "--no-render", "--out", str(tmp_path / "a0")]) == 0
+    ra = json.loads((tmp_path / "a" / "report.json").read_text())
+    assert ra["tiles"]["count"] > 1
+    a = Stock.load(tmp_path / "a" / "heightmap.zarr")
+    a0 = np.load(tmp_path / "a0" / "heightmap.npz")
+    assert np.array_equal(a.z, a0["z"]) and np.array_equal(a.move, a0["move"])
+    assert not (tmp_path / "a" / "heightmap.npz").exists()
+    # --initial from the zarr: a second pass over it, tiled and untiled, agree
+    for d, extra in (("i1", []), ("i2", ["--tile", "50"])):
+        assert main(["simulate", str(prog), "--tool", "flat:d=1", "--mesh", "none",
+                     "--no-render", "--initial", str(tmp_path / "a" / "heightmap.zarr"),
+                     "--out", str(tmp_path / d), *extra]) == 0
+    i1 = np.load(tmp_path / "i1" / "heightmap.npz")
+    i2 = Stock.load(tmp_path / "i2" / "heightmap.zarr")
+    assert np.array_equal(i2.z, i1["z"]) and np.array_equal(i2.move, i1["move"])
+    assert (i1["z"] <= a0["z"]).all() and (i1["z"] < a0["z"]).any()
