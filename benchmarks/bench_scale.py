@@ -1,0 +1,183 @@
+"""Tiled sweeps: throughput against tile size and workers, tiling overhead, memory.
+
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_scale.py [--resolution 0.05]
+        [--tiles 256,512,1024] [--workers 1,2] [--memory-run 0.003]
+
+Prints a table: for tiger.nc (67,424 moves, flat d = 2.5) at ``--resolution`` mm, the untiled
+sweep (sim.simulation.simulate, in memory) and the tiled sweep (sim.tiled.simulate_tiled into
+heightmap.zarr) per tile size and engine: wall seconds of the sweep, nodes/s, segment.tile
+visits/s, overhead against the untiled run of the same process (same grid, Taichi already
+warm), and the 1 -> 2 worker efficiency (Dask LocalCluster; t1 / (2 t2)).  Each figure is the
+best of ``--repeat`` runs.  ``--memory-run DX`` then runs ``dexelmill simulate tiger.nc
+--resolution DX --tile auto --memory 4`` as a child process and samples the resident memory of
+its whole process tree every 0.2 s (psutil), printing the peak.  The machine and command are
+printed with the figures.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+TIGER = ROOT.parent / "shared" / "data" / "gcode" / "tiger.nc"
+
+
+def _job(dx):
+    from cam.tools import Cutter
+    from sim.gcode import parse_file
+    from sim.pipeline import auto_box
+    moves = parse_file(str(TIGER)).moves
+    tool = Cutter(2.5, 0.0)
+    lo, hi = auto_box(moves, None, 1.25)
+    return moves, tool, (*lo, *hi)
+
+
+def untiled(moves, tool, box, dx):
+    from sim.simulation import simulate
+    from sim.stock import Stock
+    st = Stock.box(*box, dx)
+    t0 = time.perf_counter()
+    simulate(moves, tool, st, progress=False)
+    return time.perf_counter() - t0, st
+
+
+def tiled(moves, tool, box, dx, tile, out, engine=None):
+    from sim.tiled import simulate_tiled
+    from sim.tiles import tile_grid
+    nx = int(np.floor((box[3] - box[0]) / dx + 1e-9)) + 1      # as Stock.box
+    ny = int(np.floor((box[4] - box[1]) / dx + 1e-9)) + 1
+    g = tile_grid(float(box[0]), float(box[1]), dx, nx, ny, tile)
+    t0 = time.perf_counter()
+    tr = simulate_tiled(moves, tool, g, top=box[5], bottom=box[2], out=out, engine=engine)
+    return time.perf_counter() - t0, tr
+
+
+def memory_run(dx, mem_gb=4.0):
+    """The CLI at ``dx`` with --tile auto --memory; peak RSS of the process tree (psutil)."""
+    import psutil
+    out = Path(tempfile.mkdtemp(prefix="bench_scale_mem_"))
+    cmd = [sys.executable, "-m", "sim.cli", "simulate", str(TIGER), "--tool", "flat:d=2.5",
+           "--resolution", str(dx), "--tile", "auto", "--memory", str(mem_gb), "--out",
+           str(out), "--mesh", "ply"]
+    env = dict(os.environ, PYTHONPATH=str(ROOT), TI_SKIP_VERSION_CHECK="ON")
+    t0 = time.perf_counter()
+    p = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True)
+    peak = [0]
+    stop = threading.Event()
+
+    def sample():
+        pp = psutil.Process(p.pid)
+        while not stop.is_set():
+            try:
+                rss = pp.memory_info().rss + sum(c.memory_info().rss
+                                                 for c in pp.children(recursive=True))
+                peak[0] = max(peak[0], rss)
+            except psutil.Error:
+                pass
+            stop.wait(0.2)
+    th = threading.Thread(target=sample, daemon=True)
+    th.start()
+    so, se = p.communicate()
+    stop.set()
+    th.join()
+    wall = time.perf_counter() - t0
+    import json
+    rep = json.loads((out / "report.json").read_text()) if p.returncode == 0 else {}
+    size = sum(f.stat().st_size for f in (out / "heightmap.zarr").rglob("*") if f.is_file()) \
+        if (out / "heightmap.zarr").exists() else 0
+    shutil.rmtree(out, ignore_errors=True)
+    return {"cmd": " ".join(cmd[1:]), "rc": p.returncode, "stderr": se[-400:], "wall_s": wall,
+            "peak_rss_gb": peak[0] / 1e9, "report": rep, "zarr_gb": size / 1e9}
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--resolution", type=float, default=0.05)
+    ap.add_argument("--tiles", default="256,512,1024")
+    ap.add_argument("--workers", default="1,2")
+    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--memory-run", type=float, default=None, metavar="DX")
+    ap.add_argument("--skip-table", action="store_true")
+    a = ap.parse_args()
+    print(f"machine: {platform.node()} {platform.processor() or platform.machine()}, "
+          f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}; python {platform.python_version()}")
+    print(f"command: {' '.join(sys.argv)}")
+    if not a.skip_table:
+        from kernels import sweep as K
+        K.init("cpu")
+        moves, tool, box = _job(a.resolution)
+        untiled(moves, tool, box, 1.0)                 # compile / warm up
+        tu = min(untiled(moves, tool, box, a.resolution)[0] for _ in range(a.repeat))
+        st = untiled(moves, tool, box, a.resolution)[1]
+        nodes = st.nx * st.ny
+        print(f"\ntiger.nc at {a.resolution} mm: {st.nx} x {st.ny} = {nodes:.3g} nodes")
+        print(f"{'run':28s} {'tiles':>6s} {'wall s':>8s} {'Mnodes/s':>9s} {'visits':>8s} "
+              f"{'visits/s':>9s} {'vs untiled':>10s}")
+        print(f"{'untiled (in memory)':28s} {1:6d} {tu:8.2f} {nodes / tu / 1e6:9.2f} "
+              f"{'':>8s} {'':>9s} {'1.00':>10s}")
+        tmp = Path(tempfile.mkdtemp(prefix="bench_scale_"))
+        best = {}
+        try:
+            for n in [int(v) for v in a.tiles.split(",")]:
+                for label, out in (("in-process, in memory", None),
+                                   ("in-process, zarr", str(tmp / f"t{n}.zarr"))):
+                    t = min(tiled(moves, tool, box, a.resolution, n, out)[0]
+                            for _ in range(a.repeat))
+                    tr = tiled(moves, tool, box, a.resolution, n, out)[1]
+                    v = tr.info["segment_tile_visits"]
+                    print(f"{label + f' {n}':28s} {tr.info['count']:6d} {t:8.2f} "
+                          f"{nodes / t / 1e6:9.2f} {v:8d} {v / t:9.0f} {t / tu:10.2f}")
+                    best[(label, n)] = t
+            from sim.engine import DaskEngine
+            ws = [int(v) for v in a.workers.split(",")]
+            n = int(a.tiles.split(",")[1 if "," in a.tiles else 0])
+            tw = {}
+            for k in ws:
+                eng = DaskEngine(workers=k)
+                try:
+                    os.environ["DEXELMILL_THREADS"] = str(max(1, (os.cpu_count() or 1) // k))
+                    tiled(moves, tool, box, a.resolution, n, str(tmp / "w.zarr"), eng)  # warm
+                    t = min(tiled(moves, tool, box, a.resolution, n, str(tmp / "w.zarr"),
+                                  eng)[0] for _ in range(a.repeat))
+                finally:
+                    eng.close()
+                    os.environ.pop("DEXELMILL_THREADS", None)
+                tw[k] = t
+                print(f"{f'dask LocalCluster({k}) {n}':28s} {'':6s} {t:8.2f} "
+                      f"{nodes / t / 1e6:9.2f} {'':8s} {'':9s} {t / tu:10.2f}")
+            if 1 in tw and 2 in tw:
+                print(f"\n1 -> 2 workers efficiency: {tw[1] / (2 * tw[2]):.2f} "
+                      f"(t1 {tw[1]:.2f} s, t2 {tw[2]:.2f} s; {os.cpu_count()} cores)")
+            per_node = min(best.values()) / nodes
+            print(f"per-node cost of the best tiled run: {per_node * 1e9:.1f} ns/node")
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    if a.memory_run:
+        r = memory_run(a.memory_run)
+        rep = r["report"]
+        print(f"\nmemory run: {r['cmd']}")
+        print(f"  exit {r['rc']}, wall {r['wall_s']:.0f} s, peak RSS of the process tree "
+              f"{r['peak_rss_gb']:.2f} GB, heightmap.zarr {r['zarr_gb']:.2f} GB")
+        if rep:
+            g = rep["grid"]
+            print(f"  grid {g['nx']} x {g['ny']} = {g['nx'] * g['ny']:.3g} nodes; tiles "
+                  f"{rep['tiles']['tile']} x {rep['tiles']['count']}; phases "
+                  f"{rep['tiles']['timing_s']}; timing {rep['timing_s']}")
+        else:
+            print("  " + r["stderr"])
+
+
+if __name__ == "__main__":
+    main()
