@@ -276,7 +276,8 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     radius = float(np.nanmax(R_m)) if np.isfinite(R_m).any() else 0.0
     from sim import tiling as TL
     spec = TL.stock_spec(stock, moves, dsg, radius, resolution, initial, clearance)
-    tiles = TL.choose_tiles(tile, memory, spec, dsg is not None, workers, scheduler)
+    tiles = TL.choose_tiles(tile, memory, spec, dsg is not None, workers, scheduler,
+                            analysis_nodes)
     trun = None
     t0, c0 = time.perf_counter(), time.process_time()
     if tiles is None:
@@ -290,14 +291,15 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
                             scheduler=scheduler, resume=resume, arch=arch, chord_tol=chord_tol,
                             progress=progress)
         simres = trun.sim
-        st = simres.stock if simres.stock is not None else TL.assemble(trun, spec, dsg)
+        st = simres.stock if simres.stock is not None else TL.assemble(trun, spec, dsg,
+                                                                          analysis_nodes)
         top = None
         if dsg is not None:
             top = _stock_top(TL.initial_stock(spec), stock_how) if stock_how == "initial" \
                 else spec.top
     if st is not None:      # the untiled grid (or the tiled one read back) as swept
         spec.x0, spec.y0, spec.dx = float(st.x0), float(st.y0), float(st.dx)
-        spec.ny, spec.nx = np.asarray(st.z).shape
+        spec.ny, spec.nx = st.z.shape
     ny, nx = spec.ny, spec.nx
     timing["sweep"] = time.perf_counter() - t0
     cpu["sweep"] = time.process_time() - c0
@@ -498,8 +500,9 @@ def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
     if not getattr(hf, "is_height_field", True):
         res.report["warnings"].append("design is not a height field everywhere over its "
                                       "footprint; deviation uses the top sheet")
-    zf = np.asarray(st.z)
-    mvf = np.asarray(st.move)
+    # a tiled job's map (sim.tiling.LazyMap) stays on disk: read strided and in windows
+    zf = st.z if hasattr(st.z, "lazy") else np.asarray(st.z)
+    mvf = st.move if hasattr(st.move, "lazy") else np.asarray(st.move)
     ny, nx = zf.shape
     k = 1
     if analysis_nodes and ny * nx > analysis_nodes:
@@ -837,11 +840,13 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, earl
     out.mkdir(parents=True, exist_ok=True)
     st = res.stock
     trun = getattr(res, "tiled", None)
-    if trun is not None and st is None:
+    pstep = 1
+    if trun is not None and (st is None or hasattr(st.z, "lazy")):
         # a tiled job without the map in memory: the mesh and the render from the preview
         from sim.stock import Stock
         g = trun.grid
-        st = Stock(g.x0, g.y0, g.dx * trun.step, np.ascontiguousarray(trun.preview))
+        pstep = trun.step
+        st = Stock(g.x0, g.y0, g.dx * pstep, np.ascontiguousarray(trun.preview))
     if imgs is not None:
         worker = imgs.worker
     if images and res.dev is not None:
@@ -858,9 +863,9 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, earl
     if res.dev is not None and res.report["analysis"]["stride"] > 1:
         # nearest analysed node for each full-grid node (mesh and render colours)
         k = res.report["analysis"]["stride"]
-        ny, nx = np.asarray(st.z).shape
-        jj = np.minimum(np.arange(ny) // k, res.dev.vertical.shape[0] - 1)
-        ii = np.minimum(np.arange(nx) // k, res.dev.vertical.shape[1] - 1)
+        ny, nx = np.asarray(st.z).shape       # (a tiled job: the preview, every pstep-th node)
+        jj = np.minimum(np.arange(ny) * pstep // k, res.dev.vertical.shape[0] - 1)
+        ii = np.minimum(np.arange(nx) * pstep // k, res.dev.vertical.shape[1] - 1)
     rjob = child = None
     render_warnings = []
     if render:

@@ -40,6 +40,7 @@ class TileJob:
     arch: str = "cpu"
     threads: int | None = None
     key: str = ""
+    preview_step: int = 1           # the preview keeps every preview_step-th global node
 
 
 def run_tile(job: TileJob, a: int, b: int) -> dict:
@@ -71,10 +72,12 @@ def run_tile(job: TileJob, a: int, b: int) -> dict:
             "read_s": t_read, "sweep_s": tr.sweep_s,
             "worker": f"{socket.gethostname()}:{os.getpid()}"}
     t1 = time.perf_counter()
+    k = job.preview_step
+    pv = z[(-j0) % k::k, (-i0) % k::k]
     if job.out is not None:
         info["write_s"] = 0.0
         info["rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-        tilestore.write_tile(job.out, g, a, b, z, mv, info)
+        tilestore.write_tile(job.out, g, a, b, z, mv, info, preview=pv)
         info["write_s"] = time.perf_counter() - t1
     else:
         info["z"], info["move"] = z, mv
@@ -169,7 +172,8 @@ def simulate_tiled(moves, tools, grid, *, top, bottom=-math.inf, dtype=np.float6
     job = TileJob(grid, plan.segs, plan.seg_move, plan.seg_tool, plan.cutters, index, bottom,
                   float(top), dts, out=None if out is None else str(out), initial=init_url,
                   initial_name="initial" if (init_url == (None if out is None else str(out)))
-                  else "z", initial_array=init_arr, arch=arch, key=key[:12])
+                  else "z", initial_array=init_arr, arch=arch, key=key[:12],
+                  preview_step=preview_step(grid.nx * grid.ny))
     if out is None and not isinstance(engine, InProcess):
         raise InputError("a tiled run on a Dask cluster needs an output folder (--out)")
     started = K.timings()["arch"] is not None
@@ -233,10 +237,8 @@ def simulate_tiled(moves, tools, grid, *, top, bottom=-math.inf, dtype=np.float6
 
 
 def _preview(out, grid, step, dts):
-    """z every ``step``-th node (global), read back one tile at a time."""
+    """z every ``step``-th node (global), from the tiles' parts (written with their tiles)."""
     from sim import tilestore
-    g = tilestore.open_group(out)
-    zarr_z = g["z"]
     ny, nx = -(-grid.ny // step), -(-grid.nx // step)
     pv = np.empty((ny, nx), dts)
     for a in range(grid.nty):
@@ -245,7 +247,7 @@ def _preview(out, grid, step, dts):
             sj, si = (-j0) % step, (-i0) % step
             if j0 + sj >= j1 or i0 + si >= i1:
                 continue
-            blk = np.asarray(zarr_z[j0:j1, i0:i1])[sj::step, si::step]
+            blk = tilestore.read_preview(out, a, b)
             pj, pi = (j0 + sj) // step, (i0 + si) // step
             pv[pj:pj + blk.shape[0], pi:pi + blk.shape[1]] = blk
     return pv

@@ -1,14 +1,15 @@
 """``heightmap.zarr``: the height map of a tiled job, a Zarr v3 group.
 
 Arrays ``z`` (ny, nx; the stock top in mm, float64 or float32) and ``move`` (ny, nx; int32
-provenance, -1 where nothing cut), both chunked by tile and compressed (Blosc zstd with byte
+provenance, -1 where nothing cut), both chunked by tile and compressed (Blosc lz4 with byte
 shuffle); attrs ``x0``, ``y0``, ``dx`` (mm), ``bottom`` (mm; -inf: none), ``tile`` [ty, tx],
 ``job`` (fingerprint of the inputs, for ``--resume``), ``complete`` (True once every tile is
 in).  ``preview/z`` holds the map downsampled by ``preview/z``'s attr ``step`` (every step-th
 node), from which images and meshes are drawn.
 
 Tile commits: the task that computes tile (a, b) writes its chunks, then its marker
-``tiles_done/a_b.json`` (the tile's small results) by writing a temporary file and renaming it,
+``tiles_done/a_b.json`` (the tile's small results; beside it ``a_b.npy``, its part of the
+preview) by writing a temporary file and renaming it,
 so a marker exists only for a tile whose chunks are whole.  ``done_tiles`` lists them.
 
 Paths are local paths or fsspec URLs (a shared or object-store path that every worker sees).
@@ -32,7 +33,9 @@ def _fs(url):
 
 def _codecs():
     from zarr.codecs import BloscCodec
-    return [BloscCodec(cname="zstd", clevel=3, shuffle="shuffle")]
+    # lz4 with byte shuffle: as small as zstd level 3 on height maps (9:1) and 4x faster to
+    # write (docs/performance.md)
+    return [BloscCodec(cname="lz4", clevel=5, shuffle="shuffle")]
 
 
 def create(url, grid, dtype, job: str, bottom=-math.inf, initial_from=None):
@@ -83,8 +86,9 @@ def job_of(url):
 _OPEN: dict = {}
 
 
-def write_tile(url, grid, a, b, z, move, info: dict) -> None:
-    """Write tile (a, b)'s chunks, then commit its marker atomically."""
+def write_tile(url, grid, a, b, z, move, info: dict, preview=None) -> None:
+    """Write tile (a, b)'s chunks (and its part of the preview, ``tiles_done/a_b.npy``), then
+    commit its marker atomically."""
     g = _OPEN.get(str(url))
     if g is None:      # opened once per process (a worker writes many tiles)
         g = _OPEN[str(url)] = open_group(url, mode="r+")
@@ -92,6 +96,11 @@ def write_tile(url, grid, a, b, z, move, info: dict) -> None:
     g["z"][j0:j1, i0:i1] = z
     g["move"][j0:j1, i0:i1] = move
     fs, path = _fs(url)
+    if preview is not None:
+        import io
+        buf = io.BytesIO()
+        np.save(buf, np.ascontiguousarray(preview))
+        fs.pipe_file(f"{path}/{DONE}/{a}_{b}.npy", buf.getvalue())
     tmp = f"{path}/{DONE}/.{a}_{b}.{uuid.uuid4().hex}.tmp"
     with fs.open(tmp, "w") as fh:
         json.dump(info, fh)
@@ -113,6 +122,13 @@ def done_tiles(url) -> dict:
             with fs.open(n, "r") as fh:
                 out[(int(a), int(b))] = json.load(fh)
     return out
+
+
+def read_preview(url, a, b):
+    """Tile (a, b)'s part of the preview (written by :func:`write_tile`)."""
+    import io
+    fs, path = _fs(url)
+    return np.load(io.BytesIO(fs.cat_file(f"{path}/{DONE}/{a}_{b}.npy")))
 
 
 def read_window(url, name, j0, j1, i0, i1):
@@ -150,4 +166,4 @@ def load_heightmap(url):
 
 
 __all__ = ["create", "open_group", "job_of", "write_tile", "done_tiles", "read_window",
-           "finish", "is_zarr", "load_heightmap"]
+           "finish", "is_zarr", "load_heightmap", "read_preview"]

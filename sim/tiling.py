@@ -95,7 +95,8 @@ def untiled_gb(spec: StockSpec, design: bool) -> float:
     return spec.nx * spec.ny * (UNTILED_BYTES if design else UNTILED_BYTES_NODESIGN) / 1e9
 
 
-def choose_tiles(tile, memory, spec: StockSpec, design: bool, workers=None, scheduler=None):
+def choose_tiles(tile, memory, spec: StockSpec, design: bool, workers=None, scheduler=None,
+                 analysis_nodes=None):
     """The tile size (ty, tx) of the job, or None for an untiled job.
 
     ``tile``: None (untiled unless ``workers``/``scheduler`` ask for a cluster, which implies
@@ -116,7 +117,7 @@ def choose_tiles(tile, memory, spec: StockSpec, design: bool, workers=None, sche
         k = max(1, int(workers or 1))
         n = int(math.sqrt(mem * 1e9 / 2 / k / TILE_BYTES)) // 64 * 64
         n = max(TILE_MIN, min(TILE_MAX, n))
-        return _analysable((n, n), spec, design, mem)
+        return _analysable((n, n), spec, design, mem, analysis_nodes)
     if isinstance(tile, str):
         try:
             parts = [int(v) for v in tile.lower().replace("x", ",").split(",")]
@@ -126,17 +127,17 @@ def choose_tiles(tile, memory, spec: StockSpec, design: bool, workers=None, sche
     ty, tx = (tile, tile) if isinstance(tile, int) else (int(tile[0]), int(tile[1]))
     if ty < 1 or tx < 1:
         raise InputError("--tile must be at least 1 node")
-    return _analysable((ty, tx), spec, design, mem)
+    return _analysable((ty, tx), spec, design, mem, analysis_nodes)
 
 
-def _analysable(tiles, spec, design, mem):
+def _analysable(tiles, spec, design, mem, analysis_nodes=None):
     """The design analysis reads the whole tiled map back into memory: refuse a job whose
     analysis would not fit (before sweeping anything)."""
-    if design and untiled_gb(spec, True) > mem:
+    if design and analysis_reads_whole(spec, analysis_nodes) and untiled_gb(spec, True) > mem:
         raise InputError(f"the design analysis of {spec.nx * spec.ny:.3g} nodes needs about "
-                         f"{untiled_gb(spec, True):.1f} GB (--memory {mem:.1f} GB); tiled "
-                         "analysis is not available: simulate without --design, or use a "
-                         "coarser grid")
+                         f"{untiled_gb(spec, True):.1f} GB (--memory {mem:.1f} GB) for the "
+                         "whole map (the fast deviation path of fine grids up to 6e7 nodes); "
+                         "raise --memory, or simulate without --design")
     return tiles
 
 
@@ -179,9 +180,77 @@ def initial_stock(spec: StockSpec):
     return st
 
 
-def assemble(trun, spec: StockSpec, design):
-    """The whole machined map in memory for the design analysis (None without a design: the
-    outputs then come from the preview).  Refused when it would exceed the memory budget."""
+def analysis_reads_whole(spec: StockSpec, analysis_nodes=None) -> bool:
+    """Whether the design analysis works on the whole map (as the untiled job does): grids of
+    at most ``ANALYSIS_NODES`` nodes, and the fast deviation path's fine grids up to
+    ``FAST_MAX_NODES``.  Larger grids are analysed on every k-th node with full-grid windows
+    around the worst gouge and excess, which a :class:`LazyMap` serves from the store."""
+    from sim.pipeline import ANALYSIS_NODES, FAST_COARSE_MM, FAST_MAX_NODES
+    n = spec.nx * spec.ny
+    an = ANALYSIS_NODES if analysis_nodes is None else analysis_nodes
+    return not an or n <= an or (spec.dx * 3 <= FAST_COARSE_MM and n <= FAST_MAX_NODES)
+
+
+class LazyMap:
+    """A 2-D array of a heightmap.zarr read on demand: ``a[::k, ::k]`` tile by tile (every
+    k-th node of the global grid), windows ``a[j0:j1, i0:i1]``, single nodes ``a[j, i]``."""
+    lazy = True
+    ndim = 2
+
+    def __init__(self, url, name, grid):
+        from sim import tilestore
+        self.arr = tilestore.open_group(url)[name]
+        self.grid = grid
+        self.shape = tuple(self.arr.shape)
+        self.dtype = self.arr.dtype
+
+    def __getitem__(self, key):
+        if not isinstance(key, tuple) or len(key) != 2:
+            raise TypeError("LazyMap takes two indices")
+        kj, ki = key
+        if isinstance(kj, slice) and isinstance(ki, slice) and (kj.step or 1) > 1 and \
+                kj == slice(None, None, kj.step) and ki == slice(None, None, kj.step):
+            return self._strided(kj.step)
+        return np.asarray(self.arr[kj, ki])
+
+    def _strided(self, k):
+        g = self.grid
+        out = np.empty((-(-g.ny // k), -(-g.nx // k)), self.dtype)
+        for a in range(g.nty):
+            for b in range(g.ntx):
+                j0, j1, i0, i1 = g.bounds(a, b)
+                sj, si = (-j0) % k, (-i0) % k
+                if j0 + sj >= j1 or i0 + si >= i1:
+                    continue
+                blk = np.asarray(self.arr[j0 + sj:j1, i0 + si:i1])[::k, ::k]
+                pj, pi = (j0 + sj) // k, (i0 + si) // k
+                out[pj:pj + blk.shape[0], pi:pi + blk.shape[1]] = blk
+        return out
+
+
+@dataclass
+class LazyStock:
+    """The machined stock of a tiled job for the analysis: ``z``, ``move`` as LazyMaps."""
+    x0: float
+    y0: float
+    dx: float
+    z: object
+    move: object
+    bottom: float
+
+    @property
+    def nx(self):
+        return self.z.shape[1]
+
+    @property
+    def ny(self):
+        return self.z.shape[0]
+
+
+def assemble(trun, spec: StockSpec, design, analysis_nodes=None):
+    """The machined map for the design analysis (None without a design: the outputs then
+    come from the preview): in memory where the analysis reads the whole map, else a
+    :class:`LazyStock` on the store."""
     if design is None:
         return None
     from sim import tilestore
@@ -189,6 +258,9 @@ def assemble(trun, spec: StockSpec, design):
     if trun.out is None:
         return trun.sim.stock
     x0, y0, dx, bottom, z, mv = tilestore.load_heightmap(trun.out)
+    if not analysis_reads_whole(spec, analysis_nodes):
+        return LazyStock(x0, y0, dx, LazyMap(trun.out, "z", trun.grid),
+                         LazyMap(trun.out, "move", trun.grid), bottom)
     return Stock(x0, y0, dx, np.asarray(z[...]), np.asarray(mv[...]), bottom)
 
 

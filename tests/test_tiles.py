@@ -204,3 +204,30 @@ def test_cli_tile_auto_and_design_reports_identical(tmp_path):
     i2 = Stock.load(tmp_path / "i2" / "heightmap.zarr")
     assert np.array_equal(i2.z, i1["z"]) and np.array_equal(i2.move, i1["move"])
     assert (i1["z"] <= a0["z"]).all() and (i1["z"] < a0["z"]).any()
+
+
+def test_strided_analysis_reads_the_store_not_the_map(tmp_path):
+    """A design job above ``analysis_nodes`` is analysed on every k-th node with full-grid
+    windows around the worst gouge and excess: the tiled job serves those from heightmap.zarr
+    (the map is never whole in memory) and its report equals the untiled one."""
+    import sim
+    from _cases import flat_design, flat_passes, raster_program
+    from cam.design.design_io import save_design
+    from sim.tiling import LazyStock
+    design = tmp_path / "flat.json"
+    save_design(flat_design(0, 6, 0, 8), design)
+    passes = flat_passes(-1.0, 9.0, 0.7)
+    text, first = raster_program(passes, extra={5: ["G1 X4.3", "G1 Z-0.02", "G1 X4.6",
+                                                    "G1 Z0", "G1 X9"]})
+    prog = tmp_path / "prog.nc"
+    prog.write_text(text)
+    kw = dict(design=str(design), resolution=0.04, analysis_nodes=20_000, mesh="ply",
+              render=True, images=True)
+    u = sim.simulate(str(prog), "ball:d=5", out_dir=str(tmp_path / "u"), **kw)
+    t = sim.simulate(str(prog), "ball:d=5", out_dir=str(tmp_path / "t"), tile=(37, 53), **kw)
+    assert isinstance(t.stock, LazyStock)
+    assert u.report["analysis"]["stride"] > 1
+    assert _report_core(t.report) == _report_core(u.report)
+    assert t.report["gouge"]["worst"]["line"] in (first[5] + 1, first[5] + 2)
+    for f in ("deviation.png", "scallop.png", "render.png", "machined.ply", "report.html"):
+        assert (tmp_path / "t" / f).stat().st_size > 0, f
