@@ -18,8 +18,22 @@ class InProcess:
     workers = 1
 
     def run(self, fn, job, tiles):
-        for a, b in tiles:
-            yield fn(job, a, b)
+        """A tile's chunks are compressed and written by a thread while the next tile is
+        swept (``fn`` returns the future of that write when given ``writer``)."""
+        from concurrent.futures import Future, ThreadPoolExecutor
+        with ThreadPoolExecutor(1, thread_name_prefix="dexelmill-tile-write") as ex:
+            pending = None
+            for a, b in tiles:
+                r = fn(job, a, b, writer=ex)
+                if pending is not None:
+                    yield pending.result()
+                    pending = None
+                if isinstance(r, Future):
+                    pending = r
+                else:
+                    yield r
+            if pending is not None:
+                yield pending.result()
 
     def close(self):
         pass

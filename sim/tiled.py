@@ -43,9 +43,10 @@ class TileJob:
     preview_step: int = 1           # the preview keeps every preview_step-th global node
 
 
-def run_tile(job: TileJob, a: int, b: int) -> dict:
+def run_tile(job: TileJob, a: int, b: int, writer=None):
     """Sweep tile (a, b) of ``job``; write it to the store (with its commit marker) or
-    return its maps.  Returns the tile's small results."""
+    return its maps.  Returns the tile's small results -- or, with ``writer`` (an executor),
+    the future of the write and commit, which then overlap the next tile's sweep."""
     from kernels import sweep as K
     from sim.tiles import sweep_tile
     from sim import tilestore
@@ -71,18 +72,22 @@ def run_tile(job: TileJob, a: int, b: int) -> dict:
             "removed": {str(k): v for k, v in tr.removed.items()},
             "read_s": t_read, "sweep_s": tr.sweep_s,
             "worker": f"{socket.gethostname()}:{os.getpid()}"}
-    t1 = time.perf_counter()
     k = job.preview_step
     pv = z[(-j0) % k::k, (-i0) % k::k]
-    if job.out is not None:
+    if job.out is None:
+        info["z"], info["move"] = z, mv
+        info["rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        return info
+
+    def write():
+        t1 = time.perf_counter()
         info["write_s"] = 0.0
         info["rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
         tilestore.write_tile(job.out, g, a, b, z, mv, info, preview=pv)
         info["write_s"] = time.perf_counter() - t1
-    else:
-        info["z"], info["move"] = z, mv
-    info["rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    return info
+        info["rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        return info
+    return writer.submit(write) if writer is not None else write()
 
 
 @dataclass
