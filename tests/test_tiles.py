@@ -157,8 +157,9 @@ def _report_core(rep):
 
 
 def test_cli_tile_auto_and_design_reports_identical(tmp_path):
-    """simulate --tile auto with a small --memory, and check --tile 7 with a design: the
-    maps and every reported maximum, location and line equal the untiled run's."""
+    """simulate --tile 64 and (API) 7 x 7 with a design, --tile auto with a small --memory
+    without: the maps and every reported maximum, location and line equal the untiled
+    run's."""
     from _cases import flat_design, flat_passes, raster_program
     from cam.design.design_io import save_design
     from sim.cli import main
@@ -174,11 +175,20 @@ def test_cli_tile_auto_and_design_reports_identical(tmp_path):
               "--no-render", "--mesh", "none", "--no-images"]
     assert main(["simulate", str(prog), *common, "--out", str(tmp_path / "u")]) == 0
     assert main(["simulate", str(prog), *common, "--out", str(tmp_path / "t"), "--tile",
-                 "7"]) == 0
+                 "64"]) == 0
     ru = json.loads((tmp_path / "u" / "report.json").read_text())
     rt = json.loads((tmp_path / "t" / "report.json").read_text())
-    assert rt["tiles"]["tile"] == [7, 7] and rt["tiles"]["count"] > 100
+    assert rt["tiles"]["tile"] == [64, 64] and rt["tiles"]["count"] == 5 * 4
     assert _report_core(rt) == _report_core(ru)
+    # 7 x 7 tiles (1,184 of them, smaller than the tool), in memory through the API
+    import sim
+    r7 = sim.simulate(str(prog), "ball:d=5", design=str(design), resolution=0.05, tile=7)
+    r1 = sim.simulate(str(prog), "ball:d=5", design=str(design), resolution=0.05)
+    assert r7.report["tiles"]["count"] == 32 * 38
+    assert _report_core(r7.report) == _report_core(r1.report)
+    assert _report_core(r1.report)["gouge"] == _report_core(ru)["gouge"]
+    assert np.array_equal(r7.stock.z, r1.stock.z) and np.array_equal(r7.stock.move,
+                                                                      r1.stock.move)
     assert ru["gouge"]["worst"]["line"] in (first[k] + 1, first[k] + 2)   # the plunge, its pass
     hu = np.load(tmp_path / "u" / "heightmap.npz")
     st = Stock.load(tmp_path / "t" / "heightmap.zarr")
@@ -196,13 +206,17 @@ def test_cli_tile_auto_and_design_reports_identical(tmp_path):
     assert np.array_equal(a.z, a0["z"]) and np.array_equal(a.move, a0["move"])
     assert not (tmp_path / "a" / "heightmap.npz").exists()
     # --initial from the zarr: a second pass over it, tiled and untiled, agree
-    for d, extra in (("i1", []), ("i2", ["--tile", "50"])):
+    # (and from the npz, tiled: the npz goes into the store by tile)
+    for d, extra, init in (("i1", [], "a/heightmap.zarr"), ("i2", ["--tile", "50"],
+                                                             "a/heightmap.zarr"),
+                           ("i3", ["--tile", "64x40"], "a0/heightmap.npz")):
         assert main(["simulate", str(prog), "--tool", "flat:d=1", "--mesh", "none",
-                     "--no-render", "--initial", str(tmp_path / "a" / "heightmap.zarr"),
+                     "--no-render", "--initial", str(tmp_path / init),
                      "--out", str(tmp_path / d), *extra]) == 0
     i1 = np.load(tmp_path / "i1" / "heightmap.npz")
-    i2 = Stock.load(tmp_path / "i2" / "heightmap.zarr")
-    assert np.array_equal(i2.z, i1["z"]) and np.array_equal(i2.move, i1["move"])
+    for d in ("i2", "i3"):
+        i2 = Stock.load(tmp_path / d / "heightmap.zarr")
+        assert np.array_equal(i2.z, i1["z"]) and np.array_equal(i2.move, i1["move"]), d
     assert (i1["z"] <= a0["z"]).all() and (i1["z"] < a0["z"]).any()
 
 
