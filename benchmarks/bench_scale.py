@@ -47,9 +47,9 @@ def untiled(moves, tool, box, dx):
     from sim.simulation import simulate
     from sim.stock import Stock
     st = Stock.box(*box, dx)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     simulate(moves, tool, st, progress=False)
-    return time.perf_counter() - t0, st
+    return (time.perf_counter() - t0, time.process_time() - c0), st
 
 
 def tiled(moves, tool, box, dx, tile, out, engine=None):
@@ -58,9 +58,9 @@ def tiled(moves, tool, box, dx, tile, out, engine=None):
     nx = int(np.floor((box[3] - box[0]) / dx + 1e-9)) + 1      # as Stock.box
     ny = int(np.floor((box[4] - box[1]) / dx + 1e-9)) + 1
     g = tile_grid(float(box[0]), float(box[1]), dx, nx, ny, tile)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     tr = simulate_tiled(moves, tool, g, top=box[5], bottom=box[2], out=out, engine=engine)
-    return time.perf_counter() - t0, tr
+    return (time.perf_counter() - t0, time.process_time() - c0), tr
 
 
 def memory_run(dx, mem_gb=4.0):
@@ -111,6 +111,7 @@ def main():
     ap.add_argument("--memory-run", type=float, default=None, metavar="DX")
     ap.add_argument("--skip-table", action="store_true")
     a = ap.parse_args()
+    print(f"load before: {os.getloadavg()[0]:.2f}")
     print(f"machine: {platform.node()} {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}; python {platform.python_version()}")
     print(f"command: {' '.join(sys.argv)}")
@@ -119,26 +120,31 @@ def main():
         K.init("cpu")
         moves, tool, box = _job(a.resolution)
         untiled(moves, tool, box, 1.0)                 # compile / warm up
-        tu = min(untiled(moves, tool, box, a.resolution)[0] for _ in range(a.repeat))
-        st = untiled(moves, tool, box, a.resolution)[1]
+        runs = [untiled(moves, tool, box, a.resolution) for _ in range(a.repeat)]
+        tu = min(r[0][0] for r in runs)
+        cu = min(r[0][1] for r in runs)
+        st = runs[-1][1]
         nodes = st.nx * st.ny
-        print(f"\ntiger.nc at {a.resolution} mm: {st.nx} x {st.ny} = {nodes:.3g} nodes")
-        print(f"{'run':28s} {'tiles':>6s} {'wall s':>8s} {'Mnodes/s':>9s} {'visits':>8s} "
-              f"{'visits/s':>9s} {'vs untiled':>10s}")
-        print(f"{'untiled (in memory)':28s} {1:6d} {tu:8.2f} {nodes / tu / 1e6:9.2f} "
-              f"{'':>8s} {'':>9s} {'1.00':>10s}")
+        print(f"\ntiger.nc at {a.resolution} mm: {st.nx} x {st.ny} = {nodes:.3g} nodes; wall and "
+              "CPU seconds of this process (all threads), best of each")
+        print(f"{'run':28s} {'tiles':>6s} {'wall s':>8s} {'CPU s':>7s} {'Mnodes/s':>9s} "
+              f"{'visits':>8s} {'visits/s':>9s} {'wall ratio':>10s} {'CPU ratio':>9s}")
+        print(f"{'untiled (in memory)':28s} {1:6d} {tu:8.2f} {cu:7.2f} {nodes / tu / 1e6:9.2f} "
+              f"{'':>8s} {'':>9s} {'1.00':>10s} {'1.00':>9s}")
         tmp = Path(tempfile.mkdtemp(prefix="bench_scale_"))
         best = {}
         try:
             for n in [int(v) for v in a.tiles.split(",")]:
                 for label, out in (("in-process, in memory", None),
                                    ("in-process, zarr", str(tmp / f"t{n}.zarr"))):
-                    t = min(tiled(moves, tool, box, a.resolution, n, out)[0]
-                            for _ in range(a.repeat))
-                    tr = tiled(moves, tool, box, a.resolution, n, out)[1]
+                    rr = [tiled(moves, tool, box, a.resolution, n, out) for _ in range(a.repeat)]
+                    t = min(r[0][0] for r in rr)
+                    c = min(r[0][1] for r in rr)
+                    tr = rr[-1][1]
                     v = tr.info["segment_tile_visits"]
-                    print(f"{label + f' {n}':28s} {tr.info['count']:6d} {t:8.2f} "
-                          f"{nodes / t / 1e6:9.2f} {v:8d} {v / t:9.0f} {t / tu:10.2f}")
+                    print(f"{label + f' {n}':28s} {tr.info['count']:6d} {t:8.2f} {c:7.2f} "
+                          f"{nodes / t / 1e6:9.2f} {v:8d} {v / t:9.0f} {t / tu:10.2f} "
+                          f"{c / cu:9.2f}")
                     best[(label, n)] = t
             from sim.engine import DaskEngine
             ws = [int(v) for v in a.workers.split(",")]
@@ -150,12 +156,12 @@ def main():
                     os.environ["DEXELMILL_THREADS"] = str(max(1, (os.cpu_count() or 1) // k))
                     tiled(moves, tool, box, a.resolution, n, str(tmp / "w.zarr"), eng)  # warm
                     t = min(tiled(moves, tool, box, a.resolution, n, str(tmp / "w.zarr"),
-                                  eng)[0] for _ in range(a.repeat))
+                                  eng)[0][0] for _ in range(a.repeat))
                 finally:
                     eng.close()
                     os.environ.pop("DEXELMILL_THREADS", None)
                 tw[k] = t
-                print(f"{f'dask LocalCluster({k}) {n}':28s} {'':6s} {t:8.2f} "
+                print(f"{f'dask LocalCluster({k}) {n}':28s} {'':6s} {t:8.2f} {'':7s} "
                       f"{nodes / t / 1e6:9.2f} {'':8s} {'':9s} {t / tu:10.2f}")
             if 1 in tw and 2 in tw:
                 print(f"\n1 -> 2 workers efficiency: {tw[1] / (2 * tw[2]):.2f} "
@@ -164,6 +170,7 @@ def main():
             print(f"per-node cost of the best tiled run: {per_node * 1e9:.1f} ns/node")
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
+    print(f"load after the table: {os.getloadavg()[0]:.2f}")
     if a.memory_run:
         r = memory_run(a.memory_run)
         rep = r["report"]

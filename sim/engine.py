@@ -60,7 +60,7 @@ class DaskEngine:
             threads = max(1, (os.cpu_count() or 1) // k)
             os.environ.setdefault("DEXELMILL_THREADS", str(threads))
             self.cluster = LocalCluster(n_workers=k, threads_per_worker=1, processes=True,
-                                        dashboard_address=None, silence_logs=40)
+                                        dashboard_address=":0", silence_logs=40)
             self.client = Client(self.cluster)
         self.workers = len(self.client.scheduler_info(n_workers=-1).get("workers", {})) \
             if _takes_n_workers() else len(self.client.scheduler_info().get("workers", {}))
