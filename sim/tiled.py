@@ -50,10 +50,12 @@ def run_tile(job: TileJob, a: int, b: int, writer=None):
     from kernels import sweep as K
     from sim.tiles import sweep_tile
     from sim import tilestore
-    t0 = time.perf_counter()
+    t_init = time.perf_counter()
     threads = job.threads or (int(os.environ["DEXELMILL_THREADS"])
                               if os.environ.get("DEXELMILL_THREADS") else None)
-    K.init(job.arch, threads=threads)
+    K.init(job.arch, threads=threads)     # once per process (a worker's first tile)
+    t0 = time.perf_counter()
+    t_init = t0 - t_init
     g = job.grid
     j0, j1, i0, i1 = g.bounds(a, b)
     dt = np.dtype(job.dtype)
@@ -70,7 +72,7 @@ def run_tile(job: TileJob, a: int, b: int, writer=None):
                     job.index.segments(a, b), bottom=job.bottom, arch=job.arch)
     info = {"a": a, "b": b, "evals": tr.evals, "segments": tr.segments,
             "removed": {str(k): v for k, v in tr.removed.items()},
-            "read_s": t_read, "sweep_s": tr.sweep_s,
+            "init_s": t_init, "read_s": t_read, "sweep_s": tr.sweep_s,
             "worker": f"{socket.gethostname()}:{os.getpid()}"}
     k = job.preview_step
     pv = z[(-j0) % k::k, (-i0) % k::k]
@@ -232,6 +234,7 @@ def simulate_tiled(moves, tools, grid, *, top, bottom=-math.inf, dtype=np.float6
              "resumed": len(done), "engine": engine.name, "workers": engine.workers,
              "segment_tile_visits": index.visits,
              "timing_s": {"index": round(timing["index"], 4), "tiles": round(timing["tiles"], 4),
+                          "worker_init": round(sum(i.get("init_s", 0.0) for i in infos), 4),
                           "tile_read": round(sum(i.get("read_s", 0.0) for i in infos), 4),
                           "tile_sweep": round(sum(i.get("sweep_s", 0.0) for i in infos), 4),
                           "tile_write": round(sum(i.get("write_s", 0.0) for i in infos), 4),
