@@ -154,6 +154,10 @@ def is_zarr(path) -> bool:
 def load_heightmap(url):
     """(x0, y0, dx, bottom, z array, move array) of a heightmap.zarr, arrays lazy (zarr)."""
     g = open_group(url)
+    if g.attrs.get("complete") is False:
+        from cam.errors import InputError
+        raise InputError("height map is incomplete (its run was interrupted: finish it with "
+                         "--resume)", str(url))
     try:
         at = g.attrs
         bottom = at.get("bottom")

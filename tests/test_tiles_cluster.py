@@ -113,6 +113,9 @@ def test_resume_after_sigkill(untiled, tmp_path):
         os.killpg(p.pid, signal.SIGKILL)        # the run's own process group
         p.wait()
     n_before = len(list(done.glob("*.json")))
+    # the killed run's store does not pass for a finished height map
+    r = _cli(*JOB, "--out", tmp_path / "x", "--initial", out / "heightmap.zarr")
+    assert r.returncode == 2 and "incomplete" in r.stderr and "Traceback" not in r.stderr
     total = 0
     r = _cli(*JOB, "--out", out, "--tile", "64", "--resume")
     assert r.returncode == 0, r.stderr
