@@ -26,7 +26,8 @@ import numpy as np
 
 # the bull-nose's Newton warm starts run along a row from the start of each chunk of the
 # kernel's culling maxima (kernels.sweep.CHUNK nodes): a bull-nose tile is swept over its
-# columns widened to that alignment, so the chains start where the untiled sweep starts them
+# columns widened to that alignment (the kernel's CHUNK when larger), so the chains start where
+# the untiled sweep starts them (tests/test_tiles.py fails if the kernel's chains change)
 COL_ALIGN = 64
 
 
@@ -212,8 +213,9 @@ def sweep_tile(grid: TileGrid, a: int, b: int, z, move, segs, seg_move, seg_tool
             # a bull-nose is swept over the columns widened to COL_ALIGN (see above)
             w0, w1 = i0, i1
             if 0 < c.corner < c.radius:
-                w0 = (i0 // COL_ALIGN) * COL_ALIGN
-                w1 = min(-(-i1 // COL_ALIGN) * COL_ALIGN, grid.nx)
+                al = max(COL_ALIGN, int(getattr(K, "CHUNK", COL_ALIGN)))
+                w0 = (i0 // al) * al
+                w1 = min(-(-i1 // al) * al, grid.nx)
             if (w0, w1) == (i0, i1):
                 zt, mt = z, move
             else:
