@@ -153,13 +153,11 @@ def main():
             for k in ws:
                 eng = DaskEngine(workers=k)
                 try:
-                    os.environ["DEXELMILL_THREADS"] = str(max(1, (os.cpu_count() or 1) // k))
                     tiled(moves, tool, box, a.resolution, n, str(tmp / "w.zarr"), eng)  # warm
                     t = min(tiled(moves, tool, box, a.resolution, n, str(tmp / "w.zarr"),
                                   eng)[0][0] for _ in range(a.repeat))
                 finally:
                     eng.close()
-                    os.environ.pop("DEXELMILL_THREADS", None)
                 tw[k] = t
                 print(f"{f'dask LocalCluster({k}) {n}':28s} {'':6s} {t:8.2f} {'':7s} "
                       f"{nodes / t / 1e6:9.2f} {'':8s} {'':9s} {t / tu:10.2f}")

@@ -47,6 +47,7 @@ class DaskEngine:
     def __init__(self, workers=None, scheduler=None):
         from distributed import Client, LocalCluster
         self.cluster = None
+        self.threads = None        # a running cluster's workers: their own default
         if scheduler:
             self.name = f"dask {scheduler}"
             try:
@@ -57,8 +58,8 @@ class DaskEngine:
         else:
             k = int(workers)
             self.name = f"dask LocalCluster({k})"
-            threads = max(1, (os.cpu_count() or 1) // k)
-            os.environ.setdefault("DEXELMILL_THREADS", str(threads))
+            # the sweep threads of each task (sim.tiled.TileJob.threads)
+            self.threads = max(1, (os.cpu_count() or 1) // k)
             self.cluster = LocalCluster(n_workers=k, threads_per_worker=1, processes=True,
                                         dashboard_address=":0", silence_logs=40)
             self.client = Client(self.cluster)

@@ -180,7 +180,8 @@ def simulate_tiled(moves, tools, grid, *, top, bottom=-math.inf, dtype=np.float6
                   float(top), dts, out=None if out is None else str(out), initial=init_url,
                   initial_name="initial" if (init_url == (None if out is None else str(out)))
                   else "z", initial_array=init_arr, arch=arch, key=key[:12],
-                  preview_step=preview_step(grid.nx * grid.ny))
+                  preview_step=preview_step(grid.nx * grid.ny),
+                  threads=getattr(engine, "threads", None))
     if out is None and not isinstance(engine, InProcess):
         raise InputError("a tiled run on a Dask cluster needs an output folder (--out)")
     started = K.timings()["arch"] is not None
