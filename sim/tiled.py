@@ -41,6 +41,7 @@ class TileJob:
     threads: int | None = None
     key: str = ""
     preview_step: int = 1           # the preview keeps every preview_step-th global node
+    rapid: np.ndarray | None = None  # per segment: a rapid (its removed depth is reported)
 
 
 def run_tile(job: TileJob, a: int, b: int, writer=None):
@@ -69,13 +70,14 @@ def run_tile(job: TileJob, a: int, b: int, writer=None):
     mv = np.full(z.shape, -1, np.int32)
     t_read = time.perf_counter() - t0
     tr = sweep_tile(g, a, b, z, mv, job.segs, job.seg_move, job.seg_tool, job.cutters,
-                    job.index.segments(a, b), bottom=job.bottom, arch=job.arch)
+                    job.index.segments(a, b), bottom=job.bottom, arch=job.arch,
+                    track=job.rapid)
     info = {"a": a, "b": b, "evals": tr.evals, "segments": tr.segments,
             "removed": {str(k): v for k, v in tr.removed.items()},
             "init_s": t_init, "read_s": t_read, "sweep_s": tr.sweep_s,
             "worker": f"{socket.gethostname()}:{os.getpid()}"}
     k = job.preview_step
-    pv = z[(-j0) % k::k, (-i0) % k::k]
+    pv = z[(-j0) % k::k, (-i0) % k::k] if k > 1 else None   # step 1: the preview is z
     if job.out is None:
         info["z"], info["move"] = z, mv
         info["rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
@@ -181,7 +183,8 @@ def simulate_tiled(moves, tools, grid, *, top, bottom=-math.inf, dtype=np.float6
                   initial_name="initial" if (init_url == (None if out is None else str(out)))
                   else "z", initial_array=init_arr, arch=arch, key=key[:12],
                   preview_step=preview_step(grid.nx * grid.ny),
-                  threads=getattr(engine, "threads", None))
+                  threads=getattr(engine, "threads", None),
+                  rapid=~plan.feed[plan.seg_move])
     if out is None and not isinstance(engine, InProcess):
         raise InputError("a tiled run on a Dask cluster needs an output folder (--out)")
     started = K.timings()["arch"] is not None
@@ -256,7 +259,8 @@ def _preview(out, grid, step, dts):
             sj, si = (-j0) % step, (-i0) % step
             if j0 + sj >= j1 or i0 + si >= i1:
                 continue
-            blk = tilestore.read_preview(out, a, b)
+            blk = tilestore.read_preview(out, a, b) if step > 1 else \
+                tilestore.read_window(out, "z", j0, j1, i0, i1)
             pj, pi = (j0 + sj) // step, (i0 + si) // step
             pv[pj:pj + blk.shape[0], pi:pi + blk.shape[1]] = blk
     return pv

@@ -195,9 +195,11 @@ class TileResult:
 
 
 def sweep_tile(grid: TileGrid, a: int, b: int, z, move, segs, seg_move, seg_tool, cutters,
-               idx, bottom=-math.inf, arch="cpu", removed_tol=0.0) -> TileResult:
+               idx, bottom=-math.inf, arch="cpu", removed_tol=0.0, track=None) -> TileResult:
     """Sweep tile (a, b): ``z``/``move`` its maps (rows j0..j1, columns i0..i1 of the global
-    grid, modified in place); ``idx`` the segment indices reaching it (program order)."""
+    grid, modified in place); ``idx`` the segment indices reaching it (program order).
+    ``track``: optional bool per segment, the segments whose removed depth is reported (the
+    rapids; default all)."""
     import time
     from kernels import sweep as K
     t0 = time.perf_counter()
@@ -235,7 +237,10 @@ def sweep_tile(grid: TileGrid, a: int, b: int, z, move, segs, seg_move, seg_tool
                 z[...] = zt[:, i0 - w0:i1 - w0]
                 move[...] = mt[:, i0 - w0:i1 - w0]
             evals += K.last_stats().get("evals", 0)
-            for s in np.flatnonzero(rem > removed_tol):
+            hit = rem > removed_tol
+            if track is not None:
+                hit &= track[part]
+            for s in np.flatnonzero(hit):
                 k = int(part[s])
                 removed[k] = max(removed.get(k, 0.0), float(rem[s]))
     if math.isfinite(bottom):

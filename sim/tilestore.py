@@ -4,8 +4,9 @@ Arrays ``z`` (ny, nx; the stock top in mm, float64 or float32) and ``move`` (ny,
 provenance, -1 where nothing cut), both chunked by tile and compressed (Blosc lz4 with byte
 shuffle); attrs ``x0``, ``y0``, ``dx`` (mm), ``bottom`` (mm; -inf: none), ``tile`` [ty, tx],
 ``job`` (fingerprint of the inputs, for ``--resume``), ``complete`` (True once every tile is
-in).  ``preview/z`` holds the map downsampled by ``preview/z``'s attr ``step`` (every step-th
-node), from which images and meshes are drawn.
+in).  ``preview/z`` holds the map downsampled by attr ``preview_step`` (every step-th node;
+absent when the step is 1: the map is then its own preview), from which images and meshes
+are drawn.
 
 Tile commits: the task that computes tile (a, b) writes its chunks, then its marker
 ``tiles_done/a_b.json`` (the tile's small results; beside it ``a_b.npy``, its part of the
@@ -136,8 +137,13 @@ def read_window(url, name, j0, j1, i0, i1):
 
 
 def finish(url, preview, step) -> None:
-    """Store the downsampled preview and mark the store complete."""
+    """Store the downsampled preview (when it is not the map itself) and mark the store
+    complete."""
     g = open_group(url, mode="r+")
+    g.attrs["preview_step"] = int(step)
+    if step <= 1:
+        g.attrs["complete"] = True
+        return
     pg = g.require_group("preview")
     a = pg.create_array("z", shape=preview.shape, chunks=preview.shape, dtype=preview.dtype,
                         compressors=_codecs(), overwrite=True)
