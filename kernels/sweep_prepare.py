@@ -19,8 +19,11 @@ _I_IC, _I_JC, _I_JLO, _I_JHI, _I_MOVE, _I_FLAGS = range(6)
 _NI = 6
 
 
-def prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np):
-    """Segment parameters (float64 maths, stored in the kernel's precision) and row bands."""
+def prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np, origin=(0, 0)):
+    """Segment parameters (float64 maths, stored in the kernel's precision) and row bands.
+    ``origin`` (j0, i0): global node index of the window's first node; (x0, y0) is the global
+    grid's origin, so a window computes exactly what the whole grid computes there."""
+    oj, oi = int(origin[0]), int(origin[1])
     seg = np.asarray(segments, dtype=np.float64).reshape(-1, 2, 3)
     mov = np.asarray(seg_move, dtype=np.int64).reshape(-1)
     p0 = seg[:, 0].copy()
@@ -45,9 +48,11 @@ def prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np):
     yhi = np.maximum(p0[:, 1], p1[:, 1]) + R
     xlo = np.minimum(p0[:, 0], p1[:, 0]) - R
     xhi = np.maximum(p0[:, 0], p1[:, 0]) + R
-    jlo = np.maximum(np.ceil((ylo - y0) / dx - 1e-3), 0)
-    jhi = np.minimum(np.floor((yhi - y0) / dx + 1e-3), ny - 1)
-    inside = (jlo <= jhi) & (xhi >= x0 - dx) & (xlo <= x0 + dx * nx)
+    ic -= oi
+    jc -= oj
+    jlo = np.maximum(np.ceil((ylo - y0) / dx - 1e-3) - oj, 0)
+    jhi = np.minimum(np.floor((yhi - y0) / dx + 1e-3) - oj, ny - 1)
+    inside = (jlo <= jhi) & (xhi >= x0 + dx * (oi - 1)) & (xlo <= x0 + dx * (oi + nx))
     inside &= np.isfinite(seg).all(axis=(1, 2))
     inside &= (np.abs(ic) < 2 ** 30) & (np.abs(jc) < 2 ** 30)
     k = np.sqrt(1.0 + m * m)
