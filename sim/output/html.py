@@ -321,14 +321,23 @@ def page_data_plain(res) -> dict:
     deviation, no verdict (nothing to compare with)."""
     rep = res.report
     st = res.stock
-    grid = rep["grid"]
+    grid = dict(rep["grid"])
     dx = grid["dx"]
-    z = np.asarray(st.z)
+    trun = getattr(res, "tiled", None)
+    if st is not None and not hasattr(st.z, "lazy"):
+        z, mv = np.asarray(st.z), np.asarray(st.move)
+    else:
+        # a tiled job without the map in memory: its preview (every step-th node; the
+        # provenance of those nodes is not kept, so their hover names no line)
+        z = np.asarray(trun.preview)
+        mv = np.full(z.shape, -1, np.int32)
+        dx = dx * trun.step
+        grid["dx"] = dx
     ny, nx = z.shape
     lines_full = np.asarray(res.moves["line"])
     s = _step(ny, nx, MAP_CELLS)
     zm = z[::s, ::s]
-    lines = _line_of(np.asarray(st.move)[::s, ::s], lines_full)
+    lines = _line_of(mv[::s, ::s], lines_full)
     s3 = _step(ny, nx, SURFACE_CELLS)
     fin = np.isfinite(zm)
     zlo, zhi = (float(zm[fin].min()), float(zm[fin].max())) if fin.any() else (0.0, 1.0)
