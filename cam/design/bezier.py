@@ -89,6 +89,107 @@ def bernstein(n: int, t: np.ndarray, order: int = 0) -> list[np.ndarray]:
     return out
 
 
+
+_PAIRS = ((0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2))   # (u order, w order) of S, Su, ..
+
+
+def _nout(order: int) -> int:
+    return 1 + (2 if order >= 1 else 0) + (3 if order >= 2 else 0)
+
+
+def _derivative_elevated(n: int, a: int) -> np.ndarray:
+    """G (n+1, n+1): coefficients of the a-th derivative of sum_i c_i B_i,n in the same
+    degree-n Bernstein basis, d^a/dt^a sum_i c_i B_i,n = sum_i (G c)_i B_i,n: the hodograph
+    (n!/(n-a)! times the a-th forward difference, degree n-a) degree-elevated back to n
+    (convex combinations of neighbours, numerically stable)."""
+    G = np.eye(n + 1)
+    k = n
+    for _ in range(a):                  # one derivative: degree k -> k-1, k (c_{i+1} - c_i)
+        G = k * (G[1:] - G[:-1])
+        k -= 1
+    while k < n:                        # elevation k -> k+1: c'_i = i/(k+1) c_{i-1} + (1 - i/(k+1)) c_i
+        E = np.zeros((k + 2, k + 1))
+        for i in range(k + 2):
+            if i > 0:
+                E[i, i - 1] = i / (k + 1)
+            if i <= k:
+                E[i, i] = 1.0 - i / (k + 1)
+        G = E @ G
+        k += 1
+    return G
+
+
+def _eval_matrix(net: np.ndarray, order: int) -> np.ndarray:
+    """M (nout * D, (n+1)(m+1)) with H = M @ E the homogeneous point and partial derivatives
+    (columns: S, Su, Sw, Suu, Suw, Sww, each D wide) of a patch with control net ``net``
+    (n+1, m+1, D), E the row-wise outer product of the unscaled Bernstein products
+    t^i (1-t)^(n-i) of u and w (:func:`_products`): every derivative is expressed in the
+    patch's own degree-(n, m) basis, the binomials folded in."""
+    n, m = net.shape[0] - 1, net.shape[1] - 1
+    D = net.shape[2]
+    pairs = _PAIRS[:_nout(order)]
+    cu = np.array([comb(n, i) for i in range(n + 1)], float)
+    cw = np.array([comb(m, j) for j in range(m + 1)], float)
+    M = np.empty((n + 1, m + 1, len(pairs), D))
+    for q, (a, b) in enumerate(pairs):
+        C = np.einsum("ki,lj,ijd->kld", _derivative_elevated(n, a), _derivative_elevated(m, b), net)
+        M[:, :, q, :] = C * (cu[:, None] * cw[None, :])[..., None]
+    return np.ascontiguousarray(M.reshape((n + 1) * (m + 1), len(pairs) * D).T)
+
+
+def _products(u: np.ndarray, w: np.ndarray, degree) -> np.ndarray:
+    """E ((n+1)(m+1), N): E[i (m+1) + j, p] = u^i (1-u)^(n-i) w^j (1-w)^(m-j) at point p."""
+    n, m = degree
+    Eu = _unscaled(u, n)
+    Ew = _unscaled(w, m)
+    return (Eu[:, None, :] * Ew[None, :, :]).reshape(-1, u.size)
+
+
+def _unscaled(t: np.ndarray, n: int) -> np.ndarray:
+    """t^i (1-t)^(n-i), i = 0..n: (n+1, N)."""
+    N = t.size
+    tp = np.empty((n + 1, N))
+    sp = np.empty((n + 1, N))
+    tp[0] = 1.0
+    sp[n] = 1.0
+    tp[1:] = t
+    np.subtract(1.0, t, out=sp[n - 1])
+    for i in range(2, n + 1):
+        np.multiply(tp[i - 1], t, out=tp[i])
+        np.multiply(sp[n - i + 1], sp[n - 1], out=sp[n - i])
+    tp *= sp
+    return tp
+
+
+def _finish(H: np.ndarray, order: int, rational: bool, out: np.ndarray) -> None:
+    """Cartesian point and derivatives (into ``out`` (nout, N, 3)) from the homogeneous ones
+    H (nout * D, N) (rows: S_x, S_y, S_z[, h] per derivative), by the quotient rule where
+    rational."""
+    nout = out.shape[0]
+    N = H.shape[1]
+    if not rational:
+        out[...] = H.reshape(nout, 3, N).transpose(0, 2, 1)
+        return
+    H = H.reshape(nout, 4, N)
+    A = H[:, :3]                                          # (nout, 3, N)
+    h = H[:, 3:]                                          # (nout, 1, N)
+    inv = 1.0 / h[0]                                      # (1, N)
+    X = np.empty((nout, 3, N))
+    S = X[0]
+    np.multiply(A[0], inv, out=S)
+    if order >= 1:
+        np.multiply(A[1:3] - h[1:3] * S, inv, out=X[1:3])
+    if order >= 2:
+        Su, Sw = X[1], X[2]
+        # Suu = (A_uu - 2 h_u Su - h_uu S) / h, Suw = (A_uw - h_u Sw - h_w Su - h_uw S) / h,
+        # Sww = (A_ww - 2 h_w Sw - h_ww S) / h
+        T = A[3:6] - h[3:6] * S
+        T[0] -= (2.0 * h[1]) * Su
+        T[1] -= h[1] * Sw + h[2] * Su
+        T[2] -= (2.0 * h[2]) * Sw
+        np.multiply(T, inv, out=X[3:6])
+    out[...] = X.transpose(0, 2, 1)
+
 @dataclasses.dataclass
 class BezierPatch:
     """One tensor-product Bezier patch; ``points`` (n+1, m+1, 3), ``weights`` (n+1, m+1) or None."""
@@ -142,35 +243,20 @@ class BezierPatch:
         return SurfaceDerivs(*res)
 
     def _eval_block(self, u: np.ndarray, w: np.ndarray, order: int, out: np.ndarray) -> None:
-        n, m = self.degree
-        Bu = bernstein(n, u, order)
-        Bw = bernstein(m, w, order)
-        pairs = [(0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2)][:1 + (2 if order >= 1 else 0)
-                                                                   + (3 if order >= 2 else 0)]
-        # two-stage contraction with the (homogeneous) control net, without BLAS (whose
-        # threads only add overhead for these thin products): T_a = B^(a)(u) . P, then
-        # H_ab = T_a . B^(b)(w) row by row
-        net = self._net.reshape(n + 1, m + 1, -1)
-        T = {a: np.einsum("pi,ijk->pjk", Bu[a], net, optimize=False) for a in {a for a, _ in pairs}}
-        if not self.rational:
-            for q, (a, b) in enumerate(pairs):
-                np.einsum("pjk,pj->pk", T[a], Bw[b], optimize=False, out=out[q])
-            return
-        H = [np.einsum("pjk,pj->pk", T[a], Bw[b], optimize=False) for a, b in pairs]
-        # quotient rule on homogeneous coordinates A = (w x, w y, w z), h = w
-        A = [x[:, :3] for x in H]
-        h = [x[:, 3:4] for x in H]
-        inv = 1.0 / h[0]
-        S = out[0]
-        np.multiply(A[0], inv, out=S)
-        if order >= 1:
-            Su, Sw = out[1], out[2]
-            np.multiply(A[1] - h[1] * S, inv, out=Su)
-            np.multiply(A[2] - h[2] * S, inv, out=Sw)
-        if order >= 2:
-            np.multiply(A[3] - 2.0 * h[1] * Su - h[3] * S, inv, out=out[3])
-            np.multiply(A[4] - h[1] * Sw - h[2] * Su - h[4] * S, inv, out=out[4])
-            np.multiply(A[5] - 2.0 * h[2] * Sw - h[5] * S, inv, out=out[5])
+        M = self._matrix(order)
+        # (nout * D, N) homogeneous; a plain loop product, not BLAS (whose threads only add
+        # overhead to these thin products)
+        H = np.einsum("ck,kp->cp", M, _products(u, w, self.degree), optimize=False)
+        _finish(H, order, self.rational, out)
+
+    def _matrix(self, order: int) -> np.ndarray:
+        """The patch's evaluation matrix for ``order`` (cached, see :func:`_eval_matrix`)."""
+        cache = self.__dict__.setdefault("_mats", {})
+        M = cache.get(order)
+        if M is None:
+            M = cache[order] = _eval_matrix(self._net.reshape(self.degree[0] + 1, self.degree[1] + 1, -1),
+                                            order)
+        return M
 
     def grid(self, nu: int, nw: int, order: int = 0) -> tuple[np.ndarray, np.ndarray, SurfaceDerivs]:
         """Evaluate on a regular (nu, nw) parameter grid; returns (U, W, derivs), U[i, j] = i/(nu-1)."""
