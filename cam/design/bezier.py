@@ -190,6 +190,24 @@ def _finish(H: np.ndarray, order: int, rational: bool, out: np.ndarray) -> None:
         np.multiply(T, inv, out=X[3:6])
     out[...] = X.transpose(0, 2, 1)
 
+
+def _eval_stacked(stack, patch, u, w, order, out):
+    """Points on patches of one degree and kind (``stack`` from ``Design._stack``): every point
+    on every patch in one product, each point's own patch kept; NaN where patch < 0."""
+    M, degree, rational = stack
+    K, C, _ = M.shape
+    N = u.size
+    bad = patch < 0
+    E = _products(np.where(bad, 0.0, u), np.where(bad, 0.0, w), degree)
+    H = np.einsum("ck,kp->cp", M.reshape(K * C, -1), E, optimize=False)
+    if K > 1:
+        H = H.reshape(K, C, N)[np.where(bad, 0, patch), :, np.arange(N)].T   # IndexError past K
+    elif np.any(patch > 0):
+        raise IndexError("patch index out of range")
+    _finish(np.ascontiguousarray(H), order, rational, out)
+    if bad.any():
+        out[:, bad] = np.nan
+
 @dataclasses.dataclass
 class BezierPatch:
     """One tensor-product Bezier patch; ``points`` (n+1, m+1, 3), ``weights`` (n+1, m+1) or None."""
@@ -284,17 +302,42 @@ class Design:
         patch, u, w = np.broadcast_arrays(patch, u, w)
         shape = u.shape
         pf, uf, wf = patch.reshape(-1), u.reshape(-1), w.reshape(-1)
-        nout = 1 + (2 if order >= 1 else 0) + (3 if order >= 2 else 0)
-        out = np.full((nout, uf.size, 3), np.nan)
-        for k in np.unique(pf):
-            if k < 0:
-                continue
-            sel = np.nonzero(pf == k)[0]
-            d = self.patches[int(k)].evaluate(uf[sel], wf[sel], order)
-            for i in range(nout):
-                out[i, sel] = d[i]
+        nout = _nout(order)
+        stack = self._stack(order)
+        if stack is not None:
+            out = np.empty((nout, uf.size, 3))
+            for s in range(0, uf.size, _CHUNK):
+                e = min(uf.size, s + _CHUNK)
+                _eval_stacked(stack, pf[s:e], uf[s:e], wf[s:e], order, out[:, s:e])
+        else:
+            out = np.full((nout, uf.size, 3), np.nan)
+            for k in np.unique(pf):
+                if k < 0:
+                    continue
+                sel = np.nonzero(pf == k)[0]
+                d = self.patches[int(k)].evaluate(uf[sel], wf[sel], order)
+                for i in range(nout):
+                    out[i, sel] = d[i]
         res = [out[i].reshape(shape + (3,)) for i in range(nout)] + [None] * (6 - nout)
         return SurfaceDerivs(*res)
+
+    #: most patches evaluated all at once (every point on every patch, then the own one kept)
+    STACK_PATCHES = 4
+
+    def _stack(self, order: int):
+        """(matrices (K, C, Kb), degree, rational) of all patches for one product per point
+        block, where there are at most STACK_PATCHES of one degree and kind; else None."""
+        key = (order, tuple(id(p) for p in self.patches))
+        cache = self.__dict__.setdefault("_stacks", {})
+        if key not in cache:
+            ps = self.patches
+            ok = (0 < len(ps) <= self.STACK_PATCHES
+                  and all(p.degree == ps[0].degree and p.rational == ps[0].rational for p in ps))
+            if len(cache) > 8:
+                cache.clear()
+            cache[key] = ((np.stack([p._matrix(order) for p in ps]), ps[0].degree, ps[0].rational)
+                          if ok else None)
+        return cache[key]
 
     @property
     def bounds(self) -> np.ndarray:
