@@ -81,10 +81,18 @@ def profile_height(d, radius: float, corner: float):
     The one implementation of the profile (``cam.tools.Cutter.height`` uses it)."""
     d = np.asarray(d, dtype=float)
     a = radius - corner
-    t = np.maximum(d - a, 0.0)
+    t = np.maximum(d - a, 0.0) if a != 0.0 else np.maximum(d, 0.0)
     with np.errstate(invalid="ignore"):
-        h = corner - np.sqrt(np.maximum(corner * corner - t * t, 0.0))
-    h = np.where(d <= a, 0.0, h)
+        if t.ndim:                      # in place: this runs on every candidate of a search
+            q = np.square(t)
+            np.subtract(corner * corner, q, out=q)
+            np.maximum(q, 0.0, out=q)
+            np.sqrt(q, out=q)
+            h = np.subtract(corner, q, out=q)
+        else:
+            h = corner - np.sqrt(np.maximum(corner * corner - t * t, 0.0))
+    if a > 0.0:
+        h = np.where(d <= a, 0.0, h)
     return np.where(d <= radius * (1 + 1e-12), h, np.inf)
 
 
