@@ -7,7 +7,7 @@ Part of :mod:`cam.plan.planner` (see its docstring for the method).
 from __future__ import annotations
 import math
 import numpy as np
-from cam.plan.cutter_location import (cutter_kind, profile_height)
+from cam.plan.cutter_location import (DropResult, cutter_kind, profile_height)
 
 
 class _Ctx:
@@ -29,10 +29,43 @@ class _Ctx:
     def H(self, d):
         return profile_height(d, self.R, self.r)
 
+    #: most points whose CL result is kept for exact repeats
+    cache_size = 1_000_000
+
     # true CL height (drop-cutter; where the tool reaches nothing, the per-point floor)
     def cl_z(self, x, y):
+        """DropResult of the CL at points (x, y) (flattened).  Every point's result depends on
+        that point alone (the drop-cutter, the boundary search and the floor are per point),
+        and the planner asks for many points more than once (the pass ends, the side-step
+        search's candidates, the verification), so exact (x, y) repeats come from a cache."""
         x = np.atleast_1d(np.asarray(x, float)).reshape(-1)
         y = np.atleast_1d(np.asarray(y, float)).reshape(-1)
+        N = x.size
+        cache = self.__dict__.setdefault("_cl_cache", {})
+        keys = list(zip(x.tolist(), y.tolist()))
+        get = cache.get
+        rows = [get(k) for k in keys]
+        im = [i for i, r in enumerate(rows) if r is None]
+        if not im:
+            return _rows_result(np.array(rows, dtype=float).reshape(N, 8))
+        im = np.array(im, dtype=np.int64)
+        res = self._cl_z(x[im], y[im])
+        new = np.column_stack([res.z, res.cc, res.patch, res.u, res.w, res.touched])
+        if im.size == N:
+            out = new
+        else:
+            out = np.empty((N, 8))
+            hit = np.ones(N, bool)
+            hit[im] = False
+            out[hit] = np.array([r for r in rows if r is not None], dtype=float)
+            out[im] = new
+        if len(cache) + im.size > self.cache_size:
+            cache.clear()
+        for i, row in zip(im.tolist(), new.tolist()):
+            cache[keys[i]] = row
+        return _rows_result(out)
+
+    def _cl_z(self, x, y):
         fl = np.full(x.size, self.floor)
         res = self.dc.drop(x, y, floor=fl)
         # where the disc reaches over the footprint boundary by less than a few samples of the
@@ -67,6 +100,13 @@ class _Ctx:
         at distance R)."""
         dist, _ = self.boundary.nearest(x, y)
         return np.asarray(inside, bool) | (dist < self.R * (1.0 - 1e-9) - 1e-9)
+
+
+def _rows_result(rows):
+    """DropResult from cached rows (z, cc x y z, patch, u, w, touched)."""
+    return DropResult(rows[:, 0].copy(), np.ascontiguousarray(rows[:, 1:4]),
+                      rows[:, 4].astype(np.int32), rows[:, 5].copy(), rows[:, 6].copy(),
+                      rows[:, 7] != 0)
 
 
 # ---------------------------------------------------------------------------- forward step

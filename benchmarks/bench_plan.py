@@ -1,0 +1,144 @@
+"""Timing of the planner (not a test): prints a table.
+
+    .venv/bin/python benchmarks/bench_plan.py [--points N] [--no-plan]
+
+Rows:
+- the demo's planning step (``make demo``: ``dexelmill plan data/designs/cubic_bezier_die.json
+  --tool ball:d=5 --tolerance 0.02 --scallop 0.06 --angle 90``), run in this process through
+  the CLI, import of the planner included;
+- the exact drop-cutter (``DropCutter.drop``, ball d=5, cold cache) on a fixed batch of N xy
+  points (a seeded random set over the die's footprint), and the same points through
+  ``_Ctx.cl_z`` (the planner's CL query: the drop plus the footprint-boundary search);
+- the reference: a pure-NumPy brute-force drop on the same points (the die sampled on a
+  0.05 mm parameter grid, every sample within R a candidate), with the largest amount by which
+  it exceeds the exact drop (it must not: the exact drop is the maximum over the continuum,
+  the samples are a subset; positive values are round-off) and the largest amount below it
+  (its sampling error).
+
+Each figure is wall clock and the process's CPU time (time.process_time); the planner is
+single-threaded NumPy, so on a machine loaded by other work the CPU time is the better guide
+to the idle wall time.  The ratio column is the brute force's CPU time over the row's.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+DIE = ROOT / "data" / "designs" / "cubic_bezier_die.json"
+PLAN_ARGS = ["plan", str(DIE), "--tool", "ball:d=5", "--tolerance", "0.02", "--scallop", "0.06",
+             "--angle", "90"]
+
+
+def timed(fn):
+    c0 = time.process_time()
+    t0 = time.perf_counter()
+    out = fn()
+    return out, time.perf_counter() - t0, time.process_time() - c0
+
+
+def cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def brute_drop(design, R, x, y, step=0.05):
+    """Ball drop by brute force: max over surface samples within R of z - (R - sqrt(R^2 - d^2))."""
+    from scipy.spatial import cKDTree
+
+    pts = []
+    for p in design.patches:
+        P = p.points
+        lu = np.linalg.norm(np.diff(P, axis=0), axis=-1).sum(axis=0).max()
+        lw = np.linalg.norm(np.diff(P, axis=1), axis=-1).sum(axis=1).max()
+        U, W = np.meshgrid(np.linspace(0, 1, int(lu / step) + 2), np.linspace(0, 1, int(lw / step) + 2),
+                           indexing="ij")
+        pts.append(p.evaluate(U.ravel(), W.ravel(), order=0).S)
+    S = np.concatenate(pts)
+    tree = cKDTree(S[:, :2])
+    z = np.full(x.size, -np.inf)
+    for i, nb in enumerate(tree.query_ball_point(np.column_stack([x, y]), R)):
+        if nb:
+            q = S[nb]
+            d2 = (q[:, 0] - x[i]) ** 2 + (q[:, 1] - y[i]) ** 2
+            z[i] = np.max(q[:, 2] - R + np.sqrt(np.maximum(R * R - d2, 0.0)))
+    return z
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--points", type=int, default=2000, help="drop-cutter batch (default 2000)")
+    ap.add_argument("--no-plan", action="store_true", help="skip the demo planning row")
+    a = ap.parse_args(argv)
+    print(f"dexelmill planner benchmark: {cpu_name()}, {os.cpu_count()} CPU(s), "
+          f"python {platform.python_version()}, numpy {np.__version__}; "
+          f"load average before: {os.getloadavg()[0]:.1f} (other processes share the cores)")
+    print(f"command: python benchmarks/bench_plan.py --points {a.points}"
+          + (" --no-plan" if a.no_plan else ""))
+    rows = []
+    if not a.no_plan:
+        from sim.cli import main as cli_main
+
+        with tempfile.TemporaryDirectory() as tmp:
+            rc, t, c = timed(lambda: cli_main(PLAN_ARGS + ["--out", str(Path(tmp) / "finish.nc")]))
+        rows.append(("demo planning step (dexelmill plan ..., in process)", t, c, None))
+
+    from cam.design.design_io import load_design
+    from cam.design.heightfield import HeightField
+    from cam.plan.boundary import _Boundary
+    from cam.plan.cutter_location import CutterShape, DropCutter, profile_height
+    from cam.plan.forward import _Ctx
+
+    design = load_design(DIE)
+    R = 2.5
+    shape = CutterShape(R, R)
+    b = design.bounds
+    rng = np.random.default_rng(16)
+    x = rng.uniform(b[0, 0] - 1.0, b[1, 0] + 1.0, a.points)
+    y = rng.uniform(b[0, 1] - 1.0, b[1, 1] + 1.0, a.points)
+    dc, tb, cb = timed(lambda: DropCutter(design, shape))
+    rows.append(("DropCutter set-up (sampling, buckets)", tb, cb, None))
+    res, t, c = timed(lambda: dc.drop(x, y))
+    rows.append((f"DropCutter.drop, {a.points} points (cold cache)", t, c, a.points))
+    _, t, c = timed(lambda: dc.drop(x, y))
+    rows.append((f"DropCutter.drop, same {a.points} points again (cache)", t, c, a.points))
+    hf = HeightField(design)
+    bnd = _Boundary(design, float(profile_height(R, R, R)))
+    floor = float(b[0, 2] - profile_height(R, R, R))
+    ctx = _Ctx(design, shape, hf, DropCutter(design, shape), 0.02, 0.06, floor, 2.0, 0.0,
+               [], bnd)
+    _, t, c = timed(lambda: ctx.cl_z(x, y))
+    rows.append((f"_Ctx.cl_z (drop + boundary search), {a.points} points", t, c, a.points))
+    zb, tbf, cbf = timed(lambda: brute_drop(design, R, x, y))
+    rows.append((f"brute-force NumPy drop (0.05 mm samples), {a.points} points", tbf, cbf, a.points))
+    t_ok = res.touched & np.isfinite(zb)
+    over = float(np.max(zb[t_ok] - res.z[t_ok], initial=-np.inf))
+    under = float(np.max(res.z[t_ok] - zb[t_ok], initial=-np.inf))
+    print(f"load average after: {os.getloadavg()[0]:.1f}")
+    w0 = max(len(r[0]) for r in rows)
+    print(f"{'operation':<{w0}}  {'wall s':>8}  {'CPU s':>8}  {'us/point CPU':>12}  {'brute/this CPU':>14}")
+    for label, t, c, n in rows:
+        per = f"{c / n * 1e6:12.1f}" if n else f"{'':12}"
+        ratio = f"{cbf / c:14.2f}" if n else f"{'':14}"
+        print(f"{label:<{w0}}  {t:8.3f}  {c:8.3f}  {per}  {ratio}")
+    print(f"exact drop vs brute force on {int(t_ok.sum())} touched points: brute above exact by at "
+          f"most {over:.2e} mm (must be <= round-off), below by at most {under:.2e} mm "
+          f"(its sampling error)")
+
+
+if __name__ == "__main__":
+    main()
