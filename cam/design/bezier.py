@@ -97,26 +97,37 @@ def _nout(order: int) -> int:
     return 1 + (2 if order >= 1 else 0) + (3 if order >= 2 else 0)
 
 
-def _derivative_elevated(n: int, a: int) -> np.ndarray:
-    """G (n+1, n+1): coefficients of the a-th derivative of sum_i c_i B_i,n in the same
-    degree-n Bernstein basis, d^a/dt^a sum_i c_i B_i,n = sum_i (G c)_i B_i,n: the hodograph
-    (n!/(n-a)! times the a-th forward difference, degree n-a) degree-elevated back to n
-    (convex combinations of neighbours, numerically stable)."""
-    G = np.eye(n + 1)
-    k = n
-    for _ in range(a):                  # one derivative: degree k -> k-1, k (c_{i+1} - c_i)
-        G = k * (G[1:] - G[:-1])
-        k -= 1
-    while k < n:                        # elevation k -> k+1: c'_i = i/(k+1) c_{i-1} + (1 - i/(k+1)) c_i
+def _elevation(k: int, n: int) -> np.ndarray:
+    """L (n+1, k+1): Bernstein coefficients of degree k elevated to degree n >= k,
+    sum_j c_j B_j,k = sum_i (L c)_i B_i,n (products of convex one-step elevations
+    c'_i = i/(k+1) c_{i-1} + (1 - i/(k+1)) c_i, numerically stable)."""
+    L = np.eye(k + 1)
+    while k < n:
         E = np.zeros((k + 2, k + 1))
         for i in range(k + 2):
             if i > 0:
                 E[i, i - 1] = i / (k + 1)
             if i <= k:
                 E[i, i] = 1.0 - i / (k + 1)
-        G = E @ G
+        L = E @ L
         k += 1
-    return G
+    return L
+
+
+def _derivative_net(net: np.ndarray, a: int, b: int) -> np.ndarray:
+    """Control net of d^(a+b) S / du^a dw^b in the patch's own degree (n, m): the hodograph
+    (forward differences of the net times n!/(n-a)! m!/(m-b)!, degree (n-a, m-b)) elevated back
+    to (n, m).  Differences first, so equal neighbours give exact zeros (a level region has
+    zero derivatives, not round-off)."""
+    n, m = net.shape[0] - 1, net.shape[1] - 1
+    if a > n or b > m:
+        return np.zeros_like(net)
+    d = net
+    if a:
+        d = np.diff(d, n=a, axis=0) * float(np.prod([n - q for q in range(a)]))
+    if b:
+        d = np.diff(d, n=b, axis=1) * float(np.prod([m - q for q in range(b)]))
+    return np.einsum("ki,lj,ijd->kld", _elevation(n - a, n), _elevation(m - b, m), d)
 
 
 def _eval_matrix(net: np.ndarray, order: int) -> np.ndarray:
@@ -132,7 +143,7 @@ def _eval_matrix(net: np.ndarray, order: int) -> np.ndarray:
     cw = np.array([comb(m, j) for j in range(m + 1)], float)
     M = np.empty((n + 1, m + 1, len(pairs), D))
     for q, (a, b) in enumerate(pairs):
-        C = np.einsum("ki,lj,ijd->kld", _derivative_elevated(n, a), _derivative_elevated(m, b), net)
+        C = _derivative_net(net, a, b)
         M[:, :, q, :] = C * (cu[:, None] * cw[None, :])[..., None]
     return np.ascontiguousarray(M.reshape((n + 1) * (m + 1), len(pairs) * D).T)
 
