@@ -89,6 +89,136 @@ def bernstein(n: int, t: np.ndarray, order: int = 0) -> list[np.ndarray]:
     return out
 
 
+
+_PAIRS = ((0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2))   # (u order, w order) of S, Su, ..
+
+
+def _nout(order: int) -> int:
+    return 1 + (2 if order >= 1 else 0) + (3 if order >= 2 else 0)
+
+
+def _elevation(k: int, n: int) -> np.ndarray:
+    """L (n+1, k+1): Bernstein coefficients of degree k elevated to degree n >= k,
+    sum_j c_j B_j,k = sum_i (L c)_i B_i,n (products of convex one-step elevations
+    c'_i = i/(k+1) c_{i-1} + (1 - i/(k+1)) c_i, numerically stable)."""
+    L = np.eye(k + 1)
+    while k < n:
+        E = np.zeros((k + 2, k + 1))
+        for i in range(k + 2):
+            if i > 0:
+                E[i, i - 1] = i / (k + 1)
+            if i <= k:
+                E[i, i] = 1.0 - i / (k + 1)
+        L = E @ L
+        k += 1
+    return L
+
+
+def _derivative_net(net: np.ndarray, a: int, b: int) -> np.ndarray:
+    """Control net of d^(a+b) S / du^a dw^b in the patch's own degree (n, m): the hodograph
+    (forward differences of the net times n!/(n-a)! m!/(m-b)!, degree (n-a, m-b)) elevated back
+    to (n, m).  Differences first, so equal neighbours give exact zeros (a level region has
+    zero derivatives, not round-off)."""
+    n, m = net.shape[0] - 1, net.shape[1] - 1
+    if a > n or b > m:
+        return np.zeros_like(net)
+    d = net
+    if a:
+        d = np.diff(d, n=a, axis=0) * float(np.prod([n - q for q in range(a)]))
+    if b:
+        d = np.diff(d, n=b, axis=1) * float(np.prod([m - q for q in range(b)]))
+    return np.einsum("ki,lj,ijd->kld", _elevation(n - a, n), _elevation(m - b, m), d)
+
+
+def _eval_matrix(net: np.ndarray, order: int) -> np.ndarray:
+    """M (nout * D, (n+1)(m+1)) with H = M @ E the homogeneous point and partial derivatives
+    (columns: S, Su, Sw, Suu, Suw, Sww, each D wide) of a patch with control net ``net``
+    (n+1, m+1, D), E the row-wise outer product of the unscaled Bernstein products
+    t^i (1-t)^(n-i) of u and w (:func:`_products`): every derivative is expressed in the
+    patch's own degree-(n, m) basis, the binomials folded in."""
+    n, m = net.shape[0] - 1, net.shape[1] - 1
+    D = net.shape[2]
+    pairs = _PAIRS[:_nout(order)]
+    cu = np.array([comb(n, i) for i in range(n + 1)], float)
+    cw = np.array([comb(m, j) for j in range(m + 1)], float)
+    M = np.empty((n + 1, m + 1, len(pairs), D))
+    for q, (a, b) in enumerate(pairs):
+        C = _derivative_net(net, a, b)
+        M[:, :, q, :] = C * (cu[:, None] * cw[None, :])[..., None]
+    return np.ascontiguousarray(M.reshape((n + 1) * (m + 1), len(pairs) * D).T)
+
+
+def _products(u: np.ndarray, w: np.ndarray, degree) -> np.ndarray:
+    """E ((n+1)(m+1), N): E[i (m+1) + j, p] = u^i (1-u)^(n-i) w^j (1-w)^(m-j) at point p."""
+    n, m = degree
+    Eu = _unscaled(u, n)
+    Ew = _unscaled(w, m)
+    return (Eu[:, None, :] * Ew[None, :, :]).reshape(-1, u.size)
+
+
+def _unscaled(t: np.ndarray, n: int) -> np.ndarray:
+    """t^i (1-t)^(n-i), i = 0..n: (n+1, N)."""
+    N = t.size
+    tp = np.empty((n + 1, N))
+    sp = np.empty((n + 1, N))
+    tp[0] = 1.0
+    sp[n] = 1.0
+    tp[1:] = t
+    np.subtract(1.0, t, out=sp[n - 1])
+    for i in range(2, n + 1):
+        np.multiply(tp[i - 1], t, out=tp[i])
+        np.multiply(sp[n - i + 1], sp[n - 1], out=sp[n - i])
+    tp *= sp
+    return tp
+
+
+def _finish(H: np.ndarray, order: int, rational: bool, out: np.ndarray) -> None:
+    """Cartesian point and derivatives (into ``out`` (nout, N, 3)) from the homogeneous ones
+    H (nout * D, N) (rows: S_x, S_y, S_z[, h] per derivative), by the quotient rule where
+    rational."""
+    nout = out.shape[0]
+    N = H.shape[1]
+    if not rational:
+        out[...] = H.reshape(nout, 3, N).transpose(0, 2, 1)
+        return
+    H = H.reshape(nout, 4, N)
+    A = H[:, :3]                                          # (nout, 3, N)
+    h = H[:, 3:]                                          # (nout, 1, N)
+    inv = 1.0 / h[0]                                      # (1, N)
+    X = np.empty((nout, 3, N))
+    S = X[0]
+    np.multiply(A[0], inv, out=S)
+    if order >= 1:
+        np.multiply(A[1:3] - h[1:3] * S, inv, out=X[1:3])
+    if order >= 2:
+        Su, Sw = X[1], X[2]
+        # Suu = (A_uu - 2 h_u Su - h_uu S) / h, Suw = (A_uw - h_u Sw - h_w Su - h_uw S) / h,
+        # Sww = (A_ww - 2 h_w Sw - h_ww S) / h
+        T = A[3:6] - h[3:6] * S
+        T[0] -= (2.0 * h[1]) * Su
+        T[1] -= h[1] * Sw + h[2] * Su
+        T[2] -= (2.0 * h[2]) * Sw
+        np.multiply(T, inv, out=X[3:6])
+    out[...] = X.transpose(0, 2, 1)
+
+
+def _eval_stacked(stack, patch, u, w, order, out):
+    """Points on patches of one degree and kind (``stack`` from ``Design._stack``): every point
+    on every patch in one product, each point's own patch kept; NaN where patch < 0."""
+    M, degree, rational = stack
+    K, C, _ = M.shape
+    N = u.size
+    bad = patch < 0
+    E = _products(np.where(bad, 0.0, u), np.where(bad, 0.0, w), degree)
+    H = np.einsum("ck,kp->cp", M.reshape(K * C, -1), E, optimize=False)
+    if K > 1:
+        H = H.reshape(K, C, N)[np.where(bad, 0, patch), :, np.arange(N)].T   # IndexError past K
+    elif np.any(patch > 0):
+        raise IndexError("patch index out of range")
+    _finish(np.ascontiguousarray(H), order, rational, out)
+    if bad.any():
+        out[:, bad] = np.nan
+
 @dataclasses.dataclass
 class BezierPatch:
     """One tensor-product Bezier patch; ``points`` (n+1, m+1, 3), ``weights`` (n+1, m+1) or None."""
@@ -142,35 +272,20 @@ class BezierPatch:
         return SurfaceDerivs(*res)
 
     def _eval_block(self, u: np.ndarray, w: np.ndarray, order: int, out: np.ndarray) -> None:
-        n, m = self.degree
-        Bu = bernstein(n, u, order)
-        Bw = bernstein(m, w, order)
-        pairs = [(0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2)][:1 + (2 if order >= 1 else 0)
-                                                                   + (3 if order >= 2 else 0)]
-        # two-stage contraction with the (homogeneous) control net, without BLAS (whose
-        # threads only add overhead for these thin products): T_a = B^(a)(u) . P, then
-        # H_ab = T_a . B^(b)(w) row by row
-        net = self._net.reshape(n + 1, m + 1, -1)
-        T = {a: np.einsum("pi,ijk->pjk", Bu[a], net, optimize=False) for a in {a for a, _ in pairs}}
-        if not self.rational:
-            for q, (a, b) in enumerate(pairs):
-                np.einsum("pjk,pj->pk", T[a], Bw[b], optimize=False, out=out[q])
-            return
-        H = [np.einsum("pjk,pj->pk", T[a], Bw[b], optimize=False) for a, b in pairs]
-        # quotient rule on homogeneous coordinates A = (w x, w y, w z), h = w
-        A = [x[:, :3] for x in H]
-        h = [x[:, 3:4] for x in H]
-        inv = 1.0 / h[0]
-        S = out[0]
-        np.multiply(A[0], inv, out=S)
-        if order >= 1:
-            Su, Sw = out[1], out[2]
-            np.multiply(A[1] - h[1] * S, inv, out=Su)
-            np.multiply(A[2] - h[2] * S, inv, out=Sw)
-        if order >= 2:
-            np.multiply(A[3] - 2.0 * h[1] * Su - h[3] * S, inv, out=out[3])
-            np.multiply(A[4] - h[1] * Sw - h[2] * Su - h[4] * S, inv, out=out[4])
-            np.multiply(A[5] - 2.0 * h[2] * Sw - h[5] * S, inv, out=out[5])
+        M = self._matrix(order)
+        # (nout * D, N) homogeneous; a plain loop product, not BLAS (whose threads only add
+        # overhead to these thin products)
+        H = np.einsum("ck,kp->cp", M, _products(u, w, self.degree), optimize=False)
+        _finish(H, order, self.rational, out)
+
+    def _matrix(self, order: int) -> np.ndarray:
+        """The patch's evaluation matrix for ``order`` (cached, see :func:`_eval_matrix`)."""
+        cache = self.__dict__.setdefault("_mats", {})
+        M = cache.get(order)
+        if M is None:
+            M = cache[order] = _eval_matrix(self._net.reshape(self.degree[0] + 1, self.degree[1] + 1, -1),
+                                            order)
+        return M
 
     def grid(self, nu: int, nw: int, order: int = 0) -> tuple[np.ndarray, np.ndarray, SurfaceDerivs]:
         """Evaluate on a regular (nu, nw) parameter grid; returns (U, W, derivs), U[i, j] = i/(nu-1)."""
@@ -198,17 +313,42 @@ class Design:
         patch, u, w = np.broadcast_arrays(patch, u, w)
         shape = u.shape
         pf, uf, wf = patch.reshape(-1), u.reshape(-1), w.reshape(-1)
-        nout = 1 + (2 if order >= 1 else 0) + (3 if order >= 2 else 0)
-        out = np.full((nout, uf.size, 3), np.nan)
-        for k in np.unique(pf):
-            if k < 0:
-                continue
-            sel = np.nonzero(pf == k)[0]
-            d = self.patches[int(k)].evaluate(uf[sel], wf[sel], order)
-            for i in range(nout):
-                out[i, sel] = d[i]
+        nout = _nout(order)
+        stack = self._stack(order)
+        if stack is not None:
+            out = np.empty((nout, uf.size, 3))
+            for s in range(0, uf.size, _CHUNK):
+                e = min(uf.size, s + _CHUNK)
+                _eval_stacked(stack, pf[s:e], uf[s:e], wf[s:e], order, out[:, s:e])
+        else:
+            out = np.full((nout, uf.size, 3), np.nan)
+            for k in np.unique(pf):
+                if k < 0:
+                    continue
+                sel = np.nonzero(pf == k)[0]
+                d = self.patches[int(k)].evaluate(uf[sel], wf[sel], order)
+                for i in range(nout):
+                    out[i, sel] = d[i]
         res = [out[i].reshape(shape + (3,)) for i in range(nout)] + [None] * (6 - nout)
         return SurfaceDerivs(*res)
+
+    #: most patches evaluated all at once (every point on every patch, then the own one kept)
+    STACK_PATCHES = 4
+
+    def _stack(self, order: int):
+        """(matrices (K, C, Kb), degree, rational) of all patches for one product per point
+        block, where there are at most STACK_PATCHES of one degree and kind; else None."""
+        key = (order, tuple(id(p) for p in self.patches))
+        cache = self.__dict__.setdefault("_stacks", {})
+        if key not in cache:
+            ps = self.patches
+            ok = (0 < len(ps) <= self.STACK_PATCHES
+                  and all(p.degree == ps[0].degree and p.rational == ps[0].rational for p in ps))
+            if len(cache) > 8:
+                cache.clear()
+            cache[key] = ((np.stack([p._matrix(order) for p in ps]), ps[0].degree, ps[0].rational)
+                          if ok else None)
+        return cache[key]
 
     @property
     def bounds(self) -> np.ndarray:
