@@ -25,7 +25,7 @@ def _along_wall(normal, d, steep: float = WALL_STEEP, fmin: float = WALL_FMIN):
     acos(``fmin``) of +-d.  There the cross-section model (vertical gap times n_z, candidate
     heights linear between along-samples 0.5 mm apart) is meaningless (a 1.8 mm vertical gap on
     a climb of several mm), so those points are measured exactly instead
-    (:func:`_exact_wall_excess`)."""
+    (:func:`cam.plan.walls.hold_walls`)."""
     nh = np.hypot(normal[..., 0], normal[..., 1])
     with np.errstate(invalid="ignore", divide="ignore"):
         f = np.abs(normal[..., 0] * d[0] + normal[..., 1] * d[1]) / nh
@@ -91,14 +91,13 @@ def _sections_from_drop(ctx, origin, d, c, qs, ps):
 
 
 def _scallop_between(ctx, origin, d, c, ps, secs, a_sec, cands, qmin, qmax, nx: int = 10,
-                     walls: bool = False, off_walls: bool = False):
+                     off_walls: bool = False):
     """Worst normal excess (mm), per candidate, between the contacts of ``a_sec`` (one pass) and
     of each candidate pass, under the lower envelope of the silhouettes of ``secs`` + candidate,
-    vertical gap times n_z.  The side-step search takes every sample (its steps on steep walls
-    facing along the pass stay conservative); ``off_walls=True`` (or ``walls=True``) leaves out
-    the samples on those walls (:func:`_along_wall`), where this model is meaningless, for the
-    predicted scallop and the warnings; ``walls=True`` also returns the design points (K, 3)
-    and unit normals (K, 3) of those wall samples of candidate 0, for the exact measure."""
+    vertical gap times n_z.  ``off_walls=True`` leaves out the samples on steep walls facing
+    along the pass (:func:`_along_wall`), where this model is meaningless (the side-step search,
+    its warnings and the predicted scallop; those walls are measured exactly,
+    :func:`cam.plan.walls.hold_walls`); the zig-zag's last-pass check takes every sample."""
     C = cands.q.size
     M = ps.size
     qa = a_sec.q[0]
@@ -141,14 +140,8 @@ def _scallop_between(ctx, origin, d, c, ps, secs, a_sec, cands, qmin, qmax, nx: 
         ex = (env - hq.z) * hq.normal[..., 2]
     inside = hq.inside & ((hi - lo) > 1e-9)[..., None]
     wall = inside & _along_wall(hq.normal, d)
-    ok = inside & np.isfinite(ex) & ~(wall if (walls or off_walls) else False)
-    ex = np.where(ok, ex, -np.inf).reshape(C, -1).max(axis=1)
-    if not walls:
-        return ex
-    w0 = wall[0]
-    pts = np.column_stack([(origin[0] + Pp * d[0] + X * c[0])[0][w0],
-                           (origin[1] + Pp * d[1] + X * c[1])[0][w0], hq.z[0][w0]])
-    return ex, pts, hq.normal[0][w0]
+    ok = inside & np.isfinite(ex) & ~(wall if off_walls else False)
+    return np.where(ok, ex, -np.inf).reshape(C, -1).max(axis=1)
 
 
 def _side_step_search(ctx, origin, d, c, ps, secs, cur, q, qmin, qmax, h_side, guess, cap,
