@@ -167,17 +167,10 @@ def default_resolution(lo, hi, nodes: float = DEFAULT_NODES) -> float:
     return round(dx / 10 ** e, 1) * 10 ** e  # two significant digits
 
 
-def make_stock(stock, moves, design, radius, resolution, initial, clearance=1.0):
-    from sim.stock import Stock
-    if initial is not None:
-        st = Stock.load(str(initial)) if hasattr(Stock, "load") else None
-        if st is None:
-            d = np.load(str(initial))
-            st = Stock(x0=float(d["x0"]), y0=float(d["y0"]), dx=float(d["dx"]),
-                       z=np.array(d["z"], float), move=np.full(d["z"].shape, -1, np.int32))
-        # provenance refers to the earlier program: this run starts unattributed
-        st.move = np.full(np.asarray(st.z).shape, -1, np.int32)
-        return st, "initial"
+def stock_box(stock, moves, design, radius, resolution, clearance=1.0):
+    """The stock's box and grid step: ``(lo, hi, dx, how)``, lo/hi (3,) mm, dx mm, how "auto"
+    (from the moves and the design, :func:`auto_box`) or "box" (``stock`` as text
+    ``X0,Y0,Z0:X1,Y1,Z1`` or a pair of points)."""
     if stock is None or stock == "auto":
         lo, hi = auto_box(moves, design, radius, clearance)
         how = "auto"
@@ -190,6 +183,21 @@ def make_stock(stock, moves, design, radius, resolution, initial, clearance=1.0)
     dx = float(resolution) if resolution else default_resolution(lo, hi)
     if not dx > 0:
         raise InputError(f"resolution must be positive, got {resolution}")
+    return lo, hi, dx, how
+
+
+def make_stock(stock, moves, design, radius, resolution, initial, clearance=1.0):
+    from sim.stock import Stock
+    if initial is not None:
+        st = Stock.load(str(initial)) if hasattr(Stock, "load") else None
+        if st is None:
+            d = np.load(str(initial))
+            st = Stock(x0=float(d["x0"]), y0=float(d["y0"]), dx=float(d["dx"]),
+                       z=np.array(d["z"], float), move=np.full(d["z"].shape, -1, np.int32))
+        # provenance refers to the earlier program: this run starts unattributed
+        st.move = np.full(np.asarray(st.z).shape, -1, np.int32)
+        return st, "initial"
+    lo, hi, dx, how = stock_box(stock, moves, design, radius, resolution, clearance)
     nodes = (int((hi[0] - lo[0]) / dx) + 1) * (int((hi[1] - lo[1]) / dx) + 1)
     if nodes > 2.0e9:
         raise InputError(f"resolution {dx} mm gives {nodes:.3g} nodes; use a coarser grid")

@@ -42,7 +42,7 @@ class StockSpec:
 def stock_spec(stock, moves, design, radius, resolution, initial, clearance=1.0) -> StockSpec:
     """As :func:`sim.pipeline.make_stock` without allocating the map."""
     from sim import tilestore
-    from sim.pipeline import auto_box, default_resolution, parse_box
+    from sim.pipeline import stock_box
     if initial is not None:
         p = str(initial)
         if tilestore.is_zarr(p):
@@ -56,18 +56,7 @@ def stock_spec(stock, moves, design, radius, resolution, initial, clearance=1.0)
             ny, nx = st.z.shape
             top = float(np.nanmax(st.z)) if st.z.size else 0.0
         return StockSpec(x0, y0, dx, nx, ny, top, bottom, "initial", p)
-    if stock is None or stock == "auto":
-        lo, hi = auto_box(moves, design, radius, clearance)
-        how = "auto"
-    elif isinstance(stock, str):
-        lo, hi = parse_box(stock)
-        how = "box"
-    else:
-        lo, hi = np.asarray(stock[0], float), np.asarray(stock[1], float)
-        how = "box"
-    dx = float(resolution) if resolution else default_resolution(lo, hi)
-    if not dx > 0:
-        raise InputError(f"resolution must be positive, got {resolution}")
+    lo, hi, dx, how = stock_box(stock, moves, design, radius, resolution, clearance)
     nx = int(math.floor((hi[0] - lo[0]) / dx + 1e-9)) + 1     # as Stock.box
     ny = int(math.floor((hi[1] - lo[1]) / dx + 1e-9)) + 1
     return StockSpec(float(lo[0]), float(lo[1]), dx, nx, ny, float(hi[2]), float(lo[2]), how)
