@@ -139,7 +139,6 @@ def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
         if emitted:
             # on the steep walls along the pass: exact, against the next pass planned in full
             known = [p_.cl for p_ in passes[-4:]]
-            lines[q] = (P, CL, CC, T, None, None)
             hold = {}
 
             def recut(D_):
