@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import sys
 
-import numpy as np
 
 
 def add_arguments(p):
@@ -184,25 +183,17 @@ def write_mesh(design, path, chord_tol: float) -> dict:
     from cam.design.bezier import tessellate
     from cam.fileio import atomic_path
 
+    note = None
     if getattr(design, "kind", "") == "mesh":
         V, F, measured = design.vertices, design.triangles, 0.0
-        owner = None
+    elif getattr(design, "kind", "") == "brep" and getattr(design, "source", None):
+        # STEP/IGES: OpenCascade meshes the used faces inside their trimming loops
+        from cam.design.brep_mesh import mesh_used_faces
+        V, F, _, measured = mesh_used_faces(design, chord_tol)
+        note = ("meshed by OpenCascade (BRepMesh) inside the faces' trimming loops, boundary "
+                "vertices on the edges; measured_max_deviation_mm is the mesher's own measure")
     else:
-        V, F, owner, measured = tessellate(design, chord_tol)
-    note = None
-    if getattr(design, "loops", None):
-        # trimmed faces: keep the triangles whose centroid (in parameters) is on the face
-        from cam.design.bezier import tessellate as _t  # noqa: F401  (same grid as above)
-        cen = V[F].mean(1)
-        keep = np.zeros(len(F), bool)
-        for k in np.unique(owner):
-            sel = np.nonzero(owner == k)[0]
-            hf_uv = _uv_of(design.patches[int(k)], cen[sel])
-            keep[sel] = design.inside_trim(np.full(sel.size, k), hf_uv[:, 0], hf_uv[:, 1])
-        F = F[keep]
-        edge = float(np.max(np.linalg.norm(V[F[:, 1]] - V[F[:, 0]], axis=1))) if len(F) else 0.0
-        note = (f"trimmed faces: triangles kept whose centre is on the face, so the mesh follows "
-                f"the trimming loops only to within one triangle (edges up to {edge:.3g} mm)")
+        V, F, _, measured = tessellate(design, chord_tol)
     mesh = trimesh.Trimesh(V, F, process=True)  # merges the vertices shared by patches
     with atomic_path(path) as tmp:
         mesh.export(str(tmp))
@@ -211,26 +202,6 @@ def write_mesh(design, path, chord_tol: float) -> dict:
     if note:
         out["note"] = note
     return out
-
-
-def _uv_of(patch, P):
-    """Parameters of points that lie on a patch (its tessellation's centroids are within the
-    chord tolerance): nearest sample of a 65 x 65 grid, then Gauss-Newton."""
-    from scipy.spatial import cKDTree
-
-    U, W, d = patch.grid(65, 65, order=0)
-    _, j = cKDTree(d.S.reshape(-1, 3)).query(P)
-    u, w = U.ravel()[j], W.ravel()[j]
-    for _ in range(8):
-        e = patch.evaluate(u, w, order=1)
-        r = P - e.S
-        a, b, c = (np.einsum("ij,ij->i", e.Su, e.Su), np.einsum("ij,ij->i", e.Su, e.Sw),
-                   np.einsum("ij,ij->i", e.Sw, e.Sw))
-        g1, g2 = np.einsum("ij,ij->i", r, e.Su), np.einsum("ij,ij->i", r, e.Sw)
-        det = np.where(np.abs(a * c - b * b) > 1e-300, a * c - b * b, 1.0)
-        u = np.clip(u + (c * g1 - b * g2) / det, 0, 1)
-        w = np.clip(w + (a * g2 - b * g1) / det, 0, 1)
-    return np.stack([u, w], 1)
 
 
 def run(args) -> int:
