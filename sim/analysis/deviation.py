@@ -158,8 +158,12 @@ def _mesh_distance(design, patch_idx, px, py, pz, vsign, return_foot):
 
 
 def deviation_maps(z, x0, y0, dx, design, heightfield=None, normal: bool = True,
-                   iters: int = 12) -> DeviationMaps:
-    """Vertical and normal deviation of height map ``z`` (ny, nx) from ``design``."""
+                   iters: int = 12, origin=(0, 0)) -> DeviationMaps:
+    """Vertical and normal deviation of height map ``z`` (ny, nx) from ``design``.
+
+    ``origin`` (j0, i0): ``z`` is the window of a larger grid (origin ``x0, y0``) that starts
+    at node (j0, i0); node coordinates are computed as on the whole grid (a tile's values are
+    bit for bit the whole map's)."""
     import time
 
     if heightfield is None:
@@ -168,8 +172,8 @@ def deviation_maps(z, x0, y0, dx, design, heightfield=None, normal: bool = True,
     t0 = time.perf_counter()
     z = np.asarray(z)
     ny, nx = z.shape
-    xs = x0 + dx * np.arange(nx)
-    ys = y0 + dx * np.arange(ny)
+    xs = x0 + dx * np.arange(origin[1], origin[1] + nx)
+    ys = y0 + dx * np.arange(origin[0], origin[0] + ny)
     design_z = np.full((ny, nx), np.nan)
     vert = np.full((ny, nx), np.nan)
     nrm = np.full((ny, nx), np.nan)
@@ -486,8 +490,14 @@ def _exact_points(design, hf, px, py, pz, edge_out=None):
 def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0.06,
                         check_nodes: int = 3000, v_exact: float = 0.1, seed: int = 0,
                         err_tol: float = 5e-8, max_exact: int | None = None,
-                        threads: int | None = None, kernel: bool | None = None):
+                        threads: int | None = None, kernel: bool | None = None,
+                        origin=(0, 0)):
     """Same result as :func:`deviation_maps` for fine grids, much faster (see above).
+
+    ``origin`` (j0, i0): ``z`` is a window of a larger grid starting at node (j0, i0), both
+    multiples of the coarse step ``round(coarse_mm / dx)`` (the coarse lattice is the whole
+    grid's); the interpolated values inside the window, a few coarse steps from its edges, are
+    the whole map's (the accuracy check samples the window only).
 
     The per-node interpolation and quadric distance run in a Taichi kernel
     (``kernels.analysis``; ``kernel=False`` forces the NumPy version, row blocks in a thread
@@ -505,8 +515,12 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
     h = c * dx
     ncx = (nx - 1) // c + 1
     ncy = (ny - 1) // c + 1
-    cxs = x0 + h * np.arange(-1, ncx + 2)
-    cys = y0 + h * np.arange(-1, ncy + 2)
+    oj, oi = int(origin[0]), int(origin[1])
+    if oj % c or oi % c:
+        raise ValueError(f"deviation_maps_fast: origin {origin} is not on the coarse lattice "
+                         f"(step {c} nodes)")
+    cxs = x0 + h * np.arange(oi // c - 1, oi // c + ncx + 2)
+    cys = y0 + h * np.arange(oj // c - 1, oj // c + ncy + 2)
     # coarse nodes outside the design's xy bounds are outside the footprint: no query needed
     try:
         bb = np.asarray(design.bounds, float)
@@ -574,8 +588,10 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
     # node maps of the cell flags: node (j, i) is in cell (j // c, i // c) (< the cell counts)
     assert valid_cell.shape == (ncy, ncx)
     if bb is not None:   # nodes outside the design's xy bounds are outside the footprint
-        xs_in = (x0 + dx * ii >= bb[0, 0] - 1e-9) & (x0 + dx * ii <= bb[1, 0] + 1e-9)
-        ys_in = (y0 + dx * jj >= bb[0, 1] - 1e-9) & (y0 + dx * jj <= bb[1, 1] + 1e-9)
+        xs_in = (x0 + dx * (ii + oi) >= bb[0, 0] - 1e-9) & \
+            (x0 + dx * (ii + oi) <= bb[1, 0] + 1e-9)
+        ys_in = (y0 + dx * (jj + oj) >= bb[0, 1] - 1e-9) & \
+            (y0 + dx * (jj + oj) <= bb[1, 1] + 1e-9)
     else:
         xs_in, ys_in = np.ones(nx, bool), np.ones(ny, bool)
     sx = 1.0 / h
@@ -671,7 +687,7 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
     def exact_range(s0):
         # nodes are independent (per-point Newton): cache-sized ranges, in two threads
         sj, si = ej[s0:s0 + EXACT_CHUNK], ei[s0:s0 + EXACT_CHUNK]
-        px, py = x0 + si * dx, y0 + sj * dx
+        px, py = x0 + (si + oi) * dx, y0 + (sj + oj) * dx
         pz = z[sj, si].astype(float)
         edge = np.zeros(px.size, bool)
         d_, zd_, nz_ = _exact_points(design, hf, px, py, pz, edge_out=edge)
@@ -721,7 +737,8 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
             "kernel": "taichi" if use_kernel else "numpy"}
     if picked.size:
         sj, si = np.unravel_index(picked, (ny, nx))
-        d_, zd_ = signed_distance_points(design, hf, x0 + si * dx, y0 + sj * dx,
+        d_, zd_ = signed_distance_points(design, hf, x0 + (si + oi) * dx,
+                                         y0 + (sj + oj) * dx,
                                          z[sj, si].astype(float))
         ok = np.isfinite(zd_)
         ez = float(np.max(np.abs(zd_[ok] - design_z[sj, si][ok]))) if ok.any() else 0.0

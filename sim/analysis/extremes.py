@@ -302,10 +302,11 @@ class ExactExtremes:
                        (float(u[b]), float(w[b])), self.evaluations)
 
 
-def fix_clamped(dev, surface, heightfield, x0, y0, dx) -> int:
+def fix_clamped(dev, surface, heightfield, x0, y0, dx, origin=(0, 0)) -> int:
     """Replace the normal value of nodes whose closest point was clamped on a patch edge (a
     distance to the edge, not a thickness) by the exact thickness along the normal at the
-    node's own design point.  Returns how many nodes were replaced."""
+    node's own design point.  Returns how many nodes were replaced.  ``origin`` (j0, i0):
+    the maps are a window of a larger grid starting at that node."""
     idx = np.asarray(getattr(dev, "clamped", np.zeros(0, np.int64)), np.int64)
     if idx.size == 0:
         return 0
@@ -317,8 +318,8 @@ def fix_clamped(dev, surface, heightfield, x0, y0, dx) -> int:
     j, i, zd, v = j[ok], i[ok], zd[ok], v[ok]
     if j.size == 0:
         return 0
-    x = x0 + i * dx
-    y = y0 + j * dx
+    x = x0 + (i + origin[1]) * dx
+    y = y0 + (j + origin[0]) * dx
     q = heightfield.query(x, y)
     n = np.asarray(q.normal, float).reshape(-1, 3)
     p = np.stack([x, y, zd], axis=1)

@@ -191,12 +191,15 @@ class Crests:
 
 def reconstruct_crests(move_map, region, x0, y0, dx, geom: MoveGeometry,
                        max_iter: int = 60, tol: float = 1e-12, every: int = 1,
-                       hot=None) -> Crests:
+                       hot=None, origin=(0, 0), box=None) -> Crests:
     """Crest points on the grid edges between nodes of different moves (see module doc).
 
     ``every`` > 1 keeps only every ``every``-th edge *along* each crest (edges across crests
     running along x are taken in every ``every``-th column, and vice versa), plus every edge
     touching a ``hot`` node (bool map); the crossing of each kept edge is still exact.
+    A window of a larger grid: ``origin`` (j0, i0), multiples of ``every``, is its first
+    node (coordinates as on the whole grid), ``box`` (j0, j1, i0, i1; window indices) keeps
+    the edges whose first node lies in it (a tile's edges, once each over the tiles).
     """
     mv = np.asarray(move_map)
     region = np.asarray(region, bool)
@@ -237,14 +240,18 @@ def reconstruct_crests(move_map, region, x0, y0, dx, geom: MoveGeometry,
             lin = np.unique(ej[ok].astype(np.int64) * nx + ei[ok])
             jj = np.concatenate([jj, lin // nx])
             ii = np.concatenate([ii, lin % nx])
+        if box is not None:
+            keep = (jj >= box[0]) & (jj < box[1]) & (ii >= box[2]) & (ii < box[3])
+            jj, ii = jj[keep], ii[keep]
         if axis == 1:
             ja, ia, jb, ib = jj, ii, jj, ii + 1
         else:
             ja, ia, jb, ib = jj, ii, jj + 1, ii
-        xa.append(x0 + ia * dx)
-        ya.append(y0 + ja * dx)
-        xb.append(x0 + ib * dx)
-        yb.append(y0 + jb * dx)
+        oj, oi = origin
+        xa.append(x0 + (ia + oi) * dx)
+        ya.append(y0 + (ja + oj) * dx)
+        xb.append(x0 + (ib + oi) * dx)
+        yb.append(y0 + (jb + oj) * dx)
         ma.append(mv[ja, ia])
         mb.append(mv[jb, ib])
     xa, ya, xb, yb = (np.concatenate(v).astype(float) for v in (xa, ya, xb, yb))
