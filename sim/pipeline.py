@@ -287,6 +287,7 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     tiles = TL.choose_tiles(tile, memory, spec, dsg is not None, workers, scheduler,
                             analysis_nodes)
     trun = None
+    engine = None
     t0, c0 = time.perf_counter(), time.process_time()
     if tiles is None:
         st, stock_how = make_stock(stock, moves, dsg, radius, resolution, initial, clearance)
@@ -295,9 +296,15 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
         simres = simulate(moves, cutters, st, arch=arch, chord_tol=chord_tol, progress=progress)
     else:
         stock_how = spec.how
-        trun = TL.run_tiled(moves, cutters, spec, tiles, out_dir, workers=workers,
-                            scheduler=scheduler, resume=resume, arch=arch, chord_tol=chord_tol,
-                            progress=progress)
+        from sim.engine import make_engine
+        engine = make_engine(workers, scheduler)   # the sweep's, and the analysis' tiles
+        try:
+            trun = TL.run_tiled(moves, cutters, spec, tiles, out_dir, workers=workers,
+                                scheduler=scheduler, resume=resume, arch=arch,
+                                chord_tol=chord_tol, progress=progress, engine=engine)
+        except BaseException:
+            engine.close()
+            raise
         simres = trun.sim
         st = simres.stock if simres.stock is not None else TL.assemble(trun, spec, dsg,
                                                                           analysis_nodes)
@@ -357,8 +364,22 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     try:
         if dsg is not None:
             with Progress("analysis", 1, enabled=None if progress else False) as bar:
-                _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tolerance,
-                         crests, analysis_nodes, images=imgs, exact=exact)
+                done = False
+                if trun is not None and trun.out is not None and exact and \
+                        TL.analysis_reads_whole(spec, analysis_nodes):
+                    # tile by tile with halos, on the sweep's engine (sim.tiled_analysis)
+                    from sim import tiled_analysis as TA
+                    fast = spec.dx * 3 <= FAST_COARSE_MM and nx * ny <= FAST_MAX_NODES
+                    done = TA.analyse(res, dsg, moves, R_m, r_m, chord_tol, margin,
+                                      gouge_tolerance, crests, trun, engine, analysis_nodes,
+                                      FAST_COARSE_MM, fast)
+                    if not done:
+                        res.report["warnings"].append(
+                            "tiled analysis: the fast deviation path failed its check in a "
+                            "tile; the untiled analysis ran on the map read from the store")
+                if not done:
+                    _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tolerance,
+                             crests, analysis_nodes, images=imgs, exact=exact)
                 bar.update(1)
         timing["analysis"] = time.perf_counter() - t0
         cpu["analysis"] = time.process_time() - c0
@@ -374,6 +395,8 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     finally:
         if worker is not None:
             worker.kill()
+        if engine is not None:
+            engine.close()
     timing["output"] = time.perf_counter() - t0
     cpu["output"] = time.process_time() - c0
     timing["total"] = time.perf_counter() - t_start
@@ -864,15 +887,15 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, earl
         if imgs is None:
             imgs = _Images(out, res, worker)
             worker = imgs.worker
-        dxa = res.report["analysis"]["dx_mm"]
+        dxa = res.report["grid"]["dx"] * _map_stride(res)
         if "deviation" not in imgs.sent:
             imgs.deviation(res.dev, res.gouges, res.report["deviation_mm"], dxa)
         if "scallop" not in imgs.sent:
             imgs.scallop(res.dev, res.scallop, res.gouges, dxa)
     jj = ii = None
-    if res.dev is not None and res.report["analysis"]["stride"] > 1:
+    if res.dev is not None and _map_stride(res) > 1:
         # nearest analysed node for each full-grid node (mesh and render colours)
-        k = res.report["analysis"]["stride"]
+        k = _map_stride(res)
         ny, nx = np.asarray(st.z).shape       # (a tiled job: the preview, every pstep-th node)
         jj = np.minimum(np.arange(ny) * pstep // k, res.dev.vertical.shape[0] - 1)
         ii = np.minimum(np.arange(nx) * pstep // k, res.dev.vertical.shape[1] - 1)
@@ -910,7 +933,7 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, earl
     dev_vals = None
     if res.dev is not None:
         dev_vals = res.dev.vertical if jj is None else _LazyIndex(res.dev.vertical, jj, ii)
-    if res.dev is not None and res.report["analysis"]["stride"] == 1:
+    if res.dev is not None and _map_stride(res) == 1:
         dev_vals = res.dev.normal   # mesh colours: the normal deviation too
     try:
         if mesh:
@@ -955,6 +978,12 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, earl
         warnings.warn(w, RuntimeWarning)
     res.report["files"] = {k: os.path.basename(v) for k, v in res.files.items()}
     _publish(res.files.values())
+
+
+def _map_stride(res) -> int:
+    """The stride of the maps in ``res.dev`` (every k-th node): the analysis' stride, or the
+    preview's for a tiled job analysed tile by tile (its report says stride 1)."""
+    return int(getattr(res, "analysis_stride", None) or res.report["analysis"]["stride"])
 
 
 def _write_html(res, out: Path, limits):

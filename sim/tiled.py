@@ -251,19 +251,10 @@ def simulate_tiled(moves, tools, grid, *, top, bottom=-math.inf, dtype=np.float6
 def _preview(out, grid, step, dts):
     """z every ``step``-th node (global), from the tiles' parts (written with their tiles)."""
     from sim import tilestore
-    ny, nx = -(-grid.ny // step), -(-grid.nx // step)
-    pv = np.empty((ny, nx), dts)
-    for a in range(grid.nty):
-        for b in range(grid.ntx):
-            j0, j1, i0, i1 = grid.bounds(a, b)
-            sj, si = (-j0) % step, (-i0) % step
-            if j0 + sj >= j1 or i0 + si >= i1:
-                continue
-            blk = tilestore.read_preview(out, a, b) if step > 1 else \
-                tilestore.read_window(out, "z", j0, j1, i0, i1)
-            pj, pi = (j0 + sj) // step, (i0 + si) // step
-            pv[pj:pj + blk.shape[0], pi:pi + blk.shape[1]] = blk
-    return pv
+    from sim.tiling import strided_from_tiles
+    if step <= 1:
+        return np.asarray(tilestore.open_group(out)["z"][...], dts)
+    return strided_from_tiles(grid, step, lambda a, b: tilestore.read_preview(out, a, b), dts)
 
 
 __all__ = ["TileJob", "run_tile", "TiledRun", "simulate_tiled", "PREVIEW_NODES"]

@@ -120,20 +120,16 @@ def choose_tiles(tile, memory, spec: StockSpec, design: bool, workers=None, sche
 
 
 def _analysable(tiles, spec, design, mem, analysis_nodes=None):
-    """The design analysis reads the whole tiled map back into memory: refuse a job whose
-    analysis would not fit (before sweeping anything)."""
-    if design and analysis_reads_whole(spec, analysis_nodes) and untiled_gb(spec, True) > mem:
-        raise InputError(f"the design analysis of {spec.nx * spec.ny:.3g} nodes needs about "
-                         f"{untiled_gb(spec, True):.1f} GB (--memory {mem:.1f} GB) for the "
-                         "whole map (the fast deviation path of fine grids up to 6e7 nodes); "
-                         "raise --memory, or simulate without --design")
+    """The design analysis of a tiled job runs tile by tile (:mod:`sim.tiled_analysis`) or
+    on a strided sample served from the store: no grid is refused for its analysis."""
     return tiles
 
 
 def run_tiled(moves, cutters, spec: StockSpec, tiles, out_dir, *, workers=None, scheduler=None,
-              resume=False, arch="cpu", chord_tol=1e-3, progress=False):
+              resume=False, arch="cpu", chord_tol=1e-3, progress=False, engine=None):
     """The tiled sweep of the job into ``out_dir/heightmap.zarr`` (in memory without an
-    output folder); returns a :class:`sim.tiled.TiledRun`."""
+    output folder); returns a :class:`sim.tiled.TiledRun`.  ``engine``: an engine of
+    :mod:`sim.engine` kept open for the caller (default: one made and closed here)."""
     from pathlib import Path
     from sim.engine import make_engine
     from sim.tiled import simulate_tiled
@@ -152,13 +148,15 @@ def run_tiled(moves, cutters, spec: StockSpec, tiles, out_dir, *, workers=None, 
             initial = spec.initial
         else:
             initial = initial_stock(spec).z
-    engine = make_engine(workers, scheduler)
+    own = engine is None
+    engine = make_engine(workers, scheduler) if own else engine
     try:
         return simulate_tiled(moves, cutters, grid, top=spec.top, bottom=spec.bottom,
                               initial=initial, out=out, engine=engine, resume=resume, arch=arch,
                               chord_tol=chord_tol, progress=progress)
     finally:
-        engine.close()
+        if own:
+            engine.close()
 
 
 def initial_stock(spec: StockSpec):
@@ -170,10 +168,12 @@ def initial_stock(spec: StockSpec):
 
 
 def analysis_reads_whole(spec: StockSpec, analysis_nodes=None) -> bool:
-    """Whether the design analysis works on the whole map (as the untiled job does): grids of
-    at most ``ANALYSIS_NODES`` nodes, and the fast deviation path's fine grids up to
-    ``FAST_MAX_NODES``.  Larger grids are analysed on every k-th node with full-grid windows
-    around the worst gouge and excess, which a :class:`LazyMap` serves from the store."""
+    """Whether the untiled design analysis works on every node of the map: grids of at most
+    ``ANALYSIS_NODES`` nodes, and the fast deviation path's fine grids up to
+    ``FAST_MAX_NODES``; a tiled job analyses those tile by tile with halos
+    (:mod:`sim.tiled_analysis`).  Larger grids are analysed on every k-th node with full-grid
+    windows around the worst gouge and excess, which a :class:`LazyMap` serves from the
+    store."""
     from sim.pipeline import ANALYSIS_NODES, FAST_COARSE_MM, FAST_MAX_NODES
     n = spec.nx * spec.ny
     an = ANALYSIS_NODES if analysis_nodes is None else analysis_nodes
@@ -203,18 +203,38 @@ class LazyMap:
         return np.asarray(self.arr[kj, ki])
 
     def _strided(self, k):
-        g = self.grid
-        out = np.empty((-(-g.ny // k), -(-g.nx // k)), self.dtype)
-        for a in range(g.nty):
-            for b in range(g.ntx):
-                j0, j1, i0, i1 = g.bounds(a, b)
-                sj, si = (-j0) % k, (-i0) % k
-                if j0 + sj >= j1 or i0 + si >= i1:
-                    continue
-                blk = np.asarray(self.arr[j0 + sj:j1, i0 + si:i1])[::k, ::k]
-                pj, pi = (j0 + sj) // k, (i0 + si) // k
-                out[pj:pj + blk.shape[0], pi:pi + blk.shape[1]] = blk
-        return out
+        arr, g = self.arr, self.grid
+        return strided_from_tiles(g, k, lambda a, b: _strided_block(arr, g, a, b, k),
+                                  self.dtype)
+
+    def __array__(self, dtype=None, copy=None):   # the whole map (small grids only)
+        a = np.asarray(self.arr[...])
+        return a if dtype is None else a.astype(dtype)
+
+
+def _strided_block(arr, g, a, b, k):
+    j0, j1, i0, i1 = g.bounds(a, b)
+    return np.asarray(arr[j0 + (-j0) % k:j1, i0 + (-i0) % k:i1])[::k, ::k]
+
+
+def strided_from_tiles(grid, k, block, dtype, fill=None):
+    """Every k-th node of the global grid (``a[::k, ::k]``), assembled from each tile's part:
+    ``block(a, b)`` returns tile (a, b)'s nodes whose global indices are multiples of k (its
+    rows from ``j0 + (-j0) % k``, columns likewise, every k-th).  Tiles without such a node
+    are not asked.  ``fill``: the value of nodes no block provides (default: uninitialised)."""
+    g = grid
+    shape = (-(-g.ny // k), -(-g.nx // k))
+    out = np.empty(shape, dtype) if fill is None else np.full(shape, fill, dtype)
+    for a in range(g.nty):
+        for b in range(g.ntx):
+            j0, j1, i0, i1 = g.bounds(a, b)
+            sj, si = (-j0) % k, (-i0) % k
+            if j0 + sj >= j1 or i0 + si >= i1:
+                continue
+            blk = block(a, b)
+            pj, pi = (j0 + sj) // k, (i0 + si) // k
+            out[pj:pj + blk.shape[0], pi:pi + blk.shape[1]] = blk
+    return out
 
 
 @dataclass
@@ -238,8 +258,8 @@ class LazyStock:
 
 def assemble(trun, spec: StockSpec, design, analysis_nodes=None):
     """The machined map for the design analysis (None without a design: the outputs then
-    come from the preview): in memory where the analysis reads the whole map, else a
-    :class:`LazyStock` on the store."""
+    come from the preview): the in-memory run's stock, else a :class:`LazyStock` on the
+    store (analysed tile by tile, or strided with windows; see :func:`analysis_reads_whole`)."""
     if design is None:
         return None
     from sim import tilestore
@@ -247,11 +267,9 @@ def assemble(trun, spec: StockSpec, design, analysis_nodes=None):
     if trun.out is None:
         return trun.sim.stock
     x0, y0, dx, bottom, z, mv = tilestore.load_heightmap(trun.out)
-    if not analysis_reads_whole(spec, analysis_nodes):
-        return LazyStock(x0, y0, dx, LazyMap(trun.out, "z", trun.grid),
-                         LazyMap(trun.out, "move", trun.grid), bottom)
-    return Stock(x0, y0, dx, np.asarray(z[...]), np.asarray(mv[...]), bottom)
+    return LazyStock(x0, y0, dx, LazyMap(trun.out, "z", trun.grid),
+                     LazyMap(trun.out, "move", trun.grid), bottom)
 
 
 __all__ = ["StockSpec", "stock_spec", "choose_tiles", "run_tiled", "initial_stock", "assemble",
-           "untiled_gb", "total_memory_gb"]
+           "untiled_gb", "total_memory_gb", "strided_from_tiles", "analysis_reads_whole"]

@@ -245,3 +245,77 @@ def test_strided_analysis_reads_the_store_not_the_map(tmp_path):
     assert t.report["gouge"]["worst"]["line"] in (first[5] + 1, first[5] + 2)
     for f in ("deviation.png", "scallop.png", "render.png", "machined.ply", "report.html"):
         assert (tmp_path / "t" / f).stat().st_size > 0, f
+
+
+# ------------------------------------------------------------ the analysis tile by tile
+
+_DIAGNOSTICS = {"exact_evaluations", "design_heights"}
+
+
+def _assert_same_report(rt, ru, ctx=""):
+    """Tiled report == untiled report: every key and value, maxima and their locations
+    bit for bit; means and rms to rounding (sums over tiles); the exact step's evaluation
+    count and the fast path's per-window diagnostics aside (they count work, not results)."""
+    def walk(a, b, path):
+        if isinstance(a, dict):
+            assert isinstance(b, dict) and set(a) == set(b), (ctx, path, set(a) ^ set(b))
+            for k in a:
+                if k in _DIAGNOSTICS and path.endswith("analysis"):
+                    continue
+                walk(a[k], b[k], f"{path}/{k}")
+        elif isinstance(a, list):
+            assert isinstance(b, list) and len(a) == len(b), (ctx, path, a, b)
+            for n, (x, y) in enumerate(zip(a, b)):
+                walk(x, y, f"{path}[{n}]")
+        elif path.rsplit("/", 1)[-1] in ("mean", "rms") and isinstance(a, float):
+            assert b == pytest.approx(a, rel=1e-12, abs=1e-18), (ctx, path, a, b)
+        else:
+            assert a == b, (ctx, path, a, b)
+    walk(_report_core(ru), _report_core(rt), "")
+
+
+def _cylinder_job(tmp_path, x1=4.0, half=40.0, rho=8.0):
+    """A convex cylinder (radius ``rho`` mm, walls to ``half`` degrees: a steep edge band),
+    ball d = 2 passes 0.7 mm apart with one gouging plunge (crests and the gouge cross tile
+    seams)."""
+    from _cases import cylinder_design, cylinder_passes, raster_program
+    from cam.design.design_io import save_design
+    design = tmp_path / "cyl.json"
+    save_design(cylinder_design(rho, half, True, 0.0, x1), design)
+    passes = cylinder_passes(rho, 0.7, half, True, R=1.0)
+    k = len(passes) // 2 + 1
+    y, z = passes[k]
+    text, first = raster_program(passes, x_start=-0.6, x_end=x1 + 0.6, extra={
+        k: [f"G1 X{0.4 * x1:.3f}", f"G1 Z{z - 0.012:.4f}", f"G1 X{0.45 * x1:.3f}",
+            f"G1 Z{z:.4f}", f"G1 X{x1 + 0.6:.3f}"]})
+    prog = tmp_path / "cyl.nc"
+    prog.write_text(text)
+    return prog, design, first[k]
+
+
+def test_tiled_analysis_equals_untiled(tmp_path):
+    """The design analysis run tile by tile with halos (sim.tiled_analysis): 1 x N rows,
+    7 x 7 and 3 x 3 tiles (smaller than the 4-node halo), a column strip and one tile give
+    the untiled report (exact deviation path; with and without a scallop margin)."""
+    import sim
+    prog, design, line = _cylinder_job(tmp_path)
+    kw = dict(design=str(design), resolution=0.05, mesh=None, render=False, images=False,
+              html=False)
+    u = sim.simulate(str(prog), "ball:d=2", out_dir=str(tmp_path / "u"), **kw)
+    ru = u.report
+    assert ru["analysis"]["stride"] == 1 and ru["gouge"]["cells"] > 0
+    assert ru["gouge"]["worst"]["line"] in (line + 1, line + 2)
+    assert ru["scallop_mm"]["crest_points"] > 0 and ru["analysis"]["clamped_nodes"] > 0
+    ny, nx = ru["grid"]["ny"], ru["grid"]["nx"]
+    for tile in [(1, nx), (7, 7), (3, 3), (ny, 11), 4096]:
+        t = sim.simulate(str(prog), "ball:d=2", out_dir=str(tmp_path / "t"), tile=tile, **kw)
+        assert t.report["tiles"]["count"] > 1 or tile == 4096
+        _assert_same_report(t.report, ru, tile)
+        assert t.report["scallop_mm"]["max_at"] == ru["scallop_mm"]["max_at"]
+        assert t.report["gouge"]["worst"] == ru["gouge"]["worst"]
+    # a scallop margin: the region is eroded by a distance transform (its own halo)
+    kw["margin"] = 0.3
+    u = sim.simulate(str(prog), "ball:d=2", out_dir=str(tmp_path / "um"), **kw)
+    t = sim.simulate(str(prog), "ball:d=2", out_dir=str(tmp_path / "tm"), tile=(5, 9), **kw)
+    assert u.report["scallop_mm"]["region_nodes"] < ru["scallop_mm"]["region_nodes"]
+    _assert_same_report(t.report, u.report, "margin")

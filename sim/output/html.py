@@ -228,7 +228,8 @@ def page_data(res, limits: dict | None = None) -> dict:
     rep = res.report
     st = res.stock
     grid = rep["grid"]
-    k = int((rep.get("analysis") or {}).get("stride", 1))
+    # the maps' stride (a tiled job analysed by tile keeps every k-th node of its maps)
+    k = int(getattr(res, "analysis_stride", None) or (rep.get("analysis") or {}).get("stride", 1))
     dxa = grid["dx"] * k
     line_of_move = np.asarray(res.moves["line"])
     mv_a = np.asarray(st.move[::k, ::k])     # a tiled job's map is read strided, not whole

@@ -1,0 +1,798 @@
+"""The design analysis of a tiled job, tile by tile with halos, on the sweep's engine.
+
+The untiled analysis (:func:`sim.pipeline._analyse`) works on whole maps; here every tile is a
+task that reads its window of ``heightmap.zarr`` (the tile plus a halo), runs the same analysis
+functions on it (:mod:`sim.analysis`, with their ``origin`` argument: node coordinates as on
+the whole grid, so every node value is bit for bit the untiled one), keeps the tile's part and
+returns small partial results, which this process combines into the report:
+
+* **Halo** (nodes, :func:`halo`): the fast deviation path's coarse stencils and error
+  indicator reach 7 coarse steps (its window also starts on the coarse lattice); the steep
+  edge's band ``max(2, ceil(0.1 mm / dx))`` + 2; the scallop margin's distance transform
+  ``ceil(margin / dx)`` + 2; crests one node (the edge to the next node).  The exact deviation
+  measure itself is local: its normal search is Newton on the patch under the node, from the
+  node's own vertical foot (``closest_point_distance``), so it needs no neighbours.
+* **Phase 1** per tile: deviation maps (clamped nodes fixed), their sums and extremes with
+  their first location in C order, gouge cells, the deepest nodes and 1 mm block minima for
+  the exact gouge, the scallop region's sums, first maximum, the largest values (exact
+  percentiles), the strided sample the untiled percentile code draws, the largest nodes and the
+  steep band's points for the exact scallop.  The tile writes ``analysis/normal`` and
+  ``analysis/creg`` (region | band << 1) into the store, and its share of the maps' preview.
+* **Phase 2** per tile (with the global 99.9th percentile and the exact nodes' floor): the
+  crests on the edges whose first node is in the tile, the candidates above the floor.
+* This process: the exact maxima (:class:`sim.analysis.extremes.ExactExtremes`) over the
+  combined candidates, in the untiled order, so every maximum and its location is the untiled
+  one; means and rms are sums over tiles (equal to rounding).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+TOP_NODES = 4096          # as sim.analysis.scallop.NODE_CANDIDATES
+DEEP_NODES = 256          # as sim.pipeline.GOUGE_CANDIDATES
+
+
+@dataclass
+class AnalysisJob:
+    """What a tile's analysis task needs (pickled once per engine run)."""
+    url: str
+    grid: object
+    design: object
+    moves: np.ndarray
+    R_m: np.ndarray
+    r_m: np.ndarray
+    top: float
+    chord_tol: float
+    margin: float
+    gouge_tol: float
+    crests: bool
+    fast: bool
+    coarse_mm: float
+    halo: int
+    preview_step: int
+    ktop: int                 # largest scallop values kept per tile (exact percentiles)
+    sample_step: int          # the untiled percentile sample: every sample_step-th flat node
+    key: str = ""
+    every: int = 1
+    p999: float = math.inf
+    floor: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+
+_CACHE: dict = {}
+
+
+def _tools(job):
+    """Height field, machined surface, design feet and move geometry: once per process."""
+    c = _CACHE.get(job.key)
+    if c is None:
+        from cam.design.heightfield import make_height_field
+        from sim import gcode
+        from sim.analysis.extremes import DesignFeet
+        from sim.analysis.scallop import MoveGeometry
+        from sim.analysis.surface import MachinedSurface
+        hf = make_height_field(job.design)
+        segs, seg_move = gcode.linearize(job.moves, chord_tol=job.chord_tol)
+        surface = MachinedSurface(segs, seg_move, np.asarray(job.R_m)[seg_move],
+                                  np.asarray(job.r_m)[seg_move], job.top)
+        geom = MoveGeometry.build(len(job.moves), segs, seg_move, job.R_m, job.r_m) \
+            if job.crests else None
+        c = {"hf": hf, "surface": surface, "feet": DesignFeet(job.design, hf), "geom": geom}
+        _CACHE.clear()
+        _CACHE[job.key] = c
+        _CACHE[("arrays", job.key)] = {}
+    return c
+
+
+def _arr(job, name, mode="r"):
+    """The store's array ``name``, opened once per process and job (zarr's metadata reads
+    cost milliseconds each, several times a tile otherwise)."""
+    from sim import tilestore
+    c = _CACHE.setdefault(("arrays", job.key), {})
+    a = c.get((name, mode))
+    if a is None:
+        g = c.get(("group", mode))
+        if g is None:
+            g = c[("group", mode)] = tilestore.open_group(job.url, mode=mode)
+        a = c[(name, mode)] = g[name]
+    return a
+
+
+def halo(dx, margin, fast, coarse_mm) -> int:
+    """Nodes of neighbourhood a tile's analysis needs on each side (module doc)."""
+    from sim.analysis.scallop import EDGE_BAND_MM
+    h = max(2, int(math.ceil(EDGE_BAND_MM / dx - 1e-9))) + 2
+    if margin and margin > 0:
+        h = max(h, int(math.ceil(margin / dx)) + 2)
+    if fast:
+        c = max(1, int(round(coarse_mm / dx)))
+        h = max(h, 8 * c)
+    return h
+
+
+def _window(job, a, b, align=1, lo_halo=None, hi_halo=None):
+    g = job.grid
+    j0, j1, i0, i1 = g.bounds(a, b)
+    lh = job.halo if lo_halo is None else lo_halo
+    hh = job.halo if hi_halo is None else hi_halo
+    wj0, wi0 = max(0, j0 - lh), max(0, i0 - lh)
+    wj0 -= wj0 % align
+    wi0 -= wi0 % align
+    return (j0, j1, i0, i1), (wj0, min(g.ny, j1 + hh), wi0, min(g.nx, i1 + hh))
+
+
+def _first_ext(a, j0, i0, nx, largest):
+    """(value, global j, global i) of the first largest / smallest finite value of ``a`` in
+    C order, or None."""
+    from sim.analysis.deviation import nan_argext
+    k = nan_argext(a, largest=largest)
+    if k is None:
+        return None
+    j, i = divmod(int(k), a.shape[1])
+    return (float(a[j, i]), j0 + j, i0 + i)
+
+
+def _sums(a):
+    f = a[np.isfinite(a)]
+    if f.size == 0:
+        return (0, 0.0, 0.0, -math.inf, math.inf)
+    return (int(f.size), float(f.sum()), float(np.dot(f, f)), float(f.max()), float(f.min()))
+
+
+def tile_maps(job, a, b, writer=None):
+    """Phase 0 of tile (a, b): its deviation maps from its window (tile + halo), the region
+    and the steep edge's band; written into the store (``analysis/*``).  Returns the tile's
+    clamped nodes (global flat index, design z, vertical, normal), fixed by the caller in one
+    batch as untiled (the exact thickness and the height field's seeds round by batch)."""
+    from sim.analysis.deviation import deviation_maps, deviation_maps_fast
+    from sim.analysis.scallop import finished_region, steep_edge_band
+    t0 = time.perf_counter()
+    tl = _tools(job)
+    hf = tl["hf"]
+    g = job.grid
+    dx = g.dx
+    c = max(1, int(round(job.coarse_mm / dx))) if job.fast else 1
+    (j0, j1, i0, i1), (wj0, wj1, wi0, wi1) = _window(job, a, b, align=c)
+    z = np.asarray(_arr(job, "z")[wj0:wj1, wi0:wi1])
+    mvw = np.asarray(_arr(job, "move")[wj0:wj1, wi0:wi1])
+    info = {"a": a, "b": b}
+    if job.fast:
+        dev, method = deviation_maps_fast(z, g.x0, g.y0, dx, job.design, hf,
+                                          coarse_mm=job.coarse_mm, origin=(wj0, wi0))
+        info["method"] = method
+        if dev is None:
+            info["failed"] = True
+            return info
+    else:
+        dev = deviation_maps(z, g.x0, g.y0, dx, job.design, hf, origin=(wj0, wi0))
+        info["method"] = {"method": "exact"}
+    del z
+    sl = (slice(j0 - wj0, j1 - wj0), slice(i0 - wi0, i1 - wi0))
+    nxw = dev.normal.shape[1]
+    cj, ci = np.divmod(np.asarray(dev.clamped, np.int64), nxw)
+    own = (cj >= sl[0].start) & (cj < sl[0].stop) & (ci >= sl[1].start) & (ci < sl[1].stop)
+    cj, ci = cj[own], ci[own]
+    info["clamped"] = (((cj + wj0) * g.nx + ci + wi0).astype(np.int64),
+                       dev.design_z[cj, ci].copy(), dev.vertical[cj, ci].copy(),
+                       dev.normal[cj, ci].copy())
+    kind = job.moves["kind"]
+    region_w = finished_region(dev.inside, mvw, kind, job.margin, dx)
+    band_w = None
+    if not (job.margin and job.margin > 0):
+        band_w = steep_edge_band(dev.inside, dev.normal_z, mvw, kind, dx)
+    creg = region_w[sl].astype(np.uint8)
+    if band_w is not None:
+        creg |= band_w[sl].astype(np.uint8) << 1
+    _arr(job, "analysis/normal", "r+")[j0:j1, i0:i1] = dev.normal[sl]
+    _arr(job, "analysis/vertical", "r+")[j0:j1, i0:i1] = dev.vertical[sl]
+    _arr(job, "analysis/design_z", "r+")[j0:j1, i0:i1] = dev.design_z[sl]
+    _arr(job, "analysis/creg", "r+")[j0:j1, i0:i1] = creg
+    info["time_s"] = time.perf_counter() - t0
+    return info
+
+
+class _Sparse:
+    """A (ny, nx) map known at a few nodes (flat indices ``idx``, ascending): ``m[j, i]``
+    reads and writes them (what :func:`sim.analysis.extremes.fix_clamped` touches)."""
+
+    def __init__(self, shape, idx, values):
+        self.shape, self.idx, self.values = shape, idx, np.array(values, float)
+
+    def _pos(self, key):
+        j, i = key
+        return np.searchsorted(self.idx, np.asarray(j) * self.shape[1] + np.asarray(i))
+
+    def __getitem__(self, key):
+        return self.values[self._pos(key)]
+
+    def __setitem__(self, key, v):
+        self.values[self._pos(key)] = v
+
+
+def fix_clamped_nodes(parts, surface, hf, grid):
+    """The clamped nodes of every tile fixed in one call of ``fix_clamped`` with the untiled
+    arguments (the nodes in global C order): {flat index: fixed normal value}, and the count
+    it reports."""
+    from types import SimpleNamespace
+    from sim.analysis.extremes import fix_clamped
+    idx = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0, np.int64)
+    if idx.size == 0:
+        return {}, 0
+    o = np.argsort(idx, kind="stable")
+    idx = idx[o]
+    zd, v, nd = (np.concatenate([p[k] for p in parts])[o] for k in (1, 2, 3))
+    shape = (grid.ny, grid.nx)
+    dev = SimpleNamespace(clamped=idx, normal=_Sparse(shape, idx, nd),
+                          design_z=_Sparse(shape, idx, zd), vertical=_Sparse(shape, idx, v))
+    n = fix_clamped(dev, surface, hf, grid.x0, grid.y0, grid.dx)
+    return dict(zip(idx.tolist(), dev.normal.values.tolist())), int(n)
+
+
+def tile_phase1(job, a, b, writer=None):
+    """Phase 1 of tile (a, b) (module doc): the clamped nodes' fixed values (``job.extra
+    ['fixed']``) into its normal map, then its partial results."""
+    t0 = time.perf_counter()
+    tl = _tools(job)
+    g = job.grid
+    dx = g.dx
+    j0, j1, i0, i1 = g.bounds(a, b)
+    N = np.asarray(_arr(job, "analysis/normal")[j0:j1, i0:i1])
+    fixed = [(f, v) for f, v in job.extra.get("fixed", {}).items()
+             if j0 <= f // g.nx < j1 and i0 <= f % g.nx < i1]
+    if fixed:
+        fj, fi = np.divmod(np.array([f for f, _ in fixed], np.int64), g.nx)
+        N[fj - j0, fi - i0] = [v for _, v in fixed]
+        _arr(job, "analysis/normal", "r+")[j0:j1, i0:i1] = N
+    V = np.asarray(_arr(job, "analysis/vertical")[j0:j1, i0:i1])
+    DZ = np.asarray(_arr(job, "analysis/design_z")[j0:j1, i0:i1])
+    INS = np.isfinite(DZ)
+    MV = np.asarray(_arr(job, "move")[j0:j1, i0:i1])
+    creg = np.asarray(_arr(job, "analysis/creg")[j0:j1, i0:i1])
+    REG = (creg & 1).astype(bool)
+    BAND = (creg & 2).astype(bool)
+    info = {"a": a, "b": b}
+    nx = g.nx
+    info["nodes"] = int(N.size)
+    info["inside"] = int(INS.sum())
+    info["vstats"] = _sums(V)
+    info["nstats"] = _sums(N)
+    info["vmax"] = _first_ext(V, j0, i0, nx, True)
+    info["nmax"] = _first_ext(N, j0, i0, nx, True)
+    nmin = _first_ext(N, j0, i0, nx, False)
+    if nmin is not None:
+        jj, ii = nmin[1] - j0, nmin[2] - i0
+        nmin = nmin + (float(DZ[jj, ii] + V[jj, ii]), int(MV[jj, ii]), float(V[jj, ii]))
+    info["nmin"] = nmin
+    if info["vmax"] is not None:
+        info["vmax"] = info["vmax"] + (int(MV[info["vmax"][1] - j0, info["vmax"][2] - i0]),)
+    if info["nmax"] is not None:
+        info["nmax"] = info["nmax"] + (int(MV[info["nmax"][1] - j0, info["nmax"][2] - i0]),)
+    # gouge cells and, per source line, the deepest of its cells
+    with np.errstate(invalid="ignore"):
+        mask = np.isfinite(N) & (N < -job.gouge_tol)
+        neg = np.isfinite(N) & (N < 0)
+    info["gouge_cells"] = int(mask.sum())
+    lines = {}
+    if info["gouge_cells"]:
+        mc, dv = MV[mask], N[mask]
+        ok = mc >= 0
+        ln = np.asarray(job.moves["line"])[mc[ok]]
+        order = np.lexsort((ln, dv[ok]))
+        for L, d in zip(ln[order], dv[ok][order]):
+            if int(L) not in lines:
+                lines[int(L)] = float(d)
+    info["gouge_lines"] = lines
+    # the deepest nodes and the 1 mm block minima (the exact gouge's candidates)
+    fl = np.flatnonzero(neg.reshape(-1))
+    info["neg"] = int(fl.size)
+    if fl.size > DEEP_NODES:
+        fl = fl[np.argpartition(N.reshape(-1)[fl], DEEP_NODES - 1)[:DEEP_NODES]]
+    tj, ti = np.divmod(fl, N.shape[1])
+    info["deep"] = [(float(N[p, q]), (j0 + p) * nx + i0 + q, float(DZ[p, q] + V[p, q]))
+                    for p, q in zip(tj, ti)]
+    from sim.pipeline import GOUGE_BLOCK_MM
+    bs = max(1, int(round(GOUGE_BLOCK_MM / dx)))
+    blocks = []
+    if fl.size:
+        for by in range(j0 // bs, (j1 - 1) // bs + 1):
+            for bx in range(i0 // bs, (i1 - 1) // bs + 1):
+                r0, r1 = max(j0, by * bs) - j0, min(j1, (by + 1) * bs) - j0
+                c0, c1 = max(i0, bx * bs) - i0, min(i1, (bx + 1) * bs) - i0
+                sub = N[r0:r1, c0:c1]
+                with np.errstate(invalid="ignore"):
+                    m = np.fmin.reduce(sub, axis=None)
+                if m < 0:
+                    p, q = np.unravel_index(int(np.nanargmin(sub)), sub.shape)
+                    blocks.append((by, bx, float(m), j0 + r0 + p, i0 + c0 + q,
+                                   float(DZ[r0 + p, c0 + q] + V[r0 + p, c0 + q])))
+    info["blocks"] = blocks
+    # scallop: the region's sums, first maximum, largest values, the percentile sample
+    smap = np.fmax(N, 0.0)
+    np.copyto(smap, np.nan, where=~REG)
+    sv = smap[REG]
+    info["reg"] = (int(sv.size), float(sv.sum()), float(np.dot(sv, sv)))
+    smax = _first_ext(smap, j0, i0, nx, True)
+    if smax is not None:
+        smax = smax + (int(MV[smax[1] - j0, smax[2] - i0]),)
+    info["smax"] = smax
+    top = sv if sv.size <= job.ktop else np.partition(sv, sv.size - job.ktop)[-job.ktop:]
+    info["stop"] = np.sort(top)[::-1].copy()
+    info["sample"] = _sample(smap, j0, i0, nx, job.sample_step)
+    # node candidates of the exact scallop: the tile's largest, with their machined points
+    flat = smap.reshape(-1)
+    with np.errstate(invalid="ignore"):
+        cand = np.flatnonzero(flat >= 0)
+    if cand.size > TOP_NODES:
+        cand = cand[np.argpartition(-flat[cand], TOP_NODES - 1)[:TOP_NODES]]
+    cj2, ci2 = np.divmod(cand, N.shape[1])
+    info["top_nodes"] = (flat[cand].copy(), ((j0 + cj2) * nx + i0 + ci2).astype(np.int64),
+                         (DZ[cj2, ci2] + V[cj2, ci2]).astype(float))
+    # the steep edge's band: machined points and their distance to the design
+    bj, bi = np.nonzero(BAND)
+    band = None
+    if bj.size:
+        x, y = g.x0 + (bi + i0) * dx, g.y0 + (bj + j0) * dx
+        zb = np.asarray(tl["surface"].height(x, y)[0])
+        Pb = np.stack([x, y, zb], axis=1)
+        _, _, _, db, eb = tl["feet"].feet(Pb, k=2)
+        okb = np.isfinite(db) & (db > 0) & ~eb
+        band = (((bj + j0) * nx + bi + i0)[okb].astype(np.int64), Pb[okb], db[okb])
+    info["band"] = band
+    info["band_any"] = bool(bj.size)
+    # the preview parts of the maps (images, the page, the mesh colours)
+    k = job.preview_step
+    pv = {}
+    for name, arr in (("normal", N), ("vertical", V), ("design_z", DZ)):
+        pv[name] = arr[(-j0) % k::k, (-i0) % k::k].copy()
+    pv["creg"] = creg[(-j0) % k::k, (-i0) % k::k].copy()
+    pv["gouge"] = mask[(-j0) % k::k, (-i0) % k::k].copy()
+    info["preview"] = pv
+    info["time_s"] = time.perf_counter() - t0
+    return info
+
+
+def _sample(smap, j0, i0, nx, step):
+    """The values of ``smap`` (a tile at (j0, i0) of a grid nx wide) at the global flat
+    indices that are multiples of ``step`` (the untiled ``flat[::step]``), NaN dropped."""
+    ny_t, nx_t = smap.shape
+    if step <= 1:
+        v = smap.reshape(-1)
+        return v[~np.isnan(v)].copy()
+    rows = np.arange(ny_t)
+    f0 = (j0 + rows) * nx + i0                      # flat index of each row's first node
+    first = (-f0) % step                            # offset of its first sampled node
+    out = []
+    for r in np.nonzero(first < nx_t)[0]:
+        v = smap[r, first[r]::step]
+        out.append(v[~np.isnan(v)])
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def tile_phase2(job, a, b, writer=None):
+    """Phase 2 of tile (a, b): crest candidates above ``job.floor`` (module doc)."""
+    import os
+    from sim import tilestore
+    from sim.analysis.deviation import _query_threads, signed_distance_points
+    from sim.analysis.scallop import reconstruct_crests
+    tl = _tools(job)
+    hf = tl["hf"]
+    g = job.grid
+    e = max(1, job.every)
+    (j0, j1, i0, i1), (wj0, wj1, wi0, wi1) = _window(job, a, b, align=e, lo_halo=0,
+                                                      hi_halo=1)
+    creg = np.asarray(_arr(job, "analysis/creg")[wj0:wj1, wi0:wi1])
+    mv = np.asarray(_arr(job, "move")[wj0:wj1, wi0:wi1])
+    region = (creg & 1).astype(bool)
+    cr = creg.astype(bool)
+    hot = None
+    if e > 1:
+        nd = np.asarray(_arr(job, "analysis/normal")[wj0:wj1, wi0:wi1])
+        with np.errstate(invalid="ignore"):
+            hot = region & (np.fmax(nd, 0.0) >= job.p999)
+    c = reconstruct_crests(mv, cr, g.x0, g.y0, g.dx, tl["geom"], every=e, hot=hot,
+                           origin=(wj0, wi0), box=(j0 - wj0, j1 - wj0, i0 - wi0, i1 - wi0))
+    out = {"a": a, "b": b, "crests": int(c.x.size), "inn": None, "out": None}
+    if not c.x.size:
+        return out
+    floor = job.floor
+    q = _query_threads(hf, c.x, c.y, min(2, os.cpu_count() or 1))
+    ins = np.asarray(q.inside, bool)
+    vert = c.z - np.where(ins, np.asarray(q.z, float), np.nan)
+    with np.errstate(invalid="ignore"):
+        inn = np.nonzero(ins & (vert > floor))[0]
+    o = np.nonzero(~ins)[0]
+    if inn.size:
+        d, _ = signed_distance_points(job.design, hf, c.x[inn], c.y[inn], c.z[inn])
+        ok = np.isfinite(d) & (d > floor)
+        out["inn"] = (np.stack([c.x[inn][ok], c.y[inn][ok], c.z[inn][ok]], axis=1), d[ok])
+    if o.size:
+        Po = np.stack([c.x[o], c.y[o], c.z[o]], axis=1)
+        _, _, _, do, eo = tl["feet"].feet(Po, k=2)
+        oko = np.isfinite(do) & (do > floor) & ~eo
+        out["out"] = (Po[oko], do[oko])
+    return out
+
+
+# ---------------------------------------------------------------- combining the tiles
+
+def _merge_first(best, cand, largest):
+    """The first (in C order) largest / smallest of two (value, j, i, ...) tuples."""
+    if cand is None:
+        return best
+    if best is None:
+        return cand
+    if largest:
+        better = cand[0] > best[0] or (cand[0] == best[0] and cand[1:3] < best[1:3])
+    else:
+        better = cand[0] < best[0] or (cand[0] == best[0] and cand[1:3] < best[1:3])
+    return cand if better else best
+
+
+def _stats_of(parts):
+    """sim.analysis.deviation._stats from per-tile (count, sum, sum of squares, max, min)."""
+    n = sum(p[0] for p in parts)
+    if n == 0:
+        return {"max_excess": None, "max_gouge": None, "mean": None, "rms": None}
+    s1 = sum(p[1] for p in parts)
+    s2 = sum(p[2] for p in parts)
+    hi = max(p[3] for p in parts if p[0])
+    lo = min(p[4] for p in parts if p[0])
+    return {"max_excess": float(max(hi, 0.0)), "max_gouge": float(max(-lo, 0.0)),
+            "mean": s1 / n, "rms": float(np.sqrt(s2 / n))}
+
+
+def _percentiles(n, top, samp, qs):
+    """sim.analysis.scallop._high_percentiles from the ``top`` largest values (descending,
+    at least the n - floor((n - 1) q / 100) largest for every q) and the untiled sample."""
+    qmin = min(qs)
+    ranks = []
+    for q in qs:
+        pos = (n - 1) * (q / 100.0)
+        r0 = int(np.floor(pos))
+        ranks.append((r0, min(r0 + 1, n - 1), pos - r0))
+    lo_rank = min(r[0] for r in ranks)
+
+    def full():
+        # np.percentile only reads the order statistics at the ranks asked (all in ``top``):
+        # the smaller values are filled with the smallest kept one
+        arr = np.concatenate([np.full(n - top.size, top[-1]), top[::-1]])
+        return tuple(float(x) for x in np.percentile(arr, qs))
+    if n < 200_000 or qmin < 90:
+        return full()
+    if samp.size > 1000:
+        t = np.percentile(samp, max(0.0, qmin - 1.0))
+        cnt = int(np.count_nonzero(top >= t))
+        if cnt >= n - lo_rank:
+            out = []
+            for r0, r1, frac in ranks:
+                lo, hi = top[n - 1 - r0], top[n - 1 - r1]
+                out.append(float(lo + (hi - lo) * frac))
+            return tuple(out)
+    return full()
+
+
+def _strided_preview(grid, k, parts, name, dtype, fill):
+    from sim.tiling import strided_from_tiles
+    return strided_from_tiles(grid, k, lambda a, b: parts[(a, b)][name], dtype, fill)
+
+
+def analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests, trun, engine,
+            analysis_nodes, coarse_mm, fast):
+    """The tiled job's design analysis into ``res.report`` (the untiled keys and values;
+    see module doc).  Returns False when the fast deviation path fails its check in a tile
+    (the caller then runs the untiled analysis on the store), else True."""
+    from cam.design.heightfield import make_height_field
+    from sim import tilestore
+    from sim.analysis.deviation import DeviationMaps, GougeResult
+    from sim.analysis.extremes import REFINE_FLOOR, ExactExtremes
+    from sim.analysis.scallop import ScallopResult, CREST_SPACING_MM
+    from sim.pipeline import GOUGE_BLOCK_MM, GOUGE_BLOCKS
+    from sim.tiled import preview_step
+    t_all = time.perf_counter()
+    timing = {}
+    g = trun.grid
+    dx = g.dx
+    url = trun.out
+    n_grid = g.nx * g.ny
+    hf = make_height_field(dsg)
+    for w in getattr(dsg, "info", {}).get("warnings", []):
+        res.report["warnings"].append(f"design: {w}")
+    if not getattr(hf, "is_height_field", True):
+        res.report["warnings"].append("design is not a height field everywhere over its "
+                                      "footprint; deviation uses the top sheet")
+    top = res.top if getattr(res, "top", None) is not None else \
+        float(tilestore.open_group(url).attrs.get("top", 0.0))
+    import hashlib
+    key = hashlib.sha1(repr((url, time.time())).encode()).hexdigest()[:12]
+    pstep = preview_step(n_grid)
+    job = AnalysisJob(url, g, dsg, moves, np.asarray(R_m), np.asarray(r_m), float(top),
+                      chord_tol, float(margin or 0.0), float(gouge_tol), bool(crests), fast,
+                      coarse_mm, halo(dx, margin, fast, coarse_mm), pstep,
+                      ktop=int(math.ceil(0.01 * n_grid)) + 2,
+                      sample_step=max(1, n_grid // 200_000), key=key)
+    grp = tilestore.open_group(url, mode="r+")
+    ag = grp.require_group("analysis")
+    from sim.tilestore import _codecs
+    for name, dt, fv in (("normal", np.float64, np.nan), ("vertical", np.float64, np.nan),
+                         ("design_z", np.float64, np.nan), ("creg", np.uint8, 0)):
+        ag.create_array(name, shape=(g.ny, g.nx), chunks=(g.ty, g.tx), dtype=dt,
+                        compressors=_codecs(), fill_value=fv, overwrite=True)
+    t0 = time.perf_counter()
+    P0 = []
+    for info in engine.run(tile_maps, job, g.tiles()):
+        if info.get("failed"):
+            return False
+        P0.append(info)
+    timing["tiles_maps"] = time.perf_counter() - t0
+    method = {"method": "exact"}
+    if fast:
+        ms = [p["method"] for p in P0]
+        n_exact = sum(m.get("exact_nodes", 0) for m in ms)
+        if analysis_nodes and n_exact > analysis_nodes:
+            return False
+        chk = [m["interp_check"] for m in ms if "interp_check" in m]
+        method = {"method": "interpolated", "coarse_step_mm": ms[0].get("coarse_step_mm"),
+                  "exact_nodes": n_exact,
+                  "interpolated_nodes": sum(m.get("interpolated_nodes", 0) for m in ms),
+                  "kernel": ms[0].get("kernel")}
+        if chk:
+            method["interp_check"] = {
+                "nodes": sum(c["nodes"] for c in chk),
+                "max_height_error_mm": max(c["max_height_error_mm"] for c in chk),
+                "max_normal_deviation_error_mm": max(c["max_normal_deviation_error_mm"]
+                                                     for c in chk)}
+    # the exact machined surface, the clamped nodes fixed (sim.pipeline._exact_setup)
+    from sim import gcode
+    from sim.analysis.surface import MachinedSurface
+    segs, seg_move = gcode.linearize(moves, chord_tol=chord_tol)
+    surface = MachinedSurface(segs, seg_move, np.asarray(R_m)[seg_move],
+                              np.asarray(r_m)[seg_move], float(top))
+    t1 = time.perf_counter()
+    fixed, n_fixed = fix_clamped_nodes([p["clamped"] for p in P0], surface, hf, g)
+    timing["clamped"] = time.perf_counter() - t1
+    job.extra = {"fixed": fixed}
+    t0 = time.perf_counter()
+    parts = {}
+    P1 = []
+    ktop = job.ktop
+    topv = np.zeros(0)
+    for info in engine.run(tile_phase1, job, g.tiles()):
+        parts[(info["a"], info["b"])] = info.pop("preview")
+        st = info.pop("stop")
+        topv = np.concatenate([topv, st])
+        if topv.size > 2 * ktop:
+            topv = np.partition(topv, topv.size - ktop)[-ktop:]
+        P1.append(info)
+    topv = np.sort(topv)[::-1][:ktop]
+    timing["tiles_phase1"] = time.perf_counter() - t0
+    x0, y0, nx = g.x0, g.y0, g.nx
+    line_of = np.asarray(moves["line"])
+
+    def line(m):
+        return int(line_of[m]) if m >= 0 else None
+
+    region_ok = None
+    if margin and margin > 0:
+        creg_arr = ag["creg"]
+
+        def region_ok(x, y):
+            i = np.clip(np.rint((np.asarray(x) - x0) / dx).astype(np.int64), 0, g.nx - 1)
+            j = np.clip(np.rint((np.asarray(y) - y0) / dx).astype(np.int64), 0, g.ny - 1)
+            if i.size == 0:
+                return np.zeros(0, bool)
+            return (np.asarray(creg_arr.get_coordinate_selection((j, i))) & 1).astype(bool)
+    ex = ExactExtremes(surface, dsg, hf, moves["kind"], dx, region_ok=region_ok)
+    vstats = _stats_of([p["vstats"] for p in P1])
+    nstats = _stats_of([p["nstats"] for p in P1])
+    # gouges (sim.analysis.deviation.find_gouges)
+    t1 = time.perf_counter()
+    cells = sum(p["gouge_cells"] for p in P1)
+    nmin = None
+    for p in P1:
+        nmin = _merge_first(nmin, p["nmin"], False)
+    worst, lines = None, []
+    if cells:
+        v, j, i, zm, mv, vv = nmin
+        worst = {"x": float(x0 + i * dx), "y": float(y0 + j * dx), "depth_mm": float(-v),
+                 "line": line(mv), "move": mv, "vertical_depth_mm": float(-vv)}
+        per = {}
+        for p in P1:
+            for L, d in p["gouge_lines"].items():
+                per[L] = min(per.get(L, math.inf), d)
+        seen = [worst["line"]] if worst["line"] is not None else []
+        for L, _d in sorted(per.items(), key=lambda t: (t[1], t[0])):
+            if L not in seen:
+                seen.append(L)
+                if len(seen) >= 50:
+                    break
+        lines = seen if per else []
+    gmask = _strided_preview(g, pstep, parts, "gouge", bool, False)
+    gouges = GougeResult(gmask, cells, float(gouge_tol), worst, lines)
+    # the deepest gouge on the exact surface (sim.pipeline._exact_gouge)
+    gx = None
+    if nmin is not None and nmin[0] < 0:
+        lo = nmin[0]
+        if -lo < REFINE_FLOOR:
+            _, j, i, zm = nmin[:4]
+            gx = ex.best(np.array([[x0 + i * dx, y0 + j * dx, zm]]), np.array([-lo]), -1)
+        else:
+            deep = [d for p in P1 for d in p["deep"]]
+            if sum(p["neg"] for p in P1) > DEEP_NODES:
+                deep = sorted(deep, key=lambda d: (d[0], d[1]))[:DEEP_NODES]
+            deep.sort(key=lambda d: d[1])
+            b = max(1, int(round(GOUGE_BLOCK_MM / dx)))
+            nby, nbx = -(-g.ny // b), -(-nx // b)
+            bbest = {}
+            for p in P1:
+                for by, bx, m, j, i, zm in p["blocks"]:
+                    bbest[(by, bx)] = _merge_first(bbest.get((by, bx)), (m, j, i, zm), False)
+            bmin = np.full(nby * nbx, np.nan)
+            for (by, bx), t in bbest.items():
+                bmin[by * nbx + bx] = t[0]
+            with np.errstate(invalid="ignore"):
+                blocks = np.flatnonzero(bmin < 0)
+            if blocks.size > GOUGE_BLOCKS:
+                blocks = blocks[np.argpartition(bmin[blocks], GOUGE_BLOCKS - 1)[:GOUGE_BLOCKS]]
+            rows = [bbest[divmod(int(bk), nbx)] for bk in blocks]
+            cj = np.array([r[1] for r in rows] + [d[1] // nx for d in deep], np.int64)
+            ci = np.array([r[2] for r in rows] + [d[1] % nx for d in deep], np.int64)
+            zm = np.array([r[3] for r in rows] + [d[2] for d in deep], float)
+            bound = np.array([np.inf] * len(rows) + [-d[0] for d in deep], float)
+            P = np.stack([x0 + ci * dx, y0 + cj * dx, zm], axis=1)
+            gx = ex.best(P, bound, -1)
+    if gx is not None and gx.value > 0:
+        m = gx.moves[0] if gx.moves else -1
+        zm_p, _ = surface.height(np.array([gx.point[0]]), np.array([gx.point[1]]))
+        w = {"x": gx.point[0], "y": gx.point[1], "z": gx.point[2],
+             "normal": list(gx.normal), "depth_mm": gx.value,
+             "surface_point": list(gx.hit), "move": int(m), "line": line(m),
+             "lines": sorted({int(line_of[q]) for q in gx.moves if q >= 0}),
+             "vertical_depth_mm": float(gx.point[2] - zm_p[0])}
+        if gx.value > gouge_tol or gouges.worst is not None:
+            if gouges.cells == 0:
+                gouges.cells = 1
+            if not gouges.lines and w["line"] is not None:
+                gouges.lines = [w["line"]]
+            elif w["line"] is not None and w["line"] in gouges.lines:
+                gouges.lines.remove(w["line"])
+                gouges.lines.insert(0, w["line"])
+            gouges.worst = w
+        nstats["max_gouge"] = max(nstats["max_gouge"] or 0.0, gx.value)
+    timing["gouge"] = time.perf_counter() - t1
+    # scallop (sim.analysis.scallop.analyse_scallop with the exact step)
+    t1 = time.perf_counter()
+    n_reg = sum(p["reg"][0] for p in P1)
+    s1 = sum(p["reg"][1] for p in P1)
+    s2 = sum(p["reg"][2] for p in P1)
+    smax = None
+    for p in P1:
+        smax = _merge_first(smax, p["smax"], True)
+    ncrest = ncand = 0
+    if n_reg == 0:
+        sc = ScallopResult(None, None, None, None, None, (), None, None, None, 0,
+                           float(margin or 0.0), 0)
+    else:
+        node_max, jk, ik, mvk = smax
+        samp = np.concatenate([p["sample"] for p in P1]) if P1 else np.zeros(0)
+        p99, p999 = _percentiles(n_reg, topv, samp, (99.0, 99.9))
+        vals = np.concatenate([p["top_nodes"][0] for p in P1])
+        flat = np.concatenate([p["top_nodes"][1] for p in P1])
+        zmap = np.concatenate([p["top_nodes"][2] for p in P1])
+        keep = vals >= 0.5 * node_max if node_max > 0 else np.zeros(vals.size, bool)
+        vals, flat, zmap = vals[keep], flat[keep], zmap[keep]
+        if vals.size > TOP_NODES:
+            o = np.lexsort((flat, -vals))[:TOP_NODES]
+            vals, flat, zmap = vals[o], flat[o], zmap[o]
+        o = np.argsort(flat, kind="stable")
+        vals, flat, zmap = vals[o], flat[o], zmap[o]
+        cj, ci = np.divmod(flat, nx)
+        Pl = [np.stack([x0 + ci * dx, y0 + cj * dx, zmap], axis=1)]
+        Bl = [vals]
+        bands = [p["band"] for p in P1 if p["band"] is not None]
+        if bands:
+            bf = np.concatenate([t[0] for t in bands])
+            o = np.argsort(bf, kind="stable")
+            Pl.append(np.concatenate([t[1] for t in bands])[o])
+            Bl.append(np.concatenate([t[2] for t in bands])[o])
+        P = np.concatenate(Pl)
+        B = np.concatenate(Bl)
+        found = ex.evaluate(P, B, +1)
+        floor = max([f[0] for f in found], default=0.0)
+        ncand = int(P.shape[0])
+        if crests:
+            every = max(1, int(round(CREST_SPACING_MM / dx)))
+            job.every, job.p999, job.floor = every, float(p999), float(floor)
+            t2 = time.perf_counter()
+            P2 = sorted(engine.run(tile_phase2, job, g.tiles()),
+                        key=lambda r: (r["a"], r["b"]))
+            timing["tiles_phase2"] = time.perf_counter() - t2
+            ncrest = sum(r["crests"] for r in P2)
+            Pc, Bc = [], []
+            for part in ("inn", "out"):
+                for r in P2:
+                    if r[part] is not None and len(r[part][1]):
+                        Pc.append(r[part][0])
+                        Bc.append(r[part][1])
+            if Pc:
+                Pc = np.concatenate(Pc)
+                ncand += int(Pc.shape[0])
+                found = ex.evaluate(Pc, np.concatenate(Bc), +1, floor, found=found)
+        ext = ex.refine(found, +1)
+        if ext is None or not ext.value > 0:
+            best, best_xy, best_moves = node_max, (float(x0 + ik * dx), float(y0 + jk * dx)), \
+                (mvk,)
+            ext = None
+        else:
+            best, best_xy, best_moves = ext.value, (ext.point[0], ext.point[1]), ext.moves
+        sc = ScallopResult(None, None, best, best_xy, node_max, best_moves, s1 / n_reg,
+                           float(np.sqrt(s2 / n_reg)), p99, ncrest, float(margin or 0.0), n_reg)
+        sc.extreme = ext
+        sc.candidates = ncand
+    creg_pv = _strided_preview(g, pstep, parts, "creg", np.uint8, 0)
+    nd_pv = _strided_preview(g, pstep, parts, "normal", np.float64, np.nan)
+    sc.region = (creg_pv & 1).astype(bool)
+    smap_pv = np.fmax(nd_pv, 0.0)
+    np.copyto(smap_pv, np.nan, where=~sc.region)
+    sc.map = smap_pv
+    if nstats["max_excess"] is not None:
+        nmax = None
+        for p in P1:
+            nmax = _merge_first(nmax, p["nmax"], True)
+        if sc.max is not None and sc.max >= nstats["max_excess"]:
+            nstats["max_excess"] = sc.max
+            at = dict(sc.to_json()["max_at"] or {})
+            at["lines"] = sorted({int(line_of[m]) for m in sc.max_moves if m >= 0})
+            at["line"] = at["lines"][0] if at["lines"] else None
+            nstats["max_excess_at"] = at
+        elif nmax is not None:
+            _, j, i, m = nmax
+            nstats["max_excess_at"] = {"x": float(x0 + i * dx), "y": float(y0 + j * dx),
+                                       "line": line(m),
+                                       "where": "node (machined point; the thickness is its "
+                                                "distance to the design)"}
+    timing["scallop"] = time.perf_counter() - t1
+    if vstats["max_excess"] is not None:
+        vmax = None
+        for p in P1:
+            vmax = _merge_first(vmax, p["vmax"], True)
+        _, j, i, m = vmax
+        vstats["max_excess_at"] = {"x": float(x0 + i * dx), "y": float(y0 + j * dx),
+                                   "line": line(m)}
+    rep = res.report
+    rep["deviation_mm"] = vstats
+    rep["normal_deviation_mm"] = nstats
+    sj = sc.to_json()
+    sj["max_lines"] = sorted({int(line_of[m]) for m in sc.max_moves if m >= 0})
+    rep["scallop_mm"] = sj
+    rep["gouge"] = gouges.to_json()
+    rep["analysis"] = {
+        "stride": 1, "dx_mm": dx, "nodes": int(n_grid),
+        "design_footprint_nodes": int(sum(p["inside"] for p in P1)),
+        "note": "every node analysed" + (" (exact heights on a coarse lattice, cubic "
+                                         "interpolation checked against exact Newton; exact "
+                                         "Newton at seams/steep/edge nodes)"
+                                         if method.get("method") == "interpolated" else ""),
+        "design_heights": method,
+        "normal_deviation": ("maps: signed distance to the design (Gauss-Newton/Newton "
+                             "closest point on the patch from the vertical foot, parameter step "
+                             "< 1e-9); nodes whose foot is clamped on a patch edge: thickness "
+                             "along the normal at the node's design point on the exact surface; "
+                             "maxima: thickness along the normal on the exact surface"),
+        "clamped_nodes": int(n_fixed),
+        "exact_evaluations": int(ex.evaluations),
+        "scallop_candidates": int(ncand),
+        "timing_s": {k: round(float(v), 4) for k, v in timing.items()},
+    }
+    rep["analysis"]["timing_s"]["total"] = round(time.perf_counter() - t_all, 4)
+    # the maps kept for the images, the page and the mesh colours: every pstep-th node
+    dz_pv = _strided_preview(g, pstep, parts, "design_z", np.float64, np.nan)
+    v_pv = _strided_preview(g, pstep, parts, "vertical", np.float64, np.nan)
+    res.dev = DeviationMaps(dz_pv, v_pv, nd_pv, np.isfinite(dz_pv),
+                            np.full(dz_pv.shape, np.nan))
+    res.scallop, res.gouges = sc, gouges
+    res.analysis_stride = pstep
+    return True
