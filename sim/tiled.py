@@ -75,7 +75,7 @@ def run_tile(job: TileJob, a: int, b: int, writer=None):
     info = {"a": a, "b": b, "evals": tr.evals, "segments": tr.segments,
             "removed": {str(k): v for k, v in tr.removed.items()},
             "init_s": t_init, "read_s": t_read, "sweep_s": tr.sweep_s,
-            "worker": f"{socket.gethostname()}:{os.getpid()}"}
+            "worker": _worker_name()}
     k = job.preview_step
     pv = z[(-j0) % k::k, (-i0) % k::k] if k > 1 else None   # step 1: the preview is z
     if job.out is None:
@@ -92,6 +92,16 @@ def run_tile(job: TileJob, a: int, b: int, writer=None):
         info["rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
         return info
     return writer.submit(write) if writer is not None else write()
+
+
+_WORKER = []
+
+
+def _worker_name() -> str:
+    """host:pid of this process (gethostname costs milliseconds on a loaded machine)."""
+    if not _WORKER or _WORKER[0][0] != os.getpid():
+        _WORKER[:] = [(os.getpid(), f"{socket.gethostname()}:{os.getpid()}")]
+    return _WORKER[0][1]
 
 
 @dataclass

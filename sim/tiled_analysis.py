@@ -187,9 +187,9 @@ def tile_maps(job, a, b, writer=None):
     creg = region_w[sl].astype(np.uint8)
     if band_w is not None:
         creg |= band_w[sl].astype(np.uint8) << 1
-    _arr(job, "analysis/normal", "r+")[j0:j1, i0:i1] = dev.normal[sl]
-    _arr(job, "analysis/vertical", "r+")[j0:j1, i0:i1] = dev.vertical[sl]
-    _arr(job, "analysis/design_z", "r+")[j0:j1, i0:i1] = dev.design_z[sl]
+    # one chunk of the three maps (one write: each store operation costs milliseconds)
+    _arr(job, "analysis/maps", "r+")[:, j0:j1, i0:i1] = np.stack(
+        [dev.normal[sl], dev.vertical[sl], dev.design_z[sl]])
     _arr(job, "analysis/creg", "r+")[j0:j1, i0:i1] = creg
     info["time_s"] = time.perf_counter() - t0
     return info
@@ -240,15 +240,13 @@ def tile_phase1(job, a, b, writer=None):
     g = job.grid
     dx = g.dx
     j0, j1, i0, i1 = g.bounds(a, b)
-    N = np.asarray(_arr(job, "analysis/normal")[j0:j1, i0:i1])
+    N, V, DZ = np.asarray(_arr(job, "analysis/maps")[:, j0:j1, i0:i1])
     fixed = [(f, v) for f, v in job.extra.get("fixed", {}).items()
              if j0 <= f // g.nx < j1 and i0 <= f % g.nx < i1]
     if fixed:
         fj, fi = np.divmod(np.array([f for f, _ in fixed], np.int64), g.nx)
         N[fj - j0, fi - i0] = [v for _, v in fixed]
-        _arr(job, "analysis/normal", "r+")[j0:j1, i0:i1] = N
-    V = np.asarray(_arr(job, "analysis/vertical")[j0:j1, i0:i1])
-    DZ = np.asarray(_arr(job, "analysis/design_z")[j0:j1, i0:i1])
+        _arr(job, "analysis/maps", "r+")[0, j0:j1, i0:i1] = N
     INS = np.isfinite(DZ)
     MV = np.asarray(_arr(job, "move")[j0:j1, i0:i1])
     creg = np.asarray(_arr(job, "analysis/creg")[j0:j1, i0:i1])
@@ -390,7 +388,7 @@ def tile_phase2(job, a, b, writer=None):
     cr = creg.astype(bool)
     hot = None
     if e > 1:
-        nd = np.asarray(_arr(job, "analysis/normal")[wj0:wj1, wi0:wi1])
+        nd = np.asarray(_arr(job, "analysis/maps")[0, wj0:wj1, wi0:wi1])
         with np.errstate(invalid="ignore"):
             hot = region & (np.fmax(nd, 0.0) >= job.p999)
     c = reconstruct_crests(mv, cr, g.x0, g.y0, g.dx, tl["geom"], every=e, hot=hot,
@@ -517,10 +515,12 @@ def analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests, tru
     grp = tilestore.open_group(url, mode="r+")
     ag = grp.require_group("analysis")
     from sim.tilestore import _codecs
-    for name, dt, fv in (("normal", np.float64, np.nan), ("vertical", np.float64, np.nan),
-                         ("design_z", np.float64, np.nan), ("creg", np.uint8, 0)):
-        ag.create_array(name, shape=(g.ny, g.nx), chunks=(g.ty, g.tx), dtype=dt,
-                        compressors=_codecs(), fill_value=fv, overwrite=True)
+    # maps [normal, vertical, design_z] (mm; NaN outside the design) and creg (bit 0 the
+    # finished region, bit 1 the steep edge's band), chunked by tile
+    ag.create_array("maps", shape=(3, g.ny, g.nx), chunks=(3, g.ty, g.tx), dtype=np.float64,
+                    compressors=_codecs(), fill_value=np.nan, overwrite=True)
+    ag.create_array("creg", shape=(g.ny, g.nx), chunks=(g.ty, g.tx), dtype=np.uint8,
+                    compressors=_codecs(), fill_value=0, overwrite=True)
     t0 = time.perf_counter()
     P0 = []
     for info in engine.run(tile_maps, job, g.tiles()):

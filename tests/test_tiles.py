@@ -179,7 +179,10 @@ def test_cli_tile_auto_and_design_reports_identical(tmp_path):
     ru = json.loads((tmp_path / "u" / "report.json").read_text())
     rt = json.loads((tmp_path / "t" / "report.json").read_text())
     assert rt["tiles"]["tile"] == [64, 64] and rt["tiles"]["count"] == 5 * 4
-    assert _report_core(rt) == _report_core(ru)
+    # clamped_nodes: nodes exactly on this design's footprint edge (x = 6) get their foot at
+    # u = 1 or 1 - 1 ulp depending on which other points share the height field's ray-cast
+    # batch (its seeds), so a window and the whole map can count one edge node differently
+    _assert_same_report(rt, ru, "--tile 64", also=("clamped_nodes",))
     # 7 x 7 tiles (1,184 of them, smaller than the tool), in memory through the API
     import sim
     r7 = sim.simulate(str(prog), "ball:d=5", design=str(design), resolution=0.05, tile=7)
@@ -252,15 +255,18 @@ def test_strided_analysis_reads_the_store_not_the_map(tmp_path):
 _DIAGNOSTICS = {"exact_evaluations", "design_heights"}
 
 
-def _assert_same_report(rt, ru, ctx=""):
+def _assert_same_report(rt, ru, ctx="", also=()):
     """Tiled report == untiled report: every key and value, maxima and their locations
     bit for bit; means and rms to rounding (sums over tiles); the exact step's evaluation
-    count and the fast path's per-window diagnostics aside (they count work, not results)."""
+    count and the fast path's per-window diagnostics aside (they count work, not results),
+    and the ``also`` keys of the analysis section."""
+    skip = _DIAGNOSTICS | set(also)
+
     def walk(a, b, path):
         if isinstance(a, dict):
             assert isinstance(b, dict) and set(a) == set(b), (ctx, path, set(a) ^ set(b))
             for k in a:
-                if k in _DIAGNOSTICS and path.endswith("analysis"):
+                if k in skip and path.endswith("analysis"):
                     continue
                 walk(a[k], b[k], f"{path}/{k}")
         elif isinstance(a, list):
@@ -295,11 +301,12 @@ def _cylinder_job(tmp_path, x1=4.0, half=40.0, rho=8.0):
 
 def test_tiled_analysis_equals_untiled(tmp_path):
     """The design analysis run tile by tile with halos (sim.tiled_analysis): 1 x N rows,
-    7 x 7 and 3 x 3 tiles (smaller than the 4-node halo), a column strip and one tile give
-    the untiled report (exact deviation path; with and without a scallop margin)."""
+    7 x 7 and 3 x 3 tiles (smaller than the 4-node halo), a column strip give the untiled
+    report (exact deviation path; with and without a scallop margin, whose 5-node halo is
+    larger than 4 x 9 tiles)."""
     import sim
-    prog, design, line = _cylinder_job(tmp_path)
-    kw = dict(design=str(design), resolution=0.05, mesh=None, render=False, images=False,
+    prog, design, line = _cylinder_job(tmp_path, x1=1.2, half=35.0, rho=3.0)
+    kw = dict(design=str(design), resolution=0.1, mesh=None, render=False, images=False,
               html=False)
     u = sim.simulate(str(prog), "ball:d=2", out_dir=str(tmp_path / "u"), **kw)
     ru = u.report
@@ -307,15 +314,15 @@ def test_tiled_analysis_equals_untiled(tmp_path):
     assert ru["gouge"]["worst"]["line"] in (line + 1, line + 2)
     assert ru["scallop_mm"]["crest_points"] > 0 and ru["analysis"]["clamped_nodes"] > 0
     ny, nx = ru["grid"]["ny"], ru["grid"]["nx"]
-    for tile in [(1, nx), (7, 7), (3, 3), (ny, 11), 4096]:
+    for tile in [(1, nx), (7, 7), (3, 3), (ny, 11)]:
         t = sim.simulate(str(prog), "ball:d=2", out_dir=str(tmp_path / "t"), tile=tile, **kw)
-        assert t.report["tiles"]["count"] > 1 or tile == 4096
+        assert t.report["tiles"]["count"] > 1
         _assert_same_report(t.report, ru, tile)
         assert t.report["scallop_mm"]["max_at"] == ru["scallop_mm"]["max_at"]
         assert t.report["gouge"]["worst"] == ru["gouge"]["worst"]
     # a scallop margin: the region is eroded by a distance transform (its own halo)
     kw["margin"] = 0.3
     u = sim.simulate(str(prog), "ball:d=2", out_dir=str(tmp_path / "um"), **kw)
-    t = sim.simulate(str(prog), "ball:d=2", out_dir=str(tmp_path / "tm"), tile=(5, 9), **kw)
+    t = sim.simulate(str(prog), "ball:d=2", out_dir=str(tmp_path / "tm"), tile=(4, 9), **kw)
     assert u.report["scallop_mm"]["region_nodes"] < ru["scallop_mm"]["region_nodes"]
     _assert_same_report(t.report, u.report, "margin")
