@@ -10,7 +10,10 @@ visits/s, overhead against the untiled run of the same process (same grid, Taich
 warm), and the 1 -> 2 worker efficiency (Dask LocalCluster; t1 / (2 t2)).  Each figure is the
 best of ``--repeat`` runs.  ``--memory-run DX`` then runs ``dexelmill simulate tiger.nc
 --resolution DX --tile auto --memory 4`` as a child process and samples the resident memory of
-its whole process tree every 0.2 s (psutil), printing the peak.  The machine and command are
+its whole process tree every 0.2 s (psutil), printing the peak.  ``--analysis-run DX`` does
+the same for ``simulate`` with a design (a cylinder and a raster from tests/_cases.py,
+``--analysis-size`` mm long) untiled and with ``--tile N`` (``--analysis-tiles``): the peak of
+the design analysis tile by tile against the whole map.  The machine and command are
 printed with the figures.
 """
 from __future__ import annotations
@@ -65,11 +68,55 @@ def tiled(moves, tool, box, dx, tile, out, engine=None):
 
 def memory_run(dx, mem_gb=4.0):
     """The CLI at ``dx`` with --tile auto --memory; peak RSS of the process tree (psutil)."""
-    import psutil
     out = Path(tempfile.mkdtemp(prefix="bench_scale_mem_"))
     cmd = [sys.executable, "-m", "sim.cli", "simulate", str(TIGER), "--tool", "flat:d=2.5",
            "--resolution", str(dx), "--tile", "auto", "--memory", str(mem_gb), "--out",
            str(out), "--mesh", "ply"]
+    return _peak_run(cmd, out)
+
+
+def _analysis_job(folder: Path, size_mm: float):
+    """A convex cylinder design (radius 20 mm, walls to 40 degrees, ``size_mm`` long) and a
+    ball d = 2 raster over it 0.5 mm apart (tests/_cases.py), with one gouging plunge."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    from _cases import cylinder_design, cylinder_passes, raster_program
+    from cam.design.design_io import save_design
+    save_design(cylinder_design(20.0, 40.0, True, 0.0, size_mm), folder / "cyl.json")
+    passes = cylinder_passes(20.0, 0.5, 40.0, True, R=1.0)
+    k = len(passes) // 2
+    y, z = passes[k]
+    text, _ = raster_program(passes, x_start=-0.5, x_end=size_mm + 0.5, extra={
+        k: [f"G1 X{0.4 * size_mm:.3f}", f"G1 Z{z - 0.01:.4f}", f"G1 X{0.45 * size_mm:.3f}",
+            f"G1 Z{z:.4f}", f"G1 X{size_mm + 0.5:.3f}"]})
+    (folder / "cyl.nc").write_text(text)
+    return folder / "cyl.nc", folder / "cyl.json"
+
+
+def analysis_runs(dx, size_mm, tiles):
+    """The design analysis' memory: ``dexelmill simulate`` with a design on a fine grid (the
+    fast deviation path), untiled and ``--tile N`` for each N; peak RSS of the process tree
+    and the analysis' wall seconds (report timing_s.analysis)."""
+    rows = []
+    folder = Path(tempfile.mkdtemp(prefix="bench_scale_an_"))
+    try:
+        prog, design = _analysis_job(folder, size_mm)
+        for tile in [None] + list(tiles):
+            out = folder / f"out_{tile}"
+            cmd = [sys.executable, "-m", "sim.cli", "simulate", str(prog), "--design",
+                   str(design), "--tool", "ball:d=2", "--resolution", str(dx), "--out",
+                   str(out), "--mesh", "none", "--no-render", "--no-images"]
+            if tile:
+                cmd += ["--tile", str(tile)]
+            rows.append((tile, _peak_run(cmd, out)))
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+    return rows
+
+
+def _peak_run(cmd, out):
+    """Run ``cmd`` (a child process) sampling the resident memory of its process tree every
+    0.2 s (psutil); its report and the size of its heightmap.zarr."""
+    import psutil
     env = dict(os.environ, PYTHONPATH=str(ROOT), TI_SKIP_VERSION_CHECK="ON")
     t0 = time.perf_counter()
     p = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -110,6 +157,10 @@ def main():
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--memory-run", type=float, default=None, metavar="DX")
     ap.add_argument("--skip-table", action="store_true")
+    ap.add_argument("--analysis-run", type=float, default=None, metavar="DX",
+                    help="design analysis memory, untiled against --analysis-tiles")
+    ap.add_argument("--analysis-size", type=float, default=30.0, metavar="MM")
+    ap.add_argument("--analysis-tiles", default="512")
     a = ap.parse_args()
     print(f"load before: {os.getloadavg()[0]:.2f}")
     print(f"machine: {platform.node()} {platform.processor() or platform.machine()}, "
@@ -182,6 +233,32 @@ def main():
                   f"{rep['tiles']['timing_s']}; timing {rep['timing_s']}")
         else:
             print("  " + r["stderr"])
+    if a.analysis_run:
+        rows = analysis_runs(a.analysis_run, a.analysis_size,
+                             [int(v) for v in a.analysis_tiles.split(",")])
+        print(f"\ndesign analysis: cylinder {a.analysis_size} mm long, ball d = 2, "
+              f"--resolution {a.analysis_run} (fast deviation path)")
+        print(f"{'run':14s} {'nodes':>10s} {'tiles':>6s} {'peak RSS GB':>11s} "
+              f"{'analysis s':>10s} {'total s':>8s} {'B/node':>7s}  same report")
+        ref = None
+        for tile, r in rows:
+            rep = r["report"]
+            if not rep:
+                print(f"{str(tile):14s} failed: {r['stderr']}")
+                continue
+            n = rep["grid"]["nx"] * rep["grid"]["ny"]
+            core = {k: rep.get(k) for k in ("deviation_mm", "normal_deviation_mm",
+                                            "scallop_mm", "gouge")}
+            for sec in core.values():
+                for key in ("mean", "rms"):
+                    if isinstance(sec, dict) and sec.get(key) is not None:
+                        sec[key] = round(sec[key], 12)
+            same = "" if ref is None else ("yes" if core == ref else "NO")
+            ref = core if ref is None else ref
+            print(f"{'untiled' if tile is None else f'--tile {tile}':14s} {n:10.3g} "
+                  f"{rep.get('tiles', {}).get('count', 1):6d} {r['peak_rss_gb']:11.2f} "
+                  f"{rep['timing_s'].get('analysis', 0):10.1f} {r['wall_s']:8.1f} "
+                  f"{r['peak_rss_gb'] * 1e9 / n:7.0f}  {same}")
 
 
 if __name__ == "__main__":
