@@ -18,7 +18,7 @@ import numpy as np
 
 from cam.errors import InputError
 
-PREVIEW_NODES = 4_000_000     # nodes of the downsampled map kept for images and meshes
+from sim.tilestore import PREVIEW_NODES     # nodes of the pyramid's coarsest level (at most)
 
 
 @dataclass
@@ -40,7 +40,7 @@ class TileJob:
     arch: str = "cpu"
     threads: int | None = None
     key: str = ""
-    preview_step: int = 1           # the preview keeps every preview_step-th global node
+    levels: tuple = ()              # pyramid levels (every 2^L-th node) each tile writes
     rapid: np.ndarray | None = None  # per segment: a rapid (its removed depth is reported)
 
 
@@ -76,8 +76,6 @@ def run_tile(job: TileJob, a: int, b: int, writer=None):
             "removed": {str(k): v for k, v in tr.removed.items()},
             "init_s": t_init, "read_s": t_read, "sweep_s": tr.sweep_s,
             "worker": _worker_name()}
-    k = job.preview_step
-    pv = z[(-j0) % k::k, (-i0) % k::k] if k > 1 else None   # step 1: the preview is z
     if job.out is None:
         info["z"], info["move"] = z, mv
         info["rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
@@ -87,7 +85,7 @@ def run_tile(job: TileJob, a: int, b: int, writer=None):
         t1 = time.perf_counter()
         info["write_s"] = 0.0
         info["rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-        tilestore.write_tile(job.out, g, a, b, z, mv, info, preview=pv)
+        tilestore.write_tile(job.out, g, a, b, z, mv, info, levels=job.levels)
         info["write_s"] = time.perf_counter() - t1
         info["rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
         return info
@@ -126,20 +124,26 @@ def fingerprint(plan, grid, dtype, bottom, top, initial) -> str:
     return h.hexdigest()
 
 
-def preview_step(nodes: int) -> int:
-    return max(1, int(math.ceil(math.sqrt(nodes / PREVIEW_NODES))))
+def preview_step(ny: int, nx: int, preview_nodes=None) -> int:
+    """The pyramid's coarsest step (a power of two; 1: the map is its own preview)."""
+    from sim.tilestore import pyramid_levels
+    lv = pyramid_levels(ny, nx, PREVIEW_NODES if preview_nodes is None else preview_nodes)
+    return 1 << lv[-1] if lv else 1
 
 
 def simulate_tiled(moves, tools, grid, *, top, bottom=-math.inf, dtype=np.float64,
                    initial=None, out=None, engine=None, resume=False, arch="cpu",
-                   chord_tol=1e-3, progress=False, collision_tol=1e-4) -> TiledRun:
+                   chord_tol=1e-3, progress=False, collision_tol=1e-4,
+                   preview_nodes=None) -> TiledRun:
     """Sweep ``moves`` tile by tile over ``grid`` (:class:`sim.tiles.TileGrid`).
 
     ``top``: the stock's highest point (a box's top face: also every node's start height when
     ``initial`` is None); ``initial``: the heights before the program, a path of a
     heightmap.zarr or an in-memory array; ``out``: heightmap.zarr URL (None: the map is
     assembled in memory); ``engine``: :mod:`sim.engine` engine (default in-process);
-    ``resume``: keep the tiles already committed in ``out`` when its job fingerprint matches.
+    ``resume``: keep the tiles already committed in ``out`` when its job fingerprint matches;
+    ``preview_nodes``: the pyramid's coarsest level has at most this many nodes (default
+    ``PREVIEW_NODES``).
     """
     from sim import tilestore
     from sim.engine import InProcess
@@ -173,6 +177,8 @@ def simulate_tiled(moves, tools, grid, *, top, bottom=-math.inf, dtype=np.float6
     key = fingerprint(plan, grid, dts, bottom, top, init_url or ("array" if init_arr is not None
                                                                   else None))
     done = {}
+    levels = tuple(tilestore.pyramid_levels(grid.ny, grid.nx, PREVIEW_NODES if preview_nodes
+                                            is None else preview_nodes))
     if out is not None:
         if resume and tilestore.job_of(out) == key:
             done = tilestore.done_tiles(out)
@@ -180,7 +186,7 @@ def simulate_tiled(moves, tools, grid, *, top, bottom=-math.inf, dtype=np.float6
             raise InputError("--resume: the existing height map is of another job (program, "
                              "tools, grid or tiles differ); run without --resume", str(out))
         else:
-            tilestore.create(out, grid, dts, key, bottom, initial_from=init_arr)
+            tilestore.create(out, grid, dts, key, bottom, initial_from=init_arr, levels=levels)
             if init_arr is not None:     # the initial map goes into the store by tile
                 g = tilestore.open_group(out, mode="r+")
                 for a, b in grid.tiles():
@@ -192,7 +198,7 @@ def simulate_tiled(moves, tools, grid, *, top, bottom=-math.inf, dtype=np.float6
                   float(top), dts, out=None if out is None else str(out), initial=init_url,
                   initial_name="initial" if (init_url == (None if out is None else str(out)))
                   else "z", initial_array=init_arr, arch=arch, key=key[:12],
-                  preview_step=preview_step(grid.nx * grid.ny),
+                  levels=levels,
                   threads=getattr(engine, "threads", None),
                   rapid=~plan.feed[plan.seg_move])
     if out is None and not isinstance(engine, InProcess):
@@ -229,14 +235,13 @@ def simulate_tiled(moves, tools, grid, *, top, bottom=-math.inf, dtype=np.float6
         res.warnings.append(w)
     res.segments = len(plan.sel)
     res.evals = int(sum(i["evals"] for i in infos))
-    step = preview_step(grid.nx * grid.ny)
+    step = 1 << levels[-1] if levels else 1
     t0 = time.perf_counter()
     if out is None:
         res.stock = Stock(grid.x0, grid.y0, grid.dx, zfull, mfull, bottom)
         preview = zfull[::step, ::step]
     else:
-        preview = _preview(out, grid, step, dts)
-        tilestore.finish(out, preview, step)
+        preview = tilestore.finish(out, grid)
     timing["preview"] = time.perf_counter() - t0
     timing["total"] = time.perf_counter() - t_all
     res.timing_s = {k: round(float(v), 6) for k, v in timing.items()}
@@ -256,15 +261,6 @@ def simulate_tiled(moves, tools, grid, *, top, bottom=-math.inf, dtype=np.float6
              "peak_rss_mb": {w: round(v, 1) for w, v in sorted(workers.items())},
              "store": None if out is None else os.path.basename(str(out).rstrip("/"))}
     return TiledRun(res, grid, preview, step, tinfo, None if out is None else str(out))
-
-
-def _preview(out, grid, step, dts):
-    """z every ``step``-th node (global), from the tiles' parts (written with their tiles)."""
-    from sim import tilestore
-    from sim.tiling import strided_from_tiles
-    if step <= 1:
-        return np.asarray(tilestore.open_group(out)["z"][...], dts)
-    return strided_from_tiles(grid, step, lambda a, b: tilestore.read_preview(out, a, b), dts)
 
 
 __all__ = ["TileJob", "run_tile", "TiledRun", "simulate_tiled", "PREVIEW_NODES"]

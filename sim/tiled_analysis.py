@@ -489,7 +489,6 @@ def analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests, tru
     from sim.analysis.extremes import REFINE_FLOOR, ExactExtremes
     from sim.analysis.scallop import ScallopResult, CREST_SPACING_MM
     from sim.pipeline import GOUGE_BLOCK_MM, GOUGE_BLOCKS
-    from sim.tiled import preview_step
     t_all = time.perf_counter()
     timing = {}
     g = trun.grid
@@ -506,7 +505,7 @@ def analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests, tru
         float(tilestore.open_group(url).attrs.get("top", 0.0))
     import hashlib
     key = hashlib.sha1(repr((url, time.time())).encode()).hexdigest()[:12]
-    pstep = preview_step(n_grid)
+    pstep = int(trun.step)          # the pyramid's coarsest level: the maps' previews too
     job = AnalysisJob(url, g, dsg, moves, np.asarray(R_m), np.asarray(r_m), float(top),
                       chord_tol, float(margin or 0.0), float(gouge_tol), bool(crests), fast,
                       coarse_mm, halo(dx, margin, fast, coarse_mm), pstep,

@@ -189,6 +189,7 @@ class LazyMap:
     def __init__(self, url, name, grid):
         from sim import tilestore
         self.arr = tilestore.open_group(url)[name]
+        self.url, self.name = url, name
         self.grid = grid
         self.shape = tuple(self.arr.shape)
         self.dtype = self.arr.dtype
@@ -203,6 +204,13 @@ class LazyMap:
         return np.asarray(self.arr[kj, ki])
 
     def _strided(self, k):
+        """Every k-th node: the pyramid's level when the store has one of step k, else read
+        tile by tile."""
+        from sim import tilestore
+        lv = tilestore.level_array(self.url, self.name, k) if self.name in ("z", "move") \
+            else None
+        if lv is not None:
+            return np.asarray(lv[...])
         arr, g = self.arr, self.grid
         return strided_from_tiles(g, k, lambda a, b: _strided_block(arr, g, a, b, k),
                                   self.dtype)

@@ -326,3 +326,36 @@ def test_tiled_analysis_equals_untiled(tmp_path):
     t = sim.simulate(str(prog), "ball:d=2", out_dir=str(tmp_path / "tm"), tile=(4, 9), **kw)
     assert u.report["scallop_mm"]["region_nodes"] < ru["scallop_mm"]["region_nodes"]
     _assert_same_report(t.report, u.report, "margin")
+
+
+def test_pyramid_levels_per_tile(tmp_path):
+    """heightmap.zarr's pyramid (every 2^L-th node, L = 1.. down to at most preview_nodes
+    nodes) written by the tiles as they complete, chunked by tile where the step divides the
+    tile and assembled from the tiles' parts otherwise, equals the untiled map's every
+    2^L-th node; the preview and LazyMap's strided reads come from it."""
+    import zarr
+    from sim.tiling import LazyMap
+    cutters = TOOLSETS["ball+flat"]
+    box = (-0.37, -0.21, -2.0, 12.4, 10.3, 0.0)
+    moves = _random_program(2, n=30)
+    st, _ = _untiled(moves, cutters, box, 0.2)
+    assert 64 * 100 > st.nx * st.ny > 16 * 100
+    for tile in (64, (7, 7), (12, 20)):
+        out = tmp_path / f"p{tile}.zarr"
+        tr = _tiled(moves, cutters, box, 0.2, tile, out=str(out), preview_nodes=100)
+        g = zarr.open_group(str(out), mode="r")
+        levels = g.attrs["levels"]
+        assert levels == [1, 2, 3]
+        ms = g.attrs["multiscales"][0]
+        assert [d["path"] for d in ms["datasets"]] == ["z", "pyramid/1/z", "pyramid/2/z",
+                                                       "pyramid/3/z"]
+        assert ms["datasets"][2]["coordinateTransformations"][0]["scale"] == [0.8, 0.8]
+        for L in levels:
+            s = 1 << L
+            assert np.array_equal(g[f"pyramid/{L}/z"][...], st.z[::s, ::s]), (tile, L)
+            assert np.array_equal(g[f"pyramid/{L}/move"][...], st.move[::s, ::s]), (tile, L)
+        assert tr.step == 8 and g.attrs["preview_step"] == 8
+        assert np.array_equal(tr.preview, st.z[::8, ::8])
+        lm = LazyMap(str(out), "move", tr.grid)
+        assert np.array_equal(lm[::4, ::4], st.move[::4, ::4])
+        assert np.array_equal(lm[::3, ::3], st.move[::3, ::3])    # no such level: by tile
