@@ -241,6 +241,58 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     ``html`` (write report.html).  Tiles (:mod:`sim.tiled`): ``tile`` (N, (ty, tx) or 'auto'),
     ``memory`` (GB; default half the RAM), ``workers`` (a Dask LocalCluster of K processes),
     ``scheduler`` (tcp://HOST:PORT of a running Dask cluster), ``resume``."""
+    out_url = None
+    if out_dir is not None and "://" in str(out_dir):
+        # an fsspec URL: heightmap.zarr goes there directly (tiles write their own chunks);
+        # the other outputs are written locally (file://: its own folder) and uploaded
+        out_url, out_dir = _url_outputs(str(out_dir))
+    try:
+        res = _run_full(program, design, tool, stock, out_dir, tools=tools,
+                        resolution=resolution, tcp=tcp, arch=arch, initial=initial,
+                        margin=margin, gouge_tolerance=gouge_tolerance, chord_tol=chord_tol,
+                        clearance=clearance, images=images, mesh=mesh, render=render,
+                        progress=progress, crests=crests, parse_opts=parse_opts,
+                        max_mesh_vertices=max_mesh_vertices, analysis_nodes=analysis_nodes,
+                        exact=exact, limits=limits, html=html, tile=tile, memory=memory,
+                        workers=workers, scheduler=scheduler, resume=resume,
+                        zarr_out=out_url)
+        if out_url is not None:
+            _upload(res, out_url, out_dir)
+    finally:
+        if out_url is not None and not out_url.startswith("file://"):
+            import shutil
+            shutil.rmtree(out_dir, ignore_errors=True)
+    return res
+
+
+def _url_outputs(url):
+    """(url, local folder) for an ``--out`` URL: a file:// URL's own path, else a temporary
+    folder whose files :func:`_upload` copies to the URL."""
+    if url.startswith("file://"):
+        import fsspec
+        return url.rstrip("/"), fsspec.core.url_to_fs(url)[1]
+    import tempfile
+    return url.rstrip("/"), tempfile.mkdtemp(prefix="dexelmill-out-")
+
+
+def _upload(res, url, local):
+    """The outputs written in ``local`` copied to ``url`` (not for file://: the same folder);
+    ``res.files`` then name the URL's files."""
+    if url.startswith("file://"):
+        return
+    import fsspec
+    fs, path = fsspec.core.url_to_fs(url)
+    fs.makedirs(path, exist_ok=True)
+    for f in sorted(Path(local).iterdir()):
+        if f.is_file():
+            fs.put_file(str(f), f"{path}/{f.name}")
+    res.files = {k: (url + "/" + os.path.basename(v)) for k, v in res.files.items()}
+
+
+def _run_full(program, design, tool, stock, out_dir, *, tools, resolution, tcp, arch, initial,
+              margin, gouge_tolerance, chord_tol, clearance, images, mesh, render, progress,
+              crests, parse_opts, max_mesh_vertices, analysis_nodes, exact, limits, html, tile,
+              memory, workers, scheduler, resume, zarr_out=None) -> PipelineResult:
     from sim import gcode
     from sim.simulation import simulate
 
@@ -299,7 +351,8 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
         from sim.engine import make_engine
         engine = make_engine(workers, scheduler)   # the sweep's, and the analysis' tiles
         try:
-            trun = TL.run_tiled(moves, cutters, spec, tiles, out_dir, workers=workers,
+            trun = TL.run_tiled(moves, cutters, spec, tiles, zarr_out or out_dir,
+                                workers=workers,
                                 scheduler=scheduler, resume=resume, arch=arch,
                                 chord_tol=chord_tol, progress=progress, engine=engine)
         except BaseException:
@@ -921,7 +974,7 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, earl
                                  deviation=nd_vals, gouge_mm=gmm)
     if trun is not None:              # the tiles wrote heightmap.zarr
         early = _EarlyWriter(res, out, None, max_mesh_vertices)
-        res.files["heightmap"] = str(out / "heightmap.zarr")
+        res.files["heightmap"] = trun.out
     else:
         if early is None:
             early = _EarlyWriter(res, out, None, max_mesh_vertices)

@@ -104,11 +104,11 @@ class Stock:
     def load(cls, path) -> "Stock":
         """Read ``heightmap.npz`` or a tiled job's ``heightmap.zarr`` (whole, into memory)."""
         from sim import tilestore
-        path = Path(path)
-        if tilestore.is_zarr(path):
+        if tilestore.is_zarr(path):          # a path or an fsspec URL
             x0, y0, dx, bottom, z, move = tilestore.load_heightmap(path)
             return cls(x0, y0, dx, np.asarray(z[...]), None if move is None else
                        np.asarray(move[...]), bottom)
+        path = Path(path)
         try:
             with np.load(path) as f:
                 z = f["z"]

@@ -70,6 +70,12 @@ def _fs(url):
     return fsspec.core.url_to_fs(str(url))
 
 
+def _opts(url) -> dict:
+    """zarr's storage options for ``url``: a file:// URL's folders are made as needed (zarr's
+    fsspec store does not make them); none for plain paths and other URLs."""
+    return {"storage_options": {"auto_mkdir": True}} if str(url).startswith("file://") else {}
+
+
 def _codecs():
     from zarr.codecs import BloscCodec
     # lz4 with byte shuffle: as small as zstd level 3 on height maps (9:1) and 4x faster to
@@ -87,7 +93,7 @@ def create(url, grid, dtype, job: str, bottom=-math.inf, initial_from=None, leve
     if fs.exists(path):
         fs.rm(path, recursive=True)
     _OPEN.pop(str(url), None)
-    g = zarr.open_group(str(url), mode="w", zarr_format=3)
+    g = zarr.open_group(str(url), mode="w", zarr_format=3, **_opts(url))
     shape, chunks = (grid.ny, grid.nx), (grid.ty, grid.tx)
     g.create_array("z", shape=shape, chunks=chunks, dtype=np.dtype(dtype),
                    compressors=_codecs(), fill_value=np.nan)
@@ -117,7 +123,7 @@ def create(url, grid, dtype, job: str, bottom=-math.inf, initial_from=None, leve
 def open_group(url, mode="r"):
     import zarr
     try:
-        return zarr.open_group(str(url), mode=mode)
+        return zarr.open_group(str(url), mode=mode, **_opts(url))
     except (FileNotFoundError, ValueError, KeyError) as exc:
         from cam.errors import InputError
         raise InputError(f"cannot open height map: {exc}", str(url)) from None

@@ -359,3 +359,39 @@ def test_pyramid_levels_per_tile(tmp_path):
         lm = LazyMap(str(out), "move", tr.grid)
         assert np.array_equal(lm[::4, ::4], st.move[::4, ::4])
         assert np.array_equal(lm[::3, ::3], st.move[::3, ::3])    # no such level: by tile
+
+
+def test_fsspec_urls_out_and_initial(tmp_path):
+    """--out as an fsspec URL: file:// (heightmap.zarr through zarr's fsspec store, the other
+    outputs in that folder) and memory:// (in-process only: each process has its own; the
+    small outputs are uploaded after the job); --initial from a URL; bit for bit the local
+    runs' maps."""
+    import fsspec
+    from _cases import flat_passes, raster_program
+    from sim.cli import main
+    text, _ = raster_program(flat_passes(-1.0, 5.0, 0.8, z=-0.2), x_start=-1.0, x_end=6.0)
+    prog = tmp_path / "p.nc"
+    prog.write_text(text)
+    common = ["--mesh", "none", "--no-render", "--resolution", "0.1"]
+    url = "file://" + str(tmp_path / "url job")
+    assert main(["simulate", str(prog), "--tool", "ball:d=3", *common, "--out", url,
+                 "--tile", "32"]) == 0
+    assert main(["simulate", str(prog), "--tool", "ball:d=3", *common, "--out",
+                 str(tmp_path / "u")]) == 0
+    t = Stock.load(url + "/heightmap.zarr")
+    u = np.load(tmp_path / "u" / "heightmap.npz")
+    assert np.array_equal(t.z, u["z"]) and np.array_equal(t.move, u["move"])
+    assert json.loads((tmp_path / "url job" / "report.json").read_text())["tiles"]["count"] > 1
+    mem = "memory://dexelmill-test-tiles/i"
+    assert main(["simulate", str(prog), "--tool", "flat:d=1", *common[:3], "--initial",
+                 url + "/heightmap.zarr", "--out", mem, "--tile", "40"]) == 0
+    assert main(["simulate", str(prog), "--tool", "flat:d=1", *common[:3], "--initial",
+                 str(tmp_path / "u" / "heightmap.npz"), "--out", str(tmp_path / "i0")]) == 0
+    i = Stock.load(mem + "/heightmap.zarr")
+    i0 = np.load(tmp_path / "i0" / "heightmap.npz")
+    assert np.array_equal(i.z, i0["z"]) and np.array_equal(i.move, i0["move"])
+    assert (i.z < t.z).any()
+    fs = fsspec.filesystem("memory")
+    rep = json.loads(fs.cat_file("/dexelmill-test-tiles/i/report.json"))
+    assert rep["files"]["heightmap"] == "heightmap.zarr" and rep["tiles"]["count"] > 1
+    fs.rm("/dexelmill-test-tiles", recursive=True)
