@@ -69,7 +69,9 @@ class DaskEngine:
     def run(self, fn, job, tiles):
         from distributed import as_completed
         jf = self.client.scatter(job, broadcast=True)
-        futs = [self.client.submit(fn, jf, a, b, pure=False, key=f"dexelmill-tile-{a}-{b}-"
+        # one key per function, tile and job (the analysis runs several passes per tile)
+        name = getattr(fn, "__name__", "tile")
+        futs = [self.client.submit(fn, jf, a, b, pure=False, key=f"dexelmill-{name}-{a}-{b}-"
                                    f"{job.key}") for a, b in tiles]
         for f in as_completed(futs):
             yield f.result()
