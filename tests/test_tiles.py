@@ -305,7 +305,7 @@ def test_tiled_analysis_equals_untiled(tmp_path):
     report (exact deviation path; with and without a scallop margin, whose 5-node halo is
     larger than 4 x 9 tiles)."""
     import sim
-    prog, design, line = _cylinder_job(tmp_path, x1=1.2, half=35.0, rho=3.0)
+    prog, design, line = _cylinder_job(tmp_path, x1=1.0, half=35.0, rho=3.0)
     kw = dict(design=str(design), resolution=0.1, mesh=None, render=False, images=False,
               html=False)
     u = sim.simulate(str(prog), "ball:d=2", out_dir=str(tmp_path / "u"), **kw)
@@ -395,3 +395,20 @@ def test_fsspec_urls_out_and_initial(tmp_path):
     rep = json.loads(fs.cat_file("/dexelmill-test-tiles/i/report.json"))
     assert rep["files"]["heightmap"] == "heightmap.zarr" and rep["tiles"]["count"] > 1
     fs.rm("/dexelmill-test-tiles", recursive=True)
+
+
+def test_tiled_analysis_fast_path_equals_untiled(tmp_path):
+    """The fast deviation path (dx <= 0.02 mm: exact heights on a coarse lattice, cubic
+    interpolation) on windows that start on the coarse lattice with an 8-coarse-step halo:
+    the tiled report equals the untiled one."""
+    import sim
+    prog, design, line = _cylinder_job(tmp_path, x1=0.5, half=25.0, rho=3.0)
+    kw = dict(design=str(design), resolution=0.02, mesh=None, render=False, images=False,
+              html=False)
+    u = sim.simulate(str(prog), "ball:d=2", out_dir=str(tmp_path / "u"), **kw)
+    assert u.report["analysis"]["design_heights"]["method"] == "interpolated"
+    assert u.report["gouge"]["worst"]["line"] in (line + 1, line + 2)
+    t = sim.simulate(str(prog), "ball:d=2", out_dir=str(tmp_path / "t"), tile=(40, 56), **kw)
+    assert t.report["tiles"]["count"] > 6
+    assert t.report["analysis"]["design_heights"]["method"] == "interpolated"
+    _assert_same_report(t.report, u.report, "fast")
