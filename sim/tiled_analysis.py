@@ -12,12 +12,16 @@ returns small partial results, which this process combines into the report:
   ``ceil(margin / dx)`` + 2; crests one node (the edge to the next node).  The exact deviation
   measure itself is local: its normal search is Newton on the patch under the node, from the
   node's own vertical foot (``closest_point_distance``), so it needs no neighbours.
-* **Phase 1** per tile: deviation maps (clamped nodes fixed), their sums and extremes with
-  their first location in C order, gouge cells, the deepest nodes and 1 mm block minima for
-  the exact gouge, the scallop region's sums, first maximum, the largest values (exact
-  percentiles), the strided sample the untiled percentile code draws, the largest nodes and the
-  steep band's points for the exact scallop.  The tile writes ``analysis/normal`` and
-  ``analysis/creg`` (region | band << 1) into the store, and its share of the maps' preview.
+* **Phase 0** per tile: deviation maps of the window, kept for the tile, the finished region
+  and the steep edge's band, written into the store (``analysis/maps``: normal, vertical,
+  design z; ``analysis/creg``: region | band << 1).  The clamped nodes come back and are fixed
+  here in one ``fix_clamped`` call with the untiled arguments (the exact thickness and the
+  height field's seeds round by batch).
+* **Phase 1** per tile: the fixed values into its normal map; sums, counts and the first
+  extremes in C order; gouge cells and each line's deepest; the deepest nodes and 1 mm block
+  minima of the exact gouge; the scallop region's sums, first maximum, largest values (exact
+  percentiles) and the strided sample the untiled percentile code draws; the largest nodes and
+  the steep band's points of the exact scallop; the maps' preview parts.
 * **Phase 2** per tile (with the global 99.9th percentile and the exact nodes' floor): the
   crests on the edges whose first node is in the tile, the candidates above the floor.
 * This process: the exact maxima (:class:`sim.analysis.extremes.ExactExtremes`) over the
@@ -32,8 +36,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-TOP_NODES = 4096          # as sim.analysis.scallop.NODE_CANDIDATES
-DEEP_NODES = 256          # as sim.pipeline.GOUGE_CANDIDATES
+
+
+def _limits():
+    """(largest scallop nodes, deepest gouge nodes) the untiled exact steps take."""
+    from sim.analysis.scallop import NODE_CANDIDATES
+    from sim.pipeline import GOUGE_CANDIDATES
+    return NODE_CANDIDATES, GOUGE_CANDIDATES
 
 
 @dataclass
@@ -253,6 +262,7 @@ def tile_phase1(job, a, b, writer=None):
     REG = (creg & 1).astype(bool)
     BAND = (creg & 2).astype(bool)
     info = {"a": a, "b": b}
+    TOP_NODES, DEEP_NODES = _limits()
     nx = g.nx
     info["nodes"] = int(N.size)
     info["inside"] = int(INS.sum())
@@ -373,7 +383,6 @@ def _sample(smap, j0, i0, nx, step):
 def tile_phase2(job, a, b, writer=None):
     """Phase 2 of tile (a, b): crest candidates above ``job.floor`` (module doc)."""
     import os
-    from sim import tilestore
     from sim.analysis.deviation import _query_threads, signed_distance_points
     from sim.analysis.scallop import reconstruct_crests
     tl = _tools(job)
@@ -491,6 +500,7 @@ def analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests, tru
     from sim.pipeline import GOUGE_BLOCK_MM, GOUGE_BLOCKS
     t_all = time.perf_counter()
     timing = {}
+    TOP_NODES, DEEP_NODES = _limits()
     g = trun.grid
     dx = g.dx
     url = trun.out
