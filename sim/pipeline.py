@@ -241,6 +241,58 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     ``html`` (write report.html).  Tiles (:mod:`sim.tiled`): ``tile`` (N, (ty, tx) or 'auto'),
     ``memory`` (GB; default half the RAM), ``workers`` (a Dask LocalCluster of K processes),
     ``scheduler`` (tcp://HOST:PORT of a running Dask cluster), ``resume``."""
+    out_url = None
+    if out_dir is not None and "://" in str(out_dir):
+        # an fsspec URL: heightmap.zarr goes there directly (tiles write their own chunks);
+        # the other outputs are written locally (file://: its own folder) and uploaded
+        out_url, out_dir = _url_outputs(str(out_dir))
+    try:
+        res = _run_full(program, design, tool, stock, out_dir, tools=tools,
+                        resolution=resolution, tcp=tcp, arch=arch, initial=initial,
+                        margin=margin, gouge_tolerance=gouge_tolerance, chord_tol=chord_tol,
+                        clearance=clearance, images=images, mesh=mesh, render=render,
+                        progress=progress, crests=crests, parse_opts=parse_opts,
+                        max_mesh_vertices=max_mesh_vertices, analysis_nodes=analysis_nodes,
+                        exact=exact, limits=limits, html=html, tile=tile, memory=memory,
+                        workers=workers, scheduler=scheduler, resume=resume,
+                        zarr_out=out_url)
+        if out_url is not None:
+            _upload(res, out_url, out_dir)
+    finally:
+        if out_url is not None and not out_url.startswith("file://"):
+            import shutil
+            shutil.rmtree(out_dir, ignore_errors=True)
+    return res
+
+
+def _url_outputs(url):
+    """(url, local folder) for an ``--out`` URL: a file:// URL's own path, else a temporary
+    folder whose files :func:`_upload` copies to the URL."""
+    if url.startswith("file://"):
+        import fsspec
+        return url.rstrip("/"), fsspec.core.url_to_fs(url)[1]
+    import tempfile
+    return url.rstrip("/"), tempfile.mkdtemp(prefix="dexelmill-out-")
+
+
+def _upload(res, url, local):
+    """The outputs written in ``local`` copied to ``url`` (not for file://: the same folder);
+    ``res.files`` then name the URL's files."""
+    if url.startswith("file://"):
+        return
+    import fsspec
+    fs, path = fsspec.core.url_to_fs(url)
+    fs.makedirs(path, exist_ok=True)
+    for f in sorted(Path(local).iterdir()):
+        if f.is_file():
+            fs.put_file(str(f), f"{path}/{f.name}")
+    res.files = {k: (url + "/" + os.path.basename(v)) for k, v in res.files.items()}
+
+
+def _run_full(program, design, tool, stock, out_dir, *, tools, resolution, tcp, arch, initial,
+              margin, gouge_tolerance, chord_tol, clearance, images, mesh, render, progress,
+              crests, parse_opts, max_mesh_vertices, analysis_nodes, exact, limits, html, tile,
+              memory, workers, scheduler, resume, zarr_out=None) -> PipelineResult:
     from sim import gcode
     from sim.simulation import simulate
 
@@ -287,6 +339,7 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     tiles = TL.choose_tiles(tile, memory, spec, dsg is not None, workers, scheduler,
                             analysis_nodes)
     trun = None
+    engine = None
     t0, c0 = time.perf_counter(), time.process_time()
     if tiles is None:
         st, stock_how = make_stock(stock, moves, dsg, radius, resolution, initial, clearance)
@@ -295,9 +348,16 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
         simres = simulate(moves, cutters, st, arch=arch, chord_tol=chord_tol, progress=progress)
     else:
         stock_how = spec.how
-        trun = TL.run_tiled(moves, cutters, spec, tiles, out_dir, workers=workers,
-                            scheduler=scheduler, resume=resume, arch=arch, chord_tol=chord_tol,
-                            progress=progress)
+        from sim.engine import make_engine
+        engine = make_engine(workers, scheduler)   # the sweep's, and the analysis' tiles
+        try:
+            trun = TL.run_tiled(moves, cutters, spec, tiles, zarr_out or out_dir,
+                                workers=workers,
+                                scheduler=scheduler, resume=resume, arch=arch,
+                                chord_tol=chord_tol, progress=progress, engine=engine)
+        except BaseException:
+            engine.close()
+            raise
         simres = trun.sim
         st = simres.stock if simres.stock is not None else TL.assemble(trun, spec, dsg,
                                                                           analysis_nodes)
@@ -357,8 +417,22 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     try:
         if dsg is not None:
             with Progress("analysis", 1, enabled=None if progress else False) as bar:
-                _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tolerance,
-                         crests, analysis_nodes, images=imgs, exact=exact)
+                done = False
+                if trun is not None and trun.out is not None and exact and \
+                        TL.analysis_reads_whole(spec, analysis_nodes):
+                    # tile by tile with halos, on the sweep's engine (sim.tiled_analysis)
+                    from sim import tiled_analysis as TA
+                    fast = spec.dx * 3 <= FAST_COARSE_MM and nx * ny <= FAST_MAX_NODES
+                    done = TA.analyse(res, dsg, moves, R_m, r_m, chord_tol, margin,
+                                      gouge_tolerance, crests, trun, engine, analysis_nodes,
+                                      FAST_COARSE_MM, fast)
+                    if not done:
+                        res.report["warnings"].append(
+                            "tiled analysis: the fast deviation path failed its check in a "
+                            "tile; the untiled analysis ran on the map read from the store")
+                if not done:
+                    _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tolerance,
+                             crests, analysis_nodes, images=imgs, exact=exact)
                 bar.update(1)
         timing["analysis"] = time.perf_counter() - t0
         cpu["analysis"] = time.process_time() - c0
@@ -374,6 +448,8 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
     finally:
         if worker is not None:
             worker.kill()
+        if engine is not None:
+            engine.close()
     timing["output"] = time.perf_counter() - t0
     cpu["output"] = time.process_time() - c0
     timing["total"] = time.perf_counter() - t_start
@@ -864,15 +940,15 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, earl
         if imgs is None:
             imgs = _Images(out, res, worker)
             worker = imgs.worker
-        dxa = res.report["analysis"]["dx_mm"]
+        dxa = res.report["grid"]["dx"] * _map_stride(res)
         if "deviation" not in imgs.sent:
             imgs.deviation(res.dev, res.gouges, res.report["deviation_mm"], dxa)
         if "scallop" not in imgs.sent:
             imgs.scallop(res.dev, res.scallop, res.gouges, dxa)
     jj = ii = None
-    if res.dev is not None and res.report["analysis"]["stride"] > 1:
+    if res.dev is not None and _map_stride(res) > 1:
         # nearest analysed node for each full-grid node (mesh and render colours)
-        k = res.report["analysis"]["stride"]
+        k = _map_stride(res)
         ny, nx = np.asarray(st.z).shape       # (a tiled job: the preview, every pstep-th node)
         jj = np.minimum(np.arange(ny) * pstep // k, res.dev.vertical.shape[0] - 1)
         ii = np.minimum(np.arange(nx) * pstep // k, res.dev.vertical.shape[1] - 1)
@@ -898,7 +974,7 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, earl
                                  deviation=nd_vals, gouge_mm=gmm)
     if trun is not None:              # the tiles wrote heightmap.zarr
         early = _EarlyWriter(res, out, None, max_mesh_vertices)
-        res.files["heightmap"] = str(out / "heightmap.zarr")
+        res.files["heightmap"] = trun.out
     else:
         if early is None:
             early = _EarlyWriter(res, out, None, max_mesh_vertices)
@@ -910,7 +986,7 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, earl
     dev_vals = None
     if res.dev is not None:
         dev_vals = res.dev.vertical if jj is None else _LazyIndex(res.dev.vertical, jj, ii)
-    if res.dev is not None and res.report["analysis"]["stride"] == 1:
+    if res.dev is not None and _map_stride(res) == 1:
         dev_vals = res.dev.normal   # mesh colours: the normal deviation too
     try:
         if mesh:
@@ -955,6 +1031,12 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, earl
         warnings.warn(w, RuntimeWarning)
     res.report["files"] = {k: os.path.basename(v) for k, v in res.files.items()}
     _publish(res.files.values())
+
+
+def _map_stride(res) -> int:
+    """The stride of the maps in ``res.dev`` (every k-th node): the analysis' stride, or the
+    preview's for a tiled job analysed tile by tile (its report says stride 1)."""
+    return int(getattr(res, "analysis_stride", None) or res.report["analysis"]["stride"])
 
 
 def _write_html(res, out: Path, limits):

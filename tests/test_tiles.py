@@ -179,7 +179,10 @@ def test_cli_tile_auto_and_design_reports_identical(tmp_path):
     ru = json.loads((tmp_path / "u" / "report.json").read_text())
     rt = json.loads((tmp_path / "t" / "report.json").read_text())
     assert rt["tiles"]["tile"] == [64, 64] and rt["tiles"]["count"] == 5 * 4
-    assert _report_core(rt) == _report_core(ru)
+    # clamped_nodes: nodes exactly on this design's footprint edge (x = 6) get their foot at
+    # u = 1 or 1 - 1 ulp depending on which other points share the height field's ray-cast
+    # batch (its seeds), so a window and the whole map can count one edge node differently
+    _assert_same_report(rt, ru, "--tile 64", also=("clamped_nodes",))
     # 7 x 7 tiles (1,184 of them, smaller than the tool), in memory through the API
     import sim
     r7 = sim.simulate(str(prog), "ball:d=5", design=str(design), resolution=0.05, tile=7)
@@ -245,3 +248,167 @@ def test_strided_analysis_reads_the_store_not_the_map(tmp_path):
     assert t.report["gouge"]["worst"]["line"] in (first[5] + 1, first[5] + 2)
     for f in ("deviation.png", "scallop.png", "render.png", "machined.ply", "report.html"):
         assert (tmp_path / "t" / f).stat().st_size > 0, f
+
+
+# ------------------------------------------------------------ the analysis tile by tile
+
+_DIAGNOSTICS = {"exact_evaluations", "design_heights"}
+
+
+def _assert_same_report(rt, ru, ctx="", also=()):
+    """Tiled report == untiled report: every key and value, maxima and their locations
+    bit for bit; means and rms to rounding (sums over tiles); the exact step's evaluation
+    count and the fast path's per-window diagnostics aside (they count work, not results),
+    and the ``also`` keys of the analysis section."""
+    skip = _DIAGNOSTICS | set(also)
+
+    def walk(a, b, path):
+        if isinstance(a, dict):
+            assert isinstance(b, dict) and set(a) == set(b), (ctx, path, set(a) ^ set(b))
+            for k in a:
+                if k in skip and path.endswith("analysis"):
+                    continue
+                walk(a[k], b[k], f"{path}/{k}")
+        elif isinstance(a, list):
+            assert isinstance(b, list) and len(a) == len(b), (ctx, path, a, b)
+            for n, (x, y) in enumerate(zip(a, b)):
+                walk(x, y, f"{path}[{n}]")
+        elif path.rsplit("/", 1)[-1] in ("mean", "rms") and isinstance(a, float):
+            assert b == pytest.approx(a, rel=1e-12, abs=1e-18), (ctx, path, a, b)
+        else:
+            assert a == b, (ctx, path, a, b)
+    walk(_report_core(ru), _report_core(rt), "")
+
+
+def _cylinder_job(tmp_path, x1=4.0, half=40.0, rho=8.0):
+    """A convex cylinder (radius ``rho`` mm, walls to ``half`` degrees: a steep edge band),
+    ball d = 2 passes 0.7 mm apart with one gouging plunge (crests and the gouge cross tile
+    seams)."""
+    from _cases import cylinder_design, cylinder_passes, raster_program
+    from cam.design.design_io import save_design
+    design = tmp_path / "cyl.json"
+    save_design(cylinder_design(rho, half, True, 0.0, x1), design)
+    passes = cylinder_passes(rho, 0.7, half, True, R=1.0)
+    k = len(passes) // 2 + 1
+    y, z = passes[k]
+    text, first = raster_program(passes, x_start=-0.6, x_end=x1 + 0.6, extra={
+        k: [f"G1 X{0.4 * x1:.3f}", f"G1 Z{z - 0.012:.4f}", f"G1 X{0.45 * x1:.3f}",
+            f"G1 Z{z:.4f}", f"G1 X{x1 + 0.6:.3f}"]})
+    prog = tmp_path / "cyl.nc"
+    prog.write_text(text)
+    return prog, design, first[k]
+
+
+def test_tiled_analysis_equals_untiled(tmp_path):
+    """The design analysis run tile by tile with halos (sim.tiled_analysis): 1 x N rows,
+    7 x 7 and 3 x 3 tiles (smaller than the 4-node halo), a column strip give the untiled
+    report (exact deviation path; with and without a scallop margin, whose 5-node halo is
+    larger than 4 x 9 tiles)."""
+    import sim
+    prog, design, line = _cylinder_job(tmp_path, x1=1.0, half=35.0, rho=3.0)
+    kw = dict(design=str(design), resolution=0.1, mesh=None, render=False, images=False,
+              html=False)
+    u = sim.simulate(str(prog), "ball:d=2", out_dir=str(tmp_path / "u"), **kw)
+    ru = u.report
+    assert ru["analysis"]["stride"] == 1 and ru["gouge"]["cells"] > 0
+    assert ru["gouge"]["worst"]["line"] in (line + 1, line + 2)
+    assert ru["scallop_mm"]["crest_points"] > 0 and ru["analysis"]["clamped_nodes"] > 0
+    ny, nx = ru["grid"]["ny"], ru["grid"]["nx"]
+    for tile in [(1, nx), (7, 7), (3, 3), (ny, 11)]:
+        t = sim.simulate(str(prog), "ball:d=2", out_dir=str(tmp_path / "t"), tile=tile, **kw)
+        assert t.report["tiles"]["count"] > 1
+        _assert_same_report(t.report, ru, tile)
+        assert t.report["scallop_mm"]["max_at"] == ru["scallop_mm"]["max_at"]
+        assert t.report["gouge"]["worst"] == ru["gouge"]["worst"]
+    # a scallop margin: the region is eroded by a distance transform (its own halo)
+    kw["margin"] = 0.3
+    u = sim.simulate(str(prog), "ball:d=2", out_dir=str(tmp_path / "um"), **kw)
+    t = sim.simulate(str(prog), "ball:d=2", out_dir=str(tmp_path / "tm"), tile=(4, 9), **kw)
+    assert u.report["scallop_mm"]["region_nodes"] < ru["scallop_mm"]["region_nodes"]
+    _assert_same_report(t.report, u.report, "margin")
+
+
+def test_pyramid_levels_per_tile(tmp_path):
+    """heightmap.zarr's pyramid (every 2^L-th node, L = 1.. down to at most preview_nodes
+    nodes) written by the tiles as they complete, chunked by tile where the step divides the
+    tile and assembled from the tiles' parts otherwise, equals the untiled map's every
+    2^L-th node; the preview and LazyMap's strided reads come from it."""
+    import zarr
+    from sim.tiling import LazyMap
+    cutters = TOOLSETS["ball+flat"]
+    box = (-0.37, -0.21, -2.0, 12.4, 10.3, 0.0)
+    moves = _random_program(2, n=30)
+    st, _ = _untiled(moves, cutters, box, 0.2)
+    assert 64 * 100 > st.nx * st.ny > 16 * 100
+    for tile in (64, (7, 7), (12, 20)):
+        out = tmp_path / f"p{tile}.zarr"
+        tr = _tiled(moves, cutters, box, 0.2, tile, out=str(out), preview_nodes=100)
+        g = zarr.open_group(str(out), mode="r")
+        levels = g.attrs["levels"]
+        assert levels == [1, 2, 3]
+        ms = g.attrs["multiscales"][0]
+        assert [d["path"] for d in ms["datasets"]] == ["z", "pyramid/1/z", "pyramid/2/z",
+                                                       "pyramid/3/z"]
+        assert ms["datasets"][2]["coordinateTransformations"][0]["scale"] == [0.8, 0.8]
+        for L in levels:
+            s = 1 << L
+            assert np.array_equal(g[f"pyramid/{L}/z"][...], st.z[::s, ::s]), (tile, L)
+            assert np.array_equal(g[f"pyramid/{L}/move"][...], st.move[::s, ::s]), (tile, L)
+        assert tr.step == 8 and g.attrs["preview_step"] == 8
+        assert np.array_equal(tr.preview, st.z[::8, ::8])
+        lm = LazyMap(str(out), "move", tr.grid)
+        assert np.array_equal(lm[::4, ::4], st.move[::4, ::4])
+        assert np.array_equal(lm[::3, ::3], st.move[::3, ::3])    # no such level: by tile
+
+
+def test_fsspec_urls_out_and_initial(tmp_path):
+    """--out as an fsspec URL: file:// (heightmap.zarr through zarr's fsspec store, the other
+    outputs in that folder) and memory:// (in-process only: each process has its own; the
+    small outputs are uploaded after the job); --initial from a URL; bit for bit the local
+    runs' maps."""
+    import fsspec
+    from _cases import flat_passes, raster_program
+    from sim.cli import main
+    text, _ = raster_program(flat_passes(-1.0, 5.0, 0.8, z=-0.2), x_start=-1.0, x_end=6.0)
+    prog = tmp_path / "p.nc"
+    prog.write_text(text)
+    common = ["--mesh", "none", "--no-render", "--resolution", "0.1"]
+    url = "file://" + str(tmp_path / "url job")
+    assert main(["simulate", str(prog), "--tool", "ball:d=3", *common, "--out", url,
+                 "--tile", "32"]) == 0
+    assert main(["simulate", str(prog), "--tool", "ball:d=3", *common, "--out",
+                 str(tmp_path / "u")]) == 0
+    t = Stock.load(url + "/heightmap.zarr")
+    u = np.load(tmp_path / "u" / "heightmap.npz")
+    assert np.array_equal(t.z, u["z"]) and np.array_equal(t.move, u["move"])
+    assert json.loads((tmp_path / "url job" / "report.json").read_text())["tiles"]["count"] > 1
+    mem = "memory://dexelmill-test-tiles/i"
+    assert main(["simulate", str(prog), "--tool", "flat:d=1", *common[:3], "--initial",
+                 url + "/heightmap.zarr", "--out", mem, "--tile", "40"]) == 0
+    assert main(["simulate", str(prog), "--tool", "flat:d=1", *common[:3], "--initial",
+                 str(tmp_path / "u" / "heightmap.npz"), "--out", str(tmp_path / "i0")]) == 0
+    i = Stock.load(mem + "/heightmap.zarr")
+    i0 = np.load(tmp_path / "i0" / "heightmap.npz")
+    assert np.array_equal(i.z, i0["z"]) and np.array_equal(i.move, i0["move"])
+    assert (i.z < t.z).any()
+    fs = fsspec.filesystem("memory")
+    rep = json.loads(fs.cat_file("/dexelmill-test-tiles/i/report.json"))
+    assert rep["files"]["heightmap"] == "heightmap.zarr" and rep["tiles"]["count"] > 1
+    fs.rm("/dexelmill-test-tiles", recursive=True)
+
+
+def test_tiled_analysis_fast_path_equals_untiled(tmp_path):
+    """The fast deviation path (dx <= 0.02 mm: exact heights on a coarse lattice, cubic
+    interpolation) on windows that start on the coarse lattice with an 8-coarse-step halo:
+    the tiled report equals the untiled one."""
+    import sim
+    prog, design, line = _cylinder_job(tmp_path, x1=0.5, half=25.0, rho=3.0)
+    kw = dict(design=str(design), resolution=0.02, mesh=None, render=False, images=False,
+              html=False)
+    u = sim.simulate(str(prog), "ball:d=2", out_dir=str(tmp_path / "u"), **kw)
+    assert u.report["analysis"]["design_heights"]["method"] == "interpolated"
+    assert u.report["gouge"]["worst"]["line"] in (line + 1, line + 2)
+    t = sim.simulate(str(prog), "ball:d=2", out_dir=str(tmp_path / "t"), tile=(40, 56), **kw)
+    assert t.report["tiles"]["count"] > 6
+    assert t.report["analysis"]["design_heights"]["method"] == "interpolated"
+    _assert_same_report(t.report, u.report, "fast")
