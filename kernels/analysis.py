@@ -351,8 +351,57 @@ def _build_stats():
                     r = lo
             red[p, q] = r
 
+    @ti.kernel
+    def hist_range(a: ti.types.ndarray(dtype=ti.f64, ndim=2),
+                   wh: ti.types.ndarray(dtype=ti.u8, ndim=2), use_wh: ti.i32,
+                   out: ti.types.ndarray(dtype=ti.f64, ndim=2)):
+        """Per row: count, min, max of the finite values of a (where wh != 0 when use_wh)."""
+        for j in range(a.shape[0]):
+            n = 0
+            lo = ti.cast(0.0, ti.f64)
+            hi = ti.cast(0.0, ti.f64)
+            for i in range(a.shape[1]):
+                x = a[j, i]
+                if finite(x) and (use_wh == 0 or wh[j, i] != 0):
+                    if n == 0:
+                        lo = x
+                        hi = x
+                    n += 1
+                    lo = ti.min(lo, x)
+                    hi = ti.max(hi, x)
+            out[j, 0] = ti.cast(n, ti.f64)
+            out[j, 1] = lo
+            out[j, 2] = hi
+
+    @ti.kernel
+    def hist_count(a: ti.types.ndarray(dtype=ti.f64, ndim=2),
+                   wh: ti.types.ndarray(dtype=ti.u8, ndim=2), use_wh: ti.i32,
+                   scale: ti.f64, edges: ti.types.ndarray(dtype=ti.f64, ndim=1),
+                   counts: ti.types.ndarray(dtype=ti.i32, ndim=2)):
+        """counts[j, b]: the finite values v = a * scale of row j (where wh != 0 when use_wh)
+        with edges[b] <= v < edges[b + 1] (the last bin closed), as numpy.histogram bins
+        them; values outside [edges[0], edges[-1]] are not counted."""
+        nb = edges.shape[0] - 1
+        first = edges[0]
+        last = edges[nb]
+        norm = nb / (last - first)
+        for j in range(a.shape[0]):
+            for i in range(a.shape[1]):
+                x = a[j, i]
+                if finite(x) and (use_wh == 0 or wh[j, i] != 0):
+                    v = x * scale
+                    if v >= first and v <= last:
+                        b = ti.cast((v - first) * norm, ti.i32)   # an estimate: then exact
+                        b = ti.max(0, ti.min(b, nb - 1))
+                        while b > 0 and v < edges[b]:
+                            b -= 1
+                        while b < nb - 1 and v >= edges[b + 1]:
+                            b += 1
+                        counts[j, b] = counts[j, b] + 1
+
     return {"row_stats": row_stats, "scallop_rows": scallop_rows,
-            "block_extreme": block_extreme}
+            "block_extreme": block_extreme, "hist_range": hist_range,
+            "hist_count": hist_count}
 
 
 def _stats_kernels():
@@ -415,6 +464,39 @@ def block_extreme(a, s, where=None):
         wh, use = np.ascontiguousarray(where, bool).view(np.uint8), 1
     _first_call("block_extreme", ks["block_extreme"], a, wh, use, int(s), red)
     return red
+
+
+def _where_u8(where):
+    if where is None:
+        return np.zeros((1, 1), np.uint8), 0
+    return np.ascontiguousarray(where, bool).view(np.uint8), 1
+
+
+def finite_range(a, where=None):
+    """(count, min, max) of the finite values of the float64 map ``a`` (inside the bool map
+    ``where``); min and max None when there are none.  Rows in parallel."""
+    ks = _stats_kernels()
+    a = np.ascontiguousarray(a, np.float64)
+    wh, use = _where_u8(where)
+    out = np.empty((a.shape[0], 3))
+    _first_call("hist_range", ks["hist_range"], a, wh, use, out)
+    got = out[:, 0] > 0
+    n = int(out[:, 0].sum())
+    if not n:
+        return 0, None, None
+    return n, float(out[got, 1].min()), float(out[got, 2].max())
+
+
+def histogram_counts(a, edges, scale=1.0, where=None):
+    """numpy.histogram(a[where & finite] * scale, bins=edges)[0] for equal-width ``edges``
+    (int64 counts; values outside the edges not counted), rows in parallel."""
+    ks = _stats_kernels()
+    a = np.ascontiguousarray(a, np.float64)
+    wh, use = _where_u8(where)
+    edges = np.ascontiguousarray(edges, np.float64)
+    counts = np.zeros((a.shape[0], edges.size - 1), np.int32)
+    _first_call("hist_count", ks["hist_count"], a, wh, use, float(scale), edges, counts)
+    return counts.sum(axis=0, dtype=np.int64)
 
 
 def interp_deviation(X0, X1, X2, W, z, valid_cell, c, h, out_dz, out_v, out_n, out_nz,

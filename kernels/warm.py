@@ -33,6 +33,8 @@ def warm(arch: str = "cpu") -> dict:
     KA.row_stats(a, a)
     KA.scallop_rows(a, np.ones(a.shape, bool), np.zeros(a.shape, np.int32), np.ones(2, bool))
     KA.block_extreme(a, 2)
+    KA.finite_range(a, np.ones(a.shape, bool))
+    KA.histogram_counts(a, np.linspace(0.0, 1.0, 3), 1.0)
     out["analysis statistics"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     c, n = 1, 4

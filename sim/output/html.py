@@ -136,7 +136,8 @@ def verdict(report: dict, limits: dict | None) -> list:
 
 def _gouge_rows(res, grid, k, lines_map_a) -> list:
     """The worst gouge (exact, from the report) and the deepest node of each other gouge
-    region of the analysis grid, deepest first."""
+    region of the analysis grid, deepest first (a region's deepest node: the first in C
+    order among equal depths)."""
     rep = res.report
     g = rep.get("gouge") or {}
     rows = []
@@ -147,19 +148,33 @@ def _gouge_rows(res, grid, k, lines_map_a) -> list:
                      ([w["line"]] if w.get("line") else []), "exact": True})
     gm = getattr(res.gouges, "mask", None)
     dev = res.dev
-    if gm is not None and np.asarray(gm).any():
+    flat = np.flatnonzero(np.asarray(gm)) if gm is not None else np.zeros(0, np.int64)
+    if flat.size:
         from scipy import ndimage
-        lab, n = ndimage.label(gm)
+        gm = np.asarray(gm)
+        ny, nx = gm.shape
+        jj, ii = np.divmod(flat, nx)
+        # the regions labelled on the gouge nodes' bounding box: the same regions, numbered
+        # in the same (C) order as on the whole map
+        j0, i0 = int(jj.min()), int(ii.min())
+        box = (j0, i0)
+        lab, n = ndimage.label(gm[j0:int(jj.max()) + 1, i0:int(ii.max()) + 1])
         if n:
-            nd = np.where(gm, dev.normal, np.inf)
-            idx = ndimage.minimum_position(nd, lab, index=np.arange(1, n + 1))
-            cand = sorted(idx, key=lambda ji: nd[ji])
+            labs = lab[jj - j0, ii - i0]
+            vals = np.asarray(dev.normal)[jj, ii]
+            # per region its deepest node: sorted by region, depth, C order; the first of each
+            order = np.lexsort((flat, vals, labs))
+            ls = labs[order]
+            first = order[np.r_[True, ls[1:] != ls[:-1]]]          # regions 1..n in order
+            first = first[np.argsort(vals[first], kind="stable")]   # deepest first
             dxa = grid["dx"] * k
-            for (j, i) in cand:
+            wl = _label_at(lab, grid, dxa, w["x"], w["y"], box) if rows and w else None
+            for q in first:
+                j, i = int(jj[q]), int(ii[q])
                 x, y = grid["x0"] + i * dxa, grid["y0"] + j * dxa
                 if rows and any(math.hypot(x - r["x"], y - r["y"]) < 3 * dxa for r in rows[:1]):
                     continue
-                if rows and w and lab[j, i] == _label_at(lab, grid, dxa, w["x"], w["y"]):
+                if rows and w and labs[q] == wl:
                     continue
                 ln = int(lines_map_a[j, i]) or None
                 rows.append({"x": x, "y": y, "z": float(dev.design_z[j, i]),
@@ -170,12 +185,52 @@ def _gouge_rows(res, grid, k, lines_map_a) -> list:
     return rows
 
 
-def _label_at(lab, grid, dxa, x, y):
-    i = int(round((x - grid["x0"]) / dxa))
-    j = int(round((y - grid["y0"]) / dxa))
+def _label_at(lab, grid, dxa, x, y, box=(0, 0)):
+    """The region label at (x, y) mm (-1 for none); ``lab`` covers the analysis grid from node
+    ``box`` (j0, i0) on."""
+    i = int(round((x - grid["x0"]) / dxa)) - box[1]
+    j = int(round((y - grid["y0"]) / dxa)) - box[0]
     if 0 <= j < lab.shape[0] and 0 <= i < lab.shape[1]:
         return lab[j, i] or -1
     return -1
+
+
+def _map_peaks(smap, size: int, count: int):
+    """Flat indices of the ``count`` highest positive nodes of ``smap`` (NaN: no value) that
+    are the largest of the ``size`` x ``size`` window around them (clipped at the map's
+    edges: ``scipy.ndimage.maximum_filter(mode="nearest")``'s peaks), highest first (C order
+    among equal values; more than ``count`` where the last value is shared).
+
+    A peak is the largest node of every block of ``size // 2 + 1`` nodes that holds it (the
+    block lies in its window), so only the largest nodes of the blocks, in the order of the
+    blocks' maxima, are tested against their windows."""
+    a = np.asarray(smap)
+    ny, nx = a.shape
+    h = size // 2
+    b = h + 1
+    with np.errstate(invalid="ignore"):
+        bm = np.fmax.reduceat(np.fmax.reduceat(a, np.arange(0, ny, b), axis=0),
+                              np.arange(0, nx, b), axis=1)
+        blocks = np.flatnonzero(bm.reshape(-1) > 0)
+    blocks = blocks[np.argsort(-bm.reshape(-1)[blocks], kind="stable")]
+    nbx = bm.shape[1]
+    found = []          # (value, flat index)
+    for q in blocks:
+        v = bm.flat[q]
+        if not np.isfinite(v):
+            continue
+        if len(found) >= count and v < found[count - 1][0]:
+            break
+        by, bx = divmod(int(q), nbx)
+        sub = a[by * b:(by + 1) * b, bx * b:(bx + 1) * b]
+        for jj, ii in zip(*np.nonzero(sub == v)):
+            j, i = by * b + int(jj), bx * b + int(ii)
+            win = a[max(0, j - h):j + h + 1, max(0, i - h):i + h + 1]
+            with np.errstate(invalid="ignore"):
+                if v >= np.fmax.reduce(win, axis=None):
+                    found.append((v, j * nx + i))    # values in descending order
+    found.sort(key=lambda t: (-t[0], t[1]))
+    return [f for _, f in found]
 
 
 def _scallop_rows(res, grid, k, lines_map_a) -> list:
@@ -193,26 +248,32 @@ def _scallop_rows(res, grid, k, lines_map_a) -> list:
     if smap is None:
         return rows
     dxa = grid["dx"] * k
-    a = np.where(np.isfinite(smap), smap, -np.inf)
-    if not np.isfinite(a).any():
-        return rows
-    from scipy import ndimage
+    smap = np.asarray(smap)
     size = max(3, int(round(2.0 / dxa)) | 1)
-    peak = (a == ndimage.maximum_filter(a, size=size, mode="nearest")) & np.isfinite(a) & (a > 0)
-    jj, ii = np.nonzero(peak)
-    order = np.argsort(-a[jj, ii])[: 4 * TABLE_ROWS]
-    for q in order:
-        j, i = int(jj[q]), int(ii[q])
+    nx = smap.shape[1]
+    for f in _map_peaks(smap, size, 4 * TABLE_ROWS)[: 4 * TABLE_ROWS]:
+        j, i = divmod(int(f), nx)
         x, y = grid["x0"] + i * dxa, grid["y0"] + j * dxa
         if any(math.hypot(x - r["x"], y - r["y"]) < 2.0 for r in rows):
             continue
         ln = int(lines_map_a[j, i]) or None
         rows.append({"x": x, "y": y, "z": float(res.dev.design_z[j, i]),
-                     "value_um": float(a[j, i] * 1e3), "line": ln, "lines": [ln] if ln else [],
+                     "value_um": float(smap[j, i] * 1e3), "line": ln, "lines": [ln] if ln else [],
                      "exact": False})
         if len(rows) >= TABLE_ROWS:
             break
     return rows
+
+
+class _LinesAt:
+    """``[j, i]``: the G-code line of the move that cut node (j, i) of the provenance map
+    (0 for none), computed for the nodes asked for only."""
+
+    def __init__(self, move_map, line_of_move):
+        self.mv, self.lines = move_map, np.asarray(line_of_move)
+
+    def __getitem__(self, key):
+        return _line_of(self.mv[key], self.lines)
 
 
 def _program_lines(report: dict, program=None) -> list:
@@ -237,18 +298,18 @@ def page_data(res, limits: dict | None = None) -> dict:
     ny, nx = dev.normal.shape
     mv_a = mv_a[:ny, :nx]
     z_a = z_a[:ny, :nx]
-    lines_a = _line_of(mv_a, line_of_move)
+    lines_a = _LinesAt(mv_a, line_of_move)
     s = _step(ny, nx, MAP_CELLS)
     sel = (slice(None, None, s), slice(None, None, s))
     xs = (grid["x0"] + np.arange(0, nx, s) * dxa).round(4).tolist()
     ys = (grid["y0"] + np.arange(0, ny, s) * dxa).round(4).tolist()
     normal = dev.normal[sel]
-    vertical = np.where(dev.inside, dev.vertical, np.nan)[sel]
+    vertical = np.where(dev.inside[sel], dev.vertical[sel], np.nan)
     smap = res.scallop.map[sel] if res.scallop is not None else np.full(normal.shape, np.nan)
     limits = dict(limits or {})
     lim_um = {key: (None if v is None else v * 1e3) for key, v in limits.items()}
     s3 = _step(ny, nx, SURFACE_CELLS)
-    z3 = np.where(dev.inside, z_a, np.nan)[::s3, ::s3]
+    z3 = np.where(dev.inside[::s3, ::s3], z_a[::s3, ::s3], np.nan)
     c3 = dev.normal[::s3, ::s3]
     prog = _program_lines(rep)
     vl_normal = _vlim(normal * 1e3, -(lim_um.get("max_gouge") or 0) or None,

@@ -55,8 +55,22 @@ HIST_BINS = 80
 
 
 def _histogram(data_mm, where=None, bins: int = HIST_BINS):
-    """(counts, edges in µm) of the finite values of the full map (inside ``where``)."""
+    """(counts, edges in µm) of the finite values of the full map (inside ``where``).
+    Large float64 maps: two row-parallel kernel passes (range, then counts), the same counts
+    and edges as numpy.histogram of the selected values."""
     v = np.asarray(data_mm)
+    from sim.analysis.deviation import _kernel_ok
+    if _kernel_ok(v) and (where is None or np.shape(where) == v.shape):
+        from kernels import analysis as KA
+        n, lo, hi = KA.finite_range(v, where)
+        if not n:
+            return None
+        # min and max of the values in µm are those in mm times 1000 (rounding is monotone)
+        lo, hi = lo * 1000.0, hi * 1000.0
+        if hi <= lo:
+            hi = lo + 1e-3
+        edges = np.histogram_bin_edges(np.empty(0), bins=bins, range=(lo, hi))
+        return KA.histogram_counts(v, edges, 1000.0, where), edges
     if where is not None:
         v = v[np.asarray(where)]
     v = v[np.isfinite(v)].ravel() * 1000.0
@@ -485,14 +499,23 @@ def _worker() -> int:
     return 0
 
 
+_FLOAT_OR_NONE = {float, type(None)}
+_PLAIN = {int, str, bool, type(None)}
+
+
 def _clean(o):
     """``o`` with NumPy scalars and arrays as Python values and non-finite floats as None
     (JSON-able); lists of plain floats (the maps of report.html) in one comprehension."""
     if isinstance(o, dict):
         return {str(k): _clean(v) for k, v in o.items()}
     if isinstance(o, (list, tuple)):
-        if o and all(type(v) is float for v in o):
-            return [v if math.isfinite(v) else None for v in o]
+        if o:
+            kinds = set(map(type, o))
+            if kinds <= _FLOAT_OR_NONE:      # a row of a map (floats, None for no value)
+                isf = math.isfinite
+                return [v if v is None or isf(v) else None for v in o]
+            if kinds <= _PLAIN:              # ints, strings, ...: nothing to convert
+                return list(o)
         return [_clean(v) for v in o]
     if isinstance(o, (np.integer,)):
         return int(o)
