@@ -568,8 +568,8 @@ def _exact_scallop(smap, region, dev_maps, move_map, moves, x0, y0, dx, design, 
     if cand.size > NODE_CANDIDATES:
         cand = cand[np.argpartition(-flat[cand], NODE_CANDIDATES - 1)[:NODE_CANDIDATES]]
     cj, ci = np.divmod(cand, nx)
-    zmap = dev_maps.design_z + dev_maps.vertical
-    P = [np.stack([x0 + ci * dx, y0 + cj * dx, zmap[cj, ci]], axis=1)]
+    zc = dev_maps.design_z[cj, ci] + dev_maps.vertical[cj, ci]   # machined z at the nodes
+    P = [np.stack([x0 + ci * dx, y0 + cj * dx, zc], axis=1)]
     B = [flat[cand]]
     band = None
     if not (margin_mm and margin_mm > 0):
