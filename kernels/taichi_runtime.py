@@ -47,6 +47,59 @@ def _quiet_source_positions() -> None:
         pass
 
 
+def _frame_line(frame):
+    """The source line a frame is executing (what ``inspect.getframeinfo(frame)[3][0]``
+    holds), from linecache."""
+    import linecache
+    return linecache.getline(frame.f_code.co_filename, frame.f_lineno)
+
+
+@contextlib.contextmanager
+def _quick_frame_info():
+    """While Taichi is imported, ``inspect.getframeinfo`` of a frame reads just its line.
+
+    Each ``@ti.func`` / ``@ti.kernel`` asks whether it is defined in a class body by looking
+    at the source line of a caller's frame with ``inspect.getframeinfo``, which also maps the
+    file to its module by scanning ``sys.modules`` and resolving paths: about 0.3 s of CPU
+    for the ~140 functions Taichi defines at import and the kernels dexelmill builds, more
+    with many modules loaded.  The answer only needs the line (Taichi matches it against
+    ``class ...`` / ``@data_oriented``), which linecache gives directly."""
+    import inspect
+    orig = inspect.getframeinfo
+
+    def getframeinfo(frame, context=1):
+        if context == 1 and inspect.isframe(frame):
+            return inspect.Traceback(frame.f_code.co_filename, frame.f_lineno,
+                                     frame.f_code.co_name, [_frame_line(frame)], 0)
+        return orig(frame, context)
+    inspect.getframeinfo = getframeinfo
+    try:
+        yield
+    finally:
+        inspect.getframeinfo = orig
+
+
+def _quick_inside_class() -> None:
+    """Taichi's class-body test for the kernels built later, on the frame's line alone
+    (see :func:`_quick_frame_info`); ``DEXELMILL_TAICHI_DEBUG=1`` keeps Taichi's own."""
+    try:
+        from taichi.lang import kernel_impl as _ki
+        pats = _ki._KERNEL_CLASS_STACKFRAME_STMT_RES
+        if not callable(getattr(_ki, "_inside_class", None)):
+            return
+    except Exception:  # noqa: BLE001 - a speed-up only
+        return
+
+    def _inside_class(level_of_class_stackframe):
+        try:
+            # called where Taichi calls its own: the same frame depth
+            line = _frame_line(sys._getframe(level_of_class_stackframe)).strip()
+            return any(p.match(line) for p in pats)
+        except Exception:  # noqa: BLE001 - as Taichi: not in a class
+            return False
+    _ki._inside_class = _inside_class
+
+
 def init(arch: str = "cpu", threads=None) -> str:
     """Start Taichi once for this process on ``arch`` (cpu | cuda | vulkan | auto).
 
@@ -69,7 +122,11 @@ def init(arch: str = "cpu", threads=None) -> str:
     if threads is None and os.environ.get("DEXELMILL_THREADS"):
         threads = int(os.environ["DEXELMILL_THREADS"])
     t0 = time.perf_counter()
-    import taichi as ti
+    debug = bool(os.environ.get("DEXELMILL_TAICHI_DEBUG"))
+    with (contextlib.nullcontext() if debug else _quick_frame_info()):
+        import taichi as ti
+    if not debug:
+        _quick_inside_class()
     _quiet_source_positions()
     want = arch
     if arch != "cpu" and not _gpu_present(arch):
