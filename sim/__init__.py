@@ -30,8 +30,8 @@ from cam.open3d_stub import install as _defer_open3d_viewer
 
 _defer_open3d_viewer()     # open3d without plotly and Dash (cam/open3d_stub.py): start-up time
 
-from sim.api import (  # noqa: E402CheckResult, PlanResult, SimulationResult, check, load_design, plan,
-                     simulate)
+from sim.api import (CheckResult, PlanResult, SimulationResult, check,  # noqa: E402
+                     load_design, plan, simulate)
 
 __all__ = ["simulate", "check", "load_design", "plan", "SimulationResult", "CheckResult",
            "PlanResult"]
