@@ -52,6 +52,9 @@ def _reduce(data, mask=None, max_nodes: int = MAX_IMAGE_NODES, where=None):
 
 
 HIST_BINS = 80
+# zlib level of the map PNGs (Pillow's default is 6): the same pixels, about half the
+# encoding time of a 1300 x 1100 image for a file about 25 % larger
+PNG_COMPRESS_LEVEL = 3
 
 
 def _histogram(data_mm, where=None, bins: int = HIST_BINS):
@@ -313,7 +316,7 @@ def draw_map_png(job: dict) -> None:
         fig.legend(handles=handles, loc="upper center", ncol=min(len(handles), 3),
                    fontsize=8, frameon=False, bbox_to_anchor=(0.5, 1 - 0.55 / H))
     with atomic_path(job["path"]) as tmp:
-        fig.savefig(tmp, dpi=FIG_DPI)
+        fig.savefig(tmp, dpi=FIG_DPI, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
     plt.close(fig)
 
 
