@@ -1,0 +1,181 @@
+"""The fast paths of the image and report.html tables give what the plain library calls give.
+
+References written here from NumPy / SciPy directly: ``numpy.histogram`` of the selected
+values (image histograms), ``scipy.ndimage.maximum_filter`` peaks (scallop table),
+``scipy.ndimage.label`` + ``minimum_position`` (gouge table), a recursive JSON clean-up.
+"""
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import types
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from sim.analysis import deviation as DV
+from sim.output import html as H
+from sim.output import report as R
+
+
+def _maps(rng):
+    """Maps with NaN, +-inf, signed zeros, values on bin edges and a constant one."""
+    out = []
+    for k in range(6):
+        a = rng.normal(0.0, 0.01, (90, 130))
+        if k % 2:
+            a = np.round(a, 4)                      # many ties and values on the edges
+        a[rng.random(a.shape) < 0.1] = np.nan
+        a[0, :5] = [np.inf, -np.inf, np.nan, 0.0, -0.0]
+        where = rng.random(a.shape) < 0.7 if k < 3 else None
+        if k == 5:
+            a[:] = 0.002
+        out.append((a, where))
+    a = np.full((20, 30), np.nan)                    # nothing to count
+    out.append((a, None))
+    return out
+
+
+def test_histogram_kernel_matches_numpy(monkeypatch):
+    pytest.importorskip("taichi")
+    monkeypatch.setattr(DV, "KERNEL_STATS_NODES", 0)   # the kernel path on small maps
+    rng = np.random.default_rng(11)
+    for a, where in _maps(rng):
+        got = R._histogram(a, where)
+        v = a[where] if where is not None else a
+        v = v[np.isfinite(v)].ravel() * 1000.0
+        if v.size == 0:
+            assert got is None
+            continue
+        lo, hi = float(v.min()), float(v.max())
+        if hi <= lo:
+            hi = lo + 1e-3
+        counts, edges = np.histogram(v, bins=R.HIST_BINS, range=(lo, hi))
+        assert np.array_equal(got[0], counts) and got[0].dtype == counts.dtype
+        assert np.array_equal(got[1], edges)
+
+
+def _peaks_reference(a, size, count):
+    """scipy's maximum-filter peaks (positive, finite), highest first, C order in ties."""
+    b = np.where(np.isfinite(a), a, -np.inf)
+    peak = (b == ndimage.maximum_filter(b, size=size, mode="nearest")) & np.isfinite(b) & (b > 0)
+    jj, ii = np.nonzero(peak)
+    order = np.argsort(-b[jj, ii], kind="stable")[:count]
+    return list(jj[order] * a.shape[1] + ii[order])
+
+
+def test_scallop_peaks_match_maximum_filter():
+    rng = np.random.default_rng(5)
+    for t in range(30):
+        ny, nx = (int(v) for v in rng.integers(5, 260, 2))
+        a = rng.random((ny, nx))
+        if t % 3 == 0:
+            a = np.round(a, 1)                       # ties
+        if t % 4 == 1:
+            a[rng.random(a.shape) < 0.5] = np.nan
+        if t % 5 == 2:
+            a -= 0.7                                 # mostly not positive
+        if t == 7:
+            a[:] = np.nan
+        size = int(rng.choice([3, 5, 21, 51, 201]))
+        assert H._map_peaks(a, size, 40)[:40] == _peaks_reference(a, size, 40), t
+
+
+def _gouge_rows_reference(res, grid, k, lines):
+    """The table's rows from full-map labelling and scipy's minimum positions."""
+    g = res.report["gouge"]
+    rows = []
+    w = g.get("worst")
+    if w:
+        rows.append({"x": w["x"], "y": w["y"], "z": w.get("z"), "value_um": w["depth_mm"] * 1e3,
+                     "line": w.get("line"), "lines": [w["line"]], "exact": True})
+    gm = res.gouges.mask
+    if not gm.any():
+        return rows
+    lab, n = ndimage.label(gm)
+    nd = np.where(gm, res.dev.normal, np.inf)
+    idx = ndimage.minimum_position(nd, lab, index=np.arange(1, n + 1))
+    dxa = grid["dx"] * k
+    lw = -1
+    if w:
+        i, j = int(round((w["x"] - grid["x0"]) / dxa)), int(round((w["y"] - grid["y0"]) / dxa))
+        if 0 <= j < lab.shape[0] and 0 <= i < lab.shape[1]:
+            lw = lab[j, i] or -1
+    for j, i in sorted(idx, key=lambda ji: nd[ji]):
+        x, y = grid["x0"] + i * dxa, grid["y0"] + j * dxa
+        if rows and math.hypot(x - rows[0]["x"], y - rows[0]["y"]) < 3 * dxa:
+            continue
+        if rows and w and lab[j, i] == lw:
+            continue
+        ln = int(lines[res.mv[j, i]]) if res.mv[j, i] >= 0 else None
+        rows.append({"x": x, "y": y, "z": float(res.dev.design_z[j, i]),
+                     "value_um": float(-res.dev.normal[j, i] * 1e3), "line": ln,
+                     "lines": [ln] if ln else [], "exact": False})
+        if len(rows) >= H.TABLE_ROWS:
+            break
+    return rows
+
+
+def test_gouge_rows_match_labelled_minimum():
+    rng = np.random.default_rng(8)
+    lines = np.array([3, 4, 5, 6, 8])
+    grid = {"x0": 1.0, "y0": 2.0, "dx": 0.1}
+    for t in range(40):
+        ny, nx = (int(v) for v in rng.integers(3, 150, 2))
+        nd = rng.normal(0.0, 1.0, (ny, nx))         # no two depths equal
+        gm = nd < rng.choice([-2.5, -1.5, -0.5, 5.0])
+        if t % 3 == 0:
+            gm[:] = False
+            gm[rng.integers(0, ny, 4), rng.integers(0, nx, 4)] = True
+        w = None
+        if t % 2 and gm.any():
+            fj, fi = np.nonzero(gm)
+            q = int(rng.integers(0, fj.size))
+            w = {"x": 1.0 + fi[q] * 0.1, "y": 2.0 + fj[q] * 0.1, "depth_mm": 3.0, "line": 7}
+        mv = rng.integers(-1, 5, (ny, nx)).astype(np.int32)
+        res = types.SimpleNamespace(report={"gouge": {"worst": w}}, mv=mv,
+                                    gouges=types.SimpleNamespace(mask=gm),
+                                    dev=types.SimpleNamespace(normal=nd,
+                                                              design_z=rng.random((ny, nx))))
+        got = H._gouge_rows(res, grid, 1, H._LinesAt(mv, lines))
+        want = _gouge_rows_reference(res, grid, 1, lines)
+        assert [(r["x"], r["y"], r["value_um"], r["line"]) for r in got] == \
+            [(r["x"], r["y"], r["value_um"], r["line"]) for r in want], t
+
+
+def _clean_reference(o):
+    if isinstance(o, dict):
+        return {str(k): _clean_reference(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_clean_reference(v) for v in o]
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, (np.floating, float)):
+        return float(o) if math.isfinite(float(o)) else None
+    if isinstance(o, np.bool_):
+        return bool(o)
+    if isinstance(o, np.ndarray):
+        return _clean_reference(o.tolist())
+    return o
+
+
+def test_clean_rows_as_the_recursive_clean_up():
+    o = {"a": [1.5, None, float("nan"), float("inf"), -0.0], "b": [[1, 2, 3], ["x", None, True]],
+         "c": [np.float64(2.0), np.int32(3), np.bool_(True), 4.0, None], 1: (1.0, 2.0),
+         "d": np.array([[1.0, np.nan], [np.inf, 2.0]]), "e": [], "f": [[None, 1.0], [2, 3.5]],
+         "g": [10 ** 400, 1.0]}
+    got = R._clean(o)
+    assert got == _clean_reference(o)
+    assert [type(v) for v in got["c"]] == [float, int, bool, float, type(None)]
+
+
+def test_open3d_viewer_deferred():
+    pytest.importorskip("open3d")
+    code = ("import sys, sim, open3d; a = 'dash' in sys.modules or 'plotly' in sys.modules; "
+            "m = sys.modules['open3d.visualization.draw_plotly']; "
+            "f = m.get_point_object; print(a, 'plotly' in sys.modules, callable(f))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.split() == ["False", "True", "True"]
