@@ -179,3 +179,17 @@ def test_open3d_viewer_deferred():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
     assert out.stdout.split() == ["False", "True", "True"]
+
+
+def test_reduced_gouge_mask_marks_the_blocks_with_a_gouge():
+    rng = np.random.default_rng(2)
+    for t in range(6):
+        ny, nx = (int(v) for v in rng.integers(1201, 1900, 2))
+        m = rng.random((ny, nx)) < rng.choice([1e-5, 1e-3, 0.3])
+        if t == 3:
+            m[:] = False
+        s = max(1, int(np.ceil(max(ny, nx) / R.MAX_IMAGE_NODES)))
+        my, mx = (ny // s) * s, (nx // s) * s
+        want = m[:my, :mx].reshape(my // s, s, mx // s, s).any(axis=(1, 3))
+        _, got, s_got = R._reduce(np.zeros((ny, nx)), m)
+        assert s_got == s and np.array_equal(got, want), t

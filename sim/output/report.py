@@ -28,7 +28,11 @@ def _reduce(data, mask=None, max_nodes: int = MAX_IMAGE_NODES, where=None):
     my, mx = (ny // s) * s, (nx // s) * s
     m = None
     if mask is not None:
-        m = mask[:my, :mx].reshape(my // s, s, mx // s, s).any(axis=(1, 3))
+        # blocks holding a True node: from the (few) True nodes, not a pass per block
+        jj, ii = np.nonzero(np.asarray(mask, bool))
+        ok = (jj < my) & (ii < mx)
+        m = np.zeros((my // s, mx // s), bool)
+        m[jj[ok] // s, ii[ok] // s] = True
     from sim.analysis.deviation import _kernel_ok
     if _kernel_ok(data):       # large float64 maps: one parallel pass, the same values
         from kernels import analysis as KA
