@@ -28,7 +28,11 @@ def _reduce(data, mask=None, max_nodes: int = MAX_IMAGE_NODES, where=None):
     my, mx = (ny // s) * s, (nx // s) * s
     m = None
     if mask is not None:
-        m = mask[:my, :mx].reshape(my // s, s, mx // s, s).any(axis=(1, 3))
+        # blocks holding a True node: from the (few) True nodes, not a pass per block
+        jj, ii = np.nonzero(np.asarray(mask, bool))
+        ok = (jj < my) & (ii < mx)
+        m = np.zeros((my // s, mx // s), bool)
+        m[jj[ok] // s, ii[ok] // s] = True
     from sim.analysis.deviation import _kernel_ok
     if _kernel_ok(data):       # large float64 maps: one parallel pass, the same values
         from kernels import analysis as KA
@@ -52,11 +56,28 @@ def _reduce(data, mask=None, max_nodes: int = MAX_IMAGE_NODES, where=None):
 
 
 HIST_BINS = 80
+# zlib level of the map PNGs (Pillow's default is 6): the same pixels, about half the
+# encoding time of a 1300 x 1100 image for a file about 25 % larger
+PNG_COMPRESS_LEVEL = 3
 
 
 def _histogram(data_mm, where=None, bins: int = HIST_BINS):
-    """(counts, edges in µm) of the finite values of the full map (inside ``where``)."""
+    """(counts, edges in µm) of the finite values of the full map (inside ``where``).
+    Large float64 maps: two row-parallel kernel passes (range, then counts), the same counts
+    and edges as numpy.histogram of the selected values."""
     v = np.asarray(data_mm)
+    from sim.analysis.deviation import _kernel_ok
+    if _kernel_ok(v) and (where is None or np.shape(where) == v.shape):
+        from kernels import analysis as KA
+        n, lo, hi = KA.finite_range(v, where)
+        if not n:
+            return None
+        # min and max of the values in µm are those in mm times 1000 (rounding is monotone)
+        lo, hi = lo * 1000.0, hi * 1000.0
+        if hi <= lo:
+            hi = lo + 1e-3
+        edges = np.histogram_bin_edges(np.empty(0), bins=bins, range=(lo, hi))
+        return KA.histogram_counts(v, edges, 1000.0, where), edges
     if where is not None:
         v = v[np.asarray(where)]
     v = v[np.isfinite(v)].ravel() * 1000.0
@@ -299,7 +320,7 @@ def draw_map_png(job: dict) -> None:
         fig.legend(handles=handles, loc="upper center", ncol=min(len(handles), 3),
                    fontsize=8, frameon=False, bbox_to_anchor=(0.5, 1 - 0.55 / H))
     with atomic_path(job["path"]) as tmp:
-        fig.savefig(tmp, dpi=FIG_DPI)
+        fig.savefig(tmp, dpi=FIG_DPI, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
     plt.close(fig)
 
 
@@ -485,14 +506,23 @@ def _worker() -> int:
     return 0
 
 
+_FLOAT_OR_NONE = {float, type(None)}
+_PLAIN = {int, str, bool, type(None)}
+
+
 def _clean(o):
     """``o`` with NumPy scalars and arrays as Python values and non-finite floats as None
     (JSON-able); lists of plain floats (the maps of report.html) in one comprehension."""
     if isinstance(o, dict):
         return {str(k): _clean(v) for k, v in o.items()}
     if isinstance(o, (list, tuple)):
-        if o and all(type(v) is float for v in o):
-            return [v if math.isfinite(v) else None for v in o]
+        if o:
+            kinds = set(map(type, o))
+            if kinds <= _FLOAT_OR_NONE:      # a row of a map (floats, None for no value)
+                isf = math.isfinite
+                return [v if v is None or isf(v) else None for v in o]
+            if kinds <= _PLAIN:              # ints, strings, ...: nothing to convert
+                return list(o)
         return [_clean(v) for v in o]
     if isinstance(o, (np.integer,)):
         return int(o)
