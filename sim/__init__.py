@@ -26,12 +26,8 @@ Layering: ``kernels`` <- ``cam`` <- ``sim``. ``sim`` may import ``cam`` and ``ke
 imports ``sim``, and nothing here imports taichi (``tests/test_layering.py``).
 """
 
-from cam.open3d_stub import install as _defer_open3d_viewer
-
-_defer_open3d_viewer()     # open3d without plotly and Dash (cam/open3d_stub.py): start-up time
-
-from sim.api import (CheckResult, PlanResult, SimulationResult, check,  # noqa: E402
-                     load_design, plan, simulate)
+from sim.api import (CheckResult, PlanResult, SimulationResult, check, load_design, plan,
+                     simulate)
 
 __all__ = ["simulate", "check", "load_design", "plan", "SimulationResult", "CheckResult",
            "PlanResult"]

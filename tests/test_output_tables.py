@@ -173,7 +173,8 @@ def test_clean_rows_as_the_recursive_clean_up():
 
 def test_open3d_viewer_deferred():
     pytest.importorskip("open3d")
-    code = ("import sys, sim, open3d; a = 'dash' in sys.modules or 'plotly' in sys.modules; "
+    code = ("import sys; from cam.open3d_stub import install; install(); import open3d; "
+            "a = 'dash' in sys.modules or 'plotly' in sys.modules; "
             "m = sys.modules['open3d.visualization.draw_plotly']; "
             "f = m.get_point_object; print(a, 'plotly' in sys.modules, callable(f))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
