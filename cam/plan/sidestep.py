@@ -5,6 +5,7 @@ spacing that holds h.
 Part of :mod:`cam.plan.planner` (see its docstring for the method).
 """
 from __future__ import annotations
+import math
 import numpy as np
 from cam.plan import scallop_formulas as sf
 from cam.plan.forward import _Ctx
@@ -145,49 +146,89 @@ def _scallop_between(ctx, origin, d, c, ps, secs, a_sec, cands, qmin, qmax, nx: 
 
 
 def _side_step_search(ctx, origin, d, c, ps, secs, cur, q, qmin, qmax, h_side, guess, cap,
-                      ncand: int = 6, rounds: int = 4):
-    """Largest spacing D <= cap whose cross-section scallop stays <= h_side (candidates in
-    batches), on the samples off the steep walls along the pass (:func:`_along_wall`): on those
-    the zig-zag measures the chosen pass exactly instead (:func:`cam.plan.walls.hold_walls`)."""
-    lo_D = 0.0
-    cands = np.unique(np.clip(guess * 1.25 ** np.arange(-3, ncand - 3), 1e-3, cap))
-    best = None
-    for rnd in range(rounds):
+                      hint=None, rounds: int = 10, rel: float = 1e-3):
+    """Largest spacing D <= cap whose cross-section scallop stays <= h_side, on the samples off
+    the steep walls along the pass (:func:`_along_wall`): on those the zig-zag measures the
+    chosen pass exactly instead (:func:`cam.plan.walls.hold_walls`).
+
+    The result is a tested spacing that holds, with a tested failing one less than ``rel``
+    (relative) above it, or ``cap``.  The search brackets the root of excess(D) = h_side from
+    ``hint`` (the previous pass's step; ``guess``, the flat-ground formula, without one) and
+    closes the bracket by regula falsi in D^2 (the cusp grows about as the square of the
+    spacing), two candidates a round placed just either side of the predicted root, so that
+    a good prediction closes it at once.  The excess need not grow with the step: the
+    bracket's lower end is the largest holding spacing below the smallest failing one."""
+    tested = {}                       # D -> (excess, section row)
+
+    def run(cands):
+        cands = np.unique(np.clip(np.asarray(cands, float), 1e-3, cap))
+        cands = np.array([D_ for D_ in cands if D_ not in tested])
+        if cands.size == 0:
+            return
         sec, _ = _sections_from_drop(ctx, origin, d, c, q + cands, ps)
         ex = _scallop_between(ctx, origin, d, c, ps, secs, cur, sec, qmin, qmax, off_walls=True)
-        ok = ex <= h_side
         if _DEBUG:
-            print("   cands", np.round(cands, 4), "ex", np.round(ex, 4), "h_side", h_side)
-        # the largest candidate below the first failure
-        fail = np.nonzero(~ok)[0]
-        nok = fail[0] if fail.size else cands.size
-        if nok > 0:
-            best = (cands[nok - 1], ex[nok - 1], sec.take(nok - 1))
-            lo_D = cands[nok - 1]
-        if nok == cands.size:
-            if cands[-1] >= cap - 1e-12:
-                break
-            hi_D = min(cands[-1] * 2.0, cap)
-            cands = np.linspace(cands[-1], hi_D, ncand + 1)[1:]
-            continue
-        hi_D = cands[nok]
-        if nok == 0 and lo_D == 0.0:
-            if hi_D <= 1e-3 + 1e-12:
-                break
-            cands = np.unique(np.clip(hi_D * 0.5 ** np.arange(ncand, 0, -1), 1e-3, cap))
-            continue
-        if hi_D - lo_D < 1e-3 * hi_D:
+            print("   cands", np.round(cands, 5), "ex", np.round(ex, 5), "h_side", h_side)
+        for i, D_ in enumerate(cands):
+            tested[float(D_)] = (float(ex[i]), sec.take(i))
+
+    def bracket():
+        Ds = np.array(sorted(tested))
+        ok = np.array([tested[D_][0] <= h_side for D_ in Ds])
+        hi = Ds[~ok][0] if np.any(~ok) else None
+        below = Ds[ok] if hi is None else Ds[ok & (Ds < hi)]
+        return (below[-1] if below.size else None), hi
+
+    def sq_root(D0, e0, D1, e1):
+        """Root of the excess linear in D^2 through (D0, e0), (D1, e1)."""
+        den = e1 - e0
+        if not (np.isfinite(den) and den != 0):
+            return None
+        t = (h_side - e0) / den
+        v = D0 * D0 + t * (D1 * D1 - D0 * D0)
+        return math.sqrt(v) if np.isfinite(v) and v > 0 else None
+
+    g0 = float(min(hint if hint else guess, cap))
+    run(g0 * np.array([0.9, 1.0, 1.1]) if hint else guess * 1.25 ** np.arange(-3, 3))
+    width = None
+    for _ in range(rounds):
+        lo, hi = bracket()
+        if lo is not None and (lo >= cap - 1e-12 or (hi is not None and hi - lo < rel * hi)):
             break
-        cands = np.linspace(lo_D, hi_D, ncand + 2)[1:-1]
-    if best is None:
-        D = max(0.25 * guess, 1e-3)
-        sec, _ = _sections_from_drop(ctx, origin, d, c, q + D, ps)
-        e = _scallop_between(ctx, origin, d, c, ps, secs, cur, sec, qmin, qmax, off_walls=True)[0]
-        if e > h_side:       # (the excess need not grow with the step: it may hold here)
-            ctx.warnings.append(f"scallop {ctx.h} mm not reachable near cross position q={q:.3f} mm "
-                                f"(estimated {e:.4f} mm at the minimum step)")
-        best = (D, e, sec)
-    return best
+        if hi is not None and hi <= 1e-3 + 1e-12:
+            break                      # fails down to the smallest step
+        if lo is not None and hi is not None:
+            wn = (hi - lo) / hi
+            if width is not None and wn > 0.5 * width:
+                # the prediction missed on one side: split the bracket instead
+                cands = np.linspace(lo, hi, 5)[1:-1]
+            else:
+                pred = sq_root(lo, tested[lo][0], hi, tested[hi][0])
+                pred = 0.5 * (lo + hi) if pred is None else pred
+                w = max(0.4 * rel, 0.5 * wn * wn)
+                cands = np.clip(pred * np.array([1 - w, 1 + w]), lo + 0.05 * (hi - lo),
+                                hi - 0.05 * (hi - lo))
+            width = wn
+        elif hi is None:               # every step tried holds: grow toward the cap
+            e = tested[lo][0]
+            pred = lo * math.sqrt(h_side / e) if e > 0 and np.isfinite(e) else 2.0 * lo
+            pred = min(max(pred, 1.1 * lo), 2.0 * lo)
+            cands = [pred * 0.98, pred * 1.02] if pred < cap - 1e-12 else [cap]
+        else:                          # every step tried fails: shrink (the excess may not
+            e = tested[hi][0]          # fall as the step does: spread down too)
+            pred = hi * math.sqrt(h_side / e) if e > 0 and np.isfinite(e) else 0.5 * hi
+            cands = [min(pred, 0.9 * hi), 0.7 * hi, 0.45 * hi, 0.2 * hi]
+        run(cands)
+    lo, _ = bracket()
+    if lo is not None:
+        return lo, tested[lo][0], tested[lo][1]
+    D = max(0.25 * guess, 1e-3)
+    sec, _ = _sections_from_drop(ctx, origin, d, c, q + D, ps)
+    e = _scallop_between(ctx, origin, d, c, ps, secs, cur, sec, qmin, qmax, off_walls=True)[0]
+    if e > h_side:       # (the excess need not grow with the step: it may hold here)
+        ctx.warnings.append(f"scallop {ctx.h} mm not reachable near cross position q={q:.3f} mm "
+                            f"(estimated {e:.4f} mm at the minimum step)")
+    return D, e, sec
 
 
 def _initial_side_step(ctx: _Ctx) -> float:

@@ -40,22 +40,62 @@ def _pass_segments(passes):
     return np.concatenate(segs) if segs else np.zeros((0, 2, 3))
 
 
+def _swept_surface(ctx, passes, links: bool = False):
+    """The exact machined surface (:class:`cam.swept.MachinedSurface`) of ``passes`` (their
+    CL polylines, with the links between them when ``links``)."""
+    from cam.swept import MachinedSurface
+    passes = [p if hasattr(p, "cl") else _Polyline(p) for p in passes]
+    segs = (_pass_segments(passes) if links else
+            np.concatenate([_pass_segments([p]) for p in passes]))
+    top = float(ctx.design.bounds[1, 2]) + 1.0
+    return MachinedSurface(segs, np.arange(len(segs)), ctx.R, ctx.r, top, pad=0.5)
+
+
+def _thickness_on(ctx, ms, pts, nrm):
+    """Thickness (mm) along the normals ``nrm`` from ``pts`` to the machined surface ``ms``;
+    +inf where the ray does not leave the material within 0.5 mm."""
+    if len(pts) == 0:
+        return np.zeros(0)
+    t = ms.thickness(pts, nrm, 1.0, t_hint=np.full(len(pts), 0.5 * ctx.h)).t
+    return np.where(np.isfinite(t), t, np.inf)
+
+
 def _exact_wall_excess(ctx, passes, pts, nrm, links: bool = False):
     """Exact thickness of material (mm) along the design normal ``nrm`` (K, 3, unit, tool side)
     from design points ``pts`` (K, 3) to the swept envelope of the cutter along ``passes``
     (their CL polylines and links; :class:`cam.swept.MachinedSurface`), per point.  Passes not
     yet planned can only remove material, so with the passes known so far it bounds the final
     thickness from above.  +inf where the ray does not leave the material within 0.5 mm."""
-    from cam.swept import MachinedSurface
     if len(pts) == 0:
         return np.zeros(0)
-    passes = [p if hasattr(p, "cl") else _Polyline(p) for p in passes]
-    segs = (_pass_segments(passes) if links else
-            np.concatenate([_pass_segments([p]) for p in passes]))
-    top = float(ctx.design.bounds[1, 2]) + 1.0
-    ms = MachinedSurface(segs, np.arange(len(segs)), ctx.R, ctx.r, top, pad=0.5)
-    t = ms.thickness(pts, nrm, 1.0, t_hint=np.full(len(pts), 0.5 * ctx.h)).t
-    return np.where(np.isfinite(t), t, np.inf)
+    return _thickness_on(ctx, _swept_surface(ctx, passes, links), pts, nrm)
+
+
+def plan_wall_excess(ctx, passes, pts, nrm, bound, chunk: int = 1000):
+    """The largest exact thickness along the normal on the wall samples ``pts`` against the
+    whole plan (every pass and the links), and the index of the point that has it.
+
+    ``bound`` (per point) is the thickness each point had when its pass was held
+    (:func:`hold_walls`: against the passes known then and the next one).  Passes and links
+    added later only remove material, and the thickness along a fixed ray can only fall when
+    material is removed, so it bounds the final thickness from above (+inf where it was not
+    finite).  The points are measured in decreasing order of their bound until the largest
+    exact thickness found is at least every remaining bound: the same maximum as measuring
+    every point (to the thickness root's tolerance, 1e-10 mm), on a few of them."""
+    bound = np.where(np.isfinite(bound), bound, np.inf)
+    order = np.argsort(-bound, kind="stable")
+    ms = _swept_surface(ctx, passes, links=True)
+    best, arg = -np.inf, -1
+    for s0 in range(0, len(order), chunk):
+        idx = order[s0:s0 + chunk]
+        idx = idx[bound[idx] > best]
+        if idx.size == 0:
+            break
+        t = _thickness_on(ctx, ms, pts[idx], nrm[idx])
+        k = int(np.argmax(t))
+        if t[k] > best:
+            best, arg = float(t[k]), int(idx[k])
+    return best, arg
 
 
 @dataclasses.dataclass
@@ -141,21 +181,22 @@ def wall_samples(ctx, d, c) -> WallSamples:
 def wall_thickness(ctx, walls, sel, passes):
     """Exact thickness (mm) along the normal on the wall samples ``sel`` (a slice of
     ``walls``) against the swept envelope of ``passes``: the coarse samples, then a finer grid
-    around the ``WALL_REFINE_TOP`` thickest.  Returns (max thickness, points, normals) with the
-    refined points included; non-finite thicknesses (a ray meeting ground no pass has cut yet)
-    are left out of the maximum."""
+    around the ``WALL_REFINE_TOP`` thickest.  Returns (max thickness, points, normals,
+    thickness per point) with the refined points included; non-finite thicknesses (a ray
+    meeting ground no pass has cut yet) are left out of the maximum (and are +inf per point)."""
     pts, nrm = walls.pts[sel], walls.nrm[sel]
     if len(pts) == 0:
-        return None, pts, nrm
-    t = _exact_wall_excess(ctx, passes, pts, nrm)
+        return None, pts, nrm, np.zeros(0)
+    ms = _swept_surface(ctx, passes)
+    t = _thickness_on(ctx, ms, pts, nrm)
     fin = np.isfinite(t)
     if not np.any(fin):
-        return 0.0, pts, nrm
+        return 0.0, pts, nrm, t
     top = np.nonzero(fin)[0][np.argsort(-t[fin])[:WALL_REFINE_TOP]]
     rp, rn = walls.refine(ctx.design, np.arange(sel.start, sel.stop)[top])
-    tr = _exact_wall_excess(ctx, passes, rp, rn)
+    tr = _thickness_on(ctx, ms, rp, rn)
     ew = float(max(np.max(t[fin]), np.max(tr[np.isfinite(tr)], initial=0.0)))
-    return ew, np.concatenate([pts, rp]), np.concatenate([nrm, rn])
+    return ew, np.concatenate([pts, rp]), np.concatenate([nrm, rn]), np.concatenate([t, tr])
 
 
 def hold_walls(ctx, walls, q, D, known, line_at, recut):
@@ -166,17 +207,18 @@ def hold_walls(ctx, walls, q, D, known, line_at, recut):
     itself, planned in full (``line_at(q)``: (P, CL, CC, T)).  Passes planned later only remove
     material; the thickness on the whole plan is measured afterwards.  While it exceeds
     ``WALL_BUDGET h`` the step shrinks (the cusp on a wall grows about as the square of the
-    spacing).  ``recut(D)`` is called for every new step.  Returns ``(D, e_wall, pts, nrm)``:
-    the step, the exact wall thickness (None without wall samples), the points and normals."""
+    spacing).  ``recut(D)`` is called for every new step.  Returns ``(D, e_wall, pts, nrm,
+    t)``: the step, the exact wall thickness (None without wall samples), the points, normals
+    and thickness per point (an upper bound of the final plan's, :func:`plan_wall_excess`)."""
     budget = WALL_BUDGET * ctx.h
     res = []
     for _ in range(WALL_TRIES):
         sel = walls.between(q, q + D)
         if sel.stop <= sel.start:
-            return D, None, walls.pts[sel], walls.nrm[sel]
+            return D, None, walls.pts[sel], walls.nrm[sel], np.zeros(0)
         nxt = line_at(q + D)
-        ew, pts, nrm = wall_thickness(ctx, walls, sel, known + [nxt[1]])
-        res.append((D, ew, pts, nrm))
+        ew, pts, nrm, t = wall_thickness(ctx, walls, sel, known + [nxt[1]])
+        res.append((D, ew, pts, nrm, t))
         if ew <= budget:
             return res[-1]
         D = D * float(np.clip(math.sqrt(budget / ew), 0.5, 0.9))

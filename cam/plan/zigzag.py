@@ -10,7 +10,7 @@ from cam.plan.forward import _Ctx, _adaptive_line
 from cam.plan.sidestep import (_Section, _along_wall, _initial_side_step, _scallop_between,
                                _sections_from_drop, _side_step_search)
 from cam.plan.toolpath import PlanError, PlanPass
-from cam.plan.walls import _edge_wall_shift, _exact_wall_excess, _wall_info, hold_walls, wall_samples
+from cam.plan.walls import _edge_wall_shift, _wall_info, hold_walls, plan_wall_excess, wall_samples
 
 
 def _interp_error(ctx, d, P, CL, CC, T, ps, inside):
@@ -65,9 +65,11 @@ def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
     q_prev = None
     k = 0
     guess = _initial_side_step(ctx)
+    hint = None              # the last side-step search's result
     qs_out = []              # cross positions of the emitted passes
     emitted = False
-    wall_pts, wall_nrm = [], []     # design points on steep walls along the pass (exact measure)
+    # design points on steep walls along the pass (exact measure), their thickness when held
+    wall_pts, wall_nrm, wall_t, wall_next = [], [], [], []
     lines = {}                      # passes planned ahead (the exact wall check), by q
     wsamples = wall_samples(ctx, d, c)
 
@@ -135,7 +137,8 @@ def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
                 break
         cap = min(dmax, qmax + R - q)
         D, e_D, cand = _side_step_search(ctx, origin, d, c, ps, secs, cur, q, qmin, qmax,
-                                         h_side, min(guess, cap), cap)
+                                         h_side, min(guess, cap), cap, hint=hint)
+        hint = D                 # the next pass's search starts from this step
         if emitted:
             # on the steep walls along the pass: exact, against the next pass planned in full
             known = [p_.cl for p_ in passes[-4:]]
@@ -144,7 +147,7 @@ def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
             def recut(D_):
                 hold["cand"] = _sections_from_drop(ctx, origin, d, c, q + D_, ps)[0]
 
-            D, e_w, pts_w, nrm_w = hold_walls(ctx, wsamples, q, D, known, line_at, recut)
+            D, e_w, pts_w, nrm_w, t_w = hold_walls(ctx, wsamples, q, D, known, line_at, recut)
             if "cand" in hold:
                 cand = hold["cand"]
                 e_D = _scallop_between(ctx, origin, d, c, ps, secs, cur, cand, qmin, qmax,
@@ -152,6 +155,8 @@ def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
             if e_w is not None:
                 wall_pts.append(pts_w)
                 wall_nrm.append(nrm_w)
+                wall_t.append(t_w)
+                wall_next.append(q + D)
         worst_pred = max(worst_pred, e_D + e_fwd)
         both = cur.touched[0] & cand.touched[0]
         if np.any(both) and emitted:
@@ -165,13 +170,14 @@ def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
     side = list(np.diff(qs_out))             # spacing between consecutive emitted passes
     if wall_pts:
         # a posteriori on the whole plan (every pass and link): the exact wall excess
-        tw = _exact_wall_excess(ctx, passes, np.concatenate(wall_pts), np.concatenate(wall_nrm),
-                                links=True)
-        ctx.wall_excess = float(np.max(tw))
+        P_ = np.concatenate(wall_pts)
+        # a point's thickness when held bounds its final one if the next pass it was held
+        # against is part of the plan (the last pass's next one may not be emitted)
+        bound = np.concatenate([t_ if qn in qs_out else np.full(t_.size, np.inf)
+                                for t_, qn in zip(wall_t, wall_next)])
+        ctx.wall_excess, i = plan_wall_excess(ctx, passes, P_, np.concatenate(wall_nrm), bound)
         worst_pred = max(worst_pred, ctx.wall_excess)
         if ctx.wall_excess > ctx.h:
-            P_ = np.concatenate(wall_pts)
-            i = int(np.argmax(tw))
             ctx.warnings.append(f"scallop {ctx.h} mm exceeded on a steep wall along the pass: "
                                 f"{ctx.wall_excess:.4f} mm along the design normal at x="
                                 f"{P_[i, 0]:.3f} y={P_[i, 1]:.3f} z={P_[i, 2]:.3f} (exact, on the "
