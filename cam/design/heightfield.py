@@ -143,6 +143,12 @@ class HeightField:
         tol2 = self.tol ** 2
         ua, wa = u.copy(), w.copy()
         stall = np.zeros(n, np.int32)
+        # a point held at the domain's bound whose residual does not fall is outside the patch
+        # (Newton pushes it across the edge; the clamp only creeps toward it): it stops after
+        # 3 such steps instead of running to max_iter
+        clipped = np.zeros(n, bool)
+        r2_old = np.full(n, np.inf)
+        stuck = np.zeros(n, np.int32)
         for it in range(self.max_iter + 1):
             d = p.evaluate(ua[act], wa[act], order=1)
             rx = d.S[:, 0] - x[act]
@@ -150,6 +156,8 @@ class HeightField:
             S[act] = d.S
             r2 = rx * rx + ry * ry
             done = r2 <= tol2
+            stuck[act] = np.where(clipped[act] & (r2 >= 0.5 * r2_old[act]), stuck[act] + 1, 0)
+            r2_old[act] = r2
             last = it == self.max_iter
             fin = np.ones_like(done) if last else done
             if fin.any():  # normals only where the iteration ends
@@ -175,12 +183,14 @@ class HeightField:
             # limit the step to the parameter domain size
             m = np.maximum(np.abs(du), np.abs(dw))
             f = np.where(m > 0.5, 0.5 / np.where(m > 0, m, 1), 1.0)
-            nu = _to_domain(ua[act], ua[act] - f * du)
-            nw = _to_domain(wa[act], wa[act] - f * dw)
+            tu, tw = ua[act] - f * du, wa[act] - f * dw
+            nu = _to_domain(ua[act], tu)
+            nw = _to_domain(wa[act], tw)
+            clipped[act] = (nu != tu) | (nw != tw)
             moved = (np.abs(nu - ua[act]) + np.abs(nw - wa[act])) > 1e-15
             stall[act] = np.where(moved, 0, stall[act] + 1)
             ua[act], wa[act] = nu, nw
-            keep = ~done & (stall[act] < 3)
+            keep = ~done & (stall[act] < 3) & (stuck[act] < 3)
             gone = ~done & ~keep  # stalled: give them a normal too (not converged, unused)
             if gone.any():
                 Nrm[act[gone]] = np.nan
