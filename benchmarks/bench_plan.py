@@ -1,6 +1,6 @@
 """Timing of the planner (not a test): prints a table.
 
-    .venv/bin/python benchmarks/bench_plan.py [--points N] [--no-plan]
+    .venv/bin/python benchmarks/bench_plan.py [--points N] [--no-plan] [--baseline REV [--repeat K]]
 
 Rows:
 - the demo's planning step (``make demo``: ``dexelmill plan data/designs/cubic_bezier_die.json
@@ -15,6 +15,13 @@ Rows:
   the samples are a subset; positive values are round-off) and the largest amount below it
   (its sampling error).
 
+With ``--baseline REV`` (a git revision, e.g. ``main`` or ``HEAD~3``) the demo's planning step
+is also run as its own process (``python -m sim.cli plan ...``, start-up and imports included,
+as ``make demo`` runs it) from this tree and from REV's tree (``git archive``, in a temporary
+folder), alternately ``--repeat`` times each, and the table gives each one's CPU seconds (the
+child's user + system time), wall seconds, and the baseline's CPU over this tree's, with the
+plans' pass counts and predicted scallop.
+
 Each figure is wall clock and the process's CPU time (time.process_time); the planner is
 single-threaded NumPy, so on a machine loaded by other work the CPU time is the better guide
 to the idle wall time.  The ratio column is the brute force's CPU time over the row's.
@@ -22,8 +29,11 @@ to the idle wall time.  The ratio column is the brute force's CPU time over the 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
+import resource
+import subprocess
 import sys
 import tempfile
 import time
@@ -79,16 +89,70 @@ def brute_drop(design, R, x, y, step=0.05):
     return z
 
 
+def _plan_process(tree: Path, out: Path):
+    """Run the demo's planning step as its own process from ``tree``: (CPU s, wall s, stats)."""
+    stats = out.with_suffix(".json")
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    cmd = [sys.executable, "-m", "sim.cli"] + PLAN_ARGS[:1] + [str(tree / "data" / "designs" / DIE.name)] \
+        + PLAN_ARGS[2:] + ["--out", str(out), "--stats", str(stats)]
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    subprocess.run(cmd, env=env, cwd=str(tree), check=True, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL)
+    t = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+    try:
+        st = json.loads(stats.read_text())
+    except (OSError, ValueError):
+        st = {}
+    return cpu, t, st
+
+
+def side_by_side(rev: str, repeat: int):
+    """The planning step from REV's tree and from this one, alternately, in child processes."""
+    with tempfile.TemporaryDirectory() as tmp:
+        base = Path(tmp) / "base"
+        base.mkdir()
+        arch = subprocess.run(["git", "-C", str(ROOT), "archive", rev], check=True,
+                              capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(base)], input=arch, check=True)
+        res = {"base": [], "this": []}
+        for i in range(repeat):
+            for key, tree in (("base", base), ("this", ROOT)) if i % 2 == 0 else \
+                    (("this", ROOT), ("base", base)):
+                res[key].append(_plan_process(tree, Path(tmp) / f"{key}{i}.nc"))
+    print(f"demo planning step as its own process (python -m sim.cli plan ...), {repeat} run(s) "
+          f"each, alternately; baseline = git {rev}")
+    print(f"{'tree':<22}  {'CPU s (each run)':<28}  {'wall s (each run)':<28}  passes  "
+          f"predicted scallop mm")
+    for key, label in (("base", f"baseline ({rev})"), ("this", "this tree")):
+        cs = " ".join(f"{c:.2f}" for c, _, _ in res[key])
+        ws = " ".join(f"{t:.2f}" for _, t, _ in res[key])
+        st = res[key][-1][2]
+        print(f"{label:<22}  {cs:<28}  {ws:<28}  {st.get('passes', '?')!s:>6}  "
+              f"{st.get('predicted_scallop_mm', '?')}")
+    cb = min(c for c, _, _ in res["base"])
+    ct = min(c for c, _, _ in res["this"])
+    print(f"baseline CPU / this tree's CPU (best of each): {cb / ct:.2f}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", type=int, default=2000, help="drop-cutter batch (default 2000)")
     ap.add_argument("--no-plan", action="store_true", help="skip the demo planning row")
+    ap.add_argument("--baseline", metavar="REV", help="also time the planning step of git REV's "
+                    "tree beside this one's, each as its own process")
+    ap.add_argument("--repeat", type=int, default=2, help="runs of each with --baseline (default 2)")
     a = ap.parse_args(argv)
     print(f"dexelmill planner benchmark: {cpu_name()}, {os.cpu_count()} CPU(s), "
           f"python {platform.python_version()}, numpy {np.__version__}; "
           f"load average before: {os.getloadavg()[0]:.1f} (other processes share the cores)")
     print(f"command: python benchmarks/bench_plan.py --points {a.points}"
-          + (" --no-plan" if a.no_plan else ""))
+          + (" --no-plan" if a.no_plan else "")
+          + (f" --baseline {a.baseline} --repeat {a.repeat}" if a.baseline else ""))
+    if a.baseline:
+        side_by_side(a.baseline, a.repeat)
     rows = []
     if not a.no_plan:
         from sim.cli import main as cli_main
