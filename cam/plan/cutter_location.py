@@ -190,12 +190,7 @@ class DropCutter:
         self.ws = np.concatenate(ws)
         self.steps = np.array(steps)
         ok = np.all(np.isfinite(self.pts), axis=1)
-        trim = getattr(design, "inside_trim", None)
-        if trim is not None and getattr(design, "loops", None):
-            # trimmed B-rep faces: seed only from points on the faces (not in a hole); the
-            # search around a seed may reach a face's untrimmed extension; that surface contains
-            # the face, so the tool rests there no lower than on the face itself
-            ok &= trim(self.pid, self.us, self.ws)
+        ok &= self._seed_ok(self.pid, self.us, self.ws)
         self.pts, self.pid, self.us, self.ws = self.pts[ok], self.pid[ok], self.us[ok], self.ws[ok]
         self.pz = np.ascontiguousarray(self.pts[:, 2])
         self.tree = cKDTree(self.pts[:, :2])
@@ -221,6 +216,11 @@ class DropCutter:
         # size the blocks
         dens = np.diff(self._cell_start).max()
         self._cand_per_point = int(dens * self._stencil_rows * (self._stencil_rows + 1))
+
+    def _seed_ok(self, pid, us, ws):
+        """Which samples seed the search (all; :class:`cam.plan.trims.TrimmedDropCutter` keeps
+        those on the trimmed faces)."""
+        return np.ones(pid.size, bool)
 
     def _eval(self, patch, u, w, order=0):
         if len(self.design.patches) == 1:

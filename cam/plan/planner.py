@@ -66,6 +66,11 @@ that sliver holds a contact far above the floor), the contact is completed from 
 whose tool never reaches the design (one that only grazes the boundary at distance R, such as
 the ball's first pass at q_min - R on a straight edge) is not emitted.
 
+Trimmed B-rep designs (STEP, IGES): the footprint is the union of the used faces minus their
+holes, and the tool follows the faces within their trimming loops, with through holes capped by
+their face's surface (the passes run over a drilled hole, never into it); see
+:mod:`cam.plan.trims`.
+
 Gouge check: a ball/bull whose radius exceeds the minimum concave radius of the design is
 reported with the location (``warnings``), or refused (``refuse_gouge=True``, InputError);
 the drop-cutter then lifts the tool there, so the result is excess material, never a gouge.
@@ -120,10 +125,7 @@ def plan(design, cutter, tolerance: float, scallop: float, strategy: str = "zigz
     from cam.design.heightfield import make_height_field
 
     warnings: list[str] = []
-    if getattr(design, "loops", None):
-        warnings.append("the design has trimmed faces (holes, pockets): the drop-cutter seeds "
-                        "only from the faces, but near a trimming edge it may rest on a face's "
-                        "untrimmed extension (material left there, no gouge); check the result")
+    trimmed = bool(getattr(design, "loops", None))
     ana = analyze_design(design, grid=49)
     rmin = ana.get("min_radius_of_curvature_mm")
     rcon = ana.get("min_concave_radius_mm")
@@ -138,10 +140,17 @@ def plan(design, cutter, tolerance: float, scallop: float, strategy: str = "zigz
             raise PlanError(msg, file=getattr(design, "source", None))
         warnings.append(msg)
     hf = heightfield if heightfield is not None else make_height_field(design)
+    if trimmed:
+        # trimmed B-rep faces: the drive surface (faces within their loops, through holes
+        # capped) and its footprint boundary (cam.plan.trims)
+        from cam.plan.trims import TrimBoundary, TrimmedDropCutter
+        if not isinstance(dropcutter, TrimmedDropCutter):
+            dropcutter = TrimmedDropCutter(design, shape)
     dc = dropcutter if dropcutter is not None else DropCutter(design, shape)
     b = design.bounds
     floor = float(b[0, 2] - profile_height(R, R, r))
-    boundary = _Boundary(design, float(profile_height(R, R, r)))
+    boundary = (TrimBoundary(dc.trims, float(profile_height(R, R, r))) if trimmed else
+                _Boundary(design, float(profile_height(R, R, r))))
     if clearance is None:
         clearance = float(b[1, 2] + max(5.0, R))
     Lmax = float(max_forward_step) if max_forward_step else float(min(2.0, R))

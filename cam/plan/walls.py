@@ -131,6 +131,8 @@ class WallSamples:
         nn = np.cross(dv.Su, dv.Sw) * self.sign[pk][:, None]
         ln = np.linalg.norm(nn, axis=1)
         ok = ln > 1e-12
+        if getattr(design, "loops", None):
+            ok &= design.inside_trim(pk, uw[:, 0], uw[:, 1])      # design points only
         return dv.S[ok], nn[ok] / ln[ok, None]
 
 
@@ -158,6 +160,8 @@ def wall_samples(ctx, d, c) -> WallSamples:
         if np.nansum(n[:, 2]) < 0:
             n, sign[k] = -n, -1.0
         keep = ok & _along_wall(n, d)
+        if getattr(ctx.design, "loops", None):
+            keep &= ctx.design.inside_trim(np.full(U.size, k), U.reshape(-1), W.reshape(-1))
         if not np.any(keep):
             continue
         S, n = S[keep], n[keep]

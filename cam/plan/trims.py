@@ -1,0 +1,301 @@
+"""Planning on trimmed B-rep designs (:class:`cam.design.trimmed.TrimmedDesign`): the drive
+surface the drop-cutter follows and the footprint boundary.
+
+The footprint is the union of the used faces minus their holes: the height field
+(:class:`cam.design.trimmed.TrimmedHeightField`) says a point in a hole is not design, the side
+step and the wall hold measure only design points, and ``check`` measures nothing there.
+
+The tool follows the **drive surface**: every used face within its trimming loops, except that a
+**through hole** (an inner loop of a face with no other used face under it seen from above, e.g.
+a drilled hole) is capped by the face's own surface, as CAM systems' "cap holes" do: the passes
+run over the hole at the face's height instead of dropping into it (no plunge, no cut below the
+top, the hole's wall is never touched).  A loop with a used face under it (a pocket's opening
+with its floor below) is followed: the tool goes down into the pocket.
+
+The drop-cutter on the drive (:class:`TrimmedDropCutter`): seeds only from samples on the drive,
+the exact refinement of :class:`cam.plan.cutter_location.DropCutter` on the patches, a refined
+contact kept only where it lies on the drive (else the best seed sample), and the contacts on
+the drive's trimming edges: the exact drop of the cutter onto each chord of the loops' 3-D
+polylines (the loops are UV polygons within ``trim_tol_mm`` of the 3-D edges), the highest
+kept.  Every candidate is a point of the drive (to the loops' tolerance), so the tool never
+rests on a face's untrimmed extension beyond its edge, where another face (or nothing) is.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from cam.plan.boundary import _Boundary
+from cam.plan.cutter_location import DropCutter, profile_height
+
+
+def _face_loops_xyz(design, f, lp):
+    """3-D polyline (M, 3) of face ``f``'s UV loop ``lp`` and the loop's patch parameters."""
+    S = design.eval_face(f, lp[:, 0], lp[:, 1], order=0)
+    return S
+
+
+class DriveTrims:
+    """The drive's trimming loops per face (module doc): ``kept[f]`` the UV polygons honoured
+    (outer loops, and inner loops with another used face under them), ``capped`` the through
+    holes (face, loop index); ``segs`` (K, 2, 3) the 3-D chords of the kept loops with their
+    face and UV ends, ``outer`` (K,) whether a chord is on the footprint's boundary (not shared
+    with another used face)."""
+
+    def __init__(self, design, samples_xy):
+        from matplotlib.path import Path
+        from scipy.spatial import cKDTree
+
+        self.design = design
+        self.kept, self.capped, self._paths = {}, [], {}
+        polys = {}
+        for f, loops in design.loops.items():
+            polys[f] = [_face_loops_xyz(design, f, np.asarray(lp, float)) for lp in loops]
+        # samples of the used faces, per face (xy), for the through-hole test
+        pid_face = design.patch_face
+        for f, loops in design.loops.items():
+            keep = []
+            for i, lp in enumerate(loops):
+                if i == 0:
+                    keep.append(np.asarray(lp, float))
+                    continue
+                P = polys[f][i]
+                others = samples_xy[1][pid_face[samples_xy[0]] != f]
+                under = others.size and np.any(Path(P[:, :2]).contains_points(others))
+                if under:
+                    keep.append(np.asarray(lp, float))
+                else:
+                    self.capped.append((f, i))
+            self.kept[f] = keep
+            self._paths[f] = [Path(lp) for lp in keep]
+        segs, face, uv0, uv1 = [], [], [], []
+        for f, loops in design.loops.items():
+            for i, lp in enumerate(loops):
+                if (f, i) in self.capped:
+                    continue
+                P = polys[f][i]
+                lp = np.asarray(lp, float)
+                segs.append(np.stack([P[:-1], P[1:]], axis=1))
+                face.append(np.full(len(P) - 1, f))
+                uv0.append(lp[:-1])
+                uv1.append(lp[1:])
+        self.segs = np.concatenate(segs) if segs else np.zeros((0, 2, 3))
+        self.face = np.concatenate(face) if face else np.zeros(0, np.int64)
+        self.uv0 = np.concatenate(uv0) if uv0 else np.zeros((0, 2))
+        self.uv1 = np.concatenate(uv1) if uv1 else np.zeros((0, 2))
+        mid = 0.5 * (self.segs[:, 0] + self.segs[:, 1])
+        self.half = 0.5 * np.linalg.norm(self.segs[:, 1, :2] - self.segs[:, 0, :2], axis=1)
+        self._tree = cKDTree(mid[:, :2]) if len(mid) else None
+        self._hmax = float(self.half.max()) if len(mid) else 0.0
+        # a chord is shared when its midpoint lies on another face's chords (the common edge of
+        # two used faces: the loops of both follow it within their tolerance)
+        self.outer = np.ones(len(mid), bool)
+        for f in np.unique(self.face):
+            mine = np.nonzero(self.face == f)[0]
+            oth = np.nonzero(self.face != f)[0]
+            if oth.size == 0:
+                continue
+            d = _point_segment_distance(mid[mine], self.segs[oth], cKDTree(
+                0.5 * (self.segs[oth, 0, :2] + self.segs[oth, 1, :2])), float(self.half[oth].max()))
+            self.outer[mine] = d > 1e-3
+
+    def inside(self, patch, u, w):
+        """Whether patch parameters lie on the drive (the faces within their kept loops)."""
+        d = self.design
+        patch = np.asarray(patch, np.int64).ravel()
+        u, w = np.asarray(u, float).ravel(), np.asarray(w, float).ravel()
+        out = (patch >= 0) & np.isfinite(u) & np.isfinite(w)
+        faces = d.patch_face[np.where(out, patch, 0)]
+        for f in np.unique(faces[out]):
+            f = int(f)
+            if f not in self._paths:
+                continue
+            sel = np.nonzero(out & (faces == f))[0]
+            U, V = d.to_face_uv(patch[sel], u[sel], w[sel])
+            q = np.stack([U, V], 1)
+            acc = np.zeros(sel.size, bool)
+            for path in self._paths[f]:
+                acc ^= path.contains_points(q)
+            out[sel] = acc
+        return out
+
+    def patch_uw(self, face, U, V):
+        """(patch, u, w) of face parameters (the patch whose box holds them)."""
+        d = self.design
+        patch = np.empty(np.size(U), np.int64)
+        u, w = np.empty(np.size(U)), np.empty(np.size(U))
+        for f in np.unique(face):
+            sel = np.nonzero(face == f)[0]
+            ks = d.face_patches(int(f))
+            b = d.patch_box[ks]
+            du = np.maximum(np.maximum(b[None, :, 0] - U[sel, None], U[sel, None] - b[None, :, 1]), 0)
+            dv = np.maximum(np.maximum(b[None, :, 2] - V[sel, None], V[sel, None] - b[None, :, 3]), 0)
+            j = np.argmin(du + dv, axis=1)
+            bb = b[j]
+            patch[sel] = ks[j]
+            u[sel] = np.clip((U[sel] - bb[:, 0]) / (bb[:, 1] - bb[:, 0]), 0.0, 1.0)
+            w[sel] = np.clip((V[sel] - bb[:, 2]) / (bb[:, 3] - bb[:, 2]), 0.0, 1.0)
+        return patch, u, w
+
+    def edge_drop(self, R, r, x, y, only=None):
+        """Exact drop of the cutter (radius R, corner r) at (x, y) onto the kept loops' chords
+        (``only``: a mask of chords, e.g. ``outer``): (z, cc (N, 3), patch, u, w); z = -inf
+        where no chord is within R.  Along a straight chord the objective z(t) - height(|xy(t)
+        - c|) is concave (height is convex and nondecreasing in the distance, the distance
+        convex in t), so a golden-section search on the part of the chord under the disc finds
+        its maximum."""
+        x = np.asarray(x, float).ravel()
+        y = np.asarray(y, float).ravel()
+        N = x.size
+        z = np.full(N, -np.inf)
+        cc = np.full((N, 3), np.nan)
+        patch = np.full(N, -1, np.int64)
+        u, w = np.zeros(N), np.zeros(N)
+        if self._tree is None or N == 0:
+            return z, cc, patch, u, w
+        nb = self._tree.query_ball_point(np.column_stack([x, y]), R * (1 + 1e-9) + self._hmax)
+        cnt = np.fromiter((len(a) for a in nb), np.int64, N)
+        if cnt.sum() == 0:
+            return z, cc, patch, u, w
+        pi = np.repeat(np.arange(N), cnt)
+        si = np.fromiter((j for a in nb for j in a), np.int64, int(cnt.sum()))
+        if only is not None:
+            m = only[si]
+            pi, si = pi[m], si[m]
+        a, b = self.segs[si, 0], self.segs[si, 1]
+        v = b - a
+        # the part of the chord within R of the axis: |a_xy + t v_xy - c|^2 <= R^2
+        px, py = a[:, 0] - x[pi], a[:, 1] - y[pi]
+        A = v[:, 0] ** 2 + v[:, 1] ** 2
+        B = 2.0 * (px * v[:, 0] + py * v[:, 1])
+        Cc = px * px + py * py - R * R
+        disc = B * B - 4.0 * A * Cc
+        ok = (disc >= 0) & (A > 0)
+        sq = np.sqrt(np.where(ok, disc, 0.0))
+        As = np.where(A > 0, A, 1.0)
+        t0 = np.clip((-B - sq) / (2 * As), 0.0, 1.0)
+        t1 = np.clip((-B + sq) / (2 * As), 0.0, 1.0)
+        ok &= t1 >= t0
+        pi, si, a, v, t0, t1 = pi[ok], si[ok], a[ok], v[ok], t0[ok], t1[ok]
+
+        def val(t):
+            q = a + t[:, None] * v
+            dd = np.hypot(q[:, 0] - x[pi], q[:, 1] - y[pi])
+            out = q[:, 2] - profile_height(np.minimum(dd, R), R, r)
+            return np.where(np.isfinite(out), out, -np.inf)
+
+        g = 0.5 * (np.sqrt(5.0) - 1.0)
+        lo, hi = t0.copy(), t1.copy()
+        c1, c2 = hi - g * (hi - lo), lo + g * (hi - lo)
+        f1, f2 = val(c1), val(c2)
+        for _ in range(60):
+            left = f1 >= f2
+            hi = np.where(left, c2, hi)
+            lo = np.where(left, lo, c1)
+            nc1 = np.where(left, hi - g * (hi - lo), c2)
+            nc2 = np.where(left, c1, lo + g * (hi - lo))
+            f2n = np.where(left, f1, val(nc2))
+            f1n = np.where(left, val(nc1), f2)
+            c1, c2, f1, f2 = nc1, nc2, f1n, f2n
+            if np.all(hi - lo < 1e-12):
+                break
+        ts = np.stack([t0, t1, 0.5 * (lo + hi)], 1)
+        vs = np.stack([val(t0), val(t1), val(0.5 * (lo + hi))], 1)
+        k = np.argmax(vs, axis=1)
+        tb = ts[np.arange(ts.shape[0]), k]
+        vb = vs[np.arange(ts.shape[0]), k]
+        if pi.size == 0:
+            return z, cc, patch, u, w
+        o = np.lexsort((-vb, pi))
+        first = o[np.r_[True, pi[o][1:] != pi[o][:-1]]]
+        P = pi[first]
+        z[P] = vb[first]
+        cc[P] = a[first] + tb[first, None] * v[first]
+        s = si[first]
+        UV = self.uv0[s] + tb[first, None] * (self.uv1[s] - self.uv0[s])
+        patch[P], u[P], w[P] = self.patch_uw(self.face[s], UV[:, 0], UV[:, 1])
+        return z, cc, patch, u, w
+
+
+def _point_segment_distance(p, segs, tree, hmax):
+    """Distance in 3-D from points ``p`` (M, 3) to the nearest of ``segs`` (K, 2, 3) (the
+    chords whose midpoints lie within the point's nearest midpoint distance + 2 hmax)."""
+    d0, _ = tree.query(p[:, :2])
+    out = np.full(len(p), np.inf)
+    for i, nb in enumerate(tree.query_ball_point(p[:, :2], d0 + 2 * hmax + 1e-9)):
+        if not nb:
+            continue
+        a, b = segs[nb, 0], segs[nb, 1]
+        v = b - a
+        L2 = np.maximum(np.sum(v * v, axis=1), 1e-300)
+        t = np.clip(np.sum((p[i] - a) * v, axis=1) / L2, 0.0, 1.0)
+        out[i] = float(np.min(np.linalg.norm(a + t[:, None] * v - p[i], axis=1)))
+    return out
+
+
+class TrimmedDropCutter(DropCutter):
+    """The exact drop-cutter on the drive of a trimmed design (module doc)."""
+
+    def __init__(self, design, cutter, spacing=None):
+        self._trims = None
+        super().__init__(design, cutter, spacing)
+
+    def _seed_ok(self, pid, us, ws):
+        if self._trims is None:
+            # the through-hole test needs the used faces' samples (xy), before the filter
+            ok_all = np.all(np.isfinite(self.pts), axis=1)
+            onface = self.design.inside_trim(pid, us, ws) & ok_all
+            self._trims = DriveTrims(self.design, (pid[onface], self.pts[onface, :2]))
+        return self._trims.inside(pid, us, ws)
+
+    @property
+    def trims(self) -> DriveTrims:
+        return self._trims
+
+    def _drop(self, x, y, refine: bool, chunk: int):
+        z, cc, patch, u, w, touched = super()._drop(x, y, refine, chunk)
+        if not refine:
+            return z, cc, patch, u, w, touched
+        R, r = self.shape.radius, self.shape.corner
+        bad = touched & ~self._trims.inside(patch, u, w)
+        if np.any(bad):
+            # the refined contact left the drive (onto a face's untrimmed extension): the best
+            # seed sample (on the drive) instead; the edges below give the constrained maximum
+            i = np.nonzero(bad)[0]
+            zs, ccs, ps, us, ws, ts = super()._drop(x[i], y[i], False, chunk)
+            z[i], cc[i], patch[i], u[i], w[i], touched[i] = zs, ccs, ps, us, ws, ts
+        ez, ecc, ep, eu, ew = self._trims.edge_drop(R, r, x, y)
+        win = ez > np.where(touched, z, -np.inf)
+        if np.any(win):
+            z[win], cc[win], patch[win], u[win], w[win] = ez[win], ecc[win], ep[win], eu[win], ew[win]
+            touched = touched | win
+        return z, cc, patch, u, w, touched
+
+
+class TrimBoundary(_Boundary):
+    """The footprint boundary of a trimmed design: the drive's loop chords that are not shared
+    between used faces (the outer edges and the followed inner loops), sampled at the chords'
+    ends and midpoints, with their heights and patch parameters; ``edge_drop`` is the exact drop
+    onto those chords."""
+
+    def __init__(self, trims: DriveTrims, h_rim: float):
+        from scipy.spatial import cKDTree
+
+        m = trims.outer
+        S = trims.segs[m]
+        if len(S) == 0:
+            S, m = trims.segs, np.ones(len(trims.segs), bool)
+        pts = np.concatenate([S[:, 0], 0.5 * (S[:, 0] + S[:, 1]), S[:, 1]])
+        face = np.concatenate([trims.face[m]] * 3)
+        UV = np.concatenate([trims.uv0[m], 0.5 * (trims.uv0[m] + trims.uv1[m]), trims.uv1[m]])
+        self.trims = trims
+        self.mask = m
+        self.xy, self.z = pts[:, :2], pts[:, 2]
+        self.patch, self.u, self.w = trims.patch_uw(face, UV[:, 0], UV[:, 1])
+        self.dt = np.full(len(pts), 1e-3)
+        self.h_rim = float(h_rim)
+        self.tree = cKDTree(self.xy)
+        self.min_floor = float(np.min(self.z) - self.h_rim)
+
+    def edge_drop(self, design, R, r, x, y, hf=None, **_):
+        z, cc, patch, u, w = self.trims.edge_drop(R, r, x, y)
+        return z, patch, u, w
