@@ -24,7 +24,6 @@ OCP = pytest.importorskip("OCP", reason="needs the dexelmill[cad] extra (cadquer
 TOOL, R = "ball:d=4", 2.0
 DELTA, H = 0.02, 0.05
 HOLE_C, HOLE_R = (11.0, 10.0), 3.0
-EDGE_BAND = 0.1       # mm: the check's margin (see test_gouge_within_tolerance_on_the_design)
 
 
 def f_top(x, y):
@@ -70,8 +69,7 @@ def job(tmp_path_factory):
     design = api.load_design(step)
     prog = tmp / "finish.nc"
     pr = api.plan(design, TOOL, DELTA, H, angle_deg=0.0, out=prog)
-    cr = api.check(prog, step, TOOL, max_scallop=H, max_gouge=DELTA, resolution=0.05,
-                   margin=EDGE_BAND)
+    cr = api.check(prog, step, TOOL, max_scallop=H, max_gouge=DELTA, resolution=0.05)
     return design, pr, cr
 
 
@@ -114,24 +112,13 @@ def test_passes_run_over_the_through_hole_not_into_it(job):
     assert np.all(z <= zf + 0.1), float(np.max(z - zf))
 
 
-def test_gouge_within_tolerance_on_the_design(job):
-    """gouge <= delta on the design, the footprint's edge band of EDGE_BAND excluded: at the
-    footprint's edge the planner's chord tolerance is held as the Euclidean distance to the CL
-    curve, which rises with an unbounded slope where the tool starts to reach the edge, so the
-    vertical (and normal) depth right at the edge exceeds delta there (measured: 0.038 mm at a
-    corner without the band; not solved)."""
-    _, _, cr = job
+def test_closed_loop_holds_h_and_delta_on_the_design(job):
+    """``check`` (simulation at 0.05 mm, the normal measure on the design: the two faces minus
+    the hole, right up to the footprint's edges) holds the scallop h and the gouge delta the
+    plan was made for."""
+    _, pr, cr = job
+    assert not pr.warnings, pr.warnings
+    assert pr.toolpath.predicted_scallop <= H
+    assert cr.ok, cr.violations
     rep = cr.simulation.report
-    gouge = [v for v in cr.violations if v.what == "gouge"]
-    assert not gouge, gouge
     assert rep is not None
-
-
-@pytest.mark.xfail(strict=True, reason="open (issue 12): the side-step model leaves up to ~0.1 mm "
-                   "near where the chamfer's low edge meets the first pass along the footprint's "
-                   "edge (measured 0.104 mm at x 23.5, y 0.13); the drop-cutter itself is within "
-                   "the brute force's sampling error there")
-def test_scallop_within_h_on_the_design(job):
-    _, _, cr = job
-    scallop = [v for v in cr.violations if v.what == "scallop"]
-    assert not scallop, scallop

@@ -38,7 +38,11 @@ def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
     d = np.array([math.cos(a), math.sin(a)])
     c = np.array([-math.sin(a), math.cos(a)])
     origin = np.zeros(2)
-    pts = ctx.dc.pts
+    pts = ctx.dc.pts[:, :2]
+    if getattr(ctx.design, "loops", None):
+        # trimmed faces: the seed samples stop a sampling step short of the trimming edges;
+        # the footprint's extent includes the edges themselves (the boundary's samples)
+        pts = np.concatenate([pts, ctx.boundary.xy])
     pp = pts[:, 0] * d[0] + pts[:, 1] * d[1]
     qq = pts[:, 0] * c[0] + pts[:, 1] * c[1]
     pmin, pmax, qmin, qmax = float(pp.min()), float(pp.max()), float(qq.min()), float(qq.max())
