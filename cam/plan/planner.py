@@ -34,8 +34,9 @@ vertical cross-section at each sample the lower envelope of the previous, curren
 tool profiles (z_tip + height(|x - q|): the tool's silhouette, which bounds the swept envelope
 from above) is compared with the design between the two contact points; the cusp where the two
 profiles meet is solved exactly.  The excess (vertical times n_z, i.e. along the normal) must
-stay below h minus the current pass's forward-chord excess.  The largest such spacing is found by
-bisection, taken as the minimum over the pass (the smallest needed so that h holds everywhere).
+stay below h minus the current pass's forward-chord excess, as the worst over the pass (so that
+h holds everywhere).  The largest such spacing (to 1e-3 relative) is bracketed from the previous
+pass's step and found by regula falsi in D^2 (:func:`cam.plan.sidestep._side_step_search`).
 For the ball on flat ground this is exactly s = 2 sqrt(2Rh - h^2); on cylinders it is the
 convex/concave formula of :mod:`cam.plan.scallop_formulas` (tests show both).
 
