@@ -211,6 +211,79 @@ def build(real_name: str):
                 lb = z0 + rc - ti.sqrt(ti.max(rc2 - ee * ee, 0.0))
         return lb - ti.cast(lb_eps, real) * (ti.abs(z0) + R)
 
+    # error bound of a computed ball value against the exact envelope of its (rounded)
+    # parameters, per mm of R: square roots of rounded differences (sqrt of a few ulps of
+    # R^2) and rounded sums
+    err_sqrt = 2.0 * (16.0 * (2.0 ** -24 if real_name == "f32" else 2.0 ** -53)) ** 0.5
+    err_sum = 64.0 * (2.0 ** -24 if real_name == "f32" else 2.0 ** -53)
+
+    u_rel = 1e-5 if real_name == "f32" else 1e-12       # slack of the node offsets u
+
+    @ti.func
+    def chunk_lb_xal(ca, cb, ic, dx, fx, ex, L, z0, z1, m, kb, v2r, wr, sbr, Aint, R, R2):
+        """Lower bound of the ball's values on nodes ca..cb of a row along an x-aligned
+        segment (node_value modes 0, 1): along such a row the envelope falls to u = 0 (the
+        lowest tip point) and rises after it, so its least value over the nodes is its value
+        at the nearest u to 0 (moved a little nearer, for the nodes' rounded u), less the
+        error bound of computed values (err_sqrt, err_sum; kernels.sweep_kernel)."""
+        xa = ti.cast(ca - ic, real) * dx - fx
+        xb = ti.cast(cb - ic, real) * dx - fx
+        du = ti.cast(u_rel, real) * (R + L + ti.abs(xa) + ti.abs(xb))
+        ua = xa * ex
+        ub = xb * ex
+        umin = ti.min(ua, ub)
+        umax = ti.max(ua, ub)
+        zero = ti.cast(0.0, real)
+        val = z0 + R - wr                           # the nodes span u = 0
+        if umin > du or umax < -du:
+            us = umin - du
+            if umax < -du:
+                us = -umax - du
+            if umax < -du or us < sbr:              # front cap
+                val = z0 + R - ti.sqrt(ti.max(R2 - (us * us + v2r), zero))
+            elif us <= L + sbr:                     # interior line
+                val = Aint + m * us
+            else:                                   # back cap
+                ul = us - L
+                val = z1 + R - ti.sqrt(ti.max(R2 - (ul * ul + v2r), zero))
+        return val - ((1.0 + kb) * ti.cast(err_sqrt, real) * R
+                      + ti.cast(err_sum, real) * (ti.abs(z0) + ti.abs(z1) + 2.0 * R + m * (R + L)))
+
+    @ti.func
+    def pred_trim(pf, fx, ex, L, z0, z1, kb, sbs, sbk, Lk, ic, dx, R, i0, i1):
+        """Node interval [i0, i1] of a ball segment s on an x-aligned row, less the nodes on
+        the side of the point B it shares with its predecessor k (pf: bits of
+        sweep_prepare._predecessors) that s cannot lower: there s's value is that of the
+        ball at B, while k (applied to the row earlier, or culled) reaches them with a
+        contact point at least delta from B along the row, so that k's envelope lies below
+        the ball at B by delta^2 / (2 R) at least (the row's section of a ball has curvature
+        >= 1/R) -- more than both computed values' errors.  sbs, sbk: s's and k's offsets
+        sbr of the tangent point on this row; in s's along-track u, the ball at B serves
+        u < sbs (B the start of s) or u > L + sbs (B its end), and k's contact reaches B at
+        u = -tk (resp. L + tk), tk = +-sbk (B the start / end of k)."""
+        err = (1.0 + kb) * ti.cast(err_sqrt, real) * R + ti.cast(err_sum, real) * (
+            ti.abs(z0) + ti.abs(z1) + 2.0 * R + kb * (R + L))
+        dlt = ti.sqrt(8.0 * R * err)
+        tk = sbk
+        if pf & 4 == 0:
+            tk = -sbk
+        r0 = i0
+        r1 = i1
+        if Lk > 2.0 * dlt:          # k's far end is no nearer than delta
+            if pf & 2 != 0:         # B = start of s: skip u < ucut
+                ucut = ti.min(sbs, -tk) - dlt
+                if ex > 0:
+                    r0 = ti.max(i0, ic + ti.cast(ti.floor((ucut + fx) / dx), ti.i32))
+                else:
+                    r1 = ti.min(i1, ic + ti.cast(ti.ceil((fx - ucut) / dx), ti.i32))
+            else:                   # B = end of s: skip u > ucut
+                ucut = L + ti.max(sbs, tk) + dlt
+                if ex > 0:
+                    r1 = ti.min(i1, ic + ti.cast(ti.ceil((ucut + fx) / dx), ti.i32))
+                else:
+                    r0 = ti.max(i0, ic + ti.cast(ti.floor((fx - ucut) / dx), ti.i32))
+        return ti.Vector([r0, r1], dt=ti.i32)
+
     # float32 (8 lanes): all CHUNK lanes of a chunk, a constant trip count (no scalar
     # remainder); float64 (4 lanes): just the nodes in reach (measured faster)
     full_lanes = real_name == "f32"
@@ -231,17 +304,11 @@ def build(real_name: str):
 
     @ti.func
     def smax(x, y):
-        r = ti.max(x, y)
-        if ti.static(full_lanes):        # one instruction instead of max + NaN fix-up
-            r = ti.select(x > y, x, y)
-        return r
+        return ti.select(x > y, x, y)    # one instruction instead of max + NaN fix-up
 
     @ti.func
     def smin(x, y):
-        r = ti.min(x, y)
-        if ti.static(full_lanes):
-            r = ti.select(x < y, x, y)
-        return r
+        return ti.select(x < y, x, y)
 
     @ti.func
     def closed_form(kind: ti.template(), xal, ca, cb, ic, dx, fx, ex, L, sbr, v2r, R2t):
@@ -511,8 +578,19 @@ def build(real_name: str):
                                     v2r = vr * vr
                                     wr = ti.sqrt(ti.max(R2 - v2r, 0.0))
                                     gs[ng] = s
-                                    gi0[ng] = iv[0]
-                                    gi1[ng] = iv[1]
+                                    i0 = iv[0]
+                                    i1 = iv[1]
+                                    if ti.static(kind == 0):
+                                        pf = segi[s, 6]
+                                        if pf != 0:
+                                            tr = pred_trim(pf, segf[s, 0], ex, L, segf[s, 5], segf[s, 6],
+                                                           ti.max(segf[s, 9], segf[s - 1, 9]),
+                                                           segf[s, 8] * wr, segf[s - 1, 8] * wr,
+                                                           segf[s - 1, 4], segi[s, 0], dx, R, i0, i1)
+                                            i0 = tr[0]
+                                            i1 = tr[1]
+                                    gi0[ng] = i0
+                                    gi1[ng] = i1
                                     gyl[ng] = yl
                                     gv2[ng] = v2r
                                     gw[ng] = wr
@@ -520,9 +598,10 @@ def build(real_name: str):
                                     gA[ng] = segf[s, 5] + R - segf[s, 9] * wr
                                     ggy[ng] = ti.max(0.0, ti.max(ti.min(0.0, L * ey) - yl, yl - ti.max(0.0, L * ey)))
                                     grem[ng] = zero
-                                    lo = ti.min(lo, iv[0])
-                                    hi = ti.max(hi, iv[1])
-                                    ng += 1
+                                    if i0 <= i1:
+                                        lo = ti.min(lo, i0)
+                                        hi = ti.max(hi, i1)
+                                        ng += 1
                         clo = lo // CHUNK
                         chi = hi // CHUNK
                         for wi in range((chi - clo + WINDOW) // WINDOW if ng > 0 else 0):
@@ -551,9 +630,25 @@ def build(real_name: str):
                                     ic = segi[s, 0]
                                     fx = segf[s, 0]
                                     ex = segf[s, 2]
+                                    ey = segf[s, 3]
                                     L = segf[s, 4]
                                     z0 = segf[s, 5]
-                                    lb = chunk_bound(kind, ca, cb, ic, fx, dx, L, ex, ggy[q], z0, R, R2, a, rc, rc2)
+                                    z1 = segf[s, 6]
+                                    m = segf[s, 7]
+                                    kb = segf[s, 9]
+                                    flags = segi[s, 5]
+                                    xal = (flags & 4) != 0
+                                    lb = ti.cast(0.0, real)
+                                    if ti.static(kind == 0):
+                                        if xal:
+                                            lb = chunk_lb_xal(ca, cb, ic, dx, fx, ex, L, z0, z1, m, kb, gv2[q], gw[q],
+                                                              gsb[q], gA[q], R, R2)
+                                        else:
+                                            lb = chunk_bound(kind, ca, cb, ic, fx, dx, L, ex, ggy[q], z0, R, R2, a,
+                                                             rc, rc2)
+                                    else:
+                                        lb = chunk_bound(kind, ca, cb, ic, fx, dx, L, ex, ggy[q], z0, R, R2, a, rc,
+                                                         rc2)
                                     if lb < cmx:
                                         nev += cb - ca + 1
                                         if loaded == 0:
@@ -561,16 +656,10 @@ def build(real_name: str):
                                                 zl[i - base] = z[j, i]
                                                 ml[i - base] = mv[j, i]
                                             loaded = 1
-                                        flags = segi[s, 5]
-                                        xal = (flags & 4) != 0
                                         sel = closed_form(kind, xal, ca, cb, ic, dx, fx, ex, L, gsb[q],
                                                           gv2[q], R2t)
                                         mid = segi[s, 4]
-                                        ey = segf[s, 3]
-                                        z1 = segf[s, 6]
-                                        m = segf[s, 7]
                                         c1b = segf[s, 8]
-                                        kb = segf[s, 9]
                                         yl = gyl[q]
                                         v2r = gv2[q]
                                         wr = gw[q]

@@ -15,8 +15,8 @@ BAND = 4              # rows per band of the segment lists
 _F_FX, _F_FY, _F_EX, _F_EY, _F_L, _F_Z0, _F_Z1, _F_M, _F_C1, _F_K, _F_M4, _F_C3, _F_C2, \
     _F_CQ1, _F_CQ0, _F_Q0 = range(16)
 _NF = 16
-_I_IC, _I_JC, _I_JLO, _I_JHI, _I_MOVE, _I_FLAGS = range(6)
-_NI = 6
+_I_IC, _I_JC, _I_JLO, _I_JHI, _I_MOVE, _I_FLAGS, _I_PRED = range(7)
+_NI = 7
 
 
 def prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np, origin=(0, 0)):
@@ -75,6 +75,7 @@ def prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np, origin=
     xal = ~vert & (d[:, 1] == 0)
     segi[:, _I_FLAGS] = (vert.astype(np.int64) | (horiz.astype(np.int64) << 1)
                          | (xal.astype(np.int64) << 2))
+    segi[:, _I_PRED] = _predecessors(seg, flip, xal, inside)
     # row bands: CSR lists of segment indices (ascending) per band of BAND rows
     idx = np.nonzero(inside)[0]
     b0 = (jlo[idx] // BAND).astype(np.int64)
@@ -95,6 +96,25 @@ def prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np, origin=
             bptr, bseg, int(inside.sum()))
 
 
+
+def _predecessors(seg, flip, xal, inside):
+    """Per segment i: nonzero when segment i - 1 of this array ends exactly where i starts and
+    both are x-aligned and continue the same line the other way from that shared point B
+    (a straight pass cut into pieces); bit 0: such a predecessor, bit 1: B is the start of
+    i's oriented (z-rising) form, bit 2: B is the start of i - 1's.  The kernel then skips the
+    nodes on B's side where i's value comes from the ball at B but i - 1's envelope lies
+    provably below it (kernels.sweep_kernel)."""
+    n = len(seg)
+    out = np.zeros(n, np.int64)
+    if n < 2:
+        return out
+    a, b = seg[:-1], seg[1:]
+    ok = ((a[:, 1] == b[:, 0]).all(axis=1) & xal[:-1] & xal[1:] & inside[:-1] & inside[1:]
+          & ((a[:, 0, 0] - a[:, 1, 0]) * (b[:, 1, 0] - b[:, 0, 0]) < 0))
+    # B is seg[i][0]: the oriented start of i unless i is flipped; B is seg[i-1][1]: the
+    # oriented start of i - 1 only if i - 1 is flipped
+    out[1:] = np.where(ok, 1 | (~flip[1:]).astype(np.int64) << 1 | flip[:-1].astype(np.int64) << 2, 0)
+    return out
 
 
 __all__ = ["prepare", "BAND", "VERTICAL_EPS"]
