@@ -250,6 +250,34 @@ def build(real_name: str):
                       + ti.cast(err_sum, real) * (ti.abs(z0) + ti.abs(z1) + 2.0 * R + m * (R + L)))
 
     @ti.func
+    def pred_delta(z0, z1, kb, L, R):
+        """delta of pred_trim: k's envelope lies below the ball at B by delta^2 / (2 R) at
+        least, twice the error bound of a computed value, twice over."""
+        err = (1.0 + kb) * ti.cast(err_sqrt, real) * R + ti.cast(err_sum, real) * (
+            ti.abs(z0) + ti.abs(z1) + 2.0 * R + kb * (R + L))
+        return ti.sqrt(8.0 * R * err)
+
+    @ti.func
+    def pred_row_skip(pf, us, L, z0, z1, kb, c1s, c1k, Lk, R):
+        """Whether a row at along-track offset us (s's u; y-aligned s and predecessor k, see
+        pred_trim) lies wholly where s cannot lower a node: with xi the row's offset from B
+        into s and w = sqrt(R^2 - v^2) in [0, R], s's value there comes from the ball at B
+        for xi < +-c1s w (B the start / end of s), and k's contact lies delta or more from B
+        for xi <= -+c1k w - delta (B the start / end of k)."""
+        dlt = pred_delta(z0, z1, kb, L, R)
+        ts = c1s
+        if pf & 2 == 0:
+            ts = -c1s
+        tk = -c1k
+        if pf & 4 == 0:
+            tk = c1k
+        xi = us
+        if pf & 2 == 0:
+            xi = L - us
+        c = ti.min(ts, tk)
+        return Lk > 2.0 * dlt and xi < ti.min(c * R, 0.0) - dlt
+
+    @ti.func
     def pred_trim(pf, fx, ex, L, z0, z1, kb, sbs, sbk, Lk, ic, dx, R, i0, i1):
         """Node interval [i0, i1] of a ball segment s on an x-aligned row, less the nodes on
         the side of the point B it shares with its predecessor k (pf: bits of
@@ -261,9 +289,7 @@ def build(real_name: str):
         sbr of the tangent point on this row; in s's along-track u, the ball at B serves
         u < sbs (B the start of s) or u > L + sbs (B its end), and k's contact reaches B at
         u = -tk (resp. L + tk), tk = +-sbk (B the start / end of k)."""
-        err = (1.0 + kb) * ti.cast(err_sqrt, real) * R + ti.cast(err_sum, real) * (
-            ti.abs(z0) + ti.abs(z1) + 2.0 * R + kb * (R + L))
-        dlt = ti.sqrt(8.0 * R * err)
+        dlt = pred_delta(z0, z1, kb, L, R)
         tk = sbk
         if pf & 4 == 0:
             tk = -sbk
@@ -582,7 +608,12 @@ def build(real_name: str):
                                     i1 = iv[1]
                                     if ti.static(kind == 0):
                                         pf = segi[s, 6]
-                                        if pf != 0:
+                                        if pf & 8 != 0:
+                                            if pred_row_skip(pf, yl * ey, L, segf[s, 5], segf[s, 6],
+                                                             ti.max(segf[s, 9], segf[s - 1, 9]), segf[s, 8],
+                                                             segf[s - 1, 8], segf[s - 1, 4], R):
+                                                i1 = i0 - 1
+                                        elif pf != 0:
                                             tr = pred_trim(pf, segf[s, 0], ex, L, segf[s, 5], segf[s, 6],
                                                            ti.max(segf[s, 9], segf[s - 1, 9]),
                                                            segf[s, 8] * wr, segf[s - 1, 8] * wr,

@@ -75,7 +75,8 @@ def prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np, origin=
     xal = ~vert & (d[:, 1] == 0)
     segi[:, _I_FLAGS] = (vert.astype(np.int64) | (horiz.astype(np.int64) << 1)
                          | (xal.astype(np.int64) << 2))
-    segi[:, _I_PRED] = _predecessors(seg, flip, xal, inside)
+    yal = ~vert & (d[:, 0] == 0)
+    segi[:, _I_PRED] = _predecessors(seg, flip, xal, yal, inside)
     # row bands: CSR lists of segment indices (ascending) per band of BAND rows
     idx = np.nonzero(inside)[0]
     b0 = (jlo[idx] // BAND).astype(np.int64)
@@ -97,23 +98,27 @@ def prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np, origin=
 
 
 
-def _predecessors(seg, flip, xal, inside):
-    """Per segment i: nonzero when segment i - 1 of this array ends exactly where i starts and
-    both are x-aligned and continue the same line the other way from that shared point B
-    (a straight pass cut into pieces); bit 0: such a predecessor, bit 1: B is the start of
-    i's oriented (z-rising) form, bit 2: B is the start of i - 1's.  The kernel then skips the
-    nodes on B's side where i's value comes from the ball at B but i - 1's envelope lies
-    provably below it (kernels.sweep_kernel)."""
+def _predecessors(seg, flip, xal, yal, inside):
+    """Per segment i: nonzero when segment i - 1 of this array ends exactly where i starts,
+    both are x-aligned (or both y-aligned) and they continue the same line the other way from
+    that shared point B (a straight pass cut into pieces); bit 0: such a predecessor, bit 1: B
+    is the start of i's oriented (z-rising) form, bit 2: B is the start of i - 1's, bit 3:
+    y-aligned.  The kernel then skips the nodes on B's side where i's value comes from the
+    ball at B but i - 1's envelope lies provably below it (kernels.sweep_kernel.pred_trim)."""
     n = len(seg)
     out = np.zeros(n, np.int64)
     if n < 2:
         return out
     a, b = seg[:-1], seg[1:]
-    ok = ((a[:, 1] == b[:, 0]).all(axis=1) & xal[:-1] & xal[1:] & inside[:-1] & inside[1:]
-          & ((a[:, 0, 0] - a[:, 1, 0]) * (b[:, 1, 0] - b[:, 0, 0]) < 0))
+    same = (a[:, 1] == b[:, 0]).all(axis=1) & inside[:-1] & inside[1:]
+    ox = xal[:-1] & xal[1:] & ((a[:, 0, 0] - a[:, 1, 0]) * (b[:, 1, 0] - b[:, 0, 0]) < 0)
+    oy = yal[:-1] & yal[1:] & ((a[:, 0, 1] - a[:, 1, 1]) * (b[:, 1, 1] - b[:, 0, 1]) < 0)
+    ok = same & (ox | oy)
     # B is seg[i][0]: the oriented start of i unless i is flipped; B is seg[i-1][1]: the
     # oriented start of i - 1 only if i - 1 is flipped
-    out[1:] = np.where(ok, 1 | (~flip[1:]).astype(np.int64) << 1 | flip[:-1].astype(np.int64) << 2, 0)
+    bits = (1 | (~flip[1:]).astype(np.int64) << 1 | flip[:-1].astype(np.int64) << 2
+            | oy.astype(np.int64) << 3)
+    out[1:] = np.where(ok, bits, 0)
     return out
 
 
