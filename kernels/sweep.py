@@ -40,7 +40,16 @@ distance between the segment's and the chunk's bounding boxes, less a few ulps) 
 with the chunk's maximum height, and a chunk the segment cannot lower is skipped.  The maxima
 are taken at the start of the launch and kept current by the task itself, so passes over
 already-finished ground cost one comparison per chunk (thesis-scale raster: 3x fewer node
-evaluations).
+evaluations).  On rows along an x-aligned ball segment the bound is the envelope's least
+value over the chunk itself (it falls to the segment's lowest point and rises after it).
+
+Straight passes cut into pieces (ball; consecutive x-aligned or y-aligned segments sharing an
+end point B and continuing the line): where a piece's value comes from the ball at B, the
+piece before it -- applied to the row earlier -- reaches the node from a contact point at
+least delta from B, so its envelope lies below the ball at B by delta^2 / (2 R) or more (a
+row's section of the ball has curvature >= 1/R), more than twice both computed values' error
+bounds; those nodes (x-aligned: an end of the piece's row interval; y-aligned: whole rows) are
+skipped without changing a bit (short-segment raster: 35 % fewer node evaluations).
 
 Ball and flat (the hot path): the row's segments are taken in groups of 64; for each group the
 node intervals and per-row constants come first, then the row is walked chunk by chunk (a bit

@@ -275,7 +275,7 @@ def build(real_name: str):
         if pf & 2 == 0:
             xi = L - us
         c = ti.min(ts, tk)
-        return Lk > 2.0 * dlt and xi < ti.min(c * R, 0.0) - dlt
+        return Lk > dlt and xi < ti.min(c * R, 0.0) - dlt
 
     @ti.func
     def pred_trim(pf, fx, ex, L, z0, z1, kb, sbs, sbk, Lk, ic, dx, R, i0, i1):
@@ -295,7 +295,7 @@ def build(real_name: str):
             tk = -sbk
         r0 = i0
         r1 = i1
-        if Lk > 2.0 * dlt:          # k's far end is no nearer than delta
+        if Lk > dlt:                # k's far end is no nearer than delta either
             if pf & 2 != 0:         # B = start of s: skip u < ucut
                 ucut = ti.min(sbs, -tk) - dlt
                 if ex > 0:
