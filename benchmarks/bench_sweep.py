@@ -28,8 +28,14 @@ render or mesh): the short-segment raster written as G-code, against the NumPy r
 time for the whole raster (extrapolated from its part), and a small job (9 moves, 151 x 91
 nodes) for the start-up alone.
 
+``--against TREE`` (with ``--threads 1`` for steady CPU figures): the realistic programs swept
+in one process alternately by TREE's kernels (another checkout's ``kernels/sweep*.py``, loaded
+under other module names) and this tree's, CPU seconds best / median of ``--repeat`` runs
+each, node evaluations, and whether heights, provenance and removed depths are bit-identical
+(``np.array_equal``).
+
 Usage: python benchmarks/bench_sweep.py [--threads N] [--numpy-fraction F] [--arch cpu|cuda]
-       [--only raster|programs|process] [--repeat N]
+       [--only raster|programs|process] [--repeat N] [--against TREE [--jobs NAME,...]]
 """
 import argparse
 import os
@@ -228,6 +234,61 @@ def run_process(numpy_full_s, repeat):
     print(f"  load average after {os.getloadavg()[0]:.1f}")
 
 
+def _load_tree(tree):
+    """Another checkout's sweep modules (kernels/sweep*.py) under other module names; they
+    share this process's Taichi runtime (kernels.taichi_runtime)."""
+    import types
+    names = [("kernels.sweep_prepare", "against_sweep_prepare"),
+             ("kernels.sweep_kernel", "against_sweep_kernel"), ("kernels.sweep", "against_sweep")]
+    mod = None
+    for old, new in names:
+        path = Path(tree) / (old.replace(".", "/") + ".py")
+        src = path.read_text()
+        for a, b in names[:2]:
+            src = src.replace(a, b)
+        mod = types.ModuleType(new)
+        mod.__file__ = str(path)
+        sys.modules[new] = mod
+        exec(compile(src, str(path), "exec"), mod.__dict__)
+    return mod
+
+
+def run_against(K, tree, repeat, jobs):
+    """This tree's kernels against TREE's on the realistic programs, alternating in one
+    process (float64 maps): CPU s best / median and bit-identity of every output."""
+    from kernels import taichi_runtime as TR
+    KA = _load_tree(tree)
+    caches = {"A": ({}, set()), "B": ({}, set())}
+    print(f"\nthis tree against {tree} (float64 maps, {K.timings()['threads']} threads, "
+          f"{repeat} runs each after a warm-up, alternating; load average before "
+          f"{os.getloadavg()[0]:.1f})")
+    print(f"{'job':<32}{'evals':>9}{'(them)':>9}{'CPU s best':>11}{'med':>7}{'(them)':>8}"
+          f"{'med':>7}{'x best':>8}{'x med':>7}  identical")
+    for name, S, I, R, r, shape, x0, y0, dx, top in programs():
+        if jobs and not any(name.startswith(j) for j in jobs):
+            continue
+        cpu = {"A": [], "B": []}
+        out, ev = {}, {}
+        for k in range(repeat + 1):
+            for tag, mod in ((("A", KA), ("B", K)) if k % 2 == 0 else (("B", K), ("A", KA))):
+                TR._state["kernels"], TR._state["compiled"] = caches[tag]
+                z = np.full(shape, top)
+                mv = np.full(shape, -1, np.int32)
+                rem = np.zeros(len(S))
+                c0 = time.process_time()
+                mod.sweep_segments(z, mv, x0, y0, dx, S, I, R, r, removed=rem)
+                if k:
+                    cpu[tag].append(time.process_time() - c0)
+                out[tag], ev[tag] = (z, mv, rem), mod.last_stats()["evals"]
+        same = all(np.array_equal(a, b) for a, b in zip(out["A"], out["B"]))
+        a, b = np.array(cpu["A"]), np.array(cpu["B"])
+        print(f"{name:<32}{ev['B'] / 1e6:>8.1f}M{ev['A'] / 1e6:>8.1f}M{b.min():>11.3f}"
+              f"{np.median(b):>7.3f}{a.min():>8.3f}{np.median(a):>7.3f}{a.min() / b.min():>8.2f}"
+              f"{np.median(a) / np.median(b):>7.2f}  {same}")
+    TR._state["kernels"], TR._state["compiled"] = caches["B"]
+    print(f"x = their CPU / ours. Load average after {os.getloadavg()[0]:.1f}.")
+
+
 def _time_kernel(K, segs, ids, R, r, dt, arch, repeat):
     best = None
     for _ in range(repeat + 1):                # the first run also loads/compiles
@@ -253,10 +314,16 @@ def main():
     ap.add_argument("--no-rotated", action="store_true")
     ap.add_argument("--only", choices=("raster", "programs", "process"))
     ap.add_argument("--programs-numpy-fraction", type=float, default=0.25)
+    ap.add_argument("--against", metavar="TREE",
+                    help="compare with another checkout's kernels on the realistic programs")
+    ap.add_argument("--jobs", default="", help="with --against: job name prefixes, comma-separated")
     args = ap.parse_args()
     from kernels import sweep as K
 
     arch = K.init(args.arch, threads=args.threads)
+    if args.against:
+        run_against(K, args.against, args.repeat, [j for j in args.jobs.split(",") if j])
+        return
     if args.only in (None, "raster"):
         raster_table(K, arch, args)
     numpy_full = None

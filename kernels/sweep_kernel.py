@@ -6,7 +6,10 @@ segment parameter columns it reads are those of :mod:`kernels.sweep_prepare`.
 """
 import types
 
+import numpy as np
+
 from kernels import taichi_runtime as _R
+from kernels.sweep_prepare import err_consts
 
 CHUNK = 64            # nodes per row chunk of the culling maxima
 GROUP = 64            # segments per group of the ball/flat chunk loop (bits of a mask)
@@ -214,8 +217,7 @@ def build(real_name: str):
     # error bound of a computed ball value against the exact envelope of its (rounded)
     # parameters, per mm of R: square roots of rounded differences (sqrt of a few ulps of
     # R^2) and rounded sums
-    err_sqrt = 2.0 * (16.0 * (2.0 ** -24 if real_name == "f32" else 2.0 ** -53)) ** 0.5
-    err_sum = 64.0 * (2.0 ** -24 if real_name == "f32" else 2.0 ** -53)
+    err_sqrt, err_sum = err_consts(np.float32 if real_name == "f32" else np.float64)
 
     u_rel = 1e-5 if real_name == "f32" else 1e-12       # slack of the node offsets u
 
@@ -250,21 +252,12 @@ def build(real_name: str):
                       + ti.cast(err_sum, real) * (ti.abs(z0) + ti.abs(z1) + 2.0 * R + m * (R + L)))
 
     @ti.func
-    def pred_delta(z0, z1, kb, L, R):
-        """delta of pred_trim: k's envelope lies below the ball at B by delta^2 / (2 R) at
-        least, twice the error bound of a computed value, twice over."""
-        err = (1.0 + kb) * ti.cast(err_sqrt, real) * R + ti.cast(err_sum, real) * (
-            ti.abs(z0) + ti.abs(z1) + 2.0 * R + kb * (R + L))
-        return ti.sqrt(8.0 * R * err)
-
-    @ti.func
-    def pred_row_skip(pf, us, L, z0, z1, kb, c1s, c1k, Lk, R):
+    def pred_row_skip(pf, us, L, dlt, c1s, c1k, R):
         """Whether a row at along-track offset us (s's u; y-aligned s and predecessor k, see
         pred_trim) lies wholly where s cannot lower a node: with xi the row's offset from B
         into s and w = sqrt(R^2 - v^2) in [0, R], s's value there comes from the ball at B
         for xi < +-c1s w (B the start / end of s), and k's contact lies delta or more from B
         for xi <= -+c1k w - delta (B the start / end of k)."""
-        dlt = pred_delta(z0, z1, kb, L, R)
         ts = c1s
         if pf & 2 == 0:
             ts = -c1s
@@ -275,39 +268,38 @@ def build(real_name: str):
         if pf & 2 == 0:
             xi = L - us
         c = ti.min(ts, tk)
-        return Lk > dlt and xi < ti.min(c * R, 0.0) - dlt
+        return xi < ti.min(c * R, 0.0) - dlt
 
     @ti.func
-    def pred_trim(pf, fx, ex, L, z0, z1, kb, sbs, sbk, Lk, ic, dx, R, i0, i1):
+    def pred_trim(pf, fx, ex, L, dlt, sbs, sbk, ic, dx, i0, i1):
         """Node interval [i0, i1] of a ball segment s on an x-aligned row, less the nodes on
         the side of the point B it shares with its predecessor k (pf: bits of
         sweep_prepare._predecessors) that s cannot lower: there s's value is that of the
         ball at B, while k (applied to the row earlier, or culled) reaches them with a
         contact point at least delta from B along the row, so that k's envelope lies below
         the ball at B by delta^2 / (2 R) at least (the row's section of a ball has curvature
-        >= 1/R) -- more than both computed values' errors.  sbs, sbk: s's and k's offsets
+        >= 1/R) -- more than both computed values' errors (delta: sweep_prepare's
+        column _F_DELTA, 0 where s has no such k).  sbs, sbk: s's and k's offsets
         sbr of the tangent point on this row; in s's along-track u, the ball at B serves
         u < sbs (B the start of s) or u > L + sbs (B its end), and k's contact reaches B at
         u = -tk (resp. L + tk), tk = +-sbk (B the start / end of k)."""
-        dlt = pred_delta(z0, z1, kb, L, R)
         tk = sbk
         if pf & 4 == 0:
             tk = -sbk
         r0 = i0
         r1 = i1
-        if Lk > dlt:                # k's far end is no nearer than delta either
-            if pf & 2 != 0:         # B = start of s: skip u < ucut
-                ucut = ti.min(sbs, -tk) - dlt
-                if ex > 0:
-                    r0 = ti.max(i0, ic + ti.cast(ti.floor((ucut + fx) / dx), ti.i32))
-                else:
-                    r1 = ti.min(i1, ic + ti.cast(ti.ceil((fx - ucut) / dx), ti.i32))
-            else:                   # B = end of s: skip u > ucut
-                ucut = L + ti.max(sbs, tk) + dlt
-                if ex > 0:
-                    r1 = ti.min(i1, ic + ti.cast(ti.ceil((ucut + fx) / dx), ti.i32))
-                else:
-                    r0 = ti.max(i0, ic + ti.cast(ti.floor((fx - ucut) / dx), ti.i32))
+        if pf & 2 != 0:             # B = start of s: skip u < ucut
+            ucut = ti.min(sbs, -tk) - dlt
+            if ex > 0:
+                r0 = ti.max(i0, ic + ti.cast(ti.floor((ucut + fx) / dx), ti.i32))
+            else:
+                r1 = ti.min(i1, ic + ti.cast(ti.ceil((fx - ucut) / dx), ti.i32))
+        else:                       # B = end of s: skip u > ucut
+            ucut = L + ti.max(sbs, tk) + dlt
+            if ex > 0:
+                r1 = ti.min(i1, ic + ti.cast(ti.ceil((ucut + fx) / dx), ti.i32))
+            else:
+                r0 = ti.max(i0, ic + ti.cast(ti.floor((fx - ucut) / dx), ti.i32))
         return ti.Vector([r0, r1], dt=ti.i32)
 
     # float32 (8 lanes): all CHUNK lanes of a chunk, a constant trip count (no scalar
@@ -330,11 +322,17 @@ def build(real_name: str):
 
     @ti.func
     def smax(x, y):
-        return ti.select(x > y, x, y)    # one instruction instead of max + NaN fix-up
+        r = ti.max(x, y)
+        if ti.static(full_lanes):        # one instruction instead of max + NaN fix-up
+            r = ti.select(x > y, x, y)
+        return r
 
     @ti.func
     def smin(x, y):
-        return ti.select(x < y, x, y)
+        r = ti.min(x, y)
+        if ti.static(full_lanes):
+            r = ti.select(x < y, x, y)
+        return r
 
     @ti.func
     def closed_form(kind: ti.template(), xal, ca, cb, ic, dx, fx, ex, L, sbr, v2r, R2t):
@@ -609,15 +607,12 @@ def build(real_name: str):
                                     if ti.static(kind == 0):
                                         pf = segi[s, 6]
                                         if pf & 8 != 0:
-                                            if pred_row_skip(pf, yl * ey, L, segf[s, 5], segf[s, 6],
-                                                             ti.max(segf[s, 9], segf[s - 1, 9]), segf[s, 8],
-                                                             segf[s - 1, 8], segf[s - 1, 4], R):
+                                            if pred_row_skip(pf, yl * ey, L, segf[s, 16], segf[s, 8],
+                                                             segf[s - 1, 8], R):
                                                 i1 = i0 - 1
                                         elif pf != 0:
-                                            tr = pred_trim(pf, segf[s, 0], ex, L, segf[s, 5], segf[s, 6],
-                                                           ti.max(segf[s, 9], segf[s - 1, 9]),
-                                                           segf[s, 8] * wr, segf[s - 1, 8] * wr,
-                                                           segf[s - 1, 4], segi[s, 0], dx, R, i0, i1)
+                                            tr = pred_trim(pf, segf[s, 0], ex, L, segf[s, 16], segf[s, 8] * wr,
+                                                           segf[s - 1, 8] * wr, segi[s, 0], dx, i0, i1)
                                             i0 = tr[0]
                                             i1 = tr[1]
                                     gi0[ng] = i0
@@ -661,19 +656,15 @@ def build(real_name: str):
                                     ic = segi[s, 0]
                                     fx = segf[s, 0]
                                     ex = segf[s, 2]
-                                    ey = segf[s, 3]
                                     L = segf[s, 4]
                                     z0 = segf[s, 5]
-                                    z1 = segf[s, 6]
-                                    m = segf[s, 7]
-                                    kb = segf[s, 9]
                                     flags = segi[s, 5]
                                     xal = (flags & 4) != 0
                                     lb = ti.cast(0.0, real)
                                     if ti.static(kind == 0):
                                         if xal:
-                                            lb = chunk_lb_xal(ca, cb, ic, dx, fx, ex, L, z0, z1, m, kb, gv2[q], gw[q],
-                                                              gsb[q], gA[q], R, R2)
+                                            lb = chunk_lb_xal(ca, cb, ic, dx, fx, ex, L, z0, segf[s, 6], segf[s, 7],
+                                                              segf[s, 9], gv2[q], gw[q], gsb[q], gA[q], R, R2)
                                         else:
                                             lb = chunk_bound(kind, ca, cb, ic, fx, dx, L, ex, ggy[q], z0, R, R2, a,
                                                              rc, rc2)
@@ -681,6 +672,10 @@ def build(real_name: str):
                                         lb = chunk_bound(kind, ca, cb, ic, fx, dx, L, ex, ggy[q], z0, R, R2, a, rc,
                                                          rc2)
                                     if lb < cmx:
+                                        ey = segf[s, 3]
+                                        z1 = segf[s, 6]
+                                        m = segf[s, 7]
+                                        kb = segf[s, 9]
                                         nev += cb - ca + 1
                                         if loaded == 0:
                                             for i in range(c0i, c1i + 1):

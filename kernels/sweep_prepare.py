@@ -13,8 +13,16 @@ BAND = 4              # rows per band of the segment lists
 
 # segment parameter columns
 _F_FX, _F_FY, _F_EX, _F_EY, _F_L, _F_Z0, _F_Z1, _F_M, _F_C1, _F_K, _F_M4, _F_C3, _F_C2, \
-    _F_CQ1, _F_CQ0, _F_Q0 = range(16)
-_NF = 16
+    _F_CQ1, _F_CQ0, _F_Q0, _F_DELTA = range(17)
+_NF = 17
+
+
+def err_consts(real_np):
+    """(err_sqrt, err_sum): a computed ball value lies within (1 + k) err_sqrt R +
+    err_sum (|z0| + |z1| + 2 R + k (R + L)) of the exact envelope of its rounded parameters
+    (square roots of differences rounded by a few ulps of R^2, rounded sums), with margin."""
+    ulp = 2.0 ** -24 if np.dtype(real_np) == np.float32 else 2.0 ** -53
+    return 2.0 * (16.0 * ulp) ** 0.5, 64.0 * ulp
 _I_IC, _I_JC, _I_JLO, _I_JHI, _I_MOVE, _I_FLAGS, _I_PRED = range(7)
 _NI = 7
 
@@ -76,7 +84,21 @@ def prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np, origin=
     segi[:, _I_FLAGS] = (vert.astype(np.int64) | (horiz.astype(np.int64) << 1)
                          | (xal.astype(np.int64) << 2))
     yal = ~vert & (d[:, 0] == 0)
-    segi[:, _I_PRED] = _predecessors(seg, flip, xal, yal, inside)
+    pred = _predecessors(seg, flip, xal, yal, inside)
+    if kind == 0 and len(seg) > 1:
+        # delta of the predecessor skip (kernels.sweep_kernel.pred_trim): k's envelope lies
+        # below the ball at B by delta^2 / (2 R), twice the error bound of a computed value,
+        # twice over; the predecessor must be no shorter than delta
+        e_sqrt, e_sum = err_consts(real_np)
+        kb = np.maximum(k[1:], k[:-1])
+        err = (1.0 + kb) * e_sqrt * R + e_sum * (np.abs(p0[1:, 2]) + np.abs(z1[1:]) + 2.0 * R
+                                                + kb * (R + L[1:]))
+        dlt = np.sqrt(8.0 * R * err)
+        pred[1:] = np.where(L[:-1] > dlt, pred[1:], 0)
+        segf[1:, _F_DELTA] = np.where(pred[1:] != 0, dlt, 0.0)
+    else:
+        pred[:] = 0
+    segi[:, _I_PRED] = pred
     # row bands: CSR lists of segment indices (ascending) per band of BAND rows
     idx = np.nonzero(inside)[0]
     b0 = (jlo[idx] // BAND).astype(np.int64)
