@@ -658,11 +658,9 @@ def build(real_name: str):
                                     ex = segf[s, 2]
                                     L = segf[s, 4]
                                     z0 = segf[s, 5]
-                                    flags = segi[s, 5]
-                                    xal = (flags & 4) != 0
                                     lb = ti.cast(0.0, real)
                                     if ti.static(kind == 0):
-                                        if xal:
+                                        if (segi[s, 5] & 4) != 0:
                                             lb = chunk_lb_xal(ca, cb, ic, dx, fx, ex, L, z0, segf[s, 6], segf[s, 7],
                                                               segf[s, 9], gv2[q], gw[q], gsb[q], gA[q], R, R2)
                                         else:
@@ -672,6 +670,8 @@ def build(real_name: str):
                                         lb = chunk_bound(kind, ca, cb, ic, fx, dx, L, ex, ggy[q], z0, R, R2, a, rc,
                                                          rc2)
                                     if lb < cmx:
+                                        flags = segi[s, 5]
+                                        xal = (flags & 4) != 0
                                         ey = segf[s, 3]
                                         z1 = segf[s, 6]
                                         m = segf[s, 7]
