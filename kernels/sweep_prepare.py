@@ -84,8 +84,9 @@ def prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np, origin=
     segi[:, _I_FLAGS] = (vert.astype(np.int64) | (horiz.astype(np.int64) << 1)
                          | (xal.astype(np.int64) << 2))
     yal = ~vert & (d[:, 0] == 0)
-    pred = _predecessors(seg, flip, xal, yal, inside)
+    pred = np.zeros(len(seg), np.int64)
     if kind == 0 and len(seg) > 1:
+        pred = _predecessors(seg, flip, xal, yal, inside)
         # delta of the predecessor skip (kernels.sweep_kernel.pred_trim): k's envelope lies
         # below the ball at B by delta^2 / (2 R), twice the error bound of a computed value,
         # twice over; the predecessor must be no shorter than delta
@@ -96,8 +97,6 @@ def prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np, origin=
         dlt = np.sqrt(8.0 * R * err)
         pred[1:] = np.where(L[:-1] > dlt, pred[1:], 0)
         segf[1:, _F_DELTA] = np.where(pred[1:] != 0, dlt, 0.0)
-    else:
-        pred[:] = 0
     segi[:, _I_PRED] = pred
     # row bands: CSR lists of segment indices (ascending) per band of BAND rows
     idx = np.nonzero(inside)[0]
@@ -108,10 +107,11 @@ def prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np, origin=
     rep_seg = np.repeat(idx, cnt)
     offs = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
     rep_band = np.repeat(b0, cnt) + offs
-    order = np.argsort(rep_band, kind="stable")
+    # (a stable sort of 16-bit keys is a radix sort: several times faster, the same order)
+    order = np.argsort(rep_band.astype(np.uint16) if nb <= 0xFFFF else rep_band, kind="stable")
     bseg = rep_seg[order].astype(np.int32)
     bptr = np.zeros(nb + 1, np.int64)
-    np.add.at(bptr, rep_band + 1, 1)
+    bptr[1:] = np.bincount(rep_band, minlength=nb)[:nb]
     bptr = np.cumsum(bptr).astype(np.int32)
     if len(bseg) == 0:
         bseg = np.zeros(1, np.int32)
