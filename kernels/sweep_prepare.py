@@ -1,10 +1,12 @@
 """Segment parameters and row bands for the sweep kernels (NumPy, float64 maths).
 
 ``prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np)`` orients every
-segment so that z rises along it and returns (segf (N, 16) in the kernel's precision, segi
-(N, 6) int32, bptr, bseg: CSR lists of the segments (ascending) whose reach crosses each band
+segment so that z rises along it and returns (segf (N, 17) in the kernel's precision, segi
+(N, 7) int32, bptr, bseg: CSR lists of the segments (ascending) whose reach crosses each band
 of BAND rows, number of segments inside the grid).  Coordinates are local to each segment:
-the start's nearest node (ic, jc) and its offset (fx, fy) in mm.
+the start's nearest node (ic, jc) and its offset (fx, fy) in mm.  For ball tools, segi's last
+column flags a predecessor on the same straight pass and segf's last holds the margin delta of
+the kernel's predecessor skip (_predecessors, kernels.sweep_kernel.pred_trim).
 """
 import numpy as np
 
