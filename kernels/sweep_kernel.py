@@ -6,7 +6,10 @@ segment parameter columns it reads are those of :mod:`kernels.sweep_prepare`.
 """
 import types
 
+import numpy as np
+
 from kernels import taichi_runtime as _R
+from kernels.sweep_prepare import err_consts
 
 CHUNK = 64            # nodes per row chunk of the culling maxima
 GROUP = 64            # segments per group of the ball/flat chunk loop (bits of a mask)
@@ -210,6 +213,94 @@ def build(real_name: str):
             if ee > 0:
                 lb = z0 + rc - ti.sqrt(ti.max(rc2 - ee * ee, 0.0))
         return lb - ti.cast(lb_eps, real) * (ti.abs(z0) + R)
+
+    # error bound of a computed ball value against the exact envelope of its (rounded)
+    # parameters, per mm of R: square roots of rounded differences (sqrt of a few ulps of
+    # R^2) and rounded sums
+    err_sqrt, err_sum = err_consts(np.float32 if real_name == "f32" else np.float64)
+
+    u_rel = 1e-5 if real_name == "f32" else 1e-12       # slack of the node offsets u
+
+    @ti.func
+    def chunk_lb_xal(ca, cb, ic, dx, fx, ex, L, z0, z1, m, kb, v2r, wr, sbr, Aint, R, R2):
+        """Lower bound of the ball's values on nodes ca..cb of a row along an x-aligned
+        segment (node_value modes 0, 1): along such a row the envelope falls to u = 0 (the
+        lowest tip point) and rises after it, so its least value over the nodes is its value
+        at the nearest u to 0 (moved a little nearer, for the nodes' rounded u), less the
+        error bound of computed values (err_sqrt, err_sum; kernels.sweep_kernel)."""
+        xa = ti.cast(ca - ic, real) * dx - fx
+        xb = ti.cast(cb - ic, real) * dx - fx
+        du = ti.cast(u_rel, real) * (R + L + ti.abs(xa) + ti.abs(xb))
+        ua = xa * ex
+        ub = xb * ex
+        umin = ti.min(ua, ub)
+        umax = ti.max(ua, ub)
+        zero = ti.cast(0.0, real)
+        val = z0 + R - wr                           # the nodes span u = 0
+        if umin > du or umax < -du:
+            us = umin - du
+            if umax < -du:
+                us = -umax - du
+            if umax < -du or us < sbr:              # front cap
+                val = z0 + R - ti.sqrt(ti.max(R2 - (us * us + v2r), zero))
+            elif us <= L + sbr:                     # interior line
+                val = Aint + m * us
+            else:                                   # back cap
+                ul = us - L
+                val = z1 + R - ti.sqrt(ti.max(R2 - (ul * ul + v2r), zero))
+        return val - ((1.0 + kb) * ti.cast(err_sqrt, real) * R
+                      + ti.cast(err_sum, real) * (ti.abs(z0) + ti.abs(z1) + 2.0 * R + m * (R + L)))
+
+    @ti.func
+    def pred_row_skip(pf, us, L, dlt, c1s, c1k, R):
+        """Whether a row at along-track offset us (s's u; y-aligned s and predecessor k, see
+        pred_trim) lies wholly where s cannot lower a node: with xi the row's offset from B
+        into s and w = sqrt(R^2 - v^2) in [0, R], s's value there comes from the ball at B
+        for xi < +-c1s w (B the start / end of s), and k's contact lies delta or more from B
+        for xi <= -+c1k w - delta (B the start / end of k)."""
+        ts = c1s
+        if pf & 2 == 0:
+            ts = -c1s
+        tk = -c1k
+        if pf & 4 == 0:
+            tk = c1k
+        xi = us
+        if pf & 2 == 0:
+            xi = L - us
+        c = ti.min(ts, tk)
+        return xi < ti.min(c * R, 0.0) - dlt
+
+    @ti.func
+    def pred_trim(pf, fx, ex, L, dlt, sbs, sbk, ic, dx, i0, i1):
+        """Node interval [i0, i1] of a ball segment s on an x-aligned row, less the nodes on
+        the side of the point B it shares with its predecessor k (pf: bits of
+        sweep_prepare._predecessors) that s cannot lower: there s's value is that of the
+        ball at B, while k (applied to the row earlier, or culled) reaches them with a
+        contact point at least delta from B along the row, so that k's envelope lies below
+        the ball at B by delta^2 / (2 R) at least (the row's section of a ball has curvature
+        >= 1/R) -- more than both computed values' errors (delta: sweep_prepare's
+        column _F_DELTA, 0 where s has no such k).  sbs, sbk: s's and k's offsets
+        sbr of the tangent point on this row; in s's along-track u, the ball at B serves
+        u < sbs (B the start of s) or u > L + sbs (B its end), and k's contact reaches B at
+        u = -tk (resp. L + tk), tk = +-sbk (B the start / end of k)."""
+        tk = sbk
+        if pf & 4 == 0:
+            tk = -sbk
+        r0 = i0
+        r1 = i1
+        if pf & 2 != 0:             # B = start of s: skip u < ucut
+            ucut = ti.min(sbs, -tk) - dlt
+            if ex > 0:
+                r0 = ti.max(i0, ic + ti.cast(ti.floor((ucut + fx) / dx), ti.i32))
+            else:
+                r1 = ti.min(i1, ic + ti.cast(ti.ceil((fx - ucut) / dx), ti.i32))
+        else:                       # B = end of s: skip u > ucut
+            ucut = L + ti.max(sbs, tk) + dlt
+            if ex > 0:
+                r1 = ti.min(i1, ic + ti.cast(ti.ceil((ucut + fx) / dx), ti.i32))
+            else:
+                r0 = ti.max(i0, ic + ti.cast(ti.floor((fx - ucut) / dx), ti.i32))
+        return ti.Vector([r0, r1], dt=ti.i32)
 
     # float32 (8 lanes): all CHUNK lanes of a chunk, a constant trip count (no scalar
     # remainder); float64 (4 lanes): just the nodes in reach (measured faster)
@@ -511,8 +602,21 @@ def build(real_name: str):
                                     v2r = vr * vr
                                     wr = ti.sqrt(ti.max(R2 - v2r, 0.0))
                                     gs[ng] = s
-                                    gi0[ng] = iv[0]
-                                    gi1[ng] = iv[1]
+                                    i0 = iv[0]
+                                    i1 = iv[1]
+                                    if ti.static(kind == 0):
+                                        pf = segi[s, 6]
+                                        if pf & 8 != 0:
+                                            if pred_row_skip(pf, yl * ey, L, segf[s, 16], segf[s, 8],
+                                                             segf[s - 1, 8], R):
+                                                i1 = i0 - 1
+                                        elif pf != 0:
+                                            tr = pred_trim(pf, segf[s, 0], ex, L, segf[s, 16], segf[s, 8] * wr,
+                                                           segf[s - 1, 8] * wr, segi[s, 0], dx, i0, i1)
+                                            i0 = tr[0]
+                                            i1 = tr[1]
+                                    gi0[ng] = i0
+                                    gi1[ng] = i1
                                     gyl[ng] = yl
                                     gv2[ng] = v2r
                                     gw[ng] = wr
@@ -520,9 +624,10 @@ def build(real_name: str):
                                     gA[ng] = segf[s, 5] + R - segf[s, 9] * wr
                                     ggy[ng] = ti.max(0.0, ti.max(ti.min(0.0, L * ey) - yl, yl - ti.max(0.0, L * ey)))
                                     grem[ng] = zero
-                                    lo = ti.min(lo, iv[0])
-                                    hi = ti.max(hi, iv[1])
-                                    ng += 1
+                                    if i0 <= i1:
+                                        lo = ti.min(lo, i0)
+                                        hi = ti.max(hi, i1)
+                                        ng += 1
                         clo = lo // CHUNK
                         chi = hi // CHUNK
                         for wi in range((chi - clo + WINDOW) // WINDOW if ng > 0 else 0):
@@ -553,24 +658,34 @@ def build(real_name: str):
                                     ex = segf[s, 2]
                                     L = segf[s, 4]
                                     z0 = segf[s, 5]
-                                    lb = chunk_bound(kind, ca, cb, ic, fx, dx, L, ex, ggy[q], z0, R, R2, a, rc, rc2)
+                                    lb = ti.cast(0.0, real)
+                                    if ti.static(kind == 0):
+                                        if (segi[s, 5] & 4) != 0:
+                                            lb = chunk_lb_xal(ca, cb, ic, dx, fx, ex, L, z0, segf[s, 6], segf[s, 7],
+                                                              segf[s, 9], gv2[q], gw[q], gsb[q], gA[q], R, R2)
+                                        else:
+                                            lb = chunk_bound(kind, ca, cb, ic, fx, dx, L, ex, ggy[q], z0, R, R2, a,
+                                                             rc, rc2)
+                                    else:
+                                        lb = chunk_bound(kind, ca, cb, ic, fx, dx, L, ex, ggy[q], z0, R, R2, a, rc,
+                                                         rc2)
                                     if lb < cmx:
+                                        flags = segi[s, 5]
+                                        xal = (flags & 4) != 0
+                                        ey = segf[s, 3]
+                                        z1 = segf[s, 6]
+                                        m = segf[s, 7]
+                                        kb = segf[s, 9]
                                         nev += cb - ca + 1
                                         if loaded == 0:
                                             for i in range(c0i, c1i + 1):
                                                 zl[i - base] = z[j, i]
                                                 ml[i - base] = mv[j, i]
                                             loaded = 1
-                                        flags = segi[s, 5]
-                                        xal = (flags & 4) != 0
                                         sel = closed_form(kind, xal, ca, cb, ic, dx, fx, ex, L, gsb[q],
                                                           gv2[q], R2t)
                                         mid = segi[s, 4]
-                                        ey = segf[s, 3]
-                                        z1 = segf[s, 6]
-                                        m = segf[s, 7]
                                         c1b = segf[s, 8]
-                                        kb = segf[s, 9]
                                         yl = gyl[q]
                                         v2r = gv2[q]
                                         wr = gw[q]

@@ -1,10 +1,12 @@
 """Segment parameters and row bands for the sweep kernels (NumPy, float64 maths).
 
 ``prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np)`` orients every
-segment so that z rises along it and returns (segf (N, 16) in the kernel's precision, segi
-(N, 6) int32, bptr, bseg: CSR lists of the segments (ascending) whose reach crosses each band
+segment so that z rises along it and returns (segf (N, 17) in the kernel's precision, segi
+(N, 7) int32, bptr, bseg: CSR lists of the segments (ascending) whose reach crosses each band
 of BAND rows, number of segments inside the grid).  Coordinates are local to each segment:
-the start's nearest node (ic, jc) and its offset (fx, fy) in mm.
+the start's nearest node (ic, jc) and its offset (fx, fy) in mm.  For ball tools, segi's last
+column flags a predecessor on the same straight pass and segf's last holds the margin delta of
+the kernel's predecessor skip (_predecessors, kernels.sweep_kernel.pred_trim).
 """
 import numpy as np
 
@@ -13,10 +15,18 @@ BAND = 4              # rows per band of the segment lists
 
 # segment parameter columns
 _F_FX, _F_FY, _F_EX, _F_EY, _F_L, _F_Z0, _F_Z1, _F_M, _F_C1, _F_K, _F_M4, _F_C3, _F_C2, \
-    _F_CQ1, _F_CQ0, _F_Q0 = range(16)
-_NF = 16
-_I_IC, _I_JC, _I_JLO, _I_JHI, _I_MOVE, _I_FLAGS = range(6)
-_NI = 6
+    _F_CQ1, _F_CQ0, _F_Q0, _F_DELTA = range(17)
+_NF = 17
+
+
+def err_consts(real_np):
+    """(err_sqrt, err_sum): a computed ball value lies within (1 + k) err_sqrt R +
+    err_sum (|z0| + |z1| + 2 R + k (R + L)) of the exact envelope of its rounded parameters
+    (square roots of differences rounded by a few ulps of R^2, rounded sums), with margin."""
+    ulp = 2.0 ** -24 if np.dtype(real_np) == np.float32 else 2.0 ** -53
+    return 2.0 * (16.0 * ulp) ** 0.5, 64.0 * ulp
+_I_IC, _I_JC, _I_JLO, _I_JHI, _I_MOVE, _I_FLAGS, _I_PRED = range(7)
+_NI = 7
 
 
 def prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np, origin=(0, 0)):
@@ -75,6 +85,21 @@ def prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np, origin=
     xal = ~vert & (d[:, 1] == 0)
     segi[:, _I_FLAGS] = (vert.astype(np.int64) | (horiz.astype(np.int64) << 1)
                          | (xal.astype(np.int64) << 2))
+    yal = ~vert & (d[:, 0] == 0)
+    pred = np.zeros(len(seg), np.int64)
+    if kind == 0 and len(seg) > 1:
+        pred = _predecessors(seg, flip, xal, yal, inside)
+        # delta of the predecessor skip (kernels.sweep_kernel.pred_trim): k's envelope lies
+        # below the ball at B by delta^2 / (2 R), twice the error bound of a computed value,
+        # twice over; the predecessor must be no shorter than delta
+        e_sqrt, e_sum = err_consts(real_np)
+        kb = np.maximum(k[1:], k[:-1])
+        err = (1.0 + kb) * e_sqrt * R + e_sum * (np.abs(p0[1:, 2]) + np.abs(z1[1:]) + 2.0 * R
+                                                + kb * (R + L[1:]))
+        dlt = np.sqrt(8.0 * R * err)
+        pred[1:] = np.where(L[:-1] > dlt, pred[1:], 0)
+        segf[1:, _F_DELTA] = np.where(pred[1:] != 0, dlt, 0.0)
+    segi[:, _I_PRED] = pred
     # row bands: CSR lists of segment indices (ascending) per band of BAND rows
     idx = np.nonzero(inside)[0]
     b0 = (jlo[idx] // BAND).astype(np.int64)
@@ -84,10 +109,11 @@ def prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np, origin=
     rep_seg = np.repeat(idx, cnt)
     offs = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
     rep_band = np.repeat(b0, cnt) + offs
-    order = np.argsort(rep_band, kind="stable")
+    # (a stable sort of 16-bit keys is a radix sort: several times faster, the same order)
+    order = np.argsort(rep_band.astype(np.uint16) if nb <= 0xFFFF else rep_band, kind="stable")
     bseg = rep_seg[order].astype(np.int32)
     bptr = np.zeros(nb + 1, np.int64)
-    np.add.at(bptr, rep_band + 1, 1)
+    bptr[1:] = np.bincount(rep_band, minlength=nb)[:nb]
     bptr = np.cumsum(bptr).astype(np.int32)
     if len(bseg) == 0:
         bseg = np.zeros(1, np.int32)
@@ -95,6 +121,29 @@ def prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np, origin=
             bptr, bseg, int(inside.sum()))
 
 
+
+def _predecessors(seg, flip, xal, yal, inside):
+    """Per segment i: nonzero when segment i - 1 of this array ends exactly where i starts,
+    both are x-aligned (or both y-aligned) and they continue the same line the other way from
+    that shared point B (a straight pass cut into pieces); bit 0: such a predecessor, bit 1: B
+    is the start of i's oriented (z-rising) form, bit 2: B is the start of i - 1's, bit 3:
+    y-aligned.  The kernel then skips the nodes on B's side where i's value comes from the
+    ball at B but i - 1's envelope lies provably below it (kernels.sweep_kernel.pred_trim)."""
+    n = len(seg)
+    out = np.zeros(n, np.int64)
+    if n < 2:
+        return out
+    a, b = seg[:-1], seg[1:]
+    same = (a[:, 1] == b[:, 0]).all(axis=1) & inside[:-1] & inside[1:]
+    ox = xal[:-1] & xal[1:] & ((a[:, 0, 0] - a[:, 1, 0]) * (b[:, 1, 0] - b[:, 0, 0]) < 0)
+    oy = yal[:-1] & yal[1:] & ((a[:, 0, 1] - a[:, 1, 1]) * (b[:, 1, 1] - b[:, 0, 1]) < 0)
+    ok = same & (ox | oy)
+    # B is seg[i][0]: the oriented start of i unless i is flipped; B is seg[i-1][1]: the
+    # oriented start of i - 1 only if i - 1 is flipped
+    bits = (1 | (~flip[1:]).astype(np.int64) << 1 | flip[:-1].astype(np.int64) << 2
+            | oy.astype(np.int64) << 3)
+    out[1:] = np.where(ok, bits, 0)
+    return out
 
 
 __all__ = ["prepare", "BAND", "VERTICAL_EPS"]
