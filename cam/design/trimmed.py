@@ -48,65 +48,24 @@ class TrimmedDesign(Design):
         b = self.patch_box[np.asarray(patch, np.int64)]
         return b[..., 0] + np.asarray(u) * (b[..., 1] - b[..., 0]), b[..., 2] + np.asarray(w) * (b[..., 3] - b[..., 2])
 
-    def _loop_rasters(self, f, n: int = 512):
-        """Per loop of face ``f``: (lo, cell, cls, Path) with ``cls`` the cells of the loop's
-        UV box: 1 inside the loop, 0 outside, -1 near it (cells the polygon passes through,
-        dilated by one); inside/outside by one exact test per connected region of the rest."""
+    def _loop_classifiers(self, f):
+        """The :class:`cam.design.uvloop.LoopClassifier` of each loop of face ``f`` (cached)."""
         d = self._paths.setdefault(f, {})
-        if "rasters" in d:
-            return d["rasters"]
-        from matplotlib.path import Path
-        from scipy import ndimage
-
-        out = []
-        for lp in self.loops[f]:
-            lo, hi = lp.min(0), lp.max(0)
-            span = np.maximum(hi - lo, 1e-12)
-            lo, span = lo - 2e-3 * span, span * 1.004
-            cell = span / n
-            seg = np.diff(lp, axis=0)
-            m = np.maximum(1, np.ceil(np.max(np.abs(seg) / (0.25 * cell), axis=1)).astype(int))
-            rep = np.repeat(np.arange(len(seg)), m)
-            frac = (np.arange(rep.size) - np.repeat(np.cumsum(m) - m, m)) / np.repeat(m, m)
-            pts = np.vstack([lp[rep] + seg[rep] * frac[:, None], lp[-1:]])
-            ij = np.clip(((pts - lo) / cell).astype(int), 0, n - 1)
-            marks = np.zeros((n, n), bool)
-            marks[ij[:, 0], ij[:, 1]] = True
-            marks = ndimage.binary_dilation(marks, iterations=1)
-            lab, nl = ndimage.label(~marks)
-            path = Path(lp, closed=False)
-            cls = np.full((n, n), -1, np.int8)
-            if nl:
-                reps = []
-                for r, sl in enumerate(ndimage.find_objects(lab), start=1):
-                    sub = np.argwhere(lab[sl] == r)[0]
-                    reps.append((sl[0].start + sub[0], sl[1].start + sub[1]))
-                c = lo + (np.array(reps) + 0.5) * cell
-                table = np.concatenate([[-1], path.contains_points(c).astype(np.int8)])
-                cls = table[lab].astype(np.int8)
-            out.append((lo, cell, cls, path))
-        d["rasters"] = out
-        return out
+        if "loops" not in d:
+            from cam.design.uvloop import LoopClassifier
+            d["loops"] = [LoopClassifier(lp) for lp in self.loops[f]]
+        return d["loops"]
 
     def inside_face(self, face: int, U, V) -> np.ndarray:
         """Whether face-UV points lie inside the face's trimming loops (even-odd rule over the
-        UV polygons). Each loop answers from a raster of its UV box away from the loop, by the
-        exact point-in-polygon test (matplotlib) in the band of cells it passes through."""
+        UV polygons, each loop by its exact raster classifier, :mod:`cam.design.uvloop`)."""
         U = np.asarray(U, float).ravel()
         V = np.asarray(V, float).ravel()
         if face not in self.loops:
             return np.ones(U.size, bool)
         out = np.zeros(U.size, bool)
-        for lo, cell, cls, path in self._loop_rasters(face):
-            n = cls.shape[0]
-            i = np.floor((U - lo[0]) / cell[0]).astype(np.int64)
-            j = np.floor((V - lo[1]) / cell[1]).astype(np.int64)
-            inb = np.nonzero((i >= 0) & (i < n) & (j >= 0) & (j < n))[0]
-            c = cls[i[inb], j[inb]]
-            out[inb[c == 1]] ^= True
-            near = inb[c == -1]
-            if near.size:
-                out[near] ^= path.contains_points(np.stack([U[near], V[near]], 1))
+        for c in self._loop_classifiers(face):
+            out ^= c.contains(U, V)
         return out
 
     def inside_trim(self, patch, u, w) -> np.ndarray:
