@@ -30,6 +30,23 @@ def _to_domain(old, new):
     return new
 
 
+def _spatial_order(x, y, per_cell: float = 16.0) -> np.ndarray:
+    """An order of the points (x, y) by cells of about ``per_cell`` points, row by row, so
+    that consecutive points are close (the ray casts and gathers of the seeds then stay in
+    cache); non-finite points last. Every point's answer is independent of the order."""
+    n = x.size
+    ok = np.isfinite(x) & np.isfinite(y)
+    if n < 4096 or not ok.any():
+        return np.arange(n)
+    x0, x1, y0, y1 = x[ok].min(), x[ok].max(), y[ok].min(), y[ok].max()
+    h = max(np.sqrt(max(x1 - x0, 1e-9) * max(y1 - y0, 1e-9) * per_cell / n), 1e-9)
+    nx = int((x1 - x0) / h) + 1
+    with np.errstate(invalid="ignore"):
+        key = np.floor((y - y0) / h) * nx + np.floor((x - x0) / h)
+    key = np.where(ok, key, np.inf)
+    return np.argsort(key)
+
+
 class HeightQuery(NamedTuple):
     z: np.ndarray        # (...) mm, NaN outside
     normal: np.ndarray   # (..., 3) unit, n_z >= 0 (NaN outside)
@@ -53,27 +70,59 @@ class HeightField:
     """z(x, y) of a design that is a height field over its xy footprint (see module doc)."""
 
     block = _BLOCK  # points per solve (per-patch work is vectorised within a block)
+    newton_chunk = 1 << 14  # points per batched Newton solve (temporaries stay in cache)
+    #: seed tessellation: grid steps per patch (:func:`_tess_count`)
+    tess = dict(lo=8, hi=96, target_mm=1.0)
+    #: added to the chord-sag margin (mm) within which a point off the tessellation is seeded
+    margin_pad = 1e-6
 
     def __init__(self, design, tol: float = 1e-12, max_iter: int = 40):
         import open3d as o3d
+
+        from cam.design.patch_batch import PatchBatch
 
         self.design = design
         self.tol = float(tol)
         self.max_iter = int(max_iter)
         self.orientation = np.array([patch_orientation(p) for p in design.patches])
+        self._batch = PatchBatch(design.patches, order=1)
+        self._o3d = o3d
+        self._build_seed_mesh()
+        Vf = self._verts3d.copy()
+        Vf[:, 2] = 0.0
+        # triangles that collapse in xy (vertical walls) are kept: harmless for the scene
+        self._scene = o3d.t.geometry.RaycastingScene()
+        self._scene.add_triangles(o3d.core.Tensor(Vf.astype(np.float32)),
+                                  o3d.core.Tensor(self._tris.astype(np.uint32)))
+        self._hf_report = None
+
+    def _quad_filter(self, k, U, W):
+        """Which grid quads (nu-1, nw-1) of patch ``k``'s seed grid to keep (None: all)."""
+        return None
+
+    def _build_seed_mesh(self):
+        """The seed tessellation: per patch a parameter grid (``tess``), its quads kept by
+        :meth:`_quad_filter`, as ``_verts3d`` (V, 3), ``_tris`` (T, 3), ``_params`` (V, 3:
+        patch, u, w), ``_patch_bbox`` (xy box of each patch's grid) and ``margin`` (mm, how
+        far a patch's true boundary can lie outside its chords in xy, with ``margin_pad``)."""
         verts, tris, params = [], [], []
         off = 0
         self._patch_bbox = []
         margin = 0.0
-        for k, p in enumerate(design.patches):
-            nu, nw = _tess_count(p)
+        for k, p in enumerate(self.design.patches):
+            nu, nw = _tess_count(p, **self.tess)
             U, W, d = p.grid(nu, nw, order=0)
             S = d.S
+            keep = self._quad_filter(k, U, W)
+            idx = np.arange(nu * nw).reshape(nu, nw) + off
+            a, b, c, e = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
+            if keep is None:
+                a, b, c, e = a.ravel(), b.ravel(), c.ravel(), e.ravel()
+            else:
+                a, b, c, e = a[keep], b[keep], c[keep], e[keep]
+            tris.append(np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, e], 1)]))
             verts.append(S.reshape(-1, 3))
             params.append(np.stack([np.full(U.size, k, float), U.ravel(), W.ravel()], 1))
-            idx = np.arange(nu * nw).reshape(nu, nw) + off
-            a, b, c, e = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
-            tris.append(np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, e], 1)]))
             off += nu * nw
             self._patch_bbox.append((S[..., :2].reshape(-1, 2).min(0), S[..., :2].reshape(-1, 2).max(0)))
             # how far the true boundary can lie outside the chords, in xy
@@ -86,20 +135,32 @@ class HeightField:
                 mid = 0.5 * (t_edge[:-2:2, :2] + t_edge[2::2, :2])
                 margin = max(margin, float(np.max(np.linalg.norm(t_edge[1:-1:2, :2] - mid, axis=-1))))
         V = np.concatenate(verts)
+        T = np.concatenate(tris).astype(np.int64)
+        P = np.concatenate(params)
+        used = np.unique(T)
+        if used.size < len(V):  # drop the vertices of filtered-out quads
+            remap = np.full(len(V), -1, np.int64)
+            remap[used] = np.arange(used.size)
+            V, T, P = V[used], remap[T], P[used]
         self._verts3d = V
-        self._tris = np.concatenate(tris).astype(np.int64)
-        self._params = np.concatenate(params)
-        self.margin = 1.5 * margin + 1e-6
-        Vf = V.copy()
-        Vf[:, 2] = 0.0
-        # triangles that collapse in xy (vertical walls) are kept: harmless for the scene
-        self._scene = o3d.t.geometry.RaycastingScene()
-        self._scene.add_triangles(o3d.core.Tensor(Vf.astype(np.float32)),
-                                  o3d.core.Tensor(self._tris.astype(np.uint32)))
-        self._o3d = o3d
-        self._hf_report = None
+        self._tris = T
+        self._params = P
+        self._tri_patch = P[T[:, 0], 0].astype(np.int64)
+        self._tri_uv = np.ascontiguousarray(P[T][:, :, 1:])          # (T, 3 vertices, u w)
+        self._bbox = np.array([[lo[0], hi[0], lo[1], hi[1]] for lo, hi in self._patch_bbox]).reshape(-1, 4)
+        self.margin = 1.5 * margin + self.margin_pad
 
     # ------------------------------------------------------------------ seeds
+    def _tri_seed(self, prim, uv):
+        """(patch, u, w) at barycentric ``uv`` (N, 2) of seed triangles ``prim`` (N,)."""
+        b1, b2 = uv[:, 0], uv[:, 1]
+        b0 = 1.0 - b1 - b2
+        t = self._tri_uv[prim]                                         # (N, 3, 2)
+        seed = b0[:, None] * t[:, 0] + b1[:, None] * t[:, 1] + b2[:, None] * t[:, 2]
+        # seeds strictly inside: on a vertical wall edge the xy Jacobian is singular
+        return (self._tri_patch[prim], np.clip(seed[:, 0], 1e-3, 1 - 1e-3),
+                np.clip(seed[:, 1], 1e-3, 1 - 1e-3))
+
     def _seed(self, x, y):
         o3d = self._o3d
         N = x.size
@@ -122,29 +183,40 @@ class HeightField:
             uv[miss] = c["primitive_uvs"].numpy()
             ok[miss] = near
         prim = np.where(ok, prim, 0)
-        tri = self._tris[prim]
-        b1, b2 = uv[:, 0], uv[:, 1]
-        b0 = 1.0 - b1 - b2
-        P = self._params
-        seed = b0[:, None] * P[tri[:, 0]] + b1[:, None] * P[tri[:, 1]] + b2[:, None] * P[tri[:, 2]]
-        patch = np.where(ok, P[tri[:, 0], 0].astype(np.int64), -1)
-        # seeds strictly inside: on a vertical wall edge the xy Jacobian is singular
-        return patch, np.clip(seed[:, 1], 1e-3, 1 - 1e-3), np.clip(seed[:, 2], 1e-3, 1 - 1e-3)
+        patch, u, w = self._tri_seed(prim, uv)
+        return np.where(ok, patch, -1), u, w
 
     # ----------------------------------------------------------------- Newton
     def _newton(self, k, x, y, u, w):
         """Newton on patch k for all points; returns (u, w, S, normal, converged)."""
-        p = self.design.patches[k]
+        return self._newton_many(np.full(x.size, int(k), np.int64), x, y, u, w)
+
+    def _newton_many(self, pk, x, y, u, w):
+        """Newton for each point on its own patch ``pk`` (best sorted by patch): all patches
+        batched (:class:`cam.design.patch_batch.PatchBatch`), in chunks of ``newton_chunk``
+        points; returns (u, w, S, normal, converged)."""
         n = x.size
         S = np.empty((n, 3))
         Nrm = np.full((n, 3), np.nan)
         conv = np.zeros(n, bool)
+        ua, wa = np.array(u, float), np.array(w, float)
+        for s in range(0, n, self.newton_chunk):
+            sl = slice(s, min(n, s + self.newton_chunk))
+            self._newton_chunk(pk[sl], x[sl], y[sl], ua[sl], wa[sl], S[sl], Nrm[sl], conv[sl])
+        nn = np.linalg.norm(Nrm, axis=1, keepdims=True)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            Nrm = Nrm / nn
+        return ua, wa, S, Nrm, conv
+
+    def _newton_chunk(self, pk, x, y, ua, wa, S, Nrm, conv):
+        """One chunk of :meth:`_newton_many`, in place on (ua, wa, S, Nrm, conv)."""
+        n = x.size
         act = np.arange(n)
         tol2 = self.tol ** 2
-        ua, wa = u.copy(), w.copy()
+        orient = self.orientation[pk]
         stall = np.zeros(n, np.int32)
         for it in range(self.max_iter + 1):
-            d = p.evaluate(ua[act], wa[act], order=1)
+            d = self._batch.evaluate(pk[act], ua[act], wa[act])
             rx = d.S[:, 0] - x[act]
             ry = d.S[:, 1] - y[act]
             S[act] = d.S
@@ -153,7 +225,11 @@ class HeightField:
             last = it == self.max_iter
             fin = np.ones_like(done) if last else done
             if fin.any():  # normals only where the iteration ends
-                Nrm[act[fin]] = np.cross(d.Su[fin], d.Sw[fin]) * self.orientation[k]
+                Su, Sw = d.Su[fin], d.Sw[fin]
+                o = orient[act[fin]]
+                Nrm[act[fin], 0] = (Su[:, 1] * Sw[:, 2] - Su[:, 2] * Sw[:, 1]) * o
+                Nrm[act[fin], 1] = (Su[:, 2] * Sw[:, 0] - Su[:, 0] * Sw[:, 2]) * o
+                Nrm[act[fin], 2] = (Su[:, 0] * Sw[:, 1] - Su[:, 1] * Sw[:, 0]) * o
             conv[act[done]] = True
             if last:
                 break
@@ -175,22 +251,26 @@ class HeightField:
             # limit the step to the parameter domain size
             m = np.maximum(np.abs(du), np.abs(dw))
             f = np.where(m > 0.5, 0.5 / np.where(m > 0, m, 1), 1.0)
-            nu = _to_domain(ua[act], ua[act] - f * du)
-            nw = _to_domain(wa[act], wa[act] - f * dw)
-            moved = (np.abs(nu - ua[act]) + np.abs(nw - wa[act])) > 1e-15
-            stall[act] = np.where(moved, 0, stall[act] + 1)
+            u0, w0 = ua[act], wa[act]
+            nu = _to_domain(u0, u0 - f * du)
+            nw = _to_domain(w0, w0 - f * dw)
+            moved = (np.abs(nu - u0) + np.abs(nw - w0)) > 1e-15
+            st = np.where(moved, 0, stall[act] + 1)
+            stall[act] = st
             ua[act], wa[act] = nu, nw
-            keep = ~done & (stall[act] < 3)
-            gone = ~done & ~keep  # stalled: give them a normal too (not converged, unused)
+            keep = ~done & (st < 3)
+            gone = ~done & ~keep  # stalled: no normal (not converged, unused)
             if gone.any():
                 Nrm[act[gone]] = np.nan
             act = act[keep]
             if act.size == 0:
                 break
-        nn = np.linalg.norm(Nrm, axis=1, keepdims=True)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            Nrm = Nrm / nn
-        return ua, wa, S, Nrm, conv
+
+    @staticmethod
+    def _by_patch(patch):
+        """Indices of the points with patch >= 0, sorted by patch."""
+        valid = np.nonzero(patch >= 0)[0]
+        return valid[np.argsort(patch[valid])]
 
     def _solve(self, x, y):
         n = x.size
@@ -201,51 +281,53 @@ class HeightField:
         uo = np.full(n, np.nan)
         wo = np.full(n, np.nan)
         po = np.full(n, -1, np.int64)
-        retry = []
-        for k in np.unique(patch):
-            if k < 0:
-                continue
-            sel = np.nonzero(patch == k)[0]
-            ua, wa, S, Nr, conv = self._newton(int(k), x[sel], y[sel], u[sel], w[sel])
-            good = sel[conv]
-            z[good], normal[good], inside[good] = S[conv, 2], Nr[conv], True
-            uo[good], wo[good], po[good] = ua[conv], wa[conv], k
-            retry.append(sel[~conv])
-        retry = np.concatenate(retry) if retry else np.zeros(0, np.int64)
+        sel = self._by_patch(patch)
+        ua, wa, S, Nr, conv = self._newton_many(patch[sel], x[sel], y[sel], u[sel], w[sel])
+        good = sel[conv]
+        z[good], normal[good], inside[good] = S[conv, 2], Nr[conv], True
+        uo[good], wo[good], po[good] = ua[conv], wa[conv], patch[good]
+        retry = sel[~conv]
         if retry.size and len(self.design.patches) > 1:
-            self._retry_other_patches(retry, patch, x, y, z, normal, inside, uo, wo, po)
+            self._retry_other_patches(np.sort(retry), patch, x, y, z, normal, inside, uo, wo, po)
         # the +Z orientation per point (the patch orientation may disagree where n_z ~ 0)
         flip = normal[:, 2] < 0
         normal[flip] *= -1
         return z, normal, inside, po, uo, wo
 
-    def _retry_other_patches(self, idx, seedpatch, x, y, z, normal, inside, uo, wo, po):
+    def _patch_tree(self, k):
+        """KD-tree over patch ``k``'s seed-grid vertices in xy, and their (u, w) (cached)."""
         from scipy.spatial import cKDTree
 
-        if not hasattr(self, "_trees"):
-            self._trees = []
-            for k in range(len(self.design.patches)):
-                m = self._params[:, 0] == k
-                self._trees.append((cKDTree(self._verts3d[m, :2]), self._params[m, 1:]))
-        for k, (tree, par) in enumerate(self._trees):
-            left = idx[~inside[idx]]
-            if left.size == 0:
-                break
-            todo = left[seedpatch[left] != k]
-            if todo.size == 0:
-                continue
-            lo, hi = self._patch_bbox[k]
-            m = ((x[todo] >= lo[0] - self.margin) & (x[todo] <= hi[0] + self.margin)
-                 & (y[todo] >= lo[1] - self.margin) & (y[todo] <= hi[1] + self.margin))
-            todo = todo[m]
-            if todo.size == 0:
-                continue
-            _, j = tree.query(np.stack([x[todo], y[todo]], 1))
-            ua, wa, S, Nr, conv = self._newton(k, x[todo], y[todo], np.clip(par[j, 0], 1e-3, 1 - 1e-3),
-                                               np.clip(par[j, 1], 1e-3, 1 - 1e-3))
-            good = todo[conv]
-            z[good], normal[good], inside[good] = S[conv, 2], Nr[conv], True
-            uo[good], wo[good], po[good] = ua[conv], wa[conv], k
+        trees = self.__dict__.setdefault("_trees", {})
+        if k not in trees:
+            m = self._params[:, 0] == k
+            trees[k] = (cKDTree(self._verts3d[m, :2]), self._params[m, 1:])
+        return trees[k]
+
+    def _retry_other_patches(self, idx, seedpatch, x, y, z, normal, inside, uo, wo, po):
+        """Points ``idx`` not solved on their seed patch: Newton on every other patch whose
+        xy box (plus the margin) holds them, from the patch's nearest seed-grid vertex, in
+        patch order, until one converges."""
+        b = self._bbox
+        mg = self.margin
+        for s in range(0, idx.size, 4096):
+            part = idx[s:s + 4096]
+            xs, ys = x[part, None], y[part, None]
+            box = ((xs >= b[None, :, 0] - mg) & (xs <= b[None, :, 1] + mg)
+                   & (ys >= b[None, :, 2] - mg) & (ys <= b[None, :, 3] + mg))
+            box &= seedpatch[part, None] != np.arange(len(b))[None, :]
+            for k in np.nonzero(box.any(0))[0]:
+                todo = part[box[:, k] & ~inside[part]]
+                if todo.size == 0:
+                    continue
+                tree, par = self._patch_tree(int(k))
+                _, j = tree.query(np.stack([x[todo], y[todo]], 1))
+                ua, wa, S, Nr, conv = self._newton(int(k), x[todo], y[todo],
+                                                   np.clip(par[j, 0], 1e-3, 1 - 1e-3),
+                                                   np.clip(par[j, 1], 1e-3, 1 - 1e-3))
+                good = todo[conv]
+                z[good], normal[good], inside[good] = S[conv, 2], Nr[conv], True
+                uo[good], wo[good], po[good] = ua[conv], wa[conv], k
 
     # ------------------------------------------------------------------ public
     def query(self, x, y) -> HeightQuery:
@@ -262,9 +344,10 @@ class HeightField:
         po = np.empty(n, np.int64)
         uo = np.empty(n)
         wo = np.empty(n)
+        order = _spatial_order(xf, yf)
         for s in range(0, n, self.block):
-            e = min(n, s + self.block)
-            z[s:e], nr[s:e], ins[s:e], po[s:e], uo[s:e], wo[s:e] = self._solve(xf[s:e], yf[s:e])
+            i = order[s:s + self.block]
+            z[i], nr[i], ins[i], po[i], uo[i], wo[i] = self._solve(xf[i], yf[i])
         return HeightQuery(z.reshape(shape), nr.reshape(shape + (3,)), ins.reshape(shape),
                            po.reshape(shape), uo.reshape(shape), wo.reshape(shape))
 

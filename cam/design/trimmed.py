@@ -19,7 +19,7 @@ from typing import Optional
 import numpy as np
 
 from cam.design.bezier import Design
-from cam.design.heightfield import HeightField, _tess_count
+from cam.design.heightfield import HeightField
 
 
 @dataclasses.dataclass
@@ -251,67 +251,28 @@ class TrimmedHeightField(HeightField):
     the other patches under the point are tried."""
 
     block = 1 << 19  # many patches: larger blocks amortise the per-patch Newton overhead
+    tess = dict(lo=8, hi=128, target_mm=0.5)
+    margin_pad = 1e-3  # trim loops are polygons: a boundary point can be a chord's sag away
 
     def __init__(self, design: TrimmedDesign, tol: float = 1e-12, max_iter: int = 40):
-        import open3d as o3d
-
-        self.design = design
-        self.tol = float(tol)
-        self.max_iter = int(max_iter)
-        from cam.design.differential import patch_orientation
-        self.orientation = np.array([patch_orientation(p) for p in design.patches])
-        verts, tris, params = [], [], []
-        off = 0
-        self._patch_bbox = []
-        margin = 0.0
-        for k, p in enumerate(design.patches):
-            nu, nw = _tess_count(p, lo=8, hi=128, target_mm=0.5)
-            U, W, d = p.grid(nu, nw, order=0)
-            S = d.S
-            ins = design.inside_trim(np.full(U.size, k), U.ravel(), W.ravel()).reshape(U.shape)
-            q = ins[:-1, :-1] | ins[1:, :-1] | ins[1:, 1:] | ins[:-1, 1:]
-            qd = q.copy()
-            qd[1:] |= q[:-1]
-            qd[:-1] |= q[1:]
-            qd[:, 1:] |= q[:, :-1]
-            qd[:, :-1] |= q[:, 1:]
-            idx = np.arange(nu * nw).reshape(nu, nw) + off
-            a, b, c, e = (idx[:-1, :-1][qd], idx[1:, :-1][qd], idx[1:, 1:][qd], idx[:-1, 1:][qd])
-            tris.append(np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, e], 1)]))
-            verts.append(S.reshape(-1, 3))
-            params.append(np.stack([np.full(U.size, k, float), U.ravel(), W.ravel()], 1))
-            off += nu * nw
-            self._patch_bbox.append((S[..., :2].reshape(-1, 2).min(0), S[..., :2].reshape(-1, 2).max(0)))
-            for axis in (0, 1):
-                for e0 in (0, -1):
-                    edge = S[e0] if axis == 0 else S[:, e0]
-                    fine = p.evaluate(*((np.full(2 * len(edge) - 1, float(e0 != 0)),
-                                         np.linspace(0, 1, 2 * len(edge) - 1))[::1 if axis == 0 else -1]),
-                                      order=0).S
-                    mid = 0.5 * (fine[:-2:2, :2] + fine[2::2, :2])
-                    margin = max(margin, float(np.max(np.linalg.norm(fine[1:-1:2, :2] - mid, axis=-1))))
-        V = np.concatenate(verts)
-        T = np.concatenate(tris).astype(np.int64)
-        P = np.concatenate(params)
-        used = np.unique(T)
-        remap = np.full(len(V), -1, np.int64)
-        remap[used] = np.arange(used.size)
-        self._verts3d = V[used]
-        self._tris = remap[T]
-        self._params = P[used]
-        # trim loops are polygons: a boundary point can be a chord's sag away from the grid
-        self.margin = 1.5 * margin + 1e-3
-        Vf = self._verts3d.copy()
-        Vf[:, 2] = 0.0
-        self._o3d = o3d
-        self._scene = o3d.t.geometry.RaycastingScene()
-        self._scene.add_triangles(o3d.core.Tensor(Vf.astype(np.float32)),
-                                  o3d.core.Tensor(self._tris.astype(np.uint32)))
+        super().__init__(design, tol, max_iter)
+        o3d = self._o3d
         self._scene3 = o3d.t.geometry.RaycastingScene()
         self._scene3.add_triangles(o3d.core.Tensor(self._verts3d.astype(np.float32)),
                                    o3d.core.Tensor(self._tris.astype(np.uint32)))
         self._top = float(self._verts3d[:, 2].max()) + 1.0
-        self._hf_report = None
+
+    def _quad_filter(self, k, U, W):
+        """The grid quads that touch patch ``k``'s trimmed face: a quad is kept when it or
+        a neighbour has a vertex inside the loops."""
+        ins = self.design.inside_trim(np.full(U.size, k), U.ravel(), W.ravel()).reshape(U.shape)
+        q = ins[:-1, :-1] | ins[1:, :-1] | ins[1:, 1:] | ins[:-1, 1:]
+        qd = q.copy()
+        qd[1:] |= q[:-1]
+        qd[:-1] |= q[1:]
+        qd[:, 1:] |= q[:, :-1]
+        qd[:, :-1] |= q[:, 1:]
+        return qd
 
     def _seed(self, x, y):
         o3d = self._o3d
@@ -323,16 +284,9 @@ class TrimmedHeightField(HeightField):
         u = np.full(x.size, 0.5)
         w = np.full(x.size, 0.5)
         if hit.any():
-            prim = r["primitive_ids"].numpy().astype(np.int64)[hit]
-            uv = r["primitive_uvs"].numpy().astype(np.float64)[hit]
-            tri = self._tris[prim]
-            b1, b2 = uv[:, 0], uv[:, 1]
-            b0 = 1.0 - b1 - b2
-            P = self._params
-            seed = b0[:, None] * P[tri[:, 0]] + b1[:, None] * P[tri[:, 1]] + b2[:, None] * P[tri[:, 2]]
-            patch[hit] = P[tri[:, 0], 0].astype(np.int64)
-            u[hit] = np.clip(seed[:, 1], 1e-3, 1 - 1e-3)
-            w[hit] = np.clip(seed[:, 2], 1e-3, 1 - 1e-3)
+            prim = r["primitive_ids"].numpy()[hit].astype(np.int64)
+            uv = r["primitive_uvs"].numpy()[hit].astype(np.float64)
+            patch[hit], u[hit], w[hit] = self._tri_seed(prim, uv)
         miss = np.nonzero(~hit)[0]
         if miss.size:  # flat projection, then the nearest triangle within the margin
             patch[miss], u[miss], w[miss] = super()._seed(x[miss], y[miss])
@@ -346,8 +300,8 @@ class TrimmedHeightField(HeightField):
         return ua, wa, S, Nrm, conv
 
     def _solve(self, x, y):
-        """As HeightField._solve, with the trim test once over all converged points (not per
-        patch); the points it rejects are retried on the other patches under them."""
+        """As HeightField._solve, with the trim test once over all converged points; the
+        points it rejects are retried on the other patches under them."""
         n = x.size
         patch, u, w = self._seed(x, y)
         z = np.full(n, np.nan)
@@ -356,14 +310,11 @@ class TrimmedHeightField(HeightField):
         uo = np.full(n, np.nan)
         wo = np.full(n, np.nan)
         po = np.full(n, -1, np.int64)
-        for k in np.unique(patch):
-            if k < 0:
-                continue
-            sel = np.nonzero(patch == k)[0]
-            ua, wa, S, Nr, conv = HeightField._newton(self, int(k), x[sel], y[sel], u[sel], w[sel])
-            good = sel[conv]
-            z[good], normal[good], inside[good] = S[conv, 2], Nr[conv], True
-            uo[good], wo[good], po[good] = ua[conv], wa[conv], k
+        sel = self._by_patch(patch)
+        ua, wa, S, Nr, conv = self._newton_many(patch[sel], x[sel], y[sel], u[sel], w[sel])
+        good = sel[conv]
+        z[good], normal[good], inside[good] = S[conv, 2], Nr[conv], True
+        uo[good], wo[good], po[good] = ua[conv], wa[conv], patch[good]
         i = np.nonzero(inside)[0]
         ok = self.design.inside_trim(po[i], uo[i], wo[i])
         out = i[~ok]
