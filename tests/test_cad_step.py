@@ -34,7 +34,7 @@ from cam.design.heightfield import make_height_field  # noqa: E402
 from cam.design.step import write_shape  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-N_POINTS = 3000
+N_POINTS = 10_000  # random points per file against OCP's ray intersection (issue 12: 10^4)
 
 
 def f_top(x, y):
@@ -112,16 +112,21 @@ def ray_reference(shape, x, y, top):
     it.Load(shape, 1e-9)
     z = np.full(x.size, np.nan)
     n = np.full((x.size, 3), np.nan)
+    props = []   # one BRepLProp_SLProps per face met (its adaptor built once)
     for i, (xi, yi) in enumerate(zip(x, y)):
         it.Perform(gp_Lin(gp_Pnt(float(xi), float(yi), top), gp_Dir(0, 0, -1)), -1e9, 1e9)
         if not it.IsDone() or it.NbPnt() == 0:
             continue
         k = min(range(1, it.NbPnt() + 1), key=lambda j: it.WParameter(j))
         z[i] = it.Pnt(k).Z()
-        props = BRepLProp_SLProps(BRepAdaptor_Surface(it.Face(k)), it.UParameter(k),
-                                  it.VParameter(k), 1, 1e-9)
-        if props.IsNormalDefined():
-            d = props.Normal()
+        face = it.Face(k)
+        pr = next((p for f, p in props if f.IsSame(face)), None)
+        if pr is None:
+            pr = BRepLProp_SLProps(BRepAdaptor_Surface(face), 1, 1e-9)
+            props.append((face, pr))
+        pr.SetParameters(it.UParameter(k), it.VParameter(k))
+        if pr.IsNormalDefined():
+            d = pr.Normal()
             v = np.array([d.X(), d.Y(), d.Z()])
             n[i] = v if v[2] >= 0 else -v
     return z, n
