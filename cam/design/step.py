@@ -211,6 +211,46 @@ def _face_eval(pl, U, V):
     return out
 
 
+def _bspline_numpy(curve):
+    """A NumPy evaluator ts -> (N, D) of a non-periodic (rational) B-spline curve (OCP
+    ``Geom_BSplineCurve`` or ``Geom2d_BSplineCurve``), or None for any other curve."""
+    name = curve.DynamicType().Name() if curve is not None else ""
+    if name not in ("Geom_BSplineCurve", "Geom2d_BSplineCurve") or curve.IsPeriodic():
+        return None
+    from scipy.interpolate import BSpline
+
+    D = 3 if name == "Geom_BSplineCurve" else 2
+    ks = curve.KnotSequence()
+    knots = np.array([ks.Value(i) for i in range(ks.Lower(), ks.Upper() + 1)])
+    xyz = (lambda p: (p.X(), p.Y(), p.Z())) if D == 3 else (lambda p: (p.X(), p.Y()))
+    P = np.array([xyz(curve.Pole(i)) for i in range(1, curve.NbPoles() + 1)])
+    w = (np.array([curve.Weight(i) for i in range(1, curve.NbPoles() + 1)]) if curve.IsRational()
+         else np.ones(len(P)))
+    f = BSpline(knots, np.hstack([P * w[:, None], w[:, None]]), curve.Degree(), extrapolate=False)
+
+    def ev(ts):
+        h = f(np.asarray(ts, float))
+        return h[:, :D] / h[:, D:]
+    return ev
+
+
+def _vectorised(curve, ocp_eval, probe):
+    """The NumPy evaluator of ``curve`` when it reproduces OCP's own adaptor ``ocp_eval`` at the
+    parameters ``probe`` within 1e-12 (relative to the coordinates), else ``ocp_eval``."""
+    try:
+        ev = _bspline_numpy(curve)
+    except Exception:  # an OCP binding without one of the accessors: OCP's adaptor then
+        ev = None
+    if ev is None:
+        return ocp_eval
+    ref = ocp_eval(probe)
+    got = ev(probe)
+    scale = 1.0 + float(np.max(np.abs(ref)))
+    if not np.all(np.isfinite(got)) or float(np.max(np.abs(got - ref))) > 1e-12 * scale:
+        return ocp_eval
+    return ev
+
+
 def _edge_samples(edge, face, pl, tol: float):
     """UV polygon of one oriented edge on a face (wire order) and its 3-D points: uniform in
     the edge's parameter, as many as make the surface at every UV chord's midpoint lie within
@@ -226,11 +266,15 @@ def _edge_samples(edge, face, pl, tol: float):
     degenerate = BRep_Tool.Degenerated_s(edge)
     c3 = None if degenerate else BRepAdaptor_Curve(edge)
 
-    def uv(ts):
+    def uv_ocp(ts):
         return np.array([(lambda p: (p.X(), p.Y()))(c2.Value(t)) for t in ts])
 
-    def xyz(ts):
+    def xyz_ocp(ts):
         return np.array([(lambda p: (p.X(), p.Y(), p.Z()))(c3.Value(t)) for t in ts])
+
+    probe = np.linspace(t0, t1, 7)
+    uv = _vectorised(BRep_Tool.CurveOnSurface_s(edge, face, 0.0, 0.0), uv_ocp, probe)
+    xyz = None if degenerate else _vectorised(BRep_Tool.Curve_s(edge, 0.0, 0.0), xyz_ocp, probe)
 
     if degenerate:
         ts = np.linspace(t0, t1, 9)
@@ -257,9 +301,9 @@ def _edge_samples(edge, face, pl, tol: float):
             a, b = ts[max(i - 1, 0)], ts[min(i + 1, len(ts) - 1)]
             a, b = max(min(a, b), lo_t), min(max(a, b), hi_t)
             if b > a:
-                r = minimize_scalar(lambda t: sign * xyz([t])[0, c], bounds=(a, b),
+                r = minimize_scalar(lambda t: sign * c3.Value(t).Coord(c + 1), bounds=(a, b),
                                     method="bounded", options=dict(xatol=1e-9 * (b - a), maxiter=60))
-                extra.append(xyz([r.x])[0])
+                extra.append(xyz_ocp([r.x])[0])
     return P2, np.vstack([P3] + extra) if extra else P3
 
 
