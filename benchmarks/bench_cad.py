@@ -1,13 +1,22 @@
 """Timing of STEP designs (not a test): prints a table.
 
-    .venv/bin/python benchmarks/bench_cad.py [--points N] [--grid G]
+    .venv/bin/python benchmarks/bench_cad.py [--points N] [--grid G] [--no-check]
+                                             [--check-resolution MM]
 
-Builds with OCP a plate whose top is a B-spline z = f(x, y) through a G x G grid (bicubic:
-(G - 3)^2 Bezier patches), with 6 cylindrical through holes and 4 blind pockets, writes it to
-STEP, then times: loading it (read, exact conversion, trims, skin), the trimmed height field's
-construction, and exact height queries at N random points over the footprint (points/s). The
-same query on the bundled single-patch-per-face JSON die (cubic_bezier_die.json, untrimmed
-HeightField) gives the reference rate in the same process. Best of 3 runs, wall clock.
+1. Builds with OCP a plate whose top is a B-spline z = f(x, y) fitted through a G x G grid,
+   with 6 cylindrical through holes and 4 blind pockets, writes it to STEP, then times: loading
+   it (read, exact conversion, trims, skin), the trimmed height field's construction, and exact
+   height queries at N random points over the footprint (points/s). The same query on the
+   bundled JSON die (cubic_bezier_die.json, untrimmed HeightField) gives the reference rate in
+   the same process. Best of 3 runs; wall clock and CPU seconds (all threads).
+2. The issue-12 solid: a 280 x 160 mm block whose top interpolates a 29 x 17 grid (28 x 16
+   bicubic spans), 38 through holes and 6 blind pockets: 74 faces, 454 Bezier patches on the
+   faces seen from +Z. Times ``load_design`` on its STEP file (best of 3).
+3. ``sim.check`` of a raster program (41 passes along x, 4 mm apart, following the top 0.3 mm
+   above it, ball d = 10) over that solid at 0.05 mm (about 1.8e7 nodes), and of the same
+   program against a single bicubic patch over the same 280 x 160 mm as a JSON design (same
+   stock, same node count), in the same process after a coarse warm-up of each (Taichi
+   compiles): the ratio STEP / JSON, wall and CPU.
 """
 from __future__ import annotations
 
@@ -28,12 +37,13 @@ from cam.design.heightfield import make_height_field  # noqa: E402
 
 
 def best(fn, reps=3):
+    """((best wall s, its CPU s), result) of ``reps`` runs."""
     t = []
     out = None
     for _ in range(reps):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
-        t.append(time.perf_counter() - t0)
+        t.append((time.perf_counter() - t0, time.process_time() - c0))
     return min(t), out
 
 
@@ -62,39 +72,157 @@ def plate(G: int):
     return part
 
 
+def top(x, y):
+    """Top of the issue-12 solid, mm."""
+    return 30 + 4 * np.sin(x / 23) * np.cos(y / 17)
+
+
+def solid74():
+    """The issue-12 solid (module doc, 2.): 74 faces, 454 Bezier patches seen from +Z."""
+    from OCP.BRepAlgoAPI import BRepAlgoAPI_Common, BRepAlgoAPI_Cut
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeShell
+    from OCP.BRepPrimAPI import BRepPrimAPI_MakeBox, BRepPrimAPI_MakeCylinder, BRepPrimAPI_MakeHalfSpace
+    from OCP.GeomAPI import GeomAPI_PointsToBSplineSurface
+    from OCP.gp import gp_Ax2, gp_Dir, gp_Pnt
+    import OCP.collections as C
+
+    gx, gy, holes, pockets = 29, 17, 38, 6
+    arr = C.Array2_gp_Pnt(1, gx, 1, gy)
+    for i in range(gx):
+        for j in range(gy):
+            x, y = -5 + 290 * i / (gx - 1), -5 + 170 * j / (gy - 1)
+            arr.SetValue(i + 1, j + 1, gp_Pnt(x, y, float(top(x, y))))
+    b = GeomAPI_PointsToBSplineSurface()
+    b.Interpolate(arr)
+    hs = BRepPrimAPI_MakeHalfSpace(BRepBuilderAPI_MakeShell(b.Surface()).Shell(), gp_Pnt(140, 80, 0)).Solid()
+    part = BRepAlgoAPI_Common(BRepPrimAPI_MakeBox(gp_Pnt(0, 0, 0), 280, 160, 60).Shape(), hs).Shape()
+    tools = C.List_TopoDS_Shape()
+    for k in range(holes):  # two rows of through holes, r 5, at y = 18 and 142
+        cx = 14 + 252 / (holes // 2 - 1) * (k // 2)
+        tools.Append(BRepPrimAPI_MakeCylinder(gp_Ax2(gp_Pnt(cx, 18 if k % 2 == 0 else 142, -1),
+                                                     gp_Dir(0, 0, 1)), 5, 80).Shape())
+    w = 260 / pockets
+    for k in range(pockets):  # a row of blind pockets to z = 18 across the middle
+        tools.Append(BRepPrimAPI_MakeBox(gp_Pnt(12 + w * k, 45, 18), w - 8, 70, 60).Shape())
+    args = C.List_TopoDS_Shape()
+    args.Append(part)
+    cut = BRepAlgoAPI_Cut()
+    cut.SetArguments(args)
+    cut.SetTools(tools)
+    cut.Build()
+    return cut.Shape()
+
+
+def raster_program(path: Path, step_y: float = 4.0, step_x: float = 20.0, above: float = 0.3):
+    """A zig-zag finishing raster over 0..280 x 0..160 following ``top`` (G-code file)."""
+    lines = ["G21 G90 G17", "G0 Z50", "G0 X0 Y0", f"G1 Z{top(0, 0) + above:.4f} F2000"]
+    xs = np.arange(0.0, 280.0 + 1e-9, step_x)
+    for j, y in enumerate(np.arange(0.0, 160.0 + 1e-9, step_y)):
+        for x in (xs if j % 2 == 0 else xs[::-1]):
+            lines.append(f"G1 X{x:.3f} Y{y:.3f} Z{top(x, y) + above:.4f}")
+    lines += ["G0 Z50", "M2"]
+    path.write_text("\n".join(lines) + "\n")
+    return len(lines)
+
+
+def single_patch_json(path: Path):
+    """One bicubic patch over 0..280 x 0..160 (z near ``top``) as a JSON design."""
+    from cam.design.bezier import BezierPatch, Design
+    from cam.design.design_io import save_design
+
+    u = np.linspace(0, 1, 4)
+    X, Y = np.meshgrid(280 * u, 160 * u, indexing="ij")
+    P = np.stack([X, Y, top(X, Y)], -1)
+    save_design(Design("single bicubic patch 280 x 160", [BezierPatch(P)]), path)
+
+
+def timed(fn):
+    t0, c0 = time.perf_counter(), time.process_time()
+    out = fn()
+    return time.perf_counter() - t0, time.process_time() - c0, out
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--points", type=int, default=1_000_000)
     ap.add_argument("--grid", type=int, default=24)
+    ap.add_argument("--no-check", action="store_true", help="skip the 1.8e7-node check timing")
+    ap.add_argument("--check-resolution", type=float, default=0.05)
     a = ap.parse_args()
     from cam.design.step import write_shape
 
-    path = Path(tempfile.mkdtemp()) / "plate.step"
+    tmp = Path(tempfile.mkdtemp())
+    rows = []
+
+    def row(what, value, note=""):
+        rows.append((what, value, note))
+
+    path = tmp / "plate.step"
     write_shape(plate(a.grid), path)
     load_design(path)  # warm the imports (OCP, open3d)
-    t_load, d = best(lambda: load_design(path))
-    t_hf, hf = best(lambda: make_height_field(d))
+    (t_load, c_load), d = best(lambda: load_design(path))
+    (t_hf, c_hf), hf = best(lambda: make_height_field(d))
     rng = np.random.default_rng(1)
     x, y = rng.uniform(0, 280, a.points), rng.uniform(0, 160, a.points)
     hf.query(x[:1000], y[:1000])
-    t_q, q = best(lambda: hf.query(x, y))
+    (t_q, c_q), q = best(lambda: hf.query(x, y))
     die = load_design(ROOT / "data" / "designs" / "cubic_bezier_die.json")
     hd = make_height_field(die)
     b = die.bounds
     xd, yd = rng.uniform(b[0, 0], b[1, 0], a.points), rng.uniform(b[0, 1], b[1, 1], a.points)
     hd.query(xd[:1000], yd[:1000])
-    t_d, _ = best(lambda: hd.query(xd, yd))
-    faces = d.info["face_count"]
-    print(f"machine: {os.cpu_count()} cores; command: benchmarks/bench_cad.py --points {a.points} --grid {a.grid}")
-    print(f"{'what':48s} {'value':>14s}")
-    print(f"{'STEP plate: faces in file / used / trimmed':48s} {faces:>5d} / {len(d.info['used_faces'])} / {len(d.loops)}")
-    print(f"{'STEP plate: Bezier patches of the used faces':48s} {len(d.patches):>14d}")
-    print(f"{'load (read, convert, trims, skin) s':48s} {t_load:>14.2f}")
-    print(f"{'trimmed height field build s':48s} {t_hf:>14.2f}")
-    print(f"{'exact height query, STEP plate, points/s':48s} {a.points / t_q:>14.3e}")
-    print(f"{'  (inside the footprint)':48s} {q.inside.mean():>13.1%}")
-    print(f"{'exact height query, JSON die (reference), points/s':48s} {a.points / t_d:>14.3e}")
-    print(f"{'ratio plate / die':48s} {t_d / t_q:>14.2f}")
+    (t_d, c_d), _ = best(lambda: hd.query(xd, yd))
+    n = a.points
+    row("STEP plate: faces in file / used / trimmed",
+        f"{d.info['face_count']} / {len(d.info['used_faces'])} / {len(d.loops)}")
+    row("STEP plate: Bezier patches of the used faces", f"{len(d.patches)}")
+    row("  load (read, convert, trims, skin)", f"{t_load:.2f} s", f"{c_load:.2f} CPU s")
+    row("  trimmed height field build", f"{t_hf:.2f} s", f"{c_hf:.2f} CPU s")
+    row(f"  exact height query, {n:.0e} random points", f"{n / t_q / 1e6:.3f} M/s",
+        f"{n / c_q / 1e6:.3f} M per CPU s; {q.inside.mean():.1%} inside")
+    row("  JSON die HeightField, same query (reference)", f"{n / t_d / 1e6:.3f} M/s",
+        f"{n / c_d / 1e6:.3f} M per CPU s")
+    row("  ratio plate rate / die rate", f"{t_d / t_q:.2f}", f"CPU {c_d / c_q:.2f}")
+
+    s74 = tmp / "solid74.step"
+    write_shape(solid74(), s74)
+    (t74, c74), d74 = best(lambda: load_design(s74))
+    row("issue-12 solid: faces in file / used / patches",
+        f"{d74.info['face_count']} / {len(d74.info['used_faces'])} / {len(d74.patches)}")
+    row("  load_design (goal < 3 s)", f"{t74:.2f} s", f"{c74:.2f} CPU s")
+
+    if not a.no_check:
+        import sim
+
+        prog = tmp / "raster.ngc"
+        nlines = raster_program(prog)
+        js = tmp / "single_patch.json"
+        single_patch_json(js)
+        dj = load_design(js)
+        opts = dict(stock="0,0,0:280,160,40", max_gouge=0.05)
+        for dd in (dj, d74):  # warm-up: Taichi kernels, scenes
+            sim.check(str(prog), dd, "ball:d=10", resolution=1.0, **opts)
+        tj, cj, rj = timed(lambda: sim.check(str(prog), dj, "ball:d=10", resolution=a.check_resolution, **opts))
+        ts, cs, rs = timed(lambda: sim.check(str(prog), d74, "ball:d=10", resolution=a.check_resolution, **opts))
+        g = rs.report["grid"]
+        nodes = g.get("nx", 0) * g.get("ny", 0)
+        row(f"check at {a.check_resolution} mm: program lines / nodes", f"{nlines} / {nodes:.3g}")
+        row("  single-patch JSON design", f"{tj:.1f} s", f"{cj:.1f} CPU s")
+        row("  issue-12 STEP solid (trimmed)", f"{ts:.1f} s", f"{cs:.1f} CPU s")
+        row("  ratio STEP / JSON (goal <= 2)", f"{ts / tj:.2f}", f"CPU {cs / cj:.2f}")
+        for name, r in (("JSON", rj), ("STEP", rs)):
+            tm = r.report.get("timings", {}) or r.report.get("timing_s", {})
+            top5 = sorted(((k, v) for k, v in tm.items() if isinstance(v, (int, float))),
+                          key=lambda kv: -kv[1])[:5]
+            row(f"  {name} largest timings", ", ".join(f"{k} {v:.1f}" for k, v in top5))
+
+    load = os.getloadavg()[0]
+    print(f"machine: {os.cpu_count()} cores, load average {load:.1f} at the end; command: "
+          f"benchmarks/bench_cad.py --points {a.points} --grid {a.grid}"
+          + (" --no-check" if a.no_check else f" --check-resolution {a.check_resolution}"))
+    print(f"{'what':50s} {'value':>14s}  note")
+    for what, value, note in rows:
+        print(f"{what:50s} {value:>14s}  {note}")
 
 
 if __name__ == "__main__":
