@@ -321,6 +321,8 @@ class HeightField:
                 if todo.size == 0:
                     continue
                 tree, par = self._patch_tree(int(k))
+                if len(par) == 0:  # every seed quad of the patch filtered out
+                    continue
                 _, j = tree.query(np.stack([x[todo], y[todo]], 1))
                 ua, wa, S, Nr, conv = self._newton(int(k), x[todo], y[todo],
                                                    np.clip(par[j, 0], 1e-3, 1 - 1e-3),

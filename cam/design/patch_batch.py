@@ -4,21 +4,59 @@
 all points per patch, which dominates with hundreds of patches. Here the points are sorted by
 patch once (a no-op when they come sorted, as in the height field's Newton solves) and each
 patch evaluates its contiguous run of points in place (:meth:`BezierPatch._eval_block`, the
-same arithmetic as :meth:`BezierPatch.evaluate`).
+same arithmetic as :meth:`BezierPatch.evaluate`). When the patches hold only a few points each,
+every point's own evaluation matrix (:meth:`BezierPatch._matrix`) is gathered and applied in
+one product per degree and kind instead.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from cam.design.bezier import _CHUNK, SurfaceDerivs, _nout
+from cam.design.bezier import _CHUNK, SurfaceDerivs, _finish, _nout, _products
 
 
 class PatchBatch:
     """The patches of a design evaluated together (module doc); ``order`` 0, 1 or 2."""
 
+    #: below this many points per patch on average, every point's own patch matrix is
+    #: gathered and applied in one product (per degree and kind) instead of a loop over patches
+    few = 48
+
     def __init__(self, patches, order: int = 1):
         self.patches = list(patches)
         self.order = int(order)
+        self._kinds = None
+
+    def _kind_stacks(self):
+        """Per patch its kind index and index within the kind; per kind (degree, rational,
+        stacked evaluation matrices (K, C, nb))."""
+        if self._kinds is None:
+            groups = {}
+            for k, p in enumerate(self.patches):
+                groups.setdefault((p.degree, p.rational), []).append(k)
+            kind_of = np.empty(len(self.patches), np.int64)
+            local = np.empty(len(self.patches), np.int64)
+            kinds = []
+            for c, ((deg, rat), ks) in enumerate(groups.items()):
+                kind_of[ks] = c
+                local[ks] = np.arange(len(ks))
+                kinds.append((deg, rat, np.stack([self.patches[k]._matrix(self.order) for k in ks])))
+            self._kinds = (kind_of, local, kinds)
+        return self._kinds
+
+    def _gathered(self, patch, u, w, out):
+        kind_of, local, kinds = self._kind_stacks()
+        kind = kind_of[patch]
+        for c in np.unique(kind):
+            deg, rat, M = kinds[int(c)]
+            sel = np.nonzero(kind == c)[0]
+            for s in range(0, sel.size, 4096):
+                i = sel[s:s + 4096]
+                E = _products(u[i], w[i], deg)                                   # (nb, n)
+                H = np.einsum("pck,kp->cp", M[local[patch[i]]], E, optimize=False)
+                o = np.empty((out.shape[0], i.size, 3))
+                _finish(H, self.order, rat, o)
+                out[:, i] = o
 
     def evaluate(self, patch, u, w) -> SurfaceDerivs:
         """S (and derivatives up to ``order``) at 1-D arrays (patch index >= 0, u, w): each
@@ -36,6 +74,11 @@ class PatchBatch:
                 patch, u, w = patch[order], u[order], w[order]
             cut = np.concatenate([[0], np.flatnonzero(patch[1:] != patch[:-1]) + 1, [N]])
             res = out if srt else np.empty_like(out)
+            if (len(cut) - 1) * self.few > N:   # few points per patch: one gathered product
+                self._gathered(patch, u, w, res)
+                if not srt:
+                    out[:, order] = res
+                return SurfaceDerivs(*([out[i] for i in range(nout)] + [None] * (6 - nout)))
             for s0, e in zip(cut[:-1], cut[1:]):
                 p = self.patches[int(patch[s0])]
                 for s in range(s0, e, _CHUNK):

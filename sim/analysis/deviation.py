@@ -71,12 +71,15 @@ def closest_point_distance(design, patch_idx, u, w, px, py, pz, iters: int = 12,
     fu = np.full(px.shape, np.nan)
     fw = np.full(px.shape, np.nan)
     fedge = np.zeros(px.shape, bool)
+    # every patch at once: the points sorted by patch, each evaluated on its own patch
+    # (cam.design.patch_batch; the same arithmetic per point as a patch-by-patch loop)
+    from cam.design.patch_batch import PatchBatch
     patches = _patches(design)
-    for k in np.unique(patch_idx):
-        if k < 0:
-            continue
-        sel = np.nonzero(patch_idx == k)[0]
-        patch = patches[int(k)]
+    sel = np.nonzero(patch_idx >= 0)[0]
+    sel = sel[np.argsort(patch_idx[sel], kind="stable")]
+    if sel.size:
+        pk = patch_idx[sel].astype(np.int64)
+        batch = {1: PatchBatch(patches, 1), 2: PatchBatch(patches, 2)}
         uu = np.clip(np.asarray(u, float)[sel].copy(), 0.0, 1.0)
         ww = np.clip(np.asarray(w, float)[sel].copy(), 0.0, 1.0)
         P = np.stack([px[sel], py[sel], pz[sel]], axis=-1)
@@ -86,7 +89,7 @@ def closest_point_distance(design, patch_idx, u, w, px, py, pz, iters: int = 12,
             if idx.size == 0:
                 break
             full = it >= 4          # Gauss-Newton first, Newton for the stragglers
-            sd = patch.evaluate(uu[idx], ww[idx], order=2 if full else 1)
+            sd = batch[2 if full else 1].evaluate(pk[idx], uu[idx], ww[idx])
             r = sd.S - P[idx]
             gu = np.einsum("ij,ij->i", r, sd.Su)
             gw = np.einsum("ij,ij->i", r, sd.Sw)
@@ -107,7 +110,7 @@ def closest_point_distance(design, patch_idx, u, w, px, py, pz, iters: int = 12,
             step = np.abs(nu - uu[idx]) + np.abs(nw - ww[idx])
             uu[idx], ww[idx] = nu, nw
             active[idx[step < tol]] = False
-        sd = patch.evaluate(uu, ww, order=1)
+        sd = batch[1].evaluate(pk, uu, ww)
         n = np.cross(sd.Su, sd.Sw)
         nn = np.linalg.norm(n, axis=-1, keepdims=True)
         n = n / np.where(nn > 0, nn, 1.0)
