@@ -79,13 +79,13 @@ class HeightField:
     def __init__(self, design, tol: float = 1e-12, max_iter: int = 40):
         import open3d as o3d
 
-        from cam.design.patch_batch import PatchBatch
+        from cam.design.patch_batch import patch_batch
 
         self.design = design
         self.tol = float(tol)
         self.max_iter = int(max_iter)
         self.orientation = np.array([patch_orientation(p) for p in design.patches])
-        self._batch = PatchBatch(design.patches, order=1)
+        self._batch = patch_batch(design, 1)
         self._o3d = o3d
         self._build_seed_mesh()
         Vf = self._verts3d.copy()

@@ -87,3 +87,15 @@ class PatchBatch:
             if not srt:
                 out[:, order] = res
         return SurfaceDerivs(*([out[i] for i in range(nout)] + [None] * (6 - nout)))
+
+
+def patch_batch(design, order: int) -> PatchBatch:
+    """The :class:`PatchBatch` of ``design``'s patches for ``order``, cached on the design
+    (rebuilt when its patch list changes)."""
+    cache = design.__dict__.setdefault("_patch_batches", {})
+    key = (order, tuple(id(p) for p in design.patches))
+    if key not in cache:
+        if len(cache) > 8:
+            cache.clear()
+        cache[key] = PatchBatch(design.patches, order)
+    return cache[key]

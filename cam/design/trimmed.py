@@ -19,7 +19,7 @@ from typing import Optional
 import numpy as np
 
 from cam.design.bezier import Design
-from cam.design.heightfield import HeightField
+from cam.design.heightfield import HeightField, _tess_count
 
 
 @dataclasses.dataclass
@@ -65,7 +65,10 @@ class TrimmedDesign(Design):
             return np.ones(U.size, bool)
         out = np.zeros(U.size, bool)
         for c in self._loop_classifiers(face):
-            out ^= c.contains(U, V)
+            lo, hi = c.lo, c.lo + c.n * c.cell     # the loop's raster box: outside it, out
+            i = np.nonzero((U >= lo[0]) & (U < hi[0]) & (V >= lo[1]) & (V < hi[1]))[0]
+            if i.size:
+                out[i] ^= c.contains(U[i], V[i])
         return out
 
     def inside_trim(self, patch, u, w) -> np.ndarray:
@@ -255,6 +258,15 @@ class TrimmedHeightField(HeightField):
     margin_pad = 1e-3  # trim loops are polygons: a boundary point can be a chord's sag away
 
     def __init__(self, design: TrimmedDesign, tol: float = 1e-12, max_iter: int = 40):
+        # the trim test of every patch's seed grid in one call (not one per patch)
+        grids = []
+        for k, p in enumerate(design.patches):
+            nu, nw = _tess_count(p, **self.tess)
+            U, W = np.meshgrid(np.linspace(0, 1, nu), np.linspace(0, 1, nw), indexing="ij")
+            grids.append((np.full(U.size, k), U.ravel(), W.ravel()))
+        ins = design.inside_trim(*(np.concatenate(g) for g in zip(*grids)))
+        cut = np.cumsum([0] + [g[1].size for g in grids])
+        self._grid_inside = [ins[a:b] for a, b in zip(cut[:-1], cut[1:])]
         super().__init__(design, tol, max_iter)
         o3d = self._o3d
         self._scene3 = o3d.t.geometry.RaycastingScene()
@@ -265,7 +277,7 @@ class TrimmedHeightField(HeightField):
     def _quad_filter(self, k, U, W):
         """The grid quads that touch patch ``k``'s trimmed face: a quad is kept when it or
         a neighbour has a vertex inside the loops."""
-        ins = self.design.inside_trim(np.full(U.size, k), U.ravel(), W.ravel()).reshape(U.shape)
+        ins = self._grid_inside[k].reshape(U.shape)
         q = ins[:-1, :-1] | ins[1:, :-1] | ins[1:, 1:] | ins[:-1, 1:]
         qd = q.copy()
         qd[1:] |= q[:-1]

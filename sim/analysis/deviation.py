@@ -73,13 +73,12 @@ def closest_point_distance(design, patch_idx, u, w, px, py, pz, iters: int = 12,
     fedge = np.zeros(px.shape, bool)
     # every patch at once: the points sorted by patch, each evaluated on its own patch
     # (cam.design.patch_batch; the same arithmetic per point as a patch-by-patch loop)
-    from cam.design.patch_batch import PatchBatch
-    patches = _patches(design)
+    from cam.design.patch_batch import patch_batch
     sel = np.nonzero(patch_idx >= 0)[0]
     sel = sel[np.argsort(patch_idx[sel], kind="stable")]
     if sel.size:
         pk = patch_idx[sel].astype(np.int64)
-        batch = {1: PatchBatch(patches, 1), 2: PatchBatch(patches, 2)}
+        batch = {1: patch_batch(design, 1), 2: patch_batch(design, 2)}
         uu = np.clip(np.asarray(u, float)[sel].copy(), 0.0, 1.0)
         ww = np.clip(np.asarray(w, float)[sel].copy(), 0.0, 1.0)
         P = np.stack([px[sel], py[sel], pz[sel]], axis=-1)
