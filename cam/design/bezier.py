@@ -320,13 +320,13 @@ class Design:
             for s in range(0, uf.size, _CHUNK):
                 e = min(uf.size, s + _CHUNK)
                 _eval_stacked(stack, pf[s:e], uf[s:e], wf[s:e], order, out[:, s:e])
-        else:
+        else:  # every patch at once, each point on its own (cam.design.patch_batch)
+            from cam.design.patch_batch import patch_batch
+
             out = np.full((nout, uf.size, 3), np.nan)
-            for k in np.unique(pf):
-                if k < 0:
-                    continue
-                sel = np.nonzero(pf == k)[0]
-                d = self.patches[int(k)].evaluate(uf[sel], wf[sel], order)
+            sel = np.nonzero(pf >= 0)[0]
+            if sel.size:
+                d = patch_batch(self, order).evaluate(pf[sel], uf[sel], wf[sel])
                 for i in range(nout):
                     out[i, sel] = d[i]
         res = [out[i].reshape(shape + (3,)) for i in range(nout)] + [None] * (6 - nout)

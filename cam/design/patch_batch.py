@@ -20,7 +20,7 @@ class PatchBatch:
 
     #: below this many points per patch on average, every point's own patch matrix is
     #: gathered and applied in one product (per degree and kind) instead of a loop over patches
-    few = 48
+    few = 128
 
     def __init__(self, patches, order: int = 1):
         self.patches = list(patches)
