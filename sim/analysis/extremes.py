@@ -80,18 +80,16 @@ class DesignFeet:
 
     def frame(self, patch, u, w):
         """(S (N, 3), unit normal (N, 3) oriented to +Z, |S_u|, |S_w|) at patch parameters."""
-        patch = np.asarray(patch, np.int64)
+        patch = np.asarray(patch, np.int64).ravel()
         S = np.full((patch.size, 3), np.nan)
         n = np.full((patch.size, 3), np.nan)
         lu = np.full(patch.size, np.nan)
         lw = np.full(patch.size, np.nan)
-        for k in np.unique(patch):
-            if k < 0:
-                continue
-            sel = np.nonzero(patch == k)[0]
-            d = self.design.patches[int(k)].evaluate(np.asarray(u)[sel], np.asarray(w)[sel],
-                                                    order=1)
-            c = np.cross(d.Su, d.Sw) * self.orientation[int(k)]
+        sel = np.nonzero(patch >= 0)[0]
+        if sel.size:  # every patch in one evaluation (Design.evaluate batches them)
+            d = self.design.evaluate(patch[sel], np.asarray(u, float).ravel()[sel],
+                                     np.asarray(w, float).ravel()[sel], order=1)
+            c = np.cross(d.Su, d.Sw) * self.orientation[patch[sel]][:, None]
             c /= np.maximum(np.linalg.norm(c, axis=1, keepdims=True), 1e-300)
             c = np.where(c[:, 2:3] < 0, -c, c)
             S[sel], n[sel] = d.S, c
