@@ -85,10 +85,19 @@ class DesignFeet:
         n = np.full((patch.size, 3), np.nan)
         lu = np.full(patch.size, np.nan)
         lw = np.full(patch.size, np.nan)
-        sel = np.nonzero(patch >= 0)[0]
-        if sel.size:  # every patch in one evaluation (Design.evaluate batches them)
-            d = self.design.evaluate(patch[sel], np.asarray(u, float).ravel()[sel],
-                                     np.asarray(w, float).ravel()[sel], order=1)
+        u = np.asarray(u, float).ravel()
+        w = np.asarray(w, float).ravel()
+        bezier = all(hasattr(p, "_matrix") for p in self.design.patches)
+        # Bezier patches: all in one evaluation (Design.evaluate batches them); else per patch
+        groups = ([np.nonzero(patch >= 0)[0]] if bezier else
+                  [np.nonzero(patch == k)[0] for k in np.unique(patch) if k >= 0])
+        for sel in groups:
+            if sel.size == 0:
+                continue
+            if bezier:
+                d = self.design.evaluate(patch[sel], u[sel], w[sel], order=1)
+            else:
+                d = self.design.patches[int(patch[sel[0]])].evaluate(u[sel], w[sel], order=1)
             c = np.cross(d.Su, d.Sw) * self.orientation[patch[sel]][:, None]
             c /= np.maximum(np.linalg.norm(c, axis=1, keepdims=True), 1e-300)
             c = np.where(c[:, 2:3] < 0, -c, c)
