@@ -48,65 +48,27 @@ class TrimmedDesign(Design):
         b = self.patch_box[np.asarray(patch, np.int64)]
         return b[..., 0] + np.asarray(u) * (b[..., 1] - b[..., 0]), b[..., 2] + np.asarray(w) * (b[..., 3] - b[..., 2])
 
-    def _loop_rasters(self, f, n: int = 512):
-        """Per loop of face ``f``: (lo, cell, cls, Path) with ``cls`` the cells of the loop's
-        UV box: 1 inside the loop, 0 outside, -1 near it (cells the polygon passes through,
-        dilated by one); inside/outside by one exact test per connected region of the rest."""
+    def _loop_classifiers(self, f):
+        """The :class:`cam.design.uvloop.LoopClassifier` of each loop of face ``f`` (cached)."""
         d = self._paths.setdefault(f, {})
-        if "rasters" in d:
-            return d["rasters"]
-        from matplotlib.path import Path
-        from scipy import ndimage
-
-        out = []
-        for lp in self.loops[f]:
-            lo, hi = lp.min(0), lp.max(0)
-            span = np.maximum(hi - lo, 1e-12)
-            lo, span = lo - 2e-3 * span, span * 1.004
-            cell = span / n
-            seg = np.diff(lp, axis=0)
-            m = np.maximum(1, np.ceil(np.max(np.abs(seg) / (0.25 * cell), axis=1)).astype(int))
-            rep = np.repeat(np.arange(len(seg)), m)
-            frac = (np.arange(rep.size) - np.repeat(np.cumsum(m) - m, m)) / np.repeat(m, m)
-            pts = np.vstack([lp[rep] + seg[rep] * frac[:, None], lp[-1:]])
-            ij = np.clip(((pts - lo) / cell).astype(int), 0, n - 1)
-            marks = np.zeros((n, n), bool)
-            marks[ij[:, 0], ij[:, 1]] = True
-            marks = ndimage.binary_dilation(marks, iterations=1)
-            lab, nl = ndimage.label(~marks)
-            path = Path(lp, closed=False)
-            cls = np.full((n, n), -1, np.int8)
-            if nl:
-                reps = []
-                for r, sl in enumerate(ndimage.find_objects(lab), start=1):
-                    sub = np.argwhere(lab[sl] == r)[0]
-                    reps.append((sl[0].start + sub[0], sl[1].start + sub[1]))
-                c = lo + (np.array(reps) + 0.5) * cell
-                table = np.concatenate([[-1], path.contains_points(c).astype(np.int8)])
-                cls = table[lab].astype(np.int8)
-            out.append((lo, cell, cls, path))
-        d["rasters"] = out
-        return out
+        if "loops" not in d:
+            from cam.design.uvloop import LoopClassifier
+            d["loops"] = [LoopClassifier(lp) for lp in self.loops[f]]
+        return d["loops"]
 
     def inside_face(self, face: int, U, V) -> np.ndarray:
         """Whether face-UV points lie inside the face's trimming loops (even-odd rule over the
-        UV polygons). Each loop answers from a raster of its UV box away from the loop, by the
-        exact point-in-polygon test (matplotlib) in the band of cells it passes through."""
+        UV polygons, each loop by its exact raster classifier, :mod:`cam.design.uvloop`)."""
         U = np.asarray(U, float).ravel()
         V = np.asarray(V, float).ravel()
         if face not in self.loops:
             return np.ones(U.size, bool)
         out = np.zeros(U.size, bool)
-        for lo, cell, cls, path in self._loop_rasters(face):
-            n = cls.shape[0]
-            i = np.floor((U - lo[0]) / cell[0]).astype(np.int64)
-            j = np.floor((V - lo[1]) / cell[1]).astype(np.int64)
-            inb = np.nonzero((i >= 0) & (i < n) & (j >= 0) & (j < n))[0]
-            c = cls[i[inb], j[inb]]
-            out[inb[c == 1]] ^= True
-            near = inb[c == -1]
-            if near.size:
-                out[near] ^= path.contains_points(np.stack([U[near], V[near]], 1))
+        for c in self._loop_classifiers(face):
+            lo, hi = c.lo, c.lo + c.n * c.cell     # the loop's raster box: outside it, out
+            i = np.nonzero((U >= lo[0]) & (U < hi[0]) & (V >= lo[1]) & (V < hi[1]))[0]
+            if i.size:
+                out[i] ^= c.contains(U[i], V[i])
         return out
 
     def inside_trim(self, patch, u, w) -> np.ndarray:
@@ -292,67 +254,37 @@ class TrimmedHeightField(HeightField):
     the other patches under the point are tried."""
 
     block = 1 << 19  # many patches: larger blocks amortise the per-patch Newton overhead
+    tess = dict(lo=8, hi=128, target_mm=0.5)
+    margin_pad = 1e-3  # trim loops are polygons: a boundary point can be a chord's sag away
 
     def __init__(self, design: TrimmedDesign, tol: float = 1e-12, max_iter: int = 40):
-        import open3d as o3d
-
-        self.design = design
-        self.tol = float(tol)
-        self.max_iter = int(max_iter)
-        from cam.design.differential import patch_orientation
-        self.orientation = np.array([patch_orientation(p) for p in design.patches])
-        verts, tris, params = [], [], []
-        off = 0
-        self._patch_bbox = []
-        margin = 0.0
+        # the trim test of every patch's seed grid in one call (not one per patch)
+        grids = []
         for k, p in enumerate(design.patches):
-            nu, nw = _tess_count(p, lo=8, hi=128, target_mm=0.5)
-            U, W, d = p.grid(nu, nw, order=0)
-            S = d.S
-            ins = design.inside_trim(np.full(U.size, k), U.ravel(), W.ravel()).reshape(U.shape)
-            q = ins[:-1, :-1] | ins[1:, :-1] | ins[1:, 1:] | ins[:-1, 1:]
-            qd = q.copy()
-            qd[1:] |= q[:-1]
-            qd[:-1] |= q[1:]
-            qd[:, 1:] |= q[:, :-1]
-            qd[:, :-1] |= q[:, 1:]
-            idx = np.arange(nu * nw).reshape(nu, nw) + off
-            a, b, c, e = (idx[:-1, :-1][qd], idx[1:, :-1][qd], idx[1:, 1:][qd], idx[:-1, 1:][qd])
-            tris.append(np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, e], 1)]))
-            verts.append(S.reshape(-1, 3))
-            params.append(np.stack([np.full(U.size, k, float), U.ravel(), W.ravel()], 1))
-            off += nu * nw
-            self._patch_bbox.append((S[..., :2].reshape(-1, 2).min(0), S[..., :2].reshape(-1, 2).max(0)))
-            for axis in (0, 1):
-                for e0 in (0, -1):
-                    edge = S[e0] if axis == 0 else S[:, e0]
-                    fine = p.evaluate(*((np.full(2 * len(edge) - 1, float(e0 != 0)),
-                                         np.linspace(0, 1, 2 * len(edge) - 1))[::1 if axis == 0 else -1]),
-                                      order=0).S
-                    mid = 0.5 * (fine[:-2:2, :2] + fine[2::2, :2])
-                    margin = max(margin, float(np.max(np.linalg.norm(fine[1:-1:2, :2] - mid, axis=-1))))
-        V = np.concatenate(verts)
-        T = np.concatenate(tris).astype(np.int64)
-        P = np.concatenate(params)
-        used = np.unique(T)
-        remap = np.full(len(V), -1, np.int64)
-        remap[used] = np.arange(used.size)
-        self._verts3d = V[used]
-        self._tris = remap[T]
-        self._params = P[used]
-        # trim loops are polygons: a boundary point can be a chord's sag away from the grid
-        self.margin = 1.5 * margin + 1e-3
-        Vf = self._verts3d.copy()
-        Vf[:, 2] = 0.0
-        self._o3d = o3d
-        self._scene = o3d.t.geometry.RaycastingScene()
-        self._scene.add_triangles(o3d.core.Tensor(Vf.astype(np.float32)),
-                                  o3d.core.Tensor(self._tris.astype(np.uint32)))
+            nu, nw = _tess_count(p, **self.tess)
+            U, W = np.meshgrid(np.linspace(0, 1, nu), np.linspace(0, 1, nw), indexing="ij")
+            grids.append((np.full(U.size, k), U.ravel(), W.ravel()))
+        ins = design.inside_trim(*(np.concatenate(g) for g in zip(*grids)))
+        cut = np.cumsum([0] + [g[1].size for g in grids])
+        self._grid_inside = [ins[a:b] for a, b in zip(cut[:-1], cut[1:])]
+        super().__init__(design, tol, max_iter)
+        o3d = self._o3d
         self._scene3 = o3d.t.geometry.RaycastingScene()
         self._scene3.add_triangles(o3d.core.Tensor(self._verts3d.astype(np.float32)),
                                    o3d.core.Tensor(self._tris.astype(np.uint32)))
         self._top = float(self._verts3d[:, 2].max()) + 1.0
-        self._hf_report = None
+
+    def _quad_filter(self, k, U, W):
+        """The grid quads that touch patch ``k``'s trimmed face: a quad is kept when it or
+        a neighbour has a vertex inside the loops."""
+        ins = self._grid_inside[k].reshape(U.shape)
+        q = ins[:-1, :-1] | ins[1:, :-1] | ins[1:, 1:] | ins[:-1, 1:]
+        qd = q.copy()
+        qd[1:] |= q[:-1]
+        qd[:-1] |= q[1:]
+        qd[:, 1:] |= q[:, :-1]
+        qd[:, :-1] |= q[:, 1:]
+        return qd
 
     def _seed(self, x, y):
         o3d = self._o3d
@@ -364,16 +296,9 @@ class TrimmedHeightField(HeightField):
         u = np.full(x.size, 0.5)
         w = np.full(x.size, 0.5)
         if hit.any():
-            prim = r["primitive_ids"].numpy().astype(np.int64)[hit]
-            uv = r["primitive_uvs"].numpy().astype(np.float64)[hit]
-            tri = self._tris[prim]
-            b1, b2 = uv[:, 0], uv[:, 1]
-            b0 = 1.0 - b1 - b2
-            P = self._params
-            seed = b0[:, None] * P[tri[:, 0]] + b1[:, None] * P[tri[:, 1]] + b2[:, None] * P[tri[:, 2]]
-            patch[hit] = P[tri[:, 0], 0].astype(np.int64)
-            u[hit] = np.clip(seed[:, 1], 1e-3, 1 - 1e-3)
-            w[hit] = np.clip(seed[:, 2], 1e-3, 1 - 1e-3)
+            prim = r["primitive_ids"].numpy()[hit].astype(np.int64)
+            uv = r["primitive_uvs"].numpy()[hit].astype(np.float64)
+            patch[hit], u[hit], w[hit] = self._tri_seed(prim, uv)
         miss = np.nonzero(~hit)[0]
         if miss.size:  # flat projection, then the nearest triangle within the margin
             patch[miss], u[miss], w[miss] = super()._seed(x[miss], y[miss])
@@ -387,8 +312,8 @@ class TrimmedHeightField(HeightField):
         return ua, wa, S, Nrm, conv
 
     def _solve(self, x, y):
-        """As HeightField._solve, with the trim test once over all converged points (not per
-        patch); the points it rejects are retried on the other patches under them."""
+        """As HeightField._solve, with the trim test once over all converged points; the
+        points it rejects are retried on the other patches under them."""
         n = x.size
         patch, u, w = self._seed(x, y)
         z = np.full(n, np.nan)
@@ -397,14 +322,11 @@ class TrimmedHeightField(HeightField):
         uo = np.full(n, np.nan)
         wo = np.full(n, np.nan)
         po = np.full(n, -1, np.int64)
-        for k in np.unique(patch):
-            if k < 0:
-                continue
-            sel = np.nonzero(patch == k)[0]
-            ua, wa, S, Nr, conv = HeightField._newton(self, int(k), x[sel], y[sel], u[sel], w[sel])
-            good = sel[conv]
-            z[good], normal[good], inside[good] = S[conv, 2], Nr[conv], True
-            uo[good], wo[good], po[good] = ua[conv], wa[conv], k
+        sel = self._by_patch(patch)
+        ua, wa, S, Nr, conv = self._newton_many(patch[sel], x[sel], y[sel], u[sel], w[sel])
+        good = sel[conv]
+        z[good], normal[good], inside[good] = S[conv, 2], Nr[conv], True
+        uo[good], wo[good], po[good] = ua[conv], wa[conv], patch[good]
         i = np.nonzero(inside)[0]
         ok = self.design.inside_trim(po[i], uo[i], wo[i])
         out = i[~ok]

@@ -80,18 +80,25 @@ class DesignFeet:
 
     def frame(self, patch, u, w):
         """(S (N, 3), unit normal (N, 3) oriented to +Z, |S_u|, |S_w|) at patch parameters."""
-        patch = np.asarray(patch, np.int64)
+        patch = np.asarray(patch, np.int64).ravel()
         S = np.full((patch.size, 3), np.nan)
         n = np.full((patch.size, 3), np.nan)
         lu = np.full(patch.size, np.nan)
         lw = np.full(patch.size, np.nan)
-        for k in np.unique(patch):
-            if k < 0:
+        u = np.asarray(u, float).ravel()
+        w = np.asarray(w, float).ravel()
+        bezier = all(hasattr(p, "_matrix") for p in self.design.patches)
+        # Bezier patches: all in one evaluation (Design.evaluate batches them); else per patch
+        groups = ([np.nonzero(patch >= 0)[0]] if bezier else
+                  [np.nonzero(patch == k)[0] for k in np.unique(patch) if k >= 0])
+        for sel in groups:
+            if sel.size == 0:
                 continue
-            sel = np.nonzero(patch == k)[0]
-            d = self.design.patches[int(k)].evaluate(np.asarray(u)[sel], np.asarray(w)[sel],
-                                                    order=1)
-            c = np.cross(d.Su, d.Sw) * self.orientation[int(k)]
+            if bezier:
+                d = self.design.evaluate(patch[sel], u[sel], w[sel], order=1)
+            else:
+                d = self.design.patches[int(patch[sel[0]])].evaluate(u[sel], w[sel], order=1)
+            c = np.cross(d.Su, d.Sw) * self.orientation[patch[sel]][:, None]
             c /= np.maximum(np.linalg.norm(c, axis=1, keepdims=True), 1e-300)
             c = np.where(c[:, 2:3] < 0, -c, c)
             S[sel], n[sel] = d.S, c
