@@ -35,7 +35,7 @@ def test_taichi_class_kernels_after_the_quick_class_test():
     pytest.importorskip("taichi")
     from kernels import taichi_runtime as R
     R.init("cpu")
-    from taichi.lang import kernel_impl
+    kernel_impl = sys.modules["taichi.lang.kernel_impl"]     # (only kernels/ imports taichi)
     assert kernel_impl._inside_class.__module__ == "kernels.taichi_runtime"
     ti = R._ti
 
