@@ -122,22 +122,26 @@ class DesignFeet:
         _, idx = self._tree.query(P, k=k)
         idx = np.asarray(idx).reshape(N, k)
         patch, uo, wo, do, eo = out
+        # the k seeds of every point in one Newton solve (pointwise: the same result as k
+        # solves), then per seed in order: interior beats clamped; then the nearer
+        par = self._params[idx.T.ravel()]
+        pk = par[:, 0].astype(np.int64)
+        PP = np.tile(P, (k, 1))
+        d, _, fu, fw, edge = closest_point_distance(
+            self.design, pk, par[:, 1], par[:, 2], PP[:, 0], PP[:, 1], PP[:, 2],
+            return_foot=True)
+        # a foot in a trimmed-out part of a face (a hole) counts as clamped
+        trim = getattr(self.design, "inside_trim", None)
+        if trim is not None:
+            edge = edge | ~trim(pk, fu, fw)
         for j in range(k):
-            par = self._params[idx[:, j]]
-            pk = par[:, 0].astype(np.int64)
-            d, _, fu, fw, edge = closest_point_distance(
-                self.design, pk, par[:, 1], par[:, 2], P[:, 0], P[:, 1], P[:, 2],
-                return_foot=True)
-            # a foot in a trimmed-out part of a face (a hole) counts as clamped
-            trim = getattr(self.design, "inside_trim", None)
-            if trim is not None:
-                edge = edge | ~trim(pk, fu, fw)
-            # interior beats clamped; then the nearer
-            key = np.abs(d) + np.where(edge, 1e6, 0.0)
-            better = np.isfinite(d) & (key < best_d)
+            s = slice(j * N, (j + 1) * N)
+            pj, dj, ej = pk[s], d[s], edge[s]
+            key = np.abs(dj) + np.where(ej, 1e6, 0.0)
+            better = np.isfinite(dj) & (key < best_d)
             best_d = np.where(better, key, best_d)
-            patch[better], uo[better], wo[better] = pk[better], fu[better], fw[better]
-            do[better], eo[better] = d[better], edge[better]
+            patch[better], uo[better], wo[better] = pj[better], fu[s][better], fw[s][better]
+            do[better], eo[better] = dj[better], ej[better]
         return patch, uo, wo, do, eo
 
 
