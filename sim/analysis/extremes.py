@@ -36,6 +36,7 @@ REFINE_COARSE_STEP = 0.005
 REFINE_FLOOR = 1e-4       # mm: smaller maxima are not refined
 REFINE_MIN_STEP = 1e-4    # mm: final compass step on the design
 BATCH = 512               # candidates evaluated exactly per round
+AHEAD = 4                 # rounds whose candidates are evaluated together (then replayed)
 SEED_POOL = 512           # best exact candidates the refinement seeds are chosen from
 SEED_SPREAD_MM = 0.5      # refinement seeds at least this far apart on the design
 
@@ -205,24 +206,48 @@ class ExactExtremes:
         best_v = max([floor] + [f[0] for f in found])
         pos = 0
         while pos < order.size:
-            take = order[pos:pos + BATCH]
-            take = take[bound[take] > best_v]
-            if take.size == 0:
+            # AHEAD rounds' candidates (those above the current best) evaluated in one go
+            # (every step is pointwise), then the rounds replayed one by one as if each had
+            # been evaluated on its own: the same candidates, found entries and count
+            chunk = order[pos:pos + AHEAD * BATCH]
+            sel = bound[chunk] > best_v
+            if not sel.any():
                 break
-            pos += BATCH
-            patch, u, w, d, edge = self.feet.feet(P[take])
-            good = patch >= 0
-            if not good.any():
-                continue
-            val, S, n, lu, lw, th = self._values(patch[good], u[good], w[good], sigma,
-                                                 np.where(edge[good], np.abs(d[good]) * 2,
-                                                          np.abs(d[good])))
-            for q in np.nonzero(np.isfinite(val))[0]:
-                found.append((float(val[q]), int(patch[good][q]), float(u[good][q]),
-                              float(w[good][q])))
-            if np.isfinite(val).any():
-                best_v = max(best_v, float(val.max()))
+            res = self._foot_values(P[chunk[sel]], sigma)
+            slot = np.cumsum(sel) - 1          # chunk position -> row of res
+            for c0 in range(0, chunk.size, BATCH):
+                loc = np.arange(c0, min(c0 + BATCH, chunk.size))
+                loc = loc[bound[chunk[loc]] > best_v]
+                if loc.size == 0:
+                    return found
+                pos += BATCH
+                r = slot[loc]
+                good = res[0][r] >= 0
+                self.evaluations += int(good.sum())
+                if not good.any():
+                    continue
+                rg = r[good]
+                val = res[4][rg]
+                for q in np.nonzero(np.isfinite(val))[0]:
+                    found.append((float(val[q]), int(res[0][rg[q]]), float(res[1][rg[q]]),
+                                  float(res[2][rg[q]])))
+                if np.isfinite(val).any():
+                    best_v = max(best_v, float(val.max()))
         return found
+
+    def _foot_values(self, P, sigma):
+        """(patch, u, w, clamped, exact value or -inf) at the feet of points ``P`` (the
+        evaluation count is left to the caller)."""
+        patch, u, w, d, edge = self.feet.feet(P)
+        val = np.full(len(P), -np.inf)
+        good = patch >= 0
+        if good.any():
+            n0 = self.evaluations
+            val[good] = self._values(patch[good], u[good], w[good], sigma,
+                                     np.where(edge[good], np.abs(d[good]) * 2,
+                                              np.abs(d[good])))[0]
+            self.evaluations = n0
+        return patch, u, w, edge, val
 
     def refine(self, found, sigma, floor_extreme: Extreme | None = None) -> Extreme | None:
         """Pattern search from the best few distinct places of ``found`` (none when the best
