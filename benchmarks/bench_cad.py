@@ -1,7 +1,7 @@
 """Timing of STEP designs (not a test): prints a table.
 
     .venv/bin/python benchmarks/bench_cad.py [--points N] [--grid G] [--no-check]
-                                             [--check-resolution MM]
+                                             [--only-check] [--check-resolution MM]
 
 1. Builds with OCP a plate whose top is a B-spline z = f(x, y) fitted through a G x G grid,
    with 6 cylindrical through holes and 4 blind pockets, writes it to STEP, then times: loading
@@ -16,7 +16,8 @@
    above it, ball d = 10) over that solid at 0.05 mm (about 1.8e7 nodes), and of the same
    program against a single bicubic patch over the same 280 x 160 mm as a JSON design (same
    stock, same node count), in the same process after a coarse warm-up of each (Taichi
-   compiles): the ratio STEP / JSON, wall and CPU.
+   compiles): the ratio STEP / JSON, wall and CPU.  ``--only-check``: only 3. (and the
+   solid's STEP file it needs).
 """
 from __future__ import annotations
 
@@ -147,6 +148,7 @@ def main():
     ap.add_argument("--points", type=int, default=1_000_000)
     ap.add_argument("--grid", type=int, default=24)
     ap.add_argument("--no-check", action="store_true", help="skip the 1.8e7-node check timing")
+    ap.add_argument("--only-check", action="store_true", help="only the check timing (3.)")
     ap.add_argument("--check-resolution", type=float, default=0.05)
     a = ap.parse_args()
     from cam.design.step import write_shape
@@ -157,39 +159,41 @@ def main():
     def row(what, value, note=""):
         rows.append((what, value, note))
 
-    path = tmp / "plate.step"
-    write_shape(plate(a.grid), path)
-    load_design(path)  # warm the imports (OCP, open3d)
-    (t_load, c_load), d = best(lambda: load_design(path))
-    (t_hf, c_hf), hf = best(lambda: make_height_field(d))
-    rng = np.random.default_rng(1)
-    x, y = rng.uniform(0, 280, a.points), rng.uniform(0, 160, a.points)
-    hf.query(x[:1000], y[:1000])
-    (t_q, c_q), q = best(lambda: hf.query(x, y))
-    die = load_design(ROOT / "data" / "designs" / "cubic_bezier_die.json")
-    hd = make_height_field(die)
-    b = die.bounds
-    xd, yd = rng.uniform(b[0, 0], b[1, 0], a.points), rng.uniform(b[0, 1], b[1, 1], a.points)
-    hd.query(xd[:1000], yd[:1000])
-    (t_d, c_d), _ = best(lambda: hd.query(xd, yd))
-    n = a.points
-    row("STEP plate: faces in file / used / trimmed",
-        f"{d.info['face_count']} / {len(d.info['used_faces'])} / {len(d.loops)}")
-    row("STEP plate: Bezier patches of the used faces", f"{len(d.patches)}")
-    row("  load (read, convert, trims, skin)", f"{t_load:.2f} s", f"{c_load:.2f} CPU s")
-    row("  trimmed height field build", f"{t_hf:.2f} s", f"{c_hf:.2f} CPU s")
-    row(f"  exact height query, {n:.0e} random points", f"{n / t_q / 1e6:.3f} M/s",
-        f"{n / c_q / 1e6:.3f} M per CPU s; {q.inside.mean():.1%} inside")
-    row("  JSON die HeightField, same query (reference)", f"{n / t_d / 1e6:.3f} M/s",
-        f"{n / c_d / 1e6:.3f} M per CPU s")
-    row("  ratio plate rate / die rate", f"{t_d / t_q:.2f}", f"CPU {c_d / c_q:.2f}")
+    if not a.only_check:
+        path = tmp / "plate.step"
+        write_shape(plate(a.grid), path)
+        load_design(path)  # warm the imports (OCP, open3d)
+        (t_load, c_load), d = best(lambda: load_design(path))
+        (t_hf, c_hf), hf = best(lambda: make_height_field(d))
+        rng = np.random.default_rng(1)
+        x, y = rng.uniform(0, 280, a.points), rng.uniform(0, 160, a.points)
+        hf.query(x[:1000], y[:1000])
+        (t_q, c_q), q = best(lambda: hf.query(x, y))
+        die = load_design(ROOT / "data" / "designs" / "cubic_bezier_die.json")
+        hd = make_height_field(die)
+        b = die.bounds
+        xd, yd = rng.uniform(b[0, 0], b[1, 0], a.points), rng.uniform(b[0, 1], b[1, 1], a.points)
+        hd.query(xd[:1000], yd[:1000])
+        (t_d, c_d), _ = best(lambda: hd.query(xd, yd))
+        n = a.points
+        row("STEP plate: faces in file / used / trimmed",
+            f"{d.info['face_count']} / {len(d.info['used_faces'])} / {len(d.loops)}")
+        row("STEP plate: Bezier patches of the used faces", f"{len(d.patches)}")
+        row("  load (read, convert, trims, skin)", f"{t_load:.2f} s", f"{c_load:.2f} CPU s")
+        row("  trimmed height field build", f"{t_hf:.2f} s", f"{c_hf:.2f} CPU s")
+        row(f"  exact height query, {n:.0e} random points", f"{n / t_q / 1e6:.3f} M/s",
+            f"{n / c_q / 1e6:.3f} M per CPU s; {q.inside.mean():.1%} inside")
+        row("  JSON die HeightField, same query (reference)", f"{n / t_d / 1e6:.3f} M/s",
+            f"{n / c_d / 1e6:.3f} M per CPU s")
+        row("  ratio plate rate / die rate", f"{t_d / t_q:.2f}", f"CPU {c_d / c_q:.2f}")
 
     s74 = tmp / "solid74.step"
     write_shape(solid74(), s74)
-    (t74, c74), d74 = best(lambda: load_design(s74))
+    (t74, c74), d74 = best(lambda: load_design(s74), reps=1 if a.only_check else 3)
     row("issue-12 solid: faces in file / used / patches",
         f"{d74.info['face_count']} / {len(d74.info['used_faces'])} / {len(d74.patches)}")
-    row("  load_design (goal < 3 s)", f"{t74:.2f} s", f"{c74:.2f} CPU s")
+    if not a.only_check:
+        row("  load_design (goal < 3 s)", f"{t74:.2f} s", f"{c74:.2f} CPU s")
 
     if not a.no_check:
         import sim
@@ -219,7 +223,8 @@ def main():
     load = os.getloadavg()[0]
     print(f"machine: {os.cpu_count()} cores, load average {load:.1f} at the end; command: "
           f"benchmarks/bench_cad.py --points {a.points} --grid {a.grid}"
-          + (" --no-check" if a.no_check else f" --check-resolution {a.check_resolution}"))
+          + (" --no-check" if a.no_check else f" --check-resolution {a.check_resolution}")
+          + (" --only-check" if a.only_check else ""))
     print(f"{'what':50s} {'value':>14s}  note")
     for what, value, note in rows:
         print(f"{what:50s} {value:>14s}  {note}")
