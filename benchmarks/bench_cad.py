@@ -215,10 +215,11 @@ def main():
         row("  issue-12 STEP solid (trimmed)", f"{ts:.1f} s", f"{cs:.1f} CPU s")
         row("  ratio STEP / JSON (goal <= 2)", f"{ts / tj:.2f}", f"CPU {cs / cj:.2f}")
         for name, r in (("JSON", rj), ("STEP", rs)):
-            tm = r.report.get("timings", {}) or r.report.get("timing_s", {})
-            top5 = sorted(((k, v) for k, v in tm.items() if isinstance(v, (int, float))),
-                          key=lambda kv: -kv[1])[:5]
-            row(f"  {name} largest timings", ", ".join(f"{k} {v:.1f}" for k, v in top5))
+            tm = dict(r.report.get("timings", {}) or r.report.get("timing_s", {}))
+            tm.update(r.report.get("analysis", {}).get("timing_s", {}))
+            top = sorted(((k, v) for k, v in tm.items() if isinstance(v, (int, float))
+                          and k not in ("total", "deviation_total")), key=lambda kv: -kv[1])[:7]
+            row(f"  {name} largest timings (s)", ", ".join(f"{k} {v:.2f}" for k, v in top))
 
     load = os.getloadavg()[0]
     print(f"machine: {os.cpu_count()} cores, load average {load:.1f} at the end; command: "

@@ -66,6 +66,41 @@ def _tess_count(patch, lo=8, hi=96, target_mm=1.0) -> tuple[int, int]:
     return nu, nw
 
 
+def _seed_grids(design, counts):
+    """Per patch its seed grid (U, W, S (nu, nw, 3)) for ``counts`` [(nu, nw)], and the
+    points of its four edges at 2 nw - 1 (u = 0, 1) and 2 nu - 1 (w = 0, 1) parameters, as
+    :meth:`BezierPatch.grid` and ``evaluate`` give them; Bezier patches all in one batched
+    evaluation (:mod:`cam.design.patch_batch`, the same arithmetic per point)."""
+    patches = list(design.patches)
+    params = []
+    for (nu, nw) in counts:
+        U, W = np.meshgrid(np.linspace(0, 1, nu), np.linspace(0, 1, nw), indexing="ij")
+        ew, eu = np.linspace(0, 1, 2 * nw - 1), np.linspace(0, 1, 2 * nu - 1)
+        params.append((U, W, [(np.full(ew.size, 0.0), ew), (np.full(ew.size, 1.0), ew),
+                              (eu, np.full(eu.size, 0.0)), (eu, np.full(eu.size, 1.0))]))
+    if not patches or not all(hasattr(p, "_matrix") for p in patches):
+        grids = [(U, W, p.evaluate(U, W, 0).S) for p, (U, W, _) in zip(patches, params)]
+        edges = [p.evaluate(a, b, 0).S for p, (_, _, e) in zip(patches, params) for a, b in e]
+        return grids, edges
+    from cam.design.patch_batch import patch_batch
+
+    pk, uu, ww, sizes = [], [], [], []
+    for k, (U, W, e) in enumerate(params):
+        for a, b in [(U.ravel(), W.ravel())] + e:
+            pk.append(np.full(a.size, k, np.int64))
+            uu.append(a)
+            ww.append(b)
+            sizes.append(a.size)
+    S = patch_batch(design, 0).evaluate(np.concatenate(pk), np.concatenate(uu),
+                                        np.concatenate(ww)).S
+    parts = np.split(S, np.cumsum(sizes)[:-1])
+    grids, edges = [], []
+    for k, (U, W, _) in enumerate(params):
+        grids.append((U, W, parts[5 * k].reshape(U.shape + (3,))))
+        edges.extend(parts[5 * k + 1:5 * k + 5])
+    return grids, edges
+
+
 class HeightField:
     """z(x, y) of a design that is a height field over its xy footprint (see module doc)."""
 
@@ -108,11 +143,14 @@ class HeightField:
         verts, tris, params = [], [], []
         off = 0
         self._patch_bbox = []
-        margin = 0.0
-        for k, p in enumerate(self.design.patches):
-            nu, nw = _tess_count(p, **self.tess)
-            U, W, d = p.grid(nu, nw, order=0)
-            S = d.S
+        patches = list(self.design.patches)
+        counts = getattr(self, "_tess_counts", None)
+        if counts is None:
+            counts = [_tess_count(p, **self.tess) for p in patches]
+        grids, edge_pts = _seed_grids(self.design, counts)
+        for k, p in enumerate(patches):
+            nu, nw = counts[k]
+            U, W, S = grids[k]
             keep = self._quad_filter(k, U, W)
             idx = np.arange(nu * nw).reshape(nu, nw) + off
             a, b, c, e = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
@@ -125,19 +163,18 @@ class HeightField:
             params.append(np.stack([np.full(U.size, k, float), U.ravel(), W.ravel()], 1))
             off += nu * nw
             self._patch_bbox.append((S[..., :2].reshape(-1, 2).min(0), S[..., :2].reshape(-1, 2).max(0)))
-            # how far the true boundary can lie outside the chords, in xy
-            for t_edge in (p.evaluate(np.full(2 * nw - 1, e0), np.linspace(0, 1, 2 * nw - 1), 0).S
-                           for e0 in (0.0, 1.0)):
-                mid = 0.5 * (t_edge[:-2:2, :2] + t_edge[2::2, :2])
-                margin = max(margin, float(np.max(np.linalg.norm(t_edge[1:-1:2, :2] - mid, axis=-1))))
-            for t_edge in (p.evaluate(np.linspace(0, 1, 2 * nu - 1), np.full(2 * nu - 1, e0), 0).S
-                           for e0 in (0.0, 1.0)):
-                mid = 0.5 * (t_edge[:-2:2, :2] + t_edge[2::2, :2])
-                margin = max(margin, float(np.max(np.linalg.norm(t_edge[1:-1:2, :2] - mid, axis=-1))))
+        # how far the true boundary can lie outside the chords, in xy: the sag of each chord
+        # of the patch edges (points 2i, 2i+2) at its midpoint 2i+1
+        margin = 0.0
+        for t_edge in edge_pts:
+            mid = 0.5 * (t_edge[:-2:2, :2] + t_edge[2::2, :2])
+            margin = max(margin, float(np.max(np.linalg.norm(t_edge[1:-1:2, :2] - mid, axis=-1))))
         V = np.concatenate(verts)
         T = np.concatenate(tris).astype(np.int64)
         P = np.concatenate(params)
-        used = np.unique(T)
+        hit = np.zeros(len(V), bool)
+        hit[T.ravel()] = True
+        used = np.flatnonzero(hit)   # np.unique(T), without the sort
         if used.size < len(V):  # drop the vertices of filtered-out quads
             remap = np.full(len(V), -1, np.int64)
             remap[used] = np.arange(used.size)

@@ -260,8 +260,8 @@ class TrimmedHeightField(HeightField):
     def __init__(self, design: TrimmedDesign, tol: float = 1e-12, max_iter: int = 40):
         # the trim test of every patch's seed grid in one call (not one per patch)
         grids = []
-        for k, p in enumerate(design.patches):
-            nu, nw = _tess_count(p, **self.tess)
+        self._tess_counts = [_tess_count(p, **self.tess) for p in design.patches]
+        for k, (nu, nw) in enumerate(self._tess_counts):
             U, W = np.meshgrid(np.linspace(0, 1, nu), np.linspace(0, 1, nw), indexing="ij")
             grids.append((np.full(U.size, k), U.ravel(), W.ravel()))
         ins = design.inside_trim(*(np.concatenate(g) for g in zip(*grids)))
