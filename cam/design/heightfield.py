@@ -56,14 +56,53 @@ class HeightQuery(NamedTuple):
     w: np.ndarray        # (...)
 
 
-def _tess_count(patch, lo=8, hi=96, target_mm=1.0) -> tuple[int, int]:
-    U, W, d = patch.grid(9, 9, order=0)
-    S = d.S
+def _tess_count(patch, lo=8, hi=96, target_mm=1.0, S=None) -> tuple[int, int]:
+    """Seed grid points (nu, nw) of ``patch``: about ``target_mm`` apart along its 9 x 9
+    sample grid (``S``: that grid's points, when already evaluated)."""
+    if S is None:
+        S = patch.grid(9, 9, order=0)[2].S
     lu = np.max(np.sum(np.linalg.norm(np.diff(S, axis=0), axis=-1), axis=0))
     lw = np.max(np.sum(np.linalg.norm(np.diff(S, axis=1), axis=-1), axis=1))
     nu = int(np.clip(np.ceil(lu / target_mm), lo, hi)) + 1
     nw = int(np.clip(np.ceil(lw / target_mm), lo, hi)) + 1
     return nu, nw
+
+
+def _bezier(design) -> bool:
+    return bool(design.patches) and all(hasattr(p, "_matrix") for p in design.patches)
+
+
+def _nine_grids(design, order: int):
+    """Per patch the derivatives (order 0: S; 1: S, Su, Sw; each (9, 9, 3)) on its 9 x 9
+    parameter grid, as :meth:`BezierPatch.grid` gives them, all patches in one batched
+    evaluation (:mod:`cam.design.patch_batch`); None for designs of other patches."""
+    if not _bezier(design):
+        return None
+    from cam.design.patch_batch import patch_batch
+
+    U, W = np.meshgrid(np.linspace(0, 1, 9), np.linspace(0, 1, 9), indexing="ij")
+    n = len(design.patches)
+    d = patch_batch(design, order).evaluate(np.repeat(np.arange(n), 81), np.tile(U.ravel(), n),
+                                            np.tile(W.ravel(), n))
+    keys = ("S",) if order == 0 else ("S", "Su", "Sw")
+    parts = [getattr(d, k).reshape(n, 9, 9, 3) for k in keys]
+    return [tuple(np.ascontiguousarray(a[k]) for a in parts) for k in range(n)]
+
+
+def _tess_counts(design, **tess) -> list:
+    """:func:`_tess_count` of every patch of ``design``."""
+    g = _nine_grids(design, 0)
+    if g is None:
+        return [_tess_count(p, **tess) for p in design.patches]
+    return [_tess_count(p, S=gk[0], **tess) for p, gk in zip(design.patches, g)]
+
+
+def _orientations(design) -> np.ndarray:
+    """:func:`patch_orientation` of every patch (the same vote, from batched grids)."""
+    g = _nine_grids(design, 1)
+    if g is None:
+        return np.array([patch_orientation(p) for p in design.patches])
+    return np.array([1.0 if np.sum(np.cross(Su, Sw)[..., 2]) >= 0 else -1.0 for _, Su, Sw in g])
 
 
 def _seed_grids(design, counts):
@@ -73,12 +112,19 @@ def _seed_grids(design, counts):
     evaluation (:mod:`cam.design.patch_batch`, the same arithmetic per point)."""
     patches = list(design.patches)
     params = []
+    lin = {}
+
+    def ls(m):   # np.linspace(0, 1, m), shared between patches (read only)
+        if m not in lin:
+            lin[m] = np.linspace(0, 1, m)
+        return lin[m]
+
     for (nu, nw) in counts:
-        U, W = np.meshgrid(np.linspace(0, 1, nu), np.linspace(0, 1, nw), indexing="ij")
-        ew, eu = np.linspace(0, 1, 2 * nw - 1), np.linspace(0, 1, 2 * nu - 1)
+        U, W = np.meshgrid(ls(nu), ls(nw), indexing="ij")
+        ew, eu = ls(2 * nw - 1), ls(2 * nu - 1)
         params.append((U, W, [(np.full(ew.size, 0.0), ew), (np.full(ew.size, 1.0), ew),
                               (eu, np.full(eu.size, 0.0)), (eu, np.full(eu.size, 1.0))]))
-    if not patches or not all(hasattr(p, "_matrix") for p in patches):
+    if not _bezier(design):
         grids = [(U, W, p.evaluate(U, W, 0).S) for p, (U, W, _) in zip(patches, params)]
         edges = [p.evaluate(a, b, 0).S for p, (_, _, e) in zip(patches, params) for a, b in e]
         return grids, edges
@@ -119,7 +165,7 @@ class HeightField:
         self.design = design
         self.tol = float(tol)
         self.max_iter = int(max_iter)
-        self.orientation = np.array([patch_orientation(p) for p in design.patches])
+        self.orientation = _orientations(design)
         self._batch = patch_batch(design, 1)
         self._o3d = o3d
         self._build_seed_mesh()
@@ -146,7 +192,7 @@ class HeightField:
         patches = list(self.design.patches)
         counts = getattr(self, "_tess_counts", None)
         if counts is None:
-            counts = [_tess_count(p, **self.tess) for p in patches]
+            counts = _tess_counts(self.design, **self.tess)
         grids, edge_pts = _seed_grids(self.design, counts)
         for k, p in enumerate(patches):
             nu, nw = counts[k]

@@ -19,7 +19,7 @@ from typing import Optional
 import numpy as np
 
 from cam.design.bezier import Design
-from cam.design.heightfield import HeightField, _tess_count
+from cam.design.heightfield import HeightField, _tess_counts
 
 
 @dataclasses.dataclass
@@ -260,7 +260,7 @@ class TrimmedHeightField(HeightField):
     def __init__(self, design: TrimmedDesign, tol: float = 1e-12, max_iter: int = 40):
         # the trim test of every patch's seed grid in one call (not one per patch)
         grids = []
-        self._tess_counts = [_tess_count(p, **self.tess) for p in design.patches]
+        self._tess_counts = _tess_counts(design, **self.tess)
         for k, (nu, nw) in enumerate(self._tess_counts):
             U, W = np.meshgrid(np.linspace(0, 1, nu), np.linspace(0, 1, nw), indexing="ij")
             grids.append((np.full(U.size, k), U.ravel(), W.ravel()))
