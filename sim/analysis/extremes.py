@@ -36,7 +36,7 @@ REFINE_COARSE_STEP = 0.005
 REFINE_FLOOR = 1e-4       # mm: smaller maxima are not refined
 REFINE_MIN_STEP = 1e-4    # mm: final compass step on the design
 BATCH = 512               # candidates evaluated exactly per round
-AHEAD = 4                 # rounds whose candidates are evaluated together (then replayed)
+AHEAD = 16                 # rounds whose candidates are evaluated together (then replayed)
 SEED_POOL = 512           # best exact candidates the refinement seeds are chosen from
 SEED_SPREAD_MM = 0.5      # refinement seeds at least this far apart on the design
 
