@@ -107,9 +107,10 @@ class DesignFeet:
             lw[sel] = np.linalg.norm(d.Sw, axis=1)
         return S, n, lu, lw
 
-    def feet(self, P, k: int = 3):
+    def feet(self, P, k: int = 3, on_face: bool = False):
         """Closest design points of points P (N, 3): (patch, u, w, signed distance, clamped).
-        ``k`` tessellation seeds per point; the nearest interior solution wins."""
+        ``k`` tessellation seeds per point; the nearest interior solution wins.  ``on_face``:
+        also return whether each foot lies on its trimmed face (not in a hole)."""
         from sim.analysis.deviation import closest_point_distance
 
         P = np.asarray(P, float).reshape(-1, 3)
@@ -118,7 +119,7 @@ class DesignFeet:
         out = (np.full(N, -1, np.int64), np.full(N, np.nan), np.full(N, np.nan),
                np.full(N, np.nan), np.ones(N, bool))
         if N == 0:
-            return out
+            return out + ((np.zeros(N, bool),) if on_face else ())
         k = min(k, len(self._params))
         _, idx = self._tree.query(P, k=k)
         idx = np.asarray(idx).reshape(N, k)
@@ -133,8 +134,9 @@ class DesignFeet:
             return_foot=True)
         # a foot in a trimmed-out part of a face (a hole) counts as clamped
         trim = getattr(self.design, "inside_trim", None)
-        if trim is not None:
-            edge = edge | ~trim(pk, fu, fw)
+        face = np.ones(pk.size, bool) if trim is None else trim(pk, fu, fw)
+        edge = edge | ~face
+        fo = np.zeros(N, bool)
         for j in range(k):
             s = slice(j * N, (j + 1) * N)
             pj, dj, ej = pk[s], d[s], edge[s]
@@ -143,7 +145,8 @@ class DesignFeet:
             best_d = np.where(better, key, best_d)
             patch[better], uo[better], wo[better] = pj[better], fu[s][better], fw[s][better]
             do[better], eo[better] = dj[better], ej[better]
-        return patch, uo, wo, do, eo
+            fo[better] = face[s][better]
+        return (patch, uo, wo, do, eo) + ((fo,) if on_face else ())
 
 
 def _moves_of(th, i):
@@ -166,7 +169,8 @@ class ExactExtremes:
         self.evaluations = 0
 
     # ---------------------------------------------------------------- exact values
-    def _values(self, patch, u, w, sigma, hint):
+    def _values(self, patch, u, w, sigma, hint, on_face=None):
+        """``on_face``: whether (patch, u, w) lie on their trimmed faces, when known."""
         S, n, lu, lw = self.feet.frame(patch, u, w)
         th = self.surface.thickness(S, n, sigma, t_hint=hint)
         self.evaluations += len(S)
@@ -182,7 +186,7 @@ class ExactExtremes:
             ok &= np.asarray(self.region_ok(S[:, 0], S[:, 1]), bool)
         trim = getattr(self.feet.design, "inside_trim", None)
         if trim is not None and ok.any():  # trimmed faces: a hole is not design
-            ok &= trim(patch, u, w)
+            ok &= trim(patch, u, w) if on_face is None else on_face
         val = np.where(ok, th.t, -np.inf)
         return val, S, n, lu, lw, th
 
@@ -238,14 +242,14 @@ class ExactExtremes:
     def _foot_values(self, P, sigma):
         """(patch, u, w, clamped, exact value or -inf) at the feet of points ``P`` (the
         evaluation count is left to the caller)."""
-        patch, u, w, d, edge = self.feet.feet(P)
+        patch, u, w, d, edge, face = self.feet.feet(P, on_face=True)
         val = np.full(len(P), -np.inf)
         good = patch >= 0
         if good.any():
             n0 = self.evaluations
             val[good] = self._values(patch[good], u[good], w[good], sigma,
                                      np.where(edge[good], np.abs(d[good]) * 2,
-                                              np.abs(d[good])))[0]
+                                              np.abs(d[good])), face[good])[0]
             self.evaluations = n0
         return patch, u, w, edge, val
 
