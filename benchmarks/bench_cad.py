@@ -1,7 +1,8 @@
 """Timing of STEP designs (not a test): prints a table.
 
     .venv/bin/python benchmarks/bench_cad.py [--points N] [--grid G] [--no-check]
-                                             [--only-check] [--check-resolution MM]
+                                             [--only-check] [--check-reps N]
+                                             [--check-resolution MM]
 
 1. Builds with OCP a plate whose top is a B-spline z = f(x, y) fitted through a G x G grid,
    with 6 cylindrical through holes and 4 blind pockets, writes it to STEP, then times: loading
@@ -149,6 +150,7 @@ def main():
     ap.add_argument("--grid", type=int, default=24)
     ap.add_argument("--no-check", action="store_true", help="skip the 1.8e7-node check timing")
     ap.add_argument("--only-check", action="store_true", help="only the check timing (3.)")
+    ap.add_argument("--check-reps", type=int, default=1, help="best of this many checks each")
     ap.add_argument("--check-resolution", type=float, default=0.05)
     a = ap.parse_args()
     from cam.design.step import write_shape
@@ -206,11 +208,18 @@ def main():
         opts = dict(stock="0,0,0:280,160,40", max_gouge=0.05)
         for dd in (dj, d74):  # warm-up: Taichi kernels, scenes
             sim.check(str(prog), dd, "ball:d=10", resolution=1.0, **opts)
-        tj, cj, rj = timed(lambda: sim.check(str(prog), dj, "ball:d=10", resolution=a.check_resolution, **opts))
-        ts, cs, rs = timed(lambda: sim.check(str(prog), d74, "ball:d=10", resolution=a.check_resolution, **opts))
+        runs = []   # the two checks alternated, best of --check-reps each
+        for _ in range(a.check_reps):
+            runs.append((timed(lambda: sim.check(str(prog), dj, "ball:d=10",
+                                                 resolution=a.check_resolution, **opts)),
+                         timed(lambda: sim.check(str(prog), d74, "ball:d=10",
+                                                 resolution=a.check_resolution, **opts))))
+        tj, cj, rj = min((r[0] for r in runs), key=lambda t: t[0])
+        ts, cs, rs = min((r[1] for r in runs), key=lambda t: t[0])
         g = rs.report["grid"]
         nodes = g.get("nx", 0) * g.get("ny", 0)
-        row(f"check at {a.check_resolution} mm: program lines / nodes", f"{nlines} / {nodes:.3g}")
+        row(f"check at {a.check_resolution} mm: program lines / nodes", f"{nlines} / {nodes:.3g}",
+            f"best of {a.check_reps}")
         row("  single-patch JSON design", f"{tj:.1f} s", f"{cj:.1f} CPU s")
         row("  issue-12 STEP solid (trimmed)", f"{ts:.1f} s", f"{cs:.1f} CPU s")
         row("  ratio STEP / JSON (goal <= 2)", f"{ts / tj:.2f}", f"CPU {cs / cj:.2f}")
@@ -225,7 +234,7 @@ def main():
     print(f"machine: {os.cpu_count()} cores, load average {load:.1f} at the end; command: "
           f"benchmarks/bench_cad.py --points {a.points} --grid {a.grid}"
           + (" --no-check" if a.no_check else f" --check-resolution {a.check_resolution}")
-          + (" --only-check" if a.only_check else ""))
+          + (" --only-check" if a.only_check else "") + f" --check-reps {a.check_reps}")
     print(f"{'what':50s} {'value':>14s}  note")
     for what, value, note in rows:
         print(f"{what:50s} {value:>14s}  {note}")
