@@ -56,14 +56,95 @@ class HeightQuery(NamedTuple):
     w: np.ndarray        # (...)
 
 
-def _tess_count(patch, lo=8, hi=96, target_mm=1.0) -> tuple[int, int]:
-    U, W, d = patch.grid(9, 9, order=0)
-    S = d.S
+def _tess_count(patch, lo=8, hi=96, target_mm=1.0, S=None) -> tuple[int, int]:
+    """Seed grid points (nu, nw) of ``patch``: about ``target_mm`` apart along its 9 x 9
+    sample grid (``S``: that grid's points, when already evaluated)."""
+    if S is None:
+        S = patch.grid(9, 9, order=0)[2].S
     lu = np.max(np.sum(np.linalg.norm(np.diff(S, axis=0), axis=-1), axis=0))
     lw = np.max(np.sum(np.linalg.norm(np.diff(S, axis=1), axis=-1), axis=1))
     nu = int(np.clip(np.ceil(lu / target_mm), lo, hi)) + 1
     nw = int(np.clip(np.ceil(lw / target_mm), lo, hi)) + 1
     return nu, nw
+
+
+def _bezier(design) -> bool:
+    return bool(design.patches) and all(hasattr(p, "_matrix") for p in design.patches)
+
+
+def _nine_grids(design, order: int):
+    """Per patch the derivatives (order 0: S; 1: S, Su, Sw; each (9, 9, 3)) on its 9 x 9
+    parameter grid, as :meth:`BezierPatch.grid` gives them, all patches in one batched
+    evaluation (:mod:`cam.design.patch_batch`); None for designs of other patches."""
+    if not _bezier(design):
+        return None
+    from cam.design.patch_batch import patch_batch
+
+    U, W = np.meshgrid(np.linspace(0, 1, 9), np.linspace(0, 1, 9), indexing="ij")
+    n = len(design.patches)
+    d = patch_batch(design, order).evaluate(np.repeat(np.arange(n), 81), np.tile(U.ravel(), n),
+                                            np.tile(W.ravel(), n))
+    keys = ("S",) if order == 0 else ("S", "Su", "Sw")
+    parts = [getattr(d, k).reshape(n, 9, 9, 3) for k in keys]
+    return [tuple(np.ascontiguousarray(a[k]) for a in parts) for k in range(n)]
+
+
+def _tess_counts(design, **tess) -> list:
+    """:func:`_tess_count` of every patch of ``design``."""
+    g = _nine_grids(design, 0)
+    if g is None:
+        return [_tess_count(p, **tess) for p in design.patches]
+    return [_tess_count(p, S=gk[0], **tess) for p, gk in zip(design.patches, g)]
+
+
+def _orientations(design) -> np.ndarray:
+    """:func:`patch_orientation` of every patch (the same vote, from batched grids)."""
+    g = _nine_grids(design, 1)
+    if g is None:
+        return np.array([patch_orientation(p) for p in design.patches])
+    return np.array([1.0 if np.sum(np.cross(Su, Sw)[..., 2]) >= 0 else -1.0 for _, Su, Sw in g])
+
+
+def _seed_grids(design, counts):
+    """Per patch its seed grid (U, W, S (nu, nw, 3)) for ``counts`` [(nu, nw)], and the
+    points of its four edges at 2 nw - 1 (u = 0, 1) and 2 nu - 1 (w = 0, 1) parameters, as
+    :meth:`BezierPatch.grid` and ``evaluate`` give them; Bezier patches all in one batched
+    evaluation (:mod:`cam.design.patch_batch`, the same arithmetic per point)."""
+    patches = list(design.patches)
+    params = []
+    lin = {}
+
+    def ls(m):   # np.linspace(0, 1, m), shared between patches (read only)
+        if m not in lin:
+            lin[m] = np.linspace(0, 1, m)
+        return lin[m]
+
+    for (nu, nw) in counts:
+        U, W = np.meshgrid(ls(nu), ls(nw), indexing="ij")
+        ew, eu = ls(2 * nw - 1), ls(2 * nu - 1)
+        params.append((U, W, [(np.full(ew.size, 0.0), ew), (np.full(ew.size, 1.0), ew),
+                              (eu, np.full(eu.size, 0.0)), (eu, np.full(eu.size, 1.0))]))
+    if not _bezier(design):
+        grids = [(U, W, p.evaluate(U, W, 0).S) for p, (U, W, _) in zip(patches, params)]
+        edges = [p.evaluate(a, b, 0).S for p, (_, _, e) in zip(patches, params) for a, b in e]
+        return grids, edges
+    from cam.design.patch_batch import patch_batch
+
+    pk, uu, ww, sizes = [], [], [], []
+    for k, (U, W, e) in enumerate(params):
+        for a, b in [(U.ravel(), W.ravel())] + e:
+            pk.append(np.full(a.size, k, np.int64))
+            uu.append(a)
+            ww.append(b)
+            sizes.append(a.size)
+    S = patch_batch(design, 0).evaluate(np.concatenate(pk), np.concatenate(uu),
+                                        np.concatenate(ww)).S
+    parts = np.split(S, np.cumsum(sizes)[:-1])
+    grids, edges = [], []
+    for k, (U, W, _) in enumerate(params):
+        grids.append((U, W, parts[5 * k].reshape(U.shape + (3,))))
+        edges.extend(parts[5 * k + 1:5 * k + 5])
+    return grids, edges
 
 
 class HeightField:
@@ -84,7 +165,7 @@ class HeightField:
         self.design = design
         self.tol = float(tol)
         self.max_iter = int(max_iter)
-        self.orientation = np.array([patch_orientation(p) for p in design.patches])
+        self.orientation = _orientations(design)
         self._batch = patch_batch(design, 1)
         self._o3d = o3d
         self._build_seed_mesh()
@@ -108,11 +189,14 @@ class HeightField:
         verts, tris, params = [], [], []
         off = 0
         self._patch_bbox = []
-        margin = 0.0
-        for k, p in enumerate(self.design.patches):
-            nu, nw = _tess_count(p, **self.tess)
-            U, W, d = p.grid(nu, nw, order=0)
-            S = d.S
+        patches = list(self.design.patches)
+        counts = getattr(self, "_tess_counts", None)
+        if counts is None:
+            counts = _tess_counts(self.design, **self.tess)
+        grids, edge_pts = _seed_grids(self.design, counts)
+        for k, p in enumerate(patches):
+            nu, nw = counts[k]
+            U, W, S = grids[k]
             keep = self._quad_filter(k, U, W)
             idx = np.arange(nu * nw).reshape(nu, nw) + off
             a, b, c, e = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
@@ -125,19 +209,18 @@ class HeightField:
             params.append(np.stack([np.full(U.size, k, float), U.ravel(), W.ravel()], 1))
             off += nu * nw
             self._patch_bbox.append((S[..., :2].reshape(-1, 2).min(0), S[..., :2].reshape(-1, 2).max(0)))
-            # how far the true boundary can lie outside the chords, in xy
-            for t_edge in (p.evaluate(np.full(2 * nw - 1, e0), np.linspace(0, 1, 2 * nw - 1), 0).S
-                           for e0 in (0.0, 1.0)):
-                mid = 0.5 * (t_edge[:-2:2, :2] + t_edge[2::2, :2])
-                margin = max(margin, float(np.max(np.linalg.norm(t_edge[1:-1:2, :2] - mid, axis=-1))))
-            for t_edge in (p.evaluate(np.linspace(0, 1, 2 * nu - 1), np.full(2 * nu - 1, e0), 0).S
-                           for e0 in (0.0, 1.0)):
-                mid = 0.5 * (t_edge[:-2:2, :2] + t_edge[2::2, :2])
-                margin = max(margin, float(np.max(np.linalg.norm(t_edge[1:-1:2, :2] - mid, axis=-1))))
+        # how far the true boundary can lie outside the chords, in xy: the sag of each chord
+        # of the patch edges (points 2i, 2i+2) at its midpoint 2i+1
+        margin = 0.0
+        for t_edge in edge_pts:
+            mid = 0.5 * (t_edge[:-2:2, :2] + t_edge[2::2, :2])
+            margin = max(margin, float(np.max(np.linalg.norm(t_edge[1:-1:2, :2] - mid, axis=-1))))
         V = np.concatenate(verts)
         T = np.concatenate(tris).astype(np.int64)
         P = np.concatenate(params)
-        used = np.unique(T)
+        hit = np.zeros(len(V), bool)
+        hit[T.ravel()] = True
+        used = np.flatnonzero(hit)   # np.unique(T), without the sort
         if used.size < len(V):  # drop the vertices of filtered-out quads
             remap = np.full(len(V), -1, np.int64)
             remap[used] = np.arange(used.size)

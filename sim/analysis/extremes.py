@@ -36,6 +36,7 @@ REFINE_COARSE_STEP = 0.005
 REFINE_FLOOR = 1e-4       # mm: smaller maxima are not refined
 REFINE_MIN_STEP = 1e-4    # mm: final compass step on the design
 BATCH = 512               # candidates evaluated exactly per round
+AHEAD = 16                 # rounds whose candidates are evaluated together (then replayed)
 SEED_POOL = 512           # best exact candidates the refinement seeds are chosen from
 SEED_SPREAD_MM = 0.5      # refinement seeds at least this far apart on the design
 
@@ -106,9 +107,10 @@ class DesignFeet:
             lw[sel] = np.linalg.norm(d.Sw, axis=1)
         return S, n, lu, lw
 
-    def feet(self, P, k: int = 3):
+    def feet(self, P, k: int = 3, on_face: bool = False):
         """Closest design points of points P (N, 3): (patch, u, w, signed distance, clamped).
-        ``k`` tessellation seeds per point; the nearest interior solution wins."""
+        ``k`` tessellation seeds per point; the nearest interior solution wins.  ``on_face``:
+        also return whether each foot lies on its trimmed face (not in a hole)."""
         from sim.analysis.deviation import closest_point_distance
 
         P = np.asarray(P, float).reshape(-1, 3)
@@ -117,28 +119,34 @@ class DesignFeet:
         out = (np.full(N, -1, np.int64), np.full(N, np.nan), np.full(N, np.nan),
                np.full(N, np.nan), np.ones(N, bool))
         if N == 0:
-            return out
+            return out + ((np.zeros(N, bool),) if on_face else ())
         k = min(k, len(self._params))
         _, idx = self._tree.query(P, k=k)
         idx = np.asarray(idx).reshape(N, k)
         patch, uo, wo, do, eo = out
+        # the k seeds of every point in one Newton solve (pointwise: the same result as k
+        # solves), then per seed in order: interior beats clamped; then the nearer
+        par = self._params[idx.T.ravel()]
+        pk = par[:, 0].astype(np.int64)
+        PP = np.tile(P, (k, 1))
+        d, _, fu, fw, edge = closest_point_distance(
+            self.design, pk, par[:, 1], par[:, 2], PP[:, 0], PP[:, 1], PP[:, 2],
+            return_foot=True)
+        # a foot in a trimmed-out part of a face (a hole) counts as clamped
+        trim = getattr(self.design, "inside_trim", None)
+        face = np.ones(pk.size, bool) if trim is None else trim(pk, fu, fw)
+        edge = edge | ~face
+        fo = np.zeros(N, bool)
         for j in range(k):
-            par = self._params[idx[:, j]]
-            pk = par[:, 0].astype(np.int64)
-            d, _, fu, fw, edge = closest_point_distance(
-                self.design, pk, par[:, 1], par[:, 2], P[:, 0], P[:, 1], P[:, 2],
-                return_foot=True)
-            # a foot in a trimmed-out part of a face (a hole) counts as clamped
-            trim = getattr(self.design, "inside_trim", None)
-            if trim is not None:
-                edge = edge | ~trim(pk, fu, fw)
-            # interior beats clamped; then the nearer
-            key = np.abs(d) + np.where(edge, 1e6, 0.0)
-            better = np.isfinite(d) & (key < best_d)
+            s = slice(j * N, (j + 1) * N)
+            pj, dj, ej = pk[s], d[s], edge[s]
+            key = np.abs(dj) + np.where(ej, 1e6, 0.0)
+            better = np.isfinite(dj) & (key < best_d)
             best_d = np.where(better, key, best_d)
-            patch[better], uo[better], wo[better] = pk[better], fu[better], fw[better]
-            do[better], eo[better] = d[better], edge[better]
-        return patch, uo, wo, do, eo
+            patch[better], uo[better], wo[better] = pj[better], fu[s][better], fw[s][better]
+            do[better], eo[better] = dj[better], ej[better]
+            fo[better] = face[s][better]
+        return (patch, uo, wo, do, eo) + ((fo,) if on_face else ())
 
 
 def _moves_of(th, i):
@@ -161,7 +169,8 @@ class ExactExtremes:
         self.evaluations = 0
 
     # ---------------------------------------------------------------- exact values
-    def _values(self, patch, u, w, sigma, hint):
+    def _values(self, patch, u, w, sigma, hint, on_face=None):
+        """``on_face``: whether (patch, u, w) lie on their trimmed faces, when known."""
         S, n, lu, lw = self.feet.frame(patch, u, w)
         th = self.surface.thickness(S, n, sigma, t_hint=hint)
         self.evaluations += len(S)
@@ -177,7 +186,7 @@ class ExactExtremes:
             ok &= np.asarray(self.region_ok(S[:, 0], S[:, 1]), bool)
         trim = getattr(self.feet.design, "inside_trim", None)
         if trim is not None and ok.any():  # trimmed faces: a hole is not design
-            ok &= trim(patch, u, w)
+            ok &= trim(patch, u, w) if on_face is None else on_face
         val = np.where(ok, th.t, -np.inf)
         return val, S, n, lu, lw, th
 
@@ -201,24 +210,48 @@ class ExactExtremes:
         best_v = max([floor] + [f[0] for f in found])
         pos = 0
         while pos < order.size:
-            take = order[pos:pos + BATCH]
-            take = take[bound[take] > best_v]
-            if take.size == 0:
+            # AHEAD rounds' candidates (those above the current best) evaluated in one go
+            # (every step is pointwise), then the rounds replayed one by one as if each had
+            # been evaluated on its own: the same candidates, found entries and count
+            chunk = order[pos:pos + AHEAD * BATCH]
+            sel = bound[chunk] > best_v
+            if not sel.any():
                 break
-            pos += BATCH
-            patch, u, w, d, edge = self.feet.feet(P[take])
-            good = patch >= 0
-            if not good.any():
-                continue
-            val, S, n, lu, lw, th = self._values(patch[good], u[good], w[good], sigma,
-                                                 np.where(edge[good], np.abs(d[good]) * 2,
-                                                          np.abs(d[good])))
-            for q in np.nonzero(np.isfinite(val))[0]:
-                found.append((float(val[q]), int(patch[good][q]), float(u[good][q]),
-                              float(w[good][q])))
-            if np.isfinite(val).any():
-                best_v = max(best_v, float(val.max()))
+            res = self._foot_values(P[chunk[sel]], sigma)
+            slot = np.cumsum(sel) - 1          # chunk position -> row of res
+            for c0 in range(0, chunk.size, BATCH):
+                loc = np.arange(c0, min(c0 + BATCH, chunk.size))
+                loc = loc[bound[chunk[loc]] > best_v]
+                if loc.size == 0:
+                    return found
+                pos += BATCH
+                r = slot[loc]
+                good = res[0][r] >= 0
+                self.evaluations += int(good.sum())
+                if not good.any():
+                    continue
+                rg = r[good]
+                val = res[4][rg]
+                for q in np.nonzero(np.isfinite(val))[0]:
+                    found.append((float(val[q]), int(res[0][rg[q]]), float(res[1][rg[q]]),
+                                  float(res[2][rg[q]])))
+                if np.isfinite(val).any():
+                    best_v = max(best_v, float(val.max()))
         return found
+
+    def _foot_values(self, P, sigma):
+        """(patch, u, w, clamped, exact value or -inf) at the feet of points ``P`` (the
+        evaluation count is left to the caller)."""
+        patch, u, w, d, edge, face = self.feet.feet(P, on_face=True)
+        val = np.full(len(P), -np.inf)
+        good = patch >= 0
+        if good.any():
+            n0 = self.evaluations
+            val[good] = self._values(patch[good], u[good], w[good], sigma,
+                                     np.where(edge[good], np.abs(d[good]) * 2,
+                                              np.abs(d[good])), face[good])[0]
+            self.evaluations = n0
+        return patch, u, w, edge, val
 
     def refine(self, found, sigma, floor_extreme: Extreme | None = None) -> Extreme | None:
         """Pattern search from the best few distinct places of ``found`` (none when the best
