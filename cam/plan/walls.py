@@ -240,9 +240,9 @@ def hold_walls(ctx, walls, q, D, known, line_at, recut):
 def _wall_info(ctx, d, c, origin, P, CL, CC, T, q, steep: float = 3.0, fmin: float = 0.5):
     """The steep walls a pass climbs or descends (walls facing along the pass, where the CL
     polyline is steeper than ``steep``), one record per direction (+1 climbing, -1 descending
-    along the pass): CL heights, the contacts' cross offsets from the pass, the cutter's width at
-    the contact (horizontal distance of the contact from the axis) and |n.d| / |n| of the
-    design's horizontal normal there (0, not a wall, where unknown)."""
+    along the pass): the contacts' cross offsets from the pass, the cutter's width at the
+    contact (horizontal distance of the contact from the axis) and |n.d| / |n| of the design's
+    horizontal normal there (0, not a wall, where unknown)."""
     out = {}
     if P.size < 2:
         return out
@@ -270,8 +270,7 @@ def _wall_info(ctx, d, c, origin, P, CL, CC, T, q, steep: float = 3.0, fmin: flo
             continue
         idx, f = idx[keep], f[keep]
         off = (CC[idx, 0] - origin[0]) * c[0] + (CC[idx, 1] - origin[1]) * c[1] - q
-        o = np.argsort(CL[idx, 2])
-        out[sgn] = dict(z=CL[idx, 2][o], off=off[o], w=w[idx][o], f=f[o], q=q)
+        out[sgn] = dict(off=off, w=w[idx], f=f)
     return out
 
 
