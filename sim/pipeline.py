@@ -571,6 +571,30 @@ def _refine(z, mv, x0, y0, dx, dsg, hf, j, i, k, which):
     return float(a[jj, ii]), float(m.vertical[jj, ii]), j0 + jj, i0 + ii
 
 
+def settle_worst_gouge(gx, surface, line_of, gouges, nstats, gouge_tol) -> None:
+    """Record the exact deepest gouge ``gx`` (an extremes result with value > 0) as
+    ``gouges.worst``, its line first in ``gouges.lines``, and ``nstats["max_gouge"]``
+    (``line_of``: G-code line of each move; ``surface``: the job's exact machined surface)."""
+    m = gx.moves[0] if gx.moves else -1
+    zm_p, _ = surface.height(np.array([gx.point[0]]), np.array([gx.point[1]]))
+    worst = {"x": gx.point[0], "y": gx.point[1], "z": gx.point[2],
+             "normal": list(gx.normal), "depth_mm": gx.value,
+             "surface_point": list(gx.hit), "move": int(m),
+             "line": int(line_of[m]) if m >= 0 else None,
+             "lines": sorted({int(line_of[q]) for q in gx.moves if q >= 0}),
+             "vertical_depth_mm": float(gx.point[2] - zm_p[0])}
+    if gx.value > gouge_tol or gouges.worst is not None:
+        if gouges.cells == 0:
+            gouges.cells = 1
+        if not gouges.lines and worst["line"] is not None:
+            gouges.lines = [worst["line"]]
+        elif worst["line"] is not None and worst["line"] in gouges.lines:
+            gouges.lines.remove(worst["line"])
+            gouges.lines.insert(0, worst["line"])
+        gouges.worst = worst
+    nstats["max_gouge"] = max(nstats["max_gouge"] or 0.0, gx.value)
+
+
 def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
              analysis_nodes=ANALYSIS_NODES, images=None, exact=True):
     from cam.design.heightfield import make_height_field
@@ -635,24 +659,7 @@ def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
     # the deepest gouge along the normal, settled on the exact surface (between nodes too)
     gx = _exact_gouge(dev, st.x0, st.y0, dxa, ex) if ex else None
     if gx is not None and gx.value > 0:
-        m = gx.moves[0] if gx.moves else -1
-        zm_p, _ = surface.height(np.array([gx.point[0]]), np.array([gx.point[1]]))
-        worst = {"x": gx.point[0], "y": gx.point[1], "z": gx.point[2],
-                 "normal": list(gx.normal), "depth_mm": gx.value,
-                 "surface_point": list(gx.hit), "move": int(m),
-                 "line": int(moves["line"][m]) if m >= 0 else None,
-                 "lines": sorted({int(moves["line"][q]) for q in gx.moves if q >= 0}),
-                 "vertical_depth_mm": float(gx.point[2] - zm_p[0])}
-        if gx.value > gouge_tol or gouges.worst is not None:
-            if gouges.cells == 0:
-                gouges.cells = 1
-            if not gouges.lines and worst["line"] is not None:
-                gouges.lines = [worst["line"]]
-            elif worst["line"] is not None and worst["line"] in gouges.lines:
-                gouges.lines.remove(worst["line"])
-                gouges.lines.insert(0, worst["line"])
-            gouges.worst = worst
-        nstats["max_gouge"] = max(nstats["max_gouge"] or 0.0, gx.value)
+        settle_worst_gouge(gx, surface, moves["line"], gouges, nstats, gouge_tol)
     timing["gouge"] = time.perf_counter() - t1
     if images is not None and k == 1:
         # final already (only strided grids refine the excess and the gouge below): the

@@ -497,7 +497,7 @@ def analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests, tru
     from sim.analysis.deviation import DeviationMaps, GougeResult
     from sim.analysis.extremes import REFINE_FLOOR, ExactExtremes
     from sim.analysis.scallop import ScallopResult, CREST_SPACING_MM
-    from sim.pipeline import GOUGE_BLOCK_MM, GOUGE_BLOCKS
+    from sim.pipeline import GOUGE_BLOCK_MM, GOUGE_BLOCKS, settle_worst_gouge
     t_all = time.perf_counter()
     timing = {}
     TOP_NODES, DEEP_NODES = _limits()
@@ -654,23 +654,7 @@ def analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests, tru
             P = np.stack([x0 + ci * dx, y0 + cj * dx, zm], axis=1)
             gx = ex.best(P, bound, -1)
     if gx is not None and gx.value > 0:
-        m = gx.moves[0] if gx.moves else -1
-        zm_p, _ = surface.height(np.array([gx.point[0]]), np.array([gx.point[1]]))
-        w = {"x": gx.point[0], "y": gx.point[1], "z": gx.point[2],
-             "normal": list(gx.normal), "depth_mm": gx.value,
-             "surface_point": list(gx.hit), "move": int(m), "line": line(m),
-             "lines": sorted({int(line_of[q]) for q in gx.moves if q >= 0}),
-             "vertical_depth_mm": float(gx.point[2] - zm_p[0])}
-        if gx.value > gouge_tol or gouges.worst is not None:
-            if gouges.cells == 0:
-                gouges.cells = 1
-            if not gouges.lines and w["line"] is not None:
-                gouges.lines = [w["line"]]
-            elif w["line"] is not None and w["line"] in gouges.lines:
-                gouges.lines.remove(w["line"])
-                gouges.lines.insert(0, w["line"])
-            gouges.worst = w
-        nstats["max_gouge"] = max(nstats["max_gouge"] or 0.0, gx.value)
+        settle_worst_gouge(gx, surface, line_of, gouges, nstats, gouge_tol)
     timing["gouge"] = time.perf_counter() - t1
     # scallop (sim.analysis.scallop.analyse_scallop with the exact step)
     t1 = time.perf_counter()
