@@ -365,7 +365,9 @@ class HeightField:
         valid = np.nonzero(patch >= 0)[0]
         return valid[np.argsort(patch[valid])]
 
-    def _solve(self, x, y):
+    def _first_pass(self, x, y):
+        """Seed every point, Newton on its seed patch: (patch, z, normal, inside, u, w,
+        patch used, the seeded points sorted by patch, converged among them)."""
         n = x.size
         patch, u, w = self._seed(x, y)
         z = np.full(n, np.nan)
@@ -379,6 +381,10 @@ class HeightField:
         good = sel[conv]
         z[good], normal[good], inside[good] = S[conv, 2], Nr[conv], True
         uo[good], wo[good], po[good] = ua[conv], wa[conv], patch[good]
+        return patch, z, normal, inside, uo, wo, po, sel, conv
+
+    def _solve(self, x, y):
+        patch, z, normal, inside, uo, wo, po, sel, conv = self._first_pass(x, y)
         retry = sel[~conv]
         if retry.size and len(self.design.patches) > 1:
             self._retry_other_patches(np.sort(retry), patch, x, y, z, normal, inside, uo, wo, po)

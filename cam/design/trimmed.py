@@ -314,19 +314,7 @@ class TrimmedHeightField(HeightField):
     def _solve(self, x, y):
         """As HeightField._solve, with the trim test once over all converged points; the
         points it rejects are retried on the other patches under them."""
-        n = x.size
-        patch, u, w = self._seed(x, y)
-        z = np.full(n, np.nan)
-        normal = np.full((n, 3), np.nan)
-        inside = np.zeros(n, bool)
-        uo = np.full(n, np.nan)
-        wo = np.full(n, np.nan)
-        po = np.full(n, -1, np.int64)
-        sel = self._by_patch(patch)
-        ua, wa, S, Nr, conv = self._newton_many(patch[sel], x[sel], y[sel], u[sel], w[sel])
-        good = sel[conv]
-        z[good], normal[good], inside[good] = S[conv, 2], Nr[conv], True
-        uo[good], wo[good], po[good] = ua[conv], wa[conv], patch[good]
+        patch, z, normal, inside, uo, wo, po, sel, conv = self._first_pass(x, y)
         i = np.nonzero(inside)[0]
         ok = self.design.inside_trim(po[i], uo[i], wo[i])
         out = i[~ok]
