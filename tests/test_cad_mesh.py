@@ -11,6 +11,7 @@ import pytest
 import trimesh
 
 from cam.design.design_io import load_design
+from _cli import run_cli
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -141,24 +142,6 @@ def test_dxf_3dfaces_units_and_skipped_entities(tmp_path):
     assert np.allclose(d.height_field().query(x, y).z, zr, atol=1e-9, rtol=0)
 
 
-class _Run:
-    def __init__(self, rc, out, err):
-        self.returncode, self.stdout, self.stderr = rc, out, err
-
-
-def _cli(*args):
-    """dexelmill in this process (its exit status, stdout, stderr)."""
-    import contextlib
-    import io
-
-    from sim.cli import main
-
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = main([str(a) for a in args])
-    return _Run(rc, out.getvalue(), err.getvalue())
-
-
 def test_bad_meshes_exit_2_one_line(tmp_path):
     import ezdxf
 
@@ -171,7 +154,7 @@ def test_bad_meshes_exit_2_one_line(tmp_path):
     notdxf = tmp_path / "junk.dxf"
     notdxf.write_text("0\nSECTION\n2\nENTITIES\n0\n3DFACE\n8\n0\n10\nabc\n")
     for p in (lines_only, garbage, notdxf, tmp_path / "none.ply"):
-        r = _cli("design", p)
+        r = run_cli("design", p)
         assert r.returncode == 2, (p, r.stderr)
         out = r.stderr.strip().splitlines()
         assert len(out) == 1 and str(p) in out[0] and "Traceback" not in r.stderr, r.stderr
@@ -180,7 +163,7 @@ def test_bad_meshes_exit_2_one_line(tmp_path):
 def test_design_json_keys_for_a_mesh(grid_files):
     import json
     files, _ = grid_files
-    r = _cli("design", files["stl"], "--json")
+    r = run_cli("design", files["stl"], "--json")
     assert r.returncode == 0, r.stderr
     rep = json.loads(r.stdout)
     for k in ("bounds", "area_mm2", "patches", "triangles", "faces", "trimmed_faces",

@@ -32,6 +32,7 @@ import OCP.collections as C  # noqa: E402
 from cam.design.design_io import load_design  # noqa: E402
 from cam.design.heightfield import make_height_field  # noqa: E402
 from cam.design.step import write_shape  # noqa: E402
+from _cli import run_cli  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 N_POINTS = 10_000  # random points per file against OCP's ray intersection (issue 12: 10^4)
@@ -244,26 +245,8 @@ def test_inch_part_is_converted_to_mm(files):
     assert np.allclose(a.bounds[1, :2], [100, 60], atol=1e-9, rtol=0)
 
 
-class _Run:
-    def __init__(self, rc, out, err):
-        self.returncode, self.stdout, self.stderr = rc, out, err
-
-
-def _cli(*args):
-    """dexelmill in this process (its exit status, stdout, stderr)."""
-    import contextlib
-    import io
-
-    from sim.cli import main
-
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = main([str(a) for a in args])
-    return _Run(rc, out.getvalue(), err.getvalue())
-
-
 def test_design_json_keys(files):
-    r = _cli("design", files["box.step"], "--json")
+    r = run_cli("design", files["box.step"], "--json")
     assert r.returncode == 0, r.stderr
     rep = json.loads(r.stdout)
     for k in ("bounds", "area_mm2", "patches", "triangles", "faces", "trimmed_faces",
@@ -283,7 +266,7 @@ def test_bad_step_exits_2_one_line(tmp_path, files):
     junk = tmp_path / "junk.igs"
     junk.write_text("this is not IGES\n")
     for p in (bad, tmp_path / "missing.step", curves, junk):
-        r = _cli("design", p)
+        r = run_cli("design", p)
         assert r.returncode == 2
         lines = r.stderr.strip().splitlines()
         assert len(lines) == 1 and str(p) in lines[0] and "Traceback" not in r.stderr, r.stderr
@@ -305,7 +288,7 @@ def test_undercut_is_reported_and_the_skin_is_the_first_face_from_above(tmp_path
     slot = BRepPrimAPI_MakeBox(gp_Pnt(10, -1, 5), 20, 21, 5).Shape()
     p = tmp_path / "slot.step"
     write_shape(BRepAlgoAPI_Cut(block, slot).Shape(), p)
-    r = _cli("design", p, "--json")
+    r = run_cli("design", p, "--json")
     assert r.returncode == 0, r.stderr
     rep = json.loads(r.stdout)
     hf = rep["height_field_report"]
