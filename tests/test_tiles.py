@@ -179,10 +179,10 @@ def test_cli_tile_auto_and_design_reports_identical(tmp_path):
     ru = json.loads((tmp_path / "u" / "report.json").read_text())
     rt = json.loads((tmp_path / "t" / "report.json").read_text())
     assert rt["tiles"]["tile"] == [64, 64] and rt["tiles"]["count"] == 5 * 4
-    # clamped_nodes: nodes exactly on this design's footprint edge (x = 6) get their foot at
-    # u = 1 or 1 - 1 ulp depending on which other points share the height field's ray-cast
-    # batch (its seeds), so a window and the whole map can count one edge node differently
-    _assert_same_report(rt, ru, "--tile 64", also=("clamped_nodes",))
+    # clamped_nodes too: the nodes exactly on the footprint edge x = 6 get the same foot in a
+    # window as in the whole map (test_node_answer_independent_of_its_batch)
+    assert ru["analysis"]["clamped_nodes"] > 0
+    _assert_same_report(rt, ru, "--tile 64")
     # 7 x 7 tiles (1,184 of them, smaller than the tool), in memory through the API
     import sim
     r7 = sim.simulate(str(prog), "ball:d=5", design=str(design), resolution=0.05, tile=7)
@@ -412,3 +412,58 @@ def test_tiled_analysis_fast_path_equals_untiled(tmp_path):
     assert t.report["tiles"]["count"] > 6
     assert t.report["analysis"]["design_heights"]["method"] == "interpolated"
     _assert_same_report(t.report, u.report, "fast")
+
+
+def _two_plane_patches():
+    """The plane z = 0 over [0, 6] x [0, 8] as two bicubic patches meeting at x = 3."""
+    from _cases import flat_design
+    from cam.design.bezier import Design
+    return Design("two", [flat_design(0, 3, 0, 8).patches[0], flat_design(3, 6, 0, 8).patches[0]])
+
+
+@pytest.mark.parametrize("case", ["plane", "two patches", "cylinder"])
+def test_node_answer_independent_of_its_batch(case):
+    """A node's deviation values and whether its foot is clamped depend on that node alone,
+    not on the other nodes of its height-field / closest-point batch: the deviation maps of
+    every window of a 1 x N, 7 x 7, column-strip and 64 x 64 tiling (``origin``) equal the
+    whole map's bit for bit, clamped nodes included, on grids with a node column exactly on
+    the footprint edge x = 6 (and on the seam x = 3 of two patches), and a node queried alone
+    gets the parameters it gets among all the others.  (Before, a Newton iteration whose
+    last active point was alone evaluated it with einsum's SIMD sum: u = 1 or 1 - 1 ulp,
+    clamped_nodes 518 against 519.)"""
+    from _cases import cylinder_design, flat_design
+    from cam.design.heightfield import make_height_field
+    from sim.analysis.deviation import deviation_maps
+    design = {"plane": lambda: flat_design(0, 6, 0, 8), "two patches": _two_plane_patches,
+              "cylinder": lambda: cylinder_design(3.0, 35.0, True, 0.0, 1.0)}[case]()
+    hf = make_height_field(design)
+    dx, x0, y0, nx, ny = 0.05, -0.5, -0.5, 141, 170
+    edge = 30 if case == "cylinder" else 130
+    assert x0 + dx * edge == (1.0 if case == "cylinder" else 6.0)   # a node on the edge
+    assert x0 + dx * 70 == 3.0                                      # and on the seam
+    rng = np.random.default_rng(1)
+    z = rng.uniform(-0.05, 0.05, (ny, nx))
+    full = deviation_maps(z, x0, y0, dx, design, hf)
+    assert full.clamped.size > 0
+    for ty, tx in [(1, nx), (7, 7), (ny, 11), (64, 64)]:
+        clamped = []
+        for j0 in range(0, ny, ty):
+            for i0 in range(0, nx, tx):
+                w = deviation_maps(z[j0:j0 + ty, i0:i0 + tx], x0, y0, dx, design, hf,
+                                   origin=(j0, i0))
+                s = (slice(j0, j0 + ty), slice(i0, i0 + tx))
+                for name in ("design_z", "vertical", "normal", "normal_z"):
+                    np.testing.assert_array_equal(getattr(w, name), getattr(full, name)[s],
+                                                  err_msg=f"{case} {(ty, tx)} {name}")
+                cj, ci = np.divmod(w.clamped, w.normal.shape[1])
+                clamped += ((cj + j0) * nx + ci + i0).tolist()
+        assert sorted(clamped) == sorted(full.clamped.tolist()), (case, (ty, tx))
+    # the footprint-edge column, every node alone against all nodes in one query
+    X, Y = np.meshgrid(x0 + dx * np.arange(nx), y0 + dx * np.arange(ny))
+    q = hf.query(X, Y)
+    for j in range(0, ny, 3):
+        for i in (edge, 70):
+            q1 = hf.query(X[j:j + 1, i], Y[j:j + 1, i])
+            for name in ("z", "u", "w", "patch"):
+                np.testing.assert_array_equal(getattr(q1, name)[0], getattr(q, name)[j, i],
+                                              err_msg=f"{case} node {(j, i)} {name}")

@@ -202,6 +202,20 @@ def _finish(H: np.ndarray, order: int, rational: bool, out: np.ndarray) -> None:
     out[...] = X.transpose(0, 2, 1)
 
 
+def _apply(spec: str, M: np.ndarray, E: np.ndarray) -> np.ndarray:
+    """``np.einsum(spec, M, E)`` (``spec`` "ck,kp->cp" or "pck,kp->cp": H = M E per point p),
+    with each point's sum over k in the same order whatever the number of points: for a
+    single point einsum's inner loop runs over k with both operands contiguous and sums in
+    SIMD lanes (another rounding), so a single point is evaluated as a pair (itself twice)
+    and every point's value depends on that point alone, not on the batch it came in."""
+    if E.shape[1] == 1:
+        E = np.repeat(E, 2, axis=1)
+        if M.ndim == 3:
+            M = np.repeat(M, 2, axis=0)
+        return np.einsum(spec, M, E, optimize=False)[:, :1]
+    return np.einsum(spec, M, E, optimize=False)
+
+
 def _eval_stacked(stack, patch, u, w, order, out):
     """Points on patches of one degree and kind (``stack`` from ``Design._stack``): every point
     on every patch in one product, each point's own patch kept; NaN where patch < 0."""
@@ -210,7 +224,7 @@ def _eval_stacked(stack, patch, u, w, order, out):
     N = u.size
     bad = patch < 0
     E = _products(np.where(bad, 0.0, u), np.where(bad, 0.0, w), degree)
-    H = np.einsum("ck,kp->cp", M.reshape(K * C, -1), E, optimize=False)
+    H = _apply("ck,kp->cp", M.reshape(K * C, -1), E)
     if K > 1:
         H = H.reshape(K, C, N)[np.where(bad, 0, patch), :, np.arange(N)].T   # IndexError past K
     elif np.any(patch > 0):
@@ -275,7 +289,7 @@ class BezierPatch:
         M = self._matrix(order)
         # (nout * D, N) homogeneous; a plain loop product, not BLAS (whose threads only add
         # overhead to these thin products)
-        H = np.einsum("ck,kp->cp", M, _products(u, w, self.degree), optimize=False)
+        H = _apply("ck,kp->cp", M, _products(u, w, self.degree))
         _finish(H, order, self.rational, out)
 
     def _matrix(self, order: int) -> np.ndarray:

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cam.design.bezier import _CHUNK, SurfaceDerivs, _finish, _nout, _products
+from cam.design.bezier import _CHUNK, SurfaceDerivs, _apply, _finish, _nout, _products
 
 
 class PatchBatch:
@@ -53,7 +53,7 @@ class PatchBatch:
             for s in range(0, sel.size, 4096):
                 i = sel[s:s + 4096]
                 E = _products(u[i], w[i], deg)                                   # (nb, n)
-                H = np.einsum("pck,kp->cp", M[local[patch[i]]], E, optimize=False)
+                H = _apply("pck,kp->cp", M[local[patch[i]]], E)
                 o = np.empty((out.shape[0], i.size, 3))
                 _finish(H, self.order, rat, o)
                 out[:, i] = o
