@@ -92,25 +92,30 @@ def _analysis_job(folder: Path, size_mm: float):
     return folder / "cyl.nc", folder / "cyl.json"
 
 
-def analysis_runs(dx, size_mm, tiles):
-    """The design analysis' memory: ``dexelmill simulate`` with a design on a fine grid (the
-    fast deviation path), untiled and ``--tile N`` for each N; peak RSS of the process tree
-    and the analysis' wall seconds (report timing_s.analysis)."""
-    rows = []
+def analysis_runs(dx, size_mm, tiles, repeat=1):
+    """The design analysis' memory and time: ``dexelmill simulate`` with a design on a fine
+    grid (the fast deviation path), untiled and ``--tile N`` for each N, alternately
+    ``repeat`` times; per run the peak RSS of the process tree, the analysis' wall and CPU
+    seconds (report timing_s / cpu_s .analysis: this process's threads, Taichi's included)
+    and the 1-minute load average when it ended.  Returns [(tile, [run, ...])]."""
+    rows = {t: [] for t in [None] + list(tiles)}
     folder = Path(tempfile.mkdtemp(prefix="bench_scale_an_"))
     try:
         prog, design = _analysis_job(folder, size_mm)
-        for tile in [None] + list(tiles):
-            out = folder / f"out_{tile}"
-            cmd = [sys.executable, "-m", "sim.cli", "simulate", str(prog), "--design",
-                   str(design), "--tool", "ball:d=2", "--resolution", str(dx), "--out",
-                   str(out), "--mesh", "none", "--no-render", "--no-images"]
-            if tile:
-                cmd += ["--tile", str(tile)]
-            rows.append((tile, _peak_run(cmd, out)))
+        for _ in range(max(1, repeat)):
+            for tile in rows:
+                out = folder / f"out_{tile}"
+                cmd = [sys.executable, "-m", "sim.cli", "simulate", str(prog), "--design",
+                       str(design), "--tool", "ball:d=2", "--resolution", str(dx), "--out",
+                       str(out), "--mesh", "none", "--no-render", "--no-images"]
+                if tile:
+                    cmd += ["--tile", str(tile)]
+                r = _peak_run(cmd, out)
+                r["load"] = os.getloadavg()[0]
+                rows[tile].append(r)
     finally:
         shutil.rmtree(folder, ignore_errors=True)
-    return rows
+    return list(rows.items())
 
 
 def _peak_run(cmd, out):
@@ -161,6 +166,8 @@ def main():
                     help="design analysis memory, untiled against --analysis-tiles")
     ap.add_argument("--analysis-size", type=float, default=30.0, metavar="MM")
     ap.add_argument("--analysis-tiles", default="512")
+    ap.add_argument("--analysis-repeat", type=int, default=1, metavar="N",
+                    help="runs of each (untiled, tiled) alternated; the best CPU is shown")
     a = ap.parse_args()
     print(f"load before: {os.getloadavg()[0]:.2f}")
     print(f"machine: {platform.node()} {platform.processor() or platform.machine()}, "
@@ -235,17 +242,23 @@ def main():
             print("  " + r["stderr"])
     if a.analysis_run:
         rows = analysis_runs(a.analysis_run, a.analysis_size,
-                             [int(v) for v in a.analysis_tiles.split(",")])
+                             [int(v) for v in a.analysis_tiles.split(",")], a.analysis_repeat)
         print(f"\ndesign analysis: cylinder {a.analysis_size} mm long, ball d = 2, "
-              f"--resolution {a.analysis_run} (fast deviation path)")
+              f"--resolution {a.analysis_run} (fast deviation path); runs alternated, "
+              f"{a.analysis_repeat} each; best CPU of the analysis phase (median in brackets); "
+              f"wall of that run; ratios against the untiled best")
         print(f"{'run':14s} {'nodes':>10s} {'tiles':>6s} {'peak RSS GB':>11s} "
-              f"{'analysis s':>10s} {'total s':>8s} {'B/node':>7s}  same report")
-        ref = None
-        for tile, r in rows:
-            rep = r["report"]
-            if not rep:
-                print(f"{str(tile):14s} failed: {r['stderr']}")
+              f"{'analysis CPU s':>18s} {'wall s':>7s} {'CPU/untiled':>11s} "
+              f"{'wall/untiled':>12s} {'job s':>7s} {'B/node':>7s} {'load':>5s}  same report")
+        ref = base = None
+        for tile, runs in rows:
+            good = [r for r in runs if r["report"]]
+            if not good:
+                print(f"{str(tile):14s} failed: {runs[0]['stderr']}")
                 continue
+            cpus = sorted(r["report"]["cpu_s"].get("analysis", 0) for r in good)
+            r = min(good, key=lambda q: q["report"]["cpu_s"].get("analysis", 0))
+            rep = r["report"]
             n = rep["grid"]["nx"] * rep["grid"]["ny"]
             core = {k: rep.get(k) for k in ("deviation_mm", "normal_deviation_mm",
                                             "scallop_mm", "gouge")}
@@ -255,11 +268,16 @@ def main():
                         sec[key] = round(sec[key], 12)
             same = "" if ref is None else ("yes" if core == ref else "NO")
             ref = core if ref is None else ref
+            cpu, wall = rep["cpu_s"].get("analysis", 0), rep["timing_s"].get("analysis", 0)
+            base = (cpu, wall) if base is None else base
+            peak = max(q["peak_rss_gb"] for q in good)
             print(f"{'untiled' if tile is None else f'--tile {tile}':14s} {n:10.3g} "
-                  f"{rep.get('tiles', {}).get('count', 1):6d} {r['peak_rss_gb']:11.2f} "
-                  f"{rep['timing_s'].get('analysis', 0):10.1f} {r['wall_s']:8.1f} "
-                  f"{r['peak_rss_gb'] * 1e9 / n:7.0f}  {same}")
-
+                  f"{rep.get('tiles', {}).get('count', 1):6d} {peak:11.2f} "
+                  f"{cpu:8.2f} [{cpus[len(cpus) // 2]:6.2f}]  {wall:7.2f} "
+                  f"{cpu / base[0]:11.2f} {wall / base[1]:12.2f} {r['wall_s']:7.1f} "
+                  f"{peak * 1e9 / n:7.0f} {r['load']:5.1f}  {same}")
+            if tile is not None:
+                print(f"  {'':12s} analysis phases: {rep['analysis'].get('timing_s')}")
 
 if __name__ == "__main__":
     main()

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -66,10 +66,11 @@ class AnalysisJob:
     ktop: int                 # largest scallop values kept per tile (exact percentiles)
     sample_step: int          # the untiled percentile sample: every sample_step-th flat node
     key: str = ""
+    store_creg: bool = False  # write analysis/creg (crests, a --margin's region test)
+    store_normal: bool = False  # write analysis/normal (the crests' hot nodes)
     every: int = 1
     p999: float = math.inf
     floor: float = 0.0
-    extra: dict = field(default_factory=dict)
 
 
 _CACHE: dict = {}
@@ -111,6 +112,28 @@ def _arr(job, name, mode="r"):
     return a
 
 
+#: analysis tiles: groups of whole sweep tiles of about this many nodes a side (the window's
+#: maps, ~100 bytes per node, bound a task's memory; the halo's share of the work shrinks
+#: with the size); 0 or 1: one analysis tile per sweep tile
+ANALYSIS_TILE = 2048
+
+
+def analysis_grid(grid, target=None):
+    """The analysis tiles over the sweep's ``grid``: per axis, the sweep tiles in as few
+    equal groups as keep a group within ``target`` (default ``ANALYSIS_TILE``) nodes, at
+    least one sweep tile."""
+    from sim.tiles import tile_grid
+    target = ANALYSIS_TILE if target is None else target
+    if not target or target <= 1:
+        return grid
+
+    def group(t, nt, n):
+        groups = max(1, -(-n // int(target)))      # as few as fit the target
+        return t * max(1, -(-nt // groups))
+    return tile_grid(grid.x0, grid.y0, grid.dx, grid.nx, grid.ny,
+                     (group(grid.ty, grid.nty, grid.ny), group(grid.tx, grid.ntx, grid.nx)))
+
+
 def halo(dx, margin, fast, coarse_mm) -> int:
     """Nodes of neighbourhood a tile's analysis needs on each side (module doc)."""
     from sim.analysis.scallop import EDGE_BAND_MM
@@ -145,6 +168,36 @@ def _first_ext(a, j0, i0, nx, largest):
     return (float(a[j, i]), j0 + j, i0 + i)
 
 
+def _kernels(a):
+    """kernels.analysis where the untiled analysis uses it for a map like ``a``, else None."""
+    from sim.analysis.deviation import _kernel_ok
+    if not _kernel_ok(a):
+        return None
+    from kernels import analysis as KA
+    return KA
+
+
+def _row_sums(r):
+    """(count, sum, sum of squares, max, min) of a map from its rows' (kernels.analysis)."""
+    some = r[:, 0] > 0
+    if not some.any():
+        return (0, 0.0, 0.0, -math.inf, math.inf)
+    return (int(r[:, 0].sum()), float(r[:, 1].sum()), float(r[:, 2].sum()),
+            float(r[some, 3].max()), float(r[some, 4].min()))
+
+
+def _row_first(a, count, ext, j0, i0, largest):
+    """:func:`_first_ext` from the rows' counts and largest / smallest values: the first row
+    holding the extreme, its first such node."""
+    some = count > 0
+    if not some.any():
+        return None
+    v = ext[some].max() if largest else ext[some].min()
+    j = int(np.flatnonzero(some & (ext == v))[0])
+    i = int(np.nanargmax(a[j]) if largest else np.nanargmin(a[j]))
+    return (float(a[j, i]), j0 + j, i0 + i)
+
+
 def _sums(a):
     f = a[np.isfinite(a)]
     if f.size == 0:
@@ -152,12 +205,14 @@ def _sums(a):
     return (int(f.size), float(f.sum()), float(np.dot(f, f)), float(f.max()), float(f.min()))
 
 
-def tile_maps(job, a, b, writer=None):
-    """Phase 0 of tile (a, b): its deviation maps from its window (tile + halo), the region
-    and the steep edge's band; written into the store (``analysis/*``).  Returns the tile's
-    clamped nodes (global flat index, design z, vertical, normal), fixed by the caller in one
-    batch as untiled (the exact thickness and the height field's seeds round by batch)."""
+def tile_analysis(job, a, b, writer=None):
+    """Analysis tile (a, b) in one task (module doc): its window (tile + halo) read once,
+    its deviation maps, the clamped nodes of the tile fixed (each node's value is its own:
+    the same as the untiled call over the whole map), the finished region and the steep
+    edge's band, then the tile's partial results.  What the crests need later (``creg``
+    and, when crests are sampled, the normal map) goes into the store."""
     from sim.analysis.deviation import deviation_maps, deviation_maps_fast
+    from sim.analysis.extremes import fix_clamped
     from sim.analysis.scallop import finished_region, steep_edge_band
     t0 = time.perf_counter()
     tl = _tools(job)
@@ -181,13 +236,12 @@ def tile_maps(job, a, b, writer=None):
         info["method"] = {"method": "exact"}
     del z
     sl = (slice(j0 - wj0, j1 - wj0), slice(i0 - wi0, i1 - wi0))
+    # the tile's own clamped nodes (the halo's belong to their tiles)
     nxw = dev.normal.shape[1]
     cj, ci = np.divmod(np.asarray(dev.clamped, np.int64), nxw)
     own = (cj >= sl[0].start) & (cj < sl[0].stop) & (ci >= sl[1].start) & (ci < sl[1].stop)
-    cj, ci = cj[own], ci[own]
-    info["clamped"] = (((cj + wj0) * g.nx + ci + wi0).astype(np.int64),
-                       dev.design_z[cj, ci].copy(), dev.vertical[cj, ci].copy(),
-                       dev.normal[cj, ci].copy())
+    dev.clamped = (cj[own] * nxw + ci[own]).astype(np.int64)
+    info["clamped"] = fix_clamped(dev, tl["surface"], hf, g.x0, g.y0, dx, origin=(wj0, wi0))
     kind = job.moves["kind"]
     region_w = finished_region(dev.inside, mvw, kind, job.margin, dx)
     band_w = None
@@ -196,81 +250,46 @@ def tile_maps(job, a, b, writer=None):
     creg = region_w[sl].astype(np.uint8)
     if band_w is not None:
         creg |= band_w[sl].astype(np.uint8) << 1
-    # one chunk of the three maps (one write: each store operation costs milliseconds)
-    _arr(job, "analysis/maps", "r+")[:, j0:j1, i0:i1] = np.stack(
-        [dev.normal[sl], dev.vertical[sl], dev.design_z[sl]])
-    _arr(job, "analysis/creg", "r+")[j0:j1, i0:i1] = creg
+    del region_w, band_w
+    N = np.ascontiguousarray(dev.normal[sl])
+    V = np.ascontiguousarray(dev.vertical[sl])
+    DZ = np.ascontiguousarray(dev.design_z[sl])
+    MV = np.ascontiguousarray(mvw[sl])
+    del dev, mvw
+    if job.store_creg:
+        _arr(job, "analysis/creg", "r+")[j0:j1, i0:i1] = creg
+    if job.store_normal:
+        _arr(job, "analysis/normal", "r+")[j0:j1, i0:i1] = N
+    info["maps_s"] = time.perf_counter() - t0
+    _partials(job, info, tl, j0, j1, i0, i1, N, V, DZ, MV, creg)
     info["time_s"] = time.perf_counter() - t0
     return info
 
 
-class _Sparse:
-    """A (ny, nx) map known at a few nodes (flat indices ``idx``, ascending): ``m[j, i]``
-    reads and writes them (what :func:`sim.analysis.extremes.fix_clamped` touches)."""
-
-    def __init__(self, shape, idx, values):
-        self.shape, self.idx, self.values = shape, idx, np.array(values, float)
-
-    def _pos(self, key):
-        j, i = key
-        return np.searchsorted(self.idx, np.asarray(j) * self.shape[1] + np.asarray(i))
-
-    def __getitem__(self, key):
-        return self.values[self._pos(key)]
-
-    def __setitem__(self, key, v):
-        self.values[self._pos(key)] = v
-
-
-def fix_clamped_nodes(parts, surface, hf, grid):
-    """The clamped nodes of every tile fixed in one call of ``fix_clamped`` with the untiled
-    arguments (the nodes in global C order): {flat index: fixed normal value}, and the count
-    it reports."""
-    from types import SimpleNamespace
-    from sim.analysis.extremes import fix_clamped
-    idx = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0, np.int64)
-    if idx.size == 0:
-        return {}, 0
-    o = np.argsort(idx, kind="stable")
-    idx = idx[o]
-    zd, v, nd = (np.concatenate([p[k] for p in parts])[o] for k in (1, 2, 3))
-    shape = (grid.ny, grid.nx)
-    dev = SimpleNamespace(clamped=idx, normal=_Sparse(shape, idx, nd),
-                          design_z=_Sparse(shape, idx, zd), vertical=_Sparse(shape, idx, v))
-    n = fix_clamped(dev, surface, hf, grid.x0, grid.y0, grid.dx)
-    return dict(zip(idx.tolist(), dev.normal.values.tolist())), int(n)
-
-
-def tile_phase1(job, a, b, writer=None):
-    """Phase 1 of tile (a, b) (module doc): the clamped nodes' fixed values (``job.extra
-    ['fixed']``) into its normal map, then its partial results."""
-    t0 = time.perf_counter()
-    tl = _tools(job)
+def _partials(job, info, tl, j0, j1, i0, i1, N, V, DZ, MV, creg):
+    """The partial results of tile (j0:j1, i0:i1) from its maps (module doc) into ``info``."""
     g = job.grid
     dx = g.dx
-    j0, j1, i0, i1 = g.bounds(a, b)
-    N, V, DZ = np.asarray(_arr(job, "analysis/maps")[:, j0:j1, i0:i1])
-    fixed = [(f, v) for f, v in job.extra.get("fixed", {}).items()
-             if j0 <= f // g.nx < j1 and i0 <= f % g.nx < i1]
-    if fixed:
-        fj, fi = np.divmod(np.array([f for f, _ in fixed], np.int64), g.nx)
-        N[fj - j0, fi - i0] = [v for _, v in fixed]
-        _arr(job, "analysis/maps", "r+")[0, j0:j1, i0:i1] = N
     INS = np.isfinite(DZ)
-    MV = np.asarray(_arr(job, "move")[j0:j1, i0:i1])
-    creg = np.asarray(_arr(job, "analysis/creg")[j0:j1, i0:i1])
     REG = (creg & 1).astype(bool)
     BAND = (creg & 2).astype(bool)
-    info = {"a": a, "b": b}
     TOP_NODES, DEEP_NODES = _limits()
     nx = g.nx
     info["nodes"] = int(N.size)
     info["inside"] = int(INS.sum())
-    info["vstats"] = _sums(V)
-    info["nstats"] = _sums(N)
-    info["vmax"] = _first_ext(V, j0, i0, nx, True)
-    info["nmax"] = _first_ext(N, j0, i0, nx, True)
-    nmin = _first_ext(N, j0, i0, nx, False)
+    KA = _kernels(N)
+    if KA is not None:     # one row-parallel pass over both maps, as the untiled statistics
+        rs = KA.row_stats(V, N)
+        info["vstats"], info["nstats"] = _row_sums(rs[:, :5]), _row_sums(rs[:, 5:])
+        info["vmax"] = _row_first(V, rs[:, 0], rs[:, 3], j0, i0, True)
+        info["nmax"] = _row_first(N, rs[:, 5], rs[:, 8], j0, i0, True)
+        nmin = _row_first(N, rs[:, 5], rs[:, 9], j0, i0, False)
+    else:
+        info["vstats"] = _sums(V)
+        info["nstats"] = _sums(N)
+        info["vmax"] = _first_ext(V, j0, i0, nx, True)
+        info["nmax"] = _first_ext(N, j0, i0, nx, True)
+        nmin = _first_ext(N, j0, i0, nx, False)
     if nmin is not None:
         jj, ii = nmin[1] - j0, nmin[2] - i0
         nmin = nmin + (float(DZ[jj, ii] + V[jj, ii]), int(MV[jj, ii]), float(V[jj, ii]))
@@ -319,11 +338,18 @@ def tile_phase1(job, a, b, writer=None):
                                    float(DZ[r0 + p, c0 + q] + V[r0 + p, c0 + q])))
     info["blocks"] = blocks
     # scallop: the region's sums, first maximum, largest values, the percentile sample
-    smap = np.fmax(N, 0.0)
-    np.copyto(smap, np.nan, where=~REG)
-    sv = smap[REG]
-    info["reg"] = (int(sv.size), float(sv.sum()), float(np.dot(sv, sv)))
-    smax = _first_ext(smap, j0, i0, nx, True)
+    if KA is not None:     # the region's scallop map and sums in one pass (as untiled)
+        smap, _, rows, _ = KA.scallop_rows(N, REG, MV, np.ones(len(job.moves) + 1, bool))
+        sv = smap[REG]
+        info["reg"] = (int(rows[:, 0].sum()), float(rows[:, 1].sum()),
+                       float(rows[:, 2].sum()))
+        smax = _row_first(smap, rows[:, 0], rows[:, 3], j0, i0, True)
+    else:
+        smap = np.fmax(N, 0.0)
+        np.copyto(smap, np.nan, where=~REG)
+        sv = smap[REG]
+        info["reg"] = (int(sv.size), float(sv.sum()), float(np.dot(sv, sv)))
+        smax = _first_ext(smap, j0, i0, nx, True)
     if smax is not None:
         smax = smax + (int(MV[smax[1] - j0, smax[2] - i0]),)
     info["smax"] = smax
@@ -359,8 +385,6 @@ def tile_phase1(job, a, b, writer=None):
     pv["creg"] = creg[(-j0) % k::k, (-i0) % k::k].copy()
     pv["gouge"] = mask[(-j0) % k::k, (-i0) % k::k].copy()
     info["preview"] = pv
-    info["time_s"] = time.perf_counter() - t0
-    return info
 
 
 def _sample(smap, j0, i0, nx, step):
@@ -397,7 +421,7 @@ def tile_phase2(job, a, b, writer=None):
     cr = creg.astype(bool)
     hot = None
     if e > 1:
-        nd = np.asarray(_arr(job, "analysis/maps")[0, wj0:wj1, wi0:wi1])
+        nd = np.asarray(_arr(job, "analysis/normal")[wj0:wj1, wi0:wi1])
         with np.errstate(invalid="ignore"):
             hot = region & (np.fmax(nd, 0.0) >= job.p999)
     c = reconstruct_crests(mv, cr, g.x0, g.y0, g.dx, tl["geom"], every=e, hot=hot,
@@ -492,7 +516,6 @@ def analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests, tru
     """The tiled job's design analysis into ``res.report`` (the untiled keys and values;
     see module doc).  Returns False when the fast deviation path fails its check in a tile
     (the caller then runs the untiled analysis on the store), else True."""
-    from cam.design.heightfield import make_height_field
     from sim import tilestore
     from sim.analysis.deviation import DeviationMaps, GougeResult
     from sim.analysis.extremes import REFINE_FLOOR, ExactExtremes
@@ -501,45 +524,64 @@ def analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests, tru
     t_all = time.perf_counter()
     timing = {}
     TOP_NODES, DEEP_NODES = _limits()
-    g = trun.grid
+    g = analysis_grid(trun.grid)
     dx = g.dx
     url = trun.out
     n_grid = g.nx * g.ny
-    hf = make_height_field(dsg)
     for w in getattr(dsg, "info", {}).get("warnings", []):
         res.report["warnings"].append(f"design: {w}")
-    if not getattr(hf, "is_height_field", True):
-        res.report["warnings"].append("design is not a height field everywhere over its "
-                                      "footprint; deviation uses the top sheet")
     top = res.top if getattr(res, "top", None) is not None else \
         float(tilestore.open_group(url).attrs.get("top", 0.0))
     import hashlib
     key = hashlib.sha1(repr((url, time.time())).encode()).hexdigest()[:12]
     pstep = int(trun.step)          # the pyramid's coarsest level: the maps' previews too
+    every = max(1, int(round(CREST_SPACING_MM / dx))) if crests else 1
+    store_creg = bool(crests) or bool(margin and margin > 0)
     job = AnalysisJob(url, g, dsg, moves, np.asarray(R_m), np.asarray(r_m), float(top),
                       chord_tol, float(margin or 0.0), float(gouge_tol), bool(crests), fast,
                       coarse_mm, halo(dx, margin, fast, coarse_mm), pstep,
                       ktop=int(math.ceil(0.01 * n_grid)) + 2,
-                      sample_step=max(1, n_grid // 200_000), key=key)
+                      sample_step=max(1, n_grid // 200_000), key=key,
+                      store_creg=store_creg, store_normal=bool(crests) and every > 1)
+    tl = _tools(job)    # the height field and the exact machined surface, once per process
+    hf = tl["hf"]
+    if not getattr(hf, "is_height_field", True):
+        res.report["warnings"].append("design is not a height field everywhere over its "
+                                      "footprint; deviation uses the top sheet")
     grp = tilestore.open_group(url, mode="r+")
     ag = grp.require_group("analysis")
     from sim.tilestore import _codecs
-    # maps [normal, vertical, design_z] (mm; NaN outside the design) and creg (bit 0 the
-    # finished region, bit 1 the steep edge's band), chunked by tile
-    ag.create_array("maps", shape=(3, g.ny, g.nx), chunks=(3, g.ty, g.tx), dtype=np.float64,
-                    compressors=_codecs(), fill_value=np.nan, overwrite=True)
-    ag.create_array("creg", shape=(g.ny, g.nx), chunks=(g.ty, g.tx), dtype=np.uint8,
-                    compressors=_codecs(), fill_value=0, overwrite=True)
+    # what the crests (and a --margin's region test) read back, chunked by analysis tile:
+    # creg (bit 0 the finished region, bit 1 the steep edge's band) and the normal map (mm;
+    # NaN outside the design) where the crests are sampled along (its hot nodes)
+    if job.store_creg:
+        ag.create_array("creg", shape=(g.ny, g.nx), chunks=(g.ty, g.tx), dtype=np.uint8,
+                        compressors=_codecs(), fill_value=0, overwrite=True)
+    if job.store_normal:
+        ag.create_array("normal", shape=(g.ny, g.nx), chunks=(g.ty, g.tx), dtype=np.float64,
+                        compressors=_codecs(), fill_value=np.nan, overwrite=True)
     t0 = time.perf_counter()
-    P0 = []
-    for info in engine.run(tile_maps, job, g.tiles()):
+    parts = {}
+    P1 = []
+    ktop = job.ktop
+    topv = np.zeros(0)
+    for info in engine.run(tile_analysis, job, g.tiles()):
         if info.get("failed"):
             return False
-        P0.append(info)
-    timing["tiles_maps"] = time.perf_counter() - t0
+        parts[(info["a"], info["b"])] = info.pop("preview")
+        st = info.pop("stop")
+        topv = np.concatenate([topv, st])
+        if topv.size > 2 * ktop:
+            topv = np.partition(topv, topv.size - ktop)[-ktop:]
+        P1.append(info)
+    topv = np.sort(topv)[::-1][:ktop]
+    timing["tiles"] = time.perf_counter() - t0
+    timing["tiles_maps_sum"] = sum(p["maps_s"] for p in P1)
+    timing["tiles_sum"] = sum(p["time_s"] for p in P1)
+    n_fixed = sum(p["clamped"] for p in P1)
     method = {"method": "exact"}
     if fast:
-        ms = [p["method"] for p in P0]
+        ms = [p["method"] for p in P1]
         n_exact = sum(m.get("exact_nodes", 0) for m in ms)
         if analysis_nodes and n_exact > analysis_nodes:
             return False
@@ -554,30 +596,7 @@ def analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests, tru
                 "max_height_error_mm": max(c["max_height_error_mm"] for c in chk),
                 "max_normal_deviation_error_mm": max(c["max_normal_deviation_error_mm"]
                                                      for c in chk)}
-    # the exact machined surface, the clamped nodes fixed (sim.pipeline._exact_setup)
-    from sim import gcode
-    from sim.analysis.surface import MachinedSurface
-    segs, seg_move = gcode.linearize(moves, chord_tol=chord_tol)
-    surface = MachinedSurface(segs, seg_move, np.asarray(R_m)[seg_move],
-                              np.asarray(r_m)[seg_move], float(top))
-    t1 = time.perf_counter()
-    fixed, n_fixed = fix_clamped_nodes([p["clamped"] for p in P0], surface, hf, g)
-    timing["clamped"] = time.perf_counter() - t1
-    job.extra = {"fixed": fixed}
-    t0 = time.perf_counter()
-    parts = {}
-    P1 = []
-    ktop = job.ktop
-    topv = np.zeros(0)
-    for info in engine.run(tile_phase1, job, g.tiles()):
-        parts[(info["a"], info["b"])] = info.pop("preview")
-        st = info.pop("stop")
-        topv = np.concatenate([topv, st])
-        if topv.size > 2 * ktop:
-            topv = np.partition(topv, topv.size - ktop)[-ktop:]
-        P1.append(info)
-    topv = np.sort(topv)[::-1][:ktop]
-    timing["tiles_phase1"] = time.perf_counter() - t0
+    surface = tl["surface"]
     x0, y0, nx = g.x0, g.y0, g.nx
     line_of = np.asarray(moves["line"])
 
@@ -697,7 +716,6 @@ def analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests, tru
         floor = max([f[0] for f in found], default=0.0)
         ncand = int(P.shape[0])
         if crests:
-            every = max(1, int(round(CREST_SPACING_MM / dx)))
             job.every, job.p999, job.floor = every, float(p999), float(floor)
             t2 = time.perf_counter()
             P2 = sorted(engine.run(tile_phase2, job, g.tiles()),

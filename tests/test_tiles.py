@@ -156,7 +156,7 @@ def _report_core(rep):
     return out
 
 
-def test_cli_tile_auto_and_design_reports_identical(tmp_path):
+def test_cli_tile_auto_and_design_reports_identical(tmp_path, monkeypatch):
     """simulate --tile 64 and (API) 7 x 7 with a design, --tile auto with a small --memory
     without: the maps and every reported maximum, location and line equal the untiled
     run's."""
@@ -174,6 +174,8 @@ def test_cli_tile_auto_and_design_reports_identical(tmp_path):
     common = ["--design", str(design), "--tool", "ball:d=5", "--resolution", "0.05",
               "--no-render", "--mesh", "none", "--no-images"]
     assert main(["simulate", str(prog), *common, "--out", str(tmp_path / "u")]) == 0
+    from sim import tiled_analysis as TA
+    monkeypatch.setattr(TA, "ANALYSIS_TILE", 1)    # analysed by sweep tile: 20 seams
     assert main(["simulate", str(prog), *common, "--out", str(tmp_path / "t"), "--tile",
                  "64"]) == 0
     ru = json.loads((tmp_path / "u" / "report.json").read_text())
@@ -299,12 +301,16 @@ def _cylinder_job(tmp_path, x1=4.0, half=40.0, rho=8.0):
     return prog, design, first[k]
 
 
-def test_tiled_analysis_equals_untiled(tmp_path):
+def test_tiled_analysis_equals_untiled(tmp_path, monkeypatch):
     """The design analysis run tile by tile with halos (sim.tiled_analysis): 1 x N rows,
     7 x 7 and 3 x 3 tiles (smaller than the 4-node halo), a column strip give the untiled
     report (exact deviation path; with and without a scallop margin, whose 5-node halo is
-    larger than 4 x 9 tiles)."""
+    larger than 4 x 9 tiles), analysis tiles = sweep tiles; and analysis tiles grouping
+    several sweep tiles of 7 x 7 (ANALYSIS_TILE 20: up to 21 x 21 nodes), reduced by the
+    row-parallel kernels as large tiles are."""
     import sim
+    from sim import tiled_analysis as TA
+    monkeypatch.setattr(TA, "ANALYSIS_TILE", 1)
     prog, design, line = _cylinder_job(tmp_path, x1=1.0, half=35.0, rho=3.0)
     kw = dict(design=str(design), resolution=0.1, mesh=None, render=False, images=False,
               html=False)
@@ -320,6 +326,15 @@ def test_tiled_analysis_equals_untiled(tmp_path):
         _assert_same_report(t.report, ru, tile)
         assert t.report["scallop_mm"]["max_at"] == ru["scallop_mm"]["max_at"]
         assert t.report["gouge"]["worst"] == ru["gouge"]["worst"]
+    monkeypatch.setattr(TA, "ANALYSIS_TILE", 20)
+    ag = TA.analysis_grid(tile_grid(0.0, 0.0, 0.1, nx, ny, 7))
+    assert ag.ty % 7 == 0 and ag.tx % 7 == 0 and ag.ty * ag.tx > 49 and ag.count > 1
+    from sim.analysis import deviation
+    monkeypatch.setattr(deviation, "KERNEL_STATS_NODES", 0)   # the tiles' kernel reductions
+    t = sim.simulate(str(prog), "ball:d=2", out_dir=str(tmp_path / "tg"), tile=7, **kw)
+    _assert_same_report(t.report, ru, "grouped")
+    monkeypatch.undo()
+    monkeypatch.setattr(TA, "ANALYSIS_TILE", 1)
     # a scallop margin: the region is eroded by a distance transform (its own halo)
     kw["margin"] = 0.3
     u = sim.simulate(str(prog), "ball:d=2", out_dir=str(tmp_path / "um"), **kw)
@@ -397,11 +412,13 @@ def test_fsspec_urls_out_and_initial(tmp_path):
     fs.rm("/dexelmill-test-tiles", recursive=True)
 
 
-def test_tiled_analysis_fast_path_equals_untiled(tmp_path):
+def test_tiled_analysis_fast_path_equals_untiled(tmp_path, monkeypatch):
     """The fast deviation path (dx <= 0.02 mm: exact heights on a coarse lattice, cubic
     interpolation) on windows that start on the coarse lattice with an 8-coarse-step halo:
     the tiled report equals the untiled one."""
     import sim
+    from sim import tiled_analysis as TA
+    monkeypatch.setattr(TA, "ANALYSIS_TILE", 1)
     prog, design, line = _cylinder_job(tmp_path, x1=0.5, half=25.0, rho=3.0)
     kw = dict(design=str(design), resolution=0.02, mesh=None, render=False, images=False,
               html=False)
