@@ -67,7 +67,8 @@ class AnalysisJob:
     sample_step: int          # the untiled percentile sample: every sample_step-th flat node
     key: str = ""
     store_creg: bool = False  # write analysis/creg (crests, a --margin's region test)
-    store_normal: bool = False  # write analysis/normal (the crests' hot nodes)
+    hot_k: int = 0            # hot-node candidates kept per tile (0: crests not sampled)
+    hot: object = None        # global flat indices of the crests' hot nodes (None: recompute)
     every: int = 1
     p999: float = math.inf
     floor: float = 0.0
@@ -116,6 +117,12 @@ def _arr(job, name, mode="r"):
 #: maps, ~100 bytes per node, bound a task's memory; the halo's share of the work shrinks
 #: with the size); 0 or 1: one analysis tile per sweep tile
 ANALYSIS_TILE = 2048
+
+
+#: the fast deviation path's accuracy check (deviation_maps_fast's check_nodes): the untiled
+#: run checks this many random interpolated nodes of the map, a window its share by size
+CHECK_NODES = 3000
+CHECK_MIN = 500
 
 
 def analysis_grid(grid, target=None):
@@ -206,37 +213,70 @@ def _sums(a):
 
 
 def tile_analysis(job, a, b, writer=None):
-    """Analysis tile (a, b) in one task (module doc): its window (tile + halo) read once,
-    its deviation maps, the clamped nodes of the tile fixed (each node's value is its own:
-    the same as the untiled call over the whole map), the finished region and the steep
-    edge's band, then the tile's partial results.  What the crests need later (``creg``
-    and, when crests are sampled, the normal map) goes into the store."""
+    """Analysis tile (a, b) in one task (module doc): its maps (:func:`_box_maps`), the
+    region bits the crests read back written into the store, then the tile's partial
+    results."""
+    t0 = time.perf_counter()
+    tl = _tools(job)
+    j0, j1, i0, i1 = job.grid.bounds(a, b)
+    info = {"a": a, "b": b}
+    maps = _box_maps(job, j0, j1, i0, i1, info)
+    if maps is None:
+        return info
+    N, V, DZ, MV, creg = maps
+    info["maps_s"] = time.perf_counter() - t0
+    _partials(job, info, tl, j0, j1, i0, i1, N, V, DZ, MV, creg)
+    info["time_s"] = time.perf_counter() - t0
+    if not job.store_creg:
+        return info
+    arr = _arr(job, "analysis/creg", "r+")
+    if writer is None:
+        arr[j0:j1, i0:i1] = creg
+        return info
+
+    def write():        # compressed and written while the next tile is analysed
+        arr[j0:j1, i0:i1] = creg
+        return info
+    return writer.submit(write)
+
+
+def _box_maps(job, j0, j1, i0, i1, info):
+    """The maps of the nodes j0:j1, i0:i1 (normal with its clamped nodes fixed, vertical,
+    design z, provenance; NaN outside the design) and their ``creg`` (bit 0 the finished
+    region, bit 1 the steep edge's band), from the window (the box and its halo) read once;
+    every node's value is the untiled one (the clamped nodes' fix too: each node's answer is
+    its own).  None when the fast path's check fails (``info['failed']``)."""
     from sim.analysis.deviation import deviation_maps, deviation_maps_fast
     from sim.analysis.extremes import fix_clamped
     from sim.analysis.scallop import finished_region, steep_edge_band
-    t0 = time.perf_counter()
     tl = _tools(job)
     hf = tl["hf"]
     g = job.grid
     dx = g.dx
     c = max(1, int(round(job.coarse_mm / dx))) if job.fast else 1
-    (j0, j1, i0, i1), (wj0, wj1, wi0, wi1) = _window(job, a, b, align=c)
+    wj0, wi0 = max(0, j0 - job.halo), max(0, i0 - job.halo)
+    wj0 -= wj0 % c
+    wi0 -= wi0 % c
+    wj1, wi1 = min(g.ny, j1 + job.halo), min(g.nx, i1 + job.halo)
     z = np.asarray(_arr(job, "z")[wj0:wj1, wi0:wi1])
     mvw = np.asarray(_arr(job, "move")[wj0:wj1, wi0:wi1])
-    info = {"a": a, "b": b}
     if job.fast:
+        # the accuracy check's random nodes shared between the windows by their size (the
+        # untiled run's CHECK_NODES over the whole map; at least CHECK_MIN per window)
+        check = max(CHECK_MIN, int(math.ceil(CHECK_NODES * z.size / (g.nx * g.ny))))
         dev, method = deviation_maps_fast(z, g.x0, g.y0, dx, job.design, hf,
-                                          coarse_mm=job.coarse_mm, origin=(wj0, wi0))
+                                          coarse_mm=job.coarse_mm, origin=(wj0, wi0),
+                                          check_nodes=min(check, CHECK_NODES))
         info["method"] = method
         if dev is None:
             info["failed"] = True
-            return info
+            return None
     else:
         dev = deviation_maps(z, g.x0, g.y0, dx, job.design, hf, origin=(wj0, wi0))
         info["method"] = {"method": "exact"}
     del z
     sl = (slice(j0 - wj0, j1 - wj0), slice(i0 - wi0, i1 - wi0))
-    # the tile's own clamped nodes (the halo's belong to their tiles)
+    # the box's own clamped nodes (the halo's belong to other tiles)
     nxw = dev.normal.shape[1]
     cj, ci = np.divmod(np.asarray(dev.clamped, np.int64), nxw)
     own = (cj >= sl[0].start) & (cj < sl[0].stop) & (ci >= sl[1].start) & (ci < sl[1].stop)
@@ -251,19 +291,8 @@ def tile_analysis(job, a, b, writer=None):
     if band_w is not None:
         creg |= band_w[sl].astype(np.uint8) << 1
     del region_w, band_w
-    N = np.ascontiguousarray(dev.normal[sl])
-    V = np.ascontiguousarray(dev.vertical[sl])
-    DZ = np.ascontiguousarray(dev.design_z[sl])
-    MV = np.ascontiguousarray(mvw[sl])
-    del dev, mvw
-    if job.store_creg:
-        _arr(job, "analysis/creg", "r+")[j0:j1, i0:i1] = creg
-    if job.store_normal:
-        _arr(job, "analysis/normal", "r+")[j0:j1, i0:i1] = N
-    info["maps_s"] = time.perf_counter() - t0
-    _partials(job, info, tl, j0, j1, i0, i1, N, V, DZ, MV, creg)
-    info["time_s"] = time.perf_counter() - t0
-    return info
+    return (np.ascontiguousarray(dev.normal[sl]), np.ascontiguousarray(dev.vertical[sl]),
+            np.ascontiguousarray(dev.design_z[sl]), np.ascontiguousarray(mvw[sl]), creg)
 
 
 def _partials(job, info, tl, j0, j1, i0, i1, N, V, DZ, MV, creg):
@@ -355,6 +384,17 @@ def _partials(job, info, tl, j0, j1, i0, i1, N, V, DZ, MV, creg):
     info["smax"] = smax
     top = sv if sv.size <= job.ktop else np.partition(sv, sv.size - job.ktop)[-job.ktop:]
     info["stop"] = np.sort(top)[::-1].copy()
+    if job.hot_k:
+        # the candidates of the crests' hot nodes (region nodes >= the global 99.9th
+        # percentile, at most hot_k of them without ties): the tile's hot_k largest
+        fi = np.flatnonzero(REG.reshape(-1))
+        hv = smap.reshape(-1)[fi]
+        full = fi.size > job.hot_k
+        if full:
+            k = np.argpartition(-hv, job.hot_k - 1)[:job.hot_k]
+            fi, hv = fi[k], hv[k]
+        hj, hi = np.divmod(fi, N.shape[1])
+        info["hotc"] = (((j0 + hj) * nx + i0 + hi).astype(np.int64), hv.copy(), bool(full))
     info["sample"] = _sample(smap, j0, i0, nx, job.sample_step)
     # node candidates of the exact scallop: the tile's largest, with their machined points
     flat = smap.reshape(-1)
@@ -420,10 +460,17 @@ def tile_phase2(job, a, b, writer=None):
     region = (creg & 1).astype(bool)
     cr = creg.astype(bool)
     hot = None
-    if e > 1:
-        nd = np.asarray(_arr(job, "analysis/normal")[wj0:wj1, wi0:wi1])
+    if e > 1 and job.hot is None:
+        # more region nodes tie at the 99.9th percentile than a tile listed: the window's
+        # normal map again (rare; the same values)
+        nd = _box_maps(job, wj0, wj1, wi0, wi1, {})[0]
         with np.errstate(invalid="ignore"):
             hot = region & (np.fmax(nd, 0.0) >= job.p999)
+    elif e > 1:
+        hot = np.zeros(region.shape, bool)
+        hj, hi = np.divmod(job.hot, g.nx)
+        m = (hj >= wj0) & (hj < wj1) & (hi >= wi0) & (hi < wi1)
+        hot[hj[m] - wj0, hi[m] - wi0] = True
     c = reconstruct_crests(mv, cr, g.x0, g.y0, g.dx, tl["geom"], every=e, hot=hot,
                            origin=(wj0, wi0), box=(j0 - wj0, j1 - wj0, i0 - wi0, i1 - wi0))
     out = {"a": a, "b": b, "crests": int(c.x.size), "inn": None, "out": None}
@@ -449,6 +496,22 @@ def tile_phase2(job, a, b, writer=None):
 
 
 # ---------------------------------------------------------------- combining the tiles
+
+def _hot_nodes(parts, p999):
+    """The crests' hot nodes (region nodes with a scallop value >= ``p999``) from the tiles'
+    candidates, sorted flat indices; None when a tile's list may miss some (it was full and
+    all its values reach ``p999``: ties at the percentile)."""
+    out = []
+    for p in parts:
+        if p is None:
+            continue
+        idx, val, full = p
+        with np.errstate(invalid="ignore"):
+            if full and val.size and val.min() >= p999:
+                return None
+            out.append(idx[val >= p999])
+    return np.sort(np.concatenate(out)) if out else np.zeros(0, np.int64)
+
 
 def _merge_first(best, cand, largest):
     """The first (in C order) largest / smallest of two (value, j, i, ...) tuples."""
@@ -542,7 +605,8 @@ def analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests, tru
                       coarse_mm, halo(dx, margin, fast, coarse_mm), pstep,
                       ktop=int(math.ceil(0.01 * n_grid)) + 2,
                       sample_step=max(1, n_grid // 200_000), key=key,
-                      store_creg=store_creg, store_normal=bool(crests) and every > 1)
+                      store_creg=store_creg,
+                      hot_k=int(math.ceil(0.001 * n_grid)) + 2 if crests and every > 1 else 0)
     tl = _tools(job)    # the height field and the exact machined surface, once per process
     hf = tl["hf"]
     if not getattr(hf, "is_height_field", True):
@@ -552,14 +616,10 @@ def analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests, tru
     ag = grp.require_group("analysis")
     from sim.tilestore import _codecs
     # what the crests (and a --margin's region test) read back, chunked by analysis tile:
-    # creg (bit 0 the finished region, bit 1 the steep edge's band) and the normal map (mm;
-    # NaN outside the design) where the crests are sampled along (its hot nodes)
+    # creg (bit 0 the finished region, bit 1 the steep edge's band)
     if job.store_creg:
         ag.create_array("creg", shape=(g.ny, g.nx), chunks=(g.ty, g.tx), dtype=np.uint8,
                         compressors=_codecs(), fill_value=0, overwrite=True)
-    if job.store_normal:
-        ag.create_array("normal", shape=(g.ny, g.nx), chunks=(g.ty, g.tx), dtype=np.float64,
-                        compressors=_codecs(), fill_value=np.nan, overwrite=True)
     t0 = time.perf_counter()
     parts = {}
     P1 = []
@@ -717,6 +777,7 @@ def analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests, tru
         ncand = int(P.shape[0])
         if crests:
             job.every, job.p999, job.floor = every, float(p999), float(floor)
+            job.hot = _hot_nodes([p.get("hotc") for p in P1], p999) if every > 1 else None
             t2 = time.perf_counter()
             P2 = sorted(engine.run(tile_phase2, job, g.tiles()),
                         key=lambda r: (r["a"], r["b"]))

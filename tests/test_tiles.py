@@ -429,6 +429,16 @@ def test_tiled_analysis_fast_path_equals_untiled(tmp_path, monkeypatch):
     assert t.report["tiles"]["count"] > 6
     assert t.report["analysis"]["design_heights"]["method"] == "interpolated"
     _assert_same_report(t.report, u.report, "fast")
+    # crests every 2nd edge plus the hot nodes' (top 0.1 %): from the tiles' candidate
+    # lists, or (ties at the percentile) from the windows' normal maps computed again
+    calls = []
+    hot_nodes = TA._hot_nodes
+    monkeypatch.setattr(TA, "_hot_nodes", lambda parts, p999: calls.append(
+        hot_nodes(parts, p999).size) and None)
+    monkeypatch.setattr(TA, "ANALYSIS_TILE", 100)
+    t = sim.simulate(str(prog), "ball:d=2", out_dir=str(tmp_path / "t2"), tile=(40, 56), **kw)
+    assert calls and calls[0] > 0
+    _assert_same_report(t.report, u.report, "fast, hot nodes recomputed")
 
 
 def _two_plane_patches():
