@@ -276,8 +276,7 @@ def main():
                   f"{cpu:8.2f} [{cpus[len(cpus) // 2]:6.2f}]  {wall:7.2f} "
                   f"{cpu / base[0]:11.2f} {wall / base[1]:12.2f} {r['wall_s']:7.1f} "
                   f"{peak * 1e9 / n:7.0f} {r['load']:5.1f}  {same}")
-            if tile is not None:
-                print(f"  {'':12s} analysis phases: {rep['analysis'].get('timing_s')}")
+            print(f"  {'':12s} analysis phases (wall s): {rep['analysis'].get('timing_s')}")
 
 if __name__ == "__main__":
     main()

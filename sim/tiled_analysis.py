@@ -12,18 +12,25 @@ returns small partial results, which this process combines into the report:
   ``ceil(margin / dx)`` + 2; crests one node (the edge to the next node).  The exact deviation
   measure itself is local: its normal search is Newton on the patch under the node, from the
   node's own vertical foot (``closest_point_distance``), so it needs no neighbours.
-* **Phase 0** per tile: deviation maps of the window, kept for the tile, the finished region
-  and the steep edge's band, written into the store (``analysis/maps``: normal, vertical,
-  design z; ``analysis/creg``: region | band << 1).  The clamped nodes come back and are fixed
-  here in one ``fix_clamped`` call with the untiled arguments (the exact thickness and the
-  height field's seeds round by batch).
-* **Phase 1** per tile: the fixed values into its normal map; sums, counts and the first
-  extremes in C order; gouge cells and each line's deepest; the deepest nodes and 1 mm block
-  minima of the exact gouge; the scallop region's sums, first maximum, largest values (exact
-  percentiles) and the strided sample the untiled percentile code draws; the largest nodes and
-  the steep band's points of the exact scallop; the maps' preview parts.
-* **Phase 2** per tile (with the global 99.9th percentile and the exact nodes' floor): the
-  crests on the edges whose first node is in the tile, the candidates above the floor.
+* **Analysis tiles** (:func:`analysis_grid`): groups of whole sweep tiles, about
+  ``ANALYSIS_TILE`` nodes a side (the halo's share of the work and the per-task costs shrink
+  with the size; a task's memory is its window's maps, ~100 bytes per node).
+* **Pass 1** per analysis tile (:func:`tile_analysis`), its window read once: deviation maps,
+  the tile's clamped nodes fixed (``fix_clamped`` on the window: each node's answer depends on
+  that node alone, so the values are the untiled call's), the finished region and the steep
+  edge's band (``analysis/creg`` of the store: region | band << 1, read back by the crests and
+  a ``--margin``'s region test); then sums, counts and the first extremes in C order (the
+  row-parallel kernels of :mod:`kernels.analysis` where the untiled analysis uses them); gouge
+  cells and each line's deepest; the deepest nodes and 1 mm block minima of the exact gouge;
+  the scallop region's sums, first maximum, largest values (exact percentiles) and the strided
+  sample the untiled percentile code draws; the largest nodes and the steep band's points of
+  the exact scallop; the hot-node candidates of the crests (the tile's 0.1 % + 2 largest
+  scallop values); the maps' preview parts.
+* **Pass 2** per analysis tile (with the global 99.9th percentile and the exact nodes'
+  floor): the crests on the edges whose first node is in the tile, the candidates above the
+  floor, from ``creg`` and the provenance; the hot nodes (scallop >= the 99.9th percentile)
+  from the candidates' lists, or, where ties at the percentile fill a list, from the window's
+  maps computed again.
 * This process: the exact maxima (:class:`sim.analysis.extremes.ExactExtremes`) over the
   combined candidates, in the untiled order, so every maximum and its location is the untiled
   one; means and rms are sums over tiles (equal to rounding).
