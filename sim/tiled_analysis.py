@@ -12,18 +12,25 @@ returns small partial results, which this process combines into the report:
   ``ceil(margin / dx)`` + 2; crests one node (the edge to the next node).  The exact deviation
   measure itself is local: its normal search is Newton on the patch under the node, from the
   node's own vertical foot (``closest_point_distance``), so it needs no neighbours.
-* **Phase 0** per tile: deviation maps of the window, kept for the tile, the finished region
-  and the steep edge's band, written into the store (``analysis/maps``: normal, vertical,
-  design z; ``analysis/creg``: region | band << 1).  The clamped nodes come back and are fixed
-  here in one ``fix_clamped`` call with the untiled arguments (the exact thickness and the
-  height field's seeds round by batch).
-* **Phase 1** per tile: the fixed values into its normal map; sums, counts and the first
-  extremes in C order; gouge cells and each line's deepest; the deepest nodes and 1 mm block
-  minima of the exact gouge; the scallop region's sums, first maximum, largest values (exact
-  percentiles) and the strided sample the untiled percentile code draws; the largest nodes and
-  the steep band's points of the exact scallop; the maps' preview parts.
-* **Phase 2** per tile (with the global 99.9th percentile and the exact nodes' floor): the
-  crests on the edges whose first node is in the tile, the candidates above the floor.
+* **Analysis tiles** (:func:`analysis_grid`): groups of whole sweep tiles, about
+  ``ANALYSIS_TILE`` nodes a side (the halo's share of the work and the per-task costs shrink
+  with the size; a task's memory is its window's maps, ~100 bytes per node).
+* **Pass 1** per analysis tile (:func:`tile_analysis`), its window read once: deviation maps,
+  the tile's clamped nodes fixed (``fix_clamped`` on the window: each node's answer depends on
+  that node alone, so the values are the untiled call's), the finished region and the steep
+  edge's band (``analysis/creg`` of the store: region | band << 1, read back by the crests and
+  a ``--margin``'s region test); then sums, counts and the first extremes in C order (the
+  row-parallel kernels of :mod:`kernels.analysis` where the untiled analysis uses them); gouge
+  cells and each line's deepest; the deepest nodes and 1 mm block minima of the exact gouge;
+  the scallop region's sums, first maximum, largest values (exact percentiles) and the strided
+  sample the untiled percentile code draws; the largest nodes and the steep band's points of
+  the exact scallop; the hot-node candidates of the crests (the tile's 0.1 % + 2 largest
+  scallop values); the maps' preview parts.
+* **Pass 2** per analysis tile (with the global 99.9th percentile and the exact nodes'
+  floor): the crests on the edges whose first node is in the tile, the candidates above the
+  floor, from ``creg`` and the provenance; the hot nodes (scallop >= the 99.9th percentile)
+  from the candidates' lists, or, where ties at the percentile fill a list, from the window's
+  maps computed again.
 * This process: the exact maxima (:class:`sim.analysis.extremes.ExactExtremes`) over the
   combined candidates, in the untiled order, so every maximum and its location is the untiled
   one; means and rms are sums over tiles (equal to rounding).
@@ -32,7 +39,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -66,10 +73,12 @@ class AnalysisJob:
     ktop: int                 # largest scallop values kept per tile (exact percentiles)
     sample_step: int          # the untiled percentile sample: every sample_step-th flat node
     key: str = ""
+    store_creg: bool = False  # write analysis/creg (crests, a --margin's region test)
+    hot_k: int = 0            # hot-node candidates kept per tile (0: crests not sampled)
+    hot: object = None        # global flat indices of the crests' hot nodes (None: recompute)
     every: int = 1
     p999: float = math.inf
     floor: float = 0.0
-    extra: dict = field(default_factory=dict)
 
 
 _CACHE: dict = {}
@@ -111,6 +120,34 @@ def _arr(job, name, mode="r"):
     return a
 
 
+#: analysis tiles: groups of whole sweep tiles of about this many nodes a side (the window's
+#: maps, ~100 bytes per node, bound a task's memory; the halo's share of the work shrinks
+#: with the size); 0 or 1: one analysis tile per sweep tile
+ANALYSIS_TILE = 2048
+
+
+#: the fast deviation path's accuracy check (deviation_maps_fast's check_nodes): the untiled
+#: run checks this many random interpolated nodes of the map, a window its share by size
+CHECK_NODES = 3000
+CHECK_MIN = 500
+
+
+def analysis_grid(grid, target=None):
+    """The analysis tiles over the sweep's ``grid``: per axis, the sweep tiles in as few
+    equal groups as keep a group within ``target`` (default ``ANALYSIS_TILE``) nodes, at
+    least one sweep tile."""
+    from sim.tiles import tile_grid
+    target = ANALYSIS_TILE if target is None else target
+    if not target or target <= 1:
+        return grid
+
+    def group(t, nt, n):
+        groups = max(1, -(-n // int(target)))      # as few as fit the target
+        return t * max(1, -(-nt // groups))
+    return tile_grid(grid.x0, grid.y0, grid.dx, grid.nx, grid.ny,
+                     (group(grid.ty, grid.nty, grid.ny), group(grid.tx, grid.ntx, grid.nx)))
+
+
 def halo(dx, margin, fast, coarse_mm) -> int:
     """Nodes of neighbourhood a tile's analysis needs on each side (module doc)."""
     from sim.analysis.scallop import EDGE_BAND_MM
@@ -145,6 +182,36 @@ def _first_ext(a, j0, i0, nx, largest):
     return (float(a[j, i]), j0 + j, i0 + i)
 
 
+def _kernels(a):
+    """kernels.analysis where the untiled analysis uses it for a map like ``a``, else None."""
+    from sim.analysis.deviation import _kernel_ok
+    if not _kernel_ok(a):
+        return None
+    from kernels import analysis as KA
+    return KA
+
+
+def _row_sums(r):
+    """(count, sum, sum of squares, max, min) of a map from its rows' (kernels.analysis)."""
+    some = r[:, 0] > 0
+    if not some.any():
+        return (0, 0.0, 0.0, -math.inf, math.inf)
+    return (int(r[:, 0].sum()), float(r[:, 1].sum()), float(r[:, 2].sum()),
+            float(r[some, 3].max()), float(r[some, 4].min()))
+
+
+def _row_first(a, count, ext, j0, i0, largest):
+    """:func:`_first_ext` from the rows' counts and largest / smallest values: the first row
+    holding the extreme, its first such node."""
+    some = count > 0
+    if not some.any():
+        return None
+    v = ext[some].max() if largest else ext[some].min()
+    j = int(np.flatnonzero(some & (ext == v))[0])
+    i = int(np.nanargmax(a[j]) if largest else np.nanargmin(a[j]))
+    return (float(a[j, i]), j0 + j, i0 + i)
+
+
 def _sums(a):
     f = a[np.isfinite(a)]
     if f.size == 0:
@@ -152,42 +219,76 @@ def _sums(a):
     return (int(f.size), float(f.sum()), float(np.dot(f, f)), float(f.max()), float(f.min()))
 
 
-def tile_maps(job, a, b, writer=None):
-    """Phase 0 of tile (a, b): its deviation maps from its window (tile + halo), the region
-    and the steep edge's band; written into the store (``analysis/*``).  Returns the tile's
-    clamped nodes (global flat index, design z, vertical, normal), fixed by the caller in one
-    batch as untiled (the exact thickness and the height field's seeds round by batch)."""
-    from sim.analysis.deviation import deviation_maps, deviation_maps_fast
-    from sim.analysis.scallop import finished_region, steep_edge_band
+def tile_analysis(job, a, b, writer=None):
+    """Analysis tile (a, b) in one task (module doc): its maps (:func:`_box_maps`), the
+    region bits the crests read back written into the store, then the tile's partial
+    results."""
     t0 = time.perf_counter()
+    tl = _tools(job)
+    j0, j1, i0, i1 = job.grid.bounds(a, b)
+    info = {"a": a, "b": b}
+    maps = _box_maps(job, j0, j1, i0, i1, info)
+    if maps is None:
+        return info
+    N, V, DZ, MV, creg = maps
+    info["maps_s"] = time.perf_counter() - t0
+    _partials(job, info, tl, j0, j1, i0, i1, N, V, DZ, MV, creg)
+    info["time_s"] = time.perf_counter() - t0
+    if not job.store_creg:
+        return info
+    arr = _arr(job, "analysis/creg", "r+")
+    if writer is None:
+        arr[j0:j1, i0:i1] = creg
+        return info
+
+    def write():        # compressed and written while the next tile is analysed
+        arr[j0:j1, i0:i1] = creg
+        return info
+    return writer.submit(write)
+
+
+def _box_maps(job, j0, j1, i0, i1, info):
+    """The maps of the nodes j0:j1, i0:i1 (normal with its clamped nodes fixed, vertical,
+    design z, provenance; NaN outside the design) and their ``creg`` (bit 0 the finished
+    region, bit 1 the steep edge's band), from the window (the box and its halo) read once;
+    every node's value is the untiled one (the clamped nodes' fix too: each node's answer is
+    its own).  None when the fast path's check fails (``info['failed']``)."""
+    from sim.analysis.deviation import deviation_maps, deviation_maps_fast
+    from sim.analysis.extremes import fix_clamped
+    from sim.analysis.scallop import finished_region, steep_edge_band
     tl = _tools(job)
     hf = tl["hf"]
     g = job.grid
     dx = g.dx
     c = max(1, int(round(job.coarse_mm / dx))) if job.fast else 1
-    (j0, j1, i0, i1), (wj0, wj1, wi0, wi1) = _window(job, a, b, align=c)
+    wj0, wi0 = max(0, j0 - job.halo), max(0, i0 - job.halo)
+    wj0 -= wj0 % c
+    wi0 -= wi0 % c
+    wj1, wi1 = min(g.ny, j1 + job.halo), min(g.nx, i1 + job.halo)
     z = np.asarray(_arr(job, "z")[wj0:wj1, wi0:wi1])
     mvw = np.asarray(_arr(job, "move")[wj0:wj1, wi0:wi1])
-    info = {"a": a, "b": b}
     if job.fast:
+        # the accuracy check's random nodes shared between the windows by their size (the
+        # untiled run's CHECK_NODES over the whole map; at least CHECK_MIN per window)
+        check = max(CHECK_MIN, int(math.ceil(CHECK_NODES * z.size / (g.nx * g.ny))))
         dev, method = deviation_maps_fast(z, g.x0, g.y0, dx, job.design, hf,
-                                          coarse_mm=job.coarse_mm, origin=(wj0, wi0))
+                                          coarse_mm=job.coarse_mm, origin=(wj0, wi0),
+                                          check_nodes=min(check, CHECK_NODES))
         info["method"] = method
         if dev is None:
             info["failed"] = True
-            return info
+            return None
     else:
         dev = deviation_maps(z, g.x0, g.y0, dx, job.design, hf, origin=(wj0, wi0))
         info["method"] = {"method": "exact"}
     del z
     sl = (slice(j0 - wj0, j1 - wj0), slice(i0 - wi0, i1 - wi0))
+    # the box's own clamped nodes (the halo's belong to other tiles)
     nxw = dev.normal.shape[1]
     cj, ci = np.divmod(np.asarray(dev.clamped, np.int64), nxw)
     own = (cj >= sl[0].start) & (cj < sl[0].stop) & (ci >= sl[1].start) & (ci < sl[1].stop)
-    cj, ci = cj[own], ci[own]
-    info["clamped"] = (((cj + wj0) * g.nx + ci + wi0).astype(np.int64),
-                       dev.design_z[cj, ci].copy(), dev.vertical[cj, ci].copy(),
-                       dev.normal[cj, ci].copy())
+    dev.clamped = (cj[own] * nxw + ci[own]).astype(np.int64)
+    info["clamped"] = fix_clamped(dev, tl["surface"], hf, g.x0, g.y0, dx, origin=(wj0, wi0))
     kind = job.moves["kind"]
     region_w = finished_region(dev.inside, mvw, kind, job.margin, dx)
     band_w = None
@@ -196,81 +297,35 @@ def tile_maps(job, a, b, writer=None):
     creg = region_w[sl].astype(np.uint8)
     if band_w is not None:
         creg |= band_w[sl].astype(np.uint8) << 1
-    # one chunk of the three maps (one write: each store operation costs milliseconds)
-    _arr(job, "analysis/maps", "r+")[:, j0:j1, i0:i1] = np.stack(
-        [dev.normal[sl], dev.vertical[sl], dev.design_z[sl]])
-    _arr(job, "analysis/creg", "r+")[j0:j1, i0:i1] = creg
-    info["time_s"] = time.perf_counter() - t0
-    return info
+    del region_w, band_w
+    return (np.ascontiguousarray(dev.normal[sl]), np.ascontiguousarray(dev.vertical[sl]),
+            np.ascontiguousarray(dev.design_z[sl]), np.ascontiguousarray(mvw[sl]), creg)
 
 
-class _Sparse:
-    """A (ny, nx) map known at a few nodes (flat indices ``idx``, ascending): ``m[j, i]``
-    reads and writes them (what :func:`sim.analysis.extremes.fix_clamped` touches)."""
-
-    def __init__(self, shape, idx, values):
-        self.shape, self.idx, self.values = shape, idx, np.array(values, float)
-
-    def _pos(self, key):
-        j, i = key
-        return np.searchsorted(self.idx, np.asarray(j) * self.shape[1] + np.asarray(i))
-
-    def __getitem__(self, key):
-        return self.values[self._pos(key)]
-
-    def __setitem__(self, key, v):
-        self.values[self._pos(key)] = v
-
-
-def fix_clamped_nodes(parts, surface, hf, grid):
-    """The clamped nodes of every tile fixed in one call of ``fix_clamped`` with the untiled
-    arguments (the nodes in global C order): {flat index: fixed normal value}, and the count
-    it reports."""
-    from types import SimpleNamespace
-    from sim.analysis.extremes import fix_clamped
-    idx = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0, np.int64)
-    if idx.size == 0:
-        return {}, 0
-    o = np.argsort(idx, kind="stable")
-    idx = idx[o]
-    zd, v, nd = (np.concatenate([p[k] for p in parts])[o] for k in (1, 2, 3))
-    shape = (grid.ny, grid.nx)
-    dev = SimpleNamespace(clamped=idx, normal=_Sparse(shape, idx, nd),
-                          design_z=_Sparse(shape, idx, zd), vertical=_Sparse(shape, idx, v))
-    n = fix_clamped(dev, surface, hf, grid.x0, grid.y0, grid.dx)
-    return dict(zip(idx.tolist(), dev.normal.values.tolist())), int(n)
-
-
-def tile_phase1(job, a, b, writer=None):
-    """Phase 1 of tile (a, b) (module doc): the clamped nodes' fixed values (``job.extra
-    ['fixed']``) into its normal map, then its partial results."""
-    t0 = time.perf_counter()
-    tl = _tools(job)
+def _partials(job, info, tl, j0, j1, i0, i1, N, V, DZ, MV, creg):
+    """The partial results of tile (j0:j1, i0:i1) from its maps (module doc) into ``info``."""
     g = job.grid
     dx = g.dx
-    j0, j1, i0, i1 = g.bounds(a, b)
-    N, V, DZ = np.asarray(_arr(job, "analysis/maps")[:, j0:j1, i0:i1])
-    fixed = [(f, v) for f, v in job.extra.get("fixed", {}).items()
-             if j0 <= f // g.nx < j1 and i0 <= f % g.nx < i1]
-    if fixed:
-        fj, fi = np.divmod(np.array([f for f, _ in fixed], np.int64), g.nx)
-        N[fj - j0, fi - i0] = [v for _, v in fixed]
-        _arr(job, "analysis/maps", "r+")[0, j0:j1, i0:i1] = N
     INS = np.isfinite(DZ)
-    MV = np.asarray(_arr(job, "move")[j0:j1, i0:i1])
-    creg = np.asarray(_arr(job, "analysis/creg")[j0:j1, i0:i1])
     REG = (creg & 1).astype(bool)
     BAND = (creg & 2).astype(bool)
-    info = {"a": a, "b": b}
     TOP_NODES, DEEP_NODES = _limits()
     nx = g.nx
     info["nodes"] = int(N.size)
     info["inside"] = int(INS.sum())
-    info["vstats"] = _sums(V)
-    info["nstats"] = _sums(N)
-    info["vmax"] = _first_ext(V, j0, i0, nx, True)
-    info["nmax"] = _first_ext(N, j0, i0, nx, True)
-    nmin = _first_ext(N, j0, i0, nx, False)
+    KA = _kernels(N)
+    if KA is not None:     # one row-parallel pass over both maps, as the untiled statistics
+        rs = KA.row_stats(V, N)
+        info["vstats"], info["nstats"] = _row_sums(rs[:, :5]), _row_sums(rs[:, 5:])
+        info["vmax"] = _row_first(V, rs[:, 0], rs[:, 3], j0, i0, True)
+        info["nmax"] = _row_first(N, rs[:, 5], rs[:, 8], j0, i0, True)
+        nmin = _row_first(N, rs[:, 5], rs[:, 9], j0, i0, False)
+    else:
+        info["vstats"] = _sums(V)
+        info["nstats"] = _sums(N)
+        info["vmax"] = _first_ext(V, j0, i0, nx, True)
+        info["nmax"] = _first_ext(N, j0, i0, nx, True)
+        nmin = _first_ext(N, j0, i0, nx, False)
     if nmin is not None:
         jj, ii = nmin[1] - j0, nmin[2] - i0
         nmin = nmin + (float(DZ[jj, ii] + V[jj, ii]), int(MV[jj, ii]), float(V[jj, ii]))
@@ -319,16 +374,34 @@ def tile_phase1(job, a, b, writer=None):
                                    float(DZ[r0 + p, c0 + q] + V[r0 + p, c0 + q])))
     info["blocks"] = blocks
     # scallop: the region's sums, first maximum, largest values, the percentile sample
-    smap = np.fmax(N, 0.0)
-    np.copyto(smap, np.nan, where=~REG)
-    sv = smap[REG]
-    info["reg"] = (int(sv.size), float(sv.sum()), float(np.dot(sv, sv)))
-    smax = _first_ext(smap, j0, i0, nx, True)
+    if KA is not None:     # the region's scallop map and sums in one pass (as untiled)
+        smap, _, rows, _ = KA.scallop_rows(N, REG, MV, np.ones(len(job.moves) + 1, bool))
+        sv = smap[REG]
+        info["reg"] = (int(rows[:, 0].sum()), float(rows[:, 1].sum()),
+                       float(rows[:, 2].sum()))
+        smax = _row_first(smap, rows[:, 0], rows[:, 3], j0, i0, True)
+    else:
+        smap = np.fmax(N, 0.0)
+        np.copyto(smap, np.nan, where=~REG)
+        sv = smap[REG]
+        info["reg"] = (int(sv.size), float(sv.sum()), float(np.dot(sv, sv)))
+        smax = _first_ext(smap, j0, i0, nx, True)
     if smax is not None:
         smax = smax + (int(MV[smax[1] - j0, smax[2] - i0]),)
     info["smax"] = smax
     top = sv if sv.size <= job.ktop else np.partition(sv, sv.size - job.ktop)[-job.ktop:]
     info["stop"] = np.sort(top)[::-1].copy()
+    if job.hot_k:
+        # the candidates of the crests' hot nodes (region nodes >= the global 99.9th
+        # percentile, at most hot_k of them without ties): the tile's hot_k largest
+        fi = np.flatnonzero(REG.reshape(-1))
+        hv = smap.reshape(-1)[fi]
+        full = fi.size > job.hot_k
+        if full:
+            k = np.argpartition(-hv, job.hot_k - 1)[:job.hot_k]
+            fi, hv = fi[k], hv[k]
+        hj, hi = np.divmod(fi, N.shape[1])
+        info["hotc"] = (((j0 + hj) * nx + i0 + hi).astype(np.int64), hv.copy(), bool(full))
     info["sample"] = _sample(smap, j0, i0, nx, job.sample_step)
     # node candidates of the exact scallop: the tile's largest, with their machined points
     flat = smap.reshape(-1)
@@ -359,8 +432,6 @@ def tile_phase1(job, a, b, writer=None):
     pv["creg"] = creg[(-j0) % k::k, (-i0) % k::k].copy()
     pv["gouge"] = mask[(-j0) % k::k, (-i0) % k::k].copy()
     info["preview"] = pv
-    info["time_s"] = time.perf_counter() - t0
-    return info
 
 
 def _sample(smap, j0, i0, nx, step):
@@ -396,10 +467,17 @@ def tile_phase2(job, a, b, writer=None):
     region = (creg & 1).astype(bool)
     cr = creg.astype(bool)
     hot = None
-    if e > 1:
-        nd = np.asarray(_arr(job, "analysis/maps")[0, wj0:wj1, wi0:wi1])
+    if e > 1 and job.hot is None:
+        # more region nodes tie at the 99.9th percentile than a tile listed: the window's
+        # normal map again (rare; the same values)
+        nd = _box_maps(job, wj0, wj1, wi0, wi1, {})[0]
         with np.errstate(invalid="ignore"):
             hot = region & (np.fmax(nd, 0.0) >= job.p999)
+    elif e > 1:
+        hot = np.zeros(region.shape, bool)
+        hj, hi = np.divmod(job.hot, g.nx)
+        m = (hj >= wj0) & (hj < wj1) & (hi >= wi0) & (hi < wi1)
+        hot[hj[m] - wj0, hi[m] - wi0] = True
     c = reconstruct_crests(mv, cr, g.x0, g.y0, g.dx, tl["geom"], every=e, hot=hot,
                            origin=(wj0, wi0), box=(j0 - wj0, j1 - wj0, i0 - wi0, i1 - wi0))
     out = {"a": a, "b": b, "crests": int(c.x.size), "inn": None, "out": None}
@@ -425,6 +503,22 @@ def tile_phase2(job, a, b, writer=None):
 
 
 # ---------------------------------------------------------------- combining the tiles
+
+def _hot_nodes(parts, p999):
+    """The crests' hot nodes (region nodes with a scallop value >= ``p999``) from the tiles'
+    candidates, sorted flat indices; None when a tile's list may miss some (it was full and
+    all its values reach ``p999``: ties at the percentile)."""
+    out = []
+    for p in parts:
+        if p is None:
+            continue
+        idx, val, full = p
+        with np.errstate(invalid="ignore"):
+            if full and val.size and val.min() >= p999:
+                return None
+            out.append(idx[val >= p999])
+    return np.sort(np.concatenate(out)) if out else np.zeros(0, np.int64)
+
 
 def _merge_first(best, cand, largest):
     """The first (in C order) largest / smallest of two (value, j, i, ...) tuples."""
@@ -492,7 +586,6 @@ def analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests, tru
     """The tiled job's design analysis into ``res.report`` (the untiled keys and values;
     see module doc).  Returns False when the fast deviation path fails its check in a tile
     (the caller then runs the untiled analysis on the store), else True."""
-    from cam.design.heightfield import make_height_field
     from sim import tilestore
     from sim.analysis.deviation import DeviationMaps, GougeResult
     from sim.analysis.extremes import REFINE_FLOOR, ExactExtremes
@@ -501,45 +594,61 @@ def analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests, tru
     t_all = time.perf_counter()
     timing = {}
     TOP_NODES, DEEP_NODES = _limits()
-    g = trun.grid
+    g = analysis_grid(trun.grid)
     dx = g.dx
     url = trun.out
     n_grid = g.nx * g.ny
-    hf = make_height_field(dsg)
     for w in getattr(dsg, "info", {}).get("warnings", []):
         res.report["warnings"].append(f"design: {w}")
-    if not getattr(hf, "is_height_field", True):
-        res.report["warnings"].append("design is not a height field everywhere over its "
-                                      "footprint; deviation uses the top sheet")
     top = res.top if getattr(res, "top", None) is not None else \
         float(tilestore.open_group(url).attrs.get("top", 0.0))
     import hashlib
     key = hashlib.sha1(repr((url, time.time())).encode()).hexdigest()[:12]
     pstep = int(trun.step)          # the pyramid's coarsest level: the maps' previews too
+    every = max(1, int(round(CREST_SPACING_MM / dx))) if crests else 1
+    store_creg = bool(crests) or bool(margin and margin > 0)
     job = AnalysisJob(url, g, dsg, moves, np.asarray(R_m), np.asarray(r_m), float(top),
                       chord_tol, float(margin or 0.0), float(gouge_tol), bool(crests), fast,
                       coarse_mm, halo(dx, margin, fast, coarse_mm), pstep,
                       ktop=int(math.ceil(0.01 * n_grid)) + 2,
-                      sample_step=max(1, n_grid // 200_000), key=key)
+                      sample_step=max(1, n_grid // 200_000), key=key,
+                      store_creg=store_creg,
+                      hot_k=int(math.ceil(0.001 * n_grid)) + 2 if crests and every > 1 else 0)
+    tl = _tools(job)    # the height field and the exact machined surface, once per process
+    hf = tl["hf"]
+    if not getattr(hf, "is_height_field", True):
+        res.report["warnings"].append("design is not a height field everywhere over its "
+                                      "footprint; deviation uses the top sheet")
     grp = tilestore.open_group(url, mode="r+")
     ag = grp.require_group("analysis")
     from sim.tilestore import _codecs
-    # maps [normal, vertical, design_z] (mm; NaN outside the design) and creg (bit 0 the
-    # finished region, bit 1 the steep edge's band), chunked by tile
-    ag.create_array("maps", shape=(3, g.ny, g.nx), chunks=(3, g.ty, g.tx), dtype=np.float64,
-                    compressors=_codecs(), fill_value=np.nan, overwrite=True)
-    ag.create_array("creg", shape=(g.ny, g.nx), chunks=(g.ty, g.tx), dtype=np.uint8,
-                    compressors=_codecs(), fill_value=0, overwrite=True)
+    # what the crests (and a --margin's region test) read back, chunked by analysis tile:
+    # creg (bit 0 the finished region, bit 1 the steep edge's band)
+    if job.store_creg:
+        ag.create_array("creg", shape=(g.ny, g.nx), chunks=(g.ty, g.tx), dtype=np.uint8,
+                        compressors=_codecs(), fill_value=0, overwrite=True)
     t0 = time.perf_counter()
-    P0 = []
-    for info in engine.run(tile_maps, job, g.tiles()):
+    parts = {}
+    P1 = []
+    ktop = job.ktop
+    topv = np.zeros(0)
+    for info in engine.run(tile_analysis, job, g.tiles()):
         if info.get("failed"):
             return False
-        P0.append(info)
-    timing["tiles_maps"] = time.perf_counter() - t0
+        parts[(info["a"], info["b"])] = info.pop("preview")
+        st = info.pop("stop")
+        topv = np.concatenate([topv, st])
+        if topv.size > 2 * ktop:
+            topv = np.partition(topv, topv.size - ktop)[-ktop:]
+        P1.append(info)
+    topv = np.sort(topv)[::-1][:ktop]
+    timing["tiles"] = time.perf_counter() - t0
+    timing["tiles_maps_sum"] = sum(p["maps_s"] for p in P1)
+    timing["tiles_sum"] = sum(p["time_s"] for p in P1)
+    n_fixed = sum(p["clamped"] for p in P1)
     method = {"method": "exact"}
     if fast:
-        ms = [p["method"] for p in P0]
+        ms = [p["method"] for p in P1]
         n_exact = sum(m.get("exact_nodes", 0) for m in ms)
         if analysis_nodes and n_exact > analysis_nodes:
             return False
@@ -554,30 +663,7 @@ def analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests, tru
                 "max_height_error_mm": max(c["max_height_error_mm"] for c in chk),
                 "max_normal_deviation_error_mm": max(c["max_normal_deviation_error_mm"]
                                                      for c in chk)}
-    # the exact machined surface, the clamped nodes fixed (sim.pipeline._exact_setup)
-    from sim import gcode
-    from sim.analysis.surface import MachinedSurface
-    segs, seg_move = gcode.linearize(moves, chord_tol=chord_tol)
-    surface = MachinedSurface(segs, seg_move, np.asarray(R_m)[seg_move],
-                              np.asarray(r_m)[seg_move], float(top))
-    t1 = time.perf_counter()
-    fixed, n_fixed = fix_clamped_nodes([p["clamped"] for p in P0], surface, hf, g)
-    timing["clamped"] = time.perf_counter() - t1
-    job.extra = {"fixed": fixed}
-    t0 = time.perf_counter()
-    parts = {}
-    P1 = []
-    ktop = job.ktop
-    topv = np.zeros(0)
-    for info in engine.run(tile_phase1, job, g.tiles()):
-        parts[(info["a"], info["b"])] = info.pop("preview")
-        st = info.pop("stop")
-        topv = np.concatenate([topv, st])
-        if topv.size > 2 * ktop:
-            topv = np.partition(topv, topv.size - ktop)[-ktop:]
-        P1.append(info)
-    topv = np.sort(topv)[::-1][:ktop]
-    timing["tiles_phase1"] = time.perf_counter() - t0
+    surface = tl["surface"]
     x0, y0, nx = g.x0, g.y0, g.nx
     line_of = np.asarray(moves["line"])
 
@@ -697,8 +783,8 @@ def analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests, tru
         floor = max([f[0] for f in found], default=0.0)
         ncand = int(P.shape[0])
         if crests:
-            every = max(1, int(round(CREST_SPACING_MM / dx)))
             job.every, job.p999, job.floor = every, float(p999), float(floor)
+            job.hot = _hot_nodes([p.get("hotc") for p in P1], p999) if every > 1 else None
             t2 = time.perf_counter()
             P2 = sorted(engine.run(tile_phase2, job, g.tiles()),
                         key=lambda r: (r["a"], r["b"]))
