@@ -32,10 +32,12 @@ nodes) for the start-up alone.
 in one process alternately by TREE's kernels (another checkout's ``kernels/sweep*.py``, loaded
 under other module names) and this tree's, CPU seconds best / median of ``--repeat`` runs
 each, node evaluations, and whether heights, provenance and removed depths are bit-identical
-(``np.array_equal``).
+(``np.array_equal``); ``--skip-removed``: this tree's runs without removed depths (as
+``simulate`` sweeps feed moves: the successor skip applies), heights and provenance compared.
 
 Usage: python benchmarks/bench_sweep.py [--threads N] [--numpy-fraction F] [--arch cpu|cuda]
-       [--only raster|programs|process] [--repeat N] [--against TREE [--jobs NAME,...]]
+       [--only raster|programs|process] [--repeat N]
+       [--against TREE [--jobs NAME,...] [--skip-removed]]
 """
 import argparse
 import os
@@ -253,9 +255,12 @@ def _load_tree(tree):
     return mod
 
 
-def run_against(K, tree, repeat, jobs):
+def run_against(K, tree, repeat, jobs, skip_removed=False):
     """This tree's kernels against TREE's on the realistic programs, alternating in one
-    process (float64 maps): CPU s best / median and bit-identity of every output."""
+    process (float64 maps): CPU s best / median and bit-identity of every output.
+    ``skip_removed``: this tree's runs need no removed depth (``removed_exact`` none, as
+    ``simulate`` for feed moves: the successor skip applies); heights and provenance are
+    compared, and removed depths are not."""
     from kernels import taichi_runtime as TR
     KA = _load_tree(tree)
     caches = {"A": ({}, set()), "B": ({}, set())}
@@ -276,11 +281,13 @@ def run_against(K, tree, repeat, jobs):
                 mv = np.full(shape, -1, np.int32)
                 rem = np.zeros(len(S))
                 c0 = time.process_time()
-                mod.sweep_segments(z, mv, x0, y0, dx, S, I, R, r, removed=rem)
+                kw = {"removed_exact": np.zeros(len(S), bool)} if skip_removed and tag == "B" else {}
+                mod.sweep_segments(z, mv, x0, y0, dx, S, I, R, r, removed=rem, **kw)
                 if k:
                     cpu[tag].append(time.process_time() - c0)
                 out[tag], ev[tag] = (z, mv, rem), mod.last_stats()["evals"]
-        same = all(np.array_equal(a, b) for a, b in zip(out["A"], out["B"]))
+        same = all(np.array_equal(a, b) for a, b in
+                   list(zip(out["A"], out["B"]))[:2 if skip_removed else 3])
         a, b = np.array(cpu["A"]), np.array(cpu["B"])
         print(f"{name:<32}{ev['B'] / 1e6:>8.1f}M{ev['A'] / 1e6:>8.1f}M{b.min():>11.3f}"
               f"{np.median(b):>7.3f}{a.min():>8.3f}{np.median(a):>7.3f}{a.min() / b.min():>8.2f}"
@@ -317,12 +324,16 @@ def main():
     ap.add_argument("--against", metavar="TREE",
                     help="compare with another checkout's kernels on the realistic programs")
     ap.add_argument("--jobs", default="", help="with --against: job name prefixes, comma-separated")
+    ap.add_argument("--skip-removed", action="store_true",
+                    help="with --against: this tree's runs without removed depths (the successor "
+                         "skip on); heights and provenance compared")
     args = ap.parse_args()
     from kernels import sweep as K
 
     arch = K.init(args.arch, threads=args.threads)
     if args.against:
-        run_against(K, args.against, args.repeat, [j for j in args.jobs.split(",") if j])
+        run_against(K, args.against, args.repeat, [j for j in args.jobs.split(",") if j],
+                    args.skip_removed)
         return
     if args.only in (None, "raster"):
         raster_table(K, arch, args)

@@ -49,7 +49,11 @@ piece before it -- applied to the row earlier -- reaches the node from a contact
 least delta from B, so its envelope lies below the ball at B by delta^2 / (2 R) or more (a
 row's section of the ball has curvature >= 1/R), more than twice both computed values' error
 bounds; those nodes (x-aligned: an end of the piece's row interval; y-aligned: whole rows) are
-skipped without changing a bit (short-segment raster: 35 % fewer node evaluations).
+skipped without changing a bit (short-segment raster: 35 % fewer node evaluations).  The
+mirror image, the successor skip, drops a piece's nodes ahead of B where the next piece cuts
+deeper by the same margin (short raster: 48.6 M -> 14.3 M evaluations); heights and
+provenance stay bit for bit, but the two pieces' removed depths change, so it applies only to
+pairs outside ``removed_exact`` (the simulation needs the removed depths of rapids only).
 
 Ball and flat (the hot path): the row's segments are taken in groups of 64; for each group the
 node intervals and per-row constants come first, then the row is walked chunk by chunk (a bit
@@ -158,13 +162,14 @@ def _warm(real_name: str, kind: int, shape):
     _state["compile_s"] += time.perf_counter() - t0
 
 
-def _launch(zt, mt, shape, dtype, x0, y0, dx, segments, seg_move, R, r, kind, origin=(0, 0)):
+def _launch(zt, mt, shape, dtype, x0, y0, dx, segments, seg_move, R, r, kind, origin=(0, 0),
+            exact=None):
     """One kernel launch; ``zt``, ``mt``: the map as numpy arrays (CPU) or fields (GPU)."""
     ny, nx = shape
     real_name = "f32" if dtype == np.float32 else "f64"
     t0 = time.perf_counter()
     segf, segi, bptr, bseg, n_in = _prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind,
-                                            dtype, origin)
+                                            dtype, origin, exact)
     _acc["prepare_s"] += time.perf_counter() - t0
     gpu = _state["arch"] != "cpu"
     cblock = 256 if gpu else max(CHUNK, ((nx + CHUNK - 1) // CHUNK) * CHUNK)
@@ -184,7 +189,7 @@ def _launch(zt, mt, shape, dtype, x0, y0, dx, segments, seg_move, R, r, kind, or
 
 
 def sweep_segments(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch="cpu",
-                   progress=None, removed=None, origin=(0, 0)) -> None:
+                   progress=None, removed=None, origin=(0, 0), removed_exact=None) -> None:
     """Lower ``z`` in place to the envelope of the tool swept along ``segments``; set ``move``.
 
     ``z``: (ny, nx) float32/float64 C-contiguous (computations in that precision);
@@ -197,6 +202,12 @@ def sweep_segments(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch
     ``origin`` (j0, i0): ``z`` is the window of a larger grid (origin x0, y0) whose first node
     is that grid's node (j0, i0); the window gets bit for bit what the whole grid gets there
     (segment coordinates stay relative to the whole grid's nodes).
+    ``removed_exact``: optional bool (N,), the segments whose ``removed`` entry is needed
+    (e.g. the rapids); default: all of them when ``removed`` is given, none otherwise.  A
+    ball piece outside it whose successor (the next segment, continuing the same x- or
+    y-aligned line) is outside it too skips the nodes the successor provably lowers further
+    (the successor skip): heights and provenance are bit for bit the same, ``removed`` of
+    such a pair is not the in-order value (the successor's grows by what the piece left).
     """
     if z.dtype not in (np.float32, np.float64) or z.ndim != 2 or not z.flags.c_contiguous:
         raise ValueError("z must be a C-contiguous 2-D float32 or float64 array")
@@ -226,12 +237,19 @@ def sweep_segments(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch
         tc = time.perf_counter()
         load(zt, mt, z, move)
         copy_s = time.perf_counter() - tc
+    if removed_exact is None:
+        exact = None if removed is None else np.ones(len(segments), bool)
+    else:
+        exact = np.asarray(removed_exact, bool).reshape(-1)
+        if len(exact) != len(segments):
+            raise ValueError("removed_exact must have one entry per segment")
     total_evals = 0
     n_in = 0
     launches = 0
     for b in range(0, len(segments), BATCH):
         ev, ni, rem = _launch(zt, mt, z.shape, z.dtype, x0, y0, dx, segments[b:b + BATCH],
-                              seg_move[b:b + BATCH], R, r, kind, origin)
+                              seg_move[b:b + BATCH], R, r, kind, origin,
+                              None if exact is None else exact[b:b + BATCH])
         if removed is not None:
             removed[b:b + len(rem)] = rem
         total_evals += ev

@@ -615,6 +615,18 @@ def build(real_name: str):
                                                            segf[s - 1, 8] * wr, segi[s, 0], dx, i0, i1)
                                             i0 = tr[0]
                                             i1 = tr[1]
+                                        # successor skip: the same test with the roles of the
+                                        # pair swapped (s trimmed, s + 1 applied after it)
+                                        sf = segi[s, 7]
+                                        if sf & 8 != 0:
+                                            if pred_row_skip(sf, yl * ey, L, segf[s, 17], segf[s, 8],
+                                                             segf[s + 1, 8], R):
+                                                i1 = i0 - 1
+                                        elif sf != 0:
+                                            tr = pred_trim(sf, segf[s, 0], ex, L, segf[s, 17], segf[s, 8] * wr,
+                                                           segf[s + 1, 8] * wr, segi[s, 0], dx, i0, i1)
+                                            i0 = tr[0]
+                                            i1 = tr[1]
                                     gi0[ng] = i0
                                     gi1[ng] = i1
                                     gyl[ng] = yl

@@ -15,8 +15,8 @@ BAND = 4              # rows per band of the segment lists
 
 # segment parameter columns
 _F_FX, _F_FY, _F_EX, _F_EY, _F_L, _F_Z0, _F_Z1, _F_M, _F_C1, _F_K, _F_M4, _F_C3, _F_C2, \
-    _F_CQ1, _F_CQ0, _F_Q0, _F_DELTA = range(17)
-_NF = 17
+    _F_CQ1, _F_CQ0, _F_Q0, _F_DELTA, _F_SDELTA = range(18)
+_NF = 18
 
 
 def err_consts(real_np):
@@ -25,14 +25,18 @@ def err_consts(real_np):
     (square roots of differences rounded by a few ulps of R^2, rounded sums), with margin."""
     ulp = 2.0 ** -24 if np.dtype(real_np) == np.float32 else 2.0 ** -53
     return 2.0 * (16.0 * ulp) ** 0.5, 64.0 * ulp
-_I_IC, _I_JC, _I_JLO, _I_JHI, _I_MOVE, _I_FLAGS, _I_PRED = range(7)
-_NI = 7
+_I_IC, _I_JC, _I_JLO, _I_JHI, _I_MOVE, _I_FLAGS, _I_PRED, _I_SUCC = range(8)
+_NI = 8
 
 
-def prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np, origin=(0, 0)):
+def prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np, origin=(0, 0),
+            exact=None):
     """Segment parameters (float64 maths, stored in the kernel's precision) and row bands.
     ``origin`` (j0, i0): global node index of the window's first node; (x0, y0) is the global
-    grid's origin, so a window computes exactly what the whole grid computes there."""
+    grid's origin, so a window computes exactly what the whole grid computes there.
+    ``exact``: bool (N,), the segments whose removed depth must be that of applying the
+    segments in order (None: none of them); only a pair of consecutive segments both outside it gets
+    the successor skip (_successors)."""
     oj, oi = int(origin[0]), int(origin[1])
     seg = np.asarray(segments, dtype=np.float64).reshape(-1, 2, 3)
     mov = np.asarray(seg_move, dtype=np.int64).reshape(-1)
@@ -97,8 +101,25 @@ def prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np, origin=
         err = (1.0 + kb) * e_sqrt * R + e_sum * (np.abs(p0[1:, 2]) + np.abs(z1[1:]) + 2.0 * R
                                                 + kb * (R + L[1:]))
         dlt = np.sqrt(8.0 * R * err)
+        raw = pred.copy()
         pred[1:] = np.where(L[:-1] > dlt, pred[1:], 0)
         segf[1:, _F_DELTA] = np.where(pred[1:] != 0, dlt, 0.0)
+        if exact is None or not np.all(exact):
+            # successor skip of i - 1 (the trimmed piece) against i: the same pair, the roles
+            # swapped; delta from both pieces' error bounds, and i no shorter than delta
+            ex_ = np.zeros(len(seg), bool) if exact is None else np.asarray(exact, bool).reshape(-1)
+            kb2 = np.maximum(k[1:], k[:-1])
+            zs = np.maximum(np.abs(p0[1:, 2]) + np.abs(z1[1:]), np.abs(p0[:-1, 2]) + np.abs(z1[:-1]))
+            err2 = (1.0 + kb2) * e_sqrt * R + e_sum * (zs + 2.0 * R
+                                                      + kb2 * (R + np.maximum(L[1:], L[:-1])))
+            dlt2 = np.sqrt(8.0 * R * err2)
+            ok = (raw[1:] != 0) & (L[1:] > dlt2) & ~ex_[1:] & ~ex_[:-1]
+            succ = np.zeros(len(seg), np.int64)
+            # bit 1: B is the start of the trimmed piece's oriented form (bit 2 of the pair's
+            # predecessor bits), bit 2: B is the start of the dominating one's (bit 1)
+            succ[:-1] = np.where(ok, (raw[1:] & 9) | ((raw[1:] & 4) >> 1) | ((raw[1:] & 2) << 1), 0)
+            segi[:, _I_SUCC] = succ
+            segf[:-1, _F_SDELTA] = np.where(ok, dlt2, 0.0)
     segi[:, _I_PRED] = pred
     # row bands: CSR lists of segment indices (ascending) per band of BAND rows
     idx = np.nonzero(inside)[0]

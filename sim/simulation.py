@@ -196,7 +196,8 @@ def simulate(moves, tools, stock, arch="cpu", chord_tol=1e-3, progress=True, *,
             rem = np.zeros(len(part), stock.z.dtype)
             K.sweep_segments(stock.z, stock.move, stock.x0, stock.y0, stock.dx, segs[part],
                              seg_move[part].astype(np.int32), c.radius, c.corner, arch=arch,
-                             progress=bar.update, removed=rem)
+                             progress=bar.update, removed=rem,
+                             removed_exact=~plan.feed[seg_move[part]])   # rapids only
             removed[part] = rem
             evals += K.last_stats().get("evals", 0)
     t_sweep = time.perf_counter() - t0

@@ -2,7 +2,9 @@
 ball piece provably cannot lower behind the point it shares with the piece before it
 (kernels.sweep_kernel.pred_trim / pred_row_skip).  Heights, provenance and removed depths must
 be bit for bit those of applying the pieces one call at a time (a call of one segment has no
-predecessor, so nothing is skipped), and the chained call must evaluate fewer nodes."""
+predecessor, so nothing is skipped), and the chained call must evaluate fewer nodes.  The same
+with the successor skip (the pieces ahead of the shared point, where the next piece cuts
+deeper; only where the removed depths are not needed): heights and provenance bit for bit."""
 import numpy as np
 import pytest
 
@@ -68,3 +70,16 @@ def test_chains_bit_identical_to_one_segment_calls(dtype, R):
     assert (mv >= 0).mean() > 0.5                  # the passes cover the grid
     if dtype == np.float64:                        # (float32's margins are wider)
         assert chained < single, (chained, single)
+    # the successor skip (removed depths needed for some segments only): heights and
+    # provenance still those of the one-segment calls, removed depths of the needed ones too
+    need = rng.random(len(segs)) < 0.3
+    for exact, r2 in ((need, np.zeros(len(segs), dtype)), (None, None)):
+        z2 = np.full((ny, nx), 0.8, dtype)
+        mv2 = np.full(z.shape, -1, np.int32)
+        sweep_segments(z2, mv2, 0.0, 0.0, dx, segs, ids, R, R, removed=r2, removed_exact=exact)
+        assert np.array_equal(z2, z1)
+        assert np.array_equal(mv2, mv1)
+        if r2 is not None:
+            assert np.array_equal(r2[need], rem1[need])
+        else:
+            assert last_stats()["evals"] < chained, (last_stats()["evals"], chained)
