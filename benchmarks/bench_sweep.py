@@ -262,7 +262,9 @@ def run_against(K, tree, repeat, jobs, skip_removed=False):
     ``simulate`` for feed moves: the successor skip applies); heights and provenance are
     compared, and removed depths are not."""
     from kernels import taichi_runtime as TR
+    import inspect
     KA = _load_tree(tree)
+    their_exact = "removed_exact" in inspect.signature(KA.sweep_segments).parameters
     caches = {"A": ({}, set()), "B": ({}, set())}
     print(f"\nthis tree against {tree} (float64 maps, {K.timings()['threads']} threads, "
           f"{repeat} runs each after a warm-up, alternating; load average before "
@@ -281,7 +283,8 @@ def run_against(K, tree, repeat, jobs, skip_removed=False):
                 mv = np.full(shape, -1, np.int32)
                 rem = np.zeros(len(S))
                 c0 = time.process_time()
-                kw = {"removed_exact": np.zeros(len(S), bool)} if skip_removed and tag == "B" else {}
+                kw = ({"removed_exact": np.zeros(len(S), bool)}
+                      if skip_removed and (tag == "B" or their_exact) else {})
                 mod.sweep_segments(z, mv, x0, y0, dx, S, I, R, r, removed=rem, **kw)
                 if k:
                     cpu[tag].append(time.process_time() - c0)
