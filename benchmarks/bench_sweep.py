@@ -37,7 +37,7 @@ each, node evaluations, and whether heights, provenance and removed depths are b
 
 Usage: python benchmarks/bench_sweep.py [--threads N] [--numpy-fraction F] [--arch cpu|cuda]
        [--only raster|programs|process] [--repeat N]
-       [--against TREE [--jobs NAME,...] [--skip-removed]]
+       [--against TREE [--jobs NAME,...] [--skip-removed] [--float32]]
 """
 import argparse
 import os
@@ -255,7 +255,7 @@ def _load_tree(tree):
     return mod
 
 
-def run_against(K, tree, repeat, jobs, skip_removed=False):
+def run_against(K, tree, repeat, jobs, skip_removed=False, dtype=np.float64):
     """This tree's kernels against TREE's on the realistic programs, alternating in one
     process (float64 maps): CPU s best / median and bit-identity of every output.
     ``skip_removed``: this tree's runs need no removed depth (``removed_exact`` none, as
@@ -266,7 +266,7 @@ def run_against(K, tree, repeat, jobs, skip_removed=False):
     KA = _load_tree(tree)
     their_exact = "removed_exact" in inspect.signature(KA.sweep_segments).parameters
     caches = {"A": ({}, set()), "B": ({}, set())}
-    print(f"\nthis tree against {tree} (float64 maps, {K.timings()['threads']} threads, "
+    print(f"\nthis tree against {tree} ({np.dtype(dtype).name} maps, {K.timings()['threads']} threads, "
           f"{repeat} runs each after a warm-up, alternating; load average before "
           f"{os.getloadavg()[0]:.1f})")
     print(f"{'job':<32}{'evals':>9}{'(them)':>9}{'CPU s best':>11}{'med':>7}{'(them)':>8}"
@@ -279,9 +279,9 @@ def run_against(K, tree, repeat, jobs, skip_removed=False):
         for k in range(repeat + 1):
             for tag, mod in ((("A", KA), ("B", K)) if k % 2 == 0 else (("B", K), ("A", KA))):
                 TR._state["kernels"], TR._state["compiled"] = caches[tag]
-                z = np.full(shape, top)
+                z = np.full(shape, top, dtype)
                 mv = np.full(shape, -1, np.int32)
-                rem = np.zeros(len(S))
+                rem = np.zeros(len(S), dtype)
                 c0 = time.process_time()
                 kw = ({"removed_exact": np.zeros(len(S), bool)}
                       if skip_removed and (tag == "B" or their_exact) else {})
@@ -327,6 +327,7 @@ def main():
     ap.add_argument("--against", metavar="TREE",
                     help="compare with another checkout's kernels on the realistic programs")
     ap.add_argument("--jobs", default="", help="with --against: job name prefixes, comma-separated")
+    ap.add_argument("--float32", action="store_true", help="with --against: float32 maps")
     ap.add_argument("--skip-removed", action="store_true",
                     help="with --against: this tree's runs without removed depths (the successor "
                          "skip on); heights and provenance compared")
@@ -336,7 +337,7 @@ def main():
     arch = K.init(args.arch, threads=args.threads)
     if args.against:
         run_against(K, args.against, args.repeat, [j for j in args.jobs.split(",") if j],
-                    args.skip_removed)
+                    args.skip_removed, np.float32 if args.float32 else np.float64)
         return
     if args.only in (None, "raster"):
         raster_table(K, arch, args)
