@@ -232,7 +232,8 @@ def sweep_tile(grid: TileGrid, a: int, b: int, z, move, segs, seg_move, seg_tool
             rem = np.zeros(len(part), z.dtype)
             K.sweep_segments(zt, mt, grid.x0, grid.y0, grid.dx, segs[part],
                              seg_move[part].astype(np.int32), c.radius, c.corner, arch=arch,
-                             removed=rem, origin=(j0, w0))
+                             removed=rem, origin=(j0, w0),
+                             removed_exact=None if track is None else track[part])
             if zt is not z:
                 z[...] = zt[:, i0 - w0:i1 - w0]
                 move[...] = mt[:, i0 - w0:i1 - w0]
