@@ -425,7 +425,8 @@ def _run_full(program, design, tool, stock, out_dir, *, tools, resolution, tcp, 
                     fast = spec.dx * 3 <= FAST_COARSE_MM and nx * ny <= FAST_MAX_NODES
                     done = TA.analyse(res, dsg, moves, R_m, r_m, chord_tol, margin,
                                       gouge_tolerance, crests, trun, engine, analysis_nodes,
-                                      FAST_COARSE_MM, fast)
+                                      FAST_COARSE_MM, fast, memory=memory,
+                                      workers=workers)
                     if not done:
                         res.report["warnings"].append(
                             "tiled analysis: the fast deviation path failed its check in a "

@@ -125,6 +125,21 @@ def _arr(job, name, mode="r"):
 #: with the size); 0 or 1: one analysis tile per sweep tile
 ANALYSIS_TILE = 2048
 
+#: bytes per node of an analysis task's window (its maps and the halo; measured ~0.5 GB for
+#: a 2048-node side with a design)
+WINDOW_BYTES = 120
+
+
+def analysis_side(memory_gb=None, workers=None) -> int:
+    """The analysis tiles' side in nodes: ``ANALYSIS_TILE``, smaller where half of
+    ``memory_gb`` (default half the RAM) shared by ``workers`` tasks cannot hold a window."""
+    from sim.tiling import total_memory_gb
+    mem = float(memory_gb) if memory_gb is not None else total_memory_gb() / 2
+    k = max(1, int(workers or 1))
+    side = int(math.sqrt(mem * 1e9 / 2 / k / WINDOW_BYTES))
+    return max(1, min(ANALYSIS_TILE, side)) if ANALYSIS_TILE and ANALYSIS_TILE > 1 \
+        else ANALYSIS_TILE
+
 
 #: the fast deviation path's accuracy check (deviation_maps_fast's check_nodes): the untiled
 #: run checks this many random interpolated nodes of the map, a window its share by size
@@ -142,8 +157,9 @@ def analysis_grid(grid, target=None):
         return grid
 
     def group(t, nt, n):
-        groups = max(1, -(-n // int(target)))      # as few as fit the target
-        return t * max(1, -(-nt // groups))
+        per = max(1, int(target) // t)              # sweep tiles within the target
+        groups = -(-nt // per)                      # as few groups as that allows
+        return t * max(1, -(-nt // groups))         # balanced: no group above ``per``
     return tile_grid(grid.x0, grid.y0, grid.dx, grid.nx, grid.ny,
                      (group(grid.ty, grid.nty, grid.ny), group(grid.tx, grid.ntx, grid.nx)))
 
@@ -582,10 +598,11 @@ def _strided_preview(grid, k, parts, name, dtype, fill):
 
 
 def analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests, trun, engine,
-            analysis_nodes, coarse_mm, fast):
+            analysis_nodes, coarse_mm, fast, memory=None, workers=None):
     """The tiled job's design analysis into ``res.report`` (the untiled keys and values;
     see module doc).  Returns False when the fast deviation path fails its check in a tile
-    (the caller then runs the untiled analysis on the store), else True."""
+    (the caller then runs the untiled analysis on the store), else True.  ``memory`` (GB)
+    and ``workers`` bound the analysis tiles' size (:func:`analysis_side`)."""
     from sim import tilestore
     from sim.analysis.deviation import DeviationMaps, GougeResult
     from sim.analysis.extremes import REFINE_FLOOR, ExactExtremes
@@ -594,7 +611,7 @@ def analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests, tru
     t_all = time.perf_counter()
     timing = {}
     TOP_NODES, DEEP_NODES = _limits()
-    g = analysis_grid(trun.grid)
+    g = analysis_grid(trun.grid, analysis_side(memory, workers))
     dx = g.dx
     url = trun.out
     n_grid = g.nx * g.ny

@@ -494,3 +494,17 @@ def test_node_answer_independent_of_its_batch(case):
             for name in ("z", "u", "w", "patch"):
                 np.testing.assert_array_equal(getattr(q1, name)[0], getattr(q, name)[j, i],
                                               err_msg=f"{case} node {(j, i)} {name}")
+
+
+def test_analysis_windows_follow_the_memory_budget():
+    """An analysis task's window (side s plus halo, WINDOW_BYTES per node) fits in half the
+    --memory budget shared by the workers; groups of whole sweep tiles never exceed the side."""
+    from sim import tiled_analysis as TA
+    for mem, k in ((0.5, 1), (1.0, 4), (64.0, 1), (0.01, 2)):
+        s = TA.analysis_side(mem, k)
+        assert 1 <= s <= TA.ANALYSIS_TILE
+        assert s * s * TA.WINDOW_BYTES <= mem * 1e9 / 2 / k
+        assert s == TA.ANALYSIS_TILE or (s + 1) ** 2 * TA.WINDOW_BYTES > mem * 1e9 / 2 / k
+        g = TA.analysis_grid(tile_grid(0.0, 0.0, 0.01, 9000, 7000, 256), s)
+        assert g.tx >= 256 and g.ty >= 256            # whole sweep tiles, at least one
+        assert g.tx <= max(256, s) and g.ty <= max(256, s)
