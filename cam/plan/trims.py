@@ -181,7 +181,10 @@ class DriveTrims:
             q = a + t[:, None] * v
             dd = np.hypot(q[:, 0] - x[pi], q[:, 1] - y[pi])
             out = q[:, 2] - profile_height(np.minimum(dd, R), R, r)
-            return np.where(np.isfinite(out), out, -np.inf)
+            # a chord whose part under the disc is empty (its line crosses the disc beyond an
+            # end: t0 = t1 clipped there) has no contact: its end is out of reach, not a rim
+            # contact at height(R)
+            return np.where(np.isfinite(out) & (dd <= R * (1 + 1e-9)), out, -np.inf)
 
         g = 0.5 * (np.sqrt(5.0) - 1.0)
         lo, hi = t0.copy(), t1.copy()
@@ -273,20 +276,30 @@ class TrimmedDropCutter(DropCutter):
 
 class TrimBoundary(_Boundary):
     """The footprint boundary of a trimmed design: the drive's loop chords that are not shared
-    between used faces (the outer edges and the followed inner loops), sampled at the chords'
-    ends and midpoints, with their heights and patch parameters; ``edge_drop`` is the exact drop
-    onto those chords."""
+    between used faces (the outer edges and the followed inner loops), sampled along the
+    chords at most ``step`` / 2 apart (as :class:`cam.plan.boundary._Boundary` samples the patch
+    edges: a long straight edge has two loop vertices only, and the nearest boundary point, the
+    floor z_b - height(R) and the reach test must not jump between them), with their heights and
+    patch parameters; ``edge_drop`` is the exact drop onto those chords."""
 
-    def __init__(self, trims: DriveTrims, h_rim: float):
+    def __init__(self, trims: DriveTrims, h_rim: float, step: float = 0.05):
         from scipy.spatial import cKDTree
 
-        m = trims.outer
+        m = np.asarray(trims.outer, bool)
+        if not m.any():
+            m = np.ones(len(trims.segs), bool)
         S = trims.segs[m]
-        if len(S) == 0:
-            S, m = trims.segs, np.ones(len(trims.segs), bool)
-        pts = np.concatenate([S[:, 0], 0.5 * (S[:, 0] + S[:, 1]), S[:, 1]])
-        face = np.concatenate([trims.face[m]] * 3)
-        UV = np.concatenate([trims.uv0[m], 0.5 * (trims.uv0[m] + trims.uv1[m]), trims.uv1[m]])
+        L = np.linalg.norm(S[:, 1] - S[:, 0], axis=1)
+        k = np.maximum(np.ceil(2.0 * L / step).astype(np.int64), 1)
+        # every chord's start and k - 1 interior points, and every chord's end
+        ci = np.repeat(np.arange(len(S)), k)
+        t = (np.arange(int(k.sum())) - np.repeat(np.cumsum(k) - k, k)) / np.repeat(k, k)
+        ci = np.concatenate([ci, np.arange(len(S))])
+        t = np.concatenate([t, np.ones(len(S))])
+        pts = S[ci, 0] + t[:, None] * (S[ci, 1] - S[ci, 0])
+        face = trims.face[m][ci]
+        uv0, uv1 = trims.uv0[m][ci], trims.uv1[m][ci]
+        UV = uv0 + t[:, None] * (uv1 - uv0)
         self.trims = trims
         self.mask = m
         self.xy, self.z = pts[:, :2], pts[:, 2]
@@ -295,6 +308,30 @@ class TrimBoundary(_Boundary):
         self.h_rim = float(h_rim)
         self.tree = cKDTree(self.xy)
         self.min_floor = float(np.min(self.z) - self.h_rim)
+
+    def near_edges(self, xy, rad):
+        """Whether points ``xy`` (M, 2) lie within ``rad`` (M,) mm in xy of a chord of the
+        drive's kept loops: the footprint's edges and the creases between used faces
+        (:func:`cam.plan.forward._edge_gouge`)."""
+        tr = self.trims
+        xy = np.asarray(xy, float).reshape(-1, 2)
+        rad = np.broadcast_to(np.asarray(rad, float), (len(xy),))
+        if tr._tree is None or len(xy) == 0:
+            return np.zeros(len(xy), bool)
+        nb = tr._tree.query_ball_point(xy, rad + tr._hmax + 1e-9)
+        cnt = np.fromiter((len(a) for a in nb), np.int64, len(xy))
+        out = np.zeros(len(xy), bool)
+        if cnt.sum() == 0:
+            return out
+        pi = np.repeat(np.arange(len(xy)), cnt)
+        si = np.fromiter((j for a in nb for j in a), np.int64, int(cnt.sum()))
+        a, b = tr.segs[si, 0, :2], tr.segs[si, 1, :2]
+        v = b - a
+        L2 = np.maximum(np.sum(v * v, axis=1), 1e-300)
+        t = np.clip(np.sum((xy[pi] - a) * v, axis=1) / L2, 0.0, 1.0)
+        dist = np.hypot(*(a + t[:, None] * v - xy[pi]).T)
+        np.logical_or.at(out, pi, dist <= rad[pi])
+        return out
 
     def edge_drop(self, design, R, r, x, y, hf=None, **_):
         z, cc, patch, u, w = self.trims.edge_drop(R, r, x, y)
