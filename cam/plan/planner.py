@@ -70,7 +70,14 @@ the ball's first pass at q_min - R on a straight edge) is not emitted.
 Trimmed B-rep designs (STEP, IGES): the footprint is the union of the used faces minus their
 holes, and the tool follows the faces within their trimming loops, with through holes capped by
 their face's surface (the passes run over a drilled hole, never into it); see
-:mod:`cam.plan.trims`.
+:mod:`cam.plan.trims`.  Where the CL path rolls over a trimming edge (entering or leaving the
+part over its edge, crossing a crease between used faces) the CL curve is steep and the
+chord's Euclidean distance from it says little about the depth along the design normal that
+``check`` measures: there the gouge side of the forward step is held as kappa dz, dz the chord's
+vertical distance below the true CL, kappa the face's n_z or, at a convex crease, the crease
+factor n_jz / (n_i . n_j) (:func:`cam.plan.forward._edge_gouge`).  The isoparametric strategy
+refuses a B-rep design with more than one face or a trimmed face (its CC curves span the
+patches' whole parameter domains): use zig-zag there.
 
 Gouge check: a ball/bull whose radius exceeds the minimum concave radius of the design is
 reported with the location (``warnings``), or refused (``refuse_gouge=True``, InputError);
@@ -91,6 +98,29 @@ from cam.plan.toolpath import PlanError, PlanPass, ToolPath
 from cam.plan.zigzag import _zigzag
 
 __all__ = ["PlanPass", "ToolPath", "plan", "PlanError"]
+
+
+def _faces_and_trimmed(design) -> tuple[int, int]:
+    """(used faces, faces whose loops cut into their parameter domain) of a B-rep design: a
+    face is trimmed when it has an inner loop or its outer loop's UV area falls short of the
+    rectangle its patches span."""
+    faces = np.unique(design.patch_face)
+    nt = 0
+    for f in faces.tolist():
+        loops = design.loops.get(f) or []
+        if len(loops) > 1:
+            nt += 1
+            continue
+        if not loops:
+            continue
+        b = design.patch_box[design.patch_face == f]
+        box = (b[:, 1].max() - b[:, 0].min()) * (b[:, 3].max() - b[:, 2].min())
+        lp = np.asarray(loops[0], float)
+        area = 0.5 * abs(float(np.sum(lp[:-1, 0] * lp[1:, 1] - lp[1:, 0] * lp[:-1, 1])
+                               + lp[-1, 0] * lp[0, 1] - lp[0, 0] * lp[-1, 1]))
+        if area < box * (1.0 - 1e-6):
+            nt += 1
+    return int(faces.size), nt
 
 
 # ============================================================================ planning
@@ -120,6 +150,14 @@ def plan(design, cutter, tolerance: float, scallop: float, strategy: str = "zigz
         # scallop and a 0.88 mm gouge on a convex cylinder of radius 8 mm at 0.01 / 0.03 mm)
         raise PlanError("the isoparametric strategy does not support flat end mills (use "
                         "--strategy zigzag, or a ball or bull-nose cutter)")
+    if strategy == "isoparametric" and getattr(design, "kind", "") == "brep":
+        nf, nt = _faces_and_trimmed(design)
+        if nf > 1 or nt:
+            # its CC curves are the patches' iso-parameter lines over their whole parameter
+            # domains: on a trimmed face they would run over holes and past the trimming edges
+            raise PlanError(f"the isoparametric strategy does not follow trimming loops and this "
+                            f"design has {nf} face{'s' if nf > 1 else ''} ({nt} trimmed): use "
+                            f"--strategy zigzag", file=getattr(design, "source", None))
     if scallop >= R:
         raise PlanError(f"scallop {scallop} mm must be smaller than the tool radius {R} mm")
     from cam.design.differential import analyze_design

@@ -136,13 +136,16 @@ class DriveTrims:
             w[sel] = np.clip((V[sel] - bb[:, 2]) / (bb[:, 3] - bb[:, 2]), 0.0, 1.0)
         return patch, u, w
 
-    def edge_drop(self, R, r, x, y, only=None):
+    def edge_drop(self, R, r, x, y, only=None, floor=None):
         """Exact drop of the cutter (radius R, corner r) at (x, y) onto the kept loops' chords
         (``only``: a mask of chords, e.g. ``outer``): (z, cc (N, 3), patch, u, w); z = -inf
         where no chord is within R.  Along a straight chord the objective z(t) - height(|xy(t)
         - c|) is concave (height is convex and nondecreasing in the distance, the distance
         convex in t), so a golden-section search on the part of the chord under the disc finds
-        its maximum."""
+        its maximum.  Only the chords that can be highest are searched: a chord's value is at
+        most its higher end under the disc less height() at its least distance from the axis,
+        and at least its value there; ``floor`` (N,): a height the result must beat (the drop
+        onto the faces), chords that cannot are left out (z = -inf where none can)."""
         x = np.asarray(x, float).ravel()
         y = np.asarray(y, float).ravel()
         N = x.size
@@ -176,6 +179,7 @@ class DriveTrims:
         t1 = np.clip((-B + sq) / (2 * As), 0.0, 1.0)
         ok &= t1 >= t0
         pi, si, a, v, t0, t1 = pi[ok], si[ok], a[ok], v[ok], t0[ok], t1[ok]
+        tc = np.clip(-B[ok] / (2 * As[ok]), t0, t1)     # nearest the axis, under the disc
 
         def val(t):
             q = a + t[:, None] * v
@@ -186,6 +190,19 @@ class DriveTrims:
             # contact at height(R)
             return np.where(np.isfinite(out) & (dd <= R * (1 + 1e-9)), out, -np.inf)
 
+        # bounds per chord (module doc): keep the chords whose upper bound reaches the best
+        # lower bound of their point (and the floor)
+        qc = a + tc[:, None] * v
+        dmin = np.hypot(qc[:, 0] - x[pi], qc[:, 1] - y[pi])
+        ub = (np.maximum(a[:, 2] + t0 * v[:, 2], a[:, 2] + t1 * v[:, 2])
+              - profile_height(np.minimum(dmin, R), R, r))
+        lb = val(tc)
+        best = np.full(N, -np.inf)
+        np.maximum.at(best, pi, lb)
+        if floor is not None:
+            best = np.maximum(best, np.asarray(floor, float).ravel())
+        keep = ub >= best[pi] - 1e-9
+        pi, si, a, v, t0, t1 = pi[keep], si[keep], a[keep], v[keep], t0[keep], t1[keep]
         g = 0.5 * (np.sqrt(5.0) - 1.0)
         lo, hi = t0.copy(), t1.copy()
         c1, c2 = hi - g * (hi - lo), lo + g * (hi - lo)
@@ -266,7 +283,8 @@ class TrimmedDropCutter(DropCutter):
             i = np.nonzero(bad)[0]
             zs, ccs, ps, us, ws, ts = super()._drop(x[i], y[i], False, chunk)
             z[i], cc[i], patch[i], u[i], w[i], touched[i] = zs, ccs, ps, us, ws, ts
-        ez, ecc, ep, eu, ew = self._trims.edge_drop(R, r, x, y)
+        ez, ecc, ep, eu, ew = self._trims.edge_drop(R, r, x, y,
+                                                    floor=np.where(touched, z, -np.inf))
         win = ez > np.where(touched, z, -np.inf)
         if np.any(win):
             z[win], cc[win], patch[win], u[win], w[win] = ez[win], ecc[win], ep[win], eu[win], ew[win]
