@@ -127,39 +127,13 @@ def _chord_dev(pa, za, pb, zb, pt, zt):
     return np.where(below, dist, 0.0), np.where(below, 0.0, dist)
 
 
-#: pairs of design normals closer to opposite than this (a crease sharper than ~78 degrees)
-#: count with this cosine in the crease factor
-_MIN_CREASE_COS = 0.2
-#: directions and radii (fractions of the search radius) of the design normals sampled around
-#: a contact near a trimming edge
-_RING = np.exp(2j * np.pi * np.arange(8) / 8.0)
-_RING_FR = np.array([1.0 / 3.0, 2.0 / 3.0, 1.0])
-
-
-def _crease_factor(nrm, ok):
-    """kappa (M,) from design normals (M, K, 3) sampled around each contact (``ok`` (M, K):
-    the sample is on the design): the largest of n_z and, over pairs, n_jz / (n_i . n_j).
-
-    A tool lowered by dz from a position that does not penetrate the design (the true CL at the
-    same xy) removes material to depth t along -n_i at a design point p only if
-    p - t n_i + dz z is outside the material; near a convex crease of faces i and j that
-    material is {(q - p) . n_i <= 0, (q - p) . n_j <= 0}, so t <= dz max(n_iz, n_jz / (n_i . n_j));
-    at a footprint edge with a vertical side wall, or on one face, t <= dz n_iz."""
-    nz = np.where(ok, nrm[..., 2], 0.0)
-    k = nz.max(axis=1)
-    c = np.einsum("mik,mjk->mij", nrm, nrm)
-    c = np.where(np.isfinite(c), c, 1.0)
-    pair = ok[:, :, None] & ok[:, None, :]
-    f = np.where(pair, nz[:, None, :] / np.maximum(c, _MIN_CREASE_COS), 0.0)
-    return np.maximum(k, f.reshape(len(f), -1).max(axis=1))
-
-
 def _edge_gouge(ctx: _Ctx, pa, za, pb, zb, pt, zt, cc, touched, xy, perp):
     """The gouge of the straight CL moves along the design normal where the true tool rests
     on or near a trimming edge (a footprint edge or a crease between used faces), as
     ``check`` measures it: kappa dz, dz the vertical distance of the chord below the true CL at
-    the same xy, kappa (:func:`_crease_factor`) from the design normals within the reach of
-    the lowered tool around the contact.  Where the CL path rolls over an edge the CL curve
+    the same xy, kappa the largest edge factor (the face's n_z at a footprint edge, the crease
+    factor at a crease: :meth:`cam.plan.trims.TrimBoundary.edge_factor`) of the edges within
+    the lowered tool's reach around the contact.  Where the CL path rolls over an edge the CL curve
     is steep and the chord's Euclidean distance from it (:func:`_chord_dev`) is far below
     dz n_z: entering a part over its edge the ball was measured cutting 0.055 mm along the
     face normal at the edge with a 0.018 mm Euclidean chord error.  Elsewhere the CL surface
@@ -169,8 +143,8 @@ def _edge_gouge(ctx: _Ctx, pa, za, pb, zb, pt, zt, cc, touched, xy, perp):
     cc (S, F, 3), touched (S, F) their contacts; xy(p) -> (x, y); perp (S, F) the Euclidean
     gouge.  Returns (S, F) mm."""
     out = np.zeros(pt.shape)
-    near_fn = getattr(ctx.boundary, "near_edges", None)
-    if near_fn is None:
+    kappa_fn = getattr(ctx.boundary, "edge_factor", None)
+    if kappa_fn is None:
         return out
     with np.errstate(invalid="ignore", divide="ignore"):
         zc = za[:, None] + (zb - za)[:, None] * (pt - pa[:, None]) / np.where(
@@ -178,7 +152,9 @@ def _edge_gouge(ctx: _Ctx, pa, za, pb, zb, pt, zt, cc, touched, xy, perp):
     dz = np.maximum(zt - zc, 0.0)
     X, Y = xy(pt)
     reach = np.hypot(cc[..., 0] - X, cc[..., 1] - Y) <= ctx.R * (1 + 1e-9)
-    cand = touched & reach & (dz > 0.1 * ctx.gouge_budget) & np.all(np.isfinite(cc), axis=-1)
+    # kappa <= 1 / 0.2: only where kappa dz could exceed the Euclidean gouge
+    cand = (touched & reach & (5.0 * dz > perp) & (dz > 0.02 * ctx.gouge_budget)
+            & np.all(np.isfinite(cc), axis=-1))
     if not np.any(cand):
         return out
     i = np.nonzero(cand.ravel())[0]
@@ -186,18 +162,8 @@ def _edge_gouge(ctx: _Ctx, pa, za, pb, zb, pt, zt, cc, touched, xy, perp):
     c = cc.reshape(-1, 3)[i]
     # the lowered tool reaches the design where its clearance above it is below kappa dz:
     # within (R - r) + sqrt(2 r kappa dz) of the contact (a flat bottom: its whole disc)
-    kap_hi = 1.0 / _MIN_CREASE_COS
-    rad = np.minimum(ctx.R, (ctx.R - ctx.r) + np.sqrt(2.0 * max(ctx.r, 1e-9) * kap_hi * d))
-    rad = np.maximum(rad, 0.02)
-    near = near_fn(c[:, :2], rad)
-    if not np.any(near):
-        return out
-    i, d, c, rad = i[near], d[near], c[near], rad[near]
-    off = (rad[:, None, None] * _RING_FR[None, :, None] * _RING[None, None, :]).reshape(len(i), -1)
-    qx = np.concatenate([c[:, :1], c[:, :1] + off.real], axis=1)
-    qy = np.concatenate([c[:, 1:2], c[:, 1:2] + off.imag], axis=1)
-    hq = ctx.hf.query(qx, qy)
-    kap = _crease_factor(np.asarray(hq.normal, float), np.asarray(hq.inside, bool))
+    rad = np.minimum(ctx.R, (ctx.R - ctx.r) + np.sqrt(2.0 * max(ctx.r, 1e-9) * 5.0 * d))
+    kap = kappa_fn(c[:, :2], np.maximum(rad, 0.02))
     flat = out.reshape(-1)
     flat[i] = kap * d
     return flat.reshape(pt.shape)

@@ -207,16 +207,17 @@ class DriveTrims:
         lo, hi = t0.copy(), t1.copy()
         c1, c2 = hi - g * (hi - lo), lo + g * (hi - lo)
         f1, f2 = val(c1), val(c2)
-        for _ in range(60):
+        # to 1e-10 mm along the chord (one new evaluation per step)
+        tol = 1e-10 / np.maximum(np.hypot(v[:, 0], v[:, 1]), 1e-300)
+        for _ in range(80):
             left = f1 >= f2
             hi = np.where(left, c2, hi)
             lo = np.where(left, lo, c1)
-            nc1 = np.where(left, hi - g * (hi - lo), c2)
-            nc2 = np.where(left, c1, lo + g * (hi - lo))
-            f2n = np.where(left, f1, val(nc2))
-            f1n = np.where(left, val(nc1), f2)
-            c1, c2, f1, f2 = nc1, nc2, f1n, f2n
-            if np.all(hi - lo < 1e-12):
+            tn = np.where(left, hi - g * (hi - lo), lo + g * (hi - lo))
+            fn = val(tn)
+            c1, c2 = np.where(left, tn, c2), np.where(left, c1, tn)
+            f1, f2 = np.where(left, fn, f2), np.where(left, f1, fn)
+            if np.all(hi - lo < np.maximum(tol, 1e-15)):
                 break
         ts = np.stack([t0, t1, 0.5 * (lo + hi)], 1)
         vs = np.stack([val(t0), val(t1), val(0.5 * (lo + hi))], 1)
@@ -327,18 +328,19 @@ class TrimBoundary(_Boundary):
         self.tree = cKDTree(self.xy)
         self.min_floor = float(np.min(self.z) - self.h_rim)
 
-    def near_edges(self, xy, rad):
-        """Whether points ``xy`` (M, 2) lie within ``rad`` (M,) mm in xy of a chord of the
-        drive's kept loops: the footprint's edges and the creases between used faces
+    def edge_factor(self, xy, rad):
+        """kappa (M,) of points ``xy`` (M, 2): the largest edge factor of the drive's kept
+        loop chords within ``rad`` (M,) mm in xy (0 where none is), see :meth:`_chord_kappa`
         (:func:`cam.plan.forward._edge_gouge`)."""
         tr = self.trims
         xy = np.asarray(xy, float).reshape(-1, 2)
         rad = np.broadcast_to(np.asarray(rad, float), (len(xy),))
+        out = np.zeros(len(xy))
         if tr._tree is None or len(xy) == 0:
-            return np.zeros(len(xy), bool)
+            return out
+        kap = self._chord_kappa()
         nb = tr._tree.query_ball_point(xy, rad + tr._hmax + 1e-9)
         cnt = np.fromiter((len(a) for a in nb), np.int64, len(xy))
-        out = np.zeros(len(xy), bool)
         if cnt.sum() == 0:
             return out
         pi = np.repeat(np.arange(len(xy)), cnt)
@@ -348,8 +350,45 @@ class TrimBoundary(_Boundary):
         L2 = np.maximum(np.sum(v * v, axis=1), 1e-300)
         t = np.clip(np.sum((xy[pi] - a) * v, axis=1) / L2, 0.0, 1.0)
         dist = np.hypot(*(a + t[:, None] * v - xy[pi]).T)
-        np.logical_or.at(out, pi, dist <= rad[pi])
+        np.maximum.at(out, pi, np.where(dist <= rad[pi], kap[si], 0.0))
         return out
+
+    def _chord_kappa(self):
+        """Edge factor of every kept loop chord: how much deeper than the vertical distance dz
+        a tool lowered by dz from a non-penetrating position can cut along a design normal
+        there.  Lowered by dz, the tool removes material to depth t along -n_i at a point p
+        only if p - t n_i + dz z is outside the material; at a footprint edge with a vertical
+        side wall (or on one face) that gives t <= dz n_iz, at a convex crease of faces i and j
+        (material {(q - p) . n_i <= 0, (q - p) . n_j <= 0}) t <= dz max(n_iz, n_jz / (n_i . n_j)),
+        either face's normal (the cosine taken at least 0.2, a crease of 78 degrees)."""
+        if getattr(self, "_kappa", None) is not None:
+            return self._kappa
+        from scipy.spatial import cKDTree
+
+        tr = self.trims
+        d = tr.design
+        mid = 0.5 * (tr.segs[:, 0] + tr.segs[:, 1])
+        uv = 0.5 * (tr.uv0 + tr.uv1)
+        p, u, w = tr.patch_uw(tr.face, uv[:, 0], uv[:, 1])
+        ev = d.evaluate(p, u, w, order=1)
+        n = np.cross(ev.Su, ev.Sw)
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+        n *= np.where(n[:, 2:3] < 0, -1.0, 1.0)
+        kap = np.clip(n[:, 2], 0.0, 1.0)
+        shared = np.nonzero(~np.asarray(tr.outer, bool))[0]
+        if shared.size:
+            # the other face's normal: its nearest chord midpoint
+            for f in np.unique(tr.face[shared]):
+                mine = shared[tr.face[shared] == f]
+                oth = np.nonzero(tr.face != f)[0]
+                if oth.size == 0:
+                    continue
+                _, j = cKDTree(mid[oth]).query(mid[mine])
+                nj = n[oth[j]]
+                c = np.maximum(np.sum(n[mine] * nj, axis=1), 0.2)
+                kap[mine] = np.maximum.reduce([kap[mine], nj[:, 2], nj[:, 2] / c, n[mine, 2] / c])
+        self._kappa = kap
+        return kap
 
     def edge_drop(self, design, R, r, x, y, hf=None, **_):
         z, cc, patch, u, w = self.trims.edge_drop(R, r, x, y)
