@@ -259,3 +259,27 @@ def test_isoparametric_refuses_the_trimmed_part(step_file, tmp_path, capsys):
     assert str(step_file) in err[0] and "zigzag" in err[0] and "2 faces" in err[0], err
     assert "Traceback" not in err[0]
     assert not out.exists()
+
+
+def test_isoparametric_refusal_leaves_an_untrimmed_single_face(tmp_path, design):
+    """The refusal counts faces and trims: an untrimmed single B-spline face (its outer loop is
+    its parameter rectangle) is not refused; the test part has two faces, both trimmed (the
+    B-spline face by the hole, the crease and the sides; the chamfer plane by its polygon)."""
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeFace
+    from OCP.GeomAPI import GeomAPI_PointsToBSplineSurface
+    from OCP.gp import gp_Pnt
+    import OCP.collections as C
+    from cam.design.step import write_shape
+    from cam.plan.planner import _faces_and_trimmed
+    from sim import api
+
+    n = 5
+    arr = C.Array2_gp_Pnt(1, n, 1, n)
+    for i in range(n):
+        for j in range(n):
+            x, y = 10 * i / (n - 1), 8 * j / (n - 1)
+            arr.SetValue(i + 1, j + 1, gp_Pnt(x, y, 5 + 0.3 * math.sin(x / 3) + 0.2 * math.cos(y / 3)))
+    face = BRepBuilderAPI_MakeFace(GeomAPI_PointsToBSplineSurface(arr, 3, 3).Surface(), 1e-6).Face()
+    write_shape(face, tmp_path / "face.step")
+    assert _faces_and_trimmed(api.load_design(tmp_path / "face.step")) == (1, 0)
+    assert _faces_and_trimmed(design) == (2, 2)
