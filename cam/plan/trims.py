@@ -19,6 +19,13 @@ the drive's trimming edges: the exact drop of the cutter onto each chord of the 
 polylines (the loops are UV polygons within ``trim_tol_mm`` of the 3-D edges), the highest
 kept.  Every candidate is a point of the drive (to the loops' tolerance), so the tool never
 rests on a face's untrimmed extension beyond its edge, where another face (or nothing) is.
+
+The footprint boundary (:class:`TrimBoundary`) samples the outer chords densely (the floor
+outside the reach and the reach test follow the nearest edge point, not the nearest loop
+vertex) and gives each kept chord its edge factor kappa (:meth:`TrimBoundary.edge_factor`):
+how much deeper than a chord's vertical error the tool can cut along a face normal there,
+which the forward step holds where the CL path rolls over an edge
+(:func:`cam.plan.forward._edge_gouge`).
 """
 from __future__ import annotations
 
