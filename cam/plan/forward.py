@@ -127,6 +127,48 @@ def _chord_dev(pa, za, pb, zb, pt, zt):
     return np.where(below, dist, 0.0), np.where(below, 0.0, dist)
 
 
+def _edge_gouge(ctx: _Ctx, pa, za, pb, zb, pt, zt, cc, touched, xy, perp):
+    """The gouge of the straight CL moves along the design normal where the true tool rests
+    on or near a trimming edge (a footprint edge or a crease between used faces), as
+    ``check`` measures it: kappa dz, dz the vertical distance of the chord below the true CL at
+    the same xy, kappa the largest edge factor (the face's n_z at a footprint edge, the crease
+    factor at a crease: :meth:`cam.plan.trims.TrimBoundary.edge_factor`) of the edges within
+    the lowered tool's reach around the contact.  Where the CL path rolls over an edge the CL curve
+    is steep and the chord's Euclidean distance from it (:func:`_chord_dev`) is far below
+    dz n_z: entering a part over its edge the ball was measured cutting 0.055 mm along the
+    face normal at the edge with a 0.018 mm Euclidean chord error.  Elsewhere the CL surface
+    is parallel to the design and the Euclidean distance already bounds dz n_z; there 0.
+
+    pa, za, pb, zb (S,); pt, zt (S, F) the test points' pass parameters and true CL heights;
+    cc (S, F, 3), touched (S, F) their contacts; xy(p) -> (x, y); perp (S, F) the Euclidean
+    gouge.  Returns (S, F) mm."""
+    out = np.zeros(pt.shape)
+    kappa_fn = getattr(ctx.boundary, "edge_factor", None)
+    if kappa_fn is None:
+        return out
+    with np.errstate(invalid="ignore", divide="ignore"):
+        zc = za[:, None] + (zb - za)[:, None] * (pt - pa[:, None]) / np.where(
+            pb != pa, pb - pa, 1.0)[:, None]
+    dz = np.maximum(zt - zc, 0.0)
+    X, Y = xy(pt)
+    reach = np.hypot(cc[..., 0] - X, cc[..., 1] - Y) <= ctx.R * (1 + 1e-9)
+    # kappa <= 1 / 0.2: only where kappa dz could exceed the Euclidean gouge
+    cand = (touched & reach & (5.0 * dz > perp) & (dz > 0.02 * ctx.gouge_budget)
+            & np.all(np.isfinite(cc), axis=-1))
+    if not np.any(cand):
+        return out
+    i = np.nonzero(cand.ravel())[0]
+    d = dz.ravel()[i]
+    c = cc.reshape(-1, 3)[i]
+    # the lowered tool reaches the design where its clearance above it is below kappa dz:
+    # within (R - r) + sqrt(2 r kappa dz) of the contact (a flat bottom: its whole disc)
+    rad = np.minimum(ctx.R, (ctx.R - ctx.r) + np.sqrt(2.0 * max(ctx.r, 1e-9) * 5.0 * d))
+    kap = kappa_fn(c[:, :2], np.maximum(rad, 0.02))
+    flat = out.reshape(-1)
+    flat[i] = kap * d
+    return flat.reshape(pt.shape)
+
+
 def _insert_points(P, Z, CC, T, pm, rt, j):
     """Insert pass parameters ``pm`` (drop results ``rt`` at indices ``j``) into the sorted CL
     polyline (P, Z, CC, T); returns the new arrays and the sorting permutation used."""
@@ -158,6 +200,9 @@ def _adaptive_line(ctx: _Ctx, origin, d, q_dir, q, p0, p1):
         rt = ctx.cl_z(*xy(pt.reshape(-1)))
         zt = rt.z.reshape(pt.shape)
         gouge, excess = _chord_dev(P[idx], Z[idx], P[idx + 1], Z[idx + 1], pt, zt)
+        gouge = np.maximum(gouge, _edge_gouge(ctx, P[idx], Z[idx], P[idx + 1], Z[idx + 1], pt, zt,
+                                              rt.cc.reshape(pt.shape + (3,)),
+                                              rt.touched.reshape(pt.shape), xy, gouge))
         gouge, excess = gouge.max(axis=1), excess.max(axis=1)
         bad = ((gouge > ctx.gouge_budget) | (excess > ctx.excess_budget)) & ((bb - a) > 2 * ctx.min_seg)
         if not np.any(bad):
@@ -182,6 +227,9 @@ def _adaptive_line(ctx: _Ctx, origin, d, q_dir, q, p0, p1):
         rt = ctx.cl_z(*xy(pt.reshape(-1)))
         zt = rt.z.reshape(pt.shape)
         gg, ee = _chord_dev(P[idx], Z[idx], P[idx + 1], Z[idx + 1], pt, zt)
+        gg = np.maximum(gg, _edge_gouge(ctx, P[idx], Z[idx], P[idx + 1], Z[idx + 1], pt, zt,
+                                        rt.cc.reshape(pt.shape + (3,)),
+                                        rt.touched.reshape(pt.shape), xy, gg))
         G[idx], E[idx] = gg.max(axis=1), ee.max(axis=1)
         bad = ((G[idx] > ctx.gouge_budget) | (E[idx] > ctx.excess_budget / 0.95)) & ((bb - a) > 2 * ctx.min_seg)
         if not np.any(bad):

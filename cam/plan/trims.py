@@ -19,6 +19,13 @@ the drive's trimming edges: the exact drop of the cutter onto each chord of the 
 polylines (the loops are UV polygons within ``trim_tol_mm`` of the 3-D edges), the highest
 kept.  Every candidate is a point of the drive (to the loops' tolerance), so the tool never
 rests on a face's untrimmed extension beyond its edge, where another face (or nothing) is.
+
+The footprint boundary (:class:`TrimBoundary`) samples the outer chords densely (the floor
+outside the reach and the reach test follow the nearest edge point, not the nearest loop
+vertex) and gives each kept chord its edge factor kappa (:meth:`TrimBoundary.edge_factor`):
+how much deeper than a chord's vertical error the tool can cut along a face normal there,
+which the forward step holds where the CL path rolls over an edge
+(:func:`cam.plan.forward._edge_gouge`).
 """
 from __future__ import annotations
 
@@ -136,13 +143,16 @@ class DriveTrims:
             w[sel] = np.clip((V[sel] - bb[:, 2]) / (bb[:, 3] - bb[:, 2]), 0.0, 1.0)
         return patch, u, w
 
-    def edge_drop(self, R, r, x, y, only=None):
+    def edge_drop(self, R, r, x, y, only=None, floor=None):
         """Exact drop of the cutter (radius R, corner r) at (x, y) onto the kept loops' chords
         (``only``: a mask of chords, e.g. ``outer``): (z, cc (N, 3), patch, u, w); z = -inf
         where no chord is within R.  Along a straight chord the objective z(t) - height(|xy(t)
         - c|) is concave (height is convex and nondecreasing in the distance, the distance
         convex in t), so a golden-section search on the part of the chord under the disc finds
-        its maximum."""
+        its maximum.  Only the chords that can be highest are searched: a chord's value is at
+        most its higher end under the disc less height() at its least distance from the axis,
+        and at least its value there; ``floor`` (N,): a height the result must beat (the drop
+        onto the faces), chords that cannot are left out (z = -inf where none can)."""
         x = np.asarray(x, float).ravel()
         y = np.asarray(y, float).ravel()
         N = x.size
@@ -176,27 +186,45 @@ class DriveTrims:
         t1 = np.clip((-B + sq) / (2 * As), 0.0, 1.0)
         ok &= t1 >= t0
         pi, si, a, v, t0, t1 = pi[ok], si[ok], a[ok], v[ok], t0[ok], t1[ok]
+        tc = np.clip(-B[ok] / (2 * As[ok]), t0, t1)     # nearest the axis, under the disc
 
         def val(t):
             q = a + t[:, None] * v
             dd = np.hypot(q[:, 0] - x[pi], q[:, 1] - y[pi])
             out = q[:, 2] - profile_height(np.minimum(dd, R), R, r)
-            return np.where(np.isfinite(out), out, -np.inf)
+            # a chord whose part under the disc is empty (its line crosses the disc beyond an
+            # end: t0 = t1 clipped there) has no contact: its end is out of reach, not a rim
+            # contact at height(R)
+            return np.where(np.isfinite(out) & (dd <= R * (1 + 1e-9)), out, -np.inf)
 
+        # bounds per chord (module doc): keep the chords whose upper bound reaches the best
+        # lower bound of their point (and the floor)
+        qc = a + tc[:, None] * v
+        dmin = np.hypot(qc[:, 0] - x[pi], qc[:, 1] - y[pi])
+        ub = (np.maximum(a[:, 2] + t0 * v[:, 2], a[:, 2] + t1 * v[:, 2])
+              - profile_height(np.minimum(dmin, R), R, r))
+        lb = val(tc)
+        best = np.full(N, -np.inf)
+        np.maximum.at(best, pi, lb)
+        if floor is not None:
+            best = np.maximum(best, np.asarray(floor, float).ravel())
+        keep = ub >= best[pi] - 1e-9
+        pi, si, a, v, t0, t1 = pi[keep], si[keep], a[keep], v[keep], t0[keep], t1[keep]
         g = 0.5 * (np.sqrt(5.0) - 1.0)
         lo, hi = t0.copy(), t1.copy()
         c1, c2 = hi - g * (hi - lo), lo + g * (hi - lo)
         f1, f2 = val(c1), val(c2)
-        for _ in range(60):
+        # to 1e-10 mm along the chord (one new evaluation per step)
+        tol = 1e-10 / np.maximum(np.hypot(v[:, 0], v[:, 1]), 1e-300)
+        for _ in range(80):
             left = f1 >= f2
             hi = np.where(left, c2, hi)
             lo = np.where(left, lo, c1)
-            nc1 = np.where(left, hi - g * (hi - lo), c2)
-            nc2 = np.where(left, c1, lo + g * (hi - lo))
-            f2n = np.where(left, f1, val(nc2))
-            f1n = np.where(left, val(nc1), f2)
-            c1, c2, f1, f2 = nc1, nc2, f1n, f2n
-            if np.all(hi - lo < 1e-12):
+            tn = np.where(left, hi - g * (hi - lo), lo + g * (hi - lo))
+            fn = val(tn)
+            c1, c2 = np.where(left, tn, c2), np.where(left, c1, tn)
+            f1, f2 = np.where(left, fn, f2), np.where(left, f1, fn)
+            if np.all(hi - lo < np.maximum(tol, 1e-15)):
                 break
         ts = np.stack([t0, t1, 0.5 * (lo + hi)], 1)
         vs = np.stack([val(t0), val(t1), val(0.5 * (lo + hi))], 1)
@@ -263,7 +291,8 @@ class TrimmedDropCutter(DropCutter):
             i = np.nonzero(bad)[0]
             zs, ccs, ps, us, ws, ts = super()._drop(x[i], y[i], False, chunk)
             z[i], cc[i], patch[i], u[i], w[i], touched[i] = zs, ccs, ps, us, ws, ts
-        ez, ecc, ep, eu, ew = self._trims.edge_drop(R, r, x, y)
+        ez, ecc, ep, eu, ew = self._trims.edge_drop(R, r, x, y,
+                                                    floor=np.where(touched, z, -np.inf))
         win = ez > np.where(touched, z, -np.inf)
         if np.any(win):
             z[win], cc[win], patch[win], u[win], w[win] = ez[win], ecc[win], ep[win], eu[win], ew[win]
@@ -273,20 +302,30 @@ class TrimmedDropCutter(DropCutter):
 
 class TrimBoundary(_Boundary):
     """The footprint boundary of a trimmed design: the drive's loop chords that are not shared
-    between used faces (the outer edges and the followed inner loops), sampled at the chords'
-    ends and midpoints, with their heights and patch parameters; ``edge_drop`` is the exact drop
-    onto those chords."""
+    between used faces (the outer edges and the followed inner loops), sampled along the
+    chords at most ``step`` / 2 apart (as :class:`cam.plan.boundary._Boundary` samples the patch
+    edges: a long straight edge has two loop vertices only, and the nearest boundary point, the
+    floor z_b - height(R) and the reach test must not jump between them), with their heights and
+    patch parameters; ``edge_drop`` is the exact drop onto those chords."""
 
-    def __init__(self, trims: DriveTrims, h_rim: float):
+    def __init__(self, trims: DriveTrims, h_rim: float, step: float = 0.05):
         from scipy.spatial import cKDTree
 
-        m = trims.outer
+        m = np.asarray(trims.outer, bool)
+        if not m.any():
+            m = np.ones(len(trims.segs), bool)
         S = trims.segs[m]
-        if len(S) == 0:
-            S, m = trims.segs, np.ones(len(trims.segs), bool)
-        pts = np.concatenate([S[:, 0], 0.5 * (S[:, 0] + S[:, 1]), S[:, 1]])
-        face = np.concatenate([trims.face[m]] * 3)
-        UV = np.concatenate([trims.uv0[m], 0.5 * (trims.uv0[m] + trims.uv1[m]), trims.uv1[m]])
+        L = np.linalg.norm(S[:, 1] - S[:, 0], axis=1)
+        k = np.maximum(np.ceil(2.0 * L / step).astype(np.int64), 1)
+        # every chord's start and k - 1 interior points, and every chord's end
+        ci = np.repeat(np.arange(len(S)), k)
+        t = (np.arange(int(k.sum())) - np.repeat(np.cumsum(k) - k, k)) / np.repeat(k, k)
+        ci = np.concatenate([ci, np.arange(len(S))])
+        t = np.concatenate([t, np.ones(len(S))])
+        pts = S[ci, 0] + t[:, None] * (S[ci, 1] - S[ci, 0])
+        face = trims.face[m][ci]
+        uv0, uv1 = trims.uv0[m][ci], trims.uv1[m][ci]
+        UV = uv0 + t[:, None] * (uv1 - uv0)
         self.trims = trims
         self.mask = m
         self.xy, self.z = pts[:, :2], pts[:, 2]
@@ -295,6 +334,68 @@ class TrimBoundary(_Boundary):
         self.h_rim = float(h_rim)
         self.tree = cKDTree(self.xy)
         self.min_floor = float(np.min(self.z) - self.h_rim)
+
+    def edge_factor(self, xy, rad):
+        """kappa (M,) of points ``xy`` (M, 2): the largest edge factor of the drive's kept
+        loop chords within ``rad`` (M,) mm in xy (0 where none is), see :meth:`_chord_kappa`
+        (:func:`cam.plan.forward._edge_gouge`)."""
+        tr = self.trims
+        xy = np.asarray(xy, float).reshape(-1, 2)
+        rad = np.broadcast_to(np.asarray(rad, float), (len(xy),))
+        out = np.zeros(len(xy))
+        if tr._tree is None or len(xy) == 0:
+            return out
+        kap = self._chord_kappa()
+        nb = tr._tree.query_ball_point(xy, rad + tr._hmax + 1e-9)
+        cnt = np.fromiter((len(a) for a in nb), np.int64, len(xy))
+        if cnt.sum() == 0:
+            return out
+        pi = np.repeat(np.arange(len(xy)), cnt)
+        si = np.fromiter((j for a in nb for j in a), np.int64, int(cnt.sum()))
+        a, b = tr.segs[si, 0, :2], tr.segs[si, 1, :2]
+        v = b - a
+        L2 = np.maximum(np.sum(v * v, axis=1), 1e-300)
+        t = np.clip(np.sum((xy[pi] - a) * v, axis=1) / L2, 0.0, 1.0)
+        dist = np.hypot(*(a + t[:, None] * v - xy[pi]).T)
+        np.maximum.at(out, pi, np.where(dist <= rad[pi], kap[si], 0.0))
+        return out
+
+    def _chord_kappa(self):
+        """Edge factor of every kept loop chord: how much deeper than the vertical distance dz
+        a tool lowered by dz from a non-penetrating position can cut along a design normal
+        there.  Lowered by dz, the tool removes material to depth t along -n_i at a point p
+        only if p - t n_i + dz z is outside the material; at a footprint edge with a vertical
+        side wall (or on one face) that gives t <= dz n_iz, at a convex crease of faces i and j
+        (material {(q - p) . n_i <= 0, (q - p) . n_j <= 0}) t <= dz max(n_iz, n_jz / (n_i . n_j)),
+        either face's normal (the cosine taken at least 0.2, a crease of 78 degrees)."""
+        if getattr(self, "_kappa", None) is not None:
+            return self._kappa
+        from scipy.spatial import cKDTree
+
+        tr = self.trims
+        d = tr.design
+        mid = 0.5 * (tr.segs[:, 0] + tr.segs[:, 1])
+        uv = 0.5 * (tr.uv0 + tr.uv1)
+        p, u, w = tr.patch_uw(tr.face, uv[:, 0], uv[:, 1])
+        ev = d.evaluate(p, u, w, order=1)
+        n = np.cross(ev.Su, ev.Sw)
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+        n *= np.where(n[:, 2:3] < 0, -1.0, 1.0)
+        kap = np.clip(n[:, 2], 0.0, 1.0)
+        shared = np.nonzero(~np.asarray(tr.outer, bool))[0]
+        if shared.size:
+            # the other face's normal: its nearest chord midpoint
+            for f in np.unique(tr.face[shared]):
+                mine = shared[tr.face[shared] == f]
+                oth = np.nonzero(tr.face != f)[0]
+                if oth.size == 0:
+                    continue
+                _, j = cKDTree(mid[oth]).query(mid[mine])
+                nj = n[oth[j]]
+                c = np.maximum(np.sum(n[mine] * nj, axis=1), 0.2)
+                kap[mine] = np.maximum.reduce([kap[mine], nj[:, 2], nj[:, 2] / c, n[mine, 2] / c])
+        self._kappa = kap
+        return kap
 
     def edge_drop(self, design, R, r, x, y, hf=None, **_):
         z, cc, patch, u, w = self.trims.edge_drop(R, r, x, y)
