@@ -209,11 +209,15 @@ class ExactExtremes:
         found = [] if found is None else found
         best_v = max([floor] + [f[0] for f in found])
         pos = 0
+        ahead = 1
         while pos < order.size:
-            # AHEAD rounds' candidates (those above the current best) evaluated in one go
+            # ``ahead`` rounds' candidates (those above the current best) evaluated in one go
             # (every step is pointwise), then the rounds replayed one by one as if each had
-            # been evaluated on its own: the same candidates, found entries and count
-            chunk = order[pos:pos + AHEAD * BATCH]
+            # been evaluated on its own: the same candidates, found entries and count.  The
+            # look-ahead doubles from one round up to AHEAD: a search that stops after a
+            # round or two (the usual case) evaluates little more than it needs
+            chunk = order[pos:pos + ahead * BATCH]
+            ahead = min(AHEAD, 2 * ahead)
             sel = bound[chunk] > best_v
             if not sel.any():
                 break
