@@ -89,17 +89,19 @@ def _nine_grids(design, order: int):
     return [tuple(np.ascontiguousarray(a[k]) for a in parts) for k in range(n)]
 
 
-def _tess_counts(design, **tess) -> list:
-    """:func:`_tess_count` of every patch of ``design``."""
-    g = _nine_grids(design, 0)
+def _tess_counts(design, grids=None, **tess) -> list:
+    """:func:`_tess_count` of every patch of ``design`` (``grids``: its :func:`_nine_grids`
+    of order 1, when already evaluated: their S is the order-0 evaluation's, bit for bit)."""
+    g = grids if grids is not None else _nine_grids(design, 0)
     if g is None:
         return [_tess_count(p, **tess) for p in design.patches]
     return [_tess_count(p, S=gk[0], **tess) for p, gk in zip(design.patches, g)]
 
 
-def _orientations(design) -> np.ndarray:
-    """:func:`patch_orientation` of every patch (the same vote, from batched grids)."""
-    g = _nine_grids(design, 1)
+def _orientations(design, grids=None) -> np.ndarray:
+    """:func:`patch_orientation` of every patch (the same vote, from batched grids;
+    ``grids``: :func:`_nine_grids` of order 1, when already evaluated)."""
+    g = grids if grids is not None else _nine_grids(design, 1)
     if g is None:
         return np.array([patch_orientation(p) for p in design.patches])
     return np.array([1.0 if np.sum(np.cross(Su, Sw)[..., 2]) >= 0 else -1.0 for _, Su, Sw in g])
@@ -165,7 +167,12 @@ class HeightField:
         self.design = design
         self.tol = float(tol)
         self.max_iter = int(max_iter)
-        self.orientation = _orientations(design)
+        # the 9 x 9 grids of every patch (S, Su, Sw) in one batched evaluation: the
+        # orientation vote and the seed tessellation's counts both read them
+        grids = getattr(self, "_nine", None)
+        if grids is None:
+            grids = self._nine = _nine_grids(design, 1)
+        self.orientation = _orientations(design, grids)
         self._batch = patch_batch(design, 1)
         self._o3d = o3d
         self._build_seed_mesh()
@@ -192,7 +199,7 @@ class HeightField:
         patches = list(self.design.patches)
         counts = getattr(self, "_tess_counts", None)
         if counts is None:
-            counts = _tess_counts(self.design, **self.tess)
+            counts = _tess_counts(self.design, getattr(self, "_nine", None), **self.tess)
         grids, edge_pts = _seed_grids(self.design, counts)
         for k, p in enumerate(patches):
             nu, nw = counts[k]
@@ -236,13 +243,17 @@ class HeightField:
     # ------------------------------------------------------------------ seeds
     def _tri_seed(self, prim, uv):
         """(patch, u, w) at barycentric ``uv`` (N, 2) of seed triangles ``prim`` (N,)."""
-        b1, b2 = uv[:, 0], uv[:, 1]
+        b1 = np.ascontiguousarray(uv[:, 0])
+        b2 = np.ascontiguousarray(uv[:, 1])
         b0 = 1.0 - b1 - b2
-        t = self._tri_uv[prim]                                         # (N, 3, 2)
-        seed = b0[:, None] * t[:, 0] + b1[:, None] * t[:, 1] + b2[:, None] * t[:, 2]
+        # the corners' (u, w) as rows u0 w0 u1 w1 u2 w2 (one gather, then contiguous rows)
+        t = np.take(self._tri_uv.reshape(-1, 6), prim, axis=0).T.copy()   # (6, N)
+        su = b0 * t[0] + b1 * t[2] + b2 * t[4]
+        sw = b0 * t[1] + b1 * t[3] + b2 * t[5]
         # seeds strictly inside: on a vertical wall edge the xy Jacobian is singular
-        return (self._tri_patch[prim], np.clip(seed[:, 0], 1e-3, 1 - 1e-3),
-                np.clip(seed[:, 1], 1e-3, 1 - 1e-3))
+        np.clip(su, 1e-3, 1 - 1e-3, out=su)
+        np.clip(sw, 1e-3, 1 - 1e-3, out=sw)
+        return self._tri_patch[prim], su, sw
 
     def _seed(self, x, y):
         o3d = self._o3d

@@ -19,7 +19,7 @@ from typing import Optional
 import numpy as np
 
 from cam.design.bezier import Design
-from cam.design.heightfield import HeightField, _tess_counts
+from cam.design.heightfield import HeightField, _nine_grids, _tess_counts
 
 
 @dataclasses.dataclass
@@ -260,7 +260,8 @@ class TrimmedHeightField(HeightField):
     def __init__(self, design: TrimmedDesign, tol: float = 1e-12, max_iter: int = 40):
         # the trim test of every patch's seed grid in one call (not one per patch)
         grids = []
-        self._tess_counts = _tess_counts(design, **self.tess)
+        self._nine = _nine_grids(design, 1)     # read again by HeightField.__init__
+        self._tess_counts = _tess_counts(design, self._nine, **self.tess)
         for k, (nu, nw) in enumerate(self._tess_counts):
             U, W = np.meshgrid(np.linspace(0, 1, nu), np.linspace(0, 1, nw), indexing="ij")
             grids.append((np.full(U.size, k), U.ravel(), W.ravel()))
