@@ -303,11 +303,17 @@ class HeightField:
         return ua, wa, S, Nrm, conv
 
     def _newton_chunk(self, pk, x, y, ua, wa, S, Nrm, conv):
-        """One chunk of :meth:`_newton_many`, in place on (ua, wa, S, Nrm, conv)."""
+        """One chunk of :meth:`_newton_many`, in place on (ua, wa, S, Nrm, conv).
+
+        The points still iterating are kept in compact arrays (removed when they finish), and
+        each point's results are written out once, when it leaves: the same arithmetic per
+        point as iterating on the whole chunk."""
         n = x.size
-        act = np.arange(n)
+        idx = np.arange(n)
         tol2 = self.tol ** 2
         orient = self.orientation[pk]
+        pk, x, y = pk.copy(), x.copy(), y.copy()
+        u, w = ua.copy(), wa.copy()
         stall = np.zeros(n, np.int32)
         # a point held at the domain's bound whose residual does not fall is outside the patch
         # (Newton pushes it across the edge; the clamp only creeps toward it): it stops after
@@ -316,24 +322,26 @@ class HeightField:
         r2_old = np.full(n, np.inf)
         stuck = np.zeros(n, np.int32)
         for it in range(self.max_iter + 1):
-            d = self._batch.evaluate(pk[act], ua[act], wa[act])
-            rx = d.S[:, 0] - x[act]
-            ry = d.S[:, 1] - y[act]
-            S[act] = d.S
+            d = self._batch.evaluate(pk, u, w)
+            rx = d.S[:, 0] - x
+            ry = d.S[:, 1] - y
             r2 = rx * rx + ry * ry
             done = r2 <= tol2
-            stuck[act] = np.where(clipped[act] & (r2 >= 0.5 * r2_old[act]), stuck[act] + 1, 0)
-            r2_old[act] = r2
+            stuck = np.where(clipped & (r2 >= 0.5 * r2_old), stuck + 1, 0)
+            r2_old = r2
             last = it == self.max_iter
             fin = np.ones_like(done) if last else done
             if fin.any():  # normals only where the iteration ends
                 Su, Sw = d.Su[fin], d.Sw[fin]
-                o = orient[act[fin]]
-                Nrm[act[fin], 0] = (Su[:, 1] * Sw[:, 2] - Su[:, 2] * Sw[:, 1]) * o
-                Nrm[act[fin], 1] = (Su[:, 2] * Sw[:, 0] - Su[:, 0] * Sw[:, 2]) * o
-                Nrm[act[fin], 2] = (Su[:, 0] * Sw[:, 1] - Su[:, 1] * Sw[:, 0]) * o
-            conv[act[done]] = True
+                o = orient[fin]
+                f_ = idx[fin]
+                Nrm[f_, 0] = (Su[:, 1] * Sw[:, 2] - Su[:, 2] * Sw[:, 1]) * o
+                Nrm[f_, 1] = (Su[:, 2] * Sw[:, 0] - Su[:, 0] * Sw[:, 2]) * o
+                Nrm[f_, 2] = (Su[:, 0] * Sw[:, 1] - Su[:, 1] * Sw[:, 0]) * o
+            conv[idx[done]] = True
             if last:
+                S[idx] = d.S
+                ua[idx], wa[idx] = u, w
                 break
             a, b = d.Su[:, 0], d.Sw[:, 0]
             c, e = d.Su[:, 1], d.Sw[:, 1]
@@ -353,22 +361,27 @@ class HeightField:
             # limit the step to the parameter domain size
             m = np.maximum(np.abs(du), np.abs(dw))
             f = np.where(m > 0.5, 0.5 / np.where(m > 0, m, 1), 1.0)
-            u0, w0 = ua[act], wa[act]
-            tu, tw = u0 - f * du, w0 - f * dw
-            nu = _to_domain(u0, tu)
-            nw = _to_domain(w0, tw)
-            clipped[act] = (nu != tu) | (nw != tw)
-            moved = (np.abs(nu - u0) + np.abs(nw - w0)) > 1e-15
-            st = np.where(moved, 0, stall[act] + 1)
-            stall[act] = st
-            ua[act], wa[act] = nu, nw
-            keep = ~done & (st < 3) & (stuck[act] < 3)
-            gone = ~done & ~keep  # stalled or stuck outside: no normal (not converged, unused)
-            if gone.any():
-                Nrm[act[gone]] = np.nan
-            act = act[keep]
-            if act.size == 0:
+            tu, tw = u - f * du, w - f * dw
+            nu = _to_domain(u, tu)
+            nw = _to_domain(w, tw)
+            clipped = (nu != tu) | (nw != tw)
+            moved = (np.abs(nu - u) + np.abs(nw - w)) > 1e-15
+            stall = np.where(moved, 0, stall + 1)
+            u, w = nu, nw
+            # stalled or stuck outside: no normal (not converged, unused)
+            keep = ~done & (stall < 3) & (stuck < 3)
+            if keep.all():
+                continue
+            out = ~keep          # leaving now: the last evaluation and the updated (u, w)
+            io = idx[out]
+            S[io] = d.S[out]
+            ua[io], wa[io] = u[out], w[out]
+            idx = idx[keep]
+            if idx.size == 0:
                 break
+            pk, x, y, u, w = pk[keep], x[keep], y[keep], u[keep], w[keep]
+            orient, stall, clipped = orient[keep], stall[keep], clipped[keep]
+            r2_old, stuck = r2_old[keep], stuck[keep]
 
     @staticmethod
     def _by_patch(patch):

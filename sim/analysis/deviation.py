@@ -221,13 +221,16 @@ def deviation_maps(z, x0, y0, dx, design, heightfield=None, normal: bool = True,
                                   else np.zeros(0, np.int64)))
 
 
-def _signed_distance_query(design, heightfield, x, y, z, iters: int = 12, edge_out=None):
+def _signed_distance_query(design, heightfield, x, y, z, iters: int = 12, edge_out=None,
+                           query=None):
     """(signed normal deviation, inside mask, height query) at points (x, y, z), raveled;
-    ``edge_out`` (bool array of the points' size): set where the closest point is clamped."""
+    ``edge_out`` (bool array of the points' size): set where the closest point is clamped;
+    ``query``: the height query of these points when already made (every point's query is
+    its own: the same values as querying them here)."""
     x = np.asarray(x, float).ravel()
     y = np.asarray(y, float).ravel()
     z = np.asarray(z, float).ravel()
-    q = heightfield.query(x, y)
+    q = heightfield.query(x, y) if query is None else query
     ins = np.asarray(q.inside, bool).ravel()
     out = np.full(x.shape, np.nan)
     fi = np.nonzero(ins)[0]
@@ -242,9 +245,10 @@ def _signed_distance_query(design, heightfield, x, y, z, iters: int = 12, edge_o
     return out, ins, q
 
 
-def signed_distance_points(design, heightfield, x, y, z, iters: int = 12):
-    """Signed normal deviation of arbitrary points (x, y, z): NaN outside the footprint."""
-    out, ins, q = _signed_distance_query(design, heightfield, x, y, z, iters)
+def signed_distance_points(design, heightfield, x, y, z, iters: int = 12, query=None):
+    """Signed normal deviation of arbitrary points (x, y, z): NaN outside the footprint.
+    ``query``: their :class:`cam.design.heightfield.HeightQuery` (raveled), when known."""
+    out, ins, q = _signed_distance_query(design, heightfield, x, y, z, iters, query=query)
     return out, np.where(ins, np.asarray(q.z, float).ravel(), np.nan)
 
 

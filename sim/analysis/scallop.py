@@ -277,6 +277,11 @@ def reconstruct_crests(move_map, region, x0, y0, dx, geom: MoveGeometry,
     return Crests(*(np.concatenate([r[k] for r in res]) for k in range(5)))
 
 
+def _subquery(q, idx):
+    """The height query ``q`` (raveled fields) at the points ``idx``."""
+    return type(q)(*(np.asarray(f)[idx] for f in q))
+
+
 CREST_THREAD_EDGES = 50_000   # two threads from this many edges
 CREST_CHUNK_EDGES = 1 << 15    # edges per range (the working set stays in cache)
 
@@ -507,7 +512,7 @@ def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
                 cand = np.nonzero(vert > best)[0]
             if cand.size:
                 d, _ = signed_distance_points(design, heightfield, c.x[cand], c.y[cand],
-                                              c.z[cand])
+                                              c.z[cand], query=_subquery(q, cand))
                 if np.isfinite(d).any():
                     kc = int(np.nanargmax(d))
                     if d[kc] > best:
@@ -618,7 +623,9 @@ def _exact_scallop(smap, region, dev_maps, move_map, moves, x0, y0, dx, design, 
         out = np.nonzero(~ins)[0]
         P, B = [], []
         if inn.size:
-            d, _ = signed_distance_points(design, heightfield, c.x[inn], c.y[inn], c.z[inn])
+            # their heights are known from the query above (the same values as a new query)
+            d, _ = signed_distance_points(design, heightfield, c.x[inn], c.y[inn], c.z[inn],
+                                          query=_subquery(q, inn))
             ok = np.isfinite(d) & (d > floor)
             P.append(np.stack([c.x[inn][ok], c.y[inn][ok], c.z[inn][ok]], axis=1))
             B.append(d[ok])
