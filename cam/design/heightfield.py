@@ -436,11 +436,19 @@ class HeightField:
         for s in range(0, idx.size, 4096):
             part = idx[s:s + 4096]
             xs, ys = x[part, None], y[part, None]
-            box = ((xs >= b[None, :, 0] - mg) & (xs <= b[None, :, 1] + mg)
-                   & (ys >= b[None, :, 2] - mg) & (ys <= b[None, :, 3] + mg))
-            box &= seedpatch[part, None] != np.arange(len(b))[None, :]
-            for k in np.nonzero(box.any(0))[0]:
-                todo = part[box[:, k] & ~inside[part]]
+            # only the patches whose box meets the group's xy range can hold its points
+            # (the group is spatially ordered: a few patches, not all of them)
+            x_lo, x_hi = np.fmin.reduce(xs, axis=None), np.fmax.reduce(xs, axis=None)
+            y_lo, y_hi = np.fmin.reduce(ys, axis=None), np.fmax.reduce(ys, axis=None)
+            near = np.nonzero((x_hi >= b[:, 0] - mg) & (x_lo <= b[:, 1] + mg)
+                              & (y_hi >= b[:, 2] - mg) & (y_lo <= b[:, 3] + mg))[0]
+            bn = b[near]
+            box = ((xs >= bn[None, :, 0] - mg) & (xs <= bn[None, :, 1] + mg)
+                   & (ys >= bn[None, :, 2] - mg) & (ys <= bn[None, :, 3] + mg))
+            box &= seedpatch[part, None] != near[None, :]
+            for kk in np.nonzero(box.any(0))[0]:
+                k = near[kk]
+                todo = part[box[:, kk] & ~inside[part]]
                 if todo.size == 0:
                     continue
                 tree, par = self._patch_tree(int(k))
