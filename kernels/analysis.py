@@ -404,6 +404,178 @@ def _build_stats():
             "hist_count": hist_count}
 
 
+def _build_crests():
+    ti = _R._ti
+    ABS = 0x7FFFFFFFFFFFFFFF
+    EXP = 0x7FF0000000000000
+
+    @ti.func
+    def seg_env(sg: ti.template(), s, R2, x, y):
+        """(has, z): the lowest point of ball segment ``s`` above (x, y) (has = 0: out of
+        reach); the terms of sim.analysis.scallop.ball_segment_envelope."""
+        has = 0
+        best = ti.cast(0.0, ti.f64)
+        for e in ti.static(range(2)):
+            cx = sg[s, 3 * e]
+            cy = sg[s, 3 * e + 1]
+            cz = sg[s, 3 * e + 2]
+            d2 = (x - cx) * (x - cx) + (y - cy) * (y - cy)
+            if d2 <= R2:
+                v = cz - ti.sqrt(R2 - d2)
+                if has == 0 or v < best:
+                    best = v
+                has = 1
+        if sg[s, 10] > 0.0:                      # L > 0
+            ex = sg[s, 6]
+            ey = sg[s, 7]
+            ez = sg[s, 8]
+            Ls = sg[s, 9]
+            a = 1.0 - ez * ez
+            wx = x - sg[s, 0]
+            wy = y - sg[s, 1]
+            bxy = wx * ex + wy * ey
+            cc = wx * wx + wy * wy - bxy * bxy - R2
+            disc = (ez * bxy) * (ez * bxy) - a * cc
+            if a > 1e-14 and disc >= 0:
+                sv = (ez * bxy - ti.sqrt(disc)) / a
+                t = (bxy + sv * ez) / Ls
+                if t >= 0 and t <= 1:
+                    v = sg[s, 2] + sv
+                    if has == 0 or v < best:
+                        best = v
+                    has = 1
+        return has, best
+
+    @ti.func
+    def env(sg: ti.template(), st: ti.template(), cnt: ti.template(), R2m: ti.template(),
+            m, x, y):
+        has = 0
+        best = ti.cast(0.0, ti.f64)
+        for k in range(cnt[m]):
+            h, v = seg_env(sg, st[m] + k, R2m[m], x, y)
+            if h != 0 and (has == 0 or v < best):
+                best = v
+                has = 1
+        return has, best
+
+    @ti.func
+    def diff(ha, ea, hb, eb):
+        """(class, value) of ea - eb with +inf for an envelope out of reach: class 0 finite,
+        1 +inf, 2 -inf, 3 NaN (inf - inf)."""
+        cls = 3
+        v = ti.cast(0.0, ti.f64)
+        if ha != 0 and hb != 0:
+            cls = 0
+            v = ea - eb
+        elif ha != 0:
+            cls = 2
+        elif hb != 0:
+            cls = 1
+        return cls, v
+
+    @ti.kernel
+    def roots(xa: ti.types.ndarray(dtype=ti.f64, ndim=1), ya: ti.types.ndarray(dtype=ti.f64, ndim=1),
+              xb: ti.types.ndarray(dtype=ti.f64, ndim=1), yb: ti.types.ndarray(dtype=ti.f64, ndim=1),
+              ma: ti.types.ndarray(dtype=ti.i32, ndim=1), mb: ti.types.ndarray(dtype=ti.i32, ndim=1),
+              seglen: ti.types.ndarray(dtype=ti.f64, ndim=1),
+              sg: ti.types.ndarray(dtype=ti.f64, ndim=2),
+              st: ti.types.ndarray(dtype=ti.i32, ndim=1), cnt: ti.types.ndarray(dtype=ti.i32, ndim=1),
+              R2m: ti.types.ndarray(dtype=ti.f64, ndim=1), max_iter: ti.i32, tol: ti.f64,
+              out_t: ti.types.ndarray(dtype=ti.f64, ndim=1),
+              out_z: ti.types.ndarray(dtype=ti.f64, ndim=1),
+              out_ok: ti.types.ndarray(dtype=ti.u8, ndim=1)):
+        for q in range(xa.shape[0]):
+            x0 = xa[q]
+            y0 = ya[q]
+            dxq = xb[q] - x0
+            dyq = yb[q] - y0
+            a_ = ma[q]
+            b_ = mb[q]
+            ha, ea = env(sg, st, cnt, R2m, a_, x0, y0)
+            hb, eb = env(sg, st, cnt, R2m, b_, x0, y0)
+            c0, f0 = diff(ha, ea, hb, eb)
+            ha, ea = env(sg, st, cnt, R2m, a_, x0 + dxq, y0 + dyq)
+            hb, eb = env(sg, st, cnt, R2m, b_, x0 + dxq, y0 + dyq)
+            c1, f1 = diff(ha, ea, hb, eb)
+            # a sign change: a lower at A (f0 <= 0), b lower at B (f1 >= 0), not both inf
+            ok0 = (c0 == 0 and f0 <= 0) or c0 == 2
+            ok1 = (c1 == 0 and f1 >= 0) or c1 == 1
+            ok = ok0 and ok1 and not ((c0 == 1 or c0 == 2) and (c1 == 1 or c1 == 2))
+            out_ok[q] = ti.u8(0)
+            if ok:
+                out_ok[q] = ti.u8(1)
+                lo = ti.cast(0.0, ti.f64)
+                hi = ti.cast(1.0, ti.f64)
+                clo, flo = c0, f0
+                chi, fhi = c1, f1
+                t = ti.cast(0.5, ti.f64)
+                zc = ti.cast(0.0, ti.f64)
+                zgood = 0
+                side = 0
+                for _ in range(max_iter):
+                    tt = 0.5 * (lo + hi)
+                    if clo == 0 and chi == 0 and fhi - flo > 0:
+                        tt = (lo * fhi - hi * flo) / (fhi - flo)
+                    tt = ti.min(ti.max(tt, lo), hi)
+                    px = x0 + tt * dxq
+                    py = y0 + tt * dyq
+                    ha, ea = env(sg, st, cnt, R2m, a_, px, py)
+                    hb, eb = env(sg, st, cnt, R2m, b_, px, py)
+                    ct, ft = diff(ha, ea, hb, eb)
+                    t = tt
+                    zgood = 0
+                    if ha != 0 or hb != 0:
+                        zgood = 1
+                        zc = ea
+                        if ha == 0 or (hb != 0 and eb < ea):
+                            zc = eb
+                    neg = (ct == 0 and ft < 0) or ct == 2
+                    if neg:
+                        lo = tt
+                        clo, flo = ct, ft
+                        if side == -1:
+                            fhi = fhi * 0.5
+                        side = -1
+                    else:
+                        hi = tt
+                        if side == 1:
+                            flo = flo * 0.5
+                        chi, fhi = ct, ft
+                        side = 1
+                    if (ct == 0 and ti.abs(ft) < tol) or (hi - lo) * seglen[q] < tol:
+                        break
+                out_t[q] = t
+                out_z[q] = zc
+                if zgood == 0:
+                    out_ok[q] = ti.u8(2)     # no crest height (both out of reach)
+
+    return roots
+
+
+def crest_roots(xa, ya, xb, yb, ma, mb, seglen, segs, start, count, R2, max_iter, tol):
+    """The Illinois roots of env_a - env_b on the grid edges a -> b of
+    :func:`sim.analysis.scallop._crest_roots` for ball tools, edges in parallel.
+
+    ``segs`` (S, 11) per segment: the ball centres at both ends (tip + R z), the unit
+    direction, the length (1 where 0) and the length; ``start``/``count`` per move its
+    segments, ``R2`` the squared radius per move.  Returns (t, z, state): state 0 no sign
+    change, 1 a crest at parameter t with height z, 2 a sign change without a height."""
+    ks = _k.get("crests")
+    if ks is None:
+        _S.init(_S._state.get("requested") or "cpu")
+        ks = _k["crests"] = _build_crests()
+    n = int(np.size(xa))
+    t = np.empty(n)
+    z = np.empty(n)
+    ok = np.empty(n, np.uint8)
+    c = np.ascontiguousarray
+    _first_call("crest_roots", ks, c(xa, np.float64), c(ya, np.float64), c(xb, np.float64),
+                c(yb, np.float64), c(ma, np.int32), c(mb, np.int32), c(seglen, np.float64),
+                c(segs, np.float64), c(start, np.int32), c(count, np.int32), c(R2, np.float64),
+                int(max_iter), float(tol), t, z, ok)
+    return t, z, ok
+
+
 def _stats_kernels():
     _S.init(_S._state.get("requested") or "cpu")
     ks = _k.get("stats")

@@ -259,10 +259,13 @@ def reconstruct_crests(move_map, region, x0, y0, dx, geom: MoveGeometry,
     empty = np.zeros(0)
     if xa.size == 0:
         return Crests(empty, empty, empty, ma, mb)
+    n = xa.size
+    kc = _crest_roots_kernel(xa, ya, xb, yb, ma, mb, geom, max_iter, tol)
+    if kc is not None:
+        return kc
     # every edge's root is found on its own (elementwise array operations): the edges are
     # split between threads in contiguous ranges (NumPy releases the GIL) and the results
     # joined in order -- the same values as one pass
-    n = xa.size
     threads = 2 if (n >= CREST_THREAD_EDGES and (os.cpu_count() or 1) > 1) else 1
     parts = max(threads, -(-n // CREST_CHUNK_EDGES))   # cache-sized ranges, in order
     cuts = [n * k // parts for k in range(parts + 1)]
@@ -280,6 +283,46 @@ def reconstruct_crests(move_map, region, x0, y0, dx, geom: MoveGeometry,
 def _subquery(q, idx):
     """The height query ``q`` (raveled fields) at the points ``idx``."""
     return type(q)(*(np.asarray(f)[idx] for f in q))
+
+
+CREST_KERNEL_EDGES = 20_000   # ball tools: the roots in one parallel kernel from this many edges
+
+
+def _crest_roots_kernel(xa, ya, xb, yb, ma, mb, geom, max_iter, tol):
+    """:func:`_crest_roots` of every edge in one row-parallel Taichi kernel
+    (``kernels.analysis.crest_roots``: the same terms and iteration), when every move on the
+    edges has a ball tool and there are at least CREST_KERNEL_EDGES edges; None otherwise."""
+    n = xa.size
+    if n < CREST_KERNEL_EDGES:
+        return None
+    mvs = np.unique(np.concatenate([ma, mb]))
+    R, r = geom.radius[mvs], geom.corner[mvs]
+    if not (np.all(np.isfinite(R)) and np.all(np.isclose(r, R))):
+        return None
+    from sim.analysis.deviation import _kernel_ok
+    if not _kernel_ok(np.zeros((1, 1)), min_nodes=0):
+        return None
+    from kernels import analysis as KA
+    # per segment: the ball centres at both ends with the move's radius, as
+    # ball_segment_envelope forms them, the unit direction and the length
+    seg_move = np.repeat(np.arange(geom.count.size), geom.count)
+    Rs = geom.radius[seg_move]
+    c0 = np.array(geom.segments[:, 0], float, copy=True)
+    c1 = np.array(geom.segments[:, 1], float, copy=True)
+    c0[:, 2] += Rs
+    c1[:, 2] += Rs
+    d = c1 - c0
+    L = np.sqrt(np.einsum("...i,...i->...", d, d))
+    Ls = np.where(L > 0, L, 1.0)
+    segs = np.concatenate([c0, c1, d / Ls[:, None], Ls[:, None], L[:, None]], axis=1)
+    seglen = np.hypot(xb - xa, yb - ya)
+    t, z, state = KA.crest_roots(xa, ya, xb, yb, ma, mb, seglen, segs, geom.start,
+                                 geom.count, geom.radius * geom.radius, max_iter, tol)
+    good = state == 1
+    t = t[good]
+    px = xa[good] + t * (xb[good] - xa[good])
+    py = ya[good] + t * (yb[good] - ya[good])
+    return Crests(px, py, z[good], ma[good], mb[good])
 
 
 CREST_THREAD_EDGES = 50_000   # two threads from this many edges
