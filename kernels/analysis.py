@@ -415,7 +415,7 @@ def _build_crests():
         reach); the terms of sim.analysis.scallop.ball_segment_envelope."""
         has = 0
         best = ti.cast(0.0, ti.f64)
-        for e in ti.static(range(2)):
+        for e in range(2):
             cx = sg[s, 3 * e]
             cy = sg[s, 3 * e + 1]
             cz = sg[s, 3 * e + 2]
@@ -491,44 +491,56 @@ def _build_crests():
             dyq = yb[q] - y0
             a_ = ma[q]
             b_ = mb[q]
-            ha, ea = env(sg, st, cnt, R2m, a_, x0, y0)
-            hb, eb = env(sg, st, cnt, R2m, b_, x0, y0)
-            c0, f0 = diff(ha, ea, hb, eb)
-            ha, ea = env(sg, st, cnt, R2m, a_, x0 + dxq, y0 + dyq)
-            hb, eb = env(sg, st, cnt, R2m, b_, x0 + dxq, y0 + dyq)
-            c1, f1 = diff(ha, ea, hb, eb)
-            # a sign change: a lower at A (f0 <= 0), b lower at B (f1 >= 0), not both inf
-            ok0 = (c0 == 0 and f0 <= 0) or c0 == 2
-            ok1 = (c1 == 0 and f1 >= 0) or c1 == 1
-            ok = ok0 and ok1 and not ((c0 == 1 or c0 == 2) and (c1 == 1 or c1 == 2))
             out_ok[q] = ti.u8(0)
-            if ok:
-                out_ok[q] = ti.u8(1)
-                lo = ti.cast(0.0, ti.f64)
-                hi = ti.cast(1.0, ti.f64)
-                clo, flo = c0, f0
-                chi, fhi = c1, f1
-                t = ti.cast(0.5, ti.f64)
-                zc = ti.cast(0.0, ti.f64)
-                zgood = 0
-                side = 0
-                for _ in range(max_iter):
+            out_t[q] = 0.5
+            out_z[q] = 0.0
+            c0 = 3
+            f0 = ti.cast(0.0, ti.f64)
+            lo = ti.cast(0.0, ti.f64)
+            hi = ti.cast(1.0, ti.f64)
+            clo = 3
+            flo = ti.cast(0.0, ti.f64)
+            chi = 3
+            fhi = ti.cast(0.0, ti.f64)
+            side = 0
+            zgood = 0
+            # one evaluation site (a small kernel to build): pass 0 at A (t = 0), pass 1 at
+            # B (t = 1), then the Illinois steps
+            for it in range(max_iter + 2):
+                tt = ti.cast(0.0, ti.f64)
+                if it == 1:
+                    tt = 1.0
+                elif it >= 2:
                     tt = 0.5 * (lo + hi)
                     if clo == 0 and chi == 0 and fhi - flo > 0:
                         tt = (lo * fhi - hi * flo) / (fhi - flo)
                     tt = ti.min(ti.max(tt, lo), hi)
-                    px = x0 + tt * dxq
-                    py = y0 + tt * dyq
-                    ha, ea = env(sg, st, cnt, R2m, a_, px, py)
-                    hb, eb = env(sg, st, cnt, R2m, b_, px, py)
-                    ct, ft = diff(ha, ea, hb, eb)
-                    t = tt
+                px = x0 + tt * dxq
+                py = y0 + tt * dyq
+                ha, ea = env(sg, st, cnt, R2m, a_, px, py)
+                hb, eb = env(sg, st, cnt, R2m, b_, px, py)
+                ct, ft = diff(ha, ea, hb, eb)
+                if it == 0:
+                    c0, f0 = ct, ft
+                elif it == 1:
+                    # a sign change: a lower at A (f0 <= 0), b lower at B (f1 >= 0), not
+                    # both ends out of reach of one of the moves
+                    ok0 = (c0 == 0 and f0 <= 0) or c0 == 2
+                    ok1 = (ct == 0 and ft >= 0) or ct == 1
+                    if not (ok0 and ok1) or ((c0 == 1 or c0 == 2) and (ct == 1 or ct == 2)):
+                        break
+                    out_ok[q] = ti.u8(2)      # a sign change; 1 once it has a height
+                    clo, flo = c0, f0
+                    chi, fhi = ct, ft
+                else:
+                    out_t[q] = tt
                     zgood = 0
                     if ha != 0 or hb != 0:
                         zgood = 1
                         zc = ea
                         if ha == 0 or (hb != 0 and eb < ea):
                             zc = eb
+                        out_z[q] = zc
                     neg = (ct == 0 and ft < 0) or ct == 2
                     if neg:
                         lo = tt
@@ -544,10 +556,8 @@ def _build_crests():
                         side = 1
                     if (ct == 0 and ti.abs(ft) < tol) or (hi - lo) * seglen[q] < tol:
                         break
-                out_t[q] = t
-                out_z[q] = zc
-                if zgood == 0:
-                    out_ok[q] = ti.u8(2)     # no crest height (both out of reach)
+            if out_ok[q] == 2 and zgood == 1:
+                out_ok[q] = ti.u8(1)
 
     return roots
 

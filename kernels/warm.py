@@ -43,6 +43,12 @@ def warm(arch: str = "cpu") -> dict:
     KA.interp_deviation(X, X, X, np.zeros((3, c, 4)), np.zeros((n, n)),
                         np.ones((n, n), np.int8), c, 0.1, *outs, Zc=np.zeros((n + 3, n + 3)))
     out["analysis interpolation"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    e = np.array([0.0])
+    KA.crest_roots(e, e, e + 0.1, e, np.zeros(1, np.int32), np.zeros(1, np.int32), e + 0.1,
+                   np.zeros((1, 11)), np.zeros(1, np.int32), np.ones(1, np.int32), e + 1.0,
+                   60, 1e-12)
+    out["analysis crest roots"] = time.perf_counter() - t0
     return out
 
 
