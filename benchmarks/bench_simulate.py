@@ -7,6 +7,12 @@
    ``--fine`` also runs them at 0.01 mm and reports the peak memory (limit: 24 GB).
 
     .venv/bin/python benchmarks/bench_simulate.py [--only thesis|tiger|cameo] [--fine] [--json F]
+    .venv/bin/python benchmarks/bench_simulate.py --baseline REV [--repeat K]
+
+``--baseline REV`` (a git revision) runs only the thesis-scale job, from REV's tree (``git
+archive``) and from this one, alternately, each in its own process, K times each; prints every
+run's wall / CPU seconds and phases, the ratios of the best of each, and whether the reports
+(report.json without timings and paths) are identical.
 
 Prints one JSON line per job, then a table of wall / CPU seconds per phase with the 1-minute
 load average before / after each job (other processes on this 2-core machine stretch the wall
@@ -208,6 +214,82 @@ def render_ratio(tmp: Path, job: str = "cameo", repeats: int = 3) -> dict:
     return out
 
 
+_CHILD = """
+import json, sys
+from pathlib import Path
+sys.path.insert(0, sys.argv[1] + "/benchmarks")
+import bench_simulate as b
+print("RESULT " + json.dumps(b.run_thesis(Path(sys.argv[2]))))
+"""
+
+
+def _thesis_process(tree: Path, out: Path) -> dict:
+    """The thesis-scale job as its own process from ``tree`` (its own ``run_thesis``): the
+    result row, with the report it wrote (``out / "thesis" / "report.json"``)."""
+    import subprocess
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    p = subprocess.run([sys.executable, "-c", _CHILD, str(tree), str(out)], env=env,
+                       cwd=str(tree), check=True, capture_output=True, text=True)
+    line = [ln for ln in p.stdout.splitlines() if ln.startswith("RESULT ")][-1]
+    r = json.loads(line[len("RESULT "):])
+    r["report"] = json.loads((out / "thesis" / "report.json").read_text())
+    return r
+
+
+_VOLATILE = {"timing_s", "cpu_s", "files", "program", "timing"}
+
+
+def _same_report(a, b, path="") -> list:
+    """Paths where two reports differ (timings and file paths left out)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for k in sorted(set(a) | set(b)):
+            if k in _VOLATILE:
+                continue
+            if k not in a or k not in b:
+                out.append(f"{path}/{k}")
+            else:
+                out += _same_report(a[k], b[k], f"{path}/{k}")
+        return out
+    if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+        return [d for i, (u, v) in enumerate(zip(a, b)) for d in _same_report(u, v, f"{path}[{i}]")]
+    return [] if a == b else [path]
+
+
+def side_by_side(rev: str, repeat: int) -> None:
+    """The thesis-scale job from REV's tree and from this one, alternately (see the doc)."""
+    import subprocess
+    with tempfile.TemporaryDirectory(prefix="dexelmill_bench_") as tmp:
+        base = Path(tmp) / "base"
+        base.mkdir()
+        arch = subprocess.run(["git", "-C", str(ROOT), "archive", rev], check=True,
+                              capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(base)], input=arch, check=True)
+        runs = {"base": [], "this": []}
+        for i in range(repeat):
+            for key, tree in (("base", base), ("this", ROOT)):
+                runs[key].append(_thesis_process(tree, Path(tmp) / f"{key}{i}"))
+                r = runs[key][-1]
+                c = r["cpu_phase_s"]
+                print(f"run {i} {key:<4}  wall {r['wall_s']:6.2f}  CPU {r['cpu_s']:6.2f} "
+                      f"(+ image child {r['child_cpu_s']:.2f})  sweep {r['timing_s']['sweep']:.2f}"
+                      f"/{c['sweep']:.2f}  analysis {r['timing_s']['analysis']:.2f}/"
+                      f"{c['analysis']:.2f}  output {r['timing_s']['output']:.2f}/{c['output']:.2f}"
+                      f"  load {r['load_avg_before']}", flush=True)
+    bw = min(r["wall_s"] for r in runs["base"])
+    tw = min(r["wall_s"] for r in runs["this"])
+    bc = min(r["cpu_s"] for r in runs["base"])
+    tc = min(r["cpu_s"] for r in runs["this"])
+    ba = min(r["cpu_phase_s"]["analysis"] for r in runs["base"])
+    ta = min(r["cpu_phase_s"]["analysis"] for r in runs["this"])
+    print(f"thesis-scale job, {repeat} run(s) each, alternately, own processes; baseline = git "
+          f"{rev}; best of each: wall {bw:.2f} -> {tw:.2f} s ({tw / bw:.2f}x), CPU {bc:.2f} -> "
+          f"{tc:.2f} s ({tc / bc:.2f}x), analysis CPU {ba:.2f} -> {ta:.2f} s ({ta / ba:.2f}x)")
+    diff = _same_report(runs["base"][-1]["report"], runs["this"][-1]["report"])
+    print("reports (report.json without timings and paths): "
+          + ("identical" if not diff else f"differ at {len(diff)} keys: {', '.join(diff[:12])}"))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", choices=("thesis", "tiger", "cameo"))
@@ -217,7 +299,13 @@ def main(argv=None) -> int:
                     help="thesis-scale job with and without the exact extremes, alternately")
     ap.add_argument("--render-ratio", choices=("cameo", "demo"),
                     help="only: default simulate with and without the 3-D render, alternately")
+    ap.add_argument("--baseline", metavar="REV",
+                    help="only: the thesis-scale job from git REV's tree and this one, alternately")
+    ap.add_argument("--repeat", type=int, default=2, help="runs of each with --baseline")
     a = ap.parse_args(argv)
+    if a.baseline:
+        side_by_side(a.baseline, a.repeat)
+        return 0
     results = []
     with tempfile.TemporaryDirectory(prefix="dexelmill_bench_") as tmp:
         tmp = Path(tmp)
