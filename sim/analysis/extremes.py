@@ -121,7 +121,8 @@ class DesignFeet:
         if N == 0:
             return out + ((np.zeros(N, bool),) if on_face else ())
         k = min(k, len(self._params))
-        _, idx = self._tree.query(P, k=k)
+        # the points' nearest seeds on both cores (each query on its own: the same seeds)
+        _, idx = self._tree.query(P, k=k, workers=2 if N >= 4096 else 1)
         idx = np.asarray(idx).reshape(N, k)
         patch, uo, wo, do, eo = out
         # the k seeds of every point in one Newton solve (pointwise: the same result as k
