@@ -228,8 +228,11 @@ def _thesis_process(tree: Path, out: Path) -> dict:
     result row, with the report it wrote (``out / "thesis" / "report.json"``)."""
     import subprocess
     env = dict(os.environ, PYTHONPATH=str(tree))
+    out.mkdir(parents=True, exist_ok=True)
     p = subprocess.run([sys.executable, "-c", _CHILD, str(tree), str(out)], env=env,
-                       cwd=str(tree), check=True, capture_output=True, text=True)
+                       cwd=str(tree), capture_output=True, text=True)
+    if p.returncode != 0:
+        raise SystemExit(f"thesis job from {tree} failed:\n{p.stderr[-3000:]}")
     line = [ln for ln in p.stdout.splitlines() if ln.startswith("RESULT ")][-1]
     r = json.loads(line[len("RESULT "):])
     r["report"] = json.loads((out / "thesis" / "report.json").read_text())
