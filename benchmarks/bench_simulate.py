@@ -12,7 +12,7 @@
 ``--baseline REV`` (a git revision) runs only the thesis-scale job, from REV's tree (``git
 archive``) and from this one, alternately, each in its own process, K times each; prints every
 run's wall / CPU seconds and phases, the ratios of the best of each, and whether the reports
-(report.json without timings and paths) are identical.
+(report.json without timings, paths and file sizes) are identical.
 
 Prints one JSON line per job, then a table of wall / CPU seconds per phase with the 1-minute
 load average before / after each job (other processes on this 2-core machine stretch the wall
@@ -239,7 +239,8 @@ def _thesis_process(tree: Path, out: Path) -> dict:
     return r
 
 
-_VOLATILE = {"timing_s", "cpu_s", "files", "program", "timing"}
+# timings, paths and the sizes of files that hold paths
+_VOLATILE = {"timing_s", "cpu_s", "files", "program", "timing", "seconds", "path", "bytes"}
 
 
 def _same_report(a, b, path="") -> list:
@@ -289,7 +290,7 @@ def side_by_side(rev: str, repeat: int) -> None:
           f"{rev}; best of each: wall {bw:.2f} -> {tw:.2f} s ({tw / bw:.2f}x), CPU {bc:.2f} -> "
           f"{tc:.2f} s ({tc / bc:.2f}x), analysis CPU {ba:.2f} -> {ta:.2f} s ({ta / ba:.2f}x)")
     diff = _same_report(runs["base"][-1]["report"], runs["this"][-1]["report"])
-    print("reports (report.json without timings and paths): "
+    print("reports (report.json without timings, paths and file sizes): "
           + ("identical" if not diff else f"differ at {len(diff)} keys: {', '.join(diff[:12])}"))
 
 
