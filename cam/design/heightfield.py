@@ -89,17 +89,19 @@ def _nine_grids(design, order: int):
     return [tuple(np.ascontiguousarray(a[k]) for a in parts) for k in range(n)]
 
 
-def _tess_counts(design, **tess) -> list:
-    """:func:`_tess_count` of every patch of ``design``."""
-    g = _nine_grids(design, 0)
+def _tess_counts(design, grids=None, **tess) -> list:
+    """:func:`_tess_count` of every patch of ``design`` (``grids``: its :func:`_nine_grids`
+    of order 1, when already evaluated: their S is the order-0 evaluation's, bit for bit)."""
+    g = grids if grids is not None else _nine_grids(design, 0)
     if g is None:
         return [_tess_count(p, **tess) for p in design.patches]
     return [_tess_count(p, S=gk[0], **tess) for p, gk in zip(design.patches, g)]
 
 
-def _orientations(design) -> np.ndarray:
-    """:func:`patch_orientation` of every patch (the same vote, from batched grids)."""
-    g = _nine_grids(design, 1)
+def _orientations(design, grids=None) -> np.ndarray:
+    """:func:`patch_orientation` of every patch (the same vote, from batched grids;
+    ``grids``: :func:`_nine_grids` of order 1, when already evaluated)."""
+    g = grids if grids is not None else _nine_grids(design, 1)
     if g is None:
         return np.array([patch_orientation(p) for p in design.patches])
     return np.array([1.0 if np.sum(np.cross(Su, Sw)[..., 2]) >= 0 else -1.0 for _, Su, Sw in g])
@@ -165,7 +167,12 @@ class HeightField:
         self.design = design
         self.tol = float(tol)
         self.max_iter = int(max_iter)
-        self.orientation = _orientations(design)
+        # the 9 x 9 grids of every patch (S, Su, Sw) in one batched evaluation: the
+        # orientation vote and the seed tessellation's counts both read them
+        grids = getattr(self, "_nine", None)
+        if grids is None:
+            grids = self._nine = _nine_grids(design, 1)
+        self.orientation = _orientations(design, grids)
         self._batch = patch_batch(design, 1)
         self._o3d = o3d
         self._build_seed_mesh()
@@ -192,7 +199,7 @@ class HeightField:
         patches = list(self.design.patches)
         counts = getattr(self, "_tess_counts", None)
         if counts is None:
-            counts = _tess_counts(self.design, **self.tess)
+            counts = _tess_counts(self.design, getattr(self, "_nine", None), **self.tess)
         grids, edge_pts = _seed_grids(self.design, counts)
         for k, p in enumerate(patches):
             nu, nw = counts[k]
@@ -236,13 +243,17 @@ class HeightField:
     # ------------------------------------------------------------------ seeds
     def _tri_seed(self, prim, uv):
         """(patch, u, w) at barycentric ``uv`` (N, 2) of seed triangles ``prim`` (N,)."""
-        b1, b2 = uv[:, 0], uv[:, 1]
+        b1 = np.ascontiguousarray(uv[:, 0])
+        b2 = np.ascontiguousarray(uv[:, 1])
         b0 = 1.0 - b1 - b2
-        t = self._tri_uv[prim]                                         # (N, 3, 2)
-        seed = b0[:, None] * t[:, 0] + b1[:, None] * t[:, 1] + b2[:, None] * t[:, 2]
+        # the corners' (u, w) as rows u0 w0 u1 w1 u2 w2 (one gather, then contiguous rows)
+        t = np.take(self._tri_uv.reshape(-1, 6), prim, axis=0).T.copy()   # (6, N)
+        su = b0 * t[0] + b1 * t[2] + b2 * t[4]
+        sw = b0 * t[1] + b1 * t[3] + b2 * t[5]
         # seeds strictly inside: on a vertical wall edge the xy Jacobian is singular
-        return (self._tri_patch[prim], np.clip(seed[:, 0], 1e-3, 1 - 1e-3),
-                np.clip(seed[:, 1], 1e-3, 1 - 1e-3))
+        np.clip(su, 1e-3, 1 - 1e-3, out=su)
+        np.clip(sw, 1e-3, 1 - 1e-3, out=sw)
+        return self._tri_patch[prim], su, sw
 
     def _seed(self, x, y):
         o3d = self._o3d
@@ -292,11 +303,17 @@ class HeightField:
         return ua, wa, S, Nrm, conv
 
     def _newton_chunk(self, pk, x, y, ua, wa, S, Nrm, conv):
-        """One chunk of :meth:`_newton_many`, in place on (ua, wa, S, Nrm, conv)."""
+        """One chunk of :meth:`_newton_many`, in place on (ua, wa, S, Nrm, conv).
+
+        The points still iterating are kept in compact arrays (removed when they finish), and
+        each point's results are written out once, when it leaves: the same arithmetic per
+        point as iterating on the whole chunk."""
         n = x.size
-        act = np.arange(n)
+        idx = np.arange(n)
         tol2 = self.tol ** 2
         orient = self.orientation[pk]
+        pk, x, y = pk.copy(), x.copy(), y.copy()
+        u, w = ua.copy(), wa.copy()
         stall = np.zeros(n, np.int32)
         # a point held at the domain's bound whose residual does not fall is outside the patch
         # (Newton pushes it across the edge; the clamp only creeps toward it): it stops after
@@ -305,24 +322,26 @@ class HeightField:
         r2_old = np.full(n, np.inf)
         stuck = np.zeros(n, np.int32)
         for it in range(self.max_iter + 1):
-            d = self._batch.evaluate(pk[act], ua[act], wa[act])
-            rx = d.S[:, 0] - x[act]
-            ry = d.S[:, 1] - y[act]
-            S[act] = d.S
+            d = self._batch.evaluate(pk, u, w)
+            rx = d.S[:, 0] - x
+            ry = d.S[:, 1] - y
             r2 = rx * rx + ry * ry
             done = r2 <= tol2
-            stuck[act] = np.where(clipped[act] & (r2 >= 0.5 * r2_old[act]), stuck[act] + 1, 0)
-            r2_old[act] = r2
+            stuck = np.where(clipped & (r2 >= 0.5 * r2_old), stuck + 1, 0)
+            r2_old = r2
             last = it == self.max_iter
             fin = np.ones_like(done) if last else done
             if fin.any():  # normals only where the iteration ends
                 Su, Sw = d.Su[fin], d.Sw[fin]
-                o = orient[act[fin]]
-                Nrm[act[fin], 0] = (Su[:, 1] * Sw[:, 2] - Su[:, 2] * Sw[:, 1]) * o
-                Nrm[act[fin], 1] = (Su[:, 2] * Sw[:, 0] - Su[:, 0] * Sw[:, 2]) * o
-                Nrm[act[fin], 2] = (Su[:, 0] * Sw[:, 1] - Su[:, 1] * Sw[:, 0]) * o
-            conv[act[done]] = True
+                o = orient[fin]
+                f_ = idx[fin]
+                Nrm[f_, 0] = (Su[:, 1] * Sw[:, 2] - Su[:, 2] * Sw[:, 1]) * o
+                Nrm[f_, 1] = (Su[:, 2] * Sw[:, 0] - Su[:, 0] * Sw[:, 2]) * o
+                Nrm[f_, 2] = (Su[:, 0] * Sw[:, 1] - Su[:, 1] * Sw[:, 0]) * o
+            conv[idx[done]] = True
             if last:
+                S[idx] = d.S
+                ua[idx], wa[idx] = u, w
                 break
             a, b = d.Su[:, 0], d.Sw[:, 0]
             c, e = d.Su[:, 1], d.Sw[:, 1]
@@ -342,22 +361,27 @@ class HeightField:
             # limit the step to the parameter domain size
             m = np.maximum(np.abs(du), np.abs(dw))
             f = np.where(m > 0.5, 0.5 / np.where(m > 0, m, 1), 1.0)
-            u0, w0 = ua[act], wa[act]
-            tu, tw = u0 - f * du, w0 - f * dw
-            nu = _to_domain(u0, tu)
-            nw = _to_domain(w0, tw)
-            clipped[act] = (nu != tu) | (nw != tw)
-            moved = (np.abs(nu - u0) + np.abs(nw - w0)) > 1e-15
-            st = np.where(moved, 0, stall[act] + 1)
-            stall[act] = st
-            ua[act], wa[act] = nu, nw
-            keep = ~done & (st < 3) & (stuck[act] < 3)
-            gone = ~done & ~keep  # stalled or stuck outside: no normal (not converged, unused)
-            if gone.any():
-                Nrm[act[gone]] = np.nan
-            act = act[keep]
-            if act.size == 0:
+            tu, tw = u - f * du, w - f * dw
+            nu = _to_domain(u, tu)
+            nw = _to_domain(w, tw)
+            clipped = (nu != tu) | (nw != tw)
+            moved = (np.abs(nu - u) + np.abs(nw - w)) > 1e-15
+            stall = np.where(moved, 0, stall + 1)
+            u, w = nu, nw
+            # stalled or stuck outside: no normal (not converged, unused)
+            keep = ~done & (stall < 3) & (stuck < 3)
+            if keep.all():
+                continue
+            out = ~keep          # leaving now: the last evaluation and the updated (u, w)
+            io = idx[out]
+            S[io] = d.S[out]
+            ua[io], wa[io] = u[out], w[out]
+            idx = idx[keep]
+            if idx.size == 0:
                 break
+            pk, x, y, u, w = pk[keep], x[keep], y[keep], u[keep], w[keep]
+            orient, stall, clipped = orient[keep], stall[keep], clipped[keep]
+            r2_old, stuck = r2_old[keep], stuck[keep]
 
     @staticmethod
     def _by_patch(patch):
@@ -412,11 +436,19 @@ class HeightField:
         for s in range(0, idx.size, 4096):
             part = idx[s:s + 4096]
             xs, ys = x[part, None], y[part, None]
-            box = ((xs >= b[None, :, 0] - mg) & (xs <= b[None, :, 1] + mg)
-                   & (ys >= b[None, :, 2] - mg) & (ys <= b[None, :, 3] + mg))
-            box &= seedpatch[part, None] != np.arange(len(b))[None, :]
-            for k in np.nonzero(box.any(0))[0]:
-                todo = part[box[:, k] & ~inside[part]]
+            # only the patches whose box meets the group's xy range can hold its points
+            # (the group is spatially ordered: a few patches, not all of them)
+            x_lo, x_hi = np.fmin.reduce(xs, axis=None), np.fmax.reduce(xs, axis=None)
+            y_lo, y_hi = np.fmin.reduce(ys, axis=None), np.fmax.reduce(ys, axis=None)
+            near = np.nonzero((x_hi >= b[:, 0] - mg) & (x_lo <= b[:, 1] + mg)
+                              & (y_hi >= b[:, 2] - mg) & (y_lo <= b[:, 3] + mg))[0]
+            bn = b[near]
+            box = ((xs >= bn[None, :, 0] - mg) & (xs <= bn[None, :, 1] + mg)
+                   & (ys >= bn[None, :, 2] - mg) & (ys <= bn[None, :, 3] + mg))
+            box &= seedpatch[part, None] != near[None, :]
+            for kk in np.nonzero(box.any(0))[0]:
+                k = near[kk]
+                todo = part[box[:, kk] & ~inside[part]]
                 if todo.size == 0:
                     continue
                 tree, par = self._patch_tree(int(k))

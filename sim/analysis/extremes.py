@@ -121,7 +121,8 @@ class DesignFeet:
         if N == 0:
             return out + ((np.zeros(N, bool),) if on_face else ())
         k = min(k, len(self._params))
-        _, idx = self._tree.query(P, k=k)
+        # the points' nearest seeds on both cores (each query on its own: the same seeds)
+        _, idx = self._tree.query(P, k=k, workers=2 if N >= 4096 else 1)
         idx = np.asarray(idx).reshape(N, k)
         patch, uo, wo, do, eo = out
         # the k seeds of every point in one Newton solve (pointwise: the same result as k
@@ -209,11 +210,15 @@ class ExactExtremes:
         found = [] if found is None else found
         best_v = max([floor] + [f[0] for f in found])
         pos = 0
+        ahead = 1
         while pos < order.size:
-            # AHEAD rounds' candidates (those above the current best) evaluated in one go
+            # ``ahead`` rounds' candidates (those above the current best) evaluated in one go
             # (every step is pointwise), then the rounds replayed one by one as if each had
-            # been evaluated on its own: the same candidates, found entries and count
-            chunk = order[pos:pos + AHEAD * BATCH]
+            # been evaluated on its own: the same candidates, found entries and count.  The
+            # look-ahead doubles from one round up to AHEAD: a search that stops after a
+            # round or two (the usual case) evaluates little more than it needs
+            chunk = order[pos:pos + ahead * BATCH]
+            ahead = min(AHEAD, 2 * ahead)
             sel = bound[chunk] > best_v
             if not sel.any():
                 break
