@@ -45,14 +45,14 @@ def test_crest_kernel_matches_definition_and_numpy():
                     range(n_moves)])
     mv = np.argmin(env, axis=0).reshape(X.shape).astype(np.int32)
     region = np.ones(X.shape, bool)
-    old = SC.CREST_KERNEL_EDGES
+    old = SC.CREST_KERNEL
     try:
-        SC.CREST_KERNEL_EDGES = 0
+        SC.CREST_KERNEL = True
         ck = SC.reconstruct_crests(mv, region, xs[0], ys[0], dx, geom)
-        SC.CREST_KERNEL_EDGES = 10 ** 12
+        SC.CREST_KERNEL = False
         cn = SC.reconstruct_crests(mv, region, xs[0], ys[0], dx, geom)
     finally:
-        SC.CREST_KERNEL_EDGES = old
+        SC.CREST_KERNEL = old
     assert ck.x.size > 3000          # 5 crest lines crossed by 700 grid columns
     # the same crests (edges and move pairs) as the NumPy iteration, within its tolerance
     assert ck.x.size == cn.x.size
@@ -68,3 +68,45 @@ def test_crest_kernel_matches_definition_and_numpy():
         eb = _ball_env(px, py, b[0], b[1], R)[0]
         assert abs(ea - eb) < 1e-6
         assert abs(ck.z[k] - min(ea, eb)) < 1e-6
+
+
+def test_crests_of_a_window_are_the_whole_maps_with_mixed_tools():
+    """Each edge's crest is that edge's alone: with ball and bull moves side by side (the
+    kernel takes the ball pairs, NumPy the others) the crests of every tile window of a 3 x 3
+    tiling, joined, are the whole map's, bit for bit and in the same order per tile."""
+    R = 2.5
+    passes, radius, corner = [], [], []
+    for k in range(6):
+        y = 0.7 * k
+        a, b = np.array([0.0, y, 0.05 * k]), np.array([8.0, y, 0.3 + 0.02 * k])
+        passes.append((a, b) if k % 2 == 0 else (b, a))
+        radius.append(R)
+        corner.append(R if k < 4 else 1.0)        # two bull-nose passes at the end
+    segs = np.array([[a, b] for a, b in passes])
+    geom = SC.MoveGeometry.build(6, segs, np.arange(6), np.array(radius), np.array(corner))
+    dx = 0.02
+    xs = np.arange(0.5, 7.5, dx)
+    ys = np.arange(0.0, 3.5 + 1e-9, dx)
+    X, Y = np.meshgrid(xs, ys)
+    env = np.stack([geom.envelope(X.ravel(), Y.ravel(), np.full(X.size, m)) for m in range(6)])
+    mv = np.argmin(env, axis=0).reshape(X.shape).astype(np.int32)
+    region = np.ones(X.shape, bool)
+    whole = SC.reconstruct_crests(mv, region, xs[0], ys[0], dx, geom)
+    pairs = set(zip(whole.move_a.tolist(), whole.move_b.tolist()))
+    assert {(0, 1), (1, 2)} <= pairs and {(3, 4), (4, 3)} <= pairs   # ball-ball, ball-bull
+    key = lambda c: np.stack([c.x, c.y, c.z, c.move_a, c.move_b])   # noqa: E731
+    ny, nx = mv.shape
+    tiles = []
+    for j0, j1 in ((0, ny // 3), (ny // 3, 2 * ny // 3), (2 * ny // 3, ny)):
+        for i0, i1 in ((0, nx // 3), (nx // 3, 2 * nx // 3), (2 * nx // 3, nx)):
+            wj1, wi1 = min(ny, j1 + 1), min(nx, i1 + 1)      # the edge to the next node
+            c = SC.reconstruct_crests(mv[j0:wj1, i0:wi1], region[j0:wj1, i0:wi1], xs[0],
+                                      ys[0], dx, geom, origin=(j0, i0),
+                                      box=(0, j1 - j0, 0, i1 - i0))
+            tiles.append(key(c))
+    joined = np.concatenate(tiles, axis=1)
+    ref = key(whole)
+    assert joined.shape == ref.shape
+    o1 = np.lexsort(joined[::-1])
+    o2 = np.lexsort(ref[::-1])
+    assert np.array_equal(joined[:, o1], ref[:, o2])

@@ -259,13 +259,27 @@ def reconstruct_crests(move_map, region, x0, y0, dx, geom: MoveGeometry,
     empty = np.zeros(0)
     if xa.size == 0:
         return Crests(empty, empty, empty, ma, mb)
+    # each edge's root depends on that edge alone, whichever way it is found, so a tile's
+    # crests are the whole map's: the ball tools' edges go to the kernel (when it runs),
+    # the others to the NumPy iteration, and the results are joined in edge order
+    ball = _ball_edges(ma, mb, geom)
+    use_k = ball & _crest_kernel_ok()
+    parts = []
+    for sel, fn in ((use_k, _crest_roots_kernel), (~use_k, _crest_roots_numpy)):
+        e = np.flatnonzero(sel)
+        if e.size:
+            *vals, pos = fn(xa[e], ya[e], xb[e], yb[e], ma[e], mb[e], geom, max_iter, tol)
+            parts.append((e[pos], vals))
+    if len(parts) == 1:
+        return Crests(*parts[0][1])
+    order = np.argsort(np.concatenate([p[0] for p in parts]), kind="stable")
+    return Crests(*(np.concatenate([p[1][k] for p in parts])[order] for k in range(5)))
+
+
+def _crest_roots_numpy(xa, ya, xb, yb, ma, mb, geom, max_iter, tol):
+    """:func:`_crest_roots` with the edges split between threads in contiguous ranges (NumPy
+    releases the GIL) and the results joined in order -- the same values as one pass."""
     n = xa.size
-    kc = _crest_roots_kernel(xa, ya, xb, yb, ma, mb, geom, max_iter, tol)
-    if kc is not None:
-        return kc
-    # every edge's root is found on its own (elementwise array operations): the edges are
-    # split between threads in contiguous ranges (NumPy releases the GIL) and the results
-    # joined in order -- the same values as one pass
     threads = 2 if (n >= CREST_THREAD_EDGES and (os.cpu_count() or 1) > 1) else 1
     parts = max(threads, -(-n // CREST_CHUNK_EDGES))   # cache-sized ranges, in order
     cuts = [n * k // parts for k in range(parts + 1)]
@@ -277,7 +291,9 @@ def reconstruct_crests(move_map, region, x0, y0, dx, geom: MoveGeometry,
             res = list(ex.map(lambda a_: _crest_roots(*a_), args))
     else:
         res = [_crest_roots(*a_) for a_ in args]
-    return Crests(*(np.concatenate([r[k] for r in res]) for k in range(5)))
+    for r, c0 in zip(res, cuts):
+        r[5] += c0
+    return tuple(np.concatenate([r[k] for r in res]) for k in range(6))
 
 
 def _subquery(q, idx):
@@ -285,23 +301,28 @@ def _subquery(q, idx):
     return type(q)(*(np.asarray(f)[idx] for f in q))
 
 
-CREST_KERNEL_EDGES = 20_000   # ball tools: the roots in one parallel kernel from this many edges
+#: crest roots of ball tools in the parallel kernel (False: the NumPy iteration for all)
+CREST_KERNEL = True
+
+
+def _ball_edges(ma, mb, geom):
+    """Edges whose two moves both have a ball tool (the crest kernel's case)."""
+    R, r = geom.radius, geom.corner
+    ball = np.isfinite(R) & np.isclose(r, R)
+    return ball[ma] & ball[mb]
+
+
+def _crest_kernel_ok() -> bool:
+    if not CREST_KERNEL:
+        return False
+    from sim.analysis.deviation import _kernel_ok
+    return _kernel_ok(np.zeros((1, 1)), min_nodes=0)
 
 
 def _crest_roots_kernel(xa, ya, xb, yb, ma, mb, geom, max_iter, tol):
-    """:func:`_crest_roots` of every edge in one row-parallel Taichi kernel
-    (``kernels.analysis.crest_roots``: the same terms and iteration), when every move on the
-    edges has a ball tool and there are at least CREST_KERNEL_EDGES edges; None otherwise."""
-    n = xa.size
-    if n < CREST_KERNEL_EDGES:
-        return None
-    mvs = np.unique(np.concatenate([ma, mb]))
-    R, r = geom.radius[mvs], geom.corner[mvs]
-    if not (np.all(np.isfinite(R)) and np.all(np.isclose(r, R))):
-        return None
-    from sim.analysis.deviation import _kernel_ok
-    if not _kernel_ok(np.zeros((1, 1)), min_nodes=0):
-        return None
+    """:func:`_crest_roots` of ball-tool edges in one row-parallel Taichi kernel
+    (``kernels.analysis.crest_roots``: the same terms and iteration; each edge's result is
+    that edge's alone): (x, y, z, move_a, move_b, edge position) of the crests found."""
     from kernels import analysis as KA
     # per segment: the ball centres at both ends with the move's radius, as
     # ball_segment_envelope forms them, the unit direction and the length
@@ -322,7 +343,7 @@ def _crest_roots_kernel(xa, ya, xb, yb, ma, mb, geom, max_iter, tol):
     t = t[good]
     px = xa[good] + t * (xb[good] - xa[good])
     py = ya[good] + t * (yb[good] - ya[good])
-    return Crests(px, py, z[good], ma[good], mb[good])
+    return px, py, z[good], ma[good], mb[good], np.flatnonzero(good)
 
 
 CREST_THREAD_EDGES = 50_000   # two threads from this many edges
@@ -330,8 +351,8 @@ CREST_CHUNK_EDGES = 1 << 15    # edges per range (the working set stays in cache
 
 
 def _crest_roots(xa, ya, xb, yb, ma, mb, geom, max_iter, tol):
-    """Illinois root of env_a - env_b on each edge (a -> b); (x, y, z, move_a, move_b) of
-    the crests found."""
+    """Illinois root of env_a - env_b on each edge (a -> b); [x, y, z, move_a, move_b, edge
+    position] of the crests found."""
 
     def g(t, idx):
         px = xa[idx] + t * (xb[idx] - xa[idx])
@@ -381,7 +402,7 @@ def _crest_roots(xa, ya, xb, yb, ma, mb, geom, max_iter, tol):
     px = xa[idx] + t * (xb[idx] - xa[idx])
     py = ya[idx] + t * (yb[idx] - ya[idx])
     good = np.isfinite(zc)
-    return px[good], py[good], zc[good], ma[idx][good], mb[idx][good]
+    return [px[good], py[good], zc[good], ma[idx][good], mb[idx][good], idx[good]]
 
 
 # ---------------------------------------------------------------- analysis
