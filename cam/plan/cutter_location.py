@@ -284,20 +284,36 @@ class DropCutter:
         if refine and np.any(touched):
             idx = np.nonzero(touched)[0]
             z0 = z[idx].copy()
-            z[idx], u[idx], w[idx] = self._refine(x[idx], y[idx], patch[idx], u[idx], w[idx], z[idx])
-            for z2, p2, u2, w2 in alts:
-                # patch seams and corners: where the maximum found lies on its patch's edge, or
-                # the best sample of another patch ties the best one (a repeated seam sample),
-                # refine from that patch's best sample too and keep the higher
+            # patch seams and corners: where the maximum found lies on its patch's edge, or the
+            # best sample of another patch ties the best one (a repeated seam sample), the
+            # refinement from that patch's best sample decides too (the higher is kept).  Which
+            # points need it is known only after their own refinement, but each point's
+            # refinement is independent of the others in its batch: every touched point's
+            # other-patch samples are refined in the same batch as the points themselves (one
+            # pass of the refinement's rounds instead of one per level), the results used
+            # where they are needed
+            lev = [idx[p2[idx] >= 0] for _, p2, _, _ in alts]
+            ii = np.concatenate([idx] + lev)
+            src = [(patch, u, w, z)] + [(p2, u2, w2, z2) for z2, p2, u2, w2 in alts]
+            zr, ur, wr = self._refine(
+                x[ii], y[ii], np.concatenate([s_[0][i_] for s_, i_ in zip(src, [idx] + lev)]),
+                np.concatenate([s_[1][i_] for s_, i_ in zip(src, [idx] + lev)]),
+                np.concatenate([s_[2][i_] for s_, i_ in zip(src, [idx] + lev)]),
+                np.concatenate([s_[3][i_] for s_, i_ in zip(src, [idx] + lev)]))
+            z[idx], u[idx], w[idx] = zr[:idx.size], ur[:idx.size], wr[:idx.size]
+            o = idx.size
+            for (z2, p2, u2, w2), il in zip(alts, lev):
                 ui, wi = u[idx], w[idx]
                 edge = (ui <= 0.0) | (ui >= 1.0) | (wi <= 0.0) | (wi >= 1.0)
                 sel = (p2[idx] >= 0) & (edge | (z2[idx] >= z0))
                 i2 = idx[sel]
                 if i2.size:
-                    zs, us, ws = self._refine(x[i2], y[i2], p2[i2], u2[i2], w2[i2], z2[i2])
+                    k = o + np.searchsorted(il, i2)       # i2's rows of the batch
+                    zs, us, ws = zr[k], ur[k], wr[k]
                     bet = zs > z[i2]
                     ib = i2[bet]
                     z[ib], patch[ib], u[ib], w[ib] = zs[bet], p2[ib], us[bet], ws[bet]
+                o += il.size
             if self.kind == "flat":
                 self._flat_rim(x, y, idx, z, patch, u, w, bz, bp, bu, bw, bt)
             # A ball's or bull's maximum is never on its rim circle d = R except where the
@@ -354,8 +370,9 @@ class DropCutter:
 
     def _search(self, x, y, chunk: int = 1000):
         """Best sample under the tool at each point (the largest z - height(d) over the samples
-        within R; ties to the nearest) and the highest sample in the rim band
-        d >= R - 3 spacing (ties to the nearest).
+        within R; ties to the nearest) and, for a flat end mill (whose rim search reads it), the
+        highest sample in the rim band d >= R - 3 spacing (ties to the nearest; -inf, patch -1
+        for the other cutters).
 
         Every sample within R is a candidate: the samples are bucketed on a uniform xy grid
         (sorted by row, then column), so the samples of the cells a tool disk covers in one grid
@@ -379,6 +396,7 @@ class DropCutter:
         if N == 0:
             return z, patch, u, w, bz, bp, bu, bw, bt, alts
         band0 = R - 3.0 * self.spacing
+        flat = self.kind == "flat"          # the rim band is the flat end mill's only
         ub = R * (1 + 1e-12)
         g0x, g0y, c, nr, nc = self._grid
         start = self._cell_start
@@ -423,7 +441,6 @@ class DropCutter:
             else:
                 val = scz - profile_height(np.sqrt(dist), R, r)
             val[~inr] = -np.inf
-            band = np.where(inr & (dist >= band0 * band0 if band0 > 0 else inr), scz, -np.inf)
             nz = np.nonzero(per_q)[0]
             seg = (np.cumsum(per_q) - per_q)[nz]
             cnt = per_q[nz]
@@ -457,6 +474,9 @@ class DropCutter:
                     pa[gq], ua[gq], wa[gq] = self.pid[jj], self.us[jj], self.ws[jj]
                     if lev + 1 < len(alts):
                         other &= cp != np.repeat(np.where(oka, self._spid[cja], -1), cnt)
+            if not flat:
+                continue
+            band = np.where(inr & (dist >= band0 * band0 if band0 > 0 else inr), scz, -np.inf)
             ok, vmax, cj = best_of(band)
             gq = s0 + nz[ok]
             jj = self._sorder[cj[ok]]
