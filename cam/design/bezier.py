@@ -202,12 +202,43 @@ def _finish(H: np.ndarray, order: int, rational: bool, out: np.ndarray) -> None:
     out[...] = X.transpose(0, 2, 1)
 
 
+_GROUP_MIN = 2048   # points from which a mixed block is evaluated patch by patch
+
+
 def _eval_stacked(stack, patch, u, w, order, out):
-    """Points on patches of one degree and kind (``stack`` from ``Design._stack``): every point
-    on every patch in one product, each point's own patch kept; NaN where patch < 0."""
+    """Points on patches of one degree and kind (``stack`` from ``Design._stack``), each on its
+    own patch; NaN where patch < 0.
+
+    Points all on one patch (two or more), or many points (``_GROUP_MIN``): one product per
+    patch with its points; else every point on every patch in one product, each point's own
+    patch kept (cheaper for a small mixed block).  Each point's values are the same bit for
+    bit either way, except in a one-point product, whose sums run in another order: one point
+    takes the product with every patch, and a patch with one point of a block is given it
+    twice."""
     M, degree, rational = stack
     K, C, _ = M.shape
     N = u.size
+    if K > 1 and N > 1:
+        lo, hi = int(patch.min()), int(patch.max())
+        if hi >= K:
+            raise IndexError("patch index out of range")
+        if lo == hi and lo >= 0:
+            H = np.einsum("ck,kp->cp", M[lo], _products(u, w, degree), optimize=False)
+            _finish(H, order, rational, out)
+            return
+    if K > 1 and N >= _GROUP_MIN:
+        if lo < 0:
+            out[:, patch < 0] = np.nan
+        for k in range(max(lo, 0), hi + 1):
+            sel = np.flatnonzero(patch == k)
+            if sel.size == 0:
+                continue
+            ss = sel if sel.size > 1 else np.repeat(sel, 2)
+            H = np.einsum("ck,kp->cp", M[k], _products(u[ss], w[ss], degree), optimize=False)
+            part = np.empty((out.shape[0], ss.size, 3))
+            _finish(H, order, rational, part)
+            out[:, sel] = part[:, :sel.size]
+        return
     bad = patch < 0
     E = _products(np.where(bad, 0.0, u), np.where(bad, 0.0, w), degree)
     H = np.einsum("ck,kp->cp", M.reshape(K * C, -1), E, optimize=False)
@@ -310,7 +341,8 @@ class Design:
         patch = np.asarray(patch)
         u = np.asarray(u, dtype=np.float64)
         w = np.asarray(w, dtype=np.float64)
-        patch, u, w = np.broadcast_arrays(patch, u, w)
+        if not patch.shape == u.shape == w.shape:
+            patch, u, w = np.broadcast_arrays(patch, u, w)
         shape = u.shape
         pf, uf, wf = patch.reshape(-1), u.reshape(-1), w.reshape(-1)
         nout = _nout(order)
