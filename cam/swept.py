@@ -198,6 +198,12 @@ class MachinedSurface:
         pi = np.repeat(np.arange(N), cnt)
         k = np.arange(total) - np.repeat(np.cumsum(cnt) - cnt, cnt)
         si = self.entries[self.start[b][pi] + k]
+        # lower bound: the lowest tip plus the profile at the least distance (below); the
+        # profile is >= 0, so a segment whose lowest tip is above zcap is out at once (most of
+        # a bucket's segments on a steep wall: they pass above or below the point)
+        room = zcap[pi] + 1e-9 - self.zmin[si]
+        up = np.flatnonzero(room >= 0.0)
+        pi, si, room = pi[up], si[up], room[up]
         # least horizontal distance from the points within ext of (x, y) to the segment
         ddx, ddy, l2 = self._sdx[si], self._sdy[si], self._sl2[si]
         wx = x[pi] - self._sx0[si]
@@ -208,7 +214,6 @@ class MachinedSurface:
         rho = np.hypot(wx - t * ddx, wy - t * ddy) - ext[pi]
         R = self.R[si]
         # lower bound: the lowest tip plus the profile at that distance (inf beyond R)
-        room = zcap[pi] + 1e-9 - self.zmin[si]
         keep = rho <= R
         if keep.any():
             q = np.maximum(rho, 0.0)
