@@ -43,8 +43,11 @@ class _Boundary:
                 O = np.concatenate(others)
                 seg = float(np.max(np.linalg.norm(np.diff(S, axis=0), axis=1)))
                 Omax = max(float(np.max(np.linalg.norm(np.diff(T, axis=0), axis=1))) for T in others)
-                dist, _ = cKDTree(O).query(S)
-                shared = bool(np.max(dist) <= 0.6 * max(seg, Omax) + 1e-9)
+                lim = 0.6 * max(seg, Omax) + 1e-9
+                # (nearest distances are only compared with lim: the search stops beyond 2 lim,
+                # inf there; an edge far from every other is left fast)
+                dist, _ = cKDTree(O).query(S, distance_upper_bound=2.0 * lim)
+                shared = bool(np.max(dist) <= lim)
             if not shared:
                 keep.append(S)
                 keep_par.append(par)
