@@ -20,7 +20,8 @@ is also run as its own process (``python -m sim.cli plan ...``, start-up and imp
 as ``make demo`` runs it) from this tree and from REV's tree (``git archive``, in a temporary
 folder), alternately ``--repeat`` times each, and the table gives each one's CPU seconds (the
 child's user + system time), wall seconds, and the baseline's CPU over this tree's, with the
-plans' pass counts and predicted scallop.
+plans' pass counts and predicted scallop, and whether every run wrote the same G-code, byte for
+byte (a change that only makes the planner faster must not change the plan).
 
 Each figure is wall clock and the process's CPU time (time.process_time); the planner is
 single-threaded NumPy, so on a machine loaded by other work the CPU time is the better guide
@@ -122,6 +123,8 @@ def side_by_side(rev: str, repeat: int):
             for key, tree in (("base", base), ("this", ROOT)) if i % 2 == 0 else \
                     (("this", ROOT), ("base", base)):
                 res[key].append(_plan_process(tree, Path(tmp) / f"{key}{i}.nc"))
+        progs = {p.name: p.read_bytes() for p in Path(tmp).glob("*.nc")}
+    same = len(set(progs.values())) == 1 and len(progs) == 2 * repeat
     print(f"demo planning step as its own process (python -m sim.cli plan ...), {repeat} run(s) "
           f"each, alternately; baseline = git {rev}")
     print(f"{'tree':<22}  {'CPU s (each run)':<28}  {'wall s (each run)':<28}  passes  "
@@ -135,6 +138,7 @@ def side_by_side(rev: str, repeat: int):
     cb = min(c for c, _, _ in res["base"])
     ct = min(c for c, _, _ in res["this"])
     print(f"baseline CPU / this tree's CPU (best of each): {cb / ct:.2f}")
+    print(f"G-code written by every run byte for byte the same: {'yes' if same else 'NO'}")
 
 
 def main(argv=None):

@@ -429,8 +429,7 @@ class DropCutter:
             off = np.cumsum(L) - L
             cand = np.repeat(a - off, L) + np.arange(M)
             per_q = L.reshape(Q, nrow).sum(axis=1)
-            qid = np.repeat(np.arange(Q), per_q)
-            ex, ey = sx[cand] - qx[qid], sy[cand] - qy[qid]
+            ex, ey = sx[cand] - np.repeat(qx, per_q), sy[cand] - np.repeat(qy, per_q)
             dist = ex * ex + ey * ey              # squared distance (ties and bounds alike)
             inr = dist < ub * ub
             scz = sz[cand]
@@ -444,18 +443,24 @@ class DropCutter:
             nz = np.nonzero(per_q)[0]
             seg = (np.cumsum(per_q) - per_q)[nz]
             cnt = per_q[nz]
-            ar = np.arange(M)
 
             def best_of(vv):
-                """Per point (of nz): (ok, max, sorted-sample index of the nearest attaining it)."""
+                """Per point (of nz): (ok, max, sorted-sample index of the nearest attaining it,
+                the first in sample order among equally near ones).  The candidates attaining a
+                point's maximum are few (one, bar repeated seam samples): they are ranked by
+                (point, distance, position) on their own."""
                 vmax = np.maximum.reduceat(vv, seg)
                 ok = np.isfinite(vmax)
-                tie = vv == np.repeat(np.where(ok, vmax, np.nan), cnt)
-                dd = np.where(tie, dist, np.inf)
-                dmin = np.minimum.reduceat(dd, seg)
-                pos = np.where(tie & (dd == np.repeat(dmin, cnt)), ar, M)
-                first = np.minimum.reduceat(pos, seg)
-                return ok, vmax, cand[np.minimum(first, M - 1)]
+                tpos = np.flatnonzero(vv == np.repeat(np.where(ok, vmax, np.nan), cnt))
+                own = np.searchsorted(seg, tpos, side="right") - 1
+                if own.size > 1 and np.any(own[1:] == own[:-1]):
+                    o = np.lexsort((tpos, dist[tpos], own))
+                    tpos, own = tpos[o], own[o]
+                    f = np.r_[True, own[1:] != own[:-1]]
+                    tpos, own = tpos[f], own[f]
+                first = np.full(seg.size, M - 1)
+                first[own] = tpos
+                return ok, vmax, cand[first]
 
             ok, vmax, cj = best_of(val)
             gq = s0 + nz[ok]
@@ -526,32 +531,33 @@ class DropCutter:
             hww = Sww[:, 2] - h2 * rw * rw - h1 * rww
         return f, gu, gw, huu, huw, hww
 
+    #: the zoom search's grids: (2, k * k) offsets (u row, w row) of a k x k grid on [-1, 1]^2
+    _GRIDS = {k: np.stack([a.reshape(-1) for a in np.meshgrid(np.linspace(-1.0, 1.0, k),
+                                                              np.linspace(-1.0, 1.0, k),
+                                                              indexing="ij")])
+              for k in (5, 3)}
+
     def _pattern(self, cx, cy, patch, u, w, best, du, dw, rounds):
         """Zoom search on (u, w): a 5 x 5 grid (3 x 3 after ``pattern_wide`` rounds) of
-        half-width (du, dw) about the best point, halved each round."""
-        du, dw = du.copy(), dw.copy()
-        grids = {}
-        for k in (5, 3):
-            g = np.linspace(-1.0, 1.0, k)
-            grids[k] = [a.reshape(-1) for a in np.meshgrid(g, g, indexing="ij")]
+        half-width (du, dw) about the best point, halved each round ((u, w) pairs as the rows
+        of (2, ...) arrays: one operation each for both)."""
+        D = np.stack([du, dw])
+        UW = np.stack([u, w])
         ar = np.arange(u.size)
         # a flat's maxima sit on its rim (a nonsmooth constraint for the grid): 5 x 5 throughout
         wide = rounds if self.kind == "flat" else self.pattern_wide
         for it in range(rounds):
-            G0, G1 = grids[5 if it < wide else 3]
-            cu = np.clip(u[:, None] + G0[None, :] * du[:, None], 0.0, 1.0)
-            cw = np.clip(w[:, None] + G1[None, :] * dw[:, None], 0.0, 1.0)
-            pp = np.broadcast_to(patch[:, None], cu.shape)
-            v = self._value(cx[:, None], cy[:, None], pp, cu, cw)
+            G = self._GRIDS[5 if it < wide else 3]
+            C = np.clip(UW[:, :, None] + G[:, None, :] * D[:, :, None], 0.0, 1.0)
+            pp = np.broadcast_to(patch[:, None], C.shape[1:])
+            v = self._value(cx[:, None], cy[:, None], pp, C[0], C[1])
             j = np.argmax(v, axis=1)
             vb = v[ar, j]
             imp = vb > best
             best = np.where(imp, vb, best)
-            u = np.where(imp, cu[ar, j], u)
-            w = np.where(imp, cw[ar, j], w)
-            du *= 0.5
-            dw *= 0.5
-        return best, u, w
+            UW = np.where(imp, C[:, ar, j], UW)
+            D *= 0.5
+        return best, UW[0], UW[1]
 
     def _refine(self, cx, cy, patch, u, w, best, rounds: int | None = None, newton: int = 12,
                 total: int = 18):
@@ -596,70 +602,72 @@ class DropCutter:
 
         Returns (best, u, w, pinned, moving): the points that stopped with a collapsed box
         (their steps kept failing: typically leaving the tool's reach) and those still
-        moving after ``iters`` steps."""
-        u, w, best = u.copy(), w.copy(), best.copy()
+        moving after ``iters`` steps.
+
+        The (u, w) pairs of every quantity (parameters, gradient, steps, trust box) are rows of
+        one (2, n) array, and the objective with its derivatives one (6, n) array, so that each
+        step is a few array operations whatever the number of points (the planner's batches
+        are small: the operations' overhead, not the arithmetic, is the cost)."""
+        UW = np.stack([u, w])
+        best = best.copy()
         act = np.nonzero(np.isfinite(best))[0]
         if act.size == 0 or iters <= 0:
-            return best, u, w, act[:0], act
+            return best, UW[0], UW[1], act[:0], act
         d = self._eval(patch[act], u[act], w[act], order=2)
         self.evaluations += act.size
-        F = list(self._fgh(cx[act], cy[act], d))
-        tu, tw = tu[act].copy(), tw[act].copy()
-        tu0, tw0 = tu.copy(), tw.copy()
+        F = np.stack(self._fgh(cx[act], cy[act], d))       # f, gu, gw, huu, huw, hww
+        T = np.stack([tu[act], tw[act]])
+        T0 = T.copy()
         pinned = []
         for _ in range(iters):
-            f, gu, gw, huu, huw, hww = F
-            uu, ww = u[act], w[act]
+            G = F[1:3]
+            huu, huw, hww = F[3], F[4], F[5]
+            P = UW[:, act]
             with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
                 det = huu * hww - huw * huw
                 nd = (huu < 0) & (det > 0)                 # negative definite: Newton step
-                su = np.where(nd, -(hww * gu - huw * gw) / det, 0.0)
-                sw = np.where(nd, -(huu * gw - huw * gu) / det, 0.0)
-                gn = np.hypot(gu * tu, gw * tw)            # otherwise the (box-scaled) gradient
+                S = np.where(nd, -(F[5:2:-2] * G - huw * G[::-1]) / det, 0.0)
+                gn = np.hypot(*(G * T))                    # otherwise the (box-scaled) gradient
                 gn = np.where(gn > 0, gn, 1.0)
-                su = np.where(nd, su, tu * tu * gu / gn)
-                sw = np.where(nd, sw, tw * tw * gw / gn)
+                S = np.where(nd, S, T * T * G / gn)
                 # active bounds: a variable at its bound with the ascent pointing out stays,
                 # the other takes its 1-D Newton (or gradient) step
-                fu = ((uu <= 0.0) & (gu <= 0)) | ((uu >= 1.0) & (gu >= 0))
-                fw = ((ww <= 0.0) & (gw <= 0)) | ((ww >= 1.0) & (gw >= 0))
-                s1w = np.where(hww < 0, -gw / hww, tw * np.sign(gw))
-                s1u = np.where(huu < 0, -gu / huu, tu * np.sign(gu))
-                su, sw = (np.where(fu, 0.0, np.where(fw, s1u, su)),
-                          np.where(fw, 0.0, np.where(fu, s1w, sw)))
+                Fx = ((P <= 0.0) & (G <= 0)) | ((P >= 1.0) & (G >= 0))
+                fu, fw = Fx[0], Fx[1]
+                Hd = F[3::2]                               # huu, hww
+                S1 = np.where(Hd < 0, -G / Hd, T * np.sign(G))
+                S = np.where(Fx, 0.0, np.where(Fx[::-1], S1, S))
                 newt = np.where(fu, hww < 0, np.where(fw, huu < 0, nd))
-                su = np.where(np.isfinite(su), su, 0.0)
-                sw = np.where(np.isfinite(sw), sw, 0.0)
+                S = np.where(np.isfinite(S), S, 0.0)
                 # settled: a full Newton step below 1e-9 (the value is then within ~1e-15 of
                 # the local maximum), or a corner with the ascent pointing out
-                done = (newt & (np.maximum(np.abs(su), np.abs(sw)) < 1e-9)) | (fu & fw)
-                sc = np.minimum(1.0, np.minimum(tu / np.maximum(np.abs(su), 1e-300),
-                                                tw / np.maximum(np.abs(sw), 1e-300)))
-            cu = np.clip(uu + su * sc, 0.0, 1.0)
-            cw = np.clip(ww + sw * sc, 0.0, 1.0)
-            stu, stw = np.abs(cu - uu), np.abs(cw - ww)
-            keep = ((stu > 1e-13) | (stw > 1e-13)) & ~done
+                A = np.abs(S)
+                done = (newt & (np.maximum(A[0], A[1]) < 1e-9)) | (fu & fw)
+                Q = T / np.maximum(A, 1e-300)
+                sc = np.minimum(1.0, np.minimum(Q[0], Q[1]))
+            C = np.clip(P + S * sc, 0.0, 1.0)
+            St = np.abs(C - P)
+            keep = ((St[0] > 1e-13) | (St[1] > 1e-13)) & ~done
             # a point that stops with its trust box collapsed is pinned (its steps kept leaving
             # the tool's reach or failing), not converged
-            pin = ~keep & ~done & ((tu < 1e-6 * tu0) | (tw < 1e-6 * tw0))
+            Tc = T < 1e-6 * T0
+            pin = ~keep & ~done & (Tc[0] | Tc[1])
             pinned.append(act[pin])
             if not np.any(keep):
-                return best, u, w, np.concatenate(pinned), act[keep]
-            act, cu, cw, stu, stw = act[keep], cu[keep], cw[keep], stu[keep], stw[keep]
-            tu, tw, tu0, tw0 = tu[keep], tw[keep], tu0[keep], tw0[keep]
-            F = [x[keep] for x in F]
-            d = self._eval(patch[act], cu, cw, order=2)
+                return best, UW[0], UW[1], np.concatenate(pinned), act[keep]
+            act, C, St, T, T0, F = act[keep], C[:, keep], St[:, keep], T[:, keep], T0[:, keep], F[:, keep]
+            d = self._eval(patch[act], C[0], C[1], order=2)
             self.evaluations += act.size
-            Fc = self._fgh(cx[act], cy[act], d)
+            Fc = np.stack(self._fgh(cx[act], cy[act], d))
             acc = Fc[0] > np.maximum(F[0], best[act])
             ia = act[acc]
-            u[ia], w[ia], best[ia] = cu[acc], cw[acc], Fc[0][acc]
-            F = [np.where(acc, c, o) for c, o in zip(Fc, F)]
-            shrink = 0.5 * np.maximum(stu / tu, stw / tw)
-            g = np.where(acc, 2.0, shrink)
-            tu = np.minimum(tu * g, tu0)
-            tw = np.minimum(tw * g, tw0)
-        return best, u, w, np.concatenate(pinned), act
+            UW[:, ia] = C[:, acc]
+            best[ia] = Fc[0][acc]
+            F = np.where(acc, Fc, F)
+            Rs = St / T
+            g = np.where(acc, 2.0, 0.5 * np.maximum(Rs[0], Rs[1]))
+            T = np.minimum(T * g, T0)
+        return best, UW[0], UW[1], np.concatenate(pinned), act
 
     def _invert(self, patch, u, w, tx, ty, iters: int = 4):
         """Newton solve S_xy(u, w) = (tx, ty) on the given patches from (u, w) (arrays of one
