@@ -75,11 +75,22 @@ class _Boundary:
     def lower_bound(self, x, y, R, r, k: int = 12):
         """Contact heights from the boundary samples alone: (distance to the nearest sample,
         max over the ``k`` nearest of z_b - height(|b_xy - c|) (-inf where none is within R),
-        indices (N, k) of those samples, column of the best)."""
+        indices (N, k) of those samples (where the nearest is beyond R: its index k times),
+        column of the best)."""
         N = np.size(x)
         kk = int(min(k, self.xy.shape[0]))
-        dist, j = self.tree.query(np.column_stack([np.ravel(x), np.ravel(y)]), k=kk)
-        dist, j = dist.reshape(N, kk), np.minimum(j.reshape(N, kk), self.xy.shape[0] - 1)
+        xy = np.column_stack([np.ravel(x), np.ravel(y)])
+        # the k nearest only where the nearest is within R (beyond, every value is -inf: the
+        # k-1 others are farther still, given as inf and the nearest's index)
+        d1, j1 = self.tree.query(xy)
+        dist = np.full((N, kk), np.inf)
+        dist[:, 0] = d1
+        j = np.repeat(j1.reshape(N, 1), kk, axis=1)
+        near = np.flatnonzero(d1 <= R)
+        if near.size:
+            dn, jn = self.tree.query(xy[near], k=kk)
+            dist[near], j[near] = dn.reshape(-1, kk), jn.reshape(-1, kk)
+        j = np.minimum(j, self.xy.shape[0] - 1)
         val = np.where(dist <= R, self.z[j] - profile_height(dist, R, r), -np.inf)
         best = np.argmax(val, axis=1)
         return dist[:, 0], val[np.arange(N), best], j, best

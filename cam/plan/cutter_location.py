@@ -249,8 +249,10 @@ class DropCutter:
         if not refine:
             z, cc, patch, u, w, touched = self._drop(x, y, False, chunk)
         else:
-            # results per point are independent of the batch: the planner drops many points
-            # more than once, so exact (x, y) repeats come from a cache
+            # results per point are independent of the batch (bit for bit in batches of two or
+            # more; a one-point batch's surface products sum in another order, a rounding
+            # difference): the planner drops many points more than once, so exact (x, y)
+            # repeats come from a cache
             cache = self._cache
             keys = list(zip(x.tolist(), y.tolist()))
             miss = np.fromiter((k not in cache for k in keys), dtype=bool, count=N)
@@ -265,8 +267,8 @@ class DropCutter:
                     cache.clear()
                 new = np.column_stack([res[0], res[1], res[2], res[3], res[4]])
                 rows[im] = new
-                for i, row in zip(im.tolist(), new.tolist()):
-                    cache[keys[i]] = tuple(row)
+                cache.update(zip(keys if im.size == N else [keys[i] for i in im.tolist()],
+                                 map(tuple, new.tolist())))
             z = rows[:, 0]
             cc = np.ascontiguousarray(rows[:, 1:4])
             patch = rows[:, 4].astype(np.int32)
