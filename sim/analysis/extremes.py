@@ -30,6 +30,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sim.analysis.inpart import clip_thickness
+
 REFINE_START = 8          # places refined by pattern search down to REFINE_MIN_STEP
 REFINE_POOL = 16          # places refined first down to REFINE_COARSE_STEP
 REFINE_COARSE_STEP = 0.005
@@ -173,6 +175,7 @@ class ExactExtremes:
         """``on_face``: whether (patch, u, w) lie on their trimmed faces, when known."""
         S, n, lu, lw = self.feet.frame(patch, u, w)
         th = self.surface.thickness(S, n, sigma, t_hint=hint)
+        clip_thickness(self.feet.hf, self.surface, S, n, sigma, th)   # the ray in the part
         self.evaluations += len(S)
         ok = np.isfinite(th.t)
         if sigma > 0:
@@ -366,6 +369,7 @@ def fix_clamped(dev, surface, heightfield, x0, y0, dx, origin=(0, 0)) -> int:
     sig = np.where(v >= 0, 1.0, -1.0)
     th = surface.thickness(p, n, sig, t_hint=np.maximum(np.abs(v) * np.maximum(n[:, 2], 1e-3),
                                                         1e-6))
+    clip_thickness(heightfield, surface, p, n, sig, th)    # the ray inside the part only
     t = np.where(np.isfinite(th.t), th.t, np.abs(dev.normal[j, i]))
     dev.normal[j, i] = sig * t
     return int(j.size)
