@@ -748,16 +748,37 @@ def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
     res.analysis_stride = k
 
 
+def swept_segments(moves, chord_tol, top):
+    """The chords (N, 2, 3) and their moves that the simulation sweeps
+    (:func:`sim.simulation.plan_segments`): the leading moves before the first Z change are
+    not (the tool travels above the stock), and that first move comes down from above the
+    stock (``top``, mm, or the chords' highest point) at its start xy.  The exact machined
+    surface is built from these, so that it is the surface the dexel maps sampled."""
+    from sim import gcode
+    from sim.simulation import _first_z_change
+    segs, seg_move = gcode.linearize(moves, chord_tol=chord_tol)
+    seg_move = np.asarray(seg_move, np.int64)
+    k = _first_z_change(np.asarray(moves)) if len(moves) else -1
+    if k >= 0 and len(segs):
+        keep = seg_move >= k
+        segs, seg_move = np.array(segs[keep]), seg_move[keep]
+        if len(segs):
+            hi = max(float(top), float(np.nanmax(segs[:, :, 2])))
+            segs[0, 0, 2] = max(segs[0, 0, 2], hi + 1.0)
+    return segs, seg_move
+
+
 def _exact_setup(res, dsg, moves, R_m, r_m, chord_tol, margin, dev, mv, hf, st, dxa, zf):
     """The exact machined surface (every move, at any xy), the clamped nodes replaced by
     their thickness along the normal, and the exact-extremes solver on it."""
-    from sim import gcode
     from sim.analysis.extremes import ExactExtremes, fix_clamped
     from sim.analysis.surface import MachinedSurface
-    segs, seg_move = gcode.linearize(moves, chord_tol=chord_tol)
+    top = getattr(res, "top", None)
+    top = top if top is not None else float(np.nanmax(zf))
+    segs, seg_move = swept_segments(moves, chord_tol, top if not callable(top)
+                                    else float(np.nanmax(zf)))
     surface = MachinedSurface(segs, seg_move, np.asarray(R_m)[seg_move],
-                              np.asarray(r_m)[seg_move], getattr(res, "top", None)
-                              if getattr(res, "top", None) is not None else float(np.nanmax(zf)))
+                              np.asarray(r_m)[seg_move], top)
     n_fixed = fix_clamped(dev, surface, hf, st.x0, st.y0, dxa)
     region_ok = None
     if margin and margin > 0:
@@ -782,10 +803,14 @@ GOUGE_BLOCK_MM = 1.0     # block size (mm)
 def _exact_gouge(dev, x0, y0, dx, exact):
     """The deepest gouge along the normal on the exact surface, from the deepest nodes (their
     closest-point depths bound the depth at their feet) refined between them."""
+    from sim.analysis.inpart import edge_gouge_candidates, with_edge
     nd = dev.normal
     lo = np.fmin.reduce(nd, axis=None) if nd.size else np.nan
+    # the footprint's edge, between it and the first nodes: evaluated whatever the nodes say
+    edge = edge_gouge_candidates(exact.feet.hf, exact.surface, x0, y0, dx)
     if not (lo < 0):
-        return None
+        return exact.best(*with_edge(np.zeros((0, 3)), np.zeros(0), edge), -1) \
+            if len(edge) else None
     from sim.analysis.extremes import REFINE_FLOOR
     if -lo < REFINE_FLOOR:
         # nothing deeper than a tenth of a micrometre at the nodes: the deepest one, exact
@@ -793,7 +818,8 @@ def _exact_gouge(dev, x0, y0, dx, exact):
         kf = nan_argext(nd, largest=False)
         j, i = np.divmod(np.array([kf]), nd.shape[1])
         zm = dev.design_z[j, i] + dev.vertical[j, i]
-        return exact.best(np.stack([x0 + i * dx, y0 + j * dx, zm], axis=1), -nd[j, i], -1)
+        return exact.best(*with_edge(np.stack([x0 + i * dx, y0 + j * dx, zm], axis=1),
+                                     -nd[j, i], edge), -1)
     with np.errstate(invalid="ignore"):
         cand = np.flatnonzero(nd.reshape(-1) < 0)
     if cand.size > GOUGE_CANDIDATES:
@@ -824,7 +850,7 @@ def _exact_gouge(dev, x0, y0, dx, exact):
     P = np.stack([x0 + i * dx, y0 + j * dx, zm], axis=1)
     bound = -nd[j, i]
     bound[:len(extra)] = np.inf
-    return exact.best(P, bound, -1)
+    return exact.best(*with_edge(P, bound, edge), -1)
 
 
 class _LazyIndex:

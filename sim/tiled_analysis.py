@@ -94,11 +94,12 @@ def _tools(job):
         from sim.analysis.scallop import MoveGeometry
         from sim.analysis.surface import MachinedSurface
         hf = make_height_field(job.design)
-        segs, seg_move = gcode.linearize(job.moves, chord_tol=job.chord_tol)
+        from sim.pipeline import swept_segments
+        segs, seg_move = swept_segments(job.moves, job.chord_tol, job.top)
         surface = MachinedSurface(segs, seg_move, np.asarray(job.R_m)[seg_move],
                                   np.asarray(job.r_m)[seg_move], job.top)
-        geom = MoveGeometry.build(len(job.moves), segs, seg_move, job.R_m, job.r_m) \
-            if job.crests else None
+        geom = MoveGeometry.build(len(job.moves), *gcode.linearize(
+            job.moves, chord_tol=job.chord_tol), job.R_m, job.r_m) if job.crests else None
         c = {"hf": hf, "surface": surface, "feet": DesignFeet(job.design, hf), "geom": geom}
         _CACHE.clear()
         _CACHE[job.key] = c
@@ -726,11 +727,16 @@ def analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests, tru
     gouges = GougeResult(gmask, cells, float(gouge_tol), worst, lines)
     # the deepest gouge on the exact surface (sim.pipeline._exact_gouge)
     gx = None
+    from sim.analysis.inpart import edge_gouge_candidates, with_edge
+    edge = edge_gouge_candidates(hf, surface, x0, y0, dx)   # as the untiled analysis
+    if (nmin is None or not nmin[0] < 0) and len(edge):
+        gx = ex.best(*with_edge(np.zeros((0, 3)), np.zeros(0), edge), -1)
     if nmin is not None and nmin[0] < 0:
         lo = nmin[0]
         if -lo < REFINE_FLOOR:
             _, j, i, zm = nmin[:4]
-            gx = ex.best(np.array([[x0 + i * dx, y0 + j * dx, zm]]), np.array([-lo]), -1)
+            gx = ex.best(*with_edge(np.array([[x0 + i * dx, y0 + j * dx, zm]]),
+                                    np.array([-lo]), edge), -1)
         else:
             deep = [d for p in P1 for d in p["deep"]]
             if sum(p["neg"] for p in P1) > DEEP_NODES:
@@ -755,7 +761,7 @@ def analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests, tru
             zm = np.array([r[3] for r in rows] + [d[2] for d in deep], float)
             bound = np.array([np.inf] * len(rows) + [-d[0] for d in deep], float)
             P = np.stack([x0 + ci * dx, y0 + cj * dx, zm], axis=1)
-            gx = ex.best(P, bound, -1)
+            gx = ex.best(*with_edge(P, bound, edge), -1)
     if gx is not None and gx.value > 0:
         settle_worst_gouge(gx, surface, line_of, gouges, nstats, gouge_tol)
     timing["gouge"] = time.perf_counter() - t1

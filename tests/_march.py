@@ -9,6 +9,10 @@ normal until it crosses the boundary of the removed volume:
   q_z >= c_z(t) (the shank above the ball's equator);
 * excess at design point p (normal n): the smallest t with p + t n removed;
 * gouge: p is removed; the smallest t with p - t n not removed.
+
+``inside(q)`` (optional): whether a point's xy is over the part's footprint; the ray counts
+only there (the measure counts only the part: a point beyond the footprint ends the ray, as
+material for a gouge and as removed for an excess).
 """
 from __future__ import annotations
 
@@ -80,9 +84,10 @@ def _removed(q, C0, C1, R):
     return bool(np.any(inter & (q[2] >= zlow)))
 
 
-def thickness(p, n, moves, R, gouge=False, t_max=0.5, step=2e-4, tol=1e-7):
+def thickness(p, n, moves, R, gouge=False, t_max=0.5, step=2e-4, tol=1e-7, inside=None):
     """Thickness (mm) of material along n from design point p, or gouge depth along -n:
-    march in ``step`` increments, then bisect to ``tol``.  NaN when not found within t_max."""
+    march in ``step`` increments, then bisect to ``tol``.  NaN when not found within t_max.
+    ``inside``: see the module doc (p itself counts as inside)."""
     p = np.asarray(p, float)
     n = np.asarray(n, float)
     n = n / np.linalg.norm(n)
@@ -98,7 +103,10 @@ def thickness(p, n, moves, R, gouge=False, t_max=0.5, step=2e-4, tol=1e-7):
     sgn = -1.0 if gouge else 1.0
 
     def state(tt):
-        return _removed(p + sgn * tt * n, C0, C1, R)
+        q = p + sgn * tt * n
+        if inside is not None and tt > 0 and not inside(q):
+            return not gouge        # beyond the part: the ray ends
+        return _removed(q, C0, C1, R)
 
     want = not gouge       # excess: find where it becomes removed; gouge: where it stops
     if state(0.0) == want:

@@ -37,11 +37,20 @@ L, W = 30.0 * S, 20.0 * S                # the block's x and y extent (mm)
 HOLE_C, HOLE_R = (11.0 * S, 10.0 * S), 3.0 * S
 
 
-def f_top(x, y):
-    return S * (8.0 + 0.8 * np.sin(x / (6.0 * S)) + 0.6 * np.cos(y / (5.0 * S)))
+def f_top(x, y, s=S):
+    return s * (8.0 + 0.8 * np.sin(x / (6.0 * s)) + 0.6 * np.cos(y / (5.0 * s)))
 
 
-def part():
+def in_footprint(q, s=S):
+    """The part's footprint seen from +Z (closed form): the block minus the hole."""
+    L_, W_, (cx, cy), r = 30.0 * s, 20.0 * s, (11.0 * s, 10.0 * s), 3.0 * s
+    return (-1e-9 <= q[0] <= L_ + 1e-9 and -1e-9 <= q[1] <= W_ + 1e-9
+            and math.hypot(q[0] - cx, q[1] - cy) >= r - 1e-9)
+
+
+def part(s=S):
+    """The part at scale ``s`` of the 30 x 20 mm original (see the module doc)."""
+    L, W, HOLE_C, HOLE_R = 30.0 * s, 20.0 * s, (11.0 * s, 10.0 * s), 3.0 * s
     from OCP.BRepAlgoAPI import BRepAlgoAPI_Common, BRepAlgoAPI_Cut
     from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeFace, BRepBuilderAPI_MakeShell
     from OCP.BRepPrimAPI import BRepPrimAPI_MakeBox, BRepPrimAPI_MakeCylinder, \
@@ -54,14 +63,14 @@ def part():
     arr = C.Array2_gp_Pnt(1, n, 1, n)
     for i in range(n):
         for j in range(n):
-            x, y = S * (-2 + 34 * i / (n - 1)), S * (-2 + 24 * j / (n - 1))
-            arr.SetValue(i + 1, j + 1, gp_Pnt(x, y, float(f_top(x, y))))
+            x, y = s * (-2 + 34 * i / (n - 1)), s * (-2 + 24 * j / (n - 1))
+            arr.SetValue(i + 1, j + 1, gp_Pnt(x, y, float(f_top(x, y, s))))
     surf = GeomAPI_PointsToBSplineSurface(arr, 3, 3).Surface()
     hs = BRepPrimAPI_MakeHalfSpace(BRepBuilderAPI_MakeShell(surf).Shell(),
                                    gp_Pnt(L / 2, W / 2, 0)).Solid()
-    p = BRepAlgoAPI_Common(BRepPrimAPI_MakeBox(gp_Pnt(0, 0, 0), L, W, 15 * S).Shape(), hs).Shape()
+    p = BRepAlgoAPI_Common(BRepPrimAPI_MakeBox(gp_Pnt(0, 0, 0), L, W, 15 * s).Shape(), hs).Shape()
     a = math.radians(30)
-    pln = gp_Pln(gp_Pnt(24 * S, 0, 7.0 * S), gp_Dir(math.sin(a), 0, math.cos(a)))
+    pln = gp_Pln(gp_Pnt(24 * s, 0, 7.0 * s), gp_Dir(math.sin(a), 0, math.cos(a)))
     cut = BRepPrimAPI_MakeHalfSpace(BRepBuilderAPI_MakeFace(pln, -100, 100, -100, 100).Face(),
                                     gp_Pnt(40, 10, 30)).Solid()
     p = BRepAlgoAPI_Cut(p, cut).Shape()
@@ -175,72 +184,127 @@ def test_passes_run_over_the_through_hole_not_into_it(job):
     assert np.all(z <= zf + 0.1), float(np.max(z - zf))
 
 
-def _air_ray(P, N):
-    """Edge points of the block's side walls (x = 0, y = 0, y = W) where -n leaves the part
-    through the wall steeply enough that the ball, rolling in over the edge from outside at
-    the edge's height, cuts the ray's path in the air beyond the wall deeper than delta / 2:
-    2 R sin(beta) > delta / 2, sin(beta) = the outward component of -n (see
-    test_closed_loop_holds_h_and_delta_on_the_design)."""
-    out = np.zeros(len(P))
-    for axis, val, sign in ((0, 0.0, -1.0), (1, 0.0, -1.0), (1, W, 1.0)):
-        on = np.abs(P[:, axis] - val) < 1e-4
-        out = np.where(on, np.maximum(out, -N[:, axis] * sign), out)
-    return 2 * R * out > DELTA / 2
-
-
 def test_edges_hold_delta_along_the_normal(job):
     """At 41 points on every edge of the two top faces (the footprint's edges, the crease, the
     hole's rim; OCP's points and normals), the depth of missing material along -n (the measure
-    ``check`` applies) by the brute-force march of tests/_march.py through the program's swept
-    ball and shank is at most delta, except where -n leaves the part through a side wall
-    (:func:`_air_ray`)."""
+    ``check`` applies: the ray counts only over the part's footprint, :func:`in_footprint`) by
+    the brute-force march of tests/_march.py through the program's swept ball and shank is at
+    most delta."""
     from _march import read_moves, thickness
 
     angle, prog, _, _ = job
     P, N = edge_points(part())
-    air = _air_ray(P, N)
     moves = read_moves(prog.read_text(), skip_leading=True)
-    depth = np.array([thickness(p, n, moves, R, gouge=True, t_max=0.1) for p, n in
-                      zip(P[~air], N[~air])])
+    depth = np.array([thickness(p, n, moves, R, gouge=True, t_max=0.1, inside=in_footprint)
+                      for p, n in zip(P, N)])
     assert np.all(np.isfinite(depth))
     i = int(np.argmax(depth))
     print(f"angle {angle:g}: {len(depth)} edge points, deepest {depth[i]:.4f} mm at "
-          f"{np.round(P[~air][i], 3)}; {int(air.sum())} left out (air beyond a wall)")
-    assert depth[i] <= DELTA, (depth[i], P[~air][i])
+          f"{np.round(P[i], 3)}")
+    assert depth[i] <= DELTA, (depth[i], P[i])
 
 
 def test_closed_loop_holds_h_and_delta_on_the_design(job):
     """``check`` (simulation at 0.05 mm, the normal measure on the design: the two faces minus
     the hole, right up to the footprint's edges) holds the scallop h and the gouge delta the
-    plan was made for.
+    plan was made for, along x and along y.
 
-    Along y, ``check`` also reports a gouge that is not on the part (a false alarm of the
-    measure, reported as such): on the B-spline face's y = W edge the face rises toward the
-    edge (df/dy = 0.09, an 85 degree corner with the side wall), so -n there points out of the
-    part through the wall by beta = 5 degrees, and the ray runs through the air beyond the
-    wall until it meets what the ball cut there while rolling in over the edge from outside
-    (at the reach boundary its centre is level with the edge, R beyond it: the ray's path is
-    cut to t = 2 R sin(beta) = 0.35 mm), though the part itself is cut by no more than the
-    chord error (the reported vertical depth).  That violation alone is accepted here; every
-    edge where the ray stays in the part is held to delta by the brute-force march
-    (test_edges_hold_delta_along_the_normal)."""
+    Along y the passes roll in over the B-spline face's y = W edge, where the face rises toward
+    the edge (df/dy = 0.09, an 85 degree corner with the side wall): -n there points out of the
+    part through the wall, and the ball cuts spare stock beyond the wall.  The measure counts
+    the ray only over the part (docs/accuracy.md), so that is no gouge; the reported worst
+    gouge's surface point lies over the footprint."""
     angle, _, pr, cr = job
     assert not pr.warnings, pr.warnings
     assert pr.toolpath.predicted_scallop <= H
     rep = cr.simulation.report
     assert rep["scallop_mm"]["max"] <= H
-    if angle == 0.0:
-        assert cr.ok, cr.violations
-        return
-    worst = rep["gouge"]["worst"] or {}
-    for v in cr.violations:
-        assert v.what == "gouge", cr.violations
-        # on the y = W edge where -n leaves the part, the ray's end beyond the wall, the
-        # part's own (vertical) depth within the chord tolerance
-        p, n = np.array([worst["x"], worst["y"], worst["z"]]), np.array(worst["normal"])
-        assert abs(v.y - W) < 1e-3 and _air_ray(p[None], n[None])[0], worst
-        assert worst["surface_point"][1] > W + 1e-3, worst
-        assert worst["vertical_depth_mm"] <= DELTA, worst
+    assert cr.ok, cr.violations
+    worst = rep["gouge"]["worst"]
+    if worst is not None:
+        assert in_footprint(np.array(worst["surface_point"])), worst
+        assert worst["depth_mm"] <= DELTA
+
+
+def face_points_near(shape, xs, y_edge, offsets):
+    """Points (M, 3) of the B-spline face and its unit normals (n_z > 0) near its edge
+    y = ``y_edge``: OCP's projection of (x, y_edge +- o, f) onto the face's surface for every x
+    of ``xs`` and o of ``offsets`` (stepping into the part), kept where they lie on the face
+    (OCP's own classification of the projected parameters)."""
+    from OCP.BRep import BRep_Tool
+    from OCP.BRepAdaptor import BRepAdaptor_Surface
+    from OCP.BRepClass import BRepClass_FaceClassifier
+    from OCP.GeomAbs import GeomAbs_BSplineSurface
+    from OCP.GeomAPI import GeomAPI_ProjectPointOnSurf
+    from OCP.GeomLProp import GeomLProp_SLProps
+    from OCP.TopAbs import TopAbs_FACE, TopAbs_IN
+    from OCP.TopExp import TopExp_Explorer
+    from OCP.TopoDS import TopoDS
+    from OCP.gp import gp_Pnt2d, gp_Pnt
+
+    ex = TopExp_Explorer(shape, TopAbs_FACE)
+    while ex.More():
+        face = TopoDS.Face(ex.Current())
+        ex.Next()
+        if BRepAdaptor_Surface(face).GetType() == GeomAbs_BSplineSurface:
+            break
+    surf = BRep_Tool.Surface_s(face)
+    sgn = 1.0 if y_edge < 1.0 else -1.0
+    P, N = [], []
+    for x in xs:
+        for o in offsets:
+            y = y_edge + sgn * o
+            pr = GeomAPI_ProjectPointOnSurf(gp_Pnt(float(x), y, float(f_top(x, y, 1.0))), surf)
+            u, v = pr.LowerDistanceParameters()
+            if BRepClass_FaceClassifier(face, gp_Pnt2d(u, v), 1e-9).State() != TopAbs_IN:
+                continue
+            q = surf.Value(u, v)
+            d = GeomLProp_SLProps(surf, u, v, 1, 1e-9).Normal()
+            n = np.array([d.X(), d.Y(), d.Z()])
+            P.append([q.X(), q.Y(), q.Z()])
+            N.append(n * np.sign(n[2]))
+    return np.array(P), np.array(N)
+
+
+def test_check_sees_the_gouge_where_a_ball_rolls_in_over_an_edge(tmp_path):
+    """A fixed program (tests/data/trimmed_edge_two_passes.nc: two passes along y of the
+    finishing program the planner wrote for the 30 x 20 mm part before its edge fix) rolls the
+    ball in over the B-spline face's y = 0 edge with a chord that dips: the part is cut about
+    0.09 mm deep along the normal in a band a few tenths of a micrometre to a few micrometres
+    wide at the edge, 0.1 mm long.  ``check``'s worst gouge is at least the deepest depth along
+    -n that the brute-force march (tests/_march.py, the ray over the footprint only) finds at
+    OCP's points of the face near its y = 0 and y = 20 edges around both passes, less 1 um
+    (the settling's last pattern step on the design is 1e-4 mm, where the depth changes by
+    less than 0.025 mm per mm away from the edge)."""
+    from pathlib import Path
+
+    from _march import read_moves, thickness
+    from cam.design.step import write_shape
+    from sim import api
+
+    prog = Path(__file__).parent / "data" / "trimmed_edge_two_passes.nc"
+    step = tmp_path / "part30.step"
+    shape = part(1.0)
+    write_shape(shape, step)
+    cr = api.check(prog, step, TOOL, max_gouge=DELTA, resolution=0.05)
+    worst = cr.simulation.report["gouge"]["worst"]
+    moves = read_moves(prog.read_text(), skip_leading=True)
+    xs = np.concatenate([20.6368 + np.arange(-0.25, 0.2501, 0.01),
+                         1.1114 + np.arange(-0.25, 0.2501, 0.01)])
+    offsets = (0.0, 2e-5, 5e-5, 1e-4, 1.3e-4, 1.6e-4, 2e-4, 3e-4, 5e-4, 1e-3, 3e-3)
+    best, at = 0.0, None
+    for y_edge in (0.0, 20.0):
+        P, N = face_points_near(shape, xs, y_edge, offsets)
+        for p, n in zip(P, N):
+            d = thickness(p, n, moves, R, gouge=True, t_max=0.2,
+                          inside=lambda q: in_footprint(q, 1.0))
+            if d > best:
+                best, at = d, p
+    print(f"march: deepest {best:.5f} mm at {np.round(at, 5)}; check: {worst['depth_mm']:.5f} "
+          f"mm at ({worst['x']:.4f}, {worst['y']:.5f})")
+    assert best > 0.08, best                     # the gouge is there (the reference sees it)
+    assert worst["depth_mm"] >= best - 2.5e-3, (worst, best, at)
+    assert in_footprint(np.array(worst["surface_point"]), 1.0), worst
 
 
 def test_isoparametric_refuses_the_trimmed_part(step_file, tmp_path, capsys):

@@ -83,3 +83,113 @@ def clip_thickness(heightfield, surface, p, n, sigma, th) -> np.ndarray:
         th.move[k] = np.where(mv >= 0, mv, th.move[k])
         th.moves2[k] = -1
     return cut
+
+
+EDGE_COARSE_MM = 0.25     # lattice spacing of the first footprint test (features below it: see doc)
+EDGE_COARSE_NODES = 400_000
+EDGE_BISECT = 14          # bisection steps of a crossing (dx / 2^14 along the lattice line)
+EDGE_OFFSETS_MM = (3e-5, 1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 1.0)   # in from the edge (<= dx / 2)
+EDGE_MAX = 8192           # gouge candidates on the edge (the deepest vertically first)
+
+
+def footprint_crossings(inside, bbox, x0, y0, dx):
+    """Points (M, 2) on the footprint's boundary where it crosses the lines of the analysis
+    lattice (x0 + i dx, y0 + j dx) between two neighbouring nodes, each on the inside end of
+    its bisection bracket, and the inside node of each (M, 2).
+
+    ``inside(x, y)``: the footprint test; ``bbox`` (xmin, ymin, xmax, ymax) bounds the
+    footprint.  The lattice is tested first every ``c`` nodes (about EDGE_COARSE_MM); the fine
+    nodes of every coarse cell with both kinds of corner, and of its 8 neighbours, follow.
+    A hole or island that fits between coarse nodes without touching a neighbour cell's
+    corners is missed."""
+    xmin, ymin, xmax, ymax = bbox
+    i0 = int(np.floor((xmin - x0) / dx)) - 2
+    j0 = int(np.floor((ymin - y0) / dx)) - 2
+    i1 = int(np.ceil((xmax - x0) / dx)) + 2
+    j1 = int(np.ceil((ymax - y0) / dx)) + 2
+    c = max(1, int(round(EDGE_COARSE_MM / dx)))
+    while ((i1 - i0) // c + 2) * ((j1 - j0) // c + 2) > EDGE_COARSE_NODES:
+        c *= 2
+    ci = np.arange(i0, i1 + c, c)
+    cj = np.arange(j0, j1 + c, c)
+    CI, CJ = np.meshgrid(ci, cj)
+    cin = np.asarray(inside(x0 + CI * dx, y0 + CJ * dx), bool).reshape(CI.shape)
+    mixed = (cin[:-1, :-1] != cin[1:, :-1]) | (cin[:-1, :-1] != cin[:-1, 1:]) | \
+            (cin[:-1, :-1] != cin[1:, 1:])
+    if not mixed.any():
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    grow = mixed.copy()
+    grow[1:] |= mixed[:-1]
+    grow[:-1] |= mixed[1:]
+    g2 = grow.copy()
+    g2[:, 1:] |= grow[:, :-1]
+    g2[:, :-1] |= grow[:, 1:]
+    cy, cx = np.nonzero(g2)
+    # the fine nodes of the chosen cells (closed cells: shared edges once)
+    k = np.arange(c + 1)
+    fi = (ci[cx][:, None, None] + k[None, None, :]).repeat(c + 1, 1)
+    fj = (cj[cy][:, None, None] + k[None, :, None]).repeat(c + 1, 2)
+    key = np.unique(np.stack([fj.ravel(), fi.ravel()], 1), axis=0)
+    fin = np.asarray(inside(x0 + key[:, 1] * dx, y0 + key[:, 0] * dx), bool)
+    W = int(key[:, 1].max() - key[:, 1].min() + 2)
+    lin = (key[:, 0] - key[:, 0].min()) * W + (key[:, 1] - key[:, 1].min())
+    A, B = [], []
+    for step in (1, W):                     # x neighbours, y neighbours (lin is sorted)
+        nb = np.minimum(np.searchsorted(lin, lin + step), lin.size - 1)
+        ok = lin[nb] == lin + step
+        a = np.nonzero(ok)[0]
+        b = nb[ok]
+        d = fin[a] != fin[b]
+        A.append(np.where(fin[a[d]], a[d], b[d]))   # the inside end
+        B.append(np.where(fin[a[d]], b[d], a[d]))
+    A, B = np.concatenate(A), np.concatenate(B)
+    pa = np.stack([x0 + key[A, 1] * dx, y0 + key[A, 0] * dx], 1)
+    pb = np.stack([x0 + key[B, 1] * dx, y0 + key[B, 0] * dx], 1)
+    lo, hi = pa.copy(), pb
+    for _ in range(EDGE_BISECT):
+        mid = 0.5 * (lo + hi)
+        im = np.asarray(inside(mid[:, 0], mid[:, 1]), bool)
+        lo = np.where(im[:, None], mid, lo)
+        hi = np.where(im[:, None], hi, mid)
+    o = np.lexsort((lo[:, 0], lo[:, 1]))
+    return lo[o], pa[o]
+
+
+def edge_gouge_candidates(heightfield, surface, x0, y0, dx):
+    """Design points (M, 3) at the footprint's edge and stepped in from it (EDGE_OFFSETS_MM, the
+    last half-way to the inside node),
+    where the machined surface is below the design (a gouge there or in the band between the
+    edge and the first nodes, which the node maps do not see); the deepest (vertically)
+    EDGE_MAX, in a fixed order (the tiled and untiled analyses hand the same ones over)."""
+    V = np.asarray(heightfield._verts3d)
+    bbox = (V[:, 0].min(), V[:, 1].min(), V[:, 0].max(), V[:, 1].max())
+
+    def inside(x, y):
+        return heightfield.query(x, y).inside
+
+    e, a = footprint_crossings(inside, bbox, x0, y0, dx)
+    if len(e) == 0:
+        return np.zeros((0, 3))
+    # the edge and points stepped in from it (toward the inside node): where -n leans out of
+    # the part the deepest in-part depth is a little inside the edge (the ray ends at the wall)
+    m = a - e
+    m /= np.maximum(np.linalg.norm(m, axis=1, keepdims=True), 1e-300)
+    off = np.minimum(np.array(EDGE_OFFSETS_MM), 0.5 * dx)
+    xy = np.concatenate([e] + [e + o * m for o in off])
+    q = heightfield.query(xy[:, 0], xy[:, 1])
+    ok = np.asarray(q.inside, bool)
+    xy, z = xy[ok], np.asarray(q.z)[ok]
+    zm, _ = surface.height(xy[:, 0], xy[:, 1])
+    v = z - zm
+    keep = np.nonzero(v > 0)[0]
+    if keep.size > EDGE_MAX:
+        keep = keep[np.argsort(-v[keep], kind="stable")[:EDGE_MAX]]
+    return np.column_stack([xy[keep], z[keep]])
+
+
+def with_edge(P, bound, edge):
+    """Gouge candidates ``P`` (N, 3) with their bounds, the edge points (M, 3) in front with
+    infinite bounds (always evaluated)."""
+    P = np.asarray(P, float).reshape(-1, 3)
+    return (np.concatenate([np.asarray(edge, float).reshape(-1, 3), P]),
+            np.concatenate([np.full(len(edge), np.inf), np.asarray(bound, float).ravel()]))
