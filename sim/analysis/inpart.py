@@ -1,16 +1,20 @@
-"""The normal measure's ray counts only inside the part: clipped where it leaves the footprint.
+"""A gouge along the normal counts only inside the part: the ray is clipped where it leaves
+the footprint; and the gouge candidates on the footprint's edge.
 
 The design seen from +Z covers a footprint (the union of the used faces' xy projections minus
-their holes; a JSON design's patches' projection).  Under the design, inside the footprint, is
+their holes; a JSON design's patches' projection).  Under the design, over the footprint, is
 the part's solid; beyond the footprint's edge (a side wall, a through hole) is air that was
-never part material, so nothing there can be missing (a gouge) or left on the part (an
-excess).  The thickness along ``sigma * n`` from a design point p is therefore the length of
-the ray inside the material (excess) or inside the removed volume (gouge) *and* over the
+never part material, so nothing there can be missing.  The gouge depth along -n from a design
+point p is therefore the length of the ray inside the removed volume *and* over the
 footprint: ``min(t, t_exit)``, t_exit the first t at which the ray's xy leaves the footprint.
+Where -n leans out of the part at an edge (a face rising toward an edge that meets its side
+wall at less than 90 degrees) the unclipped ray runs through the air beyond the wall and
+measures what the tool cut there (spare stock), not the part.
 
-Where -n (or +n) leans out of the part at an edge (a face rising toward an edge that meets its
-side wall at less than 90 degrees), the unclipped ray runs through the air or spare stock
-beyond the wall and measures what the tool did there, not to the part.
+The excess is not clipped: material along +n from p is never part material, wherever the ray
+runs; it starts on the surface at p and is what is left on it (on a convex edge whose +n
+points out over the edge, the last pass's flank leaves material on the part that lies beyond
+the footprint's xy: ``tests/test_wall_measure.py``'s edge closed forms).
 """
 from __future__ import annotations
 
@@ -62,19 +66,24 @@ def footprint_exit(inside, p, dirv, t):
 
 
 def clip_thickness(heightfield, surface, p, n, sigma, th) -> np.ndarray:
-    """Clip a :class:`sim.analysis.surface.Thickness` ``th`` of design points ``p`` along
-    ``sigma * n`` to the footprint of ``heightfield`` (in place): t, the hit point, and the move
-    (the one lowest at the new hit's xy; no second move).  Returns the mask of clipped rays."""
+    """Clip the gouges (``sigma`` < 0) of a :class:`sim.analysis.surface.Thickness` ``th`` of
+    design points ``p`` along ``sigma * n`` to the footprint of ``heightfield`` (in place): t,
+    the hit point, and the move (the one lowest at the new hit's xy; no second move).  Excess
+    rays are left as they are (module doc).  Returns the mask of clipped rays."""
     p = np.asarray(p, float).reshape(-1, 3)
     n = np.asarray(n, float).reshape(-1, 3)
     sig = np.broadcast_to(np.asarray(sigma, float), (len(p),))
     dirv = n * sig[:, None]
+    g = sig < 0
+    if not g.any():
+        return np.zeros(len(p), bool)
 
     def inside(x, y):
         return heightfield.query(x, y).inside
 
-    te = footprint_exit(inside, p, dirv, th.t)
-    cut = np.isfinite(th.t) & (te < th.t)
+    te = np.asarray(th.t, float).copy()
+    te[g] = footprint_exit(inside, p[g], dirv[g], th.t[g])
+    cut = g & np.isfinite(th.t) & (te < th.t)
     if cut.any():
         k = np.nonzero(cut)[0]
         th.t[k] = te[k]
