@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sim.analysis.inpart import clip_thickness
+from sim.analysis.inpart import clip_thickness, crossings
 
 REFINE_START = 8          # places refined by pattern search down to REFINE_MIN_STEP
 REFINE_POOL = 16          # places refined first down to REFINE_COARSE_STEP
@@ -369,7 +369,8 @@ def fix_clamped(dev, surface, heightfield, x0, y0, dx, origin=(0, 0)) -> int:
     sig = np.where(v >= 0, 1.0, -1.0)
     th = surface.thickness(p, n, sig, t_hint=np.maximum(np.abs(v) * np.maximum(n[:, 2], 1e-3),
                                                         1e-6))
-    clip_thickness(heightfield, surface, p, n, sig, th)    # the ray inside the part only
+    crossings(heightfield, x0, y0, dx)          # the footprint's edge on this lattice, once
+    clip_thickness(heightfield, surface, p, n, sig, th)    # a gouge's ray inside the part only
     t = np.where(np.isfinite(th.t), th.t, np.abs(dev.normal[j, i]))
     dev.normal[j, i] = sig * t
     return int(j.size)

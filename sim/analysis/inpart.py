@@ -18,6 +18,8 @@ the footprint's xy: ``tests/test_wall_measure.py``'s edge closed forms).
 """
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 
 STEP_MM = 0.01       # xy spacing of the samples along a ray (a gap narrower than this is missed)
@@ -25,19 +27,21 @@ MAX_SAMPLES = 64
 TOL_MM = 1e-7        # exit located to this along the ray
 
 
-def footprint_exit(inside, p, dirv, t):
+def footprint_exit(inside, p, dirv, t, near=None):
     """First ray parameter in (0, t] at which ``p + s dirv`` leaves the footprint, else t.
 
     ``inside(x, y)`` -> bool array: the footprint test (e.g. ``heightfield.query(x, y).inside``);
     ``p`` (N, 3) design points (taken as inside), ``dirv`` (N, 3) unit ray directions,
-    ``t`` (N,) ray lengths (mm; NaN or <= 0 are returned as they are).  Samples at most
+    ``t`` (N,) ray lengths (mm; NaN or <= 0 are returned as they are); ``near`` (N,) bool:
+    only these rays can leave (the others are returned as they are).  Samples at most
     ``STEP_MM`` apart in xy find the first outside sample; bisection locates the exit."""
     p = np.asarray(p, float).reshape(-1, 3)
     dirv = np.asarray(dirv, float).reshape(-1, 3)
     t = np.asarray(t, float).ravel()
     out = t.copy()
     ext = t * np.hypot(dirv[:, 0], dirv[:, 1])
-    act = np.nonzero(np.isfinite(t) & (t > 0) & (ext > 1e-12))[0]
+    act = np.isfinite(t) & (t > 0) & (ext > 1e-12)
+    act = np.nonzero(act if near is None else act & np.asarray(near, bool))[0]
     if act.size == 0:
         return out
     K = np.clip(np.ceil(ext[act] / STEP_MM), 1, MAX_SAMPLES).astype(np.int64)
@@ -55,14 +59,32 @@ def footprint_exit(inside, p, dirv, t):
     hi = t[act][r] * kk / K[r]
     lo = t[act][r] * (kk - 1) / K[r]
     pr, dr = p[act][r], dirv[act][r]
-    while np.any(hi - lo > TOL_MM):
-        mid = 0.5 * (lo + hi)
-        qm = pr[:, :2] + mid[:, None] * dr[:, :2]
-        im = np.asarray(inside(qm[:, 0], qm[:, 1]), bool)
-        lo = np.where(im, mid, lo)
-        hi = np.where(im, hi, mid)
+    lo, hi = _bracket(inside, pr[:, :2], dr[:, :2], lo, hi, TOL_MM)
     out[act[r]] = lo
     return out
+
+
+SECTIONS = 15     # interior samples per bracket and round (one footprint test call a round)
+
+
+def _bracket(inside, o, d, lo, hi, tol):
+    """Shrink brackets [lo, hi] of the first exit of o + s d (lo inside, hi outside) to ``tol``:
+    each round tests SECTIONS points of every bracket in one call and keeps the sub-interval
+    before the first outside one."""
+    lo, hi = lo.astype(float).copy(), hi.astype(float).copy()
+    f = np.arange(1, SECTIONS + 1) / (SECTIONS + 1)
+    while lo.size and np.any(hi - lo > tol):
+        s = lo[:, None] + (hi - lo)[:, None] * f[None, :]
+        q = o[:, None, :] + s[..., None] * d[:, None, :]
+        ins = np.asarray(inside(q[..., 0].ravel(), q[..., 1].ravel()), bool).reshape(s.shape)
+        out = ~ins
+        has = out.any(axis=1)
+        k = np.argmax(out, axis=1)                      # first outside sample
+        rows = np.arange(lo.size)
+        new_hi = np.where(has, s[rows, k], hi)
+        new_lo = np.where(has, np.where(k > 0, s[rows, np.maximum(k - 1, 0)], lo), s[:, -1])
+        lo, hi = new_lo, new_hi
+    return lo, hi
 
 
 def clip_thickness(heightfield, surface, p, n, sigma, th) -> np.ndarray:
@@ -82,7 +104,15 @@ def clip_thickness(heightfield, surface, p, n, sigma, th) -> np.ndarray:
         return heightfield.query(x, y).inside
 
     te = np.asarray(th.t, float).copy()
-    te[g] = footprint_exit(inside, p[g], dirv[g], th.t[g])
+    # only rays that reach within a lattice cell of the footprint's boundary can leave it
+    tree, h = _boundary_index(heightfield)
+    ext = np.nan_to_num(np.abs(th.t[g])) * np.hypot(dirv[g, 0], dirv[g, 1])
+    if tree is None:
+        near = np.zeros(int(g.sum()), bool)
+    else:
+        dist, _ = tree.query(p[g, :2], distance_upper_bound=float(ext.max() + 2 * h) + 1e-9)
+        near = dist <= ext + 1.5 * h + 1e-9
+    te[g] = footprint_exit(inside, p[g], dirv[g], th.t[g], near)
     cut = g & np.isfinite(th.t) & (te < th.t)
     if cut.any():
         k = np.nonzero(cut)[0]
@@ -96,9 +126,9 @@ def clip_thickness(heightfield, surface, p, n, sigma, th) -> np.ndarray:
 
 EDGE_COARSE_MM = 0.25     # lattice spacing of the first footprint test (features below it: see doc)
 EDGE_COARSE_NODES = 400_000
-EDGE_BISECT = 14          # bisection steps of a crossing (dx / 2^14 along the lattice line)
-EDGE_OFFSETS_MM = (3e-5, 1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 1.0)   # in from the edge (<= dx / 2)
-EDGE_MAX = 8192           # gouge candidates on the edge (the deepest vertically first)
+EDGE_BISECT = 14          # a crossing located to dx / 2^14 along the lattice line
+EDGE_OFFSETS_MM = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 1.0)   # in from the edge (<= dx / 2)
+EDGE_MAX = 2048           # gouge candidates on the edge (the deepest vertically first)
 
 
 def footprint_crossings(inside, bbox, x0, y0, dx):
@@ -154,29 +184,62 @@ def footprint_crossings(inside, bbox, x0, y0, dx):
     A, B = np.concatenate(A), np.concatenate(B)
     pa = np.stack([x0 + key[A, 1] * dx, y0 + key[A, 0] * dx], 1)
     pb = np.stack([x0 + key[B, 1] * dx, y0 + key[B, 0] * dx], 1)
-    lo, hi = pa.copy(), pb
-    for _ in range(EDGE_BISECT):
-        mid = 0.5 * (lo + hi)
-        im = np.asarray(inside(mid[:, 0], mid[:, 1]), bool)
-        lo = np.where(im[:, None], mid, lo)
-        hi = np.where(im[:, None], hi, mid)
+    sl, _ = _bracket(inside, pa, pb - pa, np.zeros(len(pa)), np.ones(len(pa)),
+                     2.0 ** -EDGE_BISECT)
+    lo = pa + sl[:, None] * (pb - pa)
     o = np.lexsort((lo[:, 0], lo[:, 1]))
     return lo[o], pa[o]
 
 
-def edge_gouge_candidates(heightfield, surface, x0, y0, dx):
-    """Design points (M, 3) at the footprint's edge and stepped in from it (EDGE_OFFSETS_MM, the
-    last half-way to the inside node),
-    where the machined surface is below the design (a gouge there or in the band between the
-    edge and the first nodes, which the node maps do not see); the deepest (vertically)
-    EDGE_MAX, in a fixed order (the tiled and untiled analyses hand the same ones over)."""
+_CROSSINGS = weakref.WeakKeyDictionary()    # height field -> {(x0, y0, dx): (edge, inside)}
+BOUNDARY_DX = 0.05                          # lattice of the boundary index when none is cached
+
+
+def _bbox(heightfield):
     V = np.asarray(heightfield._verts3d)
-    bbox = (V[:, 0].min(), V[:, 1].min(), V[:, 0].max(), V[:, 1].max())
+    return (V[:, 0].min(), V[:, 1].min(), V[:, 0].max(), V[:, 1].max())
 
-    def inside(x, y):
-        return heightfield.query(x, y).inside
 
-    e, a = footprint_crossings(inside, bbox, x0, y0, dx)
+def crossings(heightfield, x0, y0, dx):
+    """:func:`footprint_crossings` of ``heightfield``'s footprint on the lattice (x0, y0, dx),
+    computed once per height field and lattice."""
+    c = _CROSSINGS.setdefault(heightfield, {})
+    key = (float(x0), float(y0), float(dx))
+    if key not in c:
+        def inside(x, y):
+            return heightfield.query(x, y).inside
+        c[key] = footprint_crossings(inside, _bbox(heightfield), x0, y0, dx)
+    return c[key]
+
+
+def _boundary_index(heightfield):
+    """(k-d tree over points of the footprint's boundary at most a lattice cell apart along it,
+    the lattice step h): every boundary point is within 1.5 h of one (sqrt(2) h, a cell's
+    diagonal).  From a cached lattice (the analysis's), else one of BOUNDARY_DX."""
+    from scipy.spatial import cKDTree
+    c = _CROSSINGS.setdefault(heightfield, {})
+    tree = c.get("tree")
+    if tree is None:
+        keys = [k for k in c if isinstance(k, tuple)]
+        if not keys:
+            x0, y0 = _bbox(heightfield)[:2]
+            keys = [(float(x0), float(y0), BOUNDARY_DX)]
+            crossings(heightfield, *keys[0])
+        k = min(keys, key=lambda k: k[2])
+        e = c[k][0]
+        tree = c["tree"] = ((cKDTree(e) if len(e) else None), k[2])
+    return tree
+
+
+def edge_gouge_candidates(heightfield, surface, x0, y0, dx):
+    """Gouge candidates (M, 3) at design points on the footprint's edge and stepped in from it
+    (EDGE_OFFSETS_MM, the last half-way to the inside node) where the machined surface is below
+    the design (a gouge there or in the band between the edge and the first nodes, which the
+    node maps do not see); the deepest (vertically) EDGE_MAX, in a fixed order (the tiled and
+    untiled analyses hand the same ones over).  Each is given as the point v n_z below its
+    design point along -n (v the vertical depth): its foot is the design point, and its
+    distance the exact step's first guess of the depth."""
+    e, a = crossings(heightfield, x0, y0, dx)
     if len(e) == 0:
         return np.zeros((0, 3))
     # the edge and points stepped in from it (toward the inside node): where -n leans out of
@@ -188,12 +251,14 @@ def edge_gouge_candidates(heightfield, surface, x0, y0, dx):
     q = heightfield.query(xy[:, 0], xy[:, 1])
     ok = np.asarray(q.inside, bool)
     xy, z = xy[ok], np.asarray(q.z)[ok]
+    n = np.asarray(q.normal, float).reshape(-1, 3)[ok]
     zm, _ = surface.height(xy[:, 0], xy[:, 1])
     v = z - zm
     keep = np.nonzero(v > 0)[0]
     if keep.size > EDGE_MAX:
         keep = keep[np.argsort(-v[keep], kind="stable")[:EDGE_MAX]]
-    return np.column_stack([xy[keep], z[keep]])
+    est = np.clip(v[keep] * n[keep, 2], 1e-6, 0.3)
+    return np.column_stack([xy[keep], z[keep]]) - est[:, None] * n[keep]
 
 
 def with_edge(P, bound, edge):
