@@ -273,9 +273,11 @@ def test_check_sees_the_gouge_where_a_ball_rolls_in_over_an_edge(tmp_path):
     0.09 mm deep along the normal in a band a few tenths of a micrometre to a few micrometres
     wide at the edge, 0.1 mm long.  ``check``'s worst gouge is at least the deepest depth along
     -n that the brute-force march (tests/_march.py, the ray over the footprint only) finds at
-    OCP's points of the face near its y = 0 and y = 20 edges around both passes, less 1 um
-    (the settling's last pattern step on the design is 1e-4 mm, where the depth changes by
-    less than 0.025 mm per mm away from the edge)."""
+    OCP's points of the face near its y = 0 and y = 20 edges around both passes, less 2.5 um:
+    the settling's last pattern step on the design is 1e-4 mm, and next to the deepest point
+    the depth falls by up to 0.024 mm per um inward (0.0885 mm at 0.15 um, 0.0873 mm at
+    0.2 um from the edge at x = 20.637), so the step can stop up to 2.4 um short.  Before the exact surface held only the swept
+    moves and the edge's candidates, ``check`` said 0.025 mm."""
     from pathlib import Path
 
     from _march import read_moves, thickness

@@ -9,7 +9,11 @@ point p is therefore the length of the ray inside the removed volume *and* over 
 footprint: ``min(t, t_exit)``, t_exit the first t at which the ray's xy leaves the footprint.
 Where -n leans out of the part at an edge (a face rising toward an edge that meets its side
 wall at less than 90 degrees) the unclipped ray runs through the air beyond the wall and
-measures what the tool cut there (spare stock), not the part.
+measures what the tool cut there (spare stock), not the part.  Where the design point is
+itself on a wall (n_z < CLIP_MIN_NZ, the side-wall threshold of the trimmed designs' used
+faces) the ray is not clipped: the design then stops at a rim whose material continues beyond
+the footprint (a cavity's wall ending at the footprint's edge, the demo die's), which the
+footprint does not describe.
 
 The excess is not clipped: material along +n from p is never part material, wherever the ray
 runs; it starts on the surface at p and is what is left on it (on a convex edge whose +n
@@ -22,6 +26,7 @@ import weakref
 
 import numpy as np
 
+CLIP_MIN_NZ = 0.1    # a design point steeper than this is a wall: its ray is not clipped
 STEP_MM = 0.01       # xy spacing of the samples along a ray (a gap narrower than this is missed)
 MAX_SAMPLES = 64
 TOL_MM = 1e-7        # exit located to this along the ray
@@ -34,7 +39,7 @@ def footprint_exit(inside, p, dirv, t, near=None):
     ``p`` (N, 3) design points (taken as inside), ``dirv`` (N, 3) unit ray directions,
     ``t`` (N,) ray lengths (mm; NaN or <= 0 are returned as they are); ``near`` (N,) bool:
     only these rays can leave (the others are returned as they are).  Samples at most
-    ``STEP_MM`` apart in xy find the first outside sample; bisection locates the exit."""
+    ``STEP_MM`` apart in xy find the first outside sample; :func:`_bracket` locates the exit."""
     p = np.asarray(p, float).reshape(-1, 3)
     dirv = np.asarray(dirv, float).reshape(-1, 3)
     t = np.asarray(t, float).ravel()
@@ -88,7 +93,8 @@ def _bracket(inside, o, d, lo, hi, tol):
 
 
 def clip_thickness(heightfield, surface, p, n, sigma, th) -> np.ndarray:
-    """Clip the gouges (``sigma`` < 0) of a :class:`sim.analysis.surface.Thickness` ``th`` of
+    """Clip the gouges (``sigma`` < 0; design points with n_z >= CLIP_MIN_NZ) of a
+    :class:`sim.analysis.surface.Thickness` ``th`` of
     design points ``p`` along ``sigma * n`` to the footprint of ``heightfield`` (in place): t,
     the hit point, and the move (the one lowest at the new hit's xy; no second move).  Excess
     rays are left as they are (module doc).  Returns the mask of clipped rays."""
@@ -96,7 +102,7 @@ def clip_thickness(heightfield, surface, p, n, sigma, th) -> np.ndarray:
     n = np.asarray(n, float).reshape(-1, 3)
     sig = np.broadcast_to(np.asarray(sigma, float), (len(p),))
     dirv = n * sig[:, None]
-    g = sig < 0
+    g = (sig < 0) & (n[:, 2] >= CLIP_MIN_NZ)
     if not g.any():
         return np.zeros(len(p), bool)
 
@@ -128,13 +134,13 @@ EDGE_COARSE_MM = 0.25     # lattice spacing of the first footprint test (feature
 EDGE_COARSE_NODES = 400_000
 EDGE_BISECT = 14          # a crossing located to dx / 2^14 along the lattice line
 EDGE_OFFSETS_MM = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 1.0)   # in from the edge (<= dx / 2)
-EDGE_MAX = 2048           # gouge candidates on the edge (the deepest vertically first)
+EDGE_MAX = 512            # gouge candidates on the edge (the deepest vertically first)
 
 
 def footprint_crossings(inside, bbox, x0, y0, dx):
     """Points (M, 2) on the footprint's boundary where it crosses the lines of the analysis
     lattice (x0 + i dx, y0 + j dx) between two neighbouring nodes, each on the inside end of
-    its bisection bracket, and the inside node of each (M, 2).
+    its bracket (located to dx / 2^EDGE_BISECT), and the inside node of each (M, 2).
 
     ``inside(x, y)``: the footprint test; ``bbox`` (xmin, ymin, xmax, ymax) bounds the
     footprint.  The lattice is tested first every ``c`` nodes (about EDGE_COARSE_MM); the fine
@@ -235,7 +241,7 @@ def edge_gouge_candidates(heightfield, surface, x0, y0, dx):
     """Gouge candidates (M, 3) at design points on the footprint's edge and stepped in from it
     (EDGE_OFFSETS_MM, the last half-way to the inside node) where the machined surface is below
     the design (a gouge there or in the band between the edge and the first nodes, which the
-    node maps do not see); the deepest (vertically) EDGE_MAX, in a fixed order (the tiled and
+    node maps do not see); the deepest EDGE_MAX (vertical depth times n_z), in a fixed order (the tiled and
     untiled analyses hand the same ones over).  Each is given as the point v n_z below its
     design point along -n (v the vertical depth): its foot is the design point, and its
     distance the exact step's first guess of the depth."""
@@ -253,11 +259,13 @@ def edge_gouge_candidates(heightfield, surface, x0, y0, dx):
     xy, z = xy[ok], np.asarray(q.z)[ok]
     n = np.asarray(q.normal, float).reshape(-1, 3)[ok]
     zm, _ = surface.height(xy[:, 0], xy[:, 1])
-    v = z - zm
-    keep = np.nonzero(v > 0)[0]
+    v = (z - zm) * n[:, 2]        # the vertical depth across the surface: a first guess
+    # walls (n_z < CLIP_MIN_NZ) are left to the node and block candidates, as before the edge
+    # candidates (their gouges' rays are not clipped either)
+    keep = np.nonzero((v > 0) & (n[:, 2] >= CLIP_MIN_NZ))[0]
     if keep.size > EDGE_MAX:
         keep = keep[np.argsort(-v[keep], kind="stable")[:EDGE_MAX]]
-    est = np.clip(v[keep] * n[keep, 2], 1e-6, 0.3)
+    est = np.clip(v[keep], 1e-6, 0.3)
     return np.column_stack([xy[keep], z[keep]]) - est[:, None] * n[keep]
 
 
