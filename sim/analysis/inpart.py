@@ -29,7 +29,7 @@ import numpy as np
 CLIP_MIN_NZ = 0.1    # a design point steeper than this is a wall: its ray is not clipped
 STEP_MM = 0.01       # xy spacing of the samples along a ray (a gap narrower than this is missed)
 MAX_SAMPLES = 64
-TOL_MM = 1e-7        # exit located to this along the ray
+TOL_MM = 1e-5        # exit located to this along the ray (0.01 um)
 
 
 def footprint_exit(inside, p, dirv, t, near=None):
@@ -250,19 +250,27 @@ def edge_gouge_candidates(heightfield, surface, x0, y0, dx):
         return np.zeros((0, 3))
     # the edge and points stepped in from it (toward the inside node): where -n leans out of
     # the part the deepest in-part depth is a little inside the edge (the ray ends at the wall)
-    m = a - e
-    m /= np.maximum(np.linalg.norm(m, axis=1, keepdims=True), 1e-300)
-    off = np.minimum(np.array(EDGE_OFFSETS_MM), 0.5 * dx)
-    xy = np.concatenate([e] + [e + o * m for o in off])
-    q = heightfield.query(xy[:, 0], xy[:, 1])
-    ok = np.asarray(q.inside, bool)
-    xy, z = xy[ok], np.asarray(q.z)[ok]
-    n = np.asarray(q.normal, float).reshape(-1, 3)[ok]
-    zm, _ = surface.height(xy[:, 0], xy[:, 1])
-    v = (z - zm) * n[:, 2]        # the vertical depth across the surface: a first guess
+    # (the design at the edge point and the inside node, linear between them: the candidates
+    # are only seeds, their feet on the design are found exactly)
+    L = np.maximum(np.linalg.norm(a - e, axis=1), 1e-300)
+    q = heightfield.query(np.concatenate([e[:, 0], a[:, 0]]), np.concatenate([e[:, 1], a[:, 1]]))
+    ok2 = np.asarray(q.inside, bool).reshape(2, -1).all(axis=0)
+    z2 = np.asarray(q.z).reshape(2, -1)
+    n2 = np.asarray(q.normal, float).reshape(2, -1, 3)
+    off = np.concatenate([[0.0], np.minimum(np.array(EDGE_OFFSETS_MM), 0.5 * dx)])
+    w = np.minimum(off[:, None] / L[None, :], 1.0).reshape(-1)        # (offsets x crossings)
+    k = np.tile(np.arange(len(e)), off.size)
+    xy = e[k] + w[:, None] * (a[k] - e[k])
+    z = (1 - w) * z2[0, k] + w * z2[1, k]
+    n = (1 - w)[:, None] * n2[0, k] + w[:, None] * n2[1, k]
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
     # walls (n_z < CLIP_MIN_NZ) are left to the node and block candidates, as before the edge
     # candidates (their gouges' rays are not clipped either)
-    keep = np.nonzero((v > 0) & (n[:, 2] >= CLIP_MIN_NZ))[0]
+    ok = ok2[k] & (n[:, 2] >= CLIP_MIN_NZ)
+    xy, z, n = xy[ok], z[ok], n[ok]
+    zm, _ = surface.height(xy[:, 0], xy[:, 1])
+    v = (z - zm) * n[:, 2]        # the vertical depth across the surface: a first guess
+    keep = np.nonzero(v > 0)[0]
     if keep.size > EDGE_MAX:
         keep = keep[np.argsort(-v[keep], kind="stable")[:EDGE_MAX]]
     est = np.clip(v[keep], 1e-6, 0.3)
