@@ -132,12 +132,13 @@ def clip_thickness(heightfield, surface, p, n, sigma, th) -> np.ndarray:
 
 EDGE_COARSE_MM = 0.25     # lattice spacing of the first footprint test (features below it: see doc)
 EDGE_COARSE_NODES = 400_000
+EDGE_FINE_NODES = 4_000_000   # fine footprint tests at most (else a coarser lattice, see crossings)
 EDGE_BISECT = 14          # a crossing located to dx / 2^14 along the lattice line
 EDGE_OFFSETS_MM = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 1.0)   # in from the edge (<= dx / 2)
 EDGE_MAX = 512            # gouge candidates on the edge (the deepest vertically first)
 
 
-def footprint_crossings(inside, bbox, x0, y0, dx):
+def footprint_crossings(inside, bbox, x0, y0, dx, max_fine=None):
     """Points (M, 2) on the footprint's boundary where it crosses the lines of the analysis
     lattice (x0 + i dx, y0 + j dx) between two neighbouring nodes, each on the inside end of
     its bracket (located to dx / 2^EDGE_BISECT), and the inside node of each (M, 2).
@@ -146,7 +147,8 @@ def footprint_crossings(inside, bbox, x0, y0, dx):
     footprint.  The lattice is tested first every ``c`` nodes (about EDGE_COARSE_MM); the fine
     nodes of every coarse cell with both kinds of corner, and of its 8 neighbours, follow.
     A hole or island that fits between coarse nodes without touching a neighbour cell's
-    corners is missed."""
+    corners is missed.  ``max_fine``: returns None when more fine nodes than that would be
+    tested."""
     xmin, ymin, xmax, ymax = bbox
     i0 = int(np.floor((xmin - x0) / dx)) - 2
     j0 = int(np.floor((ymin - y0) / dx)) - 2
@@ -170,6 +172,8 @@ def footprint_crossings(inside, bbox, x0, y0, dx):
     g2[:, 1:] |= grow[:, :-1]
     g2[:, :-1] |= grow[:, 1:]
     cy, cx = np.nonzero(g2)
+    if max_fine is not None and cy.size * (c + 1) ** 2 > max_fine:
+        return None
     # the fine nodes of the chosen cells (closed cells: shared edges once)
     k = np.arange(c + 1)
     fi = (ci[cx][:, None, None] + k[None, None, :]).repeat(c + 1, 1)
@@ -214,7 +218,17 @@ def crossings(heightfield, x0, y0, dx):
     if key not in c:
         def inside(x, y):
             return heightfield.query(x, y).inside
-        c[key] = footprint_crossings(inside, _bbox(heightfield), x0, y0, dx)
+        # a lattice at most 2^k times coarser where the fine stage would be too large (a
+        # metre-sized footprint at 10 um): its crossings, a lattice step apart along the edge
+        h = float(dx)
+        while True:
+            r = footprint_crossings(inside, _bbox(heightfield), x0, y0, h,
+                                    max_fine=EDGE_FINE_NODES)
+            if r is not None:
+                break
+            h *= 2.0
+        c[key] = r
+        c[("step", key)] = h
     return c[key]
 
 
@@ -226,14 +240,14 @@ def _boundary_index(heightfield):
     c = _CROSSINGS.setdefault(heightfield, {})
     tree = c.get("tree")
     if tree is None:
-        keys = [k for k in c if isinstance(k, tuple)]
+        keys = [k for k in c if isinstance(k, tuple) and k[0] != "step"]
         if not keys:
             x0, y0 = _bbox(heightfield)[:2]
             keys = [(float(x0), float(y0), BOUNDARY_DX)]
             crossings(heightfield, *keys[0])
-        k = min(keys, key=lambda k: k[2])
+        k = min(keys, key=lambda k: c[("step", k)])
         e = c[k][0]
-        tree = c["tree"] = ((cKDTree(e) if len(e) else None), k[2])
+        tree = c["tree"] = ((cKDTree(e) if len(e) else None), c[("step", k)])
     return tree
 
 
