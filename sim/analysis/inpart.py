@@ -1,0 +1,299 @@
+"""A gouge along the normal counts only inside the part: the ray is clipped where it leaves
+the footprint; and the gouge candidates on the footprint's edge.
+
+The design seen from +Z covers a footprint (the union of the used faces' xy projections minus
+their holes; a JSON design's patches' projection).  Under the design, over the footprint, is
+the part's solid; beyond the footprint's edge (a side wall, a through hole) is air that was
+never part material, so nothing there can be missing.  The gouge depth along -n from a design
+point p is therefore the length of the ray inside the removed volume *and* over the
+footprint: ``min(t, t_exit)``, t_exit the first t at which the ray's xy leaves the footprint.
+Where -n leans out of the part at an edge (a face rising toward an edge that meets its side
+wall at less than 90 degrees) the unclipped ray runs through the air beyond the wall and
+measures what the tool cut there (spare stock), not the part.  Where the design point is
+itself on a wall (n_z < CLIP_MIN_NZ, the side-wall threshold of the trimmed designs' used
+faces) the ray is not clipped: the design then stops at a rim whose material continues beyond
+the footprint (a cavity's wall ending at the footprint's edge, the demo die's), which the
+footprint does not describe.
+
+The excess is not clipped: material along +n from p is never part material, wherever the ray
+runs; it starts on the surface at p and is what is left on it (on a convex edge whose +n
+points out over the edge, the last pass's flank leaves material on the part that lies beyond
+the footprint's xy: ``tests/test_wall_measure.py``'s edge closed forms).
+"""
+from __future__ import annotations
+
+import weakref
+
+import numpy as np
+
+CLIP_MIN_NZ = 0.1    # a design point steeper than this is a wall: its ray is not clipped
+STEP_MM = 0.01       # xy spacing of the samples along a ray (a gap narrower than this is missed)
+MAX_SAMPLES = 64
+TOL_MM = 1e-5        # exit located to this along the ray (0.01 um)
+
+
+def footprint_exit(inside, p, dirv, t, near=None):
+    """First ray parameter in (0, t] at which ``p + s dirv`` leaves the footprint, else t.
+
+    ``inside(x, y)`` -> bool array: the footprint test (e.g. ``heightfield.query(x, y).inside``);
+    ``p`` (N, 3) design points (taken as inside), ``dirv`` (N, 3) unit ray directions,
+    ``t`` (N,) ray lengths (mm; NaN or <= 0 are returned as they are); ``near`` (N,) bool:
+    only these rays can leave (the others are returned as they are).  Samples at most
+    ``STEP_MM`` apart in xy find the first outside sample; :func:`_bracket` locates the exit."""
+    p = np.asarray(p, float).reshape(-1, 3)
+    dirv = np.asarray(dirv, float).reshape(-1, 3)
+    t = np.asarray(t, float).ravel()
+    out = t.copy()
+    ext = t * np.hypot(dirv[:, 0], dirv[:, 1])
+    act = np.isfinite(t) & (t > 0) & (ext > 1e-12)
+    act = np.nonzero(act if near is None else act & np.asarray(near, bool))[0]
+    if act.size == 0:
+        return out
+    K = np.clip(np.ceil(ext[act] / STEP_MM), 1, MAX_SAMPLES).astype(np.int64)
+    ray = np.repeat(np.arange(act.size), K)
+    k = np.arange(K.sum()) - np.repeat(np.cumsum(K) - K, K) + 1        # 1..K per ray
+    s = t[act][ray] * k / K[ray]
+    q = p[act][ray, :2] + s[:, None] * dirv[act][ray, :2]
+    ins = np.asarray(inside(q[:, 0], q[:, 1]), bool)
+    o = np.nonzero(~ins)[0]
+    if o.size == 0:
+        return out
+    # the first outside sample of each ray that has one
+    r, first = np.unique(ray[o], return_index=True)
+    kk = k[o[first]]
+    hi = t[act][r] * kk / K[r]
+    lo = t[act][r] * (kk - 1) / K[r]
+    pr, dr = p[act][r], dirv[act][r]
+    lo, hi = _bracket(inside, pr[:, :2], dr[:, :2], lo, hi, TOL_MM)
+    out[act[r]] = lo
+    return out
+
+
+SECTIONS = 15     # interior samples per bracket and round (one footprint test call a round)
+
+
+def _bracket(inside, o, d, lo, hi, tol):
+    """Shrink brackets [lo, hi] of the first exit of o + s d (lo inside, hi outside) to ``tol``:
+    each round tests SECTIONS points of every bracket in one call and keeps the sub-interval
+    before the first outside one."""
+    lo, hi = lo.astype(float).copy(), hi.astype(float).copy()
+    f = np.arange(1, SECTIONS + 1) / (SECTIONS + 1)
+    while lo.size and np.any(hi - lo > tol):
+        s = lo[:, None] + (hi - lo)[:, None] * f[None, :]
+        q = o[:, None, :] + s[..., None] * d[:, None, :]
+        ins = np.asarray(inside(q[..., 0].ravel(), q[..., 1].ravel()), bool).reshape(s.shape)
+        out = ~ins
+        has = out.any(axis=1)
+        k = np.argmax(out, axis=1)                      # first outside sample
+        rows = np.arange(lo.size)
+        new_hi = np.where(has, s[rows, k], hi)
+        new_lo = np.where(has, np.where(k > 0, s[rows, np.maximum(k - 1, 0)], lo), s[:, -1])
+        lo, hi = new_lo, new_hi
+    return lo, hi
+
+
+def clip_thickness(heightfield, surface, p, n, sigma, th) -> np.ndarray:
+    """Clip the gouges (``sigma`` < 0; design points with n_z >= CLIP_MIN_NZ) of a
+    :class:`sim.analysis.surface.Thickness` ``th`` of
+    design points ``p`` along ``sigma * n`` to the footprint of ``heightfield`` (in place): t,
+    the hit point, and the move (the one lowest at the new hit's xy; no second move).  Excess
+    rays are left as they are (module doc).  Returns the mask of clipped rays."""
+    p = np.asarray(p, float).reshape(-1, 3)
+    n = np.asarray(n, float).reshape(-1, 3)
+    sig = np.broadcast_to(np.asarray(sigma, float), (len(p),))
+    dirv = n * sig[:, None]
+    g = (sig < 0) & (n[:, 2] >= CLIP_MIN_NZ)
+    if not g.any():
+        return np.zeros(len(p), bool)
+
+    def inside(x, y):
+        return heightfield.query(x, y).inside
+
+    te = np.asarray(th.t, float).copy()
+    # only rays that reach within a lattice cell of the footprint's boundary can leave it
+    tree, h = _boundary_index(heightfield)
+    ext = np.nan_to_num(np.abs(th.t[g])) * np.hypot(dirv[g, 0], dirv[g, 1])
+    if tree is None:
+        near = np.zeros(int(g.sum()), bool)
+    else:
+        dist, _ = tree.query(p[g, :2], distance_upper_bound=float(ext.max() + 2 * h) + 1e-9)
+        near = dist <= ext + 1.5 * h + 1e-9
+    te[g] = footprint_exit(inside, p[g], dirv[g], th.t[g], near)
+    cut = g & np.isfinite(th.t) & (te < th.t)
+    if cut.any():
+        k = np.nonzero(cut)[0]
+        th.t[k] = te[k]
+        th.hit[k] = p[k] + te[k, None] * dirv[k]
+        _, mv = surface.height(th.hit[k, 0], th.hit[k, 1])
+        th.move[k] = np.where(mv >= 0, mv, th.move[k])
+        th.moves2[k] = -1
+    return cut
+
+
+EDGE_COARSE_MM = 0.25     # lattice spacing of the first footprint test (features below it: see doc)
+EDGE_COARSE_NODES = 400_000
+EDGE_FINE_NODES = 4_000_000   # fine footprint tests at most (else a coarser lattice, see crossings)
+EDGE_BISECT = 14          # a crossing located to dx / 2^14 along the lattice line
+EDGE_OFFSETS_MM = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 1.0)   # in from the edge (<= dx / 2)
+EDGE_MAX = 512            # gouge candidates on the edge (the deepest vertically first)
+
+
+def footprint_crossings(inside, bbox, x0, y0, dx, max_fine=None):
+    """Points (M, 2) on the footprint's boundary where it crosses the lines of the analysis
+    lattice (x0 + i dx, y0 + j dx) between two neighbouring nodes, each on the inside end of
+    its bracket (located to dx / 2^EDGE_BISECT), and the inside node of each (M, 2).
+
+    ``inside(x, y)``: the footprint test; ``bbox`` (xmin, ymin, xmax, ymax) bounds the
+    footprint.  The lattice is tested first every ``c`` nodes (about EDGE_COARSE_MM); the fine
+    nodes of every coarse cell with both kinds of corner, and of its 8 neighbours, follow.
+    A hole or island that fits between coarse nodes without touching a neighbour cell's
+    corners is missed.  ``max_fine``: returns None when more fine nodes than that would be
+    tested."""
+    xmin, ymin, xmax, ymax = bbox
+    i0 = int(np.floor((xmin - x0) / dx)) - 2
+    j0 = int(np.floor((ymin - y0) / dx)) - 2
+    i1 = int(np.ceil((xmax - x0) / dx)) + 2
+    j1 = int(np.ceil((ymax - y0) / dx)) + 2
+    c = max(1, int(round(EDGE_COARSE_MM / dx)))
+    while ((i1 - i0) // c + 2) * ((j1 - j0) // c + 2) > EDGE_COARSE_NODES:
+        c *= 2
+    ci = np.arange(i0, i1 + c, c)
+    cj = np.arange(j0, j1 + c, c)
+    CI, CJ = np.meshgrid(ci, cj)
+    cin = np.asarray(inside(x0 + CI * dx, y0 + CJ * dx), bool).reshape(CI.shape)
+    mixed = (cin[:-1, :-1] != cin[1:, :-1]) | (cin[:-1, :-1] != cin[:-1, 1:]) | \
+            (cin[:-1, :-1] != cin[1:, 1:])
+    if not mixed.any():
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    grow = mixed.copy()
+    grow[1:] |= mixed[:-1]
+    grow[:-1] |= mixed[1:]
+    g2 = grow.copy()
+    g2[:, 1:] |= grow[:, :-1]
+    g2[:, :-1] |= grow[:, 1:]
+    cy, cx = np.nonzero(g2)
+    if max_fine is not None and cy.size * (c + 1) ** 2 > max_fine:
+        return None
+    # the fine nodes of the chosen cells (closed cells: shared edges once)
+    k = np.arange(c + 1)
+    fi = (ci[cx][:, None, None] + k[None, None, :]).repeat(c + 1, 1)
+    fj = (cj[cy][:, None, None] + k[None, :, None]).repeat(c + 1, 2)
+    key = np.unique(np.stack([fj.ravel(), fi.ravel()], 1), axis=0)
+    fin = np.asarray(inside(x0 + key[:, 1] * dx, y0 + key[:, 0] * dx), bool)
+    W = int(key[:, 1].max() - key[:, 1].min() + 2)
+    lin = (key[:, 0] - key[:, 0].min()) * W + (key[:, 1] - key[:, 1].min())
+    A, B = [], []
+    for step in (1, W):                     # x neighbours, y neighbours (lin is sorted)
+        nb = np.minimum(np.searchsorted(lin, lin + step), lin.size - 1)
+        ok = lin[nb] == lin + step
+        a = np.nonzero(ok)[0]
+        b = nb[ok]
+        d = fin[a] != fin[b]
+        A.append(np.where(fin[a[d]], a[d], b[d]))   # the inside end
+        B.append(np.where(fin[a[d]], b[d], a[d]))
+    A, B = np.concatenate(A), np.concatenate(B)
+    pa = np.stack([x0 + key[A, 1] * dx, y0 + key[A, 0] * dx], 1)
+    pb = np.stack([x0 + key[B, 1] * dx, y0 + key[B, 0] * dx], 1)
+    sl, _ = _bracket(inside, pa, pb - pa, np.zeros(len(pa)), np.ones(len(pa)),
+                     2.0 ** -EDGE_BISECT)
+    lo = pa + sl[:, None] * (pb - pa)
+    o = np.lexsort((lo[:, 0], lo[:, 1]))
+    return lo[o], pa[o]
+
+
+_CROSSINGS = weakref.WeakKeyDictionary()    # height field -> {(x0, y0, dx): (edge, inside)}
+BOUNDARY_DX = 0.05                          # lattice of the boundary index when none is cached
+
+
+def _bbox(heightfield):
+    V = np.asarray(heightfield._verts3d)
+    return (V[:, 0].min(), V[:, 1].min(), V[:, 0].max(), V[:, 1].max())
+
+
+def crossings(heightfield, x0, y0, dx):
+    """:func:`footprint_crossings` of ``heightfield``'s footprint on the lattice (x0, y0, dx),
+    computed once per height field and lattice."""
+    c = _CROSSINGS.setdefault(heightfield, {})
+    key = (float(x0), float(y0), float(dx))
+    if key not in c:
+        def inside(x, y):
+            return heightfield.query(x, y).inside
+        # a lattice at most 2^k times coarser where the fine stage would be too large (a
+        # metre-sized footprint at 10 um): its crossings, a lattice step apart along the edge
+        h = float(dx)
+        while True:
+            r = footprint_crossings(inside, _bbox(heightfield), x0, y0, h,
+                                    max_fine=EDGE_FINE_NODES)
+            if r is not None:
+                break
+            h *= 2.0
+        c[key] = r
+        c[("step", key)] = h
+    return c[key]
+
+
+def _boundary_index(heightfield):
+    """(k-d tree over points of the footprint's boundary at most a lattice cell apart along it,
+    the lattice step h): every boundary point is within 1.5 h of one (sqrt(2) h, a cell's
+    diagonal).  From a cached lattice (the analysis's), else one of BOUNDARY_DX."""
+    from scipy.spatial import cKDTree
+    c = _CROSSINGS.setdefault(heightfield, {})
+    tree = c.get("tree")
+    if tree is None:
+        keys = [k for k in c if isinstance(k, tuple) and k[0] != "step"]
+        if not keys:
+            x0, y0 = _bbox(heightfield)[:2]
+            keys = [(float(x0), float(y0), BOUNDARY_DX)]
+            crossings(heightfield, *keys[0])
+        k = min(keys, key=lambda k: c[("step", k)])
+        e = c[k][0]
+        tree = c["tree"] = ((cKDTree(e) if len(e) else None), c[("step", k)])
+    return tree
+
+
+def edge_gouge_candidates(heightfield, surface, x0, y0, dx):
+    """Gouge candidates (M, 3) at design points on the footprint's edge and stepped in from it
+    (EDGE_OFFSETS_MM, the last half-way to the inside node) where the machined surface is below
+    the design (a gouge there or in the band between the edge and the first nodes, which the
+    node maps do not see); the deepest EDGE_MAX (vertical depth times n_z), in a fixed order (the tiled and
+    untiled analyses hand the same ones over).  Each is given as the point v n_z below its
+    design point along -n (v the vertical depth): its foot is the design point, and its
+    distance the exact step's first guess of the depth."""
+    e, a = crossings(heightfield, x0, y0, dx)
+    if len(e) == 0:
+        return np.zeros((0, 3))
+    # the edge and points stepped in from it (toward the inside node): where -n leans out of
+    # the part the deepest in-part depth is a little inside the edge (the ray ends at the wall)
+    # (the design at the edge point and the inside node, linear between them: the candidates
+    # are only seeds, their feet on the design are found exactly)
+    L = np.maximum(np.linalg.norm(a - e, axis=1), 1e-300)
+    q = heightfield.query(np.concatenate([e[:, 0], a[:, 0]]), np.concatenate([e[:, 1], a[:, 1]]))
+    ok2 = np.asarray(q.inside, bool).reshape(2, -1).all(axis=0)
+    z2 = np.asarray(q.z).reshape(2, -1)
+    n2 = np.asarray(q.normal, float).reshape(2, -1, 3)
+    off = np.concatenate([[0.0], np.minimum(np.array(EDGE_OFFSETS_MM), 0.5 * dx)])
+    w = np.minimum(off[:, None] / L[None, :], 1.0).reshape(-1)        # (offsets x crossings)
+    k = np.tile(np.arange(len(e)), off.size)
+    xy = e[k] + w[:, None] * (a[k] - e[k])
+    z = (1 - w) * z2[0, k] + w * z2[1, k]
+    n = (1 - w)[:, None] * n2[0, k] + w[:, None] * n2[1, k]
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    # walls (n_z < CLIP_MIN_NZ) are left to the node and block candidates, as before the edge
+    # candidates (their gouges' rays are not clipped either)
+    ok = ok2[k] & (n[:, 2] >= CLIP_MIN_NZ)
+    xy, z, n = xy[ok], z[ok], n[ok]
+    zm, _ = surface.height(xy[:, 0], xy[:, 1])
+    v = (z - zm) * n[:, 2]        # the vertical depth across the surface: a first guess
+    keep = np.nonzero(v > 0)[0]
+    if keep.size > EDGE_MAX:
+        keep = keep[np.argsort(-v[keep], kind="stable")[:EDGE_MAX]]
+    est = np.clip(v[keep], 1e-6, 0.3)
+    return np.column_stack([xy[keep], z[keep]]) - est[:, None] * n[keep]
+
+
+def with_edge(P, bound, edge):
+    """Gouge candidates ``P`` (N, 3) with their bounds, the edge points (M, 3) in front with
+    infinite bounds (always evaluated)."""
+    P = np.asarray(P, float).reshape(-1, 3)
+    return (np.concatenate([np.asarray(edge, float).reshape(-1, 3), P]),
+            np.concatenate([np.full(len(edge), np.inf), np.asarray(bound, float).ravel()]))
