@@ -71,6 +71,67 @@ class TrimmedDesign(Design):
                 out[i] ^= c.contains(U[i], V[i])
         return out
 
+    #: each patch's parameter square is cut into this many sub-squares a side for
+    #: :meth:`_patch_states`
+    state_split = 4
+
+    def _patch_states(self) -> np.ndarray:
+        """(P, G, G) int8, G = ``state_split``: 1 when every parameter point (u, w) of the
+        sub-square [a/G, (a+1)/G] x [b/G, (b+1)/G] of a patch lies on its trimmed face, 0 when
+        none does, -1 when the trim runs near (cached). Decided on the loops' rasters: the
+        raster cells that the sub-square's UV box (widened by a few ulps) covers are all
+        wholly inside (or all outside) a loop, and every point of the box falls in one of them
+        (the raster index is monotone in U, V), so :meth:`inside_face` gives the same answer
+        at every such point."""
+        st = getattr(self, "_states", None)
+        if st is not None:
+            return st
+        G = self.state_split
+        st = np.ones((len(self.patch_box), G, G), np.int8)
+        t = np.arange(G + 1) / G
+        for f in self.loops:
+            ks = self.face_patches(f)
+            b = self.patch_box[ks]
+            su, sv = b[:, 1] - b[:, 0], b[:, 3] - b[:, 2]
+            eps = (1e-9 * (np.abs(b).max(1) + 1.0))[:, None, None]
+            # sub-square (k, a, c): U in [lo_u, hi_u], V in [lo_v, hi_v]
+            lo_u = (b[:, 0, None] + t[None, :-1] * su[:, None])[:, :, None] - eps
+            hi_u = (b[:, 0, None] + t[None, 1:] * su[:, None])[:, :, None] + eps
+            lo_v = (b[:, 2, None] + t[None, :-1] * sv[:, None])[:, None, :] - eps
+            hi_v = (b[:, 2, None] + t[None, 1:] * sv[:, None])[:, None, :] + eps
+            lo_u, hi_u, lo_v, hi_v = (np.broadcast_to(x, (ks.size, G, G)).ravel()
+                                      for x in (lo_u, hi_u, lo_v, hi_v))
+            state = np.zeros(lo_u.size, np.int8)    # parity of the loops wholly around a box
+            known = np.ones(lo_u.size, bool)
+            for c in self._loop_classifiers(f):
+                n = c.n
+                hi = c.lo + n * c.cell
+                apart = (hi_u < c.lo[0]) | (lo_u >= hi[0]) | (hi_v < c.lo[1]) | (lo_v >= hi[1])
+                q = np.flatnonzero(known & ~apart)
+                if q.size == 0:
+                    continue
+                i0 = np.floor((lo_u[q] - c.lo[0]) / c.cell[0])
+                i1 = np.floor((hi_u[q] - c.lo[0]) / c.cell[0])
+                j0 = np.floor((lo_v[q] - c.lo[1]) / c.cell[1])
+                j1 = np.floor((hi_v[q] - c.lo[1]) / c.cell[1])
+                within = ((lo_u[q] >= c.lo[0]) & (hi_u[q] < hi[0]) & (lo_v[q] >= c.lo[1])
+                          & (hi_v[q] < hi[1]) & (i0 >= 0) & (i1 < n) & (j0 >= 0) & (j1 < n))
+                # cells of the box clipped to the raster: all outside the loop counts wherever
+                # the box lies; all inside only when the box is within the raster
+                I0, I1 = np.clip(i0, 0, n - 1).astype(int), np.clip(i1, 0, n - 1).astype(int)
+                J0, J1 = np.clip(j0, 0, n - 1).astype(int), np.clip(j1, 0, n - 1).astype(int)
+                for r, qq in enumerate(q):
+                    cells = c.cls[I0[r]:I1[r] + 1, J0[r]:J1[r] + 1]
+                    if not cells.any():          # cls: 0 outside, 1 inside, -1 near
+                        continue
+                    if within[r] and cells.min() == 1:
+                        state[qq] ^= 1
+                    else:
+                        known[qq] = False
+            st[ks] = np.where(known, state, -1).reshape(ks.size, G, G)
+        self._states = st
+        return st
+
     def inside_trim(self, patch, u, w) -> np.ndarray:
         """Whether patch parameters (arrays) lie on the trimmed face (not in a hole)."""
         patch = np.asarray(patch, np.int64).ravel()
@@ -82,12 +143,22 @@ class TrimmedDesign(Design):
         out &= ok
         if not self.loops:
             return out
-        faces = self.patch_face[np.where(ok, patch, 0)]
-        for f in np.unique(faces[ok]):
+        # points in [0, 1]^2 of a patch that the trim does not come near: its known state
+        G = self.state_split
+        inb = ok & (u >= 0) & (u <= 1) & (w >= 0) & (w <= 1)
+        with np.errstate(invalid="ignore"):
+            a = np.minimum(np.where(inb, u, 0) * G, G - 1).astype(np.int64)
+            c = np.minimum(np.where(inb, w, 0) * G, G - 1).astype(np.int64)
+        st = self._patch_states()[np.where(ok, patch, 0), a, c]
+        known = inb & (st >= 0)
+        out[known] = st[known] == 1
+        rest = ok & ~known
+        faces = self.patch_face[np.where(rest, patch, 0)]
+        for f in np.unique(faces[rest]):
             f = int(f)
             if f not in self.loops:
                 continue
-            sel = np.nonzero(ok & (faces == f))[0]
+            sel = np.nonzero(rest & (faces == f))[0]
             U, V = self.to_face_uv(patch[sel], u[sel], w[sel])
             out[sel] = self.inside_face(f, U, V)
         return out
