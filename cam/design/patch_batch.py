@@ -21,6 +21,11 @@ class PatchBatch:
     #: below this many points per patch on average, every point's own patch matrix is
     #: gathered and applied in one product (per degree and kind) instead of a loop over patches
     few = 128
+    #: in the gathered evaluation, runs of at least this many points on one patch (per
+    #: ``order``) take the patch's matrix in one product (about 15 us a run) instead of the
+    #: matrix gathered per point (about 0.5 us a point for order 1, 1 us for order 2, measured
+    #: on a 454-patch bicubic design; order 0 gathers cheaply enough never to pay)
+    run_min = {0: 1 << 62, 1: 32, 2: 16}
 
     def __init__(self, patches, order: int = 1):
         self.patches = list(patches)
@@ -45,15 +50,37 @@ class PatchBatch:
         return self._kinds
 
     def _gathered(self, patch, u, w, out):
+        """Points sorted by patch, few per patch: each run of at least ``run_min`` points on
+        one patch takes its patch's matrix in one product, the other points their own
+        gathered matrices in one product; every product on C-contiguous operands, so that
+        each point's sums run in the same order as in :meth:`BezierPatch._eval_block`
+        (einsum sums in another order on other layouts)."""
         kind_of, local, kinds = self._kind_stacks()
         kind = kind_of[patch]
+        run_min = self.run_min[self.order]
         for c in np.unique(kind):
             deg, rat, M = kinds[int(c)]
             sel = np.nonzero(kind == c)[0]
             for s in range(0, sel.size, 4096):
                 i = sel[s:s + 4096]
+                p = patch[i]
                 E = _products(u[i], w[i], deg)                                   # (nb, n)
-                H = _apply("pck,kp->cp", M[local[patch[i]]], E)
+                cut = np.concatenate([[0], np.flatnonzero(p[1:] != p[:-1]) + 1, [i.size]])
+                long = np.flatnonzero(np.diff(cut) >= run_min)
+                if long.size == 0:
+                    H = _apply("pck,kp->cp", M[local[p]], E)
+                else:
+                    H = np.empty((M.shape[1], i.size))
+                    short = np.ones(i.size, bool)
+                    for r in long:
+                        a, b = cut[r], cut[r + 1]
+                        short[a:b] = False
+                        H[:, a:b] = np.einsum("ck,kp->cp", M[local[p[a]]],
+                                              np.ascontiguousarray(E[:, a:b]), optimize=False)
+                    j = np.flatnonzero(short)
+                    if j.size:
+                        H[:, j] = _apply("pck,kp->cp", M[local[p[j]]],
+                                         np.ascontiguousarray(E[:, j]))
                 o = np.empty((out.shape[0], i.size, 3))
                 _finish(H, self.order, rat, o)
                 out[:, i] = o
