@@ -68,6 +68,23 @@ def _tess_count(patch, lo=8, hi=96, target_mm=1.0, S=None) -> tuple[int, int]:
     return nu, nw
 
 
+_GRIDS: dict = {}
+
+
+def _param_grid(nu: int, nw: int):
+    """``np.meshgrid(np.linspace(0, 1, nu), np.linspace(0, 1, nw), indexing="ij")``, shared
+    between patches and height fields (read only)."""
+    g = _GRIDS.get((nu, nw))
+    if g is None:
+        if len(_GRIDS) > 4096:
+            _GRIDS.clear()
+        g = np.meshgrid(np.linspace(0, 1, nu), np.linspace(0, 1, nw), indexing="ij")
+        for a in g:
+            a.flags.writeable = False
+        g = _GRIDS[(nu, nw)] = tuple(g)
+    return g
+
+
 def _bezier(design) -> bool:
     return bool(design.patches) and all(hasattr(p, "_matrix") for p in design.patches)
 
@@ -104,7 +121,15 @@ def _orientations(design, grids=None) -> np.ndarray:
     g = grids if grids is not None else _nine_grids(design, 1)
     if g is None:
         return np.array([patch_orientation(p) for p in design.patches])
-    return np.array([1.0 if np.sum(np.cross(Su, Sw)[..., 2]) >= 0 else -1.0 for _, Su, Sw in g])
+    # the z component of np.cross(Su, Sw) of all patches at once (np.cross's arithmetic,
+    # and its layout: each patch's sum runs over the same strided view as before)
+    Su = np.stack([a[1] for a in g])
+    Sw = np.stack([a[2] for a in g])
+    cp = np.zeros(Su.shape)
+    cz = cp[..., 2]
+    np.multiply(Su[..., 0], Sw[..., 1], out=cz)
+    cz -= Su[..., 1] * Sw[..., 0]
+    return np.array([1.0 if np.sum(c[..., 2]) >= 0 else -1.0 for c in cp])
 
 
 def _seed_grids(design, counts):
@@ -122,7 +147,7 @@ def _seed_grids(design, counts):
         return lin[m]
 
     for (nu, nw) in counts:
-        U, W = np.meshgrid(ls(nu), ls(nw), indexing="ij")
+        U, W = _param_grid(nu, nw)
         ew, eu = ls(2 * nw - 1), ls(2 * nu - 1)
         params.append((U, W, [(np.full(ew.size, 0.0), ew), (np.full(ew.size, 1.0), ew),
                               (eu, np.full(eu.size, 0.0)), (eu, np.full(eu.size, 1.0))]))

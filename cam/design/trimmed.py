@@ -19,7 +19,7 @@ from typing import Optional
 import numpy as np
 
 from cam.design.bezier import Design
-from cam.design.heightfield import HeightField, _nine_grids, _tess_counts
+from cam.design.heightfield import HeightField, _nine_grids, _param_grid, _tess_counts
 
 
 @dataclasses.dataclass
@@ -334,7 +334,7 @@ class TrimmedHeightField(HeightField):
         self._nine = _nine_grids(design, 1)     # read again by HeightField.__init__
         self._tess_counts = _tess_counts(design, self._nine, **self.tess)
         for k, (nu, nw) in enumerate(self._tess_counts):
-            U, W = np.meshgrid(np.linspace(0, 1, nu), np.linspace(0, 1, nw), indexing="ij")
+            U, W = _param_grid(nu, nw)
             grids.append((np.full(U.size, k), U.ravel(), W.ravel()))
         ins = design.inside_trim(*(np.concatenate(g) for g in zip(*grids)))
         cut = np.cumsum([0] + [g[1].size for g in grids])
