@@ -17,8 +17,9 @@
    above it, ball d = 10) over that solid at 0.05 mm (about 1.8e7 nodes), and of the same
    program against a single bicubic patch over the same 280 x 160 mm as a JSON design (same
    stock, same node count), in the same process after a coarse warm-up of each (Taichi
-   compiles): the ratio STEP / JSON, wall and CPU.  ``--only-check``: only 3. (and the
-   solid's STEP file it needs).
+   compiles), the two alternated ``--check-reps`` times: the ratio STEP / JSON of the best
+   wall and of the best CPU seconds.  ``--only-check``: only 3. (and the solid's STEP file it
+   needs); ``--write-reports DIR``: both checks' reports without timings, for diffing.
 """
 from __future__ import annotations
 
@@ -138,6 +139,16 @@ def single_patch_json(path: Path):
     save_design(Design("single bicubic patch 280 x 160", [BezierPatch(P)]), path)
 
 
+def _without_timings(rep):
+    """The report without its timing entries (for diffing two runs)."""
+    if isinstance(rep, dict):
+        return {k: _without_timings(v) for k, v in rep.items()
+                if k not in ("timing_s", "timings", "cpu_s", "sweep_kernels", "linearize")}
+    if isinstance(rep, list):
+        return [_without_timings(v) for v in rep]
+    return rep
+
+
 def timed(fn):
     t0, c0 = time.perf_counter(), time.process_time()
     out = fn()
@@ -152,6 +163,8 @@ def main():
     ap.add_argument("--only-check", action="store_true", help="only the check timing (3.)")
     ap.add_argument("--check-reps", type=int, default=1, help="best of this many checks each")
     ap.add_argument("--check-resolution", type=float, default=0.05)
+    ap.add_argument("--write-reports", metavar="DIR", help="write both checks' reports, "
+                    "timings left out, as DIR/report_json.json and DIR/report_step.json")
     a = ap.parse_args()
     from cam.design.step import write_shape
 
@@ -214,12 +227,21 @@ def main():
                                                  resolution=a.check_resolution, **opts)),
                          timed(lambda: sim.check(str(prog), d74, "ball:d=10",
                                                  resolution=a.check_resolution, **opts))))
-        tj, cj, rj = min((r[0] for r in runs), key=lambda t: t[0])
-        ts, cs, rs = min((r[1] for r in runs), key=lambda t: t[0])
+        # best wall and best CPU of each, over the alternated runs
+        tj, rj = min(r[0][0] for r in runs), runs[0][0][2]
+        ts, rs = min(r[1][0] for r in runs), runs[0][1][2]
+        cj, cs = min(r[0][1] for r in runs), min(r[1][1] for r in runs)
+        if a.write_reports:
+            import json
+            out = Path(a.write_reports)
+            out.mkdir(parents=True, exist_ok=True)
+            for name, r in (("json", rj), ("step", rs)):
+                (out / f"report_{name}.json").write_text(json.dumps(
+                    _without_timings(r.report), indent=1, sort_keys=True, default=str) + "\n")
         g = rs.report["grid"]
         nodes = g.get("nx", 0) * g.get("ny", 0)
         row(f"check at {a.check_resolution} mm: program lines / nodes", f"{nlines} / {nodes:.3g}",
-            f"best of {a.check_reps}")
+            f"best wall and best CPU of {a.check_reps} alternated runs")
         row("  single-patch JSON design", f"{tj:.1f} s", f"{cj:.1f} CPU s")
         row("  issue-12 STEP solid (trimmed)", f"{ts:.1f} s", f"{cs:.1f} CPU s")
         row("  ratio STEP / JSON (goal <= 2)", f"{ts / tj:.2f}", f"CPU {cs / cj:.2f}")
