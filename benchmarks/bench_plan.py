@@ -113,11 +113,8 @@ def _plan_process(tree: Path, out: Path):
 def side_by_side(rev: str, repeat: int):
     """The planning step from REV's tree and from this one, alternately, in child processes."""
     with tempfile.TemporaryDirectory() as tmp:
-        base = Path(tmp) / "base"
-        base.mkdir()
-        arch = subprocess.run(["git", "-C", str(ROOT), "archive", rev], check=True,
-                              capture_output=True).stdout
-        subprocess.run(["tar", "-x", "-C", str(base)], input=arch, check=True)
+        from _trees import export_tree
+        base = export_tree(rev, Path(tmp) / "base")
         res = {"base": [], "this": []}
         for i in range(repeat):
             for key, tree in (("base", base), ("this", ROOT)) if i % 2 == 0 else \

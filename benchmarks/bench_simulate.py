@@ -262,13 +262,9 @@ def _same_report(a, b, path="") -> list:
 
 def side_by_side(rev: str, repeat: int) -> None:
     """The thesis-scale job from REV's tree and from this one, alternately (see the doc)."""
-    import subprocess
     with tempfile.TemporaryDirectory(prefix="dexelmill_bench_") as tmp:
-        base = Path(tmp) / "base"
-        base.mkdir()
-        arch = subprocess.run(["git", "-C", str(ROOT), "archive", rev], check=True,
-                              capture_output=True).stdout
-        subprocess.run(["tar", "-x", "-C", str(base)], input=arch, check=True)
+        from _trees import export_tree
+        base = export_tree(rev, Path(tmp) / "base")
         runs = {"base": [], "this": []}
         for i in range(repeat):
             for key, tree in (("base", base), ("this", ROOT)):
