@@ -470,9 +470,7 @@ def _sample(smap, j0, i0, nx, step):
 
 def tile_phase2(job, a, b, writer=None):
     """Phase 2 of tile (a, b): crest candidates above ``job.floor`` (module doc)."""
-    import os
-    from sim.analysis.deviation import _query_threads, signed_distance_points
-    from sim.analysis.scallop import reconstruct_crests
+    from sim.analysis.scallop import crest_candidates, reconstruct_crests
     tl = _tools(job)
     hf = tl["hf"]
     g = job.grid
@@ -500,22 +498,9 @@ def tile_phase2(job, a, b, writer=None):
     out = {"a": a, "b": b, "crests": int(c.x.size), "inn": None, "out": None}
     if not c.x.size:
         return out
-    floor = job.floor
-    q = _query_threads(hf, c.x, c.y, min(2, os.cpu_count() or 1))
-    ins = np.asarray(q.inside, bool)
-    vert = c.z - np.where(ins, np.asarray(q.z, float), np.nan)
-    with np.errstate(invalid="ignore"):
-        inn = np.nonzero(ins & (vert > floor))[0]
-    o = np.nonzero(~ins)[0]
-    if inn.size:
-        d, _ = signed_distance_points(job.design, hf, c.x[inn], c.y[inn], c.z[inn])
-        ok = np.isfinite(d) & (d > floor)
-        out["inn"] = (np.stack([c.x[inn][ok], c.y[inn][ok], c.z[inn][ok]], axis=1), d[ok])
-    if o.size:
-        Po = np.stack([c.x[o], c.y[o], c.z[o]], axis=1)
-        _, _, _, do, eo = tl["feet"].feet(Po, k=2)
-        oko = np.isfinite(do) & (do > floor) & ~eo
-        out["out"] = (Po[oko], do[oko])
+    inn, outside = crest_candidates(job.design, hf, tl["feet"], c, job.floor)
+    out["inn"] = inn if inn[0] is not None else None
+    out["out"] = outside if outside[0] is not None else None
     return out
 
 

@@ -296,6 +296,36 @@ def _crest_roots_numpy(xa, ya, xb, yb, ma, mb, geom, max_iter, tol):
     return tuple(np.concatenate([r[k] for r in res]) for k in range(6))
 
 
+def crest_candidates(design, heightfield, feet, c: Crests, floor: float):
+    """The crests ``c`` that can hold a scallop above ``floor`` (mm), as two candidate sets
+    ((points (M, 3), upper bounds (M,)) or (None, None)): over the footprint, the signed
+    distance to the design (a point over a height field is no farther from it than from its
+    vertical foot, and the thickness at its foot is no larger than that distance: the
+    vertical excess bounds it, so only crests above ``floor`` vertically are measured);
+    outside it (the steep edge's band), the distance to the design at interior feet
+    (``feet``: :class:`sim.analysis.extremes.DesignFeet`)."""
+    from sim.analysis.deviation import _query_threads, signed_distance_points
+    q = _query_threads(heightfield, c.x, c.y, min(2, os.cpu_count() or 1))
+    ins = np.asarray(q.inside, bool)
+    vert = c.z - np.where(ins, np.asarray(q.z, float), np.nan)
+    with np.errstate(invalid="ignore"):
+        inn = np.nonzero(ins & (vert > floor))[0]
+    out = np.nonzero(~ins)[0]
+    res = [(None, None), (None, None)]
+    if inn.size:
+        # their heights are known from the query above (the same values as a new query)
+        d, _ = signed_distance_points(design, heightfield, c.x[inn], c.y[inn], c.z[inn],
+                                      query=_subquery(q, inn))
+        ok = np.isfinite(d) & (d > floor)
+        res[0] = (np.stack([c.x[inn][ok], c.y[inn][ok], c.z[inn][ok]], axis=1), d[ok])
+    if out.size:
+        Po = np.stack([c.x[out], c.y[out], c.z[out]], axis=1)
+        _, _, _, do, eo = feet.feet(Po, k=2)
+        oko = np.isfinite(do) & (do > floor) & ~eo
+        res[1] = (Po[oko], do[oko])
+    return res
+
+
 def _subquery(q, idx):
     """The height query ``q`` (raveled fields) at the points ``idx``."""
     return type(q)(*(np.asarray(f)[idx] for f in q))
@@ -633,8 +663,6 @@ def _exact_scallop(smap, region, dev_maps, move_map, moves, x0, y0, dx, design, 
     """The scallop maximum settled on the exact surface (:mod:`sim.analysis.extremes`): region nodes and
     crest points (also those just outside the footprint) are candidates whose closest-point
     distances bound the thickness at their feet; the best exact value wins."""
-    from sim.analysis.deviation import _query_threads, signed_distance_points
-
     mv = np.asarray(move_map)
     ny, nx = mv.shape
     # node candidates: the largest values of the scallop map (machined points on the surface)
@@ -677,30 +705,11 @@ def _exact_scallop(smap, region, dev_maps, move_map, moves, x0, y0, dx, design, 
     floor = max([f[0] for f in found], default=0.0)
     ncand = int(P.shape[0])
     if ncrest:
-        q = _query_threads(heightfield, c.x, c.y, min(2, os.cpu_count() or 1))
-        ins = np.asarray(q.inside, bool)
-        vert = c.z - np.where(ins, np.asarray(q.z, float), np.nan)
-        # a point over a height field is no farther from it than from its vertical foot, and
-        # the thickness at its foot is no larger than that distance: vert bounds it
-        with np.errstate(invalid="ignore"):
-            inn = np.nonzero(ins & (vert > floor))[0]
-        out = np.nonzero(~ins)[0]
         P, B = [], []
-        if inn.size:
-            # their heights are known from the query above (the same values as a new query)
-            d, _ = signed_distance_points(design, heightfield, c.x[inn], c.y[inn], c.z[inn],
-                                          query=_subquery(q, inn))
-            ok = np.isfinite(d) & (d > floor)
-            P.append(np.stack([c.x[inn][ok], c.y[inn][ok], c.z[inn][ok]], axis=1))
-            B.append(d[ok])
-        if out.size:
-            # outside the footprint (the steep edge's band): the distance to the design bounds
-            # the thickness at interior feet
-            Po = np.stack([c.x[out], c.y[out], c.z[out]], axis=1)
-            _, _, _, do, eo = exact.feet.feet(Po, k=2)
-            oko = np.isfinite(do) & (do > floor) & ~eo
-            P.append(Po[oko])
-            B.append(do[oko])
+        for pts, bound in crest_candidates(design, heightfield, exact.feet, c, floor):
+            if pts is not None:
+                P.append(pts)
+                B.append(bound)
         if P:
             P = np.concatenate(P)
             ncand += int(P.shape[0])
