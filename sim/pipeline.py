@@ -734,11 +734,7 @@ def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
                  "crests exact; worst gouge and largest excess refined on the full grid; "
                  "gouge cells scaled by stride^2"),
         "design_heights": method,
-        "normal_deviation": ("maps: signed distance to the design (Gauss-Newton/Newton "
-                             "closest point on the patch from the vertical foot, parameter step "
-                             "< 1e-9); nodes whose foot is clamped on a patch edge: thickness "
-                             "along the normal at the node's design point on the exact surface; "
-                             "maxima: thickness along the normal on the exact surface"),
+        "normal_deviation": NORMAL_DEVIATION_NOTE,
         "clamped_nodes": int(n_fixed),
         "exact_evaluations": int(ex.evaluations) if ex else 0,
         "scallop_candidates": int(getattr(sc, "candidates", 0)),
@@ -746,6 +742,14 @@ def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
     }
     res.dev, res.scallop, res.gouges = dev, sc, gouges
     res.analysis_stride = k
+
+
+#: the report's ``analysis.normal_deviation``: how the normal measure was computed
+NORMAL_DEVIATION_NOTE = ("maps: signed distance to the design (Gauss-Newton/Newton closest "
+                         "point on the patch from the vertical foot, parameter step < 1e-9); "
+                         "nodes whose foot is clamped on a patch edge: thickness along the "
+                         "normal at the node's design point on the exact surface; maxima: "
+                         "thickness along the normal on the exact surface")
 
 
 def swept_segments(moves, chord_tol, top):

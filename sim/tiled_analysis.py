@@ -593,7 +593,8 @@ def analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests, tru
     from sim.analysis.deviation import DeviationMaps, GougeResult
     from sim.analysis.extremes import REFINE_FLOOR, ExactExtremes
     from sim.analysis.scallop import ScallopResult, CREST_SPACING_MM
-    from sim.pipeline import GOUGE_BLOCK_MM, GOUGE_BLOCKS, settle_worst_gouge
+    from sim.pipeline import GOUGE_BLOCK_MM, GOUGE_BLOCKS, NORMAL_DEVIATION_NOTE, \
+        settle_worst_gouge
     t_all = time.perf_counter()
     timing = {}
     TOP_NODES, DEEP_NODES = _limits()
@@ -864,11 +865,7 @@ def analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests, tru
                                          "Newton at seams/steep/edge nodes)"
                                          if method.get("method") == "interpolated" else ""),
         "design_heights": method,
-        "normal_deviation": ("maps: signed distance to the design (Gauss-Newton/Newton "
-                             "closest point on the patch from the vertical foot, parameter step "
-                             "< 1e-9); nodes whose foot is clamped on a patch edge: thickness "
-                             "along the normal at the node's design point on the exact surface; "
-                             "maxima: thickness along the normal on the exact surface"),
+        "normal_deviation": NORMAL_DEVIATION_NOTE,
         "clamped_nodes": int(n_fixed),
         "exact_evaluations": int(ex.evaluations),
         "scallop_candidates": int(ncand),
