@@ -237,7 +237,7 @@ def _eval_stacked(stack, patch, u, w, order, out):
         if hi >= K:
             raise IndexError("patch index out of range")
         if lo == hi and lo >= 0:
-            H = np.einsum("ck,kp->cp", M[lo], _products(u, w, degree), optimize=False)
+            H = _apply("ck,kp->cp", M[lo], _products(u, w, degree))
             _finish(H, order, rational, out)
             return
     if K > 1 and N >= _GROUP_MIN:
@@ -247,11 +247,10 @@ def _eval_stacked(stack, patch, u, w, order, out):
             sel = np.flatnonzero(patch == k)
             if sel.size == 0:
                 continue
-            ss = sel if sel.size > 1 else np.repeat(sel, 2)
-            H = np.einsum("ck,kp->cp", M[k], _products(u[ss], w[ss], degree), optimize=False)
-            part = np.empty((out.shape[0], ss.size, 3))
+            H = _apply("ck,kp->cp", M[k], _products(u[sel], w[sel], degree))
+            part = np.empty((out.shape[0], sel.size, 3))
             _finish(H, order, rational, part)
-            out[:, sel] = part[:, :sel.size]
+            out[:, sel] = part
         return
     bad = patch < 0
     E = _products(np.where(bad, 0.0, u), np.where(bad, 0.0, w), degree)
