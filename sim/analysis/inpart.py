@@ -69,26 +69,19 @@ def footprint_exit(inside, p, dirv, t, near=None):
     return out
 
 
-SECTIONS = 15     # interior samples per bracket and round (one footprint test call a round)
-
-
 def _bracket(inside, o, d, lo, hi, tol):
-    """Shrink brackets [lo, hi] of the first exit of o + s d (lo inside, hi outside) to ``tol``:
-    each round tests SECTIONS points of every bracket in one call and keeps the sub-interval
-    before the first outside one."""
+    """Shrink brackets [lo, hi] of an exit of o + s d (lo inside, hi outside) to ``tol`` by
+    bisection: each round tests the midpoints of the brackets still wider than ``tol`` in one
+    call and keeps the half whose ends differ (one footprint test per bit)."""
     lo, hi = lo.astype(float).copy(), hi.astype(float).copy()
-    f = np.arange(1, SECTIONS + 1) / (SECTIONS + 1)
-    while lo.size and np.any(hi - lo > tol):
-        s = lo[:, None] + (hi - lo)[:, None] * f[None, :]
-        q = o[:, None, :] + s[..., None] * d[:, None, :]
-        ins = np.asarray(inside(q[..., 0].ravel(), q[..., 1].ravel()), bool).reshape(s.shape)
-        out = ~ins
-        has = out.any(axis=1)
-        k = np.argmax(out, axis=1)                      # first outside sample
-        rows = np.arange(lo.size)
-        new_hi = np.where(has, s[rows, k], hi)
-        new_lo = np.where(has, np.where(k > 0, s[rows, np.maximum(k - 1, 0)], lo), s[:, -1])
-        lo, hi = new_lo, new_hi
+    act = np.nonzero(hi - lo > tol)[0]
+    while act.size:
+        m = 0.5 * (lo[act] + hi[act])
+        q = o[act] + m[:, None] * d[act]
+        ins = np.asarray(inside(q[:, 0], q[:, 1]), bool)
+        lo[act[ins]] = m[ins]
+        hi[act[~ins]] = m[~ins]
+        act = act[hi[act] - lo[act] > tol]
     return lo, hi
 
 
@@ -174,26 +167,59 @@ def footprint_crossings(inside, bbox, x0, y0, dx, max_fine=None):
     cy, cx = np.nonzero(g2)
     if max_fine is not None and cy.size * (c + 1) ** 2 > max_fine:
         return None
-    # the fine nodes of the chosen cells (closed cells: shared edges once)
-    k = np.arange(c + 1)
-    fi = (ci[cx][:, None, None] + k[None, None, :]).repeat(c + 1, 1)
-    fj = (cj[cy][:, None, None] + k[None, :, None]).repeat(c + 1, 2)
-    key = np.unique(np.stack([fj.ravel(), fi.ravel()], 1), axis=0)
-    fin = np.asarray(inside(x0 + key[:, 1] * dx, y0 + key[:, 0] * dx), bool)
-    W = int(key[:, 1].max() - key[:, 1].min() + 2)
-    lin = (key[:, 0] - key[:, 0].min()) * W + (key[:, 1] - key[:, 1].min())
+    # the fine nodes of the chosen (closed) cells, each once: node (ky, kx) of the half-open
+    # block of cell (cy, cx) (offsets 0..c-1) is kept when a chosen closed cell holds it (the
+    # cell itself, or with kx = 0 / ky = 0 its -x / -y / -x-y neighbour); the blocks are those
+    # of the chosen cells and of their +x / +y / +x+y neighbours
+    ny, nx = g2.shape
+    P = np.zeros((ny + 2, nx + 2), bool)      # P[cy + 1, cx + 1]: cell (cy, cx) chosen
+    P[1:-1, 1:-1] = g2
+    own, wx, wy, wxy = P[1:, 1:], P[1:, :-1], P[:-1, 1:], P[:-1, :-1]   # (ny + 1, nx + 1)
+    D = own | wx | wy | wxy
+    by, bx = np.nonzero(D)                    # the blocks, row-major
+    nb = by.size
+    pos = np.full(D.shape, -1, np.int64)
+    pos[by, bx] = np.arange(nb)
+    k = np.arange(c)
+    kx0 = (k == 0)[None, :]                   # (ky, kx) masks of a block
+    ky0 = (k == 0)[:, None]
+    keep = (own[by, bx][:, None, None]
+            | (wx[by, bx][:, None, None] & kx0[None])
+            | (wy[by, bx][:, None, None] & ky0[None])
+            | (wxy[by, bx][:, None, None] & (kx0 & ky0)[None]))           # (nb, c, c)
+    keep = keep.ravel()
+    node = np.nonzero(keep)[0]                # node id = block * c^2 + ky * c + kx
+    blk, r = np.divmod(node, c * c)
+    ky, kx = np.divmod(r, c)
+    gi = ci[0] + bx[blk] * c + kx             # lattice indices of the kept nodes
+    gj = cj[0] + by[blk] * c + ky
+    fin_n = np.asarray(inside(x0 + gi * dx, y0 + gj * dx), bool)
+    fin = np.zeros(keep.size, bool)
+    fin[node] = fin_n
     A, B = [], []
-    for step in (1, W):                     # x neighbours, y neighbours (lin is sorted)
-        nb = np.minimum(np.searchsorted(lin, lin + step), lin.size - 1)
-        ok = lin[nb] == lin + step
-        a = np.nonzero(ok)[0]
-        b = nb[ok]
-        d = fin[a] != fin[b]
-        A.append(np.where(fin[a[d]], a[d], b[d]))   # the inside end
-        B.append(np.where(fin[a[d]], b[d], a[d]))
+    for ax in (0, 1):                         # x neighbours, y neighbours
+        kk = kx if ax == 0 else ky
+        last = kk == c - 1
+        nby = by[blk] + np.where(last, ax, 0)
+        nbx = bx[blk] + np.where(last, 1 - ax, 0)
+        inb = (nby < D.shape[0]) & (nbx < D.shape[1])
+        nbk = np.where(inb, pos[np.minimum(nby, D.shape[0] - 1), np.minimum(nbx, D.shape[1] - 1)], -1)
+        step = 1 if ax == 0 else c
+        nid = np.where(last, nbk * (c * c) + r - (c - 1) * step, node + step)
+        ok = (~last | (nbk >= 0))
+        ok[ok] = keep[nid[ok]]
+        a_, b_ = node[ok], nid[ok]
+        dd = fin[a_] != fin[b_]
+        a_, b_ = a_[dd], b_[dd]
+        A.append(np.where(fin[a_], a_, b_))   # the inside end
+        B.append(np.where(fin[a_], b_, a_))
     A, B = np.concatenate(A), np.concatenate(B)
-    pa = np.stack([x0 + key[A, 1] * dx, y0 + key[A, 0] * dx], 1)
-    pb = np.stack([x0 + key[B, 1] * dx, y0 + key[B, 0] * dx], 1)
+    ab, ar = np.divmod(A, c * c)
+    aky, akx = np.divmod(ar, c)
+    bb, br = np.divmod(B, c * c)
+    bky, bkx = np.divmod(br, c)
+    pa = np.stack([x0 + (ci[0] + bx[ab] * c + akx) * dx, y0 + (cj[0] + by[ab] * c + aky) * dx], 1)
+    pb = np.stack([x0 + (ci[0] + bx[bb] * c + bkx) * dx, y0 + (cj[0] + by[bb] * c + bky) * dx], 1)
     sl, _ = _bracket(inside, pa, pb - pa, np.zeros(len(pa)), np.ones(len(pa)),
                      2.0 ** -EDGE_BISECT)
     lo = pa + sl[:, None] * (pb - pa)
