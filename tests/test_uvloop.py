@@ -40,6 +40,37 @@ def test_loop_classifier_matches_matplotlib_everywhere_and_near_the_edges():
         assert 0.2 < ref[:20000].mean() < 0.8
 
 
+def test_loops_of_a_face_in_one_raster_match_matplotlib_even_odd():
+    """A face's outer loop, holes in it and an island in a hole, classified together (one
+    raster, as the trimmed faces use it) against matplotlib's crossing test over each loop's
+    every vertex, even-odd over the loops."""
+    rng = np.random.default_rng(11)
+    outer = _star(4000, rng)
+    loops = [outer]
+    for k, (cx, cy, s) in enumerate([(0.0, -0.2, 0.1), (0.6, -0.1, 0.06), (0.3, 0.1, 0.04),
+                                     (0.3, -0.45, 0.08)]):
+        lp = _star(300 + 200 * k, rng)
+        loops.append(np.stack([cx + s * (lp[:, 0] - 0.3), cy + s * (lp[:, 1] + 0.2)], 1))
+    lp = loops[1]                              # an island in the first hole
+    loops.append(np.stack([0.3 * (lp[:, 0] - 0.0), -0.2 + 0.3 * (lp[:, 1] + 0.2)], 1))
+    allp = np.concatenate(loops)
+    lo, hi = allp.min(0), allp.max(0)
+    far = rng.uniform(lo - 0.1, hi + 0.1, (30000, 2))
+    k = rng.integers(0, len(allp) - 1, 30000)
+    near = allp[k] + rng.standard_normal((30000, 2)) * 10.0 ** rng.uniform(-9, -3, (30000, 1))
+    P = np.vstack([far, near])
+    ref = np.zeros(len(P), bool)
+    for lp in loops:
+        ref ^= Path(lp, closed=False).contains_points(P)
+    for cells in (64, 1024):
+        got = LoopClassifier(loops, n=cells).contains(P[:, 0], P[:, 1])
+        assert np.array_equal(got, ref), (cells, np.count_nonzero(got != ref))
+    # every loop left its mark: points in each hole, and in the island, were drawn
+    for lp in loops[1:]:
+        assert np.any(Path(lp, closed=False).contains_points(far))
+    assert 0.2 < ref[:30000].mean() < 0.8
+
+
 def test_patch_batch_matches_each_patch_own_evaluation():
     rng = np.random.default_rng(2)
     patches = []

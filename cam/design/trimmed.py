@@ -48,17 +48,22 @@ class TrimmedDesign(Design):
         b = self.patch_box[np.asarray(patch, np.int64)]
         return b[..., 0] + np.asarray(u) * (b[..., 1] - b[..., 0]), b[..., 2] + np.asarray(w) * (b[..., 3] - b[..., 2])
 
+    #: cells a side of a face's trim raster (:class:`cam.design.uvloop.LoopClassifier`)
+    trim_cells = 1024
+
     def _loop_classifiers(self, f):
-        """The :class:`cam.design.uvloop.LoopClassifier` of each loop of face ``f`` (cached)."""
+        """The classifiers of face ``f``'s loops, even-odd together (cached): one
+        :class:`cam.design.uvloop.LoopClassifier` over all of them (one raster for the face,
+        not one per loop: a face with many holes builds in a fraction of the time)."""
         d = self._paths.setdefault(f, {})
         if "loops" not in d:
             from cam.design.uvloop import LoopClassifier
-            d["loops"] = [LoopClassifier(lp) for lp in self.loops[f]]
+            d["loops"] = [LoopClassifier(list(self.loops[f]), n=self.trim_cells)]
         return d["loops"]
 
     def inside_face(self, face: int, U, V) -> np.ndarray:
         """Whether face-UV points lie inside the face's trimming loops (even-odd rule over the
-        UV polygons, each loop by its exact raster classifier, :mod:`cam.design.uvloop`)."""
+        UV polygons, by the face's exact raster classifier, :mod:`cam.design.uvloop`)."""
         U = np.asarray(U, float).ravel()
         V = np.asarray(V, float).ravel()
         if face not in self.loops:

@@ -1,4 +1,5 @@
-"""Exact point-in-polygon for a UV trimming loop, at raster speed.
+"""Exact point-in-polygon for a UV trimming loop, or a face's loops together (even-odd), at
+raster speed.
 
 A loop is a closed polygon (M vertices, first = last) in a face's (U, V) parameters. Its box
 is cut into n x n cells; the cells the polygon passes through, dilated by one, are *near*; every
@@ -24,28 +25,38 @@ def _unique(a: np.ndarray) -> np.ndarray:
 
 
 class LoopClassifier:
-    """Inside/outside of one closed UV polygon ``loop`` (M, 2) (module doc); ``n`` cells a side."""
+    """Inside/outside of one closed UV polygon ``loop`` (M, 2), or the even-odd rule over
+    several (a list of them: a face's outer and inner loops in one raster), (module doc);
+    ``n`` cells a side."""
 
-    def __init__(self, loop: np.ndarray, n: int = 512):
+    def __init__(self, loop, n: int = 512):
         from matplotlib.path import Path
         from scipy import ndimage
 
-        lp = np.asarray(loop, float)
-        if np.any(lp[0] != lp[-1]):
-            lp = np.vstack([lp, lp[:1]])
+        loops = [loop] if isinstance(loop, np.ndarray) and loop.ndim == 2 else list(loop)
+        lps = []
+        for lp in loops:
+            lp = np.asarray(lp, float)
+            if np.any(lp[0] != lp[-1]):
+                lp = np.vstack([lp, lp[:1]])
+            lps.append(lp)
         self.n = n
-        lo, hi = lp.min(0), lp.max(0)
+        allp = np.concatenate(lps)
+        lo, hi = allp.min(0), allp.max(0)
         span = np.maximum(hi - lo, 1e-12)
         self.lo, span = lo - 2e-3 * span, span * 1.004
         self.cell = span / n
-        seg = np.diff(lp, axis=0)
-        # samples along every edge at most a quarter cell apart: an edge passing through a
-        # cell has a sample in that cell or a neighbour
+        a = np.concatenate([lp[:-1] for lp in lps])
+        b = np.concatenate([lp[1:] for lp in lps])
+        seg = b - a
+        # samples along every edge at most a quarter cell apart (and each loop's last vertex):
+        # an edge passing through a cell has a sample in that cell or a neighbour
         m = np.maximum(1, np.ceil(np.max(np.abs(seg) / (0.25 * self.cell), axis=1)).astype(int))
         rep = np.repeat(np.arange(len(seg)), m)
         frac = (np.arange(rep.size) - np.repeat(np.cumsum(m) - m, m)) / np.repeat(m, m)
-        pts = np.vstack([lp[rep] + seg[rep] * frac[:, None], lp[-1:]])
-        sid = np.concatenate([rep, [len(seg) - 1]])
+        ends = np.cumsum([len(lp) - 1 for lp in lps]) - 1      # each loop's last edge
+        pts = np.vstack([a[rep] + seg[rep] * frac[:, None], b[ends]])
+        sid = np.concatenate([rep, ends])
         ij = np.clip(((pts - self.lo) / self.cell).astype(int), 0, n - 1)
         marks = np.zeros((n, n), bool)
         marks[ij[:, 0], ij[:, 1]] = True
@@ -58,10 +69,13 @@ class LoopClassifier:
                 sub = np.argwhere(lab[sl] == r)[0]
                 reps.append((sl[0].start + sub[0], sl[1].start + sub[1]))
             c = self.lo + (np.array(reps) + 0.5) * self.cell
-            table = np.concatenate([[-1], Path(lp, closed=False).contains_points(c).astype(np.int8)])
+            par = np.zeros(len(c), bool)
+            for lp in lps:                      # even-odd over the loops
+                par ^= Path(lp, closed=False).contains_points(c)
+            table = np.concatenate([[-1], par.astype(np.int8)])
             cls = table[lab].astype(np.int8)
         self.cls = cls
-        self.a, self.b = lp[:-1].copy(), lp[1:].copy()
+        self.a, self.b = a.copy(), b.copy()
         self._near_setup(ij, sid, cls == -1)
 
     def _near_setup(self, ij, sid, near):
