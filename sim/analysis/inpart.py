@@ -69,20 +69,34 @@ def footprint_exit(inside, p, dirv, t, near=None):
     return out
 
 
-def _bracket(inside, o, d, lo, hi, tol):
-    """Shrink brackets [lo, hi] of an exit of o + s d (lo inside, hi outside) to ``tol`` by
-    bisection: each round tests the midpoints of the brackets still wider than ``tol`` in one
-    call and keeps the half whose ends differ (one footprint test per bit)."""
+SECTION_BITS = 4   # bits per round of the ray exits' brackets (15 samples a round, one call)
+CALL_POINTS = 1000    # a footprint test call costs about as much as this many points
+
+
+def _bracket(inside, o, d, lo, hi, tol, bits=SECTION_BITS):
+    """Shrink brackets [lo, hi] of the first exit of o + s d (lo inside, hi outside) to ``tol``:
+    each round tests 2^bits - 1 evenly spaced points of every bracket in one call and keeps
+    the sub-interval before the first outside one (``bits`` = 1: bisection)."""
     lo, hi = lo.astype(float).copy(), hi.astype(float).copy()
-    act = np.nonzero(hi - lo > tol)[0]
-    while act.size:
-        m = 0.5 * (lo[act] + hi[act])
-        q = o[act] + m[:, None] * d[act]
-        ins = np.asarray(inside(q[:, 0], q[:, 1]), bool)
-        lo[act[ins]] = m[ins]
-        hi[act[~ins]] = m[~ins]
-        act = act[hi[act] - lo[act] > tol]
+    f = np.arange(1, 2 ** bits) / 2 ** bits
+    while lo.size and np.any(hi - lo > tol):
+        s = lo[:, None] + (hi - lo)[:, None] * f[None, :]
+        q = o[:, None, :] + s[..., None] * d[:, None, :]
+        ins = np.asarray(inside(q[..., 0].ravel(), q[..., 1].ravel()), bool).reshape(s.shape)
+        out = ~ins
+        has = out.any(axis=1)
+        k = np.argmax(out, axis=1)                      # first outside sample
+        rows = np.arange(lo.size)
+        new_hi = np.where(has, s[rows, k], hi)
+        new_lo = np.where(has, np.where(k > 0, s[rows, np.maximum(k - 1, 0)], lo), s[:, -1])
+        lo, hi = new_lo, new_hi
     return lo, hi
+
+
+def _round_bits(m: int) -> int:
+    """Bits per round for ``m`` brackets that minimise the cost per bit, (CALL_POINTS + m
+    (2^b - 1)) / b: bisection for many brackets, wider rounds for a few."""
+    return min(range(1, 5), key=lambda b: (CALL_POINTS + m * (2 ** b - 1)) / b)
 
 
 def clip_thickness(heightfield, surface, p, n, sigma, th) -> np.ndarray:
@@ -220,8 +234,10 @@ def footprint_crossings(inside, bbox, x0, y0, dx, max_fine=None):
     bky, bkx = np.divmod(br, c)
     pa = np.stack([x0 + (ci[0] + bx[ab] * c + akx) * dx, y0 + (cj[0] + by[ab] * c + aky) * dx], 1)
     pb = np.stack([x0 + (ci[0] + bx[bb] * c + bkx) * dx, y0 + (cj[0] + by[bb] * c + bky) * dx], 1)
+    # (the brackets all have the same width: rounds of _round_bits(M) bits, bisection for
+    # thousands of crossings; the number of crossings is that of the lattice, not of a batch)
     sl, _ = _bracket(inside, pa, pb - pa, np.zeros(len(pa)), np.ones(len(pa)),
-                     2.0 ** -EDGE_BISECT)
+                     2.0 ** -EDGE_BISECT, bits=_round_bits(len(pa)))
     lo = pa + sl[:, None] * (pb - pa)
     o = np.lexsort((lo[:, 0], lo[:, 1]))
     return lo[o], pa[o]
