@@ -509,6 +509,26 @@ class HeightField:
         return HeightQuery(z.reshape(shape), nr.reshape(shape + (3,)), ins.reshape(shape),
                            po.reshape(shape), uo.reshape(shape), wo.reshape(shape))
 
+    def inside(self, x, y) -> np.ndarray:
+        """Whether points (x, y) lie on the footprint: ``query(x, y).inside``, answered from
+        the footprint's raster (:mod:`cam.design.footprint`, built on the first call) where
+        the point's cell is known to lie wholly inside or outside, by the query elsewhere."""
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        x, y = np.broadcast_arrays(x, y)
+        shape = x.shape
+        xf, yf = x.reshape(-1), y.reshape(-1)
+        r = self.__dict__.get("_footprint")
+        if r is None:
+            from cam.design.footprint import FootprintRaster
+            r = self._footprint = FootprintRaster(self)
+        st = r.lookup(xf, yf)
+        out = st == 1
+        rest = np.flatnonzero(st < 0)
+        if rest.size:
+            out[rest] = self.query(xf[rest], yf[rest]).inside
+        return out.reshape(shape)
+
     def __call__(self, x, y):
         return self.query(x, y).z
 

@@ -113,9 +113,7 @@ def clip_thickness(heightfield, surface, p, n, sigma, th) -> np.ndarray:
     if not g.any():
         return np.zeros(len(p), bool)
 
-    def inside(x, y):
-        return heightfield.query(x, y).inside
-
+    inside = _inside_test(heightfield)
     te = np.asarray(th.t, float).copy()
     # only rays that reach within a lattice cell of the footprint's boundary can leave it
     tree, h = _boundary_index(heightfield)
@@ -252,14 +250,23 @@ def _bbox(heightfield):
     return (V[:, 0].min(), V[:, 1].min(), V[:, 0].max(), V[:, 1].max())
 
 
+def _inside_test(heightfield):
+    """The footprint test of ``heightfield``: its inside-only ``inside(x, y)`` where it has one
+    (:meth:`cam.design.heightfield.HeightField.inside`, the same answers), else
+    ``query(x, y).inside``."""
+    f = getattr(heightfield, "inside", None)
+    if callable(f):
+        return f
+    return lambda x, y: heightfield.query(x, y).inside
+
+
 def crossings(heightfield, x0, y0, dx):
     """:func:`footprint_crossings` of ``heightfield``'s footprint on the lattice (x0, y0, dx),
     computed once per height field and lattice."""
     c = _CROSSINGS.setdefault(heightfield, {})
     key = (float(x0), float(y0), float(dx))
     if key not in c:
-        def inside(x, y):
-            return heightfield.query(x, y).inside
+        inside = _inside_test(heightfield)
         # a lattice at most 2^k times coarser where the fine stage would be too large (a
         # metre-sized footprint at 10 um): its crossings, a lattice step apart along the edge
         h = float(dx)

@@ -1,0 +1,258 @@
+"""Inside-only footprint test of a Bezier height field at raster speed, with the height field's
+own answer (:meth:`cam.design.heightfield.HeightField.query`'s ``inside``) everywhere.
+
+The footprint F is the union of the patches' xy images (of their parts inside the trim loops,
+for trimmed faces).  Its boundary lies on the xy images of the patches' four edges, of the
+trim polygons (mapped through their faces) and of the points where a patch's xy Jacobian
+vanishes (vertical tangent planes): an interior parameter point with a regular xy Jacobian
+maps to an interior point of F.  A raster over the footprint's box marks as *near* every cell
+that such a curve can pass through: the curves are sampled so that every point of them lies
+within 0.9 of a cell of a sample (from a proven bound on the xy speed of each patch along u and
+w: a polynomial patch's hodograph net, 2 n (w_max / w_min) times the net's xy diagonal for a
+rational one), the samples' cells are marked and dilated by one cell; a patch whose xy
+Jacobian is not proven free of zeros (its Bernstein coefficients of one sign; rational patches
+are not tried) marks its control net's whole xy box.  A 4-connected region of the other cells
+meets no boundary point, so it lies wholly inside or wholly outside F: three of its cells'
+centres are tested with the exact query, and the region takes their common answer (a region
+whose three answers differ is left near).  A point in a near cell, or off the raster, is
+tested with the exact query; a point off the raster (beyond every patch's control net, whose
+convex hull holds the patch) is outside.
+"""
+from __future__ import annotations
+
+from math import comb
+
+import numpy as np
+
+MAX_CELLS = 1 << 21     # raster cells at most
+SPAN = 0.9              # every boundary point within SPAN cells (Chebyshev) of a sample
+
+
+def _net(patch):
+    """(control points (n+1, m+1, 3), weights or None) of a :class:`BezierPatch`."""
+    return patch.points, patch.weights
+
+
+def speed_bounds(patch) -> tuple[float, float]:
+    """Upper bounds (mm per unit parameter) on |d S_xy / du| and |d S_xy / dw| over the patch.
+
+    Polynomial: the hodograph's net, n max |P_{i+1, j} - P_{i, j}|_xy (the derivative is a convex
+    combination of those differences).  Rational (weights w > 0): 2 n (w_max / w_min) D, D the
+    xy diagonal of the net's box (S_u = sum_i (omega_i B_i)' (Q_i - S) / W with the Q_i in the
+    net's hull and sum_i |B_i'| <= 2 n)."""
+    P, W = _net(patch)
+    n, m = P.shape[0] - 1, P.shape[1] - 1
+    xy = P[..., :2]
+    if W is None or np.all(W == W.flat[0]):
+        bu = n * float(np.max(np.linalg.norm(np.diff(xy, axis=0), axis=-1))) if n else 0.0
+        bw = m * float(np.max(np.linalg.norm(np.diff(xy, axis=1), axis=-1))) if m else 0.0
+        return bu, bw
+    D = float(np.linalg.norm(xy.reshape(-1, 2).max(0) - xy.reshape(-1, 2).min(0)))
+    r = float(W.max() / W.min())
+    return 2 * n * r * D, 2 * m * r * D
+
+
+def _bern_mul(f, g):
+    """Bernstein coefficients of the products of tensor Bernstein polynomials ``f`` (K, a1+1,
+    b1+1) and ``g`` (K, a2+1, b2+1), K at once."""
+    a1, b1 = f.shape[1] - 1, f.shape[2] - 1
+    a2, b2 = g.shape[1] - 1, g.shape[2] - 1
+
+    def c(n):
+        return np.array([comb(n, k) for k in range(n + 1)], float)
+
+    fs = f * c(a1)[:, None] * c(b1)[None, :]
+    gs = g * c(a2)[:, None] * c(b2)[None, :]
+    h = np.zeros((f.shape[0], a1 + a2 + 1, b1 + b2 + 1))
+    for i in range(a1 + 1):
+        for j in range(b1 + 1):
+            h[:, i:i + a2 + 1, j:j + b2 + 1] += fs[:, i, j, None, None] * gs
+    return h / (c(a1 + a2)[:, None] * c(b1 + b2)[None, :])
+
+
+def jacobian_regular(patches) -> np.ndarray:
+    """Per patch whether its xy Jacobian det (x_u y_w - x_w y_u) is proven non-zero on its
+    whole parameter square: a polynomial patch whose det's Bernstein coefficients are all of
+    one sign, away from zero (rational patches: False, not tried).  Patches of one degree in
+    one batch."""
+    out = np.zeros(len(patches), bool)
+    groups = {}
+    for k, p in enumerate(patches):
+        P, W = _net(p)
+        if W is not None and not np.all(W == W.flat[0]):
+            continue
+        if P.shape[0] < 2 or P.shape[1] < 2:
+            continue
+        groups.setdefault(P.shape[:2], []).append(k)
+    for (n1, m1), ks in groups.items():
+        n, m = n1 - 1, m1 - 1
+        P = np.stack([patches[k].points for k in ks])
+        X, Y = P[..., 0], P[..., 1]
+        xu, yu = n * np.diff(X, axis=1), n * np.diff(Y, axis=1)      # degree (n-1, m)
+        xw, yw = m * np.diff(X, axis=2), m * np.diff(Y, axis=2)      # degree (n, m-1)
+        det = (_bern_mul(xu, yw) - _bern_mul(yu, xw)).reshape(len(ks), -1)
+        scale = np.max(np.abs(det), axis=1) + 1e-300
+        out[ks] = (det.min(1) > 1e-9 * scale) | (det.max(1) < -1e-9 * scale)
+    return out
+
+
+def _curve_params(bound, g):
+    """Parameters 0..1 along an edge at most 2 SPAN g / bound apart (every point of the edge
+    then within SPAN g of one)."""
+    k = int(np.ceil(bound / (2 * SPAN * g))) if bound > 0 else 1
+    return np.linspace(0.0, 1.0, max(k, 1) + 1)
+
+
+def _eval_face(design, f, ks, b, U, V):
+    """S at face parameters (U, V) of face ``f`` (patches ``ks``, boxes ``b``): by the grid of
+    the boxes' breaks when they form one (a B-spline face's spans), else ``eval_face``."""
+    ub = np.unique(np.concatenate([b[:, 0], b[:, 1]]))
+    vb = np.unique(np.concatenate([b[:, 2], b[:, 3]]))
+    cell = {}
+    for k, bx in zip(ks, b):
+        i0, i1 = np.searchsorted(ub, bx[:2])
+        j0, j1 = np.searchsorted(vb, bx[2:])
+        if i1 != i0 + 1 or j1 != j0 + 1:
+            cell = None
+            break
+        cell[(i0, j0)] = k
+    if cell is None or len(cell) != (len(ub) - 1) * (len(vb) - 1):
+        return np.concatenate([design.eval_face(f, U[s:s + 8192], V[s:s + 8192])
+                               for s in range(0, U.size, 8192)])
+    grid = np.full((len(ub) - 1, len(vb) - 1), -1, np.int64)
+    for (i, j), k in cell.items():
+        grid[i, j] = k
+    i = np.clip(np.searchsorted(ub, U, side="right") - 1, 0, len(ub) - 2)
+    j = np.clip(np.searchsorted(vb, V, side="right") - 1, 0, len(vb) - 2)
+    k = grid[i, j]
+    bb = design.patch_box[k]
+    u = (U - bb[:, 0]) / (bb[:, 1] - bb[:, 0])
+    w = (V - bb[:, 2]) / (bb[:, 3] - bb[:, 2])
+    order = np.argsort(k, kind="stable")
+    S = np.empty((U.size, 3))
+    S[order] = design.evaluate(k[order], u[order], w[order], order=0).S
+    return S
+
+
+class FootprintRaster:
+    """The raster of a :class:`cam.design.heightfield.HeightField` (module doc): ``state``
+    (ny, nx) int8: 1 inside, 0 outside, -1 near; cell (j, i) covers x in [x0 + i g, x0 +
+    (i+1) g) and y likewise."""
+
+    def __init__(self, hf, max_cells: int = MAX_CELLS):
+        from scipy import ndimage
+
+        design = hf.design
+        patches = list(design.patches)
+        nets = [p.points[..., :2].reshape(-1, 2) for p in patches]
+        lo = np.min([a.min(0) for a in nets], axis=0)
+        hi = np.max([a.max(0) for a in nets], axis=0)
+        span = np.maximum(hi - lo, 1e-9)
+        g = float(max(np.sqrt(span[0] * span[1] / max_cells), 1e-6))
+        nx = int(np.ceil(span[0] / g)) + 4
+        ny = int(np.ceil(span[1] / g)) + 4
+        self.g, self.x0, self.y0 = g, float(lo[0] - 2 * g), float(lo[1] - 2 * g)
+        self.nx, self.ny = nx, ny
+        marks = np.zeros((ny, nx), bool)
+        bounds = [speed_bounds(p) for p in patches]
+        # the patches' edges, all patches in one batched evaluation
+        pk, uu, ww = [], [], []
+        for k, (bu, bw) in enumerate(bounds):
+            tu, tw = _curve_params(bu, g), _curve_params(bw, g)
+            for a, b in ((np.zeros_like(tw), tw), (np.ones_like(tw), tw),
+                         (tu, np.zeros_like(tu)), (tu, np.ones_like(tu))):
+                pk.append(np.full(a.size, k, np.int64))
+                uu.append(a)
+                ww.append(b)
+        S = hf._batch.evaluate(np.concatenate(pk), np.concatenate(uu), np.concatenate(ww)).S
+        self._mark(marks, S[:, 0], S[:, 1])
+        # the trim polygons' images (trimmed designs)
+        for f, fx, fy in self._trim_samples(design, bounds, g):
+            if fx is None:              # not bounded: every patch of the face is near
+                for k in np.flatnonzero(design.patch_face == f):
+                    self._mark_box(marks, nets[k])
+            else:
+                self._mark(marks, fx, fy)
+        near = ndimage.binary_dilation(marks, structure=np.ones((3, 3), bool))
+        # patches whose xy Jacobian may vanish: their whole box
+        for k in np.flatnonzero(~jacobian_regular(patches)):
+            self._mark_box(near, nets[k], pad=2)
+        lab, nl = ndimage.label(~near)
+        state = np.full((ny, nx), -1, np.int8)
+        if nl:
+            reps = []
+            for r, sl in enumerate(ndimage.find_objects(lab), start=1):
+                sub = np.argwhere(lab[sl] == r)
+                pick = sub[[0, len(sub) // 2, len(sub) - 1]]
+                reps.append(pick + np.array([sl[0].start, sl[1].start]))
+            reps = np.concatenate(reps)                                   # (3 nl, 2) (j, i)
+            q = hf.query(self.x0 + (reps[:, 1] + 0.5) * g, self.y0 + (reps[:, 0] + 0.5) * g)
+            ins = np.asarray(q.inside, bool).reshape(nl, 3)
+            agree = ins.all(1) | ~ins.any(1)
+            table = np.concatenate([[-1], np.where(agree, ins[:, 0].astype(np.int8), -1)])
+            state = table[lab].astype(np.int8)
+        self.state = state
+
+    def _cells(self, x, y):
+        i = np.floor((np.asarray(x, float) - self.x0) / self.g)
+        j = np.floor((np.asarray(y, float) - self.y0) / self.g)
+        return j, i
+
+    def _mark(self, marks, x, y):
+        j, i = self._cells(x, y)
+        ok = np.isfinite(i) & np.isfinite(j)
+        j = np.clip(j[ok], 0, self.ny - 1).astype(np.int64)
+        i = np.clip(i[ok], 0, self.nx - 1).astype(np.int64)
+        marks[j, i] = True
+
+    def _mark_box(self, marks, xy, pad=1):
+        (j0, j1), (i0, i1) = (self._cells(xy[:, 0].min(), xy[:, 1].min()),
+                              self._cells(xy[:, 0].max(), xy[:, 1].max()))
+        j0, j1 = max(int(j0) - pad, 0), min(int(j1) + pad, self.ny - 1)
+        i0, i1 = max(int(i0) - pad, 0), min(int(i1) + pad, self.nx - 1)
+        marks[j0:j1 + 1, i0:i1 + 1] = True
+
+    @staticmethod
+    def _trim_samples(design, bounds, g):
+        """Per trimmed face (face, x, y) of points on its trim polygons' xy image, every point
+        of the image within SPAN g of one; (face, None, None) where the face's patch boxes do
+        not tile its parameter rectangle (no bound)."""
+        loops = getattr(design, "loops", None) or {}
+        for f, lps in loops.items():
+            ks = np.flatnonzero(design.patch_face == f)
+            b = design.patch_box[ks]
+            su, sv = b[:, 1] - b[:, 0], b[:, 3] - b[:, 2]
+            U0, U1, V0, V1 = b[:, 0].min(), b[:, 1].max(), b[:, 2].min(), b[:, 3].max()
+            if np.any(su <= 0) or np.any(sv <= 0) or \
+                    abs(np.sum(su * sv) - (U1 - U0) * (V1 - V0)) > 1e-9 * (U1 - U0) * (V1 - V0):
+                yield f, None, None
+                continue
+            bu = max(bounds[k][0] / s for k, s in zip(ks, su))      # |dS_xy / dU| <= bu
+            bv = max(bounds[k][1] / s for k, s in zip(ks, sv))
+            pts = []
+            for lp in lps:
+                lp = np.asarray(lp, float)
+                if np.any(lp[0] != lp[-1]):
+                    lp = np.vstack([lp, lp[:1]])
+                a, d = lp[:-1], np.diff(lp, axis=0)
+                rho = 0.5 * (np.abs(d[:, 0]) * bu + np.abs(d[:, 1]) * bv)   # chord: to an end
+                m = np.maximum(1, np.ceil(rho / (SPAN * g))).astype(np.int64)
+                rep = np.repeat(np.arange(len(a)), m)
+                t = (np.arange(rep.size) - np.repeat(np.cumsum(m) - m, m)) / np.repeat(m, m)
+                pts.append(np.vstack([a[rep] + d[rep] * t[:, None], lp[-1:]]))
+            P = np.concatenate(pts)
+            # clamped to the face's rectangle (the patches' boxes tile it): a 1-Lipschitz
+            # map, and the parts of a chord outside the rectangle are on no patch
+            U = np.clip(P[:, 0], U0, U1)
+            V = np.clip(P[:, 1], V0, V1)
+            S = _eval_face(design, int(f), ks, b, U, V)
+            yield f, S[:, 0], S[:, 1]
+
+    def lookup(self, x, y):
+        """State (int8: 1 inside, 0 outside, -1 not known here) of points (x, y) (1-D): off
+        the raster (beyond the patches' control nets, which hold the footprint) outside."""
+        j, i = self._cells(x, y)
+        ok = (i >= 0) & (i < self.nx) & (j >= 0) & (j < self.ny)
+        out = np.where(np.isfinite(i) & np.isfinite(j), 0, -1).astype(np.int8)
+        out[ok] = self.state[j[ok].astype(np.int64), i[ok].astype(np.int64)]
+        return out
