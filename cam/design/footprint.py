@@ -5,7 +5,9 @@ The footprint F is the union of the patches' xy images (of their parts inside th
 for trimmed faces).  Its boundary lies on the xy images of the patches' four edges, of the
 trim polygons (mapped through their faces) and of the points where a patch's xy Jacobian
 vanishes (vertical tangent planes): an interior parameter point with a regular xy Jacobian
-maps to an interior point of F.  A raster over the footprint's box marks as *near* every cell
+maps to an interior point of F, and so does a point of an edge that two patches of one face
+share on its span grid when both patches' xy Jacobians are proven of one sign (the two sides
+land on opposite sides of the edge's image): those inner edges are left out.  A raster over the footprint's box marks as *near* every cell
 that such a curve can pass through: the curves are sampled so that every point of them lies
 within 0.9 of a cell of a sample (from a proven bound on the xy speed of each patch along u and
 w: a polynomial patch's hodograph net, 2 n (w_max / w_min) times the net's xy diagonal for a
@@ -70,12 +72,12 @@ def _bern_mul(f, g):
     return h / (c(a1 + a2)[:, None] * c(b1 + b2)[None, :])
 
 
-def jacobian_regular(patches) -> np.ndarray:
-    """Per patch whether its xy Jacobian det (x_u y_w - x_w y_u) is proven non-zero on its
-    whole parameter square: a polynomial patch whose det's Bernstein coefficients are all of
-    one sign, away from zero (rational patches: False, not tried).  Patches of one degree in
-    one batch."""
-    out = np.zeros(len(patches), bool)
+def jacobian_sign(patches) -> np.ndarray:
+    """Per patch the sign (+1, -1) of its xy Jacobian det (x_u y_w - x_w y_u) where it is
+    proven non-zero on the whole parameter square, else 0: a polynomial patch whose det's
+    Bernstein coefficients are all of one sign, away from zero (rational patches: 0, not
+    tried).  Patches of one degree in one batch."""
+    out = np.zeros(len(patches), np.int8)
     groups = {}
     for k, p in enumerate(patches):
         P, W = _net(p)
@@ -92,7 +94,7 @@ def jacobian_regular(patches) -> np.ndarray:
         xw, yw = m * np.diff(X, axis=2), m * np.diff(Y, axis=2)      # degree (n, m-1)
         det = (_bern_mul(xu, yw) - _bern_mul(yu, xw)).reshape(len(ks), -1)
         scale = np.max(np.abs(det), axis=1) + 1e-300
-        out[ks] = (det.min(1) > 1e-9 * scale) | (det.max(1) < -1e-9 * scale)
+        out[ks] = np.where(det.min(1) > 1e-9 * scale, 1, np.where(det.max(1) < -1e-9 * scale, -1, 0))
     return out
 
 
@@ -103,28 +105,34 @@ def _curve_params(bound, g):
     return np.linspace(0.0, 1.0, max(k, 1) + 1)
 
 
-def _eval_face(design, f, ks, b, U, V):
-    """S at face parameters (U, V) of face ``f`` (patches ``ks``, boxes ``b``): by the grid of
-    the boxes' breaks when they form one (a B-spline face's spans), else ``eval_face``."""
+def _face_grid(b):
+    """(U breaks, V breaks, grid (nU, nV) of indices into ``b``) when the patch boxes ``b``
+    (K, 4) tile their rectangle as a tensor grid (a B-spline face's spans), else None."""
     ub = np.unique(np.concatenate([b[:, 0], b[:, 1]]))
     vb = np.unique(np.concatenate([b[:, 2], b[:, 3]]))
-    cell = {}
-    for k, bx in zip(ks, b):
+    if len(b) != (len(ub) - 1) * (len(vb) - 1):
+        return None
+    grid = np.full((len(ub) - 1, len(vb) - 1), -1, np.int64)
+    for r, bx in enumerate(b):
         i0, i1 = np.searchsorted(ub, bx[:2])
         j0, j1 = np.searchsorted(vb, bx[2:])
-        if i1 != i0 + 1 or j1 != j0 + 1:
-            cell = None
-            break
-        cell[(i0, j0)] = k
-    if cell is None or len(cell) != (len(ub) - 1) * (len(vb) - 1):
+        if i1 != i0 + 1 or j1 != j0 + 1 or grid[i0, j0] >= 0:
+            return None
+        grid[i0, j0] = r
+    return ub, vb, grid
+
+
+def _eval_face(design, f, ks, b, U, V):
+    """S at face parameters (U, V) of face ``f`` (patches ``ks``, boxes ``b``): by the grid of
+    the boxes' breaks when they form one, else ``eval_face``."""
+    fg = _face_grid(b)
+    if fg is None:
         return np.concatenate([design.eval_face(f, U[s:s + 8192], V[s:s + 8192])
                                for s in range(0, U.size, 8192)])
-    grid = np.full((len(ub) - 1, len(vb) - 1), -1, np.int64)
-    for (i, j), k in cell.items():
-        grid[i, j] = k
+    ub, vb, grid = fg
     i = np.clip(np.searchsorted(ub, U, side="right") - 1, 0, len(ub) - 2)
     j = np.clip(np.searchsorted(vb, V, side="right") - 1, 0, len(vb) - 2)
-    k = grid[i, j]
+    k = ks[grid[i, j]]
     bb = design.patch_box[k]
     u = (U - bb[:, 0]) / (bb[:, 1] - bb[:, 0])
     w = (V - bb[:, 2]) / (bb[:, 3] - bb[:, 2])
@@ -132,6 +140,34 @@ def _eval_face(design, f, ks, b, U, V):
     S = np.empty((U.size, 3))
     S[order] = design.evaluate(k[order], u[order], w[order], order=0).S
     return S
+
+
+def _inner_edges(design, sign):
+    """{(patch, edge)} (edge 0: u = 0, 1: u = 1, 2: w = 0, 3: w = 1) of the edges that two
+    patches of one face share on its span grid, both with a proven xy Jacobian of the same
+    sign: the face maps a neighbourhood of such an edge's points (off the trims) one to one
+    onto a neighbourhood of their image (the two sides land on opposite sides of the edge's
+    image), so they are not on the footprint's boundary."""
+    out = set()
+    pf = getattr(design, "patch_face", None)
+    if pf is None:
+        return out
+    for f in np.unique(pf):
+        ks = np.flatnonzero(pf == f)
+        fg = _face_grid(design.patch_box[ks])
+        if fg is None:
+            continue
+        grid = ks[fg[2]]
+        nu, nv = grid.shape
+        for i in range(nu):
+            for j in range(nv):
+                k = grid[i, j]
+                if sign[k] == 0:
+                    continue
+                for e, (a, c) in enumerate(((i - 1, j), (i + 1, j), (i, j - 1), (i, j + 1))):
+                    if 0 <= a < nu and 0 <= c < nv and sign[grid[a, c]] == sign[k]:
+                        out.add((int(k), e))
+    return out
 
 
 class FootprintRaster:
@@ -155,12 +191,16 @@ class FootprintRaster:
         self.nx, self.ny = nx, ny
         marks = np.zeros((ny, nx), bool)
         bounds = [speed_bounds(p) for p in patches]
-        # the patches' edges, all patches in one batched evaluation
+        sign = jacobian_sign(patches)
+        inner = _inner_edges(design, sign)
+        # the patches' edges (but the inner ones), all patches in one batched evaluation
         pk, uu, ww = [], [], []
         for k, (bu, bw) in enumerate(bounds):
             tu, tw = _curve_params(bu, g), _curve_params(bw, g)
-            for a, b in ((np.zeros_like(tw), tw), (np.ones_like(tw), tw),
-                         (tu, np.zeros_like(tu)), (tu, np.ones_like(tu))):
+            for e, (a, b) in enumerate(((np.zeros_like(tw), tw), (np.ones_like(tw), tw),
+                                        (tu, np.zeros_like(tu)), (tu, np.ones_like(tu)))):
+                if (k, e) in inner:
+                    continue
                 pk.append(np.full(a.size, k, np.int64))
                 uu.append(a)
                 ww.append(b)
@@ -175,7 +215,7 @@ class FootprintRaster:
                 self._mark(marks, fx, fy)
         near = ndimage.binary_dilation(marks, structure=np.ones((3, 3), bool))
         # patches whose xy Jacobian may vanish: their whole box
-        for k in np.flatnonzero(~jacobian_regular(patches)):
+        for k in np.flatnonzero(sign == 0):
             self._mark_box(near, nets[k], pad=2)
         lab, nl = ndimage.label(~near)
         state = np.full((ny, nx), -1, np.int8)
