@@ -521,7 +521,10 @@ class HeightField:
         r = self.__dict__.get("_footprint")
         if r is None:
             from cam.design.footprint import FootprintRaster
-            r = self._footprint = FootprintRaster(self)
+            # (Bezier patches only: the raster's bounds read their control nets)
+            r = self._footprint = FootprintRaster(self) if _bezier(self.design) else False
+        if r is False:
+            return self.query(x, y).inside
         st = r.lookup(xf, yf)
         out = st == 1
         rest = np.flatnonzero(st < 0)
