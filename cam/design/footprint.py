@@ -7,18 +7,19 @@ trim polygons (mapped through their faces) and of the points where a patch's xy 
 vanishes (vertical tangent planes): an interior parameter point with a regular xy Jacobian
 maps to an interior point of F, and so does a point of an edge that two patches of one face
 share on its span grid when both patches' xy Jacobians are proven of one sign (the two sides
-land on opposite sides of the edge's image): those inner edges are left out.  A raster over the footprint's box marks as *near* every cell
-that such a curve can pass through: the curves are sampled so that every point of them lies
-within 0.9 of a cell of a sample (from a proven bound on the xy speed of each patch along u and
-w: a polynomial patch's hodograph net, 2 n (w_max / w_min) times the net's xy diagonal for a
-rational one), the samples' cells are marked and dilated by one cell; a patch whose xy
-Jacobian is not proven free of zeros (its Bernstein coefficients of one sign; rational patches
-are not tried) marks its control net's whole xy box.  A 4-connected region of the other cells
-meets no boundary point, so it lies wholly inside or wholly outside F: three of its cells'
-centres are tested with the exact query, and the region takes their common answer (a region
-whose three answers differ is left near).  A point in a near cell, or off the raster, is
-tested with the exact query; a point off the raster (beyond every patch's control net, whose
-convex hull holds the patch) is outside.
+land on opposite sides of the edge's image): those inner edges are left out.
+
+A raster over the patches' control nets' box marks as *near* every cell that such a curve can
+pass through: the curves are sampled so that every point of them lies within 0.9 of a cell of
+a sample (from a proven bound on the xy speed of each patch along u and w: a polynomial
+patch's hodograph net, 2 n (w_max / w_min) times the net's xy diagonal for a rational one),
+the samples' cells are marked and dilated by one cell; a patch whose xy Jacobian is not proven
+free of zeros (its Bernstein coefficients of one sign; rational patches are not tried) marks
+its control net's whole xy box.  A 4-connected region of the other cells meets no boundary
+point, so it lies wholly inside or wholly outside F: three of its cells' centres are tested
+with the exact query, and the region takes their common answer (a region whose three answers
+differ is left near).  A point in a near cell is tested with the exact query; a point off the
+raster (beyond every patch's control net, whose convex hull holds the patch) is outside.
 """
 from __future__ import annotations
 
@@ -27,7 +28,7 @@ from math import comb
 import numpy as np
 
 MAX_CELLS = 1 << 21     # raster cells at most
-SPAN = 0.9              # every boundary point within SPAN cells (Chebyshev) of a sample
+SPAN = 0.9              # every boundary point within SPAN cells of a sample
 
 
 def _net(patch):
