@@ -40,6 +40,7 @@ from kernels.reference import REACH_REL, VERTICAL_EPS, _bull_root
 
 RAY_TOL = 1e-10          # mm: bracket width at which a thickness root is final
 RAY_SAMPLES = 8          # samples of the bracket before the root (first sign change)
+KERNEL_MIN_POINTS = 64   # height() at fewer points stays in NumPy (no kernel launch)
 
 
 def _profile_v(rho, R, r):
@@ -124,7 +125,11 @@ class MachinedSurface:
 
     ``segments`` (N, 2, 3) tip positions, ``seg_move`` (N,) move index of each, ``radius`` /
     ``corner`` (N,) the cutter of each segment (mm); ``top``: the stock's top, a number or a
-    callable ``top(x, y)``; ``pad``: the largest horizontal reach of a thickness ray (mm)."""
+    callable ``top(x, y)``; ``pad``: the largest horizontal reach of a thickness ray (mm).
+    ``use_kernel`` (default True): :meth:`height` in :mod:`kernels.machined` where Taichi is
+    available; False keeps it in NumPy."""
+
+    use_kernel = True
 
     def __init__(self, segments, seg_move, radius, corner, top, pad: float = 0.3,
                  cell: float | None = None):
@@ -253,15 +258,54 @@ class MachinedSurface:
         arg = np.where(above, -1, arg)
         return best, arg, np.where(above, -1, arg2)
 
+    # ------------------------------------------------------------------ kernel
+    def _kernel_ok(self, N) -> bool:
+        """Whether :func:`kernels.machined.lowest` serves ``N`` points: ``use_kernel``, enough
+        points to pay a launch (``KERNEL_MIN_POINTS``), Taichi available, indices in int32."""
+        if not self.use_kernel or N < KERNEL_MIN_POINTS or len(self.seg) == 0:
+            return False
+        if self.entries.size >= 2 ** 31 - 1:
+            return False
+        try:
+            from kernels import machined as KM
+        except Exception:  # noqa: BLE001 - the NumPy path otherwise
+            return False
+        return KM.available()
+
+    def _kernel_lowest(self, x, y, zt, want2=False):
+        """``_lowest`` over the candidates of ``_pairs`` (no extent, cap ``zt``), in the
+        Taichi kernel: (best, arg, arg2) per point, the stock top combined as there."""
+        from kernels import machined as KM
+        kd = self.__dict__.get("_kdata")
+        if kd is None:
+            kd = self._kdata = (KM.segment_table(self.seg, self.R, self.r),
+                                self.seg_move.astype(np.int32), self.start.astype(np.int32),
+                                self.entries.astype(np.int32))
+        c = self.cell
+        ncy, ncx = self.shape
+        with np.errstate(invalid="ignore"):
+            bi = np.floor((x - self.origin[0]) / c).astype(np.int64)
+            bj = np.floor((y - self.origin[1]) / c).astype(np.int64)
+        inb = (bi >= 0) & (bi < ncx) & (bj >= 0) & (bj < ncy)
+        b = np.where(inb, bj * ncx + bi, -1)
+        best, arg, arg2 = KM.lowest(*kd, x, y, b, zt, want2)
+        above = zt < best
+        return (np.where(above, zt, best), np.where(above, -1, arg),
+                np.where(above, -1, arg2))
+
     # ------------------------------------------------------------------ queries
     def height(self, x, y):
         """``(M(x, y), move)``: exact machined height and the move that left it (-1: the
-        stock's top) at arbitrary points."""
+        stock's top) at arbitrary points.  In parallel in :mod:`kernels.machined` where Taichi
+        is available (``use_kernel``), else in NumPy (the same candidates and selection)."""
         x = np.asarray(x, float).ravel()
         y = np.asarray(y, float).ravel()
         zt = self._top(x, y)
-        pi, si = self._pairs(x, y, np.zeros(x.size), zt)
-        z, arg, _ = self._lowest(x, y, pi, si, x.size)
+        if self._kernel_ok(x.size):
+            z, arg, _ = self._kernel_lowest(x, y, np.broadcast_to(zt, x.shape))
+        else:
+            pi, si = self._pairs(x, y, np.zeros(x.size), zt)
+            z, arg, _ = self._lowest(x, y, pi, si, x.size)
         mv = np.where(arg >= 0, self.seg_move[np.maximum(arg, 0)], -1)
         return z, mv
 

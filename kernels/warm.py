@@ -1,10 +1,11 @@
 """Fill Taichi's offline cache with every kernel dexelmill uses (run once after installing).
 
 ``python -m kernels.warm`` (``make deps`` runs it) builds and runs, on tiny inputs, the sweep
-kernels for the ball, flat and bull-nose tools in float64 and float32 and the analysis
-kernels.  A later process then loads each kernel from the cache (about 1 s) instead of
-compiling it (5-10 s each on a 2-core machine).  The cache lives in Taichi's default place
-(``~/.cache/taichi``, or ``TI_OFFLINE_CACHE_FILE_PATH``); running this again is harmless.
+kernels for the ball, flat and bull-nose tools in float64 and float32, the analysis
+kernels and the machined-height kernel (:mod:`kernels.machined`).  A later process then
+loads each kernel from the cache (about 1 s) instead of compiling it (5-10 s each on a 2-core
+machine).  The cache lives in Taichi's default place (``~/.cache/taichi``, or
+``TI_OFFLINE_CACHE_FILE_PATH``); running this again is harmless.
 """
 from __future__ import annotations
 
@@ -49,6 +50,12 @@ def warm(arch: str = "cpu") -> dict:
                    np.zeros((1, 11)), np.zeros(1, np.int32), np.ones(1, np.int32), e + 1.0,
                    60, 1e-12)
     out["analysis crest roots"] = time.perf_counter() - t0
+    from kernels import machined as KM
+    t0 = time.perf_counter()
+    tab = KM.segment_table(seg, np.ones(1), np.full(1, 0.3))
+    one = np.zeros(1, np.int32)
+    KM.lowest(tab, one, np.array([0, 1], np.int32), one, e, e, one, e + 1.0, True)
+    out["machined height"] = time.perf_counter() - t0
     return out
 
 
