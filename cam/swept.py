@@ -306,6 +306,8 @@ class MachinedSurface:
         else:
             pi, si = self._pairs(x, y, np.zeros(x.size), zt)
             z, arg, _ = self._lowest(x, y, pi, si, x.size)
+        if len(self.seg) == 0:
+            return z, np.full(x.size, -1, np.int64)
         mv = np.where(arg >= 0, self.seg_move[np.maximum(arg, 0)], -1)
         return z, mv
 
