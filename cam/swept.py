@@ -130,6 +130,7 @@ class MachinedSurface:
     available; False keeps it in NumPy."""
 
     use_kernel = True
+    use_kernel_thickness = True
 
     def __init__(self, segments, seg_move, radius, corner, top, pad: float = 0.3,
                  cell: float | None = None):
@@ -236,6 +237,11 @@ class MachinedSurface:
         if pi.size == 0:
             m1 = np.full(N, -1, np.int64)
             return zt, m1, m1.copy()
+        if self._kernel_ok(N, thickness=True):
+            best, arg, arg2 = self._kernel_pairs(x, y, pi, si, N, np.full(N, np.inf), True)
+            above = zt < best
+            return (np.where(above, zt, best), np.where(above, -1, arg),
+                    np.where(above, -1, arg2))
         s = self.seg[si]
         e = envelope_pairs(x[pi], y[pi], s[:, 0], s[:, 1], self.R[si], self.r[si])
         best = _group_min(e, pi, N)
@@ -259,10 +265,13 @@ class MachinedSurface:
         return best, arg, np.where(above, -1, arg2)
 
     # ------------------------------------------------------------------ kernel
-    def _kernel_ok(self, N) -> bool:
-        """Whether :func:`kernels.machined.lowest` serves ``N`` points: ``use_kernel``, enough
-        points to pay a launch (``KERNEL_MIN_POINTS``), Taichi available, indices in int32."""
-        if not self.use_kernel or N < KERNEL_MIN_POINTS or len(self.seg) == 0:
+    def _kernel_ok(self, N, thickness=False) -> bool:
+        """Whether :func:`kernels.machined.lowest` serves ``N`` points: ``use_kernel``
+        (``use_kernel_thickness`` for the thickness root), enough points to pay a launch
+        (``KERNEL_MIN_POINTS``), Taichi available, indices in int32."""
+        if not (self.use_kernel_thickness if thickness else self.use_kernel):
+            return False
+        if N < KERNEL_MIN_POINTS or len(self.seg) == 0:
             return False
         if self.entries.size >= 2 ** 31 - 1:
             return False
@@ -272,15 +281,31 @@ class MachinedSurface:
             return False
         return KM.available()
 
-    def _kernel_lowest(self, x, y, zt, want2=False):
-        """``_lowest`` over the candidates of ``_pairs`` (no extent, cap ``zt``), in the
-        Taichi kernel: (best, arg, arg2) per point, the stock top combined as there."""
+    def _kdata_get(self):
         from kernels import machined as KM
         kd = self.__dict__.get("_kdata")
         if kd is None:
             kd = self._kdata = (KM.segment_table(self.seg, self.R, self.r),
                                 self.seg_move.astype(np.int32), self.start.astype(np.int32),
                                 self.entries.astype(np.int32))
+        return kd
+
+    def _kernel_pairs(self, x, y, pi, si, N, cap, want2, S=1):
+        """(best, arg, arg2) per point of ``x``, ``y`` (N * S: S samples per pair point) over
+        the pairs ``pi`` (sorted), ``si``, in the kernel, the pairs as its CSR rows; segments
+        whose distance bound is above ``cap`` + 1e-9 skipped (``cap`` +inf: none)."""
+        from kernels import machined as KM
+        tab, mv, _, _ = self._kdata_get()
+        pstart = np.searchsorted(pi, np.arange(N + 1)).astype(np.int32)
+        row = np.repeat(np.arange(N, dtype=np.int32), S)
+        return KM.lowest(tab, mv, pstart, si.astype(np.int32), x, y, row,
+                         np.where(np.isfinite(cap), cap, 1e300), want2)
+
+    def _kernel_lowest(self, x, y, zt, want2=False):
+        """``_lowest`` over the candidates of ``_pairs`` (no extent, cap ``zt``), in the
+        Taichi kernel: (best, arg, arg2) per point, the stock top combined as there."""
+        from kernels import machined as KM
+        kd = self._kdata_get()
         c = self.cell
         ncy, ncx = self.shape
         with np.errstate(invalid="ignore"):
@@ -452,7 +477,13 @@ class MachinedSurface:
         qy = p[:, 1:2] + ts * dirv[:, 1:2]
         qz = p[:, 2:3] + ts * dirv[:, 2:3]
         M = self._top(qx, qy).reshape(N, S)
-        if pi.size:
+        if pi.size and self._kernel_ok(N * S, thickness=True):
+            # the same minimum; segments whose distance bound is above the top are skipped
+            # (their envelope is above it: min(top, .) is the same)
+            best, _, _ = self._kernel_pairs(qx.ravel(), qy.ravel(), pi, si, N,
+                                            np.ascontiguousarray(M.ravel()), False, S)
+            M = np.minimum(M, best.reshape(N, S))
+        elif pi.size:
             s = self.seg[si]
             k = pi.size
             e = envelope_pairs(qx[pi].ravel(), qy[pi].ravel(),

@@ -110,7 +110,7 @@ def case(request):
 
 def _surface(seg, mv, R, r, kernel):
     ms = MachinedSurface(seg, mv, R, r, TOP)
-    ms.use_kernel = kernel
+    ms.use_kernel = ms.use_kernel_thickness = kernel
     return ms
 
 
@@ -199,7 +199,9 @@ def test_second_move_against_brute_force(case):
     zt = np.full(len(x), TOP)
     zk, ak, a2k = ms._kernel_lowest(x, y, zt, want2=True)
     pi, si = ms._pairs(x, y, np.zeros(len(x)), zt)
-    zn, an, a2n = ms._lowest(x, y, pi, si, len(x))
+    zp, ap, a2p = ms._lowest(x, y, pi, si, len(x))        # the kernel over pair lists
+    zn, an, a2n = _surface(seg, mv, R, r, False)._lowest(x, y, pi, si, len(x))
+    assert np.array_equal(ak, ap) and np.array_equal(a2k, a2p) and np.array_equal(zk, zp)
     best = E.min(axis=0)
     # the brute force's arg2, where no value lies within rounding of best + 1e-7
     # and best is below the top by more than the tie (so the top prunes none of them)
@@ -228,3 +230,43 @@ def test_small_queries_and_empty():
     empty = MachinedSurface(np.zeros((0, 2, 3)), np.zeros(0), 2.0, 0.0, TOP)
     z, m = empty.height(np.zeros(500), np.zeros(500))
     assert np.all(z == TOP) and np.all(m == -1)
+
+
+def test_thickness_kernel_against_numpy_and_brute_force(case):
+    """The thickness root on the kernel's heights (``_f`` and the hit's move over the ray's
+    pair lists) against the NumPy path: the same roots to the root's tolerance, the same
+    moves but for ties; the hit lies on the brute-force surface."""
+    name, seg, mv, R, r, xy, E = case
+    rng = np.random.default_rng(7)
+    k = rng.choice(len(xy), 1500, replace=False)
+    x, y = xy[k, 0], xy[k, 1]
+    zb = np.minimum(E[:, k].min(axis=0), TOP)
+    n = rng.normal(0, 1, (len(k), 3))
+    n[:, 2] = np.abs(n[:, 2]) + 0.2
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    sig = rng.choice([-1.0, 1.0], len(k))
+    p = np.column_stack([x, y, zb - sig * rng.uniform(0.0, 0.2, len(k))])
+    tk = _surface(seg, mv, R, r, True).thickness(p, n, sig, t_hint=np.full(len(k), 0.05))
+    tn = _surface(seg, mv, R, r, False).thickness(p, n, sig, t_hint=np.full(len(k), 0.05))
+    ok = np.isfinite(tn.t)
+    assert np.array_equal(ok, np.isfinite(tk.t)) and ok.sum() > 0.5 * len(k)
+    assert np.abs(tk.t[ok] - tn.t[ok]).max() <= 1e-9, name
+    hit = tk.hit[ok]
+    Eh = _brute(seg, R, r, hit[:, 0], hit[:, 1])
+    zh = np.minimum(Eh.min(axis=0), TOP)
+    assert np.median(np.abs(zh - hit[:, 2])) < 1e-9
+    same = (tk.move == tn.move)[ok]
+    assert same.mean() > 0.97
+    # a differing move is the other's second move (a crest: within 1e-7 mm of the height),
+    # or the hit lies on a footprint's edge (a wall of a flat or bull-nose tool, where the
+    # surface jumps): 1e-8 mm along x or y, one of the two moves comes in or out of reach
+    ia = np.flatnonzero(ok)[~same]
+    for j in ia:
+        a, b = tk.move[j], tn.move[j]
+        if a == tn.moves2[j] and b == tk.moves2[j]:
+            continue
+        h = tk.hit[j]
+        d = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1]]) * 1e-8
+        Ed = _brute(seg, R, r, h[0] + d[:, 0], h[1] + d[:, 1])
+        fin = [np.isfinite(Ed[mv == m].min(axis=0)) for m in (a, b) if m >= 0]
+        assert any(f.any() and not f.all() for f in fin), (name, j, a, b)
