@@ -29,6 +29,12 @@ excess, -1 gouge): the first sign change on a few samples of the bracket, then t
 method on the exact ``M`` to 1e-10 mm.  They hold on walls up to vertical and right to the
 footprint's edge.  The move whose envelope is lowest at the hit point is the one that left
 that surface (its G-code line is the one responsible).
+
+**Evaluation.**  ``height`` and the thickness root's evaluations (``_f``, the hit's move) run
+in :mod:`kernels.machined` (Taichi, points in parallel; ``use_kernel``,
+``use_kernel_thickness``) where Taichi is available, the NumPy functions below otherwise: the
+same candidates, the same selection (first segment in program order attaining the minimum),
+values within a few ulps (Taichi's fast math).
 """
 from __future__ import annotations
 
@@ -298,8 +304,7 @@ class MachinedSurface:
         tab, mv, _, _ = self._kdata_get()
         pstart = np.searchsorted(pi, np.arange(N + 1)).astype(np.int32)
         row = np.repeat(np.arange(N, dtype=np.int32), S)
-        return KM.lowest(tab, mv, pstart, si.astype(np.int32), x, y, row,
-                         np.where(np.isfinite(cap), cap, 1e300), want2)
+        return KM.lowest(tab, mv, pstart, si.astype(np.int32), x, y, row, cap, want2)
 
     def _kernel_lowest(self, x, y, zt, want2=False):
         """``_lowest`` over the candidates of ``_pairs`` (no extent, cap ``zt``), in the

@@ -1,29 +1,31 @@
 """The exact machined height at arbitrary points (Taichi): per point, the lowest swept-cutter
-envelope over the segments of its bucket (see :class:`cam.swept.MachinedSurface`).
+envelope over its candidate segments (see :class:`cam.swept.MachinedSurface`).
 
 ``segment_table(seg, R, r)`` -> (S, NCOL) float64: per segment the columns the kernel reads
 (the segment oriented so that z rises along it, its xy length and direction, slope, tool; the
 unoriented start and xy offset for the distance bound), computed in NumPy with the same
 expressions as :func:`cam.swept.envelope_pairs`.
 
-``lowest(table, seg_move, start, entries, x, y, bucket, cap, want2)`` -> ``(best, arg, arg2)``
+``lowest(table, seg_move, start, entries, x, y, row, cap, want2)`` -> ``(best, arg, arg2)``
 per point (float64 mm; int64 segment indices, -1 for none): points in parallel, each looping
-over the CSR entries ``entries[start[b]:start[b + 1]]`` of its bucket ``b`` (segments in
-program order; ``b < 0``: none) and evaluating the exact lower envelope of each segment at
-(x, y) -- ball (capsule lower surface), flat (end of the feasible interval), bull-nose (torus
-contact: the quartic's root by safeguarded Newton, bisection fallback, to 1e-13 mm, the
-iteration of :func:`kernels.reference._bull_root` step for step), vertical segments (xy length
-< ``VERTICAL_EPS``: the profile around the lower end), reach ``d^2 <= R^2 (1 + REACH_REL)``.
+over the CSR entries ``entries[start[b]:start[b + 1]]`` of its row ``b = row[p]`` (segments
+in program order; ``b < 0``: none) -- the bucket grid of ``MachinedSurface`` (the point's
+bucket) or the candidate pairs of thickness rays (the point's ray) -- and evaluating the
+exact lower envelope of each segment at (x, y): ball (capsule lower surface), flat (end of
+the feasible interval), bull-nose (torus contact: the quartic's root by safeguarded Newton,
+bisection fallback, to 1e-13 mm, the iteration of :func:`kernels.reference._bull_root` step
+for step), vertical segments (xy length < ``VERTICAL_EPS``: the profile around the lower
+end), reach ``d^2 <= R^2 (1 + REACH_REL)``.
 
 * ``best``: the least envelope (+inf where no segment reaches the point);
 * ``arg``: the first segment in program order attaining it (strict ``<``);
 * ``arg2`` (``want2``): the first segment in program order, other than ``arg``, whose move
   differs from ``arg``'s and whose envelope is within ``TIE`` (1e-7 mm) of ``best``
-  (a second pass over the bucket); -1 without ``want2``.
+  (a second pass over the row); -1 without ``want2``.
 
 The candidate set is that of ``MachinedSurface._pairs`` with no extent: a segment counts only
 where its lower bound -- lowest tip plus the profile at the xy distance from the point to the
-segment -- is at most ``cap + 1e-9`` (``cap``: the stock top there).  Segments that cannot
+segment -- is at most ``cap + 1e-9`` (``cap``: the stock top there; +inf: every segment).  Segments that cannot
 change the result are skipped before their envelope: lowest tip above the current best (the
 envelope is the lowest tip plus two non-negative terms, so it is then above the best in
 floating point as well), or the distance bound above the best + 1e-9 mm (the bound and the
@@ -263,9 +265,9 @@ def _build():
     return lowest
 
 
-def lowest(table, seg_move, start, entries, x, y, bucket, cap, want2=False):
+def lowest(table, seg_move, start, entries, x, y, row, cap, want2=False):
     """See the module docstring.  ``table`` from :func:`segment_table`; ``seg_move``,
-    ``start``, ``entries``, ``bucket`` int32 (or castable); ``x``, ``y``, ``cap`` float64 (N,).
+    ``start``, ``entries``, ``row`` int32 (or castable); ``x``, ``y``, ``cap`` float64 (N,).
     Returns (best (+inf where none), arg, arg2) as float64 / int64 arrays."""
     kern = _k.get("lowest")
     if kern is None:
@@ -276,10 +278,14 @@ def lowest(table, seg_move, start, entries, x, y, bucket, cap, want2=False):
     best = np.empty(n)
     arg = np.empty(n, np.int32)
     arg2 = np.empty(n, np.int32)
+    # no infinities inside the kernel (fast math): +inf -> 1e300 (no cap), NaN -> -1e300
+    # (nothing counts, as ``room >= 0`` fails in MachinedSurface._pairs)
+    cap = np.asarray(cap, np.float64)
+    cap = np.where(np.isfinite(cap), cap, np.where(cap > 0, 1e300, -1e300))
     if n:
         _KA._first_call("machined_lowest", kern, c(table, np.float64), c(seg_move, np.int32),
                         c(start, np.int32), c(entries, np.int32), c(x, np.float64),
-                        c(y, np.float64), c(bucket, np.int32), c(cap, np.float64),
+                        c(y, np.float64), c(row, np.int32), c(cap, np.float64),
                         int(bool(want2)), best, arg, arg2)
     best[arg < 0] = np.inf
     return best, arg.astype(np.int64), arg2.astype(np.int64)

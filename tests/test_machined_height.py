@@ -270,3 +270,24 @@ def test_thickness_kernel_against_numpy_and_brute_force(case):
         Ed = _brute(seg, R, r, h[0] + d[:, 0], h[1] + d[:, 1])
         fin = [np.isfinite(Ed[mv == m].min(axis=0)) for m in (a, b) if m >= 0]
         assert any(f.any() and not f.all() for f in fin), (name, j, a, b)
+
+
+def test_callable_top_with_gaps():
+    """A callable top (an initial height map) that is NaN or +inf in places: the kernel path
+    gives what the NumPy path gives (a NaN top: no candidates, +inf; a +inf top: no cap)."""
+    seg, mv, R, r = _program("ball")
+
+    def top(x, y):
+        x = np.asarray(x, float)
+        return np.where(x < 2.0, np.nan, np.where(x > 8.0, np.inf, TOP))
+    rng = np.random.default_rng(5)
+    x, y = rng.uniform(-3, 13, 2000), rng.uniform(-3, 9, 2000)
+    out = []
+    for kern in (True, False):
+        ms = MachinedSurface(seg, mv, R, r, top)
+        ms.use_kernel = kern
+        out.append(ms.height(x, y))
+    (zk, mk), (zn, mn) = out
+    g = np.isfinite(zn)
+    assert np.array_equal(g, np.isfinite(zk)) and (~g).sum() > 100 and (x > 8).sum() > 100
+    assert np.abs(zk[g] - zn[g]).max() <= TOL and (mk[~g] == -1).all() and (mn[~g] == -1).all()
