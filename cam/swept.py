@@ -46,7 +46,7 @@ from kernels.reference import REACH_REL, VERTICAL_EPS, _bull_root
 
 RAY_TOL = 1e-10          # mm: bracket width at which a thickness root is final
 RAY_SAMPLES = 8          # samples of the bracket before the root (first sign change)
-KERNEL_MIN_POINTS = 64   # height() at fewer points stays in NumPy (no kernel launch)
+KERNEL_MIN_POINTS = 64   # fewer points (ray samples) stay in NumPy (no kernel launch)
 
 
 def _profile_v(rho, R, r):
@@ -132,8 +132,9 @@ class MachinedSurface:
     ``segments`` (N, 2, 3) tip positions, ``seg_move`` (N,) move index of each, ``radius`` /
     ``corner`` (N,) the cutter of each segment (mm); ``top``: the stock's top, a number or a
     callable ``top(x, y)``; ``pad``: the largest horizontal reach of a thickness ray (mm).
-    ``use_kernel`` (default True): :meth:`height` in :mod:`kernels.machined` where Taichi is
-    available; False keeps it in NumPy."""
+    ``use_kernel`` / ``use_kernel_thickness`` (default True): :meth:`height` / the thickness
+    root's evaluations in :mod:`kernels.machined` where Taichi is available (started on first
+    use, also in a planning process); False keeps them in NumPy."""
 
     use_kernel = True
     use_kernel_thickness = True
