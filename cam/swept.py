@@ -29,6 +29,12 @@ excess, -1 gouge): the first sign change on a few samples of the bracket, then t
 method on the exact ``M`` to 1e-10 mm.  They hold on walls up to vertical and right to the
 footprint's edge.  The move whose envelope is lowest at the hit point is the one that left
 that surface (its G-code line is the one responsible).
+
+**Evaluation.**  ``height`` and the thickness root's evaluations (``_f``, the hit's move) run
+in :mod:`kernels.machined` (Taichi, points in parallel; ``use_kernel``,
+``use_kernel_thickness``) where Taichi is available, the NumPy functions below otherwise: the
+same candidates, the same selection (first segment in program order attaining the minimum),
+values within a few ulps (Taichi's fast math).
 """
 from __future__ import annotations
 
@@ -40,6 +46,7 @@ from kernels.reference import REACH_REL, VERTICAL_EPS, _bull_root
 
 RAY_TOL = 1e-10          # mm: bracket width at which a thickness root is final
 RAY_SAMPLES = 8          # samples of the bracket before the root (first sign change)
+KERNEL_MIN_POINTS = 64   # fewer points (ray samples) stay in NumPy (no kernel launch)
 
 
 def _profile_v(rho, R, r):
@@ -124,7 +131,13 @@ class MachinedSurface:
 
     ``segments`` (N, 2, 3) tip positions, ``seg_move`` (N,) move index of each, ``radius`` /
     ``corner`` (N,) the cutter of each segment (mm); ``top``: the stock's top, a number or a
-    callable ``top(x, y)``; ``pad``: the largest horizontal reach of a thickness ray (mm)."""
+    callable ``top(x, y)``; ``pad``: the largest horizontal reach of a thickness ray (mm).
+    ``use_kernel`` / ``use_kernel_thickness`` (default True): :meth:`height` / the thickness
+    root's evaluations in :mod:`kernels.machined` where Taichi is available (started on first
+    use, also in a planning process); False keeps them in NumPy."""
+
+    use_kernel = True
+    use_kernel_thickness = True
 
     def __init__(self, segments, seg_move, radius, corner, top, pad: float = 0.3,
                  cell: float | None = None):
@@ -231,6 +244,11 @@ class MachinedSurface:
         if pi.size == 0:
             m1 = np.full(N, -1, np.int64)
             return zt, m1, m1.copy()
+        if self._kernel_ok(N, thickness=True):
+            best, arg, arg2 = self._kernel_pairs(x, y, pi, si, N, np.full(N, np.inf), True)
+            above = zt < best
+            return (np.where(above, zt, best), np.where(above, -1, arg),
+                    np.where(above, -1, arg2))
         s = self.seg[si]
         e = envelope_pairs(x[pi], y[pi], s[:, 0], s[:, 1], self.R[si], self.r[si])
         best = _group_min(e, pi, N)
@@ -253,15 +271,74 @@ class MachinedSurface:
         arg = np.where(above, -1, arg)
         return best, arg, np.where(above, -1, arg2)
 
+    # ------------------------------------------------------------------ kernel
+    def _kernel_ok(self, N, thickness=False) -> bool:
+        """Whether :func:`kernels.machined.lowest` serves ``N`` points: ``use_kernel``
+        (``use_kernel_thickness`` for the thickness root), enough points to pay a launch
+        (``KERNEL_MIN_POINTS``), Taichi available, indices in int32."""
+        if not (self.use_kernel_thickness if thickness else self.use_kernel):
+            return False
+        if N < KERNEL_MIN_POINTS or len(self.seg) == 0:
+            return False
+        if self.entries.size >= 2 ** 31 - 1:
+            return False
+        try:
+            from kernels import machined as KM
+        except Exception:  # noqa: BLE001 - the NumPy path otherwise
+            return False
+        return KM.available()
+
+    def _kdata_get(self):
+        from kernels import machined as KM
+        kd = self.__dict__.get("_kdata")
+        if kd is None:
+            kd = self._kdata = (KM.segment_table(self.seg, self.R, self.r),
+                                self.seg_move.astype(np.int32), self.start.astype(np.int32),
+                                self.entries.astype(np.int32))
+        return kd
+
+    def _kernel_pairs(self, x, y, pi, si, N, cap, want2, S=1):
+        """(best, arg, arg2) per point of ``x``, ``y`` (N * S: S samples per pair point) over
+        the pairs ``pi`` (sorted), ``si``, in the kernel, the pairs as its CSR rows; segments
+        whose distance bound is above ``cap`` + 1e-9 skipped (``cap`` +inf: none)."""
+        from kernels import machined as KM
+        tab, mv, _, _ = self._kdata_get()
+        pstart = np.searchsorted(pi, np.arange(N + 1)).astype(np.int32)
+        row = np.repeat(np.arange(N, dtype=np.int32), S)
+        return KM.lowest(tab, mv, pstart, si.astype(np.int32), x, y, row, cap, want2)
+
+    def _kernel_lowest(self, x, y, zt, want2=False):
+        """``_lowest`` over the candidates of ``_pairs`` (no extent, cap ``zt``), in the
+        Taichi kernel: (best, arg, arg2) per point, the stock top combined as there."""
+        from kernels import machined as KM
+        kd = self._kdata_get()
+        c = self.cell
+        ncy, ncx = self.shape
+        with np.errstate(invalid="ignore"):
+            bi = np.floor((x - self.origin[0]) / c).astype(np.int64)
+            bj = np.floor((y - self.origin[1]) / c).astype(np.int64)
+        inb = (bi >= 0) & (bi < ncx) & (bj >= 0) & (bj < ncy)
+        b = np.where(inb, bj * ncx + bi, -1)
+        best, arg, arg2 = KM.lowest(*kd, x, y, b, zt, want2)
+        above = zt < best
+        return (np.where(above, zt, best), np.where(above, -1, arg),
+                np.where(above, -1, arg2))
+
     # ------------------------------------------------------------------ queries
     def height(self, x, y):
         """``(M(x, y), move)``: exact machined height and the move that left it (-1: the
-        stock's top) at arbitrary points."""
+        stock's top) at arbitrary points.  In parallel in :mod:`kernels.machined` where Taichi
+        is available (``use_kernel``), else in NumPy (the same candidates and selection)."""
         x = np.asarray(x, float).ravel()
         y = np.asarray(y, float).ravel()
         zt = self._top(x, y)
-        pi, si = self._pairs(x, y, np.zeros(x.size), zt)
-        z, arg, _ = self._lowest(x, y, pi, si, x.size)
+        if self._kernel_ok(x.size):
+            z, arg, _ = self._kernel_lowest(x, y, np.broadcast_to(zt, x.shape))
+        else:
+            pi, si = self._pairs(x, y, np.zeros(x.size), zt)
+            z, arg, _ = self._lowest(x, y, pi, si, x.size)
+        if len(self.seg) == 0:
+            return z, np.full(x.size, -1, np.int64)
         mv = np.where(arg >= 0, self.seg_move[np.maximum(arg, 0)], -1)
         return z, mv
 
@@ -406,7 +483,13 @@ class MachinedSurface:
         qy = p[:, 1:2] + ts * dirv[:, 1:2]
         qz = p[:, 2:3] + ts * dirv[:, 2:3]
         M = self._top(qx, qy).reshape(N, S)
-        if pi.size:
+        if pi.size and self._kernel_ok(N * S, thickness=True):
+            # the same minimum; segments whose distance bound is above the top are skipped
+            # (their envelope is above it: min(top, .) is the same)
+            best, _, _ = self._kernel_pairs(qx.ravel(), qy.ravel(), pi, si, N,
+                                            np.ascontiguousarray(M.ravel()), False, S)
+            M = np.minimum(M, best.reshape(N, S))
+        elif pi.size:
             s = self.seg[si]
             k = pi.size
             e = envelope_pairs(qx[pi].ravel(), qy[pi].ravel(),
