@@ -399,8 +399,9 @@ class Design:
     def bounds(self) -> np.ndarray:
         """Axis-aligned bounds of the surface itself, ndarray (2, 3) (not of the control net).
 
-        Dense sampling of each patch, then a bounded local optimisation from the best sample
-        for each of the six extremes (exact to ~1e-9 mm for smooth patches).
+        Branch and bound on the patches' Bernstein nets (:func:`_exact_bounds`): each bound
+        lies at most ``BOUNDS_RTOL`` (1e-14) times the largest |control coordinate| (at least
+        1 mm) outside the surface's extreme, never inside (bar rounding).
         """
         if getattr(self, "_bounds", None) is None:
             self._bounds = _exact_bounds(self.patches)
@@ -411,33 +412,91 @@ class Design:
         return np.array([b[:, 0].min(0), b[:, 1].max(0)])
 
 
-def _exact_bounds(patches) -> np.ndarray:
-    from scipy.optimize import minimize
+#: how far the bounds :func:`_exact_bounds` returns may lie outside the surface's extremes,
+#: relative to the largest control-point coordinate (at least 1 mm): 1e-14 of it, a few
+#: roundings of the coordinates themselves
+BOUNDS_RTOL = 1e-14
 
-    lo = np.full(3, np.inf)
-    hi = np.full(3, -np.inf)
+
+def _halves(A: np.ndarray, axis: int) -> tuple[np.ndarray, np.ndarray]:
+    """de Casteljau at t = 1/2 along ``axis`` (1: u, 2: w) of Bernstein nets ``A``
+    (N, n+1, m+1, C): the nets of the two halves (each the same shape)."""
+    B = np.moveaxis(A, axis, 0).copy()
+    n = B.shape[0] - 1
+    lo = np.empty_like(B)
+    hi = np.empty_like(B)
+    lo[0], hi[n] = B[0], B[n]
+    for r in range(1, n + 1):
+        B[:n + 1 - r] = 0.5 * (B[:n + 1 - r] + B[1:n + 2 - r])
+        lo[r], hi[n - r] = B[0], B[n - r]
+    return np.moveaxis(lo, 0, axis), np.moveaxis(hi, 0, axis)
+
+
+def _exact_bounds(patches, tol: float | None = None, max_cells: int = 1 << 16,
+                  max_levels: int = 80) -> np.ndarray:
+    """Axis-aligned bounds (2, 3) of the patches' surface by branch and bound on their
+    Bernstein nets: a (rational, positive-weight) patch lies within the range of its control
+    points' coordinates and passes through its corner control points, so over a set of
+    sub-patches (de Casteljau halves) the largest corner coordinate is attained and the
+    largest control coordinate is an upper bound.  Sub-patches whose upper bound is within
+    ``tol`` (mm; default ``BOUNDS_RTOL`` times the largest |control coordinate|, at least
+    1 mm) of the best attained value over all patches are closed, the others halved (along
+    the parameter whose net bends most), until none is left: each returned bound is then at
+    most ``tol`` outside the surface's extreme and never inside it (bar rounding of the
+    coordinates).  Past ``max_levels`` halvings or ``max_cells`` open sub-patches of one
+    degree the search stops with the open sub-patches' control range (still outside the
+    surface, only looser)."""
+    if tol is None:
+        scale = max(float(np.max(np.abs(p.points))) for p in patches) if len(patches) else 1.0
+        tol = BOUNDS_RTOL * max(1.0, scale)
+    lo_hi = np.empty((2, 3))
+    groups: dict = {}
     for p in patches:
-        U, W, d = p.grid(41, 41, order=0)
-        S = d.S
-        for c in range(3):
-            for sign in (1.0, -1.0):
-                vals = sign * S[..., c]
-                i, j = np.unravel_index(np.argmin(vals), vals.shape)
-                best = vals[i, j]
-                x0 = np.array([U[i, j], W[i, j]])
-
-                def f(x, c=c, sign=sign, p=p):
-                    dd = p.evaluate(np.array([x[0]]), np.array([x[1]]), order=1)
-                    return sign * dd.S[0, c], sign * np.array([dd.Su[0, c], dd.Sw[0, c]])
-
-                r = minimize(f, x0, jac=True, method="L-BFGS-B", bounds=[(0, 1), (0, 1)],
-                             options=dict(ftol=1e-15, gtol=1e-13, maxiter=50))
-                best = min(best, float(r.fun))
-                if sign > 0:
-                    lo[c] = min(lo[c], best)
-                else:
-                    hi[c] = max(hi[c], -best)
-    return np.array([lo, hi])
+        groups.setdefault((p.degree, p.weights is not None), []).append(p)
+    best = np.full(6, -np.inf)      # best attained value of s * x_c, task t = 2 c + (s < 0)
+    bound = np.full(6, -np.inf)     # largest upper bound of the closed sub-patches
+    sgn = np.array([1.0, -1.0] * 3)
+    for ((n, m), rational), ps in groups.items():
+        P = np.stack([p.points for p in ps])                               # (K, n+1, m+1, 3)
+        if rational:
+            Wt = np.stack([p.weights for p in ps])[..., None]
+            H = np.concatenate([P * Wt, Wt], axis=-1)
+        else:
+            H = P
+        # one net per (patch, task): the task's signed homogeneous coordinate (and the weight)
+        task = np.tile(np.arange(6), len(ps))
+        c = task // 2
+        A = H[np.repeat(np.arange(len(ps)), 6)]                            # (6K, n+1, m+1, D)
+        V = A[np.arange(A.shape[0]), :, :, c] * sgn[task][:, None, None]
+        A = np.stack([V, A[..., 3]], axis=-1) if rational else V[..., None]
+        for level in range(max_levels + 1):
+            Q = A[..., 0] / A[..., 1] if rational else A[..., 0]
+            ub = Q.max(axis=(1, 2))
+            att = np.maximum(np.maximum(Q[:, 0, 0], Q[:, 0, -1]), np.maximum(Q[:, -1, 0], Q[:, -1, -1]))
+            np.maximum.at(best, task, att)
+            open_ = ub > best[task] + tol
+            np.maximum.at(bound, task[~open_], ub[~open_])
+            if not open_.any():
+                break
+            A, task, Q = A[open_], task[open_], Q[open_]
+            if level == max_levels or A.shape[0] > max_cells:
+                np.maximum.at(bound, task, Q.max(axis=(1, 2)))
+                break
+            # halve along the parameter whose net bends most (second differences)
+            bu = (np.abs(Q[:, 2:] - 2.0 * Q[:, 1:-1] + Q[:, :-2]).max(axis=(1, 2)) if n >= 2
+                  else np.zeros(Q.shape[0]))
+            bw = (np.abs(Q[:, :, 2:] - 2.0 * Q[:, :, 1:-1] + Q[:, :, :-2]).max(axis=(1, 2)) if m >= 2
+                  else np.zeros(Q.shape[0]))
+            along_u = bu >= bw
+            parts, tasks = [], []
+            for axis, sel in ((1, along_u), (2, ~along_u)):
+                if sel.any():
+                    parts.extend(_halves(A[sel], axis))
+                    tasks.extend([task[sel]] * 2)
+            A, task = np.concatenate(parts), np.concatenate(tasks)
+    ext = np.maximum(best, bound) * sgn
+    lo_hi[0], lo_hi[1] = ext[1::2], ext[0::2]
+    return lo_hi
 
 
 def tessellate(design: Design, chord_tol: float = 0.01, max_n: int = 1500):
