@@ -161,20 +161,35 @@ def _props_at(patch, orient, u, w):
     return surface_properties(d, orientation=orient)
 
 
-def _refine_extreme(patch, orient, u0, w0, score):
-    """Maximise score(props) (a scalar) over [0,1]^2 from (u0, w0); returns (value, u, w)."""
-    from scipy.optimize import minimize
+#: the compass search's grid: offsets (25,) of a 5 x 5 grid on [-1, 1]^2 (centre at index 12)
+_GRID_U, _GRID_W = (a.ravel() for a in np.meshgrid(np.linspace(-1, 1, 5), np.linspace(-1, 1, 5),
+                                                   indexing="ij"))
 
-    def f(x):
-        v = score(_props_at(patch, orient, x[0], x[1]))[0]
-        return -v if np.isfinite(v) else 0.0
 
-    best = (score(_props_at(patch, orient, u0, w0))[0], u0, w0)
-    r = minimize(f, np.array([u0, w0]), method="L-BFGS-B", bounds=[(0, 1), (0, 1)],
-                 options=dict(ftol=1e-14, gtol=1e-12, maxiter=60, eps=1e-7))
-    if np.isfinite(r.fun) and -r.fun > best[0]:
-        best = (-float(r.fun), float(r.x[0]), float(r.x[1]))
-    return best
+def _refine_extreme(patch, orient, u0, w0, score, h0: float = 1.0 / 16, tol: float = 1e-10,
+                    max_iter: int = 400):
+    """Maximise score(props) (a scalar per point) over [0,1]^2 from (u0, w0); returns
+    (value, u, w).  A compass search: a 5 x 5 grid of half-width h about the best point
+    (clipped to the square) is evaluated at once; it moves to the grid's best point while that
+    raises the value and halves h where the centre stays best, from ``h0`` until h < ``tol``
+    (in parameter: the value is then within ~|score''| tol^2 of the local maximum)."""
+    u, w = float(u0), float(w0)
+    best = score(_props_at(patch, orient, u, w))[0]
+    best = best if np.isfinite(best) else -np.inf
+    h = float(h0)
+    for _ in range(max_iter):
+        if h < tol:
+            break
+        U = np.clip(u + h * _GRID_U, 0.0, 1.0)
+        W = np.clip(w + h * _GRID_W, 0.0, 1.0)
+        v = score(_props_at(patch, orient, U, W))
+        v = np.where(np.isfinite(v), v, -np.inf)
+        j = int(np.argmax(v))
+        if v[j] > best:
+            best, u, w = float(v[j]), float(U[j]), float(W[j])
+        else:
+            h *= 0.5
+    return best, u, w
 
 
 def analyze_design(design, grid: int = 97, refine: bool = True, eps: float = CURVATURE_EPS) -> dict:
@@ -185,11 +200,11 @@ def analyze_design(design, grid: int = 97, refine: bool = True, eps: float = CUR
     some direction, saddles included: what limits a ball; None if nowhere concave),
     ``min_concave_at``, ``area_fractions`` {convex, concave, saddle, flat, degenerate}
     (area-weighted), ``area_mm2``, ``degenerate_points`` [{patch, u, w, xyz}], and
-    ``max_curvature_per_mm``. Extremes found on the grid are refined by a bounded local
-    optimisation; degenerate points (and their NaN curvature) are excluded from the extremes
-    and listed instead; curvature is unbounded next to them, so on patches that have one the
-    extremes come from the grid outside a neighbourhood of grid // 16 cells (flagged by
-    ``extremes_exclude_degenerate_neighbourhood``).
+    ``max_curvature_per_mm``. Extremes found on the grid are refined by a compass search
+    (:func:`_refine_extreme`); degenerate points (and their NaN curvature) are excluded from
+    the extremes and listed instead; curvature is unbounded next to them, so on patches that
+    have one the extremes come from the grid outside a neighbourhood of grid // 16 cells
+    (flagged by ``extremes_exclude_degenerate_neighbourhood``).
     """
     wts = np.ones(grid)
     wts[0] = wts[-1] = 0.5  # trapezoid rule weights for areas
@@ -240,7 +255,8 @@ def analyze_design(design, grid: int = 97, refine: bool = True, eps: float = CUR
         if refine and k not in has_degenerate:
             v, u, w = _refine_extreme(design.patches[k], o, u, w,
                                       lambda pr: np.where(pr.degenerate, -np.inf,
-                                                          np.maximum(np.abs(pr.k1), np.abs(pr.k2))))
+                                                          np.maximum(np.abs(pr.k1), np.abs(pr.k2))),
+                                      h0=1.0 / (grid - 1))
         out["max_curvature_per_mm"] = v
         out["min_radius_of_curvature_mm"] = 1.0 / v if v > 0 else None
         out["min_radius_at"] = where(k, u, w)
@@ -253,7 +269,8 @@ def analyze_design(design, grid: int = 97, refine: bool = True, eps: float = CUR
         v = cmax[0]
         if refine and k not in has_degenerate:
             v, u, w = _refine_extreme(design.patches[k], o, u, w,
-                                      lambda pr: np.where(pr.degenerate | ~(pr.k2 < -eps), -np.inf, -pr.k2))
+                                      lambda pr: np.where(pr.degenerate | ~(pr.k2 < -eps), -np.inf, -pr.k2),
+                                      h0=1.0 / (grid - 1))
         out["min_concave_radius_mm"] = 1.0 / v
         out["min_concave_at"] = where(k, u, w)
     else:
