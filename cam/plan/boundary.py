@@ -8,13 +8,73 @@ import numpy as np
 from cam.plan.cutter_location import (profile_height, xy_newton_step)
 
 
+class _Nearest:
+    """Exact k nearest neighbours among points ``pts`` (M, D): open3d's KD-tree (nanoflann)
+    picks them (a few more than asked, so that exact ties are all seen), their distances are
+    recomputed as sqrt(sum of squared coordinate differences) in coordinate order (bit for bit
+    what ``scipy.spatial.cKDTree`` returns), and each row is ordered by (distance, index): of
+    equally near points (a corner sampled by two edges) the first in ``pts`` comes first.
+    open3d is loaded by the height field already; SciPy's spatial package would cost ~0.6 s
+    of import in every planning run."""
+
+    #: extra neighbours searched beyond the k asked for (ties: points sampled more than once)
+    extra = 3
+
+    def __init__(self, pts):
+        import open3d as o3d
+
+        self.pts = np.ascontiguousarray(pts, dtype=np.float64)
+        self._o3d = o3d
+        self._nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(self.pts))
+        self._nns.knn_index()
+
+    def query(self, q, k: int = 1):
+        """(distances, indices) of the ``k`` nearest points of each row of ``q`` (N, D):
+        (N,) arrays for k = 1, else (N, k), nearest first."""
+        q = np.ascontiguousarray(q, dtype=np.float64).reshape(-1, self.pts.shape[1])
+        M = self.pts.shape[0]
+        k = int(min(k, M))
+        kq = int(min(k + self.extra, M))
+        if q.shape[0] == 0:
+            j = np.zeros((0, kq), np.int64)
+        else:
+            j = self._nns.knn_search(self._o3d.core.Tensor(q), kq)[0].numpy().astype(np.int64)
+        j = j.reshape(q.shape[0], kq)
+        d2 = np.zeros(j.shape)
+        for a in range(self.pts.shape[1]):
+            e = q[:, a, None] - self.pts[j, a]
+            d2 += e * e
+        d = np.sqrt(d2)
+        o = np.lexsort((j, d), axis=1)[:, :k]
+        d, j = np.take_along_axis(d, o, 1), np.take_along_axis(j, o, 1)
+        return (d[:, 0], j[:, 0]) if k == 1 else (d, j)
+
+
+def _all_near_other(tree: _Nearest, owner, k, S, lim: float) -> bool:
+    """Whether every point of ``S`` has a point of ``tree`` owned by another patch than ``k``
+    (``owner`` per point) within ``lim``."""
+    todo = np.arange(len(S))
+    kk = 8
+    while todo.size:
+        kk = min(kk, len(owner))
+        d, j = tree.query(S[todo], k=kk)
+        d, j = d.reshape(len(todo), -1), j.reshape(len(todo), -1)
+        other = owner[j] != k
+        if np.any(np.all(~other | (d > lim), axis=1) & (d[:, -1] > lim)):
+            return False            # a point whose neighbours within lim are all its own
+        found = np.any(other & (d <= lim), axis=1)
+        todo = todo[~found]
+        if kk == len(owner):
+            return todo.size == 0
+        kk *= 4
+    return True
+
+
 class _Boundary:
     """The footprint boundary of a design: the outer edges of its patches (edges not shared with
     another patch) sampled about every ``step`` mm, xy in a KD-tree, with their heights."""
 
     def __init__(self, design, h_rim: float, step: float = 0.05):
-        from scipy.spatial import cKDTree
-
         edges = []
         for k, p in enumerate(design.patches):
             P = np.asarray(p.points, float)[..., :3]
@@ -34,20 +94,20 @@ class _Boundary:
                     continue                     # a degenerate (collapsed) edge
                 edges.append((k, S, np.column_stack([np.full(len(S), k), uu[ok], ww[ok],
                                                      np.full(len(S), 1.0 / (n - 1))])))
-        # an edge is shared when all its samples lie on another patch's edges
+        # an edge is shared when all its samples lie on another patch's edges: each sample
+        # has another patch's sample within lim (one KD-tree of every edge sample; a sample's
+        # k nearest are searched until one of another patch is among them or they reach
+        # beyond lim)
         keep, keep_par = [], []
+        owner = np.concatenate([np.full(len(S), k) for k, S, _ in edges]) if edges else None
+        segmax = [float(np.max(np.linalg.norm(np.diff(S, axis=0), axis=1))) for _, S, _ in edges]
+        allpts = _Nearest(np.concatenate([S for _, S, _ in edges])) if edges else None
         for i, (k, S, par) in enumerate(edges):
-            others = [T for j, (kk, T, _) in enumerate(edges) if kk != k]
+            others = [j for j, (kk, _, _) in enumerate(edges) if kk != k]
             shared = False
             if others:
-                O = np.concatenate(others)
-                seg = float(np.max(np.linalg.norm(np.diff(S, axis=0), axis=1)))
-                Omax = max(float(np.max(np.linalg.norm(np.diff(T, axis=0), axis=1))) for T in others)
-                lim = 0.6 * max(seg, Omax) + 1e-9
-                # (nearest distances are only compared with lim: the search stops beyond 2 lim,
-                # inf there; an edge far from every other is left fast)
-                dist, _ = cKDTree(O).query(S, distance_upper_bound=2.0 * lim)
-                shared = bool(np.max(dist) <= lim)
+                lim = 0.6 * max(segmax[i], max(segmax[j] for j in others)) + 1e-9
+                shared = _all_near_other(allpts, owner, k, S, lim)
             if not shared:
                 keep.append(S)
                 keep_par.append(par)
@@ -60,7 +120,7 @@ class _Boundary:
         # each sample's patch, parameters (u, w) and the parameter step of its edge sampling
         self.patch, self.u, self.w, self.dt = par[:, 0].astype(np.int64), par[:, 1], par[:, 2], par[:, 3]
         self.h_rim = float(h_rim)
-        self.tree = cKDTree(self.xy)
+        self.tree = _Nearest(self.xy)
         self.min_floor = float(np.min(self.z) - self.h_rim)
 
     def nearest(self, x, y):

@@ -164,8 +164,6 @@ class DropCutter:
     cache_size = 1_000_000
 
     def __init__(self, design, cutter, spacing: float | None = None):
-        from scipy.spatial import cKDTree
-
         self.design = design
         self.shape = as_shape(cutter)
         R = self.shape.radius
@@ -193,7 +191,6 @@ class DropCutter:
         ok &= self._seed_ok(self.pid, self.us, self.ws)
         self.pts, self.pid, self.us, self.ws = self.pts[ok], self.pid[ok], self.us[ok], self.ws[ok]
         self.pz = np.ascontiguousarray(self.pts[:, 2])
-        self.tree = cKDTree(self.pts[:, :2])
         self.evaluations = 0
         self._cache = {}
         # xy bucket grid of the samples (cells of R/4), samples sorted by (row, column)
