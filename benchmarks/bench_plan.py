@@ -21,7 +21,10 @@ as ``make demo`` runs it) from this tree and from REV's tree (``git archive``, i
 folder), alternately ``--repeat`` times each, and the table gives each one's CPU seconds (the
 child's user + system time), wall seconds, and the baseline's CPU over this tree's, with the
 plans' pass counts and predicted scallop, and whether every run wrote the same G-code, byte for
-byte (a change that only makes the planner faster must not change the plan).
+byte (a change that only makes the planner faster must not change the plan).  Beside it, the
+planning step's fixed set-up as its own process from each tree (``STARTUP``: the CLI's imports,
+``Design.bounds``, the curvature analysis, the drop-cutter's sampling, the footprint boundary and
+the height field, as ``cam.plan.planner.plan`` builds them), alternately ``--repeat`` times.
 
 Each figure is wall clock and the process's CPU time (time.process_time); the planner is
 single-threaded NumPy, so on a machine loaded by other work the CPU time is the better guide
@@ -90,19 +93,51 @@ def brute_drop(design, R, x, y, step=0.05):
     return z
 
 
+#: the planning step's set-up (a child process from one tree; its CPU is the fixed cost)
+STARTUP = """
+import sys
+from cam.open3d_stub import install
+install()
+import sim.cli.plan, sim.api, cam.plan.planner
+from cam.design.design_io import load_design
+from cam.design.differential import analyze_design
+from cam.design.heightfield import make_height_field
+from cam.plan.boundary import _Boundary
+from cam.plan.cutter_location import CutterShape, DropCutter
+d = load_design(sys.argv[1])
+d.bounds
+analyze_design(d, grid=49)
+make_height_field(d)
+DropCutter(d, CutterShape(2.5, 2.5))
+_Boundary(d, 2.5)
+"""
+
+
+def _child_cpu(cmd, env, cwd):
+    """(CPU s, wall s) of a child process (user + system time)."""
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    subprocess.run(cmd, env=env, cwd=cwd, check=True, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL)
+    t = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime), t
+
+
+def _startup_process(tree: Path):
+    """The planning step's set-up (``STARTUP``) as its own process from ``tree``: (CPU s, wall s)."""
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    return _child_cpu([sys.executable, "-c", STARTUP, str(tree / "data" / "designs" / DIE.name)],
+                      env, str(tree))
+
+
 def _plan_process(tree: Path, out: Path):
     """Run the demo's planning step as its own process from ``tree``: (CPU s, wall s, stats)."""
     stats = out.with_suffix(".json")
     env = dict(os.environ, PYTHONPATH=str(tree))
     cmd = [sys.executable, "-m", "sim.cli"] + PLAN_ARGS[:1] + [str(tree / "data" / "designs" / DIE.name)] \
         + PLAN_ARGS[2:] + ["--out", str(out), "--stats", str(stats)]
-    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    t0 = time.perf_counter()
-    subprocess.run(cmd, env=env, cwd=str(tree), check=True, stdout=subprocess.DEVNULL,
-                   stderr=subprocess.DEVNULL)
-    t = time.perf_counter() - t0
-    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+    cpu, t = _child_cpu(cmd, env, str(tree))
     try:
         st = json.loads(stats.read_text())
     except (OSError, ValueError):
@@ -116,10 +151,12 @@ def side_by_side(rev: str, repeat: int):
         from _trees import export_tree
         base = export_tree(rev, Path(tmp) / "base")
         res = {"base": [], "this": []}
+        sup = {"base": [], "this": []}
         for i in range(repeat):
             for key, tree in (("base", base), ("this", ROOT)) if i % 2 == 0 else \
                     (("this", ROOT), ("base", base)):
                 res[key].append(_plan_process(tree, Path(tmp) / f"{key}{i}.nc"))
+                sup[key].append(_startup_process(tree))
         progs = {p.name: p.read_bytes() for p in Path(tmp).glob("*.nc")}
     same = len(set(progs.values())) == 1 and len(progs) == 2 * repeat
     print(f"demo planning step as its own process (python -m sim.cli plan ...), {repeat} run(s) "
@@ -135,6 +172,11 @@ def side_by_side(rev: str, repeat: int):
     cb = min(c for c, _, _ in res["base"])
     ct = min(c for c, _, _ in res["this"])
     print(f"baseline CPU / this tree's CPU (best of each): {cb / ct:.2f}")
+    print("the planning step's set-up (imports, bounds, curvature analysis, drop-cutter, boundary, "
+          "height field) as its own process:")
+    for key, label in (("base", f"baseline ({rev})"), ("this", "this tree")):
+        print(f"{label:<22}  CPU s " + " ".join(f"{c:.2f}" for c, _ in sup[key])
+              + "   wall s " + " ".join(f"{t:.2f}" for _, t in sup[key]))
     print(f"G-code written by every run byte for byte the same: {'yes' if same else 'NO'}")
 
 
