@@ -5,7 +5,11 @@ from math import comb
 import numpy as np
 import pytest
 
-from cam.design.bezier import BOUNDS_RTOL, BezierPatch, Design
+from cam.design.bezier import BezierPatch, Design
+
+#: the documented contract (Design.bounds): at most 1e-14 of the largest |control coordinate|
+#: (at least 1 mm) outside the surface's extremes, never inside
+RTOL = 1e-14
 
 
 def power_to_bernstein(a, n):
@@ -62,7 +66,7 @@ def dense_bounds(p, n=801):
 
 def check(p, exact):
     b = Design("t", [p]).bounds
-    tol = BOUNDS_RTOL * max(1.0, np.max(np.abs(p.points)))
+    tol = RTOL * max(1.0, np.max(np.abs(p.points)))
     rnd = 1e-15 * np.max(np.abs(exact))      # the closed forms' own rounding
     # never inside the surface's extremes (bar rounding), at most the tolerance outside
     assert np.all(b[0] <= exact[0] + rnd) and np.all(b[1] >= exact[1] - rnd), (b - exact)
