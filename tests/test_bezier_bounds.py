@@ -7,9 +7,9 @@ import pytest
 
 from cam.design.bezier import BezierPatch, Design
 
-#: the documented contract (Design.bounds): at most 1e-14 of the largest |control coordinate|
-#: (at least 1 mm) outside the surface's extremes, never inside
-RTOL = 1e-14
+#: the documented contract (Design.bounds): at most 1e-15 of the extreme's magnitude (at
+#: least 1 mm) outside the surface's extremes, never inside
+RTOL = 1e-15
 
 
 def power_to_bernstein(a, n):
@@ -66,11 +66,13 @@ def dense_bounds(p, n=801):
 
 def check(p, exact):
     b = Design("t", [p]).bounds
-    tol = RTOL * max(1.0, np.max(np.abs(p.points)))
-    rnd = 1e-15 * np.max(np.abs(exact))      # the closed forms' own rounding
+    tol = RTOL * np.maximum(1.0, np.abs(exact))
+    # the closed forms' and the surface evaluation's own rounding: a few ulp of the largest
+    # control coordinate (a rational patch's net reaches far outside its surface)
+    rnd = 8 * np.finfo(float).eps * np.max(np.abs(p.points))
     # never inside the surface's extremes (bar rounding), at most the tolerance outside
     assert np.all(b[0] <= exact[0] + rnd) and np.all(b[1] >= exact[1] - rnd), (b - exact)
-    assert np.max(np.abs(b - exact)) <= tol + rnd, (b - exact)
+    assert np.all(np.abs(b - exact) <= tol + rnd), (b - exact, tol + rnd)
     # every dense sample inside the bounds, and the closed form agrees with the samples
     d = dense_bounds(p)
     assert np.all(d[0] >= b[0] - 1e-12) and np.all(d[1] <= b[1] + 1e-12)

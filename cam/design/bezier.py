@@ -400,8 +400,8 @@ class Design:
         """Axis-aligned bounds of the surface itself, ndarray (2, 3) (not of the control net).
 
         Branch and bound on the patches' Bernstein nets (:func:`_exact_bounds`): each bound
-        lies at most ``BOUNDS_RTOL`` (1e-14) times the largest |control coordinate| (at least
-        1 mm) outside the surface's extreme, never inside (bar rounding).
+        lies at most ``BOUNDS_RTOL`` (1e-15) times the extreme's magnitude (at least 1 mm)
+        outside the surface's extreme, never inside (bar rounding).
         """
         if getattr(self, "_bounds", None) is None:
             self._bounds = _exact_bounds(self.patches)
@@ -413,9 +413,9 @@ class Design:
 
 
 #: how far the bounds :func:`_exact_bounds` returns may lie outside the surface's extremes,
-#: relative to the largest control-point coordinate (at least 1 mm): 1e-14 of it, a few
-#: roundings of the coordinates themselves
-BOUNDS_RTOL = 1e-14
+#: relative to the extreme's magnitude (at least 1 mm): 1e-15 of it, about four roundings of
+#: the coordinate itself
+BOUNDS_RTOL = 1e-15
 
 
 def _halves(A: np.ndarray, axis: int) -> tuple[np.ndarray, np.ndarray]:
@@ -439,16 +439,13 @@ def _exact_bounds(patches, tol: float | None = None, max_cells: int = 1 << 16,
     points' coordinates and passes through its corner control points, so over a set of
     sub-patches (de Casteljau halves) the largest corner coordinate is attained and the
     largest control coordinate is an upper bound.  Sub-patches whose upper bound is within
-    ``tol`` (mm; default ``BOUNDS_RTOL`` times the largest |control coordinate|, at least
-    1 mm) of the best attained value over all patches are closed, the others halved (along
+    ``tol`` (mm; default ``BOUNDS_RTOL`` times the magnitude of that best value, at least 1 mm)
+    of the best attained value over all patches are closed, the others halved (along
     the parameter whose net bends most), until none is left: each returned bound is then at
     most ``tol`` outside the surface's extreme and never inside it (bar rounding of the
     coordinates).  Past ``max_levels`` halvings or ``max_cells`` open sub-patches of one
     degree the search stops with the open sub-patches' control range (still outside the
     surface, only looser)."""
-    if tol is None:
-        scale = max(float(np.max(np.abs(p.points))) for p in patches) if len(patches) else 1.0
-        tol = BOUNDS_RTOL * max(1.0, scale)
     lo_hi = np.empty((2, 3))
     groups: dict = {}
     for p in patches:
@@ -474,7 +471,8 @@ def _exact_bounds(patches, tol: float | None = None, max_cells: int = 1 << 16,
             ub = Q.max(axis=(1, 2))
             att = np.maximum(np.maximum(Q[:, 0, 0], Q[:, 0, -1]), np.maximum(Q[:, -1, 0], Q[:, -1, -1]))
             np.maximum.at(best, task, att)
-            open_ = ub > best[task] + tol
+            bt = best[task]
+            open_ = ub > bt + (BOUNDS_RTOL * np.maximum(1.0, np.abs(bt)) if tol is None else tol)
             np.maximum.at(bound, task[~open_], ub[~open_])
             if not open_.any():
                 break
