@@ -9,11 +9,15 @@ point p is therefore the length of the ray inside the removed volume *and* over 
 footprint: ``min(t, t_exit)``, t_exit the first t at which the ray's xy leaves the footprint.
 Where -n leans out of the part at an edge (a face rising toward an edge that meets its side
 wall at less than 90 degrees) the unclipped ray runs through the air beyond the wall and
-measures what the tool cut there (spare stock), not the part.  Where the design point is
-itself on a wall (n_z < CLIP_MIN_NZ, the side-wall threshold of the trimmed designs' used
-faces) the ray is not clipped: the design then stops at a rim whose material continues beyond
-the footprint (a cavity's wall ending at the footprint's edge, the demo die's), which the
-footprint does not describe.
+measures what the tool cut there (spare stock), not the part.  This holds on walls too (a
+design point with n_z near 0): where a cavity's wall rises to the footprint's edge (the demo
+die's rim, vertical there) the only part material behind the wall is the sliver between the
+wall and the edge, x_edge - x_wall ~ z^2 / 2 rho at depth z below a rim of radius rho; beyond
+the edge the design says nothing, and the program cuts there as over air (the die's passes run
+their ball centre at the rim's height beyond it).  Unclipped, such a ray either meets a sliver
+of stock left between a pass's roll over the rim and its cut beyond (about 10 um on the demo)
+or runs on through that cut air for millimetres: a measure that jumps from a few micrometres to
+the length of the pass's cut beyond the rim within a tenth of a millimetre up the wall.
 
 The excess is not clipped: material along +n from p is never part material, wherever the ray
 runs; it starts on the surface at p and is what is left on it (on a convex edge whose +n
@@ -26,7 +30,6 @@ import weakref
 
 import numpy as np
 
-CLIP_MIN_NZ = 0.1    # a design point steeper than this is a wall: its ray is not clipped
 STEP_MM = 0.01       # xy spacing of the samples along a ray (a gap narrower than this is missed)
 MAX_SAMPLES = 64
 TOL_MM = 1e-5        # exit located to this along the ray (0.01 um)
@@ -93,8 +96,7 @@ def _bracket(inside, o, d, lo, hi, tol):
 
 
 def clip_thickness(heightfield, surface, p, n, sigma, th) -> np.ndarray:
-    """Clip the gouges (``sigma`` < 0; design points with n_z >= CLIP_MIN_NZ) of a
-    :class:`sim.analysis.surface.Thickness` ``th`` of
+    """Clip the gouges (``sigma`` < 0) of a :class:`sim.analysis.surface.Thickness` ``th`` of
     design points ``p`` along ``sigma * n`` to the footprint of ``heightfield`` (in place): t,
     the hit point, and the move (the one lowest at the new hit's xy; no second move).  Excess
     rays are left as they are (module doc).  Returns the mask of clipped rays."""
@@ -102,7 +104,7 @@ def clip_thickness(heightfield, surface, p, n, sigma, th) -> np.ndarray:
     n = np.asarray(n, float).reshape(-1, 3)
     sig = np.broadcast_to(np.asarray(sigma, float), (len(p),))
     dirv = n * sig[:, None]
-    g = (sig < 0) & (n[:, 2] >= CLIP_MIN_NZ)
+    g = sig < 0
     if not g.any():
         return np.zeros(len(p), bool)
 
@@ -136,6 +138,7 @@ EDGE_FINE_NODES = 4_000_000   # fine footprint tests at most (else a coarser lat
 EDGE_BISECT = 14          # a crossing located to dx / 2^14 along the lattice line
 EDGE_OFFSETS_MM = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 1.0)   # in from the edge (<= dx / 2)
 EDGE_MAX = 512            # gouge candidates on the edge (the deepest vertically first)
+EDGE_STEEP_NZ = 0.3       # an edge point steeper than this: its stepped-in points exact
 
 
 def footprint_crossings(inside, bbox, x0, y0, dx, max_fine=None):
@@ -279,9 +282,19 @@ def edge_gouge_candidates(heightfield, surface, x0, y0, dx):
     z = (1 - w) * z2[0, k] + w * z2[1, k]
     n = (1 - w)[:, None] * n2[0, k] + w[:, None] * n2[1, k]
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
-    # walls (n_z < CLIP_MIN_NZ) are left to the node and block candidates, as before the edge
-    # candidates (their gouges' rays are not clipped either)
-    ok = ok2[k] & (n[:, 2] >= CLIP_MIN_NZ)
+    ok = ok2[k]
+    # where the design is steep at the edge (a wall rising to it: z ~ -sqrt(2 rho s) at s in
+    # from a rim of radius rho) the linear design is far off: the exact one at those points
+    st = np.nonzero(ok & (n2[0, k, 2] < EDGE_STEEP_NZ) & (w > 0))[0]
+    if st.size:
+        qs = heightfield.query(xy[st, 0], xy[st, 1])
+        ins = np.asarray(qs.inside, bool)
+        z[st] = np.where(ins, qs.z, z[st])
+        n[st] = np.where(ins[:, None], np.asarray(qs.normal, float).reshape(-1, 3), n[st])
+        ok[st] &= ins
+    # walls included: a wall rising to the edge (a cavity's rim) is gouged in its sliver of part
+    # between the wall and the edge, which the nodes (dx apart, the wall z^2 / 2 rho from the
+    # edge) do not see
     xy, z, n = xy[ok], z[ok], n[ok]
     zm, _ = surface.height(xy[:, 0], xy[:, 1])
     v = (z - zm) * n[:, 2]        # the vertical depth across the surface: a first guess
