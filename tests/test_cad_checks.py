@@ -9,9 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from _march import read_moves, thickness
 from cam.design.design_io import load_design
 from sim.pipeline import run_full
 from sim.testing import check_limits
+from test_rim_gouge import die_point, in_footprint
 
 ROOT = Path(__file__).resolve().parents[1]
 DIE = ROOT / "data" / "designs" / "cubic_bezier_die.json"
@@ -90,8 +92,15 @@ def _same_within(ref, rep, tol):
     assert abs(ref["gouge"]["worst"]["depth_mm"] - rep["gouge"]["worst"]["depth_mm"]) <= tol
     assert abs(ref["scallop_mm"]["max"] - rep["scallop_mm"]["max"]) <= tol
     wa, wb = ref["gouge"]["worst"], rep["gouge"]["worst"]
-    # the same place (the die is mirror-symmetric about y = 0)
-    assert abs(wa["x"] - wb["x"]) < 0.1 and abs(abs(wa["y"]) - abs(wb["y"])) < 0.1
+    # the same place (the die is mirror-symmetric about y = 0), or a tie: the deepest gouges
+    # lie just below the rim, one or two per pass crossing it, within about 0.1 um of each
+    # other (tests/test_rim_gouge.py): the exact die's depth (the march over its closed-form
+    # footprint) at the mesh's place is the mesh's within tol
+    if not (abs(wa["x"] - wb["x"]) < 0.1 and abs(abs(wa["y"]) - abs(wb["y"])) < 0.1):
+        p, n = die_point(wb["x"], wb["z"], np.sign(wb["y"]))
+        d = thickness(p, n, read_moves(PROGRAM.read_text(), skip_leading=True), 2.5,
+                      gouge=True, inside=in_footprint)
+        assert abs(d - wb["depth_mm"]) <= tol and d <= wa["depth_mm"] + 5e-4, (d, wa, wb)
     for lim in ({"max_scallop": 0.06, "max_gouge": 0.02}, {"max_gouge": 0.001}):
         assert [v.what for v in check_limits(ref, **lim)] == [v.what for v in check_limits(rep, **lim)]
 

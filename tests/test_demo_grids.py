@@ -2,8 +2,9 @@
 die, ball d=5, tolerance 0.02 mm, scallop 0.06 mm, passes across the die axis) checked at four
 grids: the largest scallop along the normal is the same at every grid (within 3 µm), it agrees
 with a brute-force march against the program's swept ball and shank (tests/_march.py, no
-dexelmill code) within 2 µm, and so does the deepest gouge; the check at the planned limits
-passes at every grid (a finer grid once turned it into a false alarm 26 times too large)."""
+dexelmill code) within 2 µm, and so does the deepest gouge (its ray over the footprint only);
+the check at the planned limits passes at every grid (a finer grid once turned it into a false
+alarm 26 times too large)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -11,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from _march import read_moves, thickness
+from test_rim_gouge import in_footprint
 from sim.pipeline import run_full
 from sim.testing import check_limits
 
@@ -55,5 +57,7 @@ def test_scallop_max_matches_brute_force(reports, moves, g):
 def test_gouge_matches_brute_force(reports, moves, g):
     w = reports[g]["gouge"]["worst"]
     assert w is not None and w["line"] is not None
-    ref = thickness([w["x"], w["y"], w["z"]], w["normal"], moves, R, gouge=True)
+    # the ray over the footprint only (the clipping rule, sim/analysis/inpart.py)
+    ref = thickness([w["x"], w["y"], w["z"]], w["normal"], moves, R, gouge=True,
+                    inside=in_footprint)
     assert abs(ref - w["depth_mm"]) < 2e-3, (ref, w)
