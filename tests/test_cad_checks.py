@@ -93,7 +93,7 @@ def _same_within(ref, rep, tol):
     assert abs(ref["scallop_mm"]["max"] - rep["scallop_mm"]["max"]) <= tol
     wa, wb = ref["gouge"]["worst"], rep["gouge"]["worst"]
     # the same place (the die is mirror-symmetric about y = 0), or a tie: the deepest gouges
-    # lie just below the rim, one or two per pass crossing it, within about 0.1 um of each
+    # lie just below the rim where the passes cross it, within about 0.1 um of each
     # other (tests/test_rim_gouge.py): the exact die's depth (the march over its closed-form
     # footprint) at the mesh's place is the mesh's within tol
     if not (abs(wa["x"] - wb["x"]) < 0.1 and abs(abs(wa["y"]) - abs(wb["y"])) < 0.1):
