@@ -12,7 +12,7 @@ wall at less than 90 degrees) the unclipped ray runs through the air beyond the 
 measures what the tool cut there (spare stock), not the part.  This holds on walls too (a
 design point with n_z near 0): where a cavity's wall rises to the footprint's edge (the demo
 die's rim, vertical there) the only part material behind the wall is the sliver between the
-wall and the edge, x_edge - x_wall ~ z^2 / 2 rho at depth z below a rim of radius rho; beyond
+wall and the edge, about z^2 / 2 rho wide at depth z below a rim of radius rho; beyond
 the edge the design says nothing, and the program cuts there as over air (the die's passes run
 their ball centre at the rim's height beyond it).  Unclipped, such a ray either meets a sliver
 of stock left between a pass's roll over the rim and its cut beyond (about 10 um on the demo)
@@ -258,10 +258,12 @@ def edge_gouge_candidates(heightfield, surface, x0, y0, dx):
     """Gouge candidates (M, 3) at design points on the footprint's edge and stepped in from it
     (EDGE_OFFSETS_MM, the last half-way to the inside node) where the machined surface is below
     the design (a gouge there or in the band between the edge and the first nodes, which the
-    node maps do not see); the deepest EDGE_MAX (vertical depth times n_z), in a fixed order (the tiled and
-    untiled analyses hand the same ones over).  Each is given as the point v n_z below its
-    design point along -n (v the vertical depth): its foot is the design point, and its
-    distance the exact step's first guess of the depth."""
+    node maps do not see); the deepest EDGE_MAX (vertical depth times n_z), in a fixed order
+    (the tiled and untiled analyses hand the same ones over).  Their design is linear between
+    the edge point and the inside node, exact where the edge is steeper than EDGE_STEEP_NZ
+    (walls included).  Each is given as the point v n_z below its design point along -n (v the
+    vertical depth): its foot is the design point, and its distance the exact step's first
+    guess of the depth."""
     e, a = crossings(heightfield, x0, y0, dx)
     if len(e) == 0:
         return np.zeros((0, 3))
