@@ -89,7 +89,6 @@ def segment_table(seg, R, r) -> np.ndarray:
 
 def _build():
     ti = _R._ti
-    f64 = ti.f64
     REACH = 1.0 + REACH_REL
     big = 1e300
 

@@ -277,7 +277,6 @@ class DropCutter:
     def _drop(self, x, y, refine: bool, chunk: int):
         """(z, cc, patch, u, w, touched) of the drop at the points, z = -inf where untouched."""
         N = x.size
-        R, r = self.shape.radius, self.shape.corner
         z, patch, u, w, bz, bp, bu, bw, bt, alts = self._search(x, y, chunk)
         touched = patch >= 0
         if refine and np.any(touched):
