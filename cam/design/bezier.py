@@ -149,18 +149,26 @@ def _eval_matrix(net: np.ndarray, order: int) -> np.ndarray:
 
 
 def _products(u: np.ndarray, w: np.ndarray, degree) -> np.ndarray:
-    """E ((n+1)(m+1), N): E[i (m+1) + j, p] = u^i (1-u)^(n-i) w^j (1-w)^(m-j) at point p."""
+    """E ((n+1)(m+1), N): E[i (m+1) + j, p] = u^i (1-u)^(n-i) w^j (1-w)^(m-j) at point p.
+    For n = m the powers of u and w are formed together (:func:`_unscaled` of both at once,
+    the same arithmetic per value: half the calls for the small batches of Newton solves)."""
     n, m = degree
+    N = u.size
+    if n == m:
+        t = np.empty((2, N))
+        t[0] = u
+        t[1] = w
+        T = _unscaled(t, n)                                   # (n+1, 2, N)
+        return (T[:, None, 0, :] * T[None, :, 1, :]).reshape(-1, N)
     Eu = _unscaled(u, n)
     Ew = _unscaled(w, m)
-    return (Eu[:, None, :] * Ew[None, :, :]).reshape(-1, u.size)
+    return (Eu[:, None, :] * Ew[None, :, :]).reshape(-1, N)
 
 
 def _unscaled(t: np.ndarray, n: int) -> np.ndarray:
-    """t^i (1-t)^(n-i), i = 0..n: (n+1, N)."""
-    N = t.size
-    tp = np.empty((n + 1, N))
-    sp = np.empty((n + 1, N))
+    """t^i (1-t)^(n-i), i = 0..n: (n+1,) + t.shape."""
+    tp = np.empty((n + 1,) + t.shape)
+    sp = np.empty((n + 1,) + t.shape)
     tp[0] = 1.0
     sp[n] = 1.0
     tp[1:] = t

@@ -54,36 +54,58 @@ class PatchBatch:
         one patch takes its patch's matrix in one product, the other points their own
         gathered matrices in one product; every product on C-contiguous operands, so that
         each point's sums run in the same order as in :meth:`BezierPatch._eval_block`
-        (einsum sums in another order on other layouts)."""
+        (einsum sums in another order on other layouts). A kind that holds all the points
+        (the common case) works on slices, without gathering its points first."""
         kind_of, local, kinds = self._kind_stacks()
-        kind = kind_of[patch]
         run_min = self.run_min[self.order]
-        for c in np.unique(kind):
-            deg, rat, M = kinds[int(c)]
-            sel = np.nonzero(kind == c)[0]
-            for s in range(0, sel.size, 4096):
-                i = sel[s:s + 4096]
-                p = patch[i]
-                E = _products(u[i], w[i], deg)                                   # (nb, n)
-                cut = np.concatenate([[0], np.flatnonzero(p[1:] != p[:-1]) + 1, [i.size]])
-                long = np.flatnonzero(np.diff(cut) >= run_min)
-                if long.size == 0:
-                    H = _apply("pck,kp->cp", M[local[p]], E)
+        N = patch.size
+        lp = local[patch]
+        if len(kinds) == 1:
+            groups = [(0, None)]
+        else:
+            kind = kind_of[patch]
+            present = np.flatnonzero(np.bincount(kind, minlength=len(kinds)))
+            groups = ([(int(present[0]), None)] if present.size == 1 else
+                      [(int(c), np.flatnonzero(kind == c)) for c in present])
+        for c, sel in groups:
+            deg, rat, M = kinds[c]
+            n = N if sel is None else sel.size
+            for s in range(0, n, 4096):
+                t = min(n, s + 4096)
+                if sel is None:
+                    i = slice(s, t)
+                    uu, ww, p = u[s:t], w[s:t], lp[s:t]
                 else:
-                    H = np.empty((M.shape[1], i.size))
-                    short = np.ones(i.size, bool)
+                    i = sel[s:t]
+                    uu, ww, p = u[i], w[i], lp[i]
+                m = t - s
+                E = _products(uu, ww, deg)                                       # (nb, m)
+                if run_min < m:
+                    cut = np.flatnonzero(p[1:] != p[:-1]) + 1
+                    bounds = np.concatenate([[0], cut, [m]])
+                    long = np.flatnonzero(np.diff(bounds) >= run_min)
+                else:
+                    long = ()
+                if len(long) == 0:
+                    H = _apply("pck,kp->cp", M[p], E)
+                else:
+                    H = np.empty((M.shape[1], m))
+                    short = np.ones(m, bool)
                     for r in long:
-                        a, b = cut[r], cut[r + 1]
+                        a, b = bounds[r], bounds[r + 1]
                         short[a:b] = False
-                        H[:, a:b] = np.einsum("ck,kp->cp", M[local[p[a]]],
+                        H[:, a:b] = np.einsum("ck,kp->cp", M[p[a]],
                                               np.ascontiguousarray(E[:, a:b]), optimize=False)
                     j = np.flatnonzero(short)
                     if j.size:
-                        H[:, j] = _apply("pck,kp->cp", M[local[p[j]]],
+                        H[:, j] = _apply("pck,kp->cp", M[p[j]],
                                          np.ascontiguousarray(E[:, j]))
-                o = np.empty((out.shape[0], i.size, 3))
-                _finish(H, self.order, rat, o)
-                out[:, i] = o
+                if sel is None:
+                    _finish(H, self.order, rat, out[:, s:t])
+                else:
+                    o = np.empty((out.shape[0], m, 3))
+                    _finish(H, self.order, rat, o)
+                    out[:, i] = o
 
     def evaluate(self, patch, u, w) -> SurfaceDerivs:
         """S (and derivatives up to ``order``) at 1-D arrays (patch index >= 0, u, w): each
