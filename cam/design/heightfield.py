@@ -452,40 +452,99 @@ class HeightField:
             trees[k] = (cKDTree(self._verts3d[m, :2]), self._params[m, 1:])
         return trees[k]
 
+    #: cells a side of the grid over the patches' xy boxes that :meth:`_retry_other_patches`
+    #: finds each point's candidate patches in
+    box_cells = 64
+
+    def _box_grid(self):
+        """The patches' xy boxes widened by the margin (lo_x, hi_x, lo_y, hi_y, each (P,)),
+        and a grid of ``box_cells`` a side over them: the patches whose widened box meets
+        each cell, ascending (CSR: ``start`` (cells + 1,), ``pat``) (cached). A point in a
+        widened box lies in one of the box's cells (the cell index is monotone in x, y)."""
+        g = self.__dict__.get("_boxgrid")
+        if g is not None:
+            return g
+        b, mg, n = self._bbox, self.margin, self.box_cells
+        lo_x, hi_x, lo_y, hi_y = b[:, 0] - mg, b[:, 1] + mg, b[:, 2] - mg, b[:, 3] + mg
+        x0, y0 = float(lo_x.min()), float(lo_y.min())
+        hx = max((float(hi_x.max()) - x0) / n, 1e-9)
+        hy = max((float(hi_y.max()) - y0) / n, 1e-9)
+        i0, i1 = self._cell(lo_x, x0, hx, n), self._cell(hi_x, x0, hx, n)
+        j0, j1 = self._cell(lo_y, y0, hy, n), self._cell(hi_y, y0, hy, n)
+        cells, pats = [], []
+        for k in range(b.shape[0]):
+            ii, jj = np.meshgrid(np.arange(i0[k], i1[k] + 1), np.arange(j0[k], j1[k] + 1),
+                                 indexing="ij")
+            cells.append((ii * n + jj).ravel())
+            pats.append(np.full(ii.size, k, np.int64))
+        cell, pat = np.concatenate(cells), np.concatenate(pats)
+        o = np.lexsort((pat, cell))
+        start = np.searchsorted(cell[o], np.arange(n * n + 1))
+        g = self._boxgrid = (lo_x, hi_x, lo_y, hi_y, x0, y0, hx, hy, n, start, pat[o])
+        return g
+
+    @staticmethod
+    def _cell(v, v0, h, n):
+        with np.errstate(invalid="ignore"):
+            c = np.floor((v - v0) / h)
+        return np.clip(np.nan_to_num(c), 0, n - 1).astype(np.int64)
+
+    def _newton_own(self, pk, x, y, u, w):
+        """Newton for each point on its own patch ``pk`` (sorted by patch), as
+        :meth:`_newton` gives it patch by patch: (u, w, S, normal, converged)."""
+        return self._newton_many(pk, x, y, u, w)
+
     def _retry_other_patches(self, idx, seedpatch, x, y, z, normal, inside, uo, wo, po):
         """Points ``idx`` not solved on their seed patch: Newton on every other patch whose
         xy box (plus the margin) holds them, from the patch's nearest seed-grid vertex, in
-        patch order, until one converges."""
-        b = self._bbox
-        mg = self.margin
-        for s in range(0, idx.size, 4096):
-            part = idx[s:s + 4096]
-            xs, ys = x[part, None], y[part, None]
-            # only the patches whose box meets the group's xy range can hold its points
-            # (the group is spatially ordered: a few patches, not all of them)
-            x_lo, x_hi = np.fmin.reduce(xs, axis=None), np.fmax.reduce(xs, axis=None)
-            y_lo, y_hi = np.fmin.reduce(ys, axis=None), np.fmax.reduce(ys, axis=None)
-            near = np.nonzero((x_hi >= b[:, 0] - mg) & (x_lo <= b[:, 1] + mg)
-                              & (y_hi >= b[:, 2] - mg) & (y_lo <= b[:, 3] + mg))[0]
-            bn = b[near]
-            box = ((xs >= bn[None, :, 0] - mg) & (xs <= bn[None, :, 1] + mg)
-                   & (ys >= bn[None, :, 2] - mg) & (ys <= bn[None, :, 3] + mg))
-            box &= seedpatch[part, None] != near[None, :]
-            for kk in np.nonzero(box.any(0))[0]:
-                k = near[kk]
-                todo = part[box[:, kk] & ~inside[part]]
+        patch order, until one converges. Done in rounds: round r tries each point still
+        unsolved on its r-th candidate patch, all patches in one batched solve (each
+        point's arithmetic is that of a solve on its patch alone); the candidates come from
+        the grid of :meth:`_box_grid`."""
+        lo_x, hi_x, lo_y, hi_y, x0, y0, hx, hy, n, start, pat = self._box_grid()
+        xp, yp = x[idx], y[idx]
+        c = self._cell(xp, x0, hx, n) * n + self._cell(yp, y0, hy, n)
+        a0 = start[c]
+        cnt = start[c + 1] - a0
+        pt = np.repeat(np.arange(idx.size), cnt)           # pairs (point, patch), by point
+        first = np.cumsum(cnt) - cnt
+        k = pat[np.repeat(a0 - first, cnt) + np.arange(pt.size)]
+        xq, yq = xp[pt], yp[pt]
+        ok = ((xq >= lo_x[k]) & (xq <= hi_x[k]) & (yq >= lo_y[k]) & (yq <= hi_y[k])
+              & (k != seedpatch[idx][pt]) & ~inside[idx][pt])
+        pt, k = pt[ok], k[ok]
+        if pt.size == 0:
+            return
+        g0 = np.flatnonzero(np.concatenate([[True], pt[1:] != pt[:-1]]))
+        rank = np.arange(pt.size) - np.repeat(g0, np.diff(np.append(g0, pt.size)))
+        for r in range(int(rank.max()) + 1):
+            m = np.flatnonzero(rank == r)
+            m = m[~inside[idx[pt[m]]]]
+            if m.size == 0:
+                continue
+            o = np.argsort(k[m], kind="stable")
+            todo, ks = idx[pt[m[o]]], k[m[o]]
+            cut = np.concatenate([[0], np.flatnonzero(ks[1:] != ks[:-1]) + 1, [ks.size]])
+            keep = np.ones(ks.size, bool)
+            su = np.empty(ks.size)
+            sw = np.empty(ks.size)
+            for a, e in zip(cut[:-1], cut[1:]):
+                tree, par = self._patch_tree(int(ks[a]))
+                if len(par) == 0:  # every seed quad of the patch filtered out
+                    keep[a:e] = False
+                    continue
+                t = todo[a:e]
+                _, j = tree.query(np.stack([x[t], y[t]], 1))
+                su[a:e] = np.clip(par[j, 0], 1e-3, 1 - 1e-3)
+                sw[a:e] = np.clip(par[j, 1], 1e-3, 1 - 1e-3)
+            if not keep.all():
+                todo, ks, su, sw = todo[keep], ks[keep], su[keep], sw[keep]
                 if todo.size == 0:
                     continue
-                tree, par = self._patch_tree(int(k))
-                if len(par) == 0:  # every seed quad of the patch filtered out
-                    continue
-                _, j = tree.query(np.stack([x[todo], y[todo]], 1))
-                ua, wa, S, Nr, conv = self._newton(int(k), x[todo], y[todo],
-                                                   np.clip(par[j, 0], 1e-3, 1 - 1e-3),
-                                                   np.clip(par[j, 1], 1e-3, 1 - 1e-3))
-                good = todo[conv]
-                z[good], normal[good], inside[good] = S[conv, 2], Nr[conv], True
-                uo[good], wo[good], po[good] = ua[conv], wa[conv], k
+            ua, wa, S, Nr, conv = self._newton_own(ks, x[todo], y[todo], su, sw)
+            good = todo[conv]
+            z[good], normal[good], inside[good] = S[conv, 2], Nr[conv], True
+            uo[good], wo[good], po[good] = ua[conv], wa[conv], ks[conv]
 
     # ------------------------------------------------------------------ public
     def query(self, x, y) -> HeightQuery:

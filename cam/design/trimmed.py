@@ -388,6 +388,13 @@ class TrimmedHeightField(HeightField):
             conv[i] = self.design.inside_trim(np.full(i.size, k), ua[i], wa[i])
         return ua, wa, S, Nrm, conv
 
+    def _newton_own(self, pk, x, y, u, w):
+        ua, wa, S, Nrm, conv = super()._newton_own(pk, x, y, u, w)
+        if conv.any():
+            i = np.nonzero(conv)[0]
+            conv[i] = self.design.inside_trim(pk[i], ua[i], wa[i])
+        return ua, wa, S, Nrm, conv
+
     def _solve(self, x, y):
         """As HeightField._solve, with the trim test once over all converged points; the
         points it rejects are retried on the other patches under them."""
