@@ -332,13 +332,15 @@ class HeightField:
 
         The points still iterating are kept in compact arrays (removed when they finish), and
         each point's results are written out once, when it leaves: the same arithmetic per
-        point as iterating on the whole chunk."""
+        point as iterating on the whole chunk. (u, w) and the step (du, dw) are held as the
+        rows of (2, n) arrays, so that the operations on both run as one."""
         n = x.size
         idx = np.arange(n)
         tol2 = self.tol ** 2
         orient = self.orientation[pk]
         pk, x, y = pk.copy(), x.copy(), y.copy()
-        u, w = ua.copy(), wa.copy()
+        UW = np.empty((2, n))
+        UW[0], UW[1] = ua, wa
         stall = np.zeros(n, np.int32)
         # a point held at the domain's bound whose residual does not fall is outside the patch
         # (Newton pushes it across the edge; the clamp only creeps toward it): it stops after
@@ -346,67 +348,74 @@ class HeightField:
         clipped = np.zeros(n, bool)
         r2_old = np.full(n, np.inf)
         stuck = np.zeros(n, np.int32)
-        for it in range(self.max_iter + 1):
-            d = self._batch.evaluate(pk, u, w)
-            rx = d.S[:, 0] - x
-            ry = d.S[:, 1] - y
-            r2 = rx * rx + ry * ry
-            done = r2 <= tol2
-            stuck = np.where(clipped & (r2 >= 0.5 * r2_old), stuck + 1, 0)
-            r2_old = r2
-            last = it == self.max_iter
-            fin = np.ones_like(done) if last else done
-            if fin.any():  # normals only where the iteration ends
-                Su, Sw = d.Su[fin], d.Sw[fin]
-                o = orient[fin]
-                f_ = idx[fin]
-                Nrm[f_, 0] = (Su[:, 1] * Sw[:, 2] - Su[:, 2] * Sw[:, 1]) * o
-                Nrm[f_, 1] = (Su[:, 2] * Sw[:, 0] - Su[:, 0] * Sw[:, 2]) * o
-                Nrm[f_, 2] = (Su[:, 0] * Sw[:, 1] - Su[:, 1] * Sw[:, 0]) * o
-            conv[idx[done]] = True
-            if last:
-                S[idx] = d.S
-                ua[idx], wa[idx] = u, w
-                break
-            a, b = d.Su[:, 0], d.Sw[:, 0]
-            c, e = d.Su[:, 1], d.Sw[:, 1]
-            det = a * e - b * c
-            with np.errstate(divide="ignore", invalid="ignore"):
-                du = (e * rx - b * ry) / det
-                dw = (a * ry - c * rx) / det
-            bad = ~np.isfinite(du) | ~np.isfinite(dw)
-            if bad.any():  # singular Jacobian: gradient step on |r|^2 instead
-                gu = a * rx + c * ry
-                gw = b * rx + e * ry
-                gg = gu * gu + gw * gw
-                with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            for it in range(self.max_iter + 1):
+                d = self._batch.evaluate(pk, UW[0], UW[1])
+                rx = d.S[:, 0] - x
+                ry = d.S[:, 1] - y
+                r2 = rx * rx + ry * ry
+                done = r2 <= tol2
+                stuck = np.where(clipped & (r2 >= 0.5 * r2_old), stuck + 1, 0)
+                r2_old = r2
+                last = it == self.max_iter
+                fin = np.ones_like(done) if last else done
+                if fin.any():  # normals only where the iteration ends
+                    Su, Sw = d.Su[fin], d.Sw[fin]
+                    o = orient[fin]
+                    f_ = idx[fin]
+                    Nrm[f_, 0] = (Su[:, 1] * Sw[:, 2] - Su[:, 2] * Sw[:, 1]) * o
+                    Nrm[f_, 1] = (Su[:, 2] * Sw[:, 0] - Su[:, 0] * Sw[:, 2]) * o
+                    Nrm[f_, 2] = (Su[:, 0] * Sw[:, 1] - Su[:, 1] * Sw[:, 0]) * o
+                    conv[idx[done]] = True
+                if last:
+                    S[idx] = d.S
+                    ua[idx], wa[idx] = UW[0], UW[1]
+                    break
+                a, b = d.Su[:, 0], d.Sw[:, 0]
+                c, e = d.Su[:, 1], d.Sw[:, 1]
+                det = a * e - b * c
+                D = np.empty((2, idx.size))          # (du, dw)
+                np.multiply(e, rx, out=D[0])
+                D[0] -= b * ry
+                np.multiply(a, ry, out=D[1])
+                D[1] -= c * rx
+                D /= det
+                bad = ~np.isfinite(D)
+                bad = bad[0] | bad[1]
+                if bad.any():  # singular Jacobian: gradient step on |r|^2 instead
+                    gu = a * rx + c * ry
+                    gw = b * rx + e * ry
+                    gg = gu * gu + gw * gw
                     s = np.where(gg > 0, r2 / gg, 0.0)
-                du = np.where(bad, s * gu, du)
-                dw = np.where(bad, s * gw, dw)
-            # limit the step to the parameter domain size
-            m = np.maximum(np.abs(du), np.abs(dw))
-            f = np.where(m > 0.5, 0.5 / np.where(m > 0, m, 1), 1.0)
-            tu, tw = u - f * du, w - f * dw
-            nu = _to_domain(u, tu)
-            nw = _to_domain(w, tw)
-            clipped = (nu != tu) | (nw != tw)
-            moved = (np.abs(nu - u) + np.abs(nw - w)) > 1e-15
-            stall = np.where(moved, 0, stall + 1)
-            u, w = nu, nw
-            # stalled or stuck outside: no normal (not converged, unused)
-            keep = ~done & (stall < 3) & (stuck < 3)
-            if keep.all():
-                continue
-            out = ~keep          # leaving now: the last evaluation and the updated (u, w)
-            io = idx[out]
-            S[io] = d.S[out]
-            ua[io], wa[io] = u[out], w[out]
-            idx = idx[keep]
-            if idx.size == 0:
-                break
-            pk, x, y, u, w = pk[keep], x[keep], y[keep], u[keep], w[keep]
-            orient, stall, clipped = orient[keep], stall[keep], clipped[keep]
-            r2_old, stuck = r2_old[keep], stuck[keep]
+                    D[0] = np.where(bad, s * gu, D[0])
+                    D[1] = np.where(bad, s * gw, D[1])
+                # limit the step to the parameter domain size
+                A = np.abs(D)
+                m = np.maximum(A[0], A[1])
+                f = np.where(m > 0.5, 0.5 / np.where(m > 0, m, 1), 1.0)
+                D *= f
+                T = UW - D
+                NW = _to_domain(UW, T)
+                ne = NW != T
+                clipped = ne[0] | ne[1]
+                A = np.abs(NW - UW)
+                moved = (A[0] + A[1]) > 1e-15
+                stall = np.where(moved, 0, stall + 1)
+                UW = NW
+                # stalled or stuck outside: no normal (not converged, unused)
+                keep = ~done & (stall < 3) & (stuck < 3)
+                if keep.all():
+                    continue
+                out = ~keep          # leaving now: the last evaluation and the updated (u, w)
+                io = idx[out]
+                S[io] = d.S[out]
+                ua[io], wa[io] = UW[0, out], UW[1, out]
+                idx = idx[keep]
+                if idx.size == 0:
+                    break
+                pk, x, y, UW = pk[keep], x[keep], y[keep], UW[:, keep]
+                orient, stall, clipped = orient[keep], stall[keep], clipped[keep]
+                r2_old, stuck = r2_old[keep], stuck[keep]
 
     @staticmethod
     def _by_patch(patch):
