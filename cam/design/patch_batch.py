@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cam.design.bezier import _CHUNK, SurfaceDerivs, _apply, _finish, _nout, _products
+from cam.design.bezier import SurfaceDerivs, _apply, _finish, _nout, _products
 
 
 class PatchBatch:
@@ -49,7 +49,7 @@ class PatchBatch:
             self._kinds = (kind_of, local, kinds)
         return self._kinds
 
-    def _gathered(self, patch, u, w, out):
+    def _gathered(self, patch, u, w, out, run_min=None):
         """Points sorted by patch, few per patch: each run of at least ``run_min`` points on
         one patch takes its patch's matrix in one product, the other points their own
         gathered matrices in one product; every product on C-contiguous operands, so that
@@ -57,7 +57,8 @@ class PatchBatch:
         (einsum sums in another order on other layouts). A kind that holds all the points
         (the common case) works on slices, without gathering its points first."""
         kind_of, local, kinds = self._kind_stacks()
-        run_min = self.run_min[self.order]
+        if run_min is None:
+            run_min = self.run_min[self.order]
         N = patch.size
         lp = local[patch]
         if len(kinds) == 1:
@@ -80,7 +81,7 @@ class PatchBatch:
                     uu, ww, p = u[i], w[i], lp[i]
                 m = t - s
                 E = _products(uu, ww, deg)                                       # (nb, m)
-                if run_min < m:
+                if run_min <= m:
                     cut = np.flatnonzero(p[1:] != p[:-1]) + 1
                     bounds = np.concatenate([[0], cut, [m]])
                     long = np.flatnonzero(np.diff(bounds) >= run_min)
@@ -88,6 +89,8 @@ class PatchBatch:
                     long = ()
                 if len(long) == 0:
                     H = _apply("pck,kp->cp", M[p], E)
+                elif len(bounds) == 2:              # one run: the whole block on its patch
+                    H = np.einsum("ck,kp->cp", M[p[0]], E, optimize=False)
                 else:
                     H = np.empty((M.shape[1], m))
                     short = np.ones(m, bool)
@@ -121,18 +124,12 @@ class PatchBatch:
             if not srt:
                 order = np.argsort(patch, kind="stable")
                 patch, u, w = patch[order], u[order], w[order]
-            cut = np.concatenate([[0], np.flatnonzero(patch[1:] != patch[:-1]) + 1, [N]])
             res = out if srt else np.empty_like(out)
-            if (len(cut) - 1) * self.few > N:   # few points per patch: one gathered product
-                self._gathered(patch, u, w, res)
-                if not srt:
-                    out[:, order] = res
-                return SurfaceDerivs(*([out[i] for i in range(nout)] + [None] * (6 - nout)))
-            for s0, e in zip(cut[:-1], cut[1:]):
-                p = self.patches[int(patch[s0])]
-                for s in range(s0, e, _CHUNK):
-                    t = min(e, s + _CHUNK)
-                    p._eval_block(u[s:t], w[s:t], self.order, res[:, s:t])
+            runs = int(np.count_nonzero(patch[1:] != patch[:-1])) + 1
+            # few points per patch: each point's own matrix gathered, bar long runs; many:
+            # every run of two or more takes its patch's matrix (the powers and the quotient
+            # rule formed once per kind and block, not once per patch)
+            self._gathered(patch, u, w, res, None if runs * self.few > N else 2)
             if not srt:
                 out[:, order] = res
         return SurfaceDerivs(*([out[i] for i in range(nout)] + [None] * (6 - nout)))
