@@ -2,11 +2,12 @@
 
 :meth:`cam.design.bezier.Design.evaluate` finds each patch's points with one full pass over
 all points per patch, which dominates with hundreds of patches. Here the points are sorted by
-patch once (a no-op when they come sorted, as in the height field's Newton solves) and each
-patch evaluates its contiguous run of points in place (:meth:`BezierPatch._eval_block`, the
-same arithmetic as :meth:`BezierPatch.evaluate`). When the patches hold only a few points each,
-every point's own evaluation matrix (:meth:`BezierPatch._matrix`) is gathered and applied in
-one product per degree and kind instead.
+patch once (a no-op when they come sorted, as in the height field's Newton solves) and, per
+degree and kind and in blocks, the Bernstein products of all the block's points are formed
+once; each run of points on one patch then takes its patch's evaluation matrix
+(:meth:`BezierPatch._matrix`) in one product, the same arithmetic as
+:meth:`BezierPatch.evaluate`. When the patches hold only a few points each, the points of
+short runs have their own patch's matrix gathered and applied in one product instead.
 """
 from __future__ import annotations
 
