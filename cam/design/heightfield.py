@@ -338,6 +338,10 @@ class HeightField:
         idx = np.arange(n)
         tol2 = self.tol ** 2
         orient = self.orientation[pk]
+        # Su, Sw where each point's iteration ends (the normal is formed from them at the end)
+        SU = np.empty((n, 3))
+        SW = np.empty((n, 3))
+        ended = np.zeros(n, bool)
         pk, x, y = pk.copy(), x.copy(), y.copy()
         UW = np.empty((2, n))
         UW[0], UW[1] = ua, wa
@@ -360,12 +364,9 @@ class HeightField:
                 last = it == self.max_iter
                 fin = np.ones_like(done) if last else done
                 if fin.any():  # normals only where the iteration ends
-                    Su, Sw = d.Su[fin], d.Sw[fin]
-                    o = orient[fin]
                     f_ = idx[fin]
-                    Nrm[f_, 0] = (Su[:, 1] * Sw[:, 2] - Su[:, 2] * Sw[:, 1]) * o
-                    Nrm[f_, 1] = (Su[:, 2] * Sw[:, 0] - Su[:, 0] * Sw[:, 2]) * o
-                    Nrm[f_, 2] = (Su[:, 0] * Sw[:, 1] - Su[:, 1] * Sw[:, 0]) * o
+                    SU[f_], SW[f_] = d.Su[fin], d.Sw[fin]
+                    ended[f_] = True
                     conv[idx[done]] = True
                 if last:
                     S[idx] = d.S
@@ -414,8 +415,14 @@ class HeightField:
                 if idx.size == 0:
                     break
                 pk, x, y, UW = pk[keep], x[keep], y[keep], UW[:, keep]
-                orient, stall, clipped = orient[keep], stall[keep], clipped[keep]
+                stall, clipped = stall[keep], clipped[keep]
                 r2_old, stuck = r2_old[keep], stuck[keep]
+        f_ = np.flatnonzero(ended)
+        if f_.size:
+            Su, Sw, o = SU[f_], SW[f_], orient[f_]
+            Nrm[f_, 0] = (Su[:, 1] * Sw[:, 2] - Su[:, 2] * Sw[:, 1]) * o
+            Nrm[f_, 1] = (Su[:, 2] * Sw[:, 0] - Su[:, 0] * Sw[:, 2]) * o
+            Nrm[f_, 2] = (Su[:, 0] * Sw[:, 1] - Su[:, 1] * Sw[:, 0]) * o
 
     @staticmethod
     def _by_patch(patch):

@@ -95,8 +95,9 @@ class PatchBatch:
                 else:
                     H = np.empty((M.shape[1], m))
                     short = np.ones(m, bool)
-                    for r in long:
-                        a, b = bounds[r], bounds[r + 1]
+                    bl = bounds.tolist()
+                    for r in long.tolist():
+                        a, b = bl[r], bl[r + 1]
                         short[a:b] = False
                         H[:, a:b] = np.einsum("ck,kp->cp", M[p[a]],
                                               np.ascontiguousarray(E[:, a:b]), optimize=False)
