@@ -72,6 +72,7 @@ def dump(path: str, check: bool) -> None:
         def query(self, x, y):
             q = orig(self, x, y)
             _fields(q, f"check{len(calls)}", out)
+            out[f"check{len(calls)}_x"], out[f"check{len(calls)}_y"] = np.array(x), np.array(y)
             calls.append(np.size(x))
             return q
 
