@@ -11,7 +11,7 @@ bounds (widened by 2 mm, so some fall outside): batches of 1, 2, 7 and 300 point
 each) and one of 1e5; every field (z, normal, inside, patch, u, w) goes into the .npz.
 ``--check`` adds the results of every query that ``sim.check`` makes on the solid at 0.05 mm
 (bench_cad.py's raster program). ``compare`` prints how many arrays differ in any byte
-(exit 1 when some do). Prints the CPU seconds of each part (a refactor's rough cost).
+(exit 1 when some do; the check's queries are paired by their inputs, since it issues some from threads in either order). Prints the CPU seconds of each part (a refactor's rough cost).
 """
 from __future__ import annotations
 
@@ -93,8 +93,24 @@ def compare(a_path: str, b_path: str) -> int:
     if sorted(a.files) != sorted(b.files):
         print(f"different keys: {sorted(set(a.files) ^ set(b.files))[:10]}")
         return 1
-    bad = [k for k in a.files if a[k].dtype != b[k].dtype or a[k].shape != b[k].shape
-           or a[k].tobytes() != b[k].tobytes()]
+    # the check's queries matched by their inputs (the check issues some from threads, in
+    # either order)
+    def by_input(z):
+        n = sum(1 for k in z.files if k.startswith("check") and k.endswith("_x"))
+        return {z[f"check{i}_x"].tobytes() + z[f"check{i}_y"].tobytes(): i for i in range(n)}
+
+    ia, ib = by_input(a), by_input(b)
+    pair = {i: ib.get(key) for key, i in ia.items()}
+
+    def other(k):
+        if not k.startswith("check"):
+            return k
+        i, f = k[5:].split("_", 1)
+        j = pair.get(int(i))
+        return None if j is None else f"check{j}_{f}"
+
+    bad = [k for k in a.files if other(k) is None or a[k].dtype != b[other(k)].dtype
+           or a[k].shape != b[other(k)].shape or a[k].tobytes() != b[other(k)].tobytes()]
     print(f"{len(a.files)} arrays, {sum(a[k].size for k in a.files)} values; "
           f"differing in any byte: {len(bad)} {bad[:10]}")
     return 1 if bad else 0
