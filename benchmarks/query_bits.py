@@ -10,8 +10,9 @@ pocket, revolved cavity) and multi-patch JSON designs at uniform random points o
 bounds (widened by 2 mm, so some fall outside): batches of 1, 2, 7 and 300 points (three of
 each) and one of 1e5; every field (z, normal, inside, patch, u, w) goes into the .npz.
 ``--check`` adds the results of every query that ``sim.check`` makes on the solid at 0.05 mm
-(bench_cad.py's raster program). ``compare`` prints how many arrays differ in any byte
-(exit 1 when some do; the check's queries are paired by their inputs, since it issues some from threads in either order). Prints the CPU seconds of each part (a refactor's rough cost).
+(bench_cad.py's raster program), with their inputs. ``compare`` prints how many arrays differ
+in any byte (exit 1 when some do); the check's queries are paired by their inputs (it issues
+some from threads, in either order). Prints the CPU seconds of each part (a rough cost).
 """
 from __future__ import annotations
 

@@ -85,7 +85,9 @@ class PatchBatch:
                 if run_min <= m:
                     cut = np.flatnonzero(p[1:] != p[:-1]) + 1
                     bounds = np.concatenate([[0], cut, [m]])
-                    long = np.flatnonzero(np.diff(bounds) >= run_min)
+                    lens = np.diff(bounds)
+                    islong = lens >= run_min
+                    long = np.flatnonzero(islong)
                 else:
                     long = ()
                 if len(long) == 0:
@@ -94,15 +96,13 @@ class PatchBatch:
                     H = np.einsum("ck,kp->cp", M[p[0]], E, optimize=False)
                 else:
                     H = np.empty((M.shape[1], m))
-                    short = np.ones(m, bool)
                     bl = bounds.tolist()
                     for r in long.tolist():
                         a, b = bl[r], bl[r + 1]
-                        short[a:b] = False
                         H[:, a:b] = np.einsum("ck,kp->cp", M[p[a]],
                                               np.ascontiguousarray(E[:, a:b]), optimize=False)
-                    j = np.flatnonzero(short)
-                    if j.size:
+                    if long.size < lens.size:
+                        j = np.flatnonzero(np.repeat(~islong, lens))
                         H[:, j] = _apply("pck,kp->cp", M[p[j]],
                                          np.ascontiguousarray(E[:, j]))
                 if sel is None:
