@@ -2,17 +2,18 @@
 
 :meth:`cam.design.bezier.Design.evaluate` finds each patch's points with one full pass over
 all points per patch, which dominates with hundreds of patches. Here the points are sorted by
-patch once (a no-op when they come sorted, as in the height field's Newton solves) and each
-patch evaluates its contiguous run of points in place (:meth:`BezierPatch._eval_block`, the
-same arithmetic as :meth:`BezierPatch.evaluate`). When the patches hold only a few points each,
-every point's own evaluation matrix (:meth:`BezierPatch._matrix`) is gathered and applied in
-one product per degree and kind instead.
+patch once (a no-op when they come sorted, as in the height field's Newton solves) and, per
+degree and kind and in blocks, the Bernstein products of all the block's points are formed
+once; each run of points on one patch then takes its patch's evaluation matrix
+(:meth:`BezierPatch._matrix`) in one product, the same arithmetic as
+:meth:`BezierPatch.evaluate`. When the patches hold only a few points each, the points of
+short runs have their own patch's matrix gathered and applied in one product instead.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from cam.design.bezier import _CHUNK, SurfaceDerivs, _apply, _finish, _nout, _products
+from cam.design.bezier import SurfaceDerivs, _apply, _finish, _nout, _products
 
 
 class PatchBatch:
@@ -49,41 +50,67 @@ class PatchBatch:
             self._kinds = (kind_of, local, kinds)
         return self._kinds
 
-    def _gathered(self, patch, u, w, out):
+    def _gathered(self, patch, u, w, out, run_min=None):
         """Points sorted by patch, few per patch: each run of at least ``run_min`` points on
         one patch takes its patch's matrix in one product, the other points their own
         gathered matrices in one product; every product on C-contiguous operands, so that
         each point's sums run in the same order as in :meth:`BezierPatch._eval_block`
-        (einsum sums in another order on other layouts)."""
+        (einsum sums in another order on other layouts). A kind that holds all the points
+        (the common case) works on slices, without gathering its points first."""
         kind_of, local, kinds = self._kind_stacks()
-        kind = kind_of[patch]
-        run_min = self.run_min[self.order]
-        for c in np.unique(kind):
-            deg, rat, M = kinds[int(c)]
-            sel = np.nonzero(kind == c)[0]
-            for s in range(0, sel.size, 4096):
-                i = sel[s:s + 4096]
-                p = patch[i]
-                E = _products(u[i], w[i], deg)                                   # (nb, n)
-                cut = np.concatenate([[0], np.flatnonzero(p[1:] != p[:-1]) + 1, [i.size]])
-                long = np.flatnonzero(np.diff(cut) >= run_min)
-                if long.size == 0:
-                    H = _apply("pck,kp->cp", M[local[p]], E)
+        if run_min is None:
+            run_min = self.run_min[self.order]
+        N = patch.size
+        lp = local[patch]
+        if len(kinds) == 1:
+            groups = [(0, None)]
+        else:
+            kind = kind_of[patch]
+            present = np.flatnonzero(np.bincount(kind, minlength=len(kinds)))
+            groups = ([(int(present[0]), None)] if present.size == 1 else
+                      [(int(c), np.flatnonzero(kind == c)) for c in present])
+        for c, sel in groups:
+            deg, rat, M = kinds[c]
+            n = N if sel is None else sel.size
+            for s in range(0, n, 4096):
+                t = min(n, s + 4096)
+                if sel is None:
+                    i = slice(s, t)
+                    uu, ww, p = u[s:t], w[s:t], lp[s:t]
                 else:
-                    H = np.empty((M.shape[1], i.size))
-                    short = np.ones(i.size, bool)
-                    for r in long:
-                        a, b = cut[r], cut[r + 1]
-                        short[a:b] = False
-                        H[:, a:b] = np.einsum("ck,kp->cp", M[local[p[a]]],
+                    i = sel[s:t]
+                    uu, ww, p = u[i], w[i], lp[i]
+                m = t - s
+                E = _products(uu, ww, deg)                                       # (nb, m)
+                if run_min <= m:
+                    cut = np.flatnonzero(p[1:] != p[:-1]) + 1
+                    bounds = np.concatenate([[0], cut, [m]])
+                    lens = np.diff(bounds)
+                    islong = lens >= run_min
+                    long = np.flatnonzero(islong)
+                else:
+                    long = ()
+                if len(long) == 0:
+                    H = _apply("pck,kp->cp", M[p], E)
+                elif len(bounds) == 2:              # one run: the whole block on its patch
+                    H = np.einsum("ck,kp->cp", M[p[0]], E, optimize=False)
+                else:
+                    H = np.empty((M.shape[1], m))
+                    bl = bounds.tolist()
+                    for r in long.tolist():
+                        a, b = bl[r], bl[r + 1]
+                        H[:, a:b] = np.einsum("ck,kp->cp", M[p[a]],
                                               np.ascontiguousarray(E[:, a:b]), optimize=False)
-                    j = np.flatnonzero(short)
-                    if j.size:
-                        H[:, j] = _apply("pck,kp->cp", M[local[p[j]]],
+                    if long.size < lens.size:
+                        j = np.flatnonzero(np.repeat(~islong, lens))
+                        H[:, j] = _apply("pck,kp->cp", M[p[j]],
                                          np.ascontiguousarray(E[:, j]))
-                o = np.empty((out.shape[0], i.size, 3))
-                _finish(H, self.order, rat, o)
-                out[:, i] = o
+                if sel is None:
+                    _finish(H, self.order, rat, out[:, s:t])
+                else:
+                    o = np.empty((out.shape[0], m, 3))
+                    _finish(H, self.order, rat, o)
+                    out[:, i] = o
 
     def evaluate(self, patch, u, w) -> SurfaceDerivs:
         """S (and derivatives up to ``order``) at 1-D arrays (patch index >= 0, u, w): each
@@ -99,18 +126,12 @@ class PatchBatch:
             if not srt:
                 order = np.argsort(patch, kind="stable")
                 patch, u, w = patch[order], u[order], w[order]
-            cut = np.concatenate([[0], np.flatnonzero(patch[1:] != patch[:-1]) + 1, [N]])
             res = out if srt else np.empty_like(out)
-            if (len(cut) - 1) * self.few > N:   # few points per patch: one gathered product
-                self._gathered(patch, u, w, res)
-                if not srt:
-                    out[:, order] = res
-                return SurfaceDerivs(*([out[i] for i in range(nout)] + [None] * (6 - nout)))
-            for s0, e in zip(cut[:-1], cut[1:]):
-                p = self.patches[int(patch[s0])]
-                for s in range(s0, e, _CHUNK):
-                    t = min(e, s + _CHUNK)
-                    p._eval_block(u[s:t], w[s:t], self.order, res[:, s:t])
+            runs = int(np.count_nonzero(patch[1:] != patch[:-1])) + 1
+            # few points per patch: each point's own matrix gathered, bar long runs; many:
+            # every run of two or more takes its patch's matrix (the powers and the quotient
+            # rule formed once per kind and block, not once per patch)
+            self._gathered(patch, u, w, res, None if runs * self.few > N else 2)
             if not srt:
                 out[:, order] = res
         return SurfaceDerivs(*([out[i] for i in range(nout)] + [None] * (6 - nout)))
