@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kernels.reference import REACH_REL, VERTICAL_EPS, _bull_root
+from kernels.reference import REACH_REL, _bull_root, oriented_segments
 
 RAY_TOL = 1e-10          # mm: bracket width at which a thickness root is final
 RAY_SAMPLES = 8          # samples of the bracket before the root (first sign change)
@@ -67,22 +67,13 @@ def envelope_pairs(x, y, p0, p1, R, r):
     y = np.asarray(y, float)
     R = np.asarray(R, float)
     r = np.minimum(np.maximum(np.asarray(r, float), 0.0), R)
-    p0 = np.asarray(p0, float)
-    p1 = np.asarray(p1, float)
-    swap = p0[:, 2] > p1[:, 2]
-    a = np.where(swap[:, None], p1, p0)
-    b = np.where(swap[:, None], p0, p1)
-    d = b - a
-    L = np.hypot(d[:, 0], d[:, 1])
-    vert = L < VERTICAL_EPS
-    Ls = np.where(vert, 1.0, L)
+    a, d, L, vert, Ls, m = oriented_segments(p0, p1)
     ex, ey = d[:, 0] / Ls, d[:, 1] / Ls
     dxp = x - a[:, 0]
     dyp = y - a[:, 1]
     u = dxp * ex + dyp * ey
     v = dyp * ex - dxp * ey
     v2 = v * v
-    m = np.where(vert, 0.0, d[:, 2] / Ls)
     R2 = R * R
     w = np.sqrt(np.clip(R2 - v2, 0.0, None))
     ball = r >= R
@@ -114,6 +105,13 @@ def _group_min(e, pi, N):
         starts = np.flatnonzero(np.r_[True, pi[1:] != pi[:-1]])
         out[pi[starts]] = np.minimum.reduceat(e, starts)
     return out
+
+
+def _top_wins(zt, best, arg, arg2):
+    """The stock's top ``zt`` where it is below the lowest envelope ``best``: (height, segment
+    or -1, second segment or -1) per point."""
+    above = zt < best
+    return np.where(above, zt, best), np.where(above, -1, arg), np.where(above, -1, arg2)
 
 
 @dataclass
@@ -193,6 +191,16 @@ class MachinedSurface:
             return np.asarray(self.top(x, y), float)
         return np.full(np.shape(x), float(self.top))
 
+    def _bucket(self, x, y):
+        """Bucket index of each point (int64; -1 outside the grid or NaN)."""
+        c = self.cell
+        ncy, ncx = self.shape
+        with np.errstate(invalid="ignore"):
+            bi = np.floor((x - self.origin[0]) / c).astype(np.int64)
+            bj = np.floor((y - self.origin[1]) / c).astype(np.int64)
+        inb = (bi >= 0) & (bi < ncx) & (bj >= 0) & (bj < ncy)
+        return np.where(inb, bj * ncx + bi, -1)
+
     def _pairs(self, x, y, ext, zcap):
         """(point index, segment index) pairs that can matter: segments registered in the
         point's bucket whose lower bound (lowest tip + profile at the least horizontal distance
@@ -200,12 +208,9 @@ class MachinedSurface:
         N = x.size
         if len(self.seg) == 0 or N == 0:
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
-        c = self.cell
-        ncy, ncx = self.shape
-        bi = np.floor((x - self.origin[0]) / c).astype(np.int64)
-        bj = np.floor((y - self.origin[1]) / c).astype(np.int64)
-        inb = (bi >= 0) & (bi < ncx) & (bj >= 0) & (bj < ncy)
-        b = np.where(inb, bj * ncx + bi, 0)
+        b = self._bucket(x, y)
+        inb = b >= 0
+        b = np.maximum(b, 0)
         cnt = np.where(inb, self.start[b + 1] - self.start[b], 0)
         total = int(cnt.sum())
         pi = np.repeat(np.arange(N), cnt)
@@ -245,10 +250,7 @@ class MachinedSurface:
             m1 = np.full(N, -1, np.int64)
             return zt, m1, m1.copy()
         if self._kernel_ok(N, thickness=True):
-            best, arg, arg2 = self._kernel_pairs(x, y, pi, si, N, np.full(N, np.inf), True)
-            above = zt < best
-            return (np.where(above, zt, best), np.where(above, -1, arg),
-                    np.where(above, -1, arg2))
+            return _top_wins(zt, *self._kernel_pairs(x, y, pi, si, N, np.full(N, np.inf), True))
         s = self.seg[si]
         e = envelope_pairs(x[pi], y[pi], s[:, 0], s[:, 1], self.R[si], self.r[si])
         best = _group_min(e, pi, N)
@@ -266,10 +268,7 @@ class MachinedSurface:
         if tf.size:
             _, idx = np.unique(pi[tf], return_index=True)
             arg2[pi[tf][idx]] = si[tf][idx]
-        above = zt < best
-        best = np.where(above, zt, best)
-        arg = np.where(above, -1, arg)
-        return best, arg, np.where(above, -1, arg2)
+        return _top_wins(zt, best, arg, arg2)
 
     # ------------------------------------------------------------------ kernel
     def _kernel_ok(self, N, thickness=False) -> bool:
@@ -311,18 +310,8 @@ class MachinedSurface:
         """``_lowest`` over the candidates of ``_pairs`` (no extent, cap ``zt``), in the
         Taichi kernel: (best, arg, arg2) per point, the stock top combined as there."""
         from kernels import machined as KM
-        kd = self._kdata_get()
-        c = self.cell
-        ncy, ncx = self.shape
-        with np.errstate(invalid="ignore"):
-            bi = np.floor((x - self.origin[0]) / c).astype(np.int64)
-            bj = np.floor((y - self.origin[1]) / c).astype(np.int64)
-        inb = (bi >= 0) & (bi < ncx) & (bj >= 0) & (bj < ncy)
-        b = np.where(inb, bj * ncx + bi, -1)
-        best, arg, arg2 = KM.lowest(*kd, x, y, b, zt, want2)
-        above = zt < best
-        return (np.where(above, zt, best), np.where(above, -1, arg),
-                np.where(above, -1, arg2))
+        best, arg, arg2 = KM.lowest(*self._kdata_get(), x, y, self._bucket(x, y), zt, want2)
+        return _top_wins(zt, best, arg, arg2)
 
     # ------------------------------------------------------------------ queries
     def height(self, x, y):

@@ -42,7 +42,7 @@ import numpy as np
 from kernels import analysis as _KA
 from kernels import sweep as _S
 from kernels import taichi_runtime as _R
-from kernels.reference import REACH_REL, VERTICAL_EPS
+from kernels.reference import REACH_REL, oriented_segments
 
 TIE = 1e-7            # mm: a second move within this of the lowest envelope (a crest)
 CAP_SLACK = 1e-9      # mm: the candidate cap's slack (MachinedSurface._pairs)
@@ -63,14 +63,7 @@ def segment_table(seg, R, r) -> np.ndarray:
     R = np.asarray(R, float).reshape(-1)
     r = np.minimum(np.maximum(np.asarray(r, float).reshape(-1), 0.0), R)
     p0, p1 = seg[:, 0], seg[:, 1]
-    swap = p0[:, 2] > p1[:, 2]
-    a = np.where(swap[:, None], p1, p0)
-    b = np.where(swap[:, None], p0, p1)
-    d = b - a
-    L = np.hypot(d[:, 0], d[:, 1])
-    vert = L < VERTICAL_EPS
-    Ls = np.where(vert, 1.0, L)
-    m = np.where(vert, 0.0, d[:, 2] / Ls)
+    a, d, _, vert, Ls, m = oriented_segments(p0, p1)
     T = np.empty((len(seg), NCOL))
     T[:, AX], T[:, AY], T[:, AZ] = a[:, 0], a[:, 1], a[:, 2]
     T[:, DX], T[:, DY], T[:, DZ] = d[:, 0], d[:, 1], d[:, 2]
@@ -200,14 +193,8 @@ def _build():
         rho = ti.sqrt(gx * gx + gy * gy)
         R = T[s, RR]
         keep = 0
-        if rho <= R:
-            r = T[s, RC]
-            qq = ti.max(rho - (R - r), 0.0)
-            h = ti.f64(0.0)
-            if r > 0:
-                h = r - ti.sqrt(ti.max(r * r - qq * qq, 0.0))
-            if h <= room:
-                keep = 1
+        if rho <= R and profile(rho, R, T[s, RC]) <= room:
+            keep = 1
         return keep
 
     @ti.kernel

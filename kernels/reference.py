@@ -75,6 +75,26 @@ def _bull_root(v2, av, m, R, r, tol=1e-13, maxit=60):
     return q
 
 
+def oriented_segments(p0, p1):
+    """Tip segments ``p0 -> p1`` ((N, 3) each) oriented so that z rises along them:
+    ``(a, d, L, vert, Ls, m)`` -- the lower end, the offset to the upper end, the xy length,
+    whether it is vertical (L < VERTICAL_EPS), the xy length used as divisor (1 where
+    vertical) and the slope dz / L (0 where vertical).  Shared by the vectorised envelopes
+    (``cam.swept.envelope_pairs``, ``kernels.machined.segment_table``) so that both compute
+    the same bits."""
+    p0 = np.asarray(p0, float)
+    p1 = np.asarray(p1, float)
+    swap = p0[:, 2] > p1[:, 2]
+    a = np.where(swap[:, None], p1, p0)
+    b = np.where(swap[:, None], p0, p1)
+    d = b - a
+    L = np.hypot(d[:, 0], d[:, 1])
+    vert = L < VERTICAL_EPS
+    Ls = np.where(vert, 1.0, L)
+    m = np.where(vert, 0.0, d[:, 2] / Ls)
+    return a, d, L, vert, Ls, m
+
+
 def segment_envelope(x, y, p0, p1, radius, corner):
     """Lowest z of the tool swept along p0 -> p1 (tip positions) above points (x, y); +inf out
     of reach.  Vectorised over x, y (any equal shapes); float64."""
@@ -157,4 +177,4 @@ def sweep_segments_numpy(z, move, x0, y0, dx, segments, seg_move, radius, corner
         move[j0[s]:j1[s] + 1, i0[s]:i1[s] + 1][mask] = seg_move[s]
 
 
-__all__ = ["segment_envelope", "sweep_segments_numpy", "segment_footprint"]
+__all__ = ["segment_envelope", "sweep_segments_numpy", "segment_footprint", "oriented_segments"]
