@@ -283,8 +283,9 @@ def _build_stats():
                      out: ti.types.ndarray(dtype=ti.f64, ndim=2),
                      arg: ti.types.ndarray(dtype=ti.i32, ndim=1)):
         """region = inside & lut[move] (index -1 -> the last entry); smap = max(nd, 0) in the
-        region (NaN counts as 0), NaN outside; per row: count, sum, sum of squares, max and
-        the first column of the max (-1 for an empty row)."""
+        region (NaN counts as 0), NaN outside; per row: count, sum, sum of squares, max of
+        smap, then the count, min and max of the finite nd values in the region (min/max 0
+        when none), and the first column of the max (-1 for an empty row)."""
         nan = ti.bit_cast(ti.u64(0x7FF8000000000000), ti.f64)
         nl = lut.shape[0]
         for j in range(nd.shape[0]):
@@ -293,6 +294,9 @@ def _build_stats():
             s2 = ti.cast(0.0, ti.f64)
             best = ti.cast(0.0, ti.f64)
             bi = -1
+            nf = 0
+            lo = ti.cast(0.0, ti.f64)
+            hi = ti.cast(0.0, ti.f64)
             for i in range(nd.shape[1]):
                 m = mv[j, i]
                 if m < 0:
@@ -302,6 +306,13 @@ def _build_stats():
                     v = ti.cast(0.0, ti.f64)
                     if not isnan(x) and x > 0:     # fmax(x, 0): NaN -> 0
                         v = x
+                    if finite(x):
+                        if nf == 0:
+                            lo = x
+                            hi = x
+                        nf += 1
+                        lo = ti.min(lo, x)
+                        hi = ti.max(hi, x)
                     smap[j, i] = v
                     region[j, i] = ti.u8(1)
                     n += 1
@@ -317,6 +328,9 @@ def _build_stats():
             out[j, 1] = s1
             out[j, 2] = s2
             out[j, 3] = best
+            out[j, 4] = ti.cast(nf, ti.f64)
+            out[j, 5] = lo
+            out[j, 6] = hi
             arg[j] = bi
 
     @ti.kernel
@@ -616,8 +630,9 @@ def row_stats(a, b):
 
 
 def scallop_rows(nd, inside, move_map, feed_lut):
-    """(smap, region, rows (ny, 4): count, sum, sum of squares, max; first argmax per row)
-    -- see the kernel's docstring.  ``feed_lut`` is bool per move plus one last entry for
+    """(smap, region, rows (ny, 7): count, sum, sum of squares, max of smap, count, min,
+    max of the finite ``nd`` in the region; first argmax per row) -- see the kernel's
+    docstring.  ``feed_lut`` is bool per move plus one last entry for
     index -1."""
     ks = _stats_kernels()
     nd = np.ascontiguousarray(nd, np.float64)
@@ -627,7 +642,7 @@ def scallop_rows(nd, inside, move_map, feed_lut):
     lut = np.ascontiguousarray(feed_lut, bool).view(np.uint8)
     smap = np.empty((ny, nx))
     region = np.empty((ny, nx), np.uint8)
-    rows = np.empty((ny, 4))
+    rows = np.empty((ny, 7))
     arg = np.empty(ny, np.int32)
     _first_call("scallop_rows", ks["scallop_rows"], nd, ins, mv, lut, smap, region, rows, arg)
     return smap, region.view(bool), rows, arg

@@ -643,7 +643,9 @@ def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
         surface, ex, n_fixed = _exact_setup(res, dsg, moves, R_m, r_m, chord_tol, margin, dev,
                                             mv, hf, st, dxa, zf)
     timing["exact_setup"] = time.perf_counter() - t1
-    vstats, nstats = deviation_stats(dev)
+    ranges = {}     # the maps' finite value ranges, from the stats pass (for the images)
+    vstats, nstats = deviation_stats(dev, ranges=ranges)
+    res.dev_ranges = ranges
     t1 = time.perf_counter()
     gouges = find_gouges(dev, mv, moves, st.x0, st.y0, dxa, tolerance=gouge_tol)
     if k > 1 and gouges.worst is not None:
@@ -666,7 +668,7 @@ def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
         # final already (only strided grids refine the excess and the gouge below): the
         # deviation image is drawn while the scallop is analysed
         t1 = time.perf_counter()
-        images.deviation(dev, gouges, vstats, st.dx)
+        images.deviation(dev, gouges, vstats, st.dx, ranges)
         timing["deviation_image_job"] = time.perf_counter() - t1
     t1 = time.perf_counter()
     geom = None
@@ -940,14 +942,16 @@ class _Images:
 
     limits: dict = {}
 
-    def deviation(self, dev, gouges, vstats, dx):
-        """deviation.png (normal deviation) and deviation_vertical.png (vertical)."""
+    def deviation(self, dev, gouges, vstats, dx, ranges=None):
+        """deviation.png (normal deviation) and deviation_vertical.png (vertical);
+        ``ranges``: the maps' value ranges from ``deviation_stats``, when known."""
         from sim.output.report import deviation_image_job, vertical_image_job
         self.out.mkdir(parents=True, exist_ok=True)
         self.worker.submit(deviation_image_job(self.out / "deviation.png", dev, gouges,
-                                               self._grid(dx), vstats, self.limits))
+                                               self._grid(dx), vstats, self.limits, ranges))
         self.worker.submit(vertical_image_job(self.out / "deviation_vertical.png", dev,
-                                              gouges, self._grid(dx), vstats, self.limits))
+                                              gouges, self._grid(dx), vstats, self.limits,
+                                              ranges))
         self.sent.add("deviation")
 
     def scallop(self, dev, sc, gouges, dx):
@@ -980,7 +984,8 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, earl
             worker = imgs.worker
         dxa = res.report["grid"]["dx"] * _map_stride(res)
         if "deviation" not in imgs.sent:
-            imgs.deviation(res.dev, res.gouges, res.report["deviation_mm"], dxa)
+            imgs.deviation(res.dev, res.gouges, res.report["deviation_mm"], dxa,
+                           getattr(res, "dev_ranges", None))
         if "scallop" not in imgs.sent:
             imgs.scallop(res.dev, res.scallop, res.gouges, dxa)
     jj = ii = None

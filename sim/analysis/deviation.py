@@ -329,15 +329,29 @@ def _stats_rows(r) -> dict:
             "mean": s1 / n, "rms": float(np.sqrt(s2 / n))}
 
 
-def deviation_stats(maps: DeviationMaps, min_kernel_nodes=None) -> tuple[dict, dict]:
+def _range_rows(r):
+    """(count, min, max) of the finite values from per-row (count, ..., max, min)."""
+    some = r[:, 0] > 0
+    if not some.any():
+        return 0, None, None
+    return int(r[:, 0].sum()), float(r[some, 4].min()), float(r[some, 3].max())
+
+
+def deviation_stats(maps: DeviationMaps, min_kernel_nodes=None,
+                    ranges: dict | None = None) -> tuple[dict, dict]:
     """(vertical, normal) statistics: max_excess, max_gouge (positive depth), mean, rms in mm.
 
     Large maps go through one row-parallel kernel pass (``kernels.analysis.row_stats``): the
     same maxima and minima; sums per row, then over rows (the mean and rms differ from the
-    NumPy path's blocked pairwise sums by rounding only, ~1e-16 relative)."""
+    NumPy path's blocked pairwise sums by rounding only, ~1e-16 relative).  That pass also
+    fills ``ranges`` (a dict, when given) with ``{"vertical": (count, min, max), "normal":
+    ...}`` of each map's finite values (min/max None when there are none), for the images."""
     if _kernel_ok(maps.vertical, maps.normal, min_nodes=min_kernel_nodes):
         from kernels import analysis as KA
         r = KA.row_stats(maps.vertical, maps.normal)
+        if ranges is not None:
+            ranges["vertical"] = _range_rows(r[:, :5])
+            ranges["normal"] = _range_rows(r[:, 5:])
         return _stats_rows(r[:, :5]), _stats_rows(r[:, 5:])
     return _stats(maps.vertical), _stats(maps.normal)
 

@@ -453,6 +453,9 @@ class ScallopResult:
     region_nodes: int | None = None   # region.sum(), when known
     extreme: object = None            # sim.analysis.extremes.Extreme of the maximum, when exact
     candidates: int = 0               # points handed to the exact step
+    # (count, min, max) of the finite normal deviations in the region (min/max None when
+    # there are none), when the scallop pass found them (the scallop image's histogram)
+    normal_range: tuple | None = None
 
     def _max_at(self):
         if self.max_xy is None:
@@ -552,6 +555,7 @@ def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
 
     from sim.analysis.deviation import _kernel_ok
     nd = dev_maps.normal
+    nrange = None
     if _kernel_ok(nd, min_nodes=min_kernel_nodes) and np.shape(move_map) == nd.shape:
         # one row-parallel pass: region, scallop map, sums and the first maximum per row
         from kernels import analysis as KA
@@ -561,6 +565,9 @@ def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
         else:
             inside, lut = dev_maps.inside, np.append(np.asarray(moves["kind"]) != 0, False)
         smap, region, rows, arg = KA.scallop_rows(nd, inside, move_map, lut)
+        nf = rows[:, 4] > 0
+        nrange = (int(rows[:, 4].sum()), float(rows[nf, 5].min()) if nf.any() else None,
+                  float(rows[nf, 6].max()) if nf.any() else None)
         n_reg = int(rows[:, 0].sum())
         s1, s2 = float(rows[:, 1].sum()), float(rows[:, 2].sum())
         if n_reg:
@@ -580,7 +587,7 @@ def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
             jk, ik = np.unravel_index(kf, smap.shape)
     if n_reg == 0:
         return ScallopResult(smap, region, None, None, None, (), None, None, None, 0,
-                             float(margin_mm), 0)
+                             float(margin_mm), 0, normal_range=nrange)
     best = float(smap[jk, ik])
     best_xy = (float(x0 + ik * dx), float(y0 + jk * dx))
     node_max = best
@@ -588,9 +595,11 @@ def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
     p99, p999 = _high_percentiles(smap, n_reg, (99.0, 99.9))
     ncrest = 0
     if exact is not None:
-        return _exact_scallop(smap, region, dev_maps, move_map, moves, x0, y0, dx, design,
-                              heightfield, geom, margin_mm, crests, crest_spacing_mm, exact,
-                              node_max, (jk, ik), n_reg, s1, s2, p99, p999)
+        res = _exact_scallop(smap, region, dev_maps, move_map, moves, x0, y0, dx, design,
+                             heightfield, geom, margin_mm, crests, crest_spacing_mm, exact,
+                             node_max, (jk, ik), n_reg, s1, s2, p99, p999)
+        res.normal_range = nrange
+        return res
     if crests and geom is not None:
         every, hot = _crest_sampling(crest_spacing_mm, dx, region, smap, p999)
         c = reconstruct_crests(move_map, region, x0, y0, dx, geom, every=every, hot=hot)
@@ -615,7 +624,7 @@ def analyse_scallop(dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
                         best_moves = (int(c.move_a[cand][kc]), int(c.move_b[cand][kc]))
     return ScallopResult(smap, region, best, best_xy, node_max, best_moves, s1 / n_reg,
                          float(np.sqrt(s2 / n_reg)), p99,
-                         ncrest, float(margin_mm), n_reg)
+                         ncrest, float(margin_mm), n_reg, normal_range=nrange)
 
 
 # Beyond the footprint's edge where the design is steep there (n_z < STEEP_EDGE_NZ), finished
@@ -657,6 +666,45 @@ def steep_edge_band(inside, normal_z, move_map, move_kind, dx):
     return band if band.any() else None
 
 
+def _node_candidates(smap, node_max, p999=None, hot=None):
+    """Flat indices of the region nodes handed to the exact step: those with a scallop of at
+    least half the node maximum, the NODE_CANDIDATES largest of them when there are more, in
+    decreasing order of value (ties in index order).
+
+    The largest NODE_CANDIDATES are all at or above their smallest value, so when at least
+    that many nodes reach ``p999`` (the map's 99.9th percentile; a raster's crests put
+    millions of nodes above half the maximum) only those are ranked: the same set as ranking
+    every node above half the maximum, without a partition of millions of values."""
+    flat = smap.reshape(-1)
+    if not node_max > 0:
+        return np.zeros(0, np.int64)
+    half = 0.5 * node_max
+    cand = None
+    if p999 is not None and p999 > half:
+        # ``hot``, when given, is ``region & (smap >= p999)``: the same nodes (smap is NaN
+        # outside the region)
+        with np.errstate(invalid="ignore"):
+            cand = np.flatnonzero(hot if hot is not None else flat >= p999)
+        if cand.size < NODE_CANDIDATES:
+            cand = None
+    if cand is None:
+        with np.errstate(invalid="ignore"):
+            cand = np.flatnonzero(flat >= half)
+    vals = flat[cand]
+    if cand.size > NODE_CANDIDATES:
+        # those above the NODE_CANDIDATES-th largest value, then the ones equal to it in
+        # index order (the same nodes whichever superset was ranked)
+        kth = -np.partition(-vals, NODE_CANDIDATES - 1)[NODE_CANDIDATES - 1]
+        above = vals > kth
+        tie = np.flatnonzero(vals == kth)[:NODE_CANDIDATES - int(above.sum())]
+        keep = np.flatnonzero(above)
+        keep = np.sort(np.concatenate([keep, tie]))
+        cand, vals = cand[keep], vals[keep]
+    # a canonical order (value descending, then index): the exact step's stable sort by
+    # bound then sees the same sequence however the candidates were found
+    return cand[np.lexsort((cand, -vals))]
+
+
 def _exact_scallop(smap, region, dev_maps, move_map, moves, x0, y0, dx, design, heightfield,
                    geom, margin_mm, crests, crest_spacing_mm, exact, node_max, jk_ik, n_reg,
                    s1, s2, p99, p999) -> ScallopResult:
@@ -666,15 +714,14 @@ def _exact_scallop(smap, region, dev_maps, move_map, moves, x0, y0, dx, design, 
     mv = np.asarray(move_map)
     ny, nx = mv.shape
     # node candidates: the largest values of the scallop map (machined points on the surface)
-    flat = smap.reshape(-1)
-    with np.errstate(invalid="ignore"):
-        cand = np.flatnonzero(flat >= 0.5 * node_max) if node_max > 0 else np.zeros(0, np.int64)
-    if cand.size > NODE_CANDIDATES:
-        cand = cand[np.argpartition(-flat[cand], NODE_CANDIDATES - 1)[:NODE_CANDIDATES]]
+    every = hot = None
+    if crests and geom is not None:
+        every, hot = _crest_sampling(crest_spacing_mm, dx, region, smap, p999)
+    cand = _node_candidates(smap, node_max, p999, hot)
     cj, ci = np.divmod(cand, nx)
     zc = dev_maps.design_z[cj, ci] + dev_maps.vertical[cj, ci]   # machined z at the nodes
     P = [np.stack([x0 + ci * dx, y0 + cj * dx, zc], axis=1)]
-    B = [flat[cand]]
+    B = [smap.reshape(-1)[cand]]
     band = None
     if not (margin_mm and margin_mm > 0):
         band = steep_edge_band(dev_maps.inside, dev_maps.normal_z, mv, moves["kind"], dx)
@@ -692,7 +739,6 @@ def _exact_scallop(smap, region, dev_maps, move_map, moves, x0, y0, dx, design, 
         B.append(db[okb])
     ncrest = 0
     if crests and geom is not None:
-        every, hot = _crest_sampling(crest_spacing_mm, dx, region, smap, p999)
         # the crest region: finished nodes in the footprint and the steep edge's band
         creg = region if band is None else (region | band)
         c = reconstruct_crests(mv, creg, x0, y0, dx, geom, every=every, hot=hot)

@@ -42,10 +42,13 @@ def _um(a):
 
 
 def _rounded(a, nd: int):
+    """``a`` rounded to ``nd`` decimals as nested lists of floats, None where not finite
+    (JSON-clean already: marked so that the page's clean-up does not walk it again)."""
+    from sim.output.report import JSONRows
     v = np.round(np.asarray(a, float), nd)
     out = v.astype(object)
     out[~np.isfinite(v)] = None
-    return out.tolist()
+    return JSONRows(out.tolist())
 
 
 def _step(ny: int, nx: int, cells: int) -> int:

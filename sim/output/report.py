@@ -61,15 +61,16 @@ HIST_BINS = 80
 PNG_COMPRESS_LEVEL = 3
 
 
-def _histogram(data_mm, where=None, bins: int = HIST_BINS):
+def _histogram(data_mm, where=None, bins: int = HIST_BINS, value_range=None):
     """(counts, edges in µm) of the finite values of the full map (inside ``where``).
     Large float64 maps: two row-parallel kernel passes (range, then counts), the same counts
-    and edges as numpy.histogram of the selected values."""
+    and edges as numpy.histogram of the selected values; ``value_range`` (count, min, max)
+    of those values in mm, when known already, saves the first pass."""
     v = np.asarray(data_mm)
     from sim.analysis.deviation import _kernel_ok
     if _kernel_ok(v) and (where is None or np.shape(where) == v.shape):
         from kernels import analysis as KA
-        n, lo, hi = KA.finite_range(v, where)
+        n, lo, hi = value_range if value_range is not None else KA.finite_range(v, where)
         if not n:
             return None
         # min and max of the values in µm are those in mm times 1000 (rounding is monotone)
@@ -93,11 +94,12 @@ def _histogram(data_mm, where=None, bins: int = HIST_BINS):
 def map_image_job(path, data_mm, x0, y0, dx, title: str, label: str = "deviation [µm]",
                   gouge_mask=None, worst=None, extra_points=None, vlim_um: float | None = None,
                   where=None, limits_um=None, hist_where=None,
-                  hist_label: str = "nodes in the design footprint") -> dict:
+                  hist_label: str = "nodes in the design footprint", hist_range=None) -> dict:
     """Everything :func:`draw_map_png` needs, with the map already reduced for display (small:
     it can be drawn in another process).  ``limits_um``: ``[(value_um, label)]`` drawn as
     contour lines and marked on the colour bar; the histogram is of the full map's values
-    inside ``hist_where`` (default ``where``)."""
+    inside ``hist_where`` (default ``where``); ``hist_range``: (count, min, max) of those
+    values (mm), when known."""
     data = np.asarray(data_mm)
     red, gm, s = _reduce(data, gouge_mask, where=where)
     ny, nx = data.shape
@@ -105,7 +107,8 @@ def map_image_job(path, data_mm, x0, y0, dx, title: str, label: str = "deviation
     return {"path": str(path), "red": red, "gm": gm, "s": s, "x0": float(x0), "y0": float(y0),
             "dx": float(dx), "ny": int(ny), "nx": int(nx), "title": title, "label": label,
             "worst": worst, "extra_points": extra_points, "vlim_um": vlim_um,
-            "limits_um": list(limits_um or []), "hist": _histogram(data, hw),
+            "limits_um": list(limits_um or []),
+            "hist": _histogram(data, hw, value_range=hist_range),
             "hist_label": hist_label}
 
 
@@ -344,13 +347,31 @@ def _limits_um(limits: dict | None, which: str) -> list:
     return out
 
 
-def deviation_image_job(path, dev_maps, gouges, grid, vstats=None, limits=None) -> dict:
-    """deviation.png: the NORMAL deviation (the measure every limit uses)."""
+def _footprint_range(dev_maps, ranges, which):
+    """(count, min, max) of map ``which``'s finite values in the footprint from ``ranges``
+    (:func:`sim.analysis.deviation.deviation_stats`'s, of the whole map): the maps are NaN
+    outside the footprint, so when as many values are finite as nodes are inside, the two
+    sets are one.  None when not known so."""
+    r = (ranges or {}).get(which)
+    if r is None or r[0] != int(np.count_nonzero(dev_maps.inside)):
+        return None
+    return r
+
+
+def deviation_image_job(path, dev_maps, gouges, grid, vstats=None, limits=None,
+                        ranges=None) -> dict:
+    """deviation.png: the NORMAL deviation (the measure every limit uses).  ``ranges``:
+    :func:`sim.analysis.deviation.deviation_stats`'s value ranges of the maps, when known."""
     nd = dev_maps.normal
-    hi = float(np.nanmax(nd)) if np.isfinite(nd).any() else None
+    rn = (ranges or {}).get("normal")
     w = None if gouges is None else gouges.worst
-    deep = (w["depth_mm"] if w else (max(0.0, -float(np.nanmin(nd)))
-                                      if np.isfinite(nd).any() else None))
+    if rn is not None:             # the whole map's finite values, from the stats pass
+        hi = rn[2]
+        deep = w["depth_mm"] if w else (max(0.0, -rn[1]) if rn[0] else None)
+    else:
+        hi = float(np.nanmax(nd)) if np.isfinite(nd).any() else None
+        deep = (w["depth_mm"] if w else (max(0.0, -float(np.nanmin(nd)))
+                                          if np.isfinite(nd).any() else None))
     title = ("Normal deviation: thickness along the design normal, machined − design "
              "[µm] (+ material left, − gouge)\n"
              f"largest excess (nodes) {_fmt_um(hi)}, deepest gouge {_fmt_um(deep)}"
@@ -360,10 +381,12 @@ def deviation_image_job(path, dev_maps, gouges, grid, vstats=None, limits=None) 
                          label="normal deviation [µm]",
                          gouge_mask=None if gouges is None or not gouges.cells
                          else gouges.mask, worst=w,
-                         limits_um=_limits_um(limits, "normal"), hist_where=dev_maps.inside)
+                         limits_um=_limits_um(limits, "normal"), hist_where=dev_maps.inside,
+                         hist_range=_footprint_range(dev_maps, ranges, "normal"))
 
 
-def vertical_image_job(path, dev_maps, gouges, grid, vstats, limits=None) -> dict:
+def vertical_image_job(path, dev_maps, gouges, grid, vstats, limits=None,
+                       ranges=None) -> dict:
     """deviation_vertical.png: the VERTICAL deviation (machined z − design z)."""
     title = ("Vertical deviation: machined z − design z at each node [µm] "
              "(large on steep walls; the limits use the normal deviation)\n"
@@ -371,7 +394,8 @@ def vertical_image_job(path, dev_maps, gouges, grid, vstats, limits=None) -> dic
              f"{_fmt_um(vstats['max_gouge'])}")
     return map_image_job(path, dev_maps.vertical, grid["x0"], grid["y0"], grid["dx"], title,
                          label="vertical deviation [µm]", where=dev_maps.inside,
-                         limits_um=_limits_um(limits, "vertical"))
+                         limits_um=_limits_um(limits, "vertical"),
+                         hist_range=_footprint_range(dev_maps, ranges, "vertical"))
 
 
 def scallop_image_job(path, dev_maps, scallop, gouges, grid, limits=None) -> dict:
@@ -388,7 +412,8 @@ def scallop_image_job(path, dev_maps, scallop, gouges, grid, limits=None) -> dic
                          else (gouges.mask & scallop.region),
                          worst=None, extra_points=pts, where=scallop.region,
                          limits_um=_limits_um(limits, "scallop"),
-                         hist_label="nodes in the finished region")
+                         hist_label="nodes in the finished region",
+                         hist_range=getattr(scallop, "normal_range", None))
 
 
 def deviation_image(path, dev_maps, gouges, grid, vstats, limits=None):
@@ -510,9 +535,16 @@ _FLOAT_OR_NONE = {float, type(None)}
 _PLAIN = {int, str, bool, type(None)}
 
 
+class JSONRows(list):
+    """A list already JSON-clean (Python floats, ints, None; no NaN or inf), e.g. a map's rows
+    from ``sim.output.html._rounded``: :func:`_clean` passes it through untouched."""
+
+
 def _clean(o):
     """``o`` with NumPy scalars and arrays as Python values and non-finite floats as None
     (JSON-able); lists of plain floats (the maps of report.html) in one comprehension."""
+    if type(o) is JSONRows:
+        return o
     if isinstance(o, dict):
         return {str(k): _clean(v) for k, v in o.items()}
     if isinstance(o, (list, tuple)):
