@@ -411,6 +411,7 @@ def _run_full(program, design, tool, stock, out_dir, *, tools, resolution, tcp, 
                              max_mesh_vertices)
         early.start()
     t0, c0 = time.perf_counter(), time.process_time()
+    html_done = []    # report.html, when written during the output phase: its info
     imgs = _Images(Path(out_dir), res, worker) if worker is not None else None
     if imgs is not None:
         imgs.limits = dict(limits or {})
@@ -444,7 +445,10 @@ def _run_full(program, design, tool, stock, out_dir, *, tools, resolution, tcp, 
                 if early is not None:
                     early.finish()
                 _write_outputs(res, Path(out_dir), images, mesh, render, max_mesh_vertices,
-                               early=early, imgs=imgs, worker=worker)
+                               early=early, imgs=imgs, worker=worker,
+                               before_wait=(lambda: html_done.append(
+                                   _write_html(res, Path(out_dir), limits, register=False)))
+                               if html else None)
                 bar.update(1)
     finally:
         if worker is not None:
@@ -481,7 +485,10 @@ def _run_full(program, design, tool, stock, out_dir, *, tools, resolution, tcp, 
     if out_dir is not None:
         from sim.output.report import write_report
         if html:   # with a design or without (the height map)
-            _write_html(res, Path(out_dir), limits)
+            if html_done:    # written while the image process drew (its time overlapped)
+                _register_html(res, Path(out_dir), *html_done[0])
+            else:
+                _write_html(res, Path(out_dir), limits)
         write_report(Path(out_dir) / "report.json", report)
         res.files["report"] = str(Path(out_dir) / "report.json")
         _publish([res.files["report"]])
@@ -964,7 +971,9 @@ class _Images:
 
 
 def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, early=None,
-                   imgs=None, worker=None):
+                   imgs=None, worker=None, before_wait=None):
+    """The maps' files; ``before_wait`` (a callable, optional) runs once the mesh is written,
+    before waiting for the image process (report.html: written while the images are drawn)."""
     out.mkdir(parents=True, exist_ok=True)
     st = res.stock
     trun = getattr(res, "tiled", None)
@@ -1042,6 +1051,8 @@ def _write_outputs(res, out: Path, images, mesh, render, max_mesh_vertices, earl
                                   max_vertices=max_mesh_vertices)
             res.report["mesh"] = info
             res.files["mesh"] = str(out / name)
+        if before_wait is not None:
+            before_wait()
         left = worker.finish() if worker is not None else []
         if rjob is not None and any(j is rjob for j in left):
             from sim.output.render import start_job   # the image process did not draw it
@@ -1082,15 +1093,24 @@ def _map_stride(res) -> int:
     return int(getattr(res, "analysis_stride", None) or res.report["analysis"]["stride"])
 
 
-def _write_html(res, out: Path, limits):
-    """report.html (sim.output.html), timed under timing_s.html."""
+def _write_html(res, out: Path, limits, register: bool = True):
+    """report.html (sim.output.html), timed under timing_s.html; ``register=False`` returns
+    (info, seconds) for :func:`_register_html` to enter in the report later."""
     from sim.output.html import write_html
     t0 = time.perf_counter()
     info = write_html(out / "report.html", res, limits)
+    got = (info, time.perf_counter() - t0)
+    if register:
+        _register_html(res, out, *got)
+    return got
+
+
+def _register_html(res, out: Path, info, seconds):
+    """report.html's entries in the report and its file list."""
     res.files["report_html"] = str(out / "report.html")
     res.report.setdefault("files", {})["report_html"] = "report.html"
     res.report["html"] = info
-    res.report["timing_s"]["html"] = round(time.perf_counter() - t0, 4)
+    res.report["timing_s"]["html"] = round(seconds, 4)
     _publish([res.files["report_html"]])
 
 

@@ -57,6 +57,53 @@ def test_histogram_kernel_matches_numpy(monkeypatch):
         assert np.array_equal(got[1], edges)
 
 
+def _block_extreme_reference(a, s, where):
+    """Per s x s block (whole blocks only): the non-NaN value of largest magnitude (the min
+    when |min| > |max|, else the max), NaN for a block with none; values outside ``where``
+    count as NaN."""
+    ny, nx = a.shape
+    out = np.full((ny // s, nx // s), np.nan)
+    for p in range(ny // s):
+        for q in range(nx // s):
+            b = a[p * s:(p + 1) * s, q * s:(q + 1) * s]
+            if where is not None:
+                b = b[where[p * s:(p + 1) * s, q * s:(q + 1) * s]]
+            b = b[~np.isnan(b)]
+            if b.size:
+                lo, hi = b.min(), b.max()
+                out[p, q] = lo if abs(lo) > abs(hi) else hi
+    return out
+
+
+def test_image_reduction_and_histogram_in_one_pass(monkeypatch):
+    """map_image_job's one-pass kernel (block extremes + histogram, the histogram's range
+    given): numpy.histogram of the selected values and the block extremes by their
+    definition, on maps with NaN, infinities, ties, a remainder of rows and columns."""
+    pytest.importorskip("taichi")
+    monkeypatch.setattr(DV, "KERNEL_STATS_NODES", 0)
+    rng = np.random.default_rng(12)
+    for k, (a, where) in enumerate(_maps(rng)):
+        wb = where if k % 2 else None                 # the block mask and the histogram's differ
+        wh = where if k != 1 else None
+        v = a[wh] if wh is not None else a
+        v = v[np.isfinite(v)].ravel()
+        if v.size == 0:
+            assert R._reduce_and_histogram(a, None, wb, wh, (0, None, None),
+                                           max_nodes=37) is None
+            continue
+        got = R._reduce_and_histogram(a, None, wb, wh, (v.size, v.min(), v.max()),
+                                      max_nodes=37)
+        assert got is not None
+        (red, m, s), (counts, edges) = got
+        assert s == math.ceil(max(a.shape) / 37) and m is None
+        np.testing.assert_array_equal(red, _block_extreme_reference(a, s, wb))
+        lo, hi = float(v.min()) * 1000.0, float(v.max()) * 1000.0
+        if hi <= lo:
+            hi = lo + 1e-3
+        ref_c, ref_e = np.histogram(v * 1000.0, bins=R.HIST_BINS, range=(lo, hi))
+        assert np.array_equal(counts, ref_c) and np.array_equal(edges, ref_e)
+
+
 def _peaks_reference(a, size, count):
     """scipy's maximum-filter peaks (positive, finite), highest first, C order in ties."""
     b = np.where(np.isfinite(a), a, -np.inf)

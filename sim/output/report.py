@@ -26,13 +26,7 @@ def _reduce(data, mask=None, max_nodes: int = MAX_IMAGE_NODES, where=None):
             data = np.where(where, data, np.nan)
         return data, mask, 1
     my, mx = (ny // s) * s, (nx // s) * s
-    m = None
-    if mask is not None:
-        # blocks holding a True node: from the (few) True nodes, not a pass per block
-        jj, ii = np.nonzero(np.asarray(mask, bool))
-        ok = (jj < my) & (ii < mx)
-        m = np.zeros((my // s, mx // s), bool)
-        m[jj[ok] // s, ii[ok] // s] = True
+    m = _reduce_mask(mask, s, my, mx)
     from sim.analysis.deviation import _kernel_ok
     if _kernel_ok(data):       # large float64 maps: one parallel pass, the same values
         from kernels import analysis as KA
@@ -55,6 +49,47 @@ def _reduce(data, mask=None, max_nodes: int = MAX_IMAGE_NODES, where=None):
     return red, m, s
 
 
+def _reduce_mask(mask, s, my, mx):
+    """The blocks (my // s, mx // s) of :func:`_reduce` holding a True node of ``mask`` (from
+    the few True nodes, not a pass per block); None without a mask."""
+    if mask is None:
+        return None
+    jj, ii = np.nonzero(np.asarray(mask, bool))
+    ok = (jj < my) & (ii < mx)
+    m = np.zeros((my // s, mx // s), bool)
+    m[jj[ok] // s, ii[ok] // s] = True
+    return m
+
+
+def _hist_edges(lo_mm, hi_mm, bins):
+    """The histogram's bin edges (µm) over the values' range in mm."""
+    # min and max of the values in µm are those in mm times 1000 (rounding is monotone)
+    lo, hi = lo_mm * 1000.0, hi_mm * 1000.0
+    if hi <= lo:
+        hi = lo + 1e-3
+    return np.histogram_bin_edges(np.empty(0), bins=bins, range=(lo, hi))
+
+
+def _reduce_and_histogram(data, mask, where, hist_where, value_range, bins=None,
+                          max_nodes: int = MAX_IMAGE_NODES):
+    """(:func:`_reduce` ``(data, mask, where=where)``, :func:`_histogram` ``(data,
+    hist_where)``) of a large float64 map whose histogram range (``value_range``: count, min,
+    max) is known: one kernel pass for both (the same values and counts); None when that does
+    not apply (the caller then makes the two)."""
+    from sim.analysis.deviation import _kernel_ok
+    bins = HIST_BINS if bins is None else bins
+    ny, nx = data.shape
+    s = max(1, int(math.ceil(max(ny, nx) / max_nodes)))
+    if (value_range is None or not value_range[0] or s == 1 or not _kernel_ok(data)
+            or any(w is not None and np.shape(w) != data.shape for w in (where, hist_where))):
+        return None
+    from kernels import analysis as KA
+    edges = _hist_edges(value_range[1], value_range[2], bins)
+    red, counts = KA.block_histogram(data, s, edges, 1000.0, where, hist_where)
+    m = _reduce_mask(mask, s, (ny // s) * s, (nx // s) * s)
+    return (red, m, s), (counts, edges)
+
+
 HIST_BINS = 80
 # zlib level of the map PNGs (Pillow's default is 6): the same pixels, about half the
 # encoding time of a 1300 x 1100 image for a file about 25 % larger
@@ -73,11 +108,7 @@ def _histogram(data_mm, where=None, bins: int = HIST_BINS, value_range=None):
         n, lo, hi = value_range if value_range is not None else KA.finite_range(v, where)
         if not n:
             return None
-        # min and max of the values in µm are those in mm times 1000 (rounding is monotone)
-        lo, hi = lo * 1000.0, hi * 1000.0
-        if hi <= lo:
-            hi = lo + 1e-3
-        edges = np.histogram_bin_edges(np.empty(0), bins=bins, range=(lo, hi))
+        edges = _hist_edges(lo, hi, bins)
         return KA.histogram_counts(v, edges, 1000.0, where), edges
     if where is not None:
         v = v[np.asarray(where)]
@@ -101,14 +132,18 @@ def map_image_job(path, data_mm, x0, y0, dx, title: str, label: str = "deviation
     inside ``hist_where`` (default ``where``); ``hist_range``: (count, min, max) of those
     values (mm), when known."""
     data = np.asarray(data_mm)
-    red, gm, s = _reduce(data, gouge_mask, where=where)
-    ny, nx = data.shape
     hw = hist_where if hist_where is not None else where
+    both = _reduce_and_histogram(data, gouge_mask, where, hw, hist_range)
+    if both is not None:       # one pass over the map for the image and its histogram
+        (red, gm, s), hist = both
+    else:
+        red, gm, s = _reduce(data, gouge_mask, where=where)
+        hist = _histogram(data, hw, value_range=hist_range)
+    ny, nx = data.shape
     return {"path": str(path), "red": red, "gm": gm, "s": s, "x0": float(x0), "y0": float(y0),
             "dx": float(dx), "ny": int(ny), "nx": int(nx), "title": title, "label": label,
             "worst": worst, "extra_points": extra_points, "vlim_um": vlim_um,
-            "limits_um": list(limits_um or []),
-            "hist": _histogram(data, hw, value_range=hist_range),
+            "limits_um": list(limits_um or []), "hist": hist,
             "hist_label": hist_label}
 
 
