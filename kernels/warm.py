@@ -36,6 +36,7 @@ def warm(arch: str = "cpu") -> dict:
     KA.block_extreme(a, 2)
     KA.finite_range(a, np.ones(a.shape, bool))
     KA.histogram_counts(a, np.linspace(0.0, 1.0, 3), 1.0)
+    KA.block_histogram(a, 2, np.linspace(0.0, 1.0, 3), 1.0, None, np.ones(a.shape, bool))
     out["analysis statistics"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     c, n = 1, 4
