@@ -241,3 +241,27 @@ def test_reduced_gouge_mask_marks_the_blocks_with_a_gouge():
         want = m[:my, :mx].reshape(my // s, s, mx // s, s).any(axis=(1, 3))
         _, got, s_got = R._reduce(np.zeros((ny, nx)), m)
         assert s_got == s and np.array_equal(got, want), t
+
+
+def test_report_colour_scale_is_matplotlibs_rdbu_r():
+    """report.html's colours (computed without importing matplotlib) are matplotlib's
+    ``colormaps["RdBu_r"]`` at every position, table steps and ends included, and so are
+    the plotly colour scales built from them."""
+    import matplotlib
+    cmap = matplotlib.colormaps["RdBu_r"]
+    ts = np.concatenate([np.linspace(0.0, 1.0, 2049), [0.5, 1.0, 1 - 1e-12, 1e-12],
+                         np.arange(257) / 256.0])
+    for t in ts:
+        assert H._rdbu_r(float(t)) == tuple(cmap(float(t))[:3]), t
+
+    def reference(vlim, lo=None, hi=None, n=11):
+        lo_t = 0.0 if lo is None else max(0.0, 0.5 - 0.5 * lo / vlim)
+        hi_t = 1.0 if hi is None else min(1.0, 0.5 + 0.5 * hi / vlim)
+        ts = sorted(set([lo_t, hi_t, 0.5] + [lo_t + (hi_t - lo_t) * k / (n - 1)
+                                              for k in range(n)]))
+        out = [[0.0, H.GOUGE_COLOUR], [lo_t, H.GOUGE_COLOUR]] if lo_t > 0 else []
+        out += [[t, "#%02x%02x%02x" % tuple(int(round(255 * x)) for x in cmap(t)[:3])]
+                for t in ts if lo_t <= t <= hi_t]
+        return out + ([[hi_t, H.OVER_COLOUR], [1.0, H.OVER_COLOUR]] if hi_t < 1 else [])
+    for args in ((12.3,), (5.0, 3.0, 4.0), (2.0, None, 1.5), (1.0, 0.25, None), (7.0, 9.0, 9.0)):
+        assert H.diverging_scale(*args) == reference(*args)
