@@ -413,73 +413,78 @@ def _build_stats():
                             b += 1
                         counts[j, b] = counts[j, b] + 1
 
+    @ti.func
+    def hist_add(counts: ti.template(), g, x, scale, edges: ti.template(), nb, first, last,
+                 norm):
+        """hist_count's binning of one value into row g of ``counts``."""
+        if finite(x):
+            v = x * scale
+            if v >= first and v <= last:
+                b = ti.cast((v - first) * norm, ti.i32)   # an estimate: then exact
+                b = ti.max(0, ti.min(b, nb - 1))
+                while b > 0 and v < edges[b]:
+                    b -= 1
+                while b < nb - 1 and v >= edges[b + 1]:
+                    b += 1
+                counts[g, b] = counts[g, b] + 1
+
     @ti.kernel
     def block_hist(a: ti.types.ndarray(dtype=ti.f64, ndim=2),
                    whb: ti.types.ndarray(dtype=ti.u8, ndim=2), use_whb: ti.i32,
                    whh: ti.types.ndarray(dtype=ti.u8, ndim=2), use_whh: ti.i32,
-                   s: ti.i32, hi_: ti.types.ndarray(dtype=ti.f64, ndim=2),
-                   lo_: ti.types.ndarray(dtype=ti.f64, ndim=2),
-                   got_: ti.types.ndarray(dtype=ti.u8, ndim=2),
-                   red: ti.types.ndarray(dtype=ti.f64, ndim=2),
+                   s: ti.i32, red: ti.types.ndarray(dtype=ti.f64, ndim=2),
                    scale: ti.f64, edges: ti.types.ndarray(dtype=ti.f64, ndim=1),
                    counts: ti.types.ndarray(dtype=ti.i32, ndim=2)):
         """block_extreme (where ``whb``) and hist_count (where ``whh``) in one pass over
         ``a``, by groups of ``s`` rows: ``red`` (ny // s, nx // s) as block_extreme's, and
         ``counts`` (groups, bins) per group of rows as hist_count's per row (their sums over
-        the rows are the same counts); ``hi_``/``lo_``/``got_`` are scratch, red's shape."""
+        the rows are the same counts)."""
         nan = ti.bit_cast(ti.u64(0x7FF8000000000000), ti.f64)
         ny = a.shape[0]
         nx = a.shape[1]
         nby = red.shape[0]
         nbx = red.shape[1]
-        mx = nbx * s
         nb = edges.shape[0] - 1
         first = edges[0]
         last = edges[nb]
         norm = nb / (last - first)
         for g in range(counts.shape[0]):
+            j0 = g * s
             if g < nby:
                 for q in range(nbx):
-                    got_[g, q] = ti.u8(0)
-                    hi_[g, q] = 0.0
-                    lo_[g, q] = 0.0
-            for u in range(s):
-                j = g * s + u
-                if j < ny:
-                    cq = 0
-                    cw = 0
-                    for i in range(nx):
-                        x = a[j, i]
-                        if g < nby and i < mx:
+                    hi = ti.cast(0.0, ti.f64)
+                    lo = ti.cast(0.0, ti.f64)
+                    got = 0
+                    for u in range(s):
+                        for w in range(s):
+                            j = j0 + u
+                            i = q * s + w
+                            x = a[j, i]
                             if not isnan(x) and (use_whb == 0 or whb[j, i] != 0):
-                                if got_[g, cq] == 0:
-                                    hi_[g, cq] = x
-                                    lo_[g, cq] = x
-                                    got_[g, cq] = ti.u8(1)
-                                hi_[g, cq] = ti.max(hi_[g, cq], x)
-                                lo_[g, cq] = ti.min(lo_[g, cq], x)
-                        cw += 1
-                        if cw == s:
-                            cw = 0
-                            cq += 1
-                        if finite(x) and (use_whh == 0 or whh[j, i] != 0):
-                            v = x * scale
-                            if v >= first and v <= last:
-                                b = ti.cast((v - first) * norm, ti.i32)   # then exact
-                                b = ti.max(0, ti.min(b, nb - 1))
-                                while b > 0 and v < edges[b]:
-                                    b -= 1
-                                while b < nb - 1 and v >= edges[b + 1]:
-                                    b += 1
-                                counts[g, b] = counts[g, b] + 1
-            if g < nby:
-                for q in range(nbx):
+                                if got == 0:
+                                    hi = x
+                                    lo = x
+                                    got = 1
+                                hi = ti.max(hi, x)
+                                lo = ti.min(lo, x)
+                            if use_whh == 0 or whh[j, i] != 0:
+                                hist_add(counts, g, x, scale, edges, nb, first, last, norm)
                     r = nan
-                    if got_[g, q] != 0:
-                        r = hi_[g, q]
-                        if ti.abs(lo_[g, q]) > ti.abs(hi_[g, q]):
-                            r = lo_[g, q]
+                    if got != 0:
+                        r = hi
+                        if ti.abs(lo) > ti.abs(hi):
+                            r = lo
                     red[g, q] = r
+                for u in range(s):          # the columns right of the last whole block
+                    for i in range(nbx * s, nx):
+                        j = j0 + u
+                        if use_whh == 0 or whh[j, i] != 0:
+                            hist_add(counts, g, a[j, i], scale, edges, nb, first, last, norm)
+            else:                           # the rows below the last whole block
+                for j in range(j0, ny):
+                    for i in range(nx):
+                        if use_whh == 0 or whh[j, i] != 0:
+                            hist_add(counts, g, a[j, i], scale, edges, nb, first, last, norm)
 
     return {"row_stats": row_stats, "scallop_rows": scallop_rows,
             "block_extreme": block_extreme, "hist_range": hist_range,
@@ -738,14 +743,13 @@ def block_histogram(a, s, edges, scale=1.0, where_block=None, where_hist=None):
     ks = _stats_kernels()
     a = np.ascontiguousarray(a, np.float64)
     ny, nx = a.shape
-    shape = (ny // s, nx // s)
-    red, hi, lo = np.empty(shape), np.empty(shape), np.empty(shape)
-    got = np.empty(shape, np.uint8)
+    red = np.empty((ny // s, nx // s))
     wb, ub = _where_u8(where_block)
     wh, uh = _where_u8(where_hist)
     edges = np.ascontiguousarray(edges, np.float64)
-    counts = np.zeros((-(-ny // s), edges.size - 1), np.int32)
-    _first_call("block_hist", ks["block_hist"], a, wb, ub, wh, uh, int(s), hi, lo, got, red,
+    # one row of counts per group of s rows, and one for the rows below the last block
+    counts = np.zeros((ny // s + (1 if ny % s else 0), edges.size - 1), np.int32)
+    _first_call("block_hist", ks["block_hist"], a, wb, ub, wh, uh, int(s), red,
                 float(scale), edges, counts)
     return red, counts.sum(axis=0, dtype=np.int64)
 

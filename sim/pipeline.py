@@ -688,14 +688,13 @@ def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
     # scallop's exact maximum when it is the largest, else the node's
     if nstats["max_excess"] is not None:
         from sim.analysis.deviation import nan_argext
-        kf = nan_argext(dev.normal, largest=True)
         if sc.max is not None and sc.max >= nstats["max_excess"]:
             nstats["max_excess"] = sc.max
             at = dict(sc.to_json()["max_at"] or {})
             at["lines"] = sorted({int(moves["line"][m]) for m in sc.max_moves if m >= 0})
             at["line"] = at["lines"][0] if at["lines"] else None
             nstats["max_excess_at"] = at
-        elif kf is not None:
+        elif (kf := nan_argext(dev.normal, largest=True)) is not None:
             j, i = np.unravel_index(kf, dev.normal.shape)
             m = int(mv[j, i])
             nstats["max_excess_at"] = {"x": float(st.x0 + i * dxa), "y": float(st.y0 + j * dxa),
@@ -733,7 +732,7 @@ def _analyse(res, dsg, moves, R_m, r_m, chord_tol, margin, gouge_tol, crests,
     rep["gouge"] = gj
     rep["analysis"] = {
         "stride": k, "dx_mm": dxa, "nodes": int(z.size),
-        "design_footprint_nodes": int(dev.inside.sum()),
+        "design_footprint_nodes": int(np.count_nonzero(dev.inside)),
         "note": ("every node analysed" + (" (exact heights on a coarse lattice, cubic "
                                           "interpolation checked against exact Newton; exact "
                                           "Newton at seams/steep/edge nodes)"
