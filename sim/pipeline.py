@@ -881,12 +881,22 @@ class _LazyIndex:
 
 def _overlap_ok(cpu_s: float, wall_s: float) -> bool:
     """Overlap output writing with the analysis only when a second core is really free: the
-    two-thread sweep then got clearly more CPU than wall time (on a machine loaded by other
-    processes a writer thread only adds GIL contention).  ``DEXELMILL_OVERLAP=0|1`` forces."""
+    two-thread sweep then got clearly more CPU than wall time, or the machine's 1-minute load
+    average leaves a core idle (the sweep's phase also holds Taichi's single-threaded start,
+    which dilutes the first test on a short job); on a machine loaded by other processes a
+    writer thread only adds GIL contention.  ``DEXELMILL_OVERLAP=0|1`` forces."""
     env = os.environ.get("DEXELMILL_OVERLAP", "")
     if env in ("0", "1"):
         return env == "1"
-    return (os.cpu_count() or 1) > 1 and wall_s > 0.2 and cpu_s > 1.3 * wall_s
+    ncpu = os.cpu_count() or 1
+    if ncpu < 2:
+        return False
+    if wall_s > 0.2 and cpu_s > 1.3 * wall_s:
+        return True
+    try:
+        return os.getloadavg()[0] < ncpu - 1
+    except OSError:  # pragma: no cover - no load average on this platform
+        return False
 
 
 class _EarlyWriter:
@@ -910,10 +920,11 @@ class _EarlyWriter:
             st = self.res.stock
             self.out.mkdir(parents=True, exist_ok=True)
             from cam.fileio import atomic_path
+            from sim.output.npz import savez_stored   # numpy.savez's file, GIL-light
             with atomic_path(self.out / "heightmap.npz") as tmp:
                 with open(tmp, "wb") as fh:
-                    np.savez(fh, z=np.asarray(st.z), x0=float(st.x0), y0=float(st.y0),
-                             dx=float(st.dx), move=np.asarray(st.move, np.int32))
+                    savez_stored(fh, z=np.asarray(st.z), x0=float(st.x0), y0=float(st.y0),
+                                 dx=float(st.dx), move=np.asarray(st.move, np.int32))
             if self.mesh == "stl":
                 from sim.output.mesh import write_mesh
                 self.mesh_info = write_mesh(self.out / "machined.stl", st.z, st.x0, st.y0,
