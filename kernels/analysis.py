@@ -467,24 +467,17 @@ def _build_stats():
                                     got = 1
                                 hi = ti.max(hi, x)
                                 lo = ti.min(lo, x)
-                            if use_whh == 0 or whh[j, i] != 0:
-                                hist_add(counts, g, x, scale, edges, nb, first, last, norm)
                     r = nan
                     if got != 0:
                         r = hi
                         if ti.abs(lo) > ti.abs(hi):
                             r = lo
                     red[g, q] = r
-                for u in range(s):          # the columns right of the last whole block
-                    for i in range(nbx * s, nx):
-                        j = j0 + u
-                        if use_whh == 0 or whh[j, i] != 0:
-                            hist_add(counts, g, a[j, i], scale, edges, nb, first, last, norm)
-            else:                           # the rows below the last whole block
-                for j in range(j0, ny):
-                    for i in range(nx):
-                        if use_whh == 0 or whh[j, i] != 0:
-                            hist_add(counts, g, a[j, i], scale, edges, nb, first, last, norm)
+            # the group's rows again (in cache now), whole, for the histogram
+            for j in range(j0, ti.min(j0 + s, ny)):
+                for i in range(nx):
+                    if use_whh == 0 or whh[j, i] != 0:
+                        hist_add(counts, g, a[j, i], scale, edges, nb, first, last, norm)
 
     return {"row_stats": row_stats, "scallop_rows": scallop_rows,
             "block_extreme": block_extreme, "hist_range": hist_range,
