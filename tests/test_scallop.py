@@ -67,3 +67,28 @@ def test_cylinder_raster_scallop(tmp_path, offset, convex):
     err, node_gap = _check(res, h)
     assert err < 2e-5
     assert res.report["gouge"]["cells"] == 0
+
+
+def test_node_candidates_are_the_largest_nodes():
+    """The exact step's node candidates: the NODE_CANDIDATES largest region values at least
+    half the node maximum (ties at the cut in index order), largest first, by a full sort --
+    with the 99.9th-percentile shortcut taken and not taken."""
+    from sim.analysis import scallop as S
+    rng = np.random.default_rng(8)
+    for case in range(6):
+        smap = np.round(rng.random((300, 211)) ** 3, 3)   # many ties
+        smap[rng.random(smap.shape) < 0.2] = np.nan       # outside the region
+        if case == 5:
+            smap[:] = np.nan
+            smap[5, 7] = 0.3
+        flat = smap.reshape(-1)
+        node_max = float(np.nanmax(smap))
+        ok = np.flatnonzero(flat >= 0.5 * node_max)
+        # reference: by value descending, then index; the first NODE_CANDIDATES
+        ref = ok[np.lexsort((ok, -flat[ok]))][:S.NODE_CANDIDATES]
+        vals = flat[~np.isnan(flat)]
+        for p999 in (None, float(np.percentile(vals, 99.9)), float(np.percentile(vals, 90)),
+                     0.25 * node_max):
+            hot = None if p999 is None or case % 2 else (smap >= p999)
+            got = S._node_candidates(smap, node_max, p999, hot)
+            assert np.array_equal(got, ref), (case, p999)
