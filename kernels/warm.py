@@ -2,9 +2,9 @@
 
 ``python -m kernels.warm`` (``make deps`` runs it) builds and runs, on tiny inputs, the sweep
 kernels for the ball, flat and bull-nose tools in float64 and float32, the analysis
-kernels and the machined-height kernel (:mod:`kernels.machined`).  A later process then
-loads each kernel from the cache (about 1 s) instead of compiling it (5-10 s each on a 2-core
-machine).  The cache lives in Taichi's default place (``~/.cache/taichi``, or
+kernels, the machined-height kernel (:mod:`kernels.machined`) and the patch-query kernels
+(:mod:`kernels.patch`).  A later process then loads each kernel from the cache (about 1 s)
+instead of compiling it (5-10 s each on a 2-core machine).  The cache lives in Taichi's default place (``~/.cache/taichi``, or
 ``TI_OFFLINE_CACHE_FILE_PATH``); running this again is harmless.
 """
 from __future__ import annotations
@@ -56,6 +56,15 @@ def warm(arch: str = "cpu") -> dict:
     one = np.zeros(1, np.int32)
     KM.lowest(tab, one, np.array([0, 1], np.int32), one, e, e, one, e + 1.0, True)
     out["machined height"] = time.perf_counter() - t0
+    from kernels import patch as KP
+    t0 = time.perf_counter()
+    m = np.zeros((18, 4))     # the bilinear patch S = (u, w, 0): rows S, Su, Sw, ... by x y z
+    m[0, 2:] = m[1, 1::2] = m[3] = m[7] = 1.0
+    tab = KP.table([m], [(1, 1)], [False])
+    h = np.array([0.5])
+    KP.newton_xy(*tab, one, e + 0.25, e + 0.75, h, h, 1e-12, 40)
+    KP.closest(*tab, one, e + 0.25, e + 0.75, e + 1.0, h, h, 12, 1e-9)
+    out["patch queries"] = time.perf_counter() - t0
     return out
 
 

@@ -47,6 +47,13 @@ def _spatial_order(x, y, per_cell: float = 16.0) -> np.ndarray:
     return np.argsort(key)
 
 
+def _normals(Nrm, f_, Su, Sw, o):
+    """``Nrm[f_] = (Su x Sw) * o`` (unnormalised), component by component."""
+    Nrm[f_, 0] = (Su[:, 1] * Sw[:, 2] - Su[:, 2] * Sw[:, 1]) * o
+    Nrm[f_, 1] = (Su[:, 2] * Sw[:, 0] - Su[:, 0] * Sw[:, 2]) * o
+    Nrm[f_, 2] = (Su[:, 0] * Sw[:, 1] - Su[:, 1] * Sw[:, 0]) * o
+
+
 class HeightQuery(NamedTuple):
     z: np.ndarray        # (...) mm, NaN outside
     normal: np.ndarray   # (..., 3) unit, n_z >= 0 (NaN outside)
@@ -179,6 +186,9 @@ class HeightField:
 
     block = _BLOCK  # points per solve (per-patch work is vectorised within a block)
     newton_chunk = 1 << 14  # points per batched Newton solve (temporaries stay in cache)
+    #: Newton solves of ``cam.design.patch_batch.KERNEL_MIN_POINTS`` points or more run in
+    #: :mod:`kernels.patch` (the same iteration per point, in parallel); False: NumPy always
+    use_kernel = True
     #: seed tessellation: grid steps per patch (:func:`_tess_count`)
     tess = dict(lo=8, hi=96, target_mm=1.0)
     #: added to the chord-sag margin (mm) within which a point off the tessellation is seeded
@@ -315,13 +325,22 @@ class HeightField:
         batched (:class:`cam.design.patch_batch.PatchBatch`), in chunks of ``newton_chunk``
         points; returns (u, w, S, normal, converged)."""
         n = x.size
-        S = np.empty((n, 3))
-        Nrm = np.full((n, 3), np.nan)
-        conv = np.zeros(n, bool)
-        ua, wa = np.array(u, float), np.array(w, float)
-        for s in range(0, n, self.newton_chunk):
-            sl = slice(s, min(n, s + self.newton_chunk))
-            self._newton_chunk(pk[sl], x[sl], y[sl], ua[sl], wa[sl], S[sl], Nrm[sl], conv[sl])
+        if self.use_kernel and self._batch.kernel_ok(n):
+            ua, wa, S, SU, SW, flag = self._batch.newton_xy(pk, x, y, u, w, self.tol,
+                                                            self.max_iter)
+            conv = (flag & 1) != 0
+            Nrm = np.full((n, 3), np.nan)
+            f_ = np.flatnonzero(flag & 2)
+            if f_.size:
+                _normals(Nrm, f_, SU[f_], SW[f_], self.orientation[pk[f_]])
+        else:
+            S = np.empty((n, 3))
+            Nrm = np.full((n, 3), np.nan)
+            conv = np.zeros(n, bool)
+            ua, wa = np.array(u, float), np.array(w, float)
+            for s in range(0, n, self.newton_chunk):
+                sl = slice(s, min(n, s + self.newton_chunk))
+                self._newton_chunk(pk[sl], x[sl], y[sl], ua[sl], wa[sl], S[sl], Nrm[sl], conv[sl])
         nn = np.linalg.norm(Nrm, axis=1, keepdims=True)
         with np.errstate(invalid="ignore", divide="ignore"):
             Nrm = Nrm / nn
@@ -419,10 +438,7 @@ class HeightField:
                 r2_old, stuck = r2_old[keep], stuck[keep]
         f_ = np.flatnonzero(ended)
         if f_.size:
-            Su, Sw, o = SU[f_], SW[f_], orient[f_]
-            Nrm[f_, 0] = (Su[:, 1] * Sw[:, 2] - Su[:, 2] * Sw[:, 1]) * o
-            Nrm[f_, 1] = (Su[:, 2] * Sw[:, 0] - Su[:, 0] * Sw[:, 2]) * o
-            Nrm[f_, 2] = (Su[:, 0] * Sw[:, 1] - Su[:, 1] * Sw[:, 0]) * o
+            _normals(Nrm, f_, SU[f_], SW[f_], orient[f_])
 
     @staticmethod
     def _by_patch(patch):

@@ -8,12 +8,23 @@ once; each run of points on one patch then takes its patch's evaluation matrix
 (:meth:`BezierPatch._matrix`) in one product, the same arithmetic as
 :meth:`BezierPatch.evaluate`. When the patches hold only a few points each, the points of
 short runs have their own patch's matrix gathered and applied in one product instead.
+
+The exact per-point solves on the patches -- Newton for the height z(x, y)
+(:meth:`PatchBatch.newton_xy`) and for the closest point (:meth:`PatchBatch.closest`) -- run
+in parallel in :mod:`kernels.patch` on a flat table of the patches' evaluation matrices
+(:meth:`PatchBatch.table`), for batches of at least ``KERNEL_MIN_POINTS`` points where Taichi
+is available (:meth:`PatchBatch.kernel_ok`); the NumPy iterations of
+:meth:`cam.design.heightfield.HeightField._newton_chunk` and
+:func:`sim.analysis.deviation.closest_point_distance` are their reference.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from cam.design.bezier import SurfaceDerivs, _apply, _finish, _nout, _products
+
+#: fewer points than this per solve stay in NumPy (no kernel launch)
+KERNEL_MIN_POINTS = 256
 
 
 class PatchBatch:
@@ -32,6 +43,7 @@ class PatchBatch:
         self.patches = list(patches)
         self.order = int(order)
         self._kinds = None
+        self._table = None
 
     def _kind_stacks(self):
         """Per patch its kind index and index within the kind; per kind (degree, rational,
@@ -135,6 +147,49 @@ class PatchBatch:
             if not srt:
                 out[:, order] = res
         return SurfaceDerivs(*([out[i] for i in range(nout)] + [None] * (6 - nout)))
+
+    # ------------------------------------------------------------------ kernel
+    def table(self):
+        """The patches' order-2 evaluation matrices as :func:`kernels.patch.table`'s flat
+        table ``(M, head)`` (cached)."""
+        if self._table is None:
+            from kernels import patch as KP
+            ps = self.patches
+            self._table = KP.table([p._matrix(2) for p in ps], [p.degree for p in ps],
+                                   [p.rational for p in ps])
+        return self._table
+
+    def kernel_ok(self, n: int) -> bool:
+        """Whether a solve of ``n`` points runs in :mod:`kernels.patch`: at least
+        ``KERNEL_MIN_POINTS`` points, Bezier patches of degree <= ``kernels.patch.MAXDEG``,
+        Taichi available."""
+        if n < KERNEL_MIN_POINTS or not self.patches:
+            return False
+        ok = self.__dict__.get("_kernel_patches")
+        if ok is None:
+            try:
+                from kernels import patch as KP
+                ok = all(hasattr(p, "_matrix") and max(p.degree) <= KP.MAXDEG
+                         for p in self.patches) and KP.available()
+            except Exception:  # noqa: BLE001 - the NumPy path otherwise
+                ok = False
+            self._kernel_patches = ok
+        return ok
+
+    def newton_xy(self, patch, x, y, u, w, tol, max_iter):
+        """Per point Newton on its own patch for (x(u, w), y(u, w)) = (x, y) from (u, w), in
+        the kernel (:func:`kernels.patch.newton_xy`, the iteration of
+        ``HeightField._newton_chunk``): (u, w, S, Su, Sw, flag) (mm; flag bit 0 converged,
+        bit 1 Su, Sw set)."""
+        from kernels import patch as KP
+        return KP.newton_xy(*self.table(), patch, x, y, u, w, tol, max_iter)
+
+    def closest(self, patch, px, py, pz, u, w, iters, tol):
+        """Per point the closest-point iteration of ``closest_point_distance`` on its own
+        patch from (u, w), in the kernel (:func:`kernels.patch.closest`): (u, w, S, Su, Sw)
+        at the final parameters (mm)."""
+        from kernels import patch as KP
+        return KP.closest(*self.table(), patch, px, py, pz, u, w, iters, tol)
 
 
 def patch_batch(design, order: int) -> PatchBatch:

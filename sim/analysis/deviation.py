@@ -49,7 +49,8 @@ def _patches(design):
 
 
 def closest_point_distance(design, patch_idx, u, w, px, py, pz, iters: int = 12,
-                           tol: float = 1e-9, vsign=None, return_foot: bool = False):
+                           tol: float = 1e-9, vsign=None, return_foot: bool = False,
+                           use_kernel: bool = True):
     """Signed distance from points P to the design, Newton from parameters ``(u, w)``.
 
     ``patch_idx`` gives the patch of each start point (>= 0).  Returns ``(d, nz)``: the signed
@@ -62,6 +63,9 @@ def closest_point_distance(design, patch_idx, u, w, px, py, pz, iters: int = 12,
     corners and bounds the local Newton result far from the surface).
     ``return_foot``: also return the foot's parameters ``(u, w)`` and whether Newton ended
     clamped on a patch edge (there the distance is to the edge, not along a normal).
+    ``use_kernel``: the iteration runs in :mod:`kernels.patch` (the same steps per point, in
+    parallel) for batches that pay a launch (:meth:`cam.design.patch_batch.PatchBatch.kernel_ok`);
+    False: in NumPy always (the reference).
     """
     patch_idx = np.asarray(patch_idx)
     if getattr(design, "signed_distance", None) is not None:
@@ -82,39 +86,44 @@ def closest_point_distance(design, patch_idx, u, w, px, py, pz, iters: int = 12,
         uu = np.clip(np.asarray(u, float)[sel].copy(), 0.0, 1.0)
         ww = np.clip(np.asarray(w, float)[sel].copy(), 0.0, 1.0)
         P = np.stack([px[sel], py[sel], pz[sel]], axis=-1)
-        active = np.ones(sel.size, bool)
-        for it in range(iters):
-            idx = np.nonzero(active)[0]
-            if idx.size == 0:
-                break
-            full = it >= 4          # Gauss-Newton first, Newton for the stragglers
-            sd = batch[2 if full else 1].evaluate(pk[idx], uu[idx], ww[idx])
-            r = sd.S - P[idx]
-            gu = np.einsum("ij,ij->i", r, sd.Su)
-            gw = np.einsum("ij,ij->i", r, sd.Sw)
-            huu = np.einsum("ij,ij->i", sd.Su, sd.Su)
-            huw = np.einsum("ij,ij->i", sd.Su, sd.Sw)
-            hww = np.einsum("ij,ij->i", sd.Sw, sd.Sw)
-            if full:
-                huu = huu + np.einsum("ij,ij->i", r, sd.Suu)
-                huw = huw + np.einsum("ij,ij->i", r, sd.Suw)
-                hww = hww + np.einsum("ij,ij->i", r, sd.Sww)
-            det = huu * hww - huw * huw
-            ok = np.abs(det) > 1e-30
-            det = np.where(ok, det, 1.0)
-            du = np.where(ok, -(hww * gu - huw * gw) / det, 0.0)
-            dw = np.where(ok, -(-huw * gu + huu * gw) / det, 0.0)
-            nu = np.clip(uu[idx] + du, 0.0, 1.0)
-            nw = np.clip(ww[idx] + dw, 0.0, 1.0)
-            step = np.abs(nu - uu[idx]) + np.abs(nw - ww[idx])
-            uu[idx], ww[idx] = nu, nw
-            active[idx[step < tol]] = False
-        sd = batch[1].evaluate(pk, uu, ww)
-        n = np.cross(sd.Su, sd.Sw)
+        kern = use_kernel and batch[1].kernel_ok(sel.size)
+        if kern:
+            uu, ww, S, Su, Sw = batch[1].closest(pk, P[:, 0], P[:, 1], P[:, 2], uu, ww, iters, tol)
+        else:
+            active = np.ones(sel.size, bool)
+            for it in range(iters):
+                idx = np.nonzero(active)[0]
+                if idx.size == 0:
+                    break
+                full = it >= 4          # Gauss-Newton first, Newton for the stragglers
+                sd = batch[2 if full else 1].evaluate(pk[idx], uu[idx], ww[idx])
+                r = sd.S - P[idx]
+                gu = np.einsum("ij,ij->i", r, sd.Su)
+                gw = np.einsum("ij,ij->i", r, sd.Sw)
+                huu = np.einsum("ij,ij->i", sd.Su, sd.Su)
+                huw = np.einsum("ij,ij->i", sd.Su, sd.Sw)
+                hww = np.einsum("ij,ij->i", sd.Sw, sd.Sw)
+                if full:
+                    huu = huu + np.einsum("ij,ij->i", r, sd.Suu)
+                    huw = huw + np.einsum("ij,ij->i", r, sd.Suw)
+                    hww = hww + np.einsum("ij,ij->i", r, sd.Sww)
+                det = huu * hww - huw * huw
+                ok = np.abs(det) > 1e-30
+                det = np.where(ok, det, 1.0)
+                du = np.where(ok, -(hww * gu - huw * gw) / det, 0.0)
+                dw = np.where(ok, -(-huw * gu + huu * gw) / det, 0.0)
+                nu = np.clip(uu[idx] + du, 0.0, 1.0)
+                nw = np.clip(ww[idx] + dw, 0.0, 1.0)
+                step = np.abs(nu - uu[idx]) + np.abs(nw - ww[idx])
+                uu[idx], ww[idx] = nu, nw
+                active[idx[step < tol]] = False
+            sd = batch[1].evaluate(pk, uu, ww)
+            S, Su, Sw = sd.S, sd.Su, sd.Sw
+        n = np.cross(Su, Sw)
         nn = np.linalg.norm(n, axis=-1, keepdims=True)
         n = n / np.where(nn > 0, nn, 1.0)
         n = np.where(n[:, 2:3] < 0, -n, n)
-        r = P - sd.S
+        r = P - S
         # projection on the normal: at a foot off the closest point by a distance e the error
         # is ~ curvature * e^2 (< 1e-12 mm for the parameter tolerance used), whereas |P - S|
         # would err by e^2 / (2 |d|) for tiny |d|.  On a clamped patch edge the closest point
