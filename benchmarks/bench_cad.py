@@ -2,7 +2,8 @@
 
     .venv/bin/python benchmarks/bench_cad.py [--points N] [--grid G] [--no-check]
                                              [--only-check] [--check-reps N]
-                                             [--check-resolution MM]
+                                             [--check-resolution MM] [--numpy-too]
+                                             [--kernel-rate N] [--write-reports DIR]
 
 1. Builds with OCP a plate whose top is a B-spline z = f(x, y) fitted through a G x G grid,
    with 6 cylindrical through holes and 4 blind pockets, writes it to STEP, then times: loading
@@ -20,6 +21,14 @@
    compiles), the two alternated ``--check-reps`` times: the ratio STEP / JSON of the best
    wall and of the best CPU seconds.  ``--only-check``: only 3. (and the solid's STEP file it
    needs); ``--write-reports DIR``: both checks' reports without timings, for diffing.
+   ``--numpy-too``: the two checks also with the patch solves in NumPy
+   (``PatchBatch.use_kernel = False``: the Newton of the height query and the closest points
+   without :mod:`kernels.patch`), all four alternated, and the ratio of each path.
+4. ``--kernel-rate N``: on the issue-12 solid, points/s of the exact solves with
+   :mod:`kernels.patch` and in NumPy, the same points in the same process, alternated (best
+   of 3, CPU seconds of all threads too): the height query at N random points, its Newton
+   alone (``HeightField._newton_many`` on the query's seeded points) and
+   ``closest_point_distance`` from the query's feet to points 0.01 .. 0.3 mm above them.
 """
 from __future__ import annotations
 
@@ -149,6 +158,81 @@ def _without_timings(rep):
     return rep
 
 
+def _numbers(rep, path=""):
+    """{path: number} of a report (timings left out)."""
+    out = {}
+    if isinstance(rep, dict):
+        for k, v in rep.items():
+            out.update(_numbers(v, f"{path}/{k}"))
+    elif isinstance(rep, list):
+        for i, v in enumerate(rep):
+            out.update(_numbers(v, f"{path}[{i}]"))
+    elif isinstance(rep, (int, float)) and not isinstance(rep, bool):
+        out[path] = float(rep)
+    return out
+
+
+def _report_diff(runs, np_runs):
+    """The largest difference between a number of the kernel runs' reports and the NumPy
+    runs' (first run of each)."""
+    big = 0.0
+    for i in (0, 1):
+        a = _numbers(_without_timings(runs[0][i][2].report))
+        b = _numbers(_without_timings(np_runs[0][i][2].report))
+        for k in set(a) & set(b):
+            if a[k] != b[k] and not (np.isnan(a[k]) and np.isnan(b[k])):
+                big = max(big, abs(a[k] - b[k]))
+    return big
+
+
+def kernel_rates(design, n, row):
+    """Section 4 (module doc): rows of points/s, kernel vs NumPy."""
+    from cam.design.heightfield import HeightField
+    from cam.design.patch_batch import PatchBatch
+    from sim.analysis.deviation import closest_point_distance
+
+    hf = make_height_field(design)
+    rng = np.random.default_rng(4)
+    b = design.bounds
+    x, y = rng.uniform(b[0, 0], b[1, 0], n), rng.uniform(b[0, 1], b[1, 1], n)
+    seeded = []
+    orig = HeightField._newton_many
+
+    def spy(self, pk, xx, yy, u, w):
+        if not seeded:
+            seeded.append((pk.copy(), xx.copy(), yy.copy(), np.array(u), np.array(w)))
+        return orig(self, pk, xx, yy, u, w)
+    HeightField._newton_many = spy
+    try:
+        q = hf.query(x, y)
+    finally:
+        HeightField._newton_many = orig
+    i = np.flatnonzero(q.inside)
+    pz = q.z[i] + rng.uniform(0.01, 0.3, i.size)
+    jobs = [("height query (seed, Newton, trims, retries)", n, lambda: hf.query(x, y)),
+            ("  its Newton alone (HeightField._newton_many)", seeded[0][0].size,
+             lambda: hf._newton_many(*seeded[0])),
+            ("closest_point_distance from the feet", i.size,
+             lambda: closest_point_distance(design, q.patch[i], q.u[i], q.w[i], x[i], y[i], pz))]
+    for what, m, fn in jobs:
+        fn()
+        t = {True: [], False: []}
+        res = {}
+        for _ in range(3):
+            for k in (True, False):
+                PatchBatch.use_kernel = k
+                try:
+                    (tt, cc), res[k] = best(fn, reps=1)
+                finally:
+                    PatchBatch.use_kernel = True
+                t[k].append((tt, cc))
+        tk, ck = min(v[0] for v in t[True]), min(v[1] for v in t[True])
+        tn, cn = min(v[0] for v in t[False]), min(v[1] for v in t[False])
+        row(f"{what}, {m:.2g} pts", f"{m / tk / 1e6:.2f} M/s",
+            f"kernel; NumPy {m / tn / 1e6:.2f} M/s; wall x{tn / tk:.2f}, CPU x{cn / ck:.2f} "
+            f"({m / ck / 1e6:.2f} vs {m / cn / 1e6:.2f} M per CPU s)")
+
+
 def timed(fn):
     t0, c0 = time.perf_counter(), time.process_time()
     out = fn()
@@ -165,6 +249,10 @@ def main():
     ap.add_argument("--check-resolution", type=float, default=0.05)
     ap.add_argument("--write-reports", metavar="DIR", help="write both checks' reports, "
                     "timings left out, as DIR/report_json.json and DIR/report_step.json")
+    ap.add_argument("--numpy-too", action="store_true",
+                    help="also time both checks with the patch solves in NumPy")
+    ap.add_argument("--kernel-rate", type=int, default=0, metavar="N",
+                    help="points/s of the patch solves, kernel vs NumPy, at N points")
     a = ap.parse_args()
     from cam.design.step import write_shape
 
@@ -204,14 +292,18 @@ def main():
 
     s74 = tmp / "solid74.step"
     write_shape(solid74(), s74)
-    (t74, c74), d74 = best(lambda: load_design(s74), reps=1 if a.only_check else 3)
+    (t74, c74), d74 = best(lambda: load_design(s74), reps=1 if a.only_check or a.kernel_rate else 3)
     row("issue-12 solid: faces in file / used / patches",
         f"{d74.info['face_count']} / {len(d74.info['used_faces'])} / {len(d74.patches)}")
     if not a.only_check:
         row("  load_design (goal < 3 s)", f"{t74:.2f} s", f"{c74:.2f} CPU s")
 
+    if a.kernel_rate:
+        kernel_rates(d74, a.kernel_rate, row)
+
     if not a.no_check:
         import sim
+        from cam.design.patch_batch import PatchBatch
 
         prog = tmp / "raster.ngc"
         nlines = raster_program(prog)
@@ -221,12 +313,22 @@ def main():
         opts = dict(stock="0,0,0:280,160,40", max_gouge=0.05)
         for dd in (dj, d74):  # warm-up: Taichi kernels, scenes
             sim.check(str(prog), dd, "ball:d=10", resolution=1.0, **opts)
+        def both():
+            return (timed(lambda: sim.check(str(prog), dj, "ball:d=10",
+                                            resolution=a.check_resolution, **opts)),
+                    timed(lambda: sim.check(str(prog), d74, "ball:d=10",
+                                            resolution=a.check_resolution, **opts)))
+
         runs = []   # the two checks alternated, best of --check-reps each
+        np_runs = []
         for _ in range(a.check_reps):
-            runs.append((timed(lambda: sim.check(str(prog), dj, "ball:d=10",
-                                                 resolution=a.check_resolution, **opts)),
-                         timed(lambda: sim.check(str(prog), d74, "ball:d=10",
-                                                 resolution=a.check_resolution, **opts))))
+            runs.append(both())
+            if a.numpy_too:
+                PatchBatch.use_kernel = False
+                try:
+                    np_runs.append(both())
+                finally:
+                    PatchBatch.use_kernel = True
         # best wall and best CPU of each, over the alternated runs
         tj, rj = min(r[0][0] for r in runs), runs[0][0][2]
         ts, rs = min(r[1][0] for r in runs), runs[0][1][2]
@@ -245,6 +347,17 @@ def main():
         row("  single-patch JSON design", f"{tj:.1f} s", f"{cj:.1f} CPU s")
         row("  issue-12 STEP solid (trimmed)", f"{ts:.1f} s", f"{cs:.1f} CPU s")
         row("  ratio STEP / JSON (goal <= 2)", f"{ts / tj:.2f}", f"CPU {cs / cj:.2f}")
+        if np_runs:
+            tjn, tsn = min(r[0][0] for r in np_runs), min(r[1][0] for r in np_runs)
+            cjn, csn = min(r[0][1] for r in np_runs), min(r[1][1] for r in np_runs)
+            row("  patch solves in NumPy: single-patch JSON", f"{tjn:.1f} s", f"{cjn:.1f} CPU s")
+            row("  patch solves in NumPy: issue-12 STEP solid", f"{tsn:.1f} s", f"{csn:.1f} CPU s")
+            row("  patch solves in NumPy: ratio STEP / JSON", f"{tsn / tjn:.2f}",
+                f"CPU {csn / cjn:.2f}")
+            same = all(_without_timings(x[i][2].report) == _without_timings(y[i][2].report)
+                       for x, y in zip(runs, np_runs) for i in (0, 1))
+            row("  reports kernel == NumPy (bit for bit)", "yes" if same else "no",
+                "" if same else f"largest difference {_report_diff(runs, np_runs):.2g} mm")
         for name, r in (("JSON", rj), ("STEP", rs)):
             tm = dict(r.report.get("timings", {}) or r.report.get("timing_s", {}))
             tm.update(r.report.get("analysis", {}).get("timing_s", {}))
@@ -256,7 +369,9 @@ def main():
     print(f"machine: {os.cpu_count()} cores, load average {load:.1f} at the end; command: "
           f"benchmarks/bench_cad.py --points {a.points} --grid {a.grid}"
           + (" --no-check" if a.no_check else f" --check-resolution {a.check_resolution}")
-          + (" --only-check" if a.only_check else "") + f" --check-reps {a.check_reps}")
+          + (" --only-check" if a.only_check else "") + f" --check-reps {a.check_reps}"
+          + (" --numpy-too" if a.numpy_too else "")
+          + (f" --kernel-rate {a.kernel_rate}" if a.kernel_rate else ""))
     print(f"{'what':50s} {'value':>14s}  note")
     for what, value, note in rows:
         print(f"{what:50s} {value:>14s}  {note}")

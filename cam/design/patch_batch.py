@@ -38,6 +38,8 @@ class PatchBatch:
     #: matrix gathered per point (about 0.5 us a point for order 1, 1 us for order 2, measured
     #: on a 454-patch bicubic design; order 0 gathers cheaply enough never to pay)
     run_min = {0: 1 << 62, 1: 32, 2: 16}
+    #: False: the solves stay in NumPy (:meth:`kernel_ok`), for every batch (benchmarks)
+    use_kernel = True
 
     def __init__(self, patches, order: int = 1):
         self.patches = list(patches)
@@ -160,10 +162,10 @@ class PatchBatch:
         return self._table
 
     def kernel_ok(self, n: int) -> bool:
-        """Whether a solve of ``n`` points runs in :mod:`kernels.patch`: at least
-        ``KERNEL_MIN_POINTS`` points, Bezier patches of degree <= ``kernels.patch.MAXDEG``,
+        """Whether a solve of ``n`` points runs in :mod:`kernels.patch`: ``use_kernel``, at
+        least ``KERNEL_MIN_POINTS`` points, Bezier patches of degree <= ``kernels.patch.MAXDEG``,
         Taichi available."""
-        if n < KERNEL_MIN_POINTS or not self.patches:
+        if not self.use_kernel or n < KERNEL_MIN_POINTS or not self.patches:
             return False
         ok = self.__dict__.get("_kernel_patches")
         if ok is None:
