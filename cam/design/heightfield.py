@@ -10,6 +10,10 @@ parameters clamped to [0, 1], makes it exact: a point is inside when the xy resi
 whose seed patch fails are retried on the other patches. Near vertical walls (n_z -> 0) z is
 ill-conditioned in xy by nature (dz = dxy / tan), so there the 1e-9 mm holds only for the
 solved (u, w), not for the slope-amplified xy.
+
+The Newton solves of ``cam.design.patch_batch.KERNEL_MIN_POINTS`` points or more run in
+parallel in :mod:`kernels.patch` (the iteration of :meth:`HeightField._newton_chunk`, step
+for step; ``HeightField.use_kernel`` / ``PatchBatch.use_kernel`` False: NumPy always).
 """
 from __future__ import annotations
 
@@ -321,9 +325,10 @@ class HeightField:
         return self._newton_many(np.full(x.size, int(k), np.int64), x, y, u, w)
 
     def _newton_many(self, pk, x, y, u, w):
-        """Newton for each point on its own patch ``pk`` (best sorted by patch): all patches
-        batched (:class:`cam.design.patch_batch.PatchBatch`), in chunks of ``newton_chunk``
-        points; returns (u, w, S, normal, converged)."""
+        """Newton for each point on its own patch ``pk`` (best sorted by patch): in
+        :mod:`kernels.patch` where :meth:`PatchBatch.kernel_ok`, else all patches batched
+        (:class:`cam.design.patch_batch.PatchBatch`), in chunks of ``newton_chunk`` points;
+        returns (u, w, S, normal, converged)."""
         n = x.size
         if self.use_kernel and self._batch.kernel_ok(n):
             ua, wa, S, SU, SW, flag = self._batch.newton_xy(pk, x, y, u, w, self.tol,
