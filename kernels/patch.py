@@ -2,21 +2,24 @@
 its own patch for the height z(x, y) (:meth:`cam.design.heightfield.HeightField._newton_chunk`)
 and for the closest point (:func:`sim.analysis.deviation.closest_point_distance`).
 
-``table(mats, degrees, rational)`` -> ``(M, head)``: every patch's order-2 evaluation matrix
-(:meth:`cam.design.bezier.BezierPatch._matrix`: the homogeneous point and first and second
-partial derivatives, each in the patch's own degree-(n, m) Bernstein basis, binomials folded
-in) as one flat float64 table, patch ``k``'s ``(n+1)(m+1)`` columns from ``head[k, 0]`` on,
-each column ``NR`` = 24 values (derivative q = S, Su, Sw, Suu, Suw, Sww times 4 homogeneous
-coordinates x, y, z, h; h is zero and unused for polynomial patches); ``head`` (P, 4) int32:
-offset, n, m, rational.  Any degree; rational or not.
+``table(mats, degrees, rational)`` -> ``(M1, M2, head)``: every patch's order-2 evaluation
+matrix (:meth:`cam.design.bezier.BezierPatch._matrix`: the homogeneous point and first and
+second partial derivatives, each in the patch's own degree-(n, m) Bernstein basis, binomials
+folded in) as two flat float64 tables of columns, patch ``k``'s ``(n+1)(m+1)`` columns from
+row ``head[k, 0]`` on: ``M1`` (C, 12) S, Su, Sw and ``M2`` (C, 12) Suu, Suw, Sww, each as 4
+homogeneous coordinates x, y, z, h (h zero for polynomial patches); ``head`` (P, 4) int32:
+offset, n, m, rational.  Any degree up to ``MAXDEG``; rational or not.
 
-The kernels evaluate a patch at (u, w) as NumPy does (:func:`cam.design.bezier._products`,
-``_apply``, ``_finish``): the unscaled products u^i (1-u)^(n-i) w^j (1-w)^(m-j) (powers by
-repeated multiplication), one sum over the columns per homogeneous value, then the quotient
-rule.  Taichi compiles with fast math (contractions into FMAs, reassociation), so values
-differ from NumPy's by a few ulps, not more.
+One kernel (``solve``, mode 0: heights, 1: closest points) serves both solves, so that the
+patch evaluation is compiled once (a process loads it from Taichi's offline cache in about
+half a second).  It evaluates a patch at (u, w) as NumPy does
+(:func:`cam.design.bezier._products`, ``_apply``, ``_finish``): the unscaled products
+u^i (1-u)^(n-i) w^j (1-w)^(m-j) (powers by repeated multiplication; bicubic patches unrolled),
+one sum over the columns per homogeneous value, then the quotient rule (for a polynomial
+patch with h = 0 + 1, exact).  Taichi compiles with fast math (contractions into FMAs,
+reassociation), so values may differ from NumPy's by a few ulps.
 
-``newton_xy(M, head, patch, x, y, u, w, tol, max_iter)`` -> ``(u, w, S, Su, Sw, flag)``: the
+``newton_xy(M1, M2, head, patch, x, y, u, w, tol, max_iter)`` -> ``(u, w, S, Su, Sw, flag)``: the
 iteration of ``HeightField._newton_chunk`` per point, step for step: Newton on
 (x(u, w), y(u, w)) = (x, y); converged when the xy residual^2 <= tol^2; a singular Jacobian
 (a step that is not finite) takes the gradient step on |r|^2; steps limited to 0.5 in the
@@ -29,7 +32,7 @@ The one departure: NumPy's "step not finite" is tested here as det == 0 or
 |numerator| > 1e300 |det| (no infinities inside a fast-math kernel), the same unless a step
 lies between 1e300 and 1.8e308.
 
-``closest(M, head, patch, px, py, pz, u, w, iters, tol)`` -> ``(u, w, S, Su, Sw)``: the
+``closest(M1, M2, head, patch, px, py, pz, u, w, iters, tol)`` -> ``(u, w, S, Su, Sw)``: the
 Gauss-Newton (first 4 iterations) then Newton iteration of ``closest_point_distance`` on
 |S(u, w) - P|^2 from (u, w) clipped to [0, 1], each step clipped to [0, 1], a step with
 |det| <= 1e-30 of zero length, until |du| + |dw| < ``tol`` or ``iters`` iterations; then
@@ -44,7 +47,6 @@ from kernels import analysis as _KA
 from kernels import sweep as _S
 from kernels import taichi_runtime as _R
 
-NR = 24                # values per column: 6 derivatives x 4 homogeneous coordinates
 MAXDEG = 15            # highest degree in u or w the kernels take (NumPy above)
 BAD_STEP = 1e300       # |numerator| / |det| above this: a step that is not finite
 CONV = 1               # flag bits of newton_xy

@@ -233,7 +233,8 @@ def test_trimmed_step_face_hole_against_ocp(tmp_path):
             x, y = -5 + 70 * i / 5, -5 + 50 * j / 5
             arr.SetValue(i + 1, j + 1, gp_Pnt(x, y, 20 + 2 * np.sin(x / 9) * np.cos(y / 7)))
     surf = GeomAPI_PointsToBSplineSurface(arr, 3, 3).Surface()
-    hs = BRepPrimAPI_MakeHalfSpace(BRepBuilderAPI_MakeShell(surf).Shell(), gp_Pnt(30, 20, 0)).Solid()
+    shell = BRepBuilderAPI_MakeShell(surf).Shell()
+    hs = BRepPrimAPI_MakeHalfSpace(shell, gp_Pnt(30, 20, 0)).Solid()
     part = BRepAlgoAPI_Common(BRepPrimAPI_MakeBox(gp_Pnt(0, 0, 0), 60, 40, 40).Shape(), hs).Shape()
     cyl = BRepPrimAPI_MakeCylinder(gp_Ax2(gp_Pnt(30, 20, -1), gp_Dir(0, 0, 1)), 7, 60).Shape()
     part = BRepAlgoAPI_Cut(part, cyl).Shape()
