@@ -24,7 +24,7 @@ import numpy as np
 from cam.design.bezier import SurfaceDerivs, _apply, _finish, _nout, _products
 
 #: fewer points than this per solve stay in NumPy (no kernel launch)
-KERNEL_MIN_POINTS = 256
+KERNEL_MIN_POINTS = 64
 
 
 class PatchBatch:
