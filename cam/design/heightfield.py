@@ -10,6 +10,10 @@ parameters clamped to [0, 1], makes it exact: a point is inside when the xy resi
 whose seed patch fails are retried on the other patches. Near vertical walls (n_z -> 0) z is
 ill-conditioned in xy by nature (dz = dxy / tan), so there the 1e-9 mm holds only for the
 solved (u, w), not for the slope-amplified xy.
+
+The Newton solves of ``cam.design.patch_batch.KERNEL_MIN_POINTS`` points or more run in
+parallel in :mod:`kernels.patch` (the iteration of :meth:`HeightField._newton_chunk`, step
+for step; ``HeightField.use_kernel`` / ``PatchBatch.use_kernel`` False: NumPy always).
 """
 from __future__ import annotations
 
@@ -45,6 +49,13 @@ def _spatial_order(x, y, per_cell: float = 16.0) -> np.ndarray:
         key = np.floor((y - y0) / h) * nx + np.floor((x - x0) / h)
     key = np.where(ok, key, np.inf)
     return np.argsort(key)
+
+
+def _normals(Nrm, f_, Su, Sw, o):
+    """``Nrm[f_] = (Su x Sw) * o`` (unnormalised), component by component."""
+    Nrm[f_, 0] = (Su[:, 1] * Sw[:, 2] - Su[:, 2] * Sw[:, 1]) * o
+    Nrm[f_, 1] = (Su[:, 2] * Sw[:, 0] - Su[:, 0] * Sw[:, 2]) * o
+    Nrm[f_, 2] = (Su[:, 0] * Sw[:, 1] - Su[:, 1] * Sw[:, 0]) * o
 
 
 class HeightQuery(NamedTuple):
@@ -179,6 +190,9 @@ class HeightField:
 
     block = _BLOCK  # points per solve (per-patch work is vectorised within a block)
     newton_chunk = 1 << 14  # points per batched Newton solve (temporaries stay in cache)
+    #: Newton solves of ``cam.design.patch_batch.KERNEL_MIN_POINTS`` points or more run in
+    #: :mod:`kernels.patch` (the same iteration per point, in parallel); False: NumPy always
+    use_kernel = True
     #: seed tessellation: grid steps per patch (:func:`_tess_count`)
     tess = dict(lo=8, hi=96, target_mm=1.0)
     #: added to the chord-sag margin (mm) within which a point off the tessellation is seeded
@@ -311,17 +325,27 @@ class HeightField:
         return self._newton_many(np.full(x.size, int(k), np.int64), x, y, u, w)
 
     def _newton_many(self, pk, x, y, u, w):
-        """Newton for each point on its own patch ``pk`` (best sorted by patch): all patches
-        batched (:class:`cam.design.patch_batch.PatchBatch`), in chunks of ``newton_chunk``
-        points; returns (u, w, S, normal, converged)."""
+        """Newton for each point on its own patch ``pk`` (best sorted by patch): in
+        :mod:`kernels.patch` where :meth:`PatchBatch.kernel_ok`, else all patches batched
+        (:class:`cam.design.patch_batch.PatchBatch`), in chunks of ``newton_chunk`` points;
+        returns (u, w, S, normal, converged)."""
         n = x.size
-        S = np.empty((n, 3))
-        Nrm = np.full((n, 3), np.nan)
-        conv = np.zeros(n, bool)
-        ua, wa = np.array(u, float), np.array(w, float)
-        for s in range(0, n, self.newton_chunk):
-            sl = slice(s, min(n, s + self.newton_chunk))
-            self._newton_chunk(pk[sl], x[sl], y[sl], ua[sl], wa[sl], S[sl], Nrm[sl], conv[sl])
+        if self.use_kernel and self._batch.kernel_ok(n):
+            ua, wa, S, SU, SW, flag = self._batch.newton_xy(pk, x, y, u, w, self.tol,
+                                                            self.max_iter)
+            conv = (flag & 1) != 0
+            Nrm = np.full((n, 3), np.nan)
+            f_ = np.flatnonzero(flag & 2)
+            if f_.size:
+                _normals(Nrm, f_, SU[f_], SW[f_], self.orientation[pk[f_]])
+        else:
+            S = np.empty((n, 3))
+            Nrm = np.full((n, 3), np.nan)
+            conv = np.zeros(n, bool)
+            ua, wa = np.array(u, float), np.array(w, float)
+            for s in range(0, n, self.newton_chunk):
+                sl = slice(s, min(n, s + self.newton_chunk))
+                self._newton_chunk(pk[sl], x[sl], y[sl], ua[sl], wa[sl], S[sl], Nrm[sl], conv[sl])
         nn = np.linalg.norm(Nrm, axis=1, keepdims=True)
         with np.errstate(invalid="ignore", divide="ignore"):
             Nrm = Nrm / nn
@@ -419,10 +443,7 @@ class HeightField:
                 r2_old, stuck = r2_old[keep], stuck[keep]
         f_ = np.flatnonzero(ended)
         if f_.size:
-            Su, Sw, o = SU[f_], SW[f_], orient[f_]
-            Nrm[f_, 0] = (Su[:, 1] * Sw[:, 2] - Su[:, 2] * Sw[:, 1]) * o
-            Nrm[f_, 1] = (Su[:, 2] * Sw[:, 0] - Su[:, 0] * Sw[:, 2]) * o
-            Nrm[f_, 2] = (Su[:, 0] * Sw[:, 1] - Su[:, 1] * Sw[:, 0]) * o
+            _normals(Nrm, f_, SU[f_], SW[f_], orient[f_])
 
     @staticmethod
     def _by_patch(patch):
