@@ -150,8 +150,9 @@ def _eval_matrix(net: np.ndarray, order: int) -> np.ndarray:
 
 def _products(u: np.ndarray, w: np.ndarray, degree) -> np.ndarray:
     """E ((n+1)(m+1), N): E[i (m+1) + j, p] = u^i (1-u)^(n-i) w^j (1-w)^(m-j) at point p.
-    For n = m the powers of u and w are formed together (:func:`_unscaled` of both at once,
-    the same arithmetic per value: half the calls for the small batches of Newton solves)."""
+    The powers of u and w are formed together (one (2, N) array: the same arithmetic per
+    value as :func:`_unscaled` of each, in fewer operations for the small batches of Newton
+    solves)."""
     n, m = degree
     N = u.size
     if n == m:
@@ -160,8 +161,19 @@ def _products(u: np.ndarray, w: np.ndarray, degree) -> np.ndarray:
         t[1] = w
         T = _unscaled(t, n)                                   # (n+1, 2, N)
         return (T[:, None, 0, :] * T[None, :, 1, :]).reshape(-1, N)
-    Eu = _unscaled(u, n)
-    Ew = _unscaled(w, m)
+    k = max(n, m)
+    tp = np.empty((k + 1, 2, N))                              # t^i of (u, w)
+    sp = np.empty((k + 1, 2, N))                              # (1 - t)^i
+    tp[0] = 1.0
+    sp[0] = 1.0
+    tp[1, 0] = u
+    tp[1, 1] = w
+    np.subtract(1.0, tp[1], out=sp[1])
+    for i in range(2, k + 1):
+        np.multiply(tp[i - 1], tp[1], out=tp[i])
+        np.multiply(sp[i - 1], sp[1], out=sp[i])
+    Eu = tp[:n + 1, 0] * sp[n::-1, 0]
+    Ew = tp[:m + 1, 1] * sp[m::-1, 1]
     return (Eu[:, None, :] * Ew[None, :, :]).reshape(-1, N)
 
 
@@ -261,14 +273,25 @@ def _eval_stacked(stack, patch, u, w, order, out):
             out[:, sel] = part
         return
     bad = patch < 0
-    E = _products(np.where(bad, 0.0, u), np.where(bad, 0.0, w), degree)
+    anybad = bool(bad.any())
+    if anybad:
+        E = _products(np.where(bad, 0.0, u), np.where(bad, 0.0, w), degree)
+    else:
+        E = _products(u, w, degree)
     H = _apply("ck,kp->cp", M.reshape(K * C, -1), E)
     if K > 1:
-        H = H.reshape(K, C, N)[np.where(bad, 0, patch), :, np.arange(N)].T   # IndexError past K
+        if N == 1 and int(patch[0]) >= K:
+            raise IndexError("patch index out of range")
+        # each point's rows of its own patch (a selection: the values are H's)
+        pk = np.where(bad, 0, patch) if anybad else patch
+        if K == 2:
+            H = np.where(pk == 1, H[C:], H[:C])
+        else:
+            H = np.ascontiguousarray(H.reshape(K, C, N)[pk, :, np.arange(N)].T)
     elif np.any(patch > 0):
         raise IndexError("patch index out of range")
-    _finish(np.ascontiguousarray(H), order, rational, out)
-    if bad.any():
+    _finish(H, order, rational, out)
+    if anybad:
         out[:, bad] = np.nan
 
 @dataclasses.dataclass
@@ -323,6 +346,16 @@ class BezierPatch:
         res += [None] * (6 - nout)
         return SurfaceDerivs(*res)
 
+    def evaluate_flat(self, uf, wf, order: int = 2) -> np.ndarray:
+        """:meth:`evaluate` of 1-D float64 arrays as one array (nout, N, 3) (rows S, Su, Sw,
+        Suu, Suw, Sww up to ``order``; the same values)."""
+        N = uf.size
+        out = np.empty((_nout(order), N, 3))
+        for s in range(0, N, _CHUNK):
+            e = min(N, s + _CHUNK)
+            self._eval_block(uf[s:e], wf[s:e], order, out[:, s:e])
+        return out
+
     def _eval_block(self, u: np.ndarray, w: np.ndarray, order: int, out: np.ndarray) -> None:
         M = self._matrix(order)
         # (nout * D, N) homogeneous; a plain loop product, not BLAS (whose threads only add
@@ -365,11 +398,22 @@ class Design:
         if not patch.shape == u.shape == w.shape:
             patch, u, w = np.broadcast_arrays(patch, u, w)
         shape = u.shape
-        pf, uf, wf = patch.reshape(-1), u.reshape(-1), w.reshape(-1)
+        out = self.evaluate_flat(patch.reshape(-1), u.reshape(-1), w.reshape(-1), order)
+        nout = out.shape[0]
+        res = [out[i].reshape(shape + (3,)) for i in range(nout)] + [None] * (6 - nout)
+        return SurfaceDerivs(*res)
+
+    def evaluate_flat(self, pf, uf, wf, order: int = 2) -> np.ndarray:
+        """:meth:`evaluate` of 1-D arrays (patch indices, float64 u and w of one length N) as
+        one array (nout, N, 3): rows S, Su, Sw, Suu, Suw, Sww up to ``order`` (the same values:
+        for callers that treat the derivatives as the rows of one array)."""
         nout = _nout(order)
         stack = self._stack(order)
         if stack is not None:
             out = np.empty((nout, uf.size, 3))
+            if 0 < uf.size <= _CHUNK:
+                _eval_stacked(stack, pf, uf, wf, order, out)
+                return out
             for s in range(0, uf.size, _CHUNK):
                 e = min(uf.size, s + _CHUNK)
                 _eval_stacked(stack, pf[s:e], uf[s:e], wf[s:e], order, out[:, s:e])
@@ -382,8 +426,7 @@ class Design:
                 d = patch_batch(self, order).evaluate(pf[sel], uf[sel], wf[sel])
                 for i in range(nout):
                     out[i, sel] = d[i]
-        res = [out[i].reshape(shape + (3,)) for i in range(nout)] + [None] * (6 - nout)
-        return SurfaceDerivs(*res)
+        return out
 
     #: most patches evaluated all at once (every point on every patch, then the own one kept)
     STACK_PATCHES = 4

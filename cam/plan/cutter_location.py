@@ -31,6 +31,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from cam.design.bezier import BezierPatch, Design
+
 __all__ = ["CutterShape", "cutter_spec", "cutter_kind", "profile_height", "ball_cl", "bull_cl_offset", "xy_newton_step", "DropCutter",
            "DropResult", "as_shape"]
 
@@ -224,9 +226,28 @@ class DropCutter:
             return self.design.patches[0].evaluate(u, w, order)
         return self.design.evaluate(patch, u, w, order)
 
+    def _eval_rows(self, patch, u, w, order=0):
+        """:meth:`_eval` of 1-D arrays as one (nout, N, 3) array (rows S, Su, Sw, Suu, Suw,
+        Sww up to ``order``): the same values, the derivatives as rows of one array."""
+        ps = self.design.patches
+        if len(ps) == 1:
+            p = ps[0]
+            if isinstance(p, BezierPatch):
+                return p.evaluate_flat(u, w, order)
+            d = p.evaluate(u, w, order)
+        elif type(self.design).evaluate is Design.evaluate:
+            return self.design.evaluate_flat(patch, u, w, order)
+        else:
+            d = self.design.evaluate(patch, u, w, order)
+        return np.stack([a for a in d if a is not None])
+
     # -- objective: surface height minus tool profile at the CL xy ----------------------------
     def _value(self, cx, cy, patch, u, w):
-        S = self._eval(patch, u, w, order=0).S
+        """Objective at (u, w) (any one shape; cx, cy broadcast against it)."""
+        shape = np.shape(u)
+        S = self._eval_rows(np.broadcast_to(patch, shape).reshape(-1),
+                            np.asarray(u, float).reshape(-1), np.asarray(w, float).reshape(-1))[0]
+        S = S.reshape(shape + (3,))
         d = np.hypot(S[..., 0] - cx, S[..., 1] - cy)
         self.evaluations += d.size
         v = S[..., 2] - profile_height(d, self.shape.radius, self.shape.corner)
@@ -489,21 +510,32 @@ class DropCutter:
         return z, patch, u, w, bz, bp, bu, bw, bt, alts
 
     # -- interior maximum: pattern search, then a safeguarded Newton iteration ---------------
-    def _fgh(self, cx, cy, d):
+    _I1 = np.array([0, 0, 1])         # (ru, ru, rw) x (ru, rw, rw): the Hessian's products
+    _J1 = np.array([0, 1, 1])
+    _I2 = np.array([1, 1, 2])         # (Su, Su, Sw) . (Su, Sw, Sw)
+    _J2 = np.array([1, 2, 2])
+
+    def _fgh(self, cx, cy, X):
         """Objective f = S_z - height(|S_xy - c|), its gradient and Hessian in (u, w) from
-        second-order surface derivatives ``d`` (f = -inf outside the tool's reach).
+        second-order surface derivatives ``X`` (6, N, 3) (rows S, Su, Sw, Suu, Suw, Sww) as the
+        rows of one (6, N) array: f, gu, gw, huu, huw, hww (f = -inf outside the tool's reach).
 
         The profile is taken as a function of rho = |S_xy - c|^2, smooth at the axis."""
         R, r = self.shape.radius, self.shape.corner
         a = R - r
-        S, Su, Sw, Suu, Suw, Sww = d.S, d.Su, d.Sw, d.Suu, d.Suw, d.Sww
-        px, py = S[:, 0] - cx, S[:, 1] - cy
+        Xx, Xy, Xz = X[:, :, 0], X[:, :, 1], X[:, :, 2]
+        px, py = Xx[0] - cx, Xy[0] - cy
         rho = px * px + py * py
-        ru = 2.0 * (px * Su[:, 0] + py * Su[:, 1])
-        rw = 2.0 * (px * Sw[:, 0] + py * Sw[:, 1])
-        ruu = 2.0 * (Su[:, 0] ** 2 + Su[:, 1] ** 2 + px * Suu[:, 0] + py * Suu[:, 1])
-        ruw = 2.0 * (Su[:, 0] * Sw[:, 0] + Su[:, 1] * Sw[:, 1] + px * Suw[:, 0] + py * Suw[:, 1])
-        rww = 2.0 * (Sw[:, 0] ** 2 + Sw[:, 1] ** 2 + px * Sww[:, 0] + py * Sww[:, 1])
+        r1 = px * Xx[1:3]                                  # (ru, rw)
+        r1 += py * Xy[1:3]
+        r1 *= 2.0
+        I2, J2 = self._I2, self._J2
+        r2 = Xx[I2] * Xx[J2]                               # (ruu, ruw, rww)
+        r2 += Xy[I2] * Xy[J2]
+        r2 += px * Xx[3:6]
+        r2 += py * Xy[3:6]
+        r2 *= 2.0
+        F = np.empty((6, px.size))
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             if a <= 0.0:                                   # ball: h = R - sqrt(R^2 - rho)
                 sq = np.sqrt(np.maximum(R * R - rho, 0.0))
@@ -520,14 +552,11 @@ class DropCutter:
                 g2 = r * r / (sq * sq * sq)                # d2h/dd2
                 h1 = np.where(on, g1 / (2.0 * dd), 0.0)
                 h2 = np.where(on, g2 / (4.0 * rho) - g1 / (4.0 * rho * dd), 0.0)
-            f = np.where(rho > (R * (1 + 1e-12)) ** 2, -np.inf, S[:, 2] - h)
-            f = np.where(np.isfinite(f), f, -np.inf)
-            gu = Su[:, 2] - h1 * ru
-            gw = Sw[:, 2] - h1 * rw
-            huu = Suu[:, 2] - h2 * ru * ru - h1 * ruu
-            huw = Suw[:, 2] - h2 * ru * rw - h1 * ruw
-            hww = Sww[:, 2] - h2 * rw * rw - h1 * rww
-        return f, gu, gw, huu, huw, hww
+            f = np.where(rho > (R * (1 + 1e-12)) ** 2, -np.inf, Xz[0] - h)
+            F[0] = np.where(np.isfinite(f), f, -np.inf)
+            np.subtract(Xz[1:3], h1 * r1, out=F[1:3])
+            np.subtract(Xz[3:6] - (h2 * r1[self._I1]) * r1[self._J1], h1 * r2, out=F[3:6])
+        return F
 
     #: the zoom search's grids: (2, k * k) offsets (u row, w row) of a k x k grid on [-1, 1]^2
     _GRIDS = {k: np.stack([a.reshape(-1) for a in np.meshgrid(np.linspace(-1.0, 1.0, k),
@@ -611,23 +640,29 @@ class DropCutter:
         act = np.nonzero(np.isfinite(best))[0]
         if act.size == 0 or iters <= 0:
             return best, UW[0], UW[1], act[:0], act
-        d = self._eval(patch[act], u[act], w[act], order=2)
+        # the active points' state as the rows of one array (one selection per step):
+        # F (f, gu, gw, huu, huw, hww), T, T0 (trust box, its initial size), C, St (the trial
+        # point, its step), cx, cy
+        Z = np.empty((16, act.size))
+        Z[14] = cx[act]
+        Z[15] = cy[act]
+        Z[0:6] = self._fgh(Z[14], Z[15], self._eval_rows(patch[act], u[act], w[act], order=2))
         self.evaluations += act.size
-        F = np.stack(self._fgh(cx[act], cy[act], d))       # f, gu, gw, huu, huw, hww
-        T = np.stack([tu[act], tw[act]])
-        T0 = T.copy()
+        Z[6] = tu[act]
+        Z[7] = tw[act]
+        Z[8:10] = Z[6:8]
         pinned = []
-        for _ in range(iters):
-            G = F[1:3]
-            huu, huw, hww = F[3], F[4], F[5]
-            P = UW[:, act]
-            with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            for _ in range(iters):
+                F, T, T0 = Z[0:6], Z[6:8], Z[8:10]
+                G = F[1:3]
+                huu, huw, hww = F[3], F[4], F[5]
+                P = UW[:, act]
                 det = huu * hww - huw * huw
                 nd = (huu < 0) & (det > 0)                 # negative definite: Newton step
-                S = np.where(nd, -(F[5:2:-2] * G - huw * G[::-1]) / det, 0.0)
                 gn = np.hypot(*(G * T))                    # otherwise the (box-scaled) gradient
                 gn = np.where(gn > 0, gn, 1.0)
-                S = np.where(nd, S, T * T * G / gn)
+                S = np.where(nd, -(F[5:2:-2] * G - huw * G[::-1]) / det, T * T * G / gn)
                 # active bounds: a variable at its bound with the ascent pointing out stays,
                 # the other takes its 1-D Newton (or gradient) step
                 Fx = ((P <= 0.0) & (G <= 0)) | ((P >= 1.0) & (G >= 0))
@@ -643,28 +678,29 @@ class DropCutter:
                 done = (newt & (np.maximum(A[0], A[1]) < 1e-9)) | (fu & fw)
                 Q = T / np.maximum(A, 1e-300)
                 sc = np.minimum(1.0, np.minimum(Q[0], Q[1]))
-            C = np.clip(P + S * sc, 0.0, 1.0)
-            St = np.abs(C - P)
-            keep = ((St[0] > 1e-13) | (St[1] > 1e-13)) & ~done
-            # a point that stops with its trust box collapsed is pinned (its steps kept leaving
-            # the tool's reach or failing), not converged
-            Tc = T < 1e-6 * T0
-            pin = ~keep & ~done & (Tc[0] | Tc[1])
-            pinned.append(act[pin])
-            if not np.any(keep):
-                return best, UW[0], UW[1], np.concatenate(pinned), act[keep]
-            act, C, St, T, T0, F = act[keep], C[:, keep], St[:, keep], T[:, keep], T0[:, keep], F[:, keep]
-            d = self._eval(patch[act], C[0], C[1], order=2)
-            self.evaluations += act.size
-            Fc = np.stack(self._fgh(cx[act], cy[act], d))
-            acc = Fc[0] > np.maximum(F[0], best[act])
-            ia = act[acc]
-            UW[:, ia] = C[:, acc]
-            best[ia] = Fc[0][acc]
-            F = np.where(acc, Fc, F)
-            Rs = St / T
-            g = np.where(acc, 2.0, 0.5 * np.maximum(Rs[0], Rs[1]))
-            T = np.minimum(T * g, T0)
+                C = np.clip(P + S * sc, 0.0, 1.0, out=Z[10:12])
+                St = np.abs(C - P, out=Z[12:14])
+                keep = ((St[0] > 1e-13) | (St[1] > 1e-13)) & ~done
+                # a point that stops with its trust box collapsed is pinned (its steps kept
+                # leaving the tool's reach or failing), not converged
+                Tc = T < 1e-6 * T0
+                pin = ~keep & ~done & (Tc[0] | Tc[1])
+                pinned.append(act[pin])
+                if not np.any(keep):
+                    return best, UW[0], UW[1], np.concatenate(pinned), act[keep]
+                act = act[keep]
+                Z = Z[:, keep]
+                F, T, T0, C, St = Z[0:6], Z[6:8], Z[8:10], Z[10:12], Z[12:14]
+                Fc = self._fgh(Z[14], Z[15], self._eval_rows(patch[act], C[0], C[1], order=2))
+                self.evaluations += act.size
+                acc = Fc[0] > np.maximum(F[0], best[act])
+                ia = act[acc]
+                UW[:, ia] = C[:, acc]
+                best[ia] = Fc[0][acc]
+                np.copyto(F, Fc, where=acc)
+                Rs = St / T
+                g = np.where(acc, 2.0, 0.5 * np.maximum(Rs[0], Rs[1]))
+                np.minimum(T * g, T0, out=T)
         return best, UW[0], UW[1], np.concatenate(pinned), act
 
     def _invert(self, patch, u, w, tx, ty, iters: int = 4):
