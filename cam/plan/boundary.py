@@ -191,13 +191,17 @@ class _Boundary:
         bz = np.full(N, -np.inf)
         bp, bu, bw = np.zeros(N, np.int64), np.zeros(N), np.zeros(N)
         js0 = jn[:, 0]
-        for js in (js0, jn[ar, jbest]):
-            sel = np.nonzero(np.ones(N, bool) if js is js0 else (js != js0))[0]
-            if sel.size == 0:
-                continue
-            pt, u, w = self.patch[js[sel]], self.u[js[sel]].copy(), self.w[js[sel]].copy()
-            best = value(x[sel], y[sel], pt, u, w)
-            du = 2.0 * self.dt[js[sel]]
+        # both seeds (the nearest sample, and the best of the nearest where it is another) in
+        # one batch: each point's search is its own
+        js1 = jn[ar, jbest]
+        sel1 = np.nonzero(js1 != js0)[0]
+        sel = np.concatenate([ar, sel1])
+        js = np.concatenate([js0, js1[sel1]])
+        if sel.size:
+            xs, ys = x[sel], y[sel]
+            pt, u, w = self.patch[js], self.u[js].copy(), self.w[js].copy()
+            best = value(xs, ys, pt, u, w)
+            du = 2.0 * self.dt[js]
             dw = du.copy()
             act = np.isfinite(best)
             for _ in range(rounds):
@@ -206,8 +210,7 @@ class _Boundary:
                     break
                 cu = np.clip(u[ia, None] + G0[None, :] * du[ia, None], 0.0, 1.0)
                 cw = np.clip(w[ia, None] + G1[None, :] * dw[ia, None], 0.0, 1.0)
-                v = value(x[sel][ia, None], y[sel][ia, None],
-                          np.broadcast_to(pt[ia, None], cu.shape), cu, cw)
+                v = value(xs[ia, None], ys[ia, None], np.broadcast_to(pt[ia, None], cu.shape), cu, cw)
                 jj = np.argmax(v, axis=1)
                 ai = np.arange(ia.size)
                 vb = v[ai, jj]
@@ -221,9 +224,11 @@ class _Boundary:
                 du[ia] *= f
                 dw[ia] *= f
                 act[ia] = du[ia] > 1e-10
-            better = best > bz[sel]
-            ib = sel[better]
-            bz[ib], bp[ib], bu[ib], bw[ib] = best[better], pt[better], u[better], w[better]
+            for part in (slice(0, N), slice(N, None)):     # the nearest sample's seed first
+                s_, b_ = sel[part], best[part]
+                better = b_ > bz[s_]
+                ib = s_[better]
+                bz[ib], bp[ib], bu[ib], bw[ib] = b_[better], pt[part][better], u[part][better], w[part][better]
         # the rim: angle t about the direction of the nearest sample, rim point by Newton
         hR = float(profile_height(R, R, r))
         t = np.arctan2(self.xy[js0, 1] - y, self.xy[js0, 0] - x)

@@ -33,6 +33,11 @@ import numpy as np
 
 from cam.design.bezier import BezierPatch, Design
 
+try:                                   # np.clip's ufunc itself (np.clip adds only Python checks)
+    from numpy._core.umath import clip as _clip
+except ImportError:                    # NumPy 1.x
+    from numpy.core.umath import clip as _clip
+
 __all__ = ["CutterShape", "cutter_spec", "cutter_kind", "profile_height", "ball_cl", "bull_cl_offset", "xy_newton_step", "DropCutter",
            "DropResult", "as_shape"]
 
@@ -84,14 +89,15 @@ def profile_height(d, radius: float, corner: float):
     d = np.asarray(d, dtype=float)
     a = radius - corner
     t = np.maximum(d - a, 0.0) if a != 0.0 else np.maximum(d, 0.0)
-    with np.errstate(invalid="ignore"):
-        if t.ndim:                      # in place: this runs on every candidate of a search
-            q = np.square(t)
-            np.subtract(corner * corner, q, out=q)
-            np.maximum(q, 0.0, out=q)
-            np.sqrt(q, out=q)
-            h = np.subtract(corner, q, out=q)
-        else:
+    if t.ndim:                          # in place: this runs on every candidate of a search
+        # (no invalid operation: the square root's argument is clamped at 0, NaN stays NaN)
+        q = np.square(t)
+        np.subtract(corner * corner, q, out=q)
+        np.maximum(q, 0.0, out=q)
+        np.sqrt(q, out=q)
+        h = np.subtract(corner, q, out=q)
+    else:
+        with np.errstate(invalid="ignore"):
             h = corner - np.sqrt(np.maximum(corner * corner - t * t, 0.0))
     if a > 0.0:
         h = np.where(d <= a, 0.0, h)
@@ -567,18 +573,29 @@ class DropCutter:
     def _pattern(self, cx, cy, patch, u, w, best, du, dw, rounds):
         """Zoom search on (u, w): a 5 x 5 grid (3 x 3 after ``pattern_wide`` rounds) of
         half-width (du, dw) about the best point, halved each round ((u, w) pairs as the rows
-        of (2, ...) arrays: one operation each for both)."""
+        of (2, ...) arrays: one operation each for both; the grid points of all points as one
+        flat batch, their patches and centres repeated once per grid size)."""
         D = np.stack([du, dw])
         UW = np.stack([u, w])
-        ar = np.arange(u.size)
+        n = u.size
+        ar = np.arange(n)
         # a flat's maxima sit on its rim (a nonsmooth constraint for the grid): 5 x 5 throughout
         wide = rounds if self.kind == "flat" else self.pattern_wide
+        rep = {}
+        R, r = self.shape.radius, self.shape.corner
         for it in range(rounds):
-            G = self._GRIDS[5 if it < wide else 3]
-            C = np.clip(UW[:, :, None] + G[:, None, :] * D[:, :, None], 0.0, 1.0)
-            pp = np.broadcast_to(patch[:, None], C.shape[1:])
-            v = self._value(cx[:, None], cy[:, None], pp, C[0], C[1])
-            j = np.argmax(v, axis=1)
+            k = 5 if it < wide else 3
+            G = self._GRIDS[k]
+            C = _clip(UW[:, :, None] + G[:, None, :] * D[:, :, None], 0.0, 1.0)
+            if k not in rep:
+                rep[k] = (np.repeat(patch, k * k), np.repeat(cx, k * k), np.repeat(cy, k * k))
+            pf, cxr, cyr = rep[k]
+            S = self._eval_rows(pf, C[0].reshape(-1), C[1].reshape(-1))[0]
+            dd = np.hypot(S[:, 0] - cxr, S[:, 1] - cyr)
+            self.evaluations += dd.size
+            v = S[:, 2] - profile_height(dd, R, r)
+            v = np.where(np.isfinite(v), v, -np.inf).reshape(n, k * k)
+            j = v.argmax(axis=1)
             vb = v[ar, j]
             imp = vb > best
             best = np.where(imp, vb, best)
@@ -678,7 +695,7 @@ class DropCutter:
                 done = (newt & (np.maximum(A[0], A[1]) < 1e-9)) | (fu & fw)
                 Q = T / np.maximum(A, 1e-300)
                 sc = np.minimum(1.0, np.minimum(Q[0], Q[1]))
-                C = np.clip(P + S * sc, 0.0, 1.0, out=Z[10:12])
+                C = _clip(P + S * sc, 0.0, 1.0, out=Z[10:12])
                 St = np.abs(C - P, out=Z[12:14])
                 keep = ((St[0] > 1e-13) | (St[1] > 1e-13)) & ~done
                 # a point that stops with its trust box collapsed is pinned (its steps kept

@@ -102,6 +102,11 @@ class _Ctx:
         return np.asarray(inside, bool) | (dist < self.R * (1.0 - 1e-9) - 1e-9)
 
 
+def _take(res, sel):
+    """The rows ``sel`` of a DropResult."""
+    return DropResult(*(a[sel] for a in res))
+
+
 def _rows_result(rows):
     """DropResult from cached rows (z, cc x y z, patch, u, w, touched)."""
     return DropResult(rows[:, 0].copy(), np.ascontiguousarray(rows[:, 1:4]),
@@ -187,17 +192,21 @@ def _adaptive_line(ctx: _Ctx, origin, d, q_dir, q, p0, p1):
     def xy(p):
         return origin[0] + p * d[0] + q * q_dir[0], origin[1] + p * d[1] + q * q_dir[1]
 
-    res = ctx.cl_z(*xy(P))
-    Z, CC, T = res.z, res.cc, res.touched
     todo = np.ones(P.size - 1, dtype=bool)
     fr = np.array([0.25, 0.5, 0.75])
-    for _ in range(64):
+    # the first round tests every segment: its test points are dropped with the line's
+    # points in one batch (each point's result is its own, whatever the batch)
+    pt0 = P[:-1, None] + (P[1:] - P[:-1])[:, None] * fr[None, :]
+    first = ctx.cl_z(*xy(np.concatenate([P, pt0.reshape(-1)])))
+    res = _take(first, slice(0, P.size))
+    Z, CC, T = res.z, res.cc, res.touched
+    for it in range(64):
         idx = np.nonzero(todo)[0]
         if idx.size == 0:
             break
         a, bb = P[idx], P[idx + 1]
         pt = a[:, None] + (bb - a)[:, None] * fr[None, :]
-        rt = ctx.cl_z(*xy(pt.reshape(-1)))
+        rt = (_take(first, slice(P.size, None)) if it == 0 else ctx.cl_z(*xy(pt.reshape(-1))))
         zt = rt.z.reshape(pt.shape)
         gouge, excess = _chord_dev(P[idx], Z[idx], P[idx + 1], Z[idx + 1], pt, zt)
         gouge = np.maximum(gouge, _edge_gouge(ctx, P[idx], Z[idx], P[idx + 1], Z[idx + 1], pt, zt,

@@ -119,11 +119,14 @@ def _scallop_between(ctx, origin, d, c, ps, secs, a_sec, cands, qmin, qmax, nx: 
     zb = cands.z
     xl = np.maximum(lo, qb - ctx.R)
     xr = np.maximum(np.minimum(hi, qa + ctx.R), xl)
+    dx = np.empty((2,) + xl.shape)               # both tools' distances, one profile call
     for _ in range(40):
         xm = 0.5 * (xl + xr)
-        f = (za + ctx.H(np.abs(xm - qa))) - (zb + ctx.H(np.abs(qb - xm)))
-        f = np.where(np.isnan(f), 1.0, f)
-        left = f < 0
+        np.subtract(xm, qa, out=dx[0])
+        np.subtract(qb, xm, out=dx[1])
+        hh = ctx.H(np.abs(dx, out=dx))
+        # (NaN: not left, as a value of 1)
+        left = ((za + hh[0]) - (zb + hh[1])) < 0
         xl = np.where(left, xm, xl)
         xr = np.where(left, xr, xm)
     X = np.concatenate([X, (0.5 * (xl + xr))[..., None]], axis=-1)
@@ -143,6 +146,14 @@ def _scallop_between(ctx, origin, d, c, ps, secs, a_sec, cands, qmin, qmax, nx: 
     wall = inside & _along_wall(hq.normal, d)
     ok = inside & np.isfinite(ex) & ~(wall if off_walls else False)
     return np.where(ok, ex, -np.inf).reshape(C, -1).max(axis=1)
+
+
+def _first_candidates(guess, cap, hint=None):
+    """The side-step search's first candidate spacings (:func:`_side_step_search`, as its
+    ``run`` takes them: sorted, unique, within [1e-3, cap])."""
+    g0 = float(min(hint if hint else guess, cap))
+    cands = g0 * np.array([0.9, 1.0, 1.1]) if hint else guess * 1.25 ** np.arange(-3, 3)
+    return np.unique(np.clip(np.asarray(cands, float), 1e-3, cap))
 
 
 def _side_step_search(ctx, origin, d, c, ps, secs, cur, q, qmin, qmax, h_side, guess, cap,
@@ -188,8 +199,7 @@ def _side_step_search(ctx, origin, d, c, ps, secs, cur, q, qmin, qmax, h_side, g
         v = D0 * D0 + t * (D1 * D1 - D0 * D0)
         return math.sqrt(v) if np.isfinite(v) and v > 0 else None
 
-    g0 = float(min(hint if hint else guess, cap))
-    run(g0 * np.array([0.9, 1.0, 1.1]) if hint else guess * 1.25 ** np.arange(-3, 3))
+    run(_first_candidates(guess, cap, hint))
     width = None
     for _ in range(rounds):
         lo, hi = bracket()

@@ -7,8 +7,8 @@ from __future__ import annotations
 import math
 import numpy as np
 from cam.plan.forward import _Ctx, _adaptive_line
-from cam.plan.sidestep import (_Section, _along_wall, _initial_side_step, _scallop_between,
-                               _sections_from_drop, _side_step_search)
+from cam.plan.sidestep import (_Section, _along_wall, _first_candidates, _initial_side_step,
+                               _scallop_between, _sections_from_drop, _side_step_search)
 from cam.plan.toolpath import PlanError, PlanPass
 from cam.plan.walls import _edge_wall_shift, _wall_info, hold_walls, plan_wall_excess, wall_samples
 
@@ -118,8 +118,14 @@ def _zigzag(ctx: _Ctx, angle_deg: float, progress: bool):
         if progress:
             print(f"  pass {k + 1}: q = {q:.3f} mm, {len(P)} CL points"
                   + ("" if emitted else " (does not reach the design: not emitted)"), flush=True)
-        # the programmed (polyline) heights of this pass at the along-samples
-        sec_true, _ = _sections_from_drop(ctx, origin, d, c, q, ps)
+        # the programmed (polyline) heights of this pass at the along-samples; the side-step
+        # search's first candidates are dropped in the same batch (each point's drop is its
+        # own whatever the batch; the search finds them in the cache)
+        qs_ = [q]
+        if q < qmax + R - 1e-9:
+            cap = min(dmax, qmax + R - q)
+            qs_ = np.concatenate([[q], q + _first_candidates(min(guess, cap), cap, hint)])
+        sec_true, _ = _sections_from_drop(ctx, origin, d, c, qs_, ps)
         cur = _Section(q, np.interp(ps, P, CL[:, 2]), sec_true.ccq[0], sec_true.touched[0])
         cur.polyline = (P, CL[:, 2])
         cur.polyline_cl = CL
