@@ -8,6 +8,40 @@ import numpy as np
 from cam.plan.cutter_location import (profile_height, xy_newton_step)
 
 
+def query_on_box(hf, design, x, y, margin: float = 1e-6):
+    """``hf.query(x, y)`` (a :class:`cam.design.heightfield.HeightQuery`) where the points
+    outside the xy bounds of an untrimmed Bezier design (:attr:`Design.bounds`, exact: never
+    inside the surface's extremes) by more than ``margin`` mm are not asked for: they are off
+    the footprint (inside False, z, normal, u, w NaN, patch -1, as the query gives there).
+    The query's answer at a point does not depend on the other points asked with it.  Other
+    designs (trimmed faces, whose bounds are estimated) ask for every point."""
+    from cam.design.bezier import Design
+    from cam.design.heightfield import HeightQuery
+
+    if type(design) is not Design or getattr(design, "loops", None):
+        return hf.query(x, y)
+    bounds = design.__dict__.get("_bounds")
+    if bounds is None:
+        bounds = design.bounds
+    x, y = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
+    off = ((x < bounds[0, 0] - margin) | (x > bounds[1, 0] + margin)
+           | (y < bounds[0, 1] - margin) | (y > bounds[1, 1] + margin))
+    if not off.any():
+        return hf.query(x, y)
+    shape = x.shape
+    z = np.full(shape, np.nan)
+    nrm = np.full(shape + (3,), np.nan)
+    ins = np.zeros(shape, bool)
+    pt = np.full(shape, -1, np.int64)
+    u = np.full(shape, np.nan)
+    w = np.full(shape, np.nan)
+    on = ~off
+    if on.any():
+        q = hf.query(x[on], y[on])
+        z[on], nrm[on], ins[on], pt[on], u[on], w[on] = q.z, q.normal, q.inside, q.patch, q.u, q.w
+    return HeightQuery(z, nrm, ins, pt, u, w)
+
+
 class _Nearest:
     """Exact k nearest neighbours among points ``pts`` (M, D): open3d's KD-tree (nanoflann)
     picks them (a few more than asked, so that exact ties are all seen), their distances are
@@ -243,7 +277,7 @@ class _Boundary:
             if it == 0 and hf is not None:
                 # first round from the exact height field (robust on steep walls, where Newton
                 # from the edge sample can fail), then Newton from the best point so far
-                q = hf.query(tx, ty)
+                q = query_on_box(hf, design, tx, ty)
                 P = np.where(q.inside, q.patch, P)
                 uu = np.where(q.inside, q.u, u0[:, None])
                 ww = np.where(q.inside, q.w, w0[:, None])

@@ -452,14 +452,24 @@ class DropCutter:
             if M == 0:
                 continue
             off = np.cumsum(L) - L
-            cand = np.repeat(a - off, L) + np.arange(M)
+            cand = np.repeat(a - off, L)
+            cand += np.arange(M)
             per_q = L.reshape(Q, nrow).sum(axis=1)
-            ex, ey = sx[cand] - np.repeat(qx, per_q), sy[cand] - np.repeat(qy, per_q)
-            dist = ex * ex + ey * ey              # squared distance (ties and bounds alike)
+            # (in place where a temporary would be as long as the candidates)
+            ex = sx[cand]
+            ex -= np.repeat(qx, per_q)
+            ey = sy[cand]
+            ey -= np.repeat(qy, per_q)
+            dist = np.multiply(ex, ex, out=ex)    # squared distance (ties and bounds alike)
+            dist += np.multiply(ey, ey, out=ey)
             inr = dist < ub * ub
             scz = sz[cand]
             if r >= R:                            # ball: z - (R - sqrt(R^2 - d^2))
-                val = scz - R + np.sqrt(np.maximum(R * R - dist, 0.0))
+                sq = np.subtract(R * R, dist, out=ey)
+                np.maximum(sq, 0.0, out=sq)
+                np.sqrt(sq, out=sq)
+                val = scz - R
+                val += sq
             elif r <= 0.0:                        # flat: z
                 val = scz.copy()
             else:

@@ -7,6 +7,7 @@ Part of :mod:`cam.plan.planner` (see its docstring for the method).
 from __future__ import annotations
 import math
 import numpy as np
+from cam.plan.boundary import query_on_box
 from cam.plan.cutter_location import (DropResult, cutter_kind, profile_height)
 
 
@@ -28,6 +29,11 @@ class _Ctx:
 
     def H(self, d):
         return profile_height(d, self.R, self.r)
+
+    def query(self, x, y):
+        """``self.hf.query(x, y)``, the points off the design's xy bounds not asked for
+        (:func:`cam.plan.boundary.query_on_box`)."""
+        return query_on_box(self.hf, self.design, x, y)
 
     #: most points whose CL result is kept for exact repeats
     cache_size = 1_000_000
@@ -269,7 +275,7 @@ def _adaptive_line(ctx: _Ctx, origin, d, q_dir, q, p0, p1):
     X, Y = xy(P)
     CL = np.column_stack([X, Y, Z])
     # the excess that matters for the scallop: where the tool axis is over the design
-    ins = ctx.hf.query(X, Y).inside
+    ins = ctx.query(X, Y).inside
     ctx.last_inside = ins
     segin = ins[:-1] & ins[1:]
     ctx.last_excess = float(np.max(E[segin], initial=0.0))

@@ -132,7 +132,7 @@ def _scallop_between(ctx, origin, d, c, ps, secs, a_sec, cands, qmin, qmax, nx: 
     X = np.concatenate([X, (0.5 * (xl + xr))[..., None]], axis=-1)
     X = np.clip(X, lo[..., None], hi[..., None])
     Pp = np.broadcast_to(ps[None, :, None], X.shape)
-    hq = ctx.hf.query(origin[0] + Pp * d[0] + X * c[0], origin[1] + Pp * d[1] + X * c[1])
+    hq = ctx.query(origin[0] + Pp * d[0] + X * c[0], origin[1] + Pp * d[1] + X * c[1])
     env = _swept(ctx, ps, cands, Pp, X)
     # a candidate whose tool touches the design nowhere (it grazes the boundary at distance R)
     # cuts nothing: its rim meets the edge line only in the limit, so it is no part of the
