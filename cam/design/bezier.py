@@ -215,9 +215,8 @@ def _finish(H: np.ndarray, order: int, rational: bool, out: np.ndarray) -> None:
         # Suu = (A_uu - 2 h_u Su - h_uu S) / h, Suw = (A_uw - h_u Sw - h_w Su - h_uw S) / h,
         # Sww = (A_ww - 2 h_w Sw - h_ww S) / h
         T = A[3:6] - h[3:6] * S
-        T[0] -= (2.0 * h[1]) * Su
+        T[0::2] -= (2.0 * h[1:3]) * X[1:3]                # the Suu and Sww rows at once
         T[1] -= h[1] * Sw + h[2] * Su
-        T[2] -= (2.0 * h[2]) * Sw
         np.multiply(T, inv, out=X[3:6])
     out[...] = X.transpose(0, 2, 1)
 

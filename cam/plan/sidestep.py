@@ -73,8 +73,13 @@ def _swept(ctx, ps, sec, Pp, X, nt: int = 33):
             zz = np.interp(PP, sec.polyline[0], sec.polyline[1])
         else:
             zz = np.interp(PP, ps, sec.z[ci])
-        val = zz + ctx.H(np.sqrt(T * T + (xr * xr)[..., None]) * (1 - 1e-12))
-        e = np.min(val, axis=-1)
+        # zz + height(sqrt(T^2 + xr^2) (1 - 1e-12)), in place (PP is spent)
+        dd = np.multiply(T, T, out=PP)
+        dd += (xr * xr)[..., None]
+        np.sqrt(dd, out=dd)
+        dd *= (1 - 1e-12)
+        zz += ctx.H(dd)
+        e = zz.min(axis=-1)
         out[row] = np.where(inr, e, np.inf)
     return out
 
