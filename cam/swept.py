@@ -414,10 +414,17 @@ class MachinedSurface:
             fa, fb = flo[todo].copy(), fhi[todo].copy()
             side = np.zeros(todo.size, np.int8)
             act = np.ones(todo.size, bool)
+            nact = todo.size
             for _ in range(80):
                 ia = np.nonzero(act)[0]
                 if ia.size == 0:
                     break
+                if ia.size < nact:
+                    # the active points' pairs, from the last round's (the same pairs in the
+                    # same order as from all of them)
+                    m = act[pi]
+                    pi, si = pi[m], si[m]
+                    nact = ia.size
                 den = fb[ia] - fa[ia]
                 with np.errstate(invalid="ignore", divide="ignore"):
                     tt = np.where(np.isfinite(den) & (den > 0),
@@ -429,8 +436,7 @@ class MachinedSurface:
                 else:
                     rm = np.full(todo.size, -1, np.int64)
                     rm[ia] = np.arange(ia.size)
-                    m = act[pi]
-                    qi, qs = rm[pi[m]], si[m]
+                    qi, qs = rm[pi], si
                 ft = self._f(p[todo[ia]], dirv[todo[ia]], sig[todo[ia]], tt[:, None],
                              qi, qs)[:, 0]
                 neg = ft < 0
