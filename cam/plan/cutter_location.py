@@ -259,19 +259,21 @@ class DropCutter:
         v = S[..., 2] - profile_height(d, self.shape.radius, self.shape.corner)
         return np.where(np.isfinite(v), v, -np.inf)
 
-    def drop(self, x, y, floor: float = -np.inf, refine: bool = True, chunk: int = 1000) -> DropResult:
+    def drop(self, x, y, floor: float = -np.inf, refine: bool = True, chunk: int = 1000,
+             cache: bool = True) -> DropResult:
         """Tip heights of the tool dropped at (x, y) onto the design (floor where untouched).
 
         ``floor``: one height, or one per point (an array of the points' shape).  Touched points
         get max(drop, floor), untouched ones the floor.  ``chunk`` bounds the points handled
-        per block of the sample search."""
+        per block of the sample search.  ``cache=False``: neither look up nor keep the points'
+        results (a caller that keeps its own cache of them; the results are the same)."""
         x = np.atleast_1d(np.asarray(x, dtype=float)).reshape(-1)
         y = np.atleast_1d(np.asarray(y, dtype=float)).reshape(-1)
         N = x.size
         floor = np.broadcast_to(np.asarray(floor, dtype=float).reshape(-1) if np.ndim(floor) else
                                 np.asarray(floor, dtype=float), (N,))
-        if not refine:
-            z, cc, patch, u, w, touched = self._drop(x, y, False, chunk)
+        if not refine or not cache:
+            z, cc, patch, u, w, touched = self._drop(x, y, refine, chunk)
         else:
             # results per point are independent of the batch (bit for bit in batches of two or
             # more; a one-point batch's surface products sum in another order, a rounding

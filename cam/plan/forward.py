@@ -73,7 +73,7 @@ class _Ctx:
 
     def _cl_z(self, x, y):
         fl = np.full(x.size, self.floor)
-        res = self.dc.drop(x, y, floor=fl)
+        res = self.dc.drop(x, y, floor=fl, cache=False)     # (cl_z keeps the cache)
         # where the disc reaches over the footprint boundary by less than a few samples of the
         # drop-cutter, its sampling can miss the contact (or the whole sliver of design under
         # the disc): the contact found from the boundary is taken where it is higher
