@@ -8,6 +8,40 @@ import numpy as np
 from cam.plan.cutter_location import (profile_height, xy_newton_step)
 
 
+def query_on_box(hf, design, x, y, margin: float = 1e-6):
+    """``hf.query(x, y)`` (a :class:`cam.design.heightfield.HeightQuery`) where the points
+    outside the xy bounds of an untrimmed Bezier design (:attr:`Design.bounds`, exact: never
+    inside the surface's extremes) by more than ``margin`` mm are not asked for: they are off
+    the footprint (inside False, z, normal, u, w NaN, patch -1, as the query gives there).
+    The query's answer at a point does not depend on the other points asked with it.  Other
+    designs (trimmed faces, whose bounds are estimated) ask for every point."""
+    from cam.design.bezier import Design
+    from cam.design.heightfield import HeightQuery
+
+    if type(design) is not Design or getattr(design, "loops", None):
+        return hf.query(x, y)
+    bounds = design.__dict__.get("_bounds")
+    if bounds is None:
+        bounds = design.bounds
+    x, y = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
+    off = ((x < bounds[0, 0] - margin) | (x > bounds[1, 0] + margin)
+           | (y < bounds[0, 1] - margin) | (y > bounds[1, 1] + margin))
+    if not off.any():
+        return hf.query(x, y)
+    shape = x.shape
+    z = np.full(shape, np.nan)
+    nrm = np.full(shape + (3,), np.nan)
+    ins = np.zeros(shape, bool)
+    pt = np.full(shape, -1, np.int64)
+    u = np.full(shape, np.nan)
+    w = np.full(shape, np.nan)
+    on = ~off
+    if on.any():
+        q = hf.query(x[on], y[on])
+        z[on], nrm[on], ins[on], pt[on], u[on], w[on] = q.z, q.normal, q.inside, q.patch, q.u, q.w
+    return HeightQuery(z, nrm, ins, pt, u, w)
+
+
 class _Nearest:
     """Exact k nearest neighbours among points ``pts`` (M, D): open3d's KD-tree (nanoflann)
     picks them (a few more than asked, so that exact ties are all seen), their distances are
@@ -191,13 +225,17 @@ class _Boundary:
         bz = np.full(N, -np.inf)
         bp, bu, bw = np.zeros(N, np.int64), np.zeros(N), np.zeros(N)
         js0 = jn[:, 0]
-        for js in (js0, jn[ar, jbest]):
-            sel = np.nonzero(np.ones(N, bool) if js is js0 else (js != js0))[0]
-            if sel.size == 0:
-                continue
-            pt, u, w = self.patch[js[sel]], self.u[js[sel]].copy(), self.w[js[sel]].copy()
-            best = value(x[sel], y[sel], pt, u, w)
-            du = 2.0 * self.dt[js[sel]]
+        # both seeds (the nearest sample, and the best of the nearest where it is another) in
+        # one batch: each point's search is its own
+        js1 = jn[ar, jbest]
+        sel1 = np.nonzero(js1 != js0)[0]
+        sel = np.concatenate([ar, sel1])
+        js = np.concatenate([js0, js1[sel1]])
+        if sel.size:
+            xs, ys = x[sel], y[sel]
+            pt, u, w = self.patch[js], self.u[js].copy(), self.w[js].copy()
+            best = value(xs, ys, pt, u, w)
+            du = 2.0 * self.dt[js]
             dw = du.copy()
             act = np.isfinite(best)
             for _ in range(rounds):
@@ -206,8 +244,7 @@ class _Boundary:
                     break
                 cu = np.clip(u[ia, None] + G0[None, :] * du[ia, None], 0.0, 1.0)
                 cw = np.clip(w[ia, None] + G1[None, :] * dw[ia, None], 0.0, 1.0)
-                v = value(x[sel][ia, None], y[sel][ia, None],
-                          np.broadcast_to(pt[ia, None], cu.shape), cu, cw)
+                v = value(xs[ia, None], ys[ia, None], np.broadcast_to(pt[ia, None], cu.shape), cu, cw)
                 jj = np.argmax(v, axis=1)
                 ai = np.arange(ia.size)
                 vb = v[ai, jj]
@@ -221,9 +258,11 @@ class _Boundary:
                 du[ia] *= f
                 dw[ia] *= f
                 act[ia] = du[ia] > 1e-10
-            better = best > bz[sel]
-            ib = sel[better]
-            bz[ib], bp[ib], bu[ib], bw[ib] = best[better], pt[better], u[better], w[better]
+            for part in (slice(0, N), slice(N, None)):     # the nearest sample's seed first
+                s_, b_ = sel[part], best[part]
+                better = b_ > bz[s_]
+                ib = s_[better]
+                bz[ib], bp[ib], bu[ib], bw[ib] = b_[better], pt[part][better], u[part][better], w[part][better]
         # the rim: angle t about the direction of the nearest sample, rim point by Newton
         hR = float(profile_height(R, R, r))
         t = np.arctan2(self.xy[js0, 1] - y, self.xy[js0, 0] - x)
@@ -238,7 +277,7 @@ class _Boundary:
             if it == 0 and hf is not None:
                 # first round from the exact height field (robust on steep walls, where Newton
                 # from the edge sample can fail), then Newton from the best point so far
-                q = hf.query(tx, ty)
+                q = query_on_box(hf, design, tx, ty)
                 P = np.where(q.inside, q.patch, P)
                 uu = np.where(q.inside, q.u, u0[:, None])
                 ww = np.where(q.inside, q.w, w0[:, None])

@@ -31,6 +31,13 @@ from typing import NamedTuple
 
 import numpy as np
 
+from cam.design.bezier import BezierPatch, Design
+
+try:                                   # np.clip's ufunc itself (np.clip adds only Python checks)
+    from numpy._core.umath import clip as _clip
+except ImportError:                    # NumPy 1.x
+    from numpy.core.umath import clip as _clip
+
 __all__ = ["CutterShape", "cutter_spec", "cutter_kind", "profile_height", "ball_cl", "bull_cl_offset", "xy_newton_step", "DropCutter",
            "DropResult", "as_shape"]
 
@@ -82,14 +89,15 @@ def profile_height(d, radius: float, corner: float):
     d = np.asarray(d, dtype=float)
     a = radius - corner
     t = np.maximum(d - a, 0.0) if a != 0.0 else np.maximum(d, 0.0)
-    with np.errstate(invalid="ignore"):
-        if t.ndim:                      # in place: this runs on every candidate of a search
-            q = np.square(t)
-            np.subtract(corner * corner, q, out=q)
-            np.maximum(q, 0.0, out=q)
-            np.sqrt(q, out=q)
-            h = np.subtract(corner, q, out=q)
-        else:
+    if t.ndim:                          # in place: this runs on every candidate of a search
+        # (no invalid operation: the square root's argument is clamped at 0, NaN stays NaN)
+        q = np.square(t)
+        np.subtract(corner * corner, q, out=q)
+        np.maximum(q, 0.0, out=q)
+        np.sqrt(q, out=q)
+        h = np.subtract(corner, q, out=q)
+    else:
+        with np.errstate(invalid="ignore"):
             h = corner - np.sqrt(np.maximum(corner * corner - t * t, 0.0))
     if a > 0.0:
         h = np.where(d <= a, 0.0, h)
@@ -224,27 +232,48 @@ class DropCutter:
             return self.design.patches[0].evaluate(u, w, order)
         return self.design.evaluate(patch, u, w, order)
 
+    def _eval_rows(self, patch, u, w, order=0):
+        """:meth:`_eval` of 1-D arrays as one (nout, N, 3) array (rows S, Su, Sw, Suu, Suw,
+        Sww up to ``order``): the same values, the derivatives as rows of one array."""
+        ps = self.design.patches
+        if len(ps) == 1:
+            p = ps[0]
+            if isinstance(p, BezierPatch):
+                return p.evaluate_flat(u, w, order)
+            d = p.evaluate(u, w, order)
+        elif type(self.design).evaluate is Design.evaluate:
+            return self.design.evaluate_flat(patch, u, w, order)
+        else:
+            d = self.design.evaluate(patch, u, w, order)
+        return np.stack([a for a in d if a is not None])
+
     # -- objective: surface height minus tool profile at the CL xy ----------------------------
     def _value(self, cx, cy, patch, u, w):
-        S = self._eval(patch, u, w, order=0).S
+        """Objective at (u, w) (any one shape; cx, cy broadcast against it)."""
+        shape = np.shape(u)
+        S = self._eval_rows(np.broadcast_to(patch, shape).reshape(-1),
+                            np.asarray(u, float).reshape(-1), np.asarray(w, float).reshape(-1))[0]
+        S = S.reshape(shape + (3,))
         d = np.hypot(S[..., 0] - cx, S[..., 1] - cy)
         self.evaluations += d.size
         v = S[..., 2] - profile_height(d, self.shape.radius, self.shape.corner)
         return np.where(np.isfinite(v), v, -np.inf)
 
-    def drop(self, x, y, floor: float = -np.inf, refine: bool = True, chunk: int = 1000) -> DropResult:
+    def drop(self, x, y, floor: float = -np.inf, refine: bool = True, chunk: int = 1000,
+             cache: bool = True) -> DropResult:
         """Tip heights of the tool dropped at (x, y) onto the design (floor where untouched).
 
         ``floor``: one height, or one per point (an array of the points' shape).  Touched points
         get max(drop, floor), untouched ones the floor.  ``chunk`` bounds the points handled
-        per block of the sample search."""
+        per block of the sample search.  ``cache=False``: neither look up nor keep the points'
+        results (a caller that keeps its own cache of them; the results are the same)."""
         x = np.atleast_1d(np.asarray(x, dtype=float)).reshape(-1)
         y = np.atleast_1d(np.asarray(y, dtype=float)).reshape(-1)
         N = x.size
         floor = np.broadcast_to(np.asarray(floor, dtype=float).reshape(-1) if np.ndim(floor) else
                                 np.asarray(floor, dtype=float), (N,))
-        if not refine:
-            z, cc, patch, u, w, touched = self._drop(x, y, False, chunk)
+        if not refine or not cache:
+            z, cc, patch, u, w, touched = self._drop(x, y, refine, chunk)
         else:
             # results per point are independent of the batch (bit for bit in batches of two or
             # more; a one-point batch's surface products sum in another order, a rounding
@@ -425,14 +454,24 @@ class DropCutter:
             if M == 0:
                 continue
             off = np.cumsum(L) - L
-            cand = np.repeat(a - off, L) + np.arange(M)
+            cand = np.repeat(a - off, L)
+            cand += np.arange(M)
             per_q = L.reshape(Q, nrow).sum(axis=1)
-            ex, ey = sx[cand] - np.repeat(qx, per_q), sy[cand] - np.repeat(qy, per_q)
-            dist = ex * ex + ey * ey              # squared distance (ties and bounds alike)
+            # (in place where a temporary would be as long as the candidates)
+            ex = sx[cand]
+            ex -= np.repeat(qx, per_q)
+            ey = sy[cand]
+            ey -= np.repeat(qy, per_q)
+            dist = np.multiply(ex, ex, out=ex)    # squared distance (ties and bounds alike)
+            dist += np.multiply(ey, ey, out=ey)
             inr = dist < ub * ub
             scz = sz[cand]
             if r >= R:                            # ball: z - (R - sqrt(R^2 - d^2))
-                val = scz - R + np.sqrt(np.maximum(R * R - dist, 0.0))
+                sq = np.subtract(R * R, dist, out=ey)
+                np.maximum(sq, 0.0, out=sq)
+                np.sqrt(sq, out=sq)
+                val = scz - R
+                val += sq
             elif r <= 0.0:                        # flat: z
                 val = scz.copy()
             else:
@@ -489,21 +528,32 @@ class DropCutter:
         return z, patch, u, w, bz, bp, bu, bw, bt, alts
 
     # -- interior maximum: pattern search, then a safeguarded Newton iteration ---------------
-    def _fgh(self, cx, cy, d):
+    _I1 = np.array([0, 0, 1])         # (ru, ru, rw) x (ru, rw, rw): the Hessian's products
+    _J1 = np.array([0, 1, 1])
+    _I2 = np.array([1, 1, 2])         # (Su, Su, Sw) . (Su, Sw, Sw)
+    _J2 = np.array([1, 2, 2])
+
+    def _fgh(self, cx, cy, X):
         """Objective f = S_z - height(|S_xy - c|), its gradient and Hessian in (u, w) from
-        second-order surface derivatives ``d`` (f = -inf outside the tool's reach).
+        second-order surface derivatives ``X`` (6, N, 3) (rows S, Su, Sw, Suu, Suw, Sww) as the
+        rows of one (6, N) array: f, gu, gw, huu, huw, hww (f = -inf outside the tool's reach).
 
         The profile is taken as a function of rho = |S_xy - c|^2, smooth at the axis."""
         R, r = self.shape.radius, self.shape.corner
         a = R - r
-        S, Su, Sw, Suu, Suw, Sww = d.S, d.Su, d.Sw, d.Suu, d.Suw, d.Sww
-        px, py = S[:, 0] - cx, S[:, 1] - cy
+        Xx, Xy, Xz = X[:, :, 0], X[:, :, 1], X[:, :, 2]
+        px, py = Xx[0] - cx, Xy[0] - cy
         rho = px * px + py * py
-        ru = 2.0 * (px * Su[:, 0] + py * Su[:, 1])
-        rw = 2.0 * (px * Sw[:, 0] + py * Sw[:, 1])
-        ruu = 2.0 * (Su[:, 0] ** 2 + Su[:, 1] ** 2 + px * Suu[:, 0] + py * Suu[:, 1])
-        ruw = 2.0 * (Su[:, 0] * Sw[:, 0] + Su[:, 1] * Sw[:, 1] + px * Suw[:, 0] + py * Suw[:, 1])
-        rww = 2.0 * (Sw[:, 0] ** 2 + Sw[:, 1] ** 2 + px * Sww[:, 0] + py * Sww[:, 1])
+        r1 = px * Xx[1:3]                                  # (ru, rw)
+        r1 += py * Xy[1:3]
+        r1 *= 2.0
+        I2, J2 = self._I2, self._J2
+        r2 = Xx[I2] * Xx[J2]                               # (ruu, ruw, rww)
+        r2 += Xy[I2] * Xy[J2]
+        r2 += px * Xx[3:6]
+        r2 += py * Xy[3:6]
+        r2 *= 2.0
+        F = np.empty((6, px.size))
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             if a <= 0.0:                                   # ball: h = R - sqrt(R^2 - rho)
                 sq = np.sqrt(np.maximum(R * R - rho, 0.0))
@@ -520,14 +570,11 @@ class DropCutter:
                 g2 = r * r / (sq * sq * sq)                # d2h/dd2
                 h1 = np.where(on, g1 / (2.0 * dd), 0.0)
                 h2 = np.where(on, g2 / (4.0 * rho) - g1 / (4.0 * rho * dd), 0.0)
-            f = np.where(rho > (R * (1 + 1e-12)) ** 2, -np.inf, S[:, 2] - h)
-            f = np.where(np.isfinite(f), f, -np.inf)
-            gu = Su[:, 2] - h1 * ru
-            gw = Sw[:, 2] - h1 * rw
-            huu = Suu[:, 2] - h2 * ru * ru - h1 * ruu
-            huw = Suw[:, 2] - h2 * ru * rw - h1 * ruw
-            hww = Sww[:, 2] - h2 * rw * rw - h1 * rww
-        return f, gu, gw, huu, huw, hww
+            f = np.where(rho > (R * (1 + 1e-12)) ** 2, -np.inf, Xz[0] - h)
+            F[0] = np.where(np.isfinite(f), f, -np.inf)
+            np.subtract(Xz[1:3], h1 * r1, out=F[1:3])
+            np.subtract(Xz[3:6] - (h2 * r1[self._I1]) * r1[self._J1], h1 * r2, out=F[3:6])
+        return F
 
     #: the zoom search's grids: (2, k * k) offsets (u row, w row) of a k x k grid on [-1, 1]^2
     _GRIDS = {k: np.stack([a.reshape(-1) for a in np.meshgrid(np.linspace(-1.0, 1.0, k),
@@ -538,18 +585,29 @@ class DropCutter:
     def _pattern(self, cx, cy, patch, u, w, best, du, dw, rounds):
         """Zoom search on (u, w): a 5 x 5 grid (3 x 3 after ``pattern_wide`` rounds) of
         half-width (du, dw) about the best point, halved each round ((u, w) pairs as the rows
-        of (2, ...) arrays: one operation each for both)."""
+        of (2, ...) arrays: one operation each for both; the grid points of all points as one
+        flat batch, their patches and centres repeated once per grid size)."""
         D = np.stack([du, dw])
         UW = np.stack([u, w])
-        ar = np.arange(u.size)
+        n = u.size
+        ar = np.arange(n)
         # a flat's maxima sit on its rim (a nonsmooth constraint for the grid): 5 x 5 throughout
         wide = rounds if self.kind == "flat" else self.pattern_wide
+        rep = {}
+        R, r = self.shape.radius, self.shape.corner
         for it in range(rounds):
-            G = self._GRIDS[5 if it < wide else 3]
-            C = np.clip(UW[:, :, None] + G[:, None, :] * D[:, :, None], 0.0, 1.0)
-            pp = np.broadcast_to(patch[:, None], C.shape[1:])
-            v = self._value(cx[:, None], cy[:, None], pp, C[0], C[1])
-            j = np.argmax(v, axis=1)
+            k = 5 if it < wide else 3
+            G = self._GRIDS[k]
+            C = _clip(UW[:, :, None] + G[:, None, :] * D[:, :, None], 0.0, 1.0)
+            if k not in rep:
+                rep[k] = (np.repeat(patch, k * k), np.repeat(cx, k * k), np.repeat(cy, k * k))
+            pf, cxr, cyr = rep[k]
+            S = self._eval_rows(pf, C[0].reshape(-1), C[1].reshape(-1))[0]
+            dd = np.hypot(S[:, 0] - cxr, S[:, 1] - cyr)
+            self.evaluations += dd.size
+            v = S[:, 2] - profile_height(dd, R, r)
+            v = np.where(np.isfinite(v), v, -np.inf).reshape(n, k * k)
+            j = v.argmax(axis=1)
             vb = v[ar, j]
             imp = vb > best
             best = np.where(imp, vb, best)
@@ -611,23 +669,29 @@ class DropCutter:
         act = np.nonzero(np.isfinite(best))[0]
         if act.size == 0 or iters <= 0:
             return best, UW[0], UW[1], act[:0], act
-        d = self._eval(patch[act], u[act], w[act], order=2)
+        # the active points' state as the rows of one array (one selection per step):
+        # F (f, gu, gw, huu, huw, hww), T, T0 (trust box, its initial size), C, St (the trial
+        # point, its step), cx, cy
+        Z = np.empty((16, act.size))
+        Z[14] = cx[act]
+        Z[15] = cy[act]
+        Z[0:6] = self._fgh(Z[14], Z[15], self._eval_rows(patch[act], u[act], w[act], order=2))
         self.evaluations += act.size
-        F = np.stack(self._fgh(cx[act], cy[act], d))       # f, gu, gw, huu, huw, hww
-        T = np.stack([tu[act], tw[act]])
-        T0 = T.copy()
+        Z[6] = tu[act]
+        Z[7] = tw[act]
+        Z[8:10] = Z[6:8]
         pinned = []
-        for _ in range(iters):
-            G = F[1:3]
-            huu, huw, hww = F[3], F[4], F[5]
-            P = UW[:, act]
-            with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            for _ in range(iters):
+                F, T, T0 = Z[0:6], Z[6:8], Z[8:10]
+                G = F[1:3]
+                huu, huw, hww = F[3], F[4], F[5]
+                P = UW[:, act]
                 det = huu * hww - huw * huw
                 nd = (huu < 0) & (det > 0)                 # negative definite: Newton step
-                S = np.where(nd, -(F[5:2:-2] * G - huw * G[::-1]) / det, 0.0)
                 gn = np.hypot(*(G * T))                    # otherwise the (box-scaled) gradient
                 gn = np.where(gn > 0, gn, 1.0)
-                S = np.where(nd, S, T * T * G / gn)
+                S = np.where(nd, -(F[5:2:-2] * G - huw * G[::-1]) / det, T * T * G / gn)
                 # active bounds: a variable at its bound with the ascent pointing out stays,
                 # the other takes its 1-D Newton (or gradient) step
                 Fx = ((P <= 0.0) & (G <= 0)) | ((P >= 1.0) & (G >= 0))
@@ -643,28 +707,29 @@ class DropCutter:
                 done = (newt & (np.maximum(A[0], A[1]) < 1e-9)) | (fu & fw)
                 Q = T / np.maximum(A, 1e-300)
                 sc = np.minimum(1.0, np.minimum(Q[0], Q[1]))
-            C = np.clip(P + S * sc, 0.0, 1.0)
-            St = np.abs(C - P)
-            keep = ((St[0] > 1e-13) | (St[1] > 1e-13)) & ~done
-            # a point that stops with its trust box collapsed is pinned (its steps kept leaving
-            # the tool's reach or failing), not converged
-            Tc = T < 1e-6 * T0
-            pin = ~keep & ~done & (Tc[0] | Tc[1])
-            pinned.append(act[pin])
-            if not np.any(keep):
-                return best, UW[0], UW[1], np.concatenate(pinned), act[keep]
-            act, C, St, T, T0, F = act[keep], C[:, keep], St[:, keep], T[:, keep], T0[:, keep], F[:, keep]
-            d = self._eval(patch[act], C[0], C[1], order=2)
-            self.evaluations += act.size
-            Fc = np.stack(self._fgh(cx[act], cy[act], d))
-            acc = Fc[0] > np.maximum(F[0], best[act])
-            ia = act[acc]
-            UW[:, ia] = C[:, acc]
-            best[ia] = Fc[0][acc]
-            F = np.where(acc, Fc, F)
-            Rs = St / T
-            g = np.where(acc, 2.0, 0.5 * np.maximum(Rs[0], Rs[1]))
-            T = np.minimum(T * g, T0)
+                C = _clip(P + S * sc, 0.0, 1.0, out=Z[10:12])
+                St = np.abs(C - P, out=Z[12:14])
+                keep = ((St[0] > 1e-13) | (St[1] > 1e-13)) & ~done
+                # a point that stops with its trust box collapsed is pinned (its steps kept
+                # leaving the tool's reach or failing), not converged
+                Tc = T < 1e-6 * T0
+                pin = ~keep & ~done & (Tc[0] | Tc[1])
+                pinned.append(act[pin])
+                if not np.any(keep):
+                    return best, UW[0], UW[1], np.concatenate(pinned), act[keep]
+                act = act[keep]
+                Z = Z[:, keep]
+                F, T, T0, C, St = Z[0:6], Z[6:8], Z[8:10], Z[10:12], Z[12:14]
+                Fc = self._fgh(Z[14], Z[15], self._eval_rows(patch[act], C[0], C[1], order=2))
+                self.evaluations += act.size
+                acc = Fc[0] > np.maximum(F[0], best[act])
+                ia = act[acc]
+                UW[:, ia] = C[:, acc]
+                best[ia] = Fc[0][acc]
+                np.copyto(F, Fc, where=acc)
+                Rs = St / T
+                g = np.where(acc, 2.0, 0.5 * np.maximum(Rs[0], Rs[1]))
+                np.minimum(T * g, T0, out=T)
         return best, UW[0], UW[1], np.concatenate(pinned), act
 
     def _invert(self, patch, u, w, tx, ty, iters: int = 4):

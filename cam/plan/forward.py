@@ -7,6 +7,7 @@ Part of :mod:`cam.plan.planner` (see its docstring for the method).
 from __future__ import annotations
 import math
 import numpy as np
+from cam.plan.boundary import query_on_box
 from cam.plan.cutter_location import (DropResult, cutter_kind, profile_height)
 
 
@@ -28,6 +29,11 @@ class _Ctx:
 
     def H(self, d):
         return profile_height(d, self.R, self.r)
+
+    def query(self, x, y):
+        """``self.hf.query(x, y)``, the points off the design's xy bounds not asked for
+        (:func:`cam.plan.boundary.query_on_box`)."""
+        return query_on_box(self.hf, self.design, x, y)
 
     #: most points whose CL result is kept for exact repeats
     cache_size = 1_000_000
@@ -67,7 +73,7 @@ class _Ctx:
 
     def _cl_z(self, x, y):
         fl = np.full(x.size, self.floor)
-        res = self.dc.drop(x, y, floor=fl)
+        res = self.dc.drop(x, y, floor=fl, cache=False)     # (cl_z keeps the cache)
         # where the disc reaches over the footprint boundary by less than a few samples of the
         # drop-cutter, its sampling can miss the contact (or the whole sliver of design under
         # the disc): the contact found from the boundary is taken where it is higher
@@ -100,6 +106,11 @@ class _Ctx:
         at distance R)."""
         dist, _ = self.boundary.nearest(x, y)
         return np.asarray(inside, bool) | (dist < self.R * (1.0 - 1e-9) - 1e-9)
+
+
+def _take(res, sel):
+    """The rows ``sel`` of a DropResult."""
+    return DropResult(*(a[sel] for a in res))
 
 
 def _rows_result(rows):
@@ -187,17 +198,21 @@ def _adaptive_line(ctx: _Ctx, origin, d, q_dir, q, p0, p1):
     def xy(p):
         return origin[0] + p * d[0] + q * q_dir[0], origin[1] + p * d[1] + q * q_dir[1]
 
-    res = ctx.cl_z(*xy(P))
-    Z, CC, T = res.z, res.cc, res.touched
     todo = np.ones(P.size - 1, dtype=bool)
     fr = np.array([0.25, 0.5, 0.75])
-    for _ in range(64):
+    # the first round tests every segment: its test points are dropped with the line's
+    # points in one batch (each point's result is its own, whatever the batch)
+    pt0 = P[:-1, None] + (P[1:] - P[:-1])[:, None] * fr[None, :]
+    first = ctx.cl_z(*xy(np.concatenate([P, pt0.reshape(-1)])))
+    res = _take(first, slice(0, P.size))
+    Z, CC, T = res.z, res.cc, res.touched
+    for it in range(64):
         idx = np.nonzero(todo)[0]
         if idx.size == 0:
             break
         a, bb = P[idx], P[idx + 1]
         pt = a[:, None] + (bb - a)[:, None] * fr[None, :]
-        rt = ctx.cl_z(*xy(pt.reshape(-1)))
+        rt = (_take(first, slice(P.size, None)) if it == 0 else ctx.cl_z(*xy(pt.reshape(-1))))
         zt = rt.z.reshape(pt.shape)
         gouge, excess = _chord_dev(P[idx], Z[idx], P[idx + 1], Z[idx + 1], pt, zt)
         gouge = np.maximum(gouge, _edge_gouge(ctx, P[idx], Z[idx], P[idx + 1], Z[idx + 1], pt, zt,
@@ -260,7 +275,7 @@ def _adaptive_line(ctx: _Ctx, origin, d, q_dir, q, p0, p1):
     X, Y = xy(P)
     CL = np.column_stack([X, Y, Z])
     # the excess that matters for the scallop: where the tool axis is over the design
-    ins = ctx.hf.query(X, Y).inside
+    ins = ctx.query(X, Y).inside
     ctx.last_inside = ins
     segin = ins[:-1] & ins[1:]
     ctx.last_excess = float(np.max(E[segin], initial=0.0))
