@@ -207,13 +207,51 @@ class FootprintRaster:
                 ww.append(b)
         S = hf._batch.evaluate(np.concatenate(pk), np.concatenate(uu), np.concatenate(ww)).S
         self._mark(marks, S[:, 0], S[:, 1])
+        # the boundary curves, each a segment A + tau E (tau in 0..1) of one patch's (u, w)
+        # (cpatch >= 0) or of one face's (U, V) (cface >= 0), and their samples (xy, curve,
+        # tau): the exits' predictor (:meth:`crossing`)
+        # chords: consecutive samples of one curve (xy ends, curve, tau at both ends)
+        cp, cf, cA, cE, ch = [], [], [], [], []
+        c0, i0 = 0, 0
+        for a_, b_, k_ in zip(uu, ww, pk):
+            k = int(k_[0])
+            A = np.array([a_[0], b_[0]])
+            E = np.array([a_[-1], b_[-1]]) - A
+            cp.append(k), cf.append(-1), cA.append(A), cE.append(E)
+            tt = np.linspace(0.0, 1.0, a_.size)
+            j = np.arange(i0, i0 + a_.size - 1)
+            ch.append((S[j, :2], S[j + 1, :2], np.full(j.size, c0), tt[:-1], tt[1:]))
+            c0 += 1
+            i0 += a_.size
         # the trim polygons' images (trimmed designs)
-        for f, fx, fy in self._trim_samples(design, bounds, g):
+        for f, fx, fy, segs in self._trim_samples(design, bounds, g):
             if fx is None:              # not bounded: every patch of the face is near
                 for k in np.flatnonzero(design.patch_face == f):
                     self._mark_box(marks, nets[k])
             else:
                 self._mark(marks, fx, fy)
+                A, E, rows, trow = segs
+                cp.extend([-1] * len(A)), cf.extend([int(f)] * len(A))
+                cA.extend(A), cE.extend(E)
+                xy = np.column_stack([fx, fy])
+                j = np.flatnonzero(rows[:-1] >= 0)
+                t1 = np.where(rows[j + 1] == rows[j], trow[j + 1], 1.0)
+                ch.append((xy[j], xy[j + 1], c0 + rows[j], trow[j], t1))
+                c0 += len(A)
+        self._cpatch = np.array(cp, np.int64)
+        self._cface = np.array(cf, np.int64)
+        self._cA = np.array(cA, float).reshape(-1, 2)
+        self._cE = np.array(cE, float).reshape(-1, 2)
+        self._ch = tuple(np.concatenate([c[i] for c in ch]) for i in range(5))
+        self._tree = None
+        self._design = design
+        self._grids = {}
+        for f in np.unique(self._cface[self._cface >= 0]):
+            ks = np.flatnonzero(design.patch_face == f)
+            fg = _face_grid(design.patch_box[ks])
+            if fg is not None:
+                self._grids[int(f)] = (ks,) + fg
+        self._hf = hf
         near = ndimage.binary_dilation(marks, structure=np.ones((3, 3), bool))
         # patches whose xy Jacobian may vanish: their whole box
         for k in np.flatnonzero(sign == 0):
@@ -255,9 +293,11 @@ class FootprintRaster:
 
     @staticmethod
     def _trim_samples(design, bounds, g):
-        """Per trimmed face (face, x, y) of points on its trim polygons' xy image, every point
-        of the image within SPAN g of one; (face, None, None) where the face's patch boxes do
-        not tile its parameter rectangle (no bound)."""
+        """Per trimmed face (face, x, y, (A, E, rep, t)) of points on its trim polygons' xy
+        image, every point of the image within SPAN g of one (the polygons' segments A + t E in
+        face (U, V), and each point's segment and t, the loops' closing vertices last); (face,
+        None, None, None) where the face's patch boxes do not tile its parameter rectangle (no
+        bound)."""
         loops = getattr(design, "loops", None) or {}
         for f, lps in loops.items():
             ks = np.flatnonzero(design.patch_face == f)
@@ -266,11 +306,12 @@ class FootprintRaster:
             U0, U1, V0, V1 = b[:, 0].min(), b[:, 1].max(), b[:, 2].min(), b[:, 3].max()
             if np.any(su <= 0) or np.any(sv <= 0) or \
                     abs(np.sum(su * sv) - (U1 - U0) * (V1 - V0)) > 1e-9 * (U1 - U0) * (V1 - V0):
-                yield f, None, None
+                yield f, None, None, None
                 continue
             bu = max(bounds[k][0] / s for k, s in zip(ks, su))      # |dS_xy / dU| <= bu
             bv = max(bounds[k][1] / s for k, s in zip(ks, sv))
-            pts = []
+            pts, sA, sE, sr, stt = [], [], [], [], []
+            nseg = 0
             for lp in lps:
                 lp = np.asarray(lp, float)
                 if np.any(lp[0] != lp[-1]):
@@ -281,13 +322,141 @@ class FootprintRaster:
                 rep = np.repeat(np.arange(len(a)), m)
                 t = (np.arange(rep.size) - np.repeat(np.cumsum(m) - m, m)) / np.repeat(m, m)
                 pts.append(np.vstack([a[rep] + d[rep] * t[:, None], lp[-1:]]))
+                sA.append(a), sE.append(d), sr.append(nseg + rep), stt.append(t)
+                nseg += len(a)
             P = np.concatenate(pts)
+            # each row's segment and t (-1: a loop's closing vertex, the t = 1 end of its last
+            # segment): the predictor's chords join consecutive rows
+            rows = np.concatenate([np.r_[r, -1] for r in sr])
+            trow = np.concatenate([np.r_[t, 1.0] for t in stt])
             # clamped to the face's rectangle (the patches' boxes tile it): a 1-Lipschitz
             # map, and the parts of a chord outside the rectangle are on no patch
             U = np.clip(P[:, 0], U0, U1)
             V = np.clip(P[:, 1], V0, V1)
             S = _eval_face(design, int(f), ks, b, U, V)
-            yield f, S[:, 0], S[:, 1]
+            yield f, S[:, 0], S[:, 1], (np.concatenate(sA), np.concatenate(sE), rows, trow)
+
+    NEWTON_STEPS = 12
+    NEWTON_TOL_MM = 1e-11
+    MIN_SINE = 1e-3
+    MAX_CURVES = 6
+
+    def _curve_eval(self, c, tau):
+        """(C (N, 2), dC/dtau (N, 2)): the xy of boundary curves ``c`` at ``tau`` (one batched
+        evaluation: a face's (U, V) on its span grid's patch, NaN off a grid)."""
+        design = self._design
+        A, E = self._cA[c], self._cE[c]
+        uv = A + tau[:, None] * E
+        k = self._cpatch[c].copy()
+        u = np.clip(uv[:, 0], 0, 1)
+        w = np.clip(uv[:, 1], 0, 1)
+        su = np.ones(c.size)
+        sv = np.ones(c.size)
+        fc = self._cface[c]
+        for f in np.unique(fc[fc >= 0]):
+            m = np.flatnonzero(fc == f)
+            fg = self._grids.get(int(f))
+            if fg is None:
+                continue                          # (not a span grid: no prediction)
+            ks, ub, vb, grid = fg
+            U, V = uv[m, 0], uv[m, 1]
+            i = np.clip(np.searchsorted(ub, U, side="right") - 1, 0, len(ub) - 2)
+            j = np.clip(np.searchsorted(vb, V, side="right") - 1, 0, len(vb) - 2)
+            kk = ks[grid[i, j]]
+            bb = design.patch_box[kk]
+            su[m], sv[m] = bb[:, 1] - bb[:, 0], bb[:, 3] - bb[:, 2]
+            k[m], u[m], w[m] = kk, (U - bb[:, 0]) / su[m], (V - bb[:, 2]) / sv[m]
+        C = np.full((c.size, 2), np.nan)
+        D = np.full((c.size, 2), np.nan)
+        ok = np.flatnonzero(k >= 0)
+        if ok.size:
+            d = self._hf._batch.evaluate(k[ok], u[ok], w[ok])
+            C[ok] = d.S[:, :2]
+            D[ok] = ((d.Su[:, :2] / su[ok, None]) * E[ok, 0:1]
+                     + (d.Sw[:, :2] / sv[ok, None]) * E[ok, 1:2])
+        return C, D
+
+    def crossing(self, o, d, lo, hi):
+        """Where the rays ``o + s d`` (xy, (N, 2) each) meet the footprint's boundary curves
+        (the patches' outer edges and the trim polygons' images) for s in [lo, hi]: the
+        smallest such s per ray (NaN where none is found; lo where the crossing is less than
+        half a bracket before lo: a ray from a point on the boundary).  A prediction only (the curves'
+        samples near each bracket seed a Newton solve of C(tau) = o + s d): the caller checks
+        it with the exact test (:func:`sim.analysis.inpart._bracket`)."""
+        o = np.asarray(o, float).reshape(-1, 2)
+        d = np.asarray(d, float).reshape(-1, 2)
+        lo = np.asarray(lo, float).ravel()
+        hi = np.asarray(hi, float).ravel()
+        out = np.full(len(o), np.nan)
+        ca, cb, cc, ct0, ct1 = self._ch
+        if len(o) == 0 or len(cc) == 0:
+            return out
+        if self._tree is None:
+            from scipy.spatial import cKDTree
+            self._tree = cKDTree(0.5 * (ca + cb))
+            self._half = 0.5 * float(np.max(np.hypot(*(cb - ca).T)))
+        mid = o + (0.5 * (lo + hi))[:, None] * d
+        dl = np.hypot(d[:, 0], d[:, 1])
+        hits = self._tree.query_ball_point(mid, 0.5 * (hi - lo) * dl + self._half + 1e-9)
+        cnt = np.fromiter((len(h) for h in hits), np.int64, len(hits))
+        if cnt.sum() == 0:
+            return out
+        ray = np.repeat(np.arange(len(o)), cnt)
+        chd = np.fromiter((i for h in hits for i in h), np.int64, int(cnt.sum()))
+        # the ray's bracket against each chord (widened a little at both: the curve bends
+        # away from its chord): o + s d = a + lam (b - a)
+        dd = d[ray]
+        e = cb[chd] - ca[chd]
+        w = ca[chd] - o[ray]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            den = dd[:, 0] * -e[:, 1] + e[:, 0] * dd[:, 1]
+            s = (w[:, 0] * -e[:, 1] + e[:, 0] * w[:, 1]) / den
+            lam = (dd[:, 0] * w[:, 1] - dd[:, 1] * w[:, 0]) / den
+            W = (hi - lo)[ray]
+            pad = np.hypot(e[:, 0], e[:, 1]) * 0.1 / np.maximum(dl[ray], 1e-300)
+            m = (lam >= -0.1) & (lam <= 1.1) & (s >= lo[ray] - 0.5 * W - pad) & \
+                (s <= hi[ray] + pad)
+        ray, chd, s, lam = ray[m], chd[m], s[m], lam[m]
+        if ray.size == 0:
+            return out
+        cur = cc[chd]
+        # one seed per (ray, curve)
+        key = np.lexsort((np.abs(lam - 0.5), cur, ray))
+        ray, chd, s, lam, cur = ray[key], chd[key], s[key], lam[key], cur[key]
+        first = np.ones(ray.size, bool)
+        first[1:] = (ray[1:] != ray[:-1]) | (cur[1:] != cur[:-1])
+        ray, chd, s, lam, cur = ray[first], chd[first], s[first], lam[first], cur[first]
+        tau = ct0[chd] + np.clip(lam, 0, 1) * (ct1[chd] - ct0[chd])
+        dd = d[ray]
+        dn2 = np.maximum(np.einsum("ij,ij->i", dd, dd), 1e-300)
+        ok = np.ones(ray.size, bool)
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            for _ in range(self.NEWTON_STEPS):
+                C, D = self._curve_eval(cur, tau)
+                F = C - (o[ray] + s[:, None] * dd)
+                # [D, -d] (dtau, ds) = -F
+                det = -D[:, 0] * dd[:, 1] + dd[:, 0] * D[:, 1]
+                dt = (-F[:, 0] * -dd[:, 1] - (-dd[:, 0]) * -F[:, 1]) / det
+                ds = (D[:, 0] * -F[:, 1] - D[:, 1] * -F[:, 0]) / det
+                if not np.any(np.hypot(F[:, 0], F[:, 1]) > 0.1 * self.NEWTON_TOL_MM):
+                    break
+                tau = np.clip(tau + np.where(np.isfinite(dt), dt, 0.0), -0.5, 1.5)
+                s = s + np.where(np.isfinite(ds), ds, 0.0)
+            C, D = self._curve_eval(cur, tau)
+            F = C - (o[ray] + s[:, None] * dd)
+            # crossing at an angle (sine >= MIN_SINE): a ray along the boundary (a lattice
+            # line on a straight edge) or tangent to it is left to the exact test
+            sine = np.abs(D[:, 0] * dd[:, 1] - D[:, 1] * dd[:, 0]) / np.maximum(
+                np.hypot(D[:, 0], D[:, 1]) * np.sqrt(dn2), 1e-300)
+            ok = (np.hypot(F[:, 0], F[:, 1]) <= self.NEWTON_TOL_MM) & (tau >= 0) & (tau <= 1) \
+                & (s >= lo[ray] - 0.5 * (hi - lo)[ray]) & (s <= hi[ray]) \
+                & (sine >= self.MIN_SINE)
+        if ok.any():
+            best = np.full(len(o), np.inf)
+            np.minimum.at(best, ray[ok], s[ok])
+            # (a crossing just before lo, a ray from a point on the boundary: at lo)
+            out = np.where(np.isfinite(best), np.maximum(best, lo), np.nan)
+        return out
 
     def lookup(self, x, y):
         """State (int8: 1 inside, 0 outside, -1 not known here) of points (x, y) (1-D): off

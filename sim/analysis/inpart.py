@@ -35,14 +35,15 @@ MAX_SAMPLES = 64
 TOL_MM = 1e-5        # exit located to this along the ray (0.01 um)
 
 
-def footprint_exit(inside, p, dirv, t, near=None):
+def footprint_exit(inside, p, dirv, t, near=None, locate=None):
     """First ray parameter in (0, t] at which ``p + s dirv`` leaves the footprint, else t.
 
     ``inside(x, y)`` -> bool array: the footprint test (e.g. ``heightfield.query(x, y).inside``);
     ``p`` (N, 3) design points (taken as inside), ``dirv`` (N, 3) unit ray directions,
     ``t`` (N,) ray lengths (mm; NaN or <= 0 are returned as they are); ``near`` (N,) bool:
     only these rays can leave (the others are returned as they are).  Samples at most
-    ``STEP_MM`` apart in xy find the first outside sample; :func:`_bracket` locates the exit."""
+    ``STEP_MM`` apart in xy find the first outside sample; :func:`_bracket` locates the exit
+    (``locate``: its predictor of the exits, see there)."""
     p = np.asarray(p, float).reshape(-1, 3)
     dirv = np.asarray(dirv, float).reshape(-1, 3)
     t = np.asarray(t, float).ravel()
@@ -67,7 +68,7 @@ def footprint_exit(inside, p, dirv, t, near=None):
     hi = t[act][r] * kk / K[r]
     lo = t[act][r] * (kk - 1) / K[r]
     pr, dr = p[act][r], dirv[act][r]
-    lo, hi = _bracket(inside, pr[:, :2], dr[:, :2], lo, hi, TOL_MM)
+    lo, hi = _bracket(inside, pr[:, :2], dr[:, :2], lo, hi, TOL_MM, locate=locate)
     out[act[r]] = lo
     return out
 
@@ -76,24 +77,92 @@ SECTION_BITS = 4   # bits per round of the ray exits' brackets (15 samples a rou
 CALL_POINTS = 1000    # a footprint test call costs about as much as this many points
 
 
-def _bracket(inside, o, d, lo, hi, tol, bits=SECTION_BITS):
+def _bracket(inside, o, d, lo, hi, tol, bits=SECTION_BITS, locate=None):
     """Shrink brackets [lo, hi] of the first exit of o + s d (lo inside, hi outside) to ``tol``:
     each round tests 2^bits - 1 evenly spaced points of every bracket in one call and keeps
-    the sub-interval before the first outside one (``bits`` = 1: bisection)."""
+    the sub-interval before the first outside one (``bits`` = 1: bisection).
+
+    ``locate(o, d, lo, hi)`` (optional) predicts each exit s* (NaN: none; e.g.
+    :meth:`cam.design.footprint.FootprintRaster.crossing`): the rounds are replayed with
+    "inside where s < s*" (no test), and the replayed final brackets' ends are tested in one
+    call (lo inside, hi outside; an end still at the given lo / hi is that end's given
+    state).  Where both agree the result is the rounds' own: every point a round tests lies
+    outside [lo', hi'] of the final bracket, on the side the replay put it, when the ray does
+    not leave and re-enter the footprint within [lo, hi] (a gap narrower than the bracket,
+    which the sampling before it misses too).  The other brackets run the rounds with the
+    exact test, as many as the whole batch's (the round count is the batch's)."""
+    lo, hi = lo.astype(float).copy(), hi.astype(float).copy()
+    if locate is None or lo.size == 0:
+        return _rounds(_ray_test(inside, o, d), lo, hi, tol, bits)[:2]
+    sp = np.asarray(locate(o, d, lo, hi), float).ravel()
+    known = np.isfinite(sp)
+    if not known.any():
+        return _rounds(_ray_test(inside, o, d), lo, hi, tol, bits)[:2]
+    # (rows without a prediction replayed as "inside before the middle": only their widths
+    # matter here, for the round count)
+    sref = np.where(known, sp, 0.5 * (lo + hi))
+    _, _, need, hist = _rounds(lambda s, rows: s < sref[rows, None], lo, hi, tol, bits)
+    R = len(hist) - 1
+    plo, phi = hist[-1]
+    k = np.flatnonzero(known)
+    tl = k[plo[k] != lo[k]]                      # ends to test: those the rounds moved
+    th = k[phi[k] != hi[k]]
+    sq = np.concatenate([plo[tl], phi[th]])
+    rq = np.concatenate([tl, th])
+    ok = known.copy()
+    if rq.size:
+        q = o[rq] + sq[:, None] * d[rq]
+        ins = np.asarray(inside(q[:, 0], q[:, 1]), bool)
+        ok[tl[~ins[:tl.size]]] = False
+        ok[th[ins[tl.size:]]] = False
+    rest = np.flatnonzero(~ok)
+    if rest.size == 0:
+        return plo, phi
+    # the others with the exact test, R rounds; the batch's exact round count is the most
+    # any bracket needs (the replayed ones' counts are their own, the exact ones' are these)
+    _, _, need_r, hist_r = _rounds(_ray_test(inside, o[rest], d[rest]), lo[rest], hi[rest],
+                                   tol, bits, rounds=R)
+    Rt = int(max(need[ok].max(initial=0), need_r.max(initial=0)))
+    if Rt > R:      # (an exact bracket needs more rounds than any replayed one: all exact)
+        return _rounds(_ray_test(inside, o, d), lo, hi, tol, bits)[:2]
+    plo, phi = hist[Rt][0].copy(), hist[Rt][1].copy()
+    plo[rest], phi[rest] = hist_r[Rt]
+    return plo, phi
+
+
+def _ray_test(inside, o, d):
+    """The exact test of points s (rows, k) along the rays o + s d (rows: which rays)."""
+    def test(s, rows):
+        q = o[rows][:, None, :] + s[..., None] * d[rows][:, None, :]
+        return np.asarray(inside(q[..., 0].ravel(), q[..., 1].ravel()), bool).reshape(s.shape)
+    return test
+
+
+def _rounds(test, lo, hi, tol, bits, rounds=None):
+    """The rounds of :func:`_bracket` with the test ``test(s (rows, k), rows)`` -> inside,
+    while a bracket is wider than ``tol`` (``rounds``: exactly that many): (lo, hi, the
+    rounds each bracket needs to reach ``tol`` (R + 1 where R rounds did not), the brackets
+    after 0, 1, .. R rounds)."""
     lo, hi = lo.astype(float).copy(), hi.astype(float).copy()
     f = np.arange(1, 2 ** bits) / 2 ** bits
-    while lo.size and np.any(hi - lo > tol):
+    rows = np.arange(lo.size)
+    need = np.where(hi - lo > tol, -1, 0)
+    hist = [(lo, hi)]
+    r = 0
+    while lo.size and (np.any(hi - lo > tol) if rounds is None else r < rounds):
         s = lo[:, None] + (hi - lo)[:, None] * f[None, :]
-        q = o[:, None, :] + s[..., None] * d[:, None, :]
-        ins = np.asarray(inside(q[..., 0].ravel(), q[..., 1].ravel()), bool).reshape(s.shape)
+        ins = test(s, rows)
         out = ~ins
         has = out.any(axis=1)
         k = np.argmax(out, axis=1)                      # first outside sample
-        rows = np.arange(lo.size)
         new_hi = np.where(has, s[rows, k], hi)
         new_lo = np.where(has, np.where(k > 0, s[rows, np.maximum(k - 1, 0)], lo), s[:, -1])
         lo, hi = new_lo, new_hi
-    return lo, hi
+        r += 1
+        need = np.where((need < 0) & ~(hi - lo > tol), r, need)
+        hist.append((lo, hi))
+    need = np.where(need < 0, r + 1, need)
+    return lo, hi, need, hist
 
 
 def _round_bits(m: int) -> int:
@@ -125,7 +194,7 @@ def clip_thickness(heightfield, surface, p, n, sigma, th) -> np.ndarray:
     else:
         dist, _ = tree.query(p[g, :2], distance_upper_bound=float(ext.max() + 2 * h) + 1e-9)
         near = dist <= ext + 1.5 * h + 1e-9
-    te[g] = footprint_exit(inside, p[g], dirv[g], th.t[g], near)
+    te[g] = footprint_exit(inside, p[g], dirv[g], th.t[g], near, locate=_locator(heightfield))
     cut = g & np.isfinite(th.t) & (te < th.t)
     if cut.any():
         k = np.nonzero(cut)[0]
@@ -146,7 +215,7 @@ EDGE_MAX = 512            # gouge candidates on the edge (the deepest vertically
 EDGE_STEEP_NZ = 0.3       # an edge point steeper than this: its stepped-in points exact
 
 
-def footprint_crossings(inside, bbox, x0, y0, dx, max_fine=None):
+def footprint_crossings(inside, bbox, x0, y0, dx, max_fine=None, locate=None):
     """Points (M, 2) on the footprint's boundary where it crosses the lines of the analysis
     lattice (x0 + i dx, y0 + j dx) between two neighbouring nodes, each on the inside end of
     its bracket (located to dx / 2^EDGE_BISECT), and the inside node of each (M, 2).
@@ -156,7 +225,7 @@ def footprint_crossings(inside, bbox, x0, y0, dx, max_fine=None):
     nodes of every coarse cell with both kinds of corner, and of its 8 neighbours, follow.
     A hole or island that fits between coarse nodes without touching a neighbour cell's
     corners is missed.  ``max_fine``: returns None when more fine nodes than that would be
-    tested."""
+    tested; ``locate``: the brackets' predictor (:func:`_bracket`)."""
     xmin, ymin, xmax, ymax = bbox
     i0 = int(np.floor((xmin - x0) / dx)) - 2
     j0 = int(np.floor((ymin - y0) / dx)) - 2
@@ -238,7 +307,7 @@ def footprint_crossings(inside, bbox, x0, y0, dx, max_fine=None):
     # (the brackets all have the same width: rounds of _round_bits(M) bits, bisection for
     # thousands of crossings; the number of crossings is that of the lattice, not of a batch)
     sl, _ = _bracket(inside, pa, pb - pa, np.zeros(len(pa)), np.ones(len(pa)),
-                     2.0 ** -EDGE_BISECT, bits=_round_bits(len(pa)))
+                     2.0 ** -EDGE_BISECT, bits=_round_bits(len(pa)), locate=locate)
     lo = pa + sl[:, None] * (pb - pa)
     o = np.lexsort((lo[:, 0], lo[:, 1]))
     return lo[o], pa[o]
@@ -263,6 +332,19 @@ def _inside_test(heightfield):
     return lambda x, y: heightfield.query(x, y).inside
 
 
+def _locator(heightfield):
+    """The exit predictor of ``heightfield``'s footprint: its raster's
+    (:meth:`cam.design.footprint.FootprintRaster.crossing`, the raster built by the first
+    ``inside`` call, looked up when called), NaN where it has none."""
+    def locate(o, d, lo, hi):
+        r = getattr(heightfield, "__dict__", {}).get("_footprint")
+        f = getattr(r, "crossing", None)
+        if not callable(f):
+            return np.full(len(lo), np.nan)
+        return f(o, d, lo, hi)
+    return locate
+
+
 def crossings(heightfield, x0, y0, dx):
     """:func:`footprint_crossings` of ``heightfield``'s footprint on the lattice (x0, y0, dx),
     computed once per height field and lattice."""
@@ -275,7 +357,7 @@ def crossings(heightfield, x0, y0, dx):
         h = float(dx)
         while True:
             r = footprint_crossings(inside, _bbox(heightfield), x0, y0, h,
-                                    max_fine=EDGE_FINE_NODES)
+                                    max_fine=EDGE_FINE_NODES, locate=_locator(heightfield))
             if r is not None:
                 break
             h *= 2.0
