@@ -47,3 +47,88 @@ def test_crossings_lie_on_the_circle_one_per_lattice_line_crossing():
     ys = y0 + dx * np.arange(200)
     count = 2 * np.sum(np.abs(xs) < 1) + 2 * np.sum(np.abs(ys) < 1)
     assert len(e) == count, (len(e), count)
+
+
+def _circle_exit(o, d, lo, hi):
+    """The disk's exit along o + s d (xy): the positive root of |o + s d| = 1 (closed form)."""
+    A = d[:, 0] ** 2 + d[:, 1] ** 2
+    B = 2 * (o[:, 0] * d[:, 0] + o[:, 1] * d[:, 1])
+    C = o[:, 0] ** 2 + o[:, 1] ** 2 - 1
+    return (-B + np.sqrt(B * B - 4 * A * C)) / (2 * A)
+
+
+def test_predicted_brackets_are_the_exact_rounds_own():
+    """_bracket with a predictor of the exits gives the very brackets of the exact rounds,
+    whether the prediction is right, off, missing or garbage, in fewer footprint tests."""
+    from sim.analysis import inpart
+
+    rng = np.random.default_rng(5)
+    n = 600
+    a = rng.uniform(0, 2 * np.pi, n)
+    s0 = rng.uniform(1e-4, 0.02, n)                  # the exit this far along the ray
+    b = a + rng.uniform(-1.2, 1.2, n)
+    d = np.stack([np.cos(b), np.sin(b)], 1) * rng.uniform(0.2, 3, (n, 1))
+    o = np.stack([np.cos(a), np.sin(a)], 1) * (1 - 1e-3)
+    lo = np.zeros(n)
+    hi = np.full(n, 0.05) / np.hypot(d[:, 0], d[:, 1])
+    ok = ~_disk(*(o + hi[:, None] * d).T)
+    o, d, lo, hi = o[ok], d[ok], lo[ok], hi[ok]
+    calls = []
+
+    def disk(x, y):
+        calls.append(np.size(x))
+        return _disk(x, y)
+
+    for bits, tol in ((4, 1e-5), (1, 2.0 ** -14)):
+        calls.clear()
+        want = inpart._bracket(disk, o, d, lo, hi, tol, bits=bits)
+        n_exact = len(calls)
+        good = _circle_exit(o, d, lo, hi)
+        off = good + rng.choice([0.0, 1e-3], good.size) * (hi - lo)    # some 1/1000 off
+        junk = np.where(rng.uniform(size=good.size) < 0.3, np.nan, rng.uniform(lo, hi))
+        for pred in (good, off, junk):
+            calls.clear()
+            got = inpart._bracket(disk, o, d, lo, hi, tol, bits=bits,
+                                  locate=lambda *_, p=pred: p)
+            assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+            if pred is good:
+                assert len(calls) == 1 < n_exact           # one call: the final ends
+        assert np.all(want[1] - want[0] <= tol) and len(o) > 100
+
+
+def test_footprint_exit_with_the_raster_predictor_is_the_exact_one():
+    """On a single patch's rectangle (x(u), y(w) monotone, not affine) the raster's predictor
+    (Newton on the patch's edges) leaves footprint_exit's answers as they are, and those are
+    the rectangle's closed form within TOL_MM."""
+    from test_footprint import _rect_patch
+
+    from cam.design.bezier import Design
+    from cam.design.heightfield import HeightField
+    from sim.analysis import inpart
+
+    hf = HeightField(Design("rect", [_rect_patch()]))
+    rng = np.random.default_rng(8)
+    n = 400
+    # points just inside the edges x = 30 and y = 0, rays leaving through them
+    side = rng.integers(0, 2, n)
+    p = np.where(side[:, None] == 0,
+                 np.stack([30 - rng.uniform(0, 0.02, n), rng.uniform(1, 59, n)], 1),
+                 np.stack([rng.uniform(1, 29, n), rng.uniform(0, 0.02, n)], 1))
+    ang = np.where(side == 0, 0.0, -np.pi / 2) + rng.uniform(-1.3, 1.3, n)
+    dz = -rng.uniform(0.05, 1, n)
+    dv = np.stack([np.cos(ang), np.sin(ang), dz], 1)
+    dv /= np.linalg.norm(dv, axis=1, keepdims=True)
+    P = np.column_stack([p, np.zeros(n)])
+    t = rng.uniform(0, 0.05, n)
+    want = inpart.footprint_exit(hf.inside, P, dv, t)
+    got = inpart.footprint_exit(hf.inside, P, dv, t, locate=inpart._locator(hf))
+    assert np.array_equal(got, want)
+    sx = np.where(side == 0, (30 - p[:, 0]) / dv[:, 0], (0 - p[:, 1]) / dv[:, 1])
+    ref = np.minimum(t, sx)
+    assert np.all(want <= ref + 1e-9) and np.max(ref - want) < inpart.TOL_MM
+    assert np.sum(sx < t) > 100
+    # the predictor itself: the closed-form crossing of the edges
+    r = hf._footprint
+    leave = sx < t
+    s = r.crossing(p[leave], dv[leave, :2], np.zeros(leave.sum()), t[leave])
+    assert np.max(np.abs(s - sx[leave])) < 1e-9
