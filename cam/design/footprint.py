@@ -20,6 +20,12 @@ point, so it lies wholly inside or wholly outside F: three of its cells' centres
 with the exact query, and the region takes their common answer (a region whose three answers
 differ is left near).  A point in a near cell is tested with the exact query; a point off the
 raster (beyond every patch's control net, whose convex hull holds the patch) is outside.
+
+The same curves (a patch edge, or a trim polygon's segment through its face) predict where a
+ray leaves the footprint (:meth:`FootprintRaster.crossing`): the ray's bracket is met with the
+chords between the curves' samples, and Newton on each curve met (its xy against the ray's)
+gives the crossing to ~1e-11 mm.  The prediction is only a guess that spares exact tests; the
+footprint stays the exact query's (:func:`sim.analysis.inpart._bracket` checks it).
 """
 from __future__ import annotations
 
