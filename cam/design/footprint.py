@@ -345,7 +345,7 @@ class FootprintRaster:
     NEWTON_STEPS = 12
     NEWTON_TOL_MM = 1e-11
     MIN_SINE = 1e-3
-    MAX_CURVES = 6
+    NEAR_CHORDS = 12
 
     def _curve_eval(self, c, tau):
         """(C (N, 2), dC/dtau (N, 2)): the xy of boundary curves ``c`` at ``tau`` (one batched
@@ -403,12 +403,16 @@ class FootprintRaster:
             self._half = 0.5 * float(np.max(np.hypot(*(cb - ca).T)))
         mid = o + (0.5 * (lo + hi))[:, None] * d
         dl = np.hypot(d[:, 0], d[:, 1])
-        hits = self._tree.query_ball_point(mid, 0.5 * (hi - lo) * dl + self._half + 1e-9)
-        cnt = np.fromiter((len(h) for h in hits), np.int64, len(hits))
-        if cnt.sum() == 0:
+        # the NEAR_CHORDS chords nearest to each bracket's middle that can meet it
+        rad = 0.5 * (hi - lo) * dl + self._half + 1e-9
+        k = min(self.NEAR_CHORDS, len(cc))
+        dist, chd = self._tree.query(mid, k=k, distance_upper_bound=float(rad.max()))
+        dist, chd = dist.reshape(len(o), k), chd.reshape(len(o), k)
+        m = dist <= rad[:, None]
+        if not m.any():
             return out
-        ray = np.repeat(np.arange(len(o)), cnt)
-        chd = np.fromiter((i for h in hits for i in h), np.int64, int(cnt.sum()))
+        ray = np.nonzero(m)[0]
+        chd = chd[m]
         # the ray's bracket against each chord (widened a little at both: the curve bends
         # away from its chord): o + s d = a + lam (b - a)
         dd = d[ray]
@@ -435,26 +439,32 @@ class FootprintRaster:
         tau = ct0[chd] + np.clip(lam, 0, 1) * (ct1[chd] - ct0[chd])
         dd = d[ray]
         dn2 = np.maximum(np.einsum("ij,ij->i", dd, dd), 1e-300)
-        ok = np.ones(ray.size, bool)
+        # Newton on C(tau) = o + s d, each seed until it converges (NEWTON_STEPS at most)
+        res = np.full(ray.size, np.inf)
+        D = np.full((ray.size, 2), np.nan)
+        act = np.arange(ray.size)
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-            for _ in range(self.NEWTON_STEPS):
-                C, D = self._curve_eval(cur, tau)
-                F = C - (o[ray] + s[:, None] * dd)
-                # [D, -d] (dtau, ds) = -F
-                det = -D[:, 0] * dd[:, 1] + dd[:, 0] * D[:, 1]
-                dt = (-F[:, 0] * -dd[:, 1] - (-dd[:, 0]) * -F[:, 1]) / det
-                ds = (D[:, 0] * -F[:, 1] - D[:, 1] * -F[:, 0]) / det
-                if not np.any(np.hypot(F[:, 0], F[:, 1]) > 0.1 * self.NEWTON_TOL_MM):
+            for it in range(self.NEWTON_STEPS + 1):
+                Ca, Da = self._curve_eval(cur[act], tau[act])
+                da = dd[act]
+                F = Ca - (o[ray[act]] + s[act, None] * da)
+                r = np.hypot(F[:, 0], F[:, 1])
+                res[act], D[act] = r, Da
+                go = ~(r <= 0.1 * self.NEWTON_TOL_MM) & np.isfinite(r)
+                if it == self.NEWTON_STEPS or not go.any():
                     break
-                tau = np.clip(tau + np.where(np.isfinite(dt), dt, 0.0), -0.5, 1.5)
-                s = s + np.where(np.isfinite(ds), ds, 0.0)
-            C, D = self._curve_eval(cur, tau)
-            F = C - (o[ray] + s[:, None] * dd)
+                act, Da, da, F = act[go], Da[go], da[go], F[go]
+                # [D, -d] (dtau, ds) = -F
+                det = -Da[:, 0] * da[:, 1] + da[:, 0] * Da[:, 1]
+                dt = (F[:, 0] * da[:, 1] - da[:, 0] * F[:, 1]) / det
+                ds = (-Da[:, 0] * F[:, 1] + Da[:, 1] * F[:, 0]) / det
+                tau[act] = np.clip(tau[act] + np.where(np.isfinite(dt), dt, 0.0), -0.5, 1.5)
+                s[act] = s[act] + np.where(np.isfinite(ds), ds, 0.0)
             # crossing at an angle (sine >= MIN_SINE): a ray along the boundary (a lattice
             # line on a straight edge) or tangent to it is left to the exact test
             sine = np.abs(D[:, 0] * dd[:, 1] - D[:, 1] * dd[:, 0]) / np.maximum(
                 np.hypot(D[:, 0], D[:, 1]) * np.sqrt(dn2), 1e-300)
-            ok = (np.hypot(F[:, 0], F[:, 1]) <= self.NEWTON_TOL_MM) & (tau >= 0) & (tau <= 1) \
+            ok = (res <= self.NEWTON_TOL_MM) & (tau >= 0) & (tau <= 1) \
                 & (s >= lo[ray] - 0.5 * (hi - lo)[ray]) & (s <= hi[ray]) \
                 & (sine >= self.MIN_SINE)
         if ok.any():
