@@ -121,8 +121,15 @@ def test_footprint_exit_with_the_raster_predictor_is_the_exact_one():
     P = np.column_stack([p, np.zeros(n)])
     t = rng.uniform(0, 0.05, n)
     want = inpart.footprint_exit(hf.inside, P, dv, t)
-    got = inpart.footprint_exit(hf.inside, P, dv, t, locate=inpart._locator(hf))
+    calls = []
+
+    def inside(x, y):
+        calls.append(np.size(x))
+        return hf.inside(x, y)
+
+    got = inpart.footprint_exit(inside, P, dv, t, locate=inpart._locator(hf))
     assert np.array_equal(got, want)
+    assert len(calls) == 1          # the samples and the predicted brackets' ends at once
     sx = np.where(side == 0, (30 - p[:, 0]) / dv[:, 0], (0 - p[:, 1]) / dv[:, 1])
     ref = np.minimum(t, sx)
     assert np.all(want <= ref + 1e-9) and np.max(ref - want) < inpart.TOL_MM

@@ -58,7 +58,15 @@ def footprint_exit(inside, p, dirv, t, near=None, locate=None):
     k = np.arange(K.sum()) - np.repeat(np.cumsum(K) - K, K) + 1        # 1..K per ray
     s = t[act][ray] * k / K[ray]
     q = p[act][ray, :2] + s[:, None] * dirv[act][ray, :2]
-    ins = np.asarray(inside(q[:, 0], q[:, 1]), bool)
+    if locate is not None:
+        # the exits predicted first: the samples and the predicted brackets' final ends in
+        # one call (:func:`_one_call`), else the samples' answers go on as below
+        done, ins = _one_call(inside, p[act, :2], dirv[act, :2], t[act], K, ray, k, q, locate)
+        if done is not None:
+            out[act] = np.where(np.isnan(done), out[act], done)
+            return out
+    else:
+        ins = np.asarray(inside(q[:, 0], q[:, 1]), bool)
     o = np.nonzero(~ins)[0]
     if o.size == 0:
         return out
@@ -71,6 +79,55 @@ def footprint_exit(inside, p, dirv, t, near=None, locate=None):
     lo, hi = _bracket(inside, pr[:, :2], dr[:, :2], lo, hi, TOL_MM, locate=locate)
     out[act[r]] = lo
     return out
+
+
+def _one_call(inside, o, d, t, K, ray, k, q, locate):
+    """:func:`footprint_exit`'s samples ``q`` (of rays o + s d, s = t k / K) and, in the same
+    call, the final ends of the brackets that the predicted exits give (the first outside
+    sample where s >= s*, then :func:`_bracket`'s replay).  Returns (exits (NaN: the ray does
+    not leave), the samples' answers) when the samples' first outside ones are the predicted
+    ones and every end is as replayed (the exact rounds' result, see :func:`_bracket`), else
+    (None, the samples' answers)."""
+    n = len(t)
+    sp = np.asarray(locate(o, d, np.zeros(n), t), float).ravel()
+    lv = np.flatnonzero(np.isfinite(sp))
+    if lv.size:
+        kp = np.ceil(sp[lv] / t[lv] * K[lv]).astype(np.int64)     # about the first s_k >= s*
+        kp = np.clip(kp, 1, K[lv])
+        for _ in range(2):       # (the float s_k, not the ratio, decides)
+            kp = np.where((kp > 1) & (t[lv] * (kp - 1) / K[lv] >= sp[lv]), kp - 1, kp)
+            kp = np.where((kp < K[lv]) & (t[lv] * kp / K[lv] < sp[lv]), kp + 1, kp)
+        hi0 = t[lv] * kp / K[lv]
+        lo0 = t[lv] * (kp - 1) / K[lv]
+        spl = sp[lv]
+        hist = _rounds(lambda x, rows: x < spl[rows, None], lo0, hi0, TOL_MM, SECTION_BITS)[3]
+        plo, phi = hist[-1]
+        tl = np.flatnonzero(plo != lo0)
+        th = np.flatnonzero(phi != hi0)
+        ends = np.concatenate([o[lv[tl]] + plo[tl, None] * d[lv[tl]],
+                               o[lv[th]] + phi[th, None] * d[lv[th]]])
+    else:
+        kp = np.zeros(0, np.int64)
+        ends = np.zeros((0, 2))
+    allq = np.concatenate([q, ends])
+    got = np.asarray(inside(allq[:, 0], allq[:, 1]), bool)
+    ins = got[:len(q)]
+    # the samples' first outside ones against the predicted ones
+    first = np.zeros(n, np.int64)                   # 0: none outside
+    o_ = np.nonzero(~ins)[0]
+    if o_.size:
+        r, f = np.unique(ray[o_], return_index=True)
+        first[r] = k[o_[f]]
+    want = np.zeros(n, np.int64)
+    want[lv] = kp
+    ve = got[len(q):]
+    if not np.array_equal(first, want) or not (np.all(ve[:tl.size]) and not np.any(ve[tl.size:])
+                                               if lv.size else True):
+        return None, ins
+    out = np.full(n, np.nan)
+    if lv.size:
+        out[lv] = plo
+    return out, ins
 
 
 SECTION_BITS = 4   # bits per round of the ray exits' brackets (15 samples a round, one call)
