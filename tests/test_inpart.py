@@ -139,3 +139,60 @@ def test_footprint_exit_with_the_raster_predictor_is_the_exact_one():
     leave = sx < t
     s = r.crossing(p[leave], dv[leave, :2], np.zeros(leave.sum()), t[leave])
     assert np.max(np.abs(s - sx[leave])) < 1e-9
+
+
+def test_exits_into_a_trimmed_hole_with_the_predictor_are_the_exact_ones():
+    """A STEP part's top face with a hole (r 6 at (25, 30)) and a pocket: rays leaving toward
+    the hole meet its circle (closed form, within the trim polygons' chord error), and
+    footprint_exit gives the same answers with the raster's predictor (Newton on the trim
+    segments' images) as without it."""
+    import pytest
+    pytest.importorskip("OCP", reason="needs the dexelmill[cad] extra (cadquery-ocp-novtk)")
+    import tempfile
+    from pathlib import Path
+
+    from test_cad_step import box_part
+
+    from cam.design.design_io import load_design
+    from cam.design.heightfield import make_height_field
+    from cam.design.step import write_shape
+    from sim.analysis import inpart
+
+    p = Path(tempfile.mkdtemp()) / "box.step"
+    write_shape(box_part(), p)
+    hf = make_height_field(load_design(p))
+    rng = np.random.default_rng(11)
+    n = 300
+    a = rng.uniform(0, 2 * np.pi, n)
+    rr = 6 + rng.uniform(1e-4, 0.02, n)             # just outside the hole's rim
+    o = np.stack([25 + rr * np.cos(a), 30 + rr * np.sin(a)], 1)
+    b = a + np.pi + rng.uniform(-1.0, 1.0, n)       # toward the hole's inside
+    dv = np.stack([np.cos(b), np.sin(b), -rng.uniform(0.1, 1, n)], 1)
+    dv /= np.linalg.norm(dv, axis=1, keepdims=True)
+    P = np.column_stack([o, np.zeros(n)])
+    t = rng.uniform(0.01, 0.06, n)
+    hf.inside(o[:, 0], o[:, 1])                      # (the raster, and its predictor)
+    want = inpart.footprint_exit(hf.inside, P, dv, t)
+    got = inpart.footprint_exit(hf.inside, P, dv, t, locate=inpart._locator(hf))
+    assert np.array_equal(got, want)
+    # closed form: |o + s d - c| = 6, the first root
+    d2 = dv[:, :2]
+    w = o - np.array([25.0, 30.0])
+    A = np.sum(d2 * d2, 1)
+    B = 2 * np.sum(w * d2, 1)
+    C = np.sum(w * w, 1) - 36
+    disc = B * B - 4 * A * C
+    s = np.where(disc >= 0, (-B - np.sqrt(np.maximum(disc, 0))) / (2 * A), np.inf)
+    s = np.where(s >= 0, s, np.inf)
+    leave = s < t
+    assert np.sum(leave) > 100
+    # the trim polygon is within its tolerance (1e-4 mm) of the circle: along the ray that
+    # is 1e-4 / sin(angle); rays at a grazing angle are left out of the comparison
+    cosang = np.abs(np.sum((o + s[:, None] * d2 - [25, 30]) / 6 * d2, 1)) / np.sqrt(A)
+    m = leave & (cosang > 0.3)
+    tol = 1e-4 / cosang[m] / np.sqrt(A[m])
+    assert np.all(np.abs(want[m] - s[m]) < tol + inpart.TOL_MM), np.max(np.abs(want[m] - s[m]))
+    pred = hf._footprint.crossing(o[m], d2[m], np.zeros(m.sum()), t[m])
+    assert np.mean(np.isfinite(pred)) > 0.9
+    fin = np.isfinite(pred)
+    assert np.all(np.abs(pred[fin] - s[m][fin]) < tol[fin])
