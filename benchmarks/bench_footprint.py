@@ -1,23 +1,23 @@
-"""The footprint's exact steps with and without the exit predictor (not a test): prints a table.
+"""Timing of the footprint-edge steps' footprint tests (not a test): prints a table.
 
-    .venv/bin/python benchmarks/bench_footprint.py [--reps N]
+    .venv/bin/python benchmarks/bench_footprint.py [--baseline TREE]
 
-``sim.analysis.inpart``'s two users of the exact footprint test, each run the old way (the
-rounds of exact tests, ``locate=None``) and with the raster's predictor
-(:meth:`cam.design.footprint.FootprintRaster.crossing`), alternately in this process, best
-of ``--reps``: the footprint test calls, the points tested, wall and CPU seconds, and whether
-the answers are identical (bit for bit).
-
-1. ``footprint_crossings`` on the analysis lattice of the thesis-scale job's design (a 30 x 60
-   mm bicubic patch, 0.01 mm, lattice origin on the patch's corner, as the job's stock puts
-   it) and of the issue-12 STEP solid (74 faces, 454 patches, trimmed; 0.05 mm).
-2. ``footprint_exit`` of gouge rays from design points 0..0.02 mm inside the STEP solid's
-   footprint edge (its crossings), in batches of 36 as the refinement's pattern search makes
-   them, 20 batches.
+1. ``footprint_crossings`` (sim/analysis/inpart.py) on the thesis-scale job's design (30 x 60 mm
+   bicubic, 0.01 mm lattice) and on the issue-12 solid (benchmarks/bench_cad.py, the check's
+   analysis lattice 0.3 mm): with the height query's ``inside`` and with
+   ``HeightField.inside`` (cam/design/footprint.py; its raster's build counted), and, with
+   ``--baseline TREE`` (a checkout of another revision, e.g. ``git worktree add --detach``),
+   that tree's ``footprint_crossings`` with the query, in the same process: CPU seconds,
+   footprint-test calls and points, and whether the crossings' inside nodes are the same.
+2. The solid's trim-loop classifiers: one raster per loop (``LoopClassifier(loop)``) against
+   the face's loops in one raster (``LoopClassifier(loops, n=1024)``, what trimmed designs
+   use): build CPU seconds, and 1.2e6 queries (a sixth of them within 1e-9..1e-3 of an edge).
+CPU seconds are this process's (``time.process_time``); the 1-minute load average is printed.
 """
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 import sys
 import tempfile
@@ -31,102 +31,88 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 
-class Counted:
-    """A footprint test that counts its calls and points."""
-
-    def __init__(self, f):
-        self.f, self.calls, self.points = f, 0, 0
-
-    def __call__(self, x, y):
-        self.calls += 1
-        self.points += np.size(x)
-        return self.f(x, y)
-
-
-def timed(fn):
-    t, c = time.perf_counter(), time.process_time()
-    r = fn()
-    return r, time.perf_counter() - t, time.process_time() - c
-
-
-def compare(name, hf, run, reps, rows):
-    from sim.analysis.inpart import _locator
-    best = {}
-    res = {}
-    for _ in range(reps):
-        for mode in ("exact rounds", "predicted"):
-            ins = Counted(hf.inside)
-            r, w, c = timed(lambda: run(ins, _locator(hf) if mode == "predicted" else None))
-            b = best.get(mode)
-            if b is None or w < b[2]:
-                best[mode] = (ins.calls, ins.points, w, c)
-            res[mode] = r
-    same = all(np.array_equal(a, b) for a, b in zip(res["exact rounds"], res["predicted"]))
-    for mode in ("exact rounds", "predicted"):
-        calls, pts, w, c = best[mode]
-        rows.append((name, mode, calls, pts, w, c, same))
+def _module(path, name):
+    spec = importlib.util.spec_from_file_location(name, path)
+    m = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(m)
+    return m
 
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--reps", type=int, default=3)
+    ap.add_argument("--baseline", metavar="TREE", help="another checkout: its footprint_crossings")
     a = ap.parse_args()
-    import bench_cad
-    import bench_simulate
+    from bench_cad import solid74
+    from bench_simulate import thesis_design
+
     from cam.design.design_io import load_design
-    from cam.design.heightfield import HeightField, make_height_field
+    from cam.design.heightfield import make_height_field
     from cam.design.step import write_shape
-    from sim.analysis import inpart
+    from cam.design.uvloop import LoopClassifier
+    import sim.analysis.inpart as ip
 
+    base = _module(Path(a.baseline) / "sim" / "analysis" / "inpart.py", "inpart_base") \
+        if a.baseline else None
+    p = Path(tempfile.mkdtemp()) / "solid74.step"
+    write_shape(solid74(), p)
+    solid = load_design(p)
     rows = []
-    # 1. crossings: the thesis design
-    hf = HeightField(bench_simulate.thesis_design())
-    hf.inside(np.zeros(1), np.zeros(1))                  # the raster, built once
-    bb = inpart._bbox(hf)
-    compare("crossings, thesis patch, 0.01 mm", hf,
-            lambda ins, loc: inpart.footprint_crossings(ins, bb, 0.0, 0.0, 0.01, locate=loc),
-            a.reps, rows)
-    # the STEP solid
-    tmp = Path(tempfile.mkdtemp())
-    write_shape(bench_cad.solid74(), tmp / "solid74.step")
-    hs = make_height_field(load_design(tmp / "solid74.step"))
-    hs.inside(np.zeros(1), np.zeros(1))
-    bs = inpart._bbox(hs)
-    compare("crossings, STEP solid, 0.05 mm", hs,
-            lambda ins, loc: inpart.footprint_crossings(ins, bs, 0.0, 0.0, 0.05,
-                                                         max_fine=inpart.EDGE_FINE_NODES,
-                                                         locate=loc),
-            a.reps, rows)
-    # 2. exits: rays from just inside the STEP solid's edge
-    e, ai = inpart.footprint_crossings(hs.inside, bs, 0.013, 0.007, 0.05)
-    rng = np.random.default_rng(1)
-    pick = rng.choice(len(e), 36 * 20, replace=False)
-    f = rng.uniform(0, 1, pick.size)
-    L = np.maximum(np.linalg.norm(ai[pick] - e[pick], axis=1), 1e-12)
-    xy = e[pick] + (np.minimum(rng.uniform(0, 0.02, pick.size), L) / L)[:, None] * (ai[pick] - e[pick])
-    P = np.column_stack([xy, np.zeros(pick.size)])
-    out = e[pick] - ai[pick]
-    out /= np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-300)
-    ang = np.arctan2(out[:, 1], out[:, 0]) + rng.uniform(-1.2, 1.2, pick.size)
-    dv = np.column_stack([np.cos(ang), np.sin(ang), -rng.uniform(0.2, 3, pick.size)])
-    dv /= np.linalg.norm(dv, axis=1, keepdims=True)
-    t = rng.uniform(0.005, 0.08, pick.size)
-    del f
+    for name, design, dx in (("thesis design, 0.01 mm", thesis_design(), 0.01),
+                             ("issue-12 solid, 0.3 mm", solid, 0.3)):
+        runs = [("query", ip, False), ("HeightField.inside", ip, True)]
+        if base is not None:
+            runs.insert(0, ("baseline tree, query", base, False))
+        nodes = {}
+        for label, mod, raster in runs:
+            hf = make_height_field(design)
+            hf.query(np.array([1.0, -1e3]), np.array([1.0, -1e3]))   # scenes built
+            calls = []
 
-    def exits(ins, loc):
-        return [inpart.footprint_exit(ins, P[s:s + 36], dv[s:s + 36], t[s:s + 36], locate=loc)
-                for s in range(0, pick.size, 36)]
-    compare("exits, STEP solid, 20 x 36 rays", hs, exits, a.reps, rows)
+            def inside(x, y, hf=hf, raster=raster):
+                calls.append(np.size(x))
+                return hf.inside(x, y) if raster else hf.query(x, y).inside
 
+            c0 = time.process_time()
+            e, ins = mod.footprint_crossings(inside, ip._bbox(hf), 0.0, 0.0, dx,
+                                             max_fine=ip.EDGE_FINE_NODES)
+            c = time.process_time() - c0
+            nodes[label] = ins[np.lexsort((ins[:, 0], ins[:, 1]))]
+            same = np.array_equal(nodes[label], next(iter(nodes.values())))
+            rows.append((f"{name}: {label}", f"{c:.2f} CPU s",
+                         f"{len(e)} crossings, {len(calls)} calls, {sum(calls)} points, "
+                         f"inside nodes as the first row: {same}"))
+    L = solid.loops[2]
+    c0 = time.process_time()
+    per = [LoopClassifier(lp) for lp in L]
+    c_per = time.process_time() - c0
+    c0 = time.process_time()
+    one = LoopClassifier(list(L), n=1024)
+    c_one = time.process_time() - c0
+    allp = np.concatenate(L)
+    lo, hi = allp.min(0), allp.max(0)
+    rng = np.random.default_rng(0)
+    k = rng.integers(0, len(allp), 200_000)
+    P = np.vstack([rng.uniform(lo, hi, (1_000_000, 2)), allp[k] + rng.standard_normal((200_000, 2))
+                   * 10.0 ** rng.uniform(-9, -3, (200_000, 1)) * (hi - lo).max()])
+    c0 = time.process_time()
+    ref = np.zeros(len(P), bool)
+    for c in per:
+        l, h = c.lo, c.lo + c.n * c.cell
+        i = np.nonzero((P[:, 0] >= l[0]) & (P[:, 0] < h[0]) & (P[:, 1] >= l[1]) & (P[:, 1] < h[1]))[0]
+        ref[i] ^= c.contains(P[i, 0], P[i, 1])
+    q_per = time.process_time() - c0
+    c0 = time.process_time()
+    got = one.contains(P[:, 0], P[:, 1])
+    q_one = time.process_time() - c0
+    rows.append((f"solid's {len(L)} trim loops: one raster per loop", f"{c_per:.2f} CPU s",
+                 f"build; 1.2e6 queries {q_per:.2f} CPU s"))
+    rows.append(("  the face's loops in one raster (n 1024)", f"{c_one:.2f} CPU s",
+                 f"build; 1.2e6 queries {q_one:.2f} CPU s; answers differ: "
+                 f"{np.count_nonzero(got != ref)}"))
     print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at the end; "
-          f"command: benchmarks/bench_footprint.py --reps {a.reps}")
-    print(f"{'what':36s} {'mode':14s} {'calls':>6s} {'points':>9s} {'wall s':>7s} {'CPU s':>7s}"
-          f"  identical")
-    for name, mode, calls, pts, w, c, same in rows:
-        print(f"{name:36s} {mode:14s} {calls:6d} {pts:9d} {w:7.3f} {c:7.3f}  {same}")
-    for i in range(0, len(rows), 2):
-        print(f"{rows[i][0]:36s} ratio predicted / exact rounds: wall {rows[i + 1][4] / rows[i][4]:.2f}"
-              f", CPU {rows[i + 1][5] / rows[i][5]:.2f}, calls {rows[i + 1][2]}/{rows[i][2]}")
+          f"command: benchmarks/bench_footprint.py" + (f" --baseline {a.baseline}" if a.baseline else ""))
+    for r in rows:
+        print(f"{r[0]:52s} {r[1]:>12s}  {r[2]}")
 
 
 if __name__ == "__main__":
