@@ -677,7 +677,8 @@ def _stats_kernels():
 def _first_call(name, fn, *args):
     key = "called_" + name
     t0 = time.perf_counter()
-    fn(*args)
+    with _R.LAUNCH:
+        fn(*args)
     if key not in _k:   # the first call compiles (or loads from Taichi's offline cache)
         _k[key] = True
         _timing["compile_s"] += time.perf_counter() - t0
@@ -805,10 +806,12 @@ def interp_deviation(X0, X1, X2, W, z, valid_cell, c, h, out_dz, out_v, out_n, o
         kern = _build(_R._ti.f32 if z.dtype == np.float32 else _R._ti.f64)
         _k[key] = kern
     t0 = time.perf_counter()
-    kern(np.ascontiguousarray(X0), np.ascontiguousarray(X1), np.ascontiguousarray(X2),
-         np.ascontiguousarray(W, np.float64), z, np.ascontiguousarray(valid_cell, np.int8),
-         np.ascontiguousarray(Zc, np.float64), int(c), float(1.0 / h), out_dz, out_v, out_n, out_nz,
-         out_cls, x_in, y_in, float(v_exact))
+    args = (np.ascontiguousarray(X0), np.ascontiguousarray(X1), np.ascontiguousarray(X2),
+            np.ascontiguousarray(W, np.float64), z, np.ascontiguousarray(valid_cell, np.int8),
+            np.ascontiguousarray(Zc, np.float64), int(c), float(1.0 / h), out_dz, out_v, out_n,
+            out_nz, out_cls, x_in, y_in, float(v_exact))
+    with _R.LAUNCH:
+        kern(*args)
     if first:   # the first call compiles (or loads from Taichi's offline cache)
         _timing["compile_s"] += time.perf_counter() - t0
 

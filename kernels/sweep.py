@@ -180,10 +180,11 @@ def _launch(zt, mt, shape, dtype, x0, y0, dx, segments, seg_move, R, r, kind, or
     t0 = time.perf_counter()
     nd = isinstance(zt, np.ndarray)
     # CPU: the chunked, vectorised ball/flat path; GPU: node by node (no large local arrays)
-    _kernel(real_name)[3 if nd else 0](zt, mt, rowmax, segf, segi, bptr, bseg, evals, rem, nx, ny,
-                                       ncb, cblock, BAND, dx, R, r, kind, int(not gpu))
-    if gpu:
-        _R._ti.sync()
+    with _R.LAUNCH:
+        _kernel(real_name)[3 if nd else 0](zt, mt, rowmax, segf, segi, bptr, bseg, evals, rem, nx,
+                                           ny, ncb, cblock, BAND, dx, R, r, kind, int(not gpu))
+        if gpu:
+            _R._ti.sync()
     _acc["kernel_s"] += time.perf_counter() - t0
     return int(evals.sum()), n_in, rem
 

@@ -11,9 +11,14 @@ import ctypes.util
 import io
 import os
 import sys
+import threading
 import time
 
 _ti = None
+#: Held around every kernel call: Taichi compiles and launches one kernel at a time per process
+#: (a first call compiling in one thread while another thread launches fails with "Kernels
+#: cannot call other kernels"); launches hold the GIL anyway, so nothing is lost.
+LAUNCH = threading.RLock()
 _state: dict = {"arch": None, "threads": None, "init_s": 0.0, "compile_s": 0.0,
                 "kernels": {}, "requested": None}
 
@@ -107,7 +112,6 @@ def init(arch: str = "cpu", threads=None) -> str:
     Later calls with another arch keep the first one (Taichi starts once per process).
     Returns the arch actually used ("cpu", "cuda" or "vulkan").
     """
-    global _ti
     arch = (arch or "cpu").lower()
     if arch in ("x64", "cpu"):
         arch = "cpu"
@@ -117,6 +121,14 @@ def init(arch: str = "cpu", threads=None) -> str:
         raise ValueError(f"unknown arch {arch!r} (cpu, cuda, vulkan, auto)")
     if _ti is not None:
         return _state["arch"]
+    with LAUNCH:    # one start, whichever thread asks first
+        if _ti is not None:
+            return _state["arch"]
+        return _start(arch, threads)
+
+
+def _start(arch: str, threads) -> str:
+    global _ti
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
     os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")
     if threads is None and os.environ.get("DEXELMILL_THREADS"):
@@ -137,6 +149,9 @@ def init(arch: str = "cpu", threads=None) -> str:
         kw["cpu_max_num_threads"] = int(threads)
     with contextlib.redirect_stdout(io.StringIO()):
         ti.init(arch={"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan}[arch], **kw)
+    # the root struct module is built now, on this thread: Taichi asserts that it is built on
+    # the thread that started it, and a first kernel call may come from another thread
+    ti.lang.impl.get_runtime().materialize()
     got = ti.lang.impl.current_cfg().arch
     actual = {ti.x64: "cpu", ti.cuda: "cuda", ti.vulkan: "vulkan"}.get(got, str(got))
     if actual != arch:
