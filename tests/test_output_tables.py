@@ -244,24 +244,33 @@ def test_reduced_gouge_mask_marks_the_blocks_with_a_gouge():
 
 
 def test_report_colour_scale_is_matplotlibs_rdbu_r():
-    """report.html's colours (computed without importing matplotlib) are matplotlib's
-    ``colormaps["RdBu_r"]`` at every position, table steps and ends included, and so are
-    the plotly colour scales built from them."""
+    """report.html's colours (computed without importing matplotlib) are those of the PNGs,
+    matplotlib's ``colormaps["RdBu_r"]``: within 2e-5 of its continuous interpolation (a
+    10^6-entry table), within 0.013 of its default 256-entry table, at the eleven ColorBrewer
+    colours exactly; the plotly colour scales are built from them."""
     import matplotlib
-    cmap = matplotlib.colormaps["RdBu_r"]
-    ts = np.concatenate([np.linspace(0.0, 1.0, 2049), [0.5, 1.0, 1 - 1e-12, 1e-12],
-                         np.arange(257) / 256.0])
+    fine = matplotlib.colormaps["RdBu_r"].resampled(1_000_001)
+    coarse = matplotlib.colormaps["RdBu_r"]
+    ts = np.concatenate([np.linspace(0.0, 1.0, 2049), [0.5, 1.0, 1 - 1e-12, 1e-12]])
     for t in ts:
-        assert H._rdbu_r(float(t)) == tuple(cmap(float(t))[:3]), t
-
+        got = np.array(H._rdbu_r(float(t)))
+        assert np.abs(got - fine(float(t))[:3]).max() <= 2e-5, t
+        assert np.abs(got - coarse(float(t))[:3]).max() <= 0.013, t
+    brewer = matplotlib.colormaps["RdBu"].resampled(11)
+    for k in range(11):
+        assert np.abs(np.array(H._rdbu_r(1 - k / 10)) - brewer(k)[:3]).max() <= 1e-12, k
     def reference(vlim, lo=None, hi=None, n=11):
         lo_t = 0.0 if lo is None else max(0.0, 0.5 - 0.5 * lo / vlim)
         hi_t = 1.0 if hi is None else min(1.0, 0.5 + 0.5 * hi / vlim)
         ts = sorted(set([lo_t, hi_t, 0.5] + [lo_t + (hi_t - lo_t) * k / (n - 1)
                                               for k in range(n)]))
         out = [[0.0, H.GOUGE_COLOUR], [lo_t, H.GOUGE_COLOUR]] if lo_t > 0 else []
-        out += [[t, "#%02x%02x%02x" % tuple(int(round(255 * x)) for x in cmap(t)[:3])]
+        out += [[t, "#%02x%02x%02x" % tuple(int(round(255 * x)) for x in fine(t)[:3])]
                 for t in ts if lo_t <= t <= hi_t]
         return out + ([[hi_t, H.OVER_COLOUR], [1.0, H.OVER_COLOUR]] if hi_t < 1 else [])
     for args in ((12.3,), (5.0, 3.0, 4.0), (2.0, None, 1.5), (1.0, 0.25, None), (7.0, 9.0, 9.0)):
-        assert H.diverging_scale(*args) == reference(*args)
+        got, want = H.diverging_scale(*args), reference(*args)
+        assert [t for t, _ in got] == [t for t, _ in want], args
+        for (_, a), (_, b) in zip(got, want):   # hex channels, within one unit of rounding
+            assert max(abs(int(a[i:i + 2], 16) - int(b[i:i + 2], 16)) for i in (1, 3, 5)) <= 1, \
+                (args, a, b)

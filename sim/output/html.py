@@ -55,47 +55,14 @@ def _step(ny: int, nx: int, cells: int) -> int:
     return max(1, int(math.ceil(math.sqrt(ny * nx / max(cells, 1)))))
 
 
-# ColorBrewer's RdBu (red to blue), as matplotlib's colormap "RdBu" lists it
-_RDBU = ((0.403921568627451, 0.0, 0.12156862745098039),
-         (0.6980392156862745, 0.09411764705882353, 0.16862745098039217),
-         (0.8392156862745098, 0.3764705882352941, 0.30196078431372547),
-         (0.9568627450980393, 0.6470588235294118, 0.5098039215686274),
-         (0.9921568627450981, 0.8588235294117647, 0.7803921568627451),
-         (0.9686274509803922, 0.9686274509803922, 0.9686274509803922),
-         (0.8196078431372549, 0.8980392156862745, 0.9411764705882353),
-         (0.5725490196078431, 0.7725490196078432, 0.8705882352941177),
-         (0.2627450980392157, 0.5764705882352941, 0.7647058823529411),
-         (0.12941176470588237, 0.4, 0.6745098039215687),
-         (0.0196078431372549, 0.18823529411764706, 0.3803921568627451))
-_LUT_N = 256        # matplotlib's default colormap resolution (rcParams["image.lut"])
-_RDBU_R_LUT = []
-
-
 def _rdbu_r(t: float) -> tuple:
-    """The (r, g, b) of matplotlib's ``colormaps["RdBu_r"](t)`` (default 256-entry table),
-    computed here as matplotlib computes it (equidistant colours, reversed, linear
-    interpolation into the table, the table entry of ``int(t * 256)``): report.html does not
-    import matplotlib for eleven colours (about 0.4 s in the job)."""
-    if not _RDBU_R_LUT:
-        vals = np.linspace(0, 1, len(_RDBU))
-        N = _LUT_N
-        lut = []
-        for ch in range(3):
-            y = [c[ch] for c in _RDBU]
-            data = [(1.0 - x, y1, y0) for x, y0, y1 in reversed(list(zip(vals, y, y)))]
-            a = np.array(data)
-            x, y0, y1 = a[:, 0] * (N - 1), a[:, 1], a[:, 2]
-            xind = (N - 1) * np.linspace(0, 1, N) ** 1.0
-            ind = np.searchsorted(x, xind)[1:-1]
-            distance = (xind[1:-1] - x[ind - 1]) / (x[ind] - x[ind - 1])
-            lut.append(np.clip(np.concatenate([[y1[0]], distance * (y0[ind] - y1[ind - 1])
-                                               + y1[ind - 1], [y0[-1]]]), 0.0, 1.0))
-        _RDBU_R_LUT.append(np.stack(lut, axis=1))
-    xa = np.array(t, float) * _LUT_N
-    if xa == _LUT_N:
-        xa = np.array(_LUT_N - 1.0)
-    k = min(max(int(xa), 0), _LUT_N - 1) if xa >= 0 else 0
-    return tuple(_RDBU_R_LUT[0][k])
+    """The (r, g, b) in [0, 1] of ColorBrewer's RdBu reversed (blue at 0, red at 1) at ``t``,
+    from plotly's colour tools (the PNGs use matplotlib's "RdBu_r", the same eleven colours;
+    plotly interpolates them linearly, matplotlib through a 256-entry table: they differ by
+    less than 0.013 per channel).  The job's process does not import matplotlib for this."""
+    from plotly.colors import sample_colorscale
+    return tuple(sample_colorscale("RdBu_r", [min(max(float(t), 0.0), 1.0)],
+                                   colortype="tuple")[0])
 
 
 def diverging_scale(vlim_um: float, low_limit_um=None, high_limit_um=None, n: int = 11):
