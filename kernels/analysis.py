@@ -333,6 +333,33 @@ def _build_stats():
             out[j, 6] = hi
             arg[j] = bi
 
+    @ti.func
+    def block_value(a: ti.template(), wh: ti.template(), use_wh, j0, i0, s):
+        """The value of largest magnitude among the non-NaN values of the s x s block of
+        ``a`` at (j0, i0) (only where wh != 0 when use_wh): the block's min if |min| > |max|,
+        else its max; NaN for a block with none."""
+        hi = ti.cast(0.0, ti.f64)
+        lo = ti.cast(0.0, ti.f64)
+        got = 0
+        for u in range(s):
+            for w in range(s):
+                j = j0 + u
+                i = i0 + w
+                x = a[j, i]
+                if not isnan(x) and (use_wh == 0 or wh[j, i] != 0):
+                    if got == 0:
+                        hi = x
+                        lo = x
+                        got = 1
+                    hi = ti.max(hi, x)
+                    lo = ti.min(lo, x)
+        r = ti.bit_cast(ti.u64(0x7FF8000000000000), ti.f64)
+        if got != 0:
+            r = hi
+            if ti.abs(lo) > ti.abs(hi):
+                r = lo
+        return r
+
     @ti.kernel
     def block_extreme(a: ti.types.ndarray(dtype=ti.f64, ndim=2),
                       wh: ti.types.ndarray(dtype=ti.u8, ndim=2),
@@ -341,29 +368,8 @@ def _build_stats():
         """red[p, q] = the value of largest magnitude among the non-NaN values of the s x s
         block (p, q) of a (only where wh != 0 when use_wh): the block's min if |min| > |max|,
         else its max; NaN for a block with none."""
-        nan = ti.bit_cast(ti.u64(0x7FF8000000000000), ti.f64)
         for p, q in ti.ndrange(red.shape[0], red.shape[1]):
-            hi = ti.cast(0.0, ti.f64)
-            lo = ti.cast(0.0, ti.f64)
-            got = 0
-            for u in range(s):
-                for w in range(s):
-                    j = p * s + u
-                    i = q * s + w
-                    x = a[j, i]
-                    if not isnan(x) and (use_wh == 0 or wh[j, i] != 0):
-                        if got == 0:
-                            hi = x
-                            lo = x
-                            got = 1
-                        hi = ti.max(hi, x)
-                        lo = ti.min(lo, x)
-            r = nan
-            if got != 0:
-                r = hi
-                if ti.abs(lo) > ti.abs(hi):
-                    r = lo
-            red[p, q] = r
+            red[p, q] = block_value(a, wh, use_wh, p * s, q * s, s)
 
     @ti.kernel
     def hist_range(a: ti.types.ndarray(dtype=ti.f64, ndim=2),
@@ -439,7 +445,6 @@ def _build_stats():
         ``a``, by groups of ``s`` rows: ``red`` (ny // s, nx // s) as block_extreme's, and
         ``counts`` (groups, bins) per group of rows as hist_count's per row (their sums over
         the rows are the same counts)."""
-        nan = ti.bit_cast(ti.u64(0x7FF8000000000000), ti.f64)
         ny = a.shape[0]
         nx = a.shape[1]
         nby = red.shape[0]
@@ -452,27 +457,7 @@ def _build_stats():
             j0 = g * s
             if g < nby:
                 for q in range(nbx):
-                    hi = ti.cast(0.0, ti.f64)
-                    lo = ti.cast(0.0, ti.f64)
-                    got = 0
-                    for u in range(s):
-                        for w in range(s):
-                            j = j0 + u
-                            i = q * s + w
-                            x = a[j, i]
-                            if not isnan(x) and (use_whb == 0 or whb[j, i] != 0):
-                                if got == 0:
-                                    hi = x
-                                    lo = x
-                                    got = 1
-                                hi = ti.max(hi, x)
-                                lo = ti.min(lo, x)
-                    r = nan
-                    if got != 0:
-                        r = hi
-                        if ti.abs(lo) > ti.abs(hi):
-                            r = lo
-                    red[g, q] = r
+                    red[g, q] = block_value(a, whb, use_whb, j0, q * s, s)
             # the group's rows again (in cache now), whole, for the histogram
             for j in range(j0, ti.min(j0 + s, ny)):
                 for i in range(nx):
