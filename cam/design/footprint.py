@@ -217,18 +217,25 @@ class FootprintRaster:
         # (cpatch >= 0) or of one face's (U, V) (cface >= 0), and their samples (xy, curve,
         # tau): the exits' predictor (:meth:`crossing`)
         # chords: consecutive samples of one curve (xy ends, curve, tau at both ends)
-        cp, cf, cA, cE, ch = [], [], [], [], []
-        c0, i0 = 0, 0
-        for a_, b_, k_ in zip(uu, ww, pk):
-            k = int(k_[0])
-            A = np.array([a_[0], b_[0]])
-            E = np.array([a_[-1], b_[-1]]) - A
-            cp.append(k), cf.append(-1), cA.append(A), cE.append(E)
-            tt = np.linspace(0.0, 1.0, a_.size)
-            j = np.arange(i0, i0 + a_.size - 1)
-            ch.append((S[j, :2], S[j + 1, :2], np.full(j.size, c0), tt[:-1], tt[1:]))
-            c0 += 1
-            i0 += a_.size
+        # the patch edges, all at once: edge c holds samples first[c] .. first[c] + size[c] - 1
+        size = np.array([a_.size for a_ in uu], np.int64)
+        first = np.cumsum(size) - size
+        last = first + size - 1
+        ua, wa = np.concatenate(uu), np.concatenate(ww)
+        A = np.column_stack([ua[first], wa[first]])
+        cp = [np.array([int(k_[0]) for k_ in pk], np.int64)]
+        cf = [np.full(len(uu), -1, np.int64)]
+        cA, cE = [A], [np.column_stack([ua[last], wa[last]]) - A]
+        c0 = len(uu)
+        # chords j -> j + 1 within each edge, at tau = loc * step (np.linspace's values: its
+        # step 1 / (size - 1), the last end exactly 1)
+        cid = np.repeat(np.arange(c0), size - 1)
+        loc = np.arange(cid.size) - np.repeat(np.cumsum(size - 1) - (size - 1), size - 1)
+        j = first[cid] + loc
+        step = 1.0 / (size - 1)[cid]
+        t1 = (loc + 1) * step
+        t1[loc + 1 == (size - 1)[cid]] = 1.0
+        ch = [(S[j, :2], S[j + 1, :2], cid, loc * step, t1)]
         # the trim polygons' images (trimmed designs)
         for f, fx, fy, segs in self._trim_samples(design, bounds, g):
             if fx is None:              # not bounded: every patch of the face is near
@@ -237,17 +244,19 @@ class FootprintRaster:
             else:
                 self._mark(marks, fx, fy)
                 A, E, rows, trow = segs
-                cp.extend([-1] * len(A)), cf.extend([int(f)] * len(A))
-                cA.extend(A), cE.extend(E)
+                cp.append(np.full(len(A), -1, np.int64))
+                cf.append(np.full(len(A), int(f), np.int64))
+                cA.append(np.asarray(A, float).reshape(-1, 2))
+                cE.append(np.asarray(E, float).reshape(-1, 2))
                 xy = np.column_stack([fx, fy])
                 j = np.flatnonzero(rows[:-1] >= 0)
                 t1 = np.where(rows[j + 1] == rows[j], trow[j + 1], 1.0)
                 ch.append((xy[j], xy[j + 1], c0 + rows[j], trow[j], t1))
                 c0 += len(A)
-        self._cpatch = np.array(cp, np.int64)
-        self._cface = np.array(cf, np.int64)
-        self._cA = np.array(cA, float).reshape(-1, 2)
-        self._cE = np.array(cE, float).reshape(-1, 2)
+        self._cpatch = np.concatenate(cp)
+        self._cface = np.concatenate(cf)
+        self._cA = np.concatenate(cA)
+        self._cE = np.concatenate(cE)
         self._ch = tuple(np.concatenate([c[i] for c in ch]) for i in range(5))
         self._tree = None
         self._design = design
