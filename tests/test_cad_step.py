@@ -303,3 +303,39 @@ def test_undercut_is_reported_and_the_skin_is_the_first_face_from_above(tmp_path
     q = make_height_field(design).query(x, y)
     zr, _ = ray_reference(read_back(p), x, y, 100.0)
     assert np.allclose(q.z, zr, atol=1e-9, rtol=0) and np.allclose(q.z, 20.0, atol=1e-9, rtol=0)
+
+
+def _two_holes_part(land, r=4.0, yc=30.3):
+    """The box's B-spline top with two through holes of radius ``r`` side by side, ``land``
+    mm of top face between them: (shape, x of the land's middle)."""
+    n = 8
+    arr = C.Array2_gp_Pnt(1, n, 1, n)
+    for i in range(n):
+        for j in range(n):
+            x, y = -5 + 110 * i / (n - 1), -5 + 70 * j / (n - 1)
+            arr.SetValue(i + 1, j + 1, gp_Pnt(x, y, float(f_top(x, y))))
+    surf = GeomAPI_PointsToBSplineSurface(arr, 3, 3).Surface()
+    hs = BRepPrimAPI_MakeHalfSpace(BRepBuilderAPI_MakeShell(surf).Shell(), gp_Pnt(50, 30, 0)).Solid()
+    part = BRepAlgoAPI_Common(BRepPrimAPI_MakeBox(gp_Pnt(0, 0, 0), 100, 60, 40).Shape(), hs).Shape()
+    for cx in (40.0, 40.0 + 2 * r + land):
+        cyl = BRepPrimAPI_MakeCylinder(gp_Ax2(gp_Pnt(cx, yc, -1), gp_Dir(0, 0, 1)), r, 60).Shape()
+        part = BRepAlgoAPI_Cut(part, cyl).Shape()
+    return part, 40.0 + r + land / 2
+
+
+@pytest.mark.parametrize("land", [0.2, 0.05])
+def test_a_thin_land_between_holes_is_design(tmp_path, land):
+    """A land far narrower than the seed tessellation's quads (about 1 mm) is found: every
+    point that OCP's ray meets on it is design, with OCP's height; the holes are not."""
+    shape, xc = _two_holes_part(land)
+    path = tmp_path / "land.step"
+    write_shape(shape, path)
+    rng = np.random.default_rng(3)
+    x = np.concatenate([np.full(401, xc), xc + rng.uniform(-land / 2 - 0.8, land / 2 + 0.8, 1500)])
+    y = np.concatenate([np.linspace(26.3, 34.3, 401), 30.3 + rng.uniform(-4, 4, 1500)])
+    q = make_height_field(load_design(path)).query(x, y)
+    zr, _ = ray_reference(read_back(path), x, y, 100.0)
+    hit = np.isfinite(zr)
+    assert hit.sum() > 900 and (~hit).sum() > 300      # both the land and the holes sampled
+    assert np.array_equal(q.inside, hit), np.count_nonzero(q.inside != hit)
+    assert np.max(np.abs(q.z[hit] - zr[hit])) < 1e-6

@@ -330,7 +330,7 @@ class TrimmedHeightField(HeightField):
     the other patches under the point are tried."""
 
     block = 1 << 19  # many patches: larger blocks amortise the per-patch Newton overhead
-    tess = dict(lo=8, hi=128, target_mm=0.5)
+    tess = dict(lo=8, hi=128, target_mm=1.0)
     margin_pad = 1e-3  # trim loops are polygons: a boundary point can be a chord's sag away
 
     def __init__(self, design: TrimmedDesign, tol: float = 1e-12, max_iter: int = 40):
