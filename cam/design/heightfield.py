@@ -534,10 +534,9 @@ class HeightField:
     def _retry_other_patches(self, idx, seedpatch, x, y, z, normal, inside, uo, wo, po):
         """Points ``idx`` not solved on their seed patch: Newton on every other patch whose
         xy box (plus the margin) holds them, from the patch's nearest seed-grid vertex, in
-        patch order, until one converges. Done in rounds: round r tries each point still
-        unsolved on its r-th candidate patch, all patches in one batched solve (each
-        point's arithmetic is that of a solve on its patch alone); the candidates come from
-        the grid of :meth:`_box_grid`."""
+        patch order; the first that converges (on its trimmed face) is the point's. Every
+        candidate pair is solved in one batched Newton (each pair's arithmetic is that of a
+        solve on its patch alone); the candidates come from the grid of :meth:`_box_grid`."""
         lo_x, hi_x, lo_y, hi_y, x0, y0, hx, hy, n, start, pat = self._box_grid()
         xp, yp = x[idx], y[idx]
         c = self._cell(xp, x0, hx, n) * n + self._cell(yp, y0, hy, n)
@@ -554,34 +553,38 @@ class HeightField:
             return
         g0 = np.flatnonzero(np.concatenate([[True], pt[1:] != pt[:-1]]))
         rank = np.arange(pt.size) - np.repeat(g0, np.diff(np.append(g0, pt.size)))
-        for r in range(int(rank.max()) + 1):
-            m = np.flatnonzero(rank == r)
-            m = m[~inside[idx[pt[m]]]]
-            if m.size == 0:
+        # every candidate pair solved in one batched Newton (each pair's arithmetic is its
+        # own), then each point takes its first converged candidate in rank order: what
+        # trying the ranks in rounds, each on the points still unsolved, would give
+        o = np.argsort(k, kind="stable")
+        todo, ks, rk = idx[pt[o]], k[o], rank[o]
+        cut = np.concatenate([[0], np.flatnonzero(ks[1:] != ks[:-1]) + 1, [ks.size]])
+        keep = np.ones(ks.size, bool)
+        su = np.empty(ks.size)
+        sw = np.empty(ks.size)
+        for a, e in zip(cut[:-1], cut[1:]):
+            tree, par = self._patch_tree(int(ks[a]))
+            if len(par) == 0:  # every seed quad of the patch filtered out
+                keep[a:e] = False
                 continue
-            o = np.argsort(k[m], kind="stable")
-            todo, ks = idx[pt[m[o]]], k[m[o]]
-            cut = np.concatenate([[0], np.flatnonzero(ks[1:] != ks[:-1]) + 1, [ks.size]])
-            keep = np.ones(ks.size, bool)
-            su = np.empty(ks.size)
-            sw = np.empty(ks.size)
-            for a, e in zip(cut[:-1], cut[1:]):
-                tree, par = self._patch_tree(int(ks[a]))
-                if len(par) == 0:  # every seed quad of the patch filtered out
-                    keep[a:e] = False
-                    continue
-                t = todo[a:e]
-                _, j = tree.query(np.stack([x[t], y[t]], 1))
-                su[a:e] = np.clip(par[j, 0], 1e-3, 1 - 1e-3)
-                sw[a:e] = np.clip(par[j, 1], 1e-3, 1 - 1e-3)
-            if not keep.all():
-                todo, ks, su, sw = todo[keep], ks[keep], su[keep], sw[keep]
-                if todo.size == 0:
-                    continue
-            ua, wa, S, Nr, conv = self._newton_own(ks, x[todo], y[todo], su, sw)
-            good = todo[conv]
-            z[good], normal[good], inside[good] = S[conv, 2], Nr[conv], True
-            uo[good], wo[good], po[good] = ua[conv], wa[conv], ks[conv]
+            t = todo[a:e]
+            _, j = tree.query(np.stack([x[t], y[t]], 1))
+            su[a:e] = np.clip(par[j, 0], 1e-3, 1 - 1e-3)
+            sw[a:e] = np.clip(par[j, 1], 1e-3, 1 - 1e-3)
+        if not keep.all():
+            todo, ks, rk, su, sw = todo[keep], ks[keep], rk[keep], su[keep], sw[keep]
+            if todo.size == 0:
+                return
+        ua, wa, S, Nr, conv = self._newton_own(ks, x[todo], y[todo], su, sw)
+        c = np.flatnonzero(conv)
+        if c.size == 0:
+            return
+        # the converged pairs by point, lowest rank first: the first of each point wins
+        c = c[np.lexsort((rk[c], todo[c]))]
+        c = c[np.concatenate([[True], todo[c][1:] != todo[c][:-1]])]
+        good = todo[c]
+        z[good], normal[good], inside[good] = S[c, 2], Nr[c], True
+        uo[good], wo[good], po[good] = ua[c], wa[c], ks[c]
 
     # ------------------------------------------------------------------ public
     def query(self, x, y) -> HeightQuery:
