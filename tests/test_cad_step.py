@@ -339,3 +339,64 @@ def test_a_thin_land_between_holes_is_design(tmp_path, land):
     assert hit.sum() > 900 and (~hit).sum() > 300      # both the land and the holes sampled
     assert np.array_equal(q.inside, hit), np.count_nonzero(q.inside != hit)
     assert np.max(np.abs(q.z[hit] - zr[hit])) < 1e-6
+
+
+def test_normal_deviation_goes_on_across_the_top_faces_seams(files):
+    """Points above and below the box's B-spline top near the edges between its Bezier
+    pieces: the signed distance is OCP's own projection on the face's surface
+    (GeomAPI_ProjectPointOnSurf, signed by the upward normal), and no point's closest point
+    stays clamped on an edge between two pieces of the face (the solve goes on across it)."""
+    from OCP.BRep import BRep_Tool
+    from OCP.GeomAPI import GeomAPI_ProjectPointOnSurf
+    from OCP.GeomLProp import GeomLProp_SLProps
+
+    from sim.analysis.deviation import _signed_distance_query
+
+    path = files["box.step"]
+    design = _load(path)
+    top = max(ocp_faces(read_back(path)),
+              key=lambda f: BRep_Tool.Surface_s(f).DynamicType().Name() == "Geom_BSplineSurface")
+    surf = BRep_Tool.Surface_s(top)
+    assert surf.DynamicType().Name() == "Geom_BSplineSurface"
+    nb = design.patch_neighbours()
+    rng = np.random.default_rng(11)
+    # points of the edges u = 1 and w = 1 between two pieces, offset along the normal by
+    # -0.5 .. 0.5 mm and across the edge by up to 0.2 mm
+    ks = [k for k in range(len(design.patches)) if nb[k, 1] >= 0 or nb[k, 3] >= 0]
+    assert len(ks) >= 10
+    P = []
+    for k in ks:
+        for e in (1, 3):
+            if nb[k, e] < 0:
+                continue
+            t = rng.uniform(0.05, 0.95, 12)
+            u, w = (np.ones_like(t), t) if e == 1 else (t, np.ones_like(t))
+            d = design.evaluate(np.full(t.size, k), u, w)
+            n = np.cross(d.Su, d.Sw)
+            n /= np.linalg.norm(n, axis=1, keepdims=True)
+            n *= np.sign(n[:, 2:3])
+            across = d.Su if e == 1 else d.Sw
+            across = across / np.linalg.norm(across, axis=1, keepdims=True)
+            P.append(d.S + n * rng.uniform(-0.5, 0.5, (t.size, 1))
+                     + across * rng.uniform(-0.2, 0.2, (t.size, 1)))
+    P = np.concatenate(P)
+    # on the top face: away from the hole (r 6 at (25, 30)), the pocket and the box's sides
+    x, y = P[:, 0], P[:, 1]
+    on_top = (np.hypot(x - 25, y - 30) > 7) & ~((x > 54) & (x < 86) & (y > 14) & (y < 46)) \
+        & (x > 1) & (x < 99) & (y > 1) & (y < 59)
+    P = P[on_top]
+    edge = np.zeros(len(P), bool)
+    d, ins, _ = _signed_distance_query(design, make_height_field(design), P[:, 0], P[:, 1],
+                                       P[:, 2], edge_out=edge)
+    assert ins.all() and len(P) > 150, len(P)
+    ref = np.empty(len(P))
+    for i, p in enumerate(P):
+        pr = GeomAPI_ProjectPointOnSurf(gp_Pnt(*map(float, p)), surf)
+        f = pr.NearestPoint()
+        uu, vv = pr.LowerDistanceParameters()
+        sl = GeomLProp_SLProps(surf, uu, vv, 1, 1e-9)
+        nz = sl.Normal()
+        s = (p[0] - f.X()) * nz.X() + (p[1] - f.Y()) * nz.Y() + (p[2] - f.Z()) * nz.Z()
+        ref[i] = math.copysign(pr.LowerDistance(), s * (1 if nz.Z() >= 0 else -1))
+    assert not edge.any(), np.count_nonzero(edge)
+    assert np.max(np.abs(d - ref)) < 1e-7, np.max(np.abs(d - ref))

@@ -168,6 +168,30 @@ class TrimmedDesign(Design):
             out[sel] = self.inside_face(f, U, V)
         return out
 
+    def patch_neighbours(self) -> np.ndarray:
+        """(P, 4) int64: the patch across each edge of patch k (0: u = 0, 1: u = 1, 2: w = 0,
+        3: w = 1) on the same face's span grid, -1 where none (the face's boundary, or a
+        face whose patch boxes do not form a grid) (cached).  Across an edge u = 1 the
+        neighbour's u = 0 is the same curve with the same w (the spans share their V range),
+        and so on for the others."""
+        nb = getattr(self, "_neighbours", None)
+        if nb is not None:
+            return nb
+        from cam.design.footprint import _face_grid
+        nb = np.full((len(self.patch_box), 4), -1, np.int64)
+        for f in np.unique(self.patch_face):
+            ks = self.face_patches(int(f))
+            fg = _face_grid(self.patch_box[ks])
+            if fg is None:
+                continue
+            g = ks[fg[2]]                                    # (nU, nV) patch indices
+            nb[g[1:, :], 0] = g[:-1, :]
+            nb[g[:-1, :], 1] = g[1:, :]
+            nb[g[:, 1:], 2] = g[:, :-1]
+            nb[g[:, :-1], 3] = g[:, 1:]
+        self._neighbours = nb
+        return nb
+
     def face_patches(self, face: int) -> np.ndarray:
         return np.nonzero(self.patch_face == face)[0]
 

@@ -13,8 +13,10 @@ deviation = machined - design; positive is material left (excess, scallop), nega
   there (the foot is within ``|v|`` of the closest point); we iterate until the parameter step
   is below 1e-12 (at most ``iters`` steps), which makes the distance exact to about 1e-9 mm.
   Where the closest point would leave the foot's patch the parameters are clamped to the patch
-  edge; across a tangent-continuous seam the error of that is second order in the distance
-  (below 1e-6 mm for deviations under 0.05 mm and curvature radii over 1 mm).
+  edge; on a B-rep face's span grid the solve goes on across the edge on the neighbouring
+  patch (:func:`_across_seams`).  The nodes whose foot stays clamped (the design's boundary,
+  seams between patches that are not neighbours on one face's grid) are flagged; their
+  value is then the thickness along the normal (:func:`sim.analysis.extremes.fix_clamped`).
 
 Gouges are nodes whose normal deviation is below ``-tolerance``; the worst gouge names the move
 (provenance map) and its 1-based source line.
@@ -50,7 +52,7 @@ def _patches(design):
 
 def closest_point_distance(design, patch_idx, u, w, px, py, pz, iters: int = 12,
                            tol: float = 1e-9, vsign=None, return_foot: bool = False,
-                           use_kernel: bool = True):
+                           use_kernel: bool = True, seams: bool = False):
     """Signed distance from points P to the design, Newton from parameters ``(u, w)``.
 
     ``patch_idx`` gives the patch of each start point (>= 0).  Returns ``(d, nz)``: the signed
@@ -66,6 +68,10 @@ def closest_point_distance(design, patch_idx, u, w, px, py, pz, iters: int = 12,
     ``use_kernel``: the iteration runs in :mod:`kernels.patch` (the same steps per point, in
     parallel) for batches that pay a launch (:meth:`cam.design.patch_batch.PatchBatch.kernel_ok`);
     False: in NumPy always (the reference).
+    ``seams``: a closest point clamped on an edge between two patches of one face's span grid
+    (trimmed B-rep designs) is solved again across it (:func:`_across_seams`); the returned
+    foot ``(u, w)`` is then on that neighbour, so callers that need the foot's patch leave it
+    False.
     """
     patch_idx = np.asarray(patch_idx)
     if getattr(design, "signed_distance", None) is not None:
@@ -86,39 +92,12 @@ def closest_point_distance(design, patch_idx, u, w, px, py, pz, iters: int = 12,
         uu = np.clip(np.asarray(u, float)[sel].copy(), 0.0, 1.0)
         ww = np.clip(np.asarray(w, float)[sel].copy(), 0.0, 1.0)
         P = np.stack([px[sel], py[sel], pz[sel]], axis=-1)
-        kern = use_kernel and batch[1].kernel_ok(sel.size)
-        if kern:
-            uu, ww, S, Su, Sw = batch[1].closest(pk, P[:, 0], P[:, 1], P[:, 2], uu, ww, iters, tol)
-        else:
-            active = np.ones(sel.size, bool)
-            for it in range(iters):
-                idx = np.nonzero(active)[0]
-                if idx.size == 0:
-                    break
-                full = it >= 4          # Gauss-Newton first, Newton for the stragglers
-                sd = batch[2 if full else 1].evaluate(pk[idx], uu[idx], ww[idx])
-                r = sd.S - P[idx]
-                gu = np.einsum("ij,ij->i", r, sd.Su)
-                gw = np.einsum("ij,ij->i", r, sd.Sw)
-                huu = np.einsum("ij,ij->i", sd.Su, sd.Su)
-                huw = np.einsum("ij,ij->i", sd.Su, sd.Sw)
-                hww = np.einsum("ij,ij->i", sd.Sw, sd.Sw)
-                if full:
-                    huu = huu + np.einsum("ij,ij->i", r, sd.Suu)
-                    huw = huw + np.einsum("ij,ij->i", r, sd.Suw)
-                    hww = hww + np.einsum("ij,ij->i", r, sd.Sww)
-                det = huu * hww - huw * huw
-                ok = np.abs(det) > 1e-30
-                det = np.where(ok, det, 1.0)
-                du = np.where(ok, -(hww * gu - huw * gw) / det, 0.0)
-                dw = np.where(ok, -(-huw * gu + huu * gw) / det, 0.0)
-                nu = np.clip(uu[idx] + du, 0.0, 1.0)
-                nw = np.clip(ww[idx] + dw, 0.0, 1.0)
-                step = np.abs(nu - uu[idx]) + np.abs(nw - ww[idx])
-                uu[idx], ww[idx] = nu, nw
-                active[idx[step < tol]] = False
-            sd = batch[1].evaluate(pk, uu, ww)
-            S, Su, Sw = sd.S, sd.Su, sd.Sw
+        uu, ww, S, Su, Sw = _closest_solve(batch, pk, uu, ww, P, iters, tol, use_kernel)
+        nbr = getattr(design, "patch_neighbours", None) if seams else None
+        if nbr is not None:
+            pk, uu, ww, S, Su, Sw = _across_seams(nbr(), getattr(design, "inside_trim", None),
+                                                  batch, pk, uu, ww, S, Su, Sw, P, iters,
+                                                  tol, use_kernel)
         n = np.cross(Su, Sw)
         nn = np.linalg.norm(n, axis=-1, keepdims=True)
         n = n / np.where(nn > 0, nn, 1.0)
@@ -145,6 +124,81 @@ def closest_point_distance(design, patch_idx, u, w, px, py, pz, iters: int = 12,
     if return_foot:
         return d, nz_out, fu, fw, fedge
     return d, nz_out
+
+
+def _closest_solve(batch, pk, uu, ww, P, iters, tol, use_kernel):
+    """The closest-point iteration of :func:`closest_point_distance` on each point's patch
+    ``pk`` from ``(uu, ww)`` (clipped to the patch): (u, w, S, Su, Sw) at the end."""
+    if use_kernel and batch[1].kernel_ok(pk.size):
+        return batch[1].closest(pk, P[:, 0], P[:, 1], P[:, 2], uu, ww, iters, tol)
+    active = np.ones(pk.size, bool)
+    for it in range(iters):
+        idx = np.nonzero(active)[0]
+        if idx.size == 0:
+            break
+        full = it >= 4          # Gauss-Newton first, Newton for the stragglers
+        sd = batch[2 if full else 1].evaluate(pk[idx], uu[idx], ww[idx])
+        r = sd.S - P[idx]
+        gu = np.einsum("ij,ij->i", r, sd.Su)
+        gw = np.einsum("ij,ij->i", r, sd.Sw)
+        huu = np.einsum("ij,ij->i", sd.Su, sd.Su)
+        huw = np.einsum("ij,ij->i", sd.Su, sd.Sw)
+        hww = np.einsum("ij,ij->i", sd.Sw, sd.Sw)
+        if full:
+            huu = huu + np.einsum("ij,ij->i", r, sd.Suu)
+            huw = huw + np.einsum("ij,ij->i", r, sd.Suw)
+            hww = hww + np.einsum("ij,ij->i", r, sd.Sww)
+        det = huu * hww - huw * huw
+        ok = np.abs(det) > 1e-30
+        det = np.where(ok, det, 1.0)
+        du = np.where(ok, -(hww * gu - huw * gw) / det, 0.0)
+        dw = np.where(ok, -(-huw * gu + huu * gw) / det, 0.0)
+        nu = np.clip(uu[idx] + du, 0.0, 1.0)
+        nw = np.clip(ww[idx] + dw, 0.0, 1.0)
+        step = np.abs(nu - uu[idx]) + np.abs(nw - ww[idx])
+        uu[idx], ww[idx] = nu, nw
+        active[idx[step < tol]] = False
+    sd = batch[1].evaluate(pk, uu, ww)
+    return uu, ww, sd.S, sd.Su, sd.Sw
+
+
+#: how many patch edges a closest point may cross (:func:`_across_seams`)
+SEAM_HOPS = 2
+
+
+def _across_seams(nb, trim, batch, pk, uu, ww, S, Su, Sw, P, iters, tol, use_kernel):
+    """Closest points that ended clamped on an edge between two patches of one face's span
+    grid (``nb``: :meth:`cam.design.trimmed.TrimmedDesign.patch_neighbours`) solved again
+    on the patch across it, from the same point of the edge; the neighbour's foot is taken
+    where it is nearer to P and on its trimmed face (``trim``: the design's ``inside_trim``)
+    (up to ``SEAM_HOPS`` edges, e.g. at a corner)."""
+    pk, uu, ww = pk.copy(), uu.copy(), ww.copy()
+    S, Su, Sw = S.copy(), Su.copy(), Sw.copy()
+    for _ in range(SEAM_HOPS):
+        side = np.select([uu <= 0, uu >= 1, ww <= 0, ww >= 1], [0, 1, 2, 3], -1)
+        e = np.flatnonzero(side >= 0)
+        if e.size == 0:
+            break
+        k2 = nb[pk[e], side[e]]
+        m = k2 >= 0
+        e, k2, sd = e[m], k2[m], side[e][m]
+        if e.size == 0:
+            break
+        o = np.argsort(k2, kind="stable")
+        e, k2, sd = e[o], k2[o], sd[o]
+        u2 = np.where(sd == 0, 1.0, np.where(sd == 1, 0.0, uu[e]))
+        w2 = np.where(sd == 2, 1.0, np.where(sd == 3, 0.0, ww[e]))
+        u2, w2, S2, Su2, Sw2 = _closest_solve(batch, k2, u2, w2, P[e], iters, tol, use_kernel)
+        better = (np.linalg.norm(P[e] - S2, axis=-1) < np.linalg.norm(P[e] - S[e], axis=-1))
+        if trim is not None and better.any():     # a foot in a hole is no foot
+            i = np.flatnonzero(better)
+            better[i] = trim(k2[i], u2[i], w2[i])
+        if not better.any():
+            break
+        b, e = np.flatnonzero(better), e[better]
+        pk[e], uu[e], ww[e] = k2[b], u2[b], w2[b]
+        S[e], Su[e], Sw[e] = S2[b], Su2[b], Sw2[b]
+    return pk, uu, ww, S, Su, Sw
 
 
 def _mesh_distance(design, patch_idx, px, py, pz, vsign, return_foot):
@@ -215,7 +269,8 @@ def deviation_maps(z, x0, y0, dx, design, heightfield=None, normal: bool = True,
                 dd, _, _, _, edge = closest_point_distance(
                     design, np.asarray(q.patch).ravel()[fi], np.asarray(q.u).ravel()[fi],
                     np.asarray(q.w).ravel()[fi], X.ravel()[fi], Y.ravel()[fi],
-                    zm.ravel()[fi], iters=iters, vsign=v.ravel()[fi], return_foot=True)
+                    zm.ravel()[fi], iters=iters, vsign=v.ravel()[fi], return_foot=True,
+                    seams=True)
                 clamped.append(j0 * nx + fi[edge])
                 blk = np.full(X.size, np.nan)
                 blk[fi] = dd
@@ -247,7 +302,7 @@ def _signed_distance_query(design, heightfield, x, y, z, iters: int = 12, edge_o
         d, _, _, _, edge = closest_point_distance(
             design, np.asarray(q.patch).ravel()[fi], np.asarray(q.u).ravel()[fi],
             np.asarray(q.w).ravel()[fi], x[fi], y[fi], z[fi], iters=iters,
-            vsign=z[fi] - np.asarray(q.z, float).ravel()[fi], return_foot=True)
+            vsign=z[fi] - np.asarray(q.z, float).ravel()[fi], return_foot=True, seams=True)
         out[fi] = d
         if edge_out is not None:
             edge_out[fi] = edge
