@@ -19,8 +19,8 @@
    program against a single bicubic patch over the same 280 x 160 mm as a JSON design (same
    stock, same node count), in the same process after a coarse warm-up of each (Taichi
    compiles), the two alternated ``--check-reps`` times: the ratio STEP / JSON of the best
-   wall and of the best CPU seconds.  ``--only-check``: only 3. (and the solid's STEP file it
-   needs); ``--write-reports DIR``: both checks' reports without timings, for diffing.
+   wall and of the best CPU seconds, and of the medians.  ``--only-check``: only 3. (and the
+   solid's STEP file it needs); ``--write-reports DIR``: both checks' reports without timings, for diffing.
    ``--numpy-too``: the two checks also with the patch solves in NumPy
    (``PatchBatch.use_kernel = False``: the Newton of the height query and the closest points
    without :mod:`kernels.patch`), all four alternated, and the ratio of each path.
@@ -343,10 +343,14 @@ def main():
         g = rs.report["grid"]
         nodes = g.get("nx", 0) * g.get("ny", 0)
         row(f"check at {a.check_resolution} mm: program lines / nodes", f"{nlines} / {nodes:.3g}",
-            f"best wall and best CPU of {a.check_reps} alternated runs")
+            f"best (and median) wall and CPU of {a.check_reps} alternated runs")
         row("  single-patch JSON design", f"{tj:.1f} s", f"{cj:.1f} CPU s")
         row("  issue-12 STEP solid (trimmed)", f"{ts:.1f} s", f"{cs:.1f} CPU s")
         row("  ratio STEP / JSON (goal <= 2)", f"{ts / tj:.2f}", f"CPU {cs / cj:.2f}")
+        # the medians too: on a shared machine one lucky run moves a best-of ratio
+        med = [float(np.median([r[i][c] for r in runs])) for i in (0, 1) for c in (0, 1)]
+        row("  median ratio STEP / JSON", f"{med[2] / med[0]:.2f}",
+            f"CPU {med[3] / med[1]:.2f}; medians {med[0]:.2f} / {med[2]:.2f} s")
         if np_runs:
             tjn, tsn = min(r[0][0] for r in np_runs), min(r[1][0] for r in np_runs)
             cjn, csn = min(r[0][1] for r in np_runs), min(r[1][1] for r in np_runs)
