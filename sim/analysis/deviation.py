@@ -524,9 +524,9 @@ def _fmax_window(a, n, axis):
 
 def _query_threads(hf, x, y, threads: int, chunk: int | None = None):
     """``hf.query(x, y)`` (1-D arrays) in contiguous ranges of ``chunk`` points (default
-    ``QUERY_CHUNK``: the Newton iterations' working set stays in cache, about a third less CPU
-    than the height field's own 65k blocks) spread over ``threads`` threads (NumPy releases the
-    GIL), joined in order.  Every point is solved on its own, so the result is the same as
+    ``QUERY_CHUNK``: few enough calls that a query's fixed cost (seed scene, retries, trim
+    test) is small beside its points, two ranges or more for the two threads) spread over
+    ``threads`` threads (NumPy releases the GIL), joined in order.  Every point is solved on its own, so the result is the same as
     one call's (bit for bit: tested on the thesis-scale lattice)."""
     from cam.design.heightfield import HeightQuery
     chunk = int(chunk or QUERY_CHUNK)
@@ -552,7 +552,7 @@ def _query_threads(hf, x, y, threads: int, chunk: int | None = None):
                          for f in HeightQuery._fields))
 
 
-QUERY_CHUNK = 1 << 14   # points per height query range in the fast path
+QUERY_CHUNK = 1 << 17   # points per height query range in the fast path
 EXACT_CHUNK = 1 << 14   # exact nodes per range in the fast path
 
 
