@@ -16,9 +16,10 @@ patch's hodograph net, 2 n (w_max / w_min) times the net's xy diagonal for a rat
 the samples' cells are marked and dilated by one cell; a patch whose xy Jacobian is not proven
 free of zeros (its Bernstein coefficients of one sign; rational patches are not tried) marks
 its control net's whole xy box.  A 4-connected region of the other cells meets no boundary
-point, so it lies wholly inside or wholly outside F: three of its cells' centres are tested
-with the exact query, and the region takes their common answer (a region whose three answers
-differ is left near).  A point in a near cell is tested with the exact query; a point off the
+point, so it lies wholly inside or wholly outside F, and so does each run of such cells along
+a raster row: three of its cells' centres (first, middle, last) are tested with the exact
+query, and the run takes their common answer (a run whose three answers differ is left
+near).  A point in a near cell is tested with the exact query; a point off the
 raster (beyond every patch's control net, whose convex hull holds the patch) is outside.
 
 The same curves (a patch edge, or a trim polygon's segment through its face) predict where a
@@ -105,6 +106,18 @@ def jacobian_sign(patches) -> np.ndarray:
     return out
 
 
+def _dilate3(m):
+    """Binary dilation of the bool raster ``m`` by a 3 x 3 square (cells off the raster are
+    false)."""
+    r = m.copy()
+    r[1:] |= m[:-1]
+    r[:-1] |= m[1:]
+    c = r.copy()
+    c[:, 1:] |= r[:, :-1]
+    c[:, :-1] |= r[:, 1:]
+    return c
+
+
 def _curve_params(bound, g):
     """Parameters 0..1 along an edge at most 2 SPAN g / bound apart (every point of the edge
     then within SPAN g of one)."""
@@ -183,8 +196,6 @@ class FootprintRaster:
     (i+1) g) and y likewise."""
 
     def __init__(self, hf, max_cells: int = MAX_CELLS):
-        from scipy import ndimage
-
         design = hf.design
         patches = list(design.patches)
         nets = [p.points[..., :2].reshape(-1, 2) for p in patches]
@@ -267,25 +278,34 @@ class FootprintRaster:
             if fg is not None:
                 self._grids[int(f)] = (ks,) + fg
         self._hf = hf
-        near = ndimage.binary_dilation(marks, structure=np.ones((3, 3), bool))
+        near = _dilate3(marks)
         # patches whose xy Jacobian may vanish: their whole box
         for k in np.flatnonzero(sign == 0):
             self._mark_box(near, nets[k], pad=2)
-        lab, nl = ndimage.label(~near)
+        self.state = self._free_runs_state(hf, ~near)
+
+    def _free_runs_state(self, hf, free):
+        """The raster's state from the cells that no boundary curve comes near (``free``):
+        each row's runs of them (a run lies in one 4-connected region of such cells, wholly
+        inside or outside the footprint) take the common answer of the exact query at the
+        centres of their first, middle and last cells (-1 where the three differ)."""
+        ny, nx = free.shape
+        g = self.g
         state = np.full((ny, nx), -1, np.int8)
-        if nl:
-            reps = []
-            for r, sl in enumerate(ndimage.find_objects(lab), start=1):
-                sub = np.argwhere(lab[sl] == r)
-                pick = sub[[0, len(sub) // 2, len(sub) - 1]]
-                reps.append(pick + np.array([sl[0].start, sl[1].start]))
-            reps = np.concatenate(reps)                                   # (3 nl, 2) (j, i)
-            q = hf.query(self.x0 + (reps[:, 1] + 0.5) * g, self.y0 + (reps[:, 0] + 0.5) * g)
-            ins = np.asarray(q.inside, bool).reshape(nl, 3)
-            agree = ins.all(1) | ~ins.any(1)
-            table = np.concatenate([[-1], np.where(agree, ins[:, 0].astype(np.int8), -1)])
-            state = table[lab].astype(np.int8)
-        self.state = state
+        edge = np.diff(np.pad(free, ((0, 0), (1, 1))).view(np.int8), axis=1)
+        j0, i0 = np.nonzero(edge == 1)        # run starts, row by row (C order) ...
+        j1, i1 = np.nonzero(edge == -1)       # ... and their ends (exclusive), paired
+        if j0.size == 0:
+            return state
+        reps_i = np.stack([i0, (i0 + i1 - 1) // 2, i1 - 1], 1).ravel()
+        reps_j = np.repeat(j0, 3)
+        q = hf.query(self.x0 + (reps_i + 0.5) * g, self.y0 + (reps_j + 0.5) * g)
+        ins = np.asarray(q.inside, bool).reshape(-1, 3)
+        val = np.where(ins.all(1) | ~ins.any(1), ins[:, 0].astype(np.int8), -1).astype(np.int8)
+        n = i1 - i0
+        at = np.repeat(j0 * nx + i0 - (np.cumsum(n) - n), n) + np.arange(int(n.sum()))
+        state.reshape(-1)[at] = np.repeat(val, n)
+        return state
 
     def _cells(self, x, y):
         i = np.floor((np.asarray(x, float) - self.x0) / self.g)
