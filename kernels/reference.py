@@ -154,27 +154,55 @@ def segment_footprint(segments, radius, x0, y0, dx, ny, nx):
     return j0, j1, i0, i1
 
 
-def sweep_segments_numpy(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch=None):
+def footprint_nodes(segments, radius, x0, y0, dx, ny, nx) -> int:
+    """The nodes of all segments' :func:`segment_footprint` boxes, summed: the work of
+    :func:`sweep_segments_numpy` (envelope evaluations)."""
+    j0, j1, i0, i1 = segment_footprint(np.asarray(segments, float).reshape(-1, 2, 3), radius,
+                                       x0, y0, dx, ny, nx)
+    return int(np.sum(np.maximum(j1 - j0 + 1, 0) * np.maximum(i1 - i0 + 1, 0)))
+
+
+def sweep_segments_numpy(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch=None,
+                         removed=None, progress=None, origin=(0, 0)):
     """Same contract as ``kernels.sweep.sweep_segments``, plain NumPy, one segment at a time.
 
     ``z`` is lowered in place (computed in float64, stored in z's dtype, compared with strict
     ``<`` so ties keep the earlier segment); ``move`` gets ``seg_move`` of the producing segment.
+    ``removed`` (per segment, optional): the largest depth (mm) each segment removed from the
+    map as it was before it (0 where it removed nothing); ``progress(n)``: called with the
+    segments done since the last call.  ``origin`` (j0, i0): ``z`` is the window of a larger
+    grid (origin ``x0, y0``) that starts at node (j0, i0); node coordinates and segment boxes
+    are computed as on the whole grid, so a window gets bit for bit the whole grid's values.
     """
     segments = np.asarray(segments, dtype=np.float64).reshape(-1, 2, 3)
     seg_move = np.asarray(seg_move, dtype=np.int32).reshape(-1)
     ny, nx = z.shape
-    j0, j1, i0, i1 = segment_footprint(segments, radius, x0, y0, dx, ny, nx)
+    oj, oi = int(origin[0]), int(origin[1])
+    # the boxes in the whole grid's node indices, then clipped to the window
+    j0, j1, i0, i1 = segment_footprint(segments, radius, x0, y0, dx, 1 << 62, 1 << 62)
+    j0, j1 = np.maximum(j0, oj), np.minimum(j1, oj + ny - 1)
+    i0, i1 = np.maximum(i0, oi), np.minimum(i1, oi + nx - 1)
+    if removed is not None:
+        removed[:] = 0
     for s in range(len(segments)):
+        if progress is not None and s and s % 256 == 0:
+            progress(256)
         if i0[s] > i1[s] or j0[s] > j1[s]:
             continue
         xs = x0 + dx * np.arange(i0[s], i1[s] + 1)
         ys = y0 + dx * np.arange(j0[s], j1[s] + 1)
         env = segment_envelope(xs[None, :], ys[:, None], segments[s, 0], segments[s, 1],
                                radius, corner).astype(z.dtype)
-        zs = z[j0[s]:j1[s] + 1, i0[s]:i1[s] + 1]
+        win = (slice(j0[s] - oj, j1[s] - oj + 1), slice(i0[s] - oi, i1[s] - oi + 1))
+        zs = z[win]
         mask = env < zs
+        if removed is not None:
+            removed[s] = np.max(zs[mask] - env[mask]) if mask.any() else 0.0
         zs[mask] = env[mask]
-        move[j0[s]:j1[s] + 1, i0[s]:i1[s] + 1][mask] = seg_move[s]
+        move[win][mask] = seg_move[s]
+    if progress is not None and len(segments):
+        progress(len(segments) % 256 or 256)
 
 
-__all__ = ["segment_envelope", "sweep_segments_numpy", "segment_footprint", "oriented_segments"]
+__all__ = ["segment_envelope", "sweep_segments_numpy", "segment_footprint", "footprint_nodes",
+           "oriented_segments"]

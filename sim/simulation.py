@@ -16,6 +16,12 @@ are exact.  Rapids are swept too (material they remove stays removed); every rap
 more than ``collision_tol`` mm of material is reported in ``SimResult.collisions`` with its
 source line.
 
+A small job (a float64 map on the CPU whose segments' boxes hold at most ``NUMPY_SWEEP_NODES``
+nodes in all, at most ``NUMPY_SWEEP_SEGMENTS`` segments) is swept by the NumPy reference
+(:mod:`kernels.reference`: the same closed-form envelope and tie rule, within 1e-12 mm of the
+kernels, ``tests/test_simulate_basic.py``) without starting Taichi; ``SimResult.engine`` and
+the report's ``simulation.sweep_engine`` say which swept.
+
 Start position: the interpreter starts at machine (0, 0, 0), LinuxCNC's convention, which on a
 mill is home, the top of Z travel. So until the program first moves Z, the tool is taken to
 travel above the stock: those leading moves are not swept, and the first move that changes Z
@@ -45,12 +51,13 @@ class SimResult:
     timing_s: dict = field(default_factory=dict)     # linearize, taichi_init, compile, sweep, total
     arch: str = "cpu"
     precision: str = "f64"
+    engine: str = "taichi"   # the sweep's: "taichi" kernels, or "numpy" (a small job)
 
     def to_json(self) -> dict:
         return {"segments": self.segments, "node_evaluations": self.evals,
                 "collisions": self.collisions,
                 "leading_moves_above": self.leading_moves_above, "arch": self.arch, "precision": self.precision,
-                "timing_s": self.timing_s}
+                "sweep_engine": self.engine, "timing_s": self.timing_s}
 
 
 def _cutters_per_move(moves, tools):
@@ -160,6 +167,34 @@ def rapid_collisions(plan: SegmentPlan, moves, removed, collision_tol=1e-4):
     return out, f"{len(out)} rapid move(s) cut material: line(s) {lines}{more}"
 
 
+#: a float64 job on the CPU whose segments' boxes (xy extent + R) hold at most this many nodes
+#: in all is swept by the NumPy reference (:mod:`kernels.reference`: the same envelope, one
+#: segment at a time, about 25 M nodes/s): below it that takes less than starting Taichi and
+#: loading the sweep kernel from its cache (0.6-1 s of CPU in every process)
+NUMPY_SWEEP_NODES = 1_000_000
+NUMPY_SWEEP_SEGMENTS = 4_000   # (each segment costs the NumPy sweep some 30 µs of overhead)
+
+
+def numpy_sweep(dtype, shape, x0, y0, dx, segs, runs, arch) -> dict:
+    """{id(run's segment indices): their box nodes} when the job (a map of ``shape`` nodes
+    from ``x0, y0`` at ``dx``; ``runs``: :func:`cutter_runs`) is small enough for the NumPy
+    sweep (``NUMPY_SWEEP_NODES``, ``NUMPY_SWEEP_SEGMENTS``), else {} (the kernels sweep).
+    The untiled and the tiled jobs decide alike, so they sweep alike."""
+    if (arch != "cpu" or np.dtype(dtype) != np.float64 or not runs
+            or sum(len(p) for _, p in runs) > NUMPY_SWEEP_SEGMENTS):
+        return {}
+    from kernels.reference import footprint_nodes
+    ny, nx = shape
+    out, total = {}, 0
+    for c, part in runs:
+        n = footprint_nodes(segs[part], c.radius, x0, y0, dx, ny, nx)
+        out[id(part)] = n
+        total += n
+        if total > NUMPY_SWEEP_NODES:
+            return {}
+    return out
+
+
 def simulate(moves, tools, stock, arch="cpu", chord_tol=1e-3, progress=True, *,
              collision_tol=1e-4, rapids=True) -> SimResult:
     """Sweep every move's tool through ``stock`` (see the module docstring)."""
@@ -181,27 +216,36 @@ def simulate(moves, tools, stock, arch="cpu", chord_tol=1e-3, progress=True, *,
     segs, seg_move = plan.segs, plan.seg_move
 
     t0 = time.perf_counter()
-    started = K.timings()["arch"] is not None     # Taichi starts once per process
-    K.init(arch)
-    timing["taichi_init"] = 0.0 if started else K.timings()["init_s"]
-    compile0 = K.timings()["compile_s"]
-    res.arch = K.timings()["arch"]
     res.precision = "f32" if stock.z.dtype == np.float32 else "f64"
-
+    runs = list(cutter_runs(plan))
+    small = numpy_sweep(stock.z.dtype, stock.z.shape, stock.x0, stock.y0, stock.dx, segs, runs,
+                        arch)
+    if small:
+        from kernels.reference import sweep_segments_numpy as sweep
+        timing["taichi_init"] = 0.0
+        compile0 = None
+        res.arch, res.engine = "cpu", "numpy"
+    else:
+        sweep = K.sweep_segments
+        started = K.timings()["arch"] is not None     # Taichi starts once per process
+        K.init(arch)
+        timing["taichi_init"] = 0.0 if started else K.timings()["init_s"]
+        compile0 = K.timings()["compile_s"]
+        res.arch = K.timings()["arch"]
     # consecutive runs of the same cutter, in program order
     removed = np.zeros(len(segs))
     evals = 0
     with Progress("sweep", max(len(plan.sel), 1), enabled=None if progress else False) as bar:
-        for c, part in cutter_runs(plan):
+        for c, part in runs:
             rem = np.zeros(len(part), stock.z.dtype)
-            K.sweep_segments(stock.z, stock.move, stock.x0, stock.y0, stock.dx, segs[part],
-                             seg_move[part].astype(np.int32), c.radius, c.corner, arch=arch,
-                             progress=bar.update, removed=rem,
-                             removed_exact=~plan.feed[seg_move[part]])   # rapids only
+            extra = {} if small else {"removed_exact": ~plan.feed[seg_move[part]]}  # rapids
+            sweep(stock.z, stock.move, stock.x0, stock.y0, stock.dx, segs[part],
+                  seg_move[part].astype(np.int32), c.radius, c.corner, arch=arch,
+                  progress=bar.update, removed=rem, **extra)
             removed[part] = rem
-            evals += K.last_stats().get("evals", 0)
+            evals += small.get(id(part), 0) if small else K.last_stats().get("evals", 0)
     t_sweep = time.perf_counter() - t0
-    timing["compile"] = K.timings()["compile_s"] - compile0
+    timing["compile"] = 0.0 if small else K.timings()["compile_s"] - compile0
     timing["sweep"] = t_sweep - timing["compile"]
     if math.isfinite(stock.bottom):
         np.maximum(stock.z, stock.z.dtype.type(stock.bottom), out=stock.z)

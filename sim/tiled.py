@@ -42,6 +42,7 @@ class TileJob:
     key: str = ""
     levels: tuple = ()              # pyramid levels (every 2^L-th node) each tile writes
     rapid: np.ndarray | None = None  # per segment: a rapid (its removed depth is reported)
+    numpy_sweep: bool = False       # a small job: NumPy sweeps, no Taichi (as untiled)
 
 
 def run_tile(job: TileJob, a: int, b: int, writer=None):
@@ -54,7 +55,8 @@ def run_tile(job: TileJob, a: int, b: int, writer=None):
     t_init = time.perf_counter()
     threads = job.threads or (int(os.environ["DEXELMILL_THREADS"])
                               if os.environ.get("DEXELMILL_THREADS") else None)
-    K.init(job.arch, threads=threads)     # once per process (a worker's first tile)
+    if not job.numpy_sweep:
+        K.init(job.arch, threads=threads)     # once per process (a worker's first tile)
     t0 = time.perf_counter()
     t_init = t0 - t_init
     g = job.grid
@@ -71,7 +73,7 @@ def run_tile(job: TileJob, a: int, b: int, writer=None):
     t_read = time.perf_counter() - t0
     tr = sweep_tile(g, a, b, z, mv, job.segs, job.seg_move, job.seg_tool, job.cutters,
                     job.index.segments(a, b), bottom=job.bottom, arch=job.arch,
-                    track=job.rapid)
+                    track=job.rapid, numpy_sweep=job.numpy_sweep)
     info = {"a": a, "b": b, "evals": tr.evals, "segments": tr.segments,
             "removed": {str(k): v for k, v in tr.removed.items()},
             "init_s": t_init, "read_s": t_read, "sweep_s": tr.sweep_s,
@@ -148,7 +150,8 @@ def simulate_tiled(moves, tools, grid, *, top, bottom=-math.inf, dtype=np.float6
     from sim import tilestore
     from sim.engine import InProcess
     from sim.progress import Progress
-    from sim.simulation import SimResult, plan_segments, rapid_collisions
+    from sim.simulation import SimResult, cutter_runs, numpy_sweep, plan_segments, \
+        rapid_collisions
     from sim.stock import Stock
     from sim.tiles import SegmentIndex
     from kernels import sweep as K
@@ -200,13 +203,19 @@ def simulate_tiled(moves, tools, grid, *, top, bottom=-math.inf, dtype=np.float6
                   else "z", initial_array=init_arr, arch=arch, key=key[:12],
                   levels=levels,
                   threads=getattr(engine, "threads", None),
-                  rapid=~plan.feed[plan.seg_move])
+                  rapid=~plan.feed[plan.seg_move],
+                  numpy_sweep=bool(numpy_sweep(dts, (grid.ny, grid.nx), grid.x0, grid.y0,
+                                               grid.dx, plan.segs, cutter_runs(plan), arch)))
     if out is None and not isinstance(engine, InProcess):
         raise InputError("a tiled run on a Dask cluster needs an output folder (--out)")
-    started = K.timings()["arch"] is not None
-    K.init(arch)
-    timing["taichi_init"] = 0.0 if started else K.timings()["init_s"]
-    res.arch = K.timings()["arch"]
+    if job.numpy_sweep:
+        timing["taichi_init"] = 0.0
+        res.arch, res.engine = "cpu", "numpy"
+    else:
+        started = K.timings()["arch"] is not None
+        K.init(arch)
+        timing["taichi_init"] = 0.0 if started else K.timings()["init_s"]
+        res.arch = K.timings()["arch"]
     res.precision = "f32" if dts == "float32" else "f64"
     zfull = mfull = None
     if out is None:

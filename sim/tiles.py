@@ -195,12 +195,17 @@ class TileResult:
 
 
 def sweep_tile(grid: TileGrid, a: int, b: int, z, move, segs, seg_move, seg_tool, cutters,
-               idx, bottom=-math.inf, arch="cpu", removed_tol=0.0, track=None) -> TileResult:
+               idx, bottom=-math.inf, arch="cpu", removed_tol=0.0, track=None,
+               numpy_sweep=False) -> TileResult:
     """Sweep tile (a, b): ``z``/``move`` its maps (rows j0..j1, columns i0..i1 of the global
     grid, modified in place); ``idx`` the segment indices reaching it (program order).
     ``track``: optional bool per segment, the segments whose removed depth is reported (the
-    rapids; default all)."""
+    rapids; default all).  ``numpy_sweep``: a small job's tiles are swept by the NumPy
+    reference, as the untiled job is (:func:`sim.simulation.numpy_sweep`)."""
     import time
+    if numpy_sweep:
+        return _sweep_tile_numpy(grid, a, b, z, move, segs, seg_move, seg_tool, cutters, idx,
+                                 bottom, removed_tol, track)
     from kernels import sweep as K
     t0 = time.perf_counter()
     j0, j1, i0, i1 = grid.bounds(a, b)
@@ -238,6 +243,39 @@ def sweep_tile(grid: TileGrid, a: int, b: int, z, move, segs, seg_move, seg_tool
                 z[...] = zt[:, i0 - w0:i1 - w0]
                 move[...] = mt[:, i0 - w0:i1 - w0]
             evals += K.last_stats().get("evals", 0)
+            hit = rem > removed_tol
+            if track is not None:
+                hit &= track[part]
+            for s in np.flatnonzero(hit):
+                k = int(part[s])
+                removed[k] = max(removed.get(k, 0.0), float(rem[s]))
+    if math.isfinite(bottom):
+        np.maximum(z, z.dtype.type(bottom), out=z)
+    return TileResult(a, b, int(evals), int(len(idx)), removed, time.perf_counter() - t0)
+
+
+def _sweep_tile_numpy(grid, a, b, z, move, segs, seg_move, seg_tool, cutters, idx, bottom,
+                      removed_tol, track):
+    """:func:`sweep_tile` by :func:`kernels.reference.sweep_segments_numpy` (the tile as a
+    window of the whole grid: its values bit for bit the untiled NumPy sweep's)."""
+    import time
+    from kernels.reference import footprint_nodes, sweep_segments_numpy
+    t0 = time.perf_counter()
+    j0, j1, i0, i1 = grid.bounds(a, b)
+    idx = np.asarray(idx, np.int64)
+    evals = 0
+    removed = {}
+    if len(idx):
+        tl = seg_tool[idx]
+        for part in np.split(idx, np.flatnonzero(np.diff(tl)) + 1):
+            c = cutters[int(seg_tool[part[0]])]
+            rem = np.zeros(len(part))
+            sweep_segments_numpy(z, move, grid.x0, grid.y0, grid.dx, segs[part],
+                                 seg_move[part].astype(np.int32), c.radius, c.corner,
+                                 removed=rem, origin=(j0, i0))
+            # (the nodes of the boxes within this tile)
+            evals += footprint_nodes(segs[part], c.radius, grid.x0 + i0 * grid.dx,
+                                     grid.y0 + j0 * grid.dx, grid.dx, j1 - j0, i1 - i0)
             hit = rem > removed_tol
             if track is not None:
                 hit &= track[part]

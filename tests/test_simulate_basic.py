@@ -31,10 +31,13 @@ def _stock():
     return Stock.box(-5, -5, -3, 25, 15, 0, 0.1)
 
 
-def test_simulate_matches_kernel_and_flags_rapid_collisions():
+def test_simulate_matches_kernel_and_flags_rapid_collisions(monkeypatch):
+    import sim.simulation as S
+    monkeypatch.setattr(S, "NUMPY_SWEEP_NODES", 0)     # the kernels, not the small-job path
     prog = parse_string(PROG)
     st = _stock()
     res = simulate(prog.moves, BallCutter(5), st, progress=False)
+    assert res.engine == "taichi"
     segs, sm = linearize(prog.moves, 1e-3)
     z = np.full_like(st.z, 0.0)
     mv = np.full(z.shape, -1, np.int32)
@@ -87,3 +90,44 @@ def test_cli_simulate_writes_outputs(tmp_path):
     assert {"parse", "sweep", "total"} <= set(rep["timing_s"])
     assert [c["line"] for c in rep["rapid_collisions"]] == [10, 11]
     assert main(["simulate", str(p), "--tool", "cone:d=5", "--out", str(out)]) == 2
+
+
+@pytest.mark.parametrize("spec,tol", [("ball:d=5", 1e-12), ("flat:d=4", 1e-12),
+                                      ("bull:d=6,r=1", 1e-7)])
+def test_small_jobs_sweep_in_numpy_as_the_kernels_do(monkeypatch, spec, tol):
+    """A small job is swept by the NumPy reference without starting Taichi: the same heights
+    as the kernels (bull-nose: both solve the torus contact to their own tolerance), the
+    same rapid collisions, and the same provenance except where the two moves named leave
+    the same height to rounding (each move's envelope there, from the reference's closed
+    form; or the stock's top where one of them cut nothing by a few ulps)."""
+
+    import sim.simulation as S
+    from kernels.reference import segment_envelope
+    prog = parse_string(PROG)
+    cutter = parse_tool_spec(spec)
+    runs = {}
+    for engine, limit in (("numpy", S.NUMPY_SWEEP_NODES), ("taichi", 0)):
+        monkeypatch.setattr(S, "NUMPY_SWEEP_NODES", limit)
+        st = _stock()
+        res = simulate(prog.moves, cutter, st, progress=False)
+        assert res.engine == engine
+        runs[engine] = (st, res)
+    (sn, rn), (sk, rk) = runs["numpy"], runs["taichi"]
+    assert np.abs(sn.z - sk.z).max() <= tol
+    assert [c["line"] for c in rn.collisions] == [c["line"] for c in rk.collisions] == [10, 11]
+    assert np.allclose([c["depth_mm"] for c in rn.collisions],
+                       [c["depth_mm"] for c in rk.collisions], rtol=0, atol=tol)
+    # where the two name other moves, both moves reach the node's height
+    plan = S.plan_segments(prog.moves, cutter, 0.0)
+    jj, ii = np.nonzero(sn.move != sk.move)
+    assert jj.size < 0.02 * sn.z.size
+    for j, i in zip(jj[:200], ii[:200]):
+        x, y = sn.x0 + i * sn.dx, sn.y0 + j * sn.dx
+        for m in (sn.move[j, i], sk.move[j, i]):
+            if m < 0:       # not cut by the one: the other's cut is the stock's top, 0
+                assert abs(sn.z[j, i]) <= max(tol, 1e-9) and abs(sk.z[j, i]) <= max(tol, 1e-9)
+                continue
+            segs = plan.segs[plan.sel][plan.seg_move[plan.sel] == m]
+            e = min(float(segment_envelope(np.array(x), np.array(y), a, b, cutter.radius,
+                                           cutter.corner)) for a, b in segs)
+            assert abs(max(e, sn.bottom) - sn.z[j, i]) <= max(tol, 1e-9)

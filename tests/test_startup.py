@@ -1,4 +1,5 @@
 """Start-up: a small job loads only what it uses; Taichi's class-body test still works."""
+import json
 import subprocess
 import sys
 
@@ -23,12 +24,14 @@ def test_small_job_imports_only_what_it_uses(tmp_path):
             f"rc = main(['simulate', {str(prog)!r}, '--tool', 'flat:d=2', '--stock', "
             f"'0,0,-2:12,7,0', '--resolution', '0.1', '--no-images', '--no-render', '--mesh', "
             f"'none', '--out', {str(tmp_path / 'out')!r}]); "
-            "heavy = ('matplotlib', 'open3d', 'trimesh', 'OCP', 'dask', 'scipy', 'dash'); "
+            "heavy = ('matplotlib', 'open3d', 'trimesh', 'OCP', 'dask', 'scipy', 'dash', "
+            "'taichi'); "
             "print(rc, ','.join(m for m in heavy if m in sys.modules) or '-')")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
     assert out.stdout.split()[-2:] == ["0", "-"], out.stdout + out.stderr
-    assert (tmp_path / "out" / "report.json").exists()
+    rep = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert rep["simulation"]["sweep_engine"] == "numpy"     # small: no Taichi at all
 
 
 def test_taichi_class_kernels_after_the_quick_class_test():
