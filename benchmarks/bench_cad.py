@@ -17,7 +17,7 @@
 3. ``sim.check`` of a raster program (41 passes along x, 4 mm apart, following the top 0.3 mm
    above it, ball d = 10) over that solid at 0.05 mm (about 1.8e7 nodes), and of the same
    program against a single bicubic patch over the same 280 x 160 mm as a JSON design (same
-   stock, same node count), in the same process after a coarse warm-up of each (Taichi
+   stock, same node count), in the same process after a 0.2 mm warm-up of each (Taichi
    compiles), the two alternated ``--check-reps`` times: the ratio STEP / JSON of the best
    wall and of the best CPU seconds, and of the medians.  ``--only-check``: only 3. (and the
    solid's STEP file it needs); ``--write-reports DIR``: both checks' reports without timings, for diffing.
@@ -311,8 +311,9 @@ def main():
         single_patch_json(js)
         dj = load_design(js)
         opts = dict(stock="0,0,0:280,160,40", max_gouge=0.05)
-        for dd in (dj, d74):  # warm-up: Taichi kernels, scenes
-            sim.check(str(prog), dd, "ball:d=10", resolution=1.0, **opts)
+        for dd in (dj, d74):  # warm-up: Taichi kernels, scenes (0.2 mm: a job the sweep
+            # kernels run, not the NumPy sweep of small jobs)
+            sim.check(str(prog), dd, "ball:d=10", resolution=0.2, **opts)
         def both():
             return (timed(lambda: sim.check(str(prog), dj, "ball:d=10",
                                             resolution=a.check_resolution, **opts)),

@@ -177,7 +177,7 @@ def main():
         from kernels import sweep as K
         K.init("cpu")
         moves, tool, box = _job(a.resolution)
-        untiled(moves, tool, box, 1.0)                 # compile / warm up
+        untiled(moves, tool, box, a.resolution)        # compile / warm up (the timed job)
         runs = [untiled(moves, tool, box, a.resolution) for _ in range(a.repeat)]
         tu = min(r[0][0] for r in runs)
         cu = min(r[0][1] for r in runs)
