@@ -163,7 +163,7 @@ def footprint_nodes(segments, radius, x0, y0, dx, ny, nx) -> int:
 
 
 def sweep_segments_numpy(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch=None,
-                         removed=None, progress=None, origin=(0, 0)):
+                         removed=None, progress=None, origin=(0, 0)) -> int:
     """Same contract as ``kernels.sweep.sweep_segments``, plain NumPy, one segment at a time.
 
     ``z`` is lowered in place (computed in float64, stored in z's dtype, compared with strict
@@ -173,6 +173,7 @@ def sweep_segments_numpy(z, move, x0, y0, dx, segments, seg_move, radius, corner
     segments done since the last call.  ``origin`` (j0, i0): ``z`` is the window of a larger
     grid (origin ``x0, y0``) that starts at node (j0, i0); node coordinates and segment boxes
     are computed as on the whole grid, so a window gets bit for bit the whole grid's values.
+    Returns the nodes evaluated (the segments' boxes within the window).
     """
     segments = np.asarray(segments, dtype=np.float64).reshape(-1, 2, 3)
     seg_move = np.asarray(seg_move, dtype=np.int32).reshape(-1)
@@ -202,6 +203,7 @@ def sweep_segments_numpy(z, move, x0, y0, dx, segments, seg_move, radius, corner
         move[win][mask] = seg_move[s]
     if progress is not None and len(segments):
         progress(len(segments) % 256 or 256)
+    return int(np.sum(np.maximum(j1 - j0 + 1, 0) * np.maximum(i1 - i0 + 1, 0)))
 
 
 __all__ = ["segment_envelope", "sweep_segments_numpy", "segment_footprint", "footprint_nodes",

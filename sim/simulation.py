@@ -175,24 +175,22 @@ NUMPY_SWEEP_NODES = 1_000_000
 NUMPY_SWEEP_SEGMENTS = 4_000   # (each segment costs the NumPy sweep some 30 µs of overhead)
 
 
-def numpy_sweep(dtype, shape, x0, y0, dx, segs, runs, arch) -> dict:
-    """{id(run's segment indices): their box nodes} when the job (a map of ``shape`` nodes
-    from ``x0, y0`` at ``dx``; ``runs``: :func:`cutter_runs`) is small enough for the NumPy
-    sweep (``NUMPY_SWEEP_NODES``, ``NUMPY_SWEEP_SEGMENTS``), else {} (the kernels sweep).
-    The untiled and the tiled jobs decide alike, so they sweep alike."""
+def numpy_sweep(dtype, shape, x0, y0, dx, segs, runs, arch) -> bool:
+    """Whether the job (a map of ``shape`` nodes from ``x0, y0`` at ``dx``; ``runs``:
+    :func:`cutter_runs`) is small enough for the NumPy sweep (``NUMPY_SWEEP_NODES``,
+    ``NUMPY_SWEEP_SEGMENTS``); else the kernels sweep.  The untiled and the tiled jobs decide
+    alike, so they sweep alike."""
     if (arch != "cpu" or np.dtype(dtype) != np.float64 or not runs
             or sum(len(p) for _, p in runs) > NUMPY_SWEEP_SEGMENTS):
-        return {}
+        return False
     from kernels.reference import footprint_nodes
     ny, nx = shape
-    out, total = {}, 0
+    total = 0
     for c, part in runs:
-        n = footprint_nodes(segs[part], c.radius, x0, y0, dx, ny, nx)
-        out[id(part)] = n
-        total += n
+        total += footprint_nodes(segs[part], c.radius, x0, y0, dx, ny, nx)
         if total > NUMPY_SWEEP_NODES:
-            return {}
-    return out
+            return False
+    return True
 
 
 def simulate(moves, tools, stock, arch="cpu", chord_tol=1e-3, progress=True, *,
@@ -239,11 +237,11 @@ def simulate(moves, tools, stock, arch="cpu", chord_tol=1e-3, progress=True, *,
         for c, part in runs:
             rem = np.zeros(len(part), stock.z.dtype)
             extra = {} if small else {"removed_exact": ~plan.feed[seg_move[part]]}  # rapids
-            sweep(stock.z, stock.move, stock.x0, stock.y0, stock.dx, segs[part],
-                  seg_move[part].astype(np.int32), c.radius, c.corner, arch=arch,
-                  progress=bar.update, removed=rem, **extra)
+            n = sweep(stock.z, stock.move, stock.x0, stock.y0, stock.dx, segs[part],
+                      seg_move[part].astype(np.int32), c.radius, c.corner, arch=arch,
+                      progress=bar.update, removed=rem, **extra)
             removed[part] = rem
-            evals += small.get(id(part), 0) if small else K.last_stats().get("evals", 0)
+            evals += n if small else K.last_stats().get("evals", 0)
     t_sweep = time.perf_counter() - t0
     timing["compile"] = 0.0 if small else K.timings()["compile_s"] - compile0
     timing["sweep"] = t_sweep - timing["compile"]

@@ -203,12 +203,7 @@ def sweep_tile(grid: TileGrid, a: int, b: int, z, move, segs, seg_move, seg_tool
     rapids; default all).  ``numpy_sweep``: a small job's tiles are swept by the NumPy
     reference, as the untiled job is (:func:`sim.simulation.numpy_sweep`)."""
     import time
-    if numpy_sweep:
-        return _sweep_tile_numpy(grid, a, b, z, move, segs, seg_move, seg_tool, cutters, idx,
-                                 bottom, removed_tol, track)
-    from kernels import sweep as K
     t0 = time.perf_counter()
-    j0, j1, i0, i1 = grid.bounds(a, b)
     idx = np.asarray(idx, np.int64)
     evals = 0
     removed = {}
@@ -217,32 +212,10 @@ def sweep_tile(grid: TileGrid, a: int, b: int, z, move, segs, seg_move, seg_tool
         cuts = np.flatnonzero(np.diff(tl)) + 1
         for part in np.split(idx, cuts):
             c = cutters[int(seg_tool[part[0]])]
-            # a bull-nose is swept over the columns widened to COL_ALIGN (see above)
-            w0, w1 = i0, i1
-            if 0 < c.corner < c.radius:
-                al = max(COL_ALIGN, int(getattr(K, "CHUNK", COL_ALIGN)))
-                w0 = (i0 // al) * al
-                w1 = min(-(-i1 // al) * al, grid.nx)
-            if (w0, w1) == (i0, i1):
-                zt, mt = z, move
-            else:
-                zt = np.empty((j1 - j0, w1 - w0), z.dtype)
-                mt = np.full(zt.shape, -1, np.int32)
-                zt[:, i0 - w0:i1 - w0] = z
-                mt[:, i0 - w0:i1 - w0] = move
-                # the widened columns lie below everything: nothing lowers them (no removed
-                # depth, no provenance) and they do not raise the kernel's chunk maxima
-                zt[:, :i0 - w0] = -1e30
-                zt[:, i1 - w0:] = -1e30
-            rem = np.zeros(len(part), z.dtype)
-            K.sweep_segments(zt, mt, grid.x0, grid.y0, grid.dx, segs[part],
-                             seg_move[part].astype(np.int32), c.radius, c.corner, arch=arch,
-                             removed=rem, origin=(j0, w0),
-                             removed_exact=None if track is None else track[part])
-            if zt is not z:
-                z[...] = zt[:, i0 - w0:i1 - w0]
-                move[...] = mt[:, i0 - w0:i1 - w0]
-            evals += K.last_stats().get("evals", 0)
+            rem, n = (_sweep_part_numpy if numpy_sweep else _sweep_part_kernel)(
+                grid, a, b, z, move, segs[part], seg_move[part].astype(np.int32), c, arch,
+                None if track is None else track[part])
+            evals += n
             hit = rem > removed_tol
             if track is not None:
                 hit &= track[part]
@@ -254,37 +227,46 @@ def sweep_tile(grid: TileGrid, a: int, b: int, z, move, segs, seg_move, seg_tool
     return TileResult(a, b, int(evals), int(len(idx)), removed, time.perf_counter() - t0)
 
 
-def _sweep_tile_numpy(grid, a, b, z, move, segs, seg_move, seg_tool, cutters, idx, bottom,
-                      removed_tol, track):
-    """:func:`sweep_tile` by :func:`kernels.reference.sweep_segments_numpy` (the tile as a
-    window of the whole grid: its values bit for bit the untiled NumPy sweep's)."""
-    import time
-    from kernels.reference import footprint_nodes, sweep_segments_numpy
-    t0 = time.perf_counter()
+def _sweep_part_kernel(grid, a, b, z, move, segs, seg_move, c, arch, exact):
+    """One cutter's segments through tile (a, b) by :mod:`kernels.sweep`: (removed depth per
+    segment, node evaluations)."""
+    from kernels import sweep as K
     j0, j1, i0, i1 = grid.bounds(a, b)
-    idx = np.asarray(idx, np.int64)
-    evals = 0
-    removed = {}
-    if len(idx):
-        tl = seg_tool[idx]
-        for part in np.split(idx, np.flatnonzero(np.diff(tl)) + 1):
-            c = cutters[int(seg_tool[part[0]])]
-            rem = np.zeros(len(part))
-            sweep_segments_numpy(z, move, grid.x0, grid.y0, grid.dx, segs[part],
-                                 seg_move[part].astype(np.int32), c.radius, c.corner,
-                                 removed=rem, origin=(j0, i0))
-            # (the nodes of the boxes within this tile)
-            evals += footprint_nodes(segs[part], c.radius, grid.x0 + i0 * grid.dx,
-                                     grid.y0 + j0 * grid.dx, grid.dx, j1 - j0, i1 - i0)
-            hit = rem > removed_tol
-            if track is not None:
-                hit &= track[part]
-            for s in np.flatnonzero(hit):
-                k = int(part[s])
-                removed[k] = max(removed.get(k, 0.0), float(rem[s]))
-    if math.isfinite(bottom):
-        np.maximum(z, z.dtype.type(bottom), out=z)
-    return TileResult(a, b, int(evals), int(len(idx)), removed, time.perf_counter() - t0)
+    # a bull-nose is swept over the columns widened to COL_ALIGN (see above)
+    w0, w1 = i0, i1
+    if 0 < c.corner < c.radius:
+        al = max(COL_ALIGN, int(getattr(K, "CHUNK", COL_ALIGN)))
+        w0 = (i0 // al) * al
+        w1 = min(-(-i1 // al) * al, grid.nx)
+    if (w0, w1) == (i0, i1):
+        zt, mt = z, move
+    else:
+        zt = np.empty((j1 - j0, w1 - w0), z.dtype)
+        mt = np.full(zt.shape, -1, np.int32)
+        zt[:, i0 - w0:i1 - w0] = z
+        mt[:, i0 - w0:i1 - w0] = move
+        # the widened columns lie below everything: nothing lowers them (no removed
+        # depth, no provenance) and they do not raise the kernel's chunk maxima
+        zt[:, :i0 - w0] = -1e30
+        zt[:, i1 - w0:] = -1e30
+    rem = np.zeros(len(segs), z.dtype)
+    K.sweep_segments(zt, mt, grid.x0, grid.y0, grid.dx, segs, seg_move, c.radius, c.corner,
+                     arch=arch, removed=rem, origin=(j0, w0), removed_exact=exact)
+    if zt is not z:
+        z[...] = zt[:, i0 - w0:i1 - w0]
+        move[...] = mt[:, i0 - w0:i1 - w0]
+    return rem, K.last_stats().get("evals", 0)
+
+
+def _sweep_part_numpy(grid, a, b, z, move, segs, seg_move, c, arch, exact):
+    """The same by :func:`kernels.reference.sweep_segments_numpy`, the tile as a window of the
+    whole grid (its values bit for bit the untiled NumPy sweep's)."""
+    from kernels.reference import sweep_segments_numpy
+    j0, _, i0, _ = grid.bounds(a, b)
+    rem = np.zeros(len(segs))
+    n = sweep_segments_numpy(z, move, grid.x0, grid.y0, grid.dx, segs, seg_move, c.radius,
+                             c.corner, removed=rem, origin=(j0, i0))
+    return rem, n
 
 
 __all__ = ["TileGrid", "tile_grid", "SegmentIndex", "TileResult", "sweep_tile", "COL_ALIGN"]
