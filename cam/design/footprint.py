@@ -106,7 +106,7 @@ def jacobian_sign(patches) -> np.ndarray:
     return out
 
 
-def _dilate3(m):
+def dilate3x3(m):
     """Binary dilation of the bool raster ``m`` by a 3 x 3 square (cells off the raster are
     false)."""
     r = m.copy()
@@ -278,7 +278,7 @@ class FootprintRaster:
             if fg is not None:
                 self._grids[int(f)] = (ks,) + fg
         self._hf = hf
-        near = _dilate3(marks)
+        near = dilate3x3(marks)
         # patches whose xy Jacobian may vanish: their whole box
         for k in np.flatnonzero(sign == 0):
             self._mark_box(near, nets[k], pad=2)

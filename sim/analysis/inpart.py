@@ -299,12 +299,8 @@ def footprint_crossings(inside, bbox, x0, y0, dx, max_fine=None, locate=None):
             (cin[:-1, :-1] != cin[1:, 1:])
     if not mixed.any():
         return np.zeros((0, 2)), np.zeros((0, 2))
-    grow = mixed.copy()
-    grow[1:] |= mixed[:-1]
-    grow[:-1] |= mixed[1:]
-    g2 = grow.copy()
-    g2[:, 1:] |= grow[:, :-1]
-    g2[:, :-1] |= grow[:, 1:]
+    from cam.design.footprint import dilate3x3
+    g2 = dilate3x3(mixed)
     cy, cx = np.nonzero(g2)
     if max_fine is not None and cy.size * (c + 1) ** 2 > max_fine:
         return None
