@@ -393,6 +393,21 @@ def _build_stats():
             out[j, 1] = lo
             out[j, 2] = hi
 
+    @ti.func
+    def hist_add(counts: ti.template(), g, x, scale, edges: ti.template(), nb, first, last,
+                 norm):
+        """The binning of one value into row g of ``counts`` (:func:`hist_count`'s rule)."""
+        if finite(x):
+            v = x * scale
+            if v >= first and v <= last:
+                b = ti.cast((v - first) * norm, ti.i32)   # an estimate: then exact
+                b = ti.max(0, ti.min(b, nb - 1))
+                while b > 0 and v < edges[b]:
+                    b -= 1
+                while b < nb - 1 and v >= edges[b + 1]:
+                    b += 1
+                counts[g, b] = counts[g, b] + 1
+
     @ti.kernel
     def hist_count(a: ti.types.ndarray(dtype=ti.f64, ndim=2),
                    wh: ti.types.ndarray(dtype=ti.u8, ndim=2), use_wh: ti.i32,
@@ -407,32 +422,8 @@ def _build_stats():
         norm = nb / (last - first)
         for j in range(a.shape[0]):
             for i in range(a.shape[1]):
-                x = a[j, i]
-                if finite(x) and (use_wh == 0 or wh[j, i] != 0):
-                    v = x * scale
-                    if v >= first and v <= last:
-                        b = ti.cast((v - first) * norm, ti.i32)   # an estimate: then exact
-                        b = ti.max(0, ti.min(b, nb - 1))
-                        while b > 0 and v < edges[b]:
-                            b -= 1
-                        while b < nb - 1 and v >= edges[b + 1]:
-                            b += 1
-                        counts[j, b] = counts[j, b] + 1
-
-    @ti.func
-    def hist_add(counts: ti.template(), g, x, scale, edges: ti.template(), nb, first, last,
-                 norm):
-        """hist_count's binning of one value into row g of ``counts``."""
-        if finite(x):
-            v = x * scale
-            if v >= first and v <= last:
-                b = ti.cast((v - first) * norm, ti.i32)   # an estimate: then exact
-                b = ti.max(0, ti.min(b, nb - 1))
-                while b > 0 and v < edges[b]:
-                    b -= 1
-                while b < nb - 1 and v >= edges[b + 1]:
-                    b += 1
-                counts[g, b] = counts[g, b] + 1
+                if use_wh == 0 or wh[j, i] != 0:
+                    hist_add(counts, j, a[j, i], scale, edges, nb, first, last, norm)
 
     @ti.kernel
     def block_hist(a: ti.types.ndarray(dtype=ti.f64, ndim=2),
