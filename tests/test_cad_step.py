@@ -42,9 +42,8 @@ def f_top(x, y):
     return 20.0 + 3.0 * np.sin(x / 30.0) + 2.0 * np.cos(y / 25.0)
 
 
-def box_part():
-    """100 x 60 box, top z = f(x, y) (B-spline through an 8 x 8 grid), hole r 6 at (25, 30),
-    pocket 30 x 30 to z = 12 at (55..85, 15..45)."""
+def _bspline_top_box():
+    """100 x 60 box cut by the top z = f(x, y) (B-spline through an 8 x 8 grid)."""
     n = 8
     arr = C.Array2_gp_Pnt(1, n, 1, n)
     for i in range(n):
@@ -53,7 +52,13 @@ def box_part():
             arr.SetValue(i + 1, j + 1, gp_Pnt(x, y, float(f_top(x, y))))
     surf = GeomAPI_PointsToBSplineSurface(arr, 3, 3).Surface()
     hs = BRepPrimAPI_MakeHalfSpace(BRepBuilderAPI_MakeShell(surf).Shell(), gp_Pnt(50, 30, 0)).Solid()
-    part = BRepAlgoAPI_Common(BRepPrimAPI_MakeBox(gp_Pnt(0, 0, 0), 100, 60, 40).Shape(), hs).Shape()
+    return BRepAlgoAPI_Common(BRepPrimAPI_MakeBox(gp_Pnt(0, 0, 0), 100, 60, 40).Shape(), hs).Shape()
+
+
+def box_part():
+    """100 x 60 box, top z = f(x, y) (B-spline through an 8 x 8 grid), hole r 6 at (25, 30),
+    pocket 30 x 30 to z = 12 at (55..85, 15..45)."""
+    part = _bspline_top_box()
     cyl = BRepPrimAPI_MakeCylinder(gp_Ax2(gp_Pnt(25, 30, -1), gp_Dir(0, 0, 1)), 6, 60).Shape()
     part = BRepAlgoAPI_Cut(part, cyl).Shape()
     pocket = BRepPrimAPI_MakeBox(gp_Pnt(55, 15, 12), 30, 30, 40).Shape()
@@ -308,15 +313,7 @@ def test_undercut_is_reported_and_the_skin_is_the_first_face_from_above(tmp_path
 def _two_holes_part(land, r=4.0, yc=30.3):
     """The box's B-spline top with two through holes of radius ``r`` side by side, ``land``
     mm of top face between them: (shape, x of the land's middle)."""
-    n = 8
-    arr = C.Array2_gp_Pnt(1, n, 1, n)
-    for i in range(n):
-        for j in range(n):
-            x, y = -5 + 110 * i / (n - 1), -5 + 70 * j / (n - 1)
-            arr.SetValue(i + 1, j + 1, gp_Pnt(x, y, float(f_top(x, y))))
-    surf = GeomAPI_PointsToBSplineSurface(arr, 3, 3).Surface()
-    hs = BRepPrimAPI_MakeHalfSpace(BRepBuilderAPI_MakeShell(surf).Shell(), gp_Pnt(50, 30, 0)).Solid()
-    part = BRepAlgoAPI_Common(BRepPrimAPI_MakeBox(gp_Pnt(0, 0, 0), 100, 60, 40).Shape(), hs).Shape()
+    part = _bspline_top_box()
     for cx in (40.0, 40.0 + 2 * r + land):
         cyl = BRepPrimAPI_MakeCylinder(gp_Ax2(gp_Pnt(cx, yc, -1), gp_Dir(0, 0, 1)), r, 60).Shape()
         part = BRepAlgoAPI_Cut(part, cyl).Shape()
