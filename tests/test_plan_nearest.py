@@ -1,7 +1,8 @@
-"""cam.plan.boundary._Nearest (the footprint boundary's k nearest samples) against brute force."""
+"""cam.design.nearest.NearestPoints (k nearest points: the footprint boundary's samples, the
+analysis's seeds) against brute force."""
 import numpy as np
 
-from cam.plan.boundary import _Nearest
+from cam.design.nearest import NearestPoints as _Nearest
 
 
 def brute(pts, q, k):
@@ -38,3 +39,20 @@ def test_three_d_and_edge_cases():
     assert j.shape == (200, 3)
     d, j = _Nearest(pts).query(np.zeros((0, 3)))
     assert d.shape == (0,) and j.shape == (0,)
+
+
+def test_distance_upper_bound_as_ckdtree():
+    """Neighbours beyond the bound: distance inf, index M (scipy.spatial.cKDTree's convention);
+    those within it exactly the brute force's."""
+    rng = np.random.default_rng(9)
+    pts = rng.uniform(0, 10, (800, 2))
+    q = rng.uniform(-2, 12, (400, 2))
+    bound = 0.4
+    d, j = _Nearest(pts).query(q, k=4, distance_upper_bound=bound)
+    db, jb = brute(pts, q, 4)
+    near = db <= bound
+    assert near.any() and (~near).any()
+    assert np.array_equal(j[near], jb[near]) and np.array_equal(d[near], db[near])
+    assert np.all(np.isinf(d[~near])) and np.all(j[~near] == len(pts))
+    d1, j1 = _Nearest(pts).query(q, distance_upper_bound=bound)     # k = 1: (N,) arrays
+    assert d1.shape == (400,) and np.array_equal(j1, j[:, 0])

@@ -427,8 +427,8 @@ class FootprintRaster:
         if len(o) == 0 or len(cc) == 0:
             return out
         if self._tree is None:
-            from scipy.spatial import cKDTree
-            self._tree = cKDTree(0.5 * (ca + cb))
+            from cam.design.nearest import NearestPoints
+            self._tree = NearestPoints(0.5 * (ca + cb))
             self._half = 0.5 * float(np.max(np.hypot(*(cb - ca).T)))
         mid = o + (0.5 * (lo + hi))[:, None] * d
         dl = np.hypot(d[:, 0], d[:, 1])

@@ -480,13 +480,15 @@ class HeightField:
         return z, normal, inside, po, uo, wo
 
     def _patch_tree(self, k):
-        """KD-tree over patch ``k``'s seed-grid vertices in xy, and their (u, w) (cached)."""
-        from scipy.spatial import cKDTree
+        """KD-tree over patch ``k``'s seed-grid vertices in xy (None where it has none), and their
+        (u, w) (cached)."""
+        from cam.design.nearest import NearestPoints
 
         trees = self.__dict__.setdefault("_trees", {})
         if k not in trees:
             m = self._params[:, 0] == k
-            trees[k] = (cKDTree(self._verts3d[m, :2]), self._params[m, 1:])
+            trees[k] = (NearestPoints(self._verts3d[m, :2]) if m.any() else None,
+                        self._params[m, 1:])
         return trees[k]
 
     #: cells a side of the grid over the patches' xy boxes that :meth:`_retry_other_patches`
@@ -697,8 +699,10 @@ class HeightField:
             sols = [[] for _ in cand]
             for k in range(len(self.design.patches)):
                 m = self._params[:, 0] == k
-                from scipy.spatial import cKDTree
-                tree = cKDTree(self._verts3d[m, :2])
+                if not m.any():
+                    continue
+                from cam.design.nearest import NearestPoints
+                tree = NearestPoints(self._verts3d[m, :2])
                 par = self._params[m, 1:]
                 _, j = tree.query(np.stack([xs[cand], ys[cand]], 1), k=4)
                 for col in range(j.shape[1]):

@@ -5,6 +5,7 @@ Part of :mod:`cam.plan.planner` (see its docstring for the method).
 """
 from __future__ import annotations
 import numpy as np
+from cam.design.nearest import NearestPoints
 from cam.plan.cutter_location import (profile_height, xy_newton_step)
 
 
@@ -42,49 +43,7 @@ def query_on_box(hf, design, x, y, margin: float = 1e-6):
     return HeightQuery(z, nrm, ins, pt, u, w)
 
 
-class _Nearest:
-    """Exact k nearest neighbours among points ``pts`` (M, D): open3d's KD-tree (nanoflann)
-    picks them (a few more than asked, so that exact ties are all seen), their distances are
-    recomputed as sqrt(sum of squared coordinate differences) in coordinate order (bit for bit
-    what ``scipy.spatial.cKDTree`` returns), and each row is ordered by (distance, index): of
-    equally near points (a corner sampled by two edges) the first in ``pts`` comes first.
-    open3d is loaded by the height field already; SciPy's spatial package would cost ~0.6 s
-    of import in every planning run."""
-
-    #: extra neighbours searched beyond the k asked for (ties: points sampled more than once)
-    extra = 3
-
-    def __init__(self, pts):
-        import open3d as o3d
-
-        self.pts = np.ascontiguousarray(pts, dtype=np.float64)
-        self._o3d = o3d
-        self._nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(self.pts))
-        self._nns.knn_index()
-
-    def query(self, q, k: int = 1):
-        """(distances, indices) of the ``k`` nearest points of each row of ``q`` (N, D):
-        (N,) arrays for k = 1, else (N, k), nearest first."""
-        q = np.ascontiguousarray(q, dtype=np.float64).reshape(-1, self.pts.shape[1])
-        M = self.pts.shape[0]
-        k = int(min(k, M))
-        kq = int(min(k + self.extra, M))
-        if q.shape[0] == 0:
-            j = np.zeros((0, kq), np.int64)
-        else:
-            j = self._nns.knn_search(self._o3d.core.Tensor(q), kq)[0].numpy().astype(np.int64)
-        j = j.reshape(q.shape[0], kq)
-        d2 = np.zeros(j.shape)
-        for a in range(self.pts.shape[1]):
-            e = q[:, a, None] - self.pts[j, a]
-            d2 += e * e
-        d = np.sqrt(d2)
-        o = np.lexsort((j, d), axis=1)[:, :k]
-        d, j = np.take_along_axis(d, o, 1), np.take_along_axis(j, o, 1)
-        return (d[:, 0], j[:, 0]) if k == 1 else (d, j)
-
-
-def _all_near_other(tree: _Nearest, owner, k, S, lim: float) -> bool:
+def _all_near_other(tree: NearestPoints, owner, k, S, lim: float) -> bool:
     """Whether every point of ``S`` has a point of ``tree`` owned by another patch than ``k``
     (``owner`` per point) within ``lim``."""
     todo = np.arange(len(S))
@@ -135,7 +94,7 @@ class _Boundary:
         keep, keep_par = [], []
         owner = np.concatenate([np.full(len(S), k) for k, S, _ in edges]) if edges else None
         segmax = [float(np.max(np.linalg.norm(np.diff(S, axis=0), axis=1))) for _, S, _ in edges]
-        allpts = _Nearest(np.concatenate([S for _, S, _ in edges])) if edges else None
+        allpts = NearestPoints(np.concatenate([S for _, S, _ in edges])) if edges else None
         for i, (k, S, par) in enumerate(edges):
             others = [j for j, (kk, _, _) in enumerate(edges) if kk != k]
             shared = False
@@ -154,7 +113,7 @@ class _Boundary:
         # each sample's patch, parameters (u, w) and the parameter step of its edge sampling
         self.patch, self.u, self.w, self.dt = par[:, 0].astype(np.int64), par[:, 1], par[:, 2], par[:, 3]
         self.h_rim = float(h_rim)
-        self.tree = _Nearest(self.xy)
+        self.tree = NearestPoints(self.xy)
         self.min_floor = float(np.min(self.z) - self.h_rim)
 
     def nearest(self, x, y):

@@ -70,15 +70,15 @@ class Extreme:
 class DesignFeet:
     """Closest design points of arbitrary 3-D points, and the frame (point, normal) at
     patch parameters.  Seeds come from the height field's tessellation (a k-d tree over its
-    vertices), then Newton on the patch (:func:`sim.analysis.deviation.closest_point_distance`)."""
+    vertices, :class:`cam.design.nearest.NearestPoints`), then Newton on the patch (:func:`sim.analysis.deviation.closest_point_distance`)."""
 
     def __init__(self, design, heightfield):
-        from scipy.spatial import cKDTree
+        from cam.design.nearest import NearestPoints
 
         self.design = design
         self.hf = heightfield
         self.orientation = np.asarray(heightfield.orientation, float)
-        self._tree = cKDTree(heightfield._verts3d)
+        self._tree = NearestPoints(heightfield._verts3d)
         self._params = heightfield._params
 
     def frame(self, patch, u, w):
@@ -123,8 +123,8 @@ class DesignFeet:
         if N == 0:
             return out + ((np.zeros(N, bool),) if on_face else ())
         k = min(k, len(self._params))
-        # the points' nearest seeds on both cores (each query on its own: the same seeds)
-        _, idx = self._tree.query(P, k=k, workers=2 if N >= 4096 else 1)
+        # the points' nearest seeds (each query on its own: the same seeds in any batch)
+        _, idx = self._tree.query(P, k=k)
         idx = np.asarray(idx).reshape(N, k)
         patch, uo, wo, do, eo = out
         # the k seeds of every point in one Newton solve (pointwise: the same result as k

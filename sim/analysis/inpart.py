@@ -423,7 +423,7 @@ def _boundary_index(heightfield):
     """(k-d tree over points of the footprint's boundary at most a lattice cell apart along it,
     the lattice step h): every boundary point is within 1.5 h of one (sqrt(2) h, a cell's
     diagonal).  From a cached lattice (the analysis's), else one of BOUNDARY_DX."""
-    from scipy.spatial import cKDTree
+    from cam.design.nearest import NearestPoints
     c = _CROSSINGS.setdefault(heightfield, {})
     tree = c.get("tree")
     if tree is None:
@@ -434,7 +434,7 @@ def _boundary_index(heightfield):
             crossings(heightfield, *keys[0])
         k = min(keys, key=lambda k: c[("step", k)])
         e = c[k][0]
-        tree = c["tree"] = ((cKDTree(e) if len(e) else None), c[("step", k)])
+        tree = c["tree"] = ((NearestPoints(e) if len(e) else None), c[("step", k)])
     return tree
 
 
