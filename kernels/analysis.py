@@ -13,6 +13,10 @@ cells at the footprint's edge may use a one-sided (shifted) stencil, evaluated i
 coarse heights.
 All arithmetic in float64, in the same order of terms as the NumPy version, divisions as
 products with one reciprocal (the results agree to a few ulps).  Parallel over rows; no state.
+Each row goes in runs of cells of one code: a run of centred cells in blocks of ``BLOCK``
+nodes, whose interpolated values are gathered into local arrays, so that the quadric step
+runs as a loop without branches or global stores, which LLVM vectorises (2x the scalar
+loop on the thesis-scale map).
 It also classifies every node (``out_cls``) so that the caller finds the nodes that need the
 exact closest point without further passes over the maps.
 Taichi compiles with fast math: a change to a kernel's source can move results by an ulp
@@ -28,6 +32,7 @@ from kernels import taichi_runtime as _R
 
 _k: dict = {}
 _timing = {"compile_s": 0.0}
+BLOCK = 64          # nodes per block of the interpolation's vectorised loop
 
 
 def _build(zdt):
@@ -47,6 +52,37 @@ def _build(zdt):
             w = ti.Vector([-(6 * t - 6) / 6, (6 * t - 4) / 2, -(6 * t - 2) / 2, (6 * t) / 6],
                           dt=ti.f64)
         return w
+
+    @ti.func
+    def distance(v, gx, gy, hxx, hxy, hyy, vex):
+        """(the clamped signed distance, n_z, class 2 or 3) of one interpolated node from its
+        vertical offset v and the design's gradient and Hessian there (module doc); no
+        branches (selects), so that a loop over nodes vectorises."""
+        g2 = 1.0 + gx * gx + gy * gy
+        ig2 = 1.0 / g2
+        ax = v * gx * ig2
+        ay = v * gy * ig2
+        tx = gx + hxx * ax + hxy * ay
+        ty = gy + hxy * ax + hyy * ay
+        qv = gx * ax + gy * ay + 0.5 * (hxx * ax * ax + 2 * hxy * ax * ay + hyy * ay * ay) - v
+        fx = ax + qv * tx
+        fy = ay + qv * ty
+        jxx = 1 + tx * tx + qv * hxx
+        jxy = tx * ty + qv * hxy
+        jyy = 1 + ty * ty + qv * hyy
+        det = jxx * jyy - jxy * jxy
+        det = ti.select(ti.abs(det) > 1e-300, det, 1.0)
+        idet = 1.0 / det
+        ax = ax - (jyy * fx - jxy * fy) * idet
+        ay = ay - (-jxy * fx + jxx * fy) * idet
+        qv = gx * ax + gy * ay + 0.5 * (hxx * ax * ax + 2 * hxy * ax * ay + hyy * ay * ay) - v
+        d = ti.sqrt(ax * ax + ay * ay + qv * qv)
+        d = ti.select(qv > 0, -d, ti.select(qv == 0, 0.0, d))
+        # sign(v) * min(|d|, |v|)
+        dd = ti.min(ti.abs(d), ti.abs(v))
+        dd = ti.select(v < 0, -dd, ti.select(v == 0, 0.0, dd))
+        k1 = ti.select((v < vex) & (v > -vex), ti.u8(2), ti.u8(3))
+        return dd, ti.sqrt(ig2), k1
 
     @ti.kernel
     def interp(X0: ti.types.ndarray(dtype=ti.f64, ndim=2),
@@ -70,6 +106,7 @@ def _build(zdt):
         nvy = vc.shape[0]
         nvx = vc.shape[1]
         nan = ti.cast(0.0, ti.f64) / ti.cast(0.0, ti.f64)
+        s2 = sx * sx
         for j in range(ny):
             a = j // c
             k = j - a * c
@@ -86,125 +123,120 @@ def _build(zdt):
             w21 = W[2, k, 1]
             w22 = W[2, k, 2]
             w23 = W[2, k, 3]
-            s2 = sx * sx
-            cell = 0      # i // c and i % c, kept incrementally (no integer division per node)
-            kk = 0
-            for i in range(nx):
+            # the row in runs of cells of one kind: runs of centred cells (most of the map)
+            # in blocks of BLOCK nodes, gathered into local arrays and evaluated by a loop
+            # without branches or global stores (LLVM vectorises it), then stored
+            bv = ti.Vector.zero(ti.f64, BLOCK)     # v = z - f
+            bgx = ti.Vector.zero(ti.f64, BLOCK)
+            bgy = ti.Vector.zero(ti.f64, BLOCK)
+            bxx = ti.Vector.zero(ti.f64, BLOCK)
+            bxy = ti.Vector.zero(ti.f64, BLOCK)
+            byy = ti.Vector.zero(ti.f64, BLOCK)
+            bd = ti.Vector.zero(ti.f64, BLOCK)     # the clamped distance
+            bn = ti.Vector.zero(ti.f64, BLOCK)     # n_z
+            bc = ti.Vector.zero(ti.u8, BLOCK)      # class
+            i = 0
+            while i < nx:
+                cell = i // c
                 cv = vc[av, ti.min(cell, nvx - 1)]
-                kcur = kk
-                ccur = cell
-                kk += 1
-                if kk == c:
-                    kk = 0
-                    cell += 1
-                fz = ti.cast(0.0, ti.f64)   # (a bare 0.0 would be f32)
-                gx = ti.cast(0.0, ti.f64)
-                gy = ti.cast(0.0, ti.f64)
-                hxx = ti.cast(0.0, ti.f64)
-                hxy = ti.cast(0.0, ti.f64)
-                hyy = ti.cast(0.0, ti.f64)
-                if cv >= 2:
-                    # one-sided stencil (footprint edge): 4 x 4 coarse nodes from Zc directly
-                    code = ti.cast(cv, ti.i32) - 2
-                    sy = code // 3 - 1
-                    sxh = code - (code // 3) * 3 - 1
-                    ty = ti.cast(k, ti.f64) / c - sy
-                    tx = ti.cast(kcur, ti.f64) / c - sxh
-                    wy0 = lag(ty, 0)
-                    wy1 = lag(ty, 1)
-                    wy2 = lag(ty, 2)
-                    wx0 = lag(tx, 0)
-                    wx1 = lag(tx, 1)
-                    wx2 = lag(tx, 2)
-                    r0 = a + sy
-                    c0 = ccur + sxh
-                    for p in ti.static(range(4)):
-                        r_0 = ti.cast(0.0, ti.f64)
-                        r_1 = ti.cast(0.0, ti.f64)
-                        r_2 = ti.cast(0.0, ti.f64)
-                        for q in ti.static(range(4)):
-                            zq = Zc[r0 + p, c0 + q]
-                            r_0 += wx0[q] * zq
-                            r_1 += wx1[q] * zq
-                            r_2 += wx2[q] * zq
-                        fz += wy0[p] * r_0
-                        gx += wy0[p] * r_1
-                        gy += wy1[p] * r_0
-                        hxx += wy0[p] * r_2
-                        hxy += wy1[p] * r_1
-                        hyy += wy2[p] * r_0
-                    gx *= sx
-                    gy *= sx
-                    hxx *= s2
-                    hxy *= s2
-                    hyy *= s2
-                elif cv == 1:
-                    p0 = X0[a, i]
-                    p1 = X0[a + 1, i]
-                    p2 = X0[a + 2, i]
-                    p3 = X0[a + 3, i]
-                    q0 = X1[a, i]
-                    q1 = X1[a + 1, i]
-                    q2 = X1[a + 2, i]
-                    q3 = X1[a + 3, i]
-                    fz = p0 * w00 + p1 * w01 + p2 * w02 + p3 * w03
-                    gx = (q0 * w00 + q1 * w01 + q2 * w02 + q3 * w03) * sx
-                    gy = (p0 * w10 + p1 * w11 + p2 * w12 + p3 * w13) * sx
-                    hxx = (X2[a, i] * w00 + X2[a + 1, i] * w01 + X2[a + 2, i] * w02
-                           + X2[a + 3, i] * w03) * s2
-                    hxy = (q0 * w10 + q1 * w11 + q2 * w12 + q3 * w13) * s2
-                    hyy = (p0 * w20 + p1 * w21 + p2 * w22 + p3 * w23) * s2
+                iend = ti.min(nx, (cell + 1) * c)
                 if cv <= 0:
-                    odz[j, i] = nan
-                    ov[j, i] = nan
-                    on[j, i] = nan
-                    onz[j, i] = nan
-                    k0 = ti.u8(0)
-                    if cv < 0 and xin[i] != 0 and yin[j] != 0:
-                        k0 = ti.u8(1)
-                    ocls[j, i] = k0
+                    for ii in range(i, iend):
+                        odz[j, ii] = nan
+                        ov[j, ii] = nan
+                        on[j, ii] = nan
+                        onz[j, ii] = nan
+                        k0 = ti.u8(0)
+                        if cv < 0 and xin[ii] != 0 and yin[j] != 0:
+                            k0 = ti.u8(1)
+                        ocls[j, ii] = k0
                 else:
-                    v = ti.cast(z[j, i], ti.f64) - fz
-                    g2 = 1.0 + gx * gx + gy * gy
-                    ig2 = 1.0 / g2
-                    ax = v * gx * ig2
-                    ay = v * gy * ig2
-                    tx = gx + hxx * ax + hxy * ay
-                    ty = gy + hxy * ax + hyy * ay
-                    qv = gx * ax + gy * ay + 0.5 * (hxx * ax * ax + 2 * hxy * ax * ay
-                                                    + hyy * ay * ay) - v
-                    fx = ax + qv * tx
-                    fy = ay + qv * ty
-                    jxx = 1 + tx * tx + qv * hxx
-                    jxy = tx * ty + qv * hxy
-                    jyy = 1 + ty * ty + qv * hyy
-                    det = jxx * jyy - jxy * jxy
-                    if not (ti.abs(det) > 1e-300):
-                        det = 1.0
-                    idet = 1.0 / det
-                    ax = ax - (jyy * fx - jxy * fy) * idet
-                    ay = ay - (-jxy * fx + jxx * fy) * idet
-                    qv = gx * ax + gy * ay + 0.5 * (hxx * ax * ax + 2 * hxy * ax * ay
-                                                    + hyy * ay * ay) - v
-                    d = ti.sqrt(ax * ax + ay * ay + qv * qv)
-                    if qv > 0:
-                        d = -d
-                    elif qv == 0:
-                        d = 0.0
-                    # sign(v) * min(|d|, |v|)
-                    dd = ti.min(ti.abs(d), ti.abs(v))
-                    if v < 0:
-                        dd = -dd
-                    elif v == 0:
-                        dd = 0.0
-                    odz[j, i] = fz
-                    ov[j, i] = v
-                    on[j, i] = dd
-                    onz[j, i] = ti.sqrt(ig2)
-                    k1 = ti.u8(3)
-                    if v < vex and v > -vex:
-                        k1 = ti.u8(2)
-                    ocls[j, i] = k1
+                    if cv == 1:     # a run of centred cells
+                        e = cell + 1
+                        while e * c < nx and vc[av, ti.min(e, nvx - 1)] == 1:
+                            e += 1
+                        iend = ti.min(nx, e * c)
+                    ib = i
+                    while ib < iend:
+                        n = ti.min(BLOCK, iend - ib)
+                        if cv == 1:
+                            for t in range(n):
+                                ii = ib + t
+                                p0 = X0[a, ii]
+                                p1 = X0[a + 1, ii]
+                                p2 = X0[a + 2, ii]
+                                p3 = X0[a + 3, ii]
+                                q0 = X1[a, ii]
+                                q1 = X1[a + 1, ii]
+                                q2 = X1[a + 2, ii]
+                                q3 = X1[a + 3, ii]
+                                fz = p0 * w00 + p1 * w01 + p2 * w02 + p3 * w03
+                                odz[j, ii] = fz
+                                bv[t] = ti.cast(z[j, ii], ti.f64) - fz
+                                bgx[t] = (q0 * w00 + q1 * w01 + q2 * w02 + q3 * w03) * sx
+                                bgy[t] = (p0 * w10 + p1 * w11 + p2 * w12 + p3 * w13) * sx
+                                bxx[t] = (X2[a, ii] * w00 + X2[a + 1, ii] * w01
+                                          + X2[a + 2, ii] * w02 + X2[a + 3, ii] * w03) * s2
+                                bxy[t] = (q0 * w10 + q1 * w11 + q2 * w12 + q3 * w13) * s2
+                                byy[t] = (p0 * w20 + p1 * w21 + p2 * w22 + p3 * w23) * s2
+                        else:
+                            # one-sided stencil (footprint edge): 4 x 4 coarse nodes from Zc
+                            code = ti.cast(cv, ti.i32) - 2
+                            sy = code // 3 - 1
+                            sxh = code - (code // 3) * 3 - 1
+                            ty = ti.cast(k, ti.f64) / c - sy
+                            wy0 = lag(ty, 0)
+                            wy1 = lag(ty, 1)
+                            wy2 = lag(ty, 2)
+                            r0 = a + sy
+                            c0 = cell + sxh
+                            for t in range(n):
+                                ii = ib + t
+                                tx = ti.cast(ii - cell * c, ti.f64) / c - sxh
+                                wx0 = lag(tx, 0)
+                                wx1 = lag(tx, 1)
+                                wx2 = lag(tx, 2)
+                                fz = ti.cast(0.0, ti.f64)   # (a bare 0.0 would be f32)
+                                gx = ti.cast(0.0, ti.f64)
+                                gy = ti.cast(0.0, ti.f64)
+                                hxx = ti.cast(0.0, ti.f64)
+                                hxy = ti.cast(0.0, ti.f64)
+                                hyy = ti.cast(0.0, ti.f64)
+                                for p in ti.static(range(4)):
+                                    r_0 = ti.cast(0.0, ti.f64)
+                                    r_1 = ti.cast(0.0, ti.f64)
+                                    r_2 = ti.cast(0.0, ti.f64)
+                                    for q in ti.static(range(4)):
+                                        zq = Zc[r0 + p, c0 + q]
+                                        r_0 += wx0[q] * zq
+                                        r_1 += wx1[q] * zq
+                                        r_2 += wx2[q] * zq
+                                    fz += wy0[p] * r_0
+                                    gx += wy0[p] * r_1
+                                    gy += wy1[p] * r_0
+                                    hxx += wy0[p] * r_2
+                                    hxy += wy1[p] * r_1
+                                    hyy += wy2[p] * r_0
+                                odz[j, ii] = fz
+                                bv[t] = ti.cast(z[j, ii], ti.f64) - fz
+                                bgx[t] = gx * sx
+                                bgy[t] = gy * sx
+                                bxx[t] = hxx * s2
+                                bxy[t] = hxy * s2
+                                byy[t] = hyy * s2
+                        for t in range(BLOCK):
+                            dd, nz, k1 = distance(bv[t], bgx[t], bgy[t], bxx[t], bxy[t], byy[t],
+                                                  vex)
+                            bd[t] = dd
+                            bn[t] = nz
+                            bc[t] = k1
+                        for t in range(n):
+                            ov[j, ib + t] = bv[t]
+                            on[j, ib + t] = bd[t]
+                            onz[j, ib + t] = bn[t]
+                            ocls[j, ib + t] = bc[t]
+                        ib += BLOCK
+                i = iend
 
     return interp
 
