@@ -222,10 +222,8 @@ def _layout(width_mm: float, height_mm: float):
 def draw_map_png(job: dict) -> None:
     """Draw and write the image of a :func:`map_image_job`: the map at the part's aspect
     ratio, its colour bar (µm, limits marked), and beside it the histogram of the values."""
-    import matplotlib
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
     from matplotlib.colors import Normalize
+    from matplotlib.figure import Figure    # no pyplot: no figure manager, no backend to pick
 
     red, gm, s = job["red"], job["gm"], job["s"]
     x0, y0, dx, ny, nx = job["x0"], job["y0"], job["dx"], job["ny"], job["nx"]
@@ -263,7 +261,7 @@ def draw_map_png(job: dict) -> None:
         disp = lambda a: np.asarray(a)                            # noqa: E731
         d_extent, origin = extent, "lower"
     (W, H), r_map, r_cb, r_hist = _layout(*((h_mm, w_mm) if turn else (w_mm, h_mm)))
-    fig = plt.figure(figsize=(W, H), dpi=FIG_DPI)
+    fig = Figure(figsize=(W, H), dpi=FIG_DPI)
     ax = fig.add_axes(r_map)
     cax = fig.add_axes(r_cb)
     hax = fig.add_axes(r_hist)
@@ -359,7 +357,6 @@ def draw_map_png(job: dict) -> None:
                    fontsize=8, frameon=False, bbox_to_anchor=(0.5, 1 - 0.55 / H))
     with atomic_path(job["path"]) as tmp:
         fig.savefig(tmp, dpi=FIG_DPI, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
-    plt.close(fig)
 
 
 def _fmt_um(v):
@@ -548,9 +545,8 @@ def _worker() -> int:
     """Child side of :class:`ImageWorker`: one pickled job file name per stdin line."""
     import pickle
     import sys
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot  # noqa: F401 - the import is most of the start-up cost
+    import matplotlib.backends.backend_agg  # noqa: F401 - the imports are most of the start-up
+    import matplotlib.figure  # noqa: F401
     for line in sys.stdin:
         name = line.strip()
         if not name:
