@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kernels.reference import REACH_REL, _bull_root, oriented_segments
+from kernels.reference import REACH_REL, VERTICAL_EPS, _bull_root, oriented_segments
 
 RAY_TOL = 1e-10          # mm: bracket width at which a thickness root is final
 RAY_SAMPLES = 8          # samples of the bracket before the root (first sign change)
@@ -67,14 +67,29 @@ def envelope_pairs(x, y, p0, p1, R, r):
     ``p0 -> p1`` above point ``(x, y)``, one value per pair (all arrays of one length N; ``p0``,
     ``p1`` (N, 3)); +inf out of reach.  The same closed forms as
     :func:`kernels.reference.segment_envelope`, vectorised over segments as well as points."""
+    return _envelope_columns(x, y, segment_columns(p0, p1), R, r)
+
+
+def segment_columns(p0, p1):
+    """Per tip segment ``p0 -> p1`` ((N, 3) each) the columns :func:`envelope_pairs` reads,
+    (9, N): the lower end's x, y, z, the rise dz, the xy length L, the divisor Ls (1 where
+    vertical), the slope m, the unit xy direction ex, ey (from
+    :func:`kernels.reference.oriented_segments`); a segment's columns computed once serve all
+    its pairs with the same bits."""
+    a, d, L, vert, Ls, m = oriented_segments(p0, p1)
+    return np.stack([a[:, 0], a[:, 1], a[:, 2], d[:, 2], L, Ls, m, d[:, 0] / Ls, d[:, 1] / Ls])
+
+
+def _envelope_columns(x, y, cols, R, r):
+    """:func:`envelope_pairs` from the pairs' :func:`segment_columns` ``cols`` (9, N)."""
     x = np.asarray(x, float)
     y = np.asarray(y, float)
     R = np.asarray(R, float)
     r = np.minimum(np.maximum(np.asarray(r, float), 0.0), R)
-    a, d, L, vert, Ls, m = oriented_segments(p0, p1)
-    ex, ey = d[:, 0] / Ls, d[:, 1] / Ls
-    dxp = x - a[:, 0]
-    dyp = y - a[:, 1]
+    ax, ay, az, dz, L, Ls, m, ex, ey = cols
+    vert = L < VERTICAL_EPS
+    dxp = x - ax
+    dyp = y - ay
     u = dxp * ex + dyp * ey
     v = dyp * ex - dxp * ey
     v2 = v * v
@@ -92,12 +107,12 @@ def envelope_pairs(x, y, p0, p1, R, r):
     rc2 = v2 + sc * sc
     t = (u - sc) / Ls
     h = _profile_v(np.minimum(np.sqrt(rc2), R), R, r)
-    z = a[:, 2] + t * d[:, 2] + h
+    z = az + t * dz + h
     reach = R2 * (1 + REACH_REL)
     z = np.where((rc2 <= reach) & (v2 <= reach), z, np.inf)
     if vert.any():
         rho = np.hypot(dxp[vert], dyp[vert])
-        zv = a[vert, 2] + _profile_v(np.minimum(rho, R[vert]), R[vert], r[vert])
+        zv = az[vert] + _profile_v(np.minimum(rho, R[vert]), R[vert], r[vert])
         z[vert] = np.where(rho * rho <= R2[vert] * (1 + REACH_REL), zv, np.inf)
     return z
 
@@ -255,8 +270,7 @@ class MachinedSurface:
             return zt, m1, m1.copy()
         if self._kernel_ok(N, thickness=True):
             return _top_wins(zt, *self._kernel_pairs(x, y, pi, si, N, np.full(N, np.inf), True))
-        s = self.seg[si]
-        e = envelope_pairs(x[pi], y[pi], s[:, 0], s[:, 1], self.R[si], self.r[si])
+        e = _envelope_columns(x[pi], y[pi], self._columns()[:, si], self.R[si], self.r[si])
         best = _group_min(e, pi, N)
         # the first (program order) segment attaining the minimum; and another move tying it
         at = e <= best[pi]
@@ -273,6 +287,13 @@ class MachinedSurface:
             _, idx = np.unique(pi[tf], return_index=True)
             arg2[pi[tf][idx]] = si[tf][idx]
         return _top_wins(zt, best, arg, arg2)
+
+    def _columns(self):
+        """The segments' :func:`segment_columns` (9, n) (cached)."""
+        c = self.__dict__.get("_cols")
+        if c is None:
+            c = self._cols = segment_columns(self.seg[:, 0], self.seg[:, 1])
+        return c
 
     # ------------------------------------------------------------------ kernel
     def _kernel_ok(self, N, thickness=False) -> bool:
@@ -493,11 +514,10 @@ class MachinedSurface:
                                             np.ascontiguousarray(M.ravel()), False, S)
             M = np.minimum(M, best.reshape(N, S))
         elif pi.size:
-            s = self.seg[si]
             k = pi.size
-            e = envelope_pairs(qx[pi].ravel(), qy[pi].ravel(),
-                               np.repeat(s[:, 0], S, axis=0), np.repeat(s[:, 1], S, axis=0),
-                               np.repeat(self.R[si], S), np.repeat(self.r[si], S)).reshape(k, S)
+            sr = np.repeat(si, S)
+            e = _envelope_columns(qx[pi].ravel(), qy[pi].ravel(), self._columns()[:, sr],
+                                  self.R[sr], self.r[sr]).reshape(k, S)
             starts = np.flatnonzero(np.r_[True, pi[1:] != pi[:-1]])
             M[pi[starts]] = np.minimum(M[pi[starts]], np.minimum.reduceat(e, starts, axis=0))
         return sig[:, None] * (qz - M)
