@@ -47,10 +47,6 @@ from kernels.reference import REACH_REL, VERTICAL_EPS, _bull_root, oriented_segm
 RAY_TOL = 1e-10          # mm: bracket width at which a thickness root is final
 RAY_SAMPLES = 8          # samples of the bracket before the root (first sign change)
 KERNEL_MIN_POINTS = 64   # fewer points (ray samples) stay in NumPy (no kernel launch)
-#: fewer points than this do not start Taichi: in a process where it is not running (the
-#: planner) they stay in NumPy (Taichi's start and the kernel's load cost more there: the
-#: planner's thickness batches have a median of 1,176 points, 8.1e5 in all on the demo's die)
-KERNEL_START_POINTS = 1 << 15
 
 
 def _profile_v(rho, R, r):
@@ -299,8 +295,7 @@ class MachinedSurface:
     def _kernel_ok(self, N, thickness=False) -> bool:
         """Whether :func:`kernels.machined.lowest` serves ``N`` points: ``use_kernel``
         (``use_kernel_thickness`` for the thickness root), enough points to pay a launch
-        (``KERNEL_MIN_POINTS``; ``KERNEL_START_POINTS`` while Taichi is not running in this
-        process), Taichi available, indices in int32."""
+        (``KERNEL_MIN_POINTS``), Taichi available, indices in int32."""
         if not (self.use_kernel_thickness if thickness else self.use_kernel):
             return False
         if N < KERNEL_MIN_POINTS or len(self.seg) == 0:
@@ -308,11 +303,8 @@ class MachinedSurface:
         if self.entries.size >= 2 ** 31 - 1:
             return False
         try:
-            from kernels import analysis as KA
             from kernels import machined as KM
         except Exception:  # noqa: BLE001 - the NumPy path otherwise
-            return False
-        if N < KERNEL_START_POINTS and not KA.started():
             return False
         return KM.available()
 

@@ -829,11 +829,6 @@ def timings() -> dict:
     return dict(_timing)
 
 
-def started() -> bool:
-    """Whether Taichi is running in this process (without starting it)."""
-    return _R._ti is not None
-
-
 def available() -> bool:
     try:
         _S.init(_S._state.get("requested") or "cpu")

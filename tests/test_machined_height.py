@@ -99,13 +99,6 @@ def _brute(seg, R, r, x, y):
                      for s in range(len(seg))])
 
 
-@pytest.fixture(scope="module", autouse=True)
-def taichi_running():
-    """Taichi started: batches below ``cam.swept.KERNEL_START_POINTS`` use the kernel only in
-    a process where Taichi runs (tests/test_startup.py checks that rule)."""
-    assert KM.available()
-
-
 @pytest.fixture(scope="module", params=["ball", "flat", "bull", "mixed"])
 def case(request):
     rng = np.random.default_rng({"ball": 1, "flat": 2, "bull": 3, "mixed": 4}[request.param])

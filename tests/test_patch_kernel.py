@@ -81,14 +81,6 @@ def height_patch(n, m, x0, rational, rng, lx=20.0, ly=16.0):
     return BezierPatch(np.stack([X, Y, Z], -1), wt)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def taichi_running():
-    """Taichi started: the batches here are below ``KERNEL_START_POINTS``, which serve the
-    kernels only in a process where Taichi runs (tests/test_startup.py checks that rule)."""
-    from kernels import analysis as KA
-    assert KA.available()
-
-
 @pytest.fixture(scope="module")
 def design():
     rng = np.random.default_rng(11)

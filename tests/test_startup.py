@@ -66,41 +66,28 @@ def test_taichi_class_kernels_after_the_quick_class_test():
     assert np.array_equal(a, 2.0 * np.arange(4))
 
 
-def test_small_solves_do_not_start_taichi():
-    """Height queries and thickness rays of fewer than KERNEL_START_POINTS points stay in
-    NumPy while Taichi is not running (the planner's process); a larger batch starts it and
-    runs in the kernel; once it runs, small batches use the kernels too.  In a fresh process,
-    with the heights checked against the NumPy path's."""
+def test_planner_runs_without_taichi_and_plans_the_same_with_it():
+    """The planner's height queries and thickness rays stay in NumPy (small batches: Taichi's
+    start would cost more): a plan does not start Taichi, and the same plan comes out, byte for
+    byte, in a process where Taichi already runs (its kernels agree with NumPy to rounding
+    only, so a planner that used them there would depend on what ran before).  In a fresh
+    process."""
     pytest.importorskip("taichi")
     code = """
 import sys
-import numpy as np
 from cam.design.design_io import load_design
-from cam.design.heightfield import HeightField
-from cam.design.patch_batch import KERNEL_START_POINTS
-import kernels.patch as KP
-calls = []
-orig = KP.newton_xy
-KP.newton_xy = lambda *a, **k: (calls.append(np.size(a[3])), orig(*a, **k))[1]
+from cam.plan.planner import plan
+from cam.tools import parse_tool_spec
+from cam.output.gcode_writer import gcode_text
 d = load_design("data/designs/cubic_bezier_die.json")
-hf = HeightField(d)
-b = d.bounds
-rng = np.random.default_rng(0)
-def pts(n):
-    return rng.uniform(b[0, 0], b[1, 0], n), rng.uniform(b[0, 1], b[1, 1], n)
-x, y = pts(2000)
-q_small = hf.query(x, y)
-small_ok = ("taichi" not in sys.modules, len(calls))
-X, Y = pts(2 * KERNEL_START_POINTS)   # (the points in the footprint are solved)
-hf.query(X, Y)
-big_ok = ("taichi" in sys.modules, len(calls) > 0)
-n0 = len(calls)
-q_again = hf.query(x, y)
-again = len(calls) > n0
-dz = np.nanmax(np.abs(q_small.z - q_again.z))
-print(small_ok, big_ok, again, dz < 1e-9, np.array_equal(q_small.inside, q_again.inside))
+kw = dict(tolerance=0.1, scallop=0.3, angle_deg=90.0)
+a = gcode_text(plan(d, parse_tool_spec("ball:d=5"), **kw))[0]
+before = "taichi" in sys.modules
+from kernels import analysis as KA
+assert KA.available()                       # Taichi running now
+b = gcode_text(plan(load_design("data/designs/cubic_bezier_die.json"), parse_tool_spec("ball:d=5"), **kw))[0]
+print(before, a == b, len(a.splitlines()) > 100)
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
-    assert out.stdout.split("\n")[-2] == "(True, 0) (True, True) True True True", \
-        out.stdout + out.stderr
+    assert out.stdout.split("\n")[-2] == "False True True", out.stdout + out.stderr

@@ -25,11 +25,6 @@ from cam.design.bezier import SurfaceDerivs, _apply, _finish, _nout, _products
 
 #: fewer points than this per solve stay in NumPy (no kernel launch)
 KERNEL_MIN_POINTS = 64
-#: a solve of fewer points than this does not start Taichi: in a process where it is not
-#: running (the planner, a small job swept in NumPy) such solves stay in NumPy, as Taichi's
-#: start and the kernel's load (about 1 s a process) cost more than they gain there (the
-#: planner's solves: a median of 2,150 points, 2.6e5 in all on the demo's die)
-KERNEL_START_POINTS = 1 << 15
 
 
 class PatchBatch:
@@ -168,18 +163,10 @@ class PatchBatch:
 
     def kernel_ok(self, n: int) -> bool:
         """Whether a solve of ``n`` points runs in :mod:`kernels.patch`: ``use_kernel``, at
-        least ``KERNEL_MIN_POINTS`` points (``KERNEL_START_POINTS`` while Taichi is not
-        running in this process), Bezier patches of degree <= ``kernels.patch.MAXDEG``, Taichi
-        available."""
+        least ``KERNEL_MIN_POINTS`` points, Bezier patches of degree <= ``kernels.patch.MAXDEG``,
+        Taichi available."""
         if not self.use_kernel or n < KERNEL_MIN_POINTS or not self.patches:
             return False
-        if n < KERNEL_START_POINTS:
-            try:
-                from kernels import analysis as KA
-                if not KA.started():
-                    return False
-            except Exception:  # noqa: BLE001 - the NumPy path otherwise
-                return False
         ok = self.__dict__.get("_kernel_patches")
         if ok is None:
             try:

@@ -178,7 +178,15 @@ def plan(design, cutter, tolerance: float, scallop: float, strategy: str = "zigz
         if refuse_gouge:
             raise PlanError(msg, file=getattr(design, "source", None))
         warnings.append(msg)
-    hf = heightfield if heightfield is not None else make_height_field(design)
+    if heightfield is None:
+        hf = make_height_field(design)
+        # the planner's queries come in small batches (on the demo's die a median of 2,150
+        # points, 2.6e5 in all): in NumPy they cost less than Taichi's start and the kernel's
+        # load (about 1 s a process), and the plan does not depend on what ran before in the
+        # process (the kernels agree with NumPy to rounding, not bit for bit)
+        hf.use_kernel = False
+    else:
+        hf = heightfield
     if trimmed:
         # trimmed B-rep faces: the drive surface (faces within their loops, through holes
         # capped) and its footprint boundary (cam.plan.trims)

@@ -48,7 +48,11 @@ def _swept_surface(ctx, passes, links: bool = False):
     segs = (_pass_segments(passes) if links else
             np.concatenate([_pass_segments([p]) for p in passes]))
     top = float(ctx.design.bounds[1, 2]) + 1.0
-    return MachinedSurface(segs, np.arange(len(segs)), ctx.R, ctx.r, top, pad=0.5)
+    ms = MachinedSurface(segs, np.arange(len(segs)), ctx.R, ctx.r, top, pad=0.5)
+    # NumPy, as the planner's height queries (cam.plan.planner): small batches (a median of
+    # 1,176 ray samples on the demo's die), no Taichi start, the same plan in any process
+    ms.use_kernel = ms.use_kernel_thickness = False
+    return ms
 
 
 def _thickness_on(ctx, ms, pts, nrm):
