@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kernels.reference import REACH_REL, VERTICAL_EPS, _bull_root, oriented_segments
+from kernels.reference import REACH_REL, _bull_root
 
 RAY_TOL = 1e-10          # mm: bracket width at which a thickness root is final
 RAY_SAMPLES = 8          # samples of the bracket before the root (first sign change)
@@ -63,27 +63,29 @@ def envelope_pairs(x, y, p0, p1, R, r):
     ``p0 -> p1`` above point ``(x, y)``, one value per pair (all arrays of one length N; ``p0``,
     ``p1`` (N, 3)); +inf out of reach.  The same closed forms as
     :func:`kernels.reference.segment_envelope`, vectorised over segments as well as points."""
-    return _envelope_columns(x, y, segment_columns(p0, p1), R, r)
+    from kernels.machined import segment_table
+    seg = np.stack([np.asarray(p0, float), np.asarray(p1, float)], axis=1)
+    R = np.broadcast_to(np.asarray(R, float), (len(seg),))
+    return _envelope_columns(x, y, _env_columns(segment_table(seg, R, r)))
 
 
-def segment_columns(p0, p1):
-    """Per tip segment ``p0 -> p1`` ((N, 3) each) the columns :func:`envelope_pairs` reads,
-    (9, N): the lower end's x, y, z, the rise dz, the xy length L, the divisor Ls (1 where
-    vertical), the slope m, the unit xy direction ex, ey (from
-    :func:`kernels.reference.oriented_segments`); a segment's columns computed once serve all
-    its pairs with the same bits."""
-    a, d, L, vert, Ls, m = oriented_segments(p0, p1)
-    return np.stack([a[:, 0], a[:, 1], a[:, 2], d[:, 2], L, Ls, m, d[:, 0] / Ls, d[:, 1] / Ls])
+def _env_columns(table):
+    """The columns of :func:`kernels.machined.segment_table` ``table`` (S, NCOL) that
+    :func:`_envelope_columns` reads, as rows (11, S): the oriented lower end's x, y, z, the
+    rise dz, the divisor Ls (the xy length; 1 where vertical), the slope, the unit xy
+    direction, whether vertical, the tool's R and corner."""
+    from kernels import machined as KM
+    cols = [KM.AX, KM.AY, KM.AZ, KM.DZ, KM.LS, KM.MS, KM.EX, KM.EY, KM.VERT, KM.RR, KM.RC]
+    return np.ascontiguousarray(table[:, cols].T)
 
 
-def _envelope_columns(x, y, cols, R, r):
-    """:func:`envelope_pairs` from the pairs' :func:`segment_columns` ``cols`` (9, N)."""
+def _envelope_columns(x, y, cols):
+    """:func:`envelope_pairs` of the pairs' segment columns ``cols`` (:func:`_env_columns`,
+    gathered per pair): the one per-segment table of the NumPy path and the kernel's."""
     x = np.asarray(x, float)
     y = np.asarray(y, float)
-    R = np.asarray(R, float)
-    r = np.minimum(np.maximum(np.asarray(r, float), 0.0), R)
-    ax, ay, az, dz, L, Ls, m, ex, ey = cols
-    vert = L < VERTICAL_EPS
+    ax, ay, az, dz, Ls, m, ex, ey, vf, R, r = cols
+    vert = vf != 0
     dxp = x - ax
     dyp = y - ay
     u = dxp * ex + dyp * ey
@@ -99,7 +101,7 @@ def _envelope_columns(x, y, cols, R, r):
         q = _bull_root(v2[bull], np.abs(v[bull]), m[bull], R[bull], r[bull])
         rho = (R[bull] - r[bull]) + q
         s_star[bull] = np.sqrt(np.clip(rho * rho - v2[bull], 0.0, None))
-    sc = np.clip(s_star, u - L, u)
+    sc = np.clip(s_star, u - Ls, u)        # Ls = L but where vertical (replaced below)
     rc2 = v2 + sc * sc
     t = (u - sc) / Ls
     h = _profile_v(np.minimum(np.sqrt(rc2), R), R, r)
@@ -266,7 +268,7 @@ class MachinedSurface:
             return zt, m1, m1.copy()
         if self._kernel_ok(N, thickness=True):
             return _top_wins(zt, *self._kernel_pairs(x, y, pi, si, N, np.full(N, np.inf), True))
-        e = _envelope_columns(x[pi], y[pi], self._columns()[:, si], self.R[si], self.r[si])
+        e = _envelope_columns(x[pi], y[pi], self._columns()[:, si])
         best = _group_min(e, pi, N)
         # the first (program order) segment attaining the minimum; and another move tying it
         at = e <= best[pi]
@@ -284,11 +286,20 @@ class MachinedSurface:
             arg2[pi[tf][idx]] = si[tf][idx]
         return _top_wins(zt, best, arg, arg2)
 
+    def _table(self):
+        """:func:`kernels.machined.segment_table` of the segments (cached): the kernel's
+        columns, whose envelope terms the NumPy path reads too (:meth:`_columns`)."""
+        t = self.__dict__.get("_segtable")
+        if t is None:
+            from kernels import machined as KM
+            t = self._segtable = KM.segment_table(self.seg, self.R, self.r)
+        return t
+
     def _columns(self):
-        """The segments' :func:`segment_columns` (9, n) (cached)."""
+        """The envelope's columns of :meth:`_table`, as rows (:func:`_env_columns`) (cached)."""
         c = self.__dict__.get("_cols")
         if c is None:
-            c = self._cols = segment_columns(self.seg[:, 0], self.seg[:, 1])
+            c = self._cols = _env_columns(self._table())
         return c
 
     # ------------------------------------------------------------------ kernel
@@ -309,12 +320,10 @@ class MachinedSurface:
         return KM.available()
 
     def _kdata_get(self):
-        from kernels import machined as KM
         kd = self.__dict__.get("_kdata")
         if kd is None:
-            kd = self._kdata = (KM.segment_table(self.seg, self.R, self.r),
-                                self.seg_move.astype(np.int32), self.start.astype(np.int32),
-                                self.entries.astype(np.int32))
+            kd = self._kdata = (self._table(), self.seg_move.astype(np.int32),
+                                self.start.astype(np.int32), self.entries.astype(np.int32))
         return kd
 
     def _kernel_pairs(self, x, y, pi, si, N, cap, want2, S=1):
@@ -507,9 +516,8 @@ class MachinedSurface:
             M = np.minimum(M, best.reshape(N, S))
         elif pi.size:
             k = pi.size
-            sr = np.repeat(si, S)
-            e = _envelope_columns(qx[pi].ravel(), qy[pi].ravel(), self._columns()[:, sr],
-                                  self.R[sr], self.r[sr]).reshape(k, S)
+            e = _envelope_columns(qx[pi].ravel(), qy[pi].ravel(),
+                                  self._columns()[:, np.repeat(si, S)]).reshape(k, S)
             starts = np.flatnonzero(np.r_[True, pi[1:] != pi[:-1]])
             M[pi[starts]] = np.minimum(M[pi[starts]], np.minimum.reduceat(e, starts, axis=0))
         return sig[:, None] * (qz - M)

@@ -3,8 +3,9 @@ envelope over its candidate segments (see :class:`cam.swept.MachinedSurface`).
 
 ``segment_table(seg, R, r)`` -> (S, NCOL) float64: per segment the columns the kernel reads
 (the segment oriented so that z rises along it, its xy length and direction, slope, tool; the
-unoriented start and xy offset for the distance bound), computed in NumPy with the same
-expressions as :func:`cam.swept.envelope_pairs`.
+unoriented start and xy offset for the distance bound), computed in NumPy; the NumPy envelope
+(:func:`cam.swept.envelope_pairs`) reads its columns too, so both paths start from the same
+bits.
 
 ``lowest(table, seg_move, start, entries, x, y, row, cap, want2)`` -> ``(best, arg, arg2)``
 per point (float64 mm; int64 segment indices, -1 for none): points in parallel, each looping

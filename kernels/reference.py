@@ -79,9 +79,9 @@ def oriented_segments(p0, p1):
     """Tip segments ``p0 -> p1`` ((N, 3) each) oriented so that z rises along them:
     ``(a, d, L, vert, Ls, m)`` -- the lower end, the offset to the upper end, the xy length,
     whether it is vertical (L < VERTICAL_EPS), the xy length used as divisor (1 where
-    vertical) and the slope dz / L (0 where vertical).  Shared by the vectorised envelopes
-    (``cam.swept.envelope_pairs``, ``kernels.machined.segment_table``) so that both compute
-    the same bits."""
+    vertical) and the slope dz / L (0 where vertical).  The vectorised envelopes' segment
+    columns come from it (``kernels.machined.segment_table``, which ``cam.swept.envelope_pairs``
+    reads too), so that every path computes the same bits."""
     p0 = np.asarray(p0, float)
     p1 = np.asarray(p1, float)
     swap = p0[:, 2] > p1[:, 2]
