@@ -193,6 +193,22 @@ def numpy_sweep(dtype, shape, x0, y0, dx, segs, runs, arch) -> bool:
     return True
 
 
+def start_engine(res: SimResult, timing: dict, arch: str, small: bool) -> None:
+    """The sweep's engine for ``res``: none to start for a small job (``small``: the NumPy
+    sweep, :func:`numpy_sweep`), else Taichi on ``arch`` (once per process: its start-up time
+    in ``timing["taichi_init"]``, 0 when an earlier job started it); ``res.arch`` and
+    ``res.engine`` say which."""
+    if small:
+        timing["taichi_init"] = 0.0
+        res.arch, res.engine = "cpu", "numpy"
+        return
+    from kernels import sweep as K
+    started = K.timings()["arch"] is not None     # Taichi starts once per process
+    K.init(arch)
+    timing["taichi_init"] = 0.0 if started else K.timings()["init_s"]
+    res.arch, res.engine = K.timings()["arch"], "taichi"
+
+
 def simulate(moves, tools, stock, arch="cpu", chord_tol=1e-3, progress=True, *,
              collision_tol=1e-4, rapids=True) -> SimResult:
     """Sweep every move's tool through ``stock`` (see the module docstring)."""
@@ -218,18 +234,12 @@ def simulate(moves, tools, stock, arch="cpu", chord_tol=1e-3, progress=True, *,
     runs = list(cutter_runs(plan))
     small = numpy_sweep(stock.z.dtype, stock.z.shape, stock.x0, stock.y0, stock.dx, segs, runs,
                         arch)
+    start_engine(res, timing, arch, small)
     if small:
         from kernels.reference import sweep_segments_numpy as sweep
-        timing["taichi_init"] = 0.0
-        compile0 = None
-        res.arch, res.engine = "cpu", "numpy"
     else:
         sweep = K.sweep_segments
-        started = K.timings()["arch"] is not None     # Taichi starts once per process
-        K.init(arch)
-        timing["taichi_init"] = 0.0 if started else K.timings()["init_s"]
         compile0 = K.timings()["compile_s"]
-        res.arch = K.timings()["arch"]
     # consecutive runs of the same cutter, in program order
     removed = np.zeros(len(segs))
     evals = 0

@@ -151,10 +151,9 @@ def simulate_tiled(moves, tools, grid, *, top, bottom=-math.inf, dtype=np.float6
     from sim.engine import InProcess
     from sim.progress import Progress
     from sim.simulation import SimResult, cutter_runs, numpy_sweep, plan_segments, \
-        rapid_collisions
+        rapid_collisions, start_engine
     from sim.stock import Stock
     from sim.tiles import SegmentIndex
-    from kernels import sweep as K
 
     t_all = time.perf_counter()
     timing = {}
@@ -208,14 +207,7 @@ def simulate_tiled(moves, tools, grid, *, top, bottom=-math.inf, dtype=np.float6
                                                grid.dx, plan.segs, cutter_runs(plan), arch)))
     if out is None and not isinstance(engine, InProcess):
         raise InputError("a tiled run on a Dask cluster needs an output folder (--out)")
-    if job.numpy_sweep:
-        timing["taichi_init"] = 0.0
-        res.arch, res.engine = "cpu", "numpy"
-    else:
-        started = K.timings()["arch"] is not None
-        K.init(arch)
-        timing["taichi_init"] = 0.0 if started else K.timings()["init_s"]
-        res.arch = K.timings()["arch"]
+    start_engine(res, timing, arch, job.numpy_sweep)
     res.precision = "f32" if dts == "float32" else "f64"
     zfull = mfull = None
     if out is None:
