@@ -21,6 +21,10 @@ sysdeps:
 	  else echo "need root or: sudo apt-get install libusb-1.0-0 libgl1 libx11-6 libvulkan1 mesa-vulkan-drivers chromium chromium-driver" >&2; fi; \
 	fi
 
+# the package's bytecode, refreshed before each job: with PYTHONDONTWRITEBYTECODE set (as in CI)
+# an editable install's modules would otherwise be compiled again in every process (~0.2 s)
+BYTECODE := $(BIN)/python -m compileall -q -j 0 cam sim kernels
+
 $(STAMP): pyproject.toml
 	$(MAKE) sysdeps
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -32,13 +36,16 @@ $(STAMP): pyproject.toml
 deps: $(STAMP)
 
 demo: $(STAMP)
+	@$(BYTECODE)
 	$(BIN)/dexelmill demo --out out/demo
 
 test: $(STAMP)
 	$(MAKE) sysdeps
+	@$(BYTECODE)
 	$(BIN)/python -m pytest -q --durations=15
 
 bench: $(STAMP)
+	@$(BYTECODE)
 	for b in benchmarks/bench_*.py; do $(BIN)/python $$b || exit 1; done
 
 clean:
