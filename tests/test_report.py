@@ -245,3 +245,38 @@ def test_html_page_data_judges_a_failing_gouge(result):
     assert data["marked"][str(w["line"])] == "gouge"
     assert data["gouges"][0]["line"] == w["line"]
     assert data["gouges"][0]["value_um"] == pytest.approx(depth * 1000)
+
+
+@pytest.mark.parametrize("counts", [[1, 40, 3_000, 250_000, 1_200_000], [230, 410, 870]],
+                         ids=["decades", "within-a-decade"])
+def test_histogram_count_labels_are_matplotlibs_in_plain_text(counts):
+    """The histograms' log count axis: the ticks matplotlib's own formatter labels, with its
+    values, written as plain text (no mathtext): 10⁶ for $10^{6}$, 2×10² for $2\\times10^{2}$
+    -- over several decades (decades labelled) and within one (minor ticks labelled)."""
+    import re
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from sim.output.report import plain_log_labels
+    sup = dict(zip("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹"))
+
+    def expected(tex):          # matplotlib's mathtext label, typeset by hand
+        m = re.fullmatch(r"\$\\mathdefault\{(?:(\d+)\\times)?(\d+)\^\{(-?\d+)\}\}\$", tex)
+        assert m, tex
+        return (m[1] + "×" if m[1] else "") + m[2] + "".join(sup[ch] for ch in m[3])
+
+    labels = []
+    for plain in (False, True):
+        fig = Figure()
+        FigureCanvasAgg(fig)
+        ax = fig.add_subplot()
+        ax.bar(np.arange(len(counts)), counts, log=True)
+        if plain:
+            plain_log_labels(ax.yaxis)
+        fig.canvas.draw()
+        labels.append([(round(t.get_position()[1], 9), t.get_text())
+                       for t in ax.yaxis.get_ticklabels(minor=False)
+                       + ax.yaxis.get_ticklabels(minor=True) if t.get_text()])
+    ref, got = labels
+    assert len(ref) >= 2 and [p for p, _ in got] == [p for p, _ in ref]
+    assert [t for _, t in got] == [expected(t) for _, t in ref]
+    assert not any("$" in t for _, t in got)

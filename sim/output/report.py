@@ -351,12 +351,44 @@ def draw_map_png(job: dict) -> None:
     hax.set_facecolor("#f4f6f8")
     hax.yaxis.set_label_position("right")     # (under a wide map: below its colour bar)
     hax.yaxis.tick_right()
+    plain_log_labels(hax.yaxis)
     fig.suptitle(job["title"], fontsize=10, y=1 - 0.06 / H)
     if handles:   # the legend in the band above the plots, outside the data
         fig.legend(handles=handles, loc="upper center", ncol=min(len(handles), 3),
                    fontsize=8, frameon=False, bbox_to_anchor=(0.5, 1 - 0.55 / H))
     with atomic_path(job["path"]) as tmp:
         fig.savefig(tmp, dpi=FIG_DPI, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
+
+
+_SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+
+
+def plain_log_labels(axis) -> None:
+    """Label a log-scale matplotlib ``axis`` (the histograms' node counts) as its default
+    formatters do -- the same ticks labelled, the same values -- in plain Unicode text
+    (``10⁶``, ``2×10³``) instead of mathtext, whose parser costs 0.2-0.4 s per process."""
+    axis.set_major_formatter(_plain_log_formatter())
+    axis.set_minor_formatter(_plain_log_formatter(labelOnlyBase=False))
+
+
+def _plain_log_formatter(**kw):
+    """matplotlib's ``LogFormatterSciNotation`` (a log axis's default) writing plain text."""
+    import re
+
+    from matplotlib.ticker import LogFormatterSciNotation
+
+    power = re.compile(r"(\d+)\^\{(-?\d+)\}")
+
+    class PlainLog(LogFormatterSciNotation):
+        def __call__(self, x, pos=None):
+            label = super().__call__(x, pos)
+            if label.startswith("$\\mathdefault{") and label.endswith("}$"):
+                label = label[len("$\\mathdefault{"):-2].replace("\\times", "×")
+                label = power.sub(lambda m: m.group(1) + m.group(2).translate(_SUPERSCRIPT),
+                                  label)
+            return label
+
+    return PlainLog(10.0, **kw)
 
 
 def _fmt_um(v):
