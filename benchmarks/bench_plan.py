@@ -148,8 +148,9 @@ def _plan_process(tree: Path, out: Path):
 def side_by_side(rev: str, repeat: int):
     """The planning step from REV's tree and from this one, alternately, in child processes."""
     with tempfile.TemporaryDirectory() as tmp:
-        from _trees import export_tree
+        from _trees import compile_tree, export_tree
         base = export_tree(rev, Path(tmp) / "base")
+        compile_tree(ROOT)
         res = {"base": [], "this": []}
         sup = {"base": [], "this": []}
         for i in range(repeat):

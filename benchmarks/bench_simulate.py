@@ -263,8 +263,9 @@ def _same_report(a, b, path="") -> list:
 def side_by_side(rev: str, repeat: int) -> None:
     """The thesis-scale job from REV's tree and from this one, alternately (see the doc)."""
     with tempfile.TemporaryDirectory(prefix="dexelmill_bench_") as tmp:
-        from _trees import export_tree
+        from _trees import compile_tree, export_tree
         base = export_tree(rev, Path(tmp) / "base")
+        compile_tree(ROOT)
         runs = {"base": [], "this": []}
         for i in range(repeat):
             for key, tree in (("base", base), ("this", ROOT)):
