@@ -30,11 +30,18 @@ the cross-track distance is constant there, so the interior of the sweep is line
 bull-nose root is solved once per row.
 
 Parallel layout: one Taichi task per (row, column block) (the whole row on the CPU, 256 nodes
-on a GPU); a task takes, in segment order, the segments whose reach (xy distance <= R) crosses
-its band of rows and computes analytically the node interval of the row inside each segment's
-reach (stadium chord); only those nodes are evaluated.  Each node is written only by its own
-task, in segment order, with a strict ``<``: heights and provenance are bit-identical for any
-thread count, without atomics.  Culling, per chunk of 64 nodes of a row: a lower bound of the
+on a GPU); a task takes the segments whose reach (xy distance <= R) crosses its band of rows
+and computes analytically the node interval of the row inside each segment's reach (stadium
+chord); only those nodes are evaluated.  Each node is written only by its own task, with a
+strict ``<``: heights and provenance are bit-identical for any thread count, without atomics.
+Order: in program order on a GPU and for the bull-nose; on the CPU's ball/flat path a band's
+segments likeliest to end lowest come first (:func:`kernels.sweep_prepare.band_order`: lowest
+tip z plus the tool's height at the band's y gap; the rest are then mostly culled: short-
+segment raster 14.3 M -> 6.8 M evaluations, thesis raster 472 M -> 244 M), with ties to the
+lower move (``ties``): heights and provenance are those of program order bit for bit, because
+a node's height is the least value whatever the order and its provenance the earliest segment
+attaining it -- given ascending moves and no later move on the map already (else program
+order: :func:`_ordering`).  Culling, per chunk of 64 nodes of a row: a lower bound of the
 segment's envelope over the chunk (its lowest tip z plus the tool's height at the least xy
 distance between the segment's and the chunk's bounding boxes, less a few ulps) is compared
 with the chunk's maximum height, and a chunk the segment cannot lower is skipped.  The maxima
@@ -90,7 +97,7 @@ from kernels.taichi_runtime import _state, init, timings
 BATCH = 16384         # segments per kernel launch
 
 _stats: dict = {}
-_acc: dict = {"prepare_s": 0.0, "kernel_s": 0.0}
+_acc: dict = {"prepare_s": 0.0, "kernel_s": 0.0, "orderings": set()}
 
 
 def last_stats() -> dict:
@@ -162,16 +169,33 @@ def _warm(real_name: str, kind: int, shape):
     _state["compile_s"] += time.perf_counter() - t0
 
 
+def _ordering(mt, seg_move, kind, gpu, want, exact=None):
+    """The band lists' order for a launch (:func:`kernels.sweep_prepare.band_order`):
+    "lowest" first where the result cannot depend on it -- the CPU's chunked ball/flat path,
+    ``seg_move`` ascending and no provenance on the map above the launch's first move (a tie
+    then goes to the earlier segment as in index order: the lower move, or the same one) and
+    not every segment in ``exact`` (each of those keeps its place) -- else "index".
+    ``want``: "lowest" (default), "index" or "reverse" (tests)."""
+    if (want == "index" or gpu or kind == 2 or not isinstance(mt, np.ndarray)
+            or len(seg_move) == 0 or (exact is not None and np.all(exact))):
+        return "index"
+    sm = np.asarray(seg_move)
+    if np.any(sm[1:] < sm[:-1]) or (mt.size and int(mt.max()) > int(sm[0])):
+        return "index"
+    return want
+
+
 def _launch(zt, mt, shape, dtype, x0, y0, dx, segments, seg_move, R, r, kind, origin=(0, 0),
-            exact=None):
+            exact=None, ordering="lowest"):
     """One kernel launch; ``zt``, ``mt``: the map as numpy arrays (CPU) or fields (GPU)."""
     ny, nx = shape
     real_name = "f32" if dtype == np.float32 else "f64"
-    t0 = time.perf_counter()
-    segf, segi, bptr, bseg, n_in = _prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind,
-                                            dtype, origin, exact)
-    _acc["prepare_s"] += time.perf_counter() - t0
     gpu = _state["arch"] != "cpu"
+    t0 = time.perf_counter()
+    ordering = _ordering(mt, seg_move, kind, gpu, ordering, exact)
+    segf, segi, bptr, bseg, n_in = _prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind,
+                                            dtype, origin, exact, ordering)
+    _acc["prepare_s"] += time.perf_counter() - t0
     cblock = 256 if gpu else max(CHUNK, ((nx + CHUNK - 1) // CHUNK) * CHUNK)
     ncb = (nx + cblock - 1) // cblock
     rowmax = np.empty((ny, (nx + CHUNK - 1) // CHUNK), dtype)
@@ -182,15 +206,18 @@ def _launch(zt, mt, shape, dtype, x0, y0, dx, segments, seg_move, R, r, kind, or
     # CPU: the chunked, vectorised ball/flat path; GPU: node by node (no large local arrays)
     with _R.LAUNCH:
         _kernel(real_name)[3 if nd else 0](zt, mt, rowmax, segf, segi, bptr, bseg, evals, rem, nx,
-                                           ny, ncb, cblock, BAND, dx, R, r, kind, int(not gpu))
+                                           ny, ncb, cblock, BAND, dx, R, r,
+                                           int(ordering != "index"), kind, int(not gpu))
         if gpu:
             _R._ti.sync()
     _acc["kernel_s"] += time.perf_counter() - t0
+    _acc["orderings"].add(ordering)
     return int(evals.sum()), n_in, rem
 
 
 def sweep_segments(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch="cpu",
-                   progress=None, removed=None, origin=(0, 0), removed_exact=None) -> None:
+                   progress=None, removed=None, origin=(0, 0), removed_exact=None,
+                   ordering="lowest") -> None:
     """Lower ``z`` in place to the envelope of the tool swept along ``segments``; set ``move``.
 
     ``z``: (ny, nx) float32/float64 C-contiguous (computations in that precision);
@@ -209,6 +236,12 @@ def sweep_segments(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch
     y-aligned line) is outside it too skips the nodes the successor provably lowers further
     (the successor skip): heights and provenance are bit for bit the same, ``removed`` of
     such a pair is not the in-order value (the successor's grows by what the piece left).
+    ``ordering``: the order in which a row band's segments are applied: "lowest" (default:
+    those likely to end lowest first, so that more of the rest are culled; used where it
+    cannot change the result, see :func:`_ordering`), "index" (program order) or "reverse"
+    (tests).  Heights and provenance are bit for bit the same in every order (a tie goes to
+    the earlier segment); ``removed`` entries outside ``removed_exact`` are the depths
+    removed in the order applied.
     """
     if z.dtype not in (np.float32, np.float64) or z.ndim != 2 or not z.flags.c_contiguous:
         raise ValueError("z must be a C-contiguous 2-D float32 or float64 array")
@@ -227,7 +260,7 @@ def sweep_segments(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch
     if len(seg_move) != len(segments):
         raise ValueError("seg_move must have one entry per segment")
     t0 = time.perf_counter()
-    _acc.update(prepare_s=0.0, kernel_s=0.0)
+    _acc.update(prepare_s=0.0, kernel_s=0.0, orderings=set())
     copy_s = 0.0
     cpu = _state["arch"] == "cpu"
     if cpu:                       # the kernel works on the caller's arrays
@@ -250,7 +283,7 @@ def sweep_segments(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch
     for b in range(0, len(segments), BATCH):
         ev, ni, rem = _launch(zt, mt, z.shape, z.dtype, x0, y0, dx, segments[b:b + BATCH],
                               seg_move[b:b + BATCH], R, r, kind, origin,
-                              None if exact is None else exact[b:b + BATCH])
+                              None if exact is None else exact[b:b + BATCH], ordering)
         if removed is not None:
             removed[b:b + len(rem)] = rem
         total_evals += ev
@@ -266,7 +299,8 @@ def sweep_segments(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch
     _stats.update(evals=total_evals, segments=len(segments), segments_in_grid=n_in,
                   launches=launches, sweep_s=time.perf_counter() - t0, copy_s=copy_s,
                   prepare_s=_acc["prepare_s"], kernel_s=_acc["kernel_s"], arch=_state["arch"],
-                  precision=real_name, kind=("ball", "flat", "bull")[kind])
+                  precision=real_name, kind=("ball", "flat", "bull")[kind],
+                  ordering=",".join(sorted(_acc["orderings"])))
 
 
 __all__ = ["sweep_segments", "init", "timings", "last_stats"]

@@ -30,13 +30,17 @@ _NI = 8
 
 
 def prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np, origin=(0, 0),
-            exact=None):
+            exact=None, ordering="index"):
     """Segment parameters (float64 maths, stored in the kernel's precision) and row bands.
     ``origin`` (j0, i0): global node index of the window's first node; (x0, y0) is the global
     grid's origin, so a window computes exactly what the whole grid computes there.
     ``exact``: bool (N,), the segments whose removed depth must be that of applying the
     segments in order (None: none of them); only a pair of consecutive segments both outside it gets
-    the successor skip (_successors)."""
+    the successor skip (_successors).
+    ``ordering``: the order of each band's list: "index" (ascending), "lowest" (the segments
+    likely to end lowest on the band first: :func:`band_order`) or "reverse" (descending,
+    for tests); out of index order, each segment of ``exact`` keeps its place between the
+    segments before and after it."""
     oj, oi = int(origin[0]), int(origin[1])
     seg = np.asarray(segments, dtype=np.float64).reshape(-1, 2, 3)
     mov = np.asarray(seg_move, dtype=np.int64).reshape(-1)
@@ -133,6 +137,10 @@ def prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np, origin=
     # (a stable sort of 16-bit keys is a radix sort: several times faster, the same order)
     order = np.argsort(rep_band.astype(np.uint16) if nb <= 0xFFFF else rep_band, kind="stable")
     bseg = rep_seg[order].astype(np.int32)
+    if ordering != "index" and len(bseg):
+        rb = rep_band[order]
+        bseg = bseg[band_order(bseg, rb, ordering, p0, p1, kind, R, y0 + oj * dx, dx,
+                               exact)].astype(np.int32)
     bptr = np.zeros(nb + 1, np.int64)
     bptr[1:] = np.bincount(rep_band, minlength=nb)[:nb]
     bptr = np.cumsum(bptr).astype(np.int32)
@@ -141,6 +149,38 @@ def prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np, origin=
     return (np.ascontiguousarray(segf.astype(real_np)), np.ascontiguousarray(segi.astype(np.int32)),
             bptr, bseg, int(inside.sum()))
 
+
+
+def band_order(bseg, band, ordering, p0, p1, kind, R, y_first, dx, exact=None):
+    """Permutation of the band lists ``bseg`` (segment indices, grouped by ``band`` and
+    ascending within each) that keeps the bands and, per band, puts first the segments whose
+    lower bound over the band's rows is least (ordering "lowest": the segment's lowest tip z
+    plus the tool's height at the y gap between the band's rows and the segment's y extent;
+    ties by index), or the segments in descending index ("reverse").  With ``exact`` (bool per
+    segment) every segment in it stays between the segments before and after it (the lists
+    are ordered within the runs between those segments).  ``p0``, ``p1``: the oriented end
+    points (z rising); ``y_first``: y of the window's first row."""
+    if ordering == "reverse":
+        key = -bseg.astype(np.float64)
+    elif ordering == "lowest":
+        ylo = np.minimum(p0[:, 1], p1[:, 1])[bseg]
+        yhi = np.maximum(p0[:, 1], p1[:, 1])[bseg]
+        yb0 = y_first + (band * BAND) * dx
+        gy = np.maximum(np.maximum(ylo - (yb0 + (BAND - 1) * dx), yb0 - yhi), 0.0)
+        key = p0[bseg, 2].copy()
+        if kind == 0:
+            key += R - np.sqrt(np.maximum(R * R - gy * gy, 0.0))
+    else:
+        raise ValueError(f"unknown band ordering {ordering!r}")
+    # one stable sort of a composite key (the lists come grouped by band, ascending: equal
+    # keys keep index order): band, then the run between segments of ``exact``, then the key
+    band = band.astype(np.float64)
+    if exact is not None and np.any(exact):
+        ex = np.asarray(exact, bool).reshape(-1)
+        cum = np.cumsum(ex)
+        band = band * (2.0 * cum[-1] + 1.0) + (2 * (cum - ex) + ex)[bseg]
+    key -= key.min()
+    return np.argsort(band * (2.0 * key.max() + 1.0) + key, kind="stable")
 
 
 def _predecessors(seg, flip, xal, yal, inside):
@@ -167,4 +207,4 @@ def _predecessors(seg, flip, xal, yal, inside):
     return out
 
 
-__all__ = ["prepare", "BAND", "VERTICAL_EPS"]
+__all__ = ["prepare", "band_order", "BAND", "VERTICAL_EPS"]
