@@ -142,14 +142,16 @@ def _kernel(real_name: str):
     return k
 
 
-def _warm(real_name: str, kind: int, shape):
-    """Compile (or load from the offline cache) the kernels for this precision, tool kind and
-    (GPU) field set; timed as compile time."""
+def _warm(real_name: str, kind: int, shape, ties: int = 1):
+    """Compile (or load from the offline cache) the kernels for this precision, tool kind,
+    order (``ties``: out of program order, the CPU's ball/flat path only) and (GPU) field set;
+    timed as compile time."""
     cpu = _state["arch"] == "cpu"
     fz = fm = None
     if not cpu:
         fz, fm = _fields(shape, real_name)
-    key = (real_name, kind, "nd" if cpu else id(fz))
+    ties = int(ties and cpu and kind != 2)
+    key = (real_name, kind, "nd" if cpu else id(fz), ties)
     done = _state.setdefault("compiled", set())
     if key in done:
         return
@@ -162,7 +164,8 @@ def _warm(real_name: str, kind: int, shape):
     if not cpu:
         load(fz, fm, z, mv)
     _launch(z if cpu else fz, mv if cpu else fm, z.shape, dt, 0.0, 0.0, 1.0, segs,
-            np.zeros(1, np.int32), 1.0, {0: 1.0, 1: 0.0, 2: 0.5}[kind], kind)
+            np.zeros(1, np.int32), 1.0, {0: 1.0, 1: 0.0, 2: 0.5}[kind], kind,
+            ordering="lowest" if ties else "index", warm=False)
     if not cpu:
         store(fz, fm, z, mv)
     done.add(key)
@@ -186,13 +189,16 @@ def _ordering(mt, seg_move, kind, gpu, want, exact=None):
 
 
 def _launch(zt, mt, shape, dtype, x0, y0, dx, segments, seg_move, R, r, kind, origin=(0, 0),
-            exact=None, ordering="lowest"):
-    """One kernel launch; ``zt``, ``mt``: the map as numpy arrays (CPU) or fields (GPU)."""
+            exact=None, ordering="lowest", warm=True):
+    """One kernel launch; ``zt``, ``mt``: the map as numpy arrays (CPU) or fields (GPU).
+    ``warm``: first load the kernel variant it needs (:func:`_warm`, timed apart)."""
     ny, nx = shape
     real_name = "f32" if dtype == np.float32 else "f64"
     gpu = _state["arch"] != "cpu"
-    t0 = time.perf_counter()
     ordering = _ordering(mt, seg_move, kind, gpu, ordering, exact)
+    if warm:
+        _warm(real_name, kind, shape, int(ordering != "index"))
+    t0 = time.perf_counter()
     segf, segi, bptr, bseg, n_in = _prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind,
                                             dtype, origin, exact, ordering)
     _acc["prepare_s"] += time.perf_counter() - t0
@@ -254,15 +260,17 @@ def sweep_segments(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch
     kind = 0 if r >= R else (1 if r <= 0 else 2)
     init(arch)
     real_name = "f32" if z.dtype == np.float32 else "f64"
-    _warm(real_name, kind, z.shape)
     segments = np.asarray(segments, dtype=np.float64).reshape(-1, 2, 3)
     seg_move = np.asarray(seg_move).reshape(-1)
     if len(seg_move) != len(segments):
         raise ValueError("seg_move must have one entry per segment")
+    cpu = _state["arch"] == "cpu"
+    if not cpu:   # (before the map goes into the field set: the warm-up uses its corner)
+        _warm(real_name, kind, z.shape, 0)
     t0 = time.perf_counter()
+    c0 = _state["compile_s"]      # (the CPU loads a kernel variant at its first launch)
     _acc.update(prepare_s=0.0, kernel_s=0.0, orderings=set())
     copy_s = 0.0
-    cpu = _state["arch"] == "cpu"
     if cpu:                       # the kernel works on the caller's arrays
         zt, mt = z, move
     else:                         # the map stays in device fields between launches
@@ -297,7 +305,8 @@ def sweep_segments(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch
         copy_s += time.perf_counter() - tc
     _stats.clear()
     _stats.update(evals=total_evals, segments=len(segments), segments_in_grid=n_in,
-                  launches=launches, sweep_s=time.perf_counter() - t0, copy_s=copy_s,
+                  launches=launches,
+                  sweep_s=time.perf_counter() - t0 - (_state["compile_s"] - c0), copy_s=copy_s,
                   prepare_s=_acc["prepare_s"], kernel_s=_acc["kernel_s"], arch=_state["arch"],
                   precision=real_name, kind=("ball", "flat", "bull")[kind],
                   ordering=",".join(sorted(_acc["orderings"])))

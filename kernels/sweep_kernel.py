@@ -3,10 +3,11 @@
 ``build(real_name)`` -> (sweep on fields, load, store, sweep on ndarrays) for "f32" or "f64":
 one kernel body, templated on the tool kind and on the CPU's chunked ball/flat path.  The
 segment parameter columns it reads are those of :mod:`kernels.sweep_prepare`.  ``ties`` = 1
-(chunked path, band lists out of program order): a value equal to a node's height replaces it
-when its move is lower, and a segment whose culling bound equals the chunk's maximum is
-applied, so that a node ends with the earliest segment attaining its height, as in program
-order (with ascending moves; kernels.sweep._ordering).
+(a template: the chunked path with band lists out of program order): a value equal to a
+node's height replaces it when its move is lower (a scalar pass over a visit's nodes, only
+when the visit met an equal value), and a segment whose culling bound equals the chunk's
+maximum is applied, so that a node ends with the earliest segment attaining its height, as in
+program order (with ascending moves; kernels.sweep._ordering); ``ties`` = 0: program order.
 """
 import types
 
@@ -416,7 +417,7 @@ def build(real_name: str):
               evals: ti.types.ndarray(dtype=ti.i64, ndim=1),
               removed: ti.types.ndarray(dtype=real, ndim=1),
               nx: ti.i32, ny: ti.i32, ncb: ti.i32, cblock: ti.i32, band: ti.i32,
-              dx: real, R: real, rc: real, ties: ti.i32, kind: ti.template(),
+              dx: real, R: real, rc: real, ties: ti.template(), kind: ti.template(),
               chunked: ti.template()):
         R2 = R * R
         tolR2 = R2 * ti.cast(reach_rel, real)
@@ -686,9 +687,12 @@ def build(real_name: str):
                                     else:
                                         lb = chunk_bound(kind, ca, cb, ic, fx, dx, L, ex, ggy[q], z0, R, R2, a, rc,
                                                          rc2)
-                                    # (out of order, ties == 1: a segment whose bound
-                                    # equals the maximum may tie a node, so it is applied)
-                                    if lb < cmx or (ties != 0 and lb == cmx):
+                                    cut = lb < cmx
+                                    if ti.static(ties):
+                                        # out of order: a segment whose bound equals the
+                                        # maximum may tie a node, so it is applied
+                                        cut = lb <= cmx
+                                    if cut:
                                         flags = segi[s, 5]
                                         xal = (flags & 4) != 0
                                         ey = segf[s, 3]
@@ -715,7 +719,7 @@ def build(real_name: str):
                                         tc0 = ti.cast(c0i - ic, real)
                                         tc1 = ti.cast(c1i - ic, real)
                                         kdep = ibits(0)
-                                        nlow = 0
+                                        neq = 0
                                         kmin = okey(-bigr)
                                         kmax = kmin
                                         # nodes outside [ca, cb] masked (float32 runs all lanes)
@@ -726,21 +730,32 @@ def build(real_name: str):
                                                     val = node_value(mode, t, dx, fx, ex, ey, yl, L, z0, z1, m, c1b * c1b, kb, v2r,
                                                                      wr, sbr, Aint, R, R2, tolR2, tolL)
                                                     zo = zl[k]
-                                                    # a tie goes to the earlier move
-                                                    # (out of order only; see ``ties``)
-                                                    low = (val < zo) | ((val == zo) & (mid < ml[k]) & (ties != 0))
+                                                    low = val < zo
                                                     if ti.static(full_lanes):
                                                         low = low & (t >= tca) & (t <= tcb)
                                                     zn = ti.select(low, val, zo)
                                                     zl[k] = zn
                                                     ml[k] = ti.select(low, mid, ml[k])
                                                     kdep = ti.max(kdep, ti.bit_cast(ti.select(low, zo - val, zero), ibits))
-                                                    nlow = ti.max(nlow, ti.select(low, 1, 0))
+                                                    if ti.static(ties):
+                                                        neq = ti.max(neq, ti.select((val == zo) & (mid < ml[k]), 1, 0))
                                                     if ti.static(full_lanes):
                                                         kmax = ti.max(kmax, ti.select((t >= tc0) & (t <= tc1), okey(zn), kmin))
                                                     else:
                                                         kmax = ti.max(kmax, okey(zn))
-                                        if nlow > 0:
+                                                if ti.static(ties):
+                                                    if neq > 0:
+                                                        # out of order: a value equal to a node's
+                                                        # height takes it for the lower move (rare:
+                                                        # a scalar pass over the visit's nodes)
+                                                        for k in range(ca - base, cb - base + 1):
+                                                            t = ti.cast(base + k - ic, real)
+                                                            val = node_value(mode, t, dx, fx, ex, ey, yl, L, z0, z1, m, c1b * c1b, kb,
+                                                                             v2r, wr, sbr, Aint, R, R2, tolR2, tolL)
+                                                            if val == zl[k] and mid < ml[k]:
+                                                                ml[k] = mid
+                                                                dirty = 1
+                                        if kdep > 0:
                                             dirty = 1
                                             grem[q] = ti.max(grem[q], ti.bit_cast(kdep, real))
                                             if ti.static(not full_lanes):

@@ -26,8 +26,9 @@ def warm(arch: str = "cpu") -> dict:
         for dt in (np.float64, np.float32):
             t0 = time.perf_counter()
             z = np.ones((4, 4), dt)
-            K.sweep_segments(z, np.full(z.shape, -1, np.int32), 0.0, 0.0, 0.1, seg,
-                             np.zeros(1, np.int32), R, r, arch=arch)
+            for ordering in ("lowest", "index"):     # (ball, flat: two variants)
+                K.sweep_segments(z, np.full(z.shape, -1, np.int32), 0.0, 0.0, 0.1, seg,
+                                 np.zeros(1, np.int32), R, r, arch=arch, ordering=ordering)
             out[f"sweep {name} {np.dtype(dt).name}"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     a = np.zeros((4, 4))
