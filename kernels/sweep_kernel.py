@@ -4,10 +4,10 @@
 one kernel body, templated on the tool kind and on the CPU's chunked ball/flat path.  The
 segment parameter columns it reads are those of :mod:`kernels.sweep_prepare`.  ``ties`` = 1
 (a template: the chunked path with band lists out of program order): a value equal to a
-node's height replaces it when its move is lower (a scalar pass over a visit's nodes, only
-when the visit met an equal value), and a segment whose culling bound equals the chunk's
-maximum is applied, so that a node ends with the earliest segment attaining its height, as in
-program order (with ascending moves; kernels.sweep._ordering); ``ties`` = 0: program order.
+node's height replaces it when its move is lower, and a segment whose culling bound equals
+the chunk's maximum is applied, so that a node ends with the earliest segment attaining its
+height, as in program order (with ascending moves; kernels.sweep._ordering); ``ties`` = 0:
+program order, strict ``<``.
 """
 import types
 
@@ -719,7 +719,7 @@ def build(real_name: str):
                                         tc0 = ti.cast(c0i - ic, real)
                                         tc1 = ti.cast(c1i - ic, real)
                                         kdep = ibits(0)
-                                        neq = 0
+                                        taken = 0
                                         kmin = okey(-bigr)
                                         kmax = kmin
                                         # nodes outside [ca, cb] masked (float32 runs all lanes)
@@ -731,6 +731,10 @@ def build(real_name: str):
                                                                      wr, sbr, Aint, R, R2, tolR2, tolL)
                                                     zo = zl[k]
                                                     low = val < zo
+                                                    if ti.static(ties):
+                                                        # out of order: a tie goes to the
+                                                        # lower move
+                                                        low = low | ((val == zo) & (mid < ml[k]))
                                                     if ti.static(full_lanes):
                                                         low = low & (t >= tca) & (t <= tcb)
                                                     zn = ti.select(low, val, zo)
@@ -738,23 +742,14 @@ def build(real_name: str):
                                                     ml[k] = ti.select(low, mid, ml[k])
                                                     kdep = ti.max(kdep, ti.bit_cast(ti.select(low, zo - val, zero), ibits))
                                                     if ti.static(ties):
-                                                        neq = ti.max(neq, ti.select((val == zo) & (mid < ml[k]), 1, 0))
+                                                        taken = ti.max(taken, ti.select(low, 1, 0))
                                                     if ti.static(full_lanes):
                                                         kmax = ti.max(kmax, ti.select((t >= tc0) & (t <= tc1), okey(zn), kmin))
                                                     else:
                                                         kmax = ti.max(kmax, okey(zn))
-                                                if ti.static(ties):
-                                                    if neq > 0:
-                                                        # out of order: a value equal to a node's
-                                                        # height takes it for the lower move (rare:
-                                                        # a scalar pass over the visit's nodes)
-                                                        for k in range(ca - base, cb - base + 1):
-                                                            t = ti.cast(base + k - ic, real)
-                                                            val = node_value(mode, t, dx, fx, ex, ey, yl, L, z0, z1, m, c1b * c1b, kb,
-                                                                             v2r, wr, sbr, Aint, R, R2, tolR2, tolL)
-                                                            if val == zl[k] and mid < ml[k]:
-                                                                ml[k] = mid
-                                                                dirty = 1
+                                        if ti.static(ties):
+                                            if taken > 0:        # (a tie lowers nothing)
+                                                dirty = 1
                                         if kdep > 0:
                                             dirty = 1
                                             grem[q] = ti.max(grem[q], ti.bit_cast(kdep, real))
