@@ -172,16 +172,30 @@ def _warm(real_name: str, kind: int, shape, ties: int = 1):
     _state["compile_s"] += time.perf_counter() - t0
 
 
-def _ordering(mt, seg_move, kind, gpu, want, exact=None):
+#: "auto" orders a launch's band lists lowest first when its segments' row stretches (x extent
+#: + 2 R) average this many nodes or more: the sort costs per (band, segment) pair, a culled
+#: visit saves up to a stretch of evaluations (the realistic programs of
+#: benchmarks/bench_sweep.py at several grids, alternated: stretches of 275-560 nodes gained
+#: 1.2-1.5x, of 20-106 nodes lost up to 16 %)
+ORDER_MIN_STRETCH = 150
+
+
+def _ordering(mt, seg_move, kind, gpu, want, exact=None, segments=None, R=0.0, dx=1.0):
     """The band lists' order for a launch (:func:`kernels.sweep_prepare.band_order`):
     "lowest" first where the result cannot depend on it -- the CPU's chunked ball/flat path,
     ``seg_move`` ascending and no provenance on the map above the launch's first move (a tie
     then goes to the earlier segment as in index order: the lower move, or the same one) and
     not every segment in ``exact`` (each of those keeps its place) -- else "index".
-    ``want``: "lowest" (default), "index" or "reverse" (tests)."""
+    ``want``: "auto" (default: "lowest" where it pays, :data:`ORDER_MIN_STRETCH`), "lowest",
+    "index" or "reverse" (tests)."""
     if (want == "index" or gpu or kind == 2 or not isinstance(mt, np.ndarray)
             or len(seg_move) == 0 or (exact is not None and np.all(exact))):
         return "index"
+    if want == "auto":
+        sx = np.abs(segments[:, 1, 0] - segments[:, 0, 0]) if segments is not None else 0.0
+        if (np.mean(sx) + 2.0 * R) / dx < ORDER_MIN_STRETCH:
+            return "index"
+        want = "lowest"
     sm = np.asarray(seg_move)
     if np.any(sm[1:] < sm[:-1]) or (mt.size and int(mt.max()) > int(sm[0])):
         return "index"
@@ -189,13 +203,13 @@ def _ordering(mt, seg_move, kind, gpu, want, exact=None):
 
 
 def _launch(zt, mt, shape, dtype, x0, y0, dx, segments, seg_move, R, r, kind, origin=(0, 0),
-            exact=None, ordering="lowest", warm=True):
+            exact=None, ordering="auto", warm=True):
     """One kernel launch; ``zt``, ``mt``: the map as numpy arrays (CPU) or fields (GPU).
     ``warm``: first load the kernel variant it needs (:func:`_warm`, timed apart)."""
     ny, nx = shape
     real_name = "f32" if dtype == np.float32 else "f64"
     gpu = _state["arch"] != "cpu"
-    ordering = _ordering(mt, seg_move, kind, gpu, ordering, exact)
+    ordering = _ordering(mt, seg_move, kind, gpu, ordering, exact, segments, R, dx)
     if warm:
         _warm(real_name, kind, shape, int(ordering != "index"))
     t0 = time.perf_counter()
@@ -223,7 +237,7 @@ def _launch(zt, mt, shape, dtype, x0, y0, dx, segments, seg_move, R, r, kind, or
 
 def sweep_segments(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch="cpu",
                    progress=None, removed=None, origin=(0, 0), removed_exact=None,
-                   ordering="lowest") -> None:
+                   ordering="auto") -> None:
     """Lower ``z`` in place to the envelope of the tool swept along ``segments``; set ``move``.
 
     ``z``: (ny, nx) float32/float64 C-contiguous (computations in that precision);
@@ -242,9 +256,10 @@ def sweep_segments(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch
     y-aligned line) is outside it too skips the nodes the successor provably lowers further
     (the successor skip): heights and provenance are bit for bit the same, ``removed`` of
     such a pair is not the in-order value (the successor's grows by what the piece left).
-    ``ordering``: the order in which a row band's segments are applied: "lowest" (default:
-    those likely to end lowest first, so that more of the rest are culled; used where it
-    cannot change the result, see :func:`_ordering`), "index" (program order) or "reverse"
+    ``ordering``: the order in which a row band's segments are applied: "lowest" (those
+    likely to end lowest first, so that more of the rest are culled; used where it cannot
+    change the result, see :func:`_ordering`), "auto" (default: "lowest" where the segments'
+    row stretches are long enough for it to pay), "index" (program order) or "reverse"
     (tests).  Heights and provenance are bit for bit the same in every order (a tie goes to
     the earlier segment); ``removed`` entries outside ``removed_exact`` are the depths
     removed in the order applied.

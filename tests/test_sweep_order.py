@@ -121,3 +121,25 @@ def test_lowest_first_culls_more_on_a_raster(tool):
     z2, mv2, _, st2 = _run(segs, ids, R, r, np.float64, "lowest")
     assert np.array_equal(z2, z) and np.array_equal(mv2, mv)
     assert st2["evals"] < 0.8 * st["evals"], (st2["evals"], st["evals"])
+
+
+def test_auto_orders_lowest_first_where_the_row_stretches_are_long():
+    """The default order: lowest first where a segment's row stretch (x extent + 2 R) is
+    150 nodes or more on average (a fine grid), program order on a coarse one; the same
+    result either way."""
+    from kernels.sweep import ORDER_MIN_STRETCH
+    segs = np.array([[[0.1 + 0.3 * k, 0.2 + 0.05 * k, 0.0], [2.1 + 0.3 * k, 0.2 + 0.05 * k, 0.1]]
+                     for k in range(8)])
+    ids = np.arange(len(segs), dtype=np.int32)
+    for dx, want in ((0.01, "lowest"), (0.1, "index")):
+        assert ((2.0 + 1.2) / dx >= ORDER_MIN_STRETCH) == (want == "lowest")
+        n = int(5.0 / dx)
+        got = {}
+        for ordering in ("auto", "index"):
+            z = np.full((n // 4, n), 1.0)
+            mv = np.full(z.shape, -1, np.int32)
+            sweep_segments(z, mv, 0.0, 0.0, dx, segs, ids, 0.6, 0.6, ordering=ordering)
+            got[ordering] = (z, mv, last_stats()["ordering"])
+        assert got["auto"][2] == want
+        assert np.array_equal(got["auto"][0], got["index"][0])
+        assert np.array_equal(got["auto"][1], got["index"][1])
