@@ -180,7 +180,7 @@ def _warm(real_name: str, kind: int, shape, ties: int = 1):
 ORDER_MIN_STRETCH = 150
 
 
-def _ordering(mt, seg_move, kind, gpu, want, exact=None, segments=None, R=0.0, dx=1.0):
+def _ordering(mt, seg_move, kind, gpu, want, exact, segments, R, dx):
     """The band lists' order for a launch (:func:`kernels.sweep_prepare.band_order`):
     "lowest" first where the result cannot depend on it -- the CPU's chunked ball/flat path,
     ``seg_move`` ascending and no provenance on the map above the launch's first move (a tie
@@ -192,7 +192,7 @@ def _ordering(mt, seg_move, kind, gpu, want, exact=None, segments=None, R=0.0, d
             or len(seg_move) == 0 or (exact is not None and np.all(exact))):
         return "index"
     if want == "auto":
-        sx = np.abs(segments[:, 1, 0] - segments[:, 0, 0]) if segments is not None else 0.0
+        sx = np.abs(segments[:, 1, 0] - segments[:, 0, 0])
         if (np.mean(sx) + 2.0 * R) / dx < ORDER_MIN_STRETCH:
             return "index"
         want = "lowest"

@@ -10,6 +10,8 @@ the kernel's predecessor skip (_predecessors, kernels.sweep_kernel.pred_trim).
 """
 import numpy as np
 
+from kernels.reference import _profile
+
 VERTICAL_EPS = 1e-9   # mm: shorter xy extent -> vertical segment (tool axis fixed)
 BAND = 4              # rows per band of the segment lists
 
@@ -139,7 +141,7 @@ def prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np, origin=
     bseg = rep_seg[order].astype(np.int32)
     if ordering != "index" and len(bseg):
         rb = rep_band[order]
-        bseg = bseg[band_order(bseg, rb, ordering, p0, p1, kind, R, y0 + oj * dx, dx,
+        bseg = bseg[band_order(bseg, rb, ordering, p0, p1, R, r, y0 + oj * dx, dx,
                                exact)].astype(np.int32)
     bptr = np.zeros(nb + 1, np.int64)
     bptr[1:] = np.bincount(rep_band, minlength=nb)[:nb]
@@ -151,7 +153,7 @@ def prepare(segments, seg_move, x0, y0, dx, ny, nx, R, r, kind, real_np, origin=
 
 
 
-def band_order(bseg, band, ordering, p0, p1, kind, R, y_first, dx, exact=None):
+def band_order(bseg, band, ordering, p0, p1, R, r, y_first, dx, exact=None):
     """Permutation of the band lists ``bseg`` (segment indices, grouped by ``band`` and
     ascending within each) that keeps the bands and, per band, puts first the segments whose
     lower bound over the band's rows is least (ordering "lowest": the segment's lowest tip z
@@ -159,7 +161,8 @@ def band_order(bseg, band, ordering, p0, p1, kind, R, y_first, dx, exact=None):
     ties by index), or the segments in descending index ("reverse").  With ``exact`` (bool per
     segment) every segment in it stays between the segments before and after it (the lists
     are ordered within the runs between those segments).  ``p0``, ``p1``: the oriented end
-    points (z rising); ``y_first``: y of the window's first row."""
+    points (z rising); ``R``, ``r``: the tool's radius and corner radius; ``y_first``: y of
+    the window's first row."""
     if ordering == "reverse":
         key = -bseg.astype(np.float64)
     elif ordering == "lowest":
@@ -167,9 +170,7 @@ def band_order(bseg, band, ordering, p0, p1, kind, R, y_first, dx, exact=None):
         yhi = np.maximum(p0[:, 1], p1[:, 1])[bseg]
         yb0 = y_first + (band * BAND) * dx
         gy = np.maximum(np.maximum(ylo - (yb0 + (BAND - 1) * dx), yb0 - yhi), 0.0)
-        key = p0[bseg, 2].copy()
-        if kind == 0:
-            key += R - np.sqrt(np.maximum(R * R - gy * gy, 0.0))
+        key = p0[bseg, 2] + _profile(np.minimum(gy, R), R, r)
     else:
         raise ValueError(f"unknown band ordering {ordering!r}")
     # one stable sort of a composite key (the lists come grouped by band, ascending: equal
