@@ -280,3 +280,44 @@ def test_histogram_count_labels_are_matplotlibs_in_plain_text(counts):
     assert len(ref) >= 2 and [p for p, _ in got] == [p for p, _ in ref]
     assert [t for _, t in got] == [expected(t) for _, t in ref]
     assert not any("$" in t for _, t in got)
+
+
+@pytest.mark.parametrize("counts", [[1, 40, 3_000, 250_000, 1_200_000, 0, 0, 7], [230, 410, 870],
+                                    [0, 5, 0, 3], "random80"])
+def test_log_bars_are_matplotlibs_bar(counts):
+    """The histograms' bars, one collection: the axis limits (both ways), scale and each
+    bar's rectangle and colour are those of matplotlib's ``bar(..., log=True)``."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.colors import to_rgba_array
+    from matplotlib.figure import Figure
+    from sim.output.report import log_bars
+    if counts == "random80":
+        counts = np.random.default_rng(3).integers(0, 10 ** 6, 80)
+    counts = np.asarray(counts)
+    edges = np.linspace(-31.5, 12.25, counts.size + 1)
+    centres = (edges[:-1] + edges[1:]) / 2
+    cols = to_rgba_array([(k / counts.size, 0.3, 1 - k / counts.size) for k in range(counts.size)])
+    got = []
+    for ours in (False, True):
+        fig = Figure()
+        FigureCanvasAgg(fig)
+        ax = fig.add_subplot()
+        if ours:
+            pc = log_bars(ax, centres, counts, np.diff(edges), cols, "#555555", 0.3)
+            rects = [p.vertices[:4] for p in pc.get_paths()]
+            faces = pc.get_facecolors()
+        else:
+            bars = ax.bar(centres, counts, width=np.diff(edges), color=cols,
+                          edgecolor="#555555", linewidth=0.3, log=True)
+            rects = [b.get_path().vertices[:4] * [b.get_width(), b.get_height()]
+                     + [b.get_x(), b.get_y()] for b in bars]
+            faces = np.array([b.get_facecolor() for b in bars])
+        fig.canvas.draw()
+        got.append((ax.get_ylim(), ax.get_xlim(), ax.get_yscale(), rects, faces))
+    (ylb, xlb, sb, rb, fb), (ylo, xlo, so, ro, fo) = got
+    assert so == sb == "log"
+    assert ylo == pytest.approx(ylb, rel=1e-12) and xlo == pytest.approx(xlb, rel=1e-12)
+    assert len(ro) == len(rb) == counts.size
+    for a, b in zip(ro, rb):    # the same corners, in any order
+        assert sorted(map(tuple, np.round(a, 9))) == sorted(map(tuple, np.round(b, 9)))
+    assert np.allclose(fo, fb)
