@@ -4,9 +4,9 @@
 
 Three image jobs of a thesis-size map (6,001 x 3,001 nodes at 10 µm, scallop-like ridges,
 a gouge patch, limits drawn) are made once (``sim.output.report.map_image_job``: the
-reduction and histogram, in this process) and pickled; each child process then imports the
-drawing code and writes the three PNGs (``draw_map_png``), as the image process of a job
-does.  Wall and CPU seconds of each child, imports included; with ``--baseline REV`` REV's
+reduction and histogram, in this process) and pickled; each child is the image process of a job
+(``python -m sim.output.report``, the tree's own), which is handed the three job files on its
+standard input and writes the three PNGs.  Wall and CPU seconds of each child, imports included; with ``--baseline REV`` REV's
 tree draws the same jobs, the trees taking turns.  Prints a table; not a test.
 """
 from __future__ import annotations
@@ -26,18 +26,6 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
-
-CHILD = """
-import pickle, sys
-sys.path.insert(0, sys.argv[1])
-from sim.output.report import draw_map_png
-for path in sys.argv[2:]:
-    with open(path, "rb") as f:
-        job = pickle.load(f)
-    job["path"] = path[:-4] + ".png"
-    draw_map_png(job)
-"""
-
 
 def make_jobs(out: Path) -> list[str]:
     from sim.output import report as R
@@ -64,8 +52,11 @@ def make_jobs(out: Path) -> list[str]:
 def draw(tree: Path, jobs: list[str]) -> tuple[float, float]:
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-c", CHILD, str(tree), *jobs], check=True,
-                   env=dict(os.environ, MPLBACKEND="Agg"))
+    out = subprocess.run([sys.executable, "-m", "sim.output.report"], check=True, text=True,
+                         input="".join(j + "\n" for j in jobs), capture_output=True,
+                         env=dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(tree))).stdout
+    if out.count("ok ") != len(jobs):
+        raise SystemExit(f"the image process of {tree} drew {out.count('ok ')} of {len(jobs)}")
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     return time.perf_counter() - t0, r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime
 

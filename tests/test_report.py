@@ -321,3 +321,21 @@ def test_log_bars_are_matplotlibs_bar(counts):
     for a, b in zip(ro, rb):    # the same corners, in any order
         assert sorted(map(tuple, np.round(a, 9))) == sorted(map(tuple, np.round(b, 9)))
     assert np.allclose(fo, fb)
+
+
+def test_image_process_draws_the_same_pixels(tmp_path):
+    """The image process (``ImageWorker``: matplotlib imported without the Artist ``set``
+    docstrings' property lists) writes the PNG this process draws from the same job, pixel
+    for pixel."""
+    import matplotlib.image as mpimg
+    from sim.output import report as R
+    dev, gouges, sc, vstats, grid = _synthetic_maps(40.0, 20.0)
+    limits = {"max_gouge": 0.02, "max_scallop": 0.06}
+    jobs = [R.deviation_image_job(tmp_path / f"{k}.png", dev, gouges, grid, vstats, limits)
+            for k in ("child", "here")]
+    w = R.ImageWorker()
+    w.submit(jobs[0])
+    assert w.finish() == []                      # drawn by the child
+    R.draw_map_png(jobs[1])
+    a, b = (mpimg.imread(tmp_path / f"{k}.png") for k in ("child", "here"))
+    assert a.shape == b.shape and np.array_equal(a, b)

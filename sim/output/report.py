@@ -599,6 +599,7 @@ def _worker() -> int:
     """Child side of :class:`ImageWorker`: one pickled job file name per stdin line."""
     import pickle
     import sys
+    _no_artist_docs()
     import matplotlib.backends.backend_agg  # noqa: F401 - the imports are most of the start-up
     import matplotlib.figure  # noqa: F401
     for line in sys.stdin:
@@ -614,6 +615,15 @@ def _worker() -> int:
             draw_map_png(job)
         print("ok " + job["path"], flush=True)
     return 0
+
+
+def _no_artist_docs() -> None:
+    """For the image process only (it draws, nobody reads its docstrings): matplotlib writes
+    the property list of every Artist class's ``set`` docstring (``matplotlib.artist.kwdoc``,
+    inspecting each setter's docstring) as the class is defined, about 0.15 s of the 0.8-1.1 s
+    that importing its figure and Agg modules costs; here the lists are left empty."""
+    import matplotlib.artist
+    matplotlib.artist.kwdoc = lambda artist: ""
 
 
 _FLOAT_OR_NONE = {float, type(None)}
