@@ -246,16 +246,18 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
         # an fsspec URL: heightmap.zarr goes there directly (tiles write their own chunks);
         # the other outputs are written locally (file://: its own folder) and uploaded
         out_url, out_dir = _url_outputs(str(out_dir))
+    from sim.heap import job_heap
     try:
-        res = _run_full(program, design, tool, stock, out_dir, tools=tools,
-                        resolution=resolution, tcp=tcp, arch=arch, initial=initial,
-                        margin=margin, gouge_tolerance=gouge_tolerance, chord_tol=chord_tol,
-                        clearance=clearance, images=images, mesh=mesh, render=render,
-                        progress=progress, crests=crests, parse_opts=parse_opts,
-                        max_mesh_vertices=max_mesh_vertices, analysis_nodes=analysis_nodes,
-                        exact=exact, limits=limits, html=html, tile=tile, memory=memory,
-                        workers=workers, scheduler=scheduler, resume=resume,
-                        zarr_out=out_url)
+        with job_heap():
+            res = _run_full(program, design, tool, stock, out_dir, tools=tools,
+                            resolution=resolution, tcp=tcp, arch=arch, initial=initial,
+                            margin=margin, gouge_tolerance=gouge_tolerance, chord_tol=chord_tol,
+                            clearance=clearance, images=images, mesh=mesh, render=render,
+                            progress=progress, crests=crests, parse_opts=parse_opts,
+                            max_mesh_vertices=max_mesh_vertices, analysis_nodes=analysis_nodes,
+                            exact=exact, limits=limits, html=html, tile=tile, memory=memory,
+                            workers=workers, scheduler=scheduler, resume=resume,
+                            zarr_out=out_url)
         if out_url is not None:
             _upload(res, out_url, out_dir)
     finally:

@@ -1,0 +1,64 @@
+"""The C heap of a job: large arrays reuse freed memory instead of fresh pages.
+
+glibc's malloc serves every request above its mmap threshold (128 KiB to 32 MiB) with a
+fresh ``mmap`` and returns it with ``munmap`` when freed.  A job makes and drops maps of
+10^7-10^8 bytes by the dozen (the deviation maps, their temporaries, the scallop map), so each
+one is faulted in page by page again: on this project's 2-core VMs about 0.16 s of system time
+per 180 MB map, 2.6-3.2 s per thesis-scale job.  :func:`job_heap` has malloc take large
+requests from its heap for the job (``M_MMAP_MAX`` = 0) and keep the freed memory there
+(``M_TRIM_THRESHOLD`` 2 GiB), so a map dropped by one step is reused by the next; after the
+job the usual thresholds come back and ``malloc_trim`` hands the free memory back to the
+system.  Measured: the thesis-scale job's system time 1.9-2.5 s against 2.7-3.2 s, its wall
+time 9.9-10.2 s against 10.3-11.5 s (docs/performance.md).
+
+Only where the C library is glibc (elsewhere, or with ``DEXELMILL_HEAP=0``, nothing changes).
+The settings are the process's: jobs run one at a time in it (as the CLI and
+:func:`sim.pipeline.run` do); a thread's request that its own arena cannot hold is served
+by the main heap (glibc retries there).
+"""
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import ctypes.util
+import os
+
+M_TRIM_THRESHOLD = -1       # mallopt parameters (glibc's malloc.h)
+M_MMAP_MAX = -4
+JOB_TRIM_BYTES = 2 ** 31 - 1     # free memory kept at the heap's top during a job
+DEFAULT_TRIM_BYTES = 128 * 1024  # glibc's defaults
+DEFAULT_MMAP_MAX = 65536
+
+_libc = []
+
+
+def _glibc():
+    """glibc's handle, or None (another C library, or none found)."""
+    if not _libc:
+        lib = None
+        try:
+            name = ctypes.util.find_library("c")
+            cand = ctypes.CDLL(name) if name else None
+            if cand is not None and hasattr(cand, "gnu_get_libc_version") and \
+                    hasattr(cand, "mallopt") and hasattr(cand, "malloc_trim"):
+                lib = cand
+        except OSError:
+            lib = None
+        _libc.append(lib)
+    return _libc[0]
+
+
+@contextlib.contextmanager
+def job_heap():
+    """Large allocations from malloc's heap, kept there when freed, for the ``with`` block;
+    the usual behaviour and a ``malloc_trim`` after it.  Yields whether the heap was set."""
+    lib = _glibc() if os.environ.get("DEXELMILL_HEAP", "") != "0" else None
+    on = bool(lib is not None and lib.mallopt(M_MMAP_MAX, 0) == 1
+              and lib.mallopt(M_TRIM_THRESHOLD, JOB_TRIM_BYTES) == 1)
+    try:
+        yield on
+    finally:
+        if lib is not None:
+            lib.mallopt(M_MMAP_MAX, DEFAULT_MMAP_MAX)
+            lib.mallopt(M_TRIM_THRESHOLD, DEFAULT_TRIM_BYTES)
+            lib.malloc_trim(0)
