@@ -129,12 +129,12 @@ def main():
           f"(which builds the kernel); load average {os.getloadavg()[0]:.1f}")
     print(f"{'operation':<34}{'first s':>9}{'best s':>9}{'M nodes/s':>11}{'NumPy s':>9}"
           f"{'x NumPy':>9}  check")
-    outs = [np.empty((ny, nx)) for _ in range(4)]
+    outs = [np.empty((ny, nx)) for _ in range(3)]
     cls = np.empty((ny, nx), np.uint8)
 
     def kern():
         KA.interp_deviation(X[0], X[1], X[2], W, z, vc, c, h, *outs, Zc=Zc, out_cls=cls)
-        return outs[2]
+        return outs[1]
     f, b, dk = best(kern, args.repeat)
     f_np, b_np, dn = best(lambda: numpy_interp(X, W, z, vc, c, h), 1)
     both = np.isfinite(dk) & np.isfinite(dn)
@@ -142,7 +142,7 @@ def main():
     err = float(np.max(np.abs(dk[both] - dn[both]))) if both.any() else float("nan")
     print(f"{'interp_deviation':<34}{f:>9.3f}{b:>9.3f}{ny * nx / b / 1e6:>11.0f}{b_np:>9.3f}"
           f"{b_np / b:>9.1f}  max |kernel - NumPy| {err:.1e} mm, NaN where NumPy's: {same_nan}")
-    dev = outs[2]
+    dev = outs[1]
     edges = np.linspace(-30.0, 30.0, 61)
     f, b, (red, counts) = best(lambda: KA.block_histogram(dev, 4, edges, 1000.0), args.repeat)
     f_np, b_np, hn = best(lambda: np.histogram(dev[np.isfinite(dev)] * 1000.0, edges)[0], 1)
@@ -153,7 +153,7 @@ def main():
     f_np, b_np, rn = best(lambda: (np.nanmin(dev), np.nanmax(dev)), 1)
     print(f"{'finite_range':<34}{f:>9.3f}{b:>9.3f}{ny * nx / b / 1e6:>11.0f}{b_np:>9.3f}"
           f"{b_np / b:>9.1f}  min/max equal: {fr[1] == rn[0] and fr[2] == rn[1]}")
-    vert = outs[1]
+    vert = outs[0]
     f, b, rs = best(lambda: KA.row_stats(dev, vert), args.repeat)
     f_np, b_np, sn = best(lambda: (np.nansum(dev), np.nansum(vert)), 1)
     tot = rs[:, [1, 6]].sum(axis=0)

@@ -1,12 +1,12 @@
 """Per-node analysis kernels (Taichi): the fast deviation path's interpolation and local
 quadric distance (see ``sim.analysis.deviation.deviation_maps_fast`` for the maths and error budget).
 
-``interp_deviation(X0, X1, X2, W, z, valid_cell, c, h, out_dz, out_v, out_n, out_nz, ...)``
+``interp_deviation(X0, X1, X2, W, z, valid_cell, c, h, out_v, out_n, out_nz, ...)``
 evaluates, for every node (j, i) of ``z`` (ny, nx), the y-pass of the separable cubic
 interpolant whose x-pass results are ``X0, X1, X2`` ((ncy + 3, nx) float64: value, d/dt, d2/dt2
 along x at the coarse rows), with the Lagrange weights ``W`` (3, c, 4) (derivative order,
 fraction index, tap), giving the design height f, gradient g and Hessian H (scaled by 1/h);
-then v = z - f, the signed distance d from (0, 0, v) to z = g.d + d'Hd/2 (one Newton step
+then v = z - f (f itself is not stored: the caller takes z - v), the signed distance d from (0, 0, v) to z = g.d + d'Hd/2 (one Newton step
 from the tangent-plane foot), clamped to sign(v) min(|d|, |v|), and the z component of the
 unit normal 1/sqrt(1 + |g|^2).  Nodes whose coarse cell (j // c, i // c) is not valid get NaN;
 cells at the footprint's edge may use a one-sided (shifted) stencil, evaluated in 2-D from the
@@ -93,7 +93,6 @@ def _build(zdt):
                vc: ti.types.ndarray(dtype=ti.i8, ndim=2),
                Zc: ti.types.ndarray(dtype=ti.f64, ndim=2),
                c: ti.i32, sx: ti.f64,
-               odz: ti.types.ndarray(dtype=ti.f64, ndim=2),
                ov: ti.types.ndarray(dtype=ti.f64, ndim=2),
                on: ti.types.ndarray(dtype=ti.f64, ndim=2),
                onz: ti.types.ndarray(dtype=ti.f64, ndim=2),
@@ -142,7 +141,6 @@ def _build(zdt):
                 iend = ti.min(nx, (cell + 1) * c)
                 if cv <= 0:
                     for ii in range(i, iend):
-                        odz[j, ii] = nan
                         ov[j, ii] = nan
                         on[j, ii] = nan
                         onz[j, ii] = nan
@@ -171,7 +169,6 @@ def _build(zdt):
                                 q2 = X1[a + 2, ii]
                                 q3 = X1[a + 3, ii]
                                 fz = p0 * w00 + p1 * w01 + p2 * w02 + p3 * w03
-                                odz[j, ii] = fz
                                 bv[t] = ti.cast(z[j, ii], ti.f64) - fz
                                 bgx[t] = (q0 * w00 + q1 * w01 + q2 * w02 + q3 * w03) * sx
                                 bgy[t] = (p0 * w10 + p1 * w11 + p2 * w12 + p3 * w13) * sx
@@ -217,7 +214,6 @@ def _build(zdt):
                                     hxx += wy0[p] * r_2
                                     hxy += wy1[p] * r_1
                                     hyy += wy2[p] * r_0
-                                odz[j, ii] = fz
                                 bv[t] = ti.cast(z[j, ii], ti.f64) - fz
                                 bgx[t] = gx * sx
                                 bgy[t] = gy * sx
@@ -789,7 +785,7 @@ def histogram_counts(a, edges, scale=1.0, where=None):
     return counts.sum(axis=0, dtype=np.int64)
 
 
-def interp_deviation(X0, X1, X2, W, z, valid_cell, c, h, out_dz, out_v, out_n, out_nz,
+def interp_deviation(X0, X1, X2, W, z, valid_cell, c, h, out_v, out_n, out_nz,
                      Zc=None, out_cls=None, x_in=None, y_in=None, v_exact=np.inf):
     """See the module docstring.  Outputs are (ny, nx) float64 C-contiguous arrays.
     ``valid_cell`` codes: 0 not interpolated (NaN), -1 the same but near the footprint,
@@ -816,7 +812,7 @@ def interp_deviation(X0, X1, X2, W, z, valid_cell, c, h, out_dz, out_v, out_n, o
     t0 = time.perf_counter()
     args = (np.ascontiguousarray(X0), np.ascontiguousarray(X1), np.ascontiguousarray(X2),
             np.ascontiguousarray(W, np.float64), z, np.ascontiguousarray(valid_cell, np.int8),
-            np.ascontiguousarray(Zc, np.float64), int(c), float(1.0 / h), out_dz, out_v, out_n,
+            np.ascontiguousarray(Zc, np.float64), int(c), float(1.0 / h), out_v, out_n,
             out_nz, out_cls, x_in, y_in, float(v_exact))
     with _R.LAUNCH:
         kern(*args)

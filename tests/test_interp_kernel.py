@@ -72,11 +72,11 @@ def test_interp_kernel_runs_blocks_and_codes():
     x_in = rng.random(nx) > 0.2
     y_in = rng.random(ny) > 0.2
     vex = 0.15
-    outs = [np.full((ny, nx), 7.0) for _ in range(4)]
+    outs = [np.full((ny, nx), 7.0) for _ in range(3)]
     cls = np.full((ny, nx), 9, np.uint8)
     KA.interp_deviation(X0, X1, X2, W, z, vc, c, h, *outs, Zc=Zc, out_cls=cls, x_in=x_in,
                         y_in=y_in, v_exact=vex)
-    dz, vv, nn, nz = outs
+    vv, nn, nz = outs
     seen = set()
     for j in range(ny):
         a, k = divmod(j, c)
@@ -85,7 +85,7 @@ def test_interp_kernel_runs_blocks_and_codes():
             cv = int(vc[a, cell])
             seen.add(cv)
             if cv <= 0:
-                assert np.isnan(dz[j, i]) and np.isnan(vv[j, i]) and np.isnan(nn[j, i])
+                assert np.isnan(vv[j, i]) and np.isnan(nn[j, i])
                 assert np.isnan(nz[j, i])
                 assert cls[j, i] == (1 if cv < 0 and x_in[i] and y_in[j] else 0)
                 continue
@@ -112,7 +112,7 @@ def test_interp_kernel_runs_blocks_and_codes():
             d = quadric_step(v, gx, gy, hxx, hxy, hyy)
             d = np.sign(v) * min(abs(d), abs(v))
             tol = 1e-12
-            assert abs(dz[j, i] - f) <= tol * (1 + abs(f)), (j, i, cv)
+            assert abs((z[j, i] - vv[j, i]) - f) <= tol * (1 + abs(f)), (j, i, cv)
             assert abs(vv[j, i] - v) <= tol * (1 + abs(v)), (j, i, cv)
             assert abs(nn[j, i] - d) <= 1e-10 * (1 + abs(d)), (j, i, cv, nn[j, i], d)
             assert abs(nz[j, i] - 1 / np.sqrt(1 + gx * gx + gy * gy)) <= tol, (j, i, cv)

@@ -32,7 +32,8 @@ CHUNK = 1 << 20  # nodes per vectorised batch (bounds temporary memory to ~1 GB)
 
 @dataclass
 class DeviationMaps:
-    """Node maps (ny, nx); NaN outside the design footprint."""
+    """Node maps (ny, nx); NaN outside the design footprint.  ``design_z`` is an array, or
+    (the fast path's) a :class:`DesignHeights`, which indexes like one."""
 
     design_z: np.ndarray
     vertical: np.ndarray
@@ -44,6 +45,36 @@ class DeviationMaps:
     # value is a distance to that edge, not a thickness along a normal, until
     # :func:`sim.analysis.extremes.fix_clamped` replaces it with the thickness at the node's design point
     clamped: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+
+
+class DesignHeights:
+    """The design's height at the nodes of a map, z - v (mm; NaN where the vertical deviation
+    v is, outside the footprint), computed for the nodes asked for from the machined heights
+    ``z`` and ``v``: the fast path keeps no map of it (one 8-byte map fewer to fill and fault
+    in).  It is the height the path computed there (v = z - height) up to the rounding of
+    that subtraction: the same double where z and the height are within a factor 2 of each
+    other (Sterbenz), else within an ulp of the larger.  Indexes as an array (``[j, i]``,
+    slices, index arrays, masks: float64 values); ``numpy.asarray`` gives the whole map."""
+
+    __slots__ = ("z", "v")
+
+    def __init__(self, z, v):
+        self.z, self.v = z, v
+
+    shape = property(lambda self: self.v.shape)
+    ndim = property(lambda self: self.v.ndim)
+    size = property(lambda self: self.v.size)
+    dtype = np.dtype(np.float64)
+
+    def __len__(self):
+        return len(self.v)
+
+    def __getitem__(self, key):
+        return np.asarray(self.z[key], np.float64) - self.v[key]
+
+    def __array__(self, dtype=None, copy=None):
+        a = np.asarray(self.z, np.float64) - self.v
+        return a if dtype is None else a.astype(dtype, copy=False)
 
 
 def _patches(design):
@@ -691,7 +722,6 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
                 use_kernel = False
     if use_kernel:
         from kernels import analysis as KA
-        design_z = np.empty((ny, nx))
         vert = np.empty((ny, nx))
         nrm = np.empty((ny, nx))
         nzm = np.empty((ny, nx))
@@ -699,7 +729,7 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
         code = cell_code.copy()
         code[(cell_code == 0) & near_cell] = -1       # not interpolated, near the footprint
         KA.interp_deviation(Xfull[0], Xfull[1], Xfull[2], np.stack(Wt),
-                            np.ascontiguousarray(z), code, c, h, design_z, vert, nrm, nzm,
+                            np.ascontiguousarray(z), code, c, h, vert, nrm, nzm,
                             Zc=Zc, out_cls=cls, x_in=xs_in, y_in=ys_in, v_exact=v_exact)
         # node classes: 0 outside, 1 exact (invalid stencil near the footprint), 2
         # interpolated, 3 interpolated but |v| >= v_exact (exact closest point)
@@ -707,7 +737,6 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
     else:
         valid = np.repeat(np.repeat(valid_cell, c, axis=0)[:ny], c, axis=1)[:, :nx]
         Xw = [swv(Xd, 4, axis=0) for Xd in X]                 # (ncy, nx, 4) views
-        design_z = np.full((ny, nx), np.nan)
         vert = np.full((ny, nx), np.nan)
         nrm = np.full((ny, nx), np.nan)
         nzm = np.full((ny, nx), np.nan)
@@ -731,7 +760,6 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
             v = z[j0:j1] - fz
             dd = _quadric_distance(v, gx, gy, hxx, hxy, hyy)
             dd = np.sign(v) * np.minimum(np.abs(dd), np.abs(v))
-            design_z[j0:j1] = np.where(ok, fz, np.nan)
             vert[j0:j1] = np.where(ok, v, np.nan)
             nrm[j0:j1] = np.where(ok, dd, np.nan)
             nzm[j0:j1] = np.where(ok, 1.0 / np.sqrt(1.0 + gx * gx + gy * gy), np.nan)
@@ -746,6 +774,7 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
             for a0 in starts:
                 block(a0)
     t_interp = time.perf_counter() - t0 - t_coarse - t_quad
+    design_z = DesignHeights(z, vert)       # z - v (no map of its own)
 
     # exact nodes: invalid stencils (seams, footprint boundary) and large |v|
     v = vert
@@ -777,7 +806,6 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
         d_, zd_, nz_ = _exact_points(design, hf, px, py, pz, edge_out=edge)
         clamped.append(sj[edge].astype(np.int64) * nx + si[edge])
         ok = np.isfinite(zd_)
-        design_z[sj, si] = zd_
         inside[sj, si] = ok
         vert[sj, si] = pz - zd_
         nrm[sj, si] = d_
