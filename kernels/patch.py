@@ -12,7 +12,8 @@ offset, n, m, rational.  Any degree up to ``MAXDEG``; rational or not.
 
 One kernel (``solve``, mode 0: heights, 1: closest points) serves both solves, so that the
 patch evaluation is compiled once (a process loads it from Taichi's offline cache in about
-half a second).  It evaluates a patch at (u, w) as NumPy does
+half a second); where every patch of the table is bicubic, its build without the any-degree
+path does (about 0.3 s; the bicubic path is the same code in both).  It evaluates a patch at (u, w) as NumPy does
 (:func:`cam.design.bezier._products`, ``_apply``, ``_finish``): the unscaled products
 u^i (1-u)^(n-i) w^j (1-w)^(m-j) (powers by repeated multiplication; bicubic patches unrolled),
 one sum over the columns per homogeneous value, then the quotient rule (for a polynomial
@@ -79,7 +80,7 @@ def table(mats, degrees, rational):
     return np.ascontiguousarray(T[:, :12]), np.ascontiguousarray(T[:, 12:]), head
 
 
-def _build():
+def _build(generic: bool):
     ti = _R._ti
     V12 = ti.types.vector(12, ti.f64)
     V3 = ti.types.vector(3, ti.f64)
@@ -131,7 +132,7 @@ def _build():
                     A += M1[off + 4 * i + j] * e
                     if second:
                         B += M2[off + 4 * i + j] * e
-        else:
+        elif ti.static(generic):     # (the bicubic-only build leaves this path out)
             eu = unscaled(u, n)
             ew = unscaled(w, m)
             col = off
@@ -319,16 +320,22 @@ def _build():
     return solve
 
 
-def _kernel():
-    kern = _k.get("solve")
+def _kernel(generic: bool):
+    key = "solve" if generic else "solve_bicubic"
+    kern = _k.get(key)
     if kern is None:
         _S.init(_S._state.get("requested") or "cpu")
-        kern = _k["solve"] = _build()
+        kern = _k[key] = _build(generic)
     return kern
 
 
 def _run(name, M1, M2, head, patch, P, u, w, mode, tol, max_iter):
-    kern = _kernel()
+    # every patch bicubic: the build without the any-degree path (its load from Taichi's
+    # offline cache is about 0.2 s shorter); the same arithmetic for bicubic patches
+    hd = np.asarray(head)
+    generic = bool(np.any((hd[:, 1] != 3) | (hd[:, 2] != 3)))
+    kern = _kernel(generic)
+    name = name if generic else name + "_bicubic"
     c = np.ascontiguousarray
     patch = c(patch, np.int32).reshape(-1)
     if patch.size and (patch.min() < 0 or patch.max() >= head.shape[0]):

@@ -81,13 +81,19 @@ def height_patch(n, m, x0, rational, rng, lx=20.0, ly=16.0):
     return BezierPatch(np.stack([X, Y, Z], -1), wt)
 
 
-@pytest.fixture(scope="module")
-def design():
+@pytest.fixture(scope="module", params=["any degree", "bicubic"])
+def design(request):
+    """Patches of several degrees (the kernel's any-degree build), or bicubic ones only
+    (its bicubic-only build)."""
     rng = np.random.default_rng(11)
-    ps = [height_patch(2, 2, 0.0, True, rng),      # rational biquadratic
-          height_patch(5, 4, 20.0, False, rng),    # degree > 3
-          height_patch(3, 6, 40.0, True, rng),     # rational, degree 6 in w
-          height_patch(3, 3, 60.0, False, rng)]
+    if request.param == "bicubic":
+        ps = [height_patch(3, 3, 0.0, True, rng),   # rational bicubic
+              height_patch(3, 3, 20.0, False, rng)]
+    else:
+        ps = [height_patch(2, 2, 0.0, True, rng),      # rational biquadratic
+              height_patch(5, 4, 20.0, False, rng),    # degree > 3
+              height_patch(3, 6, 40.0, True, rng),     # rational, degree 6 in w
+              height_patch(3, 3, 60.0, False, rng)]
     return Design("kernel test patches", ps)
 
 
@@ -96,17 +102,24 @@ def _weights(p):
 
 
 class _Spy:
-    """Counts the points that kernels.patch solves."""
+    """Counts the points that kernels.patch solves, and which builds of its kernel it used
+    (True: the any-degree one)."""
 
     def __init__(self, monkeypatch):
         import kernels.patch as KP
         self.points = 0
-        orig = KP._run
+        self.builds = set()
+        orig, orig_kernel = KP._run, KP._kernel
 
         def run(*a, **k):
             self.points += int(np.size(a[4]))
             return orig(*a, **k)
+
+        def kernel(generic):
+            self.builds.add(generic)
+            return orig_kernel(generic)
         monkeypatch.setattr(KP, "_run", run)
+        monkeypatch.setattr(KP, "_kernel", kernel)
 
 
 def test_heights_against_de_casteljau_and_numpy(design, monkeypatch):
@@ -131,6 +144,8 @@ def test_heights_against_de_casteljau_and_numpy(design, monkeypatch):
     assert len(xy) >= KERNEL_MIN_POINTS
     qk = hf.query(xy[:, 0], xy[:, 1])
     assert spy.points >= len(pts)                  # the kernel solved them
+    bicubic = all(p.points.shape[:2] == (4, 4) for p in design.patches)
+    assert spy.builds == {not bicubic}             # its bicubic-only build for bicubic ones
     hf.use_kernel = False
     qn = hf.query(xy[:, 0], xy[:, 1])
     n = len(pts)
