@@ -173,3 +173,24 @@ def test_kernel_image_reduction_matches_numpy(monkeypatch):
         got, _, s2 = _reduce(a, None, 300, where=w)
         assert s == s2 == 6 and np.isnan(ref).any()
         assert np.array_equal(ref, got, equal_nan=True)
+
+
+def test_design_heights_index_as_the_map_z_minus_v():
+    """The fast path's design heights (no map of their own): z - v at every kind of index,
+    the whole map through numpy, array methods, NaN where v is, and a pickle round trip."""
+    import pickle
+    from sim.analysis.deviation import DesignHeights
+    rng = np.random.default_rng(4)
+    z = rng.uniform(-3.0, 1.0, (7, 9)).astype(np.float32)
+    v = rng.normal(0.0, 0.01, (7, 9))
+    v[2, 3] = np.nan
+    ref = z.astype(np.float64) - v
+    d = DesignHeights(z, v)
+    assert d.shape == (7, 9) and d.ndim == 2 and d.size == 63 and len(d) == 7
+    assert d[4, 5] == ref[4, 5] and np.isnan(d[2, 3])
+    for key in (np.s_[1:5, ::2], (np.array([0, 6, 3]), np.array([8, 0, 3])), ref > -1.0):
+        np.testing.assert_array_equal(d[key], ref[key])
+    np.testing.assert_array_equal(np.asarray(d), ref)
+    assert np.asarray(d).dtype == np.float64
+    assert d.T.shape == (9, 7) and np.nanmax(d) == np.nanmax(ref)
+    np.testing.assert_array_equal(np.asarray(pickle.loads(pickle.dumps(d))), ref)

@@ -54,7 +54,8 @@ class DesignHeights:
     in).  It is the height the path computed there (v = z - height) up to the rounding of
     that subtraction: the same double where z and the height are within a factor 2 of each
     other (Sterbenz), else within an ulp of the larger.  Indexes as an array (``[j, i]``,
-    slices, index arrays, masks: float64 values); ``numpy.asarray`` gives the whole map."""
+    slices, index arrays, masks: float64 values); ``numpy.asarray`` gives the whole map, and
+    the other array attributes are the whole map's."""
 
     __slots__ = ("z", "v")
 
@@ -75,6 +76,12 @@ class DesignHeights:
     def __array__(self, dtype=None, copy=None):
         a = np.asarray(self.z, np.float64) - self.v
         return a if dtype is None else a.astype(dtype, copy=False)
+
+    def __getattr__(self, name):
+        # anything else an array has (``.max()``, ``.T``, ...): the whole map's
+        if name.startswith("__"):
+            raise AttributeError(name)
+        return getattr(np.asarray(self), name)
 
 
 def _patches(design):
