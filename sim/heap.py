@@ -12,9 +12,9 @@ system.  Measured: the thesis-scale job's system time 1.9-2.5 s against 2.7-3.2 
 time 9.9-10.2 s against 10.3-11.5 s (docs/performance.md).
 
 Only where the C library is glibc (elsewhere, or with ``DEXELMILL_HEAP=0``, nothing changes).
-The settings are the process's: jobs run one at a time in it (as the CLI and
-:func:`sim.pipeline.run` do); a thread's request that its own arena cannot hold is served
-by the main heap (glibc retries there).
+The settings are the process's: with jobs at once in threads of one process, the first to
+end restores the defaults for all (only their speed changes); a thread's request that its own
+arena cannot hold is served by the main heap (glibc retries there).
 """
 from __future__ import annotations
 
