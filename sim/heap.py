@@ -8,8 +8,9 @@ per 180 MB map, 2.6-3.2 s per thesis-scale job.  :func:`job_heap` has malloc tak
 requests from its heap for the job (``M_MMAP_MAX`` = 0) and keep the freed memory there
 (``M_TRIM_THRESHOLD`` 2 GiB), so a map dropped by one step is reused by the next; after the
 job the usual thresholds come back and ``malloc_trim`` hands the free memory back to the
-system.  Measured: the thesis-scale job's system time 1.9-2.5 s against 2.7-3.2 s, its wall
-time 9.9-10.2 s against 10.3-11.5 s (docs/performance.md).
+system.  Measured (the thesis-scale job in its own process, alternated with
+``DEXELMILL_HEAP=0``): system time 1.8-2.3 s against 2.6-3.0 s, wall 9.3-9.6 s against
+9.8-10.9 s (docs/performance.md).
 
 Only where the C library is glibc (elsewhere, or with ``DEXELMILL_HEAP=0``, nothing changes).
 The settings are the process's: with jobs at once in threads of one process, the first to
