@@ -1,4 +1,4 @@
-"""The C heap of a job: large arrays reuse freed memory instead of fresh pages.
+"""The memory of a job: large arrays reuse freed memory instead of fresh pages, in small ones.
 
 glibc's malloc serves every request above its mmap threshold (128 KiB to 32 MiB) with a
 fresh ``mmap`` and returns it with ``munmap`` when freed.  A job makes and drops maps of
@@ -16,6 +16,9 @@ Only where the C library is glibc (elsewhere, or with ``DEXELMILL_HEAP=0``, noth
 The settings are the process's: with jobs at once in threads of one process, the first to
 end restores the defaults for all (only their speed changes); a thread's request that its own
 arena cannot hold is served by the main heap (glibc retries there).
+
+:func:`job_heap` also asks NumPy not to back its large arrays with huge pages
+(:func:`no_hugepages`), for the process from then on.
 """
 from __future__ import annotations
 
@@ -49,10 +52,29 @@ def _glibc():
     return _libc[0]
 
 
+def no_hugepages():
+    """Ask NumPy not to madvise(MADV_HUGEPAGE) its large arrays.  On these VMs (THP defrag
+    = madvise) a huge-page fault compacts memory synchronously: a fresh 180 MB map costs
+    0.33 s of system time with huge pages against 0.09 s without, and a 10^7-node job
+    allocates a few GB.  ``DEXELMILL_HUGEPAGES=1`` keeps NumPy's default."""
+    if os.environ.get("DEXELMILL_HUGEPAGES", "") == "1":
+        return
+    try:
+        from numpy._core import multiarray as _ma
+    except ImportError:  # older NumPy
+        from numpy.core import multiarray as _ma
+    try:
+        _ma._set_madvise_hugepage(False)
+    except Exception:  # noqa: BLE001 - a performance hint only
+        pass
+
+
 @contextlib.contextmanager
 def job_heap():
     """Large allocations from malloc's heap, kept there when freed, for the ``with`` block;
-    the usual behaviour and a ``malloc_trim`` after it.  Yields whether the heap was set."""
+    the usual behaviour and a ``malloc_trim`` after it.  Yields whether the heap was set.
+    NumPy's large arrays get no huge pages (:func:`no_hugepages`)."""
+    no_hugepages()
     lib = _glibc() if os.environ.get("DEXELMILL_HEAP", "") != "0" else None
     on = bool(lib is not None and lib.mallopt(M_MMAP_MAX, 0) == 1
               and lib.mallopt(M_TRIM_THRESHOLD, JOB_TRIM_BYTES) == 1)

@@ -33,23 +33,6 @@ FAST_MAX_NODES = 60_000_000
 _ANALYSIS_COMPILE_SEEN = [0.0]
 
 
-def _no_hugepages():
-    """Ask NumPy not to madvise(MADV_HUGEPAGE) its large arrays.  On these VMs (THP defrag
-    = madvise) a huge-page fault compacts memory synchronously: a fresh 180 MB map costs
-    0.33 s of system time with huge pages against 0.09 s without, and a 10^7-node job
-    allocates a few GB.  ``DEXELMILL_HUGEPAGES=1`` keeps NumPy's default."""
-    if os.environ.get("DEXELMILL_HUGEPAGES", "") == "1":
-        return
-    try:
-        from numpy._core import multiarray as _ma
-    except ImportError:  # older NumPy
-        from numpy.core import multiarray as _ma
-    try:
-        _ma._set_madvise_hugepage(False)
-    except Exception:  # noqa: BLE001 - a performance hint only
-        pass
-
-
 @dataclass
 class PipelineResult:
     report: dict
@@ -298,7 +281,6 @@ def _run_full(program, design, tool, stock, out_dir, *, tools, resolution, tcp, 
     from sim import gcode
     from sim.simulation import simulate
 
-    _no_hugepages()
     t_start = time.perf_counter()
     c_start = time.process_time()
     c_children = _children_cpu()
