@@ -66,9 +66,10 @@ def warm(arch: str = "cpu") -> dict:
     h = np.array([0.5])
     KP.newton_xy(*tab, one, e + 0.25, e + 0.75, h, h, 1e-12, 40)
     KP.closest(*tab, one, e + 0.25, e + 0.75, e + 1.0, h, h, 12, 1e-9)
-    # the bicubic-only build (every patch of the table bicubic): the plane z = 0 as one
+    # the bicubic-only build (every patch of the table bicubic): a bicubic table whose values
+    # only have to run the kernel once (its iteration ends at max_iter at the latest)
     m3 = np.zeros((18, 16))
-    m3[0] = np.repeat(np.arange(4) / 3.0, 4)      # x = u, y = w in the degree-3 basis
+    m3[0] = np.repeat(np.arange(4) / 3.0, 4)
     m3[1] = np.tile(np.arange(4) / 3.0, 4)
     tab3 = KP.table([m3], [(3, 3)], [False])
     KP.newton_xy(*tab3, one, e + 0.25, e + 0.75, h, h, 1e-12, 40)
