@@ -4,10 +4,11 @@
 
 Three image jobs of a thesis-size map (6,001 x 3,001 nodes at 10 µm, scallop-like ridges,
 a gouge patch, limits drawn) are made once (``sim.output.report.map_image_job``: the
-reduction and histogram, in this process) and pickled; each child is the image process of a job
-(``python -m sim.output.report``, the tree's own), which is handed the three job files on its
-standard input and writes the three PNGs.  Wall and CPU seconds of each child, imports included; with ``--baseline REV`` REV's
-tree draws the same jobs, the trees taking turns.  Prints a table; not a test.
+reduction and histogram, in this process) and pickled; each child is the image process of a
+job (``python -m sim.output.report``, the tree's own), which is handed the three job files on
+its standard input and writes the three PNGs.  Wall and CPU seconds of each child, imports
+included; with ``--baseline REV`` REV's tree draws the same jobs, the trees taking turns.
+Prints a table; not a test.
 """
 from __future__ import annotations
 
@@ -26,6 +27,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
+
 
 def make_jobs(out: Path) -> list[str]:
     from sim.output import report as R
