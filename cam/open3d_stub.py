@@ -8,6 +8,9 @@ ray casting and mesh types).  :func:`install` puts a stand-in for
 functions (``get_plotly_fig``, ``draw_plotly``, ``draw_plotly_server``) and any other name
 import the real module when first used, so nothing changes for a caller of the viewer.
 Without open3d installed, or once it is imported, :func:`install` does nothing.
+:func:`load` is how dexelmill's modules import open3d: the stand-in first, then open3d (the
+library's own processes -- ``sim.simulate``, ``sim.pipeline.run`` and the rest called from a
+user's script -- skip the viewer too, not only the command-line tool's).
 """
 from __future__ import annotations
 
@@ -49,3 +52,10 @@ def install() -> None:
     for name in ("get_plotly_fig", "draw_plotly", "draw_plotly_server"):
         setattr(mod, name, _forward(name))
     sys.modules[NAME] = mod
+
+
+def load():
+    """``import open3d`` with its plotly viewer deferred (:func:`install` first); the module."""
+    install()
+    import open3d
+    return open3d

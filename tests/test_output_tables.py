@@ -10,6 +10,7 @@ import math
 import subprocess
 import sys
 import types
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -227,6 +228,23 @@ def test_open3d_viewer_deferred():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
     assert out.stdout.split() == ["False", "True", "True"]
+
+
+def test_library_loads_open3d_without_its_viewer():
+    """A script that calls the library (no command-line tool: nothing installed the stand-in)
+    gets open3d without plotly and Dash, and open3d's KD-tree answers as brute force does."""
+    pytest.importorskip("open3d")
+    code = ("import sys, numpy as np; from cam.design.nearest import NearestPoints; "
+            "r = np.random.default_rng(4); p = r.random((500, 3)); q = r.random((50, 3)); "
+            "d, j = NearestPoints(p).query(q); "
+            "D = np.sqrt(((q[:, None, :] - p[None]) ** 2).sum(-1)); "
+            "print('dash' in sys.modules, 'plotly' in sys.modules, "
+            "bool((j == D.argmin(1)).all()), float(np.abs(d - D.min(1)).max()))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, cwd=str(Path(__file__).resolve().parents[1]))
+    dash, plotly, same, err = out.stdout.split()
+    assert (dash, plotly, same) == ("False", "False", "True")
+    assert float(err) == 0.0
 
 
 def test_reduced_gouge_mask_marks_the_blocks_with_a_gouge():

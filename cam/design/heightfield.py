@@ -199,7 +199,8 @@ class HeightField:
     margin_pad = 1e-6
 
     def __init__(self, design, tol: float = 1e-12, max_iter: int = 40):
-        import open3d as o3d
+        from cam.open3d_stub import load as _load_open3d
+        o3d = _load_open3d()
 
         from cam.design.patch_batch import patch_batch
 

@@ -35,7 +35,8 @@ class _Scene:
     """open3d scenes of the mesh: 3-D (rays, closest points)."""
 
     def __init__(self, V, F):
-        import open3d as o3d
+        from cam.open3d_stub import load as _load_open3d
+        o3d = _load_open3d()
 
         self.o3d = o3d
         self.scene = o3d.t.geometry.RaycastingScene()

@@ -26,7 +26,8 @@ class NearestPoints:
     extra = 3
 
     def __init__(self, pts):
-        import open3d as o3d
+        from cam.open3d_stub import load as _load_open3d
+        o3d = _load_open3d()
 
         self.pts = np.ascontiguousarray(pts, dtype=np.float64)
         if self.pts.ndim != 2 or self.pts.shape[0] == 0:

@@ -354,7 +354,8 @@ def skin(shape, faces, diag: float):
     """Which faces a vertical ray from above meets first (module doc, step 4).
 
     Returns (used face indices, report dict)."""
-    import open3d as o3d
+    from cam.open3d_stub import load as _load_open3d
+    o3d = _load_open3d()
     from OCP.BRep import BRep_Tool
     from OCP.BRepMesh import BRepMesh_IncrementalMesh
     from OCP.TopAbs import TopAbs_REVERSED, TopAbs_SOLID

@@ -177,7 +177,7 @@ def join_dash_values(parser: argparse.ArgumentParser, argv: list[str]) -> list[s
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
     from cam.open3d_stub import install
-    install()       # the command's process: open3d without plotly and Dash (start-up time)
+    install()       # before anything imports open3d (cam.open3d_stub.load does it too)
     parser = build_parser()
     args = parser.parse_args(join_dash_values(parser, sys.argv[1:] if argv is None
                                               else list(argv)))
