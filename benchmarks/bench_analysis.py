@@ -129,7 +129,7 @@ def main():
           f"(which builds the kernel); load average {os.getloadavg()[0]:.1f}")
     print(f"{'operation':<34}{'first s':>9}{'best s':>9}{'M nodes/s':>11}{'NumPy s':>9}"
           f"{'x NumPy':>9}  check")
-    outs = [np.empty((ny, nx)) for _ in range(3)]
+    outs = [np.empty((ny, nx)), np.empty((ny, nx)), np.empty((ny, nx), np.float32)]
     cls = np.empty((ny, nx), np.uint8)
 
     def kern():

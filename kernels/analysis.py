@@ -8,7 +8,7 @@ along x at the coarse rows), with the Lagrange weights ``W`` (3, c, 4) (derivati
 fraction index, tap), giving the design height f, gradient g and Hessian H (scaled by 1/h);
 then v = z - f (f itself is not stored: the caller takes z - v), the signed distance d from (0, 0, v) to z = g.d + d'Hd/2 (one Newton step
 from the tangent-plane foot), clamped to sign(v) min(|d|, |v|), and the z component of the
-unit normal 1/sqrt(1 + |g|^2).  Nodes whose coarse cell (j // c, i // c) is not valid get NaN;
+unit normal 1/sqrt(1 + |g|^2) (stored as float32).  Nodes whose coarse cell (j // c, i // c) is not valid get NaN;
 cells at the footprint's edge may use a one-sided (shifted) stencil, evaluated in 2-D from the
 coarse heights.
 All arithmetic in float64, in the same order of terms as the NumPy version, divisions as
@@ -95,7 +95,7 @@ def _build(zdt):
                c: ti.i32, sx: ti.f64,
                ov: ti.types.ndarray(dtype=ti.f64, ndim=2),
                on: ti.types.ndarray(dtype=ti.f64, ndim=2),
-               onz: ti.types.ndarray(dtype=ti.f64, ndim=2),
+               onz: ti.types.ndarray(dtype=ti.f32, ndim=2),
                ocls: ti.types.ndarray(dtype=ti.u8, ndim=2),
                xin: ti.types.ndarray(dtype=ti.u8, ndim=1),
                yin: ti.types.ndarray(dtype=ti.u8, ndim=1),
@@ -143,7 +143,7 @@ def _build(zdt):
                     for ii in range(i, iend):
                         ov[j, ii] = nan
                         on[j, ii] = nan
-                        onz[j, ii] = nan
+                        onz[j, ii] = ti.cast(nan, ti.f32)
                         k0 = ti.u8(0)
                         if cv < 0 and xin[ii] != 0 and yin[j] != 0:
                             k0 = ti.u8(1)
@@ -229,7 +229,7 @@ def _build(zdt):
                         for t in range(n):
                             ov[j, ib + t] = bv[t]
                             on[j, ib + t] = bd[t]
-                            onz[j, ib + t] = bn[t]
+                            onz[j, ib + t] = ti.cast(bn[t], ti.f32)
                             ocls[j, ib + t] = bc[t]
                         ib += BLOCK
                 i = iend
@@ -787,7 +787,8 @@ def histogram_counts(a, edges, scale=1.0, where=None):
 
 def interp_deviation(X0, X1, X2, W, z, valid_cell, c, h, out_v, out_n, out_nz,
                      Zc=None, out_cls=None, x_in=None, y_in=None, v_exact=np.inf):
-    """See the module docstring.  Outputs are (ny, nx) float64 C-contiguous arrays.
+    """See the module docstring.  Outputs are (ny, nx) C-contiguous arrays, float64 but
+    ``out_nz`` float32 (the normal's z component, rounded once from float64).
     ``valid_cell`` codes: 0 not interpolated (NaN), -1 the same but near the footprint,
     1 centred stencil, 2 + 3 (sy + 1) + (sx + 1) a stencil shifted by (sy, sx) coarse nodes,
     evaluated from the coarse heights ``Zc`` (ncy + 3, ncx + 3) directly.  ``X0..X2`` may be

@@ -42,7 +42,7 @@ def warm(arch: str = "cpu") -> dict:
     t0 = time.perf_counter()
     c, n = 1, 4
     X = np.zeros((n + 3, n))
-    outs = [np.empty((n, n)) for _ in range(3)]
+    outs = [np.empty((n, n)), np.empty((n, n)), np.empty((n, n), np.float32)]
     KA.interp_deviation(X, X, X, np.zeros((3, c, 4)), np.zeros((n, n)),
                         np.ones((n, n), np.int8), c, 0.1, *outs, Zc=np.zeros((n + 3, n + 3)))
     out["analysis interpolation"] = time.perf_counter() - t0

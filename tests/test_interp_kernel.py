@@ -72,7 +72,7 @@ def test_interp_kernel_runs_blocks_and_codes():
     x_in = rng.random(nx) > 0.2
     y_in = rng.random(ny) > 0.2
     vex = 0.15
-    outs = [np.full((ny, nx), 7.0) for _ in range(3)]
+    outs = [np.full((ny, nx), 7.0), np.full((ny, nx), 7.0), np.full((ny, nx), 7.0, np.float32)]
     cls = np.full((ny, nx), 9, np.uint8)
     KA.interp_deviation(X0, X1, X2, W, z, vc, c, h, *outs, Zc=Zc, out_cls=cls, x_in=x_in,
                         y_in=y_in, v_exact=vex)
@@ -115,7 +115,9 @@ def test_interp_kernel_runs_blocks_and_codes():
             assert abs((z[j, i] - vv[j, i]) - f) <= tol * (1 + abs(f)), (j, i, cv)
             assert abs(vv[j, i] - v) <= tol * (1 + abs(v)), (j, i, cv)
             assert abs(nn[j, i] - d) <= 1e-10 * (1 + abs(d)), (j, i, cv, nn[j, i], d)
-            assert abs(nz[j, i] - 1 / np.sqrt(1 + gx * gx + gy * gy)) <= tol, (j, i, cv)
+            # the normal's z component is stored as float32: the float64 value rounded once
+            nz64 = 1 / np.sqrt(1 + gx * gx + gy * gy)
+            assert abs(float(nz[j, i]) - nz64) <= 2.0 ** -24 * nz64 + tol, (j, i, cv)
             assert cls[j, i] == (2 if abs(v) < vex else 3), (j, i, cv)
     assert seen >= {-1, 0, 1, 2, 3, 5, 6, 7, 9, 10}
     # the centred runs reach several blocks of the kernel's vectorised loop

@@ -39,7 +39,9 @@ class DeviationMaps:
     vertical: np.ndarray
     normal: np.ndarray
     inside: np.ndarray          # bool: node inside the design footprint
-    normal_z: np.ndarray        # z component of the design normal at the vertical foot
+    # z component of the design normal at the vertical foot; float32 on the fast path
+    # (deviation_maps_fast: only the steep-wall test reads it, and half a map less memory)
+    normal_z: np.ndarray
     timing_s: dict = field(default_factory=dict)
     # flat indices of nodes whose closest point ended clamped on a patch edge: their ``normal``
     # value is a distance to that edge, not a thickness along a normal, until
@@ -731,7 +733,7 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
         from kernels import analysis as KA
         vert = np.empty((ny, nx))
         nrm = np.empty((ny, nx))
-        nzm = np.empty((ny, nx))
+        nzm = np.empty((ny, nx), np.float32)
         cls = np.empty((ny, nx), np.uint8)
         code = cell_code.copy()
         code[(cell_code == 0) & near_cell] = -1       # not interpolated, near the footprint
@@ -746,7 +748,7 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
         Xw = [swv(Xd, 4, axis=0) for Xd in X]                 # (ncy, nx, 4) views
         vert = np.full((ny, nx), np.nan)
         nrm = np.full((ny, nx), np.nan)
-        nzm = np.full((ny, nx), np.nan)
+        nzm = np.full((ny, nx), np.nan, np.float32)
         blocks = max(1, (CHUNK // 4) // max(nx * c, 1))   # coarse row blocks (~2.6e5 nodes)
 
         def block(a0):
