@@ -97,7 +97,7 @@ from kernels.taichi_runtime import _state, init, timings
 BATCH = 16384         # segments per kernel launch
 
 _stats: dict = {}
-_acc: dict = {"prepare_s": 0.0, "kernel_s": 0.0, "orderings": set()}
+_acc: dict = {"prepare_s": 0.0, "kernel_s": 0.0, "kernel_cpu_s": 0.0, "orderings": set()}
 
 
 def last_stats() -> dict:
@@ -163,11 +163,13 @@ def _warm(real_name: str, kind: int, shape, ties: int = 1):
     sweep, load, store, sweep_nd = _kernel(real_name)
     if not cpu:
         load(fz, fm, z, mv)
+    acc = {k: _acc[k] for k in ("prepare_s", "kernel_s", "kernel_cpu_s")}  # (not the sweep's)
     _launch(z if cpu else fz, mv if cpu else fm, z.shape, dt, 0.0, 0.0, 1.0, segs,
             np.zeros(1, np.int32), 1.0, {0: 1.0, 1: 0.0, 2: 0.5}[kind], kind,
             ordering="lowest" if ties else "index", warm=False)
     if not cpu:
         store(fz, fm, z, mv)
+    _acc.update(acc)
     done.add(key)
     _state["compile_s"] += time.perf_counter() - t0
 
@@ -221,7 +223,7 @@ def _launch(zt, mt, shape, dtype, x0, y0, dx, segments, seg_move, R, r, kind, or
     rowmax = np.empty((ny, (nx + CHUNK - 1) // CHUNK), dtype)
     evals = np.zeros(ny * ncb, np.int64)
     rem = np.zeros(len(segf), dtype)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     nd = isinstance(zt, np.ndarray)
     # CPU: the chunked, vectorised ball/flat path; GPU: node by node (no large local arrays)
     with _R.LAUNCH:
@@ -231,6 +233,7 @@ def _launch(zt, mt, shape, dtype, x0, y0, dx, segments, seg_move, R, r, kind, or
         if gpu:
             _R._ti.sync()
     _acc["kernel_s"] += time.perf_counter() - t0
+    _acc["kernel_cpu_s"] += time.process_time() - c0
     _acc["orderings"].add(ordering)
     return int(evals.sum()), n_in, rem
 
@@ -284,7 +287,7 @@ def sweep_segments(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch
         _warm(real_name, kind, z.shape, 0)
     t0 = time.perf_counter()
     c0 = _state["compile_s"]      # (the CPU loads a kernel variant at its first launch)
-    _acc.update(prepare_s=0.0, kernel_s=0.0, orderings=set())
+    _acc.update(prepare_s=0.0, kernel_s=0.0, kernel_cpu_s=0.0, orderings=set())
     copy_s = 0.0
     if cpu:                       # the kernel works on the caller's arrays
         zt, mt = z, move
@@ -322,7 +325,8 @@ def sweep_segments(z, move, x0, y0, dx, segments, seg_move, radius, corner, arch
     _stats.update(evals=total_evals, segments=len(segments), segments_in_grid=n_in,
                   launches=launches,
                   sweep_s=time.perf_counter() - t0 - (_state["compile_s"] - c0), copy_s=copy_s,
-                  prepare_s=_acc["prepare_s"], kernel_s=_acc["kernel_s"], arch=_state["arch"],
+                  prepare_s=_acc["prepare_s"], kernel_s=_acc["kernel_s"],
+                  kernel_cpu_s=_acc["kernel_cpu_s"], arch=_state["arch"],
                   precision=real_name, kind=("ball", "flat", "bull")[kind],
                   ordering=",".join(sorted(_acc["orderings"])))
 

@@ -389,8 +389,10 @@ def _run_full(program, design, tool, stock, out_dir, *, tools, resolution, tcp, 
     early = None
     if trun is not None:
         res.tiled = trun
+    st_t = dict(getattr(simres, "timing_s", {}) or {})
     if out_dir is not None and dsg is not None and trun is None and \
-            _overlap_ok(cpu["sweep"], timing["sweep"]):
+            _overlap_ok(cpu["sweep"], timing["sweep"], st_t.get("kernel_cpu"),
+                        st_t.get("kernel")):
         early = _EarlyWriter(res, Path(out_dir), mesh if mesh == "stl" else None,
                              max_mesh_vertices)
         early.start()
@@ -863,18 +865,24 @@ class _LazyIndex:
         return self.a[np.ix_(self.jj[jr.ravel()], self.ii[ic.ravel()])]
 
 
-def _overlap_ok(cpu_s: float, wall_s: float) -> bool:
+def _overlap_ok(cpu_s: float, wall_s: float, kernel_cpu_s=None, kernel_s=None) -> bool:
     """Overlap output writing with the analysis only when a second core is really free: the
-    two-thread sweep then got clearly more CPU than wall time, or the machine's 1-minute load
-    average leaves a core idle (the sweep's phase also holds Taichi's single-threaded start,
-    which dilutes the first test on a short job); on a machine loaded by other processes a
-    writer thread only adds GIL contention.  ``DEXELMILL_OVERLAP=0|1`` forces."""
+    sweep kernels' threads got more than 1.3 cores (``kernel_cpu_s`` against ``kernel_s``,
+    the launches alone: Taichi's single-threaded start and kernel loads left out; on the
+    thesis-scale job two threads get 1.8-1.9 on 2 cores beside this job's own image process,
+    which imports matplotlib meanwhile, and about 1 beside another busy process), else the
+    sweep phase's own figures
+    (``cpu_s``, ``wall_s``), else when the machine's 1-minute load average leaves a core idle;
+    on a machine loaded by other processes a writer thread only adds GIL contention.
+    ``DEXELMILL_OVERLAP=0|1`` forces."""
     env = os.environ.get("DEXELMILL_OVERLAP", "")
     if env in ("0", "1"):
         return env == "1"
     ncpu = os.cpu_count() or 1
     if ncpu < 2:
         return False
+    if kernel_s is not None and kernel_cpu_s is not None and kernel_s > 0.2:
+        return kernel_cpu_s > 1.3 * kernel_s
     if wall_s > 0.2 and cpu_s > 1.3 * wall_s:
         return True
     try:

@@ -243,6 +243,7 @@ def simulate(moves, tools, stock, arch="cpu", chord_tol=1e-3, progress=True, *,
     # consecutive runs of the same cutter, in program order
     removed = np.zeros(len(segs))
     evals = 0
+    k_wall = k_cpu = 0.0
     with Progress("sweep", max(len(plan.sel), 1), enabled=None if progress else False) as bar:
         for c, part in runs:
             rem = np.zeros(len(part), stock.z.dtype)
@@ -251,8 +252,16 @@ def simulate(moves, tools, stock, arch="cpu", chord_tol=1e-3, progress=True, *,
                       seg_move[part].astype(np.int32), c.radius, c.corner, arch=arch,
                       progress=bar.update, removed=rem, **extra)
             removed[part] = rem
-            evals += n if small else K.last_stats().get("evals", 0)
+            if not small:
+                st = K.last_stats()
+                evals += st.get("evals", 0)
+                k_wall += st.get("kernel_s", 0.0)
+                k_cpu += st.get("kernel_cpu_s", 0.0)
+            else:
+                evals += n
     t_sweep = time.perf_counter() - t0
+    if not small:   # the kernel launches alone: wall, and CPU of all this process's threads
+        timing["kernel"], timing["kernel_cpu"] = k_wall, k_cpu
     timing["compile"] = 0.0 if small else K.timings()["compile_s"] - compile0
     timing["sweep"] = t_sweep - timing["compile"]
     if math.isfinite(stock.bottom):

@@ -52,6 +52,29 @@ def test_simulate_matches_kernel_and_flags_rapid_collisions(monkeypatch):
     assert set(np.unique(st.move)) <= set(range(-1, len(prog.moves)))
     assert {"linearize", "taichi_init", "compile", "sweep", "total"} <= set(res.timing_s)
     assert res.evals > 0 and res.segments == len(segs)
+    # the kernel launches alone, timed within the sweep phase (their CPU: all threads')
+    t = res.timing_s
+    assert 0 < t["kernel"] <= t["sweep"] and t["kernel_cpu"] > 0
+
+
+def test_output_overlaps_the_analysis_when_the_sweep_found_a_free_core(monkeypatch):
+    from sim.pipeline import _overlap_ok
+    monkeypatch.delenv("DEXELMILL_OVERLAP", raising=False)
+    monkeypatch.setattr("os.cpu_count", lambda: 2)
+    monkeypatch.setattr("os.getloadavg", lambda: (5.0, 5.0, 5.0))   # a busy machine's load
+    # the kernels' two threads beside this job's own image process (measured 1.85 cores on
+    # the thesis-scale job) against beside another busy process (about 1 core); the sweep
+    # phase as a whole (Taichi's start, kernel loads) counts no more
+    assert _overlap_ok(3.16, 2.34, 1.78, 0.95)
+    assert _overlap_ok(2.0, 2.34, 1.78, 0.95)
+    assert not _overlap_ok(3.16, 2.34, 1.05, 0.95)
+    # a sweep too short to tell: the phase's figures, then the load average
+    assert _overlap_ok(0.5, 0.3, 0.01, 0.01)
+    assert not _overlap_ok(0.3, 0.3, 0.01, 0.01)
+    monkeypatch.setattr("os.getloadavg", lambda: (0.2, 0.2, 0.2))
+    assert _overlap_ok(0.3, 0.3, 0.01, 0.01) and _overlap_ok(0.3, 0.3)
+    monkeypatch.setenv("DEXELMILL_OVERLAP", "0")
+    assert not _overlap_ok(3.16, 2.34, 1.78, 0.95)
 
 
 def test_tool_table_per_move_and_bottom():
