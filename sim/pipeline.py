@@ -870,8 +870,8 @@ def _overlap_ok(cpu_s: float, wall_s: float, kernel_cpu_s=None, kernel_s=None) -
     sweep kernels' threads got more than 1.3 cores (``kernel_cpu_s`` against ``kernel_s``,
     the launches alone: Taichi's single-threaded start and kernel loads left out; on the
     thesis-scale job two threads get 1.8-1.9 on 2 cores beside this job's own image process,
-    which imports matplotlib meanwhile, and about 1 beside another busy process), else the
-    sweep phase's own figures
+    which imports matplotlib meanwhile, 1.36 beside one busy process, 0.96 beside two), else
+    the sweep phase's own figures
     (``cpu_s``, ``wall_s``), else when the machine's 1-minute load average leaves a core idle;
     on a machine loaded by other processes a writer thread only adds GIL contention.
     ``DEXELMILL_OVERLAP=0|1`` forces."""

@@ -62,12 +62,13 @@ def test_output_overlaps_the_analysis_when_the_sweep_found_a_free_core(monkeypat
     monkeypatch.delenv("DEXELMILL_OVERLAP", raising=False)
     monkeypatch.setattr("os.cpu_count", lambda: 2)
     monkeypatch.setattr("os.getloadavg", lambda: (5.0, 5.0, 5.0))   # a busy machine's load
-    # the kernels' two threads beside this job's own image process (measured 1.85 cores on
-    # the thesis-scale job) against beside another busy process (about 1 core); the sweep
-    # phase as a whole (Taichi's start, kernel loads) counts no more
+    # the kernels' two threads on the thesis-scale job (measured): beside the job's own image
+    # process 1.85 cores, beside one busy process 1.36, beside two 0.96; the sweep phase as a
+    # whole (Taichi's start, kernel loads) counts no more
     assert _overlap_ok(3.16, 2.34, 1.78, 0.95)
     assert _overlap_ok(2.0, 2.34, 1.78, 0.95)
-    assert not _overlap_ok(3.16, 2.34, 1.05, 0.95)
+    assert _overlap_ok(2.2, 2.11, 1.21, 0.89)
+    assert not _overlap_ok(3.16, 2.34, 1.41, 1.47)
     # a sweep too short to tell: the phase's figures, then the load average
     assert _overlap_ok(0.5, 0.3, 0.01, 0.01)
     assert not _overlap_ok(0.3, 0.3, 0.01, 0.01)
