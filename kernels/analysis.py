@@ -6,11 +6,12 @@ evaluates, for every node (j, i) of ``z`` (ny, nx), the y-pass of the separable 
 interpolant whose x-pass results are ``X0, X1, X2`` ((ncy + 3, nx) float64: value, d/dt, d2/dt2
 along x at the coarse rows), with the Lagrange weights ``W`` (3, c, 4) (derivative order,
 fraction index, tap), giving the design height f, gradient g and Hessian H (scaled by 1/h);
-then v = z - f (f itself is not stored: the caller takes z - v), the signed distance d from (0, 0, v) to z = g.d + d'Hd/2 (one Newton step
-from the tangent-plane foot), clamped to sign(v) min(|d|, |v|), and the z component of the
-unit normal 1/sqrt(1 + |g|^2) (stored as float32).  Nodes whose coarse cell (j // c, i // c)
-is not valid get NaN; cells at the footprint's edge may use a one-sided (shifted) stencil,
-evaluated in 2-D from the coarse heights.
+then v = z - f (f itself is not stored: the caller takes z - v), the signed distance d from
+(0, 0, v) to z = g.d + d'Hd/2 (one Newton step from the tangent-plane foot), clamped to
+sign(v) min(|d|, |v|), and the z component of the unit normal 1/sqrt(1 + |g|^2) (stored as
+float32).  Nodes whose coarse cell (j // c, i // c) is not valid get NaN; cells at the
+footprint's edge may use a one-sided (shifted) stencil, evaluated in 2-D from the coarse
+heights.
 All arithmetic in float64, in the same order of terms as the NumPy version, divisions as
 products with one reciprocal (the results agree to a few ulps).  Parallel over rows; no state.
 Each row goes in runs of cells of one code: a run of centred cells in blocks of ``BLOCK``

@@ -13,12 +13,12 @@ offset, n, m, rational.  Any degree up to ``MAXDEG``; rational or not.
 One kernel (``solve``, mode 0: heights, 1: closest points) serves both solves, so that the
 patch evaluation is compiled once (a process loads it from Taichi's offline cache in about
 half a second); where every patch of the table is bicubic, its build without the any-degree
-path does (about 0.3 s; the bicubic path is the same code in both).  It evaluates a patch at (u, w) as NumPy does
-(:func:`cam.design.bezier._products`, ``_apply``, ``_finish``): the unscaled products
-u^i (1-u)^(n-i) w^j (1-w)^(m-j) (powers by repeated multiplication; bicubic patches unrolled),
-one sum over the columns per homogeneous value, then the quotient rule (for a polynomial
-patch with h = 0 + 1, exact).  Taichi compiles with fast math (contractions into FMAs,
-reassociation), so values may differ from NumPy's by a few ulps.
+path does (about 0.3 s; the bicubic path is the same code in both).  It evaluates a patch at
+(u, w) as NumPy does (:func:`cam.design.bezier._products`, ``_apply``, ``_finish``): the
+unscaled products u^i (1-u)^(n-i) w^j (1-w)^(m-j) (powers by repeated multiplication; bicubic
+patches unrolled), one sum over the columns per homogeneous value, then the quotient rule
+(for a polynomial patch with h = 0 + 1, exact).  Taichi compiles with fast math (contractions
+into FMAs, reassociation), so values may differ from NumPy's by a few ulps.
 
 ``newton_xy(M1, M2, head, patch, x, y, u, w, tol, max_iter)`` -> ``(u, w, S, Su, Sw, flag)``: the
 iteration of ``HeightField._newton_chunk`` per point, step for step: Newton on

@@ -389,7 +389,7 @@ def _run_full(program, design, tool, stock, out_dir, *, tools, resolution, tcp, 
     early = None
     if trun is not None:
         res.tiled = trun
-    st_t = dict(getattr(simres, "timing_s", {}) or {})
+    st_t = dict(getattr(simres, "timing_s", {}) or {})     # the simulation's own timings
     if out_dir is not None and dsg is not None and trun is None and \
             _overlap_ok(cpu["sweep"], timing["sweep"], st_t.get("kernel_cpu"),
                         st_t.get("kernel")):
@@ -452,8 +452,7 @@ def _run_full(program, design, tool, stock, out_dir, *, tools, resolution, tcp, 
         cpu["output_early"] = early.cpu
     # parts of "sweep": Taichi's start-up and kernel compilation (or offline-cache load),
     # once per process (0 when an earlier run in this process paid them); and of "analysis":
-    # the first call of the analysis kernels
-    st_t = dict(getattr(simres, "timing_s", {}) or {})
+    # the first call of the analysis kernels (st_t: the simulation's own timings, above)
     timing["taichi_init"] = float(st_t.get("taichi_init", 0.0))
     timing["compile"] = float(st_t.get("compile", 0.0))
     timing["sweep_kernels"] = float(st_t.get("sweep", timing["sweep"]))
@@ -871,10 +870,9 @@ def _overlap_ok(cpu_s: float, wall_s: float, kernel_cpu_s=None, kernel_s=None) -
     the launches alone: Taichi's single-threaded start and kernel loads left out; on the
     thesis-scale job two threads get 1.8-1.9 on 2 cores beside this job's own image process,
     which imports matplotlib meanwhile, 1.36 beside one busy process, 0.96 beside two), else
-    the sweep phase's own figures
-    (``cpu_s``, ``wall_s``), else when the machine's 1-minute load average leaves a core idle;
-    on a machine loaded by other processes a writer thread only adds GIL contention.
-    ``DEXELMILL_OVERLAP=0|1`` forces."""
+    the sweep phase's own figures (``cpu_s``, ``wall_s``), else when the machine's 1-minute
+    load average leaves a core idle; on a machine loaded by other processes a writer thread
+    only adds GIL contention.  ``DEXELMILL_OVERLAP=0|1`` forces."""
     env = os.environ.get("DEXELMILL_OVERLAP", "")
     if env in ("0", "1"):
         return env == "1"
