@@ -8,6 +8,15 @@
 
     .venv/bin/python benchmarks/bench_simulate.py [--only thesis|tiger|cameo] [--fine] [--json F]
     .venv/bin/python benchmarks/bench_simulate.py --baseline REV [--repeat K]
+    .venv/bin/python benchmarks/bench_simulate.py --profile [--repeat K]
+
+``--profile`` runs only the thesis-scale job, in this process: once to warm Taichi and the
+caches, then ``--repeat`` times with a timer around each step of the analysis (the functions of
+``PROFILE``, nested as listed: a step's row counts its calls from the step listed above it,
+or from outside every listed step at depth 0; a worker thread's calls count under the main
+thread's step); prints each step's calls, wall and CPU seconds (all threads of
+this process; the image child's CPU is not in them) and cores (CPU / wall), the median over the
+runs, beside the analysis and sweep phases of the same runs.
 
 ``--baseline REV`` (a git revision) runs only the thesis-scale job, from REV's tree (``git
 archive``) and from this one, alternately, each in its own process, K times each; prints every
@@ -291,6 +300,100 @@ def side_by_side(rev: str, repeat: int) -> None:
           + ("identical" if not diff else f"differ at {len(diff)} keys: {', '.join(diff[:12])}"))
 
 
+#: the analysis steps that ``--profile`` times: (depth, module, function); a step's time
+#: includes the steps listed under it (one level deeper)
+PROFILE = (
+    (0, "sim.analysis.deviation", "deviation_maps_fast"),
+    (1, "sim.analysis.deviation", "_query_threads"),
+    (1, "kernels.analysis", "interp_deviation"),
+    (1, "sim.analysis.deviation", "_exact_points"),
+    (0, "sim.pipeline", "_exact_setup"),
+    (1, "sim.analysis.extremes", "fix_clamped"),
+    (2, "sim.analysis.inpart", "footprint_crossings"),
+    (0, "sim.analysis.deviation", "deviation_stats"),
+    (0, "sim.analysis.deviation", "find_gouges"),
+    (0, "sim.pipeline", "_exact_gouge"),
+    (1, "sim.analysis.inpart", "edge_gouge_candidates"),
+    (0, "sim.analysis.scallop", "analyse_scallop"),
+    (1, "kernels.analysis", "scallop_rows"),
+    (1, "sim.analysis.scallop", "_exact_scallop"),
+    (2, "sim.analysis.scallop", "crest_candidates"),
+    (3, "sim.analysis.deviation", "_query_threads"),
+    (2, "sim.analysis.scallop", "reconstruct_crests"),
+    (0, "kernels.analysis", "block_histogram"),
+)
+
+
+def profile(out_root: Path, repeat: int) -> None:
+    """``--profile``: the thesis-scale job's analysis step by step (module docstring)."""
+    import importlib
+    import statistics
+    import threading
+    run_thesis(out_root)                      # Taichi's start, kernel loads, caches
+    acc: dict = {}
+    lock = threading.Lock()
+    main = ["-"]          # the main thread's profiled steps running now, innermost last
+    local = threading.local()
+
+    def timed(name, f):
+        def w(*a, **k):
+            stack = getattr(local, "stack", None)
+            if stack is None:   # a worker thread: its steps count under the main thread's
+                stack = local.stack = (main if threading.current_thread() is
+                                       threading.main_thread() else [main[-1]])
+            key = (name, stack[-1])           # a step counts under the step that called it
+            stack.append(name)
+            t, c = time.perf_counter(), time.process_time()
+            try:
+                return f(*a, **k)
+            finally:
+                stack.pop()
+                dt, dc = time.perf_counter() - t, time.process_time() - c
+                with lock:
+                    e = acc.setdefault(key, [0, 0.0, 0.0, False])
+                    e[0] += 1
+                    e[1] += dt
+                    e[2] += dc
+                    e[3] |= stack is not main
+        return w
+
+    for _, mod, name in PROFILE:
+        m = importlib.import_module(mod)
+        setattr(m, name, timed(name, getattr(m, name)))
+    rows: dict = {}
+    phases = []
+    for _ in range(repeat):
+        acc.clear()
+        r = run_thesis(out_root)
+        phases.append((r["timing_s"]["sweep"], r["timing_s"]["analysis"],
+                       r["cpu_phase_s"]["analysis"], r["load_avg_before"]))
+        for key, v in acc.items():
+            rows.setdefault(key, []).append(v)
+    med = statistics.median
+    print(f"thesis-scale job, analysis step by step: median of {repeat} warm run(s) in this "
+          f"process (wall / CPU s, all threads; cores = CPU / wall)")
+    print(f"{'step':<34}{'calls':>6}{'wall s':>9}{'CPU s':>8}{'cores':>7}")
+    parents = []                              # the listed step above each row
+    for depth, mod, name in PROFILE:
+        del parents[depth:]
+        v = rows.get((name, parents[-1] if parents else "-"))
+        parents.append(name)
+        if not v:
+            print(f"{'  ' * depth + name:<34}{'-':>6}")
+            continue
+        thr = any(x[3] for x in v)
+        v = v + [[0, 0.0, 0.0, False]] * (repeat - len(v))   # runs where it was not called
+        w, c = med(x[1] for x in v), med(x[2] for x in v)
+        print(f"{'  ' * depth + name + (' *' if thr else ''):<34}{med(x[0] for x in v):>6g}"
+              f"{w:>9.3f}{c:>8.3f}" + (f"{c / max(w, 1e-9):>7.2f}" if not thr else ""))
+    sw, an, ac = (med(p[i] for p in phases) for i in range(3))
+    print(f"{'analysis phase':<34}{'':>6}{an:>9.3f}{ac:>8.3f}{ac / max(an, 1e-9):>7.2f}")
+    print(f"{'sweep phase (warm)':<34}{'':>6}{sw:>9.3f}")
+    print("* called in worker threads: seconds summed over the calls, which overlap (the CPU "
+          "seconds are the process's during each call)")
+    print("load average before the runs: " + ", ".join(f"{p[3]:.1f}" for p in phases))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", choices=("thesis", "tiger", "cameo"))
@@ -302,7 +405,10 @@ def main(argv=None) -> int:
                     help="only: default simulate with and without the 3-D render, alternately")
     ap.add_argument("--baseline", metavar="REV",
                     help="only: the thesis-scale job from git REV's tree and this one, alternately")
-    ap.add_argument("--repeat", type=int, default=2, help="runs of each with --baseline")
+    ap.add_argument("--profile", action="store_true",
+                    help="only: the thesis-scale job's analysis step by step, warm, in process")
+    ap.add_argument("--repeat", type=int, default=2,
+                    help="runs of each with --baseline; warm runs with --profile")
     a = ap.parse_args(argv)
     if a.baseline:
         side_by_side(a.baseline, a.repeat)
@@ -318,6 +424,9 @@ def main(argv=None) -> int:
             return 0
         if a.exact_cost:
             exact_cost(tmp)
+            return 0
+        if a.profile:
+            profile(tmp, a.repeat)
             return 0
         if a.only in (None, "thesis"):
             results.append(run_thesis(tmp))
