@@ -65,3 +65,51 @@ def test_switched_off_by_the_environment():
     r = _run(DEXELMILL_HEAP="0")
     assert r["on"] is False
     assert "[heap]" not in (r["before"], r["inside"], r["after"])
+
+
+PREFAULT = r"""
+import json, resource, sys
+import numpy as np
+from sim import heap
+
+def faults():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+
+page = 4096
+n = 160 * 2 ** 20                      # bytes the job will want
+out = {}
+with heap.job_heap() as on:
+    pf = heap.prefault(n + (8 << 20), on)
+    out["started"] = pf is not None
+    if pf is not None:
+        pf.join()
+        out["seconds"] = pf.seconds
+    a = np.empty(n, np.uint8)          # the job's map, made by this thread after the sweep
+    f0 = faults()
+    a[::page] = 1                       # first touch of every page
+    out["faults"] = faults() - f0
+    out["pages"] = n // page
+print(json.dumps(out))
+"""
+
+
+def _prefault(**env):
+    p = subprocess.run([sys.executable, "-c", PREFAULT], capture_output=True, text=True,
+                       cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT), **env), check=True)
+    return json.loads(p.stdout)
+
+
+def test_prefault_leaves_the_pages_of_a_later_map_faulted_in():
+    # minor page faults counted by the kernel (getrusage) while a fresh process touches every
+    # page of a 160 MB array made after the prefault: almost none; without it, one a page
+    on = _prefault()
+    off = _prefault(DEXELMILL_PREFAULT="0")
+    assert on["started"] is True and on["seconds"] > 0
+    assert off["started"] is False
+    assert off["faults"] >= 0.9 * off["pages"]
+    assert on["faults"] <= 0.02 * on["pages"]
+
+
+def test_prefault_only_into_a_job_heap_and_not_for_small_amounts():
+    assert heap.prefault(256 << 20, heap_on=False) is None    # freed pages would be unmapped
+    assert heap.prefault(heap.PREFAULT_MIN_BYTES - 1, heap_on=True) is None
