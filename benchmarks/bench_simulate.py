@@ -20,7 +20,8 @@ runs, beside the analysis and sweep phases of the same runs.
 
 ``--baseline REV`` (a git revision) runs only the thesis-scale job, from REV's tree (``git
 archive``) and from this one, alternately, each in its own process, K times each; prints every
-run's wall / CPU seconds and phases, the ratios of the best of each, and whether the reports
+run's wall / CPU seconds and phases, minor page faults, system time and peak RSS (of the
+whole process), the ratios of the best of each, and whether the reports
 (report.json without timings, paths and file sizes) are identical.
 
 Prints one JSON line per job, then a table of wall / CPU seconds per phase with the 1-minute
@@ -224,11 +225,16 @@ def render_ratio(tmp: Path, job: str = "cameo", repeats: int = 3) -> dict:
 
 
 _CHILD = """
-import json, sys
+import json, resource, sys
 from pathlib import Path
 sys.path.insert(0, sys.argv[1] + "/benchmarks")
 import bench_simulate as b
-print("RESULT " + json.dumps(b.run_thesis(Path(sys.argv[2]))))
+r = b.run_thesis(Path(sys.argv[2]))
+ru = resource.getrusage(resource.RUSAGE_SELF)
+r["minflt_m"] = round(ru.ru_minflt / 1e6, 3)       # the process's minor faults, millions
+r["system_s"] = round(ru.ru_stime, 2)
+r["peak_rss_gb"] = round(ru.ru_maxrss / 1e6, 3)    # ru_maxrss: kB on Linux
+print("RESULT " + json.dumps(r))
 """
 
 
@@ -285,7 +291,8 @@ def side_by_side(rev: str, repeat: int) -> None:
                       f"(+ image child {r['child_cpu_s']:.2f})  sweep {r['timing_s']['sweep']:.2f}"
                       f"/{c['sweep']:.2f}  analysis {r['timing_s']['analysis']:.2f}/"
                       f"{c['analysis']:.2f}  output {r['timing_s']['output']:.2f}/{c['output']:.2f}"
-                      f"  load {r['load_avg_before']}", flush=True)
+                      f"  faults {r['minflt_m']:.2f} M  system {r['system_s']:.2f} s  peak "
+                      f"{r['peak_rss_gb']:.2f} GB  load {r['load_avg_before']}", flush=True)
     bw = min(r["wall_s"] for r in runs["base"])
     tw = min(r["wall_s"] for r in runs["this"])
     bc = min(r["cpu_s"] for r in runs["base"])

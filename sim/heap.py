@@ -21,15 +21,6 @@ whose heaps hold at most 64 MiB, and glibc (2.36) ``mmap``s a larger request the
 
 :func:`job_heap` also asks NumPy not to back its large arrays with huge pages
 (:func:`no_hugepages`), for the process from then on.
-
-:func:`prefault` faults part of the heap in ahead of need, on a thread of its own: the job's
-analysis grows the heap by about 44 bytes a node (the thesis-scale job: 0.25 M fresh pages,
-1.0 GB), each page faulted in by the kernel on first touch inside the analysis' steps; touched
-while the sweep leaves a core idle (Taichi's start and kernel loads run on one thread), the
-same pages cost the analysis nothing.  The buffer is allocated by the caller's thread (so that
-it comes from the main heap, which a job keeps: a thread's own arena would ``mmap`` an
-allocation this large and ``munmap`` it when freed) and freed by the prefault thread once
-touched, into the heap, where the analysis' maps find it.
 """
 from __future__ import annotations
 
@@ -37,7 +28,6 @@ import contextlib
 import ctypes
 import ctypes.util
 import os
-import threading
 
 M_TRIM_THRESHOLD = -1       # mallopt parameters (glibc's malloc.h)
 M_MMAP_MAX = -4
@@ -79,76 +69,6 @@ def no_hugepages():
         _ma._set_madvise_hugepage(False)
     except Exception:  # noqa: BLE001 - a performance hint only
         pass
-
-
-PREFAULT_MIN_BYTES = 64 * 2 ** 20     # smaller jobs: not worth a thread
-
-
-class Prefault:
-    """A running :func:`prefault`: :meth:`join` waits for it (the memory is then free in the
-    heap); ``seconds`` its wall time, ``cpu_seconds`` its thread's CPU time (after join)."""
-
-    def __init__(self, nbytes: int):
-        import numpy as np
-        self.nbytes = int(nbytes)
-        self.seconds = self.cpu_seconds = 0.0
-        self._buf = [np.empty(self.nbytes, np.uint8)]   # this thread's heap (module doc)
-        self._thread = threading.Thread(target=self._touch, name="dexelmill-prefault",
-                                        daemon=True)
-        self._thread.start()
-
-    def _touch(self):
-        import time
-        t, c = time.perf_counter(), time.thread_time()
-        try:
-            # one byte a page: the kernel faults each page in (NumPy's strided assignment
-            # releases the GIL, so this runs beside the caller's thread)
-            self._buf[0][::_page_size()] = 0
-        finally:
-            self._buf.clear()                # freed here, into the heap
-            self.seconds = time.perf_counter() - t
-            self.cpu_seconds = time.thread_time() - c
-
-    def join(self) -> None:
-        self._thread.join()
-
-
-def _page_size() -> int:
-    try:
-        return int(os.sysconf("SC_PAGE_SIZE"))
-    except (ValueError, OSError, AttributeError):
-        return 4096
-
-
-def _available_bytes():
-    """MemAvailable of /proc/meminfo (None where there is none)."""
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    return None
-
-
-def prefault(nbytes: int, heap_on: bool):
-    """Start faulting ``nbytes`` of the heap in on a thread of its own (module doc), at most
-    a quarter of the memory available now; None (nothing done) when the job's heap is not set
-    (``heap_on``: what :func:`job_heap` yielded; freed memory would go back to the system),
-    below ``PREFAULT_MIN_BYTES``, or with ``DEXELMILL_PREFAULT=0``.  Call :meth:`Prefault.join`
-    before the memory is wanted, so that the buffer is free by then."""
-    if not heap_on or os.environ.get("DEXELMILL_PREFAULT", "") == "0":
-        return None
-    avail = _available_bytes()
-    if avail is not None:
-        nbytes = min(int(nbytes), avail // 4)
-    if nbytes < PREFAULT_MIN_BYTES:
-        return None
-    try:
-        return Prefault(nbytes)
-    except (MemoryError, RuntimeError):
-        return None
 
 
 @contextlib.contextmanager

@@ -28,10 +28,6 @@ ANALYSIS_NODES = 600_000
 # check, exact Newton where the indicator or the check says so (seams, steep walls, edges).
 FAST_COARSE_MM = 0.06
 FAST_MAX_NODES = 60_000_000
-# the analysis' heap growth per node (the thesis-scale job: 44 bytes, 1.0 GB for 2.3e7 nodes)
-# of which sim.heap.prefault faults this much in during the sweep (no more: the sweep phase
-# holds it all at once beside its own arrays, and the job's peak is the analysis')
-PREFAULT_BYTES_PER_NODE = 32
 
 
 _ANALYSIS_COMPILE_SEEN = [0.0]
@@ -235,7 +231,7 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
         out_url, out_dir = _url_outputs(str(out_dir))
     from sim.heap import job_heap
     try:
-        with job_heap() as heap_on:
+        with job_heap():
             res = _run_full(program, design, tool, stock, out_dir, tools=tools,
                             resolution=resolution, tcp=tcp, arch=arch, initial=initial,
                             margin=margin, gouge_tolerance=gouge_tolerance, chord_tol=chord_tol,
@@ -244,7 +240,7 @@ def run_full(program, design=None, tool=None, stock="auto", out_dir=None, *, too
                             max_mesh_vertices=max_mesh_vertices, analysis_nodes=analysis_nodes,
                             exact=exact, limits=limits, html=html, tile=tile, memory=memory,
                             workers=workers, scheduler=scheduler, resume=resume,
-                            zarr_out=out_url, heap_on=heap_on)
+                            zarr_out=out_url)
         if out_url is not None:
             _upload(res, out_url, out_dir)
     finally:
@@ -281,8 +277,7 @@ def _upload(res, url, local):
 def _run_full(program, design, tool, stock, out_dir, *, tools, resolution, tcp, arch, initial,
               margin, gouge_tolerance, chord_tol, clearance, images, mesh, render, progress,
               crests, parse_opts, max_mesh_vertices, analysis_nodes, exact, limits, html, tile,
-              memory, workers, scheduler, resume, zarr_out=None,
-              heap_on=False) -> PipelineResult:
+              memory, workers, scheduler, resume, zarr_out=None) -> PipelineResult:
     from sim import gcode
     from sim.simulation import simulate
 
@@ -330,20 +325,11 @@ def _run_full(program, design, tool, stock, out_dir, *, tools, resolution, tcp, 
     trun = None
     engine = None
     t0, c0 = time.perf_counter(), time.process_time()
-    pf = None
     if tiles is None:
         st, stock_how = make_stock(stock, moves, dsg, radius, resolution, initial, clearance)
         top = _stock_top(st, stock_how) if dsg is not None else None
-        if dsg is not None:   # the analysis' fresh pages, faulted in while the sweep runs
-            from sim.heap import prefault
-            pf = prefault(PREFAULT_BYTES_PER_NODE * st.z.size, heap_on)
         t0, c0 = time.perf_counter(), time.process_time()
-        try:
-            simres = simulate(moves, cutters, st, arch=arch, chord_tol=chord_tol,
-                              progress=progress)
-        finally:
-            if pf is not None:    # (its buffer is free in the heap once joined)
-                pf.join()
+        simres = simulate(moves, cutters, st, arch=arch, chord_tol=chord_tol, progress=progress)
     else:
         stock_how = spec.how
         from sim.engine import make_engine
@@ -369,9 +355,6 @@ def _run_full(program, design, tool, stock, out_dir, *, tools, resolution, tcp, 
     ny, nx = spec.ny, spec.nx
     timing["sweep"] = time.perf_counter() - t0
     cpu["sweep"] = time.process_time() - c0
-    if pf is not None:     # (beside the sweep: its CPU is in the sweep's)
-        timing["prefault"] = pf.seconds
-        cpu["prefault"] = pf.cpu_seconds
 
     grid = {"x0": float(spec.x0), "y0": float(spec.y0), "dx": float(spec.dx), "nx": int(nx),
             "ny": int(ny)}
