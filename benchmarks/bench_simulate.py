@@ -364,7 +364,8 @@ def profile(out_root: Path, repeat: int) -> None:
                     e[3] |= stack is not main
         return w
 
-    for _, mod, name in PROFILE:
+    for mod, name in dict.fromkeys((mod, name) for _, mod, name in PROFILE):
+        # each function wrapped once (a step listed under two parents is one function)
         m = importlib.import_module(mod)
         setattr(m, name, timed(name, getattr(m, name)))
     rows: dict = {}
