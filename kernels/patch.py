@@ -377,8 +377,88 @@ def closest(M1, M2, head, patch, px, py, pz, u, w, iters, tol):
     return ua, wa, S, Su, Sw
 
 
+def _build_locate():
+    ti = _R._ti
+
+    @ti.kernel
+    def locate(px: ti.types.ndarray(dtype=ti.f64, ndim=1),
+               py: ti.types.ndarray(dtype=ti.f64, ndim=1),
+               grid: ti.types.ndarray(dtype=ti.f64, ndim=1),
+               dims: ti.types.ndarray(dtype=ti.i32, ndim=1),
+               start: ti.types.ndarray(dtype=ti.i32, ndim=1),
+               tri: ti.types.ndarray(dtype=ti.i32, ndim=1),
+               txy: ti.types.ndarray(dtype=ti.f64, ndim=2),
+               tuv: ti.types.ndarray(dtype=ti.f64, ndim=2),
+               tpatch: ti.types.ndarray(dtype=ti.i32, ndim=1),
+               eps: ti.f64,
+               opk: ti.types.ndarray(dtype=ti.i32, ndim=1),
+               ou: ti.types.ndarray(dtype=ti.f64, ndim=1),
+               ow: ti.types.ndarray(dtype=ti.f64, ndim=1)):
+        """See :func:`locate_seeds`."""
+        for p in range(px.shape[0]):
+            x = px[p]
+            y = py[p]
+            found = -1
+            su = ti.f64(0.5)
+            sw = ti.f64(0.5)
+            fx = (x - grid[0]) * grid[2]
+            fy = (y - grid[1]) * grid[2]
+            if fx >= 0.0 and fy >= 0.0 and fx < ti.cast(dims[0], ti.f64) \
+                    and fy < ti.cast(dims[1], ti.f64):
+                c = ti.cast(fy, ti.i32) * dims[0] + ti.cast(fx, ti.i32)
+                for s in range(start[c], start[c + 1]):
+                    if found < 0:
+                        t = tri[s]
+                        x1 = txy[t, 0]
+                        y1 = txy[t, 1]
+                        x2 = txy[t, 2]
+                        y2 = txy[t, 3]
+                        x3 = txy[t, 4]
+                        y3 = txy[t, 5]
+                        det = (y2 - y3) * (x1 - x3) + (x3 - x2) * (y1 - y3)
+                        if det != 0.0:
+                            l1 = ((y2 - y3) * (x - x3) + (x3 - x2) * (y - y3)) / det
+                            l2 = ((y3 - y1) * (x - x3) + (x1 - x3) * (y - y3)) / det
+                            l3 = ti.f64(1.0) - l1 - l2
+                            if l1 >= -eps and l2 >= -eps and l3 >= -eps:
+                                found = tpatch[t]
+                                su = l1 * tuv[t, 0] + l2 * tuv[t, 2] + l3 * tuv[t, 4]
+                                sw = l1 * tuv[t, 1] + l2 * tuv[t, 3] + l3 * tuv[t, 5]
+            opk[p] = found
+            ou[p] = ti.min(ti.max(su, ti.f64(1e-3)), ti.f64(1.0 - 1e-3))
+            ow[p] = ti.min(ti.max(sw, ti.f64(1e-3)), ti.f64(1.0 - 1e-3))
+
+    return locate
+
+
+def locate_seeds(x, y, grid, dims, start, tri, txy, tuv, tpatch, eps=1e-9):
+    """Newton seeds (patch, u, w) at points (x, y) from a flat seed tessellation binned on a
+    grid: ``grid`` (x0, y0, 1 / h) mm, ``dims`` (nx, ny) cells, cell ``iy * nx + ix`` holding
+    triangles ``tri[start[c]:start[c + 1]]`` (ascending); ``txy`` (T, 6) the triangles' xy
+    corners, ``tuv`` (T, 6) their (u, w), ``tpatch`` (T,) their patch.  The first triangle of
+    the point's cell whose barycentric coordinates are all >= -``eps`` gives patch and the
+    barycentric (u, w), clipped to [1e-3, 1 - 1e-3]; patch -1 where none does.  Points in
+    parallel."""
+    kern = _k.get("locate")
+    if kern is None:
+        _S.init(_S._state.get("requested") or "cpu")
+        kern = _k["locate"] = _build_locate()
+    c = np.ascontiguousarray
+    x = c(x, np.float64).reshape(-1)
+    y = c(y, np.float64).reshape(-1)
+    n = x.size
+    pk = np.empty(n, np.int32)
+    u = np.empty(n)
+    w = np.empty(n)
+    if n:
+        _KA._first_call("patch_locate", kern, x, y, c(grid, np.float64), c(dims, np.int32),
+                        c(start, np.int32), c(tri, np.int32), c(txy, np.float64),
+                        c(tuv, np.float64), c(tpatch, np.int32), float(eps), pk, u, w)
+    return pk, u, w
+
+
 def available() -> bool:
     return _KA.available()
 
 
-__all__ = ["table", "newton_xy", "closest", "available", "CONV", "ENDED"]
+__all__ = ["table", "newton_xy", "closest", "locate_seeds", "available", "CONV", "ENDED"]

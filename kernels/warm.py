@@ -73,6 +73,11 @@ def warm(arch: str = "cpu") -> dict:
     m3[1] = np.tile(np.arange(4) / 3.0, 4)
     tab3 = KP.table([m3], [(3, 3)], [False])
     KP.newton_xy(*tab3, one, e + 0.25, e + 0.75, h, h, 1e-12, 40)
+    # the seed location of the height queries: one triangle in one cell
+    KP.locate_seeds(e + 0.25, e + 0.25, np.array([0.0, 0.0, 1.0]), np.array([1, 1], np.int32),
+                    np.array([0, 1], np.int32), np.zeros(1, np.int32),
+                    np.array([[0.0, 0.0, 1.0, 0.0, 0.0, 1.0]]),
+                    np.array([[0.0, 0.0, 1.0, 0.0, 0.0, 1.0]]), np.zeros(1, np.int32))
     out["patch queries"] = time.perf_counter() - t0
     return out
 

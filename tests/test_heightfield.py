@@ -141,3 +141,75 @@ def test_is_height_field_and_reports():
     assert not r["height_field"] and not r["folds"] and r["overlaps"]
     ov = r["overlaps"][0]
     assert 5 <= ov["x"] <= 10 and ov["z"] == [0.0, 1.0]
+
+
+def test_seed_location_kernel_against_brute_force(die_hf):
+    """:func:`kernels.patch.locate_seeds` against a brute force written here: for random
+    points over the die (and beyond it), every seed triangle of the tessellation tested for
+    containment with its barycentric coordinates in float64; the kernel's triangle (the first
+    of its bin) must contain the point (within its 1e-9 tolerance), and a point the kernel
+    leaves without one must lie in no triangle by a margin; its seed (u, w) is the
+    barycentric mix of the triangle's corner parameters."""
+    pytest.importorskip("taichi")
+    from kernels import patch as KP
+    hf = die_hf
+    bins = hf._seed_bins()
+    V, T = hf._verts3d[:, :2], hf._tris
+    lo, hi = V.min(0), V.max(0)
+    rng = np.random.default_rng(7)
+    n = 3000
+    x = rng.uniform(lo[0] - 1, hi[0] + 1, n)
+    y = rng.uniform(lo[1] - 1, hi[1] + 1, n)
+    pk, u, w = KP.locate_seeds(x, y, *bins)
+    A, B, C = V[T[:, 0]], V[T[:, 1]], V[T[:, 2]]
+    det = (B[:, 1] - C[:, 1]) * (A[:, 0] - C[:, 0]) + (C[:, 0] - B[:, 0]) * (A[:, 1] - C[:, 1])
+    ok = det != 0
+    A, B, C, det = A[ok], B[ok], C[ok], det[ok]
+    tid = np.flatnonzero(ok)
+    uv = hf._tri_uv[ok]
+    found_any = 0
+    for k in range(n):
+        l1 = ((B[:, 1] - C[:, 1]) * (x[k] - C[:, 0]) + (C[:, 0] - B[:, 0]) * (y[k] - C[:, 1])) / det
+        l2 = ((C[:, 1] - A[:, 1]) * (x[k] - C[:, 0]) + (A[:, 0] - C[:, 0]) * (y[k] - C[:, 1])) / det
+        l3 = 1 - l1 - l2
+        m = np.minimum(np.minimum(l1, l2), l3)
+        if pk[k] < 0:
+            assert m.max() < -1e-10, (k, m.max())
+            continue
+        found_any += 1
+        # a triangle of the kernel's patch holds the point, and the seed is its mix
+        cand = np.flatnonzero((m >= -1e-8) & (hf._tri_patch[tid] == pk[k]))
+        assert cand.size, k
+        su = l1[cand] * uv[cand, 0, 0] + l2[cand] * uv[cand, 1, 0] + l3[cand] * uv[cand, 2, 0]
+        sw = l1[cand] * uv[cand, 0, 1] + l2[cand] * uv[cand, 1, 1] + l3[cand] * uv[cand, 2, 1]
+        su, sw = np.clip(su, 1e-3, 1 - 1e-3), np.clip(sw, 1e-3, 1 - 1e-3)
+        assert np.min(np.hypot(su - u[k], sw - w[k])) < 1e-9, k
+    assert 0.5 * n < found_any < n          # points on the die and beyond it
+
+
+@pytest.mark.parametrize("name", ["cubic_bezier_die", "compound_crhs_die"])
+def test_kernel_seeded_query_is_the_per_block_query(name):
+    """A large query (the analysis's lattices: seeds and Newton of all points in the kernels
+    at once, the rest per block) gives every point bit for bit what the per-block path gives
+    it, and what it gets queried alone, on a lattice over the whole die (patch seams, creases,
+    walls and the ground beyond the footprint's edge)."""
+    pytest.importorskip("taichi")
+    d = load_design(DESIGNS / f"{name}.json")
+    hf = HeightField(d)
+    bb = np.asarray(d.bounds, float)
+    X, Y = np.meshgrid(np.arange(bb[0, 0] - 0.5, bb[1, 0] + 0.5, 0.37),
+                       np.arange(bb[0, 1] - 0.5, bb[1, 1] + 0.5, 0.41))
+    assert X.size >= hf.kernel_seed_min
+    big = hf.query(X, Y)
+    hf2 = HeightField(d)
+    hf2.kernel_seed_min = X.size + 1          # the per-block path for the same points
+    blk = hf2.query(X, Y)
+    assert 0.3 * X.size < big.inside.sum() < X.size
+    for f in big._fields:
+        np.testing.assert_array_equal(getattr(big, f), getattr(blk, f), err_msg=f)
+    rng = np.random.default_rng(3)
+    for k in rng.choice(X.size, 40, replace=False):
+        one = hf.query(X.flat[k:k + 1], Y.flat[k:k + 1])
+        for f in big._fields:
+            np.testing.assert_array_equal(getattr(one, f)[0], getattr(big, f).reshape(
+                (-1,) + getattr(big, f).shape[2:])[k], err_msg=f"{f} {k}")

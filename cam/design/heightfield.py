@@ -1,19 +1,27 @@
 """Height-field view of a design: z(x, y) and the +Z normal at arbitrary xy points.
 
-Method: every patch is tessellated on a parameter grid and projected flat onto z = 0; an
-open3d RaycastingScene over that planar mesh finds, for each query point, the triangle under
-it (vertical ray) or, for points just outside the tessellation (the true boundary can bulge
-out past its chords), the nearest triangle. The triangle's barycentric coordinates give a seed
-(patch, u, w); Newton's method on the patch, solving (x(u, w), y(u, w)) = (x, y) with the
-parameters clamped to [0, 1], makes it exact: a point is inside when the xy residual is below
-``tol`` (1e-12 mm by default), and then z is exact to the same order times the slope. Points
-whose seed patch fails are retried on the other patches. Near vertical walls (n_z -> 0) z is
-ill-conditioned in xy by nature (dz = dxy / tan), so there the 1e-9 mm holds only for the
-solved (u, w), not for the slope-amplified xy.
+Method: every patch is tessellated on a parameter grid and projected flat onto z = 0; the
+triangle under each query point (the first of its bin whose barycentric coordinates are all
+>= -1e-9, :func:`kernels.patch.locate_seeds`, where Taichi runs; open3d's RaycastingScene's
+vertical ray with ``use_kernel`` False) or, for points just outside the tessellation (the true
+boundary can bulge out past its chords), the nearest triangle (open3d) gives through its
+barycentric coordinates a seed (patch, u, w); Newton's method on the patch, solving
+(x(u, w), y(u, w)) = (x, y) with the parameters clamped to [0, 1], makes it exact: a point is
+inside when the xy residual is below ``tol`` (1e-12 mm by default), and then z is exact to the
+same order times the slope. Points whose seed patch fails are retried on the other patches.
+Near vertical walls (n_z -> 0) z is ill-conditioned in xy by nature (dz = dxy / tan), so there
+the 1e-9 mm holds only for the solved (u, w), not for the slope-amplified xy.  Every point's
+seed and iteration are its own: a point gets the same answer in any batch.
 
 The Newton solves of ``cam.design.patch_batch.KERNEL_MIN_POINTS`` points or more run in
 parallel in :mod:`kernels.patch` (the iteration of :meth:`HeightField._newton_chunk`, step
-for step; ``HeightField.use_kernel`` / ``PatchBatch.use_kernel`` False: NumPy always).
+for step; ``HeightField.use_kernel`` / ``PatchBatch.use_kernel`` False: NumPy always, and the
+seeds from open3d, so that Taichi is not started).  A query of ``kernel_seed_min`` points or
+more (the analysis's lattices and crests) seeds and solves all its points in the two kernels
+at once, in place, and passes only the points not solved there (no triangle under them, or
+Newton failed on the seed's patch) to the per-block path (the same seeds again, then the
+nearest triangle and the other patches): the same answers as the per-block path, without its
+ordering, gathers and scatters.
 """
 from __future__ import annotations
 
@@ -296,6 +304,38 @@ class HeightField:
         return self._tri_patch[prim], su, sw
 
     def _seed(self, x, y):
+        """Newton seeds (patch (-1: none), u, w) at points (x, y): the seed triangle under
+        the point (:func:`kernels.patch.locate_seeds`, where Taichi runs), else, and for the
+        points under none, :meth:`_seed_scene`.  Every point's seed is its own (the same in
+        any batch)."""
+        if not self._locate_ok():
+            return self._seed_scene(x, y)
+        from kernels import patch as KP
+        pk, u, w = KP.locate_seeds(x, y, *self._seed_bins())
+        patch = pk.astype(np.int64)
+        miss = np.flatnonzero(pk < 0)
+        if miss.size:
+            patch[miss], u[miss], w[miss] = self._seed_scene(x[miss], y[miss])
+        return patch, u, w
+
+    def _locate_ok(self) -> bool:
+        """Whether :func:`kernels.patch.locate_seeds` seeds here: ``use_kernel`` (False: the
+        ray-casting seeds, and Taichi is not started) and Taichi available (cached)."""
+        if not self.use_kernel:
+            return False
+        ok = self.__dict__.get("_locate")
+        if ok is None:
+            try:
+                from kernels import patch as KP
+                ok = bool(KP.available())
+            except Exception:  # noqa: BLE001 - the ray-casting seeds otherwise
+                ok = False
+            self._locate = ok
+        return ok
+
+    def _seed_scene(self, x, y):
+        """Seeds from open3d's ray-casting scene over the flat tessellation: the triangle a
+        vertical ray hits, else the nearest one within ``margin`` (patch -1 beyond)."""
         o3d = self._o3d
         N = x.size
         rays = np.zeros((N, 6), np.float32)
@@ -589,6 +629,98 @@ class HeightField:
         z[good], normal[good], inside[good] = S[c, 2], Nr[c], True
         uo[good], wo[good], po[good] = ua[c], wa[c], ks[c]
 
+    # ------------------------------------------------------------ kernel seeds
+    #: queries of this many points or more seed in :func:`kernels.patch.locate_seeds` and
+    #: solve in one batched Newton before the per-block path (:meth:`_query_kernel`)
+    kernel_seed_min = 4096
+    #: the seed kernel's chunk of points (its temporaries stay small)
+    kernel_seed_chunk = 1 << 20
+    #: triangles per bin cell aimed at by :meth:`_seed_bins`
+    bin_tris = 2.0
+
+    def _seed_bins(self):
+        """The seed tessellation's triangles binned on a square grid in xy for
+        :func:`kernels.patch.locate_seeds` (cached): (grid (x0, y0, 1 / h), dims (nx, ny),
+        start, tri, txy, tuv, tpatch).  Triangles of zero area in xy (vertical walls) are
+        left out (no point lies strictly in them)."""
+        b = self.__dict__.get("_bins")
+        if b is not None:
+            return b
+        V = self._verts3d[:, :2]
+        T = self._tris
+        txy = np.ascontiguousarray(V[T].reshape(-1, 6))
+        x1, y1, x2, y2, x3, y3 = txy.T
+        det = (y2 - y3) * (x1 - x3) + (x3 - x2) * (y1 - y3)
+        keep = np.flatnonzero(det != 0.0)
+        lo_x = np.minimum(np.minimum(x1, x2), x3)[keep]
+        hi_x = np.maximum(np.maximum(x1, x2), x3)[keep]
+        lo_y = np.minimum(np.minimum(y1, y2), y3)[keep]
+        hi_y = np.maximum(np.maximum(y1, y2), y3)[keep]
+        x0, y0 = float(lo_x.min(initial=0.0)), float(lo_y.min(initial=0.0))
+        wx = max(float(hi_x.max(initial=1.0)) - x0, 1e-9)
+        wy = max(float(hi_y.max(initial=1.0)) - y0, 1e-9)
+        # cells of about bin_tris triangles' area (at most 4096 a side)
+        h = max(np.sqrt(wx * wy * self.bin_tris / max(keep.size, 1)),
+                max(wx, wy) / 4096.0, 1e-9)
+        nx, ny = int(wx / h) + 1, int(wy / h) + 1
+        i0 = np.floor((lo_x - x0) / h).astype(np.int64)
+        i1 = np.minimum(np.floor((hi_x - x0) / h).astype(np.int64), nx - 1)
+        j0 = np.floor((lo_y - y0) / h).astype(np.int64)
+        j1 = np.minimum(np.floor((hi_y - y0) / h).astype(np.int64), ny - 1)
+        ci, cj = i1 - i0 + 1, j1 - j0 + 1
+        cnt = ci * cj
+        t = np.repeat(np.arange(keep.size), cnt)
+        r = np.arange(t.size) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        dj, di = np.divmod(r, ci[t])
+        cell = (j0[t] + dj) * nx + (i0[t] + di)
+        o = np.lexsort((t, cell))                       # by cell, triangles ascending
+        start = np.searchsorted(cell[o], np.arange(nx * ny + 1)).astype(np.int32)
+        tri = keep[t[o]].astype(np.int32)
+        tuv = np.ascontiguousarray(self._tri_uv.reshape(-1, 6))
+        b = self._bins = (np.array([x0, y0, 1.0 / h]), np.array([nx, ny], np.int32), start,
+                          tri, txy, tuv, self._tri_patch.astype(np.int32))
+        return b
+
+    def _kernel_seeds_ok(self, n: int) -> bool:
+        """Whether a query of ``n`` points takes :meth:`_query_kernel`: ``kernel_seed_min``
+        points or more and the Newton kernel available (:meth:`PatchBatch.kernel_ok`)."""
+        return (type(self)._seed is HeightField._seed and self.use_kernel
+                and n >= self.kernel_seed_min and self._locate_ok()
+                and self._batch.kernel_ok(n))
+
+    def _query_kernel(self, xf, yf, z, nr, ins, po, uo, wo):
+        """The points whose seed (:func:`kernels.patch.locate_seeds`: the triangle under the
+        point, as :meth:`_seed` gives it) converges on its patch, solved in one batched
+        Newton and written in place (every field of every point; the others' are written
+        again by the caller); returns the indices of the others (no triangle under them, or
+        Newton failed on the seed's patch), which the per-block path solves (the same seed,
+        then the nearest triangle within the margin, the other patches)."""
+        from kernels import patch as KP
+        bins = self._seed_bins()
+        n = xf.size
+        rest = []
+        for s in range(0, n, self.kernel_seed_chunk):
+            e = min(n, s + self.kernel_seed_chunk)
+            pk, u, w = KP.locate_seeds(xf[s:e], yf[s:e], *bins)
+            found = pk >= 0
+            # every point of the chunk in one solve, written in place (no gathers or
+            # scatters); a point without a seed triangle runs on patch 0 and is not taken
+            pk = np.where(found, pk, 0)
+            ua, wa, S, SU, SW, flag = self._batch.newton_xy(pk, xf[s:e], yf[s:e], u, w,
+                                                            self.tol, self.max_iter)
+            conv = ((flag & 1) != 0) & found
+            # the normal as _newton_many forms it ((Su x Sw) o, normalised), turned to +Z
+            Nr = nr[s:e]
+            _normals(Nr, slice(None), SU, SW, self.orientation[pk])
+            with np.errstate(invalid="ignore", divide="ignore"):
+                Nr /= np.linalg.norm(Nr, axis=1, keepdims=True)
+            np.negative(Nr, out=Nr, where=(Nr[:, 2] < 0)[:, None])
+            z[s:e], ins[s:e] = S[:, 2], conv
+            uo[s:e], wo[s:e], po[s:e] = ua, wa, pk
+            # the others: solved (every field written) by the per-block path
+            rest.append(s + np.flatnonzero(~conv))
+        return np.concatenate(rest) if rest else np.zeros(0, np.int64)
+
     # ------------------------------------------------------------------ public
     def query(self, x, y) -> HeightQuery:
         """Design height and +Z normal at points (x, y) (arrays of equal shape)."""
@@ -600,14 +732,23 @@ class HeightField:
         n = xf.size
         z = np.empty(n)
         nr = np.empty((n, 3))
-        ins = np.empty(n, bool)
+        ins = np.zeros(n, bool)
         po = np.empty(n, np.int64)
         uo = np.empty(n)
         wo = np.empty(n)
-        order = _spatial_order(xf, yf)
-        for s in range(0, n, self.block):
-            i = order[s:s + self.block]
-            z[i], nr[i], ins[i], po[i], uo[i], wo[i] = self._solve(xf[i], yf[i])
+        if self._kernel_seeds_ok(n):
+            idx = self._query_kernel(xf, yf, z, nr, ins, po, uo, wo)
+        else:
+            idx = None
+        m = n if idx is None else idx.size
+        if m:
+            xs, ys = (xf, yf) if idx is None else (xf[idx], yf[idx])
+            order = _spatial_order(xs, ys)
+            if idx is not None:
+                order = idx[order]
+            for s in range(0, m, self.block):
+                i = order[s:s + self.block]
+                z[i], nr[i], ins[i], po[i], uo[i], wo[i] = self._solve(xf[i], yf[i])
         return HeightQuery(z.reshape(shape), nr.reshape(shape + (3,)), ins.reshape(shape),
                            po.reshape(shape), uo.reshape(shape), wo.reshape(shape))
 
