@@ -365,31 +365,30 @@ class HeightField:
         """Newton on patch k for all points; returns (u, w, S, normal, converged)."""
         return self._newton_many(np.full(x.size, int(k), np.int64), x, y, u, w)
 
-    def _newton_many(self, pk, x, y, u, w):
+    def _newton_many(self, pk, x, y, u, w, normal_out=None):
         """Newton for each point on its own patch ``pk`` (best sorted by patch): in
         :mod:`kernels.patch` where :meth:`PatchBatch.kernel_ok`, else all patches batched
         (:class:`cam.design.patch_batch.PatchBatch`), in chunks of ``newton_chunk`` points;
-        returns (u, w, S, normal, converged)."""
+        returns (u, w, S, normal, converged); the normal (NaN where the iteration stopped
+        early) is written into ``normal_out`` (n, 3) when given."""
         n = x.size
+        Nrm = np.empty((n, 3)) if normal_out is None else normal_out
         if self.use_kernel and self._batch.kernel_ok(n):
             ua, wa, S, SU, SW, flag = self._batch.newton_xy(pk, x, y, u, w, self.tol,
                                                             self.max_iter)
             conv = (flag & 1) != 0
-            Nrm = np.full((n, 3), np.nan)
-            f_ = np.flatnonzero(flag & 2)
-            if f_.size:
-                _normals(Nrm, f_, SU[f_], SW[f_], self.orientation[pk[f_]])
+            # (Su, Sw are NaN where the iteration did not end: so is the normal there)
+            _normals(Nrm, slice(None), SU, SW, self.orientation[pk])
         else:
             S = np.empty((n, 3))
-            Nrm = np.full((n, 3), np.nan)
+            Nrm[...] = np.nan
             conv = np.zeros(n, bool)
             ua, wa = np.array(u, float), np.array(w, float)
             for s in range(0, n, self.newton_chunk):
                 sl = slice(s, min(n, s + self.newton_chunk))
                 self._newton_chunk(pk[sl], x[sl], y[sl], ua[sl], wa[sl], S[sl], Nrm[sl], conv[sl])
-        nn = np.linalg.norm(Nrm, axis=1, keepdims=True)
         with np.errstate(invalid="ignore", divide="ignore"):
-            Nrm = Nrm / nn
+            Nrm /= np.linalg.norm(Nrm, axis=1, keepdims=True)
         return ua, wa, S, Nrm, conv
 
     def _newton_chunk(self, pk, x, y, ua, wa, S, Nrm, conv):
@@ -683,10 +682,10 @@ class HeightField:
 
     def _kernel_seeds_ok(self, n: int) -> bool:
         """Whether a query of ``n`` points takes :meth:`_query_kernel`: ``kernel_seed_min``
-        points or more and the Newton kernel available (:meth:`PatchBatch.kernel_ok`)."""
-        return (type(self)._seed is HeightField._seed and self.use_kernel
-                and n >= self.kernel_seed_min and self._locate_ok()
-                and self._batch.kernel_ok(n))
+        points or more, the seed kernel (:meth:`_locate_ok`: ``use_kernel`` and Taichi) and the
+        Newton kernel available (:meth:`PatchBatch.kernel_ok`), the seeds :meth:`_seed`'s."""
+        return (type(self)._seed is HeightField._seed and n >= self.kernel_seed_min
+                and self._locate_ok() and self._batch.kernel_ok(n))
 
     def _query_kernel(self, xf, yf, z, nr, ins, po, uo, wo):
         """The points whose seed (:func:`kernels.patch.locate_seeds`: the triangle under the
@@ -706,15 +705,10 @@ class HeightField:
             # every point of the chunk in one solve, written in place (no gathers or
             # scatters); a point without a seed triangle runs on patch 0 and is not taken
             pk = np.where(found, pk, 0)
-            ua, wa, S, SU, SW, flag = self._batch.newton_xy(pk, xf[s:e], yf[s:e], u, w,
-                                                            self.tol, self.max_iter)
-            conv = ((flag & 1) != 0) & found
-            # the normal as _newton_many forms it ((Su x Sw) o, normalised), turned to +Z
-            Nr = nr[s:e]
-            _normals(Nr, slice(None), SU, SW, self.orientation[pk])
-            with np.errstate(invalid="ignore", divide="ignore"):
-                Nr /= np.linalg.norm(Nr, axis=1, keepdims=True)
-            np.negative(Nr, out=Nr, where=(Nr[:, 2] < 0)[:, None])
+            ua, wa, S, Nr, conv = self._newton_many(pk, xf[s:e], yf[s:e], u, w,
+                                                    normal_out=nr[s:e])
+            conv &= found
+            Nr[Nr[:, 2] < 0] *= -1               # turned to +Z, as _solve turns it
             z[s:e], ins[s:e] = S[:, 2], conv
             uo[s:e], wo[s:e], po[s:e] = ua, wa, pk
             # the others: solved (every field written) by the per-block path
@@ -732,7 +726,7 @@ class HeightField:
         n = xf.size
         z = np.empty(n)
         nr = np.empty((n, 3))
-        ins = np.zeros(n, bool)
+        ins = np.empty(n, bool)
         po = np.empty(n, np.int64)
         uo = np.empty(n)
         wo = np.empty(n)
