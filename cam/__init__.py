@@ -9,6 +9,7 @@ Rooms:
 * ``cam.moves``: the canonical move record (``MOVE_DTYPE``) and its statistics (path lengths,
   machining time, move counts), shared by the planner and the G-code interpreter.
 * ``cam.fileio``: atomic file writes, used by every writer above it.
+* ``cam.arrays``: index finding on large boolean maps (``nonzero_2d``), used by the analysis.
 * ``cam.errors``: ``InputError``, the one error type the command line turns into exit code 2.
 
 Layering: ``kernels`` <- ``cam`` <- ``sim``. Nothing in ``cam`` imports ``sim`` or taichi;

@@ -43,6 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cam.arrays import nonzero_2d
 
 
 def _limits():
@@ -430,7 +431,7 @@ def _partials(job, info, tl, j0, j1, i0, i1, N, V, DZ, MV, creg):
     info["top_nodes"] = (flat[cand].copy(), ((j0 + cj2) * nx + i0 + ci2).astype(np.int64),
                          (DZ[cj2, ci2] + V[cj2, ci2]).astype(float))
     # the steep edge's band: machined points and their distance to the design
-    bj, bi = np.nonzero(BAND)
+    bj, bi = nonzero_2d(BAND)
     band = None
     if bj.size:
         x, y = g.x0 + (bi + i0) * dx, g.y0 + (bj + j0) * dx

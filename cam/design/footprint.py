@@ -34,6 +34,8 @@ from math import comb
 
 import numpy as np
 
+from cam.arrays import nonzero_2d
+
 MAX_CELLS = 1 << 21     # raster cells at most
 SPAN = 0.9              # every boundary point within SPAN cells of a sample
 
@@ -293,8 +295,8 @@ class FootprintRaster:
         g = self.g
         state = np.full((ny, nx), -1, np.int8)
         edge = np.diff(np.pad(free, ((0, 0), (1, 1))).view(np.int8), axis=1)
-        j0, i0 = np.nonzero(edge == 1)        # run starts, row by row (C order) ...
-        j1, i1 = np.nonzero(edge == -1)       # ... and their ends (exclusive), paired
+        j0, i0 = nonzero_2d(edge == 1)        # run starts, row by row (C order) ...
+        j1, i1 = nonzero_2d(edge == -1)       # ... and their ends (exclusive), paired
         if j0.size == 0:
             return state
         reps_i = np.stack([i0, (i0 + i1 - 1) // 2, i1 - 1], 1).ravel()

@@ -27,6 +27,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cam.arrays import nonzero_2d
+
 CHUNK = 1 << 20  # nodes per vectorised batch (bounds temporary memory to ~1 GB)
 
 
@@ -789,7 +791,7 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
     v = vert
     if use_kernel:
         inside = valid                                  # a fresh map already
-        ej, ei = np.nonzero((cls & 1).view(bool))       # classes 1 and 3 (0/1 bytes)
+        ej, ei = nonzero_2d((cls & 1).view(bool))       # classes 1 and 3 (0/1 bytes)
         n_big = int(np.count_nonzero(cls == 3))
         del cls
     else:
@@ -800,7 +802,7 @@ def deviation_maps_fast(z, x0, y0, dx, design, heightfield, coarse_mm: float = 0
         with np.errstate(invalid="ignore"):
             big = valid & ~((v < v_exact) & (v > -v_exact))     # ~(|v| < v_exact), NaN too
         near &= ys_in[:, None] & xs_in[None, :]
-        ej, ei = np.nonzero((exact & near) | big)
+        ej, ei = nonzero_2d((exact & near) | big)
         n_big = int(np.count_nonzero(big))
     n_exact = int(ej.size)
     if max_exact is not None and n_exact > max_exact:

@@ -35,6 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cam.arrays import nonzero_2d
+
 
 # ---------------------------------------------------------------- envelopes per point
 
@@ -207,7 +209,7 @@ def reconstruct_crests(move_map, region, x0, y0, dx, geom: MoveGeometry,
     xa, ya, xb, yb, ma, mb = [], [], [], [], [], []
     hj = hi = None
     if every > 1 and hot is not None:
-        hj, hi = np.nonzero(hot)            # sparse: the top 0.1 % of the scallop map
+        hj, hi = nonzero_2d(hot)            # sparse: the top 0.1 % of the scallop map
     for axis in (0, 1):
         # edges (ja, ia) -> (ja + (axis == 0), ia + (axis == 1)); the kept lines first (every
         # ``every``-th line across the edge direction), evaluated on those lines only
@@ -215,13 +217,13 @@ def reconstruct_crests(move_map, region, x0, y0, dx, geom: MoveGeometry,
             Rg, Mv = region[::every, :], mv[::every, :]
             cand = Rg[:, :-1] & Rg[:, 1:] & (Mv[:, :-1] != Mv[:, 1:]) \
                 & (Mv[:, :-1] >= 0) & (Mv[:, 1:] >= 0)
-            jj, ii = np.nonzero(cand)
+            jj, ii = nonzero_2d(cand)
             jj = jj * every
         else:
             Rg, Mv = region[:, ::every], mv[:, ::every]
             cand = Rg[:-1, :] & Rg[1:, :] & (Mv[:-1, :] != Mv[1:, :]) \
                 & (Mv[:-1, :] >= 0) & (Mv[1:, :] >= 0)
-            jj, ii = np.nonzero(cand)
+            jj, ii = nonzero_2d(cand)
             ii = ii * every
         if hj is not None and hj.size:
             # plus every edge touching a hot node (not on a kept line already)
@@ -654,7 +656,7 @@ def steep_edge_band(inside, normal_z, move_map, move_kind, dx):
     if not edge.any():
         return None
     k = max(2, int(np.ceil(EDGE_BAND_MM / dx)))
-    jj, ii = np.nonzero(edge)
+    jj, ii = nonzero_2d(edge)
     j0, j1 = max(0, jj.min() - k), min(ins.shape[0], jj.max() + k + 1)
     i0, i1 = max(0, ii.min() - k), min(ins.shape[1], ii.max() + k + 1)
     from scipy.ndimage import maximum_filter
@@ -728,7 +730,7 @@ def _exact_scallop(smap, region, dev_maps, move_map, moves, x0, y0, dx, design, 
     if band is not None:
         # machined points over the steep edge's band: their closest design points bound the
         # thickness there (interior feet); feet clamped on the edge are evaluated exactly
-        bj, bi = np.nonzero(band)
+        bj, bi = nonzero_2d(band)
         zb = np.asarray(exact.surface.height(x0 + bi * dx, y0 + bj * dx)[0])
         Pb = np.stack([x0 + bi * dx, y0 + bj * dx, zb], axis=1)
         _, _, _, db, eb = exact.feet.feet(Pb, k=2)

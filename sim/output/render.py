@@ -39,6 +39,8 @@ import warnings
 
 import numpy as np
 
+from cam.arrays import nonzero_2d
+
 RENDER_MAP_PX = 800         # the map's longer side; the frame is sized around it
 RENDER_DPI = 100
 # layout in inches: title band, margins, colour bar and its label
@@ -249,7 +251,7 @@ def view_vectors(width_mm: float, height_mm: float, elevation: float = VIEW_ELEV
 
 def _frame(zz, X0, Y0, step, h, r, el):
     """(umin, umax, vmin, vmax) in mm: every node projected, half a node of margin."""
-    jj, ii = np.nonzero(np.isfinite(zz))
+    jj, ii = nonzero_2d(np.isfinite(zz))
     if jj.size == 0:
         return -1.0, 1.0, -1.0, 1.0
     U, V, _ = project(X0 + ii * step, Y0 + jj * step, zz[jj, ii], h, r, el)
@@ -417,7 +419,7 @@ def draw_render_png(job: dict) -> None:
     if has_dev and gouge is not None and job.get("low") is not None:
         with np.errstate(invalid="ignore"):
             gm = np.isfinite(job["low"]) & (np.asarray(job["low"]) < -gouge)
-    gj, gi = np.nonzero(gm)
+    gj, gi = nonzero_2d(gm)
 
     w_mm, h_mm = nx * dx, ny * dx
     elev = float(job.get("elevation", VIEW_ELEVATION))

@@ -7,6 +7,7 @@ import os
 
 import numpy as np
 
+from cam.arrays import nonzero_2d
 from cam.fileio import atomic_path, write_text
 
 FIG_SIZE_IN = (8.0, 6.0)
@@ -54,7 +55,7 @@ def _reduce_mask(mask, s, my, mx):
     the few True nodes, not a pass per block); None without a mask."""
     if mask is None:
         return None
-    jj, ii = np.nonzero(np.asarray(mask, bool))
+    jj, ii = nonzero_2d(np.asarray(mask, bool))
     ok = (jj < my) & (ii < mx)
     m = np.zeros((my // s, mx // s), bool)
     m[jj[ok] // s, ii[ok] // s] = True
