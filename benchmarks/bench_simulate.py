@@ -9,6 +9,7 @@
     .venv/bin/python benchmarks/bench_simulate.py [--only thesis|tiger|cameo] [--fine] [--json F]
     .venv/bin/python benchmarks/bench_simulate.py --baseline REV [--repeat K]
     .venv/bin/python benchmarks/bench_simulate.py --profile [--repeat K]
+    .venv/bin/python benchmarks/bench_simulate.py --threads
 
 ``--profile`` runs only the thesis-scale job, in this process: once to warm Taichi and the
 caches, then ``--repeat`` times with a timer around each step of the analysis (the functions of
@@ -17,6 +18,11 @@ or from outside every listed step at depth 0; a worker thread's calls count unde
 thread's step); prints each step's calls, wall and CPU seconds (all threads of
 this process; the image child's CPU is not in them) and cores (CPU / wall), the median over the
 runs, beside the analysis and sweep phases of the same runs.
+
+``--threads`` runs the thesis-scale job once in this process (a fresh one: Taichi's start
+and kernel builds included) and prints its CPU seconds by thread (user and system, from
+/proc), the writer thread's and the image child's, and their sum over two cores beside the
+job's wall time.
 
 ``--baseline REV`` (a git revision) runs only the thesis-scale job, from REV's tree (``git
 archive``) and from this one, alternately, each in its own process, K times each; prints every
@@ -105,13 +111,17 @@ def peak_rss_gb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
 
 
-def run_thesis(out_root: Path, exact: bool = True) -> dict:
+def run_thesis(out_root: Path, exact: bool = True, before_job=None) -> dict:
+    """The thesis-scale job (its design and program made first, in this process);
+    ``before_job()`` is called just before the job starts."""
     from sim.pipeline import run
     d = thesis_design()
     text = thesis_program(d)
     prog = out_root / "thesis_scale.nc"
     prog.write_text(text)
     blocks = sum(1 for ln in text.splitlines() if ln and ln[0] in "GX")
+    if before_job is not None:
+        before_job()
     t0, c0, l0 = time.perf_counter(), cpu_s(), load_avg()
     rep = run(str(prog), d, "ball:d=5", "auto", out_root / "thesis", resolution=0.01,
               render=False, mesh="stl", exact=exact)
@@ -331,6 +341,57 @@ PROFILE = (
 )
 
 
+def _task_cpu() -> dict:
+    """{thread id: (user s, system s)} of this process's threads now (Linux /proc)."""
+    tick = os.sysconf("SC_CLK_TCK")
+    out = {}
+    for t in os.listdir("/proc/self/task"):
+        try:
+            with open(f"/proc/self/task/{t}/stat") as fh:
+                f = fh.read().rsplit(")", 1)[1].split()
+        except OSError:         # (a thread that ended meanwhile)
+            continue
+        out[int(t)] = (int(f[11]) / tick, int(f[12]) / tick)
+    return out
+
+
+def threads(out_root: Path) -> None:
+    """``--threads``: the thesis-scale job once, in this (fresh) process; its CPU seconds by
+    thread (user + system, from /proc; the design and program are made before it), beside its
+    phases: on a 2-core machine every thread's seconds, the image child's included, share
+    the two cores."""
+    import threading
+    main = threading.get_native_id()
+    t0 = {}
+    r = run_thesis(out_root, before_job=lambda: t0.update(_task_cpu()))
+    t1 = _task_cpu()
+    rows = []
+    for tid, (u, s) in t1.items():
+        u0, s0 = t0.get(tid, (0.0, 0.0))
+        if (u - u0) + (s - s0) >= 0.01:
+            rows.append((tid, u - u0, s - s0))
+    rows.sort(key=lambda x: -(x[1] + x[2]))
+    ph, cpu = r["timing_s"], r["cpu_phase_s"]
+    print(f"thesis-scale job in a fresh process: wall {r['wall_s']:.2f} s (sweep "
+          f"{ph['sweep']:.2f}, analysis {ph['analysis']:.2f}, output {ph['output']:.2f}); "
+          f"load average before {r['load_avg_before']}")
+    print(f"{'thread':<44}{'user s':>8}{'system s':>10}{'CPU s':>8}")
+    other = 0.0
+    for tid, u, s in rows:
+        name = ("main thread (Python, NumPy, Taichi's kernel builds)" if tid == main else
+                f"thread {tid} (Taichi's kernel threads, ...)")
+        print(f"{name:<44}{u:>8.2f}{s:>10.2f}{u + s:>8.2f}")
+        other += u + s
+    w = float(cpu.get("output_early", 0.0))
+    if w:
+        print(f"{'height map / STL writer thread (ended)':<44}{'':>8}{'':>10}{w:>8.2f}")
+    ch = float(r["child_cpu_s"])
+    print(f"{'image child process':<44}{'':>8}{'':>10}{ch:>8.2f}")
+    tot = other + w + ch
+    print(f"{'all':<44}{'':>8}{'':>10}{tot:>8.2f}  = {tot / 2:.2f} s on 2 cores "
+          f"against {r['wall_s']:.2f} s wall")
+
+
 def profile(out_root: Path, repeat: int) -> None:
     """``--profile``: the thesis-scale job's analysis step by step (module docstring)."""
     import importlib
@@ -415,6 +476,8 @@ def main(argv=None) -> int:
                     help="only: the thesis-scale job from git REV's tree and this one, alternately")
     ap.add_argument("--profile", action="store_true",
                     help="only: the thesis-scale job's analysis step by step, warm, in process")
+    ap.add_argument("--threads", action="store_true",
+                    help="only: the thesis-scale job's CPU seconds by thread, fresh process")
     ap.add_argument("--repeat", type=int, default=2,
                     help="runs of each with --baseline; warm runs with --profile")
     a = ap.parse_args(argv)
@@ -435,6 +498,9 @@ def main(argv=None) -> int:
             return 0
         if a.profile:
             profile(tmp, a.repeat)
+            return 0
+        if a.threads:
+            threads(tmp)
             return 0
         if a.only in (None, "thesis"):
             results.append(run_thesis(tmp))
