@@ -361,6 +361,9 @@ def threads(out_root: Path) -> None:
     phases: on a 2-core machine every thread's seconds, the image child's included, share
     the two cores."""
     import threading
+    if not os.path.isdir("/proc/self/task"):
+        print("--threads reads /proc/self/task (Linux); not available here")
+        return
     main = threading.get_native_id()
     t0 = {}
     r = run_thesis(out_root, before_job=lambda: t0.update(_task_cpu()))
@@ -379,7 +382,7 @@ def threads(out_root: Path) -> None:
     other = 0.0
     for tid, u, s in rows:
         name = ("main thread (Python, NumPy, Taichi's kernel builds)" if tid == main else
-                f"thread {tid} (Taichi's kernel threads, ...)")
+                f"thread {tid} (Taichi's kernel threads, others)")
         print(f"{name:<44}{u:>8.2f}{s:>10.2f}{u + s:>8.2f}")
         other += u + s
     w = float(cpu.get("output_early", 0.0))
