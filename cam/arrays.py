@@ -16,5 +16,5 @@ def nonzero_2d(mask) -> tuple[np.ndarray, np.ndarray]:
     m = np.asarray(mask)
     if m.ndim != 2:
         raise ValueError(f"nonzero_2d needs a 2-D array, got {m.ndim}-D")
-    return np.divmod(np.flatnonzero(m), m.shape[1]) if m.shape[1] else \
-        (np.zeros(0, np.int64), np.zeros(0, np.int64))
+    # (a map 0 wide has no flat indices: the division by its width is never made)
+    return np.divmod(np.flatnonzero(m), m.shape[1])
