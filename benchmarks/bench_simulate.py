@@ -33,7 +33,10 @@ whole process), the ratios of the best of each, and whether the reports
 Prints one JSON line per job, then a table of wall / CPU seconds per phase with the 1-minute
 load average before / after each job (other processes on this 2-core machine stretch the wall
 time; the CPU seconds are this process's own, all threads; ``child_cpu_s`` is the image-drawing
-child process's, which runs beside the analysis on the other core).
+child process's, which runs beside the analysis on the other core; ``writer`` is the CPU of
+the thread that writes the height map and STL beside the analysis, which the analysis phase's
+CPU includes: report.json's ``cpu_s.analysis_writer``).  ``--profile`` also prints the analysis'
+CPU without the writer against the sweep's CPU.
 """
 from __future__ import annotations
 
@@ -300,7 +303,7 @@ def side_by_side(rev: str, repeat: int) -> None:
                 print(f"run {i} {key:<4}  wall {r['wall_s']:6.2f}  CPU {r['cpu_s']:6.2f} "
                       f"(+ image child {r['child_cpu_s']:.2f})  sweep {r['timing_s']['sweep']:.2f}"
                       f"/{c['sweep']:.2f}  analysis {r['timing_s']['analysis']:.2f}/"
-                      f"{c['analysis']:.2f}  output {r['timing_s']['output']:.2f}/{c['output']:.2f}"
+                      f"{c['analysis']:.2f} (writer {c.get('analysis_writer', 0.0):.2f})  output {r['timing_s']['output']:.2f}/{c['output']:.2f}"
                       f"  faults {r['minflt_m']:.2f} M  system {r['system_s']:.2f} s  peak "
                       f"{r['peak_rss_gb']:.2f} GB  load {r['load_avg_before']}", flush=True)
     bw = min(r["wall_s"] for r in runs["base"])
@@ -437,8 +440,9 @@ def profile(out_root: Path, repeat: int) -> None:
     for _ in range(repeat):
         acc.clear()
         r = run_thesis(out_root)
-        phases.append((r["timing_s"]["sweep"], r["timing_s"]["analysis"],
-                       r["cpu_phase_s"]["analysis"], r["load_avg_before"]))
+        c = r["cpu_phase_s"]
+        phases.append((r["timing_s"]["sweep"], r["timing_s"]["analysis"], c["analysis"],
+                       r["load_avg_before"], c["sweep"], c.get("analysis_writer", 0.0)))
         for key, v in acc.items():
             rows.setdefault(key, []).append(v)
     med = statistics.median
@@ -459,8 +463,14 @@ def profile(out_root: Path, repeat: int) -> None:
         print(f"{'  ' * depth + name + (' *' if thr else ''):<34}{med(x[0] for x in v):>6g}"
               f"{w:>9.3f}{c:>8.3f}" + (f"{c / max(w, 1e-9):>7.2f}" if not thr else ""))
     sw, an, ac = (med(p[i] for p in phases) for i in range(3))
+    sc, wc = med(p[4] for p in phases), med(p[5] for p in phases)
+    own = med(p[2] - p[5] for p in phases)
     print(f"{'analysis phase':<34}{'':>6}{an:>9.3f}{ac:>8.3f}{ac / max(an, 1e-9):>7.2f}")
-    print(f"{'sweep phase (warm)':<34}{'':>6}{sw:>9.3f}")
+    print(f"{'  the writer thread beside it':<34}{'':>6}{'':>9}{wc:>8.3f}")
+    print(f"{'  the analysis without the writer':<34}{'':>6}{'':>9}{own:>8.3f}")
+    print(f"{'sweep phase (warm)':<34}{'':>6}{sw:>9.3f}{sc:>8.3f}{sc / max(sw, 1e-9):>7.2f}")
+    print(f"analysis / sweep: wall {an / max(sw, 1e-9):.2f}x, CPU without the writer "
+          f"{own / max(sc, 1e-9):.2f}x")
     print("* called in worker threads: seconds summed over the calls, which overlap (the CPU "
           "seconds are the process's during each call)")
     print("load average before the runs: " + ", ".join(f"{p[3]:.1f}" for p in phases))
@@ -523,11 +533,13 @@ def main(argv=None) -> int:
 def print_table(results) -> None:
     """Wall and CPU seconds per phase (parse / sweep / analysis / output), with the load.
     CPU seconds count all threads of this process; on a machine shared with other work the
-    wall time can exceed them (waiting for a core) -- compare both with the load average."""
+    wall time can exceed them (waiting for a core) -- compare both with the load average.
+    ``writer``: the CPU seconds of the height-map / STL writer thread in the analysis phase
+    (the sweep's output, written beside the analysis; in the analysis' CPU)."""
     ph = ("parse", "sweep", "analysis", "output")
     print(f"\n{'job':<14}{'res mm':>7}{'nodes':>11}  {'wall s':>7}{'cpu s':>7}{'goal':>6}  "
-          + "".join(f"{p + ' w/c':>15}" for p in ph) + f"{'ti init':>8}{'compile':>8}"
-          + f"{'load':>10}")
+          + "".join(f"{p + ' w/c':>15}" for p in ph) + f"{'writer':>7}{'ti init':>8}"
+          + f"{'compile':>8}{'load':>10}")
     for r in results:
         t, c = r["timing_s"], r["cpu_phase_s"]
         res = r.get("resolution_mm", 0.01)
@@ -535,7 +547,7 @@ def print_table(results) -> None:
         print(f"{r['job']:<14}{res:>7g}{r['nodes']:>11}  {r['wall_s']:>7.2f}{r['cpu_s']:>7.2f}"
               f"{(f'{goal:g}' if goal else '-'):>6}  "
               + "".join(f"{t.get(p, 0):>7.2f}/{c.get(p, 0):<7.2f}" for p in ph)
-              + f"{t.get('taichi_init', 0):>8.2f}{t.get('compile', 0):>8.2f}"
+              + f"{c.get('analysis_writer', 0):>7.2f}{t.get('taichi_init', 0):>8.2f}{t.get('compile', 0):>8.2f}"
               + f"{r['load_avg_before']:>5.1f}/{r.get('load_avg_after', -1):<4.1f}"
               + (f"  peak {r['peak_rss_gb']:.1f} GB" if "peak_rss_gb" in r else ""))
 

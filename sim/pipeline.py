@@ -424,6 +424,8 @@ def _run_full(program, design, tool, stock, out_dir, *, tools, resolution, tcp, 
                 bar.update(1)
         timing["analysis"] = time.perf_counter() - t0
         cpu["analysis"] = time.process_time() - c0
+        if early is not None:   # the writer's CPU so far: in "analysis", not the analysis'
+            cpu["analysis_writer"] = early.cpu_so_far()
 
         t0, c0 = time.perf_counter(), time.process_time()
         if out_dir is not None:
@@ -923,6 +925,18 @@ class _EarlyWriter:
             self.exc = exc
         self.wall = time.perf_counter() - t0
         self.cpu = time.thread_time() - c0
+
+    def cpu_so_far(self) -> float:
+        """CPU seconds the writer thread has used so far (all of it once it has ended), read
+        from its own CPU clock: the share of the analysis phase's CPU that is the sweep's
+        output, not the analysis."""
+        th = self.thread
+        if th is not None and th.is_alive():
+            try:
+                return time.clock_gettime(time.pthread_getcpuclockid(th.ident))
+            except (AttributeError, OSError):   # no per-thread clock, or it just ended
+                th.join()
+        return self.cpu
 
     def finish(self):
         if self.thread is not None:
