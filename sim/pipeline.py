@@ -425,7 +425,9 @@ def _run_full(program, design, tool, stock, out_dir, *, tools, resolution, tcp, 
         timing["analysis"] = time.perf_counter() - t0
         cpu["analysis"] = time.process_time() - c0
         if early is not None:   # the writer's CPU so far: in "analysis", not the analysis'
-            cpu["analysis_writer"] = early.cpu_so_far()
+            wc = early.cpu_so_far()
+            if wc is not None:
+                cpu["analysis_writer"] = wc
 
         t0, c0 = time.perf_counter(), time.process_time()
         if out_dir is not None:
@@ -900,6 +902,11 @@ class _EarlyWriter:
         self.exc = None
         self.wall = self.cpu = 0.0
         self.mesh_info = None
+        import threading
+        # held by cpu_so_far while it reads the thread's clock, and by the thread when it
+        # marks its end: a clock is only read while its thread is alive
+        self._lock = threading.Lock()
+        self._ended = False
 
     def start(self):
         import threading
@@ -925,18 +932,21 @@ class _EarlyWriter:
             self.exc = exc
         self.wall = time.perf_counter() - t0
         self.cpu = time.thread_time() - c0
+        with self._lock:
+            self._ended = True
 
-    def cpu_so_far(self) -> float:
-        """CPU seconds the writer thread has used so far (all of it once it has ended), read
-        from its own CPU clock: the share of the analysis phase's CPU that is the sweep's
-        output, not the analysis."""
-        th = self.thread
-        if th is not None and th.is_alive():
-            try:
-                return time.clock_gettime(time.pthread_getcpuclockid(th.ident))
-            except (AttributeError, OSError):   # no per-thread clock, or it just ended
-                th.join()
-        return self.cpu
+    def cpu_so_far(self) -> float | None:
+        """CPU seconds the writer has used so far (all of it once it has ended; its thread's
+        own CPU clock while it runs): the share of the analysis phase's CPU that is the sweep's
+        output, not the analysis.  None while it runs on a platform without per-thread CPU
+        clocks."""
+        with self._lock:
+            if self._ended or self.thread is None:
+                return self.cpu
+            try:   # alive: it cannot pass its end while this lock is held
+                return time.clock_gettime(time.pthread_getcpuclockid(self.thread.ident))
+            except (AttributeError, OSError):   # no per-thread CPU clock here
+                return None
 
     def finish(self):
         if self.thread is not None:

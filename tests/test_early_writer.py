@@ -44,3 +44,17 @@ def test_cpu_so_far_without_a_thread_is_its_total(tmp_path):
     w = _EarlyWriter(_stock(50), tmp_path, None, 1000)
     w.run()                              # in this thread: no thread to read from
     assert w.cpu_so_far() == w.cpu >= 0.0
+
+
+def test_cpu_so_far_without_per_thread_clocks_is_none_while_it_runs(tmp_path, monkeypatch):
+    w = _EarlyWriter(_stock(1500), tmp_path, "stl", 200_000)
+    monkeypatch.delattr(time, "pthread_getcpuclockid", raising=False)
+    w.start()
+    got = w.cpu_so_far()
+    alive = w.thread.is_alive()
+    w.finish()
+    if alive and got is not None:        # it ended between the two lines: its total
+        assert got == w.cpu
+    elif alive:
+        assert got is None
+    assert w.cpu_so_far() == w.cpu > 0
