@@ -1,6 +1,7 @@
 """The height-map writer thread that runs beside the analysis (sim.pipeline._EarlyWriter):
 its files, and the CPU it reports so far (read from the thread's own CPU clock, from outside
-it), which the pipeline takes out of the analysis phase's CPU (``cpu_s.analysis_writer``)."""
+it), which the pipeline reports beside the analysis phase's CPU as the share of it that is the
+sweep's output (report.json's ``cpu_s.analysis_writer``)."""
 import time
 from types import SimpleNamespace
 
