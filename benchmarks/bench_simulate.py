@@ -10,6 +10,7 @@
     .venv/bin/python benchmarks/bench_simulate.py --baseline REV [--repeat K]
     .venv/bin/python benchmarks/bench_simulate.py --profile [--repeat K]
     .venv/bin/python benchmarks/bench_simulate.py --threads
+    .venv/bin/python benchmarks/bench_simulate.py --kernel-builds
 
 ``--profile`` runs only the thesis-scale job, in this process: once to warm Taichi and the
 caches, then ``--repeat`` times with a timer around each step of the analysis (the functions of
@@ -23,6 +24,12 @@ runs, beside the analysis and sweep phases of the same runs.
 and kernel builds included) and prints its CPU seconds by thread (user and system, from
 /proc), the writer thread's and the image child's, and their sum over two cores beside the
 job's wall time.
+
+``--kernel-builds`` runs the thesis-scale job twice in this process (a fresh one) with a timer
+around each Taichi kernel's Python -> IR step and launches, and prints per kernel the first
+run's build: the IR step plus its launches' time in the first run less that in the second
+(the offline cache's load and LLVM's code generation, which Taichi 1.7 repeats in every
+process), beside the analysis phases of the two runs.
 
 ``--baseline REV`` (a git revision) runs only the thesis-scale job, from REV's tree (``git
 archive``) and from this one, alternately, each in its own process, K times each; prints every
@@ -398,6 +405,51 @@ def threads(out_root: Path) -> None:
           f"against {r['wall_s']:.2f} s wall")
 
 
+def kernel_builds(out_root: Path) -> None:
+    """``--kernel-builds``: each Taichi kernel's build in a fresh process (module docstring)."""
+    import taichi.lang.kernel_impl as KI
+    materialize, launch = KI.Kernel.materialize, KI.Kernel.launch_kernel
+    stat: dict = {}
+    run = [0]
+
+    def mat(self, *a, **k):
+        t = time.perf_counter()
+        try:
+            return materialize(self, *a, **k)
+        finally:
+            e = stat.setdefault(self.func.__name__, [0.0, [0.0, 0.0], [0, 0]])
+            e[0] += time.perf_counter() - t
+
+    def lau(self, *a, **k):
+        t = time.perf_counter()
+        try:
+            return launch(self, *a, **k)
+        finally:
+            e = stat.setdefault(self.func.__name__, [0.0, [0.0, 0.0], [0, 0]])
+            e[1][run[0]] += time.perf_counter() - t
+            e[2][run[0]] += 1
+
+    KI.Kernel.materialize, KI.Kernel.launch_kernel = mat, lau
+    try:
+        r1 = run_thesis(out_root)
+        run[0] = 1
+        r2 = run_thesis(out_root)
+    finally:
+        KI.Kernel.materialize, KI.Kernel.launch_kernel = materialize, launch
+    print(f"thesis-scale job twice in a fresh process: analysis {r1['timing_s']['analysis']:.2f}"
+          f" s then {r2['timing_s']['analysis']:.2f} s wall, sweep {r1['timing_s']['sweep']:.2f}"
+          f" then {r2['timing_s']['sweep']:.2f} s; load average before {r1['load_avg_before']}")
+    print(f"{'kernel':<16}{'IR s':>7}{'launches':>10}{'1st run s':>11}{'2nd run s':>11}"
+          f"{'build s':>9}")
+    tot = 0.0
+    for name, (ir, (l1, l2), (n1, n2)) in sorted(stat.items(), key=lambda kv: -kv[1][0]
+                                                 - kv[1][1][0] + kv[1][1][1]):
+        b = ir + l1 - l2 if n1 == n2 else float("nan")   # equal launches: the same work
+        tot += b if b == b else 0.0
+        print(f"{name:<16}{ir:>7.3f}{n1:>6}/{n2:<3}{l1:>11.3f}{l2:>11.3f}{b:>9.3f}")
+    print(f"{'all (equal launches)':<44}{'':>11}{tot:>9.3f}")
+
+
 def profile(out_root: Path, repeat: int) -> None:
     """``--profile``: the thesis-scale job's analysis step by step (module docstring)."""
     import importlib
@@ -489,6 +541,8 @@ def main(argv=None) -> int:
                     help="only: the thesis-scale job from git REV's tree and this one, alternately")
     ap.add_argument("--profile", action="store_true",
                     help="only: the thesis-scale job's analysis step by step, warm, in process")
+    ap.add_argument("--kernel-builds", action="store_true",
+                    help="only: each Taichi kernel's build in a fresh process (thesis job twice)")
     ap.add_argument("--threads", action="store_true",
                     help="only: the thesis-scale job's CPU seconds by thread, fresh process")
     ap.add_argument("--repeat", type=int, default=2,
@@ -514,6 +568,9 @@ def main(argv=None) -> int:
             return 0
         if a.threads:
             threads(tmp)
+            return 0
+        if a.kernel_builds:
+            kernel_builds(tmp)
             return 0
         if a.only in (None, "thesis"):
             results.append(run_thesis(tmp))
