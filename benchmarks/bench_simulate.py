@@ -407,46 +407,25 @@ def threads(out_root: Path) -> None:
 
 def kernel_builds(out_root: Path) -> None:
     """``--kernel-builds``: each Taichi kernel's build in a fresh process (module docstring)."""
-    import taichi.lang.kernel_impl as KI
-    materialize, launch = KI.Kernel.materialize, KI.Kernel.launch_kernel
-    stat: dict = {}
-    run = [0]
-
-    def mat(self, *a, **k):
-        t = time.perf_counter()
-        try:
-            return materialize(self, *a, **k)
-        finally:
-            e = stat.setdefault(self.func.__name__, [0.0, [0.0, 0.0], [0, 0]])
-            e[0] += time.perf_counter() - t
-
-    def lau(self, *a, **k):
-        t = time.perf_counter()
-        try:
-            return launch(self, *a, **k)
-        finally:
-            e = stat.setdefault(self.func.__name__, [0.0, [0.0, 0.0], [0, 0]])
-            e[1][run[0]] += time.perf_counter() - t
-            e[2][run[0]] += 1
-
-    KI.Kernel.materialize, KI.Kernel.launch_kernel = mat, lau
-    try:
+    from kernels.build_timer import kernel_timer
+    with kernel_timer(phases=2) as stat:
         r1 = run_thesis(out_root)
-        run[0] = 1
+        stat.phase = 1
         r2 = run_thesis(out_root)
-    finally:
-        KI.Kernel.materialize, KI.Kernel.launch_kernel = materialize, launch
     print(f"thesis-scale job twice in a fresh process: analysis {r1['timing_s']['analysis']:.2f}"
           f" s then {r2['timing_s']['analysis']:.2f} s wall, sweep {r1['timing_s']['sweep']:.2f}"
           f" then {r2['timing_s']['sweep']:.2f} s; load average before {r1['load_avg_before']}")
     print(f"{'kernel':<16}{'IR s':>7}{'launches':>10}{'1st run s':>11}{'2nd run s':>11}"
           f"{'build s':>9}")
-    tot = 0.0
-    for name, (ir, (l1, l2), (n1, n2)) in sorted(stat.items(), key=lambda kv: -kv[1][0]
-                                                 - kv[1][1][0] + kv[1][1][1]):
-        b = ir + l1 - l2 if n1 == n2 else float("nan")   # equal launches: the same work
-        tot += b if b == b else 0.0
+    rows = []
+    for name, e in stat.items():
+        (l1, l2), (n1, n2) = e["launch_s"], e["launches"]
+        b = e["ir_s"] + l1 - l2 if n1 == n2 else float("nan")   # equal launches: same work
+        rows.append((name, e["ir_s"], n1, n2, l1, l2, b))
+    rows.sort(key=lambda r: -(r[6] if r[6] == r[6] else 0.0))
+    for name, ir, n1, n2, l1, l2, b in rows:
         print(f"{name:<16}{ir:>7.3f}{n1:>6}/{n2:<3}{l1:>11.3f}{l2:>11.3f}{b:>9.3f}")
+    tot = sum(r[6] for r in rows if r[6] == r[6])
     print(f"{'all (equal launches)':<44}{'':>11}{tot:>9.3f}")
 
 
