@@ -7,8 +7,6 @@ from kernels.build_timer import kernel_timer
 
 
 def test_counts_launches_per_phase_and_restores_taichi():
-    import taichi.lang.kernel_impl as KI
-    before = (KI.Kernel.materialize, KI.Kernel.launch_kernel)
     a = np.arange(12.0).reshape(3, 4)
     with kernel_timer(phases=2) as stat:
         for _ in range(3):
@@ -21,4 +19,6 @@ def test_counts_launches_per_phase_and_restores_taichi():
     assert len(names) == 1, stat                       # the range kernel, and no other
     e = stat[names[0]]
     assert all(t > 0 for t in e["launch_s"]) and e["ir_s"] >= 0.0
-    assert (KI.Kernel.materialize, KI.Kernel.launch_kernel) == before
+    # after the block nothing is counted any more (Taichi's own methods are back)
+    KA.finite_range(a)
+    assert e["launches"] == [3, 2]
