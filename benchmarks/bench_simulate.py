@@ -310,7 +310,8 @@ def side_by_side(rev: str, repeat: int) -> None:
                 print(f"run {i} {key:<4}  wall {r['wall_s']:6.2f}  CPU {r['cpu_s']:6.2f} "
                       f"(+ image child {r['child_cpu_s']:.2f})  sweep {r['timing_s']['sweep']:.2f}"
                       f"/{c['sweep']:.2f}  analysis {r['timing_s']['analysis']:.2f}/"
-                      f"{c['analysis']:.2f} (writer {c.get('analysis_writer', 0.0):.2f})  output {r['timing_s']['output']:.2f}/{c['output']:.2f}"
+                      f"{c['analysis']:.2f} (writer {_writer_cpu(c)})  output "
+                      f"{r['timing_s']['output']:.2f}/{c['output']:.2f}"
                       f"  faults {r['minflt_m']:.2f} M  system {r['system_s']:.2f} s  peak "
                       f"{r['peak_rss_gb']:.2f} GB  load {r['load_avg_before']}", flush=True)
     bw = min(r["wall_s"] for r in runs["base"])
@@ -420,12 +421,13 @@ def kernel_builds(out_root: Path) -> None:
     rows = []
     for name, e in stat.items():
         (l1, l2), (n1, n2) = e["launch_s"], e["launches"]
-        b = e["ir_s"] + l1 - l2 if n1 == n2 else float("nan")   # equal launches: same work
+        b = e["ir_s"] + l1 - l2 if n1 == n2 else None   # equal launches: the same work
         rows.append((name, e["ir_s"], n1, n2, l1, l2, b))
-    rows.sort(key=lambda r: -(r[6] if r[6] == r[6] else 0.0))
+    rows.sort(key=lambda r: -(r[6] or 0.0))
     for name, ir, n1, n2, l1, l2, b in rows:
-        print(f"{name:<16}{ir:>7.3f}{n1:>6}/{n2:<3}{l1:>11.3f}{l2:>11.3f}{b:>9.3f}")
-    tot = sum(r[6] for r in rows if r[6] == r[6])
+        print(f"{name:<16}{ir:>7.3f}{n1:>6}/{n2:<3}{l1:>11.3f}{l2:>11.3f}"
+              + (f"{b:>9.3f}" if b is not None else f"{'-':>9}"))
+    tot = sum(r[6] for r in rows if r[6] is not None)
     print(f"{'all (equal launches)':<44}{'':>11}{tot:>9.3f}")
 
 
@@ -566,6 +568,14 @@ def main(argv=None) -> int:
     return 0
 
 
+def _writer_cpu(cpu: dict) -> str:
+    """The writer thread's CPU seconds in the analysis phase (report.json's
+    ``cpu_s.analysis_writer``), '-' where the job reports none (no writer thread, or a tree
+    from before the figure)."""
+    w = cpu.get("analysis_writer")
+    return "-" if w is None else f"{w:.2f}"
+
+
 def print_table(results) -> None:
     """Wall and CPU seconds per phase (parse / sweep / analysis / output), with the load.
     CPU seconds count all threads of this process; on a machine shared with other work the
@@ -583,7 +593,7 @@ def print_table(results) -> None:
         print(f"{r['job']:<14}{res:>7g}{r['nodes']:>11}  {r['wall_s']:>7.2f}{r['cpu_s']:>7.2f}"
               f"{(f'{goal:g}' if goal else '-'):>6}  "
               + "".join(f"{t.get(p, 0):>7.2f}/{c.get(p, 0):<7.2f}" for p in ph)
-              + f"{c.get('analysis_writer', 0):>7.2f}{t.get('taichi_init', 0):>8.2f}{t.get('compile', 0):>8.2f}"
+              + f"{_writer_cpu(c):>7}{t.get('taichi_init', 0):>8.2f}{t.get('compile', 0):>8.2f}"
               + f"{r['load_avg_before']:>5.1f}/{r.get('load_avg_after', -1):<4.1f}"
               + (f"  peak {r['peak_rss_gb']:.1f} GB" if "peak_rss_gb" in r else ""))
 

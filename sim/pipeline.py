@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -902,14 +903,12 @@ class _EarlyWriter:
         self.exc = None
         self.wall = self.cpu = 0.0
         self.mesh_info = None
-        import threading
         # held by cpu_so_far while it reads the thread's clock, and by the thread when it
         # marks its end: a clock is only read while its thread is alive
         self._lock = threading.Lock()
         self._ended = False
 
     def start(self):
-        import threading
         self.thread = threading.Thread(target=self.run, name="dexelmill-write", daemon=True)
         self.thread.start()
 
